@@ -1,0 +1,40 @@
+"""The `flowodom` command: subcommands only (parse, call the library, print).
+
+Each subcommand lives in its own module with `register(subparsers)`; add new ones to COMMANDS.
+Errors in the user's input exit with status 2 and one line, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from ..errors import FlowodomError
+
+COMMANDS = ("run", "config_cmd")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flowodom",
+        description="Optical-flow + IMU dead reckoning with covariance (Dille et al. 2009).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(f"{__name__}.{name}").register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except FlowodomError as e:
+        print(f"flowodom: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("flowodom: interrupted", file=sys.stderr)
+        return 130

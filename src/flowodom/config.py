@@ -1,0 +1,226 @@
+"""The configuration: every key, its default and its meaning, in one table.
+
+Precedence, lowest first: these defaults, the log's own `meta.toml`, each `--config FILE` in
+order, then each `--set section.key=value`. Unknown sections or keys are an error, so a typo
+never silently does nothing. `flowodom config` prints this table as commented TOML.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Key:
+    default: Any
+    doc: str
+    choices: tuple[str, ...] | None = None
+
+
+# One place documents every key. Later features add their sections here, next to their doc.
+SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
+    "motion": (
+        "How flow speed becomes a velocity (paper section 2.1).",
+        {
+            "model": Key(
+                "nonholonomic",
+                "nonholonomic: v = speed * body x axis (eq. 3); holonomic: v = the full 2-D flow "
+                "vector in the body frame, for platforms that slide sideways",
+                ("nonholonomic", "holonomic"),
+            ),
+        },
+    ),
+    "flow": (
+        "The optical-flow sensor and its mounting on the body.",
+        {
+            "kind": Key(
+                "metric",
+                "metric: the sensor reports ground velocity in m/s (the paper's unit); angular: it "
+                "reports image-motion rate in rad/s (PMW3901, PAA5100, PX4FLOW)",
+                ("metric", "angular"),
+            ),
+            "mount_rpy_deg": Key(
+                [0.0, 0.0, 0.0],
+                "rotation from sensor frame to body frame as roll, pitch, yaw (deg, ZYX)",
+            ),
+            "lever_arm_m": Key(
+                [0.0, 0.0, 0.0],
+                "sensor position in the body frame (m); its rotational velocity is removed",
+            ),
+            "min_quality": Key(
+                -math.inf,
+                "flow samples with quality below this are dropped as tracking failures",
+            ),
+        },
+    ),
+    "noise": (
+        "Noise densities for covariance propagation (eq. 6). Defaults are the paper's measured "
+        "drift rates: 1.2 m/sqrt(h) in distance and 2.5 deg/sqrt(h) in heading.",
+        {
+            "speed_density": Key(0.02, "speed white-noise density, m/s per sqrt(Hz)"),
+            "gyro_density": Key(
+                7.27e-4, "angular-rate white-noise density, rad/s per sqrt(Hz) (all axes)"
+            ),
+        },
+    ),
+    "initial": (
+        "Where dead reckoning starts.",
+        {
+            "attitude": Key(
+                "auto",
+                "auto: the reference's first attitude if the log has one, else roll and pitch "
+                "from the first accelerometer samples and yaw from rpy_deg; accel: tilt from the "
+                "accelerometer, yaw from rpy_deg; reference; config: rpy_deg as given",
+                ("auto", "accel", "reference", "config"),
+            ),
+            "rpy_deg": Key([0.0, 0.0, 0.0], "initial roll, pitch, yaw (deg, ZYX, body to ENU)"),
+            "accel_window_s": Key(
+                0.5, "how many seconds of accelerometer samples give the initial tilt"
+            ),
+            "position": Key(
+                "auto",
+                "auto: the reference's first position if the log has one, else xyz_m",
+                ("auto", "reference", "config"),
+            ),
+            "xyz_m": Key([0.0, 0.0, 0.0], "initial position (m, ENU)"),
+            "sigma_xyz_m": Key(0.0, "initial position standard deviation (m, each axis)"),
+            "sigma_tilt_deg": Key(0.2, "initial roll and pitch standard deviation (deg)"),
+            "sigma_yaw_deg": Key(0.5, "initial yaw standard deviation (deg)"),
+        },
+    ),
+}
+
+
+def default_config() -> dict[str, dict[str, Any]]:
+    """A fresh nested dict of every default."""
+    return {
+        s: {k: copy.deepcopy(v.default) for k, v in keys.items()} for s, (_, keys) in SCHEMA.items()
+    }
+
+
+def _coerce(section: str, key: str, value: Any, where: str) -> Any:
+    spec = SCHEMA[section][1][key]
+    d = spec.default
+    name = f"{section}.{key}"
+    if isinstance(d, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: {name} must be true or false, got {value!r}")
+        return value
+    if isinstance(d, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: {name} must be a number, got {value!r}")
+        return float(value)
+    if isinstance(d, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: {name} must be an integer, got {value!r}")
+        return value
+    if isinstance(d, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: {name} must be a string, got {value!r}")
+        if spec.choices is not None and value not in spec.choices:
+            raise ConfigError(
+                f"{where}: {name} = {value!r} is not one of {', '.join(spec.choices)}"
+            )
+        return value
+    if isinstance(d, list):
+        if not isinstance(value, list) or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in value
+        ):
+            raise ConfigError(f"{where}: {name} must be a list of numbers, got {value!r}")
+        if d and len(value) != len(d):
+            raise ConfigError(f"{where}: {name} needs {len(d)} numbers, got {len(value)}")
+        return [float(x) for x in value]
+    raise AssertionError(f"schema default of {name} has unsupported type")
+
+
+def merge(cfg: dict[str, dict[str, Any]], fragment: Mapping[str, Any], where: str) -> None:
+    """Apply a config fragment in place, rejecting unknown sections and keys."""
+    for section, body in fragment.items():
+        if section not in SCHEMA:
+            raise ConfigError(f"{where}: unknown section [{section}] (known: {', '.join(SCHEMA)})")
+        if not isinstance(body, Mapping):
+            raise ConfigError(f"{where}: [{section}] must be a table")
+        for key, value in body.items():
+            if key not in SCHEMA[section][1]:
+                known = ", ".join(SCHEMA[section][1])
+                raise ConfigError(f"{where}: unknown key {section}.{key} (known: {known})")
+            cfg[section][key] = _coerce(section, key, value, where)
+
+
+def parse_set(item: str) -> dict[str, dict[str, Any]]:
+    """`section.key=value` (value in TOML syntax; a bare word is taken as a string)."""
+    lhs, sep, rhs = item.partition("=")
+    section, dot, key = lhs.strip().partition(".")
+    if not sep or not dot or not section or not key:
+        raise ConfigError(f"--set {item!r}: expected section.key=value")
+    rhs = rhs.strip()
+    try:
+        value = tomllib.loads(f"v = {rhs}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = rhs
+    return {section: {key: value}}
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: config file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+
+
+def build_config(
+    meta: Mapping[str, Any] | None = None,
+    files: Iterable[str | Path] = (),
+    sets: Iterable[str] = (),
+    meta_source: str = "meta.toml",
+) -> dict[str, dict[str, Any]]:
+    """Defaults, then the log's meta, then config files, then --set overrides."""
+    cfg = default_config()
+    if meta:
+        merge(cfg, meta, meta_source)
+    for f in files:
+        merge(cfg, read_toml(f), str(f))
+    for s in sets:
+        merge(cfg, parse_set(s), f"--set {s}")
+    return cfg
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "-inf" if v < 0 else "inf"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return str(v)
+
+
+def render_toml(cfg: Mapping[str, Mapping[str, Any]] | None = None) -> str:
+    """The configuration as TOML with a comment per key (defaults when `cfg` is None)."""
+    cfg = cfg if cfg is not None else default_config()
+    out: list[str] = []
+    for section, (doc, keys) in SCHEMA.items():
+        out.append(f"# {doc}")
+        out.append(f"[{section}]")
+        for key, spec in keys.items():
+            choices = f" [{' | '.join(spec.choices)}]" if spec.choices else ""
+            out.append(f"# {spec.doc}{choices}")
+            out.append(f"{key} = {_toml_value(cfg[section][key])}")
+        out.append("")
+    return "\n".join(out)

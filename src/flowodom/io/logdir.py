@@ -1,0 +1,165 @@
+"""The log directory format (docs/log-format.md): one table per stream, plus meta.toml."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from ..config import read_toml
+from ..errors import ConfigError, InputError
+from ..log import (
+    FlowStream,
+    ImuStream,
+    Log,
+    Origin,
+    ReferenceStream,
+    StationaryStream,
+    WheelStream,
+)
+from .tables import Columns, read_table, write_atomic_text, write_table
+
+
+def _find(d: Path, stem: str) -> Path | None:
+    for ext in (".csv", ".parquet"):
+        p = d / f"{stem}{ext}"
+        if p.exists():
+            return p
+    return None
+
+
+def _origin(p: Path) -> Origin:
+    return Origin(str(p), "row", 0 if p.suffix == ".parquet" else 2)
+
+
+def _stack(c: Columns, names: tuple[str, ...]) -> np.ndarray:
+    return np.column_stack([c[n] for n in names]).astype(np.float64)
+
+
+def read_log_dir(path: str | Path) -> Log:
+    """Read and validate a log directory; raise InputError naming file, row and field."""
+    d = Path(path)
+    if not d.is_dir():
+        raise InputError(str(d), "not a log directory (expected imu.csv, flow.csv, ...)")
+    imu_p = _find(d, "imu") or d / "imu.csv"
+    c = read_table(imu_p, ("t", "gx", "gy", "gz", "ax", "ay", "az"))
+    imu = ImuStream(
+        c["t"], _stack(c, ("gx", "gy", "gz")), _stack(c, ("ax", "ay", "az")), _origin(imu_p)
+    )
+
+    meta: dict[str, Any] = {}
+    meta_p = d / "meta.toml"
+    if meta_p.exists():
+        try:
+            meta = read_toml(meta_p)
+        except ConfigError as e:
+            raise InputError(str(meta_p), str(e)) from None
+
+    flow_p = _find(d, "flow") or d / "flow.csv"
+    kind = str(meta.get("flow", {}).get("kind", "metric"))
+    vcols = ("vx", "vy") if kind == "metric" else ("wx", "wy")
+    c = read_table(flow_p, ("t", *vcols, "height"))
+    quality = c["quality"] if "quality" in c else np.full(len(c["t"]), np.nan)
+    flow = FlowStream(
+        c["t"], _stack(c, vcols), c["height"], quality, kind=kind, origin=_origin(flow_p)
+    )
+
+    wheels = None
+    if p := _find(d, "wheels"):
+        c = read_table(p, ("t",))
+        names = tuple(n for n in c if n != "t")
+        speed = _stack(c, names) if names else np.zeros((len(c["t"]), 0))
+        wheels = WheelStream(c["t"], speed, names, _origin(p))
+
+    stationary = None
+    if p := _find(d, "stationary"):
+        c = read_table(p, ("t", "stationary"))
+        flags = c["stationary"]
+        bad = np.flatnonzero((flags != 0) & (flags != 1))
+        if bad.size:
+            raise _origin(p).error(
+                f"must be 0 or 1, got {flags[bad[0]]!r}", int(bad[0]), "stationary"
+            )
+        stationary = StationaryStream(c["t"], flags.astype(bool), _origin(p))
+
+    reference = None
+    if p := _find(d, "reference"):
+        reference = read_reference_table(p)
+
+    log = Log(imu, flow, wheels, stationary, reference, meta, source=str(d))
+    return log.validate()
+
+
+def read_reference_table(p: Path) -> ReferenceStream:
+    """`t, x, y, z` (ENU m) or `t, lat, lon, alt` (deg, deg, m; to ENU about the first fix),
+    optional `qw, qx, qy, qz`."""
+    c = read_table(p, ("t",))
+    o = _origin(p)
+    geodetic = None
+    if all(k in c for k in ("x", "y", "z")):
+        pos = _stack(c, ("x", "y", "z"))
+    elif all(k in c for k in ("lat", "lon", "alt")):
+        import pymap3d
+
+        lla = _stack(c, ("lat", "lon", "alt"))
+        if not np.isfinite(lla).all():
+            i, j = np.argwhere(~np.isfinite(lla))[0]
+            raise o.error("value is not finite", int(i), ("lat", "lon", "alt")[j])
+        bad = np.flatnonzero((np.abs(lla[:, 0]) > 90) | (np.abs(lla[:, 1]) > 180))
+        if bad.size:
+            raise o.error("latitude/longitude out of range (degrees expected)", int(bad[0]), "lat")
+        geodetic = (float(lla[0, 0]), float(lla[0, 1]), float(lla[0, 2]))
+        e, n, u = pymap3d.geodetic2enu(lla[:, 0], lla[:, 1], lla[:, 2], *geodetic)
+        pos = np.column_stack([e, n, u])
+    else:
+        raise InputError(str(p), "needs columns x, y, z (ENU m) or lat, lon, alt")
+    quat = (
+        _stack(c, ("qw", "qx", "qy", "qz"))
+        if all(k in c for k in ("qw", "qx", "qy", "qz"))
+        else None
+    )
+    return ReferenceStream(c["t"], pos, quat, geodetic, o)
+
+
+def write_log_dir(log: Log, path: str | Path) -> None:
+    """Write a Log in the directory format (each file atomically)."""
+    d = Path(path)
+    d.mkdir(parents=True, exist_ok=True)
+    g, a = log.imu.gyro, log.imu.accel
+    write_table(
+        d / "imu.csv",
+        {
+            "t": log.imu.t,
+            "gx": g[:, 0],
+            "gy": g[:, 1],
+            "gz": g[:, 2],
+            "ax": a[:, 0],
+            "ay": a[:, 1],
+            "az": a[:, 2],
+        },
+    )
+    f = log.flow
+    names = ("vx", "vy") if f.kind == "metric" else ("wx", "wy")
+    cols = {"t": f.t, names[0]: f.v[:, 0], names[1]: f.v[:, 1], "height": f.height}
+    if not np.isnan(f.quality).all():
+        cols["quality"] = f.quality
+    write_table(d / "flow.csv", cols)
+    if log.wheels is not None:
+        w = log.wheels
+        write_table(
+            d / "wheels.csv", {"t": w.t, **{n: w.speed[:, i] for i, n in enumerate(w.names)}}
+        )
+    if log.stationary is not None:
+        s = log.stationary
+        write_table(d / "stationary.csv", {"t": s.t, "stationary": s.stationary.astype(np.int8)})
+    if log.reference is not None:
+        r = log.reference
+        cols = {"t": r.t, "x": r.position[:, 0], "y": r.position[:, 1], "z": r.position[:, 2]}
+        if r.quat is not None:
+            cols.update({k: r.quat[:, i] for i, k in enumerate(("qw", "qx", "qy", "qz"))})
+        write_table(d / "reference.csv", cols)
+    if log.meta:
+        text = tomli_w.dumps(log.meta)
+        write_atomic_text(d / "meta.toml", lambda fh: print(text, end="", file=fh))

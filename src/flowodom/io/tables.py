@@ -1,0 +1,155 @@
+"""Numeric tables (CSV or Parquet): fast reads with exact error locations, atomic writes."""
+
+from __future__ import annotations
+
+import csv
+import os
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
+
+from ..errors import InputError
+
+Columns = dict[str, np.ndarray]
+
+
+def read_table(
+    path: Path, required: tuple[str, ...], text_columns: tuple[str, ...] = ()
+) -> Columns:
+    """Read every column of a CSV or Parquet file as float64 (text_columns stay strings).
+
+    Raises InputError naming the file, the CSV line and the column for a missing column,
+    a non-numeric cell or an empty table.
+    """
+    if not path.exists():
+        raise InputError(str(path), "file not found")
+    if path.suffix == ".parquet":
+        try:
+            table = pq.read_table(path)
+        except (pa.ArrowException, OSError) as e:
+            raise InputError(str(path), f"not a readable Parquet file: {e}") from None
+        cols = {
+            name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names
+        }
+        first = 0
+    else:
+        cols = _read_csv(path, text_columns)
+        first = 2
+    missing = [c for c in required if c not in cols]
+    if missing:
+        raise InputError(
+            str(path), f"missing column(s) {', '.join(missing)} (has: {', '.join(cols) or 'none'})"
+        )
+    out: Columns = {}
+    for name, values in cols.items():
+        if name in text_columns:
+            out[name] = np.asarray(values, dtype=object)
+            continue
+        try:
+            out[name] = np.asarray(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            bad = next(i for i, v in enumerate(values) if not _is_number(v))
+            raise InputError(
+                str(path), f"non-numeric value {values[bad]!r}", row=first + bad, field=name
+            ) from None
+    if not out or len(next(iter(out.values()))) == 0:
+        raise InputError(str(path), "table has no data rows")
+    return out
+
+
+def _is_number(v: Any) -> bool:
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return v is not None
+
+
+def _read_csv(path: Path, text_columns: tuple[str, ...]) -> dict[str, Any]:
+    try:
+        header = path.open("r", newline="").readline()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(str(path), f"cannot read: {e}") from None
+    names = [h.strip() for h in header.strip().split(",")]
+    if not header.strip():
+        raise InputError(str(path), "file is empty (no header line)")
+    types = {n: (pa.string() if n in text_columns else pa.float64()) for n in names}
+    try:
+        table = pacsv.read_csv(
+            path,
+            read_options=pacsv.ReadOptions(column_names=names, skip_rows=1),
+            convert_options=pacsv.ConvertOptions(column_types=types, strings_can_be_null=False),
+        )
+        return {n: table.column(n).to_numpy(zero_copy_only=False) for n in names}
+    except pa.ArrowInvalid:
+        # The fast reader failed; scan slowly to say exactly which line and field is wrong.
+        pass
+    return _scan_csv(path, names, text_columns)
+
+
+def _scan_csv(path: Path, names: list[str], text_columns: tuple[str, ...]) -> dict[str, Any]:
+    with path.open("r", newline="") as f:
+        reader = csv.reader(f)
+        next(reader)
+        cols: dict[str, list[Any]] = {n: [] for n in names}
+        for line, row in enumerate(reader, start=2):
+            if not row or all(not c.strip() for c in row):
+                raise InputError(str(path), "empty line", row=line)
+            if len(row) != len(names):
+                raise InputError(
+                    str(path),
+                    f"has {len(row)} fields, the header has {len(names)} (truncated line?)",
+                    row=line,
+                )
+            for n, cell in zip(names, row, strict=True):
+                if n in text_columns:
+                    cols[n].append(cell.strip())
+                    continue
+                try:
+                    cols[n].append(float(cell))
+                except ValueError:
+                    raise InputError(
+                        str(path), f"non-numeric value {cell!r}", row=line, field=n
+                    ) from None
+    return cols
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """A temporary path beside `path` that replaces it only if the block finishes.
+
+    A failure part-way leaves no partial output file behind.
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_atomic_text(path: str | Path, write: Callable[[IO[str]], None]) -> None:
+    """Write a text file through `write(f)`, atomically."""
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
+        write(f)
+
+
+def write_table(path: str | Path, columns: Mapping[str, np.ndarray]) -> None:
+    """Write columns as CSV (or Parquet when the name ends in .parquet), atomically."""
+    table = pa.table({k: pa.array(v) for k, v in columns.items()})
+    with atomic_path(path) as tmp:
+        if str(path).endswith(".parquet"):
+            pq.write_table(table, tmp)
+        else:
+            pacsv.write_csv(table, tmp, write_options=pacsv.WriteOptions(quoting_style="none"))

@@ -1,0 +1,251 @@
+"""The validated `Log`: one array-backed stream per sensor, in SI units and the project's frames.
+
+Frames: body x forward, y left, z up; world ENU. Time `t` in seconds (float64), strictly increasing.
+Every reader builds these streams and calls `Log.validate()`; estimators only ever see a valid Log.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Origin:
+    """Where a stream came from, so an error can name the file and the row or message.
+
+    `rows[i]` is the row (CSV line) or message number of sample i; when absent it is `first + i`.
+    """
+
+    source: str
+    row_name: str = "row"
+    first: int = 2
+    rows: NDArray[np.int64] | None = None
+
+    def row(self, i: int) -> int:
+        return int(self.rows[i]) if self.rows is not None else self.first + int(i)
+
+    def error(self, message: str, i: int | None = None, field: str | None = None) -> InputError:
+        row = None if i is None else self.row(i)
+        return InputError(self.source, message, row=row, field=field, row_name=self.row_name)
+
+
+def _unknown(name: str) -> Origin:
+    return Origin(source=f"<{name}>", row_name="sample", first=0)
+
+
+@dataclass(frozen=True)
+class ImuStream:
+    """Gyro `gyro` (N, 3) rad/s and accelerometer `accel` (N, 3) m/s^2 (specific force),
+    body frame."""
+
+    t: Array
+    gyro: Array
+    accel: Array
+    origin: Origin = field(default_factory=lambda: _unknown("imu"))
+
+    def validate(self) -> None:
+        o = self.origin
+        _check_time(self.t, o)
+        _check_finite(self.gyro, o, ("gx", "gy", "gz"))
+        _check_finite(self.accel, o, ("ax", "ay", "az"))
+        # A gyro in deg/s reads tens to hundreds during ordinary turns; no ground vehicle or hobby
+        # drone spins at 40 rad/s (2300 deg/s), and commodity gyros saturate below that.
+        peak = np.abs(self.gyro)
+        if peak.size and peak.max() > 40.0:
+            i, j = np.unravel_index(int(np.argmax(peak)), peak.shape)
+            raise o.error(
+                f"gyro value {self.gyro[i, j]:.4g} exceeds 40 rad/s: looks like deg/s "
+                "(the log format wants rad/s)",
+                int(i),
+                ("gx", "gy", "gz")[j],
+            )
+        norm = float(np.median(np.linalg.norm(self.accel, axis=1))) if len(self.t) else 0.0
+        if len(self.t) and norm < 1.3:
+            raise o.error(
+                f"median accelerometer magnitude {norm:.3g} is below 1.3: looks like g "
+                "(the log format wants m/s^2; the Moon's gravity is 1.62 m/s^2)",
+                None,
+                "ax",
+            )
+
+
+@dataclass(frozen=True)
+class FlowStream:
+    """Optical flow.
+
+    `kind == "metric"`: `v` (N, 2) is the sensor's velocity over the ground in its own frame, m/s
+    (the paper's unit). `kind == "angular"`: `v` is image-motion rate about the sensor's x and y
+    axes in rad/s (PMW3901-style sensors), turned into metric velocity by `speed.py`.
+    `height` (N,) is the distance to the ground along the optical axis, m; `quality` (N,) is the
+    sensor's tracking quality (NaN where not reported).
+    """
+
+    t: Array
+    v: Array
+    height: Array
+    quality: Array
+    kind: str = "metric"
+    origin: Origin = field(default_factory=lambda: _unknown("flow"))
+
+    def validate(self) -> None:
+        o = self.origin
+        _check_time(self.t, o)
+        _check_finite(self.v, o, ("vx", "vy") if self.kind == "metric" else ("wx", "wy"))
+        _check_finite(self.height[:, None], o, ("height",))
+        bad = np.flatnonzero(self.height <= 0.0)
+        if bad.size:
+            raise o.error(f"height {self.height[bad[0]]:.4g} must be > 0 m", int(bad[0]), "height")
+        if len(self.t) and float(np.median(self.height)) > 100.0:
+            raise o.error(
+                f"median height {np.median(self.height):.4g} m is implausible: looks like mm "
+                "(the log format wants metres)",
+                None,
+                "height",
+            )
+        if self.kind == "metric":
+            fast = np.flatnonzero(np.abs(self.v) > 20.0)
+            if fast.size:
+                i, j = divmod(int(fast[0]), 2)
+                raise o.error(
+                    f"flow velocity {self.v.flat[fast[0]]:.4g} exceeds 20 m/s: looks like mm/s "
+                    "or counts (the log format wants m/s)",
+                    i,
+                    ("vx", "vy")[j],
+                )
+        elif self.kind != "angular":
+            raise o.error(f"unknown flow kind '{self.kind}' (metric or angular)")
+        nq = ~np.isnan(self.quality)
+        if np.any(~np.isfinite(self.quality[nq])):
+            i = int(np.flatnonzero(nq & ~np.isfinite(self.quality))[0])
+            raise o.error("quality is not finite", i, "quality")
+
+
+@dataclass(frozen=True)
+class WheelStream:
+    """Wheel surface speeds `speed` (N, W) m/s, forward positive; `names` labels the W wheels."""
+
+    t: Array
+    speed: Array
+    names: tuple[str, ...]
+    origin: Origin = field(default_factory=lambda: _unknown("wheels"))
+
+    def validate(self) -> None:
+        o = self.origin
+        _check_time(self.t, o)
+        if self.speed.shape[1] < 1:
+            raise o.error("needs at least one wheel column after t")
+        if self.speed.shape[1] > 8:
+            raise o.error(f"{self.speed.shape[1]} wheels given; at most 8 are supported")
+        _check_finite(self.speed, o, self.names)
+        fast = np.flatnonzero(np.abs(self.speed) > 50.0)
+        if fast.size:
+            i, j = divmod(int(fast[0]), self.speed.shape[1])
+            raise o.error(
+                f"wheel speed {self.speed.flat[fast[0]]:.4g} exceeds 50 m/s: looks like rad/s, "
+                "rpm or mm/s (the log format wants surface speed in m/s)",
+                i,
+                self.names[j],
+            )
+
+
+@dataclass(frozen=True)
+class StationaryStream:
+    """The vehicle's own knowledge that it is parked: `stationary` (N,) bool from time t on."""
+
+    t: Array
+    stationary: NDArray[np.bool_]
+    origin: Origin = field(default_factory=lambda: _unknown("stationary"))
+
+    def validate(self) -> None:
+        _check_time(self.t, self.origin)
+
+
+@dataclass(frozen=True)
+class ReferenceStream:
+    """Reference pose (GPS-INS, motion capture): `position` (N, 3) ENU m, `quat` (N, 4) qw qx qy qz
+    body-to-world or None. `geodetic_origin` is (lat deg, lon deg, alt m) when converted from
+    geodetic coordinates."""
+
+    t: Array
+    position: Array
+    quat: Array | None = None
+    geodetic_origin: tuple[float, float, float] | None = None
+    origin: Origin = field(default_factory=lambda: _unknown("reference"))
+
+    def validate(self) -> None:
+        o = self.origin
+        _check_time(self.t, o)
+        _check_finite(self.position, o, ("x", "y", "z"))
+        if self.quat is not None:
+            _check_finite(self.quat, o, ("qw", "qx", "qy", "qz"))
+            n = np.linalg.norm(self.quat, axis=1)
+            bad = np.flatnonzero(np.abs(n - 1.0) > 1e-2)
+            if bad.size:
+                raise o.error(
+                    f"quaternion norm {n[bad[0]]:.4g} is not 1 (order qw, qx, qy, qz)",
+                    int(bad[0]),
+                    "qw",
+                )
+
+
+@dataclass(frozen=True)
+class Log:
+    """One recording: the streams the estimators use plus the settings that travel with it.
+
+    `meta` is a configuration fragment (same sections and keys as `flowodom config`) describing
+    the platform: flow-sensor mounting, site, noise, wheel layout.
+    """
+
+    imu: ImuStream
+    flow: FlowStream
+    wheels: WheelStream | None = None
+    stationary: StationaryStream | None = None
+    reference: ReferenceStream | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+    source: str = "<memory>"
+
+    def validate(self) -> Log:
+        """Check every stream; raise `InputError` naming file, row and field. Returns self."""
+        for s in (self.imu, self.flow, self.wheels, self.stationary, self.reference):
+            if s is not None:
+                s.validate()
+        return self
+
+    @property
+    def t_start(self) -> float:
+        return float(min(self.imu.t[0], self.flow.t[0]))
+
+    @property
+    def t_end(self) -> float:
+        return float(max(self.imu.t[-1], self.flow.t[-1]))
+
+
+def _check_time(t: Array, o: Origin) -> None:
+    if t.ndim != 1 or len(t) == 0:
+        raise o.error("stream is empty (no data rows)")
+    _check_finite(t[:, None], o, ("t",))
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0.0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        what = "duplicated" if dt[bad[0]] == 0.0 else "decreasing"
+        raise o.error(
+            f"time {t[i]!r} s is {what} (previous {t[i - 1]!r} s): time must strictly increase",
+            i,
+            "t",
+        )
+
+
+def _check_finite(a: Array, o: Origin, names: tuple[str, ...]) -> None:
+    ok = np.isfinite(a)
+    if not ok.all():
+        i, j = np.argwhere(~ok)[0]
+        raise o.error(f"value {a[i, j]} is not finite", int(i), names[int(j)])

@@ -1,0 +1,524 @@
+"""Dead reckoning (paper section 2.1): the event-driven estimator, streaming and batch.
+
+`step` is the whole estimator for one sample: IMU samples advance the attitude (eq. 5), flow
+samples turn into a velocity along the body heading (eq. 3), are integrated by the trapezoid
+rule (eq. 4) and propagate the covariance (eq. 6). `Odometer` feeds it one sample at a time;
+`run` merges a Log's streams in time order and loops over the same `step` in compiled code, so
+streaming and batch give the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from .attitude import (
+    attitude_at,
+    euler_from_matrix,
+    euler_jacobian,
+    imu_step,
+    quat_from_rpy,
+    rotation_matrix,
+    tilt_from_accel,
+)
+from .config import build_config
+from .covariance import propagate
+from .errors import InputError
+from .log import Log
+from .speed import body_velocity, forward_axis, signed_speed
+from .state import (
+    EV_FLOW,
+    EV_IMU,
+    EV_STATIONARY,
+    EV_WHEELS,
+    EVENT_WIDTH,
+    P_FWD,
+    P_GYRO_VAR,
+    P_HOLONOMIC,
+    P_LEVER,
+    P_MIN_QUALITY,
+    P_R_BS,
+    P_SIZE,
+    P_SPEED_VAR,
+    S_COV,
+    S_HAS_FLOW,
+    S_HEIGHT,
+    S_NOUT,
+    S_POS,
+    S_Q,
+    S_QUALITY,
+    S_SIZE,
+    S_SPEED,
+    S_STATIONARY_LOG,
+    S_T_COV,
+    S_T_FLOW,
+    S_T_WHEELS,
+    S_VEL,
+    S_WHEEL_SPEED,
+    W_COV,
+    W_Q,
+    W_R,
+    W_ROW_C,
+    W_ROW_J,
+    W_VB,
+    W_VW,
+)
+from .trajectory import COV_PAIRS, Trajectory
+
+Array = NDArray[np.float64]
+Config = Mapping[str, Mapping[str, Any]]
+Streams = tuple[Array, Array, Array, Array]
+
+# Output row: t, x y z, qw qx qy qz, roll pitch yaw, speed, 21 covariance entries, extras.
+EXTRA_COLUMNS = ("height", "quality")
+O_T, O_POS, O_Q, O_RPY, O_SPEED, O_COV = 0, 1, 4, 8, 11, 12
+O_EXTRA = O_COV + 21
+OUT_WIDTH = O_EXTRA + len(EXTRA_COLUMNS)
+_PAIR_I = np.array([i for i, _ in COV_PAIRS], dtype=np.int64)
+_PAIR_J = np.array([j for _, j in COV_PAIRS], dtype=np.int64)
+
+
+@njit(cache=True)
+def _write_row(st: Array, t: float, q: Array, r: Array, out: Array, k: int) -> None:
+    row = out[k]
+    row[O_T] = t
+    for i in range(3):
+        row[O_POS + i] = st[S_POS + i]
+    for i in range(4):
+        row[O_Q + i] = q[i]
+    euler_from_matrix(r, row, O_RPY)
+    row[O_SPEED] = st[S_SPEED]
+    # Report the attitude block in Euler angles: C = T P T^T with T = diag(I, J).
+    j = st[W_ROW_J : W_ROW_J + 9].reshape((3, 3))
+    euler_jacobian(row[O_RPY], row[O_RPY + 1], row[O_RPY + 2], j)
+    c = st[W_ROW_C : W_ROW_C + 36].reshape((6, 6))
+    for a in range(6):
+        for b in range(6):
+            c[a, b] = st[S_COV + 6 * a + b]
+    for a in range(6):
+        for b in range(3):  # c[a, 3:] = P[a, 3:] J^T
+            acc = 0.0
+            for m in range(3):
+                acc += st[S_COV + 6 * a + 3 + m] * j[b, m]
+            c[a, 3 + b] = acc
+    for a in range(3):  # c[3:, 3:] = J c[3:, 3:]
+        for b in range(3):
+            acc = 0.0
+            for m in range(3):
+                acc += j[a, m] * c[3 + m, 3 + b]
+            c[a, b] = acc  # scratch in the (already copied) top-left block
+    for a in range(3):
+        for b in range(3):
+            c[3 + a, 3 + b] = c[a, b]
+    for a in range(3):
+        for b in range(3):
+            c[a, b] = st[S_COV + 6 * a + b]
+            c[3 + b, a] = c[a, 3 + b]
+    for n in range(21):
+        a, b = _PAIR_I[n], _PAIR_J[n]
+        row[O_COV + n] = 0.5 * (c[a, b] + c[b, a])
+    row[O_EXTRA] = st[S_HEIGHT]
+    row[O_EXTRA + 1] = st[S_QUALITY]
+
+
+@njit(cache=True)
+def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) -> int:
+    if d[3] < prm[P_MIN_QUALITY]:
+        return 0
+    vb = st[W_VB : W_VB + 3]
+    body_velocity(prm, st, d[0], d[1], vb)
+    spd = signed_speed(prm, vb)
+    q = st[W_Q : W_Q + 4]
+    attitude_at(st, t, q, 0)
+    r = st[W_R : W_R + 9].reshape((3, 3))
+    rotation_matrix(q, 0, r)
+    holonomic = prm[P_HOLONOMIC] > 0.0
+    vw = st[W_VW : W_VW + 3]
+    for i in range(3):
+        if holonomic:
+            vw[i] = r[i, 0] * vb[0] + r[i, 1] * vb[1]
+        else:
+            vw[i] = spd * r[i, 0]
+    # Covariance over the interval since the last flow sample, with that sample's velocity.
+    propagate(
+        st,
+        S_COV,
+        st[S_VEL : S_VEL + 3],
+        r,
+        holonomic,
+        t - st[S_T_COV],
+        prm[P_SPEED_VAR],
+        prm[P_GYRO_VAR],
+        st[W_COV : W_COV + 27],
+    )
+    st[S_T_COV] = t
+    if st[S_HAS_FLOW] > 0.0:
+        h = 0.5 * (t - st[S_T_FLOW])
+        for i in range(3):
+            st[S_POS + i] += h * (vw[i] + st[S_VEL + i])
+    for i in range(3):
+        st[S_VEL + i] = vw[i]
+    st[S_SPEED] = spd
+    st[S_T_FLOW] = t
+    st[S_HAS_FLOW] = 1.0
+    st[S_HEIGHT] = d[2]
+    st[S_QUALITY] = d[3]
+    _write_row(st, t, q, r, out, k)
+    st[S_NOUT] += 1.0
+    return 1
+
+
+@njit(cache=True)
+def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: int) -> int:
+    """Process one sample; returns 1 when it wrote output row out[k] (flow samples), else 0.
+
+    d holds the payload: imu gx gy gz ax ay az; flow vx vy height quality; wheels the speeds
+    (NaN-padded); stationary the flag.
+    """
+    if math.isnan(st[S_T_COV]):
+        st[S_T_COV] = t
+    if kind == EV_IMU:
+        imu_step(st, t, d[0], d[1], d[2])
+        return 0
+    if kind == EV_FLOW:
+        return _flow_step(st, prm, t, d, out, k)
+    if kind == EV_WHEELS:
+        s = 0.0
+        n = 0
+        for i in range(EVENT_WIDTH):
+            if not math.isnan(d[i]):
+                s += d[i]
+                n += 1
+        st[S_WHEEL_SPEED] = s / max(n, 1)
+        st[S_T_WHEELS] = t
+        return 0
+    if kind == EV_STATIONARY:
+        st[S_STATIONARY_LOG] = d[0]
+    return 0
+
+
+@njit(cache=True)
+def run_streams(
+    times: Streams,
+    data: Streams,
+    cursor: NDArray[np.int64],
+    limit: int,
+    st: Array,
+    prm: Array,
+    out: Array,
+) -> int:
+    """Batch: `step` over up to `limit` samples of the four time-sorted streams (imu, flow,
+    wheels, stationary), merged in time order with ties in that order. `cursor` holds each
+    stream's next index and is advanced in place; returns the number of samples consumed."""
+    row = np.full(EVENT_WIDTH, np.nan)
+    done = 0
+    while done < limit:
+        kind = -1
+        t = np.inf
+        for s in range(4):
+            i = cursor[s]
+            if i < len(times[s]) and times[s][i] < t:
+                t = times[s][i]
+                kind = s
+        if kind < 0:
+            break
+        d = data[kind][cursor[kind]]
+        for c in range(len(d)):
+            row[c] = d[c]
+        step(kind, t, row, st, prm, out, int(st[S_NOUT]))
+        for c in range(len(d)):
+            row[c] = np.nan
+        cursor[kind] += 1
+        done += 1
+    return done
+
+
+# ---- set-up shared by the streaming and the batch paths ------------------------------------
+
+
+def make_params(cfg: Config) -> Array:
+    """The parameter vector of `step` from a configuration."""
+    prm = np.zeros(P_SIZE)
+    prm[P_HOLONOMIC] = 1.0 if cfg["motion"]["model"] == "holonomic" else 0.0
+    roll, pitch, yaw = np.radians(cfg["flow"]["mount_rpy_deg"])
+    from scipy.spatial.transform import Rotation
+
+    r_bs = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    prm[P_R_BS : P_R_BS + 9] = r_bs.ravel()
+    prm[P_LEVER : P_LEVER + 3] = cfg["flow"]["lever_arm_m"]
+    prm[P_FWD : P_FWD + 3] = forward_axis(r_bs)
+    prm[P_MIN_QUALITY] = cfg["flow"]["min_quality"]
+    prm[P_SPEED_VAR] = cfg["noise"]["speed_density"] ** 2
+    prm[P_GYRO_VAR] = cfg["noise"]["gyro_density"] ** 2
+    return prm
+
+
+@dataclass(frozen=True)
+class InitialPose:
+    """Where dead reckoning starts: position (ENU m), attitude qw qx qy qz, covariance 6x6."""
+
+    position: Array
+    quat: Array
+    cov: Array
+
+
+def initial_pose(
+    cfg: Config,
+    accel: Array | None = None,
+    reference_position: Array | None = None,
+    reference_quat: Array | None = None,
+) -> InitialPose:
+    """Resolve `[initial]`: from config, the first accelerometer samples (m/s^2, (N, 3), the
+    first `accel_window_s` seconds) or the reference pose at the start."""
+    ini = cfg["initial"]
+    mode = ini["attitude"]
+    roll, pitch, yaw = np.radians(ini["rpy_deg"])
+    if mode == "reference" or (mode == "auto" and reference_quat is not None):
+        if reference_quat is None:
+            raise InputError("[initial] attitude", "'reference' needs a reference with qw..qz")
+        quat = np.asarray(reference_quat, dtype=np.float64)
+        quat = quat / np.linalg.norm(quat)
+    elif mode == "config":
+        quat = quat_from_rpy(roll, pitch, yaw)
+    else:
+        if accel is None or len(accel) == 0:
+            raise InputError("[initial] attitude", "needs accelerometer samples for the tilt")
+        roll, pitch = tilt_from_accel(accel)
+        quat = quat_from_rpy(roll, pitch, yaw)
+    pmode = ini["position"]
+    if pmode == "reference" or (pmode == "auto" and reference_position is not None):
+        if reference_position is None:
+            raise InputError("[initial] position", "'reference' needs a reference stream")
+        position = np.asarray(reference_position, dtype=np.float64)
+    else:
+        position = np.asarray(ini["xyz_m"], dtype=np.float64)
+    cov = np.zeros((6, 6))
+    cov[0:3, 0:3] = np.eye(3) * ini["sigma_xyz_m"] ** 2
+    cov[3, 3] = cov[4, 4] = math.radians(ini["sigma_tilt_deg"]) ** 2
+    cov[5, 5] = math.radians(ini["sigma_yaw_deg"]) ** 2
+    return InitialPose(position, quat, cov)
+
+
+def initial_state(pose: InitialPose) -> Array:
+    st = np.zeros(S_SIZE)
+    st[S_Q : S_Q + 4] = pose.quat
+    st[S_POS : S_POS + 3] = pose.position
+    st[S_COV : S_COV + 36] = pose.cov.ravel()
+    st[S_T_COV] = np.nan
+    st[S_HEIGHT] = np.nan
+    st[S_QUALITY] = np.nan
+    return st
+
+
+def _rows_to_trajectory(out: Array) -> Trajectory:
+    # Views into the output table: no copy of a long log's poses.
+    return Trajectory(
+        t=out[:, O_T],
+        position=out[:, O_POS : O_POS + 3],
+        quat=out[:, O_Q : O_Q + 4],
+        rpy=out[:, O_RPY : O_RPY + 3],
+        speed=out[:, O_SPEED],
+        cov_upper=out[:, O_COV : O_COV + 21],
+        extra={name: out[:, O_EXTRA + i] for i, name in enumerate(EXTRA_COLUMNS)},
+    )
+
+
+@dataclass(frozen=True)
+class Pose:
+    """The estimate after the latest flow sample."""
+
+    t: float
+    position: Array  # ENU m
+    quat: Array  # qw qx qy qz
+    rpy: Array  # rad
+    speed: float  # m/s
+    cov: Array  # 6x6 over x, y, z, roll, pitch, yaw
+
+
+class Odometer:
+    """Streaming dead reckoning: feed samples in time order, read `pose` at any time.
+
+    `attitude0` (qw qx qy qz) and `position0` (ENU m) fix the start; otherwise `[initial]`
+    decides, and a tilt from the accelerometer makes the odometer hold the first
+    `accel_window_s` seconds of samples until it knows it. At equal time stamps feed the IMU
+    sample first (the batch order).
+    """
+
+    def __init__(
+        self,
+        config: Config | None = None,
+        *,
+        attitude0: Sequence[float] | None = None,
+        position0: Sequence[float] | None = None,
+    ) -> None:
+        self.config = config if config is not None else build_config()
+        self._prm = make_params(self.config)
+        self._out = np.empty((1024, OUT_WIDTH))
+        self._row = np.full(EVENT_WIDTH, np.nan)
+        self._t_last = -math.inf
+        self._st: Array | None = None
+        self._pending: list[tuple[int, float, Array]] = []
+        self._attitude0 = None if attitude0 is None else np.asarray(attitude0, dtype=np.float64)
+        self._position0 = None if position0 is None else np.asarray(position0, dtype=np.float64)
+        ini = self.config["initial"]
+        self._needs_accel = self._attitude0 is None and ini["attitude"] in ("auto", "accel")
+        if self._attitude0 is None and ini["attitude"] == "reference":
+            raise InputError("Odometer", "[initial] attitude = 'reference' needs attitude0")
+        if not self._needs_accel:
+            self._start(None)
+
+    def _start(self, accel: Array | None) -> None:
+        pose = initial_pose(
+            self.config, accel, reference_position=self._position0, reference_quat=self._attitude0
+        )
+        self._st = initial_state(pose)
+
+    def _feed(self, kind: int, t: float, values: Sequence[float]) -> bool:
+        if not t >= self._t_last:
+            raise InputError(
+                "Odometer", f"time {t!r} s is before the previous sample {self._t_last!r} s"
+            )
+        for v in values:
+            if not math.isfinite(v):
+                raise InputError("Odometer", f"non-finite value {v!r} at t = {t!r} s")
+        self._t_last = t
+        row = self._row
+        row[:] = np.nan
+        row[: len(values)] = values
+        if self._st is None:
+            self._pending.append((kind, t, row.copy()))
+            imu = [e for e in self._pending if e[0] == EV_IMU]
+            window = self.config["initial"]["accel_window_s"]
+            if not imu or t < imu[0][1] + window:
+                return False
+            t_end = imu[0][1] + window
+            accel = np.array([e[2][3:6] for e in imu if e[1] <= t_end])
+            self._start(accel)
+            pending, self._pending = self._pending, []
+            wrote = False
+            for kind_p, t_p, row_p in pending:
+                wrote = self._step(kind_p, t_p, row_p) or wrote
+            return wrote
+        return self._step(kind, t, row)
+
+    def _step(self, kind: int, t: float, row: Array) -> bool:
+        assert self._st is not None
+        k = int(self._st[S_NOUT])
+        if k == len(self._out):
+            self._out = np.concatenate([self._out, np.empty_like(self._out)])
+        return bool(step(kind, t, row, self._st, self._prm, self._out, k))
+
+    def add_imu(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> None:
+        """IMU sample: gyro rad/s, accel m/s^2 (specific force), body frame."""
+        self._feed(EV_IMU, t, (gyro[0], gyro[1], gyro[2], accel[0], accel[1], accel[2]))
+
+    def add_flow(
+        self, t: float, vx: float, vy: float, height: float, quality: float = math.nan
+    ) -> Pose | None:
+        """Flow sample (sensor frame m/s, height m); returns the new pose, None if held/dropped."""
+        if not height > 0.0:
+            raise InputError("Odometer", f"height {height!r} m must be > 0 at t = {t!r} s")
+        values = (vx, vy, height) if math.isnan(quality) else (vx, vy, height, quality)
+        return self.pose if self._feed(EV_FLOW, t, values) else None
+
+    def add_wheels(self, t: float, speeds: Sequence[float]) -> None:
+        """Wheel surface speeds (m/s, forward positive), up to 8 wheels."""
+        if not 1 <= len(speeds) <= EVENT_WIDTH:
+            raise InputError("Odometer", f"1 to {EVENT_WIDTH} wheel speeds expected")
+        self._feed(EV_WHEELS, t, tuple(speeds))
+
+    def add_stationary(self, t: float, stationary: bool) -> None:
+        """The vehicle's own knowledge that it is parked (from t on)."""
+        self._feed(EV_STATIONARY, t, (1.0 if stationary else 0.0,))
+
+    @property
+    def pose(self) -> Pose | None:
+        """The estimate after the latest flow sample (None before the first)."""
+        if self._st is None or self._st[S_NOUT] == 0:
+            return None
+        k = int(self._st[S_NOUT])
+        tr = _rows_to_trajectory(self._out[k - 1 : k].copy())
+        return Pose(
+            float(tr.t[0]), tr.position[0], tr.quat[0], tr.rpy[0], float(tr.speed[0]), tr.cov[0]
+        )
+
+    def trajectory(self) -> Trajectory:
+        """Every pose so far."""
+        n = 0 if self._st is None else int(self._st[S_NOUT])
+        return _rows_to_trajectory(self._out[:n].copy())
+
+
+# ---- batch -------------------------------------------------------------------------------
+
+
+def log_streams(log: Log) -> tuple[Streams, Streams]:
+    """A Log's streams as the (times, payloads) tuples `run_streams` merges (kind order)."""
+    f = log.flow
+    empty_t, empty_d = np.empty(0), np.empty((0, 1))
+    w_t, w_d = (log.wheels.t, log.wheels.speed) if log.wheels is not None else (empty_t, empty_d)
+    s = log.stationary
+    s_t, s_d = (
+        (s.t, s.stationary.astype(np.float64)[:, None]) if s is not None else (empty_t, empty_d)
+    )
+    times = (log.imu.t, f.t, w_t, s_t)
+    data = (
+        np.ascontiguousarray(np.column_stack([log.imu.gyro, log.imu.accel])),
+        np.ascontiguousarray(np.column_stack([f.v, f.height, f.quality])),
+        np.ascontiguousarray(w_d, dtype=np.float64),
+        np.ascontiguousarray(s_d),
+    )
+    c = np.ascontiguousarray
+    return (c(times[0]), c(times[1]), c(times[2]), c(times[3])), data
+
+
+def _reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:
+    ref = log.reference
+    if ref is None:
+        return None, None
+    pos = np.array([np.interp(t, ref.t, ref.position[:, i]) for i in range(3)])
+    quat = None
+    if ref.quat is not None:
+        from scipy.spatial.transform import Rotation, Slerp
+
+        tc = float(np.clip(t, ref.t[0], ref.t[-1]))
+        if len(ref.t) == 1:
+            quat = ref.quat[0].copy()
+        else:
+            rot = Slerp(ref.t, Rotation.from_quat(ref.quat[:, [1, 2, 3, 0]]))(tc).as_quat()
+            quat = np.array([rot[3], rot[0], rot[1], rot[2]])
+    return pos, quat
+
+
+def run(log: Log, config: Config | None = None, progress: bool | None = None) -> Trajectory:
+    """Batch dead reckoning over a validated Log; the same numbers as feeding an `Odometer`."""
+    cfg = config if config is not None else build_config(log.meta)
+    times, data = log_streams(log)
+    t0 = log.t_start
+    window = cfg["initial"]["accel_window_s"]
+    first_imu = float(log.imu.t[0])
+    accel = log.imu.accel[log.imu.t <= first_imu + window]
+    ref_pos, ref_quat = _reference_at(log, t0)
+    pose = initial_pose(cfg, accel, ref_pos, ref_quat)
+    st = initial_state(pose)
+    prm = make_params(cfg)
+    out = np.empty((len(log.flow.t), OUT_WIDTH))
+    cursor = np.zeros(4, dtype=np.int64)
+    total = sum(len(t) for t in times)
+    show = sys.stderr.isatty() and sys.stdout.isatty() if progress is None else progress
+    chunk = 1 << 18
+    if show and total > 4 * chunk:
+        from tqdm import tqdm
+
+        with tqdm(total=total, unit="sample", unit_scale=True, leave=False) as bar:
+            while n := run_streams(times, data, cursor, chunk, st, prm, out):
+                bar.update(n)
+    else:
+        run_streams(times, data, cursor, total, st, prm, out)
+    return _rows_to_trajectory(out[: int(st[S_NOUT])])
