@@ -71,6 +71,20 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             ),
         },
     ),
+    "site": (
+        "Where the vehicle is: the planet's rotation and gravity (paper section 2.2).",
+        {
+            "planet": Key(
+                "earth",
+                "earth (7.292115e-5 rad/s, 9.80665 m/s^2) or moon (2.6617e-6 rad/s, 1.62 m/s^2); "
+                "custom: use rotation_rate and gravity",
+                ("earth", "moon", "custom"),
+            ),
+            "latitude_deg": Key(0.0, "site latitude (deg, north positive)"),
+            "rotation_rate": Key(7.292115e-5, "planet rotation rate when planet = custom (rad/s)"),
+            "gravity": Key(9.80665, "gravity when planet = custom (m/s^2)"),
+        },
+    ),
     "initial": (
         "Where dead reckoning starts.",
         {

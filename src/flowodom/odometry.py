@@ -56,6 +56,7 @@ from .state import (
     S_QUALITY,
     S_SIZE,
     S_SPEED,
+    S_STATIONARY,
     S_STATIONARY_LOG,
     S_T_COV,
     S_T_FLOW,
@@ -201,6 +202,7 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
         return 0
     if kind == EV_STATIONARY:
         st[S_STATIONARY_LOG] = d[0]
+        st[S_STATIONARY] = d[0]
     return 0
 
 

@@ -34,8 +34,9 @@ S_QUALITY = 57  # last flow quality
 S_WHEEL_SPEED = 58  # mean wheel speed of the last wheel sample (m/s)
 S_T_WHEELS = 59
 S_STATIONARY_LOG = 60  # the log's own stationary flag (0/1)
+S_STATIONARY = 61  # the estimator's stationary verdict (0/1) used by every clamp
 # Scratch space for the compiled step (so the inner loop never allocates); keep it last.
-S_WORK = 61
+S_WORK = 62
 W_ROW_J = S_WORK  # Euler Jacobian (9)
 W_ROW_C = S_WORK + 9  # output covariance (36)
 W_VB = S_WORK + 45  # body velocity (3)
