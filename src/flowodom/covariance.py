@@ -32,7 +32,7 @@ def propagate(
     p: Array,
     o: int,
     v: Array,
-    r: Array,
+    axes: Array,
     holonomic: bool,
     dt: float,
     sv2: float,
@@ -41,8 +41,9 @@ def propagate(
 ) -> None:
     """Propagate the 6x6 covariance stored row-major at p[o:o+36] over dt (s), in place.
 
-    v: world velocity (m/s, 3); r: body-to-world rotation (3x3), whose x (and, holonomic,
-    y) column carries the speed noise; sv2, sw2: speed and gyro noise densities squared;
+    v: world velocity (m/s, 3); axes: world directions of body x and y (6), along which
+    (x only when not holonomic) the speed noise acts; sv2, sw2: speed and gyro noise
+    densities squared;
     work: 27 floats of scratch.
     """
     if dt <= 0.0:
@@ -78,9 +79,9 @@ def propagate(
             for k in range(3):
                 mat += m[i, k] * a[j, k]
                 aat += a[i, k] * a[j, k]
-            nn = r[i, 0] * r[j, 0]
+            nn = axes[i] * axes[j]
             if holonomic:
-                nn += r[i, 1] * r[j, 1]
+                nn += axes[3 + i] * axes[3 + j]
             new_pp = (
                 p[o + 6 * i + j]
                 + dt * (apt[i, j] + apt[j, i])

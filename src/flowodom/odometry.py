@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation, Slerp
 
 from .attitude import (
     attitude_at,
@@ -47,6 +48,7 @@ from .state import (
     P_R_BS,
     P_SIZE,
     P_SPEED_VAR,
+    S_AXES,
     S_COV,
     S_HAS_FLOW,
     S_HEIGHT,
@@ -152,7 +154,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
         st,
         S_COV,
         st[S_VEL : S_VEL + 3],
-        r,
+        st[S_AXES : S_AXES + 6],
         holonomic,
         t - st[S_T_COV],
         prm[P_SPEED_VAR],
@@ -166,6 +168,9 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
             st[S_POS + i] += h * (vw[i] + st[S_VEL + i])
     for i in range(3):
         st[S_VEL + i] = vw[i]
+    for i in range(3):
+        st[S_AXES + i] = r[i, 0]
+        st[S_AXES + 3 + i] = r[i, 1]
     st[S_SPEED] = spd
     st[S_T_FLOW] = t
     st[S_HAS_FLOW] = 1.0
@@ -250,8 +255,6 @@ def make_params(cfg: Config) -> Array:
     prm = np.zeros(P_SIZE)
     prm[P_HOLONOMIC] = 1.0 if cfg["motion"]["model"] == "holonomic" else 0.0
     roll, pitch, yaw = np.radians(cfg["flow"]["mount_rpy_deg"])
-    from scipy.spatial.transform import Rotation
-
     r_bs = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
     prm[P_R_BS : P_R_BS + 9] = r_bs.ravel()
     prm[P_LEVER : P_LEVER + 3] = cfg["flow"]["lever_arm_m"]
@@ -313,6 +316,10 @@ def initial_state(pose: InitialPose) -> Array:
     st[S_Q : S_Q + 4] = pose.quat
     st[S_POS : S_POS + 3] = pose.position
     st[S_COV : S_COV + 36] = pose.cov.ravel()
+    # Until the first flow sample, speed noise acts along the initial heading.
+    r = Rotation.from_quat(pose.quat[[1, 2, 3, 0]]).as_matrix()
+    st[S_AXES : S_AXES + 3] = r[:, 0]
+    st[S_AXES + 3 : S_AXES + 6] = r[:, 1]
     st[S_T_COV] = np.nan
     st[S_HEIGHT] = np.nan
     st[S_QUALITY] = np.nan
@@ -487,8 +494,6 @@ def _reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:
     pos = np.array([np.interp(t, ref.t, ref.position[:, i]) for i in range(3)])
     quat = None
     if ref.quat is not None:
-        from scipy.spatial.transform import Rotation, Slerp
-
         tc = float(np.clip(t, ref.t[0], ref.t[-1]))
         if len(ref.t) == 1:
             quat = ref.quat[0].copy()
