@@ -476,15 +476,24 @@ def log_streams(log: Log) -> tuple[Streams, Streams]:
     s_t, s_d = (
         (s.t, s.stationary.astype(np.float64)[:, None]) if s is not None else (empty_t, empty_d)
     )
+
+    # One array type for all four (numba compiles a homogeneous tuple): contiguous, writeable.
+    def c(x: Array) -> Array:
+        return np.require(x, dtype=np.float64, requirements=["C", "W"])
+
     times = (log.imu.t, f.t, w_t, s_t)
     data = (
-        np.ascontiguousarray(np.column_stack([log.imu.gyro, log.imu.accel])),
-        np.ascontiguousarray(np.column_stack([f.v, f.height, f.quality])),
-        np.ascontiguousarray(w_d, dtype=np.float64),
-        np.ascontiguousarray(s_d),
+        np.column_stack([log.imu.gyro, log.imu.accel]),
+        np.column_stack([f.v, f.height, f.quality]),
+        w_d,
+        s_d,
     )
-    c = np.ascontiguousarray
-    return (c(times[0]), c(times[1]), c(times[2]), c(times[3])), data
+    return (c(times[0]), c(times[1]), c(times[2]), c(times[3])), (
+        c(data[0]),
+        c(data[1]),
+        c(data[2]),
+        c(data[3]),
+    )
 
 
 def _reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:

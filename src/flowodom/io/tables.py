@@ -77,9 +77,10 @@ def _read_csv(path: Path, text_columns: tuple[str, ...]) -> dict[str, Any]:
         header = path.open("r", newline="").readline()
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(str(path), f"cannot read: {e}") from None
-    names = [h.strip() for h in header.strip().split(",")]
+    names = [h.strip() for h in next(csv.reader([header]), [])]
     if not header.strip():
         raise InputError(str(path), "file is empty (no header line)")
+    _check_complete_last_line(path)
     types = {n: (pa.string() if n in text_columns else pa.float64()) for n in names}
     try:
         table = pacsv.read_csv(
@@ -92,6 +93,24 @@ def _read_csv(path: Path, text_columns: tuple[str, ...]) -> dict[str, Any]:
         # The fast reader failed; scan slowly to say exactly which line and field is wrong.
         pass
     return _scan_csv(path, names, text_columns)
+
+
+def _check_complete_last_line(path: Path) -> None:
+    # A logger cut off by a power loss leaves a last line without its line end, which may
+    # still parse as numbers (a value cut short): refuse it rather than read a wrong value.
+    with path.open("rb") as f:
+        f.seek(0, 2)
+        size = f.tell()
+        f.seek(max(0, size - 1))
+        if size and f.read(1) not in (b"\n", b"\r"):
+            f.seek(0)
+            rows = sum(1 for _ in f)
+            raise InputError(
+                str(path),
+                "last line has no line end: the file looks truncated (if that line is "
+                "complete, end it with a newline)",
+                row=rows,
+            )
 
 
 def _scan_csv(path: Path, names: list[str], text_columns: tuple[str, ...]) -> dict[str, Any]:
@@ -152,4 +171,11 @@ def write_table(path: str | Path, columns: Mapping[str, np.ndarray]) -> None:
         if str(path).endswith(".parquet"):
             pq.write_table(table, tmp)
         else:
-            pacsv.write_csv(table, tmp, write_options=pacsv.WriteOptions(quoting_style="none"))
+            # A plain header line (pyarrow would quote the names).
+            with tmp.open("wb") as f:
+                f.write((",".join(columns) + "\n").encode())
+                pacsv.write_csv(
+                    table,
+                    f,
+                    write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"),
+                )

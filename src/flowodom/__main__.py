@@ -1,0 +1,7 @@
+"""`python -m flowodom` is the `flowodom` command."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
