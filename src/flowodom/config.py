@@ -110,6 +110,29 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "sigma_yaw_deg": Key(0.5, "initial yaw standard deviation (deg)"),
         },
     ),
+    "topics": (
+        "Which topics (ROS bags, MCAP) or messages (ULog, MAVLink, DataFlash) a reader maps to "
+        "each stream (docs/readers.md). Empty: the reader's default for that format; '-': none.",
+        {
+            "imu": Key("", "IMU: sensor_msgs/Imu topic, or sensor_combined, RAW_IMU, IMU, ..."),
+            "flow": Key(
+                "",
+                "flow: a TwistStamped, TwistWithCovarianceStamped or Odometry topic used as a "
+                "body-frame velocity source (metric flow), or an optical-flow message (angular)",
+            ),
+            "height": Key("", "height above ground: sensor_msgs/Range, distance_sensor, RFND"),
+            "wheels": Key(
+                "", "wheel odometry: a nav_msgs/Odometry topic whose forward speed is one wheel"
+            ),
+            "reference": Key(
+                "",
+                "reference pose: PoseStamped, Odometry or NavSatFix topic; vehicle_local_position, "
+                "vehicle_attitude, GPS message",
+            ),
+            "tf_static": Key("/tf_static", "static transforms giving the sensor mountings"),
+            "base_frame": Key("base_link", "the body frame that mountings are relative to"),
+        },
+    ),
 }
 
 

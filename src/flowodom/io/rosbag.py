@@ -1,0 +1,568 @@
+"""ROS 1 bags, ROS 2 bags and MCAP (through rosbags): reader into a `Recording`, and the
+trajectory writer (nav_msgs/Odometry with covariance, for Foxglove and rviz).
+
+Message stamps come from the header (bag receive time only when a header stamp is zero).
+ROS frames are already the project's (REP-103: body x forward, y left, z up; world ENU), so
+only quaternion order changes at this boundary (ROS x, y, z, w -> qw, qx, qy, qz).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from ..errors import InputError
+from ..log import FlowStream, ImuStream, ReferenceStream, WheelStream
+from ..trajectory import Trajectory
+from .recording import (
+    Channel,
+    ReadOptions,
+    Recording,
+    Truncation,
+    check_truncation,
+    fill_height,
+    geodetic_to_enu,
+    increasing,
+    mount_meta,
+    origin,
+)
+from .tables import atomic_path
+
+Array = NDArray[np.float64]
+
+IMU = "sensor_msgs/msg/Imu"
+ODOM = "nav_msgs/msg/Odometry"
+TWIST = "geometry_msgs/msg/TwistStamped"
+TWIST_COV = "geometry_msgs/msg/TwistWithCovarianceStamped"
+RANGE = "sensor_msgs/msg/Range"
+NAVSAT = "sensor_msgs/msg/NavSatFix"
+POSE = "geometry_msgs/msg/PoseStamped"
+POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
+TF = "tf2_msgs/msg/TFMessage"
+
+# Which message types each stream accepts, in order of preference for the default choice.
+ACCEPTS: dict[str, tuple[str, ...]] = {
+    "imu": (IMU,),
+    "flow": (TWIST, TWIST_COV, ODOM),
+    "height": (RANGE,),
+    "wheels": (ODOM, TWIST, TWIST_COV),
+    "reference": (POSE, POSE_COV, ODOM, NAVSAT),
+}
+# An Odometry topic with one of these in its name is a ground truth, not a velocity source.
+_TRUTH = re.compile(r"ground_?truth|\bgt\b|mocap|vicon|optitrack|truth", re.IGNORECASE)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+
+
+def _stamp(msg: Any, bag_ns: int) -> float:
+    s = msg.header.stamp
+    ns = int(s.sec) * 1_000_000_000 + int(s.nanosec)
+    return (ns if ns else bag_ns) * 1e-9
+
+
+def _vec(v: Any) -> tuple[float, float, float]:
+    return (float(v.x), float(v.y), float(v.z))
+
+
+def _quat(q: Any) -> tuple[float, float, float, float]:
+    return (float(q.w), float(q.x), float(q.y), float(q.z))
+
+
+def _linear(msg: Any, msgtype: str) -> tuple[float, float, float]:
+    if msgtype == TWIST:
+        return _vec(msg.twist.linear)
+    return _vec(msg.twist.twist.linear)
+
+
+def _pose(msg: Any, msgtype: str) -> Any:
+    return msg.pose if msgtype == POSE else msg.pose.pose
+
+
+def _frame(msg: Any, msgtype: str) -> str:
+    """The frame a velocity is expressed in: Odometry twists are in child_frame_id."""
+    return str(msg.child_frame_id if msgtype == ODOM else msg.header.frame_id)
+
+
+@dataclass
+class _Rows:
+    """Per-topic sample rows collected while reading."""
+
+    t: list[float] = field(default_factory=list)
+    values: list[tuple[float, ...]] = field(default_factory=list)
+    index: list[int] = field(default_factory=list)
+    frame: str = ""
+
+    def arrays(self) -> tuple[Array, Array, NDArray[np.int64]]:
+        return (
+            np.asarray(self.t, dtype=np.float64),
+            np.asarray(self.values, dtype=np.float64).reshape(len(self.t), -1),
+            np.asarray(self.index, dtype=np.int64),
+        )
+
+
+def sniff(path: Path) -> str | None:
+    """'ros1', 'mcap', 'ros2' (a rosbag2 directory or .db3) or None."""
+    if path.is_dir():
+        return "ros2" if (path / "metadata.yaml").exists() else None
+    with path.open("rb") as f:
+        head = f.read(13)
+    if head.startswith(ROS1_MAGIC):
+        return "ros1"
+    if head.startswith(MCAP_MAGIC):
+        return "mcap"
+    if head.startswith(b"SQLite format") and path.suffix == ".db3":
+        return "ros2"
+    return None
+
+
+# ---- truncated files --------------------------------------------------------------------------
+
+
+def _mcap_complete(path: Path) -> tuple[int, int]:
+    """(end of the last complete record, number of complete records) of an MCAP file."""
+    data = path.read_bytes()
+    pos, n = len(MCAP_MAGIC), 0
+    while pos + 9 <= len(data):
+        op = data[pos]
+        size = int.from_bytes(data[pos + 1 : pos + 9], "little")
+        end = pos + 9 + size
+        if end > len(data) or op == 0x00:
+            break
+        pos, n = end, n + 1
+        if op == 0x02:  # footer: the file is complete
+            break
+    return pos, n
+
+
+def _mcap_repaired(path: Path, readable: int, tmp: Path) -> Path:
+    """A copy of the readable records closed with DataEnd and a summary-less footer, so the
+    MCAP reader scans it as a complete file."""
+    out = tmp / (path.stem + ".mcap")
+    with path.open("rb") as f, out.open("wb") as g:
+        g.write(f.read(readable))
+        g.write(b"\x0f" + (4).to_bytes(8, "little") + bytes(4))  # DataEnd, no CRC
+        g.write(b"\x02" + (20).to_bytes(8, "little") + bytes(20))  # Footer, no summary
+        g.write(MCAP_MAGIC)
+    return out
+
+
+def _mcap_truncation(path: Path) -> tuple[Truncation | None, int]:
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        f.seek(max(0, size - 8))
+        if f.read(8) == MCAP_MAGIC and size > 16:
+            return None, size
+    readable, n = _mcap_complete(path)
+    return Truncation(readable, size, f"{n} complete MCAP records kept"), readable
+
+
+# ---- reading ----------------------------------------------------------------------------------
+
+
+def read_rosbag(path: str | Path, opts: ReadOptions | None = None) -> Recording:
+    """Read a ROS 1 bag, ROS 2 bag (directory or .db3) or MCAP file into a Recording."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.typesys import Stores, get_typestore
+
+    opts = opts or ReadOptions()
+    p = Path(path)
+    src = str(p)
+    kind = sniff(p) if p.exists() else None
+    if kind is None:
+        raise InputError(src, "not a ROS 1 bag, ROS 2 bag or MCAP file (unrecognised header)")
+    cut: Truncation | None = None
+    with tempfile.TemporaryDirectory(prefix="flowodom-bag-") as tmpdir:
+        tmp = Path(tmpdir)
+        bag = p
+        if kind == "mcap":
+            cut, readable = _mcap_truncation(p)
+            check_truncation(src, cut, opts)
+            if cut is not None:
+                bag = _mcap_repaired(p, readable, tmp)
+        elif p.is_file() and p.suffix != (".bag" if kind == "ros1" else ".db3"):
+            # rosbags picks the format by file name; give it the name the content says.
+            bag = tmp / (p.stem + (".bag" if kind == "ros1" else ".db3"))
+            os.symlink(p.resolve(), bag)
+        try:
+            with AnyReader([bag], default_typestore=get_typestore(Stores.LATEST)) as reader:
+                rec = _read(reader, src, opts, kind)
+        except AnyReaderError as e:
+            hint = ""
+            if kind == "ros1" and "index" in str(e).lower():
+                hint = " (an unindexed or truncated ROS 1 bag: run `rosbag reindex` first)"
+            raise InputError(src, f"cannot read {kind} bag: {e}{hint}") from None
+        except (OSError, EOFError, ValueError, KeyError, IndexError) as e:
+            raise InputError(src, f"corrupt {kind} bag: {type(e).__name__}: {e}") from None
+    rec.truncation = cut
+    if cut is not None:
+        rec.notes.append(cut.message())
+    return rec
+
+
+def _choose(
+    key: str, topics: dict[str, str], counts: dict[str, int], opts: ReadOptions, src: str
+) -> str | None:
+    """The topic for stream `key`: the configured one (checked) or the best default."""
+    want = opts.topic(key)
+    accepts = ACCEPTS[key]
+    if want == "-":
+        return None
+    if want:
+        if want not in topics:
+            raise InputError(
+                src,
+                f"topics.{key} = '{want}' is not in the bag (topics: {', '.join(sorted(topics))})",
+            )
+        if topics[want] not in accepts:
+            raise InputError(
+                src,
+                f"topic {want} has type {topics[want]}, expected {' or '.join(accepts)} "
+                f"for topics.{key}",
+            )
+        return want
+    if key == "wheels":
+        return None  # an Odometry is only taken as wheel odometry when configured
+    for msgtype in accepts:
+        names = [n for n, ty in topics.items() if ty == msgtype]
+        if msgtype == ODOM:
+            truth = [n for n in names if _TRUTH.search(n)]
+            names = truth if key == "reference" else [n for n in names if n not in truth]
+        if names:
+            return max(names, key=lambda n: counts[n])
+    return None
+
+
+def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
+    topics: dict[str, str] = {}
+    counts: dict[str, int] = {}
+    for c in reader.connections:
+        topics[c.topic] = c.msgtype
+        counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+    chosen: dict[str, str | None] = {}
+    for key in ("imu", "reference", "wheels", "flow", "height"):
+        t = _choose(key, topics, counts, opts, src)
+        # One Odometry topic is either the velocity source or the reference, not both by default.
+        if key == "flow" and t is not None and t in chosen.values() and not opts.topic(key):
+            t = None
+        chosen[key] = t
+    tf_topic = opts.topic("tf_static")
+    wanted = {t for t in chosen.values() if t} | ({tf_topic} if tf_topic in topics else set())
+
+    rows: dict[str, _Rows] = {t: _Rows() for t in wanted}
+    heights = _Rows()  # Odometry pose z, used as height when there is no Range topic
+    stamps: dict[str, list[float]] = {t: [] for t in topics}
+    seen: dict[str, int] = dict.fromkeys(topics, 0)
+    tf_edges: dict[str, tuple[str, Rotation, Array]] = {}
+    for conn, bag_ns, raw in reader.messages():
+        topic = conn.topic
+        i = seen[topic]
+        seen[topic] = i + 1
+        if topic not in wanted:
+            stamps[topic].append(bag_ns * 1e-9)
+            continue
+        try:
+            msg = reader.deserialize(raw, conn.msgtype)
+        except Exception as e:  # rosbags raises several types for a damaged payload
+            raise InputError(
+                src,
+                f"cannot decode as {conn.msgtype}: {e}",
+                row=i,
+                row_name=f"{topic} message",
+            ) from None
+        if topic == tf_topic and conn.msgtype == TF:
+            for tr in msg.transforms:
+                q = tr.transform.rotation
+                tf_edges[str(tr.child_frame_id)] = (
+                    str(tr.header.frame_id),
+                    Rotation.from_quat([q.x, q.y, q.z, q.w]),
+                    np.array(_vec(tr.transform.translation)),
+                )
+            stamps[topic].append(bag_ns * 1e-9)
+            continue
+        t = _stamp(msg, bag_ns)
+        stamps[topic].append(t)
+        r = rows[topic]
+        r.t.append(t)
+        r.index.append(i)
+        r.values.append(_extract(msg, conn.msgtype, topic, chosen))
+        if not r.frame:
+            r.frame = _frame(msg, conn.msgtype) if conn.msgtype in (TWIST, TWIST_COV, ODOM) else ""
+            if conn.msgtype == IMU:
+                r.frame = str(msg.header.frame_id)
+        if topic == chosen["flow"] and conn.msgtype == ODOM:
+            heights.t.append(t)
+            heights.index.append(i)
+            heights.values.append((float(msg.pose.pose.position.z),))
+
+    fmt = {"ros1": "ROS 1 bag", "ros2": "ROS 2 bag", "mcap": "MCAP"}[kind]
+    rec = Recording(src, fmt, [])
+    role = {t: k for k, t in chosen.items() if t}
+    for topic in sorted(topics):
+        ts = stamps[topic]
+        rec.channels.append(
+            Channel(
+                topic,
+                topics[topic],
+                seen[topic],
+                min(ts) if ts else 0.0,
+                max(ts) if ts else 0.0,
+                _describe(role.get(topic), topics[topic])
+                if topic != tf_topic
+                else "mounting (static transforms)",
+            )
+        )
+    _build(rec, rows, chosen, topics, heights, tf_edges, opts)
+    return rec
+
+
+def _extract(
+    msg: Any, msgtype: str, topic: str, chosen: dict[str, str | None]
+) -> tuple[float, ...]:
+    if msgtype == IMU:
+        return (*_vec(msg.angular_velocity), *_vec(msg.linear_acceleration))
+    if msgtype == RANGE:
+        r = float(msg.range)
+        ok = float(msg.min_range) <= r <= float(msg.max_range)
+        return (r if ok else np.nan,)
+    if msgtype == NAVSAT:
+        ok = int(msg.status.status) >= 0
+        lla = (float(msg.latitude), float(msg.longitude), float(msg.altitude))
+        return lla if ok else (np.nan, np.nan, np.nan)
+    if topic == chosen["reference"]:
+        pose = _pose(msg, msgtype)
+        return (*_vec(pose.position), *_quat(pose.orientation))
+    return _linear(msg, msgtype)
+
+
+def _describe(role: str | None, msgtype: str) -> str:
+    if role is None:
+        return "-"
+    return {
+        "imu": "imu (gyro rad/s, accel m/s^2)",
+        "flow": "flow, metric (body-frame twist linear x, y m/s)",
+        "height": "flow height (range m)",
+        "wheels": "wheels (forward speed m/s)",
+        "reference": "reference (ENU about the first fix)" if msgtype == NAVSAT else "reference",
+    }[role]
+
+
+def _chain(edges: dict[str, tuple[str, Rotation, Array]], base: str, frame: str):  # type: ignore[no-untyped-def]
+    """(rotation, translation) of `frame` in `base` from static transforms, or None."""
+    rot, pos = Rotation.identity(), np.zeros(3)
+    f = frame
+    for _ in range(len(edges) + 1):
+        if f == base:
+            return rot, pos
+        if f not in edges:
+            return None
+        parent, r, p = edges[f]
+        rot, pos = r * rot, r.apply(pos) + p
+        f = parent
+    return None
+
+
+def _build(
+    rec: Recording,
+    rows: dict[str, _Rows],
+    chosen: dict[str, str | None],
+    topics: dict[str, str],
+    heights: _Rows,
+    tf_edges: dict[str, tuple[str, Rotation, Array]],
+    opts: ReadOptions,
+) -> None:
+    src, notes = rec.source, rec.notes
+    base = opts.topic("base_frame")
+
+    def take(key: str) -> tuple[Array, Array, NDArray[np.int64], str, str] | None:
+        topic = chosen[key]
+        if topic is None or not rows[topic].t:
+            return None
+        t, v, idx = rows[topic].arrays()
+        keep = increasing(t, notes, topic)
+        return t[keep], v[keep], idx[keep], topic, rows[topic].frame
+
+    if got := take("imu"):
+        t, v, idx, topic, frame = got
+        gyro, accel = v[:, :3], v[:, 3:]
+        mount = _chain(tf_edges, base, frame) if frame and frame != base else None
+        if mount is not None and mount[0].magnitude() > 1e-12:
+            gyro, accel = mount[0].apply(gyro), mount[0].apply(accel)
+            notes.append(f"{topic}: rotated from {frame} into {base} by /tf_static")
+        rec.imu = ImuStream(t, gyro, accel, origin(src, f"{topic} message", idx))
+
+    if got := take("flow"):
+        t, v, idx, topic, frame = got
+        height = None
+        if h := take("height"):
+            height = fill_height(t, h[0], h[1][:, 0], notes, h[3])
+        elif heights.t:
+            ht, hv, _ = heights.arrays()
+            height = fill_height(t, ht, hv[:, 0], notes, f"{topic} pose.z")
+        if height is None:
+            height = np.ones(len(t))
+            notes.append(f"{topic}: no height source: height set to 1 m (metric flow ignores it)")
+        rec.flow = FlowStream(
+            t,
+            v[:, :2],
+            height,
+            np.full(len(t), np.nan),
+            "metric",
+            origin(src, f"{topic} message", idx),
+        )
+        if frame and frame != base and (mount := _chain(tf_edges, base, frame)) is not None:
+            rec.meta.update(mount_meta(*mount))
+            notes.append(f"{topic}: flow mounting {frame} in {base} from /tf_static -> [flow]")
+
+    if got := take("wheels"):
+        t, v, idx, topic, _ = got
+        rec.wheels = WheelStream(
+            t,
+            v[:, :1],
+            (topic.strip("/").replace("/", "_") or "odom",),
+            origin(src, f"{topic} message", idx),
+        )
+
+    if got := take("reference"):
+        t, v, idx, topic, _ = got
+        o = origin(src, f"{topic} message", idx)
+        if topics[topic] == NAVSAT:
+            ok = np.isfinite(v).all(axis=1)
+            if not ok.all():
+                notes.append(f"{topic}: {int((~ok).sum())} fixes without a valid fix dropped")
+            if ok.any():
+                pos, geo = geodetic_to_enu(v[ok])
+                o = origin(src, f"{topic} message", idx[ok])
+                rec.reference = ReferenceStream(t[ok], pos, None, geo, o)
+        else:
+            quat: Array | None = v[:, 3:7]
+            norm = np.linalg.norm(quat, axis=1)
+            if not np.all(np.abs(norm - 1.0) < 1e-2):
+                notes.append(f"{topic}: orientation not a unit quaternion: position only")
+                quat = None
+            rec.reference = ReferenceStream(t, v[:, :3], quat, None, o)
+
+
+# ---- writing ----------------------------------------------------------------------------------
+
+BAG_FORMATS = ("ros1", "ros2", "mcap")
+
+
+def bag_format_for(path: str | Path) -> str | None:
+    """'ros1' for .bag, 'mcap' for .mcap, else None."""
+    return {".bag": "ros1", ".mcap": "mcap"}.get(Path(path).suffix.lower())
+
+
+def write_trajectory_bag(
+    traj: Trajectory,
+    path: str | Path,
+    fmt: str,
+    *,
+    topic: str = "/flowodom/odometry",
+    frame_id: str = "odom",
+    child_frame_id: str = "base_link",
+    twist_var: tuple[float, float] = (0.0, 0.0),
+) -> None:
+    """Write the trajectory as nav_msgs/Odometry messages (one per pose), atomically.
+
+    fmt: 'ros1' (a .bag file), 'mcap' (one .mcap file, ROS 2 profile) or 'ros2' (a rosbag2
+    directory, sqlite3). Pose covariance is `traj.cov` (rows x, y, z, roll, pitch, yaw: the
+    ROS layout); twist holds speed along body x and the yaw rate, with variances `twist_var`
+    (speed m^2/s^2, yaw rate rad^2/s^2), zero when not given.
+    """
+    from rosbags.typesys import Stores, get_typestore
+
+    if fmt not in BAG_FORMATS:
+        raise ValueError(f"unknown bag format {fmt!r}")
+    store = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
+    msgs = list(_odometry_messages(traj, store, frame_id, child_frame_id, twist_var))
+    target = Path(path)
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent or "."))
+    try:
+        if fmt == "ros1":
+            from rosbags.rosbag1 import Writer as Writer1
+
+            out = tmpdir / "out.bag"
+            with Writer1(out) as w:
+                conn = w.add_connection(topic, ODOM, typestore=store)
+                for ns, m in msgs:
+                    w.write(conn, ns, store.serialize_ros1(m, ODOM))
+        else:
+            from rosbags.rosbag2 import StoragePlugin
+            from rosbags.rosbag2 import Writer as Writer2
+
+            plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
+            out = tmpdir / "bag"
+            with Writer2(out, version=9, storage_plugin=plugin) as w:
+                conn = w.add_connection(topic, ODOM, typestore=store)
+                for ns, m in msgs:
+                    w.write(conn, ns, store.serialize_cdr(m, ODOM))
+            if fmt == "mcap":
+                out = out / "bag.mcap"
+        if out.is_dir():
+            if target.exists():
+                shutil.rmtree(target) if target.is_dir() else target.unlink()
+            os.replace(out, target)
+        else:
+            with atomic_path(target) as tmp:
+                os.replace(out, tmp)
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def _odometry_messages(
+    traj: Trajectory, store: Any, frame_id: str, child: str, twist_var: tuple[float, float]
+) -> Iterable[tuple[int, Any]]:
+    T = store.types
+    Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    Odometry, Pose, Point = T[ODOM], T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/Point"]
+    Quat, PoseCov = T["geometry_msgs/msg/Quaternion"], T["geometry_msgs/msg/PoseWithCovariance"]
+    Twist, TwistCov = T["geometry_msgs/msg/Twist"], T["geometry_msgs/msg/TwistWithCovariance"]
+    Vec = T["geometry_msgs/msg/Vector3"]
+    ros1 = "seq" in Header.__dataclass_fields__
+    cov = traj.cov.reshape(len(traj), 36)
+    yaw = np.unwrap(traj.yaw)
+    rate = np.gradient(yaw, traj.t) if len(traj) > 1 else np.zeros(len(traj))
+    tcov = np.zeros(36)
+    tcov[0], tcov[35] = twist_var
+    ns_all = np.round(traj.t * 1e9).astype(np.int64)
+    make: Callable[..., Any] = Header
+    for k, ns in enumerate(ns_all):
+        stamp = Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+        hdr = (
+            make(seq=k, stamp=stamp, frame_id=frame_id)
+            if ros1
+            else make(stamp=stamp, frame_id=frame_id)
+        )
+        px, py, pz = (float(x) for x in traj.position[k])
+        qw, qx, qy, qz = (float(x) for x in traj.quat[k])
+        yield (
+            int(ns),
+            Odometry(
+                header=hdr,
+                child_frame_id=child,
+                pose=PoseCov(
+                    pose=Pose(
+                        position=Point(x=px, y=py, z=pz), orientation=Quat(x=qx, y=qy, z=qz, w=qw)
+                    ),
+                    covariance=np.ascontiguousarray(cov[k], dtype=np.float64),
+                ),
+                twist=TwistCov(
+                    twist=Twist(
+                        linear=Vec(x=float(traj.speed[k]), y=0.0, z=0.0),
+                        angular=Vec(x=0.0, y=0.0, z=float(rate[k])),
+                    ),
+                    covariance=tcov.copy(),
+                ),
+            ),
+        )
