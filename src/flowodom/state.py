@@ -52,6 +52,23 @@ S_WHEEL_SPEED = _s.field(1)  # mean wheel speed of the last wheel sample (m/s)
 S_T_WHEELS = _s.field(1)
 S_STATIONARY_LOG = _s.field(1)  # the log's own stationary flag (0/1)
 S_STATIONARY = _s.field(1)  # the estimator's stationary verdict (0/1) used by every clamp
+# Velocity scale calibration (calibration.py, paper section 2.3).
+CAL_BINS = 256  # height bins of the online fit's sufficient statistics
+CAL_BIN_STATS = 7  # per bin: sum w, w^2, w h, w h^2, w s, w h s, w s^2
+CAL_WINDOW = 16  # the open window's accumulators (calibration.py names them)
+CAL_RECORD = 8  # a closed window: t_start t_end height wheel flow scale accepted reason
+S_SCALE = _s.field(1)  # velocity scale applied to the last flow sample
+S_SCALE_VAR = _s.field(1)  # its variance
+S_SCALE_SRC = _s.field(1)  # where it came from (calibration.SRC_*)
+S_CAL_N_FALLBACK = _s.field(1)  # flow samples that fell back to the manual curve
+S_CAL_N_UNIT = _s.field(1)  # flow samples that used scale 1 for want of any calibration
+S_CAL_YAW_LP = _s.field(1)  # low-passed body yaw rate (rad/s) for the turn heuristic
+S_CAL_WIN = _s.field(CAL_WINDOW)
+S_CAL_LAST = _s.field(CAL_RECORD)  # the last closed window
+S_CAL_NWIN = _s.field(1)  # windows closed so far
+S_CAL_VER = _s.field(1)  # version of the learned data, bumped on every change
+S_CAL_STATS = _s.field(CAL_BINS * CAL_BIN_STATS)
+S_CAL_CACHE = _s.field(CAL_BINS * 4)  # per bin centre: version + 1, scale, variance, source
 # Scratch space for the compiled step (so the inner loop never allocates); keep it last.
 S_WORK = _s.field(91)
 W_ROW_J = S_WORK  # Euler Jacobian (9)
@@ -72,4 +89,24 @@ P_FWD = _p.field(3)  # body-frame direction of the sensor axis nearest to forwar
 P_MIN_QUALITY = _p.field(1)
 P_SPEED_VAR = _p.field(1)  # speed noise density squared (m^2/s^2 per Hz)
 P_GYRO_VAR = _p.field(1)  # gyro noise density squared (rad^2/s^2 per Hz)
+# [speed] and [autocal] (calibration.py)
+P_SPEED_SOURCE = _p.field(1)  # 0: flow, 1: wheels
+P_SCALE_MODE = _p.field(1)  # calibration.MODE_*
+P_CLAMP_STATIONARY = _p.field(1)  # 1: speed = 0 while st[S_STATIONARY]
+P_SCALE_TAU = _p.field(1)  # correlation time of the scale error (s), for the covariance
+P_MAN_OK = _p.field(1)  # 1: a manual curve s(h) = c0 + c1 h + c2 h^2 is loaded
+P_MAN_C = _p.field(3)
+P_MAN_COV = _p.field(9)  # its coefficient covariance, row-major
+P_MAN_VAR0 = _p.field(1)  # its residual variance (run-to-run scatter)
+P_MAN_H = _p.field(2)  # its height range (m), evaluation is clamped into it
+P_AC_ON = _p.field(1)  # 1: collect windows and learn (online, batch)
+P_AC_WINDOW = _p.field(1)  # window length (s)
+P_AC_WHEEL_TOL = _p.field(1)  # max |wheel - mean| / |mean|
+P_AC_NOISE_FLOOR = _p.field(1)  # min |mean wheel speed| (m/s)
+P_AC_MAX_YAW = _p.field(1)  # max |low-passed yaw rate| (rad/s)
+P_AC_BW = _p.field(1)  # kernel bandwidth over height (m)
+P_AC_MIN_POINTS = _p.field(1)  # min kernel-weighted count of local points
+P_AC_MIN_QUALITY = _p.field(1)  # min flow quality in a window
+P_AC_MEMORY = _p.field(1)  # forgetting time constant over moving time (s); inf: none
+P_AC_BIN = _p.field(1)  # height bin width (m)
 P_SIZE = _p.size
