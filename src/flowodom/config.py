@@ -85,6 +85,65 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "gravity": Key(9.80665, "gravity when planet = custom (m/s^2)"),
         },
     ),
+    "speed": (
+        "Where the speed comes from and how the flow's velocity scale is calibrated (paper "
+        "section 2.3, eq. 8: v_measured = s(h) v_actual + b + noise; docs/calibration.md).",
+        {
+            "source": Key(
+                "flow",
+                "flow: the optical-flow sensor; wheels: the mean wheel speed (wheel odometry, for "
+                "the paper's comparison)",
+                ("flow", "wheels"),
+            ),
+            "scale": Key(
+                "online",
+                "none: s = 1; manual: the calibration file's curve s(h) for `condition`; online: "
+                "learned while driving against trusted wheel odometry ([autocal]), the manual "
+                "curve (else 1, with a warning) where there are no local data; batch: fitted from "
+                "all accepted windows of the log at once, then the log is run again",
+                ("none", "manual", "online", "batch"),
+            ),
+            "calibration": Key(
+                "", "calibration file (TOML, from `flowodom calibrate`); empty: none"
+            ),
+            "condition": Key(
+                "day", "which of the calibration file's curves applies (day, night, ...)"
+            ),
+            "clamp_when_stationary": Key(
+                True, "speed = 0 while the vehicle is stationary (removes the bias b of eq. 8)"
+            ),
+            "scale_correlation_s": Key(
+                60.0,
+                "correlation time (s) of the calibration's scale error: it adds "
+                "2 tau var(s)/s^2 V^2 to the speed noise density squared (docs/calibration.md)",
+            ),
+        },
+    ),
+    "autocal": (
+        "Online scale auto-calibration (paper section 2.3): every window, trust heuristics decide "
+        "whether the wheel odometry is good enough to learn a (height, scale) point from.",
+        {
+            "window_s": Key(3.0, "window length (s)"),
+            "wheel_tolerance": Key(
+                0.05, "every wheel within this fraction of the mean wheel speed (slip, turns)"
+            ),
+            "noise_floor": Key(0.03, "the mean wheel speed must stay above this (m/s)"),
+            "max_yaw_rate": Key(
+                0.02, "the low-passed (0.2 s) IMU yaw rate must stay below this (rad/s)"
+            ),
+            "bandwidth_m": Key(0.05, "Gaussian kernel bandwidth over height (m)"),
+            "min_points": Key(
+                3.0, "kernel-weighted count of local points needed, else the fallback is used"
+            ),
+            "min_quality": Key(-math.inf, "every flow sample's quality in a window at least this"),
+            "memory_s": Key(
+                120.0,
+                "old points are forgotten with this time constant (s of moving time), so the "
+                "scale follows surface changes; inf: never",
+            ),
+            "height_max_m": Key(2.56, "heights above this share the top height bin (m)"),
+        },
+    ),
     "initial": (
         "Where dead reckoning starts.",
         {
