@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from ..config import build_config
-from ..io import read_log
+from ..io import ReadOptions, read_log
 from ..log import Log
 
 
@@ -23,8 +24,28 @@ def add_config_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_input_options(p: argparse.ArgumentParser) -> None:
+    """Options for reading container files (ROS bags, MCAP, ULog, tlog, DataFlash)."""
+    p.add_argument(
+        "--allow-truncated",
+        action="store_true",
+        help="read a file cut off mid-record (power loss) up to the damage and report what "
+        "was dropped, instead of refusing it",
+    )
+
+
+def reader_options(args: argparse.Namespace) -> ReadOptions:
+    """Topic choice ([topics] from --config/--set) and truncation policy for the readers."""
+    cfg = build_config(None, args.config, args.set)
+    return ReadOptions.from_config(cfg, getattr(args, "allow_truncated", False))
+
+
+def note(message: str) -> None:
+    print(f"flowodom: note: {message}", file=sys.stderr)
+
+
 def load(args: argparse.Namespace, path: str) -> tuple[Log, dict[str, dict[str, Any]]]:
     """Read the input and build its configuration (defaults < meta.toml < --config < --set)."""
-    log = read_log(path)
+    log = read_log(path, reader_options(args), on_note=note)
     cfg = build_config(log.meta, args.config, args.set, meta_source=f"{log.source}/meta.toml")
     return log, cfg

@@ -5,8 +5,11 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+import numpy as np
+
+from ..io.rosbag import BAG_FORMATS, bag_format_for, write_trajectory_bag
 from ..odometry import run
-from .common import add_config_options, load
+from .common import add_config_options, add_input_options, load
 
 
 def register(sub: Any) -> None:
@@ -16,23 +19,37 @@ def register(sub: Any) -> None:
         description="Dead-reckon a log (paper section 2.1) and write one pose with its "
         "covariance per flow sample.",
     )
-    p.add_argument("log", help="log directory (see docs/log-format.md)")
-    p.add_argument("-o", "--output", required=True, help="output file (.csv, .parquet or TUM)")
+    p.add_argument(
+        "log", help="log directory, ROS bag, MCAP, ULog, tlog or DataFlash (docs/readers.md)"
+    )
+    p.add_argument(
+        "-o", "--output", required=True, help="output file (.csv, .parquet, TUM, .bag, .mcap)"
+    )
     p.add_argument(
         "--format",
-        choices=("csv", "tum"),
-        default="csv",
-        help="csv: every column with covariance; tum: 't tx ty tz qx qy qz qw' for evo",
+        choices=("csv", "tum", *BAG_FORMATS),
+        default=None,
+        help="csv: every column with covariance; tum: 't tx ty tz qx qy qz qw' for evo; "
+        "ros1, ros2 (a bag directory), mcap: nav_msgs/Odometry with covariance for rviz and "
+        "Foxglove (default: ros1 for .bag, mcap for .mcap, else csv)",
     )
     add_config_options(p)
+    add_input_options(p)
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
     log, cfg = load(args, args.log)
     traj = run(log, cfg)
-    if args.format == "tum":
+    fmt = args.format or bag_format_for(args.output) or "csv"
+    if fmt == "tum":
         traj.write_tum(args.output)
+    elif fmt in BAG_FORMATS:
+        # White noise of density d averaged over one flow interval dt has variance d^2 / dt.
+        dt = float(np.median(np.diff(traj.t))) if len(traj) > 1 else 1.0
+        noise = cfg["noise"]
+        var = (noise["speed_density"] ** 2 / dt, noise["gyro_density"] ** 2 / dt)
+        write_trajectory_bag(traj, args.output, fmt, twist_var=var)
     else:
         traj.write_csv(args.output)
     print(f"{len(traj)} poses over {traj.t[-1] - traj.t[0]:.1f} s -> {args.output}")

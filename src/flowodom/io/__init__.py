@@ -6,20 +6,87 @@ boundary into the project's (SI, body x forward / y left / z up, world ENU).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 from ..errors import InputError
 from ..log import Log
 from .logdir import read_log_dir, write_log_dir
+from .recording import ReadOptions, Recording
 
-__all__ = ["read_log", "read_log_dir", "write_log_dir"]
+__all__ = [
+    "ReadOptions",
+    "Recording",
+    "read_log",
+    "read_log_dir",
+    "read_recording",
+    "sniff_format",
+    "write_log_dir",
+]
+
+CONTAINER_FORMATS = ("ros1", "ros2", "mcap", "ulog", "dataflash", "tlog")
 
 
-def read_log(path: str | Path) -> Log:
-    """Read any supported recording into a validated Log (today: a log directory)."""
+def sniff_format(path: str | Path) -> str | None:
+    """'logdir', 'ros1', 'ros2', 'mcap', 'ulog', 'dataflash' or 'tlog' from the first bytes
+    (tlog, which has no magic, by its extension); None when unrecognised."""
+    from .rosbag import sniff
+
     p = Path(path)
     if p.is_dir():
+        return sniff(p) or "logdir"
+    if (bag := sniff(p)) is not None:
+        return bag
+    with p.open("rb") as f:
+        head = f.read(8)
+    if head.startswith(b"ULog"):
+        return "ulog"
+    if head.startswith(b"\xa3\x95"):
+        return "dataflash"
+    if p.suffix.lower() == ".tlog":
+        return "tlog"
+    return None
+
+
+def read_recording(path: str | Path, options: ReadOptions | None = None) -> Recording:
+    """What a ROS bag, MCAP, ULog, tlog or DataFlash file holds, mapped into streams."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(str(p), "no such file or directory")
+    fmt = sniff_format(p)
+    if fmt in ("ros1", "ros2", "mcap"):
+        from .rosbag import read_rosbag
+
+        return read_rosbag(p, options)
+    if fmt == "ulog":
+        from .ulog import read_ulog
+
+        return read_ulog(p, options)
+    if fmt in ("dataflash", "tlog"):
+        from .mavlink import read_mavlink
+
+        return read_mavlink(p, options)
+    raise InputError(
+        str(p),
+        "unsupported input: expected a log directory, ROS 1/2 bag, MCAP, PX4 ULog, MAVLink "
+        ".tlog or ArduPilot DataFlash .bin (see docs/readers.md)",
+    )
+
+
+def read_log(
+    path: str | Path,
+    options: ReadOptions | None = None,
+    on_note: Callable[[str], None] | None = None,
+) -> Log:
+    """Read any supported recording into a validated Log: a log directory, or a container
+    file (`read_recording`) read with `options` (topic choice, truncated files). `on_note`
+    hears what a reader dropped or assumed (e.g. how much of a truncated file was lost)."""
+    p = Path(path)
+    if p.is_dir() and sniff_format(p) == "logdir":
         return read_log_dir(p)
     if not p.exists():
         raise InputError(str(p), "no such file or directory")
-    raise InputError(str(p), "unsupported input: expected a log directory (see docs/log-format.md)")
+    rec = read_recording(p, options)
+    for note in rec.notes if on_note else ():
+        on_note(note)
+    return rec.to_log()

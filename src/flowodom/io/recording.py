@@ -100,18 +100,18 @@ class Recording:
     meta: dict[str, Any] = field(default_factory=dict)
     truncation: Truncation | None = None
     notes: list[str] = field(default_factory=list)
+    expected: dict[str, str] = field(default_factory=dict)  # per stream: what would have fed it
 
     def to_log(self) -> Log:
         """The validated Log; an InputError says which stream is missing and what was found."""
-        for name, stream, wanted in (
-            ("IMU", self.imu, "an IMU stream"),
-            ("flow", self.flow, "an optical-flow or body-velocity stream"),
-        ):
+        for name, stream in (("imu", self.imu), ("flow", self.flow)):
             if stream is None:
-                found = ", ".join(f"{c.name} ({c.type})" for c in self.channels) or "nothing"
+                wanted = self.expected.get(name, "")
                 raise InputError(
                     self.source,
-                    f"no {name} stream: expected {wanted} ({self.format}); the file has: {found}",
+                    f"no {name} stream in this {self.format}"
+                    + (f" (expected {wanted})" if wanted else "")
+                    + f"; it has {len(self.channels)} channels (`flowodom inspect` lists them)",
                 )
         assert self.imu is not None and self.flow is not None
         log = Log(
@@ -166,6 +166,9 @@ def fill_height(t_flow: Array, t_h: Array, h: Array, notes: list[str], what: str
 # half turn about x; NED and ENU by swapping north/east and flipping down.
 FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])
 NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+# A flow sensor whose axes are the autopilot's FRD body axes (z along the optical axis, down):
+# sensor -> FLU body is a half turn about x.
+FRD_SENSOR_MOUNT_RPY_DEG = (180.0, 0.0, 0.0)
 
 
 def frd_to_flu(v: Array) -> Array:

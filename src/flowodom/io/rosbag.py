@@ -251,11 +251,11 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
         counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
     chosen: dict[str, str | None] = {}
     for key in ("imu", "reference", "wheels", "flow", "height"):
-        t = _choose(key, topics, counts, opts, src)
+        pick = _choose(key, topics, counts, opts, src)
         # One Odometry topic is either the velocity source or the reference, not both by default.
-        if key == "flow" and t is not None and t in chosen.values() and not opts.topic(key):
-            t = None
-        chosen[key] = t
+        if key == "flow" and pick is not None and pick in chosen.values() and not opts.topic(key):
+            pick = None
+        chosen[key] = pick
     tf_topic = opts.topic("tf_static")
     wanted = {t for t in chosen.values() if t} | ({tf_topic} if tf_topic in topics else set())
 
@@ -307,6 +307,7 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
 
     fmt = {"ros1": "ROS 1 bag", "ros2": "ROS 2 bag", "mcap": "MCAP"}[kind]
     rec = Recording(src, fmt, [])
+    rec.expected = {k: " or ".join(ACCEPTS[k]) + " topic" for k in ("imu", "flow")}
     role = {t: k for k, t in chosen.items() if t}
     for topic in sorted(topics):
         ts = stamps[topic]
@@ -357,7 +358,9 @@ def _describe(role: str | None, msgtype: str) -> str:
     }[role]
 
 
-def _chain(edges: dict[str, tuple[str, Rotation, Array]], base: str, frame: str):  # type: ignore[no-untyped-def]
+def _chain(
+    edges: dict[str, tuple[str, Rotation, Array]], base: str, frame: str
+) -> tuple[Rotation, Array] | None:
     """(rotation, translation) of `frame` in `base` from static transforms, or None."""
     rot, pos = Rotation.identity(), np.zeros(3)
     f = frame
@@ -446,8 +449,7 @@ def _build(
                 rec.reference = ReferenceStream(t[ok], pos, None, geo, o)
         else:
             quat: Array | None = v[:, 3:7]
-            norm = np.linalg.norm(quat, axis=1)
-            if not np.all(np.abs(norm - 1.0) < 1e-2):
+            if not np.all(np.abs(np.linalg.norm(v[:, 3:7], axis=1) - 1.0) < 1e-2):
                 notes.append(f"{topic}: orientation not a unit quaternion: position only")
                 quat = None
             rec.reference = ReferenceStream(t, v[:, :3], quat, None, o)

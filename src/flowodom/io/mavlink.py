@@ -1,0 +1,370 @@
+"""MAVLink telemetry logs (.tlog) and ArduPilot DataFlash logs (.bin) through pymavlink.
+
+Both autopilots use FRD body axes and NED; streams leave here in FLU / ENU and SI units.
+Flow (OPTICAL_FLOW_RAD and DataFlash OF: angular, rad/s; OPTICAL_FLOW: metric) stays in the
+sensor's FRD axes (z along the optical axis, down), with the mounting roll 180 deg in meta
+(docs/readers.md). Times: the vehicle's own clock (time since boot) in seconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import tempfile
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from ..log import FlowStream, ImuStream, ReferenceStream
+from .recording import (
+    FRD_SENSOR_MOUNT_RPY_DEG,
+    Channel,
+    ReadOptions,
+    Recording,
+    Truncation,
+    check_truncation,
+    fill_height,
+    frd_to_flu,
+    geodetic_to_enu,
+    increasing,
+    origin,
+)
+
+Array = NDArray[np.float64]
+
+DF_HEAD = b"\xa3\x95"
+DF_FMT = 0x80
+G = 9.80665
+DOWNWARD = 25  # MAV_SENSOR_ROTATION_PITCH_270: facing down
+
+# The message types each stream accepts, in order of preference for the default choice.
+TLOG_IMU = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
+TLOG_FLOW = ("OPTICAL_FLOW_RAD", "OPTICAL_FLOW")
+TLOG_HEIGHT = ("DISTANCE_SENSOR",)
+TLOG_GPS = ("GPS_RAW_INT",)
+DF_IMU = ("IMU", "IMU2")
+DF_FLOW = ("OF",)
+DF_HEIGHT = ("RFND",)
+DF_GPS = ("GPS",)
+
+
+# ---- framing scans: where each record starts, and where the file stops being readable --------
+
+
+def scan_tlog(data: bytes) -> tuple[list[int], int, str | None]:
+    """Offsets of complete tlog records (8-byte big-endian time + MAVLink frame), the end of
+    the last one, and None, 'truncated' or a description of corrupt framing."""
+    starts: list[int] = []
+    pos = 0
+    while pos < len(data):
+        if pos + 10 > len(data):
+            return starts, pos, "truncated"
+        magic, n = data[pos + 8], data[pos + 9]
+        if magic == 0xFE:
+            size = 8 + n
+        elif magic == 0xFD:
+            size = 12 + n + (13 if pos + 10 < len(data) and data[pos + 10] & 1 else 0)
+        else:
+            return starts, pos, f"no MAVLink frame start (0xFE/0xFD) at byte offset {pos + 8}"
+        if pos + 8 + size > len(data):
+            return starts, pos, "truncated"
+        starts.append(pos)
+        pos += 8 + size
+    return starts, pos, None
+
+
+def scan_dataflash(data: bytes) -> tuple[int, int, str | None]:
+    """(end of the last complete message, message count, problem) of a DataFlash log."""
+    lengths = {DF_FMT: 89}
+    pos, n = 0, 0
+    while pos < len(data):
+        if pos + 3 > len(data):
+            return pos, n, "truncated"
+        if data[pos : pos + 2] != DF_HEAD:
+            return pos, n, f"no message header 0xA3 0x95 at byte offset {pos}"
+        kind = data[pos + 2]
+        if kind not in lengths:
+            return pos, n, f"message type {kind} at byte offset {pos} has no FMT definition"
+        size = lengths[kind]
+        if pos + size > len(data):
+            return pos, n, "truncated"
+        if kind == DF_FMT:
+            lengths[data[pos + 3]] = data[pos + 4]
+        pos, n = pos + size, n + 1
+    return pos, n, None
+
+
+# ---- reading ----------------------------------------------------------------------------------
+
+
+class _Collect:
+    """Rows per message type: time, values, message index."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, list[tuple[float, ...]]] = defaultdict(list)
+        self.index: dict[str, list[int]] = defaultdict(list)
+        self.count: dict[str, int] = defaultdict(int)
+        self.times: dict[str, list[float]] = defaultdict(list)
+
+    def add(self, name: str, t: float, values: tuple[float, ...] | None) -> None:
+        i = self.count[name]
+        self.count[name] = i + 1
+        self.times[name].append(t)
+        if values is not None:
+            self.rows[name].append((t, *values))
+            self.index[name].append(i)
+
+    def arrays(self, name: str) -> tuple[Array, Array, NDArray[np.int64]]:
+        a = np.asarray(self.rows[name], dtype=np.float64)
+        return a[:, 0], a[:, 1:], np.asarray(self.index[name], dtype=np.int64)
+
+
+def read_mavlink(path: str | Path, opts: ReadOptions | None = None) -> Recording:
+    """Read a MAVLink .tlog or an ArduPilot DataFlash .bin log into a Recording."""
+    opts = opts or ReadOptions()
+    p = Path(path)
+    src = str(p)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise InputError(src, f"cannot read: {e.strerror}") from None
+    if data.startswith(DF_HEAD):
+        return _read_dataflash(src, data, opts)
+    return _read_tlog(src, data, opts)
+
+
+def _pick(
+    key: str, have: dict[str, int], order: tuple[str, ...], opts: ReadOptions, src: str
+) -> str | None:
+    want = opts.topic(key)
+    if want == "-":
+        return None
+    if want:
+        if want not in order:
+            raise InputError(src, f"topics.{key} = '{want}': expected one of {', '.join(order)}")
+        if not have.get(want):
+            raise InputError(
+                src, f"topics.{key} = '{want}' is not in the log (has: {', '.join(sorted(have))})"
+            )
+        return want
+    return next((n for n in order if have.get(n)), None)
+
+
+def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    starts, end, problem = scan_tlog(data)
+    cut = None
+    if problem == "truncated":
+        cut = Truncation(end, len(data), f"{len(starts)} complete tlog records kept")
+        check_truncation(src, cut, opts)
+    elif problem is not None:
+        raise InputError(src, f"corrupt tlog: {problem}", row=len(starts), row_name="record")
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = False
+    col = _Collect()
+    wanted = {*TLOG_IMU, *TLOG_FLOW, *TLOG_HEIGHT, *TLOG_GPS}
+    for k, pos in enumerate(starts):
+        stop = starts[k + 1] if k + 1 < len(starts) else end
+        try:
+            msg = mav.decode(bytearray(data[pos + 8 : stop]))
+        except Exception as e:  # pymavlink raises MAVError and struct errors on a bad frame
+            raise InputError(
+                src, f"bad MAVLink frame at byte offset {pos + 8}: {e}", row=k, row_name="record"
+            ) from None
+        name = msg.get_type()
+        recv = int.from_bytes(data[pos : pos + 8], "big") * 1e-6
+        t = _tlog_time(msg, recv)
+        col.add(name, t, _tlog_values(msg) if name in wanted else None)
+    return _assemble(
+        src,
+        "MAVLink tlog",
+        col,
+        opts,
+        cut,
+        (TLOG_IMU, TLOG_FLOW, TLOG_HEIGHT, TLOG_GPS),
+    )
+
+
+def _tlog_time(msg: Any, recv: float) -> float:
+    if hasattr(msg, "time_usec"):
+        return float(msg.time_usec) * 1e-6
+    if hasattr(msg, "time_boot_ms"):
+        return float(msg.time_boot_ms) * 1e-3
+    return recv
+
+
+def _tlog_values(msg: Any) -> tuple[float, ...] | None:
+    """(gx gy gz ax ay az) rad/s m/s^2 FRD; (fx fy height quality kind) for flow; (range m,);
+    (lat lon alt) for GPS. None for a sample that carries no valid value."""
+    name = msg.get_type()
+    if name == "HIGHRES_IMU":
+        return (msg.xgyro, msg.ygyro, msg.zgyro, msg.xacc, msg.yacc, msg.zacc)
+    if name in TLOG_IMU:  # milli-rad/s and milli-g (ArduPilot fills RAW_IMU with these too)
+        g = np.array([msg.xgyro, msg.ygyro, msg.zgyro]) * 1e-3
+        a = np.array([msg.xacc, msg.yacc, msg.zacc]) * 1e-3 * G
+        return (*g, *a)
+    if name == "OPTICAL_FLOW_RAD":
+        if msg.integration_time_us <= 0:
+            return None
+        dt = msg.integration_time_us * 1e-6
+        return (msg.integrated_x / dt, msg.integrated_y / dt, msg.distance, msg.quality, 1.0, dt)
+    if name == "OPTICAL_FLOW":
+        return (msg.flow_comp_m_x, msg.flow_comp_m_y, msg.ground_distance, msg.quality, 0.0, 0.0)
+    if name == "DISTANCE_SENSOR":
+        ok = msg.orientation == DOWNWARD and msg.min_distance <= msg.current_distance
+        ok = ok and msg.current_distance <= msg.max_distance
+        return (msg.current_distance * 1e-2 if ok else np.nan,)
+    if name == "GPS_RAW_INT":
+        if msg.fix_type < 3:
+            return None
+        return (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+    return None
+
+
+def _read_dataflash(src: str, data: bytes, opts: ReadOptions) -> Recording:
+    from pymavlink import DFReader
+
+    end, count, problem = scan_dataflash(data)
+    cut = None
+    if problem == "truncated":
+        cut = Truncation(end, len(data), f"{count} complete DataFlash messages kept")
+        check_truncation(src, cut, opts)
+    elif problem is not None:
+        raise InputError(src, f"corrupt DataFlash log: {problem}", row=count, row_name="message")
+    col = _Collect()
+    wanted = {*DF_IMU, *DF_FLOW, *DF_HEIGHT, *DF_GPS}
+    fd, tmp = tempfile.mkstemp(suffix=".bin")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data[:end])
+        with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+            reader = DFReader.DFReader_binary(tmp, zero_time_base=False)
+            while (m := reader.recv_msg()) is not None:
+                name = m.get_type()
+                if name in ("FMT", "FMTU", "MULT", "UNIT", "PARM", "MSG"):
+                    continue
+                t = float(getattr(m, "TimeUS", 0)) * 1e-6
+                col.add(name, t, _df_values(m) if name in wanted else None)
+    except (ValueError, KeyError, IndexError, OSError) as e:
+        raise InputError(src, f"corrupt DataFlash log: {type(e).__name__}: {e}") from None
+    finally:
+        os.unlink(tmp)
+    return _assemble(
+        src, "ArduPilot DataFlash", col, opts, cut, (DF_IMU, DF_FLOW, DF_HEIGHT, DF_GPS)
+    )
+
+
+def _df_values(m: Any) -> tuple[float, ...] | None:
+    name = m.get_type()
+    if name in DF_IMU:
+        return (m.GyrX, m.GyrY, m.GyrZ, m.AccX, m.AccY, m.AccZ)
+    if name == "OF":  # flow rate, rad/s; the sensor's range is logged separately (RFND)
+        return (m.flowX, m.flowY, np.nan, m.Qual, 1.0, 0.0)
+    if name == "RFND":
+        orient = getattr(m, "Orient", DOWNWARD)
+        dist = float(m.Dist) if hasattr(m, "Dist") else float(m.Dist1) * 1e-2
+        return (dist if orient == DOWNWARD and dist > 0 else np.nan,)
+    if name == "GPS":
+        if m.Status < 3:
+            return None
+        return (m.Lat, m.Lng, m.Alt)
+    return None
+
+
+def _assemble(
+    src: str,
+    fmt: str,
+    col: _Collect,
+    opts: ReadOptions,
+    cut: Truncation | None,
+    families: tuple[tuple[str, ...], ...],
+) -> Recording:
+    imu_n, flow_n, height_n, gps_n = families
+    have = {n: len(col.rows[n]) for n in col.count}
+    chosen = {
+        "imu": _pick("imu", have, imu_n, opts, src),
+        "flow": _pick("flow", have, flow_n, opts, src),
+        "height": _pick("height", have, height_n, opts, src),
+        "reference": _pick("reference", have, gps_n, opts, src),
+    }
+    rec = Recording(src, fmt, [], truncation=cut)
+    rec.expected = {"imu": " or ".join(imu_n), "flow": " or ".join(flow_n)}
+    if cut is not None:
+        rec.notes.append(cut.message())
+    role = {v: k for k, v in chosen.items() if v}
+    for name in sorted(col.count):
+        ts = col.times[name]
+        rec.channels.append(
+            Channel(
+                name,
+                "MAVLink" if fmt.startswith("MAV") else "DataFlash",
+                col.count[name],
+                min(ts),
+                max(ts),
+                _describe(role.get(name), name),
+            )
+        )
+    notes = rec.notes
+
+    def take(key: str) -> tuple[str, Array, Array, NDArray[np.int64]] | None:
+        name = chosen[key]
+        if name is None:
+            return None
+        t, v, idx = col.arrays(name)
+        keep = increasing(t, notes, name)
+        return name, t[keep], v[keep], idx[keep]
+
+    if got := take("imu"):
+        name, t, v, idx = got
+        rec.imu = ImuStream(
+            t, frd_to_flu(v[:, :3]), frd_to_flu(v[:, 3:6]), origin(src, f"{name} message", idx)
+        )
+    if got := take("flow"):
+        name, t, v, idx = got
+        angular = bool(v[0, 4])
+        if angular and v[0, 5] > 0:
+            t = t - 0.5 * v[:, 5]  # a mean rate over the interval belongs to its middle
+        flow = v[:, :2]
+        height = None
+        if h := take("height"):
+            height = fill_height(t, h[1], h[2][:, 0], notes, h[0])
+        if height is None:
+            height = fill_height(t, t, v[:, 2], notes, f"{name} distance")
+        if height is None:
+            raise InputError(src, f"{name}: no height (no range finder and no flow distance)")
+        rec.flow = FlowStream(
+            t,
+            flow,
+            height,
+            v[:, 3],
+            "angular" if angular else "metric",
+            origin(src, f"{name} message", idx),
+        )
+        rec.meta["flow"] = {
+            "kind": "angular" if angular else "metric",
+            "mount_rpy_deg": list(FRD_SENSOR_MOUNT_RPY_DEG),
+        }
+    if got := take("reference"):
+        name, t, v, idx = got
+        pos, geo = geodetic_to_enu(v)
+        rec.reference = ReferenceStream(t, pos, None, geo, origin(src, f"{name} message", idx))
+    return rec
+
+
+def _describe(role: str | None, name: str) -> str:
+    if role is None:
+        return "-"
+    angular = name in ("OPTICAL_FLOW_RAD", "OF")
+    desc: dict[str, str] = {
+        "imu": "imu (FRD -> FLU)",
+        "flow": f"flow, {'angular (rad/s)' if angular else 'metric (m/s)'}, FRD sensor axes",
+        "height": "flow height (range m)",
+        "reference": "reference (geodetic -> ENU about the first fix)",
+    }
+    return desc[role]
