@@ -151,7 +151,9 @@ def test_unknown_config_key(logdir, tmp_path, capsys) -> None:
 def test_config_prints_every_key_and_round_trips(capsys) -> None:
     code, out, _ = _run(capsys, "config")
     assert code == 0
-    assert tomllib.loads(out) == default_config()
+    parsed = tomllib.loads(out)
+    assert parsed.keys() == default_config().keys()
+    assert render_toml(parsed) == out  # every value survives the round trip (nan included)
     for section, (_, keys) in SCHEMA.items():
         assert f"[{section}]" in out
         for key in keys:

@@ -8,13 +8,52 @@ The compiled functions (`@njit`) are the estimator's inner loop; the plain ones 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
+from scipy import signal
 from scipy.spatial.transform import Rotation
 
-from .state import S_HAS_IMU, S_Q, S_T_IMU, S_W
+from . import stationary
+from .errors import ConfigError
+from .state import (
+    P_BIAS_MIN_S,
+    P_BIAS_ON,
+    P_CLAMP_RATE,
+    P_GC_BIAS_VAR,
+    P_GC_HORIZ,
+    P_GC_MIN_S,
+    P_GC_ON,
+    P_GYRO_VAR,
+    P_PLANET_W,
+    P_TILT_NSEC,
+    P_TILT_ON,
+    P_TILT_RESET_S,
+    P_TILT_SOS,
+    P_TILT_VAR,
+    P_TILT_ZI,
+    S_BIAS,
+    S_BIAS_N,
+    S_BIAS_SUM,
+    S_COV,
+    S_GC_N,
+    S_GC_SUM,
+    S_HAS_IMU,
+    S_MOVED,
+    S_Q,
+    S_QG,
+    S_STAT_T0,
+    S_STATIONARY,
+    S_T_IMU,
+    S_TILT_D,
+    S_TILT_N,
+    S_TILT_SUM,
+    S_TILT_Z,
+    S_W,
+)
 
 Array = NDArray[np.float64]
 
@@ -91,18 +130,19 @@ def euler_jacobian(roll: float, pitch: float, yaw: float, j: Array) -> None:
 
 
 @njit(cache=True, inline="always")
-def imu_step(st: Array, t: float, wx: float, wy: float, wz: float) -> None:
-    """Advance the attitude to time t with the mid-point of the previous and new rates (eq. 5)."""
+def imu_step(st: Array, o: int, t: float, wx: float, wy: float, wz: float) -> None:
+    """Advance the quaternion at st[o:o+4] to time t with the mid-point of the previous and
+    new corrected rates (eq. 5); remember the new rate and time."""
     if st[S_HAS_IMU] > 0.0:
         dt = t - st[S_T_IMU]
         quat_mul_rotvec(
             st,
-            S_Q,
+            o,
             0.5 * (st[S_W] + wx) * dt,
             0.5 * (st[S_W + 1] + wy) * dt,
             0.5 * (st[S_W + 2] + wz) * dt,
             st,
-            S_Q,
+            o,
         )
     st[S_W] = wx
     st[S_W + 1] = wy
@@ -143,3 +183,237 @@ def rpy_from_quat(q: Array) -> Array:
     q = np.atleast_2d(q)
     ypr = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_euler("ZYX")
     return ypr[:, ::-1]
+
+
+# ---- section 2.2: planet rate, gyro bias, gravity tilt, stationary clamp, gyrocompass ------
+
+PLANETS = {"earth": (7.292115e-5, 9.80665), "moon": (2.6617e-6, 1.62)}
+
+
+def planet(cfg: Mapping[str, Mapping[str, Any]]) -> tuple[float, float]:
+    """Rotation rate (rad/s) and gravity (m/s^2) of `[site] planet`."""
+    site = cfg["site"]
+    if site["planet"] == "custom":
+        return float(site["rotation_rate"]), float(site["gravity"])
+    return PLANETS[site["planet"]]
+
+
+def tilt_filter(cutoff_hz: float, order: int, rate_hz: float) -> NDArray[np.float64]:
+    """The low-pass half of the matched complementary pair: Butterworth second-order sections
+    (scipy's sos layout). The high-pass half is exactly 1 - low-pass."""
+    if not 0.0 < cutoff_hz < 0.5 * rate_hz:
+        raise ConfigError(
+            f"attitude.tilt_cutoff_hz = {cutoff_hz} must lie in (0, {0.5 * rate_hz:g}) Hz "
+            f"for an IMU at {rate_hz:g} Hz"
+        )
+    if not 1 <= order <= 8:
+        raise ConfigError(f"attitude.tilt_order = {order} must be 1 to 8")
+    return np.asarray(signal.butter(order, cutoff_hz, fs=rate_hz, output="sos"))
+
+
+def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: float) -> None:
+    """Write the `[attitude]` and `[site]` settings into the estimator's parameter vector.
+
+    imu_rate_hz is the nominal IMU rate the tilt filter is designed for.
+    """
+    a = cfg["attitude"]
+    rate, _ = planet(cfg)
+    lat = math.radians(cfg["site"]["latitude_deg"])
+    known = math.isfinite(lat)
+    if a["remove_planet_rate"] and known:
+        # ENU: the rotation axis points north and up, tilted by the latitude.
+        prm[P_PLANET_W : P_PLANET_W + 3] = (0.0, rate * math.cos(lat), rate * math.sin(lat))
+    prm[P_BIAS_ON] = 1.0 if a["estimate_gyro_bias"] else 0.0
+    prm[P_BIAS_MIN_S] = a["bias_min_s"]
+    prm[P_CLAMP_RATE] = 1.0 if a["clamp_rate_when_stationary"] else 0.0
+    if a["gravity_tilt"]:
+        sos = tilt_filter(a["tilt_cutoff_hz"], a["tilt_order"], imu_rate_hz)
+        zi = signal.sosfilt_zi(sos)
+        prm[P_TILT_ON] = 1.0
+        prm[P_TILT_NSEC] = len(sos)
+        prm[P_TILT_SOS : P_TILT_SOS + sos.size] = sos.ravel()
+        prm[P_TILT_ZI : P_TILT_ZI + zi.size] = zi.ravel()
+        prm[P_TILT_RESET_S] = a["tilt_reset_s"]
+        # Roll/pitch error: the high-passed gyro random walk (variance about
+        # sigma_w^2 / (2 pi fc), one filter time constant) plus the accelerometer's floor.
+        prm[P_TILT_VAR] = (
+            prm[P_GYRO_VAR] / (2.0 * math.pi * a["tilt_cutoff_hz"])
+            + math.radians(a["tilt_sigma_deg"]) ** 2
+        )
+    if a["gyrocompass"]:
+        if not known:
+            raise ConfigError("attitude.gyrocompass needs [site] latitude_deg")
+        horiz = rate * math.cos(lat)
+        if horiz < 1e-3 * rate:
+            raise ConfigError("attitude.gyrocompass: no horizontal planet rate at the pole")
+        prm[P_GC_ON] = 1.0
+        prm[P_GC_MIN_S] = a["gyrocompass_min_s"]
+        prm[P_GC_HORIZ] = horiz
+        prm[P_GC_BIAS_VAR] = cfg["noise"]["gyro_bias_sigma"] ** 2
+
+
+@njit(cache=True, inline="always")
+def _euler(st: Array, o: int) -> tuple[float, float, float]:
+    w, x, y, z = st[o], st[o + 1], st[o + 2], st[o + 3]
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+@njit(cache=True, inline="always")
+def _set_euler(st: Array, o: int, roll: float, pitch: float, yaw: float) -> None:
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    st[o] = cr * cp * cy + sr * sp * sy
+    st[o + 1] = sr * cp * cy - cr * sp * sy
+    st[o + 2] = cr * sp * cy + sr * cp * sy
+    st[o + 3] = cr * cp * sy - sr * sp * cy
+
+
+@njit(cache=True, inline="always")
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@njit(cache=True, inline="always")
+def _sos_step(st: Array, prm: Array, channel: int, x: float) -> float:
+    # Transposed direct form II per section, states (z1, z2) at S_TILT_Z + 8 channel + 2 k.
+    for k in range(int(prm[P_TILT_NSEC])):
+        c = P_TILT_SOS + 6 * k
+        z = S_TILT_Z + 8 * channel + 2 * k
+        y = prm[c] * x + st[z]
+        st[z] = prm[c + 1] * x - prm[c + 4] * y + st[z + 1]
+        st[z + 1] = prm[c + 2] * x - prm[c + 5] * y
+        x = y
+    return x
+
+
+@njit(cache=True, inline="always")
+def _sos_hold(st: Array, prm: Array, channel: int, x: float) -> None:
+    # Steady state for a constant input x: the output is then x exactly.
+    for k in range(int(prm[P_TILT_NSEC])):
+        z = S_TILT_Z + 8 * channel + 2 * k
+        st[z] = prm[P_TILT_ZI + 2 * k] * x
+        st[z + 1] = prm[P_TILT_ZI + 2 * k + 1] * x
+
+
+@njit(cache=True, inline="always")
+def _tilt(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, still: bool) -> None:
+    """Fuse accelerometer and gyro roll/pitch: out = gyro + LP(accel - gyro), which is
+    LP(accel) + (1 - LP)(gyro) for the wrapped difference; yaw stays the gyro's."""
+    rg, pg, yg = _euler(st, S_QG)
+    dr = _wrap(math.atan2(ay, az) - rg)
+    dp = _wrap(math.atan2(-ax, math.sqrt(ay * ay + az * az)) - pg)
+    if still:
+        st[S_TILT_SUM] += dr
+        st[S_TILT_SUM + 1] += dp
+        st[S_TILT_N] += 1.0
+    elif st[S_TILT_N] > 0.0:
+        st[S_TILT_SUM] = st[S_TILT_SUM + 1] = st[S_TILT_N] = 0.0
+    if still and t - st[S_STAT_T0] >= prm[P_TILT_RESET_S]:
+        # Parked long enough: trust gravity (the paper's stationary reset).
+        lr = st[S_TILT_SUM] / st[S_TILT_N]
+        lp = st[S_TILT_SUM + 1] / st[S_TILT_N]
+        _sos_hold(st, prm, 0, lr)
+        _sos_hold(st, prm, 1, lp)
+    else:
+        lr = _sos_step(st, prm, 0, dr)
+        lp = _sos_step(st, prm, 1, dp)
+    st[S_TILT_D] = lr
+    st[S_TILT_D + 1] = lp
+    _set_euler(st, S_Q, rg + lr, pg + lp, yg)
+
+
+@njit(cache=True, inline="always")
+def _gyrocompass(st: Array, prm: Array, t: float, gx: float, gy: float, gz: float) -> None:
+    """Heading from the horizontal planet rate sensed while parked; sets yaw and its variance."""
+    roll, pitch, _ = _euler(st, S_Q)
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    # Level frame = Ry(pitch) Rx(roll) body: there the planet rate is
+    # (h sin(yaw), h cos(yaw), v) for the horizontal rate h (ENU yaw, 0 = east).
+    y1 = cr * gy - sr * gz
+    z1 = sr * gy + cr * gz
+    st[S_GC_SUM] += cp * gx + sp * z1
+    st[S_GC_SUM + 1] += y1
+    st[S_GC_N] += 1.0
+    parked = t - st[S_STAT_T0]
+    if parked < prm[P_GC_MIN_S] or parked <= 0.0:
+        return
+    yaw = math.atan2(st[S_GC_SUM], st[S_GC_SUM + 1])
+    for o in (S_QG, S_Q):
+        r, p, y = _euler(st, o)
+        _set_euler(st, o, r, p, yaw)
+    var = (prm[P_GYRO_VAR] / parked + prm[P_GC_BIAS_VAR]) / prm[P_GC_HORIZ] ** 2
+    for i in range(6):
+        st[S_COV + 6 * 5 + i] = 0.0
+        st[S_COV + 6 * i + 5] = 0.0
+    st[S_COV + 35] = var
+
+
+@njit(cache=True)
+def imu_update(
+    st: Array,
+    prm: Array,
+    t: float,
+    gx: float,
+    gy: float,
+    gz: float,
+    ax: float,
+    ay: float,
+    az: float,
+) -> None:
+    """One IMU sample through section 2.2: stationary verdict, planet rate, gyro bias,
+    rate clamp, integration (eq. 5), gravity tilt and gyrocompassing, each behind its switch."""
+    dt = t - st[S_T_IMU] if st[S_HAS_IMU] > 0.0 else 0.0
+    stationary.imu_window(st, prm, dt, gx, gy, gz, ax, ay, az)
+    stationary.update(st, prm, t)
+    still = st[S_STATIONARY] > 0.0
+    # The planet's rate seen in the body: R^T w_planet with the current attitude.
+    w, x, y, z = st[S_Q], st[S_Q + 1], st[S_Q + 2], st[S_Q + 3]
+    px, py, pz = prm[P_PLANET_W], prm[P_PLANET_W + 1], prm[P_PLANET_W + 2]
+    cx = gx - ((1 - 2 * (y * y + z * z)) * px + 2 * (x * y + w * z) * py + 2 * (x * z - w * y) * pz)
+    cy = gy - (2 * (x * y - w * z) * px + (1 - 2 * (x * x + z * z)) * py + 2 * (y * z + w * x) * pz)
+    cz = gz - (2 * (x * z + w * y) * px + 2 * (y * z - w * x) * py + (1 - 2 * (x * x + y * y)) * pz)
+    if prm[P_BIAS_ON] > 0.0:
+        if still:
+            st[S_BIAS_SUM] += cx
+            st[S_BIAS_SUM + 1] += cy
+            st[S_BIAS_SUM + 2] += cz
+            st[S_BIAS_N] += 1.0
+            if t - st[S_STAT_T0] >= prm[P_BIAS_MIN_S]:
+                for i in range(3):
+                    st[S_BIAS + i] = st[S_BIAS_SUM + i] / st[S_BIAS_N]
+        elif st[S_BIAS_N] > 0.0:
+            st[S_BIAS_SUM] = st[S_BIAS_SUM + 1] = st[S_BIAS_SUM + 2] = st[S_BIAS_N] = 0.0
+        cx -= st[S_BIAS]
+        cy -= st[S_BIAS + 1]
+        cz -= st[S_BIAS + 2]
+    if still and prm[P_CLAMP_RATE] > 0.0:
+        cx = cy = cz = 0.0
+    imu_step(st, S_QG, t, cx, cy, cz)
+    if prm[P_TILT_ON] > 0.0:
+        _tilt(st, prm, t, ax, ay, az, still)
+    else:
+        for i in range(4):
+            st[S_Q + i] = st[S_QG + i]
+    if prm[P_GC_ON] > 0.0 and still and st[S_MOVED] == 0.0:
+        _gyrocompass(st, prm, t, gx, gy, gz)
+
+
+@njit(cache=True, inline="always")
+def bound_tilt_covariance(st: Array, prm: Array) -> None:
+    """With the tilt filter on, roll/pitch variance cannot exceed its steady-state bound:
+    scale the horizontal attitude rows and columns (a congruence, so the matrix stays PSD)."""
+    if prm[P_TILT_ON] == 0.0:
+        return
+    worst = max(st[S_COV + 6 * 3 + 3], st[S_COV + 6 * 4 + 4])
+    if worst <= prm[P_TILT_VAR]:
+        return
+    f = math.sqrt(prm[P_TILT_VAR] / worst)
+    for i in (3, 4):
+        for j in range(6):
+            st[S_COV + 6 * i + j] *= f
+            st[S_COV + 6 * j + i] *= f

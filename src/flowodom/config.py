@@ -59,6 +59,32 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 -math.inf,
                 "flow samples with quality below this are dropped as tracking failures",
             ),
+            "angular_scale": Key(
+                1.0,
+                "angular flow: factor on the logged image-motion rate; nominal counts-per-radian "
+                "over the true one calibrates a sensor (docs/angular-flow.md)",
+            ),
+            "gyro_compensation": Key(
+                True,
+                "angular flow: remove the body rotation rate (gyro) from the image motion",
+            ),
+            "height_source": Key(
+                "range",
+                "angular flow: range: the log's height column, distance along the optical axis "
+                "(range finder, time of flight, the sensor's own); fixed: fixed_height_m above "
+                "flat ground, turned into the range along the tilted optical axis",
+                ("range", "fixed"),
+            ),
+            "fixed_height_m": Key(
+                0.0,
+                "angular flow: height above the ground (m) when height_source = fixed, for "
+                "sensors without a range finder",
+            ),
+            "min_height_m": Key(
+                0.0,
+                "angular flow: samples whose range along the optical axis is below this (m) are "
+                "dropped (the sensor cannot focus; PMW3901: about 0.08)",
+            ),
         },
     ),
     "noise": (
@@ -68,6 +94,11 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "speed_density": Key(0.02, "speed white-noise density, m/s per sqrt(Hz)"),
             "gyro_density": Key(
                 7.27e-4, "angular-rate white-noise density, rad/s per sqrt(Hz) (all axes)"
+            ),
+            "gyro_bias_sigma": Key(
+                4.8e-6,
+                "gyro bias left after calibration (rad/s; 1 deg/h, an HG1700): bounds the "
+                "gyrocompass heading accuracy",
             ),
         },
     ),
@@ -80,9 +111,82 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "custom: use rotation_rate and gravity",
                 ("earth", "moon", "custom"),
             ),
-            "latitude_deg": Key(0.0, "site latitude (deg, north positive)"),
+            "latitude_deg": Key(
+                math.nan,
+                "site latitude (deg, north positive); nan: from the log's geodetic reference, "
+                "else unknown (planet-rate removal and gyrocompassing then stay off)",
+            ),
             "rotation_rate": Key(7.292115e-5, "planet rotation rate when planet = custom (rad/s)"),
             "gravity": Key(9.80665, "gravity when planet = custom (m/s^2)"),
+        },
+    ),
+    "attitude": (
+        "Improved attitude estimation (paper section 2.2). Every switch off gives exactly the "
+        "section 2.1 estimator.",
+        {
+            "remove_planet_rate": Key(
+                True,
+                "subtract the planet's rotation (rotated into the body frame with the current "
+                "attitude); needs [site] latitude_deg or a geodetic reference",
+            ),
+            "estimate_gyro_bias": Key(
+                True, "average the gyro while stationary (planet rate removed) and subtract it"
+            ),
+            "bias_min_s": Key(2.0, "a stop must last this long (s) before its mean is the bias"),
+            "gravity_tilt": Key(
+                True,
+                "merge accelerometer roll/pitch (low-pass) with gyro roll/pitch (the exactly "
+                "complementary high-pass): a matched Butterworth pair",
+            ),
+            "tilt_cutoff_hz": Key(0.05, "cutoff of the complementary pair (Hz)"),
+            "tilt_order": Key(2, "Butterworth order of the low-pass (second-order sections)"),
+            "tilt_reset_s": Key(
+                2.0,
+                "after this long stationary (s), roll/pitch are reset to the accelerometer's "
+                "(the paper's stationary tilt reset)",
+            ),
+            "tilt_sigma_deg": Key(
+                0.1, "accelerometer tilt error floor (deg): linear acceleration, accel bias"
+            ),
+            "imu_rate_hz": Key(
+                0.0, "nominal IMU rate for the filter design (Hz); 0: from the first samples"
+            ),
+            "clamp_rate_when_stationary": Key(
+                True, "hold the attitude (angular rate = 0) while stationary"
+            ),
+            "gyrocompass": Key(
+                False,
+                "while stationary before the first motion, estimate heading from the sensed "
+                "planet rate (needs a tactical-grade gyro) and start from it",
+            ),
+            "gyrocompass_min_s": Key(60.0, "minimum parked time (s) before gyrocompassing"),
+        },
+    ),
+    "stationary": (
+        "Deciding that the vehicle is parked (used by every clamp and by the bias estimate).",
+        {
+            "source": Key(
+                "auto",
+                "auto: the log's stationary stream if it has one, else wheels, else imu; "
+                "imu: IMU windows (and the flow speed, when use_flow)",
+                ("auto", "log", "wheels", "imu"),
+            ),
+            "time_constant_s": Key(0.2, "averaging time of the IMU window statistics (s)"),
+            "gyro_threshold": Key(
+                0.005, "largest |mean rate| per axis, bias removed (rad/s); a 1 deg/s turn fails"
+            ),
+            "gyro_std_threshold": Key(0.01, "largest rate standard deviation per axis (rad/s)"),
+            "accel_std_threshold": Key(
+                0.05, "largest accelerometer standard deviation per axis (m/s^2)"
+            ),
+            "use_flow": Key(
+                True,
+                "imu source also needs the flow speed below flow_threshold: an IMU cannot tell "
+                "parked from smooth straight driving",
+            ),
+            "flow_threshold": Key(0.01, "largest flow speed when stationary (m/s)"),
+            "wheel_threshold": Key(0.005, "largest wheel speed when stationary (m/s)"),
+            "enter_s": Key(0.3, "the condition must hold this long (s) to declare stationary"),
         },
     ),
     "speed": (
@@ -142,6 +246,44 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "scale follows surface changes; inf: never",
             ),
             "height_max_m": Key(2.56, "heights above this share the top height bin (m)"),
+        },
+    ),
+    "reference": (
+        "The reference (GPS-INS, motion capture): its use in place of integrated attitude and "
+        "its own noise, which evaluation adds to the predicted error bounds.",
+        {
+            "use_attitude": Key(
+                False,
+                "use the reference attitude (slerped to each flow time) instead of the integrated "
+                "one, as the paper's 'INS attitude' runs; isolates the flow sensor's error",
+            ),
+            "sigma_xy_m": Key(0.0, "reference horizontal position noise, 1 sigma per axis (m)"),
+            "sigma_z_m": Key(0.0, "reference vertical position noise, 1 sigma (m)"),
+            "sigma_yaw_deg": Key(0.0, "reference heading noise, 1 sigma (deg)"),
+        },
+    ),
+    "evaluate": (
+        "Evaluation against a reference (docs/metrics.md).",
+        {
+            "align": Key(
+                "none",
+                "none: as estimated (dead reckoning starts at the reference's first pose); "
+                "origin: first poses made equal; yaw: best rotation about z + translation; "
+                "se3: best rotation + translation (Umeyama)",
+                ("none", "origin", "yaw", "se3"),
+            ),
+            "max_gap_s": Key(1.0, "reference gaps longer than this are not interpolated (s)"),
+            "drift_window_step_s": Key(30.0, "drift window lengths are multiples of this (s)"),
+            "drift_max_window_s": Key(0.0, "longest drift window (s); 0: a third of the run"),
+            "drift_sample_s": Key(1.0, "drift series are averaged over bins of this length (s)"),
+            "drift_blocks": Key(10, "time blocks of the jackknife giving drift intervals"),
+            "rpe_delta_s": Key(10.0, "time-based relative pose error interval (s)"),
+            "rpe_delta_m": Key(10.0, "distance-based relative pose error interval (m)"),
+            "path_bin_s": Key(1.0, "path length: positions averaged over bins of this (s)"),
+            "path_min_step_m": Key(
+                0.5, "path length: a point counts once this far from the last counted one (m)"
+            ),
+            "jump_threshold_m": Key(0.05, "smoothness: per-step jumps above this are counted (m)"),
         },
     ),
     "initial": (
@@ -297,6 +439,8 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
         if math.isinf(v):
             return "-inf" if v < 0 else "inf"
         return repr(v)

@@ -20,46 +20,73 @@ from numba import njit
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
+from . import attitude, stationary
+from . import calibration as cal
 from .attitude import (
     attitude_at,
     euler_from_matrix,
     euler_jacobian,
-    imu_step,
     quat_from_rpy,
     rotation_matrix,
     tilt_from_accel,
 )
 from .config import build_config
 from .covariance import propagate
-from .errors import InputError
+from .errors import ConfigError, InputError
 from .log import Log
-from .speed import body_velocity, forward_axis, signed_speed
+from .speed import (
+    along_axis_velocity,
+    angular_to_metric,
+    body_velocity,
+    forward_axis,
+    signed_speed,
+)
 from .state import (
+    CAL_RECORD,
     EV_FLOW,
     EV_IMU,
     EV_STATIONARY,
     EV_WHEELS,
     EVENT_WIDTH,
+    P_ANG_GYRO,
+    P_ANG_SCALE,
+    P_ANGULAR,
+    P_CLAMP_RATE,
+    P_FIXED_HEIGHT,
     P_FWD,
     P_GYRO_VAR,
     P_HOLONOMIC,
     P_LEVER,
+    P_MIN_HEIGHT,
     P_MIN_QUALITY,
     P_R_BS,
     P_SIZE,
     P_SPEED_VAR,
+    P_STAT_FLOW,
+    S_ANG_H,
     S_AXES,
+    S_BIAS,
+    S_CAL_LAST,
+    S_CAL_NWIN,
+    S_COND_T0,
     S_COV,
+    S_FLOW_RAW_SPEED,
     S_HAS_FLOW,
     S_HEIGHT,
+    S_MOVED,
     S_NOUT,
     S_POS,
     S_Q,
+    S_QG,
     S_QUALITY,
+    S_SCALE,
+    S_SCALE_SRC,
+    S_SCALE_VAR,
     S_SIZE,
     S_SPEED,
+    S_STAT_HELD,
+    S_STAT_T0,
     S_STATIONARY,
-    S_STATIONARY_LOG,
     S_T_COV,
     S_T_FLOW,
     S_T_WHEELS,
@@ -80,10 +107,26 @@ Config = Mapping[str, Mapping[str, Any]]
 Streams = tuple[Array, Array, Array, Array]
 
 # Output row: t, x y z, qw qx qy qz, roll pitch yaw, speed, 21 covariance entries, extras.
-EXTRA_COLUMNS = ("height", "quality")
+EXTRA_COLUMNS = (
+    "height",
+    "quality",
+    "stationary",
+    "bias_gx",
+    "bias_gy",
+    "bias_gz",
+    "scale",
+    "scale_std",
+    "scale_source",
+)
 O_T, O_POS, O_Q, O_RPY, O_SPEED, O_COV = 0, 1, 4, 8, 11, 12
 O_EXTRA = O_COV + 21
 OUT_WIDTH = O_EXTRA + len(EXTRA_COLUMNS)
+
+# Each extra's output column, by name (module constants are compile-time constants for numba).
+O_HEIGHT, O_QUALITY, O_STATIONARY, O_BIAS, O_SCALE, O_SCALE_STD, O_SCALE_SOURCE = (
+    O_EXTRA + EXTRA_COLUMNS.index(c)
+    for c in ("height", "quality", "stationary", "bias_gx", "scale", "scale_std", "scale_source")
+)
 _PAIR_I = np.array([i for i, _ in COV_PAIRS], dtype=np.int64)
 _PAIR_J = np.array([j for _, j in COV_PAIRS], dtype=np.int64)
 
@@ -127,17 +170,32 @@ def _write_row(st: Array, t: float, q: Array, r: Array, out: Array, k: int) -> N
     for n in range(21):
         a, b = _PAIR_I[n], _PAIR_J[n]
         row[O_COV + n] = 0.5 * (c[a, b] + c[b, a])
-    row[O_EXTRA] = st[S_HEIGHT]
-    row[O_EXTRA + 1] = st[S_QUALITY]
+    row[O_HEIGHT] = st[S_HEIGHT]
+    row[O_QUALITY] = st[S_QUALITY]
+    row[O_STATIONARY] = st[S_STATIONARY]
+    for i in range(3):
+        row[O_BIAS + i] = st[S_BIAS + i]
+    row[O_SCALE] = st[S_SCALE]
+    row[O_SCALE_STD] = math.sqrt(st[S_SCALE_VAR])
+    row[O_SCALE_SOURCE] = st[S_SCALE_SRC]
 
 
 @njit(cache=True)
 def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) -> int:
     if d[3] < prm[P_MIN_QUALITY]:
+        cal.on_flow_dropped(st, prm, d[3])
         return 0
+    if prm[P_ANGULAR] > 0.0 and not angular_to_metric(prm, st, t, d):
+        return 0
+    scale, scale_var, scale_src = cal.flow_scale(st, prm, d)
     vb = st[W_VB : W_VB + 3]
-    body_velocity(prm, st, d[0], d[1], vb)
+    body_velocity(prm, st, d[0] / scale, d[1] / scale, vb)
     spd = signed_speed(prm, vb)
+    st[S_FLOW_RAW_SPEED] = abs(spd)
+    if abs(spd) > prm[P_STAT_FLOW]:
+        st[S_MOVED] = 1.0
+    cal.on_flow(st, prm, spd * scale, d[2], d[3])
+    spd = cal.measured_speed(st, prm, spd, vb)
     q = st[W_Q : W_Q + 4]
     attitude_at(st, t, q, 0)
     r = st[W_R : W_R + 9].reshape((3, 3))
@@ -149,7 +207,11 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
             vw[i] = r[i, 0] * vb[0] + r[i, 1] * vb[1]
         else:
             vw[i] = spd * r[i, 0]
-    # Covariance over the interval since the last flow sample, with that sample's velocity.
+    if prm[P_ANGULAR] > 0.0:
+        along_axis_velocity(prm, r, st, vw)
+    # Covariance over the interval since the last flow sample, with that sample's velocity;
+    # a clamped attitude integrates no gyro noise.
+    held_still = st[S_STAT_HELD] > 0.0 and prm[P_CLAMP_RATE] > 0.0
     propagate(
         st,
         S_COV,
@@ -157,11 +219,13 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
         st[S_AXES : S_AXES + 6],
         holonomic,
         t - st[S_T_COV],
-        prm[P_SPEED_VAR],
-        prm[P_GYRO_VAR],
+        prm[P_SPEED_VAR] + cal.scale_noise(st, prm),
+        0.0 if held_still else prm[P_GYRO_VAR],
         st[W_COV : W_COV + 27],
     )
+    attitude.bound_tilt_covariance(st, prm)
     st[S_T_COV] = t
+    st[S_STAT_HELD] = st[S_STATIONARY]
     if st[S_HAS_FLOW] > 0.0:
         h = 0.5 * (t - st[S_T_FLOW])
         for i in range(3):
@@ -176,6 +240,9 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     st[S_HAS_FLOW] = 1.0
     st[S_HEIGHT] = d[2]
     st[S_QUALITY] = d[3]
+    st[S_SCALE] = scale
+    st[S_SCALE_VAR] = scale_var
+    st[S_SCALE_SRC] = scale_src
     _write_row(st, t, q, r, out, k)
     st[S_NOUT] += 1.0
     return 1
@@ -190,8 +257,10 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
     """
     if math.isnan(st[S_T_COV]):
         st[S_T_COV] = t
+    cal.advance(st, prm, t)
     if kind == EV_IMU:
-        imu_step(st, t, d[0], d[1], d[2])
+        cal.on_imu(st, prm, t, d[2])
+        attitude.imu_update(st, prm, t, d[0], d[1], d[2], d[3], d[4], d[5])
         return 0
     if kind == EV_FLOW:
         return _flow_step(st, prm, t, d, out, k)
@@ -204,10 +273,11 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
                 n += 1
         st[S_WHEEL_SPEED] = s / max(n, 1)
         st[S_T_WHEELS] = t
+        stationary.on_wheels(st, prm, t, d)
+        cal.on_wheels(st, prm, d)
         return 0
     if kind == EV_STATIONARY:
-        st[S_STATIONARY_LOG] = d[0]
-        st[S_STATIONARY] = d[0]
+        stationary.on_log_flag(st, prm, t, d[0])
     return 0
 
 
@@ -220,10 +290,12 @@ def run_streams(
     st: Array,
     prm: Array,
     out: Array,
+    win: Array,
 ) -> int:
     """Batch: `step` over up to `limit` samples of the four time-sorted streams (imu, flow,
     wheels, stationary), merged in time order with ties in that order. `cursor` holds each
-    stream's next index and is advanced in place; returns the number of samples consumed."""
+    stream's next index and is advanced in place; returns the number of samples consumed.
+    Calibration window verdicts go to the rows of `win` (CAL_RECORD wide)."""
     row = np.full(EVENT_WIDTH, np.nan)
     done = 0
     while done < limit:
@@ -239,7 +311,10 @@ def run_streams(
         d = data[kind][cursor[kind]]
         for c in range(len(d)):
             row[c] = d[c]
+        nwin = int(st[S_CAL_NWIN])
         step(kind, t, row, st, prm, out, int(st[S_NOUT]))
+        if st[S_CAL_NWIN] > nwin and nwin < len(win):
+            win[nwin, :] = st[S_CAL_LAST : S_CAL_LAST + CAL_RECORD]
         for c in range(len(d)):
             row[c] = np.nan
         cursor[kind] += 1
@@ -250,8 +325,25 @@ def run_streams(
 # ---- set-up shared by the streaming and the batch paths ------------------------------------
 
 
-def make_params(cfg: Config) -> Array:
-    """The parameter vector of `step` from a configuration."""
+def nominal_imu_rate(cfg: Config, imu_t: Array) -> float:
+    """The IMU rate the tilt filter is designed for (Hz): `[attitude] imu_rate_hz`, or from
+    the time stamps of the first samples (the start-up window)."""
+    rate = float(cfg["attitude"]["imu_rate_hz"])
+    if rate > 0.0 or not cfg["attitude"]["gravity_tilt"]:
+        return rate
+    if len(imu_t) < 2:
+        raise ConfigError(
+            "attitude.gravity_tilt needs the IMU rate: too few IMU samples in the first "
+            "initial.accel_window_s seconds; set attitude.imu_rate_hz"
+        )
+    return 1.0 / float(np.median(np.diff(imu_t)))
+
+
+def make_params(
+    cfg: Config, calibration: cal.Calibration | None = None, imu_rate_hz: float = 0.0
+) -> Array:
+    """The parameter vector of `step` from a configuration (and a calibration file's curves);
+    imu_rate_hz is the nominal IMU rate (see `nominal_imu_rate`)."""
     prm = np.zeros(P_SIZE)
     prm[P_HOLONOMIC] = 1.0 if cfg["motion"]["model"] == "holonomic" else 0.0
     roll, pitch, yaw = np.radians(cfg["flow"]["mount_rpy_deg"])
@@ -262,6 +354,18 @@ def make_params(cfg: Config) -> Array:
     prm[P_MIN_QUALITY] = cfg["flow"]["min_quality"]
     prm[P_SPEED_VAR] = cfg["noise"]["speed_density"] ** 2
     prm[P_GYRO_VAR] = cfg["noise"]["gyro_density"] ** 2
+    fl = cfg["flow"]
+    prm[P_ANGULAR] = 1.0 if fl["kind"] == "angular" else 0.0
+    prm[P_ANG_SCALE] = fl["angular_scale"]
+    prm[P_ANG_GYRO] = 1.0 if fl["gyro_compensation"] else 0.0
+    if fl["height_source"] == "fixed":
+        if not fl["fixed_height_m"] > 0.0:
+            raise ConfigError("flow.height_source = 'fixed' needs flow.fixed_height_m > 0")
+        prm[P_FIXED_HEIGHT] = fl["fixed_height_m"]
+    prm[P_MIN_HEIGHT] = fl["min_height_m"]
+    cal.set_params(prm, cfg, calibration)
+    attitude.fill_params(prm, cfg, imu_rate_hz)
+    stationary.fill_params(prm, cfg)
     return prm
 
 
@@ -314,6 +418,9 @@ def initial_pose(
 def initial_state(pose: InitialPose) -> Array:
     st = np.zeros(S_SIZE)
     st[S_Q : S_Q + 4] = pose.quat
+    st[S_QG : S_QG + 4] = pose.quat
+    st[S_STAT_T0] = np.nan
+    st[S_COND_T0] = np.nan
     st[S_POS : S_POS + 3] = pose.position
     st[S_COV : S_COV + 36] = pose.cov.ravel()
     # Until the first flow sample, speed noise acts along the initial heading.
@@ -323,6 +430,7 @@ def initial_state(pose: InitialPose) -> Array:
     st[S_T_COV] = np.nan
     st[S_HEIGHT] = np.nan
     st[S_QUALITY] = np.nan
+    st[S_ANG_H] = np.nan
     return st
 
 
@@ -366,9 +474,16 @@ class Odometer:
         *,
         attitude0: Sequence[float] | None = None,
         position0: Sequence[float] | None = None,
+        calibration: cal.Calibration | None = None,
     ) -> None:
         self.config = config if config is not None else build_config()
-        self._prm = make_params(self.config)
+        if self.config["speed"]["scale"] == "batch":
+            raise InputError("Odometer", "[speed] scale = 'batch' is post hoc: use run()")
+        if calibration is None:
+            calibration = cal.load_calibration(self.config)
+        self._calibration = calibration
+        self._prm = np.empty(0)
+        self._windows: list[Array] = []
         self._out = np.empty((1024, OUT_WIDTH))
         self._row = np.full(EVENT_WIDTH, np.nan)
         self._t_last = -math.inf
@@ -377,16 +492,21 @@ class Odometer:
         self._attitude0 = None if attitude0 is None else np.asarray(attitude0, dtype=np.float64)
         self._position0 = None if position0 is None else np.asarray(position0, dtype=np.float64)
         ini = self.config["initial"]
-        self._needs_accel = self._attitude0 is None and ini["attitude"] in ("auto", "accel")
+        needs_accel = self._attitude0 is None and ini["attitude"] in ("auto", "accel")
+        att = self.config["attitude"]
+        needs_rate = att["gravity_tilt"] and att["imu_rate_hz"] <= 0.0
         if self._attitude0 is None and ini["attitude"] == "reference":
             raise InputError("Odometer", "[initial] attitude = 'reference' needs attitude0")
-        if not self._needs_accel:
-            self._start(None)
+        if not (needs_accel or needs_rate):
+            self._start(np.empty(0), None)
 
-    def _start(self, accel: Array | None) -> None:
+    def _start(self, imu_t: Array, accel: Array | None) -> None:
+        """Set up from the start-up window's IMU samples, exactly as `run` does."""
         pose = initial_pose(
             self.config, accel, reference_position=self._position0, reference_quat=self._attitude0
         )
+        rate = nominal_imu_rate(self.config, imu_t)
+        self._prm = make_params(self.config, self._calibration, rate)
         self._st = initial_state(pose)
 
     def _feed(self, kind: int, t: float, values: Sequence[float]) -> bool:
@@ -408,8 +528,8 @@ class Odometer:
             if not imu or t < imu[0][1] + window:
                 return False
             t_end = imu[0][1] + window
-            accel = np.array([e[2][3:6] for e in imu if e[1] <= t_end])
-            self._start(accel)
+            first = [e for e in imu if e[1] <= t_end]
+            self._start(np.array([e[1] for e in first]), np.array([e[2][3:6] for e in first]))
             pending, self._pending = self._pending, []
             wrote = False
             for kind_p, t_p, row_p in pending:
@@ -422,7 +542,11 @@ class Odometer:
         k = int(self._st[S_NOUT])
         if k == len(self._out):
             self._out = np.concatenate([self._out, np.empty_like(self._out)])
-        return bool(step(kind, t, row, self._st, self._prm, self._out, k))
+        nwin = self._st[S_CAL_NWIN]
+        wrote = bool(step(kind, t, row, self._st, self._prm, self._out, k))
+        if self._st[S_CAL_NWIN] > nwin:
+            self._windows.append(self._st[S_CAL_LAST : S_CAL_LAST + CAL_RECORD].copy())
+        return wrote
 
     def add_imu(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> None:
         """IMU sample: gyro rad/s, accel m/s^2 (specific force), body frame."""
@@ -457,6 +581,19 @@ class Odometer:
         return Pose(
             float(tr.t[0]), tr.position[0], tr.quat[0], tr.rpy[0], float(tr.speed[0]), tr.cov[0]
         )
+
+    @property
+    def windows(self) -> cal.Windows:
+        """Every closed calibration window's verdict so far."""
+        if not self._windows:
+            return cal.empty_windows()
+        return cal.Windows(np.array(self._windows))
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """Calibration fallbacks so far, as messages (empty when none)."""
+        n = 0 if self._st is None else int(self._st[S_NOUT])
+        return () if self._st is None else cal.warnings(self._st, n)
 
     def trajectory(self) -> Trajectory:
         """Every pose so far."""
@@ -512,19 +649,80 @@ def _reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:
     return pos, quat
 
 
+@dataclass(frozen=True)
+class RunResult:
+    """A batch run: the trajectory, every calibration window's verdict, warnings to show the
+    user once (calibration fallbacks), and the batch calibration when `scale = "batch"`."""
+
+    trajectory: Trajectory
+    windows: cal.Windows
+    warnings: tuple[str, ...]
+    calibration: cal.Calibration | None = None
+
+
+def resolve_site(cfg: Config, log: Log) -> Config:
+    """Take an unknown `[site] latitude_deg` from the log's geodetic reference, if any."""
+    ref = log.reference
+    if math.isnan(cfg["site"]["latitude_deg"]) and ref is not None and ref.geodetic_origin:
+        return {**cfg, "site": {**cfg["site"], "latitude_deg": ref.geodetic_origin[0]}}
+    return cfg
+
+
 def run(log: Log, config: Config | None = None, progress: bool | None = None) -> Trajectory:
     """Batch dead reckoning over a validated Log; the same numbers as feeding an `Odometer`."""
-    cfg = config if config is not None else build_config(log.meta)
+    return run_detailed(log, config, progress).trajectory
+
+
+def run_detailed(
+    log: Log,
+    config: Config | None = None,
+    progress: bool | None = None,
+    calibration: cal.Calibration | None = None,
+) -> RunResult:
+    """`run` with its calibration windows and warnings. `calibration` overrides the file named
+    by `[speed] calibration`. With `scale = "batch"` the log runs twice: online to collect the
+    windows, then with the scale fitted from all of them at once."""
+    cfg = resolve_site(config if config is not None else build_config(log.meta), log)
+    if calibration is None:
+        calibration = cal.load_calibration(cfg)
+    if cfg["speed"]["source"] == "wheels" and log.wheels is None:
+        raise InputError(log.source, "[speed] source = 'wheels' needs a wheels stream")
+    if cfg["speed"]["scale"] != "batch":
+        return _replay(log, cfg, calibration, progress)
+    online = {**cfg, "speed": {**cfg["speed"], "scale": "online"}}
+    first = _replay(log, online, calibration, progress)
+    fit = cal.fit_batch(first.windows, cfg["speed"]["condition"], cfg["autocal"]["bandwidth_m"])
+    result = _replay(log, cfg, calibration, progress, batch=fit)
+    return RunResult(result.trajectory, result.windows, result.warnings, fit)
+
+
+def _replay(
+    log: Log,
+    cfg: Config,
+    calibration: cal.Calibration | None,
+    progress: bool | None,
+    batch: cal.Calibration | None = None,
+) -> RunResult:
+    if cfg["flow"]["kind"] != log.flow.kind:
+        raise ConfigError(
+            f"{log.source}: the log's flow is {log.flow.kind} but flow.kind = "
+            f"{cfg['flow']['kind']!r} (set it to {log.flow.kind!r})"
+        )
     times, data = log_streams(log)
     t0 = log.t_start
     window = cfg["initial"]["accel_window_s"]
     first_imu = float(log.imu.t[0])
-    accel = log.imu.accel[log.imu.t <= first_imu + window]
+    in_window = log.imu.t <= first_imu + window
     ref_pos, ref_quat = _reference_at(log, t0)
-    pose = initial_pose(cfg, accel, ref_pos, ref_quat)
+    pose = initial_pose(cfg, log.imu.accel[in_window], ref_pos, ref_quat)
     st = initial_state(pose)
-    prm = make_params(cfg)
+    prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
+    if batch is not None:
+        scales = cal.batch_scales(batch, log.flow.t, log.flow.height, prm)
+        flow = np.ascontiguousarray(np.column_stack([data[1][:, :4], *scales]))
+        data = (data[0], flow, data[2], data[3])
     out = np.empty((len(log.flow.t), OUT_WIDTH))
+    win = np.empty((int((log.t_end - log.t_start) / cfg["autocal"]["window_s"]) + 2, CAL_RECORD))
     cursor = np.zeros(4, dtype=np.int64)
     total = sum(len(t) for t in times)
     show = sys.stderr.isatty() and sys.stdout.isatty() if progress is None else progress
@@ -533,8 +731,10 @@ def run(log: Log, config: Config | None = None, progress: bool | None = None) ->
         from tqdm import tqdm
 
         with tqdm(total=total, unit="sample", unit_scale=True, leave=False) as bar:
-            while n := run_streams(times, data, cursor, chunk, st, prm, out):
+            while n := run_streams(times, data, cursor, chunk, st, prm, out, win):
                 bar.update(n)
     else:
-        run_streams(times, data, cursor, total, st, prm, out)
-    return _rows_to_trajectory(out[: int(st[S_NOUT])])
+        run_streams(times, data, cursor, total, st, prm, out, win)
+    n = int(st[S_NOUT])
+    windows = cal.Windows(win[: min(int(st[S_CAL_NWIN]), len(win))])
+    return RunResult(_rows_to_trajectory(out[:n]), windows, cal.warnings(st, n))
