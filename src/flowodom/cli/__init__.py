@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from ..errors import FlowodomError
 
-COMMANDS = ("run", "config_cmd")
+COMMANDS = ("run", "config_cmd", "inspect", "convert")
 
 
 def build_parser() -> argparse.ArgumentParser:

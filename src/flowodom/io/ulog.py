@@ -46,6 +46,8 @@ _TYPES = frozenset(b"BFIMPQARDLCSO")
 FLOW_TOPICS = ("sensor_optical_flow", "vehicle_optical_flow", "optical_flow")
 GPS_TOPICS = ("sensor_gps", "vehicle_gps_position")
 DOWNWARD = 25  # distance_sensor.orientation ROTATION_DOWNWARD_FACING
+DEVTYPE_PMW3901 = 0x6C  # PX4 drv_sensor.h DRV_FLOW_DEVTYPE_PMW3901
+PMW3901_MIN_HEIGHT_M = 0.08  # it does not focus closer (Bitcraze Flow deck notes)
 
 
 def scan(data: bytes) -> tuple[int, int, str | None]:
@@ -120,7 +122,7 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
         rec.imu = _imu(src, *got, rec.notes)
     if got := get("flow"):
         rec.flow = _flow(src, *got, get("height"), rec.notes)
-        rec.meta.update(_flow_meta(ulog.initial_parameters))
+        rec.meta.update(_flow_meta(ulog.initial_parameters, got[1]))
     rec.reference = _reference(src, get("reference"), get("attitude"), rec.notes)
     return rec
 
@@ -253,19 +255,27 @@ def _flow(
     return FlowStream(t, v, height, quality, "angular", origin(src, f"{label} message", idx))
 
 
-def _flow_meta(params: dict[str, Any]) -> dict[str, Any]:
-    """The PX4 vehicle's flow sensor (PMW3901 and friends): angular flow in FRD sensor axes
-    aligned with the body (PX4 applies SENS_FLOW_ROT), so sensor -> FLU body is roll 180 deg;
-    the lever arm is EKF2_OF_POS_X/Y/Z (FRD m -> FLU)."""
+def _flow_meta(params: dict[str, Any], flow: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The PX4 vehicle's flow sensor: angular flow in FRD sensor axes aligned with the body
+    (PX4 applies SENS_FLOW_ROT), so sensor -> FLU body is roll 180 deg; the lever arm is
+    EKF2_OF_POS_X/Y/Z (FRD m -> FLU). A PMW3901 (device type in the device id) adds its
+    minimum focus distance."""
     pos = [float(params.get(f"EKF2_OF_POS_{a}", 0.0)) for a in "XYZ"]
     lever = frd_to_flu(np.array([pos]))[0]
-    return {
-        "flow": {
-            "kind": "angular",
-            "mount_rpy_deg": list(FRD_SENSOR_MOUNT_RPY_DEG),
-            "lever_arm_m": [float(x) + 0.0 for x in lever],
-        }
+    meta: dict[str, Any] = {
+        "kind": "angular",
+        "mount_rpy_deg": list(FRD_SENSOR_MOUNT_RPY_DEG),
+        "lever_arm_m": [float(x) + 0.0 for x in lever],  # + 0.0: no negative zeros in meta
+        "height_source": "range",
     }
+    if "device_id" in flow and is_pmw3901(int(flow["device_id"][0])):
+        meta["min_height_m"] = PMW3901_MIN_HEIGHT_M
+    return {"flow": meta}
+
+
+def is_pmw3901(device_id: int) -> bool:
+    """PX4 device ids pack bus type, bus, address and device type; the type is the top byte."""
+    return (device_id >> 16) & 0xFF == DEVTYPE_PMW3901
 
 
 def _reference(
