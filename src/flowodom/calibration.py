@@ -1,0 +1,942 @@
+"""Velocity scale calibration (paper section 2.3, eq. 8: v_measured = s(h) v_actual + b + noise).
+
+Three ways to know s(h), the flow sensor's scale as a function of its height above the ground:
+
+- manual: per calibration run (a log with a reference, or a known distance) the scale at the
+  run's mean height; a quadratic s(h) per condition class (day, night, ...) with its coefficient
+  covariance and residuals (`fit_curve`, `run_scale`), stored in a calibration TOML file.
+- online: while driving, every window (3 s) a battery of trust heuristics decides whether the
+  wheel odometry was good (all wheels agree with the mean and on direction, speed above the
+  noise floor, small yaw rate, adequate flow quality, not stationary). An accepted window adds a
+  point (mean height, flow speed / wheel speed). A recursive locally weighted linear least
+  squares over height gives the scale at the current height: fixed-memory sufficient statistics
+  per 1 cm height bin, forgotten exponentially over moving time so the scale follows surface
+  changes, and a Gaussian kernel over bins at query time (cached per bin centre until the data
+  change). Where the kernel-weighted count of local points is too small the manual curve is the
+  fallback, and without one the scale is 1 (counted, so the caller can warn).
+- batch: all accepted windows of a log at once, split where the scale changes (surfaces) and a
+  curve per piece (`fit_batch`); `run` with `scale = "batch"` uses it and re-runs.
+
+The online part is compiled per-sample code called from `odometry.step`, so streaming and batch
+replay give identical numbers. Its state lives in the `S_CAL_*` fields of the state vector.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from .errors import InputError
+from .state import (
+    CAL_BIN_STATS,
+    CAL_BINS,
+    CAL_RECORD,
+    CAL_WINDOW,
+    EVENT_WIDTH,
+    P_AC_BIN,
+    P_AC_BW,
+    P_AC_MAX_YAW,
+    P_AC_MEMORY,
+    P_AC_MIN_POINTS,
+    P_AC_MIN_QUALITY,
+    P_AC_NOISE_FLOOR,
+    P_AC_ON,
+    P_AC_WHEEL_TOL,
+    P_AC_WINDOW,
+    P_CLAMP_STATIONARY,
+    P_MAN_C,
+    P_MAN_COV,
+    P_MAN_H,
+    P_MAN_OK,
+    P_MAN_VAR0,
+    P_SCALE_MODE,
+    P_SCALE_TAU,
+    P_SPEED_SOURCE,
+    S_CAL_CACHE,
+    S_CAL_LAST,
+    S_CAL_N_FALLBACK,
+    S_CAL_N_UNIT,
+    S_CAL_NWIN,
+    S_CAL_STATS,
+    S_CAL_VER,
+    S_CAL_WIN,
+    S_CAL_YAW_LP,
+    S_HAS_IMU,
+    S_SCALE,
+    S_SCALE_VAR,
+    S_SPEED,
+    S_STATIONARY,
+    S_T_IMU,
+    S_WHEEL_SPEED,
+)
+
+Array = NDArray[np.float64]
+Config = Mapping[str, Mapping[str, Any]]
+
+MODES = ("none", "manual", "online", "batch")
+MODE_NONE, MODE_MANUAL, MODE_ONLINE, MODE_BATCH = range(4)
+# Where a flow sample's scale came from (trajectory column `scale_source`).
+SOURCES = ("none", "manual", "online", "batch", "unit", "wheels")
+SRC_NONE, SRC_MANUAL, SRC_ONLINE, SRC_BATCH, SRC_UNIT, SRC_WHEELS = range(6)
+# Window verdicts, in the order the heuristics are tested (the first failing one is reported).
+REASONS = (
+    "accepted",
+    "no flow or wheel data",
+    "stationary",
+    "below noise floor",
+    "wheels disagree on direction",
+    "wheel speeds disagree",
+    "yaw rate",
+    "flow quality",
+    "flow and wheels disagree on direction",
+    "implausible scale",
+)
+(
+    R_OK,
+    R_NO_DATA,
+    R_STATIONARY,
+    R_NOISE_FLOOR,
+    R_DIRECTION,
+    R_WHEELS,
+    R_YAW,
+    R_QUALITY,
+    R_FLOW_DIRECTION,
+    R_IMPLAUSIBLE,
+) = range(len(REASONS))
+WINDOW_COLUMNS = (
+    "t_start",
+    "t_end",
+    "height",
+    "wheel_speed",
+    "flow_speed",
+    "scale",
+    "accepted",
+    "reason",
+)
+
+# Open-window accumulators, offsets into st[S_CAL_WIN:].
+(
+    A_STARTED,
+    A_T0,
+    A_NF,  # flow samples
+    A_SF,  # sum of raw (unscaled) signed flow speed
+    A_SH,  # sum of height
+    A_QMIN,  # lowest flow quality
+    A_NW,  # wheel samples
+    A_SW,  # sum of mean wheel speed
+    A_DEV,  # largest |wheel - mean| / |mean|
+    A_WMIN,  # smallest |mean wheel speed|
+    A_NPOS,  # wheel samples with every wheel forward
+    A_NNEG,  # ... every wheel backward
+    A_NMIX,  # ... wheels disagreeing on direction
+    A_YAW,  # largest |low-passed yaw rate|
+    A_STAT,  # 1 if stationary at any time
+) = range(15)
+assert A_STAT < CAL_WINDOW
+# Per-bin sufficient statistics, offsets into a bin's CAL_BIN_STATS slots.
+B_W, B_W2, B_H, B_HH, B_S, B_HS, B_SS = range(CAL_BIN_STATS)
+YAW_LOWPASS_S = 0.2  # time constant of the yaw-rate low-pass: gyro noise off, a 1 s turn on
+RIDGE = 0.2  # slope prior: heights spread much less than RIDGE * bandwidth fit a local constant
+PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's flow/wheel ratio outside this is a fault, not a scale
+
+
+# ---- compiled per-sample code (called from odometry.step) ---------------------------------
+
+
+@njit(cache=True)
+def _reset_window(st: Array, t0: float, stationary: float) -> None:
+    w = S_CAL_WIN
+    for i in range(CAL_WINDOW):
+        st[w + i] = 0.0
+    st[w + A_STARTED] = 1.0
+    st[w + A_T0] = t0
+    st[w + A_QMIN] = np.inf
+    st[w + A_WMIN] = np.inf
+    st[w + A_STAT] = stationary
+
+
+@njit(cache=True)
+def _forget(st: Array, prm: Array, dt: float) -> None:
+    lam = math.exp(-dt / prm[P_AC_MEMORY])
+    if lam >= 1.0:
+        return
+    for j in range(CAL_BINS):
+        b = S_CAL_STATS + CAL_BIN_STATS * j
+        if st[b + B_W] == 0.0:
+            continue
+        for i in range(CAL_BIN_STATS):
+            st[b + i] *= lam * lam if i == B_W2 else lam
+    st[S_CAL_VER] += 1.0
+
+
+@njit(cache=True)
+def _learn(st: Array, prm: Array, h: float, s: float) -> None:
+    j = min(max(int(h / prm[P_AC_BIN]), 0), CAL_BINS - 1)
+    b = S_CAL_STATS + CAL_BIN_STATS * j
+    st[b + B_W] += 1.0
+    st[b + B_W2] += 1.0
+    st[b + B_H] += h
+    st[b + B_HH] += h * h
+    st[b + B_S] += s
+    st[b + B_HS] += h * s
+    st[b + B_SS] += s * s
+    st[S_CAL_VER] += 1.0
+
+
+@njit(cache=True)
+def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
+    w = S_CAL_WIN
+    nf, nw = st[w + A_NF], st[w + A_NW]
+    h = st[w + A_SH] / nf if nf > 0 else np.nan
+    vf = st[w + A_SF] / nf if nf > 0 else np.nan
+    vw = st[w + A_SW] / nw if nw > 0 else np.nan
+    s = vf / vw if nf > 0 and nw > 0 and vw != 0.0 else np.nan
+    floor = prm[P_AC_NOISE_FLOOR]
+    if nf == 0 or nw == 0:
+        reason = R_NO_DATA
+    elif st[w + A_STAT] > 0.0:
+        reason = R_STATIONARY
+    elif st[w + A_WMIN] < floor:
+        reason = R_NOISE_FLOOR
+    elif st[w + A_NMIX] > 0 or (st[w + A_NPOS] > 0 and st[w + A_NNEG] > 0):
+        reason = R_DIRECTION
+    elif st[w + A_DEV] > prm[P_AC_WHEEL_TOL]:
+        reason = R_WHEELS
+    elif st[w + A_YAW] > prm[P_AC_MAX_YAW]:
+        reason = R_YAW
+    elif st[w + A_QMIN] < prm[P_AC_MIN_QUALITY]:
+        reason = R_QUALITY
+    elif not s > 0.0:
+        reason = R_FLOW_DIRECTION
+    elif s < PLAUSIBLE[0] or s > PLAUSIBLE[1]:
+        reason = R_IMPLAUSIBLE
+    else:
+        reason = R_OK
+    # Forget over moving time only: a parked vehicle keeps its calibration.
+    if reason != R_NO_DATA and reason != R_STATIONARY and reason != R_NOISE_FLOOR:
+        _forget(st, prm, t1 - t0)
+    if reason == R_OK:
+        _learn(st, prm, h, s)
+    r = S_CAL_LAST
+    st[r] = t0
+    st[r + 1] = t1
+    st[r + 2] = h
+    st[r + 3] = vw
+    st[r + 4] = vf
+    st[r + 5] = s
+    st[r + 6] = 1.0 if reason == R_OK else 0.0
+    st[r + 7] = reason
+    st[S_CAL_NWIN] += 1.0
+
+
+@njit(cache=True)
+def advance(st: Array, prm: Array, t: float) -> None:
+    """Before a sample at time t (s) is processed: close the open window when t is past its end.
+
+    The window's verdict goes to st[S_CAL_LAST] and st[S_CAL_NWIN] counts up; windows are
+    consecutive [t0, t0 + window) from the first sample on, empty ones are skipped.
+    """
+    if prm[P_AC_ON] <= 0.0:
+        return
+    w = S_CAL_WIN
+    stationary = st[S_STATIONARY]
+    if st[w + A_STARTED] == 0.0:
+        _reset_window(st, t, stationary)
+        return
+    # The verdict held since the previous sample belongs to the window that is ending.
+    st[w + A_STAT] = max(st[w + A_STAT], stationary)
+    t0 = st[w + A_T0]
+    length = prm[P_AC_WINDOW]
+    if t < t0 + length:
+        return
+    _close_window(st, prm, t0, t0 + length)
+    _reset_window(st, t0 + length * math.floor((t - t0) / length), stationary)
+
+
+@njit(cache=True)
+def on_imu(st: Array, prm: Array, t: float, wz: float) -> None:
+    """IMU sample at t (s), body yaw rate wz (rad/s); call before the attitude update."""
+    if prm[P_AC_ON] <= 0.0:
+        return
+    if st[S_HAS_IMU] > 0.0:
+        dt = t - st[S_T_IMU]
+        st[S_CAL_YAW_LP] += dt / (YAW_LOWPASS_S + dt) * (wz - st[S_CAL_YAW_LP])
+    else:
+        st[S_CAL_YAW_LP] = wz
+    a = S_CAL_WIN + A_YAW
+    st[a] = max(st[a], abs(st[S_CAL_YAW_LP]))
+
+
+@njit(cache=True)
+def on_wheels(st: Array, prm: Array, d: Array) -> None:
+    """Wheel sample: speeds d (m/s, NaN-padded); st[S_WHEEL_SPEED] already holds their mean."""
+    if prm[P_AC_ON] <= 0.0:
+        return
+    w = S_CAL_WIN
+    m = st[S_WHEEL_SPEED]
+    scale = max(abs(m), prm[P_AC_NOISE_FLOOR], 1e-9)
+    dev = 0.0
+    npos = 0
+    nneg = 0
+    n = 0
+    for i in range(EVENT_WIDTH):
+        if math.isnan(d[i]):
+            continue
+        n += 1
+        dev = max(dev, abs(d[i] - m) / scale)
+        if d[i] > 0.0:
+            npos += 1
+        elif d[i] < 0.0:
+            nneg += 1
+    if npos == n:
+        st[w + A_NPOS] += 1.0
+    elif nneg == n:
+        st[w + A_NNEG] += 1.0
+    else:
+        st[w + A_NMIX] += 1.0
+    st[w + A_NW] += 1.0
+    st[w + A_SW] += m
+    st[w + A_DEV] = max(st[w + A_DEV], dev)
+    st[w + A_WMIN] = min(st[w + A_WMIN], abs(m))
+
+
+@njit(cache=True)
+def on_flow(st: Array, prm: Array, raw_speed: float, height: float, quality: float) -> None:
+    """Flow sample used by the estimator: its unscaled signed speed (m/s), height (m), quality."""
+    if prm[P_AC_ON] <= 0.0:
+        return
+    w = S_CAL_WIN
+    st[w + A_NF] += 1.0
+    st[w + A_SF] += raw_speed
+    st[w + A_SH] += height
+    if not math.isnan(quality):
+        st[w + A_QMIN] = min(st[w + A_QMIN], quality)
+
+
+@njit(cache=True)
+def on_flow_dropped(st: Array, prm: Array, quality: float) -> None:
+    """A flow sample dropped for low quality still counts against its window's quality."""
+    if prm[P_AC_ON] > 0.0:
+        st[S_CAL_WIN + A_QMIN] = min(st[S_CAL_WIN + A_QMIN], quality)
+
+
+@njit(cache=True)
+def local_fit(st: Array, prm: Array, h0: float) -> tuple[float, float, float]:
+    """Locally weighted linear least squares of the learned points at height h0 (m).
+
+    Returns (scale, its variance, kernel-weighted count of local points); scale is NaN when
+    the count is below P_AC_MIN_POINTS. The variance is the sandwich estimate of the intercept
+    with the residual variance of the local fit, the points' weights being their decayed
+    memory times the kernel.
+    """
+    bw = prm[P_AC_BW]
+    dh = prm[P_AC_BIN]
+    jc = int(h0 / dh)
+    reach = int(4.0 * bw / dh) + 1
+    sk = s1 = s2 = ss = s1s = sss = sk2 = 0.0
+    for j in range(max(jc - reach, 0), min(jc + reach, CAL_BINS - 1) + 1):
+        b = S_CAL_STATS + CAL_BIN_STATS * j
+        wj = st[b + B_W]
+        if wj <= 1e-12:
+            continue
+        hj = st[b + B_H]
+        u = (hj / wj - h0) / bw
+        k = math.exp(-0.5 * u * u)
+        sk += k * wj
+        s1 += k * (hj - h0 * wj)
+        s2 += k * (st[b + B_HH] - 2.0 * h0 * hj + h0 * h0 * wj)
+        ss += k * st[b + B_S]
+        s1s += k * (st[b + B_HS] - h0 * st[b + B_S])
+        sss += k * st[b + B_SS]
+        sk2 += k * k * st[b + B_W2]
+    if not sk >= prm[P_AC_MIN_POINTS] or sk <= 0.0:
+        return np.nan, np.nan, sk
+    s2r = s2 + sk * (RIDGE * bw) ** 2
+    det = sk * s2r - s1 * s1
+    a = (s2r * ss - s1 * s1s) / det
+    b1 = (sk * s1s - s1 * ss) / det
+    rss = sss - 2.0 * a * ss - 2.0 * b1 * s1s + a * a * sk + 2.0 * a * b1 * s1 + b1 * b1 * s2
+    neff = sk * sk / sk2
+    sigma2 = max(rss, 0.0) / sk * neff / max(neff - 2.0, 1.0)
+    return a, sigma2 * (s2r / det) * (sk2 / sk), sk
+
+
+@njit(cache=True)
+def manual_scale(prm: Array, h: float) -> tuple[float, float]:
+    """The manual curve at height h (m), clamped into its height range: (scale, variance).
+
+    The variance is the prediction variance of a new run: coefficient covariance plus the
+    run-to-run residual variance.
+    """
+    hc = min(max(h, prm[P_MAN_H]), prm[P_MAN_H + 1])
+    g0, g1, g2 = 1.0, hc, hc * hc
+    s = prm[P_MAN_C] + prm[P_MAN_C + 1] * g1 + prm[P_MAN_C + 2] * g2
+    c = P_MAN_COV
+    var = (
+        g0 * (prm[c] * g0 + prm[c + 1] * g1 + prm[c + 2] * g2)
+        + g1 * (prm[c + 3] * g0 + prm[c + 4] * g1 + prm[c + 5] * g2)
+        + g2 * (prm[c + 6] * g0 + prm[c + 7] * g1 + prm[c + 8] * g2)
+    )
+    return s, var + prm[P_MAN_VAR0]
+
+
+@njit(cache=True)
+def fallback_scale(prm: Array, h: float) -> tuple[float, float, float]:
+    """The manual curve if one is loaded, else scale 1: (scale, variance, source)."""
+    if prm[P_MAN_OK] > 0.0:
+        s, var = manual_scale(prm, h)
+        return s, var, float(SRC_MANUAL)
+    return 1.0, 0.0, float(SRC_UNIT)
+
+
+@njit(cache=True)
+def _centre(st: Array, prm: Array, j: int) -> tuple[float, float, float]:
+    c = S_CAL_CACHE + 4 * j
+    if st[c] != st[S_CAL_VER] + 1.0:
+        h = (j + 0.5) * prm[P_AC_BIN]
+        s, var, _ = local_fit(st, prm, h)
+        if math.isnan(s):
+            s, var, src = fallback_scale(prm, h)
+        else:
+            src = float(SRC_ONLINE)
+        st[c] = st[S_CAL_VER] + 1.0
+        st[c + 1] = s
+        st[c + 2] = var
+        st[c + 3] = src
+    return st[c + 1], st[c + 2], st[c + 3]
+
+
+@njit(cache=True)
+def scale_at(st: Array, prm: Array, height: float) -> tuple[float, float, float]:
+    """Scale at `height` (m) by the configured mode: (scale, variance, source SRC_*).
+
+    Online: linear interpolation between the cached fits at the two nearest bin centres (each
+    the local fit or its fallback), source that of the nearer centre.
+    """
+    mode = int(prm[P_SCALE_MODE])
+    if mode == MODE_NONE:
+        return 1.0, 0.0, float(SRC_NONE)
+    if mode != MODE_ONLINE:
+        return fallback_scale(prm, height)
+    u = height / prm[P_AC_BIN] - 0.5
+    j0 = min(max(int(math.floor(u)), 0), CAL_BINS - 2)
+    f = min(max(u - j0, 0.0), 1.0)
+    s0, v0, src0 = _centre(st, prm, j0)
+    s1, v1, src1 = _centre(st, prm, j0 + 1)
+    return s0 + f * (s1 - s0), v0 + f * (v1 - v0), src0 if f < 0.5 else src1
+
+
+@njit(cache=True)
+def flow_scale(st: Array, prm: Array, d: Array) -> tuple[float, float, float]:
+    """The scale for flow payload d (vx vy height quality [scale variance source]); counts
+    fallbacks. Batch mode reads the scale precomputed per sample from d[4:7]."""
+    if prm[P_SPEED_SOURCE] > 0.0:
+        return 1.0, 0.0, float(SRC_WHEELS)
+    mode = int(prm[P_SCALE_MODE])
+    if mode == MODE_BATCH:
+        s, var, src = d[4], d[5], d[6]
+    else:
+        s, var, src = scale_at(st, prm, d[2])
+    if src == SRC_UNIT:
+        st[S_CAL_N_UNIT] += 1.0
+    elif src == SRC_MANUAL and mode != MODE_MANUAL:
+        st[S_CAL_N_FALLBACK] += 1.0
+    return s, var, src
+
+
+@njit(cache=True)
+def measured_speed(st: Array, prm: Array, spd: float, vb: Array) -> float:
+    """The speed (m/s) the estimator integrates, and body velocity vb in place: the wheels'
+    mean speed when they are the source; zero while stationary when clamping."""
+    if prm[P_SPEED_SOURCE] > 0.0:
+        spd = st[S_WHEEL_SPEED]
+        vb[0] = spd
+        vb[1] = 0.0
+        vb[2] = 0.0
+    if prm[P_CLAMP_STATIONARY] > 0.0 and st[S_STATIONARY] > 0.0:
+        spd = 0.0
+        vb[0] = vb[1] = vb[2] = 0.0
+    return spd
+
+
+@njit(cache=True)
+def scale_noise(st: Array, prm: Array) -> float:
+    """Speed noise density squared (m^2/s^2 per Hz) added by the scale's uncertainty over the
+    interval since the last flow sample: 2 tau var(s)/s^2 V^2 (docs/calibration.md)."""
+    var = st[S_SCALE_VAR]
+    s = st[S_SCALE]
+    if not var > 0.0 or not s > 0.0:
+        return 0.0
+    v = st[S_SPEED]
+    return 2.0 * prm[P_SCALE_TAU] * var / (s * s) * v * v
+
+
+# ---- calibration curves and files ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ScaleCurve:
+    """s(h) = c0 + c1 h + c2 h^2 fitted to points (height m, scale), valid over height_range.
+
+    `covariance` is the coefficients' (3x3, zero rows for unused degrees), `residual_std` the
+    scatter of the points about the curve.
+    """
+
+    coefficients: Array
+    covariance: Array
+    residual_std: float
+    height_range: tuple[float, float]
+    heights: Array
+    scales: Array
+    labels: tuple[str, ...] = ()
+
+    def __call__(self, h: Array | float) -> Array:
+        """Scale at heights h (m), clamped into the fitted range."""
+        hc = np.clip(np.asarray(h, dtype=np.float64), *self.height_range)
+        c = self.coefficients
+        return np.asarray(c[0] + c[1] * hc + c[2] * hc * hc)
+
+    def std(self, h: Array | float) -> Array:
+        """Standard deviation of the curve itself at heights h (m) (coefficient covariance)."""
+        hc = np.clip(np.atleast_1d(np.asarray(h, dtype=np.float64)), *self.height_range)
+        g = np.column_stack([np.ones_like(hc), hc, hc * hc])
+        return np.sqrt(np.einsum("ni,ij,nj->n", g, self.covariance, g))
+
+    @property
+    def residuals(self) -> Array:
+        return self.scales - self(self.heights)
+
+
+def fit_curve(
+    heights: Sequence[float] | Array,
+    scales: Sequence[float] | Array,
+    labels: Sequence[str] = (),
+    degree: int = 2,
+) -> ScaleCurve:
+    """Least-squares polynomial s(h) of at most `degree` (lower when the points cannot support
+    it: degree + 2 points at degree + 1 distinct heights are needed so a residual variance
+    remains), with covariance sigma^2 (X^T X)^-1."""
+    h = np.asarray(heights, dtype=np.float64)
+    s = np.asarray(scales, dtype=np.float64)
+    if h.size == 0:
+        raise InputError("calibration", "no calibration points to fit")
+    distinct = len(np.unique(np.round(h, 4)))
+    deg = max(0, min(degree, distinct - 1, h.size - 2))
+    x = np.vander(h, deg + 1, increasing=True)
+    coef, *_ = np.linalg.lstsq(x, s, rcond=None)
+    resid = s - x @ coef
+    dof = h.size - deg - 1
+    sigma2 = float(resid @ resid) / dof if dof > 0 else 0.0
+    cov = np.zeros((3, 3))
+    cov[: deg + 1, : deg + 1] = sigma2 * np.linalg.inv(x.T @ x)
+    c3 = np.zeros(3)
+    c3[: deg + 1] = coef
+    return ScaleCurve(
+        coefficients=c3,
+        covariance=cov,
+        residual_std=math.sqrt(sigma2),
+        height_range=(float(h.min()), float(h.max())),
+        heights=h,
+        scales=s,
+        labels=tuple(labels),
+    )
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A piece of a log (t_start..t_end s) with its own batch-fitted curve (a surface)."""
+
+    t_start: float
+    t_end: float
+    curve: ScaleCurve
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What a calibration file holds: a curve per condition class, and for a batch fit the
+    log's segments."""
+
+    curves: dict[str, ScaleCurve] = field(default_factory=dict)
+    segments: tuple[Segment, ...] = ()
+    source: str = "<memory>"
+
+    def curve(self, condition: str) -> ScaleCurve:
+        if condition not in self.curves:
+            known = ", ".join(self.curves) or "none"
+            raise InputError(self.source, f"no curve for condition '{condition}' (has: {known})")
+        return self.curves[condition]
+
+
+def _curve_table(c: ScaleCurve) -> dict[str, Any]:
+    return {
+        "coefficients": [float(x) for x in c.coefficients],
+        "covariance": [[float(x) for x in row] for row in c.covariance],
+        "residual_std": float(c.residual_std),
+        "height_range_m": [float(c.height_range[0]), float(c.height_range[1])],
+        "n_points": int(c.heights.size),
+        "points_height_m": [float(x) for x in c.heights],
+        "points_scale": [float(x) for x in c.scales],
+        "points_residual": [float(x) for x in c.residuals],
+        "points_label": list(c.labels),
+    }
+
+
+def _curve_from_table(t: Any, where: str) -> ScaleCurve:
+    try:
+        coef = np.asarray(t["coefficients"], dtype=np.float64)
+        cov = np.asarray(t["covariance"], dtype=np.float64)
+        lo, hi = (float(x) for x in t["height_range_m"])
+        heights = np.asarray(t.get("points_height_m", []), dtype=np.float64)
+        scales = np.asarray(t.get("points_scale", []), dtype=np.float64)
+        labels = tuple(str(x) for x in t.get("points_label", []))
+        resid = float(t.get("residual_std", 0.0))
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(where, f"not a valid scale curve: {e!r}") from None
+    if coef.shape != (3,) or cov.shape != (3, 3) or heights.shape != scales.shape:
+        raise InputError(where, "coefficients need 3 numbers and covariance 3x3")
+    if not (np.all(np.isfinite(coef)) and np.all(np.isfinite(cov)) and lo <= hi):
+        raise InputError(where, "coefficients, covariance and height range must be finite")
+    return ScaleCurve(coef, cov, resid, (lo, hi), heights, scales, labels)
+
+
+def calibration_to_toml(cal: Calibration) -> dict[str, Any]:
+    doc: dict[str, Any] = {
+        "format": "flowodom-calibration",
+        "version": 1,
+        "model": "s(h) = c0 + c1 h + c2 h^2, h in m, clamped into height_range_m",
+        "condition": {name: _curve_table(c) for name, c in cal.curves.items()},
+    }
+    if cal.segments:
+        doc["segment"] = [
+            {"t_start": s.t_start, "t_end": s.t_end, **_curve_table(s.curve)} for s in cal.segments
+        ]
+    return doc
+
+
+def write_calibration(path: str | Path, cal: Calibration) -> None:
+    """Write a calibration TOML file atomically."""
+    import tomli_w
+
+    from .io.tables import write_atomic_text
+
+    text = tomli_w.dumps(calibration_to_toml(cal))
+    write_atomic_text(path, lambda f: f.write(text))
+
+
+def read_calibration(path: str | Path) -> Calibration:
+    """Read a calibration file written by `flowodom calibrate`."""
+    import tomllib
+
+    p = Path(path)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError(str(p), "calibration file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(str(p), f"not valid TOML: {e}") from None
+    if doc.get("format") != "flowodom-calibration":
+        raise InputError(str(p), "not a flowodom calibration file (format key missing)")
+    curves = {
+        str(k): _curve_from_table(v, f"{p} [condition.{k}]")
+        for k, v in doc.get("condition", {}).items()
+    }
+    segments = []
+    for i, s in enumerate(doc.get("segment", [])):
+        where = f"{p} [[segment]] {i + 1}"
+        try:
+            t0, t1 = float(s["t_start"]), float(s["t_end"])
+        except (KeyError, TypeError, ValueError):
+            raise InputError(where, "needs numeric t_start and t_end") from None
+        segments.append(Segment(t0, t1, _curve_from_table(s, where)))
+    return Calibration(curves, tuple(segments), str(p))
+
+
+# ---- parameters from the configuration ----------------------------------------------------
+
+
+def load_calibration(cfg: Config) -> Calibration | None:
+    """The calibration file named by `[speed] calibration`, or None."""
+    path = cfg["speed"]["calibration"]
+    return read_calibration(path) if path else None
+
+
+def set_params(prm: Array, cfg: Config, cal: Calibration | None) -> None:
+    """Fill the [speed] / [autocal] fields of the parameter vector."""
+    sp, ac = cfg["speed"], cfg["autocal"]
+    mode = MODES.index(sp["scale"])
+    prm[P_SPEED_SOURCE] = 1.0 if sp["source"] == "wheels" else 0.0
+    prm[P_SCALE_MODE] = mode
+    prm[P_CLAMP_STATIONARY] = 1.0 if sp["clamp_when_stationary"] else 0.0
+    prm[P_SCALE_TAU] = sp["scale_correlation_s"]
+    if mode == MODE_MANUAL and cal is None:
+        raise InputError("[speed] scale", "'manual' needs a [speed] calibration file")
+    if cal is not None and mode != MODE_NONE:
+        curve = cal.curve(sp["condition"])
+        prm[P_MAN_OK] = 1.0
+        prm[P_MAN_C : P_MAN_C + 3] = curve.coefficients
+        prm[P_MAN_COV : P_MAN_COV + 9] = curve.covariance.ravel()
+        prm[P_MAN_VAR0] = curve.residual_std**2
+        prm[P_MAN_H : P_MAN_H + 2] = curve.height_range
+    for key in ("window_s", "bandwidth_m", "height_max_m", "memory_s"):
+        if not ac[key] > 0.0:
+            raise InputError(f"[autocal] {key}", f"must be > 0, got {ac[key]!r}")
+    prm[P_AC_ON] = 1.0 if mode in (MODE_ONLINE, MODE_BATCH) and sp["source"] == "flow" else 0.0
+    prm[P_AC_WINDOW] = ac["window_s"]
+    prm[P_AC_WHEEL_TOL] = ac["wheel_tolerance"]
+    prm[P_AC_NOISE_FLOOR] = ac["noise_floor"]
+    prm[P_AC_MAX_YAW] = ac["max_yaw_rate"]
+    prm[P_AC_BW] = ac["bandwidth_m"]
+    prm[P_AC_MIN_POINTS] = ac["min_points"]
+    prm[P_AC_MIN_QUALITY] = ac["min_quality"]
+    prm[P_AC_MEMORY] = ac["memory_s"]
+    prm[P_AC_BIN] = ac["height_max_m"] / CAL_BINS
+
+
+# ---- window verdicts ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Every closed window's verdict: columns of WINDOW_COLUMNS (reason as a REASONS index)."""
+
+    records: Array  # (N, CAL_RECORD)
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def column(self, name: str) -> Array:
+        return self.records[:, WINDOW_COLUMNS.index(name)]
+
+    @property
+    def accepted(self) -> NDArray[np.bool_]:
+        return self.column("accepted") > 0.5
+
+    @property
+    def reasons(self) -> list[str]:
+        return [REASONS[int(r)] for r in self.column("reason")]
+
+    def columns(self) -> dict[str, Any]:
+        cols: dict[str, Any] = {n: self.column(n) for n in WINDOW_COLUMNS[:-2]}
+        cols["accepted"] = self.accepted.astype(np.int64)
+        cols["reason"] = np.array(self.reasons, dtype=object)
+        return cols
+
+    def write_csv(self, path: str | Path) -> None:
+        """`calibration_windows.csv`: t_start, t_end, height, wheel_speed, flow_speed, scale,
+        accepted (0/1), reason; written atomically."""
+        from .io.tables import write_table
+
+        write_table(path, self.columns())
+
+
+def empty_windows() -> Windows:
+    return Windows(np.empty((0, CAL_RECORD)))
+
+
+def warnings(st: Array, n_flow: int) -> tuple[str, ...]:
+    """The calibration fallbacks counted in state `st` over `n_flow` flow samples, as messages
+    for the user (empty when none)."""
+    out = []
+    unit, manual = int(st[S_CAL_N_UNIT]), int(st[S_CAL_N_FALLBACK])
+    if unit:
+        out.append(
+            f"speed scale: no calibration for {unit} of {n_flow} flow samples (no learned points "
+            "at their height and no manual curve): used scale 1"
+        )
+    if manual:
+        out.append(
+            f"speed scale: {manual} of {n_flow} flow samples fell back to the manual curve "
+            "(too few learned points at their height)"
+        )
+    return tuple(out)
+
+
+# ---- batch fit ----------------------------------------------------------------------------
+
+
+def _rss(h: Array, s: Array, degree: int) -> float:
+    x = np.vander(h, degree + 1, increasing=True)
+    coef, *_ = np.linalg.lstsq(x, s, rcond=None)
+    r = s - x @ coef
+    return float(r @ r)
+
+
+def _split_points(h: Array, s: Array, degree: int, min_size: int) -> list[int]:
+    """Change points of s over time by binary segmentation with a BIC penalty: a split is kept
+    when it lowers the residual sum of squares by more than (degree + 2) sigma^2 log n."""
+    n = len(s)
+    if n < 2 * min_size:
+        return []
+    # Noise from successive windows (robust to the level changes being looked for).
+    sigma = 1.4826 * float(np.median(np.abs(np.diff(s) - np.median(np.diff(s))))) / math.sqrt(2)
+    penalty = (degree + 2) * max(sigma, 1e-6) ** 2 * math.log(n)
+    cuts: list[int] = []
+    stack = [(0, n)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2 * min_size:
+            continue
+        whole = _rss(h[a:b], s[a:b], degree)
+        best, best_k = 0.0, -1
+        for k in range(a + min_size, b - min_size + 1):
+            gain = whole - _rss(h[a:k], s[a:k], degree) - _rss(h[k:b], s[k:b], degree)
+            if gain > best:
+                best, best_k = gain, k
+        if best > penalty:
+            cuts.append(best_k)
+            stack += [(a, best_k), (best_k, b)]
+    return sorted(cuts)
+
+
+def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int = 5) -> Calibration:
+    """Post-hoc calibration from all accepted windows of a log at once (Fig. 12).
+
+    The accepted (height, scale) points in time order are split where the scale changes (a new
+    surface) and each piece gets its own curve (linear in height when its heights spread over
+    more than half the kernel bandwidth, else constant); the curve over all points is the
+    condition's curve, reusable as a manual calibration.
+    """
+    ok = windows.accepted
+    if not ok.any():
+        raise InputError("batch calibration", "no accepted calibration window in the log")
+    t0, t1 = windows.column("t_start")[ok], windows.column("t_end")[ok]
+    h, s = windows.column("height")[ok], windows.column("scale")[ok]
+    degree = 1 if np.std(h) > 0.5 * bandwidth else 0
+    cuts = [0, *_split_points(h, s, degree, min_size), len(s)]
+    segments = []
+    for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)):
+        seg_deg = 1 if np.std(h[a:b]) > 0.5 * bandwidth else 0
+        start = -math.inf if i == 0 else 0.5 * (t1[a - 1] + t0[a])
+        end = math.inf if b == len(s) else 0.5 * (t1[b - 1] + t0[b])
+        segments.append(Segment(start, end, fit_curve(h[a:b], s[a:b], degree=seg_deg)))
+    overall = fit_curve(h, s, degree=2 if np.std(h) > 0.5 * bandwidth else 0)
+    return Calibration({condition: overall}, tuple(segments), "batch")
+
+
+def batch_scales(
+    cal: Calibration, t: Array, height: Array, prm: Array
+) -> tuple[Array, Array, Array]:
+    """Scale, variance and source per flow sample (times t s, heights m) from a batch fit.
+
+    Within a segment's height range widened by the kernel bandwidth its curve applies
+    (variance: the curve's coefficient covariance); elsewhere the manual fallback or 1.
+    """
+    scale = np.empty(len(t))
+    var = np.empty(len(t))
+    src = np.full(len(t), float(SRC_BATCH))
+    bw = prm[P_AC_BW]
+    starts = np.array([seg.t_start for seg in cal.segments])
+    idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(starts) - 1)
+    for i, seg in enumerate(cal.segments):
+        m = idx == i
+        c = seg.curve
+        scale[m] = c(height[m])
+        var[m] = c.std(height[m]) ** 2
+        lo, hi = c.height_range
+        out = m & ((height < lo - bw) | (height > hi + bw))
+        for k in np.flatnonzero(out):
+            scale[k], var[k], src[k] = fallback_scale(prm, float(height[k]))
+    return scale, var, src
+
+
+# ---- manual calibration runs --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunScale:
+    """One calibration run: the scale at its mean height while moving."""
+
+    label: str
+    condition: str
+    height: float  # m
+    scale: float
+    flow_distance: float  # m, integrated unscaled flow speed
+    true_distance: float  # m, from the reference or the command line
+
+
+def _similarity_scale(p: Array, q: Array) -> float:
+    """c minimising |q - (c R p + t)| over rotations R and translations t (Umeyama), with two
+    rounds of dropping reference outliers (position jumps) beyond 5 robust sigmas."""
+    from scipy.spatial.transform import Rotation
+
+    keep = np.ones(len(p), dtype=bool)
+    c = 1.0
+    for _ in range(3):
+        pc = p[keep] - p[keep].mean(axis=0)
+        qc = q[keep] - q[keep].mean(axis=0)
+        rot, _ = Rotation.align_vectors(qc, pc)
+        rp = rot.apply(pc)
+        c = float(np.sum(qc * rp) / np.sum(pc * pc))
+        resid = np.linalg.norm(
+            q - q[keep].mean(axis=0) - c * rot.apply(p - p[keep].mean(axis=0)), axis=1
+        )
+        mad = float(np.median(resid[keep]))
+        keep = resid <= 5.0 * 1.4826 * max(mad, 1e-9)
+    return c
+
+
+def run_scale(
+    log: Any,
+    cfg: Config,
+    distance: float | None = None,
+    label: str | None = None,
+) -> RunScale:
+    """The scale of one calibration run (paper Fig. 9): flow distance over true distance.
+
+    With `distance` (m) the flow speed integrated over the log is compared with it; otherwise
+    the dead-reckoned path with scale 1 is fitted to the reference by a similarity transform,
+    whose scale factor is 1/s (robust to reference noise, which is in the fitted target only).
+    The height is the mean flow height while moving.
+    """
+    from .odometry import run
+
+    base = {k: dict(v) for k, v in cfg.items()}
+    base["speed"].update(scale="none", source="flow", calibration="")
+    traj = run(log, base)
+    name = label if label is not None else log.source
+    moving = np.abs(traj.speed) > cfg["autocal"]["noise_floor"]
+    if not moving.any():
+        raise InputError(name, "the vehicle never moves: no calibration run")
+    height = float(np.mean(traj.extra["height"][moving]))
+    flow_dist = float(np.trapezoid(np.abs(traj.speed), traj.t))
+    if distance is not None:
+        if not distance > 0.0:
+            raise InputError(name, f"--distance {distance!r} must be > 0 m")
+        true = float(distance)
+        scale = flow_dist / true
+    else:
+        ref = log.reference
+        if ref is None:
+            raise InputError(name, "needs a reference (reference.csv) or --distance")
+        inside = (traj.t >= ref.t[0]) & (traj.t <= ref.t[-1])
+        if inside.sum() < 10:
+            raise InputError(name, "the reference does not overlap the flow samples")
+        q = np.column_stack(
+            [np.interp(traj.t[inside], ref.t, ref.position[:, i]) for i in range(3)]
+        )
+        c = _similarity_scale(traj.position[inside], q)
+        scale = 1.0 / c
+        true = flow_dist / scale
+    return RunScale(name, cfg["speed"]["condition"], height, scale, flow_dist, true)
+
+
+def fit_manual(runs: Sequence[RunScale]) -> dict[str, ScaleCurve]:
+    """A quadratic s(h) per condition class from calibration runs."""
+    out: dict[str, ScaleCurve] = {}
+    for cond in sorted({r.condition for r in runs}):
+        rs = [r for r in runs if r.condition == cond]
+        out[cond] = fit_curve([r.height for r in rs], [r.scale for r in rs], [r.label for r in rs])
+    return out
+
+
+def with_curves(cal: Calibration | None, curves: Mapping[str, ScaleCurve]) -> Calibration:
+    """`cal` with `curves` added or replacing its curves of the same conditions."""
+    base = cal if cal is not None else Calibration()
+    return replace(base, curves={**base.curves, **curves})
