@@ -14,7 +14,21 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from .state import P_FWD, P_LEVER, P_R_BS, S_W
+from .attitude import attitude_at
+from .state import (
+    P_ANG_GYRO,
+    P_ANG_SCALE,
+    P_FIXED_HEIGHT,
+    P_FWD,
+    P_LEVER,
+    P_MIN_HEIGHT,
+    P_R_BS,
+    S_ANG_H,
+    S_ANG_T,
+    S_ANG_VZ,
+    S_W,
+    W_Q,
+)
 
 Array = NDArray[np.float64]
 
@@ -46,3 +60,73 @@ def forward_axis(r_bs: Array) -> Array:
     """Body-frame direction of the sensor's x or y axis (with sign) nearest to body forward."""
     axes = np.array([r_bs[:, 0], -r_bs[:, 0], r_bs[:, 1], -r_bs[:, 1]])
     return axes[int(np.argmax(axes[:, 0]))].copy()
+
+
+@njit(cache=True, inline="always")
+def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
+    """Angular-flow sensor model (docs/angular-flow.md): turn the flow payload d = (wx, wy,
+    range, quality), image-motion rate in rad/s about the sensor axes, into the paper's payload
+    (vx, vy, range, quality), sensor-frame ground velocity in m/s, in place. False: drop it.
+
+    The rate is signed as the sensor's own motion (moving along +x at range r reads +v/r). A
+    body rotation w adds w x d to it, d the optical axis (the sensor's z line, on the side
+    facing body -z): F_x = v_x / r + s w_y, F_y = v_y / r - s w_x in sensor axes, s = +1 when
+    the sensor's z points down. The gyro at the flow time is the last corrected body rate.
+    Also keeps the height above ground (range times the optical axis' tilt cosine) and its
+    rate of change for `along_axis_velocity`.
+    """
+    r = P_R_BS
+    # Optical axis in the body frame: the sensor's z column, flipped to face the ground.
+    s = 1.0 if prm[r + 8] <= 0.0 else -1.0
+    fx = prm[P_ANG_SCALE] * d[0]
+    fy = prm[P_ANG_SCALE] * d[1]
+    if prm[P_ANG_GYRO] > 0.0:
+        wx, wy, wz = st[S_W], st[S_W + 1], st[S_W + 2]
+        w_sx = prm[r] * wx + prm[r + 3] * wy + prm[r + 6] * wz
+        w_sy = prm[r + 1] * wx + prm[r + 4] * wy + prm[r + 7] * wz
+        fx -= s * w_sy
+        fy += s * w_sx
+    # cos(tilt) of the optical axis = -(its world z) at the flow time.
+    q = st[W_Q : W_Q + 4]
+    attitude_at(st, t, q, 0)
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    c = -s * (r20 * prm[r + 2] + r21 * prm[r + 5] + r22 * prm[r + 8])
+    if c < 0.1:  # looking nearly sideways (over 84 deg): the ground is out of sight
+        return False
+    # Range along the tilted optical axis <-> height above flat ground: h = range * cos(tilt).
+    rng = prm[P_FIXED_HEIGHT] / c if prm[P_FIXED_HEIGHT] > 0.0 else d[2]
+    if not rng >= prm[P_MIN_HEIGHT]:
+        return False
+    h = rng * c
+    st[S_ANG_VZ] = 0.0 if math.isnan(st[S_ANG_H]) else (h - st[S_ANG_H]) / (t - st[S_ANG_T])
+    st[S_ANG_H] = h
+    st[S_ANG_T] = t
+    d[0] = rng * fx
+    d[1] = rng * fy
+    d[2] = rng
+    return True
+
+
+@njit(cache=True, inline="always")
+def along_axis_velocity(prm: Array, r: Array, st: Array, vw: Array) -> None:
+    """Set the world velocity's component along the optical axis, which flow cannot see, from
+    the rate of change of the height above ground (flat ground), in place.
+
+    The pipeline puts the velocity in the body's x-y plane (a ground vehicle); a flying vehicle
+    tilts out of its direction of motion, which would add a false climb or sink rate of
+    speed * sin(tilt). r: body-to-world rotation at the flow time.
+    """
+    p = P_R_BS
+    s = 1.0 if prm[p + 8] <= 0.0 else -1.0
+    dx = s * (r[0, 0] * prm[p + 2] + r[0, 1] * prm[p + 5] + r[0, 2] * prm[p + 8])
+    dy = s * (r[1, 0] * prm[p + 2] + r[1, 1] * prm[p + 5] + r[1, 2] * prm[p + 8])
+    dz = s * (r[2, 0] * prm[p + 2] + r[2, 1] * prm[p + 5] + r[2, 2] * prm[p + 8])
+    if dz > -0.1:
+        return
+    lam = (st[S_ANG_VZ] - vw[2]) / dz
+    vw[0] += lam * dx
+    vw[1] += lam * dy
+    vw[2] += lam * dz

@@ -1,0 +1,343 @@
+"""Crazyflie uSD-card deck event logs (binary event format, version 2) into a validated Log.
+
+Layout (docs/angular-flow.md): byte 0 is the magic 0xBC, then uint16 version and uint16 number
+of event types; each type is a uint16 id, a NUL-terminated name, a uint16 variable count and that
+many NUL-terminated `name(t)` strings (`t` a Python `struct` type character). Records follow to
+the end: uint16 event id, uint64 time stamp in microseconds, the packed little-endian payload.
+The last 4 bytes are the zlib CRC32 of everything before them.
+
+Mapping (units converted here, nothing estimated):
+- estGyroscope (deg/s) + estAcceleration (g, interpolated to the gyro times: the deck logs them
+  as separate events a few microseconds apart) -> imu, body x forward, y left, z up.
+- estFlow motion.deltaX/deltaY, PMW3901 counts accumulated since the previous estFlow record ->
+  angular flow in rad/s in the sensor's own axes: counts / interval / counts_per_rad. The first
+  record, whose interval is unknown, is dropped.
+- estTOF range.zrange (mm along the sensor axis; 0 means no reading) -> flow `height` in m, the
+  latest reading at or before each flow sample (what an on-board estimator has at that time).
+- estPose (motion capture x, y, z, qx, qy, qz, qw) -> reference, quaternion reordered qw first.
+  Checked on the real logs: world z up, right-handed; body x forward, y left, z up (the gyro
+  and the motion-capture attitude rates agree axis by axis), so no rotation is applied.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from ..log import FlowStream, ImuStream, Log, Origin, ReferenceStream
+
+MAGIC = 0xBC
+_TYPE_CHARS = frozenset("bBhHiIlLqQefd?")
+_RECORD_HEAD = 10  # uint16 id + uint64 time stamp (version 2)
+G0 = 9.80665
+
+# PMW3901: 35 x 35 pixels over a 42 deg field of view -> 35 / radians(42) = 47.75 pixels per
+# radian, and the motion registers count in tenths of a pixel (Bitcraze's FLOW_RESOLUTION = 0.1,
+# "measurements in 10x the motion pixels"), so 477.5 counts per radian. Bitcraze's estimator
+# (mm_flow.c) uses Npix / thetapix / FLOW_RESOLUTION = 35 / (2 sin 21 deg) / 0.1 = 488.3: the
+# chord of the field of view instead of its arc, 2.3 % more counts per radian.
+PMW3901_COUNTS_PER_RAD = 35.0 / math.radians(42.0) / 0.1
+
+# The Flow deck's PMW3901 axes against the Crazyflie body (found by `flowodom check-axes` on the
+# real logs, and the same flip as Bitcraze's flowdeck driver): body x = -sensor y,
+# body y = -sensor x. With the sensor's z along the optical axis (down), that is roll 180 deg
+# then yaw -90 deg.
+FLOWDECK_MOUNT_RPY_DEG = [180.0, 0.0, -90.0]
+
+
+def crazyflie_meta() -> dict[str, Any]:
+    """The Flow deck's sensor model and mounting as a config fragment (meta.toml): `flowodom run`
+    needs no further settings on a converted Crazyflie log."""
+    return {
+        "flow": {
+            "kind": "angular",
+            "mount_rpy_deg": list(FLOWDECK_MOUNT_RPY_DEG),
+            "height_source": "range",
+            # The PMW3901 does not focus closer than about 80 mm (sitting on the floor).
+            "min_height_m": 0.08,
+        },
+        # A multirotor's accelerometer senses thrust, not gravity: it reads about level at any
+        # tilt, so it must not correct roll and pitch.
+        "attitude": {"gravity_tilt": False},
+    }
+
+
+@dataclass(frozen=True)
+class EventType:
+    """One declared event: its id, name, variable names and the struct of its payload."""
+
+    id: int
+    name: str
+    fields: tuple[str, ...]
+    payload: struct.Struct
+
+
+@dataclass(frozen=True)
+class Events:
+    """The records of one event type: time stamps (s), one array per variable, and each record's
+    index in the file (for error messages)."""
+
+    t: NDArray[np.float64]
+    values: dict[str, NDArray[Any]]
+    record: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class EventLog:
+    """A parsed uSD event log. `dropped_bytes` > 0 only when a damaged tail was skipped
+    (`allow_truncated`); `readable_bytes` is how much of the file was used."""
+
+    source: str
+    version: int
+    types: dict[int, EventType]
+    events: dict[str, Events]
+    n_records: int
+    readable_bytes: int
+    dropped_bytes: int
+    damage: str
+
+
+def _cstring(b: bytes, off: int, src: str, what: str) -> tuple[str, int]:
+    end = b.find(b"\0", off)
+    if end < 0:
+        raise InputError(src, f"{what} is not NUL-terminated", row=off, row_name="byte offset")
+    try:
+        return b[off:end].decode("ascii"), end + 1
+    except UnicodeDecodeError:
+        raise InputError(src, f"{what} is not ASCII", row=off, row_name="byte offset") from None
+
+
+def _u16(b: bytes, off: int, src: str, what: str) -> int:
+    if off + 2 > len(b):
+        raise InputError(
+            src, f"file ends inside the header ({what})", row=off, row_name="byte offset"
+        )
+    return int(struct.unpack_from("<H", b, off)[0])
+
+
+def _header(b: bytes, src: str) -> tuple[int, dict[int, EventType], int]:
+    if not b:
+        raise InputError(src, "empty file (not a Crazyflie uSD log)")
+    if b[0] != MAGIC:
+        raise InputError(
+            src,
+            f"first byte 0x{b[0]:02X} is not the Crazyflie uSD log magic 0x{MAGIC:02X}",
+            row=0,
+            row_name="byte offset",
+        )
+    version = _u16(b, 1, src, "version")
+    if version != 2:
+        raise InputError(
+            src,
+            f"uSD log version {version} is not supported (expected 2)",
+            row=1,
+            row_name="byte offset",
+        )
+    n = _u16(b, 3, src, "event type count")
+    off = 5
+    types: dict[int, EventType] = {}
+    for _ in range(n):
+        at = off
+        eid = _u16(b, off, src, "event id")
+        name, off = _cstring(b, off + 2, src, "event name")
+        nvar = _u16(b, off, src, f"variable count of {name}")
+        off += 2
+        fields, chars = [], []
+        for _ in range(nvar):
+            var_at = off
+            var, off = _cstring(b, off, src, f"variable of {name}")
+            if len(var) < 4 or var[-3] != "(" or var[-1] != ")" or var[-2] not in _TYPE_CHARS:
+                raise InputError(
+                    src,
+                    f"variable {var!r} of event {name} is not 'name(t)' with a struct type t",
+                    row=var_at,
+                    row_name="byte offset",
+                )
+            fields.append(var[:-3])
+            chars.append(var[-2])
+        if eid in types:
+            raise InputError(src, f"event id {eid} declared twice", row=at, row_name="byte offset")
+        types[eid] = EventType(eid, name, tuple(fields), struct.Struct("<" + "".join(chars)))
+    return version, types, off
+
+
+def read_usd_events(path: str | Path, allow_truncated: bool = False) -> EventLog:
+    """Parse a Crazyflie uSD event log; raise InputError naming the file and byte offset or
+    record. A file cut off mid-record (or damaged from some record on) is an error that says how
+    much was readable, unless `allow_truncated`, which keeps every record before the damage."""
+    p = Path(path)
+    src = str(p)
+    try:
+        b = p.read_bytes()
+    except FileNotFoundError:
+        raise InputError(src, "no such file") from None
+    except OSError as e:
+        raise InputError(src, f"cannot read: {e.strerror}") from None
+    version, types, start = _header(b, src)
+    sizes = {eid: _RECORD_HEAD + et.payload.size for eid, et in types.items()}
+    offsets: list[int] = []
+    ids: list[int] = []
+    off, n = start, len(b)
+    stop = ""
+    while True:
+        if off + 2 > n:
+            stop = "short"
+            break
+        eid = b[off] | (b[off + 1] << 8)
+        size = sizes.get(eid)
+        if size is None:
+            stop = f"unknown event id {eid}"
+            break
+        if off + size > n:
+            stop = "short"
+            break
+        offsets.append(off)
+        ids.append(eid)
+        off += size
+    # A complete file stops exactly at its 4-byte CRC trailer, which must match.
+    crc_ok = off == n - 4 and zlib.crc32(b[:off]) == struct.unpack_from("<I", b, off)[0]
+    damage = ""
+    if not crc_ok:
+        if off == n - 4 and (stop != "short" or len(offsets) == 0):
+            # Every record parsed but the checksum differs: damage that cannot be located.
+            raise InputError(
+                src,
+                f"CRC32 mismatch over {off} bytes ({len(offsets)} records): the file is corrupt",
+            )
+        if stop == "short":
+            damage = (
+                f"truncated: record {len(offsets)} at byte offset {off} is cut off "
+                f"({n - off} of its bytes present, no CRC trailer)"
+                if off < n
+                else f"truncated after record {len(offsets) - 1}: no CRC trailer"
+            )
+        else:
+            damage = f"damaged: {stop} at byte offset {off} (record {len(offsets)})"
+        if not allow_truncated:
+            raise InputError(
+                src,
+                f"{damage}; {len(offsets)} complete records ({off} of {n} bytes) are readable "
+                "(--allow-truncated keeps them)",
+            )
+    id_arr = np.asarray(ids, dtype=np.int64)
+    off_arr = np.asarray(offsets, dtype=np.int64)
+    raw = np.frombuffer(b, dtype=np.uint8)
+    events: dict[str, Events] = {}
+    for eid, et in types.items():
+        rec = np.flatnonzero(id_arr == eid)
+        if rec.size == 0:
+            continue
+        block = raw[off_arr[rec][:, None] + np.arange(sizes[eid])]
+        ts = block[:, 2:_RECORD_HEAD].copy().view("<u8")[:, 0]
+        payload = np.ascontiguousarray(block[:, _RECORD_HEAD:])
+        dtype = np.dtype(
+            [(f, "<" + c) for f, c in zip(et.fields, et.payload.format[1:], strict=True)]
+        )
+        rows = payload.view(dtype)[:, 0] if dtype.itemsize else None
+        values = {f: rows[f].copy() for f in et.fields} if rows is not None else {}
+        events[et.name] = Events(ts.astype(np.float64) * 1e-6, values, rec)
+    return EventLog(
+        src, version, types, events, len(offsets), off, n - off if damage else 0, damage
+    )
+
+
+def _need(log: EventLog, name: str) -> Events:
+    ev = log.events.get(name)
+    if ev is None:
+        declared = ", ".join(et.name for et in log.types.values()) or "none"
+        raise InputError(log.source, f"no {name} records (event types declared: {declared})")
+    return ev
+
+
+def _column(log: EventLog, ev: Events, name: str, field: str) -> NDArray[np.float64]:
+    if field not in ev.values:
+        raise InputError(
+            log.source, f"event {name} has no variable {field} (has {', '.join(ev.values)})"
+        )
+    return ev.values[field].astype(np.float64)
+
+
+def read_crazyflie(
+    path: str | Path,
+    allow_truncated: bool = False,
+    counts_per_rad: float = PMW3901_COUNTS_PER_RAD,
+) -> Log:
+    """Read a Crazyflie uSD log (Flow deck, IMU, motion capture) into a validated Log.
+
+    `counts_per_rad` converts PMW3901 motion counts to radians (module docstring)."""
+    ev = read_usd_events(path, allow_truncated)
+    src = ev.source
+
+    def origin(e: Events) -> Origin:
+        return Origin(src, "record", 0, e.record)
+
+    gyro_ev = _need(ev, "estGyroscope")
+    acc_ev = _need(ev, "estAcceleration")
+    gyro = np.column_stack([_column(ev, gyro_ev, "estGyroscope", f"gyro.{a}") for a in "xyz"])
+    acc_g = np.column_stack([_column(ev, acc_ev, "estAcceleration", f"acc.{a}") for a in "xyz"])
+    tg = gyro_ev.t
+    if len(acc_ev.t) < 2 or np.any(np.diff(acc_ev.t) <= 0):
+        bad = int(np.flatnonzero(np.diff(acc_ev.t) <= 0)[0]) + 1 if len(acc_ev.t) >= 2 else 0
+        raise origin(acc_ev).error("accelerometer time stamps must strictly increase", bad, "t")
+    accel = G0 * np.column_stack([np.interp(tg, acc_ev.t, acc_g[:, i]) for i in range(3)])
+    imu = ImuStream(tg, np.radians(gyro), accel, origin(gyro_ev))
+
+    flow_ev = _need(ev, "estFlow")
+    tof_ev = _need(ev, "estTOF")
+    counts = np.column_stack([_column(ev, flow_ev, "estFlow", f"motion.delta{a}") for a in "XY"])
+    rng = _column(ev, tof_ev, "estTOF", "range.zrange") * 1e-3
+    valid = rng > 0.0
+    t_tof, rng = tof_ev.t[valid], rng[valid]
+    tf = flow_ev.t
+    dt = np.diff(tf)
+    if np.any(dt <= 0):
+        i = int(np.flatnonzero(dt <= 0)[0]) + 1
+        raise origin(flow_ev).error(f"time {tf[i]!r} s does not increase", i, "t")
+    # Latest range reading at or before each flow sample; flow before the first is unusable.
+    k = np.searchsorted(t_tof, tf[1:], side="right") - 1
+    use = k >= 0
+    if not use.any():
+        raise InputError(src, "no estTOF range reading before or during the flow records")
+    keep = np.flatnonzero(use) + 1
+    rate = counts[keep] / dt[keep - 1, None] / counts_per_rad
+    flow = FlowStream(
+        tf[keep],
+        rate,
+        rng[k[use]],
+        np.full(len(keep), np.nan),
+        kind="angular",
+        origin=Origin(src, "record", 0, flow_ev.record[keep]),
+    )
+
+    reference = None
+    if (pose := ev.events.get("estPose")) is not None:
+        c = {
+            f: _column(ev, pose, "estPose", f"locSrv.{f}")
+            for f in ("x", "y", "z", "qw", "qx", "qy", "qz")
+        }
+        reference = ReferenceStream(
+            pose.t,
+            np.column_stack([c["x"], c["y"], c["z"]]),
+            np.column_stack([c["qw"], c["qx"], c["qy"], c["qz"]]),
+            None,
+            origin(pose),
+        )
+    return Log(imu, flow, None, None, reference, crazyflie_meta(), source=src).validate()
+
+
+def is_crazyflie_log(path: str | Path) -> bool:
+    """True when the file starts like a Crazyflie uSD event log (magic byte, version 2)."""
+    try:
+        with Path(path).open("rb") as f:
+            head = f.read(3)
+    except OSError:
+        return False
+    return len(head) == 3 and head[0] == MAGIC and head[1] | (head[2] << 8) == 2
