@@ -274,7 +274,14 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "max_gap_s": Key(1.0, "reference gaps longer than this are not interpolated (s)"),
             "drift_window_step_s": Key(30.0, "drift window lengths are multiples of this (s)"),
-            "drift_max_window_s": Key(0.0, "longest drift window (s); 0: a third of the run"),
+            "drift_max_window_s": Key(
+                600.0, "longest drift window (s); at most a third of the run is used"
+            ),
+            "drift_floor": Key(
+                True,
+                "fit sigma^2 = k^2 T + c^2: the constant c absorbs the reference's own noise; "
+                "false: sigma = k sqrt(T) (exact references)",
+            ),
             "drift_sample_s": Key(1.0, "drift series are averaged over bins of this length (s)"),
             "drift_blocks": Key(10, "time blocks of the jackknife giving drift intervals"),
             "rpe_delta_s": Key(10.0, "time-based relative pose error interval (s)"),

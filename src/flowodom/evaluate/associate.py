@@ -1,0 +1,132 @@
+"""Time association: the reference interpolated at the estimate's times.
+
+Positions are interpolated linearly and attitudes by slerp between the two reference samples
+that bracket each estimate time. Estimate samples outside the reference's time span, or inside
+a reference gap longer than `max_gap_s` (a GPS outage must not be bridged by a straight line),
+are left out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from ..log import Origin, ReferenceStream
+from ..trajectory import Trajectory, cov_from_pairs
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Associated:
+    """Estimate and reference on the same times (M samples, all arrays aligned).
+
+    `index` are the rows of the original trajectory kept. `ref_quat` is None when the
+    reference has no attitude. Quaternions are qw qx qy qz, body to world.
+    """
+
+    t: Array
+    index: NDArray[np.int64]
+    est_pos: Array  # (M, 3) ENU m
+    est_quat: Array  # (M, 4)
+    est_cov: Array  # (M, 6, 6) over x, y, z, roll, pitch, yaw
+    est_speed: Array  # (M,) m/s
+    ref_pos: Array  # (M, 3) ENU m
+    ref_quat: Array | None  # (M, 4) or None
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def with_estimate(self, pos: Array, quat: Array, cov: Array) -> Associated:
+        """The same association with a transformed estimate (used by alignment)."""
+        return replace(self, est_pos=pos, est_quat=quat, est_cov=cov)
+
+
+def slerp_wxyz(t_ref: Array, quat: Array, t: Array) -> Array:
+    """Slerp of (N, 4) qw-first quaternions at times t (clamped to the reference span)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    if len(t_ref) == 1:
+        return np.repeat(quat[:1], len(t), axis=0)
+    rot = Slerp(t_ref, Rotation.from_quat(quat[:, [1, 2, 3, 0]]))
+    q = rot(np.clip(t, t_ref[0], t_ref[-1])).as_quat()
+    return q[:, [3, 0, 1, 2]]
+
+
+def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) -> Associated:
+    """Pair every trajectory pose inside the reference's span with the interpolated reference.
+
+    Raises InputError when the two share no time (wrong file, or clocks that differ).
+    """
+    t = traj.t
+    tr = ref.t
+    j = np.searchsorted(tr, t, side="right")
+    inside = (t >= tr[0]) & (t <= tr[-1])
+    # Bracketing samples tr[j-1] <= t < tr[j] (t == tr[-1] uses the last interval).
+    j = np.clip(j, 1, max(len(tr) - 1, 1))
+    if len(tr) > 1:
+        gap = tr[j] - tr[j - 1]
+        inside &= gap <= max_gap_s
+    keep = np.flatnonzero(inside)
+    if len(keep) < 2:
+        raise InputError(
+            ref.origin.source,
+            f"reference ({tr[0]:.3f}-{tr[-1]:.3f} s) and trajectory ({t[0]:.3f}-{t[-1]:.3f} s) "
+            "share fewer than 2 poses in time (different clocks?)",
+        )
+    tk = t[keep]
+    if len(tr) > 1:
+        jk = j[keep]
+        w = ((tk - tr[jk - 1]) / (tr[jk] - tr[jk - 1]))[:, None]
+        ref_pos = (1.0 - w) * ref.position[jk - 1] + w * ref.position[jk]
+    else:
+        ref_pos = np.repeat(ref.position[:1], len(tk), axis=0)
+    ref_quat = None if ref.quat is None else slerp_wxyz(tr, ref.quat, tk)
+    return Associated(
+        t=tk,
+        index=keep.astype(np.int64),
+        est_pos=np.ascontiguousarray(traj.position[keep]),
+        est_quat=np.ascontiguousarray(traj.quat[keep]),
+        est_cov=cov_from_pairs(traj.cov_upper[keep]),
+        est_speed=np.ascontiguousarray(traj.speed[keep]),
+        ref_pos=ref_pos,
+        ref_quat=ref_quat,
+    )
+
+
+def read_tum(path: Path) -> ReferenceStream:
+    """A TUM trajectory file (`t tx ty tz qx qy qz qw`, '#' comments) as a reference."""
+    try:
+        rows = np.loadtxt(path, comments="#", ndmin=2, dtype=np.float64)
+    except (ValueError, OSError) as e:
+        raise InputError(str(path), f"not a TUM file (t tx ty tz qx qy qz qw): {e}") from None
+    if rows.shape[0] == 0 or rows.shape[1] != 8:
+        raise InputError(str(path), f"TUM rows need 8 numbers, got {rows.shape[1]} per row")
+    origin = Origin(str(path), "line", 1)
+    return ReferenceStream(rows[:, 0], rows[:, 1:4], rows[:, [7, 4, 5, 6]], None, origin)
+
+
+def read_reference(path: str | Path) -> ReferenceStream:
+    """A reference from a log directory (its reference.csv), a reference CSV/Parquet
+    (ENU `t, x, y, z` or `t, lat, lon, alt`, optional `qw..qz`) or a TUM file; validated."""
+    from ..io.logdir import read_reference_table
+
+    p = Path(path)
+    if p.is_dir():
+        found = [p / f"reference{ext}" for ext in (".csv", ".parquet")]
+        existing = [f for f in found if f.exists()]
+        if not existing:
+            raise InputError(str(p), "log directory has no reference.csv")
+        ref = read_reference_table(existing[0])
+    elif not p.exists():
+        raise InputError(str(p), "file not found")
+    elif p.suffix in (".csv", ".parquet"):
+        ref = read_reference_table(p)
+    else:
+        ref = read_tum(p)
+    ref.validate()
+    return ref

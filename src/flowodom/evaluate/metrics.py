@@ -1,0 +1,305 @@
+"""Accuracy metrics of an estimate against a reference, and `evaluate`, which computes them all.
+
+Definitions are in docs/metrics.md: ATE (absolute trajectory error), RPE over time and over
+distance (relative pose error, as evo and KITTI define it), final error as a percentage of
+distance travelled, heading error per metre, path length, and the per-step jump measure of the
+smoothness argument (Fig. 8).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..io.tables import write_atomic_text
+from ..log import ReferenceStream
+from ..trajectory import Trajectory
+from .align import align
+from .associate import Associated, associate
+from .drift import Drift, drift
+from .errors import ErrorSeries, RefNoise, error_series, error_summary
+
+Array = NDArray[np.float64]
+Config = Mapping[str, Mapping[str, Any]]
+
+
+def _rotations(q: Array) -> Any:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(q[:, [1, 2, 3, 0]])
+
+
+def _stats(x: Array, unit: str) -> dict[str, float]:
+    if len(x) == 0:
+        return {}
+    return {
+        f"rmse_{unit}": float(np.sqrt(np.mean(x * x))),
+        f"mean_{unit}": float(np.mean(x)),
+        f"median_{unit}": float(np.median(x)),
+        f"std_{unit}": float(np.std(x)),
+        f"max_{unit}": float(np.max(x)),
+    }
+
+
+def ate(a: Associated) -> dict[str, Any]:
+    """Absolute trajectory error of an aligned association: statistics of |p_est - p_ref|
+    (3-D and horizontal, m) and, with a reference attitude, of the rotation angle of
+    R_ref^T R_est (deg)."""
+    e = a.est_pos - a.ref_pos
+    out: dict[str, Any] = {
+        "translation": _stats(np.linalg.norm(e, axis=1), "m"),
+        "horizontal": _stats(np.linalg.norm(e[:, :2], axis=1), "m"),
+    }
+    if a.ref_quat is not None:
+        ang = (_rotations(a.ref_quat).inv() * _rotations(a.est_quat)).magnitude()
+        out["rotation"] = _stats(np.degrees(ang), "deg")
+    return out
+
+
+def relative_errors(
+    a: Associated, i: NDArray[np.int64], j: NDArray[np.int64]
+) -> tuple[Array, Array | None]:
+    """Relative pose errors of the pairs (i, j): E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j), P the
+    estimate and Q the reference. Returns |translation of E| (m) and its rotation angle (rad);
+    without a reference attitude, the world-frame displacement error and None."""
+    dp_e = a.est_pos[j] - a.est_pos[i]
+    dp_r = a.ref_pos[j] - a.ref_pos[i]
+    if a.ref_quat is None:
+        return np.linalg.norm(dp_e - dp_r, axis=1), None
+    re, rr = _rotations(a.est_quat), _rotations(a.ref_quat)
+    rel_e_t = re[i].inv().apply(dp_e)
+    rel_r_t = rr[i].inv().apply(dp_r)
+    rel_r = rr[i].inv() * rr[j]
+    rel_e = re[i].inv() * re[j]
+    trans = rel_r.inv().apply(rel_e_t - rel_r_t)
+    rot = (rel_r.inv() * rel_e).magnitude()
+    return np.linalg.norm(trans, axis=1), rot
+
+
+def pairs_by_time(t: Array, delta_s: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Every i with j the first sample at least delta_s later, kept when t_j - t_i is within
+    one median sample interval of delta_s (gaps make no pair)."""
+    j = np.searchsorted(t, t + delta_s - 1e-9, side="left")
+    i = np.arange(len(t))
+    ok = j < len(t)
+    i, j = i[ok], j[ok]
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    ok = (t[j] - t[i]) <= delta_s + dt + 1e-9
+    return i[ok], j[ok]
+
+
+def pairs_by_distance(s: Array, delta_m: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Every i with j the first sample whose distance travelled s is at least delta_m more."""
+    j = np.searchsorted(s, s + delta_m, side="left")
+    i = np.arange(len(s))
+    ok = j < len(s)
+    return i[ok], j[ok]
+
+
+def rpe(a: Associated, delta_s: float, delta_m: float, s_ref: Array) -> dict[str, Any]:
+    """RPE over `delta_s` seconds and over `delta_m` metres of reference distance travelled
+    (`s_ref` at each sample): translation (m, and % of delta_m) and rotation (deg, and deg/m)."""
+    out: dict[str, Any] = {}
+    i, j = pairs_by_time(a.t, delta_s)
+    if len(i):
+        tr, rot = relative_errors(a, i, j)
+        out["time"] = {"delta_s": delta_s, "pairs": int(len(i)), **_stats(tr, "m")}
+        if rot is not None:
+            out["time"].update(_stats(np.degrees(rot), "deg"))
+    i, j = pairs_by_distance(s_ref, delta_m)
+    if len(i):
+        tr, rot = relative_errors(a, i, j)
+        d = s_ref[j] - s_ref[i]
+        out["distance"] = {
+            "delta_m": delta_m,
+            "pairs": int(len(i)),
+            **_stats(tr, "m"),
+            "rmse_percent": float(100.0 * np.sqrt(np.mean((tr / d) ** 2))),
+            "mean_percent": float(100.0 * np.mean(tr / d)),
+        }
+        if rot is not None:
+            out["distance"]["mean_deg_per_m"] = float(np.mean(np.degrees(rot) / d))
+            out["distance"]["rmse_deg_per_m"] = float(np.sqrt(np.mean((np.degrees(rot) / d) ** 2)))
+    return out
+
+
+def path_length(t: Array, pos: Array, bin_s: float = 1.0, min_step_m: float = 0.5) -> Array:
+    """Distance travelled (m) at each sample, robust to position noise and jumps at rest:
+    positions averaged over `bin_s` bins, then a point counts only once it is `min_step_m`
+    from the last counted one (a noisy fix at rest adds nothing). Interpolated to t."""
+    t0 = float(t[0])
+    nb = max(int((t[-1] - t0) / bin_s) + 1, 1)
+    b = np.minimum(((t - t0) / bin_s).astype(np.int64), nb - 1)
+    n = np.bincount(b, minlength=nb)
+    has = n > 0
+    centre = np.column_stack([np.bincount(b, pos[:, k], nb) for k in range(3)])[has] / n[has, None]
+    tc = np.bincount(b, t, nb)[has] / n[has]
+    cum = np.zeros(len(tc))
+    last = centre[0]
+    total = 0.0
+    for k in range(1, len(tc)):
+        step = math.dist(centre[k], last)
+        if step >= min_step_m:
+            total += step
+            last = centre[k]
+        cum[k] = total
+    return np.interp(t, tc, cum)
+
+
+def jump_measure(t: Array, pos: Array) -> Array:
+    """Per-sample jump (m): distance of each position from the line between its neighbours
+    at its time. A smooth path gives ~ a dt^2 / 4; a pose jump of size J gives about J."""
+    if len(t) < 3:
+        return np.zeros(len(t))
+    w = ((t[1:-1] - t[:-2]) / (t[2:] - t[:-2]))[:, None]
+    mid = (1.0 - w) * pos[:-2] + w * pos[2:]
+    return np.concatenate([[0.0], np.linalg.norm(pos[1:-1] - mid, axis=1), [0.0]])
+
+
+def smoothness(t: Array, pos: Array, threshold_m: float) -> dict[str, Any]:
+    """Summary of `jump_measure`: RMS, 99th percentile, max (m) and jumps above threshold."""
+    j = jump_measure(t, pos)
+    dur = max(float(t[-1] - t[0]), 1e-9)
+    n = int(np.sum(j > threshold_m))
+    return {
+        "rms_m": float(np.sqrt(np.mean(j * j))),
+        "p99_m": float(np.percentile(j, 99)),
+        "max_m": float(np.max(j)),
+        "jumps": n,
+        "jumps_per_hour": 3600.0 * n / dur,
+        "threshold_m": threshold_m,
+    }
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Everything `evaluate` computed: the aligned association, the error series, the drift
+    fits, the reference distance travelled per sample, and the metrics.json content."""
+
+    assoc: Associated
+    errors: ErrorSeries
+    drift: Drift
+    s_ref: Array
+    metrics: dict[str, Any]
+    reference: ReferenceStream
+
+
+def evaluate(
+    traj: Trajectory, ref: ReferenceStream, cfg: Config, align_method: str | None = None
+) -> Evaluation:
+    """Associate, align, and compute every metric of docs/metrics.md (settings `[evaluate]`,
+    reference noise `[reference]`)."""
+    ev = cfg["evaluate"]
+    method = align_method or ev["align"]
+    raw = associate(traj, ref, ev["max_gap_s"])
+    a, r, t = align(raw, method)
+    errs = error_series(a, RefNoise.from_config(cfg))
+    s_ref = path_length(a.t, a.ref_pos, ev["path_bin_s"], ev["path_min_step_m"])
+    s_est = path_length(a.t, a.est_pos, ev["path_bin_s"], ev["path_min_step_m"])
+    dr = drift(
+        a,
+        ev["drift_window_step_s"],
+        ev["drift_max_window_s"],
+        ev["drift_sample_s"],
+        ev["drift_blocks"],
+        ev["drift_floor"],
+    )
+    e_end = a.est_pos[-1] - a.ref_pos[-1]
+    length = float(s_ref[-1])
+    m: dict[str, Any] = {
+        "poses": int(len(traj)),
+        "associated": int(len(a)),
+        "duration_s": float(a.t[-1] - a.t[0]),
+        "alignment": {"method": method, "rotation": r.tolist(), "translation_m": t.tolist()},
+        "path_length_m": length,
+        "estimate_path_length_m": float(s_est[-1]),
+        "final_position_error_m": float(np.linalg.norm(e_end)),
+        "final_horizontal_error_m": float(np.linalg.norm(e_end[:2])),
+        "final_error_percent_of_distance": 100.0 * float(np.linalg.norm(e_end)) / length
+        if length > 0
+        else None,
+        "distance_error_percent": 100.0 * (float(s_est[-1]) - length) / length
+        if length > 0
+        else None,
+        "ate": ate(a),
+        "rpe": rpe(a, ev["rpe_delta_s"], ev["rpe_delta_m"], s_ref),
+        "errors": error_summary(errs),
+        "drift": dr.summary(),
+        "smoothness": {
+            "estimate": smoothness(traj.t, traj.position, ev["jump_threshold_m"]),
+            "reference": smoothness(ref.t, ref.position, ev["jump_threshold_m"]),
+        },
+    }
+    if "heading" in errs.error:
+        fh = math.degrees(float(errs.error["heading"][-1]))
+        m["final_heading_error_deg"] = fh
+        m["heading_error_deg_per_m"] = abs(fh) / length if length > 0 else None
+    return Evaluation(a, errs, dr, s_ref, m, ref)
+
+
+def _clean(x: Any) -> Any:
+    """JSON-safe: NaN and inf become null."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    return x
+
+
+def write_metrics(path: str | Path, metrics: Mapping[str, Any]) -> None:
+    """metrics.json, written atomically."""
+    text = json.dumps(_clean(dict(metrics)), indent=2)
+    write_atomic_text(path, lambda f: print(text, file=f))
+
+
+def summary_rows(m: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """The headline numbers of a metrics dict as (name, formatted value) rows."""
+
+    def f(v: Any, fmt: str = "{:.3f}") -> str:
+        return "-" if v is None else fmt.format(v)
+
+    e = m["errors"]
+    d = m["drift"]
+    rows = [
+        ("duration (s)", f(m["duration_s"], "{:.1f}")),
+        ("path length (m)", f(m["path_length_m"], "{:.2f}")),
+        ("distance error (%)", f(m["distance_error_percent"], "{:+.2f}")),
+        ("final position error (m)", f(m["final_position_error_m"])),
+        ("final error (% of distance)", f(m["final_error_percent_of_distance"], "{:.2f}")),
+        ("final heading error (deg)", f(m.get("final_heading_error_deg"), "{:+.2f}")),
+        ("heading error (deg/m)", f(m.get("heading_error_deg_per_m"), "{:.4f}")),
+        ("ATE RMSE (m)", f(m["ate"]["translation"].get("rmse_m"))),
+        ("RPE time RMSE (m)", f(m["rpe"].get("time", {}).get("rmse_m"))),
+        ("RPE distance (%)", f(m["rpe"].get("distance", {}).get("rmse_percent"), "{:.2f}")),
+        ("drift distance (m/sqrt h)", f(d.get("distance_m_per_sqrt_h"))),
+        ("drift heading (deg/sqrt h)", f(d.get("heading_deg_per_sqrt_h"))),
+    ]
+    for k in ("east", "north", "heading", "along", "cross"):
+        if k in e:
+            rows.append((f"{k} inside 3 sigma", f(e[k]["fraction_inside_3sigma"], "{:.1%}")))
+    nees = e["nees"]
+    if nees.get("samples"):
+        lo, hi = nees["mean_bounds"]
+        rows.append(
+            (f"mean NEES (dof {nees['dof']})", f"{nees['mean']:.2f} in [{lo:.2f}, {hi:.2f}]")
+        )
+    sm = m["smoothness"]
+    rows.append(("jumps est / ref", f"{sm['estimate']['jumps']} / {sm['reference']['jumps']}"))
+    return rows
+
+
+def format_table(rows: list[tuple[str, str]], title: str | None = None) -> str:
+    """Two aligned columns."""
+    w = max(len(k) for k, _ in rows)
+    lines = [title] if title else []
+    lines += [f"{k:<{w}}  {v}" for k, v in rows]
+    return "\n".join(lines)
