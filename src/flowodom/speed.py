@@ -65,27 +65,27 @@ def forward_axis(r_bs: Array) -> Array:
 @njit(cache=True, inline="always")
 def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
     """Angular-flow sensor model (docs/angular-flow.md): turn the flow payload d = (wx, wy,
-    range, quality), image-motion rate in rad/s about the sensor axes, into the paper's payload
-    (vx, vy, range, quality), sensor-frame ground velocity in m/s, in place. False: drop it.
+    range, quality), image-motion rate in rad/s about the sensor's x and y axes, into the
+    paper's payload (vx, vy, range, quality), sensor-frame ground velocity in m/s, in place.
+    False: drop the sample.
 
-    The rate is signed as the sensor's own motion (moving along +x at range r reads +v/r). A
-    body rotation w adds w x d to it, d the optical axis (the sensor's z line, on the side
-    facing body -z): F_x = v_x / r + s w_y, F_y = v_y / r - s w_x in sensor axes, s = +1 when
-    the sensor's z points down. The gyro at the flow time is the last corrected body rate.
+    Convention (PX4's and MAVLink's): a rotation of the sensor about its x axis at rate w reads
+    wx = w; translation at v along y at range r reads wx = -s v / r and along x reads
+    wy = +s v / r, where s = +1 when the sensor's z axis (the optical axis line) points to the
+    ground. So v_x = s r (wy - gyro_y) and v_y = -s r (wx - gyro_x): the body rotation rate
+    about the same sensor axes is removed (gyro compensation), using the last corrected rate.
     Also keeps the height above ground (range times the optical axis' tilt cosine) and its
     rate of change for `along_axis_velocity`.
     """
     r = P_R_BS
     # Optical axis in the body frame: the sensor's z column, flipped to face the ground.
     s = 1.0 if prm[r + 8] <= 0.0 else -1.0
-    fx = prm[P_ANG_SCALE] * d[0]
-    fy = prm[P_ANG_SCALE] * d[1]
+    px = prm[P_ANG_SCALE] * d[0]
+    py = prm[P_ANG_SCALE] * d[1]
     if prm[P_ANG_GYRO] > 0.0:
         wx, wy, wz = st[S_W], st[S_W + 1], st[S_W + 2]
-        w_sx = prm[r] * wx + prm[r + 3] * wy + prm[r + 6] * wz
-        w_sy = prm[r + 1] * wx + prm[r + 4] * wy + prm[r + 7] * wz
-        fx -= s * w_sy
-        fy += s * w_sx
+        px -= prm[r] * wx + prm[r + 3] * wy + prm[r + 6] * wz
+        py -= prm[r + 1] * wx + prm[r + 4] * wy + prm[r + 7] * wz
     # cos(tilt) of the optical axis = -(its world z) at the flow time.
     q = st[W_Q : W_Q + 4]
     attitude_at(st, t, q, 0)
@@ -104,8 +104,8 @@ def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
     st[S_ANG_VZ] = 0.0 if math.isnan(st[S_ANG_H]) else (h - st[S_ANG_H]) / (t - st[S_ANG_T])
     st[S_ANG_H] = h
     st[S_ANG_T] = t
-    d[0] = rng * fx
-    d[1] = rng * fy
+    d[0] = s * rng * py
+    d[1] = -s * rng * px
     d[2] = rng
     return True
 

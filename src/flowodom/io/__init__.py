@@ -24,12 +24,12 @@ __all__ = [
     "write_log_dir",
 ]
 
-CONTAINER_FORMATS = ("ros1", "ros2", "mcap", "ulog", "dataflash", "tlog")
+CONTAINER_FORMATS = ("ros1", "ros2", "mcap", "ulog", "dataflash", "tlog", "crazyflie")
 
 
 def sniff_format(path: str | Path) -> str | None:
-    """'logdir', 'ros1', 'ros2', 'mcap', 'ulog', 'dataflash' or 'tlog' from the first bytes
-    (tlog, which has no magic, by its extension); None when unrecognised."""
+    """'logdir', 'ros1', 'ros2', 'mcap', 'ulog', 'dataflash', 'crazyflie' or 'tlog' from the
+    first bytes (tlog, which has no magic, by its extension); None when unrecognised."""
     from .rosbag import sniff
 
     p = Path(path)
@@ -43,6 +43,8 @@ def sniff_format(path: str | Path) -> str | None:
         return "ulog"
     if head.startswith(b"\xa3\x95"):
         return "dataflash"
+    if head.startswith(b"\xbc"):  # Crazyflie uSD event log
+        return "crazyflie"
     if p.suffix.lower() == ".tlog":
         return "tlog"
     return None
@@ -62,6 +64,10 @@ def read_recording(path: str | Path, options: ReadOptions | None = None) -> Reco
         from .ulog import read_ulog
 
         return read_ulog(p, options)
+    if fmt == "crazyflie":
+        from .crazyflie import read_crazyflie
+
+        return read_crazyflie(p, options)
     if fmt in ("dataflash", "tlog"):
         from .mavlink import read_mavlink
 

@@ -10,8 +10,9 @@ Mapping (units converted here, nothing estimated):
 - estGyroscope (deg/s) + estAcceleration (g, interpolated to the gyro times: the deck logs them
   as separate events a few microseconds apart) -> imu, body x forward, y left, z up.
 - estFlow motion.deltaX/deltaY, PMW3901 counts accumulated since the previous estFlow record ->
-  angular flow in rad/s in the sensor's own axes: counts / interval / counts_per_rad. The first
-  record, whose interval is unknown, is dropped.
+  angular flow in rad/s about the sensor's own axes: counts / interval / counts_per_rad, at the
+  end of the interval (the record's time). The first record, whose interval is unknown, is
+  dropped.
 - estTOF range.zrange (mm along the sensor axis; 0 means no reading) -> flow `height` in m, the
   latest reading at or before each flow sample (what an on-board estimator has at that time).
 - estPose (motion capture x, y, z, qx, qy, qz, qw) -> reference, quaternion reordered qw first.
@@ -32,7 +33,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
-from ..log import FlowStream, ImuStream, Log, Origin, ReferenceStream
+from ..log import FlowStream, ImuStream, Origin, ReferenceStream
+from .recording import Channel, ReadOptions, Recording, Truncation, check_truncation, fill_height
 
 MAGIC = 0xBC
 _TYPE_CHARS = frozenset("bBhHiIlLqQefd?")
@@ -46,11 +48,11 @@ G0 = 9.80665
 # chord of the field of view instead of its arc, 2.3 % more counts per radian.
 PMW3901_COUNTS_PER_RAD = 35.0 / math.radians(42.0) / 0.1
 
-# The Flow deck's PMW3901 axes against the Crazyflie body (found by `flowodom check-axes` on the
-# real logs, and the same flip as Bitcraze's flowdeck driver): body x = -sensor y,
-# body y = -sensor x. With the sensor's z along the optical axis (down), that is roll 180 deg
-# then yaw -90 deg.
-FLOWDECK_MOUNT_RPY_DEG = [180.0, 0.0, -90.0]
+# The Flow deck's PMW3901 against the Crazyflie body, found by `flowodom check-axes` on the real
+# logs: deltaX grows with a rotation about body -x and deltaY with one about body +y (the counts
+# are rates about the sensor axes, PX4's convention), and the optical axis points down: sensor
+# x = body -x, y = body +y, z = body -z, a half turn about body y = roll 180, yaw 180 deg.
+FLOWDECK_MOUNT_RPY_DEG = [180.0, 0.0, 180.0]
 
 
 def crazyflie_meta() -> dict[str, Any]:
@@ -92,17 +94,15 @@ class Events:
 
 @dataclass(frozen=True)
 class EventLog:
-    """A parsed uSD event log. `dropped_bytes` > 0 only when a damaged tail was skipped
-    (`allow_truncated`); `readable_bytes` is how much of the file was used."""
+    """A parsed uSD event log; `truncation` says how much was readable when a damaged tail was
+    skipped (`allow_truncated`)."""
 
     source: str
     version: int
     types: dict[int, EventType]
     events: dict[str, Events]
     n_records: int
-    readable_bytes: int
-    dropped_bytes: int
-    damage: str
+    truncation: Truncation | None
 
 
 def _cstring(b: bytes, off: int, src: str, what: str) -> tuple[str, int]:
@@ -203,30 +203,24 @@ def read_usd_events(path: str | Path, allow_truncated: bool = False) -> EventLog
         ids.append(eid)
         off += size
     # A complete file stops exactly at its 4-byte CRC trailer, which must match.
-    crc_ok = off == n - 4 and zlib.crc32(b[:off]) == struct.unpack_from("<I", b, off)[0]
-    damage = ""
-    if not crc_ok:
-        if off == n - 4 and (stop != "short" or len(offsets) == 0):
+    cut = None
+    if not (off == n - 4 and zlib.crc32(b[:off]) == struct.unpack_from("<I", b, off)[0]):
+        if off == n - 4 and (stop != "short" or not offsets):
             # Every record parsed but the checksum differs: damage that cannot be located.
             raise InputError(
                 src,
                 f"CRC32 mismatch over {off} bytes ({len(offsets)} records): the file is corrupt",
             )
         if stop == "short":
-            damage = (
-                f"truncated: record {len(offsets)} at byte offset {off} is cut off "
-                f"({n - off} of its bytes present, no CRC trailer)"
+            detail = (
+                f"record {len(offsets)} at byte offset {off} is cut off, no CRC trailer"
                 if off < n
-                else f"truncated after record {len(offsets) - 1}: no CRC trailer"
+                else f"no CRC trailer after record {len(offsets) - 1}"
             )
         else:
-            damage = f"damaged: {stop} at byte offset {off} (record {len(offsets)})"
-        if not allow_truncated:
-            raise InputError(
-                src,
-                f"{damage}; {len(offsets)} complete records ({off} of {n} bytes) are readable "
-                "(--allow-truncated keeps them)",
-            )
+            detail = f"{stop} at byte offset {off} (record {len(offsets)})"
+        cut = Truncation(off, n, f"{len(offsets)} complete records; {detail}")
+        check_truncation(src, cut, ReadOptions(allow_truncated=allow_truncated))
     id_arr = np.asarray(ids, dtype=np.int64)
     off_arr = np.asarray(offsets, dtype=np.int64)
     raw = np.frombuffer(b, dtype=np.uint8)
@@ -244,9 +238,7 @@ def read_usd_events(path: str | Path, allow_truncated: bool = False) -> EventLog
         rows = payload.view(dtype)[:, 0] if dtype.itemsize else None
         values = {f: rows[f].copy() for f in et.fields} if rows is not None else {}
         events[et.name] = Events(ts.astype(np.float64) * 1e-6, values, rec)
-    return EventLog(
-        src, version, types, events, len(offsets), off, n - off if damage else 0, damage
-    )
+    return EventLog(src, version, types, events, len(offsets), cut)
 
 
 def _need(log: EventLog, name: str) -> Events:
@@ -267,14 +259,16 @@ def _column(log: EventLog, ev: Events, name: str, field: str) -> NDArray[np.floa
 
 def read_crazyflie(
     path: str | Path,
-    allow_truncated: bool = False,
+    options: ReadOptions | None = None,
     counts_per_rad: float = PMW3901_COUNTS_PER_RAD,
-) -> Log:
-    """Read a Crazyflie uSD log (Flow deck, IMU, motion capture) into a validated Log.
+) -> Recording:
+    """Read a Crazyflie uSD log (Flow deck, IMU, motion capture) into a Recording.
 
     `counts_per_rad` converts PMW3901 motion counts to radians (module docstring)."""
-    ev = read_usd_events(path, allow_truncated)
+    opts = options or ReadOptions()
+    ev = read_usd_events(path, opts.allow_truncated)
     src = ev.source
+    notes = [ev.truncation.message()] if ev.truncation else []
 
     def origin(e: Events) -> Origin:
         return Origin(src, "record", 0, e.record)
@@ -283,38 +277,33 @@ def read_crazyflie(
     acc_ev = _need(ev, "estAcceleration")
     gyro = np.column_stack([_column(ev, gyro_ev, "estGyroscope", f"gyro.{a}") for a in "xyz"])
     acc_g = np.column_stack([_column(ev, acc_ev, "estAcceleration", f"acc.{a}") for a in "xyz"])
+    bad = np.flatnonzero(np.diff(acc_ev.t) <= 0)
+    if bad.size:
+        raise origin(acc_ev).error("time stamps must strictly increase", int(bad[0]) + 1, "t")
     tg = gyro_ev.t
-    if len(acc_ev.t) < 2 or np.any(np.diff(acc_ev.t) <= 0):
-        bad = int(np.flatnonzero(np.diff(acc_ev.t) <= 0)[0]) + 1 if len(acc_ev.t) >= 2 else 0
-        raise origin(acc_ev).error("accelerometer time stamps must strictly increase", bad, "t")
     accel = G0 * np.column_stack([np.interp(tg, acc_ev.t, acc_g[:, i]) for i in range(3)])
     imu = ImuStream(tg, np.radians(gyro), accel, origin(gyro_ev))
 
     flow_ev = _need(ev, "estFlow")
     tof_ev = _need(ev, "estTOF")
     counts = np.column_stack([_column(ev, flow_ev, "estFlow", f"motion.delta{a}") for a in "XY"])
-    rng = _column(ev, tof_ev, "estTOF", "range.zrange") * 1e-3
-    valid = rng > 0.0
-    t_tof, rng = tof_ev.t[valid], rng[valid]
     tf = flow_ev.t
     dt = np.diff(tf)
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0]) + 1
         raise origin(flow_ev).error(f"time {tf[i]!r} s does not increase", i, "t")
-    # Latest range reading at or before each flow sample; flow before the first is unusable.
-    k = np.searchsorted(t_tof, tf[1:], side="right") - 1
-    use = k >= 0
-    if not use.any():
-        raise InputError(src, "no estTOF range reading before or during the flow records")
-    keep = np.flatnonzero(use) + 1
-    rate = counts[keep] / dt[keep - 1, None] / counts_per_rad
+    rate = counts[1:] / dt[:, None] / counts_per_rad
+    rng = _column(ev, tof_ev, "estTOF", "range.zrange") * 1e-3  # 0: no reading
+    height = fill_height(tf[1:], tof_ev.t, rng, notes, "estTOF")
+    if height is None:
+        raise InputError(src, "estTOF has no valid range reading (all 0)")
     flow = FlowStream(
-        tf[keep],
+        tf[1:],
         rate,
-        rng[k[use]],
-        np.full(len(keep), np.nan),
+        height,
+        np.full(len(rate), np.nan),
         kind="angular",
-        origin=Origin(src, "record", 0, flow_ev.record[keep]),
+        origin=Origin(src, "record", 0, flow_ev.record[1:]),
     )
 
     reference = None
@@ -330,14 +319,25 @@ def read_crazyflie(
             None,
             origin(pose),
         )
-    return Log(imu, flow, None, None, reference, crazyflie_meta(), source=src).validate()
-
-
-def is_crazyflie_log(path: str | Path) -> bool:
-    """True when the file starts like a Crazyflie uSD event log (magic byte, version 2)."""
-    try:
-        with Path(path).open("rb") as f:
-            head = f.read(3)
-    except OSError:
-        return False
-    return len(head) == 3 and head[0] == MAGIC and head[1] | (head[2] << 8) == 2
+    maps = {
+        "estGyroscope": "imu gyro (deg/s -> rad/s)",
+        "estAcceleration": "imu accel (g -> m/s^2)",
+        "estFlow": "flow, angular (PMW3901 counts -> rad/s)",
+        "estTOF": "flow height (mm -> m, along the sensor axis)",
+        "estPose": "reference (motion capture, qw first)",
+    }
+    channels = [
+        Channel(name, "uSD event", len(e.t), float(e.t[0]), float(e.t[-1]), maps.get(name, "-"))
+        for name, e in ev.events.items()
+    ]
+    return Recording(
+        src,
+        "crazyflie",
+        channels,
+        imu=imu,
+        flow=flow,
+        reference=reference,
+        meta=crazyflie_meta(),
+        truncation=ev.truncation,
+        notes=notes,
+    )
