@@ -42,6 +42,7 @@ from .state import (
     EVENT_WIDTH,
     P_AC_BIN,
     P_AC_BW,
+    P_AC_MAX_PITCH,
     P_AC_MAX_YAW,
     P_AC_MEMORY,
     P_AC_MIN_POINTS,
@@ -69,6 +70,7 @@ from .state import (
     S_CAL_WIN,
     S_CAL_YAW_LP,
     S_HAS_IMU,
+    S_Q,
     S_SCALE,
     S_SCALE_VAR,
     S_SPEED,
@@ -94,6 +96,7 @@ REASONS = (
     "wheels disagree on direction",
     "wheel speeds disagree",
     "yaw rate",
+    "slope",
     "flow quality",
     "flow and wheels disagree on direction",
     "implausible scale",
@@ -106,6 +109,7 @@ REASONS = (
     R_DIRECTION,
     R_WHEELS,
     R_YAW,
+    R_SLOPE,
     R_QUALITY,
     R_FLOW_DIRECTION,
     R_IMPLAUSIBLE,
@@ -138,8 +142,9 @@ WINDOW_COLUMNS = (
     A_NMIX,  # ... wheels disagreeing on direction
     A_YAW,  # largest |low-passed yaw rate|
     A_STAT,  # 1 if stationary at any time
-) = range(15)
-assert A_STAT < CAL_WINDOW
+    A_PITCH,  # largest |sin pitch|
+) = range(16)
+assert A_PITCH < CAL_WINDOW
 # Per-bin sufficient statistics, offsets into a bin's CAL_BIN_STATS slots.
 B_W, B_W2, B_H, B_HH, B_S, B_HS, B_SS = range(CAL_BIN_STATS)
 YAW_LOWPASS_S = 0.2  # time constant of the yaw-rate low-pass: gyro noise off, a 1 s turn on
@@ -211,6 +216,8 @@ def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
         reason = R_WHEELS
     elif st[w + A_YAW] > prm[P_AC_MAX_YAW]:
         reason = R_YAW
+    elif st[w + A_PITCH] > prm[P_AC_MAX_PITCH]:
+        reason = R_SLOPE
     elif st[w + A_QMIN] < prm[P_AC_MIN_QUALITY]:
         reason = R_QUALITY
     elif not s > 0.0:
@@ -272,6 +279,10 @@ def on_imu(st: Array, prm: Array, t: float, wz: float) -> None:
         st[S_CAL_YAW_LP] = wz
     a = S_CAL_WIN + A_YAW
     st[a] = max(st[a], abs(st[S_CAL_YAW_LP]))
+    # sin(pitch) = -R[2, 0] of the body-to-world rotation.
+    r20 = 2.0 * (st[S_Q + 1] * st[S_Q + 3] - st[S_Q] * st[S_Q + 2])
+    a = S_CAL_WIN + A_PITCH
+    st[a] = max(st[a], abs(r20))
 
 
 @njit(cache=True)
@@ -692,6 +703,7 @@ def set_params(prm: Array, cfg: Config, cal: Calibration | None) -> None:
     prm[P_AC_WHEEL_TOL] = ac["wheel_tolerance"]
     prm[P_AC_NOISE_FLOOR] = ac["noise_floor"]
     prm[P_AC_MAX_YAW] = ac["max_yaw_rate"]
+    prm[P_AC_MAX_PITCH] = math.sin(min(ac["max_pitch"], math.pi / 2))
     prm[P_AC_BW] = ac["bandwidth_m"]
     prm[P_AC_MIN_POINTS] = ac["min_points"]
     prm[P_AC_MIN_QUALITY] = ac["min_quality"]

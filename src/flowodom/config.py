@@ -233,7 +233,10 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "noise_floor": Key(0.03, "the mean wheel speed must stay above this (m/s)"),
             "max_yaw_rate": Key(
-                0.02, "the low-passed (0.2 s) IMU yaw rate must stay below this (rad/s)"
+                0.008, "the low-passed (0.2 s) IMU yaw rate must stay below this (rad/s)"
+            ),
+            "max_pitch": Key(
+                0.035, "|pitch| must stay below this (rad): wheels slip uphill, skid downhill"
             ),
             "bandwidth_m": Key(0.05, "Gaussian kernel bandwidth over height (m)"),
             "min_points": Key(
