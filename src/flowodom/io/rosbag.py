@@ -129,14 +129,12 @@ def sniff(path: Path) -> str | None:
 # ---- truncated files --------------------------------------------------------------------------
 
 
-def _mcap_complete(path: Path) -> tuple[int, int]:
-    """(end of the last complete record, number of complete records) of an MCAP file."""
-    data = path.read_bytes()
-    pos, n = len(MCAP_MAGIC), 0
+def _mcap_records(data: bytes, pos: int) -> tuple[int, int]:
+    """Walk MCAP records from `pos`: (end of the last complete one, how many)."""
+    n = 0
     while pos + 9 <= len(data):
         op = data[pos]
-        size = int.from_bytes(data[pos + 1 : pos + 9], "little")
-        end = pos + 9 + size
+        end = pos + 9 + int.from_bytes(data[pos + 1 : pos + 9], "little")
         if end > len(data) or op == 0x00:
             break
         pos, n = end, n + 1
@@ -145,26 +143,37 @@ def _mcap_complete(path: Path) -> tuple[int, int]:
     return pos, n
 
 
-def _mcap_repaired(path: Path, readable: int, tmp: Path) -> Path:
-    """A copy of the readable records closed with DataEnd and a summary-less footer, so the
-    MCAP reader scans it as a complete file."""
-    out = tmp / (path.stem + ".mcap")
-    with path.open("rb") as f, out.open("wb") as g:
-        g.write(f.read(readable))
-        g.write(b"\x0f" + (4).to_bytes(8, "little") + bytes(4))  # DataEnd, no CRC
-        g.write(b"\x02" + (20).to_bytes(8, "little") + bytes(20))  # Footer, no summary
-        g.write(MCAP_MAGIC)
-    return out
+def _mcap_salvage(data: bytes) -> tuple[bytes, Truncation]:
+    """The complete records of a cut-off MCAP file, closed with DataEnd and a summary-less
+    footer so the MCAP reader scans it as a whole file. A chunk cut part-way still gives its
+    complete inner records when they are not compressed (they are valid top-level records)."""
+    readable, n = _mcap_records(data, len(MCAP_MAGIC))
+    body, used, detail = data[:readable], readable, f"{n} complete MCAP records kept"
+    h = readable + 9
+    if readable + 9 <= len(data) and data[readable] == 0x06 and h + 32 <= len(data):
+        # Chunk: start u64, end u64, uncompressed size u64, crc u32, compression string, u64.
+        clen = int.from_bytes(data[h + 28 : h + 32], "little")
+        start = h + 32 + clen + 8
+        if clen == 0 and start <= len(data):
+            used, inner = _mcap_records(data, start)
+            body += data[start:used]
+            detail += f", {inner} from the cut-off chunk"
+    tail = b"\x0f" + (4).to_bytes(8, "little") + bytes(4)  # DataEnd, no CRC
+    tail += b"\x02" + (20).to_bytes(8, "little") + bytes(20) + MCAP_MAGIC  # Footer
+    return body + tail, Truncation(used, len(data), detail)
 
 
-def _mcap_truncation(path: Path) -> tuple[Truncation | None, int]:
+def _mcap_truncation(path: Path, tmp: Path) -> tuple[Truncation | None, Path]:
+    """(None, path) for a complete MCAP file, else what was salvaged and a repaired copy."""
     size = path.stat().st_size
     with path.open("rb") as f:
         f.seek(max(0, size - 8))
         if f.read(8) == MCAP_MAGIC and size > 16:
-            return None, size
-    readable, n = _mcap_complete(path)
-    return Truncation(readable, size, f"{n} complete MCAP records kept"), readable
+            return None, path
+    fixed, cut = _mcap_salvage(path.read_bytes())
+    out = tmp / (path.stem + ".mcap")
+    out.write_bytes(fixed)
+    return cut, out
 
 
 # ---- reading ----------------------------------------------------------------------------------
@@ -186,10 +195,8 @@ def read_rosbag(path: str | Path, opts: ReadOptions | None = None) -> Recording:
         tmp = Path(tmpdir)
         bag = p
         if kind == "mcap":
-            cut, readable = _mcap_truncation(p)
+            cut, bag = _mcap_truncation(p, tmp)
             check_truncation(src, cut, opts)
-            if cut is not None:
-                bag = _mcap_repaired(p, readable, tmp)
         elif p.is_file() and p.suffix != (".bag" if kind == "ros1" else ".db3"):
             # rosbags picks the format by file name; give it the name the content says.
             bag = tmp / (p.stem + (".bag" if kind == "ros1" else ".db3"))
