@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from ..errors import FlowodomError
 
-COMMANDS = ("run", "config_cmd", "inspect", "convert")
+COMMANDS = ("run", "config_cmd", "inspect", "convert", "evaluate", "calibrate")
 
 
 def build_parser() -> argparse.ArgumentParser:

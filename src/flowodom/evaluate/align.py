@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from . import quat as q
 from .associate import Associated
 
 Array = NDArray[np.float64]
@@ -49,21 +50,6 @@ def umeyama(src: Array, dst: Array, yaw_only: bool = False) -> tuple[Array, Arra
     return r, mu_d - r @ mu_s
 
 
-def _quat_mul(a: Array, b: Array) -> Array:
-    """Hamilton products a * b of qw-first quaternions (broadcast over rows)."""
-    aw, ax, ay, az = np.moveaxis(np.atleast_2d(a), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.atleast_2d(b), -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
 def _quat_of_matrix(r: Array) -> Array:
     from scipy.spatial.transform import Rotation
 
@@ -74,7 +60,7 @@ def _quat_of_matrix(r: Array) -> Array:
 def transform(a: Associated, r: Array, t: Array) -> Associated:
     """The association with the estimate moved by x -> R x + t (attitude and covariance too)."""
     pos = a.est_pos @ r.T + t
-    quat = _quat_mul(_quat_of_matrix(r), a.est_quat)
+    quat = q.mul(_quat_of_matrix(r), a.est_quat)
     cov = a.est_cov.copy()
     cov[:, :3, :3] = r @ a.est_cov[:, :3, :3] @ r.T
     cov[:, :3, 3:] = r @ a.est_cov[:, :3, 3:]

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from ..errors import InputError
 from ..log import Origin, ReferenceStream
 from ..trajectory import Trajectory, cov_from_pairs
+from . import quat
 
 Array = NDArray[np.float64]
 
@@ -44,17 +45,6 @@ class Associated:
     def with_estimate(self, pos: Array, quat: Array, cov: Array) -> Associated:
         """The same association with a transformed estimate (used by alignment)."""
         return replace(self, est_pos=pos, est_quat=quat, est_cov=cov)
-
-
-def slerp_wxyz(t_ref: Array, quat: Array, t: Array) -> Array:
-    """Slerp of (N, 4) qw-first quaternions at times t (clamped to the reference span)."""
-    from scipy.spatial.transform import Rotation, Slerp
-
-    if len(t_ref) == 1:
-        return np.repeat(quat[:1], len(t), axis=0)
-    rot = Slerp(t_ref, Rotation.from_quat(quat[:, [1, 2, 3, 0]]))
-    q = rot(np.clip(t, t_ref[0], t_ref[-1])).as_quat()
-    return q[:, [3, 0, 1, 2]]
 
 
 def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) -> Associated:
@@ -85,14 +75,24 @@ def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) ->
         ref_pos = (1.0 - w) * ref.position[jk - 1] + w * ref.position[jk]
     else:
         ref_pos = np.repeat(ref.position[:1], len(tk), axis=0)
-    ref_quat = None if ref.quat is None else slerp_wxyz(tr, ref.quat, tk)
+    ref_quat = None
+    if ref.quat is not None:
+        q = ref.quat / np.linalg.norm(ref.quat, axis=1, keepdims=True)
+        if len(tr) > 1:
+            ref_quat = quat.slerp(q[jk - 1], q[jk], w[:, 0])
+        else:
+            ref_quat = np.repeat(q[:1], len(tk), axis=0)
+    # Usually one contiguous run of rows: slices avoid copying a long trajectory.
+    rows: slice | NDArray[np.int64] = keep
+    if keep[-1] - keep[0] + 1 == len(keep):
+        rows = slice(int(keep[0]), int(keep[-1]) + 1)
     return Associated(
         t=tk,
         index=keep.astype(np.int64),
-        est_pos=np.ascontiguousarray(traj.position[keep]),
-        est_quat=np.ascontiguousarray(traj.quat[keep]),
-        est_cov=cov_from_pairs(traj.cov_upper[keep]),
-        est_speed=np.ascontiguousarray(traj.speed[keep]),
+        est_pos=traj.position[rows],
+        est_quat=traj.quat[rows],
+        est_cov=cov_from_pairs(np.ascontiguousarray(traj.cov_upper[rows])),
+        est_speed=traj.speed[rows],
         ref_pos=ref_pos,
         ref_quat=ref_quat,
     )

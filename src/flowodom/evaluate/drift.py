@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..attitude import rpy_from_quat
+from . import quat
 from .associate import Associated
 from .errors import t_ppf
 
@@ -87,12 +87,6 @@ def _bin_means(t: Array, values: Array, t0: float, dt: float, nbins: int) -> Arr
         out[:, k] = np.bincount(b, weights=values[:, k], minlength=nbins)
     with np.errstate(invalid="ignore", divide="ignore"):
         return out / n[:, None]
-
-
-def _forward(quat: Array) -> Array:
-    """Body x axis in the world frame for qw-first quaternions (N, 3)."""
-    w, x, y, z = quat.T
-    return np.column_stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])
 
 
 def distance_travelled(pos: Array, forward: Array) -> Array:
@@ -207,14 +201,14 @@ def drift(
     duration = float(a.t[-1] - a.t[0])
     max_w = min(max_window_s, duration / 3.0)
     nbins = max(int(duration / sample_s) + 1, 1)
-    f_est = _forward(a.est_quat)
-    f_ref = f_est if a.ref_quat is None else _forward(a.ref_quat)
+    f_est = quat.forward(a.est_quat)
+    f_ref = f_est if a.ref_quat is None else quat.forward(a.ref_quat)
     cols = [
         distance_travelled(a.est_pos, f_est) - distance_travelled(a.ref_pos, f_ref),
     ]
     if a.ref_quat is not None:
-        yaw_e = np.unwrap(rpy_from_quat(a.est_quat)[:, 2])
-        yaw_r = np.unwrap(rpy_from_quat(a.ref_quat)[:, 2])
+        yaw_e = np.unwrap(quat.yaw(a.est_quat))
+        yaw_r = np.unwrap(quat.yaw(a.ref_quat))
         cols.append(yaw_e - yaw_r)
     binned = _bin_means(a.t, np.column_stack(cols), float(a.t[0]), sample_s, nbins)
     dist = _drift_of(binned[:, 0], sample_s, step_s, max_w, blocks, floor)

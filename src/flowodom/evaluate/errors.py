@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..attitude import rpy_from_quat
+from . import quat
 from .associate import Associated
 
 Array = NDArray[np.float64]
@@ -82,8 +82,8 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     """Errors and predicted sigmas for an (aligned) association."""
     e = a.est_pos - a.ref_pos
     p = a.est_cov
-    est_yaw = rpy_from_quat(a.est_quat)[:, 2]
-    ref_yaw = None if a.ref_quat is None else rpy_from_quat(a.ref_quat)[:, 2]
+    est_yaw = quat.yaw(a.est_quat)
+    ref_yaw = None if a.ref_quat is None else quat.yaw(a.ref_quat)
     track = est_yaw if ref_yaw is None else ref_yaw
     c, s = np.cos(track), np.sin(track)
     pxx, pxy, pyy = p[:, 0, 0], p[:, 0, 1], p[:, 1, 1]

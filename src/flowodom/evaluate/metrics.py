@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from ..io.tables import write_atomic_text
 from ..log import ReferenceStream
 from ..trajectory import Trajectory
+from . import quat
 from .align import align
 from .associate import Associated, associate
 from .drift import Drift, drift
@@ -28,12 +29,6 @@ from .errors import ErrorSeries, RefNoise, error_series, error_summary
 
 Array = NDArray[np.float64]
 Config = Mapping[str, Mapping[str, Any]]
-
-
-def _rotations(q: Array) -> Any:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_quat(q[:, [1, 2, 3, 0]])
 
 
 def _stats(x: Array, unit: str) -> dict[str, float]:
@@ -58,7 +53,7 @@ def ate(a: Associated) -> dict[str, Any]:
         "horizontal": _stats(np.linalg.norm(e[:, :2], axis=1), "m"),
     }
     if a.ref_quat is not None:
-        ang = (_rotations(a.ref_quat).inv() * _rotations(a.est_quat)).magnitude()
+        ang = quat.angle(quat.mul(quat.conj(a.ref_quat), a.est_quat))
         out["rotation"] = _stats(np.degrees(ang), "deg")
     return out
 
@@ -73,13 +68,12 @@ def relative_errors(
     dp_r = a.ref_pos[j] - a.ref_pos[i]
     if a.ref_quat is None:
         return np.linalg.norm(dp_e - dp_r, axis=1), None
-    re, rr = _rotations(a.est_quat), _rotations(a.ref_quat)
-    rel_e_t = re[i].inv().apply(dp_e)
-    rel_r_t = rr[i].inv().apply(dp_r)
-    rel_r = rr[i].inv() * rr[j]
-    rel_e = re[i].inv() * re[j]
-    trans = rel_r.inv().apply(rel_e_t - rel_r_t)
-    rot = (rel_r.inv() * rel_e).magnitude()
+    qe_i, qr_i = quat.conj(a.est_quat[i]), quat.conj(a.ref_quat[i])
+    rel_e = quat.mul(qe_i, a.est_quat[j])
+    rel_r = quat.mul(qr_i, a.ref_quat[j])
+    rel_r_inv = quat.conj(rel_r)
+    trans = quat.rotate(rel_r_inv, quat.rotate(qe_i, dp_e) - quat.rotate(qr_i, dp_r))
+    rot = quat.angle(quat.mul(rel_r_inv, rel_e))
     return np.linalg.norm(trans, axis=1), rot
 
 

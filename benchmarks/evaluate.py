@@ -1,0 +1,83 @@
+"""Speed of `flowodom evaluate`: whole process (start-up, reading, every metric) on 100k poses.
+
+Target (issue 6): under 1 s for 100k poses. Prints a table: `python benchmarks/evaluate.py`.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flowodom.config import build_config
+from flowodom.evaluate import evaluate, read_reference, write_metrics
+from flowodom.trajectory import COV_PAIRS, Trajectory, read_trajectory
+
+
+def write_case(d: Path, n: int) -> tuple[Path, Path]:
+    """A 100 Hz trajectory of n poses driving a slow circle, and a 50 Hz noisy reference."""
+    rng = np.random.default_rng(0)
+    t = np.arange(n) * 0.01
+    yaw = 0.01 * t
+    pos = np.column_stack([30 * np.sin(yaw), 30 * (1 - np.cos(yaw)), 0 * t])
+    q = Rotation.from_euler("z", yaw[:, None]).as_quat()[:, [3, 0, 1, 2]]
+    cov = np.zeros((n, 6, 6))
+    cov[:, 0, 0] = cov[:, 1, 1] = 1e-4 * t + 1e-6
+    cov[:, 2, 2] = cov[:, 3, 3] = cov[:, 4, 4] = cov[:, 5, 5] = 1e-6 * t + 1e-8
+    upper = np.column_stack([cov[:, i, j] for i, j in COV_PAIRS])
+    est = pos + np.cumsum(rng.normal(0, 1e-3, (n, 3)), axis=0)
+    rpy = np.column_stack([0 * t, 0 * t, yaw])
+    traj = Trajectory(t, est, q, rpy, np.full(n, 0.3), upper)
+    traj_p = d / "traj.csv"
+    traj.write_csv(traj_p)
+    tr = t[::2]
+    ref_p = d / "reference.csv"
+    ref = pos[::2] + rng.normal(0, 0.1, (len(tr), 3))
+    qr = q[::2]
+    cols = np.column_stack([tr, ref, qr])
+    np.savetxt(ref_p, cols, delimiter=",", header="t,x,y,z,qw,qx,qy,qz", comments="", fmt="%.9g")
+    return traj_p, ref_p
+
+
+def main() -> None:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        for n in (10_000, 100_000):
+            traj_p, ref_p = write_case(d, n)
+            exe = Path(sys.executable).with_name("flowodom")
+            cmd = [str(exe), "evaluate", str(traj_p), "--reference", str(ref_p), "-o", str(d)]
+            best = np.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                subprocess.run(cmd, check=True, capture_output=True)
+                best = min(best, time.perf_counter() - t0)
+            startup = np.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                subprocess.run([str(exe), "--help"], check=True, capture_output=True)
+                startup = min(startup, time.perf_counter() - t0)
+            inproc = np.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                cfg = build_config()
+                ev = evaluate(read_trajectory(traj_p), read_reference(ref_p), cfg)
+                write_metrics(d / "metrics.json", ev.metrics)
+                inproc = min(inproc, time.perf_counter() - t0)
+            rows.append((n, best, startup, inproc))
+    print(
+        f"{'poses':>8}  {'whole process (s)':>17}  {'CLI start-up alone (s)':>22}  "
+        f"{'read+evaluate+write in-process (s)':>34}  target"
+    )
+    for n, best, startup, inproc in rows:
+        target = "< 1 s whole process" if n == 100_000 else ""
+        print(f"{n:>8}  {best:>17.3f}  {startup:>22.3f}  {inproc:>34.3f}  {target}")
+
+
+if __name__ == "__main__":
+    main()

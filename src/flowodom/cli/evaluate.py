@@ -1,0 +1,62 @@
+"""`flowodom evaluate TRAJ --reference REF`: accuracy and consistency against a reference."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from .common import add_config_options
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="compare a trajectory with a reference; print a table, write metrics.json",
+        description="Errors (east, north, up, heading, along/cross-track) with their predicted "
+        "3-sigma bounds and NEES, drift rates (Fig. 3), ATE/RPE, final error and smoothness of "
+        "a trajectory against a reference (docs/metrics.md).",
+    )
+    p.add_argument("trajectory", help="trajectory CSV/Parquet written by `flowodom run`")
+    p.add_argument(
+        "--reference",
+        required=True,
+        metavar="REF",
+        help="log directory (its reference.csv), reference CSV (t,x,y,z or t,lat,lon,alt "
+        "[,qw,qx,qy,qz]) or TUM file",
+    )
+    p.add_argument("-o", "--output", default=".", metavar="DIR", help="where metrics.json goes")
+    p.add_argument(
+        "--align",
+        choices=("none", "origin", "yaw", "se3"),
+        default=None,
+        help="alignment before errors are taken (default: [evaluate] align, i.e. none)",
+    )
+    add_config_options(p)
+    p.set_defaults(func=main)
+
+
+def reference_config(ref_path: str, args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """Config for evaluation: a reference log directory's meta.toml (its reference noise),
+    then --config files and --set overrides."""
+    from ..config import build_config, read_toml
+
+    meta_p = Path(ref_path) / "meta.toml"
+    meta = read_toml(meta_p) if meta_p.is_file() else None
+    return build_config(meta, args.config, args.set, meta_source=str(meta_p))
+
+
+def main(args: argparse.Namespace) -> int:
+    # Imports here keep `flowodom evaluate` fast: no estimator or plotting code is loaded.
+    from ..evaluate import evaluate, format_table, read_reference, summary_rows, write_metrics
+    from ..trajectory import read_trajectory
+
+    cfg = reference_config(args.reference, args)
+    traj = read_trajectory(args.trajectory)
+    ref = read_reference(args.reference)
+    ev = evaluate(traj, ref, cfg, args.align)
+    out = Path(args.output) / "metrics.json"
+    write_metrics(out, ev.metrics)
+    print(format_table(summary_rows(ev.metrics), f"{args.trajectory} vs {args.reference}"))
+    print(f"-> {out}")
+    return 0
