@@ -168,7 +168,8 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "source": Key(
                 "auto",
                 "auto: the log's stationary stream if it has one, else wheels, else imu; "
-                "imu: IMU windows (and the flow speed, when use_flow)",
+                "wheels: every wheel still and no rotation; imu: IMU windows (and the flow "
+                "speed, when use_flow)",
                 ("auto", "log", "wheels", "imu"),
             ),
             "time_constant_s": Key(0.2, "averaging time of the IMU window statistics (s)"),

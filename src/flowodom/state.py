@@ -9,6 +9,10 @@ module (attitude, speed, covariance, odometry) reads and writes only its own fie
 
 from __future__ import annotations
 
+from ._jit_cache import invalidate_if_changed
+
+invalidate_if_changed()
+
 # Event kinds, in the order they are processed when time stamps tie.
 EV_IMU = 0
 EV_FLOW = 1

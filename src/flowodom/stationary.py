@@ -5,7 +5,8 @@ tilt reset and (calibration) the speed clamp. The IMU test uses exponentially we
 statistics (time constant `time_constant_s`): per axis, the bias-free mean rate and the rate
 and acceleration standard deviations must stay below their thresholds for `enter_s` seconds;
 any failure ends the stop at once. An IMU cannot tell parked from smooth straight driving, so
-by default the flow speed must also be below its threshold.
+by default the flow speed must also be below its threshold; wheels cannot see a slow turn in
+place, so the wheel test also needs the gyro's mean rate below its threshold.
 """
 
 from __future__ import annotations
@@ -103,11 +104,19 @@ def imu_window(
 
 
 @njit(cache=True, inline="always")
+def _not_rotating(st: Array, prm: Array) -> bool:
+    for i in range(3):
+        if abs(st[S_EMA_G + i] - st[S_BIAS + i]) > prm[P_STAT_GYRO]:
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
 def _imu_still(st: Array, prm: Array) -> bool:
+    if not _not_rotating(st, prm):
+        return False
     for i in range(3):
         m = st[S_EMA_G + i]
-        if abs(m - st[S_BIAS + i]) > prm[P_STAT_GYRO]:
-            return False
         if st[S_EMA_G2 + i] - m * m > prm[P_STAT_GYRO_STD] ** 2:
             return False
         ma = st[S_EMA_A + i]
@@ -133,7 +142,11 @@ def update(st: Array, prm: Array, t: float) -> None:
     if src == SOURCE_LOG:
         now = st[S_STATIONARY_LOG] > 0.0
     else:
-        cond = st[S_WHEELS_STILL] > 0.0 if src == SOURCE_WHEELS else _imu_still(st, prm)
+        # A slow skid-steer turn in place barely moves the wheels: wheels also need the gyro.
+        if src == SOURCE_WHEELS:
+            cond = st[S_WHEELS_STILL] > 0.0 and _not_rotating(st, prm)
+        else:
+            cond = _imu_still(st, prm)
         if not cond:
             st[S_COND_T0] = math.nan
             now = False
