@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from ..errors import FlowodomError
 
-COMMANDS = ("run", "config_cmd", "inspect", "convert", "evaluate", "calibrate")
+COMMANDS = ("run", "config_cmd", "inspect", "convert", "evaluate", "calibrate", "check_axes", "simulate", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:
