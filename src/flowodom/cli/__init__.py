@@ -13,7 +13,17 @@ from collections.abc import Sequence
 
 from ..errors import FlowodomError
 
-COMMANDS = ("run", "config_cmd", "inspect", "convert", "evaluate", "calibrate", "check_axes", "simulate", "demo")
+COMMANDS = (
+    "run",
+    "config_cmd",
+    "inspect",
+    "convert",
+    "evaluate",
+    "calibrate",
+    "check_axes",
+    "simulate",
+    "demo",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
