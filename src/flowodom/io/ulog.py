@@ -265,7 +265,7 @@ def _flow_meta(params: dict[str, Any], flow: dict[str, np.ndarray]) -> dict[str,
     meta: dict[str, Any] = {
         "kind": "angular",
         "mount_rpy_deg": list(FRD_SENSOR_MOUNT_RPY_DEG),
-        "lever_arm_m": [float(x) + 0.0 for x in lever],  # + 0.0: no negative zeros in meta
+        "lever_arm_m": [round(float(x), 6) + 0.0 for x in lever],  # float32 digits; no -0.0
         "height_source": "range",
     }
     if "device_id" in flow and is_pmw3901(int(flow["device_id"][0])):
