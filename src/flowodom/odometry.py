@@ -48,6 +48,7 @@ from .state import (
     EV_STATIONARY,
     EV_WHEELS,
     EVENT_WIDTH,
+    FLOW_REF_Q,
     P_ANG_GYRO,
     P_ANG_SCALE,
     P_ANGULAR,
@@ -197,7 +198,11 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     cal.on_flow(st, prm, spd * scale, d[2], d[3])
     spd = cal.measured_speed(st, prm, spd, vb)
     q = st[W_Q : W_Q + 4]
-    attitude_at(st, t, q, 0)
+    if math.isnan(d[FLOW_REF_Q]):
+        attitude_at(st, t, q, 0)
+    else:
+        for i in range(4):
+            q[i] = d[FLOW_REF_Q + i]
     r = st[W_R : W_R + 9].reshape((3, 3))
     rotation_matrix(q, 0, r)
     holonomic = prm[P_HOLONOMIC] > 0.0
@@ -649,6 +654,22 @@ def _reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:
     return pos, quat
 
 
+def _with_reference_attitude(log: Log, flow: Array) -> Array:
+    """The flow payload with the reference attitude slerped to each flow time in columns
+    FLOW_REF_Q.. (`[reference] use_attitude`: the paper's INS-attitude runs)."""
+    ref = log.reference
+    if ref is None or ref.quat is None:
+        raise InputError(log.source, "[reference] use_attitude needs a reference with qw..qz")
+    if len(ref.t) > 1:
+        tc = np.clip(log.flow.t, ref.t[0], ref.t[-1])
+        rot = Slerp(ref.t, Rotation.from_quat(ref.quat[:, [1, 2, 3, 0]]))(tc)
+        q = rot.as_quat()[:, [3, 0, 1, 2]]
+    else:
+        q = np.repeat(ref.quat[:1] / np.linalg.norm(ref.quat[0]), len(flow), axis=0)
+    pad = np.full((len(flow), FLOW_REF_Q - flow.shape[1]), np.nan)
+    return np.ascontiguousarray(np.column_stack([flow, pad, q]))
+
+
 @dataclass(frozen=True)
 class RunResult:
     """A batch run: the trajectory, every calibration window's verdict, warnings to show the
@@ -721,6 +742,8 @@ def _replay(
         scales = cal.batch_scales(batch, log.flow.t, log.flow.height, prm)
         flow = np.ascontiguousarray(np.column_stack([data[1][:, :4], *scales]))
         data = (data[0], flow, data[2], data[3])
+    if cfg["reference"]["use_attitude"]:
+        data = (data[0], _with_reference_attitude(log, data[1]), data[2], data[3])
     out = np.empty((len(log.flow.t), OUT_WIDTH))
     win = np.empty((int((log.t_end - log.t_start) / cfg["autocal"]["window_s"]) + 2, CAL_RECORD))
     cursor = np.zeros(4, dtype=np.int64)

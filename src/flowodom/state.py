@@ -18,7 +18,10 @@ EV_IMU = 0
 EV_FLOW = 1
 EV_WHEELS = 2
 EV_STATIONARY = 3
-EVENT_WIDTH = 8  # payload columns of an event row (wheels: up to 8)
+EVENT_WIDTH = 12  # payload columns of an event row (wheels: up to 8)
+# Flow payload columns 8..11: the reference attitude (qw qx qy qz) at the flow time, used in
+# place of the integrated attitude with [reference] use_attitude (batch); NaN otherwise.
+FLOW_REF_Q = 8
 
 
 class _Layout:
