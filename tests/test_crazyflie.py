@@ -1,0 +1,170 @@
+"""Crazyflie uSD event log reader: round trip through a fixture writer, damage, real logs."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flowodom.cli import main as cli
+from flowodom.config import build_config
+from flowodom.errors import InputError
+from flowodom.io import read_log, read_log_dir, sniff_format
+from flowodom.io.crazyflie import PMW3901_COUNTS_PER_RAD, crazyflie_meta, read_crazyflie
+from flowodom.io.recording import ReadOptions
+from flowodom.odometry import run
+from usd_fixture import FLOWDECK_TYPES, usd_bytes, write_usd
+
+GYRO = (10.0, -5.0, 3.0)  # deg/s, exact in float32
+
+
+def _records(duration_us: int = 2_000_000) -> list[tuple[int, int, list[float]]]:
+    rec: list[tuple[int, int, list[float]]] = []
+    for t in range(1000, duration_us, 1000):
+        rec.append((1, t - 50, [0.0, 0.0, 1.0]))
+        rec.append((5, t, list(GYRO)))
+        if t % 10_000 == 3000:
+            rec.append((4, t, [5, -3]))
+        if t % 40_000 == 1000:
+            rec.append((10, t, [0 if t == 41_000 else 500]))
+        if t % 5000 == 2000:
+            rec.append((6, t, [1.0, 2.0, 0.5, 0.0, 0.0, 0.6, 0.8]))
+    return rec
+
+
+@pytest.fixture
+def usd(tmp_path: Path) -> Path:
+    return write_usd(tmp_path / "log00", _records())
+
+
+def test_round_trip_units_and_frames(usd: Path) -> None:
+    rec = read_crazyflie(usd)
+    log = rec.to_log()
+    assert np.allclose(log.imu.gyro, np.radians(GYRO))
+    assert np.allclose(log.imu.accel, [0.0, 0.0, 9.80665])
+    n_flow = sum(1 for r in _records() if r[0] == 4)
+    assert len(log.flow.t) == n_flow - 1  # the first has no interval
+    assert np.allclose(np.diff(log.flow.t), 0.01)
+    assert np.allclose(log.flow.v, np.array([5, -3]) / 0.01 / PMW3901_COUNTS_PER_RAD)
+    assert log.flow.kind == "angular"
+    assert np.allclose(log.flow.height, 0.5)  # the 0 mm reading is no reading
+    assert log.reference is not None and log.reference.quat is not None
+    assert np.allclose(log.reference.quat, [0.8, 0.0, 0.0, 0.6])  # qw first
+    assert np.allclose(log.reference.position, [1.0, 2.0, 0.5])
+    assert log.meta == crazyflie_meta()
+    assert {c.name for c in rec.channels} >= {"estFlow", "estGyroscope", "estPose"}
+    assert PMW3901_COUNTS_PER_RAD == pytest.approx(35 / np.radians(42) * 10)
+
+
+def test_dispatch_run_and_convert(usd: Path, tmp_path: Path) -> None:
+    assert sniff_format(usd) == "crazyflie"
+    log = read_log(usd)
+    assert log.flow.kind == "angular"
+    out = tmp_path / "traj.csv"
+    assert cli(["run", str(usd), "-o", str(out)]) == 0 and out.exists()
+    conv = tmp_path / "logdir"
+    assert cli(["convert", str(usd), "-o", str(conv)]) == 0
+    back = read_log_dir(conv)
+    assert back.meta == crazyflie_meta()
+    assert np.allclose(back.flow.v, log.flow.v)
+    a = run(log, build_config(log.meta))
+    b = run(back, build_config(back.meta))
+    assert np.allclose(a.position, b.position, atol=1e-9)
+
+
+def test_truncated_file_is_an_error_unless_allowed(usd: Path, tmp_path: Path) -> None:
+    data = usd.read_bytes()
+    cut = tmp_path / "cut"
+    cut.write_bytes(data[: len(data) // 2 + 3])
+    with pytest.raises(InputError, match=r"truncated mid-record: \d+ of \d+ bytes readable"):
+        read_crazyflie(cut)
+    rec = read_crazyflie(cut, ReadOptions(allow_truncated=True))
+    assert rec.truncation is not None
+    assert rec.truncation.size_bytes == len(data) // 2 + 3
+    assert 0 < rec.truncation.size_bytes - rec.truncation.readable_bytes < 40
+    assert any("bytes dropped" in n for n in rec.notes)
+    full = read_crazyflie(usd).to_log()
+    part = rec.to_log()
+    n = len(part.imu.t)
+    assert 0 < n < len(full.imu.t)
+    assert np.array_equal(part.imu.t, full.imu.t[:n])
+    # The command line: one line, exit 2; --allow-truncated runs.
+    assert cli(["run", str(cut), "-o", str(tmp_path / "t.csv")]) == 2
+    assert not (tmp_path / "t.csv").exists()
+    assert cli(["run", str(cut), "--allow-truncated", "-o", str(tmp_path / "t.csv")]) == 0
+
+
+def test_corrupt_files_name_what_and_where(usd: Path, tmp_path: Path) -> None:
+    data = bytearray(usd.read_bytes())
+    bad = tmp_path / "bad"
+    flipped = data.copy()
+    flipped[len(data) // 2] ^= 0x10
+    bad.write_bytes(bytes(flipped))
+    with pytest.raises(InputError, match="CRC32 mismatch|unknown event id|truncated"):
+        read_crazyflie(bad)
+    payload = data.copy()
+    payload[-10] ^= 0x01  # inside the last record's payload: structure intact
+    bad.write_bytes(bytes(payload))
+    with pytest.raises(InputError, match="CRC32 mismatch"):
+        read_crazyflie(bad)
+    bad.write_bytes(b"\xbd" + bytes(data[1:]))
+    with pytest.raises(InputError, match="byte offset 0.*magic"):
+        read_crazyflie(bad)
+    # An unknown event id where the first record starts.
+    start = len(usd_bytes(FLOWDECK_TYPES, [])) - 4
+    unknown = data.copy()
+    unknown[start : start + 2] = b"\x63\x00"
+    bad.write_bytes(bytes(unknown))
+    with pytest.raises(InputError, match=r"unknown event id 99 at byte offset \d+ \(record 0\)"):
+        read_crazyflie(bad)
+
+
+def test_bad_time_stamps_name_the_record(tmp_path: Path) -> None:
+    rec = _records(200_000)
+    i = next(k for k, r in enumerate(rec) if r[0] == 5 and r[1] == 50_000)
+    rec[i] = (5, 49_000, list(GYRO))  # repeats the previous gyro time stamp
+    with pytest.raises(InputError, match=r"record \d+, field 't'.*duplicated"):
+        read_crazyflie(write_usd(tmp_path / "dup", rec)).to_log()
+
+
+# ---- the real logs ---------------------------------------------------------------------------
+
+REAL = os.environ.get("FLOWODOM_REAL_DATA")
+LOGS = ("0425-traj11", "0422-log00")
+
+
+def _real(name: str) -> Path:
+    if not REAL:
+        pytest.skip("FLOWODOM_REAL_DATA is not set")
+    p = Path(REAL) / "crazyflie-flowdeck" / name
+    if not p.exists():
+        pytest.skip(f"{p} is missing")
+    return p
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_real_log_holonomic_ends_within_2_percent_of_path(name: str) -> None:
+    log = read_log(_real(name))
+    cfg = build_config(log.meta, sets=["motion.model=holonomic"])
+    assert cfg["flow"]["gyro_compensation"] and cfg["flow"]["height_source"] == "range"
+    tr = run(log, cfg)
+    ref = log.reference
+    assert ref is not None
+    path = float(np.linalg.norm(np.diff(ref.position, axis=0), axis=1).sum())
+    end = np.array([np.interp(tr.t[-1], ref.t, ref.position[:, i]) for i in range(3)])
+    err = float(np.linalg.norm(tr.position[-1] - end))
+    assert path > 20.0
+    assert err < 0.02 * path, f"{name}: {err:.3f} m = {100 * err / path:.2f} % of {path:.1f} m"
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_real_log_check_axes_finds_the_flowdeck_mounting(name: str) -> None:
+    from flowodom.axes import check_axes
+
+    log = read_log(_real(name))
+    rep = check_axes(log, min_height_m=0.08)
+    assert rep.best.mount_rpy_deg == (180.0, 0.0, 180.0)
+    assert rep.margin > 0.3
+    assert rep.best.gain == pytest.approx(1.0, abs=0.1)
