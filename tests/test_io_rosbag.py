@@ -179,11 +179,15 @@ def _store(fmt: str):  # type: ignore[no-untyped-def]
     return store
 
 
-def write_fixture(path: Path, fmt: str) -> Path:
+def write_fixture(path: Path, fmt: str, compression: str = "none", chunk: int = 1 << 20) -> Path:
     store = _store(fmt)
     msgs = _messages(store)
     if fmt == "ros1":
-        with Writer1(path) as w:
+        w = Writer1(path)
+        if compression != "none":
+            w.set_compression(Writer1.CompressionFormat[compression.upper()])
+        w.chunk_threshold = chunk
+        with w:
             conns = {}
             for topic, ty, t, m in msgs:
                 if topic not in conns:
@@ -329,6 +333,28 @@ def test_corrupt_and_truncated_mcap(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert cli_main(["inspect", str(garbage)]) == 2
     err = capsys.readouterr().err
     assert "g.bag" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("compression", ["none", "bz2", "lz4"])
+def test_truncated_ros1_bag(tmp_path: Path, compression: str) -> None:
+    """A bag cut off by a power loss has no index: read record by record up to the damage."""
+    full = write_fixture(tmp_path / "full.bag", "ros1", compression, chunk=4096)
+    data = full.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: int(len(data) * 0.5)])
+    with pytest.raises(InputError, match=r"cut.bag: truncated mid-record: \d+ of \d+ bytes"):
+        read_recording(cut)
+    rec = read_recording(cut, ReadOptions(allow_truncated=True))
+    whole = read_recording(full)
+    assert rec.truncation is not None and rec.imu is not None and whole.imu is not None
+    n = len(rec.imu.t)
+    assert 0 < n < N_IMU
+    np.testing.assert_array_equal(rec.imu.t, whole.imu.t[:n])
+    np.testing.assert_array_equal(rec.imu.gyro, whole.imu.gyro[:n])
+    count = next(c.count for c in rec.channels if c.name == "/imu")
+    assert count == n
+    # The same bytes with the index intact read completely through rosbags.
+    assert len(whole.imu.t) == N_IMU and whole.truncation is None
 
 
 # ---- writer ----------------------------------------------------------------------------------

@@ -93,6 +93,7 @@ def read_log(
     if not p.exists():
         raise InputError(str(p), "no such file or directory")
     rec = read_recording(p, options)
-    for note in rec.notes if on_note else ():
-        on_note(note)
+    if on_note is not None:
+        for note in rec.notes:
+            on_note(note)
     return rec.to_log()

@@ -36,6 +36,7 @@ from .recording import (
     mount_meta,
     origin,
 )
+from .ros1_salvage import SalvagedBag, index_missing
 from .tables import atomic_path
 
 Array = NDArray[np.float64]
@@ -194,6 +195,16 @@ def read_rosbag(path: str | Path, opts: ReadOptions | None = None) -> Recording:
     with tempfile.TemporaryDirectory(prefix="flowodom-bag-") as tmpdir:
         tmp = Path(tmpdir)
         bag = p
+        if kind == "ros1" and p.is_file() and index_missing(data := p.read_bytes()):
+            try:
+                salvaged = SalvagedBag(data)
+            except (ValueError, KeyError, OSError, EOFError) as e:
+                raise InputError(src, f"corrupt ROS 1 bag: {e}") from None
+            cut = salvaged.truncation
+            check_truncation(src, cut, opts)
+            rec = _read(salvaged, src, opts, kind)
+            rec.notes.append("ROS 1 bag without an index (not closed): read record by record")
+            return _with_truncation(rec, cut)
         if kind == "mcap":
             cut, bag = _mcap_truncation(p, tmp)
             check_truncation(src, cut, opts)
@@ -205,12 +216,13 @@ def read_rosbag(path: str | Path, opts: ReadOptions | None = None) -> Recording:
             with AnyReader([bag], default_typestore=get_typestore(Stores.LATEST)) as reader:
                 rec = _read(reader, src, opts, kind)
         except AnyReaderError as e:
-            hint = ""
-            if kind == "ros1" and "index" in str(e).lower():
-                hint = " (an unindexed or truncated ROS 1 bag: run `rosbag reindex` first)"
-            raise InputError(src, f"cannot read {kind} bag: {e}{hint}") from None
+            raise InputError(src, f"cannot read {kind} bag: {e}") from None
         except (OSError, EOFError, ValueError, KeyError, IndexError) as e:
             raise InputError(src, f"corrupt {kind} bag: {type(e).__name__}: {e}") from None
+    return _with_truncation(rec, cut)
+
+
+def _with_truncation(rec: Recording, cut: Truncation | None) -> Recording:
     rec.truncation = cut
     if cut is not None:
         rec.notes.append(cut.message())
