@@ -26,6 +26,7 @@ from ..log import Log
 from . import sensors
 from .params import IDEAL, PRESETS, Params, parameter_table, parse_set, preset_names, resolve
 from .sensors import flow_scale, gauss_markov, gm_allan_var, imu_errors
+from .terrain import Terrain
 from .vehicle import Motion, Plan, motion, plan_drive, plan_straight
 
 Array = NDArray[np.float64]
@@ -111,6 +112,7 @@ class SimResult:
     truth: Truth
     params: Params
     info: dict[str, Any] = field(default_factory=dict)
+    terrain: Terrain | None = None
 
 
 def _check(p: Params) -> None:
@@ -144,6 +146,17 @@ def _one(
         "site": {"planet": p["site"]["planet"], "latitude_deg": p["site"]["latitude_deg"]},
         "noise": {"speed_density": speed_density, "gyro_density": gyro_density},
     }
+    if ref is not None:
+        r = p["reference"]
+        meta["reference"] = {
+            "sigma_xy_m": math.hypot(r["noise_m"], r["white_m"]),
+            "sigma_z_m": math.hypot(r["noise_up_m"], r["white_m"]),
+            "sigma_yaw_deg": r["attitude_noise_deg"][2],
+        }
+        # Dead reckoning starts at the reference's first fix, which carries the same error.
+        meta["initial"] = {
+            "sigma_xyz_m": max(meta["reference"]["sigma_xy_m"], meta["reference"]["sigma_z_m"])
+        }
     if p["site"]["planet"] == "custom":
         meta["site"]["rotation_rate"] = p["site"]["rotation_rate"]
         meta["site"]["gravity"] = p["site"]["gravity"]
@@ -182,7 +195,7 @@ def _one(
         "speed_density": speed_density,
         "gyro_density": gyro_density,
     }
-    return SimResult(name, log, truth, p, info)
+    return SimResult(name, log, truth, p, info, m.terrain)
 
 
 def simulate_runs(

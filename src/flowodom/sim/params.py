@@ -147,8 +147,8 @@ DEFAULTS: Params = {
         "gyro_scale_ppm": NAN,  # std of the per-axis scale-factor error
         "accel_noise_mps2_sqrt_hz": NAN,
         "accel_bias_mps2": NAN,  # std of the constant per-axis bias
-        "flicker_tau_min_s": 2.0,  # band of the bias-instability model
-        "flicker_tau_max_s": 20000.0,
+        "flicker_tau_min_s": 2.0,  # flat Allan floor from 10 tau_min to tau_max / 10
+        "flicker_tau_max_s": 1e5,
     },
     "wheels": {
         "rate_hz": 20.0,

@@ -61,8 +61,8 @@ def gm_allan_var(sigma: float | Array, tau: float | Array, t: Array) -> Array:
 @dataclass(frozen=True)
 class FlickerBank:
     """Bias instability as a sum of Gauss-Markov processes with log-spaced time constants, each
-    with the same std: its Allan deviation is flat (within a few percent) at 0.664 B over
-    [3 tau_min, tau_max / 3], the flicker floor that datasheets quote as bias instability B."""
+    with the same std: its Allan deviation is flat (within 4%) at 0.664 B over
+    [10 tau_min, tau_max / 10], the flicker floor that datasheets quote as bias instability B."""
 
     taus: Array
     sigma_per_unit: float  # std of each process per unit of B
@@ -78,7 +78,7 @@ class FlickerBank:
 def flicker_bank(tau_min: float, tau_max: float) -> FlickerBank:
     k = max(2, int(math.ceil(2.0 * math.log10(tau_max / tau_min))) + 1)
     taus = np.geomspace(tau_min, tau_max, k)
-    band = np.geomspace(3.0 * tau_min, tau_max / 3.0, 25)
+    band = np.geomspace(10.0 * tau_min, tau_max / 10.0, 25)
     unit = np.sqrt(sum(gm_allan_var(1.0, tau, band) for tau in taus))
     return FlickerBank(taus, float(ALLAN_FLICKER / np.exp(np.mean(np.log(unit)))))
 

@@ -1,0 +1,78 @@
+"""`flowodom demo [-o DIR]`: simulate the paper's representative run, dead-reckon it with the
+log's own settings and print how far the result is from the truth."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+from .common import add_config_options
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="simulate moses-lake-night, run the odometry, print its error against the truth",
+        description="Simulate the moses-lake-night preset (about 700 m at night on sand), write "
+        "its log directory, dead-reckon it with the log's meta.toml settings and print the "
+        "distance travelled, final position error (also as % of distance) and final heading "
+        "error against the simulator's truth. Writes trajectory.csv and metrics.json too.",
+    )
+    p.add_argument("-o", "--output", default="demo-out", metavar="DIR", help="(default demo-out)")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        help="shorten the simulated drive by this factor (e.g. 0.1 for a quick look)",
+    )
+    add_config_options(p)
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..config import build_config
+    from ..evaluate import evaluate, format_table, summary_rows, write_metrics
+    from ..io import read_log
+    from ..log import ReferenceStream
+    from ..odometry import run_detailed
+    from ..sim import simulate, write_sim
+    from .common import warn
+
+    out = Path(args.output)
+    t0 = time.perf_counter()
+    sim = simulate("moses-lake-night", args.seed, scale=args.scale)
+    write_sim(sim, out)
+    t1 = time.perf_counter()
+    log = read_log(out)
+    cfg = build_config(log.meta, args.config, args.set, meta_source=f"{out}/meta.toml")
+    result = run_detailed(log, cfg)
+    for message in result.warnings:
+        warn(message)
+    traj = result.trajectory
+    traj.write_csv(out / "trajectory.csv")
+    t2 = time.perf_counter()
+
+    # Against the exact truth: the reference-noise terms of the bounds are zero.
+    truth = sim.truth
+    every = max(1, round(sim.params["imu"]["rate_hz"] / sim.params["truth"]["rate_hz"]))
+    ref = ReferenceStream(truth.t[::every], truth.position[::every], truth.quat[::every])
+    ev_cfg = build_config(log.meta, args.config, args.set)
+    ev_cfg["reference"].update(sigma_xy_m=0.0, sigma_z_m=0.0, sigma_yaw_deg=0.0)
+    ev = evaluate(traj, ref, ev_cfg)
+    write_metrics(out / "metrics.json", ev.metrics)
+    t3 = time.perf_counter()
+
+    i = sim.info
+    print(
+        f"simulated moses-lake-night (seed {args.seed}): {i['duration_s']:.0f} s, "
+        f"{i['distance_m']:.1f} m at night on {i['surfaces']}, true flow scale "
+        f"{i['scale_true']:.3f} -> {out}/ ({t1 - t0:.1f} s)"
+    )
+    print(f"odometry: {len(traj)} poses -> {out / 'trajectory.csv'} ({t2 - t1:.1f} s)")
+    print()
+    print(format_table(summary_rows(ev.metrics), "odometry against the simulator's truth"))
+    print(f"-> {out / 'metrics.json'} ({t3 - t2:.1f} s)")
+    return 0
