@@ -100,7 +100,7 @@ class Trajectory:
 
 def cov_from_pairs(pairs: Array) -> Array:
     """(N, 6, 6) symmetric covariances from (N, 21) upper-triangle entries in COV_COLUMNS order."""
-    return pairs[:, FULL_FROM_PAIRS].reshape(-1, 6, 6)
+    return np.take(pairs, FULL_FROM_PAIRS, axis=1).reshape(-1, 6, 6)  # take: 8x fancy indexing
 
 
 def read_trajectory(path: str | Path) -> Trajectory:

@@ -114,13 +114,24 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     if len(idx) == 3:
         cov[:, 2, 2] += noise.yaw**2
     nees = np.full(len(a), np.nan)
-    scale = np.maximum(np.trace(cov, axis1=1, axis2=2), 1e-300)
-    ok = np.linalg.eigvalsh(cov)[:, 0] > 1e-12 * scale
+    ok = _positive_definite(cov)
     if ok.any():
         sol = np.linalg.solve(cov[ok], ev[ok][:, :, None])[:, :, 0]
         nees[ok] = np.einsum("ij,ij->i", ev[ok], sol)
     sigma = {k: np.sqrt(np.maximum(v, 0.0)) for k, v in var.items()}
     return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
+
+
+def _positive_definite(c: Array) -> NDArray[np.bool_]:
+    """Sylvester's criterion on (N, d, d) matrices, d <= 3, relative to their trace: every
+    leading minor clearly positive (cheaper than eigenvalues for 100k matrices)."""
+    scale = np.maximum(np.trace(c, axis1=1, axis2=2), 1e-300)
+    ok = c[:, 0, 0] > 1e-12 * scale
+    m2 = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
+    ok &= m2 > 1e-12 * scale**2
+    if c.shape[1] == 3:
+        ok &= np.linalg.det(c) > 1e-12 * scale**3
+    return ok
 
 
 def autocorrelation_time(x: Array, c: float = 5.0) -> float:
