@@ -560,7 +560,8 @@ class Odometer:
     def add_flow(
         self, t: float, vx: float, vy: float, height: float, quality: float = math.nan
     ) -> Pose | None:
-        """Flow sample (sensor frame m/s, height m); returns the new pose, None if held/dropped."""
+        """Flow sample (sensor frame m/s; with [flow] kind = angular, rad/s about the sensor axes,
+        docs/angular-flow.md), height m; returns the new pose, None if held/dropped."""
         if not height > 0.0:
             raise InputError("Odometer", f"height {height!r} m must be > 0 at t = {t!r} s")
         values = (vx, vy, height) if math.isnan(quality) else (vx, vy, height, quality)
