@@ -149,6 +149,7 @@ assert A_PITCH < CAL_WINDOW
 B_W, B_W2, B_H, B_HH, B_S, B_HS, B_SS = range(CAL_BIN_STATS)
 YAW_LOWPASS_S = 0.2  # time constant of the yaw-rate low-pass: gyro noise off, a 1 s turn on
 RIDGE = 0.2  # slope prior: heights spread much less than RIDGE * bandwidth fit a local constant
+SEGMENT_LAG = 8  # windows: ~30 s of accepted driving apart
 PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's flow/wheel ratio outside this is a fault, not a scale
 
 
@@ -786,8 +787,11 @@ def _split_points(h: Array, s: Array, degree: int, min_size: int) -> list[int]:
     n = len(s)
     if n < 2 * min_size:
         return []
-    # Noise from successive windows (robust to the level changes being looked for).
-    sigma = 1.4826 * float(np.median(np.abs(np.diff(s) - np.median(np.diff(s))))) / math.sqrt(2)
+    # Scatter from differences LAG points apart: robust to the level changes looked for, and
+    # far enough apart that slowly wandering texture counts as noise rather than as changes.
+    lag = min(SEGMENT_LAG, n - 1)
+    diff = s[lag:] - s[:-lag]
+    sigma = 1.4826 * float(np.median(np.abs(diff - np.median(diff)))) / math.sqrt(2)
     penalty = (degree + 2) * max(sigma, 1e-6) ** 2 * math.log(n)
     cuts: list[int] = []
     stack = [(0, n)]
@@ -818,15 +822,17 @@ def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int 
     ok = windows.accepted
     if not ok.any():
         raise InputError("batch calibration", "no accepted calibration window in the log")
-    t0, t1 = windows.column("t_start")[ok], windows.column("t_end")[ok]
+    t0 = windows.column("t_start")[ok]
     h, s = windows.column("height")[ok], windows.column("scale")[ok]
     degree = 1 if np.std(h) > 0.5 * bandwidth else 0
     cuts = [0, *_split_points(h, s, degree, min_size), len(s)]
     segments = []
     for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)):
         seg_deg = 1 if np.std(h[a:b]) > 0.5 * bandwidth else 0
-        start = -math.inf if i == 0 else 0.5 * (t1[a - 1] + t0[a])
-        end = math.inf if b == len(s) else 0.5 * (t1[b - 1] + t0[b])
+        # A change happened somewhere in the gap before a piece's first window; like the
+        # online estimate, the previous piece's scale holds until a window shows the new one.
+        start = -math.inf if i == 0 else t0[a]
+        end = math.inf if b == len(s) else t0[b]
         segments.append(Segment(start, end, fit_curve(h[a:b], s[a:b], degree=seg_deg)))
     overall = fit_curve(h, s, degree=2 if np.std(h) > 0.5 * bandwidth else 0)
     return Calibration({condition: overall}, tuple(segments), "batch")

@@ -237,7 +237,7 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 0.008, "the low-passed (0.2 s) IMU yaw rate must stay below this (rad/s)"
             ),
             "max_pitch": Key(
-                0.035, "|pitch| must stay below this (rad): wheels slip uphill, skid downhill"
+                0.025, "|pitch| must stay below this (rad): wheels slip uphill, skid downhill"
             ),
             "bandwidth_m": Key(0.05, "Gaussian kernel bandwidth over height (m)"),
             "min_points": Key(
@@ -245,7 +245,7 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "min_quality": Key(-math.inf, "every flow sample's quality in a window at least this"),
             "memory_s": Key(
-                120.0,
+                60.0,
                 "old points are forgotten with this time constant (s of moving time), so the "
                 "scale follows surface changes; inf: never",
             ),

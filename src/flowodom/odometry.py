@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -713,6 +713,10 @@ def run_detailed(
         return _replay(log, cfg, calibration, progress)
     online = {**cfg, "speed": {**cfg["speed"], "scale": "online"}}
     first = _replay(log, online, calibration, progress)
+    if not first.windows.accepted.any():
+        # Nothing to fit: the online run already used the fallback everywhere.
+        note = "speed scale: no calibration window accepted, so no batch fit"
+        return replace(first, warnings=(note, *first.warnings))
     fit = cal.fit_batch(first.windows, cfg["speed"]["condition"], cfg["autocal"]["bandwidth_m"])
     result = _replay(log, cfg, calibration, progress, batch=fit)
     return RunResult(result.trajectory, result.windows, result.warnings, fit)

@@ -44,6 +44,10 @@ def note(message: str) -> None:
     print(f"flowodom: note: {message}", file=sys.stderr)
 
 
+def warn(message: str) -> None:
+    print(f"flowodom: warning: {message}", file=sys.stderr)
+
+
 def load(args: argparse.Namespace, path: str) -> tuple[Log, dict[str, dict[str, Any]]]:
     """Read the input and build its configuration (defaults < meta.toml < --config < --set)."""
     log = read_log(path, reader_options(args), on_note=note)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..io.rosbag import BAG_FORMATS, bag_format_for, write_trajectory_bag
-from ..odometry import run
-from .common import add_config_options, add_input_options, load
+from ..odometry import run_detailed
+from .common import add_config_options, add_input_options, load, warn
 
 
 def register(sub: Any) -> None:
@@ -33,6 +34,12 @@ def register(sub: Any) -> None:
         "ros1, ros2 (a bag directory), mcap: nav_msgs/Odometry with covariance for rviz and "
         "Foxglove (default: ros1 for .bag, mcap for .mcap, else csv)",
     )
+    p.add_argument(
+        "--windows",
+        metavar="CSV",
+        help="where every calibration window's verdict goes when [speed] scale is online or "
+        "batch (default: calibration_windows.csv beside the output)",
+    )
     add_config_options(p)
     add_input_options(p)
     p.set_defaults(func=main)
@@ -40,7 +47,10 @@ def register(sub: Any) -> None:
 
 def main(args: argparse.Namespace) -> int:
     log, cfg = load(args, args.log)
-    traj = run(log, cfg)
+    result = run_detailed(log, cfg)
+    traj = result.trajectory
+    for message in result.warnings:
+        warn(message)
     fmt = args.format or bag_format_for(args.output) or "csv"
     if fmt == "tum":
         traj.write_tum(args.output)
@@ -53,4 +63,9 @@ def main(args: argparse.Namespace) -> int:
     else:
         traj.write_csv(args.output)
     print(f"{len(traj)} poses over {traj.t[-1] - traj.t[0]:.1f} s -> {args.output}")
+    if len(result.windows):
+        windows = args.windows or str(Path(args.output).parent / "calibration_windows.csv")
+        result.windows.write_csv(windows)
+        n_ok = int(result.windows.accepted.sum())
+        print(f"{n_ok} of {len(result.windows)} calibration windows accepted -> {windows}")
     return 0

@@ -1,0 +1,134 @@
+"""`flowodom calibrate manual|batch`: velocity scale calibration files (paper section 2.3)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from .. import calibration as cal
+from ..errors import InputError
+from ..odometry import run_detailed
+from .common import add_config_options, add_input_options, load
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="fit the flow sensor's velocity scale s(h) into a calibration file",
+        description="Velocity scale calibration (paper section 2.3, eq. 8). The calibration "
+        "file is read by `run` through [speed] calibration (docs/calibration.md).",
+    )
+    cmd = p.add_subparsers(dest="method", required=True, metavar="METHOD")
+
+    m = cmd.add_parser(
+        "manual",
+        help="calibration runs -> a quadratic s(h) per condition (Fig. 9)",
+        description="Each RUN is a log with a reference, or with its true distance given by "
+        "--distance. Per run the scale at its mean height; a quadratic s(h) per condition "
+        "class. Curves of other conditions already in the output file are kept.",
+    )
+    m.add_argument("runs", nargs="+", metavar="RUN", help="calibration run logs")
+    m.add_argument(
+        "--distance",
+        type=float,
+        nargs="+",
+        metavar="M",
+        help="true distance driven (m) of each RUN, in order (instead of their references)",
+    )
+    _common(m)
+    m.set_defaults(func=main_manual)
+
+    b = cmd.add_parser(
+        "batch",
+        help="one log -> s(h) from all its accepted windows at once (Fig. 12)",
+        description="Run the online auto-calibration's trust heuristics over LOG and fit the "
+        "scale from every accepted window at once: one curve per stretch of constant scale "
+        "(surface) and one over all of them for the condition.",
+    )
+    b.add_argument("log", help="log (any readable format)")
+    b.add_argument(
+        "--windows", metavar="CSV", help="also write every window's verdict (calibration_windows)"
+    )
+    _common(b)
+    b.set_defaults(func=main_batch)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-o", "--output", required=True, help="calibration file to write (TOML)")
+    p.add_argument("--condition", help="condition class of these runs (default [speed] condition)")
+    p.add_argument("--plot", metavar="FILE", help="also draw the points and the fit (PNG, PDF)")
+    add_config_options(p)
+    add_input_options(p)
+
+
+def _load(args: argparse.Namespace, path: str) -> tuple[Any, dict[str, dict[str, Any]]]:
+    log, cfg = load(args, path)
+    if args.condition:
+        cfg["speed"]["condition"] = args.condition
+    return log, cfg
+
+
+def _describe(name: str, c: cal.ScaleCurve) -> str:
+    sd = [
+        f"{v:.5g} +- {e:.2g}"
+        for v, e in zip(c.coefficients, c.covariance.diagonal() ** 0.5, strict=True)
+    ]
+    lo, hi = c.height_range
+    return (
+        f"[{name}] s(h) = c0 + c1 h + c2 h^2: {', '.join(sd)}; residual std "
+        f"{c.residual_std:.3g} over {c.heights.size} points, h {lo:.3f}-{hi:.3f} m"
+    )
+
+
+def main_manual(args: argparse.Namespace) -> int:
+    if args.distance is not None and len(args.distance) != len(args.runs):
+        raise InputError("--distance", f"{len(args.distance)} distances for {len(args.runs)} runs")
+    runs = []
+    for i, path in enumerate(args.runs):
+        log, cfg = _load(args, path)
+        dist = None if args.distance is None else args.distance[i]
+        r = cal.run_scale(log, cfg, dist, label=path)
+        runs.append(r)
+        print(
+            f"{path}: {r.condition}, height {r.height:.3f} m, scale {r.scale:.4f} "
+            f"(flow {r.flow_distance:.2f} m / true {r.true_distance:.2f} m)"
+        )
+    curves = cal.fit_manual(runs)
+    out = Path(args.output)
+    old = cal.read_calibration(out) if out.exists() else None
+    kept = [c for c in (old.curves if old else {}) if c not in curves]
+    result = cal.with_curves(old, curves)
+    cal.write_calibration(out, result)
+    for name, c in curves.items():
+        print(_describe(name, c))
+    if kept:
+        print(f"kept condition(s) {', '.join(kept)} from the existing {out}")
+    if args.plot:
+        from ..calibration_plot import plot_calibration
+
+        plot_calibration(curves, args.plot)
+    print(f"-> {out}")
+    return 0
+
+
+def main_batch(args: argparse.Namespace) -> int:
+    log, cfg = _load(args, args.log)
+    cfg["speed"]["scale"] = "online"
+    result = run_detailed(log, cfg)
+    w = result.windows
+    fit = cal.fit_batch(w, cfg["speed"]["condition"], cfg["autocal"]["bandwidth_m"])
+    cal.write_calibration(args.output, fit)
+    print(f"{int(w.accepted.sum())} of {len(w)} windows accepted")
+    for name, c in fit.curves.items():
+        print(_describe(name, c))
+    for i, s in enumerate(fit.segments):
+        print(_describe(f"segment {i + 1}: t {s.t_start:.1f}..{s.t_end:.1f} s", s.curve))
+    if args.windows:
+        w.write_csv(args.windows)
+    if args.plot:
+        from ..calibration_plot import plot_calibration
+
+        plot_calibration(fit.curves, args.plot, segments=fit.segments)
+    print(f"-> {args.output}")
+    return 0
