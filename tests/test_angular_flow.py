@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -174,3 +176,39 @@ def test_check_axes_finds_a_small_yaw_offset() -> None:
     assert rep.yaw_offset_deg == pytest.approx(7.0, abs=0.2)
     refined = _r_bs(list(rep.refined_mount_rpy_deg))
     assert np.allclose(refined, r_true, atol=5e-3)
+
+
+def test_config_errors_are_caught() -> None:
+    from flowodom.errors import ConfigError
+
+    log = angular_log(np.zeros(3), np.array([0.3, 0.0, 0.0]), 1.0, CF_MOUNT, duration=0.5)
+    with pytest.raises(ConfigError, match="fixed_height_m > 0"):
+        run(log, _cfg(CF_MOUNT, (0, 0, 0), "flow.height_source=fixed"))
+    with pytest.raises(ConfigError, match="the log's flow is angular"):
+        run(log, _cfg(CF_MOUNT, (0, 0, 0), "flow.kind=metric"))
+
+
+def test_check_axes_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from flowodom.cli import main as cli
+    from flowodom.io import write_log_dir
+
+    r_true = signed_permutations()[5]
+    ti = np.arange(0.0, 10.0, 0.002)
+    w = np.column_stack([0.4 * np.sin(13 * ti), 0.3 * np.sin(19 * ti + 1), 0 * ti])
+    tf = np.arange(0.001, 10.0, 0.01)
+    wf = np.column_stack([np.interp(tf, ti, w[:, i]) for i in range(3)])
+    log = Log(
+        ImuStream(ti, w, np.tile([0.0, 0.0, G], (len(ti), 1))),
+        FlowStream(tf, wf @ r_true[:, :2], np.ones(len(tf)), np.full(len(tf), np.nan), "angular"),
+        meta={"flow": {"kind": "angular"}},
+    ).validate()
+    write_log_dir(log, tmp_path / "log")
+    assert cli(["check-axes", str(tmp_path / "log")]) == 0
+    out = capsys.readouterr().out
+    rpy = ", ".join(f"{a:g}" for a in mount_rpy_deg(r_true))
+    assert f"best: mount_rpy_deg = [{rpy}]" in out
+    assert "the current config does not match" in out
+    assert len([ln for ln in out.splitlines() if "sensor x = body" in ln]) == 9  # 8 + verdict
+    metric = Log(log.imu, FlowStream(tf, wf[:, :2], np.ones(len(tf)), np.full(len(tf), np.nan)))
+    write_log_dir(metric, tmp_path / "metric")
+    assert cli(["check-axes", str(tmp_path / "metric")]) == 2
