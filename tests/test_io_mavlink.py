@@ -19,14 +19,15 @@ from flowodom.io import ReadOptions, read_log, read_recording, sniff_format
 G = 9.80665
 N_IMU = 100  # 50 Hz
 LAT0, LON0 = 47.1, -119.3
+UNIX_US = 1_600_000_000_000_000  # the ground station's clock when the vehicle booted
 
 
-def make_tlog(path: Path, *, metric: bool = False) -> Path:
+def make_tlog(path: Path, *, metric: bool = False, gps_unix: bool = False) -> Path:
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     out = bytearray()
 
     def rec(msg: object, t_us: int) -> None:
-        out.extend(struct.pack(">Q", 1_600_000_000_000_000 + t_us) + msg.pack(mav))  # type: ignore[attr-defined]
+        out.extend(struct.pack(">Q", UNIX_US + t_us) + msg.pack(mav))  # type: ignore[attr-defined]
 
     for k in range(N_IMU):
         t = 1_000_000 + 20_000 * k
@@ -53,7 +54,7 @@ def make_tlog(path: Path, *, metric: bool = False) -> Path:
             fix = 3 if k != 25 else 1
             rec(
                 mavlink.MAVLink_gps_raw_int_message(
-                    t,
+                    t + (UNIX_US if gps_unix else 0),
                     fix,
                     int(round((LAT0 + 1e-5 * k) * 1e7)),
                     int(round(LON0 * 1e7)),
@@ -141,6 +142,17 @@ def test_tlog_gps_to_enu(tlog: Path) -> None:
     # 1e-5 deg of latitude per k at 47.1 N is about 1.1116 m.
     np.testing.assert_allclose(north, [0.0, 50e-5 * 111_160.0, 75e-5 * 111_160.0], rtol=2e-3)
     np.testing.assert_allclose(ref.position[:, 2], [0.0, 0.5, 0.75], atol=1e-3)
+
+
+def test_tlog_gps_on_unix_time_is_retimed(tmp_path: Path) -> None:
+    """GPS_RAW_INT stamped in UNIX time goes onto the IMU's boot clock through the ground
+    station's receive times (the GPS records arrive 400 us after their sample, the IMU's 0)."""
+    rec = read_recording(make_tlog(tmp_path / "u.tlog", gps_unix=True))
+    assert rec.reference is not None and rec.imu is not None
+    np.testing.assert_allclose(
+        rec.reference.t, 1.0 + 0.02 * np.array([0, 50, 75]) + 4e-4, atol=1e-6
+    )
+    assert any("GPS_RAW_INT: own clock" in n for n in rec.notes)
 
 
 def test_tlog_metric_optical_flow(tmp_path: Path) -> None:

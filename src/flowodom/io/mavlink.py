@@ -110,14 +110,34 @@ class _Collect:
         self.index: dict[str, list[int]] = defaultdict(list)
         self.count: dict[str, int] = defaultdict(int)
         self.times: dict[str, list[float]] = defaultdict(list)
+        self.recv: dict[str, list[float]] = defaultdict(list)  # tlog receive time per row
 
-    def add(self, name: str, t: float, values: tuple[float, ...] | None) -> None:
+    def add(self, name: str, t: float, values: tuple[float, ...] | None, recv: float = 0.0) -> None:
         i = self.count[name]
         self.count[name] = i + 1
         self.times[name].append(t)
         if values is not None:
             self.rows[name].append((t, *values))
             self.index[name].append(i)
+            self.recv[name].append(recv)
+
+    def one_clock(self, reference: str, notes: list[str]) -> None:
+        """Put every message type on `reference`'s clock. MAVLink `time_usec` is time since
+        boot or UNIX time, per message and autopilot (GPS_RAW_INT is often UNIX time); a type
+        whose clock sits more than a minute off is re-timed through the ground station's
+        receive time, shifted by the reference type's median receive delay."""
+        ref = self.rows.get(reference)
+        if not ref:
+            return
+        delay = float(np.median(np.subtract(self.recv[reference], [r[0] for r in ref])))
+        for name, rows in self.rows.items():
+            own = float(np.median(np.subtract(self.recv[name], [r[0] for r in rows])))
+            if abs(own - delay) > 60.0:
+                self.rows[name] = [
+                    (rv - delay, *r[1:]) for rv, r in zip(self.recv[name], rows, strict=True)
+                ]
+                self.times[name] = [t + own - delay for t in self.times[name]]
+                notes.append(f"{name}: own clock {own - delay:+.0f} s off {reference}: re-timed")
 
     def arrays(self, name: str) -> tuple[Array, Array, NDArray[np.int64]]:
         a = np.asarray(self.rows[name], dtype=np.float64)
@@ -180,15 +200,15 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
         name = msg.get_type()
         recv = int.from_bytes(data[pos : pos + 8], "big") * 1e-6
         t = _tlog_time(msg, recv)
-        col.add(name, t, _tlog_values(msg) if name in wanted else None)
-    return _assemble(
-        src,
-        "MAVLink tlog",
-        col,
-        opts,
-        cut,
-        (TLOG_IMU, TLOG_FLOW, TLOG_HEIGHT, TLOG_GPS),
+        col.add(name, t, _tlog_values(msg) if name in wanted else None, recv)
+    notes: list[str] = []
+    if imu := next((n for n in TLOG_IMU if col.rows.get(n)), None):
+        col.one_clock(imu, notes)
+    rec = _assemble(
+        src, "MAVLink tlog", col, opts, cut, (TLOG_IMU, TLOG_FLOW, TLOG_HEIGHT, TLOG_GPS)
     )
+    rec.notes.extend(notes)
+    return rec
 
 
 def _tlog_time(msg: Any, recv: float) -> float:
