@@ -396,6 +396,20 @@ def test_trajectory_bag_round_trip(tmp_path: Path, fmt: str, name: str) -> None:
     assert msgs[10][1].twist.twist.angular.z == pytest.approx(0.2, rel=1e-9)
 
 
+def test_ros2_writer_replaces_only_a_bag_directory(tmp_path: Path) -> None:
+    traj = _trajectory()
+    out = tmp_path / "odir"
+    write_trajectory_bag(traj, out, "ros2")
+    write_trajectory_bag(traj, out, "ros2")  # an earlier rosbag2 output is replaced
+    assert sorted(p.name for p in out.iterdir()) == ["bag.db3", "metadata.yaml"]
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep")
+    with pytest.raises(InputError, match="exists and is not a rosbag2 directory"):
+        write_trajectory_bag(traj, other, "ros2")
+    assert (other / "notes.txt").read_text() == "keep"
+
+
 def test_trajectory_bag_read_back_as_reference(tmp_path: Path) -> None:
     """The written bag is itself readable: an Odometry topic as the reference pose."""
     traj = _trajectory()

@@ -508,7 +508,8 @@ def write_trajectory_bag(
     store = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
     msgs = list(_odometry_messages(traj, store, frame_id, child_frame_id, twist_var))
     target = Path(path)
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent or "."))
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
     try:
         if fmt == "ros1":
             from rosbags.rosbag1 import Writer as Writer1
@@ -532,7 +533,10 @@ def write_trajectory_bag(
                 out = out / "bag.mcap"
         if out.is_dir():
             if target.exists():
-                shutil.rmtree(target) if target.is_dir() else target.unlink()
+                # Only an earlier rosbag2 output is replaced; never some other directory.
+                if not (target.is_dir() and (target / "metadata.yaml").exists()):
+                    raise InputError(str(target), "exists and is not a rosbag2 directory")
+                os.replace(target, tmpdir / "old")
             os.replace(out, target)
         else:
             with atomic_path(target) as tmp:
