@@ -33,7 +33,7 @@ def _ns(t: float) -> int:
     return round(t * 1e9)
 
 
-def _messages(store):  # type: ignore[no-untyped-def]
+def _messages(store, extra: bool = False):  # type: ignore[no-untyped-def]
     T = store.types
     ros1 = "seq" in T["std_msgs/msg/Header"].__dataclass_fields__
     Time, Vec = T["builtin_interfaces/msg/Time"], T["geometry_msgs/msg/Vector3"]
@@ -102,6 +102,37 @@ def _messages(store):  # type: ignore[no-untyped-def]
                 ),
             )
         )
+        if extra:
+            out.append(
+                (
+                    "/twist_cov",
+                    "geometry_msgs/msg/TwistWithCovarianceStamped",
+                    t,
+                    T["geometry_msgs/msg/TwistWithCovarianceStamped"](
+                        header=hdr(t, "base_link"),
+                        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                            twist=T["geometry_msgs/msg/Twist"](
+                                linear=Vec(x=2.0, y=0.5, z=0.0), angular=Vec(x=0.0, y=0.0, z=0.0)
+                            ),
+                            covariance=np.zeros(36),
+                        ),
+                    ),
+                )
+            )
+            out.append(
+                (
+                    "/pose",
+                    "geometry_msgs/msg/PoseStamped",
+                    t,
+                    T["geometry_msgs/msg/PoseStamped"](
+                        header=hdr(t, "map"),
+                        pose=T["geometry_msgs/msg/Pose"](
+                            position=Point(x=-1.0, y=-2.0 * k, z=0.0),
+                            orientation=Quat(x=0.0, y=0.0, z=1.0, w=0.0),
+                        ),
+                    ),
+                )
+            )
         # Ground truth pose: moving east at 1 m/s, yawed 30 deg.
         qx, qy, qz, qw = Rotation.from_euler("z", 30, degrees=True).as_quat()
         out.append(
@@ -179,9 +210,11 @@ def _store(fmt: str):  # type: ignore[no-untyped-def]
     return store
 
 
-def write_fixture(path: Path, fmt: str, compression: str = "none", chunk: int = 1 << 20) -> Path:
+def write_fixture(
+    path: Path, fmt: str, compression: str = "none", chunk: int = 1 << 20, extra: bool = False
+) -> Path:
     store = _store(fmt)
-    msgs = _messages(store)
+    msgs = _messages(store, extra)
     if fmt == "ros1":
         w = Writer1(path)
         if compression != "none":
@@ -279,6 +312,21 @@ def test_odometry_as_wheels_and_as_velocity_source(bag: Path) -> None:
     # The Odometry pose z (0.5 m) is the height when no Range topic is chosen.
     log = read_log(bag, ReadOptions({"flow": "/ground_truth", "reference": "-", "height": "-"}))
     np.testing.assert_allclose(log.flow.height, 0.5)
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "mcap"])
+def test_twist_with_covariance_and_pose_stamped(tmp_path: Path, fmt: str) -> None:
+    bag = write_fixture(tmp_path / "x", fmt, extra=True)
+    log = read_log(bag)
+    assert next(c for c in read_recording(bag).channels if c.name == "/pose").maps_to == "reference"
+    ref = log.reference
+    assert ref is not None and ref.quat is not None
+    # PoseStamped is preferred over a ground-truth Odometry; yaw 180 deg (qz = 1).
+    np.testing.assert_allclose(ref.position[:, 1], -2.0 * np.arange(N_ODOM), atol=1e-12)
+    np.testing.assert_allclose(np.abs(ref.quat[:, 3]), 1.0, atol=1e-12)
+    log = read_log(bag, ReadOptions({"flow": "/twist_cov"}))
+    np.testing.assert_allclose(log.flow.v, np.tile([2.0, 0.5], (N_ODOM, 1)), atol=1e-12)
+    assert "flow" not in log.meta  # already in base_link: no mounting
 
 
 def test_missing_and_wrong_topic(bag: Path) -> None:
