@@ -80,6 +80,7 @@ def make_bin(path: Path) -> Path:
     for k in range(N_IMU):
         t = 2_000_000 + 4000 * k  # 250 Hz
         w.msg("IMU", t, 0, 0.1, 0.2, 1.0, 0.5, -0.5, -9.8)
+        w.msg("IMU", t + 1, 1, 9.0, 9.0, 9.0, 9.0, 9.0, 9.0)  # a second IMU: not the primary
         if k % 4 == 0:
             w.msg("OF", t + 10, 150, 0.3, -0.6, 0.01, 0.02)
         if k % 10 == 0:
@@ -214,7 +215,7 @@ def test_dataflash_round_trip(dfbin: Path) -> None:
     assert sniff_format(dfbin) == "dataflash"
     log = read_log(dfbin)
     np.testing.assert_allclose(log.imu.t, 2.0 + 0.004 * np.arange(N_IMU))
-    np.testing.assert_allclose(log.imu.gyro[0], [0.1, -0.2, -1.0], rtol=1e-6)
+    np.testing.assert_allclose(log.imu.gyro, np.tile([0.1, -0.2, -1.0], (N_IMU, 1)), rtol=1e-6)
     np.testing.assert_allclose(log.imu.accel[0], [0.5, 0.5, 9.8], rtol=1e-6)
     f = log.flow
     assert f.kind == "angular" and len(f.t) == N_IMU // 4

@@ -282,6 +282,10 @@ def _read_dataflash(src: str, data: bytes, opts: ReadOptions) -> Recording:
 
 def _df_values(m: Any) -> tuple[float, ...] | None:
     name = m.get_type()
+    # ArduPilot logs every IMU, GPS and range finder under one message name with an instance
+    # field (I / Instance); the first instance is the primary sensor.
+    if getattr(m, "I", 0) != 0 or getattr(m, "Instance", 0) != 0:
+        return None
     if name in DF_IMU:
         return (m.GyrX, m.GyrY, m.GyrZ, m.AccX, m.AccY, m.AccZ)
     if name == "OF":  # flow rate, rad/s; the sensor's range is logged separately (RFND)
