@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 Array = NDArray[np.float64]
 XY = tuple[Array, Array]
 
-REFERENCE_STYLE = {"color": "k", "lw": 1.2, "label": "reference"}
+REFERENCE_STYLE: dict[str, Any] = {"color": "k", "lw": 1.2, "label": "reference"}
 
 
 def _figure(rows: int = 1, cols: int = 1, size: tuple[float, float] = (6.4, 4.4)) -> Figure:
@@ -62,7 +62,7 @@ def overhead(
         cx, cy = float(ends[0][0][-1]), float(ends[0][1][-1])
         ax.set_xlim(cx - zoom_end_m, cx + zoom_end_m)
         ax.set_ylim(cy - zoom_end_m, cy + zoom_end_m)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box" if zoom_end_m is not None else "datalim")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_title(title)
@@ -121,9 +121,9 @@ def error_with_bounds(
     return fig
 
 
-def errors(series: ErrorSeries, names: tuple[str, ...] = ("east", "north", "heading")) -> dict[
-    str, Figure
-]:
+def errors(
+    series: ErrorSeries, names: tuple[str, ...] = ("east", "north", "heading")
+) -> dict[str, Figure]:
     """`error_with_bounds` for each named component present in an error series."""
     out = {}
     for n in names:

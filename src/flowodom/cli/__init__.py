@@ -19,6 +19,8 @@ COMMANDS = (
     "inspect",
     "convert",
     "evaluate",
+    "compare",
+    "report",
     "calibrate",
     "check_axes",
     "simulate",

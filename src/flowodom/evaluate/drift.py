@@ -41,6 +41,7 @@ class DriftFit:
     rate: float
     ci: tuple[float, float]
     floor: float
+    floor_sq: float  # the fitted c^2, which may come out negative
     windows_s: Array
     rms: Array
     counts: NDArray[np.int64]
@@ -49,7 +50,7 @@ class DriftFit:
 
     def model(self, t: Array) -> Array:
         """Fitted sigma(T) = sqrt(k^2 T + c^2)."""
-        return np.sqrt(self.rate**2 * np.asarray(t) + self.floor**2)
+        return np.sqrt(np.maximum(self.rate**2 * np.asarray(t) + self.floor_sq, 0.0))
 
 
 @dataclass(frozen=True)
@@ -177,6 +178,7 @@ def _drift_of(
         rate=k,
         ci=ci,
         floor=math.sqrt(max(c2, 0.0)),
+        floor_sq=c2,
         windows_s=t_win[good],
         rms=np.sqrt(s2),
         counts=counts[nb, good],
@@ -194,12 +196,15 @@ def drift(
 ) -> Drift:
     """Distance and heading drift rates of an association (see the module docstring).
 
-    Windows reach `max_window_s` (at most a third of the duration: longer windows are few and
-    only add variance). `floor` fits the reference-noise floor c (see the module docstring);
-    without it sigma = k sqrt(T) exactly, about twice as efficient when the reference is exact.
+    Windows are multiples of `step_s` (of a quarter of the longest window when the run is too
+    short for four of them) and reach `max_window_s`, at most a third of the duration (longer
+    windows are few and only add variance). `floor` fits the reference-noise floor c (module
+    docstring); without it sigma = k sqrt(T), about twice as efficient for an exact reference.
     """
     duration = float(a.t[-1] - a.t[0])
     max_w = min(max_window_s, duration / 3.0)
+    # A short run still gets a curve: at least four window lengths, on a finer step.
+    step = step_s if max_w >= 4.0 * step_s else max(max_w / 4.0, sample_s)
     nbins = max(int(duration / sample_s) + 1, 1)
     f_est = quat.forward(a.est_quat)
     f_ref = f_est if a.ref_quat is None else quat.forward(a.ref_quat)
@@ -211,8 +216,6 @@ def drift(
         yaw_r = np.unwrap(quat.yaw(a.ref_quat))
         cols.append(yaw_e - yaw_r)
     binned = _bin_means(a.t, np.column_stack(cols), float(a.t[0]), sample_s, nbins)
-    dist = _drift_of(binned[:, 0], sample_s, step_s, max_w, blocks, floor)
-    head = (
-        _drift_of(binned[:, 1], sample_s, step_s, max_w, blocks, floor) if len(cols) > 1 else None
-    )
+    dist = _drift_of(binned[:, 0], sample_s, step, max_w, blocks, floor)
+    head = _drift_of(binned[:, 1], sample_s, step, max_w, blocks, floor) if len(cols) > 1 else None
     return Drift(dist, head)

@@ -124,3 +124,99 @@ def apply(cfg: Config, v: Variant) -> dict[str, dict[str, Any]]:
     for section, keys in v.overrides.items():
         out[section].update(keys)
     return out
+
+
+@dataclass(frozen=True)
+class VariantRun:
+    variant: Variant
+    trajectory: Any  # Trajectory
+    calibration: Any = None  # the batch fit of a `scale = "batch"` run (calibration.Calibration)
+
+
+def run_variants(
+    log: Log, cfg: Config, names: tuple[str, ...] | None = None
+) -> tuple[list[VariantRun], list[str]]:
+    """Run every available variant (or those named) over a log. Returns the runs and, for
+    variants that could not run on this log, one message each."""
+    from ..errors import FlowodomError
+    from ..odometry import run_detailed
+
+    runs, skipped = [], []
+    for v in available(log, cfg):
+        if names is not None and v.name not in names:
+            continue
+        try:
+            res = run_detailed(log, apply(cfg, v), progress=False)
+        except FlowodomError as e:
+            skipped.append(f"{v.name}: {e}")
+            continue
+        runs.append(VariantRun(v, res.trajectory, res.calibration))
+    return runs, skipped
+
+
+def table(runs: list[VariantRun], reference: Any, cfg: Config) -> list[dict[str, Any]]:
+    """One row per run: its headline metrics against `reference` (a ReferenceStream) or,
+    without one, its path length and final position."""
+    from .metrics import evaluate, path_length
+
+    rows = []
+    ev_cfg = cfg["evaluate"]
+    for r in runs:
+        tr = r.trajectory
+        row: dict[str, Any] = {"variant": r.variant.name, "doc": r.variant.doc}
+        if reference is None:
+            s = path_length(tr.t, tr.position, ev_cfg["path_bin_s"], ev_cfg["path_min_step_m"])
+            row.update(path_length_m=float(s[-1]), final_position=tr.position[-1].tolist())
+        else:
+            m = evaluate(tr, reference, cfg).metrics
+            e = m["errors"]
+            row.update(
+                final_position_error_m=m["final_position_error_m"],
+                final_error_percent_of_distance=m["final_error_percent_of_distance"],
+                distance_error_percent=m["distance_error_percent"],
+                final_heading_error_deg=m.get("final_heading_error_deg"),
+                ate_rmse_m=m["ate"]["translation"]["rmse_m"],
+                drift_distance_m_per_sqrt_h=m["drift"]["distance_m_per_sqrt_h"],
+                drift_heading_deg_per_sqrt_h=m["drift"]["heading_deg_per_sqrt_h"],
+                east_inside_3sigma=e["east"]["fraction_inside_3sigma"],
+                north_inside_3sigma=e["north"]["fraction_inside_3sigma"],
+            )
+        rows.append(row)
+    return rows
+
+
+COLUMNS = (
+    ("variant", "variant", "{}"),
+    ("final_position_error_m", "final err (m)", "{:.3f}"),
+    ("final_error_percent_of_distance", "% dist", "{:.2f}"),
+    ("distance_error_percent", "dist err %", "{:+.2f}"),
+    ("final_heading_error_deg", "heading (deg)", "{:+.2f}"),
+    ("ate_rmse_m", "ATE (m)", "{:.3f}"),
+    ("drift_distance_m_per_sqrt_h", "m/sqrt h", "{:.3f}"),
+    ("drift_heading_deg_per_sqrt_h", "deg/sqrt h", "{:.3f}"),
+    ("east_inside_3sigma", "E in 3s", "{:.1%}"),
+    ("north_inside_3sigma", "N in 3s", "{:.1%}"),
+    ("path_length_m", "path (m)", "{:.2f}"),
+)
+
+
+def format_rows(rows: list[dict[str, Any]]) -> list[list[str]]:
+    """Header and formatted cells of the columns any row has."""
+    cols = [c for c in COLUMNS if any(c[0] in r for r in rows)]
+    out = [[c[1] for c in cols]]
+    for r in rows:
+        out.append(["-" if r.get(k) is None else fmt.format(r[k]) for k, _, fmt in cols])
+    return out
+
+
+def format_text(rows: list[dict[str, Any]]) -> str:
+    """The table as aligned text."""
+    cells = format_rows(rows)
+    widths = [max(len(row[i]) for row in cells) for i in range(len(cells[0]))]
+    return "\n".join(
+        "  ".join(
+            c.ljust(w) if i == 0 else c.rjust(w)
+            for i, (c, w) in enumerate(zip(row, widths, strict=True))
+        )
+        for row in cells
+    )
