@@ -61,6 +61,7 @@ from .state import (
     P_SCALE_TAU,
     P_SPEED_SOURCE,
     S_CAL_CACHE,
+    S_CAL_FORGET_DT,
     S_CAL_LAST,
     S_CAL_N_FALLBACK,
     S_CAL_N_UNIT,
@@ -146,7 +147,7 @@ WINDOW_COLUMNS = (
 ) = range(16)
 assert A_PITCH < CAL_WINDOW
 # Per-bin sufficient statistics, offsets into a bin's CAL_BIN_STATS slots.
-B_W, B_W2, B_H, B_HH, B_S, B_HS, B_SS = range(CAL_BIN_STATS)
+B_W, B_W2, B_H, B_HH, B_S, B_HS, B_SS, B_N = range(CAL_BIN_STATS)
 YAW_LOWPASS_S = 0.2  # time constant of the yaw-rate low-pass: gyro noise off, a 1 s turn on
 RIDGE = 0.2  # slope prior: heights spread much less than RIDGE * bandwidth fit a local constant
 SEGMENT_LAG = 8  # windows: ~30 s of accepted driving apart
@@ -177,7 +178,7 @@ def _forget(st: Array, prm: Array, dt: float) -> None:
         b = S_CAL_STATS + CAL_BIN_STATS * j
         if st[b + B_W] == 0.0:
             continue
-        for i in range(CAL_BIN_STATS):
+        for i in range(B_N):
             st[b + i] *= lam * lam if i == B_W2 else lam
     st[S_CAL_VER] += 1.0
 
@@ -193,6 +194,7 @@ def _learn(st: Array, prm: Array, h: float, s: float) -> None:
     st[b + B_S] += s
     st[b + B_HS] += h * s
     st[b + B_SS] += s * s
+    st[b + B_N] += 1.0
     st[S_CAL_VER] += 1.0
 
 
@@ -227,10 +229,13 @@ def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
         reason = R_IMPLAUSIBLE
     else:
         reason = R_OK
-    # Forget over moving time only: a parked vehicle keeps its calibration.
+    # Forget over moving time only (a parked vehicle keeps its calibration), and only when a
+    # new point arrives: without new evidence the old points remain the best estimate.
     if reason != R_NO_DATA and reason != R_STATIONARY and reason != R_NOISE_FLOOR:
-        _forget(st, prm, t1 - t0)
+        st[S_CAL_FORGET_DT] += t1 - t0
     if reason == R_OK:
+        _forget(st, prm, st[S_CAL_FORGET_DT])
+        st[S_CAL_FORGET_DT] = 0.0
         _learn(st, prm, h, s)
     r = S_CAL_LAST
     st[r] = t0
@@ -344,23 +349,24 @@ def local_fit(st: Array, prm: Array, h0: float) -> tuple[float, float, float]:
     """Locally weighted linear least squares of the learned points at height h0 (m).
 
     Returns (scale, its variance, kernel-weighted count of local points); scale is NaN when
-    the count is below P_AC_MIN_POINTS. The variance is the sandwich estimate of the intercept
-    with the residual variance of the local fit, the points' weights being their decayed
-    memory times the kernel.
+    the count is below P_AC_MIN_POINTS. The count ignores forgetting (it says whether the
+    height is covered); the fit weighs each point by its decayed memory times the kernel, and
+    its variance is the sandwich estimate of the intercept with the local residual variance.
     """
     bw = prm[P_AC_BW]
     dh = prm[P_AC_BIN]
     jc = int(h0 / dh)
     reach = int(4.0 * bw / dh) + 1
-    sk = s1 = s2 = ss = s1s = sss = sk2 = 0.0
+    count = sk = s1 = s2 = ss = s1s = sss = sk2 = 0.0
     for j in range(max(jc - reach, 0), min(jc + reach, CAL_BINS - 1) + 1):
         b = S_CAL_STATS + CAL_BIN_STATS * j
         wj = st[b + B_W]
-        if wj <= 1e-12:
+        if st[b + B_N] == 0.0 or wj < 1e-250:
             continue
         hj = st[b + B_H]
         u = (hj / wj - h0) / bw
         k = math.exp(-0.5 * u * u)
+        count += k * st[b + B_N]
         sk += k * wj
         s1 += k * (hj - h0 * wj)
         s2 += k * (st[b + B_HH] - 2.0 * h0 * hj + h0 * h0 * wj)
@@ -368,8 +374,8 @@ def local_fit(st: Array, prm: Array, h0: float) -> tuple[float, float, float]:
         s1s += k * (st[b + B_HS] - h0 * st[b + B_S])
         sss += k * st[b + B_SS]
         sk2 += k * k * st[b + B_W2]
-    if not sk >= prm[P_AC_MIN_POINTS] or sk <= 0.0:
-        return np.nan, np.nan, sk
+    if not count >= prm[P_AC_MIN_POINTS] or not sk > 1e-250 * count:
+        return np.nan, np.nan, count
     s2r = s2 + sk * (RIDGE * bw) ** 2
     det = sk * s2r - s1 * s1
     a = (s2r * ss - s1 * s1s) / det
@@ -377,7 +383,7 @@ def local_fit(st: Array, prm: Array, h0: float) -> tuple[float, float, float]:
     rss = sss - 2.0 * a * ss - 2.0 * b1 * s1s + a * a * sk + 2.0 * a * b1 * s1 + b1 * b1 * s2
     neff = sk * sk / sk2
     sigma2 = max(rss, 0.0) / sk * neff / max(neff - 2.0, 1.0)
-    return a, sigma2 * (s2r / det) * (sk2 / sk), sk
+    return a, sigma2 * (s2r / det) * (sk2 / sk), count
 
 
 @njit(cache=True)

@@ -85,7 +85,7 @@ S_GC_SUM = _s.field(2)  # level-frame horizontal gyro sum while parked (gyrocomp
 S_GC_N = _s.field(1)
 # Velocity scale calibration (calibration.py, paper section 2.3).
 CAL_BINS = 256  # height bins of the online fit's sufficient statistics
-CAL_BIN_STATS = 7  # per bin: sum w, w^2, w h, w h^2, w s, w h s, w s^2
+CAL_BIN_STATS = 8  # per bin: sum w, w^2, w h, w h^2, w s, w h s, w s^2, and the count
 CAL_WINDOW = 16  # the open window's accumulators (calibration.py names them)
 CAL_RECORD = 8  # a closed window: t_start t_end height wheel flow scale accepted reason
 S_SCALE = _s.field(1)  # velocity scale applied to the last flow sample
@@ -98,6 +98,7 @@ S_CAL_WIN = _s.field(CAL_WINDOW)
 S_CAL_LAST = _s.field(CAL_RECORD)  # the last closed window
 S_CAL_NWIN = _s.field(1)  # windows closed so far
 S_CAL_VER = _s.field(1)  # version of the learned data, bumped on every change
+S_CAL_FORGET_DT = _s.field(1)  # moving time (s) not yet forgotten (applied at the next point)
 S_CAL_STATS = _s.field(CAL_BINS * CAL_BIN_STATS)
 S_CAL_CACHE = _s.field(CAL_BINS * 4)  # per bin centre: version + 1, scale, variance, source
 # Angular flow (speed.py): height above ground at the last angular sample, for its rate.
