@@ -109,24 +109,17 @@ def euler_from_matrix(r: Array, out: Array, p: int) -> None:
 
 
 @njit(cache=True, inline="always")
-def euler_jacobian(roll: float, pitch: float, yaw: float, j: Array) -> None:
-    """j (3x3): d(roll, pitch, yaw) / d(world-frame small rotation), ZYX.
+def euler_jacobian(pitch: float, yaw: float) -> tuple[float, float, float, float, float, float]:
+    """d(roll, pitch, yaw) / d(world-frame small rotation), ZYX, as its first two columns
+    (j00, j01, j10, j11, j20, j21); the third column is (0, 0, 1).
 
     The world angular velocity is E @ [roll', pitch', yaw'] with E's columns the world-frame
-    roll, pitch and yaw axes; j is E's inverse (singular only at pitch = +-90 deg).
+    roll, pitch and yaw axes; J is E's inverse (singular only at pitch = +-90 deg).
     """
     cy, sy = math.cos(yaw), math.sin(yaw)
     cp = max(math.cos(pitch), 1e-9)
     tp = math.sin(pitch) / cp
-    j[0, 0] = cy / cp
-    j[0, 1] = sy / cp
-    j[0, 2] = 0.0
-    j[1, 0] = -sy
-    j[1, 1] = cy
-    j[1, 2] = 0.0
-    j[2, 0] = cy * tp
-    j[2, 1] = sy * tp
-    j[2, 2] = 1.0
+    return cy / cp, sy / cp, -sy, cy, cy * tp, sy * tp
 
 
 @njit(cache=True, inline="always")
@@ -274,7 +267,12 @@ def _set_euler(st: Array, o: int, roll: float, pitch: float, yaw: float) -> None
 
 @njit(cache=True, inline="always")
 def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
+    # Differences of two angles in [-pi, pi] need at most one turn added or removed.
+    if a > math.pi:
+        return a - 2.0 * math.pi
+    if a < -math.pi:
+        return a + 2.0 * math.pi
+    return a
 
 
 @njit(cache=True, inline="always")

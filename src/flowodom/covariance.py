@@ -37,66 +37,132 @@ def propagate(
     dt: float,
     sv2: float,
     sw2: float,
-    work: Array,
 ) -> None:
     """Propagate the 6x6 covariance stored row-major at p[o:o+36] over dt (s), in place.
 
     v: world velocity (m/s, 3); axes: world directions of body x and y (6), along which
     (x only when not holonomic) the speed noise acts; sv2, sw2: speed and gyro noise
-    densities squared;
-    work: 27 floats of scratch.
+    densities squared.
     """
     if dt <= 0.0:
         return
-    # a = -[v]x, the sensitivity of the position rate to an attitude error. Written out
-    # element by element: 3x3 products through BLAS cost more than the arithmetic.
-    a = work[0:9].reshape((3, 3))
-    m = work[9:18].reshape((3, 3))  # a P_tt
-    apt = work[18:27].reshape((3, 3))  # a P_tp
-    a[0, 0] = a[1, 1] = a[2, 2] = 0.0
-    a[0, 1] = v[2]
-    a[0, 2] = -v[1]
-    a[1, 0] = -v[2]
-    a[1, 2] = v[0]
-    a[2, 0] = v[1]
-    a[2, 1] = -v[0]
-    for i in range(3):
-        for j in range(3):
-            sm = 0.0
-            sp = 0.0
-            for k in range(3):
-                sm += a[i, k] * p[o + 6 * (k + 3) + j + 3]
-                sp += a[i, k] * p[o + 6 * j + k + 3]
-            m[i, j] = sm
-            apt[i, j] = sp
+    vx, vy, vz = v[0], v[1], v[2]
     dt2 = dt * dt
     q_pp_w = sw2 * dt2 * dt / 3.0
     q_pt_w = sw2 * dt2 / 2.0
+    vv = vx * vx + vy * vy + vz * vz
+    # a = -[v]x maps an attitude error to a position-rate error; (a M)[:, j] for a column M
+    # is (vz M1 - vy M2, vx M2 - vz M0, vy M0 - vx M1). Written out so nothing is allocated.
+    # m = a P_tt and apt = a P_tp, row-major 3x3 each, as 18 locals via two small tuples.
+    t = o + 21  # P_tt[0, 0]
+    m00 = vz * p[t + 6] - vy * p[t + 12]
+    m01 = vz * p[t + 7] - vy * p[t + 13]
+    m02 = vz * p[t + 8] - vy * p[t + 14]
+    m10 = vx * p[t + 12] - vz * p[t]
+    m11 = vx * p[t + 13] - vz * p[t + 1]
+    m12 = vx * p[t + 14] - vz * p[t + 2]
+    m20 = vy * p[t] - vx * p[t + 6]
+    m21 = vy * p[t + 1] - vx * p[t + 7]
+    m22 = vy * p[t + 2] - vx * p[t + 8]
+    d = o + 18  # P_tp[0, 0] = P[3, 0]
+    a00 = vz * p[d + 6] - vy * p[d + 12]
+    a01 = vz * p[d + 7] - vy * p[d + 13]
+    a02 = vz * p[d + 8] - vy * p[d + 14]
+    a10 = vx * p[d + 12] - vz * p[d]
+    a11 = vx * p[d + 13] - vz * p[d + 1]
+    a12 = vx * p[d + 14] - vz * p[d + 2]
+    a20 = vy * p[d] - vx * p[d + 6]
+    a21 = vy * p[d + 1] - vx * p[d + 7]
+    a22 = vy * p[d + 2] - vx * p[d + 8]
+    # m a^T, row by row (the same rule applied to the rows of m).
+    mat00 = vz * m01 - vy * m02
+    mat01 = vx * m02 - vz * m00
+    mat02 = vy * m00 - vx * m01
+    mat11 = vx * m12 - vz * m10
+    mat12 = vy * m10 - vx * m11
+    mat22 = vy * m20 - vx * m21
+    ax0, ax1, ax2 = axes[0], axes[1], axes[2]
+    ay0, ay1, ay2 = axes[3], axes[4], axes[5]
+    h = 1.0 if holonomic else 0.0
+    # Position block (upper triangle, then mirrored): P + dt (apt + apt^T) + dt^2 m a^T + Q.
+    # a a^T = |v|^2 I - v v^T.
+    _pp(
+        p,
+        o,
+        0,
+        0,
+        dt * 2.0 * a00
+        + dt2 * mat00
+        + sv2 * dt * (ax0 * ax0 + h * ay0 * ay0)
+        + q_pp_w * (vv - vx * vx),
+    )
+    _pp(
+        p,
+        o,
+        0,
+        1,
+        dt * (a01 + a10) + dt2 * mat01 + sv2 * dt * (ax0 * ax1 + h * ay0 * ay1) - q_pp_w * vx * vy,
+    )
+    _pp(
+        p,
+        o,
+        0,
+        2,
+        dt * (a02 + a20) + dt2 * mat02 + sv2 * dt * (ax0 * ax2 + h * ay0 * ay2) - q_pp_w * vx * vz,
+    )
+    _pp(
+        p,
+        o,
+        1,
+        1,
+        dt * 2.0 * a11
+        + dt2 * mat11
+        + sv2 * dt * (ax1 * ax1 + h * ay1 * ay1)
+        + q_pp_w * (vv - vy * vy),
+    )
+    _pp(
+        p,
+        o,
+        1,
+        2,
+        dt * (a12 + a21) + dt2 * mat12 + sv2 * dt * (ax1 * ax2 + h * ay1 * ay2) - q_pp_w * vy * vz,
+    )
+    _pp(
+        p,
+        o,
+        2,
+        2,
+        dt * 2.0 * a22
+        + dt2 * mat22
+        + sv2 * dt * (ax2 * ax2 + h * ay2 * ay2)
+        + q_pp_w * (vv - vz * vz),
+    )
+    # Position x attitude: P_pt + dt m + sigma_w^2 dt^2 / 2 a, with a's elements from v.
+    _pt(p, o, 0, 0, dt * m00)
+    _pt(p, o, 0, 1, dt * m01 + q_pt_w * vz)
+    _pt(p, o, 0, 2, dt * m02 - q_pt_w * vy)
+    _pt(p, o, 1, 0, dt * m10 - q_pt_w * vz)
+    _pt(p, o, 1, 1, dt * m11)
+    _pt(p, o, 1, 2, dt * m12 + q_pt_w * vx)
+    _pt(p, o, 2, 0, dt * m20 + q_pt_w * vy)
+    _pt(p, o, 2, 1, dt * m21 - q_pt_w * vx)
+    _pt(p, o, 2, 2, dt * m22)
     for i in range(3):
-        for j in range(i, 3):
-            mat = 0.0
-            aat = 0.0
-            for k in range(3):
-                mat += m[i, k] * a[j, k]
-                aat += a[i, k] * a[j, k]
-            nn = axes[i] * axes[j]
-            if holonomic:
-                nn += axes[3 + i] * axes[3 + j]
-            new_pp = (
-                p[o + 6 * i + j]
-                + dt * (apt[i, j] + apt[j, i])
-                + dt2 * mat
-                + sv2 * dt * nn
-                + q_pp_w * aat
-            )
-            p[o + 6 * i + j] = new_pp
-            p[o + 6 * j + i] = new_pp
-    for i in range(3):
-        for j in range(3):
-            new_pt = p[o + 6 * i + j + 3] + dt * m[i, j] + q_pt_w * a[i, j]
-            p[o + 6 * i + j + 3] = new_pt
-            p[o + 6 * (j + 3) + i] = new_pt
         p[o + 6 * (i + 3) + i + 3] += sw2 * dt
+
+
+@njit(cache=True, inline="always")
+def _pp(p: Array, o: int, i: int, j: int, inc: float) -> None:
+    v = p[o + 6 * i + j] + inc
+    p[o + 6 * i + j] = v
+    p[o + 6 * j + i] = v
+
+
+@njit(cache=True, inline="always")
+def _pt(p: Array, o: int, i: int, j: int, inc: float) -> None:
+    v = p[o + 6 * i + j + 3] + inc
+    p[o + 6 * i + j + 3] = v
+    p[o + 6 * (j + 3) + i] = v
 
 
 def propagate_planar(

@@ -93,15 +93,12 @@ from .state import (
     S_T_WHEELS,
     S_VEL,
     S_WHEEL_SPEED,
-    W_COV,
     W_Q,
     W_R,
-    W_ROW_C,
-    W_ROW_J,
     W_VB,
     W_VW,
 )
-from .trajectory import COV_PAIRS, Trajectory
+from .trajectory import Trajectory
 
 Array = NDArray[np.float64]
 Config = Mapping[str, Mapping[str, Any]]
@@ -128,8 +125,41 @@ O_HEIGHT, O_QUALITY, O_STATIONARY, O_BIAS, O_SCALE, O_SCALE_STD, O_SCALE_SOURCE 
     O_EXTRA + EXTRA_COLUMNS.index(c)
     for c in ("height", "quality", "stationary", "bias_gx", "scale", "scale_std", "scale_source")
 )
-_PAIR_I = np.array([i for i, _ in COV_PAIRS], dtype=np.int64)
-_PAIR_J = np.array([j for _, j in COV_PAIRS], dtype=np.int64)
+
+
+@njit(cache=True, inline="always")
+def _jcoef(
+    i: int, m: int, j00: float, j01: float, j10: float, j11: float, j20: float, j21: float
+) -> float:
+    """Element (i, m) of the Euler Jacobian, whose third column is (0, 0, 1)."""
+    if m == 2:
+        return 1.0 if i == 2 else 0.0
+    if i == 0:
+        return j00 if m == 0 else j01
+    if i == 1:
+        return j10 if m == 0 else j11
+    return j20 if m == 0 else j21
+
+
+@njit(cache=True, inline="always")
+def _jrow(
+    i: int,
+    j00: float,
+    j01: float,
+    j10: float,
+    j11: float,
+    j20: float,
+    j21: float,
+    r0: float,
+    r1: float,
+    r2: float,
+) -> float:
+    """(J r)_i for the Euler Jacobian J and a 3-vector r."""
+    return (
+        _jcoef(i, 0, j00, j01, j10, j11, j20, j21) * r0
+        + _jcoef(i, 1, j00, j01, j10, j11, j20, j21) * r1
+        + _jcoef(i, 2, j00, j01, j10, j11, j20, j21) * r2
+    )
 
 
 @njit(cache=True)
@@ -142,35 +172,29 @@ def _write_row(st: Array, t: float, q: Array, r: Array, out: Array, k: int) -> N
         row[O_Q + i] = q[i]
     euler_from_matrix(r, row, O_RPY)
     row[O_SPEED] = st[S_SPEED]
-    # Report the attitude block in Euler angles: C = T P T^T with T = diag(I, J).
-    j = st[W_ROW_J : W_ROW_J + 9].reshape((3, 3))
-    euler_jacobian(row[O_RPY], row[O_RPY + 1], row[O_RPY + 2], j)
-    c = st[W_ROW_C : W_ROW_C + 36].reshape((6, 6))
+    # Report the attitude block in Euler angles: C = T P T^T with T = diag(I, J). Indexing
+    # st directly (no temporary arrays or views) keeps this cheap in the inner loop.
+    j00, j01, j10, j11, j20, j21 = euler_jacobian(row[O_RPY + 1], row[O_RPY + 2])
+    p = S_COV
+    n = O_COV
     for a in range(6):
-        for b in range(6):
-            c[a, b] = st[S_COV + 6 * a + b]
-    for a in range(6):
-        for b in range(3):  # c[a, 3:] = P[a, 3:] J^T
-            acc = 0.0
-            for m in range(3):
-                acc += st[S_COV + 6 * a + 3 + m] * j[b, m]
-            c[a, 3 + b] = acc
-    for a in range(3):  # c[3:, 3:] = J c[3:, 3:]
-        for b in range(3):
-            acc = 0.0
-            for m in range(3):
-                acc += j[a, m] * c[3 + m, 3 + b]
-            c[a, b] = acc  # scratch in the (already copied) top-left block
-    for a in range(3):
-        for b in range(3):
-            c[3 + a, 3 + b] = c[a, b]
-    for a in range(3):
-        for b in range(3):
-            c[a, b] = st[S_COV + 6 * a + b]
-            c[3 + b, a] = c[a, 3 + b]
-    for n in range(21):
-        a, b = _PAIR_I[n], _PAIR_J[n]
-        row[O_COV + n] = 0.5 * (c[a, b] + c[b, a])
+        for b in range(a, 6):
+            if b < 3:  # position block
+                v = st[p + 6 * a + b]
+            elif a < 3:  # position x attitude: P[a, 3:] J^T, J's third column is (0, 0, 1)
+                r0, r1, r2 = st[p + 6 * a + 3], st[p + 6 * a + 4], st[p + 6 * a + 5]
+                v = _jrow(b - 3, j00, j01, j10, j11, j20, j21, r0, r1, r2)
+            else:  # attitude block: J P_tt J^T
+                ia, ib = a - 3, b - 3
+                v = 0.0
+                for m in range(3):
+                    r0 = st[p + 6 * (3 + m) + 3]
+                    r1 = st[p + 6 * (3 + m) + 4]
+                    r2 = st[p + 6 * (3 + m) + 5]
+                    jb = _jrow(ib, j00, j01, j10, j11, j20, j21, r0, r1, r2)  # (P_tt J^T)[m, ib]
+                    v += _jcoef(ia, m, j00, j01, j10, j11, j20, j21) * jb
+            row[n] = v
+            n += 1
     row[O_HEIGHT] = st[S_HEIGHT]
     row[O_QUALITY] = st[S_QUALITY]
     row[O_STATIONARY] = st[S_STATIONARY]
@@ -226,7 +250,6 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
         t - st[S_T_COV],
         prm[P_SPEED_VAR] + cal.scale_noise(st, prm),
         0.0 if held_still else prm[P_GYRO_VAR],
-        st[W_COV : W_COV + 27],
     )
     attitude.bound_tilt_covariance(st, prm)
     st[S_T_COV] = t

@@ -106,14 +106,11 @@ S_ANG_H = _s.field(1)  # height above ground (m), nan before the first sample
 S_ANG_T = _s.field(1)  # its time (s)
 S_ANG_VZ = _s.field(1)  # vertical velocity from the height change (m/s)
 # Scratch space for the compiled step (so the inner loop never allocates); keep it last.
-S_WORK = _s.field(91)
-W_ROW_J = S_WORK  # Euler Jacobian (9)
-W_ROW_C = S_WORK + 9  # output covariance (36)
-W_VB = S_WORK + 45  # body velocity (3)
-W_Q = S_WORK + 48  # attitude at the flow time (4)
-W_R = S_WORK + 52  # its rotation matrix (9)
-W_VW = S_WORK + 61  # world velocity (3)
-W_COV = S_WORK + 64  # covariance propagation (27)
+S_WORK = _s.field(19)
+W_VB = S_WORK  # body velocity (3)
+W_Q = S_WORK + 3  # attitude at the flow time (4)
+W_R = S_WORK + 7  # its rotation matrix (9)
+W_VW = S_WORK + 16  # world velocity (3)
 S_SIZE = _s.size
 
 # ---- parameter vector ---------------------------------------------------------------------

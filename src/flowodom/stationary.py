@@ -87,7 +87,8 @@ def imu_window(
 ) -> None:
     """Update the IMU window statistics with one sample (gyro rad/s, accel m/s^2)."""
     # The first sample seeds the means (k = 1), so the variances start at zero.
-    k = 1.0 if st[S_EMA_INIT] == 0.0 else 1.0 - math.exp(-dt / prm[P_STAT_TAU])
+    # dt / (tau + dt) is 1 - exp(-dt / tau) to first order, without the exponential.
+    k = 1.0 if st[S_EMA_INIT] == 0.0 else dt / (prm[P_STAT_TAU] + dt)
     st[S_EMA_INIT] = 1.0
     _ema(st, S_EMA_G, gx, k)
     _ema(st, S_EMA_G + 1, gy, k)
