@@ -212,3 +212,25 @@ def test_check_axes_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     metric = Log(log.imu, FlowStream(tf, wf[:, :2], np.ones(len(tf)), np.full(len(tf), np.nan)))
     write_log_dir(metric, tmp_path / "metric")
     assert cli(["check-axes", str(tmp_path / "metric")]) == 2
+
+
+def test_reference_attitude_is_used_for_the_tilt() -> None:
+    """With [reference] use_attitude, the tilt and the along-axis velocity use the reference's
+    attitude: a wrong integrated start attitude does not matter."""
+    from dataclasses import replace
+
+    from flowodom.log import ReferenceStream
+
+    v = np.array([0.5, 0.2, 0.0])
+    rpy0 = (12.0, -5.0, 30.0)
+    log = angular_log(np.zeros(3), v, 1.5, CF_MOUNT, rpy0)
+    tq = Rotation.from_euler("ZYX", rpy0[::-1], degrees=True).as_quat()
+    t = np.array([0.0, 5.0])
+    ref = ReferenceStream(t, np.outer(t, v), np.tile(tq[[3, 0, 1, 2]], (2, 1)))
+    log = replace(log, reference=ref).validate()
+    fixed = ("flow.height_source=fixed", "flow.fixed_height_m=1.5", "initial.position=config")
+    wrong = _cfg(CF_MOUNT, (0.0, 0.0, 0.0), *fixed)
+    span = log.flow.t[-1] - log.flow.t[0]
+    assert np.linalg.norm(run(log, wrong).position[-1] - v * span) > 0.1
+    tr = run(log, _cfg(CF_MOUNT, (0.0, 0.0, 0.0), *fixed, "reference.use_attitude=true"))
+    assert np.allclose(tr.position[-1], v * span, atol=1e-9)

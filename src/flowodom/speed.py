@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from .attitude import attitude_at
 from .state import (
+    FLOW_REF_Q,
     P_ANG_GYRO,
     P_ANG_SCALE,
     P_FIXED_HEIGHT,
@@ -63,6 +64,17 @@ def forward_axis(r_bs: Array) -> Array:
 
 
 @njit(cache=True, inline="always")
+def flow_attitude(st: Array, t: float, d: Array, q: Array) -> None:
+    """q[0:4] = the attitude a flow sample uses: the reference's, when the payload carries one
+    (`[reference] use_attitude`), else the integrated one carried to time t."""
+    if math.isnan(d[FLOW_REF_Q]):
+        attitude_at(st, t, q, 0)
+    else:
+        for i in range(4):
+            q[i] = d[FLOW_REF_Q + i]
+
+
+@njit(cache=True, inline="always")
 def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
     """Angular-flow sensor model (docs/angular-flow.md): turn the flow payload d = (wx, wy,
     range, quality), image-motion rate in rad/s about the sensor's x and y axes, into the
@@ -88,7 +100,7 @@ def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
         py -= prm[r + 1] * wx + prm[r + 4] * wy + prm[r + 7] * wz
     # cos(tilt) of the optical axis = -(its world z) at the flow time.
     q = st[W_Q : W_Q + 4]
-    attitude_at(st, t, q, 0)
+    flow_attitude(st, t, d, q)
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
     r20 = 2.0 * (qx * qz - qw * qy)
     r21 = 2.0 * (qy * qz + qw * qx)
