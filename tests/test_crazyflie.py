@@ -168,3 +168,21 @@ def test_real_log_check_axes_finds_the_flowdeck_mounting(name: str) -> None:
     assert rep.best.mount_rpy_deg == (180.0, 0.0, 180.0)
     assert rep.margin > 0.3
     assert rep.best.gain == pytest.approx(1.0, abs=0.1)
+
+
+def test_every_struct_type_round_trips(tmp_path: Path) -> None:
+    from flowodom.io.crazyflie import read_usd_events
+
+    chars = "bB?hHiIlLqQefd"
+    values = [-5, 200, True, -30000, 60000, -(2**31), 2**32 - 1, -7, 7, -(2**62), 2**64 - 1]
+    values += [1.5, 0.25, 1e300]
+    types = [(3, "estAll", [(f"v{c}", c) for c in chars]), (0, "estEmpty", [])]
+    p = tmp_path / "all"
+    p.write_bytes(usd_bytes(types, [(3, 10, values), (0, 20, []), (3, 30, values)]))
+    ev = read_usd_events(p)
+    assert ev.n_records == 3 and ev.truncation is None
+    got = ev.events["estAll"]
+    assert np.allclose(got.t, [10e-6, 30e-6])
+    for c, v in zip(chars, values, strict=True):
+        assert got.values[f"v{c}"][1] == v, c
+    assert list(ev.events["estEmpty"].record) == [1]

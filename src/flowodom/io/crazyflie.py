@@ -1,4 +1,4 @@
-"""Crazyflie uSD-card deck event logs (binary event format, version 2) into a validated Log.
+"""Crazyflie uSD-card deck event logs (binary event format, version 2) into a `Recording`.
 
 Layout (docs/angular-flow.md): byte 0 is the magic 0xBC, then uint16 version and uint16 number
 of event types; each type is a uint16 id, a NUL-terminated name, a uint16 variable count and that
@@ -13,8 +13,8 @@ Mapping (units converted here, nothing estimated):
   angular flow in rad/s about the sensor's own axes: counts / interval / counts_per_rad, at the
   end of the interval (the record's time). The first record, whose interval is unknown, is
   dropped.
-- estTOF range.zrange (mm along the sensor axis; 0 means no reading) -> flow `height` in m, the
-  latest reading at or before each flow sample (what an on-board estimator has at that time).
+- estTOF range.zrange (mm along the sensor axis; 0 means no reading) -> flow `height` in m,
+  interpolated to the flow times.
 - estPose (motion capture x, y, z, qx, qy, qz, qw) -> reference, quaternion reordered qw first.
   Checked on the real logs: world z up, right-handed; body x forward, y left, z up (the gyro
   and the motion-capture attitude rates agree axis by axis), so no rotation is applied.
@@ -37,7 +37,11 @@ from ..log import FlowStream, ImuStream, Origin, ReferenceStream
 from .recording import Channel, ReadOptions, Recording, Truncation, check_truncation, fill_height
 
 MAGIC = 0xBC
-_TYPE_CHARS = frozenset("bBhHiIlLqQefd?")
+# struct type characters (standard sizes, little-endian) -> numpy dtypes of the same layout
+_DTYPES = {
+    "b": "i1", "B": "u1", "?": "?", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4",
+    "l": "<i4", "L": "<u4", "q": "<i8", "Q": "<u8", "e": "<f2", "f": "<f4", "d": "<f8",
+}  # fmt: skip
 _RECORD_HEAD = 10  # uint16 id + uint64 time stamp (version 2)
 G0 = 9.80665
 
@@ -154,7 +158,7 @@ def _header(b: bytes, src: str) -> tuple[int, dict[int, EventType], int]:
         for _ in range(nvar):
             var_at = off
             var, off = _cstring(b, off, src, f"variable of {name}")
-            if len(var) < 4 or var[-3] != "(" or var[-1] != ")" or var[-2] not in _TYPE_CHARS:
+            if len(var) < 4 or var[-3] != "(" or var[-1] != ")" or var[-2] not in _DTYPES:
                 raise InputError(
                     src,
                     f"variable {var!r} of event {name} is not 'name(t)' with a struct type t",
@@ -233,7 +237,7 @@ def read_usd_events(path: str | Path, allow_truncated: bool = False) -> EventLog
         ts = block[:, 2:_RECORD_HEAD].copy().view("<u8")[:, 0]
         payload = np.ascontiguousarray(block[:, _RECORD_HEAD:])
         dtype = np.dtype(
-            [(f, "<" + c) for f, c in zip(et.fields, et.payload.format[1:], strict=True)]
+            [(f, _DTYPES[c]) for f, c in zip(et.fields, et.payload.format[1:], strict=True)]
         )
         rows = payload.view(dtype)[:, 0] if dtype.itemsize else None
         values = {f: rows[f].copy() for f in et.fields} if rows is not None else {}
