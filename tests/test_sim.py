@@ -183,6 +183,12 @@ def test_gauss_markov_integral_variance_matches_monte_carlo():
     integral = np.sum(0.5 * (x[1:] + x[:-1]) * dt, axis=0)
     horizon = (n - 1) * dt
     assert np.var(integral) == pytest.approx(float(gm_integral_var(sigma, tau, horizon)), rel=0.08)
+    # A slow process is drawn coarsely and interpolated: same statistics.
+    y = gauss_markov(20_000, 0.005, sigma, 20.0, rng, width=400)
+    assert np.std(y) == pytest.approx(sigma, rel=0.03)
+    lag = int(20.0 / 0.005)
+    rho = np.mean(y[:-lag] * y[lag:]) / np.mean(y * y)
+    assert rho == pytest.approx(math.exp(-1.0), abs=0.05)
 
 
 def test_meta_noise_densities_are_honest_for_the_gyro():
@@ -345,7 +351,11 @@ def test_calibration_runs_one_log_per_height_and_lighting(tmp_path):
 
     runs = simulate_runs(
         "calibration-heights",
-        overrides={"calibration.repeats": 1, "calibration.heights_m": [0.3, 0.5]},
+        overrides={
+            "calibration.repeats": 1,
+            "calibration.heights_m": [0.3, 0.5],
+            "flow.scale_wander": 0.0,
+        },
     )
     assert [r.info["lighting"] for r in runs] == ["day", "day", "night", "night"]
     assert [r.info["body_height_m"] for r in runs] == pytest.approx([0.3, 0.5, 0.3, 0.5])
@@ -353,7 +363,7 @@ def test_calibration_runs_one_log_per_height_and_lighting(tmp_path):
         assert 10.0 <= r.info["distance_m"] <= 30.5
         h = r.info["sensor_height_m"]
         assert r.info["scale_true"] == pytest.approx(
-            float(flow_scale(h, r.info["lighting"], "sand")), rel=0.01
+            float(flow_scale(h, r.info["lighting"], "sand")), rel=1e-9
         )
     dirs = write_sim(runs, tmp_path)
     assert all((d / "truth.csv").exists() for d in dirs)

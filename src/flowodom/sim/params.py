@@ -13,17 +13,13 @@ import tomllib
 from collections.abc import Iterable, Mapping
 from typing import Any
 
+from ..attitude import PLANETS  # rotation rate (rad/s) and gravity (m/s^2)
 from ..errors import ConfigError
 
 Params = dict[str, Any]
 
 NAN = math.nan
 
-# Planet rotation rate (rad/s, sidereal) and surface gravity (m/s^2).
-PLANETS: dict[str, tuple[float, float]] = {
-    "earth": (7.292115e-5, 9.80665),
-    "moon": (2.6617e-6, 1.62),
-}
 
 # IMU grades: the values an `imu.*` key takes when left at NaN.
 GRADES: dict[str, dict[str, float]] = {

@@ -31,16 +31,35 @@ WHEEL_NAMES = ("fl", "fr", "rl", "rr")
 
 
 def gauss_markov(
-    n: int, dt: float, sigma: float | Array, tau: float, rng: np.random.Generator, width: int = 1
+    n: int,
+    dt: float,
+    sigma: float | Array,
+    tau: float | Array,
+    rng: np.random.Generator,
+    width: int = 1,
 ) -> Array:
-    """(n, width) stationary first-order Gauss-Markov samples: std `sigma`, correlation time
-    `tau` (s), exact discretisation at step dt (s)."""
-    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (width,))
-    a = math.exp(-dt / tau) if tau > 0.0 else 0.0
-    w = rng.standard_normal((n, width)) * (sigma * math.sqrt(1.0 - a * a))
-    y0 = rng.standard_normal(width) * sigma
-    out, _ = lfilter([1.0], [1.0, -a], w, axis=0, zi=(a * y0)[None, :])
-    return np.asarray(out)
+    """(n, width) stationary first-order Gauss-Markov samples: std `sigma` (per column),
+    correlation time `tau` (s), exact discretisation at step dt (s). Several `tau`: the sum of
+    independent processes with those time constants, each with std `sigma`.
+
+    Slow processes (tau > 100 dt) are drawn every k = min(tau) / (100 dt) steps and linearly
+    interpolated: the correlation between draws is at least exp(-0.01), so interpolation lowers
+    the variance by at most 0.5 % between them, and the cost drops by k."""
+    taus = np.atleast_1d(np.asarray(tau, dtype=np.float64))
+    s = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (width,))
+    k = max(1, int(taus.min() / (100.0 * dt)))
+    m = (n - 1) // k + 2 if k > 1 else n
+    coarse = np.zeros((m, width))
+    for t in taus:
+        a = math.exp(-k * dt / t) if t > 0.0 else 0.0
+        w = rng.standard_normal((m, width)) * (s * math.sqrt(1.0 - a * a))
+        zi = (a * s * rng.standard_normal(width))[None, :]
+        coarse += lfilter([1.0], [1.0, -a], w, axis=0, zi=zi)[0]
+    if k == 1:
+        return coarse
+    f = (np.arange(k) / k)[None, :, None]
+    fine = coarse[:-1, None, :] * (1.0 - f) + coarse[1:, None, :] * f
+    return np.asarray(fine.reshape(-1, width)[:n])
 
 
 def gm_integral_var(sigma: float | Array, tau: float | Array, horizon: float) -> Array:
@@ -103,10 +122,11 @@ def imu_errors(
     arw = imu["gyro_arw_deg_sqrt_h"] * ARW_UNIT
     b = imu["gyro_bias_instability_deg_h"] * DEG_H
     bank = flicker_bank(imu["flicker_tau_min_s"], imu["flicker_tau_max_s"])
-    drift = np.zeros((n, 3))
-    if b > 0.0:
-        for tau in bank.taus:
-            drift += gauss_markov(n, dt, bank.sigma_per_unit * b, tau, rng, 3)
+    drift = (
+        gauss_markov(n, dt, bank.sigma_per_unit * b, bank.taus, rng, 3)
+        if b > 0.0
+        else np.zeros((n, 3))
+    )
     return ImuErrors(
         gyro_bias=rng.standard_normal(3) * imu["gyro_bias_deg_h"] * DEG_H,
         gyro_drift=drift,

@@ -203,6 +203,19 @@ def _window(tau: Array, dur: Array, ramp: Array) -> Array:
     return w
 
 
+def _so3_log(m: Array) -> Array:
+    """(N, 3) rotation vectors of rotation matrices m (N, 3, 3) or (3, 3), accurate for small
+    angles: the skew part is sin(angle) * axis, so no cancellation."""
+    m = m.reshape(-1, 3, 3)
+    v = 0.5 * np.stack(
+        [m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], axis=1
+    )
+    s = np.linalg.norm(v, axis=1)
+    angle = np.arctan2(s, 0.5 * (np.trace(m, axis1=1, axis2=2) - 1.0))
+    factor = np.where(s > 1e-300, angle / np.maximum(s, 1e-300), 1.0)
+    return v * factor[:, None]
+
+
 @dataclass(frozen=True)
 class Motion:
     """The true motion sampled at the IMU rate (N samples)."""
@@ -258,15 +271,14 @@ def motion(plan: Plan, p: Params, rate_hz: float, rng: np.random.Generator) -> M
 
     vel = np.gradient(position, dt, axis=0, edge_order=2)
     acc = np.gradient(vel, dt, axis=0, edge_order=2)
-    r = Rotation.from_matrix(rot)
-    omega = np.empty((n, 3))
+    # Body rate: central difference on SO(3), log(R_{k-1}^T R_{k+1}) / (2 dt) = omega_k + O(dt^2);
+    # one-sided at the ends (parked there).
+    omega = np.zeros((n, 3))
     if n >= 3:
-        omega[1:-1] = (r[:-2].inv() * r[2:]).as_rotvec() / (2.0 * dt)
-        omega[0] = (r[0].inv() * r[1]).as_rotvec() / dt
-        omega[-1] = (r[-2].inv() * r[-1]).as_rotvec() / dt
-    else:
-        omega[:] = 0.0
-    q = r.as_quat()
+        omega[1:-1] = _so3_log(np.einsum("nji,njk->nik", rot[:-2], rot[2:])) / (2.0 * dt)
+        omega[0] = _so3_log(rot[0].T @ rot[1])[0] / dt
+        omega[-1] = _so3_log(rot[-2].T @ rot[-1])[0] / dt
+    q = Rotation.from_matrix(rot, assume_valid=True).as_quat()  # orthonormal by construction
     return Motion(
         t=t,
         position=position,
