@@ -24,6 +24,7 @@ replay give identical numbers. Its state lives in the `S_CAL_*` fields of the st
 from __future__ import annotations
 
 import math
+import warnings as _warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -895,7 +896,10 @@ def _similarity_scale(p: Array, q: Array) -> float:
     for _ in range(3):
         pc = p[keep] - p[keep].mean(axis=0)
         qc = q[keep] - q[keep].mean(axis=0)
-        rot, _ = Rotation.align_vectors(qc, pc)
+        with _warnings.catch_warnings():
+            # A straight run leaves the rotation about its own line undefined; the scale is not.
+            _warnings.simplefilter("ignore", UserWarning)
+            rot, _ = Rotation.align_vectors(qc, pc)
         rp = rot.apply(pc)
         c = float(np.sum(qc * rp) / np.sum(pc * pc))
         resid = np.linalg.norm(

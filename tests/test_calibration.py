@@ -1,0 +1,347 @@
+"""Velocity scale calibration (paper section 2.3) on exact synthetic logs: analytic results and
+independent computations."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from flowodom import calibration as cal
+from flowodom.config import build_config
+from flowodom.log import FlowStream, ImuStream, Log, StationaryStream, WheelStream
+from flowodom.odometry import Odometer, make_params, run_detailed
+from flowodom.state import S_SIZE
+
+G = 9.80665
+TRACK = 0.7
+# Every section 2.2 switch off, so the attitude is the plain gyro integration.
+PLAIN = [
+    "attitude.remove_planet_rate=false",
+    "attitude.estimate_gyro_bias=false",
+    "attitude.gravity_tilt=false",
+    "attitude.clamp_rate_when_stationary=false",
+    "stationary.source=log",
+    "initial.attitude=config",
+]
+
+
+@dataclass
+class Seg:
+    """A stretch of driving: duration s, speed m/s, yaw rate rad/s, sensor height m, per-wheel
+    speed multipliers (slip), parked flag, flow quality."""
+
+    duration: float
+    speed: float = 0.5
+    yaw_rate: float = 0.0
+    height: float = 0.3
+    wheels: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    parked: bool = False
+    quality: float = 1.0
+
+
+def drive(segs: list[Seg], scale=lambda h: np.full_like(h, 1.1)) -> Log:
+    """IMU 100 Hz, flow 50 Hz (scaled by `scale(h)`), four skid-steer wheels 20 Hz, exact."""
+    t_end = sum(s.duration for s in segs)
+    bounds = np.cumsum([0.0] + [s.duration for s in segs])
+
+    def per(t: np.ndarray, f) -> np.ndarray:
+        i = np.clip(np.searchsorted(bounds, t, side="right") - 1, 0, len(segs) - 1)
+        return np.array([f(segs[k]) for k in i], dtype=float)
+
+    ti = np.arange(0.0, t_end, 0.01)
+    gyro = np.zeros((len(ti), 3))
+    gyro[:, 2] = per(ti, lambda s: s.yaw_rate)
+    accel = np.tile([0.0, 0.0, G], (len(ti), 1))
+    tf = np.arange(0.004, t_end, 0.02)
+    h = per(tf, lambda s: s.height)
+    v = per(tf, lambda s: 0.0 if s.parked else s.speed)
+    flow = np.column_stack([scale(h) * v, np.zeros_like(v)])
+    q = per(tf, lambda s: s.quality)
+    tw = np.arange(0.007, t_end, 0.05)
+    vw = per(tw, lambda s: 0.0 if s.parked else s.speed)
+    wz = per(tw, lambda s: s.yaw_rate)
+    mult = np.array(
+        [
+            segs[k].wheels
+            for k in np.clip(np.searchsorted(bounds, tw, "right") - 1, 0, len(segs) - 1)
+        ]
+    )
+    side = np.column_stack([vw - wz * TRACK / 2, vw + wz * TRACK / 2])
+    wheels = side[:, [0, 1, 0, 1]] * mult
+    ts = np.array([0.0] + list(bounds[1:-1]))
+    parked = np.array([s.parked for s in segs])
+    return Log(
+        ImuStream(ti, gyro, accel),
+        FlowStream(tf, flow, h, q),
+        WheelStream(tw, wheels, ("fl", "fr", "rl", "rr")),
+        StationaryStream(ts, parked),
+    ).validate()
+
+
+def config(*sets: str) -> dict:
+    return build_config(None, sets=[*PLAIN, *sets])
+
+
+def test_online_learns_the_scale_and_dead_reckons_the_true_distance():
+    log = drive([Seg(60.0)])
+    res = run_detailed(log, config())
+    tr = res.trajectory
+    w = res.windows
+    assert len(w) == 19 and w.accepted.all()
+    np.testing.assert_allclose(w.column("scale"), 1.1, rtol=1e-9)
+    np.testing.assert_allclose(w.column("height"), 0.3, rtol=1e-12)
+    online = tr.extra["scale_source"] == cal.SRC_ONLINE
+    # min_points = 3 kernel-weighted points, counted at the 1 cm bin centres 0.5 cm away
+    # (weight exp(-0.5 (0.5 / 5)^2) < 1 each): learned at the fourth window's end (t = 12 s).
+    first = tr.t[np.argmax(online)]
+    assert 12.0 <= first < 12.1 and online[tr.t >= 12.1].all()
+    np.testing.assert_allclose(tr.extra["scale"][online], 1.1, rtol=1e-9)
+    np.testing.assert_allclose(tr.speed[online], 0.5, rtol=1e-9)
+    assert tr.extra["scale_std"][online].max() < 1e-6
+    # Until then scale 1, and the user is told.
+    assert (tr.extra["scale_source"][tr.t < 12.0] == cal.SRC_UNIT).all()
+    assert len(res.warnings) == 1 and "used scale 1" in res.warnings[0]
+    np.testing.assert_allclose(tr.speed[tr.t < 12.0], 0.55, rtol=1e-9)
+
+
+def test_streaming_equals_batch():
+    log = drive([Seg(20.0), Seg(6.0, yaw_rate=0.2), Seg(10.0, height=0.5), Seg(5.0, parked=True)])
+    cfg = config()
+    batch = run_detailed(log, cfg)
+    odo = Odometer(cfg)
+    events = [(t, 0, i) for i, t in enumerate(log.imu.t)]
+    events += [(t, 1, i) for i, t in enumerate(log.flow.t)]
+    events += [(t, 2, i) for i, t in enumerate(log.wheels.t)]
+    events += [(t, 3, i) for i, t in enumerate(log.stationary.t)]
+    for t, kind, i in sorted(events):
+        if kind == 0:
+            odo.add_imu(t, log.imu.gyro[i], log.imu.accel[i])
+        elif kind == 1:
+            odo.add_flow(t, *log.flow.v[i], log.flow.height[i], log.flow.quality[i])
+        elif kind == 2:
+            odo.add_wheels(t, log.wheels.speed[i])
+        else:
+            odo.add_stationary(t, bool(log.stationary.stationary[i]))
+    s = odo.trajectory()
+    b = batch.trajectory
+    for name in ("scale", "scale_std", "scale_source"):
+        np.testing.assert_allclose(s.extra[name], b.extra[name], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(s.position, b.position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(s.cov_upper, b.cov_upper, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(odo.windows.records, batch.windows.records, rtol=0, atol=1e-9)
+    assert odo.warnings == batch.warnings
+
+
+def test_each_heuristic_refuses_its_window():
+    segs = [
+        Seg(9.0),  # clean: accepted
+        Seg(9.0, yaw_rate=0.02, wheels=(1.0, 1.0, 1.0, 1.0)),  # a gentle arc: yaw rate
+        Seg(9.0, wheels=(1.0, 1.0, 1.25, 1.0)),  # one wheel slips: disagreement
+        Seg(9.0, speed=0.01),  # creeping: below the noise floor
+        Seg(9.0, parked=True),  # parked
+        Seg(9.0, quality=0.2),  # poor tracking
+        Seg(9.0, speed=-0.5, wheels=(1.0, -1.0, 1.0, 1.0)),  # a wheel the other way
+        Seg(9.0),
+    ]
+    res = run_detailed(drive(segs), config("autocal.min_quality=0.5"))
+    w = res.windows
+    expect = [
+        "accepted",
+        "yaw rate",
+        "wheel speeds disagree",
+        "below noise floor",
+        "stationary",
+        "flow quality",
+        "wheels disagree on direction",
+        "accepted",
+    ]
+    mid = 0.5 * (w.column("t_start") + w.column("t_end"))
+    for k, reason in enumerate(expect):
+        # The window wholly inside segment k (3 windows per 9 s segment; the middle one).
+        i = int(np.flatnonzero((mid > 9 * k + 3) & (mid < 9 * k + 6))[0])
+        assert w.reasons[i] == reason, (k, w.reasons[i])
+
+
+def _points_state(points: list[tuple[float, float]], *sets: str):
+    cfg = config(*sets)
+    prm = make_params(cfg)
+    st = np.zeros(S_SIZE)
+    for h, s in points:
+        cal._learn(st, prm, h, s)
+    return st, prm
+
+
+def test_local_fit_equals_weighted_least_squares():
+    rng = np.random.default_rng(1)
+    # One point per 1 cm bin, so each bin's mean height is the point's own.
+    h = 0.2 + 0.01 * np.arange(20) + 0.003
+    s = 1.0 + 0.4 * (h - 0.3) + 0.01 * rng.standard_normal(h.size)
+    st, prm = _points_state(list(zip(h, s, strict=True)))
+    bw = 0.05
+    for h0 in (0.25, 0.31, 0.38):
+        a, var, count = cal.local_fit(st, prm, h0)
+        k = np.exp(-0.5 * ((h - h0) / bw) ** 2)
+        x = np.column_stack([np.ones_like(h), h - h0])
+        xtx = x.T @ (k[:, None] * x) + np.diag([0.0, k.sum() * (cal.RIDGE * bw) ** 2])
+        coef = np.linalg.solve(xtx, x.T @ (k * s))
+        assert a == pytest.approx(coef[0], abs=1e-12)
+        assert count == pytest.approx(k.sum(), rel=1e-12)
+        r = s - x @ coef
+        neff = k.sum() ** 2 / (k**2).sum()
+        sigma2 = (k * r * r).sum() / k.sum() * neff / (neff - 2)
+        expect = sigma2 * np.linalg.inv(xtx)[0, 0] * (k**2).sum() / k.sum()
+        assert var == pytest.approx(expect, rel=1e-9)
+
+
+def test_forgetting_weighs_points_by_their_age():
+    # Ten points at scale 1.0, then 60 s of moving time, then ten at 1.1: constant fit at one
+    # height is the weighted mean with weights exp(-age / memory).
+    st, prm = _points_state([(0.3, 1.0)] * 10, "autocal.memory_s=30")
+    cal._forget(st, prm, 60.0)
+    for _ in range(10):
+        cal._learn(st, prm, 0.3, 1.1)
+    a, _, count = cal.local_fit(st, prm, 0.3)
+    lam = math.exp(-2.0)
+    assert a == pytest.approx((10 * lam * 1.0 + 10 * 1.1) / (10 * lam + 10), rel=1e-12)
+    assert count == pytest.approx(20.0)
+
+
+def test_fallback_to_the_manual_curve_and_to_one_at_an_unseen_height():
+    log = drive([Seg(30.0, height=0.3), Seg(30.0, height=0.6)])
+    res = run_detailed(log, config())
+    tr = res.trajectory
+    # New height from t = 30 s; its own points are enough from the fourth window on (42 s).
+    high = (tr.t > 30.0) & (tr.t < 42.0)
+    assert (tr.extra["scale_source"][high] == cal.SRC_UNIT).all()
+    assert any("used scale 1" in m for m in res.warnings)
+    manual = cal.Calibration({"day": cal.fit_curve([0.3, 0.6, 0.9], [1.0, 1.2, 1.4])})
+    res = run_detailed(log, config(), calibration=manual)
+    tr = res.trajectory
+    np.testing.assert_allclose(tr.extra["scale"][high], 1.2, rtol=1e-9)
+    assert (tr.extra["scale_source"][high] == cal.SRC_MANUAL).all()
+    assert any("fell back to the manual curve" in m for m in res.warnings)
+    # At the learned height the online scale holds (1.1, not the manual 1.0).
+    mid = (tr.t > 12.0) & (tr.t < 29.0)
+    np.testing.assert_allclose(tr.extra["scale"][mid], 1.1, rtol=1e-9)
+
+
+def test_manual_scale_and_its_covariance():
+    # A constant curve s = 1.25 with known variance: speed = flow / s, and the along-track
+    # variance grows at sigma_V^2 + 2 tau var(s) / s^2 V^2 per second.
+    curve = cal.ScaleCurve(
+        np.array([1.25, 0.0, 0.0]),
+        np.diag([1e-4, 0.0, 0.0]),
+        0.01,
+        (0.2, 0.4),
+        np.array([0.2, 0.4]),
+        np.array([1.25, 1.25]),
+    )
+    log = drive([Seg(30.0)], scale=lambda h: np.full_like(h, 1.25))
+    sets = ("speed.scale=manual", "speed.scale_correlation_s=20", "noise.speed_density=0.01")
+    res = run_detailed(log, config(*sets), calibration=cal.Calibration({"day": curve}))
+    tr = res.trajectory
+    np.testing.assert_allclose(tr.speed, 0.5, rtol=1e-12)
+    var_s = 1e-4 + 0.01**2
+    rate = 0.01**2 + 2 * 20 * var_s / 1.25**2 * 0.5**2
+    pxx = tr.cov_entry("x", "x")
+    slope = (pxx[-1] - pxx[100]) / (tr.t[-1] - tr.t[100])
+    assert slope == pytest.approx(rate, rel=1e-9)
+    np.testing.assert_allclose(tr.extra["scale_std"], math.sqrt(var_s), rtol=1e-12)
+    assert res.warnings == ()
+
+
+def test_clamp_when_stationary_and_wheel_speed_source():
+    log = drive([Seg(10.0), Seg(10.0, parked=True), Seg(10.0, speed=0.3)])
+    # The flow reports motion while parked (a bias b of eq. 8): clamped to zero.
+    biased = Log(
+        log.imu,
+        FlowStream(log.flow.t, log.flow.v + [0.01, 0.0], log.flow.height, log.flow.quality),
+        log.wheels,
+        log.stationary,
+    )
+    tr = run_detailed(biased, config("speed.scale=none")).trajectory
+    parked = (tr.t > 10.0) & (tr.t < 20.0)
+    assert np.all(tr.speed[parked] == 0.0)
+    assert np.ptp(tr.position[parked, 0]) == 0.0
+    free = run_detailed(biased, config("speed.scale=none", "speed.clamp_when_stationary=false"))
+    assert free.trajectory.speed[parked] == pytest.approx(0.01)
+    wheels = run_detailed(log, config("speed.source=wheels")).trajectory
+    expect = np.array([log.wheels.speed[log.wheels.t <= t][-1].mean() for t in wheels.t[5:]])
+    expect[parked[5:]] = 0.0  # clamped while parked, whatever the source
+    np.testing.assert_allclose(wheels.speed[5:], expect, rtol=1e-12)
+    assert (wheels.extra["scale_source"] == cal.SRC_WHEELS).all()
+
+
+def test_fit_curve_matches_numpy_polyfit():
+    rng = np.random.default_rng(2)
+    h = np.repeat([0.2, 0.3, 0.4, 0.5, 0.6], 3)
+    s = 0.9 + 0.4 * h - 0.3 * h**2 + 0.005 * rng.standard_normal(h.size)
+    c = cal.fit_curve(h, s)
+    p, cov = np.polyfit(h, s, 2, cov=True)
+    np.testing.assert_allclose(c.coefficients, p[::-1], rtol=1e-9)
+    np.testing.assert_allclose(c.covariance, cov[::-1, ::-1], rtol=1e-7)
+    np.testing.assert_allclose(c.residuals, s - np.polyval(p, h), atol=1e-12)
+    # Two distinct heights support a line at most.
+    line = cal.fit_curve([0.2, 0.2, 0.4, 0.4], [1.0, 1.02, 1.1, 1.12])
+    assert line.coefficients[2] == 0.0 and line.coefficients[1] == pytest.approx(0.5)
+
+
+def test_calibration_file_round_trip(tmp_path):
+    c = cal.fit_curve([0.2, 0.3, 0.4, 0.5], [1.0, 1.05, 1.07, 1.08], ["a", "b", "c", "d"])
+    seg = cal.Segment(-math.inf, 100.0, cal.fit_curve([0.3, 0.3, 0.3], [1.0, 1.01, 1.02]))
+    cal.write_calibration(tmp_path / "c.toml", cal.Calibration({"night": c}, (seg,)))
+    back = cal.read_calibration(tmp_path / "c.toml")
+    np.testing.assert_allclose(back.curve("night").coefficients, c.coefficients, rtol=1e-15)
+    np.testing.assert_allclose(back.curve("night").covariance, c.covariance, rtol=1e-15)
+    assert back.curve("night").labels == ("a", "b", "c", "d")
+    assert back.segments[0].t_start == -math.inf and back.segments[0].t_end == 100.0
+    with pytest.raises(cal.InputError, match="no curve for condition 'day'"):
+        back.curve("day")
+
+
+def test_batch_fit_splits_where_the_scale_changes():
+    rng = np.random.default_rng(3)
+    n = 40
+    rec = np.zeros((n, 8))
+    rec[:, 0] = np.arange(n) * 3.0
+    rec[:, 1] = rec[:, 0] + 3.0
+    rec[:, 2] = 0.3
+    rec[:, 5] = np.where(np.arange(n) < 25, 1.0, 1.06) + 0.002 * rng.standard_normal(n)
+    rec[:, 6] = 1.0
+    fit = cal.fit_batch(cal.Windows(rec), "day", 0.05)
+    assert len(fit.segments) == 2
+    assert fit.segments[1].t_start == 75.0
+    assert fit.segments[0].curve.coefficients[0] == pytest.approx(1.0, abs=0.002)
+    assert fit.segments[1].curve.coefficients[0] == pytest.approx(1.06, abs=0.002)
+
+
+def test_batch_mode_uses_the_whole_log():
+    log = drive([Seg(60.0)])
+    res = run_detailed(log, config("speed.scale=batch"))
+    tr = res.trajectory
+    # Every sample, even the first, gets the scale fitted from all windows.
+    np.testing.assert_allclose(tr.extra["scale"], 1.1, rtol=1e-9)
+    assert (tr.extra["scale_source"] == cal.SRC_BATCH).all()
+    assert res.calibration is not None and res.warnings == ()
+
+
+def test_run_scale_from_reference_and_from_distance():
+    from flowodom.log import ReferenceStream
+
+    log = drive([Seg(5.0, parked=True), Seg(40.0), Seg(5.0, parked=True)])
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 50.0, 0.1)
+    x = np.clip(t - 5.0, 0.0, 40.0) * 0.5
+    pos = np.column_stack([x, np.zeros_like(t), np.zeros_like(t)])
+    pos += 0.02 * rng.standard_normal(pos.shape)
+    pos[200:210, 1] += 1.5  # a reference position jump
+    ref = ReferenceStream(t, pos)
+    with_ref = Log(log.imu, log.flow, log.wheels, log.stationary, ref).validate()
+    r = cal.run_scale(with_ref, config(), label="run")
+    assert r.scale == pytest.approx(1.1, rel=2e-3)
+    assert r.height == pytest.approx(0.3)
+    d = cal.run_scale(log, config(), distance=20.0)
+    assert d.scale == pytest.approx(1.1, rel=1e-3)
