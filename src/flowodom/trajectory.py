@@ -89,8 +89,16 @@ class Trajectory:
         )
 
     def write_csv(self, path: str | Path) -> None:
-        """CSV (or Parquet for a .parquet name) with the columns above, written atomically."""
-        write_table(path, self.columns())
+        """CSV (or Parquet for a .parquet name) with the columns above, written atomically.
+
+        Pose columns keep full float64 precision; covariance entries and extras are written
+        with float32's 7 significant digits, which halves the time to format a long log.
+        """
+        cols = self.columns()
+        pose = set(POSE_COLUMNS)
+        write_table(
+            path, {k: v if k in pose else np.asarray(v, dtype=np.float32) for k, v in cols.items()}
+        )
 
     def write_tum(self, path: str | Path) -> None:
         """TUM format `t tx ty tz qx qy qz qw` (for evo and friends), written atomically."""
