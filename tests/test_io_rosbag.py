@@ -250,6 +250,8 @@ def test_sniff(bag: Path) -> None:
 
 
 def test_imu_header_stamps_and_tf_rotation(bag: Path) -> None:
+    # A closed bag is read through its index (rosbags), not record by record.
+    assert not any("without an index" in n for n in read_recording(bag).notes)
     log = read_log(bag)
     # Header stamps, not the bag's receive time (7 ms later).
     np.testing.assert_allclose(log.imu.t, T0 + 0.01 * np.arange(N_IMU), atol=1e-6)
@@ -486,7 +488,9 @@ def test_real_ardrone_bag(capsys: pytest.CaptureFixture[str]) -> None:
                 h = r.deserialize(raw, c.msgtype).header.stamp
                 st.append(h.sec + h.nanosec * 1e-9)
             truth[c.topic] = (len(st), (len(st) - 1) / (max(st) - min(st)))
-    log = read_log(ARDRONE)
+    rec = read_recording(ARDRONE)
+    assert rec.truncation is None and not any("without an index" in n for n in rec.notes)
+    log = rec.to_log()
     assert len(log.imu.t) == truth["/ardrone/imu"][0]
     assert log.flow.kind == "metric" and len(log.flow.t) == truth["/ardrone/odometry/raw"][0]
     assert float(np.median(log.flow.height)) > 0.3  # altitude from pose.z, metres

@@ -10,6 +10,7 @@ from __future__ import annotations
 import bz2
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from .recording import Truncation
@@ -54,16 +55,19 @@ def _records(data: bytes, pos: int, where: str = "") -> tuple[list[Record], int]
     return out, pos
 
 
-def index_missing(data: bytes) -> bool:
+def index_missing(path: Path) -> bool:
     """True when the bag header's index position is unset or past the end of the file."""
-    try:
-        recs, _ = _records(data[: 4096 + len(MAGIC)], len(MAGIC))
-    except ValueError:
+    with path.open("rb") as f:
+        head = f.read(1 << 16)
+    start = len(MAGIC)
+    end = start + 4 + _u32(head, start)
+    if end > len(head):
         return True
-    if not recs or recs[0][1].get("op") != bytes([OP_HEADER]):
+    h = _fields(head[start + 4 : end])
+    if h.get("op") != bytes([OP_HEADER]):
         return True
-    index_pos = int.from_bytes(recs[0][1].get("index_pos", b""), "little")
-    return index_pos == 0 or index_pos >= len(data)
+    index_pos = int.from_bytes(h.get("index_pos", b""), "little")
+    return index_pos == 0 or index_pos >= path.stat().st_size
 
 
 @dataclass

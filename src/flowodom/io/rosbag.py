@@ -195,9 +195,9 @@ def read_rosbag(path: str | Path, opts: ReadOptions | None = None) -> Recording:
     with tempfile.TemporaryDirectory(prefix="flowodom-bag-") as tmpdir:
         tmp = Path(tmpdir)
         bag = p
-        if kind == "ros1" and p.is_file() and index_missing(data := p.read_bytes()):
+        if kind == "ros1" and p.is_file() and index_missing(p):
             try:
-                salvaged = SalvagedBag(data)
+                salvaged = SalvagedBag(p.read_bytes())
             except (ValueError, KeyError, OSError, EOFError) as e:
                 raise InputError(src, f"corrupt ROS 1 bag: {e}") from None
             cut = salvaged.truncation
