@@ -67,7 +67,7 @@ def overhead(
     ax.set_ylabel("north (m)")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="upper left")
     return fig
 
 
@@ -83,7 +83,7 @@ def altitude(tracks: Mapping[str, XY], reference: XY | None = None) -> Figure:
     ax.set_ylabel("up (m)")
     ax.set_title("Altitude")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="upper left")
     return fig
 
 
@@ -97,7 +97,7 @@ def yaw(t: Array, est_yaw: Array, ref_yaw: Array) -> Figure:
     ax.set_ylabel("yaw (deg)")
     ax.set_title("Yaw: integrated and reference")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="upper left")
     return fig
 
 
@@ -117,7 +117,7 @@ def error_with_bounds(
     ax.set_ylabel(f"{name} error ({unit})")
     ax.set_title(f"{name.capitalize()} error and prediction ({inside:.1%} inside 3 sigma)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="upper left")
     return fig
 
 
@@ -163,7 +163,7 @@ def drift(d: Drift) -> Figure:
         ax.plot(t / 60.0, fit.model(t) * scale, "r-", lw=1.2, label="fit")
         ax.plot(t / 60.0, -fit.model(t) * scale, "r-", lw=1.2)
         ax.set_title(f"{label}: {fit.rate * per_h * scale:.3g} {unit}/sqrt(h)")
-        ax.legend(fontsize="small")
+        ax.legend(fontsize="small", loc="upper left")
     return fig
 
 
@@ -179,5 +179,5 @@ def jumps(tracks: Mapping[str, XY]) -> Figure:
     ax.set_ylabel("per-step jump (m)")
     ax.set_title("Smoothness: per-step jumps")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="upper left")
     return fig

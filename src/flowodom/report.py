@@ -69,8 +69,28 @@ def _calibration_png(curves: Any, segments: Any = ()) -> bytes:
         return p.read_bytes()
 
 
+# Figures draw at most this many points per line: a PNG shows no more, and drawing 350k-point
+# lines costs seconds each.
+MAX_POINTS = 5000
+
+
+def _thin(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    step = max(1, len(arrays[0]) // MAX_POINTS)
+    return tuple(a[::step] for a in arrays)
+
+
+def _peaks(t: np.ndarray, j: np.ndarray) -> plots.XY:
+    """Thinned by the maximum of each block, so no jump disappears from the figure."""
+    step = max(1, len(t) // MAX_POINTS)
+    n = len(t) // step * step
+    if step == 1 or n == 0:
+        return t, j
+    return t[:n:step], j[:n].reshape(-1, step).max(axis=1)
+
+
 def _xy(t: Trajectory) -> plots.XY:
-    return t.position[:, 0], t.position[:, 1]
+    x, y = _thin(t.position[:, 0], t.position[:, 1])
+    return x, y
 
 
 def figures(
@@ -87,8 +107,10 @@ def figures(
     def add(key: str, caption: str, fig: Figure) -> None:
         out.append(ReportFigure(key, caption, _png(fig)))
 
-    ref_xy = None if reference is None else (reference.position[:, 0], reference.position[:, 1])
-    ref_z = None if reference is None else (reference.t, reference.position[:, 2])
+    ref_xy = ref_z = None
+    if reference is not None:
+        rt, rx, ry, rz = _thin(reference.t, *reference.position.T)
+        ref_xy, ref_z = (rx, ry), (rt, rz)
     if ev is not None:
         if ev.drift.distance is not None:
             add(
@@ -103,14 +125,14 @@ def figures(
             add(
                 "fig4-yaw",
                 "Fig. 4: integrated and reference yaw.",
-                plots.yaw(s.t, s.est_yaw, s.ref_yaw),
+                plots.yaw(*_thin(s.t, s.est_yaw, s.ref_yaw)),
             )
     tracks = {"odometry (integrated attitude)": _xy(traj)}
-    heights = {"odometry (integrated attitude)": (traj.t, traj.position[:, 2])}
+    heights = {"odometry (integrated attitude)": _thin(traj.t, traj.position[:, 2])}
     if "ins-attitude" in by_name:
         ins = by_name["ins-attitude"].trajectory
         tracks["odometry (reference attitude)"] = _xy(ins)
-        heights["odometry (reference attitude)"] = (ins.t, ins.position[:, 2])
+        heights["odometry (reference attitude)"] = _thin(ins.t, ins.position[:, 2])
     add(
         "fig6-overhead",
         "Fig. 6: overhead comparison of the odometry against the reference position, with "
@@ -129,8 +151,8 @@ def figures(
             "solution is smooth where the reference jumps.",
             plots.jumps(
                 {
-                    "odometry": (traj.t, jump_measure(traj.t, traj.position)),
-                    "reference": (reference.t, jump_measure(reference.t, reference.position)),
+                    "odometry": _peaks(traj.t, jump_measure(traj.t, traj.position)),
+                    "reference": _peaks(reference.t, jump_measure(reference.t, reference.position)),
                 }
             ),
         )
@@ -180,9 +202,17 @@ def figures(
                 "Figs. 5 and 15: heading error and its predicted 3-sigma bounds.",
             ),
         }
-        for name, fig in plots.errors(ev.errors).items():
-            key, caption = captions[name]
-            add(key, caption, fig)
+        s = ev.errors
+        for name, (key, caption) in captions.items():
+            if name in s.error:
+                deg = name == "heading"
+                t, e, sig = _thin(s.t, s.error[name], s.sigma[name])
+                scale = math.degrees(1.0) if deg else 1.0
+                add(
+                    key,
+                    caption,
+                    plots.error_with_bounds(t, e, sig, name, "deg" if deg else "m", scale),
+                )
     return out
 
 

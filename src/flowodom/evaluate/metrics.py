@@ -149,7 +149,8 @@ def path_length(t: Array, pos: Array, bin_s: float = 1.0, min_step_m: float = 0.
 
 def jump_measure(t: Array, pos: Array) -> Array:
     """Per-sample jump (m): distance of each position from the line between its neighbours
-    at its time. A smooth path gives ~ a dt^2 / 4; a pose jump of size J gives about J."""
+    at its time. A smooth path gives ~ a dt^2 / 4; a pose jump of size J gives J / 2 at the two
+    samples around it."""
     if len(t) < 3:
         return np.zeros(len(t))
     w = ((t[1:-1] - t[:-2]) / (t[2:] - t[:-2]))[:, None]
