@@ -266,16 +266,6 @@ def _set_euler(st: Array, o: int, roll: float, pitch: float, yaw: float) -> None
 
 
 @njit(cache=True, inline="always")
-def _wrap(a: float) -> float:
-    # Differences of two angles in [-pi, pi] need at most one turn added or removed.
-    if a > math.pi:
-        return a - 2.0 * math.pi
-    if a < -math.pi:
-        return a + 2.0 * math.pi
-    return a
-
-
-@njit(cache=True, inline="always")
 def _sos_step(st: Array, prm: Array, channel: int, x: float) -> float:
     # Transposed direct form II per section, states (z1, z2) at S_TILT_Z + 8 channel + 2 k.
     for k in range(int(prm[P_TILT_NSEC])):
@@ -299,11 +289,18 @@ def _sos_hold(st: Array, prm: Array, channel: int, x: float) -> None:
 
 @njit(cache=True, inline="always")
 def _tilt(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, still: bool) -> None:
-    """Fuse accelerometer and gyro roll/pitch: out = gyro + LP(accel - gyro), which is
-    LP(accel) + (1 - LP)(gyro) for the wrapped difference; yaw stays the gyro's."""
-    rg, pg, yg = _euler(st, S_QG)
-    dr = _wrap(math.atan2(ay, az) - rg)
-    dp = _wrap(math.atan2(-ax, math.sqrt(ay * ay + az * az)) - pg)
+    """Low-pass the accelerometer-minus-gyro roll and pitch (the complementary pair's shared
+    filter): the fused angles are gyro + LP(accel - gyro) = LP(accel) + (1 - LP)(gyro)."""
+    # Gravity's direction in the gyro frame, g_b = R_g^T e_z; each difference of angles is one
+    # atan2 of the cross and dot products, wrapped to [-pi, pi] by construction.
+    w, x, y, z = st[S_QG], st[S_QG + 1], st[S_QG + 2], st[S_QG + 3]
+    gx = 2.0 * (x * z - w * y)
+    gy = 2.0 * (y * z + w * x)
+    gz = 1.0 - 2.0 * (x * x + y * y)
+    dr = math.atan2(ay * gz - az * gy, az * gz + ay * gy)
+    ha = math.sqrt(ay * ay + az * az)
+    hg = math.sqrt(gy * gy + gz * gz)
+    dp = math.atan2(gx * ha - ax * hg, ha * hg + ax * gx)
     if still:
         st[S_TILT_SUM] += dr
         st[S_TILT_SUM + 1] += dp
@@ -321,12 +318,25 @@ def _tilt(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, stil
         lp = _sos_step(st, prm, 1, dp)
     st[S_TILT_D] = lr
     st[S_TILT_D + 1] = lp
-    _set_euler(st, S_Q, rg + lr, pg + lp, yg)
+
+
+@njit(cache=True, inline="always")
+def refresh(st: Array, prm: Array) -> None:
+    """Bring the output attitude st[S_Q] up to date with the last IMU sample: the gyro attitude
+    with roll and pitch moved by the tilt filter (yaw stays the gyro's). Done only where the
+    attitude is used (flow samples, gyrocompass): the filter itself runs at every sample."""
+    if prm[P_TILT_ON] > 0.0:
+        rg, pg, yg = _euler(st, S_QG)
+        _set_euler(st, S_Q, rg + st[S_TILT_D], pg + st[S_TILT_D + 1], yg)
+    else:
+        for i in range(4):
+            st[S_Q + i] = st[S_QG + i]
 
 
 @njit(cache=True, inline="always")
 def _gyrocompass(st: Array, prm: Array, t: float, gx: float, gy: float, gz: float) -> None:
     """Heading from the horizontal planet rate sensed while parked; sets yaw and its variance."""
+    refresh(st, prm)
     roll, pitch, _ = _euler(st, S_Q)
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
@@ -369,8 +379,9 @@ def imu_update(
     stationary.imu_window(st, prm, dt, gx, gy, gz, ax, ay, az)
     stationary.update(st, prm, t)
     still = st[S_STATIONARY] > 0.0
-    # The planet's rate seen in the body: R^T w_planet with the current attitude.
-    w, x, y, z = st[S_Q], st[S_Q + 1], st[S_Q + 2], st[S_Q + 3]
+    # The planet's rate seen in the body: R^T w_planet with the gyro attitude (its yaw is the
+    # output's; a tilt error of a degree changes a 15 deg/h vector by a quarter deg/h).
+    w, x, y, z = st[S_QG], st[S_QG + 1], st[S_QG + 2], st[S_QG + 3]
     px, py, pz = prm[P_PLANET_W], prm[P_PLANET_W + 1], prm[P_PLANET_W + 2]
     cx = gx - ((1 - 2 * (y * y + z * z)) * px + 2 * (x * y + w * z) * py + 2 * (x * z - w * y) * pz)
     cy = gy - (2 * (x * y - w * z) * px + (1 - 2 * (x * x + z * z)) * py + 2 * (y * z + w * x) * pz)
@@ -394,9 +405,6 @@ def imu_update(
     imu_step(st, S_QG, t, cx, cy, cz)
     if prm[P_TILT_ON] > 0.0:
         _tilt(st, prm, t, ax, ay, az, still)
-    else:
-        for i in range(4):
-            st[S_Q + i] = st[S_QG + i]
     if prm[P_GC_ON] > 0.0 and still and st[S_MOVED] == 0.0:
         _gyrocompass(st, prm, t, gx, gy, gz)
 

@@ -23,7 +23,6 @@ from scipy.spatial.transform import Rotation, Slerp
 from . import attitude, stationary
 from . import calibration as cal
 from .attitude import (
-    attitude_at,
     euler_from_matrix,
     euler_jacobian,
     quat_from_rpy,
@@ -38,6 +37,7 @@ from .speed import (
     along_axis_velocity,
     angular_to_metric,
     body_velocity,
+    flow_attitude,
     forward_axis,
     signed_speed,
 )
@@ -210,6 +210,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     if d[3] < prm[P_MIN_QUALITY]:
         cal.on_flow_dropped(st, prm, d[3])
         return 0
+    attitude.refresh(st, prm)
     if prm[P_ANGULAR] > 0.0 and not angular_to_metric(prm, st, t, d):
         return 0
     scale, scale_var, scale_src = cal.flow_scale(st, prm, d)
@@ -222,11 +223,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     cal.on_flow(st, prm, spd * scale, d[2], d[3])
     spd = cal.measured_speed(st, prm, spd, vb)
     q = st[W_Q : W_Q + 4]
-    if math.isnan(d[FLOW_REF_Q]):
-        attitude_at(st, t, q, 0)
-    else:
-        for i in range(4):
-            q[i] = d[FLOW_REF_Q + i]
+    flow_attitude(st, t, d, q)
     r = st[W_R : W_R + 9].reshape((3, 3))
     rotation_matrix(q, 0, r)
     holonomic = prm[P_HOLONOMIC] > 0.0
