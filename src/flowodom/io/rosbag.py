@@ -12,7 +12,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -555,24 +555,26 @@ def _odometry_messages(
     Twist, TwistCov = T["geometry_msgs/msg/Twist"], T["geometry_msgs/msg/TwistWithCovariance"]
     Vec = T["geometry_msgs/msg/Vector3"]
     ros1 = "seq" in Header.__dataclass_fields__
-    cov = traj.cov.reshape(len(traj), 36)
+    cov = np.ascontiguousarray(traj.cov.reshape(len(traj), 36))
     yaw = np.unwrap(traj.yaw)
-    rate = np.gradient(yaw, traj.t) if len(traj) > 1 else np.zeros(len(traj))
+    rate = (np.gradient(yaw, traj.t) if len(traj) > 1 else np.zeros(len(traj))).tolist()
     tcov = np.zeros(36)
     tcov[0], tcov[35] = twist_var
-    ns_all = np.round(traj.t * 1e9).astype(np.int64)
-    make: Callable[..., Any] = Header
+    # Plain Python numbers: the message classes are built once per pose, so numpy scalar
+    # indexing would dominate the writer's time.
+    ns_all = np.round(traj.t * 1e9).astype(np.int64).tolist()
+    pos, quat, speed = traj.position.tolist(), traj.quat.tolist(), traj.speed.tolist()
     for k, ns in enumerate(ns_all):
-        stamp = Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+        stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
         hdr = (
-            make(seq=k, stamp=stamp, frame_id=frame_id)
+            Header(seq=k, stamp=stamp, frame_id=frame_id)
             if ros1
-            else make(stamp=stamp, frame_id=frame_id)
+            else Header(stamp=stamp, frame_id=frame_id)
         )
-        px, py, pz = (float(x) for x in traj.position[k])
-        qw, qx, qy, qz = (float(x) for x in traj.quat[k])
+        px, py, pz = pos[k]
+        qw, qx, qy, qz = quat[k]
         yield (
-            int(ns),
+            ns,
             Odometry(
                 header=hdr,
                 child_frame_id=child,
@@ -580,14 +582,14 @@ def _odometry_messages(
                     pose=Pose(
                         position=Point(x=px, y=py, z=pz), orientation=Quat(x=qx, y=qy, z=qz, w=qw)
                     ),
-                    covariance=np.ascontiguousarray(cov[k], dtype=np.float64),
+                    covariance=cov[k],
                 ),
                 twist=TwistCov(
                     twist=Twist(
-                        linear=Vec(x=float(traj.speed[k]), y=0.0, z=0.0),
-                        angular=Vec(x=0.0, y=0.0, z=float(rate[k])),
+                        linear=Vec(x=speed[k], y=0.0, z=0.0),
+                        angular=Vec(x=0.0, y=0.0, z=rate[k]),
                     ),
-                    covariance=tcov.copy(),
+                    covariance=tcov,
                 ),
             ),
         )
