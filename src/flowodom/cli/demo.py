@@ -45,9 +45,12 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     sim = simulate("moses-lake-night", args.seed, scale=args.scale)
     write_sim(sim, out)
+    calibration = out / "calibration.toml"
+    curve = _manual_calibration(args.seed, calibration)
     t1 = time.perf_counter()
     log = read_log(out)
-    cfg = build_config(log.meta, args.config, args.set, meta_source=f"{out}/meta.toml")
+    sets = [f"speed.calibration={str(calibration)!r}", *args.set]
+    cfg = build_config(log.meta, args.config, sets, meta_source=f"{out}/meta.toml")
     result = run_detailed(log, cfg)
     for message in result.warnings:
         warn(message)
@@ -71,8 +74,35 @@ def main(args: argparse.Namespace) -> int:
         f"{i['distance_m']:.1f} m at night on {i['surfaces']}, true flow scale "
         f"{i['scale_true']:.3f} -> {out}/ ({t1 - t0:.1f} s)"
     )
+    print(
+        f"manual calibration (Fig. 9) from {curve.heights.size} simulated night runs at "
+        f"{curve.height_range[0]:.2f}-{curve.height_range[1]:.2f} m: s(h) = "
+        + " + ".join(
+            f"{c:.4g}{x}" for c, x in zip(curve.coefficients, ("", " h", " h^2"), strict=True)
+        )
+        + f" -> {calibration}"
+    )
     print(f"odometry: {len(traj)} poses -> {out / 'trajectory.csv'} ({t2 - t1:.1f} s)")
     print()
     print(format_table(summary_rows(ev.metrics), "odometry against the simulator's truth"))
     print(f"-> {out / 'metrics.json'} ({t3 - t2:.1f} s)")
+    from ..report import write_report
+
+    report = write_report(log, traj, cfg, out / "report.html", truth=ref)
+    print(f"report (figures, variants, config) -> {report} ({time.perf_counter() - t3:.1f} s)")
     return 0
+
+
+def _manual_calibration(seed: int, path: Path) -> Any:
+    """The paper's manual calibration trials: straight night runs at several body heights
+    (the calibration-heights preset), their scales fitted by a quadratic s(h), written to
+    `path`; returns the night curve. The online calibration falls back to it."""
+    from .. import calibration as cal
+    from ..config import build_config
+    from ..sim import simulate_runs
+
+    runs = simulate_runs("calibration-heights", seed, {"calibration.lightings": ["night"]})
+    scales = [cal.run_scale(r.log, build_config(r.log.meta), label=r.name) for r in runs]
+    curves = cal.fit_manual(scales)
+    cal.write_calibration(path, cal.with_curves(None, curves))
+    return curves["night"]

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..attitude import rpy_from_quat
 from ..config import build_config
 from ..errors import ConfigError
 from ..io import write_log_dir
@@ -145,6 +146,7 @@ def _one(
         },
         "site": {"planet": p["site"]["planet"], "latitude_deg": p["site"]["latitude_deg"]},
         "noise": {"speed_density": speed_density, "gyro_density": gyro_density},
+        "speed": {"condition": lighting},  # which calibration curve applies
     }
     if ref is not None:
         r = p["reference"]
@@ -156,6 +158,15 @@ def _one(
         # Dead reckoning starts at the reference's first fix, which carries the same error.
         meta["initial"] = {
             "sigma_xyz_m": max(meta["reference"]["sigma_xy_m"], meta["reference"]["sigma_z_m"])
+        }
+    else:
+        yaw0 = math.degrees(float(rpy_from_quat(m.quat[:1])[0, 2]))
+        sigma = p["initial_heading_sigma_deg"]
+        meta["initial"] = {
+            "position": "config",
+            "xyz_m": m.position[0].tolist(),
+            "rpy_deg": [0.0, 0.0, yaw0 + sigma * float(rngs[4].standard_normal())],
+            "sigma_yaw_deg": sigma,
         }
     if p["site"]["planet"] == "custom":
         meta["site"]["rotation_rate"] = p["site"]["rotation_rate"]

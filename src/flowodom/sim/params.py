@@ -53,6 +53,9 @@ DEFAULTS: Params = {
     "duration_s": 0.0,  # 0: until path.length_m is driven; else the log lasts this long
     "scale": 1.0,  # shortens a preset: multiplies length, duration and stop lengths
     "t0_s": 0.0,  # time of the first sample (s)
+    # Without a reference the rover is told its start pose (meta.toml [initial]): the position
+    # exactly (the map origin), the heading with this error (e.g. from a star tracker).
+    "initial_heading_sigma_deg": 0.5,
     "lighting": "day",  # day | night: selects the flow scale curve
     "site": {
         "planet": "earth",
