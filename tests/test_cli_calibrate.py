@@ -1,0 +1,89 @@
+"""`flowodom calibrate manual|batch` and the calibration side of `flowodom run`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flowodom import calibration as cal
+from flowodom.cli import main
+from flowodom.io import write_log_dir
+from flowodom.io.tables import read_table
+from test_calibration import PLAIN, Seg, drive
+
+SETS = [a for s in PLAIN for a in ("--set", s)]
+
+
+def _logs(tmp_path, heights_scales):
+    paths = []
+    for i, (h, s) in enumerate(heights_scales):
+        log = drive([Seg(5.0, parked=True), Seg(30.0, height=h)], scale=lambda x, s=s: 0 * x + s)
+        p = tmp_path / f"run{i}"
+        write_log_dir(log, p)
+        paths.append(str(p))
+    return paths
+
+
+def test_manual_calibration_file_is_used_by_run(tmp_path, capsys):
+    runs = _logs(tmp_path, [(0.2, 1.0), (0.3, 1.05), (0.4, 1.08), (0.5, 1.09)])
+    out = tmp_path / "cal.toml"
+    fig = tmp_path / "fig9.png"
+    # 30 s at 0.5 m/s: 15 m each.
+    args = ["calibrate", "manual", *runs, "-o", str(out), "--distance", *["15"] * 4]
+    assert main([*args, "--condition", "night", "--plot", str(fig), *SETS]) == 0
+    text = capsys.readouterr().out
+    assert "[night] s(h)" in text and fig.stat().st_size > 1000
+    curve = cal.read_calibration(out).curve("night")
+    np.testing.assert_allclose(curve.scales, [1.0, 1.05, 1.08, 1.09], rtol=2e-3)
+    # A day curve added later keeps the night one.
+    assert main(["calibrate", "manual", runs[0], "-o", str(out), "--distance", "15", *SETS]) == 0
+    assert set(cal.read_calibration(out).curves) == {"day", "night"}
+    # run with the manual curve: speed = flow / s(h).
+    traj = tmp_path / "traj.csv"
+    run_args = ["run", runs[2], "-o", str(traj), *SETS, "--set", f"speed.calibration={out}"]
+    assert main([*run_args, "--set", "speed.scale=manual", "--set", "speed.condition=night"]) == 0
+    cols = read_table(traj, ("speed", "scale"))
+    moving = cols["speed"] > 0.1
+    np.testing.assert_allclose(cols["speed"][moving], 0.5 * 1.08 / cols["scale"][moving])
+    assert np.abs(cols["scale"][moving] / 1.08 - 1).max() < 0.01
+
+
+def test_run_writes_windows_and_warns_once(tmp_path, capsys):
+    (run,) = _logs(tmp_path, [(0.3, 1.1)])
+    traj = tmp_path / "out" / "traj.csv"
+    assert main(["run", run, "-o", str(traj), *SETS]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.count("warning: speed scale") == 1
+    w = read_table(traj.parent / "calibration_windows.csv", ("t_start",), ("reason",))
+    assert list(w) == list(cal.WINDOW_COLUMNS)
+    assert "stationary" in set(w["reason"]) and "accepted" in set(w["reason"])
+    np.testing.assert_allclose(w["scale"][w["accepted"] == 1], 1.1, rtol=1e-9)
+
+
+def test_batch_calibration_command(tmp_path, capsys):
+    (run,) = _logs(tmp_path, [(0.3, 1.1)])
+    out, windows = tmp_path / "batch.toml", tmp_path / "w.csv"
+    args = ["calibrate", "batch", run, "-o", str(out), "--windows", str(windows)]
+    assert main([*args, "--plot", str(tmp_path / "fig12.png"), *SETS]) == 0
+    c = cal.read_calibration(out)
+    assert c.curve("day").coefficients[0] == pytest.approx(1.1, rel=1e-9)
+    assert len(c.segments) == 1 and windows.exists()
+    assert "windows accepted" in capsys.readouterr().out
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    runs = _logs(tmp_path, [(0.3, 1.1)])
+    out = tmp_path / "cal.toml"
+    assert main(["calibrate", "manual", *runs, "-o", str(out), "--distance", "1", "2"]) == 2
+    assert "--distance: 2 distances for 1 runs" in capsys.readouterr().err
+    # No reference and no distance.
+    assert main(["calibrate", "manual", *runs, "-o", str(out), *SETS]) == 2
+    assert "needs a reference" in capsys.readouterr().err
+    # A manual scale without a calibration file; a file without the condition.
+    assert main(["run", runs[0], "-o", str(tmp_path / "t.csv"), "--set", "speed.scale=manual"]) == 2
+    assert "'manual' needs a [speed] calibration file" in capsys.readouterr().err
+    (tmp_path / "bad.toml").write_text('format = "flowodom-calibration"\n')
+    sets = ["--set", f"speed.calibration={tmp_path / 'bad.toml'}"]
+    assert main(["run", runs[0], "-o", str(tmp_path / "t.csv"), *sets]) == 2
+    assert "no curve for condition 'day'" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "t.csv").exists()
