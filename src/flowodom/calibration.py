@@ -28,7 +28,7 @@ import warnings as _warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 from numba import njit
@@ -646,7 +646,11 @@ def write_calibration(path: str | Path, cal: Calibration) -> None:
     from .io.tables import write_atomic_text
 
     text = tomli_w.dumps(calibration_to_toml(cal))
-    write_atomic_text(path, lambda f: f.write(text))
+
+    def write(f: IO[str]) -> None:
+        f.write(text)
+
+    write_atomic_text(path, write)
 
 
 def read_calibration(path: str | Path) -> Calibration:
