@@ -469,3 +469,16 @@ def test_evaluate_writes_every_documented_metric(tmp_path: Path) -> None:
     assert math.isclose(back["path_length_m"], 0.3 * 1800, rel_tol=0.01)
     e_end = a.est_pos[-1] - a.ref_pos[-1]
     assert math.isclose(back["final_position_error_m"], float(np.linalg.norm(e_end)), rel_tol=1e-12)
+
+
+def test_evaluate_without_reference_attitude_drops_heading() -> None:
+    a = random_walk_case(1.2, 2.5, hours=0.25, seed=9, rate=10.0)
+    cov = np.zeros((len(a), 6, 6))
+    cov[:, 0, 0] = cov[:, 1, 1] = 1.0
+    traj = make_traj(a.t, a.est_pos, a.est_quat, cov)
+    m = evaluate(traj, ReferenceStream(a.t, a.ref_pos), build_config()).metrics
+    assert "heading" not in m["errors"] and "final_heading_error_deg" not in m
+    assert m["errors"]["nees"]["dof"] == 2
+    assert m["drift"]["heading_deg_per_sqrt_h"] is None
+    assert m["drift"]["distance_m_per_sqrt_h"] > 0
+    assert "rotation" not in m["ate"] and "rmse_deg" not in m["rpe"]["time"]

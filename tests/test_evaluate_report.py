@@ -175,3 +175,15 @@ def test_compare_and_report_commands(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert main(["report", str(tmp_path / "log"), "-o", str(tmp_path / "report.html")]) == 0
     page = (tmp_path / "report.html").read_text()
     assert {"fig6-overhead", "fig13-east"} <= set(figure_ids(page))
+
+
+def test_report_without_reference_shows_the_paths(tmp_path: Path) -> None:
+    import dataclasses
+
+    log = dataclasses.replace(biased_log(), reference=None)
+    cfg = build_config(log.meta)
+    page = write_report(log, run(log, cfg), cfg, tmp_path / "r.html").read_text()
+    figs = set(figure_ids(page))
+    assert {"fig6-overhead", "fig7-altitude"} <= figs
+    assert not figs & {"fig3-drift", "fig13-east", "fig8-jumps"}
+    assert "Accuracy and consistency" not in page

@@ -1,0 +1,57 @@
+"""Acceptance on the simulated moses-lake-night run (the paper's representative 700 m night
+traverse): the errors stay inside the trajectory's own predicted 3 sigma, and NEES."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from flowodom import build_config, run
+from flowodom.evaluate import Evaluation, evaluate
+from flowodom.log import ReferenceStream
+from flowodom.report import exact_reference
+
+sim_mod = pytest.importorskip("flowodom.sim", reason="the simulator (issue 3) is not built yet")
+
+
+@pytest.fixture(scope="module")
+def moses_lake() -> dict[str, Evaluation]:
+    sim = sim_mod.simulate("moses-lake-night", 0)
+    log = sim.log
+    cfg = build_config(log.meta)
+    traj = run(log, cfg)
+    every = max(1, round(sim.params["imu"]["rate_hz"] / sim.params["truth"]["rate_hz"]))
+    tr = sim.truth
+    truth = ReferenceStream(tr.t[::every], tr.position[::every], tr.quat[::every])
+    assert log.reference is not None
+    return {
+        # Against the exact truth: the reference-noise terms are zero.
+        "truth": evaluate(traj, truth, exact_reference(cfg)),
+        # Against the simulated GPS-INS, as in the paper, with its declared noise in the bounds.
+        "reference": evaluate(traj, log.reference, cfg),
+    }
+
+
+@pytest.mark.parametrize("against", ["truth", "reference"])
+def test_errors_inside_predicted_3_sigma_95_percent_of_the_time(
+    moses_lake: dict[str, Evaluation], against: str
+) -> None:
+    e: dict[str, Any] = moses_lake[against].metrics["errors"]
+    for k in ("east", "north", "heading"):
+        assert e[k]["fraction_inside_3sigma"] >= 0.95, (k, e[k])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="estimator covariance not consistent on moses-lake-night (seed 0, against truth): "
+    "mean NEES 4.14 above its bound 4.11 (dof 3, 22 effective samples); along-track error "
+    "variance 1.3x the predicted (the online scale learned from slipping wheels is ~1% off, a "
+    "systematic error the white speed noise does not model), heading variance 0.006x (meta.toml "
+    "gyro_density 4.0e-4 rad/s/sqrt(Hz) = 1.4 deg/sqrt(h) against a measured 0.26 deg/sqrt(h))",
+)
+def test_nees_within_chi_square_bounds(moses_lake: dict[str, Evaluation]) -> None:
+    nees = moses_lake["truth"].metrics["errors"]["nees"]
+    assert nees["fraction_below_3sigma_bound"] >= 0.95, nees
+    lo, hi = nees["mean_bounds"]
+    assert lo <= nees["mean"] <= hi, nees
