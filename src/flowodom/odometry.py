@@ -321,28 +321,38 @@ def run_streams(
     wheels, stationary), merged in time order with ties in that order. `cursor` holds each
     stream's next index and is advanced in place; returns the number of samples consumed.
     Calibration window verdicts go to the rows of `win` (CAL_RECORD wide)."""
-    row = np.full(EVENT_WIDTH, np.nan)
+    # One payload row per stream: a stream always fills the same columns, so the rest stay
+    # NaN without resetting; no per-sample views of the payload tables.
+    rows = np.full((4, EVENT_WIDTH), np.nan)
+    n0, n1, n2, n3 = len(times[0]), len(times[1]), len(times[2]), len(times[3])
     done = 0
     while done < limit:
+        i0, i1, i2, i3 = cursor[0], cursor[1], cursor[2], cursor[3]
         kind = -1
         t = np.inf
-        for s in range(4):
-            i = cursor[s]
-            if i < len(times[s]) and times[s][i] < t:
-                t = times[s][i]
-                kind = s
+        if i0 < n0:
+            t = times[0][i0]
+            kind = 0
+        if i1 < n1 and times[1][i1] < t:
+            t = times[1][i1]
+            kind = 1
+        if i2 < n2 and times[2][i2] < t:
+            t = times[2][i2]
+            kind = 2
+        if i3 < n3 and times[3][i3] < t:
+            t = times[3][i3]
+            kind = 3
         if kind < 0:
             break
-        d = data[kind][cursor[kind]]
-        for c in range(len(d)):
-            row[c] = d[c]
+        d = data[kind]
+        i = cursor[kind]
+        for c in range(d.shape[1]):
+            rows[kind, c] = d[i, c]
         nwin = int(st[S_CAL_NWIN])
-        step(kind, t, row, st, prm, out, int(st[S_NOUT]))
+        step(kind, t, rows[kind], st, prm, out, int(st[S_NOUT]))
         if st[S_CAL_NWIN] > nwin and nwin < len(win):
             win[nwin, :] = st[S_CAL_LAST : S_CAL_LAST + CAL_RECORD]
-        for c in range(len(d)):
-            row[c] = np.nan
-        cursor[kind] += 1
+        cursor[kind] = i + 1
         done += 1
     return done
 

@@ -20,11 +20,11 @@ from numba import njit
 from numpy.typing import NDArray
 
 from .state import (
-    P_STAT_ACC_STD,
+    P_STAT_ACC_VAR,
     P_STAT_ENTER_S,
     P_STAT_FLOW,
     P_STAT_GYRO,
-    P_STAT_GYRO_STD,
+    P_STAT_GYRO_VAR,
     P_STAT_SOURCE,
     P_STAT_TAU,
     P_STAT_USE_FLOW,
@@ -60,8 +60,8 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]]) -> None:
     prm[P_STAT_SOURCE] = _SOURCES[c["source"]]
     prm[P_STAT_TAU] = c["time_constant_s"]
     prm[P_STAT_GYRO] = c["gyro_threshold"]
-    prm[P_STAT_GYRO_STD] = c["gyro_std_threshold"]
-    prm[P_STAT_ACC_STD] = c["accel_std_threshold"]
+    prm[P_STAT_GYRO_VAR] = c["gyro_std_threshold"] ** 2
+    prm[P_STAT_ACC_VAR] = c["accel_std_threshold"] ** 2
     prm[P_STAT_USE_FLOW] = 1.0 if c["use_flow"] else 0.0
     prm[P_STAT_FLOW] = c["flow_threshold"]
     prm[P_STAT_WHEEL] = c["wheel_threshold"]
@@ -118,17 +118,17 @@ def _imu_still(st: Array, prm: Array) -> bool:
         return False
     for i in range(3):
         m = st[S_EMA_G + i]
-        if st[S_EMA_G2 + i] - m * m > prm[P_STAT_GYRO_STD] ** 2:
+        if st[S_EMA_G2 + i] - m * m > prm[P_STAT_GYRO_VAR]:
             return False
         ma = st[S_EMA_A + i]
-        if st[S_EMA_A2 + i] - ma * ma > prm[P_STAT_ACC_STD] ** 2:
+        if st[S_EMA_A2 + i] - ma * ma > prm[P_STAT_ACC_VAR]:
             return False
     if prm[P_STAT_USE_FLOW] > 0.0 and st[S_HAS_FLOW] > 0.0:
         return st[S_FLOW_RAW_SPEED] <= prm[P_STAT_FLOW]
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update(st: Array, prm: Array, t: float) -> None:
     """Re-decide `st[S_STATIONARY]` at time t; track when the current stop began."""
     src = prm[P_STAT_SOURCE]
