@@ -500,3 +500,49 @@ def test_real_ardrone_bag(capsys: pytest.CaptureFixture[str]) -> None:
         fields = next(x for x in out.splitlines() if x.startswith(topic + " ")).split()
         assert int(fields[2]) == count
         assert float(fields[3]) == pytest.approx(rate, abs=5e-4)
+
+
+# ---- vectorised field extraction -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "mcap"])
+@pytest.mark.parametrize(
+    ("topic", "msgtype"),
+    [
+        ("/imu", "sensor_msgs/msg/Imu"),
+        ("/ground_truth", "nav_msgs/msg/Odometry"),
+        ("/range", "sensor_msgs/msg/Range"),
+        ("/fix", "sensor_msgs/msg/NavSatFix"),
+    ],
+)
+def test_vectorised_fields_equal_per_message(
+    tmp_path: Path, fmt: str, topic: str, msgtype: str
+) -> None:
+    from flowodom.io.ros_fields import columns, get, offsets
+    from flowodom.io.rosbag import _fields
+
+    bag = write_fixture(tmp_path / ("v.bag" if fmt == "ros1" else "v"), fmt)
+    role = "reference" if topic in ("/ground_truth", "/fix") else "imu"
+    fields = _fields(msgtype, role)
+    with AnyReader([bag]) as r:
+        raws = [bytes(raw) for c, _, raw in r.messages() if c.topic == topic]
+        ser = r.typestore.serialize_ros1 if fmt == "ros1" else r.typestore.serialize_cdr
+        assert offsets(r.deserialize(raws[0], msgtype), msgtype, fields, ser) is not None
+        fast = columns(raws, msgtype, fields, r.deserialize, ser, lambda i, e: e, fmt == "mcap")
+        slow = [[float(get(r.deserialize(x, msgtype), p)) for p, _ in fields] for x in raws]
+    np.testing.assert_array_equal(fast, np.array(slow))
+
+
+def test_vectorised_fields_fall_back_on_varying_length(tmp_path: Path) -> None:
+    """Frame ids of different lengths move the fields: read message by message instead."""
+    store = _store("ros1")
+    msgs = [m for m in _messages(store) if m[0] == "/imu"]
+    p = tmp_path / "vary.bag"
+    with Writer1(p) as w:
+        c = w.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=store)
+        for k, (_, ty, t, m) in enumerate(msgs):
+            m.header.frame_id = "base_link" if k % 3 else "b"
+            w.write(c, _ns(t), store.serialize_ros1(m, ty))
+    imu = read_recording(p).imu
+    assert imu is not None
+    np.testing.assert_allclose(imu.gyro[:, 2], 0.3 + 0.001 * np.arange(N_IMU), atol=1e-12)

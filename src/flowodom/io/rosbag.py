@@ -13,7 +13,7 @@ import re
 import shutil
 import tempfile
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +37,7 @@ from .recording import (
     origin,
 )
 from .ros1_salvage import SalvagedBag, index_missing
+from .ros_fields import STAMP, Field, columns, quat, vec
 from .tables import atomic_path
 
 Array = NDArray[np.float64]
@@ -66,28 +67,8 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 
 
-def _stamp(msg: Any, bag_ns: int) -> float:
-    s = msg.header.stamp
-    ns = int(s.sec) * 1_000_000_000 + int(s.nanosec)
-    return (ns if ns else bag_ns) * 1e-9
-
-
 def _vec(v: Any) -> tuple[float, float, float]:
     return (float(v.x), float(v.y), float(v.z))
-
-
-def _quat(q: Any) -> tuple[float, float, float, float]:
-    return (float(q.w), float(q.x), float(q.y), float(q.z))
-
-
-def _linear(msg: Any, msgtype: str) -> tuple[float, float, float]:
-    if msgtype == TWIST:
-        return _vec(msg.twist.linear)
-    return _vec(msg.twist.twist.linear)
-
-
-def _pose(msg: Any, msgtype: str) -> Any:
-    return msg.pose if msgtype == POSE else msg.pose.pose
 
 
 def _frame(msg: Any, msgtype: str) -> str:
@@ -97,19 +78,12 @@ def _frame(msg: Any, msgtype: str) -> str:
 
 @dataclass
 class _Rows:
-    """Per-topic sample rows collected while reading."""
+    """One topic's samples: stamps (s), value columns, message indices, and its frame."""
 
-    t: list[float] = field(default_factory=list)
-    values: list[tuple[float, ...]] = field(default_factory=list)
-    index: list[int] = field(default_factory=list)
+    t: Array
+    values: Array
+    index: NDArray[np.int64]
     frame: str = ""
-
-    def arrays(self) -> tuple[Array, Array, NDArray[np.int64]]:
-        return (
-            np.asarray(self.t, dtype=np.float64),
-            np.asarray(self.values, dtype=np.float64).reshape(len(self.t), -1),
-            np.asarray(self.index, dtype=np.int64),
-        )
 
 
 def sniff(path: Path) -> str | None:
@@ -262,6 +236,23 @@ def _choose(
     return None
 
 
+def _fields(msgtype: str, role: str) -> tuple[Field, ...]:
+    """The numeric fields a stream takes from a message type, header stamp first."""
+    if msgtype == IMU:
+        return STAMP + vec("angular_velocity") + vec("linear_acceleration")
+    if msgtype == RANGE:
+        return STAMP + (("range", "<f4"), ("min_range", "<f4"), ("max_range", "<f4"))
+    if msgtype == NAVSAT:
+        geo = (("latitude", "<f8"), ("longitude", "<f8"), ("altitude", "<f8"))
+        return STAMP + geo + (("status.status", "<i1"),)
+    if role == "reference":
+        pose = "pose" if msgtype == POSE else "pose.pose"
+        return STAMP + vec(f"{pose}.position") + quat(f"{pose}.orientation")
+    linear = vec("twist.linear" if msgtype == TWIST else "twist.twist.linear")
+    # An Odometry velocity source carries its altitude in pose z (the AR.Drone's does).
+    return STAMP + linear + ((("pose.pose.position.z", "<f8"),) if msgtype == ODOM else ())
+
+
 def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
     topics: dict[str, str] = {}
     counts: dict[str, int] = {}
@@ -275,31 +266,19 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
         if key == "flow" and pick is not None and pick in chosen.values() and not opts.topic(key):
             pick = None
         chosen[key] = pick
+    role = {t: k for k, t in chosen.items() if t}
     tf_topic = opts.topic("tf_static")
-    wanted = {t for t in chosen.values() if t} | ({tf_topic} if tf_topic in topics else set())
 
-    rows: dict[str, _Rows] = {t: _Rows() for t in wanted}
-    heights = _Rows()  # Odometry pose z, used as height when there is no Range topic
-    stamps: dict[str, list[float]] = {t: [] for t in topics}
-    seen: dict[str, int] = dict.fromkeys(topics, 0)
+    raws: dict[str, list[bytes]] = {t: [] for t in role}
+    bag_times: dict[str, list[int]] = {t: [] for t in topics}
     tf_edges: dict[str, tuple[str, Rotation, Array]] = {}
     for conn, bag_ns, raw in reader.messages():
         topic = conn.topic
-        i = seen[topic]
-        seen[topic] = i + 1
-        if topic not in wanted:
-            stamps[topic].append(bag_ns * 1e-9)
-            continue
-        try:
-            msg = reader.deserialize(raw, conn.msgtype)
-        except Exception as e:  # rosbags raises several types for a damaged payload
-            raise InputError(
-                src,
-                f"cannot decode as {conn.msgtype}: {e}",
-                row=i,
-                row_name=f"{topic} message",
-            ) from None
-        if topic == tf_topic and conn.msgtype == TF:
+        bag_times[topic].append(bag_ns)
+        if topic in raws:
+            raws[topic].append(bytes(raw))
+        elif topic == tf_topic and conn.msgtype == TF:
+            msg = _decode(reader, raw, conn.msgtype, src, topic, len(bag_times[topic]) - 1)
             for tr in msg.transforms:
                 q = tr.transform.rotation
                 tf_edges[str(tr.child_frame_id)] = (
@@ -307,62 +286,69 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
                     Rotation.from_quat([q.x, q.y, q.z, q.w]),
                     np.array(_vec(tr.transform.translation)),
                 )
-            stamps[topic].append(bag_ns * 1e-9)
+
+    streams: dict[str, _Rows] = {}
+    span = {t: (min(v) * 1e-9, max(v) * 1e-9) for t, v in bag_times.items() if v}
+    store = reader.typestore
+    serialize = store.serialize_ros1 if kind == "ros1" else store.serialize_cdr
+    for topic, msgs in raws.items():
+        if not msgs:
             continue
-        t = _stamp(msg, bag_ns)
-        stamps[topic].append(t)
-        r = rows[topic]
-        r.t.append(t)
-        r.index.append(i)
-        r.values.append(_extract(msg, conn.msgtype, topic, chosen))
-        if not r.frame:
-            r.frame = _frame(msg, conn.msgtype) if conn.msgtype in (TWIST, TWIST_COV, ODOM) else ""
-            if conn.msgtype == IMU:
-                r.frame = str(msg.header.frame_id)
-        if topic == chosen["flow"] and conn.msgtype == ODOM:
-            heights.t.append(t)
-            heights.index.append(i)
-            heights.values.append((float(msg.pose.pose.position.z),))
+        msgtype = topics[topic]
+
+        def error(i: int, e: Exception, topic: str = topic, msgtype: str = msgtype) -> Exception:
+            return InputError(
+                src, f"cannot decode as {msgtype}: {e}", row=i, row_name=f"{topic} message"
+            )
+
+        cols = columns(
+            msgs,
+            msgtype,
+            _fields(msgtype, role[topic]),
+            reader.deserialize,
+            serialize,
+            error,
+            kind != "ros1",
+        )
+        stamp_ns = cols[:, 0].astype(np.int64) * 1_000_000_000 + cols[:, 1].astype(np.int64)
+        t = np.where(stamp_ns != 0, stamp_ns, np.asarray(bag_times[topic])) * 1e-9
+        span[topic] = (float(t.min()), float(t.max()))
+        first = reader.deserialize(msgs[0], msgtype)
+        frame = _frame(first, msgtype) if msgtype in (TWIST, TWIST_COV, ODOM, IMU) else ""
+        streams[topic] = _Rows(t, _post(msgtype, cols[:, 2:]), np.arange(len(t)), frame)
 
     fmt = {"ros1": "ROS 1 bag", "ros2": "ROS 2 bag", "mcap": "MCAP"}[kind]
     rec = Recording(src, fmt, [])
     rec.expected = {k: " or ".join(ACCEPTS[k]) + " topic" for k in ("imu", "flow")}
-    role = {t: k for k, t in chosen.items() if t}
     for topic in sorted(topics):
-        ts = stamps[topic]
-        rec.channels.append(
-            Channel(
-                topic,
-                topics[topic],
-                seen[topic],
-                min(ts) if ts else 0.0,
-                max(ts) if ts else 0.0,
-                _describe(role.get(topic), topics[topic])
-                if topic != tf_topic
-                else "mounting (static transforms)",
-            )
+        t0, t1 = span.get(topic, (0.0, 0.0))
+        maps = (
+            "mounting (static transforms)"
+            if topic == tf_topic
+            else _describe(role.get(topic), topics[topic])
         )
-    _build(rec, rows, chosen, topics, heights, tf_edges, opts)
+        rec.channels.append(Channel(topic, topics[topic], len(bag_times[topic]), t0, t1, maps))
+    _build(rec, streams, chosen, topics, tf_edges, opts)
     return rec
 
 
-def _extract(
-    msg: Any, msgtype: str, topic: str, chosen: dict[str, str | None]
-) -> tuple[float, ...]:
-    if msgtype == IMU:
-        return (*_vec(msg.angular_velocity), *_vec(msg.linear_acceleration))
+def _decode(reader: Any, raw: bytes, msgtype: str, src: str, topic: str, i: int) -> Any:
+    try:
+        return reader.deserialize(raw, msgtype)
+    except Exception as e:  # rosbags raises several types for a damaged payload
+        raise InputError(
+            src, f"cannot decode as {msgtype}: {e}", row=i, row_name=f"{topic} message"
+        ) from None
+
+
+def _post(msgtype: str, v: Array) -> Array:
+    """Invalid readings to NaN: a range outside its limits, a fix with status < 0."""
     if msgtype == RANGE:
-        r = float(msg.range)
-        ok = float(msg.min_range) <= r <= float(msg.max_range)
-        return (r if ok else np.nan,)
+        ok = (v[:, 1] <= v[:, 0]) & (v[:, 0] <= v[:, 2])
+        return np.where(ok, v[:, 0], np.nan)[:, None]
     if msgtype == NAVSAT:
-        ok = int(msg.status.status) >= 0
-        lla = (float(msg.latitude), float(msg.longitude), float(msg.altitude))
-        return lla if ok else (np.nan, np.nan, np.nan)
-    if topic == chosen["reference"]:
-        pose = _pose(msg, msgtype)
-        return (*_vec(pose.position), *_quat(pose.orientation))
-    return _linear(msg, msgtype)
+        return np.where(v[:, 3:4] >= 0, v[:, :3], np.nan)
+    return v
 
 
 def _describe(role: str | None, msgtype: str) -> str:
@@ -399,7 +385,6 @@ def _build(
     rows: dict[str, _Rows],
     chosen: dict[str, str | None],
     topics: dict[str, str],
-    heights: _Rows,
     tf_edges: dict[str, tuple[str, Rotation, Array]],
     opts: ReadOptions,
 ) -> None:
@@ -408,11 +393,11 @@ def _build(
 
     def take(key: str) -> tuple[Array, Array, NDArray[np.int64], str, str] | None:
         topic = chosen[key]
-        if topic is None or not rows[topic].t:
+        if topic is None or topic not in rows:
             return None
-        t, v, idx = rows[topic].arrays()
-        keep = increasing(t, notes, topic)
-        return t[keep], v[keep], idx[keep], topic, rows[topic].frame
+        r = rows[topic]
+        keep = increasing(r.t, notes, topic)
+        return r.t[keep], r.values[keep], r.index[keep], topic, r.frame
 
     if got := take("imu"):
         t, v, idx, topic, frame = got
@@ -428,9 +413,8 @@ def _build(
         height = None
         if h := take("height"):
             height = fill_height(t, h[0], h[1][:, 0], notes, h[3])
-        elif heights.t:
-            ht, hv, _ = heights.arrays()
-            height = fill_height(t, ht, hv[:, 0], notes, f"{topic} pose.z")
+        elif v.shape[1] > 3:  # Odometry: its pose z
+            height = fill_height(t, t, v[:, 3], notes, f"{topic} pose.z")
         if height is None:
             height = np.ones(len(t))
             notes.append(f"{topic}: no height source: height set to 1 m (metric flow ignores it)")
@@ -467,11 +451,11 @@ def _build(
                 o = origin(src, f"{topic} message", idx[ok])
                 rec.reference = ReferenceStream(t[ok], pos, None, geo, o)
         else:
-            quat: Array | None = v[:, 3:7]
+            orient: Array | None = v[:, 3:7]
             if not np.all(np.abs(np.linalg.norm(v[:, 3:7], axis=1) - 1.0) < 1e-2):
                 notes.append(f"{topic}: orientation not a unit quaternion: position only")
-                quat = None
-            rec.reference = ReferenceStream(t, v[:, :3], quat, None, o)
+                orient = None
+            rec.reference = ReferenceStream(t, v[:, :3], orient, None, o)
 
 
 # ---- writing ----------------------------------------------------------------------------------
