@@ -229,9 +229,10 @@ PRESETS: dict[str, tuple[str, Params]] = {
         },
     ),
     "mixed-surfaces": (
-        "minutes on each of seven surfaces with turns, arcs, reversing and slip",
+        "at least five minutes of driving on each of seven surfaces, with turns, arcs, reversing "
+        "and slip bursts",
         {
-            "duration_s": 2700.0,
+            "duration_s": 3600.0,
             "path": {
                 "length_m": math.inf,
                 "surfaces": [
@@ -243,7 +244,7 @@ PRESETS: dict[str, tuple[str, Params]] = {
                     "poured_concrete",
                     "painted_concrete",
                 ],
-                "surface_change_s": 330.0,
+                "surface_change_s": 300.0,
                 "arc_fraction": 0.4,
                 "reverse_fraction": 0.1,
                 "stop_every": 3,
