@@ -69,7 +69,9 @@ class Trajectory:
         cols["speed"] = self.speed
         for m, name in enumerate(COV_COLUMNS):
             cols[name] = self.cov_upper[:, m]
-        cols.update(self.extra)
+        # An extra the sources never provided (e.g. quality from a sensor without one) is all
+        # NaN: leave it out rather than write NaN.
+        cols.update({k: v for k, v in self.extra.items() if len(v) == 0 or not np.isnan(v).all()})
         return cols
 
     @classmethod
