@@ -77,11 +77,21 @@ def relative_errors(
     return np.linalg.norm(trans, axis=1), rot
 
 
+# RPE start samples: every one up to this many, else an even stride (the statistics of 20k
+# pairs are as good as of all of them, and 100k-pose evaluations stay fast).
+MAX_PAIRS = 20000
+
+
+def _stride(n: int) -> int:
+    return max(1, -(-n // MAX_PAIRS))
+
+
 def pairs_by_time(t: Array, delta_s: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Every i with j the first sample at least delta_s later, kept when t_j - t_i is within
-    one median sample interval of delta_s (gaps make no pair)."""
-    j = np.searchsorted(t, t + delta_s - 1e-9, side="left")
-    i = np.arange(len(t))
+    """Each start i (every sample, or an even stride giving at most MAX_PAIRS) with j the first
+    sample at least delta_s later, kept when t_j - t_i is within one median sample interval
+    of delta_s (gaps make no pair)."""
+    i = np.arange(0, len(t), _stride(len(t)))
+    j = np.searchsorted(t, t[i] + delta_s - 1e-9, side="left")
     ok = j < len(t)
     i, j = i[ok], j[ok]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
@@ -90,9 +100,10 @@ def pairs_by_time(t: Array, delta_s: float) -> tuple[NDArray[np.int64], NDArray[
 
 
 def pairs_by_distance(s: Array, delta_m: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Every i with j the first sample whose distance travelled s is at least delta_m more."""
-    j = np.searchsorted(s, s + delta_m, side="left")
-    i = np.arange(len(s))
+    """Each start i (as `pairs_by_time`) with j the first sample whose distance travelled s is
+    at least delta_m more."""
+    i = np.arange(0, len(s), _stride(len(s)))
+    j = np.searchsorted(s, s[i] + delta_m, side="left")
     ok = j < len(s)
     return i[ok], j[ok]
 
