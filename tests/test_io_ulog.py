@@ -321,3 +321,45 @@ def test_real_ulog_attitude_matches_px4_heading() -> None:
 def test_real_ulog_without_flow_names_what_is_missing() -> None:
     with pytest.raises(InputError, match="no flow stream in this PX4 ULog"):
         read_log(SAMPLE)
+
+
+def test_legacy_optical_flow_topic(tmp_path: Path) -> None:
+    """PX4 before v1.13: `optical_flow` with *_integral fields and its own ground distance."""
+    w = ULogWriter(0)
+    w.fmt(
+        "sensor_combined",
+        [("uint64_t", "timestamp"), ("float[3]", "gyro_rad"), ("float[3]", "accelerometer_m_s2")],
+    )
+    w.fmt(
+        "optical_flow",
+        [
+            ("uint64_t", "timestamp"),
+            ("float", "pixel_flow_x_integral"),
+            ("float", "pixel_flow_y_integral"),
+            ("float", "ground_distance_m"),
+            ("uint32_t", "integration_timespan"),
+            ("uint8_t", "quality"),
+        ],
+    )
+    imu, flow = w.add("sensor_combined"), w.add("optical_flow")
+    for k in range(20):
+        ts = 1_000_000 + 10_000 * k
+        w.data(imu, {"timestamp": ts, "accelerometer_m_s2": [0.0, 0.0, -9.8]})
+        w.data(
+            flow,
+            {
+                "timestamp": ts,
+                "pixel_flow_x_integral": -0.005,
+                "pixel_flow_y_integral": 0.0025,
+                "ground_distance_m": 0.0 if k == 3 else 1.5,  # 0: no reading
+                "integration_timespan": 5000 if k else 0,  # the first has no interval
+                "quality": 99,
+            },
+        )
+    p = tmp_path / "old.ulg"
+    p.write_bytes(w.bytes())
+    log = read_log(p)
+    assert len(log.flow.t) == 19
+    np.testing.assert_allclose(log.flow.v, np.tile([-1.0, 0.5], (19, 1)), rtol=1e-6)
+    np.testing.assert_allclose(log.flow.height, 1.5, rtol=1e-6)
+    np.testing.assert_allclose(log.flow.t, (1_000_000 + 10_000 * np.arange(1, 20) - 2500) * 1e-6)
