@@ -98,7 +98,7 @@ from .state import (
     W_VB,
     W_VW,
 )
-from .trajectory import Trajectory
+from .trajectory import FULL_FROM_PAIRS, Trajectory
 
 Array = NDArray[np.float64]
 Config = Mapping[str, Mapping[str, Any]]
@@ -612,10 +612,14 @@ class Odometer:
         """The estimate after the latest flow sample (None before the first)."""
         if self._st is None or self._st[S_NOUT] == 0:
             return None
-        k = int(self._st[S_NOUT])
-        tr = _rows_to_trajectory(self._out[k - 1 : k].copy())
+        row = self._out[int(self._st[S_NOUT]) - 1].copy()
         return Pose(
-            float(tr.t[0]), tr.position[0], tr.quat[0], tr.rpy[0], float(tr.speed[0]), tr.cov[0]
+            float(row[O_T]),
+            row[O_POS : O_POS + 3],
+            row[O_Q : O_Q + 4],
+            row[O_RPY : O_RPY + 3],
+            float(row[O_SPEED]),
+            row[O_COV : O_COV + 21][FULL_FROM_PAIRS].reshape(6, 6),
         )
 
     @property
