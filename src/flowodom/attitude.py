@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
-from scipy import signal
 from scipy.spatial.transform import Rotation
 
 from . import stationary
@@ -201,6 +200,8 @@ def tilt_filter(cutoff_hz: float, order: int, rate_hz: float) -> NDArray[np.floa
         )
     if not 1 <= order <= 8:
         raise ConfigError(f"attitude.tilt_order = {order} must be 1 to 8")
+    from scipy import signal  # here, not at the top: its import costs ~0.4 s per command
+
     return np.asarray(signal.butter(order, cutoff_hz, fs=rate_hz, output="sos"))
 
 
@@ -221,6 +222,8 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
     prm[P_CLAMP_RATE] = 1.0 if a["clamp_rate_when_stationary"] else 0.0
     if a["gravity_tilt"]:
         sos = tilt_filter(a["tilt_cutoff_hz"], a["tilt_order"], imu_rate_hz)
+        from scipy import signal
+
         zi = signal.sosfilt_zi(sos)
         prm[P_TILT_ON] = 1.0
         prm[P_TILT_NSEC] = len(sos)
