@@ -110,7 +110,8 @@ def test_run_writes_mcap_and_ros1(tmp_path: Path) -> None:
         assert len(msgs) == len(traj)
         p = msgs[-1].pose.pose.position
         np.testing.assert_allclose([p.x, p.y, p.z], traj.position[-1], atol=1e-9)
-        np.testing.assert_allclose(msgs[-1].pose.covariance.reshape(6, 6), traj.cov[-1], atol=1e-15)
+        # The CSV keeps covariance at float32 precision; the bag has the full float64.
+        np.testing.assert_allclose(msgs[-1].pose.covariance.reshape(6, 6), traj.cov[-1], rtol=1e-6)
         # Twist variance from the speed noise density over one flow interval (10 ms).
         assert msgs[-1].twist.covariance[0] == pytest.approx(0.02**2 / 0.01, rel=1e-6)
 
