@@ -93,6 +93,11 @@ def _xy(t: Trajectory) -> plots.XY:
     return x, y
 
 
+def _tz(t: Trajectory) -> plots.XY:
+    tt, z = _thin(t.t, t.position[:, 2])
+    return tt, z
+
+
 def figures(
     traj: Trajectory,
     ev: Evaluation | None,
@@ -128,11 +133,11 @@ def figures(
                 plots.yaw(*_thin(s.t, s.est_yaw, s.ref_yaw)),
             )
     tracks = {"odometry (integrated attitude)": _xy(traj)}
-    heights = {"odometry (integrated attitude)": _thin(traj.t, traj.position[:, 2])}
+    heights = {"odometry (integrated attitude)": _tz(traj)}
     if "ins-attitude" in by_name:
         ins = by_name["ins-attitude"].trajectory
         tracks["odometry (reference attitude)"] = _xy(ins)
-        heights["odometry (reference attitude)"] = _thin(ins.t, ins.position[:, 2])
+        heights["odometry (reference attitude)"] = _tz(ins)
     add(
         "fig6-overhead",
         "Fig. 6: overhead comparison of the odometry against the reference position, with "
