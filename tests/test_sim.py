@@ -20,8 +20,11 @@ from flowodom.sim.sensors import (
     flicker_bank,
     gauss_markov,
     gm_integral_var,
+    honest_densities,
     planet_rate_body,
 )
+from flowodom.sim.sensors import flow as flow_sensor
+from flowodom.sim.vehicle import motion, plan_drive
 
 SHORT = 0.05  # moses-lake-night at 5%: 35 m, about three minutes
 
@@ -370,3 +373,24 @@ def test_calibration_runs_one_log_per_height_and_lighting(tmp_path):
     assert (tmp_path / "runs.csv").exists()
     with pytest.raises(ConfigError, match="simulate_runs"):
         simulate("calibration-heights")
+
+
+def test_meta_noise_densities_are_honest_for_the_flow_speed():
+    # Distance error of the flow after a perfect calibration (divided by the true mean curve
+    # and surface scale) over one drive, across 150 noise realisations of the flow unit on the
+    # same motion: its variance is what the random walk of speed_density predicts at the end.
+    p = resolve("moses-lake-night", {"scale": 0.1, "flow.lever_arm_m": [0.0, 0.0, -0.12]})
+    m = motion(plan_drive(p, np.random.default_rng(1)), p, 200.0, np.random.default_rng(2))
+    density, _ = honest_densities(m, p)
+    horizon = m.t[-1] - m.t[0]
+    s_mean = flow_scale(0.4 - 0.12, "night", "sand")
+    dt = 1.0 / p["flow"]["rate_hz"]
+    true_distance = np.sum(m.vel_body[::2, 0]) * dt
+    errors = []
+    for seed in range(150):
+        f, _ = flow_sensor(m, p, "night", np.random.default_rng(100 + seed))
+        # The estimator's signed speed: sensor -y is body forward (mounted at 90 deg yaw).
+        speed = -np.sign(f.v[:, 1]) * np.hypot(f.v[:, 0], f.v[:, 1]) / s_mean
+        errors.append(np.sum(speed) * dt - true_distance)
+    assert np.var(errors) == pytest.approx(density**2 * horizon, rel=0.3)
+    assert abs(np.mean(errors)) < 4.0 * np.std(errors) / np.sqrt(len(errors))  # unbiased
