@@ -87,3 +87,13 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert main(["run", runs[0], "-o", str(tmp_path / "t.csv"), *sets]) == 2
     assert "no curve for condition 'day'" in capsys.readouterr().err
     assert not out.exists() and not (tmp_path / "t.csv").exists()
+
+
+def test_calibration_figure_draws_points_and_fit():
+    from flowodom import plots
+
+    c = cal.fit_curve([0.2, 0.3, 0.4, 0.5], [1.0, 1.05, 1.07, 1.08])
+    fig = plots.calibration({"night": c})
+    points, line = fig.axes[0].lines[:2]
+    np.testing.assert_allclose(points.get_ydata(), c.scales)
+    np.testing.assert_allclose(line.get_ydata(), c(line.get_xdata()))

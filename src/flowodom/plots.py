@@ -8,7 +8,7 @@ imported only here and only when a figure is drawn, so evaluation alone stays fa
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +20,7 @@ from .io.tables import atomic_path
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from .calibration import ScaleCurve, Segment
     from .evaluate.drift import Drift
     from .evaluate.errors import ErrorSeries
 
@@ -180,4 +181,34 @@ def jumps(tracks: Mapping[str, XY]) -> Figure:
     ax.set_title("Smoothness: per-step jumps")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize="small", loc="upper left")
+    return fig
+
+
+def calibration(curves: Mapping[str, ScaleCurve], segments: Sequence[Segment] = ()) -> Figure:
+    """Velocity scale against height (Fig. 9 and 12): each condition's calibration points with
+    its fitted s(h) and +-1 sigma band (the curve's own uncertainty); for a batch fit each
+    segment's points and curve, and the curve over all points in black."""
+    fig = _figure()
+    ax = fig.axes[0]
+    groups = [(f"segment {i + 1}", s.curve, "--") for i, s in enumerate(segments)]
+    if not segments:
+        groups = [(name, c, "-") for name, c in curves.items()]
+    for i, (name, c, style) in enumerate(groups):
+        colour = f"C{i % 10}"
+        lo, hi = c.height_range
+        pad = max(0.02, 0.05 * (hi - lo))
+        h = np.linspace(lo - pad, hi + pad, 100)
+        s, sd = c(h), c.std(h)
+        ax.plot(c.heights, c.scales, "o", ms=4, color=colour, label=f"{name} ({c.heights.size})")
+        ax.plot(h, s, style, color=colour)
+        ax.fill_between(h, s - sd, s + sd, color=colour, alpha=0.2, lw=0)
+    if segments:
+        for name, c in curves.items():
+            h = np.linspace(*c.height_range, 100)
+            ax.plot(h, c(h), "k-", lw=1.5, label=f"{name}: all points")
+    ax.set_xlabel("sensor height h (m)")
+    ax.set_ylabel("velocity scale s = flow / true speed")
+    ax.set_title("Optical velocity scale calibration")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
     return fig

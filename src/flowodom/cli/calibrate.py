@@ -57,7 +57,7 @@ def register(sub: Any) -> None:
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", required=True, help="calibration file to write (TOML)")
     p.add_argument("--condition", help="condition class of these runs (default [speed] condition)")
-    p.add_argument("--plot", metavar="FILE", help="also draw the points and the fit (PNG, PDF)")
+    p.add_argument("--plot", metavar="FILE", help="also draw the points and the fit (PNG)")
     add_config_options(p)
     add_input_options(p)
 
@@ -105,9 +105,9 @@ def main_manual(args: argparse.Namespace) -> int:
     if kept:
         print(f"kept condition(s) {', '.join(kept)} from the existing {out}")
     if args.plot:
-        from ..calibration_plot import plot_calibration
+        from .. import plots
 
-        plot_calibration(curves, args.plot)
+        plots.save(plots.calibration(curves), args.plot)
     print(f"-> {out}")
     return 0
 
@@ -127,8 +127,8 @@ def main_batch(args: argparse.Namespace) -> int:
     if args.windows:
         w.write_csv(args.windows)
     if args.plot:
-        from ..calibration_plot import plot_calibration
+        from .. import plots
 
-        plot_calibration(fit.curves, args.plot, segments=fit.segments)
+        plots.save(plots.calibration(fit.curves, fit.segments), args.plot)
     print(f"-> {args.output}")
     return 0
