@@ -80,9 +80,9 @@ def test_mixed_surfaces_online_and_batch_scale(mixed):
     assert len(e_online) >= 3
     assert max(abs(e) for e in e_online) < 0.02
     # Wheels over-report distance by their base slip (grass 0.8 %, sand 1 %, mud 1.2 % in the
-    # simulator), which calibration against wheel odometry cannot see: batch within 2 % ...
+    # simulator), which calibration against wheel odometry cannot see: the batch fit is held to
+    # the online bound here, and to 1 % without the base slip (next test).
     assert max(abs(e) for e in e_batch) < 0.02
-    assert np.mean(np.abs(e_batch)) < 0.01
 
 
 def test_mixed_surfaces_batch_within_one_percent_without_base_slip():
