@@ -345,3 +345,16 @@ def test_run_scale_from_reference_and_from_distance():
     assert r.height == pytest.approx(0.3)
     d = cal.run_scale(log, config(), distance=20.0)
     assert d.scale == pytest.approx(1.1, rel=1e-3)
+
+
+def test_batch_falls_back_outside_the_fitted_heights():
+    # Only the low stretch has trustworthy windows; the high one turns all along.
+    log = drive([Seg(30.0, height=0.3), Seg(30.0, height=0.6, yaw_rate=0.05)])
+    manual = cal.Calibration({"day": cal.fit_curve([0.3, 0.6, 0.9], [1.0, 1.2, 1.4])})
+    res = run_detailed(log, config("speed.scale=batch"), calibration=manual)
+    tr = res.trajectory
+    high = tr.t > 30.0
+    np.testing.assert_allclose(tr.extra["scale"][~high], 1.1, rtol=1e-9)
+    assert (tr.extra["scale_source"][high] == cal.SRC_MANUAL).all()
+    np.testing.assert_allclose(tr.extra["scale"][high], 1.2, rtol=1e-9)
+    assert any("fell back to the manual curve" in m for m in res.warnings)

@@ -35,6 +35,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from .errors import InputError
+from .log import Log
 from .state import (
     CAL_BIN_STATS,
     CAL_BINS,
@@ -413,6 +414,13 @@ def fallback_scale(prm: Array, h: float) -> tuple[float, float, float]:
         s, var = manual_scale(prm, h)
         return s, var, float(SRC_MANUAL)
     return 1.0, 0.0, float(SRC_UNIT)
+
+
+@njit(cache=True)
+def fallback_scales(prm: Array, heights: Array, scale: Array, var: Array, src: Array) -> None:
+    """`fallback_scale` at every height (m), into the output arrays."""
+    for i in range(len(heights)):
+        scale[i], var[i], src[i] = fallback_scale(prm, heights[i])
 
 
 @njit(cache=True)
@@ -869,9 +877,10 @@ def batch_scales(
         scale[m] = c(height[m])
         var[m] = c.std(height[m]) ** 2
         lo, hi = c.height_range
-        out = m & ((height < lo - bw) | (height > hi + bw))
-        for k in np.flatnonzero(out):
-            scale[k], var[k], src[k] = fallback_scale(prm, float(height[k]))
+        out = np.flatnonzero(m & ((height < lo - bw) | (height > hi + bw)))
+        fb = np.empty((3, len(out)))
+        fallback_scales(prm, np.ascontiguousarray(height[out]), fb[0], fb[1], fb[2])
+        scale[out], var[out], src[out] = fb
     return scale, var, src
 
 
@@ -915,7 +924,7 @@ def _similarity_scale(p: Array, q: Array) -> float:
 
 
 def run_scale(
-    log: Any,
+    log: Log,
     cfg: Config,
     distance: float | None = None,
     label: str | None = None,
