@@ -187,3 +187,19 @@ def test_report_without_reference_shows_the_paths(tmp_path: Path) -> None:
     assert {"fig6-overhead", "fig7-altitude"} <= figs
     assert not figs & {"fig3-drift", "fig13-east", "fig8-jumps"}
     assert "Accuracy and consistency" not in page
+
+
+def test_report_shows_the_manual_calibration_when_configured(tmp_path: Path) -> None:
+    from flowodom.calibration import Calibration, fit_curve, write_calibration
+
+    h = np.array([0.2, 0.3, 0.4, 0.5, 0.6])
+    curve = fit_curve(h, 1.0 + 0.1 * h + 0.2 * h * h)
+    write_calibration(tmp_path / "cal.toml", Calibration({"day": curve}))
+    log = biased_log()
+    cfg = build_config(log.meta, sets=[f'speed.calibration="{tmp_path / "cal.toml"}"'])
+    page = write_report(log, run(log, cfg), cfg, tmp_path / "r.html").read_text()
+    assert "fig9-calibration" in figure_ids(page)
+    fig = plots.calibration({"day": curve})
+    points = fig.axes[0].lines[0]
+    np.testing.assert_allclose(points.get_xdata(), h)
+    np.testing.assert_allclose(points.get_ydata(), 1.0 + 0.1 * h + 0.2 * h * h)

@@ -14,7 +14,6 @@ import html
 import io
 import json
 import math
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,15 +57,6 @@ def _png(fig: Figure) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     return buf.getvalue()
-
-
-def _calibration_png(curves: Any, segments: Any = ()) -> bytes:
-    from .calibration_plot import plot_calibration
-
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / "calibration.png"
-        plot_calibration(curves, p, segments)
-        return p.read_bytes()
 
 
 # Figures draw at most this many points per line: a PNG shows no more, and drawing 350k-point
@@ -167,12 +157,10 @@ def figures(
 
         manual = load_calibration(cfg)
     if manual is not None and manual.curves:
-        out.append(
-            ReportFigure(
-                "fig9-calibration",
-                "Fig. 9: manual velocity-scale calibration points and fitted s(h) per class.",
-                _calibration_png(manual.curves),
-            )
+        add(
+            "fig9-calibration",
+            "Fig. 9: manual velocity-scale calibration points and fitted s(h) per class.",
+            plots.calibration(manual.curves),
         )
     scale_tracks = {"full": _xy(traj)}
     scale_tracks.update({n: _xy(by_name[n].trajectory) for n in SCALE_VARIANTS if n in by_name})
@@ -191,12 +179,10 @@ def figures(
         )
     batch = by_name.get("scale-batch")
     if batch is not None and batch.calibration is not None and batch.calibration.curves:
-        out.append(
-            ReportFigure(
-                "fig12-batch-calibration",
-                "Fig. 12: points used for the batch velocity-scale calibration and the fit.",
-                _calibration_png(batch.calibration.curves, batch.calibration.segments),
-            )
+        add(
+            "fig12-batch-calibration",
+            "Fig. 12: points used for the batch velocity-scale calibration and the fit.",
+            plots.calibration(batch.calibration.curves, batch.calibration.segments),
         )
     if ev is not None:
         captions = {
