@@ -72,6 +72,10 @@ def test_simulate_rejects_unknown_parameters_in_one_line(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
     assert main(["simulate", "drift-2h", "-o", str(tmp_path / "x"), "--set", "scale=abc"]) == 2
     assert "scale must be a number" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")
+    for cmd in (["simulate", "lunar-crater"], ["demo", "--scale", "0.01"]):
+        assert main([*cmd, "-o", str(tmp_path / "file")]) == 2
+        assert "is not a directory" in capsys.readouterr().err
 
 
 def test_show_params_lists_the_resolved_preset(capsys):

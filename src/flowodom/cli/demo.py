@@ -38,10 +38,10 @@ def main(args: argparse.Namespace) -> int:
     from ..io import read_log
     from ..log import ReferenceStream
     from ..odometry import run_detailed
-    from ..sim import simulate, write_sim
+    from ..sim import output_dir, simulate, write_sim
     from .common import warn
 
-    out = Path(args.output)
+    out = output_dir(args.output)
     t0 = time.perf_counter()
     sim = simulate("moses-lake-night", args.seed, scale=args.scale)
     write_sim(sim, out)

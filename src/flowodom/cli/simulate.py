@@ -38,7 +38,7 @@ def register(sub: Any) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
-    from ..sim import simulate_runs, write_sim
+    from ..sim import output_dir, simulate_runs, write_sim
     from ..sim.params import parse_set, resolve
 
     overrides = parse_set(args.set)
@@ -50,6 +50,7 @@ def main(args: argparse.Namespace) -> int:
         return 0
     if not args.output:
         raise ConfigError("simulate: -o DIR is required (where the log directory goes)")
+    output_dir(args.output)
     runs = simulate_runs(args.preset, args.seed, overrides)
     dirs = write_sim(runs[0] if len(runs) == 1 else runs, args.output)
     for r, d in zip(runs, dirs, strict=True):

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from ..attitude import rpy_from_quat
 from ..config import build_config
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..io import write_log_dir
 from ..io.tables import read_table, write_table
 from ..log import Log
@@ -41,6 +41,7 @@ __all__ = [
     "gauss_markov",
     "gm_allan_var",
     "imu_errors",
+    "output_dir",
     "parameter_table",
     "parse_set",
     "preset_names",
@@ -271,7 +272,7 @@ def write_sim(result: SimResult | Sequence[SimResult], directory: str | Path) ->
     For several runs: one sub-directory per run and `runs.csv` indexing them. Returns the log
     directories written.
     """
-    d = Path(directory)
+    d = output_dir(directory)
     if isinstance(result, SimResult):
         _write_one(result, d)
         return [d]
@@ -300,6 +301,14 @@ def write_sim(result: SimResult | Sequence[SimResult], directory: str | Path) ->
         },
     )
     return dirs
+
+
+def output_dir(path: str | Path) -> Path:
+    """`path` as a directory to write into; InputError when it exists and is not one."""
+    d = Path(path)
+    if d.exists() and not d.is_dir():
+        raise InputError(str(d), "exists and is not a directory (a log is a directory)")
+    return d
 
 
 def _write_one(r: SimResult, d: Path) -> None:
