@@ -16,10 +16,16 @@ sim_mod = pytest.importorskip("flowodom.sim", reason="the simulator (issue 3) is
 
 
 @pytest.fixture(scope="module")
-def moses_lake() -> dict[str, Evaluation]:
+def moses_lake(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Evaluation]:
+    # The demo's system: online scale calibration falling back to the manual night curve
+    # from the simulated calibration trials (Fig. 9), everything else from the log's meta.
+    from flowodom.cli.demo import _manual_calibration
+
+    calibration = tmp_path_factory.mktemp("cal") / "calibration.toml"
+    _manual_calibration(0, calibration)
     sim = sim_mod.simulate("moses-lake-night", 0)
     log = sim.log
-    cfg = build_config(log.meta)
+    cfg = build_config(log.meta, sets=[f"speed.calibration={str(calibration)!r}"])
     traj = run(log, cfg)
     every = max(1, round(sim.params["imu"]["rate_hz"] / sim.params["truth"]["rate_hz"]))
     tr = sim.truth
@@ -42,14 +48,6 @@ def test_errors_inside_predicted_3_sigma_95_percent_of_the_time(
         assert e[k]["fraction_inside_3sigma"] >= 0.95, (k, e[k])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="estimator covariance not consistent on moses-lake-night (seed 0, against truth): "
-    "mean NEES 4.14 above its bound 4.11 (dof 3, 22 effective samples); along-track error "
-    "variance 1.3x the predicted (the online scale learned from slipping wheels is ~1% off, a "
-    "systematic error the white speed noise does not model), heading variance 0.006x (meta.toml "
-    "gyro_density 4.0e-4 rad/s/sqrt(Hz) = 1.4 deg/sqrt(h) against a measured 0.26 deg/sqrt(h))",
-)
 def test_nees_within_chi_square_bounds(moses_lake: dict[str, Evaluation]) -> None:
     nees = moses_lake["truth"].metrics["errors"]["nees"]
     assert nees["fraction_below_3sigma_bound"] >= 0.95, nees
