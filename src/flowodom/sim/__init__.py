@@ -127,21 +127,21 @@ def _check(p: Params) -> None:
             raise ConfigError(f"{key}.rate_hz must be > 0")
 
 
-def _one(
-    name: str, plan: Plan, p: Params, lighting: str, seeds: np.random.SeedSequence
-) -> SimResult:
-    rngs = [np.random.default_rng(s) for s in seeds.spawn(5)]
-    m: Motion = motion(plan, p, p["imu"]["rate_hz"], rngs[0])
-    imu, errors = sensors.imu(m, p, rngs[1])
-    flow, ft = sensors.flow(m, p, lighting, rngs[2])
-    wheels, wt = sensors.wheels(m, p, rngs[3])
-    ref = sensors.reference(m, p, rngs[4]) if p["reference"]["enabled"] else None
-    speed_density, gyro_density = sensors.honest_densities(m, p, errors)
-    declared = p["flow"]["mount_rpy_deg"]
+def _meta(
+    p: Params,
+    m: Motion,
+    lighting: str,
+    has_reference: bool,
+    speed_density: float,
+    gyro_density: float,
+    rng: np.random.Generator,
+) -> dict[str, Any]:
+    """meta.toml: the platform (mounting, site, honest noise densities, lighting condition),
+    the reference's own error, and where dead reckoning starts."""
     meta: dict[str, Any] = {
         "flow": {
             "kind": "metric",
-            "mount_rpy_deg": list(declared),
+            "mount_rpy_deg": list(p["flow"]["mount_rpy_deg"]),
             "lever_arm_m": list(p["flow"]["lever_arm_m"]),
             "min_quality": p["flow"]["min_quality"],
         },
@@ -149,29 +149,44 @@ def _one(
         "noise": {"speed_density": speed_density, "gyro_density": gyro_density},
         "speed": {"condition": lighting},  # which calibration curve applies
     }
-    if ref is not None:
+    if p["site"]["planet"] == "custom":
+        meta["site"]["rotation_rate"] = p["site"]["rotation_rate"]
+        meta["site"]["gravity"] = p["site"]["gravity"]
+    if has_reference:
         r = p["reference"]
+        sigma_xy = math.hypot(r["noise_m"], r["white_m"])
+        sigma_z = math.hypot(r["noise_up_m"], r["white_m"])
         meta["reference"] = {
-            "sigma_xy_m": math.hypot(r["noise_m"], r["white_m"]),
-            "sigma_z_m": math.hypot(r["noise_up_m"], r["white_m"]),
+            "sigma_xy_m": sigma_xy,
+            "sigma_z_m": sigma_z,
             "sigma_yaw_deg": r["attitude_noise_deg"][2],
         }
         # Dead reckoning starts at the reference's first fix, which carries the same error.
-        meta["initial"] = {
-            "sigma_xyz_m": max(meta["reference"]["sigma_xy_m"], meta["reference"]["sigma_z_m"])
-        }
+        meta["initial"] = {"sigma_xyz_m": max(sigma_xy, sigma_z)}
     else:
+        # The start position is the map origin; the heading comes with an error (star tracker).
         yaw0 = math.degrees(float(rpy_from_quat(m.quat[:1])[0, 2]))
         sigma = p["initial_heading_sigma_deg"]
         meta["initial"] = {
             "position": "config",
             "xyz_m": m.position[0].tolist(),
-            "rpy_deg": [0.0, 0.0, yaw0 + sigma * float(rngs[4].standard_normal())],
+            "rpy_deg": [0.0, 0.0, yaw0 + sigma * float(rng.standard_normal())],
             "sigma_yaw_deg": sigma,
         }
-    if p["site"]["planet"] == "custom":
-        meta["site"]["rotation_rate"] = p["site"]["rotation_rate"]
-        meta["site"]["gravity"] = p["site"]["gravity"]
+    return meta
+
+
+def _one(
+    name: str, plan: Plan, p: Params, lighting: str, seeds: np.random.SeedSequence
+) -> SimResult:
+    rngs = [np.random.default_rng(s) for s in seeds.spawn(5)]
+    m: Motion = motion(plan, p, p["imu"]["rate_hz"], rngs[0])
+    imu, _ = sensors.imu(m, p, rngs[1])
+    flow, ft = sensors.flow(m, p, lighting, rngs[2])
+    wheels, wt = sensors.wheels(m, p, rngs[3])
+    ref = sensors.reference(m, p, rngs[4]) if p["reference"]["enabled"] else None
+    speed_density, gyro_density = sensors.honest_densities(m, p)
+    meta = _meta(p, m, lighting, ref is not None, speed_density, gyro_density, rngs[4])
     build_config(meta, meta_source=f"simulator meta of {name}")  # keys must exist in SCHEMA
     log = Log(
         imu, flow, wheels, sensors.stationary(m, p), ref, meta, source=f"<sim {name}>"

@@ -378,14 +378,13 @@ def stationary(m: Motion, p: Params) -> StationaryStream:
     return StationaryStream(np.array(times), np.array(flags, dtype=bool))
 
 
-def honest_densities(
-    m: Motion, p: Params, errors: ImuErrors | None = None, turned_rad: float | None = None
-) -> tuple[float, float]:
+def honest_densities(m: Motion, p: Params) -> tuple[float, float]:
     """(speed m/s/sqrt(Hz), gyro rad/s/sqrt(Hz)) white-noise densities whose random walk has,
     at the end of the log, the variance the simulated errors give there.
 
     Speed: the texture wander of the scale (Gauss-Markov, over the driving time, times the mean
-    square speed), white flow noise at the mean quality and the constant bias (T_drive^2).
+    square speed), white flow noise at the surfaces' mean quality and the constant bias
+    (T_drive^2).
     Gyro: angle random walk, the bias-instability bank, the turn-on bias (T^2) and the scale
     factor times the total angle turned. Deterministic errors a calibrated, planet-rate
     compensating estimator removes (the scale curve s(h), the planet's rotation) are not in it.
@@ -395,16 +394,16 @@ def honest_densities(
     driving = m.speed_cmd != 0.0
     t_drive = float(np.count_nonzero(driving)) / ip["rate_hz"]
     v2 = float(np.mean(m.vel_body[driving, 0] ** 2)) if driving.any() else 0.0
-    q = float(np.mean([p["surface"][s]["quality"] for s in m.surfaces]))
+    quality = np.array([p["surface"][s]["quality"] for s in m.surfaces])[m.surface]
+    white2 = float(np.mean((fp["noise_mps"] / np.maximum(quality, 0.1)) ** 2))
     var_v = (
         v2 * float(gm_integral_var(fp["scale_wander"], fp["scale_wander_tau_s"], t_drive))
         if t_drive > 0.0
         else 0.0
     )
-    var_v += (fp["noise_mps"] / max(q, 0.1)) ** 2 / fp["rate_hz"] * horizon
+    var_v += white2 / fp["rate_hz"] * horizon
     var_v += (fp["bias_mps"] * t_drive) ** 2
-    if turned_rad is None:
-        turned_rad = float(np.sum(np.abs(m.yaw_rate_cmd))) / ip["rate_hz"]
+    turned_rad = float(np.sum(np.abs(m.yaw_rate_cmd))) / ip["rate_hz"]
     bank = flicker_bank(ip["flicker_tau_min_s"], ip["flicker_tau_max_s"])
     var_w = (ip["gyro_arw_deg_sqrt_h"] * ARW_UNIT) ** 2 * horizon
     var_w += bank.integral_var(ip["gyro_bias_instability_deg_h"] * DEG_H, horizon)
