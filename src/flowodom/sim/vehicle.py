@@ -177,7 +177,12 @@ def plan_drive(p: Params, rng: np.random.Generator) -> Plan:
         if path["stop_every"] > 0 and leg % path["stop_every"] == 0 and driven < length - 1e-6:
             stops += 1
             new_h = heights[stops % len(heights)]
-            b.stop(rng.uniform(path["stop_min_s"], path["stop_max_s"]) * scale, new_h)
+            dur = rng.uniform(path["stop_min_s"], path["stop_max_s"]) * scale
+            if duration > 0.0:  # never past the end (a height change may lengthen it)
+                dur = min(dur, duration - end_stop - b.t - 60.0)
+                if dur < 1.0:
+                    break
+            b.stop(dur, new_h)
     b.stop(max(end_stop, duration - b.t) if duration > 0.0 else end_stop)
     return b.plan()
 
