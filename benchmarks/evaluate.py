@@ -5,6 +5,7 @@ Target (issue 6): under 1 s for 100k poses. Prints a table: `python benchmarks/e
 
 from __future__ import annotations
 
+import resource
 import subprocess
 import sys
 import tempfile
@@ -52,15 +53,19 @@ def main() -> None:
             traj_p, ref_p = write_case(d, n)
             exe = Path(sys.executable).with_name("flowodom")
             cmd = [str(exe), "evaluate", str(traj_p), "--reference", str(ref_p), "-o", str(d)]
-            best = np.inf
-            for _ in range(3):
+            best = cpu = np.inf
+            for _ in range(5):
                 t0 = time.perf_counter()
+                r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 subprocess.run(cmd, check=True, capture_output=True)
+                r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 best = min(best, time.perf_counter() - t0)
+                # CPU time of the process: what wall time would be on an idle machine.
+                cpu = min(cpu, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
             startup = np.inf
             for _ in range(3):
                 t0 = time.perf_counter()
-                subprocess.run([str(exe), "--help"], check=True, capture_output=True)
+                subprocess.run([str(exe), "evaluate", "--help"], check=True, capture_output=True)
                 startup = min(startup, time.perf_counter() - t0)
             inproc = np.inf
             for _ in range(3):
@@ -69,14 +74,15 @@ def main() -> None:
                 ev = evaluate(read_trajectory(traj_p), read_reference(ref_p), cfg)
                 write_metrics(d / "metrics.json", ev.metrics)
                 inproc = min(inproc, time.perf_counter() - t0)
-            rows.append((n, best, startup, inproc))
+            rows.append((n, best, cpu, startup, inproc))
     print(
-        f"{'poses':>8}  {'whole process (s)':>17}  {'CLI start-up alone (s)':>22}  "
+        f"{'poses':>8}  {'whole process (s)':>17}  {'its CPU time (s)':>16}  "
+        f"{'start-up: evaluate --help (s)':>29}  "
         f"{'read+evaluate+write in-process (s)':>34}  target"
     )
-    for n, best, startup, inproc in rows:
+    for n, best, cpu, startup, inproc in rows:
         target = "< 1 s whole process" if n == 100_000 else ""
-        print(f"{n:>8}  {best:>17.3f}  {startup:>22.3f}  {inproc:>34.3f}  {target}")
+        print(f"{n:>8}  {best:>17.3f}  {cpu:>16.3f}  {startup:>29.3f}  {inproc:>34.3f}  {target}")
 
 
 if __name__ == "__main__":
