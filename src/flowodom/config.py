@@ -209,7 +209,9 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 ("none", "manual", "online", "batch"),
             ),
             "calibration": Key(
-                "", "calibration file (TOML, from `flowodom calibrate`); empty: none"
+                "",
+                "calibration file (TOML, from `flowodom calibrate`; relative to the working "
+                "directory); empty: none",
             ),
             "condition": Key(
                 "day", "which of the calibration file's curves applies (day, night, ...)"
@@ -246,8 +248,8 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "min_quality": Key(-math.inf, "every flow sample's quality in a window at least this"),
             "memory_s": Key(
                 60.0,
-                "old points are forgotten with this time constant (s of moving time), so the "
-                "scale follows surface changes; inf: never",
+                "old points are forgotten with this time constant (s of moving time, applied as "
+                "new points arrive), so the scale follows surface changes; inf: never",
             ),
             "height_max_m": Key(2.56, "heights above this share the top height bin (m)"),
         },
