@@ -394,3 +394,36 @@ def test_meta_noise_densities_are_honest_for_the_flow_speed():
         errors.append(np.sum(speed) * dt - true_distance)
     assert np.var(errors) == pytest.approx(density**2 * horizon, rel=0.3)
     assert abs(np.mean(errors)) < 4.0 * np.std(errors) / np.sqrt(len(errors))  # unbiased
+
+
+def test_suspension_changes_body_height_only_while_parked():
+    r = simulate("lunar-crater", scale=0.1)
+    t = r.truth
+    rate = np.gradient(t.body_height, t.t)
+    assert set(np.round(np.unique(t.body_height[~t.stationary]), 6)) == {0.25, 0.45}
+    assert np.abs(rate[~t.stationary]).max() < 1e-9
+    assert np.abs(rate).max() == pytest.approx(0.02, rel=0.01)  # 2 cm/s suspension
+    # The flow unit reports the new height (sensor 0.12 m below the body origin).
+    low = np.abs(t.body_height - 0.25) < 1e-9
+    f = r.log.flow
+    k = np.searchsorted(t.t, f.t)
+    assert np.median(f.height[low[k]]) == pytest.approx(0.13, abs=0.006)
+
+
+def test_mixed_surfaces_drives_five_minutes_on_every_surface_with_slip():
+    r = simulate("mixed-surfaces")
+    t = r.truth
+    driving = t.speed != 0.0
+    for i, name in enumerate(t.surfaces):
+        assert np.count_nonzero(driving & (t.surface == i)) / 200.0 >= 300.0, name
+    straight = driving & (np.abs(t.omega_body[:, 2]) < 1e-3)
+    assert 0.0 < t.slip[straight].mean() < 0.2  # slip bursts, mostly clean driving
+    assert (t.speed < -0.1).any()  # reversing legs
+
+
+def test_reference_jumps_are_occasional_and_large():
+    r = simulate("moses-lake-night", scale=0.3, overrides={"reference.jumps_per_h": 30.0})
+    t, ref = r.truth, r.log.reference
+    err = np.linalg.norm((ref.position - t.position[np.searchsorted(t.t, ref.t)])[:, :2], axis=1)
+    assert np.percentile(err, 50) < 0.4
+    assert err.max() > 0.8
