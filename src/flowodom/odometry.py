@@ -752,7 +752,10 @@ def run_detailed(
         note = "speed scale: no calibration window accepted, so no batch fit"
         return replace(first, warnings=(note, *first.warnings))
     fit = cal.fit_batch(first.windows, cfg["speed"]["condition"], cfg["autocal"]["bandwidth_m"])
-    result = _replay(log, cfg, calibration, progress, batch=fit)
+    # The heights the estimator used (an angular sensor's may differ from the log's column).
+    seen = first.trajectory
+    heights = np.interp(log.flow.t, seen.t, seen.extra["height"])
+    result = _replay(log, cfg, calibration, progress, batch=(fit, heights))
     return RunResult(result.trajectory, result.windows, result.warnings, fit)
 
 
@@ -761,7 +764,7 @@ def _replay(
     cfg: Config,
     calibration: cal.Calibration | None,
     progress: bool | None,
-    batch: cal.Calibration | None = None,
+    batch: tuple[cal.Calibration, Array] | None = None,
 ) -> RunResult:
     if cfg["flow"]["kind"] != log.flow.kind:
         raise ConfigError(
@@ -778,7 +781,7 @@ def _replay(
     st = initial_state(pose)
     prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
     if batch is not None:
-        scales = cal.batch_scales(batch, log.flow.t, log.flow.height, prm)
+        scales = cal.batch_scales(batch[0], log.flow.t, batch[1], prm)
         flow = np.ascontiguousarray(np.column_stack([data[1][:, :4], *scales]))
         data = (data[0], flow, data[2], data[3])
     if cfg["reference"]["use_attitude"]:
