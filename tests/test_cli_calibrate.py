@@ -97,3 +97,11 @@ def test_calibration_figure_draws_points_and_fit():
     points, line = fig.axes[0].lines[:2]
     np.testing.assert_allclose(points.get_ydata(), c.scales)
     np.testing.assert_allclose(line.get_ydata(), c(line.get_xdata()))
+
+
+def test_batch_without_trustworthy_windows_says_why(tmp_path, capsys):
+    p = tmp_path / "turning"
+    write_log_dir(drive([Seg(20.0, yaw_rate=0.1)]), p)
+    assert main(["calibrate", "batch", str(p), "-o", str(tmp_path / "b.toml"), *SETS]) == 2
+    assert "none of 6 windows accepted (wheel speeds disagree: 6)" in capsys.readouterr().err
+    assert not (tmp_path / "b.toml").exists()

@@ -840,7 +840,13 @@ def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int 
     """
     ok = windows.accepted
     if not ok.any():
-        raise InputError("batch calibration", "no accepted calibration window in the log")
+        from collections import Counter
+
+        common = ", ".join(f"{r}: {n}" for r, n in Counter(windows.reasons).most_common(3))
+        raise InputError(
+            "batch calibration",
+            f"none of {len(windows)} windows accepted ({common or 'the log has no wheels?'})",
+        )
     t0 = windows.column("t_start")[ok]
     h, s = windows.column("height")[ok], windows.column("scale")[ok]
     degree = 1 if np.std(h) > 0.5 * bandwidth else 0
