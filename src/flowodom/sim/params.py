@@ -196,7 +196,7 @@ _LIST_CHOICES: dict[str, tuple[str, ...]] = {
 PRESETS: dict[str, tuple[str, Params]] = {
     "moses-lake-night": (
         "about 700 m at night on sand at Moses Lake (47.1 N): straight runs, turns in place, "
-        "recharging stops and a hill (the paper's representative run)",
+        "recharging stops and two hills (the paper's representative run)",
         {
             "lighting": "night",
             "site": {"latitude_deg": 47.1},
@@ -368,6 +368,8 @@ def _coerce(name: str, default: Any, value: Any, where: str) -> Any:
             raise ConfigError(f"{where}: {name} = {value!r} is not one of {', '.join(choices)}")
         return value
     if isinstance(default, list):
+        if isinstance(value, str):
+            raise bad('a TOML list, e.g. [0.3, 0.5] or ["sand", "mud"] (strings quoted)')
         if not isinstance(value, list) or not value and default:
             raise bad("a non-empty list")
         if isinstance(default[0], str):
