@@ -364,7 +364,7 @@ def _gyrocompass(st: Array, prm: Array, t: float, gx: float, gy: float, gz: floa
     st[S_COV + 35] = var
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def imu_update(
     st: Array,
     prm: Array,

@@ -251,7 +251,7 @@ def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
     st[S_CAL_NWIN] += 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def advance(st: Array, prm: Array, t: float) -> None:
     """Before a sample at time t (s) is processed: close the open window when t is past its end.
 
@@ -275,7 +275,7 @@ def advance(st: Array, prm: Array, t: float) -> None:
     _reset_window(st, t0 + length * math.floor((t - t0) / length), stationary)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def on_imu(st: Array, prm: Array, t: float, wz: float) -> None:
     """IMU sample at t (s), body yaw rate wz (rad/s); call before the attitude update."""
     if prm[P_AC_ON] <= 0.0:
@@ -293,7 +293,7 @@ def on_imu(st: Array, prm: Array, t: float, wz: float) -> None:
     st[a] = max(st[a], abs(r20))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def on_wheels(st: Array, prm: Array, d: Array) -> None:
     """Wheel sample: speeds d (m/s, NaN-padded); st[S_WHEEL_SPEED] already holds their mean."""
     if prm[P_AC_ON] <= 0.0:
@@ -326,7 +326,7 @@ def on_wheels(st: Array, prm: Array, d: Array) -> None:
     st[w + A_WMIN] = min(st[w + A_WMIN], abs(m))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def on_flow(st: Array, prm: Array, raw_speed: float, height: float, quality: float) -> None:
     """Flow sample used by the estimator: its unscaled signed speed (m/s), height (m), quality."""
     if prm[P_AC_ON] <= 0.0:
@@ -339,7 +339,7 @@ def on_flow(st: Array, prm: Array, raw_speed: float, height: float, quality: flo
         st[w + A_QMIN] = min(st[w + A_QMIN], quality)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def on_flow_dropped(st: Array, prm: Array, quality: float) -> None:
     """A flow sample dropped for low quality still counts against its window's quality."""
     if prm[P_AC_ON] > 0.0:
@@ -440,7 +440,7 @@ def _centre(st: Array, prm: Array, j: int) -> tuple[float, float, float]:
     return st[c + 1], st[c + 2], st[c + 3]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def scale_at(st: Array, prm: Array, height: float) -> tuple[float, float, float]:
     """Scale at `height` (m) by the configured mode: (scale, variance, source SRC_*).
 
@@ -460,7 +460,7 @@ def scale_at(st: Array, prm: Array, height: float) -> tuple[float, float, float]
     return s0 + f * (s1 - s0), v0 + f * (v1 - v0), src0 if f < 0.5 else src1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def flow_scale(st: Array, prm: Array, d: Array) -> tuple[float, float, float]:
     """The scale for flow payload d (vx vy height quality [scale variance source]); counts
     fallbacks. Batch mode reads the scale precomputed per sample from d[4:7]."""
@@ -478,7 +478,7 @@ def flow_scale(st: Array, prm: Array, d: Array) -> tuple[float, float, float]:
     return s, var, src
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def measured_speed(st: Array, prm: Array, spd: float, vb: Array) -> float:
     """The speed (m/s) the estimator integrates, and body velocity vb in place: the wheels'
     mean speed when they are the source; zero while stationary when clamping."""
@@ -493,7 +493,7 @@ def measured_speed(st: Array, prm: Array, spd: float, vb: Array) -> float:
     return spd
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def scale_noise(st: Array, prm: Array) -> float:
     """Speed noise density squared (m^2/s^2 per Hz) added by the scale's uncertainty over the
     interval since the last flow sample: 2 tau var(s)/s^2 V^2 (docs/calibration.md)."""

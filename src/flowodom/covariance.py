@@ -27,12 +27,12 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def propagate(
     p: Array,
     o: int,
-    v: Array,
-    axes: Array,
+    ov: int,
+    oa: int,
     holonomic: bool,
     dt: float,
     sv2: float,
@@ -40,13 +40,13 @@ def propagate(
 ) -> None:
     """Propagate the 6x6 covariance stored row-major at p[o:o+36] over dt (s), in place.
 
-    v: world velocity (m/s, 3); axes: world directions of body x and y (6), along which
-    (x only when not holonomic) the speed noise acts; sv2, sw2: speed and gyro noise
-    densities squared.
+    p[ov:ov+3]: world velocity (m/s); p[oa:oa+6]: world directions of body x and y, along
+    which (x only when not holonomic) the speed noise acts; sv2, sw2: speed and gyro noise
+    densities squared. (Offsets, not slices: a view per call costs more than the arithmetic.)
     """
     if dt <= 0.0:
         return
-    vx, vy, vz = v[0], v[1], v[2]
+    vx, vy, vz = p[ov], p[ov + 1], p[ov + 2]
     dt2 = dt * dt
     q_pp_w = sw2 * dt2 * dt / 3.0
     q_pt_w = sw2 * dt2 / 2.0
@@ -81,8 +81,8 @@ def propagate(
     mat11 = vx * m12 - vz * m10
     mat12 = vy * m10 - vx * m11
     mat22 = vy * m20 - vx * m21
-    ax0, ax1, ax2 = axes[0], axes[1], axes[2]
-    ay0, ay1, ay2 = axes[3], axes[4], axes[5]
+    ax0, ax1, ax2 = p[oa], p[oa + 1], p[oa + 2]
+    ay0, ay1, ay2 = p[oa + 3], p[oa + 4], p[oa + 5]
     h = 1.0 if holonomic else 0.0
     # Position block (upper triangle, then mirrored): P + dt (apt + apt^T) + dt^2 m a^T + Q.
     # a a^T = |v|^2 I - v v^T.

@@ -23,7 +23,6 @@ from scipy.spatial.transform import Rotation, Slerp
 from . import attitude, stationary
 from . import calibration as cal
 from .attitude import (
-    euler_from_matrix,
     euler_jacobian,
     quat_from_rpy,
     rotation_matrix,
@@ -128,84 +127,60 @@ O_HEIGHT, O_QUALITY, O_STATIONARY, O_BIAS, O_SCALE, O_SCALE_STD, O_SCALE_SOURCE 
 
 
 @njit(cache=True, inline="always")
-def _jcoef(
-    i: int, m: int, j00: float, j01: float, j10: float, j11: float, j20: float, j21: float
-) -> float:
-    """Element (i, m) of the Euler Jacobian, whose third column is (0, 0, 1)."""
-    if m == 2:
-        return 1.0 if i == 2 else 0.0
-    if i == 0:
-        return j00 if m == 0 else j01
-    if i == 1:
-        return j10 if m == 0 else j11
-    return j20 if m == 0 else j21
+def _write_row(st: Array, t: float, q: Array, r: Array, out: Array, k: int) -> None:
+    # Every value written out element by element: no views or temporaries in the inner loop.
+    out[k, O_T] = t
+    for i in range(3):
+        out[k, O_POS + i] = st[S_POS + i]
+    for i in range(4):
+        out[k, O_Q + i] = q[i]
+    pitch = math.asin(max(-1.0, min(1.0, -r[2, 0])))
+    yaw = math.atan2(r[1, 0], r[0, 0])
+    out[k, O_RPY] = math.atan2(r[2, 1], r[2, 2])
+    out[k, O_RPY + 1] = pitch
+    out[k, O_RPY + 2] = yaw
+    out[k, O_SPEED] = st[S_SPEED]
+    # Report the attitude block in Euler angles: C = T P T^T with T = diag(I, J); J's rows
+    # are (j00, j01, 0), (j10, j11, 0), (j20, j21, 1).
+    j00, j01, j10, j11, j20, j21 = euler_jacobian(pitch, yaw)
+    p = S_COV
+    n = O_COV
+    for a in range(3):
+        for b in range(a, 3):
+            out[k, n] = st[p + 6 * a + b]
+            n += 1
+        u0, u1, u2 = st[p + 6 * a + 3], st[p + 6 * a + 4], st[p + 6 * a + 5]
+        out[k, n] = j00 * u0 + j01 * u1
+        out[k, n + 1] = j10 * u0 + j11 * u1
+        out[k, n + 2] = j20 * u0 + j21 * u1 + u2
+        n += 3
+    # J P_tt J^T through M = P_tt J^T (the upper triangle needs no M[2, 0] or M[2, 1]).
+    t00, t01, t02 = st[p + 21], st[p + 22], st[p + 23]
+    t11, t12, t22 = st[p + 28], st[p + 29], st[p + 35]
+    m00 = t00 * j00 + t01 * j01
+    m10 = t01 * j00 + t11 * j01
+    m01 = t00 * j10 + t01 * j11
+    m11 = t01 * j10 + t11 * j11
+    m02 = t00 * j20 + t01 * j21 + t02
+    m12 = t01 * j20 + t11 * j21 + t12
+    m22 = t02 * j20 + t12 * j21 + t22
+    out[k, n] = j00 * m00 + j01 * m10
+    out[k, n + 1] = j00 * m01 + j01 * m11
+    out[k, n + 2] = j00 * m02 + j01 * m12
+    out[k, n + 3] = j10 * m01 + j11 * m11
+    out[k, n + 4] = j10 * m02 + j11 * m12
+    out[k, n + 5] = j20 * m02 + j21 * m12 + m22
+    out[k, O_HEIGHT] = st[S_HEIGHT]
+    out[k, O_QUALITY] = st[S_QUALITY]
+    out[k, O_STATIONARY] = st[S_STATIONARY]
+    for i in range(3):
+        out[k, O_BIAS + i] = st[S_BIAS + i]
+    out[k, O_SCALE] = st[S_SCALE]
+    out[k, O_SCALE_STD] = math.sqrt(st[S_SCALE_VAR])
+    out[k, O_SCALE_SOURCE] = st[S_SCALE_SRC]
 
 
 @njit(cache=True, inline="always")
-def _jrow(
-    i: int,
-    j00: float,
-    j01: float,
-    j10: float,
-    j11: float,
-    j20: float,
-    j21: float,
-    r0: float,
-    r1: float,
-    r2: float,
-) -> float:
-    """(J r)_i for the Euler Jacobian J and a 3-vector r."""
-    return (
-        _jcoef(i, 0, j00, j01, j10, j11, j20, j21) * r0
-        + _jcoef(i, 1, j00, j01, j10, j11, j20, j21) * r1
-        + _jcoef(i, 2, j00, j01, j10, j11, j20, j21) * r2
-    )
-
-
-@njit(cache=True)
-def _write_row(st: Array, t: float, q: Array, r: Array, out: Array, k: int) -> None:
-    row = out[k]
-    row[O_T] = t
-    for i in range(3):
-        row[O_POS + i] = st[S_POS + i]
-    for i in range(4):
-        row[O_Q + i] = q[i]
-    euler_from_matrix(r, row, O_RPY)
-    row[O_SPEED] = st[S_SPEED]
-    # Report the attitude block in Euler angles: C = T P T^T with T = diag(I, J). Indexing
-    # st directly (no temporary arrays or views) keeps this cheap in the inner loop.
-    j00, j01, j10, j11, j20, j21 = euler_jacobian(row[O_RPY + 1], row[O_RPY + 2])
-    p = S_COV
-    n = O_COV
-    for a in range(6):
-        for b in range(a, 6):
-            if b < 3:  # position block
-                v = st[p + 6 * a + b]
-            elif a < 3:  # position x attitude: P[a, 3:] J^T, J's third column is (0, 0, 1)
-                r0, r1, r2 = st[p + 6 * a + 3], st[p + 6 * a + 4], st[p + 6 * a + 5]
-                v = _jrow(b - 3, j00, j01, j10, j11, j20, j21, r0, r1, r2)
-            else:  # attitude block: J P_tt J^T
-                ia, ib = a - 3, b - 3
-                v = 0.0
-                for m in range(3):
-                    r0 = st[p + 6 * (3 + m) + 3]
-                    r1 = st[p + 6 * (3 + m) + 4]
-                    r2 = st[p + 6 * (3 + m) + 5]
-                    jb = _jrow(ib, j00, j01, j10, j11, j20, j21, r0, r1, r2)  # (P_tt J^T)[m, ib]
-                    v += _jcoef(ia, m, j00, j01, j10, j11, j20, j21) * jb
-            row[n] = v
-            n += 1
-    row[O_HEIGHT] = st[S_HEIGHT]
-    row[O_QUALITY] = st[S_QUALITY]
-    row[O_STATIONARY] = st[S_STATIONARY]
-    for i in range(3):
-        row[O_BIAS + i] = st[S_BIAS + i]
-    row[O_SCALE] = st[S_SCALE]
-    row[O_SCALE_STD] = math.sqrt(st[S_SCALE_VAR])
-    row[O_SCALE_SOURCE] = st[S_SCALE_SRC]
-
-
-@njit(cache=True)
 def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) -> int:
     if d[3] < prm[P_MIN_QUALITY]:
         cal.on_flow_dropped(st, prm, d[3])
@@ -241,8 +216,8 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     propagate(
         st,
         S_COV,
-        st[S_VEL : S_VEL + 3],
-        st[S_AXES : S_AXES + 6],
+        S_VEL,
+        S_AXES,
         holonomic,
         t - st[S_T_COV],
         prm[P_SPEED_VAR] + cal.scale_noise(st, prm),
@@ -273,7 +248,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     return 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: int) -> int:
     """Process one sample; returns 1 when it wrote output row out[k] (flow samples), else 0.
 
