@@ -385,9 +385,11 @@ def honest_densities(m: Motion, p: Params) -> tuple[float, float]:
     Speed: the texture wander of the scale (Gauss-Markov, over the driving time, times the mean
     square speed), white flow noise at the surfaces' mean quality and the constant bias
     (T_drive^2).
-    Gyro: angle random walk, the bias-instability bank, the turn-on bias (T^2) and the scale
-    factor times the total angle turned. Deterministic errors a calibrated, planet-rate
-    compensating estimator removes (the scale curve s(h), the planet's rotation) are not in it.
+    Gyro: angle random walk, the scale factor times the total angle turned, and the bias
+    wander (bias-instability bank) over each stretch between stops, where the default
+    estimator measures the bias; the turn-on bias only when the log never stops. Deterministic
+    errors the default estimator removes (the scale curve s(h), the planet's rotation) are not
+    in it.
     """
     fp, ip = p["flow"], p["imu"]
     horizon = float(m.t[-1] - m.t[0])
@@ -406,10 +408,33 @@ def honest_densities(m: Motion, p: Params) -> tuple[float, float]:
     turned_rad = float(np.sum(np.abs(m.yaw_rate_cmd))) / ip["rate_hz"]
     bank = flicker_bank(ip["flicker_tau_min_s"], ip["flicker_tau_max_s"])
     var_w = (ip["gyro_arw_deg_sqrt_h"] * ARW_UNIT) ** 2 * horizon
-    var_w += bank.integral_var(ip["gyro_bias_instability_deg_h"] * DEG_H, horizon)
-    var_w += (ip["gyro_bias_deg_h"] * DEG_H * horizon) ** 2
+    # The default estimator measures the bias at every stop, so the slow bias wander and the
+    # turn-on bias only accumulate over each stretch between stops.
+    b = ip["gyro_bias_instability_deg_h"] * DEG_H
+    stretches, stops = _stretches_between_stops(m, ip["rate_hz"])
+    for stretch in stretches:
+        var_w += bank.integral_var(b, stretch)
+    if not stops:
+        var_w += (ip["gyro_bias_deg_h"] * DEG_H * horizon) ** 2
     var_w += (ip["gyro_scale_ppm"] * 1e-6 * turned_rad) ** 2
     return math.sqrt(var_v / horizon), math.sqrt(var_w / horizon)
+
+
+def _stretches_between_stops(
+    m: Motion, rate_hz: float, min_stop_s: float = 5.0
+) -> tuple[list[float], int]:
+    """Lengths (s) of the stretches between stops of at least min_stop_s, and the number of
+    such stops (0: the one stretch is the whole log)."""
+    parked = np.r_[0, (m.speed_cmd == 0.0).astype(np.int8), 0]
+    edges = np.flatnonzero(np.diff(parked))
+    long_stops = [
+        (a, b)
+        for a, b in zip(edges[::2], edges[1::2], strict=True)
+        if (b - a) >= min_stop_s * rate_hz
+    ]
+    cuts = [0, *(i for stop in long_stops for i in stop), len(m.speed_cmd)]
+    lengths = [(b - a) / rate_hz for a, b in zip(cuts[::2], cuts[1::2], strict=True) if b > a]
+    return lengths, len(long_stops)
 
 
 def flow_scale(
