@@ -280,3 +280,16 @@ def test_imu_only_before_flow_keeps_attitude_integration() -> None:
     )
     traj = run(Log(imu, flow).validate(), build_config(None, sets=["initial.attitude=config"]))
     assert traj.yaw[0] == pytest.approx(0.15, rel=1e-9)
+
+
+def test_starting_on_the_reference_inherits_its_noise() -> None:
+    from flowodom.log import ReferenceStream
+
+    log = planar_log(duration=5.0, speed=0.2)
+    ref = ReferenceStream(np.array([0.0, 5.0]), np.array([[3.0, 4.0, 1.0], [4.0, 4.0, 1.0]]))
+    log = Log(log.imu, log.flow, reference=ref, meta=log.meta).validate()
+    sets = ["reference.sigma_xy_m=0.3", "reference.sigma_z_m=0.5", "initial.position=auto"]
+    traj = run(log, build_config(log.meta, sets=sets))
+    np.testing.assert_allclose(traj.position[0], [3.0, 4.0, 1.0], atol=1e-9)
+    assert traj.cov_entry("x", "x")[0] == pytest.approx(0.09, rel=1e-3)
+    assert traj.cov_entry("z", "z")[0] == pytest.approx(0.25, rel=1e-6)

@@ -319,9 +319,17 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 ("auto", "reference", "config"),
             ),
             "xyz_m": Key([0.0, 0.0, 0.0], "initial position (m, ENU)"),
-            "sigma_xyz_m": Key(0.0, "initial position standard deviation (m, each axis)"),
+            "sigma_xyz_m": Key(
+                0.0,
+                "initial position standard deviation (m, each axis); starting on the "
+                "reference takes at least its [reference] sigma_xy_m / sigma_z_m",
+            ),
             "sigma_tilt_deg": Key(0.2, "initial roll and pitch standard deviation (deg)"),
-            "sigma_yaw_deg": Key(0.5, "initial yaw standard deviation (deg)"),
+            "sigma_yaw_deg": Key(
+                0.5,
+                "initial yaw standard deviation (deg); starting on a reference attitude takes "
+                "at least its [reference] sigma_yaw_deg",
+            ),
         },
     ),
     "topics": (

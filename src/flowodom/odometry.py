@@ -418,10 +418,16 @@ def initial_pose(
         position = np.asarray(reference_position, dtype=np.float64)
     else:
         position = np.asarray(ini["xyz_m"], dtype=np.float64)
-    cov = np.zeros((6, 6))
-    cov[0:3, 0:3] = np.eye(3) * ini["sigma_xyz_m"] ** 2
+    # Starting on the reference inherits its noise: a fix's error stays in every later pose.
+    ref = cfg["reference"]
+    from_ref_pos = pmode == "reference" or (pmode == "auto" and reference_position is not None)
+    from_ref_att = mode == "reference" or (mode == "auto" and reference_quat is not None)
+    sxy = sz = ini["sigma_xyz_m"]
+    if from_ref_pos:
+        sxy, sz = max(sxy, ref["sigma_xy_m"]), max(sz, ref["sigma_z_m"])
+    syaw = max(ini["sigma_yaw_deg"], ref["sigma_yaw_deg"]) if from_ref_att else ini["sigma_yaw_deg"]
+    cov = np.diag([sxy**2, sxy**2, sz**2, 0.0, 0.0, math.radians(syaw) ** 2])
     cov[3, 3] = cov[4, 4] = math.radians(ini["sigma_tilt_deg"]) ** 2
-    cov[5, 5] = math.radians(ini["sigma_yaw_deg"]) ** 2
     return InitialPose(position, quat, cov)
 
 
