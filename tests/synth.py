@@ -52,6 +52,8 @@ def planar_log(
     r_bs = Rotation.from_euler("z", mount_yaw_deg, degrees=True)
     vs = r_bs.inv().apply(vb)[:, :2]
     meta = {
+        # The synthetic flow is exactly scaled: no calibration, and no scale uncertainty.
+        "speed": {"scale": "none"},
         "flow": {"mount_rpy_deg": [0.0, 0.0, mount_yaw_deg]},
         "initial": {"attitude": "config", "rpy_deg": [0.0, float(np.degrees(pitch)), 0.0]},
     }

@@ -62,6 +62,7 @@ from .state import (
     P_SCALE_MODE,
     P_SCALE_TAU,
     P_SPEED_SOURCE,
+    P_UNIT_VAR,
     S_CAL_CACHE,
     S_CAL_FORGET_DT,
     S_CAL_LAST,
@@ -413,7 +414,7 @@ def fallback_scale(prm: Array, h: float) -> tuple[float, float, float]:
     if prm[P_MAN_OK] > 0.0:
         s, var = manual_scale(prm, h)
         return s, var, float(SRC_MANUAL)
-    return 1.0, 0.0, float(SRC_UNIT)
+    return 1.0, prm[P_UNIT_VAR], float(SRC_UNIT)
 
 
 @njit(cache=True)
@@ -706,6 +707,7 @@ def set_params(prm: Array, cfg: Config, cal: Calibration | None) -> None:
     prm[P_SCALE_MODE] = mode
     prm[P_CLAMP_STATIONARY] = 1.0 if sp["clamp_when_stationary"] else 0.0
     prm[P_SCALE_TAU] = sp["scale_correlation_s"]
+    prm[P_UNIT_VAR] = sp["uncalibrated_sigma"] ** 2
     if mode == MODE_MANUAL and cal is None:
         raise InputError("[speed] scale", "'manual' needs a [speed] calibration file")
     if cal is not None and mode != MODE_NONE:

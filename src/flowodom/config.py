@@ -219,6 +219,11 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "clamp_when_stationary": Key(
                 True, "speed = 0 while the vehicle is stationary (removes the bias b of eq. 8)"
             ),
+            "uncalibrated_sigma": Key(
+                0.1,
+                "relative scale error assumed where no calibration applies (scale 1 used): "
+                "commodity flow sensors are often 10% off, so the covariance says so",
+            ),
             "scale_correlation_s": Key(
                 60.0,
                 "correlation time (s) of the calibration's scale error: it adds "

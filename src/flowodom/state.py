@@ -152,6 +152,7 @@ P_SPEED_SOURCE = _p.field(1)  # 0: flow, 1: wheels
 P_SCALE_MODE = _p.field(1)  # calibration.MODE_*
 P_CLAMP_STATIONARY = _p.field(1)  # 1: speed = 0 while st[S_STATIONARY]
 P_SCALE_TAU = _p.field(1)  # correlation time of the scale error (s), for the covariance
+P_UNIT_VAR = _p.field(1)  # scale variance where no calibration applies (scale 1 used)
 P_MAN_OK = _p.field(1)  # 1: a manual curve s(h) = c0 + c1 h + c2 h^2 is loaded
 P_MAN_C = _p.field(3)
 P_MAN_COV = _p.field(9)  # its coefficient covariance, row-major
