@@ -176,3 +176,24 @@ def test_console_script_exit_status(tmp_path: Path) -> None:
         text=True,
     )
     assert res.returncode == 2 and "Traceback" not in res.stderr and "nothing" in res.stderr
+
+
+def test_no_windows_file_without_wheels(logdir: Path, tmp_path: Path, capsys) -> None:
+    code, stdout, _ = _run(capsys, "run", str(logdir), "-o", str(tmp_path / "t.csv"))
+    assert code == 0 and "calibration windows" not in stdout
+    assert not (tmp_path / "calibration_windows.csv").exists()
+
+
+def test_evaluate_takes_a_raw_recording_as_reference(tmp_path: Path, capsys) -> None:
+    import os
+
+    data = os.environ.get("FLOWODOM_REAL_DATA")
+    log = Path(data or "/nonexistent") / "crazyflie-flowdeck" / "0425-traj11"
+    if not log.exists():
+        pytest.skip("FLOWODOM_REAL_DATA/crazyflie-flowdeck/0425-traj11 not available")
+    traj = tmp_path / "cf.csv"
+    assert main(["run", str(log), "-o", str(traj), "--set", "motion.model=holonomic"]) == 0
+    code, out, err = _run(capsys, "evaluate", str(traj), "--reference", str(log))
+    assert code == 0, err
+    final = float(next(x for x in out.splitlines() if x.startswith("final error (%")).split()[-1])
+    assert final < 2.0

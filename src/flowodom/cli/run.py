@@ -63,7 +63,8 @@ def main(args: argparse.Namespace) -> int:
     else:
         traj.write_csv(args.output)
     print(f"{len(traj)} poses over {traj.t[-1] - traj.t[0]:.1f} s -> {args.output}")
-    if len(result.windows):
+    # Without wheels every window is refused for want of data: nothing worth a file.
+    if len(result.windows) and (log.wheels is not None or args.windows):
         windows = args.windows or str(Path(args.output).parent / "calibration_windows.csv")
         result.windows.write_csv(windows)
         n_ok = int(result.windows.accepted.sum())

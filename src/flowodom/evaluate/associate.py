@@ -112,10 +112,19 @@ def read_tum(path: Path) -> ReferenceStream:
 
 def read_reference(path: str | Path) -> ReferenceStream:
     """A reference from a log directory (its reference.csv), a reference CSV/Parquet
-    (ENU `t, x, y, z` or `t, lat, lon, alt`, optional `qw..qz`) or a TUM file; validated."""
+    (ENU `t, x, y, z` or `t, lat, lon, alt`, optional `qw..qz`), a TUM file, or any recording
+    flowodom reads (a bag's ground truth, a ULog's GPS, a Crazyflie's motion capture);
+    validated."""
+    from ..io import read_log, sniff_format
     from ..io.logdir import read_reference_table
 
     p = Path(path)
+    fmt = sniff_format(p) if p.exists() else None
+    if fmt is not None and fmt != "logdir":
+        log = read_log(p)
+        if log.reference is None:
+            raise InputError(str(p), "the recording holds no reference (ground truth, GPS)")
+        return log.reference
     if p.is_dir():
         found = [p / f"reference{ext}" for ext in (".csv", ".parquet")]
         existing = [f for f in found if f.exists()]
