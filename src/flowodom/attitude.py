@@ -85,26 +85,20 @@ def quat_mul_rotvec(q: Array, o: int, rx: float, ry: float, rz: float, out: Arra
 
 
 @njit(cache=True, inline="always")
-def rotation_matrix(q: Array, o: int, r: Array) -> None:
-    """r (3x3) = rotation matrix of the unit quaternion q[o:o+4] (qw first)."""
+def rotation_matrix(q: Array, o: int, r: Array, p: int) -> None:
+    """r[p:p+9] = rotation matrix (row-major) of the unit quaternion q[o:o+4] (qw first).
+
+    Flat offsets rather than a 3x3 view: a view costs more than the arithmetic here."""
     w, x, y, z = q[o], q[o + 1], q[o + 2], q[o + 3]
-    r[0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    r[0, 1] = 2.0 * (x * y - w * z)
-    r[0, 2] = 2.0 * (x * z + w * y)
-    r[1, 0] = 2.0 * (x * y + w * z)
-    r[1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    r[1, 2] = 2.0 * (y * z - w * x)
-    r[2, 0] = 2.0 * (x * z - w * y)
-    r[2, 1] = 2.0 * (y * z + w * x)
-    r[2, 2] = 1.0 - 2.0 * (x * x + y * y)
-
-
-@njit(cache=True, inline="always")
-def euler_from_matrix(r: Array, out: Array, p: int) -> None:
-    """out[p:p+3] = roll, pitch, yaw (rad, ZYX) of rotation matrix r."""
-    out[p] = math.atan2(r[2, 1], r[2, 2])
-    out[p + 1] = math.asin(max(-1.0, min(1.0, -r[2, 0])))
-    out[p + 2] = math.atan2(r[1, 0], r[0, 0])
+    r[p] = 1.0 - 2.0 * (y * y + z * z)
+    r[p + 1] = 2.0 * (x * y - w * z)
+    r[p + 2] = 2.0 * (x * z + w * y)
+    r[p + 3] = 2.0 * (x * y + w * z)
+    r[p + 4] = 1.0 - 2.0 * (x * x + z * z)
+    r[p + 5] = 2.0 * (y * z - w * x)
+    r[p + 6] = 2.0 * (x * z - w * y)
+    r[p + 7] = 2.0 * (y * z + w * x)
+    r[p + 8] = 1.0 - 2.0 * (x * x + y * y)
 
 
 @njit(cache=True, inline="always")

@@ -81,6 +81,7 @@ from .state import (
     S_STATIONARY,
     S_T_IMU,
     S_WHEEL_SPEED,
+    W_VB,
 )
 
 Array = NDArray[np.float64]
@@ -480,17 +481,17 @@ def flow_scale(st: Array, prm: Array, d: Array) -> tuple[float, float, float]:
 
 
 @njit(cache=True, inline="always")
-def measured_speed(st: Array, prm: Array, spd: float, vb: Array) -> float:
-    """The speed (m/s) the estimator integrates, and body velocity vb in place: the wheels'
-    mean speed when they are the source; zero while stationary when clamping."""
+def measured_speed(st: Array, prm: Array, spd: float) -> float:
+    """The speed (m/s) the estimator integrates, and the body velocity st[W_VB:] in place: the
+    wheels' mean speed when they are the source; zero while stationary when clamping."""
     if prm[P_SPEED_SOURCE] > 0.0:
         spd = st[S_WHEEL_SPEED]
-        vb[0] = spd
-        vb[1] = 0.0
-        vb[2] = 0.0
+        st[W_VB] = spd
+        st[W_VB + 1] = 0.0
+        st[W_VB + 2] = 0.0
     if prm[P_CLAMP_STATIONARY] > 0.0 and st[S_STATIONARY] > 0.0:
         spd = 0.0
-        vb[0] = vb[1] = vb[2] = 0.0
+        st[W_VB] = st[W_VB + 1] = st[W_VB + 2] = 0.0
     return spd
 
 

@@ -127,16 +127,19 @@ O_HEIGHT, O_QUALITY, O_STATIONARY, O_BIAS, O_SCALE, O_SCALE_STD, O_SCALE_SOURCE 
 
 
 @njit(cache=True, inline="always")
-def _write_row(st: Array, t: float, q: Array, r: Array, out: Array, k: int) -> None:
-    # Every value written out element by element: no views or temporaries in the inner loop.
+def _write_row(st: Array, t: float, out: Array, k: int) -> None:
+    """Output row k at time t from the state, the attitude st[W_Q:] and its rotation st[W_R:].
+
+    Every value written element by element: no views or temporaries in the inner loop."""
     out[k, O_T] = t
     for i in range(3):
         out[k, O_POS + i] = st[S_POS + i]
     for i in range(4):
-        out[k, O_Q + i] = q[i]
-    pitch = math.asin(max(-1.0, min(1.0, -r[2, 0])))
-    yaw = math.atan2(r[1, 0], r[0, 0])
-    out[k, O_RPY] = math.atan2(r[2, 1], r[2, 2])
+        out[k, O_Q + i] = st[W_Q + i]
+    r = W_R
+    pitch = math.asin(max(-1.0, min(1.0, -st[r + 6])))
+    yaw = math.atan2(st[r + 3], st[r])
+    out[k, O_RPY] = math.atan2(st[r + 7], st[r + 8])
     out[k, O_RPY + 1] = pitch
     out[k, O_RPY + 2] = yaw
     out[k, O_SPEED] = st[S_SPEED]
@@ -189,27 +192,24 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     if prm[P_ANGULAR] > 0.0 and not angular_to_metric(prm, st, t, d):
         return 0
     scale, scale_var, scale_src = cal.flow_scale(st, prm, d)
-    vb = st[W_VB : W_VB + 3]
-    body_velocity(prm, st, d[0] / scale, d[1] / scale, vb)
-    spd = signed_speed(prm, vb)
+    body_velocity(prm, st, d[0] / scale, d[1] / scale)
+    spd = signed_speed(prm, st)
     st[S_FLOW_RAW_SPEED] = abs(spd)
     if abs(spd) > prm[P_STAT_FLOW]:
         st[S_MOVED] = 1.0
     cal.on_flow(st, prm, spd * scale, d[2], d[3])
-    spd = cal.measured_speed(st, prm, spd, vb)
-    q = st[W_Q : W_Q + 4]
-    flow_attitude(st, t, d, q)
-    r = st[W_R : W_R + 9].reshape((3, 3))
-    rotation_matrix(q, 0, r)
+    spd = cal.measured_speed(st, prm, spd)
+    flow_attitude(st, t, d)
+    rotation_matrix(st, W_Q, st, W_R)
     holonomic = prm[P_HOLONOMIC] > 0.0
-    vw = st[W_VW : W_VW + 3]
+    r, vw = W_R, W_VW  # row-major rotation and world velocity, in the scratch area of st
     for i in range(3):
         if holonomic:
-            vw[i] = r[i, 0] * vb[0] + r[i, 1] * vb[1]
+            st[vw + i] = st[r + 3 * i] * st[W_VB] + st[r + 3 * i + 1] * st[W_VB + 1]
         else:
-            vw[i] = spd * r[i, 0]
+            st[vw + i] = spd * st[r + 3 * i]
     if prm[P_ANGULAR] > 0.0:
-        along_axis_velocity(prm, r, st, vw)
+        along_axis_velocity(prm, st)
     # Covariance over the interval since the last flow sample, with that sample's velocity;
     # a clamped attitude integrates no gyro noise.
     held_still = st[S_STAT_HELD] > 0.0 and prm[P_CLAMP_RATE] > 0.0
@@ -229,12 +229,12 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     if st[S_HAS_FLOW] > 0.0:
         h = 0.5 * (t - st[S_T_FLOW])
         for i in range(3):
-            st[S_POS + i] += h * (vw[i] + st[S_VEL + i])
+            st[S_POS + i] += h * (st[vw + i] + st[S_VEL + i])
     for i in range(3):
-        st[S_VEL + i] = vw[i]
+        st[S_VEL + i] = st[vw + i]
     for i in range(3):
-        st[S_AXES + i] = r[i, 0]
-        st[S_AXES + 3 + i] = r[i, 1]
+        st[S_AXES + i] = st[r + 3 * i]
+        st[S_AXES + 3 + i] = st[r + 3 * i + 1]
     st[S_SPEED] = spd
     st[S_T_FLOW] = t
     st[S_HAS_FLOW] = 1.0
@@ -243,7 +243,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     st[S_SCALE] = scale
     st[S_SCALE_VAR] = scale_var
     st[S_SCALE_SRC] = scale_src
-    _write_row(st, t, q, r, out, k)
+    _write_row(st, t, out, k)
     st[S_NOUT] += 1.0
     return 1
 
@@ -298,7 +298,10 @@ def run_streams(
     Calibration window verdicts go to the rows of `win` (CAL_RECORD wide)."""
     # One payload row per stream: a stream always fills the same columns, so the rest stay
     # NaN without resetting; no per-sample views of the payload tables.
-    rows = np.full((4, EVENT_WIDTH), np.nan)
+    r0 = np.full(EVENT_WIDTH, np.nan)
+    r1 = np.full(EVENT_WIDTH, np.nan)
+    r2 = np.full(EVENT_WIDTH, np.nan)
+    r3 = np.full(EVENT_WIDTH, np.nan)
     n0, n1, n2, n3 = len(times[0]), len(times[1]), len(times[2]), len(times[3])
     done = 0
     while done < limit:
@@ -321,10 +324,13 @@ def run_streams(
             break
         d = data[kind]
         i = cursor[kind]
+        # A separate row array per stream, chosen by branch: indexing a 2-D table by kind
+        # would make a view per sample, which costs more than the step's arithmetic.
+        row = r0 if kind == 0 else r1 if kind == 1 else r2 if kind == 2 else r3
         for c in range(d.shape[1]):
-            rows[kind, c] = d[i, c]
+            row[c] = d[i, c]
         nwin = int(st[S_CAL_NWIN])
-        step(kind, t, rows[kind], st, prm, out, int(st[S_NOUT]))
+        step(kind, t, row, st, prm, out, int(st[S_NOUT]))
         if st[S_CAL_NWIN] > nwin and nwin < len(win):
             win[nwin, :] = st[S_CAL_LAST : S_CAL_LAST + CAL_RECORD]
         cursor[kind] = i + 1

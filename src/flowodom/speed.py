@@ -29,14 +29,17 @@ from .state import (
     S_ANG_VZ,
     S_W,
     W_Q,
+    W_R,
+    W_VB,
+    W_VW,
 )
 
 Array = NDArray[np.float64]
 
 
 @njit(cache=True, inline="always")
-def body_velocity(prm: Array, st: Array, vx: float, vy: float, out: Array) -> None:
-    """out[0:3] = body-frame ground velocity (m/s) from sensor-frame flow (vx, vy) in m/s."""
+def body_velocity(prm: Array, st: Array, vx: float, vy: float) -> None:
+    """st[W_VB:W_VB+3] = body-frame ground velocity (m/s) from sensor-frame flow (vx, vy) m/s."""
     r = P_R_BS
     bx = prm[r] * vx + prm[r + 1] * vy
     by = prm[r + 3] * vx + prm[r + 4] * vy
@@ -44,16 +47,18 @@ def body_velocity(prm: Array, st: Array, vx: float, vy: float, out: Array) -> No
     # The sensor sees the body's velocity plus w x lever; remove the rotational part.
     wx, wy, wz = st[S_W], st[S_W + 1], st[S_W + 2]
     lx, ly, lz = prm[P_LEVER], prm[P_LEVER + 1], prm[P_LEVER + 2]
-    out[0] = bx - (wy * lz - wz * ly)
-    out[1] = by - (wz * lx - wx * lz)
-    out[2] = bz - (wx * ly - wy * lx)
+    st[W_VB] = bx - (wy * lz - wz * ly)
+    st[W_VB + 1] = by - (wz * lx - wx * lz)
+    st[W_VB + 2] = bz - (wx * ly - wy * lx)
 
 
 @njit(cache=True, inline="always")
-def signed_speed(prm: Array, v: Array) -> float:
-    """Norm of the horizontal body velocity, signed by the forward-most sensor axis (m/s)."""
-    s = math.sqrt(v[0] * v[0] + v[1] * v[1])
-    along = v[0] * prm[P_FWD] + v[1] * prm[P_FWD + 1] + v[2] * prm[P_FWD + 2]
+def signed_speed(prm: Array, st: Array) -> float:
+    """Norm of the horizontal body velocity st[W_VB:], signed by the forward-most sensor axis
+    (m/s)."""
+    v0, v1, v2 = st[W_VB], st[W_VB + 1], st[W_VB + 2]
+    s = math.sqrt(v0 * v0 + v1 * v1)
+    along = v0 * prm[P_FWD] + v1 * prm[P_FWD + 1] + v2 * prm[P_FWD + 2]
     return -s if along < 0.0 else s
 
 
@@ -64,14 +69,14 @@ def forward_axis(r_bs: Array) -> Array:
 
 
 @njit(cache=True, inline="always")
-def flow_attitude(st: Array, t: float, d: Array, q: Array) -> None:
-    """q[0:4] = the attitude a flow sample uses: the reference's, when the payload carries one
-    (`[reference] use_attitude`), else the integrated one carried to time t."""
+def flow_attitude(st: Array, t: float, d: Array) -> None:
+    """st[W_Q:W_Q+4] = the attitude a flow sample uses: the reference's, when the payload
+    carries one (`[reference] use_attitude`), else the integrated one carried to time t."""
     if math.isnan(d[FLOW_REF_Q]):
-        attitude_at(st, t, q, 0)
+        attitude_at(st, t, st, W_Q)
     else:
         for i in range(4):
-            q[i] = d[FLOW_REF_Q + i]
+            st[W_Q + i] = d[FLOW_REF_Q + i]
 
 
 @njit(cache=True, inline="always")
@@ -99,9 +104,8 @@ def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
         px -= prm[r] * wx + prm[r + 3] * wy + prm[r + 6] * wz
         py -= prm[r + 1] * wx + prm[r + 4] * wy + prm[r + 7] * wz
     # cos(tilt) of the optical axis = -(its world z) at the flow time.
-    q = st[W_Q : W_Q + 4]
-    flow_attitude(st, t, d, q)
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    flow_attitude(st, t, d)
+    qw, qx, qy, qz = st[W_Q], st[W_Q + 1], st[W_Q + 2], st[W_Q + 3]
     r20 = 2.0 * (qx * qz - qw * qy)
     r21 = 2.0 * (qy * qz + qw * qx)
     r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
@@ -123,22 +127,23 @@ def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
 
 
 @njit(cache=True, inline="always")
-def along_axis_velocity(prm: Array, r: Array, st: Array, vw: Array) -> None:
-    """Set the world velocity's component along the optical axis, which flow cannot see, from
-    the rate of change of the height above ground (flat ground), in place.
+def along_axis_velocity(prm: Array, st: Array) -> None:
+    """Set the world velocity's (st[W_VW:]) component along the optical axis, which flow cannot
+    see, from the rate of change of the height above ground (flat ground), in place.
 
     The pipeline puts the velocity in the body's x-y plane (a ground vehicle); a flying vehicle
     tilts out of its direction of motion, which would add a false climb or sink rate of
-    speed * sin(tilt). r: body-to-world rotation at the flow time.
+    speed * sin(tilt). st[W_R:]: body-to-world rotation at the flow time, row-major.
     """
     p = P_R_BS
+    r = W_R
     s = 1.0 if prm[p + 8] <= 0.0 else -1.0
-    dx = s * (r[0, 0] * prm[p + 2] + r[0, 1] * prm[p + 5] + r[0, 2] * prm[p + 8])
-    dy = s * (r[1, 0] * prm[p + 2] + r[1, 1] * prm[p + 5] + r[1, 2] * prm[p + 8])
-    dz = s * (r[2, 0] * prm[p + 2] + r[2, 1] * prm[p + 5] + r[2, 2] * prm[p + 8])
+    dx = s * (st[r] * prm[p + 2] + st[r + 1] * prm[p + 5] + st[r + 2] * prm[p + 8])
+    dy = s * (st[r + 3] * prm[p + 2] + st[r + 4] * prm[p + 5] + st[r + 5] * prm[p + 8])
+    dz = s * (st[r + 6] * prm[p + 2] + st[r + 7] * prm[p + 5] + st[r + 8] * prm[p + 8])
     if dz > -0.1:
         return
-    lam = (st[S_ANG_VZ] - vw[2]) / dz
-    vw[0] += lam * dx
-    vw[1] += lam * dy
-    vw[2] += lam * dz
+    lam = (st[S_ANG_VZ] - st[W_VW + 2]) / dz
+    st[W_VW] += lam * dx
+    st[W_VW + 1] += lam * dy
+    st[W_VW + 2] += lam * dz
