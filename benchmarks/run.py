@@ -108,28 +108,44 @@ def bench_cli(log: Log) -> list[tuple[str, str, str]]:
 
 
 def bench_streaming(log: Log, seconds: float = 60.0) -> list[tuple[str, str, str]]:
+    """Feed the first minute sample by sample, in time order, as a live system would."""
     cfg = build_config(log.meta)
-    n = int(seconds * 200)
-    gyro, accel, t = log.imu.gyro[:n].tolist(), log.imu.accel[:n].tolist(), log.imu.t[:n].tolist()
-    flow_t = log.flow.t
+    t_end = log.imu.t[0] + seconds
+    imu = [
+        ("imu", t, g, a)
+        for t, g, a in zip(
+            log.imu.t.tolist(), log.imu.gyro.tolist(), log.imu.accel.tolist(), strict=True
+        )
+        if t < t_end
+    ]
+    flow = [
+        ("flow", t, v, h)
+        for t, v, h in zip(
+            log.flow.t.tolist(), log.flow.v.tolist(), log.flow.height.tolist(), strict=True
+        )
+        if t < t_end
+    ]
+    events = sorted(imu + flow, key=lambda e: (e[1], e[0] == "flow"))
+    warm = Odometer(cfg, attitude0=(1.0, 0.0, 0.0, 0.0))  # compile / load the cache
+    for i in range(400):  # past the start-up window (initial tilt, nominal IMU rate)
+        warm.add_imu(i / 200.0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8))
+        warm.add_flow(i / 200.0 + 0.001, 0.1, 0.0, 0.4)
     odo = Odometer(cfg, attitude0=(1.0, 0.0, 0.0, 0.0))
-    odo.add_imu(t[0], gyro[0], accel[0])  # compile
-    odo = Odometer(cfg, attitude0=(1.0, 0.0, 0.0, 0.0))
-    t0 = time.perf_counter()
-    for i in range(n):
-        odo.add_imu(t[i], gyro[i], accel[i])
-    per_imu = (time.perf_counter() - t0) / n
-    k = int(np.searchsorted(flow_t, t[-1]))
-    odo2 = Odometer(cfg, attitude0=(1.0, 0.0, 0.0, 0.0))
-    fv, fh = log.flow.v[:k].tolist(), log.flow.height[:k].tolist()
-    ft = flow_t[:k].tolist()
-    t0 = time.perf_counter()
-    for i in range(k):
-        odo2.add_flow(ft[i], fv[i][0], fv[i][1], fh[i])
-    per_flow = (time.perf_counter() - t0) / k
+    spent = {"imu": 0.0, "flow": 0.0}
+    for kind, t, x, y in events:
+        t0 = time.perf_counter()
+        if kind == "imu":
+            odo.add_imu(t, x, y)
+        else:
+            odo.add_flow(t, x[0], x[1], y)
+        spent[kind] += time.perf_counter() - t0
     return [
-        ("streaming Odometer.add_imu", f"{per_imu * 1e6:.2f} us/sample", "< 10 us"),
-        ("streaming Odometer.add_flow (returns the pose)", f"{per_flow * 1e6:.2f} us/sample", ""),
+        ("streaming Odometer.add_imu", f"{spent['imu'] / len(imu) * 1e6:.2f} us/sample", "< 10 us"),
+        (
+            "streaming Odometer.add_flow (returns the pose)",
+            f"{spent['flow'] / len(flow) * 1e6:.2f} us/sample",
+            "",
+        ),
     ]
 
 

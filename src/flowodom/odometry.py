@@ -511,6 +511,7 @@ class Odometer:
         self._t_last = -math.inf
         self._st: Array | None = None
         self._pending: list[tuple[int, float, Array]] = []
+        self._t_first_imu = math.nan
         self._attitude0 = None if attitude0 is None else np.asarray(attitude0, dtype=np.float64)
         self._position0 = None if position0 is None else np.asarray(position0, dtype=np.float64)
         ini = self.config["initial"]
@@ -545,12 +546,13 @@ class Odometer:
         row[: len(values)] = values
         if self._st is None:
             self._pending.append((kind, t, row.copy()))
-            imu = [e for e in self._pending if e[0] == EV_IMU]
+            if kind == EV_IMU and math.isnan(self._t_first_imu):
+                self._t_first_imu = t
             window = self.config["initial"]["accel_window_s"]
-            if not imu or t < imu[0][1] + window:
+            if not t >= self._t_first_imu + window:  # also while no IMU sample came (nan)
                 return False
-            t_end = imu[0][1] + window
-            first = [e for e in imu if e[1] <= t_end]
+            t_end = self._t_first_imu + window
+            first = [e for e in self._pending if e[0] == EV_IMU and e[1] <= t_end]
             self._start(np.array([e[1] for e in first]), np.array([e[2][3:6] for e in first]))
             pending, self._pending = self._pending, []
             wrote = False
