@@ -331,3 +331,23 @@ def test_covariance_does_not_grow_while_parked_and_clamped() -> None:
     assert moving[-1] - moving[0] == pytest.approx(
         7.27e-4**2 * (traj.t[traj.t < 60][-1] - traj.t[0]), rel=1e-3
     )
+
+
+def test_roll_pitch_under_a_degree_on_moses_lake_night() -> None:
+    """The paper: roll and pitch errors 'typically much less than a degree at all times'."""
+    sim = pytest.importorskip("flowodom.sim")
+    from scipy.spatial.transform import Slerp
+
+    result = sim.simulate("moses-lake-night", 0)
+    traj = run(result.log, build_config(result.log.meta))
+    truth = result.truth
+    rot = Slerp(truth.t, Rotation.from_quat(truth.quat[:, [1, 2, 3, 0]]))(traj.t)
+    true_rp = rot.as_euler("ZYX")[:, [2, 1]]
+    err = np.degrees(np.abs((traj.rpy[:, :2] - true_rp + np.pi) % (2 * np.pi) - np.pi))
+    assert np.degrees(np.abs(true_rp)).max() > 2.0  # the drive does climb and lean
+    assert err.max() < 1.0, err.max()
+    # The HG1700 alone keeps under half a degree on this drive too; gravity cuts its mean
+    # error (measured: 0.02/0.05 deg against 0.13/0.14 deg roll/pitch).
+    off = run(result.log, build_config(result.log.meta, sets=["attitude.gravity_tilt=false"]))
+    err_off = np.degrees(np.abs((off.rpy[:, :2] - true_rp + np.pi) % (2 * np.pi) - np.pi))
+    assert err.mean() < 0.5 * err_off.mean()
