@@ -295,7 +295,7 @@ def on_imu(st: Array, prm: Array, t: float, wz: float) -> None:
     st[a] = max(st[a], abs(r20))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def on_wheels(st: Array, prm: Array, d: Array) -> None:
     """Wheel sample: speeds d (m/s, NaN-padded); st[S_WHEEL_SPEED] already holds their mean."""
     if prm[P_AC_ON] <= 0.0:
@@ -442,7 +442,7 @@ def _centre(st: Array, prm: Array, j: int) -> tuple[float, float, float]:
     return st[c + 1], st[c + 2], st[c + 3]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def scale_at(st: Array, prm: Array, height: float) -> tuple[float, float, float]:
     """Scale at `height` (m) by the configured mode: (scale, variance, source SRC_*).
 
@@ -462,7 +462,7 @@ def scale_at(st: Array, prm: Array, height: float) -> tuple[float, float, float]
     return s0 + f * (s1 - s0), v0 + f * (v1 - v0), src0 if f < 0.5 else src1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def flow_scale(st: Array, prm: Array, d: Array) -> tuple[float, float, float]:
     """The scale for flow payload d (vx vy height quality [scale variance source]); counts
     fallbacks. Batch mode reads the scale precomputed per sample from d[4:7]."""

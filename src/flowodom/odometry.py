@@ -183,7 +183,7 @@ def _write_row(st: Array, t: float, out: Array, k: int) -> None:
     out[k, O_SCALE_SOURCE] = st[S_SCALE_SRC]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) -> int:
     if d[3] < prm[P_MIN_QUALITY]:
         cal.on_flow_dropped(st, prm, d[3])
