@@ -193,7 +193,9 @@ def test_evaluate_takes_a_raw_recording_as_reference(tmp_path: Path, capsys) -> 
         pytest.skip("FLOWODOM_REAL_DATA/crazyflie-flowdeck/0425-traj11 not available")
     traj = tmp_path / "cf.csv"
     assert main(["run", str(log), "-o", str(traj), "--set", "motion.model=holonomic"]) == 0
-    code, out, err = _run(capsys, "evaluate", str(traj), "--reference", str(log))
+    code, out, err = _run(
+        capsys, "evaluate", str(traj), "--reference", str(log), "-o", str(tmp_path / "eval")
+    )
     assert code == 0, err
     final = float(next(x for x in out.splitlines() if x.startswith("final error (%")).split()[-1])
     assert final < 2.0
