@@ -93,13 +93,17 @@ class Trajectory:
     def write_csv(self, path: str | Path) -> None:
         """CSV (or Parquet for a .parquet name) with the columns above, written atomically.
 
-        Pose columns keep full float64 precision; covariance entries and extras are written
-        with float32's 7 significant digits, which halves the time to format a long log.
+        Time and position keep full float64 precision; every other column is written with
+        float32's 7 significant digits (1e-7 rad of attitude), which formats a long log in
+        little more than half the time.
         """
-        cols = self.columns()
-        pose = set(POSE_COLUMNS)
+        full = {"t", "x", "y", "z"}
         write_table(
-            path, {k: v if k in pose else np.asarray(v, dtype=np.float32) for k, v in cols.items()}
+            path,
+            {
+                k: v if k in full else np.asarray(v, dtype=np.float32)
+                for k, v in self.columns().items()
+            },
         )
 
     def write_tum(self, path: str | Path) -> None:
