@@ -285,6 +285,17 @@ def _sos_hold(st: Array, prm: Array, channel: int, x: float) -> None:
 
 
 @njit(cache=True, inline="always")
+def _angle(y: float, x: float) -> float:
+    """atan2(y, x); the series when |y| << x (accelerometer and gyro tilt agree to a degree
+    nearly always): for y/x under 0.01 its first terms are exact to double precision."""
+    if x > 0.0 and abs(y) < 0.01 * x:
+        u = y / x
+        u2 = u * u
+        return u * (1.0 - u2 * (1.0 / 3.0 - u2 * (0.2 - u2 / 7.0)))
+    return math.atan2(y, x)
+
+
+@njit(cache=True, inline="always")
 def _tilt(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, still: bool) -> None:
     """Low-pass the accelerometer-minus-gyro roll and pitch (the complementary pair's shared
     filter): the fused angles are gyro + LP(accel - gyro) = LP(accel) + (1 - LP)(gyro)."""
@@ -294,10 +305,10 @@ def _tilt(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, stil
     gx = 2.0 * (x * z - w * y)
     gy = 2.0 * (y * z + w * x)
     gz = 1.0 - 2.0 * (x * x + y * y)
-    dr = math.atan2(ay * gz - az * gy, az * gz + ay * gy)
+    dr = _angle(ay * gz - az * gy, az * gz + ay * gy)
     ha = math.sqrt(ay * ay + az * az)
     hg = math.sqrt(gy * gy + gz * gz)
-    dp = math.atan2(gx * ha - ax * hg, ha * hg + ax * gx)
+    dp = _angle(gx * ha - ax * hg, ha * hg + ax * gx)
     if still:
         st[S_TILT_SUM] += dr
         st[S_TILT_SUM + 1] += dp

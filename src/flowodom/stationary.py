@@ -114,6 +114,10 @@ def _not_rotating(st: Array, prm: Array) -> bool:
 
 @njit(cache=True, inline="always")
 def _imu_still(st: Array, prm: Array) -> bool:
+    # The flow speed first: while driving it decides at once (the common case, and cheap).
+    if prm[P_STAT_USE_FLOW] > 0.0 and st[S_HAS_FLOW] > 0.0:
+        if st[S_FLOW_RAW_SPEED] > prm[P_STAT_FLOW]:
+            return False
     if not _not_rotating(st, prm):
         return False
     for i in range(3):
@@ -123,8 +127,6 @@ def _imu_still(st: Array, prm: Array) -> bool:
         ma = st[S_EMA_A + i]
         if st[S_EMA_A2 + i] - ma * ma > prm[P_STAT_ACC_VAR]:
             return False
-    if prm[P_STAT_USE_FLOW] > 0.0 and st[S_HAS_FLOW] > 0.0:
-        return st[S_FLOW_RAW_SPEED] <= prm[P_STAT_FLOW]
     return True
 
 
