@@ -199,3 +199,14 @@ def test_evaluate_takes_a_raw_recording_as_reference(tmp_path: Path, capsys) -> 
     assert code == 0, err
     final = float(next(x for x in out.splitlines() if x.startswith("final error (%")).split()[-1])
     assert final < 2.0
+
+
+def test_outputs_get_the_usual_file_mode(logdir: Path, tmp_path: Path, capsys) -> None:
+    import os
+    import stat
+
+    out = tmp_path / "traj.csv"
+    assert _run(capsys, "run", str(logdir), "-o", str(out))[0] == 0
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~umask

@@ -19,6 +19,10 @@ from ..errors import InputError
 
 Columns = dict[str, np.ndarray]
 
+# The process's umask (reading it means setting it, so once, at import).
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
 
 def read_table(
     path: Path, required: tuple[str, ...], text_columns: tuple[str, ...] = ()
@@ -152,6 +156,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
+        # mkstemp makes the file private (0600); give it the mode a plain open() would.
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):
