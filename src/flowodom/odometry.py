@@ -338,6 +338,24 @@ def run_streams(
     return done
 
 
+def preload() -> None:
+    """Load (or compile) the batch kernel now, e.g. in a thread while files are read: loading
+    numba's cached machine code takes most of a second."""
+    t = np.empty(0)
+    d = np.empty((0, 1))
+    st = np.zeros(S_SIZE)
+    run_streams(
+        (t, t, t, t),
+        (d, d, d, d),
+        np.zeros(4, dtype=np.int64),
+        0,
+        st,
+        np.zeros(P_SIZE),
+        np.empty((0, OUT_WIDTH)),
+        np.empty((0, CAL_RECORD)),
+    )
+
+
 # ---- set-up shared by the streaming and the batch paths ------------------------------------
 
 

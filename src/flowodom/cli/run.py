@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..io.rosbag import BAG_FORMATS, bag_format_for, write_trajectory_bag
-from ..odometry import run_detailed
+from ..odometry import preload, run_detailed
 from .common import add_config_options, add_input_options, load, warn
 
 
@@ -46,7 +47,11 @@ def register(sub: Any) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # Load the compiled kernel while the files are parsed (pyarrow reads without the GIL).
+    loader = threading.Thread(target=preload, daemon=True)
+    loader.start()
     log, cfg = load(args, args.log)
+    loader.join()
     result = run_detailed(log, cfg)
     traj = result.trajectory
     for message in result.warnings:
