@@ -13,7 +13,7 @@ from rosbags.highlevel import AnyReader
 from flowodom.cli import main as cli_main
 from flowodom.io import read_log_dir
 from flowodom.trajectory import read_trajectory
-from ulog_writer import ULogWriter
+from ulog_writer import SENSOR_COMBINED, SENSOR_OPTICAL_FLOW, ULogWriter
 
 HEIGHT = 0.8  # m
 SPEED = 0.6  # m/s
@@ -28,25 +28,11 @@ def flow_ulog(path: Path, direction: str) -> Path:
     w = ULogWriter(0)
     w.fmt(
         "sensor_combined",
-        [
-            ("uint64_t", "timestamp"),
-            ("float[3]", "gyro_rad"),
-            ("uint32_t", "gyro_integral_dt"),
-            ("int32_t", "accelerometer_timestamp_relative"),
-            ("float[3]", "accelerometer_m_s2"),
-        ],
+        SENSOR_COMBINED,
     )
     w.fmt(
         "sensor_optical_flow",
-        [
-            ("uint64_t", "timestamp"),
-            ("uint64_t", "timestamp_sample"),
-            ("uint32_t", "device_id"),
-            ("float[2]", "pixel_flow"),
-            ("float", "distance_m"),
-            ("uint32_t", "integration_timespan_us"),
-            ("uint8_t", "quality"),
-        ],
+        SENSOR_OPTICAL_FLOW,
     )
     imu, flow = w.add("sensor_combined"), w.add("sensor_optical_flow")
     angle = SPEED / HEIGHT * 0.01  # rad over the 10 ms interval

@@ -15,7 +15,7 @@ from flowodom.cli import main as cli_main
 from flowodom.errors import InputError
 from flowodom.io import ReadOptions, read_log, read_recording, sniff_format
 from flowodom.io.ulog import read_ulog
-from ulog_writer import ULogWriter
+from ulog_writer import SENSOR_COMBINED, SENSOR_OPTICAL_FLOW, ULogWriter
 
 N_IMU, N_FLOW = 200, 40
 T0_US = 5_000_000
@@ -32,25 +32,11 @@ def make_ulog(path: Path, *, attitude: tuple[float, float, float] = (0.0, 0.0, 0
     w.info("sys_name", "PX4")
     w.fmt(
         "sensor_combined",
-        [
-            ("uint64_t", "timestamp"),
-            ("float[3]", "gyro_rad"),
-            ("uint32_t", "gyro_integral_dt"),
-            ("int32_t", "accelerometer_timestamp_relative"),
-            ("float[3]", "accelerometer_m_s2"),
-        ],
+        SENSOR_COMBINED,
     )
     w.fmt(
         "sensor_optical_flow",
-        [
-            ("uint64_t", "timestamp"),
-            ("uint64_t", "timestamp_sample"),
-            ("uint32_t", "device_id"),
-            ("float[2]", "pixel_flow"),
-            ("float", "distance_m"),
-            ("uint32_t", "integration_timespan_us"),
-            ("uint8_t", "quality"),
-        ],
+        SENSOR_OPTICAL_FLOW,
     )
     w.fmt(
         "distance_sensor",

@@ -21,6 +21,25 @@ _CODES = {
 }
 
 
+# The PX4 message layouts the reader tests write (field type, name).
+SENSOR_COMBINED = [
+    ("uint64_t", "timestamp"),
+    ("float[3]", "gyro_rad"),
+    ("uint32_t", "gyro_integral_dt"),
+    ("int32_t", "accelerometer_timestamp_relative"),
+    ("float[3]", "accelerometer_m_s2"),
+]
+SENSOR_OPTICAL_FLOW = [
+    ("uint64_t", "timestamp"),
+    ("uint64_t", "timestamp_sample"),
+    ("uint32_t", "device_id"),
+    ("float[2]", "pixel_flow"),
+    ("float", "distance_m"),
+    ("uint32_t", "integration_timespan_us"),
+    ("uint8_t", "quality"),
+]
+
+
 def _msg(kind: bytes, payload: bytes) -> bytes:
     return struct.pack("<HB", len(payload), kind[0]) + payload
 
