@@ -27,12 +27,12 @@ from .recording import (
     ReadOptions,
     Recording,
     Truncation,
-    check_truncation,
     fill_height,
     frd_to_flu,
     geodetic_to_enu,
     increasing,
     origin,
+    scan_verdict,
 )
 
 Array = NDArray[np.float64]
@@ -179,12 +179,7 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     starts, end, problem = scan_tlog(data)
-    cut = None
-    if problem == "truncated":
-        cut = Truncation(end, len(data), f"{len(starts)} complete tlog records kept")
-        check_truncation(src, cut, opts)
-    elif problem is not None:
-        raise InputError(src, f"corrupt tlog: {problem}", row=len(starts), row_name="record")
+    cut = scan_verdict(src, problem, end, len(data), len(starts), "record", "tlog", opts)
     mav = mavlink.MAVLink(None)
     mav.robust_parsing = False
     col = _Collect()
@@ -251,12 +246,7 @@ def _read_dataflash(src: str, data: bytes, opts: ReadOptions) -> Recording:
     from pymavlink import DFReader
 
     end, count, problem = scan_dataflash(data)
-    cut = None
-    if problem == "truncated":
-        cut = Truncation(end, len(data), f"{count} complete DataFlash messages kept")
-        check_truncation(src, cut, opts)
-    elif problem is not None:
-        raise InputError(src, f"corrupt DataFlash log: {problem}", row=count, row_name="message")
+    cut = scan_verdict(src, problem, end, len(data), count, "message", "DataFlash", opts)
     col = _Collect()
     wanted = {*DF_IMU, *DF_FLOW, *DF_HEIGHT, *DF_GPS}
     fd, tmp = tempfile.mkstemp(suffix=".bin")

@@ -85,6 +85,28 @@ def check_truncation(source: str, cut: Truncation | None, opts: ReadOptions) -> 
         raise InputError(source, cut.message() + "; pass --allow-truncated to keep what is before")
 
 
+def scan_verdict(
+    source: str,
+    problem: str | None,
+    end: int,
+    size: int,
+    count: int,
+    unit: str,
+    what: str,
+    opts: ReadOptions,
+) -> Truncation | None:
+    """What a framing scan of `size` bytes found, `count` complete `unit`s up to byte `end`:
+    None for a whole file; the Truncation of a file cut off mid-record (an error unless
+    allowed); an InputError naming the record for a corrupt one (`what`: the format)."""
+    if problem is None:
+        return None
+    if problem == "truncated":
+        cut = Truncation(end, size, f"{count} complete {what} {unit}s kept")
+        check_truncation(source, cut, opts)
+        return cut
+    raise InputError(source, f"corrupt {what}: {problem}", row=count, row_name=unit)
+
+
 @dataclass
 class Recording:
     """A file's channels and the streams mapped from them (any may be missing)."""

@@ -25,8 +25,6 @@ from .recording import (
     Channel,
     ReadOptions,
     Recording,
-    Truncation,
-    check_truncation,
     fill_height,
     frd_to_flu,
     geodetic_to_enu,
@@ -34,6 +32,7 @@ from .recording import (
     ned_to_enu,
     origin,
     quat_ned_frd_to_enu_flu,
+    scan_verdict,
 )
 
 Array = NDArray[np.float64]
@@ -84,12 +83,7 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
     if not data.startswith(MAGIC) or len(data) < HEADER_SIZE:
         raise InputError(src, "not a ULog file (expected the 'ULog' header at byte 0)")
     end, count, problem = scan(data)
-    cut = None
-    if problem == "truncated":
-        cut = Truncation(end, len(data), f"{count} complete ULog messages kept")
-        check_truncation(src, cut, opts)
-    elif problem is not None:
-        raise InputError(src, f"corrupt ULog: {problem} (after message {count})")
+    cut = scan_verdict(src, problem, end, len(data), count, "message", "ULog", opts)
     try:
         # pyulog reports recoverable oddities on stdout; the command's output is ours.
         with contextlib.redirect_stdout(io.StringIO()):
