@@ -2,7 +2,7 @@
 
 Quaternions here are qw, qx, qy, qz (scalar first), body to world (ENU). Euler angles are
 roll, pitch, yaw in radians, ZYX (yaw about world z, then pitch, then roll about body x).
-The compiled functions (`@njit`) are the estimator's inner loop; the plain ones set it up.
+The compiled functions (`@kernel`) are the estimator's inner loop; the plain ones set it up.
 """
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from . import stationary
+from ._kernel import kernel
 from .errors import ConfigError
 from .state import (
     P_BIAS_MIN_S,
@@ -57,7 +57,7 @@ from .state import (
 Array = NDArray[np.float64]
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def quat_mul_rotvec(q: Array, o: int, rx: float, ry: float, rz: float, out: Array, p: int) -> None:
     """out[p:p+4] = q[o:o+4] * exp(r) for a body-frame rotation vector r (rad), renormalised.
 
@@ -84,7 +84,7 @@ def quat_mul_rotvec(q: Array, o: int, rx: float, ry: float, rz: float, out: Arra
     out[p + 3] = nz * n
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def rotation_matrix(q: Array, o: int, r: Array, p: int) -> None:
     """r[p:p+9] = rotation matrix (row-major) of the unit quaternion q[o:o+4] (qw first).
 
@@ -101,7 +101,7 @@ def rotation_matrix(q: Array, o: int, r: Array, p: int) -> None:
     r[p + 8] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def euler_jacobian(pitch: float, yaw: float) -> tuple[float, float, float, float, float, float]:
     """d(roll, pitch, yaw) / d(world-frame small rotation), ZYX, as its first two columns
     (j00, j01, j10, j11, j20, j21); the third column is (0, 0, 1).
@@ -115,7 +115,7 @@ def euler_jacobian(pitch: float, yaw: float) -> tuple[float, float, float, float
     return cy / cp, sy / cp, -sy, cy, cy * tp, sy * tp
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def imu_step(st: Array, o: int, t: float, wx: float, wy: float, wz: float) -> None:
     """Advance the quaternion at st[o:o+4] to time t with the mid-point of the previous and
     new corrected rates (eq. 5); remember the new rate and time."""
@@ -137,7 +137,7 @@ def imu_step(st: Array, o: int, t: float, wx: float, wy: float, wz: float) -> No
     st[S_HAS_IMU] = 1.0
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def attitude_at(st: Array, t: float, out: Array, p: int) -> None:
     """out[p:p+4] = attitude at time t >= the last IMU time, held at the last rate.
 
@@ -242,7 +242,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
         prm[P_GC_BIAS_VAR] = cfg["noise"]["gyro_bias_sigma"] ** 2
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _euler(st: Array, o: int) -> tuple[float, float, float]:
     w, x, y, z = st[o], st[o + 1], st[o + 2], st[o + 3]
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
@@ -251,7 +251,7 @@ def _euler(st: Array, o: int) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _set_euler(st: Array, o: int, roll: float, pitch: float, yaw: float) -> None:
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
     cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
@@ -262,7 +262,7 @@ def _set_euler(st: Array, o: int, roll: float, pitch: float, yaw: float) -> None
     st[o + 3] = cr * cp * sy - sr * sp * cy
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _sos_step(st: Array, prm: Array, channel: int, x: float) -> float:
     # Transposed direct form II per section, states (z1, z2) at S_TILT_Z + 8 channel + 2 k.
     for k in range(int(prm[P_TILT_NSEC])):
@@ -275,7 +275,7 @@ def _sos_step(st: Array, prm: Array, channel: int, x: float) -> float:
     return x
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _sos_hold(st: Array, prm: Array, channel: int, x: float) -> None:
     # Steady state for a constant input x: the output is then x exactly.
     for k in range(int(prm[P_TILT_NSEC])):
@@ -284,7 +284,7 @@ def _sos_hold(st: Array, prm: Array, channel: int, x: float) -> None:
         st[z + 1] = prm[P_TILT_ZI + 2 * k + 1] * x
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _angle(y: float, x: float) -> float:
     """atan2(y, x); the series when |y| << x (accelerometer and gyro tilt agree to a degree
     nearly always): for y/x under 0.01 its first terms are exact to double precision."""
@@ -295,7 +295,7 @@ def _angle(y: float, x: float) -> float:
     return math.atan2(y, x)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _tilt(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, still: bool) -> None:
     """Low-pass the accelerometer-minus-gyro roll and pitch (the complementary pair's shared
     filter): the fused angles are gyro + LP(accel - gyro) = LP(accel) + (1 - LP)(gyro)."""
@@ -328,7 +328,7 @@ def _tilt(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, stil
     st[S_TILT_D + 1] = lp
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def refresh(st: Array, prm: Array) -> None:
     """Bring the output attitude st[S_Q] up to date with the last IMU sample: the gyro attitude
     with roll and pitch moved by the tilt filter (yaw stays the gyro's). Done only where the
@@ -341,7 +341,7 @@ def refresh(st: Array, prm: Array) -> None:
             st[S_Q + i] = st[S_QG + i]
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _gyrocompass(st: Array, prm: Array, t: float, gx: float, gy: float, gz: float) -> None:
     """Heading from the horizontal planet rate sensed while parked; sets yaw and its variance."""
     refresh(st, prm)
@@ -369,7 +369,7 @@ def _gyrocompass(st: Array, prm: Array, t: float, gx: float, gy: float, gz: floa
     st[S_COV + 35] = var
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def imu_update(
     st: Array,
     prm: Array,
@@ -417,7 +417,7 @@ def imu_update(
         _gyrocompass(st, prm, t, gx, gy, gz)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def bound_tilt_covariance(st: Array, prm: Array) -> None:
     """With the tilt filter on, roll/pitch variance cannot exceed its steady-state bound:
     scale the horizontal attitude rows and columns (a congruence, so the matrix stays PSD)."""

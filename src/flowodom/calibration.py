@@ -31,9 +31,9 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from ._kernel import kernel
 from .errors import InputError
 from .log import Log
 from .state import (
@@ -161,7 +161,7 @@ PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's flow/wheel ratio outside this is a fa
 # ---- compiled per-sample code (called from odometry.step) ---------------------------------
 
 
-@njit(cache=True)
+@kernel()
 def _reset_window(st: Array, t0: float, stationary: float) -> None:
     w = S_CAL_WIN
     for i in range(CAL_WINDOW):
@@ -173,7 +173,7 @@ def _reset_window(st: Array, t0: float, stationary: float) -> None:
     st[w + A_STAT] = stationary
 
 
-@njit(cache=True)
+@kernel()
 def _forget(st: Array, prm: Array, dt: float) -> None:
     lam = math.exp(-dt / prm[P_AC_MEMORY])
     if lam >= 1.0:
@@ -187,7 +187,7 @@ def _forget(st: Array, prm: Array, dt: float) -> None:
     st[S_CAL_VER] += 1.0
 
 
-@njit(cache=True)
+@kernel()
 def _learn(st: Array, prm: Array, h: float, s: float) -> None:
     j = min(max(int(h / prm[P_AC_BIN]), 0), CAL_BINS - 1)
     b = S_CAL_STATS + CAL_BIN_STATS * j
@@ -202,7 +202,7 @@ def _learn(st: Array, prm: Array, h: float, s: float) -> None:
     st[S_CAL_VER] += 1.0
 
 
-@njit(cache=True)
+@kernel()
 def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
     w = S_CAL_WIN
     nf, nw = st[w + A_NF], st[w + A_NW]
@@ -253,7 +253,7 @@ def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
     st[S_CAL_NWIN] += 1.0
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def advance(st: Array, prm: Array, t: float) -> None:
     """Before a sample at time t (s) is processed: close the open window when t is past its end.
 
@@ -277,7 +277,7 @@ def advance(st: Array, prm: Array, t: float) -> None:
     _reset_window(st, t0 + length * math.floor((t - t0) / length), stationary)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def on_imu(st: Array, prm: Array, t: float, wz: float) -> None:
     """IMU sample at t (s), body yaw rate wz (rad/s); call before the attitude update."""
     if prm[P_AC_ON] <= 0.0:
@@ -295,7 +295,7 @@ def on_imu(st: Array, prm: Array, t: float, wz: float) -> None:
     st[a] = max(st[a], abs(r20))
 
 
-@njit(cache=True)
+@kernel()
 def on_wheels(st: Array, prm: Array, d: Array) -> None:
     """Wheel sample: speeds d (m/s, NaN-padded); st[S_WHEEL_SPEED] already holds their mean."""
     if prm[P_AC_ON] <= 0.0:
@@ -328,7 +328,7 @@ def on_wheels(st: Array, prm: Array, d: Array) -> None:
     st[w + A_WMIN] = min(st[w + A_WMIN], abs(m))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def on_flow(st: Array, prm: Array, raw_speed: float, height: float, quality: float) -> None:
     """Flow sample used by the estimator: its unscaled signed speed (m/s), height (m), quality."""
     if prm[P_AC_ON] <= 0.0:
@@ -341,14 +341,14 @@ def on_flow(st: Array, prm: Array, raw_speed: float, height: float, quality: flo
         st[w + A_QMIN] = min(st[w + A_QMIN], quality)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def on_flow_dropped(st: Array, prm: Array, quality: float) -> None:
     """A flow sample dropped for low quality still counts against its window's quality."""
     if prm[P_AC_ON] > 0.0:
         st[S_CAL_WIN + A_QMIN] = min(st[S_CAL_WIN + A_QMIN], quality)
 
 
-@njit(cache=True)
+@kernel()
 def local_fit(st: Array, prm: Array, h0: float) -> tuple[float, float, float]:
     """Locally weighted linear least squares of the learned points at height h0 (m).
 
@@ -390,7 +390,7 @@ def local_fit(st: Array, prm: Array, h0: float) -> tuple[float, float, float]:
     return a, sigma2 * (s2r / det) * (sk2 / sk), count
 
 
-@njit(cache=True)
+@kernel()
 def manual_scale(prm: Array, h: float) -> tuple[float, float]:
     """The manual curve at height h (m), clamped into its height range: (scale, variance).
 
@@ -409,7 +409,7 @@ def manual_scale(prm: Array, h: float) -> tuple[float, float]:
     return s, var + prm[P_MAN_VAR0]
 
 
-@njit(cache=True)
+@kernel()
 def fallback_scale(prm: Array, h: float) -> tuple[float, float, float]:
     """The manual curve if one is loaded, else scale 1: (scale, variance, source)."""
     if prm[P_MAN_OK] > 0.0:
@@ -418,14 +418,14 @@ def fallback_scale(prm: Array, h: float) -> tuple[float, float, float]:
     return 1.0, prm[P_UNIT_VAR], float(SRC_UNIT)
 
 
-@njit(cache=True)
+@kernel()
 def fallback_scales(prm: Array, heights: Array, scale: Array, var: Array, src: Array) -> None:
     """`fallback_scale` at every height (m), into the output arrays."""
     for i in range(len(heights)):
         scale[i], var[i], src[i] = fallback_scale(prm, heights[i])
 
 
-@njit(cache=True)
+@kernel()
 def _centre(st: Array, prm: Array, j: int) -> tuple[float, float, float]:
     c = S_CAL_CACHE + 4 * j
     if st[c] != st[S_CAL_VER] + 1.0:
@@ -442,7 +442,7 @@ def _centre(st: Array, prm: Array, j: int) -> tuple[float, float, float]:
     return st[c + 1], st[c + 2], st[c + 3]
 
 
-@njit(cache=True)
+@kernel()
 def scale_at(st: Array, prm: Array, height: float) -> tuple[float, float, float]:
     """Scale at `height` (m) by the configured mode: (scale, variance, source SRC_*).
 
@@ -462,7 +462,7 @@ def scale_at(st: Array, prm: Array, height: float) -> tuple[float, float, float]
     return s0 + f * (s1 - s0), v0 + f * (v1 - v0), src0 if f < 0.5 else src1
 
 
-@njit(cache=True)
+@kernel()
 def flow_scale(st: Array, prm: Array, d: Array) -> tuple[float, float, float]:
     """The scale for flow payload d (vx vy height quality [scale variance source]); counts
     fallbacks. Batch mode reads the scale precomputed per sample from d[4:7]."""
@@ -480,7 +480,7 @@ def flow_scale(st: Array, prm: Array, d: Array) -> tuple[float, float, float]:
     return s, var, src
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def measured_speed(st: Array, prm: Array, spd: float) -> float:
     """The speed (m/s) the estimator integrates, and the body velocity st[W_VB:] in place: the
     wheels' mean speed when they are the source; zero while stationary when clamping."""
@@ -495,7 +495,7 @@ def measured_speed(st: Array, prm: Array, spd: float) -> float:
     return spd
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def scale_noise(st: Array, prm: Array) -> float:
     """Speed noise density squared (m^2/s^2 per Hz) added by the scale's uncertainty over the
     interval since the last flow sample: 2 tau var(s)/s^2 V^2 (docs/calibration.md)."""

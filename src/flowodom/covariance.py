@@ -21,13 +21,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from ._kernel import kernel
 
 Array = NDArray[np.float64]
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def propagate(
     p: Array,
     o: int,
@@ -151,14 +152,14 @@ def propagate(
         p[o + 6 * (i + 3) + i + 3] += sw2 * dt
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _pp(p: Array, o: int, i: int, j: int, inc: float) -> None:
     v = p[o + 6 * i + j] + inc
     p[o + 6 * i + j] = v
     p[o + 6 * j + i] = v
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _pt(p: Array, o: int, i: int, j: int, inc: float) -> None:
     v = p[o + 6 * i + j + 3] + inc
     p[o + 6 * i + j + 3] = v

@@ -16,12 +16,12 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from . import attitude, stationary
 from . import calibration as cal
+from ._kernel import kernel
 from .attitude import (
     euler_jacobian,
     quat_from_rpy,
@@ -126,7 +126,7 @@ O_HEIGHT, O_QUALITY, O_STATIONARY, O_BIAS, O_SCALE, O_SCALE_STD, O_SCALE_SOURCE 
 )
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _write_row(st: Array, t: float, out: Array, k: int) -> None:
     """Output row k at time t from the state, the attitude st[W_Q:] and its rotation st[W_R:].
 
@@ -183,7 +183,7 @@ def _write_row(st: Array, t: float, out: Array, k: int) -> None:
     out[k, O_SCALE_SOURCE] = st[S_SCALE_SRC]
 
 
-@njit(cache=True)
+@kernel()
 def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) -> int:
     if d[3] < prm[P_MIN_QUALITY]:
         cal.on_flow_dropped(st, prm, d[3])
@@ -248,7 +248,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     return 1
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: int) -> int:
     """Process one sample; returns 1 when it wrote output row out[k] (flow samples), else 0.
 
@@ -281,7 +281,7 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
     return 0
 
 
-@njit(cache=True)
+@kernel()
 def run_streams(
     times: Streams,
     data: Streams,
@@ -291,17 +291,16 @@ def run_streams(
     prm: Array,
     out: Array,
     win: Array,
+    rows: Array,
 ) -> int:
     """Batch: `step` over up to `limit` samples of the four time-sorted streams (imu, flow,
     wheels, stationary), merged in time order with ties in that order. `cursor` holds each
     stream's next index and is advanced in place; returns the number of samples consumed.
-    Calibration window verdicts go to the rows of `win` (CAL_RECORD wide)."""
+    Calibration window verdicts go to the rows of `win` (CAL_RECORD wide). `rows` is
+    (4, EVENT_WIDTH) scratch, NaN-filled by `payload_rows`."""
     # One payload row per stream: a stream always fills the same columns, so the rest stay
     # NaN without resetting; no per-sample views of the payload tables.
-    r0 = np.full(EVENT_WIDTH, np.nan)
-    r1 = np.full(EVENT_WIDTH, np.nan)
-    r2 = np.full(EVENT_WIDTH, np.nan)
-    r3 = np.full(EVENT_WIDTH, np.nan)
+    r0, r1, r2, r3 = rows[0], rows[1], rows[2], rows[3]
     n0, n1, n2, n3 = len(times[0]), len(times[1]), len(times[2]), len(times[3])
     done = 0
     while done < limit:
@@ -332,10 +331,16 @@ def run_streams(
         nwin = int(st[S_CAL_NWIN])
         step(kind, t, row, st, prm, out, int(st[S_NOUT]))
         if st[S_CAL_NWIN] > nwin and nwin < len(win):
-            win[nwin, :] = st[S_CAL_LAST : S_CAL_LAST + CAL_RECORD]
+            for c in range(CAL_RECORD):
+                win[nwin, c] = st[S_CAL_LAST + c]
         cursor[kind] = i + 1
         done += 1
     return done
+
+
+def payload_rows() -> Array:
+    """The scratch payload rows `run_streams` takes (the kernel allocates nothing)."""
+    return np.full((4, EVENT_WIDTH), np.nan)
 
 
 def preload() -> None:
@@ -353,6 +358,7 @@ def preload() -> None:
         np.zeros(P_SIZE),
         np.empty((0, OUT_WIDTH)),
         np.empty((0, CAL_RECORD)),
+        payload_rows(),
     )
 
 
@@ -796,6 +802,7 @@ def _replay(
     out = np.empty((len(log.flow.t), OUT_WIDTH))
     win = np.empty((int((log.t_end - log.t_start) / cfg["autocal"]["window_s"]) + 2, CAL_RECORD))
     cursor = np.zeros(4, dtype=np.int64)
+    rows = payload_rows()
     total = sum(len(t) for t in times)
     show = sys.stderr.isatty() and sys.stdout.isatty() if progress is None else progress
     chunk = 1 << 18
@@ -803,10 +810,10 @@ def _replay(
         from tqdm import tqdm
 
         with tqdm(total=total, unit="sample", unit_scale=True, leave=False) as bar:
-            while n := run_streams(times, data, cursor, chunk, st, prm, out, win):
+            while n := run_streams(times, data, cursor, chunk, st, prm, out, win, rows):
                 bar.update(n)
     else:
-        run_streams(times, data, cursor, total, st, prm, out, win)
+        run_streams(times, data, cursor, total, st, prm, out, win, rows)
     n = int(st[S_NOUT])
     windows = cal.Windows(win[: min(int(st[S_CAL_NWIN]), len(win))])
     return RunResult(_rows_to_trajectory(out[:n]), windows, cal.warnings(st, n))

@@ -11,9 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from ._kernel import kernel
 from .attitude import attitude_at
 from .state import (
     FLOW_REF_Q,
@@ -37,7 +37,7 @@ from .state import (
 Array = NDArray[np.float64]
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def body_velocity(prm: Array, st: Array, vx: float, vy: float) -> None:
     """st[W_VB:W_VB+3] = body-frame ground velocity (m/s) from sensor-frame flow (vx, vy) m/s."""
     r = P_R_BS
@@ -52,7 +52,7 @@ def body_velocity(prm: Array, st: Array, vx: float, vy: float) -> None:
     st[W_VB + 2] = bz - (wx * ly - wy * lx)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def signed_speed(prm: Array, st: Array) -> float:
     """Norm of the horizontal body velocity st[W_VB:], signed by the forward-most sensor axis
     (m/s)."""
@@ -68,7 +68,7 @@ def forward_axis(r_bs: Array) -> Array:
     return axes[int(np.argmax(axes[:, 0]))].copy()
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def flow_attitude(st: Array, t: float, d: Array) -> None:
     """st[W_Q:W_Q+4] = the attitude a flow sample uses: the reference's, when the payload
     carries one (`[reference] use_attitude`), else the integrated one carried to time t."""
@@ -79,7 +79,7 @@ def flow_attitude(st: Array, t: float, d: Array) -> None:
             st[W_Q + i] = d[FLOW_REF_Q + i]
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
     """Angular-flow sensor model (docs/angular-flow.md): turn the flow payload d = (wx, wy,
     range, quality), image-motion rate in rad/s about the sensor's x and y axes, into the
@@ -126,7 +126,7 @@ def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
     return True
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def along_axis_velocity(prm: Array, st: Array) -> None:
     """Set the world velocity's (st[W_VW:]) component along the optical axis, which flow cannot
     see, from the rate of change of the height above ground (flat ground), in place.

@@ -9,7 +9,7 @@ module (attitude, speed, covariance, odometry) reads and writes only its own fie
 
 from __future__ import annotations
 
-from ._jit_cache import invalidate_if_changed
+from ._kernel import invalidate_if_changed
 
 invalidate_if_changed()
 

@@ -16,9 +16,9 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from ._kernel import kernel
 from .state import (
     P_STAT_ACC_VAR,
     P_STAT_ENTER_S,
@@ -68,12 +68,12 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]]) -> None:
     prm[P_STAT_ENTER_S] = c["enter_s"]
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _ema(st: Array, o: int, x: float, k: float) -> None:
     st[o] += k * (x - st[o])
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def imu_window(
     st: Array,
     prm: Array,
@@ -104,7 +104,7 @@ def imu_window(
     _ema(st, S_EMA_A2 + 2, az * az, k)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _not_rotating(st: Array, prm: Array) -> bool:
     for i in range(3):
         if abs(st[S_EMA_G + i] - st[S_BIAS + i]) > prm[P_STAT_GYRO]:
@@ -112,7 +112,7 @@ def _not_rotating(st: Array, prm: Array) -> bool:
     return True
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def _imu_still(st: Array, prm: Array) -> bool:
     # The flow speed first: while driving it decides at once (the common case, and cheap).
     if prm[P_STAT_USE_FLOW] > 0.0 and st[S_HAS_FLOW] > 0.0:
@@ -130,7 +130,7 @@ def _imu_still(st: Array, prm: Array) -> bool:
     return True
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def update(st: Array, prm: Array, t: float) -> None:
     """Re-decide `st[S_STATIONARY]` at time t; track when the current stop began."""
     src = prm[P_STAT_SOURCE]
@@ -165,7 +165,7 @@ def update(st: Array, prm: Array, t: float) -> None:
     st[S_STATIONARY] = 1.0 if now else 0.0
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def on_wheels(st: Array, prm: Array, t: float, d: Array) -> None:
     """Record whether every wheel (NaN-padded payload, m/s) is below the threshold."""
     still = True
@@ -177,7 +177,7 @@ def on_wheels(st: Array, prm: Array, t: float, d: Array) -> None:
     update(st, prm, max(t, st[S_T_IMU]))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline=True)
 def on_log_flag(st: Array, prm: Array, t: float, flag: float) -> None:
     st[S_STATIONARY_LOG] = flag
     st[S_HAS_LOG_STAT] = 1.0

@@ -1,4 +1,9 @@
-"""Keep numba's on-disk cache honest.
+"""The compiled estimator kernel: how its functions are compiled, and its on-disk cache.
+
+Every kernel function is compiled without numba's reference-counting runtime (NRT). With it,
+each call that passes an array does an atomic increment and decrement per array argument; on
+the per-sample path that was three quarters of the batch run's time. The kernel never
+allocates, so it does not need the runtime; the callers own every array.
 
 numba's `cache=True` keys a compiled function on its own source file only, so after an edit to
 a function it calls in another module (or an upgrade in place) a stale machine-code cache would
@@ -8,7 +13,13 @@ run. The estimator's kernel spans several modules: when any of them changes, dro
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
+
+from numba import njit
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 _KERNEL_MODULES = (
     "state.py",
@@ -18,7 +29,19 @@ _KERNEL_MODULES = (
     "covariance.py",
     "calibration.py",
     "odometry.py",
+    "_kernel.py",
 )
+
+
+# `_nrt` is numba's own switch for the runtime, not in its type stubs.
+_OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False}
+
+
+def kernel(*, inline: bool = False) -> Callable[[F], F]:
+    """Compile a kernel function (cached, no NRT); `inline` inlines it into its callers at
+    numba's IR level (small per-sample helpers, where a call costs more than the body)."""
+    wrap: Callable[[F], F] = njit(inline="always" if inline else "never", **_OPTIONS)
+    return wrap
 
 
 def invalidate_if_changed() -> None:
