@@ -10,10 +10,19 @@ from scipy import signal
 from scipy.spatial.transform import Rotation
 
 from flowodom import build_config, run
-from flowodom.attitude import _sos_step, _tilt, quat_from_rpy, tilt_filter
+from flowodom.attitude import (
+    _angle,
+    _sos_step,
+    _tilt,
+    euler_jacobian,
+    quat_from_rpy,
+    quat_mul_rotvec,
+    refresh,
+    tilt_filter,
+)
 from flowodom.log import FlowStream, ImuStream, Log, StationaryStream, WheelStream
 from flowodom.odometry import initial_pose, initial_state, make_params
-from flowodom.state import S_QG, S_TILT_D
+from flowodom.state import P_SIZE, P_TILT_ON, S_Q, S_QG, S_SIZE, S_TILT_D
 from synth import G, planar_log
 
 EARTH = 7.292115e-5
@@ -224,6 +233,46 @@ def test_complementary_pair_sums_to_one_and_cuts_at_fc() -> None:
     _, h_fc = signal.sosfreqz(tilt_filter(fc, 2, fs), worN=[fc], fs=fs)
     assert abs(h_fc[0]) == pytest.approx(1 / math.sqrt(2), rel=1e-9)
     assert f[0] == 0.0 and abs(responses[0][0]) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_kernel_rotations_match_scipy() -> None:
+    """The kernel's trigonometry-free shortcuts against scipy on random attitudes: the
+    exponential map (series for small steps), the tilt-corrected attitude (two small rotations
+    instead of Euler angles), atan2 (half-angle series) and the Euler-rate Jacobian."""
+    rng = np.random.default_rng(3)
+    st = np.zeros(S_SIZE)
+    prm = np.zeros(P_SIZE)
+    prm[P_TILT_ON] = 1.0
+    worst_exp = worst_tilt = worst_atan = worst_jac = 0.0
+    for _ in range(500):
+        ypr = rng.uniform([-np.pi, -1.5, -np.pi], [np.pi, 1.5, np.pi])
+        rot = Rotation.from_euler("ZYX", ypr)
+        st[S_QG : S_QG + 4] = np.roll(rot.as_quat(), 1)
+        rv = rng.normal(0.0, 10.0 ** rng.uniform(-9, 0), 3)  # series and closed form
+        quat_mul_rotvec(st, S_QG, rv[0], rv[1], rv[2], st, S_Q)
+        got = Rotation.from_quat(np.roll(st[S_Q : S_Q + 4], -1))
+        worst_exp = max(worst_exp, ((rot * Rotation.from_rotvec(rv)).inv() * got).magnitude())
+        dr, dp = rng.normal(0.0, 0.2, 2)
+        st[S_TILT_D : S_TILT_D + 2] = dr, dp
+        refresh(st, prm)
+        want = Rotation.from_euler("ZYX", [ypr[0], ypr[1] + dp, ypr[2] + dr])
+        got = Rotation.from_quat(np.roll(st[S_Q : S_Q + 4], -1))
+        worst_tilt = max(worst_tilt, (want.inv() * got).magnitude())
+        y, x = rng.normal(0.0, 1.0, 2) * [10.0 ** rng.uniform(-6, 1), 1.0]
+        worst_atan = max(worst_atan, abs(_angle(y, x) - math.atan2(y, x)))
+        # J maps a small world-frame rotation to Euler-angle changes (finite difference).
+        m = rot.as_matrix()
+        j = np.array(euler_jacobian(m[0, 0], m[1, 0], m[2, 0])).reshape(3, 2)
+        for axis in (0, 1):
+            e = np.zeros(3)
+            e[axis] = 1e-7
+            d = (Rotation.from_rotvec(e) * rot).as_euler("ZYX")[::-1] - ypr[::-1]
+            d = (d + np.pi) % (2 * np.pi) - np.pi
+            worst_jac = max(worst_jac, float(np.max(np.abs(d / 1e-7 - j[:, axis]))))
+    assert worst_exp < 1e-14
+    assert worst_tilt < 1e-14
+    assert worst_atan < 1e-15
+    assert worst_jac < 1e-5 / math.cos(1.5)
 
 
 def test_sos_is_stable_for_long_runs_at_200_hz() -> None:

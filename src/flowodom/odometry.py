@@ -102,6 +102,8 @@ from .trajectory import FULL_FROM_PAIRS, Trajectory
 Array = NDArray[np.float64]
 Config = Mapping[str, Mapping[str, Any]]
 Streams = tuple[Array, Array, Array, Array]
+# Payload tables: gyro and accelerometer apart (no copy into one table), flow, wheels, flag.
+Payloads = tuple[Array, Array, Array, Array, Array]
 
 # Output row: t, x y z, qw qx qy qz, roll pitch yaw, speed, 21 covariance entries, extras.
 EXTRA_COLUMNS = (
@@ -137,15 +139,13 @@ def _write_row(st: Array, t: float, out: Array, k: int) -> None:
     for i in range(4):
         out[k, O_Q + i] = st[W_Q + i]
     r = W_R
-    pitch = math.asin(max(-1.0, min(1.0, -st[r + 6])))
-    yaw = math.atan2(st[r + 3], st[r])
     out[k, O_RPY] = math.atan2(st[r + 7], st[r + 8])
-    out[k, O_RPY + 1] = pitch
-    out[k, O_RPY + 2] = yaw
+    out[k, O_RPY + 1] = math.asin(max(-1.0, min(1.0, -st[r + 6])))
+    out[k, O_RPY + 2] = math.atan2(st[r + 3], st[r])
     out[k, O_SPEED] = st[S_SPEED]
     # Report the attitude block in Euler angles: C = T P T^T with T = diag(I, J); J's rows
     # are (j00, j01, 0), (j10, j11, 0), (j20, j21, 1).
-    j00, j01, j10, j11, j20, j21 = euler_jacobian(pitch, yaw)
+    j00, j01, j10, j11, j20, j21 = euler_jacobian(st[r], st[r + 3], st[r + 6])
     p = S_COV
     n = O_COV
     for a in range(3):
@@ -284,7 +284,7 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
 @kernel()
 def run_streams(
     times: Streams,
-    data: Streams,
+    data: Payloads,
     cursor: NDArray[np.int64],
     limit: int,
     st: Array,
@@ -301,6 +301,7 @@ def run_streams(
     # One payload row per stream: a stream always fills the same columns, so the rest stay
     # NaN without resetting; no per-sample views of the payload tables.
     r0, r1, r2, r3 = rows[0], rows[1], rows[2], rows[3]
+    gyro, accel, flow, wheels, flag = data
     n0, n1, n2, n3 = len(times[0]), len(times[1]), len(times[2]), len(times[3])
     done = 0
     while done < limit:
@@ -321,13 +322,20 @@ def run_streams(
             kind = 3
         if kind < 0:
             break
-        d = data[kind]
         i = cursor[kind]
         # A separate row array per stream, chosen by branch: indexing a 2-D table by kind
         # would make a view per sample, which costs more than the step's arithmetic.
         row = r0 if kind == 0 else r1 if kind == 1 else r2 if kind == 2 else r3
-        for c in range(d.shape[1]):
-            row[c] = d[i, c]
+        # The IMU row's constant width lets the compiler copy it in six moves; a loop of
+        # unknown length becomes gather/scatter vector code that costs more than the copy.
+        if kind == EV_IMU:
+            for c in range(3):
+                row[c] = gyro[i, c]
+                row[3 + c] = accel[i, c]
+        else:
+            d = flow if kind == EV_FLOW else wheels if kind == EV_WHEELS else flag
+            for c in range(d.shape[1]):
+                row[c] = d[i, c]
         nwin = int(st[S_CAL_NWIN])
         step(kind, t, row, st, prm, out, int(st[S_NOUT]))
         if st[S_CAL_NWIN] > nwin and nwin < len(win):
@@ -351,7 +359,7 @@ def preload() -> None:
     st = np.zeros(S_SIZE)
     run_streams(
         (t, t, t, t),
-        (d, d, d, d),
+        (d, d, d, d, d),
         np.zeros(4, dtype=np.int64),
         0,
         st,
@@ -657,7 +665,7 @@ class Odometer:
 # ---- batch -------------------------------------------------------------------------------
 
 
-def log_streams(log: Log) -> tuple[Streams, Streams]:
+def log_streams(log: Log) -> tuple[Streams, Payloads]:
     """A Log's streams as the (times, payloads) tuples `run_streams` merges (kind order)."""
     f = log.flow
     empty_t, empty_d = np.empty(0), np.empty((0, 1))
@@ -667,23 +675,14 @@ def log_streams(log: Log) -> tuple[Streams, Streams]:
         (s.t, s.stationary.astype(np.float64)[:, None]) if s is not None else (empty_t, empty_d)
     )
 
-    # One array type for all four (numba compiles a homogeneous tuple): contiguous, writeable.
+    # One array type for all (numba compiles a homogeneous tuple): contiguous, writeable;
+    # no copy of a table that already is.
     def c(x: Array) -> Array:
         return np.require(x, dtype=np.float64, requirements=["C", "W"])
 
-    times = (log.imu.t, f.t, w_t, s_t)
-    data = (
-        np.column_stack([log.imu.gyro, log.imu.accel]),
-        np.column_stack([f.v, f.height, f.quality]),
-        w_d,
-        s_d,
-    )
-    return (c(times[0]), c(times[1]), c(times[2]), c(times[3])), (
-        c(data[0]),
-        c(data[1]),
-        c(data[2]),
-        c(data[3]),
-    )
+    flow = np.column_stack([f.v, f.height, f.quality])
+    times = (c(log.imu.t), c(f.t), c(w_t), c(s_t))
+    return times, (c(log.imu.gyro), c(log.imu.accel), c(flow), c(w_d), c(s_d))
 
 
 def _reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:
@@ -795,10 +794,10 @@ def _replay(
     prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
     if batch is not None:
         scales = cal.batch_scales(batch[0], log.flow.t, batch[1], prm)
-        flow = np.ascontiguousarray(np.column_stack([data[1][:, :4], *scales]))
-        data = (data[0], flow, data[2], data[3])
+        flow = np.ascontiguousarray(np.column_stack([data[2][:, :4], *scales]))
+        data = (data[0], data[1], flow, data[3], data[4])
     if cfg["reference"]["use_attitude"]:
-        data = (data[0], _with_reference_attitude(log, data[1]), data[2], data[3])
+        data = (data[0], data[1], _with_reference_attitude(log, data[2]), data[3], data[4])
     out = np.empty((len(log.flow.t), OUT_WIDTH))
     win = np.empty((int((log.t_end - log.t_start) / cfg["autocal"]["window_s"]) + 2, CAL_RECORD))
     cursor = np.zeros(4, dtype=np.int64)
