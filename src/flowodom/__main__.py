@@ -1,7 +1,5 @@
 """`python -m flowodom` is the `flowodom` command."""
 
-import sys
+from .cli import entry
 
-from .cli import main
-
-sys.exit(main())
+entry()

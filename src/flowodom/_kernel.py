@@ -33,8 +33,11 @@ _KERNEL_MODULES = (
 )
 
 
-# `_nrt` is numba's own switch for the runtime, not in its type stubs.
-_OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False}
+# `_nrt` is numba's own switch for the runtime, not in its type stubs. `contract` lets a
+# multiply and an add fuse into one FMA (one rounding instead of two; no reordering, no
+# change to NaN or infinity handling): the series and the covariance are chains of them.
+# `nogil`: callers may run kernels in threads (the CSV formatter does).
+_OPTIONS: dict[str, Any] = {"cache": True, "nogil": True, "_nrt": False, "fastmath": {"contract"}}
 
 
 def kernel(*, inline: bool = False) -> Callable[[F], F]:

@@ -94,17 +94,14 @@ class Trajectory:
         """CSV (or Parquet for a .parquet name) with the columns above, written atomically.
 
         Time and position keep full float64 precision; every other column is written with
-        float32's 7 significant digits (1e-7 rad of attitude), which formats a long log in
-        little more than half the time.
+        float32's 7 significant digits (1e-7 rad of attitude), in a fraction of the time
+        shortest-representation formatting takes.
         """
-        full = {"t", "x", "y", "z"}
-        write_table(
-            path,
-            {
-                k: v if k in full else np.asarray(v, dtype=np.float32)
-                for k, v in self.columns().items()
-            },
-        )
+        cols = self.columns()
+        full = {k: cols.pop(k) for k in ("t", "x", "y", "z")}
+        extras = [k for k in cols if k in self.extra]
+        parts = [self.quat, self.rpy, self.speed, self.cov_upper, *(cols[k] for k in extras)]
+        write_table(path, full, (list(cols), parts))
 
     def write_tum(self, path: str | Path) -> None:
         """TUM format `t tx ty tz qx qy qz qw` (for evo and friends), written atomically."""

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -48,11 +49,26 @@ def _module_of(argv: Sequence[str]) -> str | None:
     return next((m for m in (base, f"{base}_cmd") if m in COMMANDS), None)
 
 
+def _prefer_small_pages() -> None:
+    """A command makes one pass over its arrays. numpy advises transparent huge pages for large
+    ones, and the kernel may then compact memory on the first big allocation: 0.28 s for a
+    one-hour log's trajectory here, more than huge pages save in one pass. numpy reads
+    NUMPY_MADVISE_HUGEPAGE only at import; this is the switch it sets from it (kept when the
+    user set the variable)."""
+    import numpy as np
+
+    core = getattr(np, "_core", None)
+    setter = getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
+    if setter is not None and "NUMPY_MADVISE_HUGEPAGE" not in os.environ:
+        setter(False)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     only = _module_of(argv)
     parser = build_parser((only,) if only else COMMANDS)
     args = parser.parse_args(argv)
+    _prefer_small_pages()
     try:
         return int(args.func(args) or 0)
     except FlowodomError as e:
@@ -61,3 +77,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("flowodom: interrupted", file=sys.stderr)
         return 130
+
+
+def entry() -> None:
+    """The `flowodom` console command: `main`, then exit without tearing the interpreter
+    down. Freeing scipy's, numba's and LLVM's objects one by one takes 0.3 s after a large
+    run; every file is closed and renamed into place before main returns, so nothing is
+    lost by skipping it."""
+    rc = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)

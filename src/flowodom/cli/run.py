@@ -9,8 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ..io.rosbag import BAG_FORMATS, bag_format_for, write_trajectory_bag
-from ..odometry import preload, run_detailed
+from ..io import BAG_FORMATS, bag_format_for
 from .common import add_config_options, add_input_options, load, warn
 
 
@@ -46,12 +45,23 @@ def register(sub: Any) -> None:
     p.set_defaults(func=main)
 
 
+def _load_compiled() -> None:
+    from ..io import csvfloat
+    from ..odometry import preload
+
+    preload()
+    csvfloat.preload()
+
+
 def main(args: argparse.Namespace) -> int:
-    # Load the compiled kernel while the files are parsed (pyarrow reads without the GIL).
-    loader = threading.Thread(target=preload, daemon=True)
+    # Import the estimator (numba, scipy) and load its compiled kernel and the CSV formatter
+    # while the files are parsed: pyarrow reads without the GIL; together they are a second.
+    loader = threading.Thread(target=_load_compiled, daemon=True)
     loader.start()
     log, cfg = load(args, args.log)
     loader.join()
+    from ..odometry import run_detailed
+
     result = run_detailed(log, cfg)
     traj = result.trajectory
     for message in result.warnings:
@@ -64,6 +74,8 @@ def main(args: argparse.Namespace) -> int:
         dt = float(np.median(np.diff(traj.t))) if len(traj) > 1 else 1.0
         noise = cfg["noise"]
         var = (noise["speed_density"] ** 2 / dt, noise["gyro_density"] ** 2 / dt)
+        from ..io.rosbag import write_trajectory_bag
+
         write_trajectory_bag(traj, args.output, fmt, twist_var=var)
     else:
         traj.write_csv(args.output)

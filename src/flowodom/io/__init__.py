@@ -15,8 +15,10 @@ from .logdir import read_log_dir, write_log_dir
 from .recording import ReadOptions, Recording
 
 __all__ = [
+    "BAG_FORMATS",
     "ReadOptions",
     "Recording",
+    "bag_format_for",
     "read_log",
     "read_log_dir",
     "read_recording",
@@ -25,6 +27,12 @@ __all__ = [
 ]
 
 CONTAINER_FORMATS = ("ros1", "ros2", "mcap", "ulog", "dataflash", "tlog", "crazyflie")
+BAG_FORMATS = ("ros1", "ros2", "mcap")  # what `io.rosbag.write_trajectory_bag` writes
+
+
+def bag_format_for(path: str | Path) -> str | None:
+    """'ros1' for .bag, 'mcap' for .mcap, else None."""
+    return {".bag": "ros1", ".mcap": "mcap"}.get(Path(path).suffix.lower())
 
 
 def sniff_format(path: str | Path) -> str | None:

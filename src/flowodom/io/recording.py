@@ -9,15 +9,17 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from ..config import SCHEMA
 from ..errors import InputError
 from ..log import FlowStream, ImuStream, Log, Origin, ReferenceStream, StationaryStream, WheelStream
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 Array = NDArray[np.float64]
 
@@ -206,6 +208,10 @@ def ned_to_enu(v: Array) -> Array:
 def quat_ned_frd_to_enu_flu(q: Array) -> Array:
     """(N, 4) qw-first quaternions rotating FRD body to NED world (PX4, ArduPilot) -> the
     project's FLU body to ENU world: R_enu_flu = C_enu_ned R_ned_frd C_frd_flu."""
+    # Here, not at the top: scipy.spatial's import (~0.3 s) would slow every command that
+    # reads a plain log directory.
+    from scipy.spatial.transform import Rotation
+
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     r = (
         Rotation.from_matrix(NED_TO_ENU)

@@ -24,6 +24,7 @@ from scipy.spatial.transform import Rotation
 from ..errors import InputError
 from ..log import FlowStream, ImuStream, ReferenceStream, WheelStream
 from ..trajectory import Trajectory
+from . import BAG_FORMATS
 from .recording import (
     Channel,
     ReadOptions,
@@ -459,13 +460,6 @@ def _build(
 
 
 # ---- writing ----------------------------------------------------------------------------------
-
-BAG_FORMATS = ("ros1", "ros2", "mcap")
-
-
-def bag_format_for(path: str | Path) -> str | None:
-    """'ros1' for .bag, 'mcap' for .mcap, else None."""
-    return {".bag": "ros1", ".mcap": "mcap"}.get(Path(path).suffix.lower())
 
 
 def write_trajectory_bag(

@@ -5,7 +5,8 @@ from __future__ import annotations
 import csv
 import os
 import tempfile
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
@@ -14,6 +15,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
+from numpy.typing import NDArray
 
 from ..errors import InputError
 
@@ -170,18 +172,66 @@ def write_atomic_text(path: str | Path, write: Callable[[IO[str]], None]) -> Non
         write(f)
 
 
-def write_table(path: str | Path, columns: Mapping[str, np.ndarray]) -> None:
-    """Write columns as CSV (or Parquet when the name ends in .parquet), atomically."""
-    table = pa.table({k: pa.array(v) for k, v in columns.items()})
+def write_table(
+    path: str | Path,
+    columns: Mapping[str, np.ndarray],
+    block: tuple[Sequence[str], Sequence[np.ndarray]] | None = None,
+) -> None:
+    """Write columns as CSV (or Parquet when the name ends in .parquet), atomically.
+
+    `block` (names, arrays of shape (N,) or (N, m)) adds the arrays' columns after them,
+    rounded to float32 and in CSV written as '%.7g' (their 7 significant digits); trailing
+    float32 columns are written so too.
+    """
+    names = list(columns)
+    k = len(names)
+    while k and np.asarray(columns[names[k - 1]]).dtype == np.float32:
+        k -= 1
+    lead = {n: columns[n] for n in names[:k]}
+    tail_names = names[k:]
+    parts = [np.asarray(columns[n])[:, None] for n in tail_names]
+    if block is not None:
+        tail_names += list(block[0])
+        parts += [np.asarray(a).reshape(len(a), -1) for a in block[1]]
+    n_rows = len(next(iter(columns.values()))) if columns else len(parts[0]) if parts else 0
+    tail = np.empty((n_rows, len(tail_names)), dtype=np.float32)
+    if parts:
+        np.concatenate(parts, axis=1, out=tail, casting="same_kind")
     with atomic_path(path) as tmp:
         if str(path).endswith(".parquet"):
-            pq.write_table(table, tmp)
+            cols = {n: pa.array(v) for n, v in lead.items()}
+            cols.update({n: pa.array(tail[:, j]) for j, n in enumerate(tail_names)})
+            pq.write_table(pa.table(cols), tmp)
         else:
             # A plain header line (pyarrow would quote the names).
             with tmp.open("wb") as f:
-                f.write((",".join(columns) + "\n").encode())
-                pacsv.write_csv(
-                    table,
-                    f,
-                    write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"),
-                )
+                f.write((",".join([*lead, *tail_names]) + "\n").encode())
+                for part in _csv_parts(lead, tail):
+                    f.write(part)
+
+
+def _csv_parts(
+    lead: Mapping[str, np.ndarray], tail: NDArray[np.float32], rows: int = 50_000
+) -> Iterator[bytes]:
+    """CSV text in row blocks, in order, formatted on every core: formatting numbers is most
+    of the time a long trajectory takes to write. pyarrow formats the `lead` columns and
+    `csvfloat` the float32 `tail` (N, k), both without the GIL."""
+    from . import csvfloat  # here: it compiles with numba, which reading a log never needs
+
+    head = pa.table({n: pa.array(v) for n, v in lead.items()}) if lead else None
+
+    def text(i: int) -> bytes:
+        lines = b"" if head is None else _format_csv(head.slice(i, rows)).to_pybytes()
+        return csvfloat.format_rows(lines, tail[i : i + rows]) if tail.shape[1] else lines
+
+    starts = range(0, max(len(tail), 1), rows)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    with ThreadPoolExecutor(min(cores or 1, len(starts))) as pool:
+        yield from pool.map(text, starts)
+
+
+def _format_csv(table: pa.Table) -> pa.Buffer:
+    sink = pa.BufferOutputStream()
+    options = pacsv.WriteOptions(include_header=False, quoting_style="none")
+    pacsv.write_csv(table, sink, write_options=options)
+    return sink.getvalue()

@@ -1,0 +1,52 @@
+"""Writing tables: the compiled '%.7g' formatter against C's, and CSV/Parquet round trips in
+row order across the blocks formatted in parallel."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flowodom.io.csvfloat import format_rows
+from flowodom.io.tables import read_table, write_table
+
+SPECIAL = [0.0, -0.0, np.nan, np.inf, -np.inf, 1e-5, 1e-4, 9.9999e-5, 1e7, 9999999.5, 1e10]
+SPECIAL += [0.1, 1 / 3, 2.0**-11, 123456789.0, 1.4e-45, 3.4e38, 1e-40, 100.0, 1.0, -2.5e-7]
+
+
+def test_g7_equals_c_printf_over_the_float32_range() -> None:
+    rng = np.random.default_rng(7)
+    n = 200_000
+    v = (rng.standard_normal(n) * 10.0 ** rng.uniform(-45, 38, n)).astype(np.float32)
+    v = np.concatenate([v, np.array(SPECIAL, dtype=np.float32)])
+    got = format_rows(b"", v[:, None]).decode().split("\n")[:-1]
+    want = ["%.7g" % float(x) for x in v]
+    assert got == want
+
+
+def test_lines_and_values_join_row_by_row() -> None:
+    values = np.array([[1.5, -2.0], [np.nan, 1e-30]], dtype=np.float32)
+    assert format_rows(b"0.1,a\n2,b\n", values) == b"0.1,a,1.5,-2\n2,b,nan,1e-30\n"
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_round_trip_in_row_order_across_blocks(tmp_path: Path, suffix: str) -> None:
+    rng = np.random.default_rng(8)
+    n = 120_001  # three formatting blocks
+    t = np.cumsum(rng.uniform(0.001, 0.01, n)) + 1.7e9  # unix time: needs all 17 digits
+    block = rng.standard_normal((n, 3)) * 10.0 ** rng.uniform(-20, 5, (n, 3))
+    block[5, 1] = np.nan
+    last = rng.standard_normal(n).astype(np.float32)
+    path = tmp_path / f"table{suffix}"
+    write_table(path, {"t": t, "k": np.arange(n), "last": last}, (("a", "b", "c"), [block]))
+    back = read_table(path, ("t",))
+    assert list(back) == ["t", "k", "last", "a", "b", "c"]
+    np.testing.assert_array_equal(back["t"], t)
+    np.testing.assert_array_equal(back["k"], np.arange(n))
+    single = block.astype(np.float32).astype(np.float64)
+    for j, name in enumerate("abc"):
+        # 7 significant digits of the float32 value: within half a unit of the 7th digit.
+        np.testing.assert_allclose(back[name], single[:, j], rtol=5e-7, atol=0.0)
+    assert np.isnan(back["b"][5])
+    np.testing.assert_allclose(back["last"], last, rtol=5e-7, atol=0.0)
