@@ -21,7 +21,7 @@ def test_g7_equals_c_printf_over_the_float32_range() -> None:
     v = (rng.standard_normal(n) * 10.0 ** rng.uniform(-45, 38, n)).astype(np.float32)
     v = np.concatenate([v, np.array(SPECIAL, dtype=np.float32)])
     got = format_rows(b"", v[:, None]).decode().split("\n")[:-1]
-    want = ["%.7g" % float(x) for x in v]
+    want = [f"{float(x):.7g}" for x in v]  # C's %.7g
     assert got == want
 
 

@@ -36,14 +36,15 @@ _KERNEL_MODULES = (
 # `_nrt` is numba's own switch for the runtime, not in its type stubs. `contract` lets a
 # multiply and an add fuse into one FMA (one rounding instead of two; no reordering, no
 # change to NaN or infinity handling): the series and the covariance are chains of them.
-# `nogil`: callers may run kernels in threads (the CSV formatter does).
-_OPTIONS: dict[str, Any] = {"cache": True, "nogil": True, "_nrt": False, "fastmath": {"contract"}}
+_OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False, "fastmath": {"contract"}}
 
 
-def kernel(*, inline: bool = False) -> Callable[[F], F]:
+def kernel(*, inline: bool = False, nogil: bool = False) -> Callable[[F], F]:
     """Compile a kernel function (cached, no NRT); `inline` inlines it into its callers at
-    numba's IR level (small per-sample helpers, where a call costs more than the body)."""
-    wrap: Callable[[F], F] = njit(inline="always" if inline else "never", **_OPTIONS)
+    numba's IR level (small per-sample helpers, where a call costs more than the body);
+    `nogil` releases the GIL while it runs (for long calls in threads: releasing it costs
+    microseconds per call, which the streaming API cannot afford)."""
+    wrap: Callable[[F], F] = njit(inline="always" if inline else "never", nogil=nogil, **_OPTIONS)
     return wrap
 
 

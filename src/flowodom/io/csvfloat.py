@@ -104,7 +104,7 @@ def put_g7(v: float, buf: NDArray[np.uint8], p: int, pow10: NDArray[np.float64])
     return _put_digits(buf, p + 2, ax, 2 if ax < 100 else 3, 3)
 
 
-@kernel()
+@kernel(nogil=True)
 def append_fields(
     lines: NDArray[np.uint8],
     values: NDArray[np.float32],
