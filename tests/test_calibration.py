@@ -275,6 +275,27 @@ def test_clamp_when_stationary_and_wheel_speed_source():
     assert (wheels.extra["scale_source"] == cal.SRC_WHEELS).all()
 
 
+def test_wheel_slip_divides_the_wheel_speed_and_the_config_overrides_the_file():
+    log = drive([Seg(10.0), Seg(10.0, speed=0.3)])
+    plain = run_detailed(log, config("speed.source=wheels")).trajectory
+    slip_file = cal.Calibration(wheels=cal.WheelSlip(0.02, 0.001, np.array([0.02])))
+    slipped = run_detailed(log, config("speed.source=wheels"), calibration=slip_file)
+    np.testing.assert_allclose(slipped.trajectory.speed, plain.speed / 1.02, rtol=1e-12)
+    forced = run_detailed(
+        log, config("speed.source=wheels", "autocal.wheel_slip=0.05"), calibration=slip_file
+    )
+    np.testing.assert_allclose(forced.trajectory.speed, plain.speed / 1.05, rtol=1e-12)
+    # The online fit compares the flow (scale 1.1 here) with the wheels' ground speed: a
+    # declared slip of 2 % says the ground moved 2 % less than these exact wheels turned.
+    learned = run_detailed(log, config("autocal.wheel_slip=0.02")).trajectory
+    naive = run_detailed(log, config()).trajectory
+    moving = learned.t > 15.0
+    assert np.median(naive.extra["scale"][moving]) == pytest.approx(1.1, rel=1e-9)
+    assert np.median(learned.extra["scale"][moving]) == pytest.approx(1.1 * 1.02, rel=1e-9)
+    with pytest.raises(cal.InputError, match="wheel_slip"):
+        run_detailed(log, config("autocal.wheel_slip=-1.5"))
+
+
 def test_fit_curve_matches_numpy_polyfit():
     rng = np.random.default_rng(2)
     h = np.repeat([0.2, 0.3, 0.4, 0.5, 0.6], 3)
@@ -292,8 +313,11 @@ def test_fit_curve_matches_numpy_polyfit():
 def test_calibration_file_round_trip(tmp_path):
     c = cal.fit_curve([0.2, 0.3, 0.4, 0.5], [1.0, 1.05, 1.07, 1.08], ["a", "b", "c", "d"])
     seg = cal.Segment(-math.inf, 100.0, cal.fit_curve([0.3, 0.3, 0.3], [1.0, 1.01, 1.02]))
-    cal.write_calibration(tmp_path / "c.toml", cal.Calibration({"night": c}, (seg,)))
+    slip = cal.WheelSlip(0.011, 0.002, np.array([0.01, 0.012]), ("a", "b"))
+    cal.write_calibration(tmp_path / "c.toml", cal.Calibration({"night": c}, (seg,), wheels=slip))
     back = cal.read_calibration(tmp_path / "c.toml")
+    assert back.wheels is not None and back.wheels.slip == 0.011 and back.wheels.std == 0.002
+    np.testing.assert_array_equal(back.wheels.runs, slip.runs)
     np.testing.assert_allclose(back.curve("night").coefficients, c.coefficients, rtol=1e-15)
     np.testing.assert_allclose(back.curve("night").covariance, c.covariance, rtol=1e-15)
     assert back.curve("night").labels == ("a", "b", "c", "d")

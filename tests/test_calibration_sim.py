@@ -48,6 +48,29 @@ def mixed():
     return sim.simulate("mixed-surfaces", seed=1, overrides=MIXED)
 
 
+@pytest.fixture(scope="module")
+def sand_calibration(tmp_path_factory):
+    """`flowodom calibrate manual` on the night runs of calibration-heights (on sand, with a
+    reference and wheels): the night curve and the wheels' slip, through the file."""
+    runs = sim.simulate_runs("calibration-heights", 5, {"calibration.lightings": ["night"]})
+    scales = [cal.run_scale(r.log, build_config(r.log.meta), label=r.name) for r in runs]
+    path = tmp_path_factory.mktemp("cal") / "calibration.toml"
+    fitted = cal.with_curves(None, cal.fit_manual(scales), cal.fit_wheel_slip(scales))
+    cal.write_calibration(path, fitted)
+    return cal.read_calibration(path)
+
+
+def test_wheel_slip_from_the_calibration_runs(sand_calibration):
+    w = sand_calibration.wheels
+    assert w is not None and w.runs.size == 10
+    # Wheel over true distance: the sand's base slip, seen through each run's wheel radius
+    # errors (0.3 % static, 0.4 % wander per wheel), so within 0.4 % and its own 3 sigma.
+    sand = DEFAULTS["surface"]["sand"]["slip"]
+    assert abs(w.slip - sand) < 0.004
+    assert abs(w.slip - sand) < 3 * w.std + 0.1 * sand
+    assert w.std == pytest.approx(np.std(w.runs, ddof=1) / np.sqrt(10))
+
+
 def test_manual_fit_recovers_the_day_and_night_curves():
     runs = sim.simulate_runs(
         "calibration-heights", seed=0, overrides={"path.start_stop_s": 5, "path.end_stop_s": 5}
@@ -85,6 +108,17 @@ def test_mixed_surfaces_online_and_batch_scale(mixed):
     assert max(abs(e) for e in e_batch) < 0.02
 
 
+def test_mixed_surfaces_with_the_sand_wheel_slip(mixed, sand_calibration):
+    """The slip measured on sand corrects the wheels on every surface (grass 0.8 %, sand 1 %,
+    mud 1.2 % in the simulator); what a single terrain value leaves is the surfaces' spread."""
+    slip_only = cal.Calibration(wheels=sand_calibration.wheels)
+    cfg = build_config(mixed.log.meta, sets=["speed.scale=batch"])
+    e = np.abs(_late_errors(run_detailed(mixed.log, cfg, calibration=slip_only), mixed.truth))
+    plain = np.abs(_late_errors(run_detailed(mixed.log, cfg), mixed.truth))
+    assert len(e) >= 3 and e.mean() < 0.01 and e.max() < 0.012
+    assert e.mean() < 0.6 * plain.mean()
+
+
 def test_mixed_surfaces_batch_within_one_percent_without_base_slip():
     no_slip = {**MIXED, **{f"surface.{s}.slip": 0.0 for s in MIXED["path.surfaces"]}}
     r = sim.simulate("mixed-surfaces", seed=1, overrides=no_slip)
@@ -108,17 +142,23 @@ def test_heuristics_refuse_turns_and_slip_and_accept_clean_windows(mixed):
     assert abs(np.median(err)) < 0.01 and np.percentile(np.abs(err), 95) < 0.025
 
 
-def test_moses_lake_night_distance_with_online_calibration():
-    r = sim.simulate("moses-lake-night", seed=0, scale=0.5)
-    dist = {}
-    for scale in ("none", "online"):
-        tr = run_detailed(r.log, build_config(r.log.meta, sets=[f"speed.scale={scale}"]))
-        d = np.trapezoid(np.abs(tr.trajectory.speed), tr.trajectory.t)
-        dist[scale] = abs(d / r.info["distance_m"] - 1)
-    # The sand's 1 % base wheel slip biases the learned scale by about that much (see
-    # docs/calibration.md): within 1.5 % here, and many times better than uncalibrated.
-    assert dist["online"] < 0.015
-    assert dist["none"] > 5 * dist["online"]
+def test_moses_lake_night_distance_with_online_calibration(sand_calibration):
+    """The paper's workflow: manual calibration runs on the terrain first (their curve is the
+    fallback, their wheel slip corrects the wheels), then online calibration while driving."""
+    errors = []
+    for seed in (0, 1):
+        r = sim.simulate("moses-lake-night", seed=seed, scale=0.5)
+        dist = {}
+        for scale, calib in (("none", None), ("online", None), ("online", sand_calibration)):
+            cfg = build_config(r.log.meta, sets=[f"speed.scale={scale}"])
+            tr = run_detailed(r.log, cfg, calibration=calib)
+            d = np.trapezoid(np.abs(tr.trajectory.speed), tr.trajectory.t)
+            dist[scale, calib is not None] = abs(d / r.info["distance_m"] - 1)
+        assert dist["online", True] <= 0.01
+        assert dist["none", False] > 10 * dist["online", True]
+        errors.append(dist["online", False] - dist["online", True])
+    # Without the slip the wheels' 1 % over-reading passes into the scale.
+    assert np.mean(errors) > 0.004
 
 
 def test_fallback_when_driving_at_a_height_without_data():

@@ -63,6 +63,7 @@ from .state import (
     P_SCALE_TAU,
     P_SPEED_SOURCE,
     P_UNIT_VAR,
+    P_WHEEL_SLIP,
     S_CAL_CACHE,
     S_CAL_FORGET_DT,
     S_CAL_LAST,
@@ -297,12 +298,14 @@ def on_imu(st: Array, prm: Array, t: float, wz: float) -> None:
 
 @kernel()
 def on_wheels(st: Array, prm: Array, d: Array) -> None:
-    """Wheel sample: speeds d (m/s, NaN-padded); st[S_WHEEL_SPEED] already holds their mean."""
+    """Wheel sample: speeds d (m/s, NaN-padded); st[S_WHEEL_SPEED] already holds their mean
+    over the ground (divided by 1 + base slip)."""
     if prm[P_AC_ON] <= 0.0:
         return
     w = S_CAL_WIN
-    m = st[S_WHEEL_SPEED]
-    scale = max(abs(m), prm[P_AC_NOISE_FLOOR], 1e-9)
+    m = st[S_WHEEL_SPEED]  # ground speed: the wheels' mean corrected for their base slip
+    raw = m * (1.0 + prm[P_WHEEL_SLIP])
+    scale = max(abs(raw), prm[P_AC_NOISE_FLOOR], 1e-9)
     dev = 0.0
     npos = 0
     nneg = 0
@@ -311,7 +314,7 @@ def on_wheels(st: Array, prm: Array, d: Array) -> None:
         if math.isnan(d[i]):
             continue
         n += 1
-        dev = max(dev, abs(d[i] - m) / scale)
+        dev = max(dev, abs(d[i] - raw) / scale)
         if d[i] > 0.0:
             npos += 1
         elif d[i] < 0.0:
@@ -588,13 +591,25 @@ class Segment:
 
 
 @dataclass(frozen=True)
+class WheelSlip:
+    """The wheels' base slip on the calibration runs' terrain: wheel distance over true
+    distance, minus 1; mean over the runs, its standard error, and each run's value."""
+
+    slip: float
+    std: float
+    runs: Array
+    labels: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class Calibration:
-    """What a calibration file holds: a curve per condition class, and for a batch fit the
-    log's segments."""
+    """What a calibration file holds: a curve per condition class, the wheels' base slip when
+    the runs had wheels, and for a batch fit the log's segments."""
 
     curves: dict[str, ScaleCurve] = field(default_factory=dict)
     segments: tuple[Segment, ...] = ()
     source: str = "<memory>"
+    wheels: WheelSlip | None = None
 
     def curve(self, condition: str) -> ScaleCurve:
         if condition not in self.curves:
@@ -642,6 +657,14 @@ def calibration_to_toml(cal: Calibration) -> dict[str, Any]:
         "model": "s(h) = c0 + c1 h + c2 h^2, h in m, clamped into height_range_m",
         "condition": {name: _curve_table(c) for name, c in cal.curves.items()},
     }
+    if cal.wheels is not None:
+        w = cal.wheels
+        doc["wheels"] = {
+            "slip": float(w.slip),
+            "slip_std": float(w.std),
+            "points_slip": [float(x) for x in w.runs],
+            "points_label": list(w.labels),
+        }
     if cal.segments:
         doc["segment"] = [
             {"t_start": s.t_start, "t_end": s.t_end, **_curve_table(s.curve)} for s in cal.segments
@@ -688,7 +711,19 @@ def read_calibration(path: str | Path) -> Calibration:
         except (KeyError, TypeError, ValueError):
             raise InputError(where, "needs numeric t_start and t_end") from None
         segments.append(Segment(t0, t1, _curve_from_table(s, where)))
-    return Calibration(curves, tuple(segments), str(p))
+    wheels = None
+    if "wheels" in doc:
+        w = doc["wheels"]
+        try:
+            slip, std = float(w["slip"]), float(w.get("slip_std", "nan"))
+            runs = np.asarray(w.get("points_slip", []), dtype=np.float64)
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"{p} [wheels]", "needs a numeric slip") from None
+        if not -1.0 < slip < 1.0:
+            raise InputError(f"{p} [wheels]", f"slip {slip!r} must lie in (-1, 1)")
+        labels = tuple(str(x) for x in w.get("points_label", []))
+        wheels = WheelSlip(slip, std, runs, labels)
+    return Calibration(curves, tuple(segments), str(p), wheels)
 
 
 # ---- parameters from the configuration ----------------------------------------------------
@@ -709,9 +744,17 @@ def set_params(prm: Array, cfg: Config, cal: Calibration | None) -> None:
     prm[P_CLAMP_STATIONARY] = 1.0 if sp["clamp_when_stationary"] else 0.0
     prm[P_SCALE_TAU] = sp["scale_correlation_s"]
     prm[P_UNIT_VAR] = sp["uncalibrated_sigma"] ** 2
+    slip = ac["wheel_slip"]
+    if math.isnan(slip):
+        slip = cal.wheels.slip if cal is not None and cal.wheels is not None else 0.0
+    if not -1.0 < slip < 1.0:
+        raise InputError("[autocal] wheel_slip", f"{slip!r} must lie in (-1, 1)")
+    prm[P_WHEEL_SLIP] = slip
     if mode == MODE_MANUAL and cal is None:
         raise InputError("[speed] scale", "'manual' needs a [speed] calibration file")
-    if cal is not None and mode != MODE_NONE:
+    # A file with only the wheels' slip (no curves) leaves the scale to the online fit.
+    slip_only = cal is not None and not cal.curves and cal.wheels is not None
+    if cal is not None and mode != MODE_NONE and not (slip_only and mode != MODE_MANUAL):
         curve = cal.curve(sp["condition"])
         prm[P_MAN_OK] = 1.0
         prm[P_MAN_C : P_MAN_C + 3] = curve.coefficients
@@ -906,6 +949,7 @@ class RunScale:
     scale: float
     flow_distance: float  # m, integrated unscaled flow speed
     true_distance: float  # m, from the reference or the command line
+    wheel_distance: float = math.nan  # m, integrated mean wheel speed (nan: no wheels)
 
 
 def _similarity_scale(p: Array, q: Array) -> float:
@@ -974,7 +1018,11 @@ def run_scale(
         c = _similarity_scale(traj.position[inside], q)
         scale = 1.0 / c
         true = flow_dist / scale
-    return RunScale(name, cfg["speed"]["condition"], height, scale, flow_dist, true)
+    wheels = math.nan
+    if log.wheels is not None:
+        mean = np.nanmean(log.wheels.speed, axis=1)
+        wheels = float(np.trapezoid(np.abs(mean), log.wheels.t))
+    return RunScale(name, cfg["speed"]["condition"], height, scale, flow_dist, true, wheels)
 
 
 def fit_manual(runs: Sequence[RunScale]) -> dict[str, ScaleCurve]:
@@ -986,7 +1034,24 @@ def fit_manual(runs: Sequence[RunScale]) -> dict[str, ScaleCurve]:
     return out
 
 
-def with_curves(cal: Calibration | None, curves: Mapping[str, ScaleCurve]) -> Calibration:
-    """`cal` with `curves` added or replacing its curves of the same conditions."""
+def fit_wheel_slip(runs: Sequence[RunScale]) -> WheelSlip | None:
+    """The wheels' base slip from the calibration runs that had wheels (None without any):
+    the mean of wheel distance over true distance minus 1, with its standard error."""
+    with_wheels = [r for r in runs if math.isfinite(r.wheel_distance)]
+    if not with_wheels:
+        return None
+    slips = np.array([r.wheel_distance / r.true_distance - 1.0 for r in with_wheels])
+    n = len(slips)
+    std = float(np.std(slips, ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+    return WheelSlip(float(np.mean(slips)), std, slips, tuple(r.label for r in with_wheels))
+
+
+def with_curves(
+    cal: Calibration | None, curves: Mapping[str, ScaleCurve], wheels: WheelSlip | None = None
+) -> Calibration:
+    """`cal` with `curves` added or replacing its curves of the same conditions, and with
+    `wheels` when given."""
     base = cal if cal is not None else Calibration()
-    return replace(base, curves={**base.curves, **curves})
+    return replace(
+        base, curves={**base.curves, **curves}, wheels=wheels if wheels is not None else base.wheels
+    )

@@ -257,6 +257,12 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "new points arrive), so the scale follows surface changes; inf: never",
             ),
             "height_max_m": Key(2.56, "heights above this share the top height bin (m)"),
+            "wheel_slip": Key(
+                math.nan,
+                "the wheels' base slip on this terrain (surface speed over ground speed, minus 1; "
+                "sand ~0.01): their speed is divided by 1 + slip before it calibrates the flow "
+                "or stands in for it; nan: from the calibration file, else 0",
+            ),
         },
     ),
     "reference": (

@@ -63,6 +63,7 @@ from .state import (
     P_SIZE,
     P_SPEED_VAR,
     P_STAT_FLOW,
+    P_WHEEL_SLIP,
     S_ANG_H,
     S_AXES,
     S_BIAS,
@@ -271,7 +272,8 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
             if not math.isnan(d[i]):
                 s += d[i]
                 n += 1
-        st[S_WHEEL_SPEED] = s / max(n, 1)
+        # Over the ground: the wheels turn faster than they travel by their base slip.
+        st[S_WHEEL_SPEED] = s / max(n, 1) / (1.0 + prm[P_WHEEL_SLIP])
         st[S_T_WHEELS] = t
         stationary.on_wheels(st, prm, t, d)
         cal.on_wheels(st, prm, d)

@@ -169,6 +169,7 @@ P_AC_MIN_QUALITY = _p.field(1)  # min flow quality in a window
 P_AC_MEMORY = _p.field(1)  # forgetting time constant over moving time (s); inf: none
 P_AC_BIN = _p.field(1)  # height bin width (m)
 P_AC_MAX_PITCH = _p.field(1)  # max |sin pitch| (wheels slip uphill)
+P_WHEEL_SLIP = _p.field(1)  # wheels' base slip ratio: ground speed = wheel / (1 + slip)
 # [flow] kind = angular (speed.py)
 P_ANGULAR = _p.field(1)  # 1: the flow payload is image-motion rate (rad/s), made metric
 P_ANG_SCALE = _p.field(1)  # multiplies the logged rate (calibration)

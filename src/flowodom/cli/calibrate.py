@@ -95,13 +95,19 @@ def main_manual(args: argparse.Namespace) -> int:
             f"(flow {r.flow_distance:.2f} m / true {r.true_distance:.2f} m)"
         )
     curves = cal.fit_manual(runs)
+    wheels = cal.fit_wheel_slip(runs)
     out = Path(args.output)
     old = cal.read_calibration(out) if out.exists() else None
     kept = [c for c in (old.curves if old else {}) if c not in curves]
-    result = cal.with_curves(old, curves)
+    result = cal.with_curves(old, curves, wheels)
     cal.write_calibration(out, result)
     for name, c in curves.items():
         print(_describe(name, c))
+    if wheels is not None:
+        print(
+            f"wheel slip {100 * wheels.slip:.2f} % +- {100 * wheels.std:.2f} % "
+            f"from {wheels.runs.size} runs with wheels"
+        )
     if kept:
         print(f"kept condition(s) {', '.join(kept)} from the existing {out}")
     if args.plot:
