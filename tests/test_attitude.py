@@ -15,6 +15,7 @@ from flowodom.attitude import (
     _sos_step,
     _tilt,
     euler_jacobian,
+    matrix_from_quat,
     quat_from_rpy,
     quat_mul_rotvec,
     refresh,
@@ -248,6 +249,9 @@ def test_kernel_rotations_match_scipy() -> None:
         ypr = rng.uniform([-np.pi, -1.5, -np.pi], [np.pi, 1.5, np.pi])
         rot = Rotation.from_euler("ZYX", ypr)
         st[S_QG : S_QG + 4] = np.roll(rot.as_quat(), 1)
+        q = quat_from_rpy(ypr[2], ypr[1], ypr[0])
+        assert abs(abs(q @ st[S_QG : S_QG + 4]) - 1.0) < 1e-14
+        np.testing.assert_allclose(matrix_from_quat(q), rot.as_matrix(), atol=1e-14)
         rv = rng.normal(0.0, 10.0 ** rng.uniform(-9, 0), 3)  # series and closed form
         quat_mul_rotvec(st, S_QG, rv[0], rv[1], rv[2], st, S_Q)
         got = Rotation.from_quat(np.roll(st[S_Q : S_Q + 4], -1))

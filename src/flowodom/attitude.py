@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from . import stationary
 from ._kernel import kernel
@@ -169,13 +168,23 @@ def tilt_from_accel(accel: Array) -> tuple[float, float]:
 
 
 def quat_from_rpy(roll: float, pitch: float, yaw: float) -> Array:
-    """qw, qx, qy, qz of ZYX Euler angles (rad)."""
-    q = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat()  # scipy: qx qy qz qw
-    return np.array([q[3], q[0], q[1], q[2]])
+    """qw, qx, qy, qz of ZYX Euler angles (rad), by the kernel's own composition."""
+    q = np.empty(4)
+    _set_euler(q, 0, float(roll), float(pitch), float(yaw))
+    return q
+
+
+def matrix_from_quat(q: Array) -> Array:
+    """3x3 rotation matrix of a unit quaternion qw, qx, qy, qz, by the kernel's formula."""
+    r = np.empty(9)
+    rotation_matrix(np.asarray(q, dtype=np.float64), 0, r, 0)
+    return r.reshape(3, 3)
 
 
 def rpy_from_quat(q: Array) -> Array:
     """(N, 3) roll, pitch, yaw (rad, ZYX) of (N, 4) qw-first quaternions."""
+    from scipy.spatial.transform import Rotation  # here: its import costs ~0.4 s per command
+
     q = np.atleast_2d(q)
     ypr = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_euler("ZYX")
     return ypr[:, ::-1]

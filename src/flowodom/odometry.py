@@ -17,13 +17,13 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation, Slerp
 
 from . import attitude, stationary
 from . import calibration as cal
 from ._kernel import kernel
 from .attitude import (
     euler_jacobian,
+    matrix_from_quat,
     quat_from_rpy,
     rotation_matrix,
     tilt_from_accel,
@@ -400,7 +400,7 @@ def make_params(
     prm = np.zeros(P_SIZE)
     prm[P_HOLONOMIC] = 1.0 if cfg["motion"]["model"] == "holonomic" else 0.0
     roll, pitch, yaw = np.radians(cfg["flow"]["mount_rpy_deg"])
-    r_bs = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    r_bs = matrix_from_quat(quat_from_rpy(roll, pitch, yaw))
     prm[P_R_BS : P_R_BS + 9] = r_bs.ravel()
     prm[P_LEVER : P_LEVER + 3] = cfg["flow"]["lever_arm_m"]
     prm[P_FWD : P_FWD + 3] = forward_axis(r_bs)
@@ -483,7 +483,7 @@ def initial_state(pose: InitialPose) -> Array:
     st[S_POS : S_POS + 3] = pose.position
     st[S_COV : S_COV + 36] = pose.cov.ravel()
     # Until the first flow sample, speed noise acts along the initial heading.
-    r = Rotation.from_quat(pose.quat[[1, 2, 3, 0]]).as_matrix()
+    r = matrix_from_quat(pose.quat)
     st[S_AXES : S_AXES + 3] = r[:, 0]
     st[S_AXES + 3 : S_AXES + 6] = r[:, 1]
     st[S_T_COV] = np.nan
@@ -694,6 +694,8 @@ def _reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:
     ref = log.reference
     if ref is None:
         return None, None
+    from scipy.spatial.transform import Rotation, Slerp  # only with a reference: ~0.4 s import
+
     pos = np.array([np.interp(t, ref.t, ref.position[:, i]) for i in range(3)])
     quat = None
     if ref.quat is not None:
@@ -712,6 +714,8 @@ def _with_reference_attitude(log: Log, flow: Array) -> Array:
     ref = log.reference
     if ref is None or ref.quat is None:
         raise InputError(log.source, "[reference] use_attitude needs a reference with qw..qz")
+    from scipy.spatial.transform import Rotation, Slerp
+
     if len(ref.t) > 1:
         tc = np.clip(log.flow.t, ref.t[0], ref.t[-1])
         rot = Slerp(ref.t, Rotation.from_quat(ref.quat[:, [1, 2, 3, 0]]))(tc)
