@@ -227,11 +227,11 @@ def test_complementary_pair_sums_to_one_and_cuts_at_fc() -> None:
         responses.append(np.fft.rfft(h))
     total = responses[0] + responses[1]
     np.testing.assert_allclose(total, 1.0, atol=1e-9)
-    f, h_ref = signal.sosfreqz(tilt_filter(fc, 2, fs), worN=np.fft.rfftfreq(n, 1 / fs), fs=fs)
+    f, h_ref = signal.sosfreqz(tilt_filter(fc, 2, fs)[0], worN=np.fft.rfftfreq(n, 1 / fs), fs=fs)
     # The implemented low-pass is scipy's design, and its -3 dB point is the cutoff.
     tail = np.abs(h_ref) > 1e-6
     np.testing.assert_allclose(responses[0][tail], h_ref[tail], rtol=1e-6, atol=1e-9)
-    _, h_fc = signal.sosfreqz(tilt_filter(fc, 2, fs), worN=[fc], fs=fs)
+    _, h_fc = signal.sosfreqz(tilt_filter(fc, 2, fs)[0], worN=[fc], fs=fs)
     assert abs(h_fc[0]) == pytest.approx(1 / math.sqrt(2), rel=1e-9)
     assert f[0] == 0.0 and abs(responses[0][0]) == pytest.approx(1.0, abs=1e-9)
 
@@ -277,6 +277,27 @@ def test_kernel_rotations_match_scipy() -> None:
     assert worst_tilt < 1e-14
     assert worst_atan < 1e-15
     assert worst_jac < 1e-5 / math.cos(1.5)
+
+
+def test_tilt_filter_design_cached_exactly() -> None:
+    """The design comes from scipy once, then from the cache, bit for bit."""
+    import uuid
+
+    from flowodom._kernel import cached_design
+
+    want = signal.butter(3, 0.07, fs=123.0, output="sos")
+    for rate in (123.0, 123.0000001):  # the rate to 6 digits
+        sos, zi = tilt_filter(0.07, 3, rate)
+        np.testing.assert_array_equal(sos, want)
+        np.testing.assert_array_equal(zi, signal.sosfilt_zi(want))
+    key, calls = uuid.uuid4().hex, []
+
+    def design() -> list[list[float]]:
+        calls.append(1)
+        return [[0.1, 1 / 3]]
+
+    assert cached_design(key, design) == cached_design(key, design) == [[0.1, 1 / 3]]
+    assert len(calls) == 1
 
 
 def test_sos_is_stable_for_long_runs_at_200_hz() -> None:

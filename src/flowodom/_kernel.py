@@ -13,7 +13,11 @@ run. The estimator's kernel spans several modules: when any of them changes, dro
 from __future__ import annotations
 
 import hashlib
+import json
+import os
+import tempfile
 from collections.abc import Callable
+from importlib import metadata
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -71,3 +75,30 @@ def invalidate_if_changed() -> None:
     except OSError:
         # A read-only install cannot hold a cache anyway; numba then compiles in memory.
         pass
+
+
+def cached_design(key: str, design: Callable[[], list[list[float]]]) -> list[list[float]]:
+    """Numbers designed once (a filter's coefficients), from a JSON file beside the compiled
+    kernel, keyed by `key` and scipy's version: `design()` runs only on a miss. Importing
+    scipy.signal for the design costs ~0.45 s, more than a long log's estimation takes."""
+    cache = Path(__file__).parent / "__pycache__" / "designs.json"
+    full = f"scipy {metadata.version('scipy')}: {key}"
+    try:
+        table = json.loads(cache.read_text())
+    except (OSError, ValueError):
+        table = {}
+    if full in table:
+        return list(table[full])
+    value = design()
+    # The newest 32 designs (dicts keep insertion order).
+    table = {k: table[k] for k in list(table)[-31:]}
+    table[full] = value
+    try:
+        cache.parent.mkdir(exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=cache.parent, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            json.dump(table, f)
+        os.replace(tmp, cache)
+    except OSError:
+        pass  # a read-only install designs every time
+    return value

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import stationary
-from ._kernel import kernel
+from ._kernel import cached_design, kernel
 from .errors import ConfigError
 from .state import (
     P_BIAS_MIN_S,
@@ -203,9 +203,12 @@ def planet(cfg: Mapping[str, Mapping[str, Any]]) -> tuple[float, float]:
     return PLANETS[site["planet"]]
 
 
-def tilt_filter(cutoff_hz: float, order: int, rate_hz: float) -> NDArray[np.float64]:
+def tilt_filter(
+    cutoff_hz: float, order: int, rate_hz: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The low-pass half of the matched complementary pair: Butterworth second-order sections
-    (scipy's sos layout). The high-pass half is exactly 1 - low-pass."""
+    (scipy's sos layout) and their steady-state initial conditions per unit input
+    (`sosfilt_zi`). The high-pass half is exactly 1 - low-pass."""
     if not 0.0 < cutoff_hz < 0.5 * rate_hz:
         raise ConfigError(
             f"attitude.tilt_cutoff_hz = {cutoff_hz} must lie in (0, {0.5 * rate_hz:g}) Hz "
@@ -213,9 +216,20 @@ def tilt_filter(cutoff_hz: float, order: int, rate_hz: float) -> NDArray[np.floa
         )
     if not 1 <= order <= 8:
         raise ConfigError(f"attitude.tilt_order = {order} must be 1 to 8")
-    from scipy import signal  # here, not at the top: its import costs ~0.4 s per command
+    # The rate to 6 significant digits (an IMU clock's own error is larger), so every log of
+    # one IMU shares the design and its cache entry.
+    rate = float(f"{rate_hz:.6g}")
 
-    return np.asarray(signal.butter(order, cutoff_hz, fs=rate_hz, output="sos"))
+    def design() -> list[list[float]]:
+        from scipy import signal
+
+        sos = signal.butter(order, cutoff_hz, fs=rate, output="sos")
+        zi = signal.sosfilt_zi(sos)
+        return [[float(x) for x in row] for row in np.column_stack([sos, zi])]
+
+    key = f"butter order {order} cutoff {cutoff_hz!r} Hz at {rate!r} Hz, with zi"
+    table = np.array(cached_design(key, design))
+    return table[:, :6], table[:, 6:]
 
 
 def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: float) -> None:
@@ -234,10 +248,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
     prm[P_BIAS_MIN_S] = a["bias_min_s"]
     prm[P_CLAMP_RATE] = 1.0 if a["clamp_rate_when_stationary"] else 0.0
     if a["gravity_tilt"]:
-        sos = tilt_filter(a["tilt_cutoff_hz"], a["tilt_order"], imu_rate_hz)
-        from scipy import signal
-
-        zi = signal.sosfilt_zi(sos)
+        sos, zi = tilt_filter(a["tilt_cutoff_hz"], a["tilt_order"], imu_rate_hz)
         prm[P_TILT_ON] = 1.0
         prm[P_TILT_NSEC] = len(sos)
         prm[P_TILT_SOS : P_TILT_SOS + sos.size] = sos.ravel()

@@ -355,9 +355,7 @@ def payload_rows() -> Array:
 
 def preload() -> None:
     """Load (or compile) the batch kernel now, e.g. in a thread while files are read: loading
-    numba's cached machine code and importing scipy.signal (the tilt filter's design) take
-    most of a second."""
-    from scipy import signal  # noqa: F401
+    numba's cached machine code takes a third of a second."""
 
     t = np.empty(0)
     d = np.empty((0, 1))
