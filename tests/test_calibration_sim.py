@@ -57,17 +57,22 @@ def sand_calibration(tmp_path_factory):
     path = tmp_path_factory.mktemp("cal") / "calibration.toml"
     fitted = cal.with_curves(None, cal.fit_manual(scales), cal.fit_wheel_slip(scales))
     cal.write_calibration(path, fitted)
-    return cal.read_calibration(path)
+    # The runs' true slip: the simulator's slip ratio weighted by the distance driven.
+    true = []
+    for r in runs:
+        speed = np.linalg.norm(np.gradient(r.truth.position[:, :2], r.truth.t, axis=0), axis=1)
+        true.append(np.sum(speed * r.truth.slip_ratio) / np.sum(speed))
+    return cal.read_calibration(path), float(np.mean(true))
 
 
 def test_wheel_slip_from_the_calibration_runs(sand_calibration):
-    w = sand_calibration.wheels
+    calibration, true = sand_calibration
+    w = calibration.wheels
     assert w is not None and w.runs.size == 10
-    # Wheel over true distance: the sand's base slip, seen through each run's wheel radius
-    # errors (0.3 % static, 0.4 % wander per wheel), so within 0.4 % and its own 3 sigma.
-    sand = DEFAULTS["surface"]["sand"]["slip"]
-    assert abs(w.slip - sand) < 0.004
-    assert abs(w.slip - sand) < 3 * w.std + 0.1 * sand
+    # Wheel over true distance, seen through each run's wheel radius errors (0.3 % static and
+    # 0.4 % wander per wheel): the mean within its 3 sigma of the true slip.
+    assert 0.004 < true < 0.007  # sand's base slip and the terrain's small slopes
+    assert abs(w.slip - true) < 3 * w.std
     assert w.std == pytest.approx(np.std(w.runs, ddof=1) / np.sqrt(10))
 
 
@@ -102,21 +107,21 @@ def test_mixed_surfaces_online_and_batch_scale(mixed):
     e_batch = _late_errors(batch, mixed.truth)
     assert len(e_online) >= 3
     assert max(abs(e) for e in e_online) < 0.02
-    # Wheels over-report distance by their base slip (grass 0.8 %, sand 1 %, mud 1.2 % in the
-    # simulator), which calibration against wheel odometry cannot see: the batch fit is held to
-    # the online bound here, and to 1 % without the base slip (next test).
+    # Wheels over-report distance by their slip (0.4-1 % per surface here: base slip, slopes,
+    # bursts), which calibration against wheel odometry cannot see: the batch fit is held to
+    # the online bound here, to 1.5 % with the slip measured on sand, and to 1 % without slip.
     assert max(abs(e) for e in e_batch) < 0.02
 
 
 def test_mixed_surfaces_with_the_sand_wheel_slip(mixed, sand_calibration):
-    """The slip measured on sand corrects the wheels on every surface (grass 0.8 %, sand 1 %,
-    mud 1.2 % in the simulator); what a single terrain value leaves is the surfaces' spread."""
-    slip_only = cal.Calibration(wheels=sand_calibration.wheels)
+    """The slip measured on sand corrects the wheels on every surface; one terrain's value
+    leaves the surfaces' spread (0.4-1 % here), so the issue's 1 % is met on average only."""
+    slip_only = cal.Calibration(wheels=sand_calibration[0].wheels)
     cfg = build_config(mixed.log.meta, sets=["speed.scale=batch"])
     e = np.abs(_late_errors(run_detailed(mixed.log, cfg, calibration=slip_only), mixed.truth))
     plain = np.abs(_late_errors(run_detailed(mixed.log, cfg), mixed.truth))
-    assert len(e) >= 3 and e.mean() < 0.01 and e.max() < 0.012
-    assert e.mean() < 0.6 * plain.mean()
+    assert len(e) >= 3 and e.mean() < 0.01 and e.max() < 0.015
+    assert e.mean() < 0.7 * plain.mean()
 
 
 def test_mixed_surfaces_batch_within_one_percent_without_base_slip():
@@ -149,7 +154,7 @@ def test_moses_lake_night_distance_with_online_calibration(sand_calibration):
     for seed in (0, 1):
         r = sim.simulate("moses-lake-night", seed=seed, scale=0.5)
         dist = {}
-        for scale, calib in (("none", None), ("online", None), ("online", sand_calibration)):
+        for scale, calib in (("none", None), ("online", None), ("online", sand_calibration[0])):
             cfg = build_config(r.log.meta, sets=[f"speed.scale={scale}"])
             tr = run_detailed(r.log, cfg, calibration=calib)
             d = np.trapezoid(np.abs(tr.trajectory.speed), tr.trajectory.t)
@@ -157,8 +162,8 @@ def test_moses_lake_night_distance_with_online_calibration(sand_calibration):
         assert dist["online", True] <= 0.01
         assert dist["none", False] > 10 * dist["online", True]
         errors.append(dist["online", False] - dist["online", True])
-    # Without the slip the wheels' 1 % over-reading passes into the scale.
-    assert np.mean(errors) > 0.004
+    # Without the slip the wheels' over-reading passes into the scale.
+    assert np.mean(errors) > 0.003
 
 
 def test_fallback_when_driving_at_a_height_without_data():

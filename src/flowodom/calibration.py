@@ -1020,8 +1020,10 @@ def run_scale(
         true = flow_dist / scale
     wheels = math.nan
     if log.wheels is not None:
+        # Signed: a calibration run drives one way, and the encoders' noise while parked then
+        # averages out instead of adding up as its magnitude would.
         mean = np.nanmean(log.wheels.speed, axis=1)
-        wheels = float(np.trapezoid(np.abs(mean), log.wheels.t))
+        wheels = abs(float(np.trapezoid(mean, log.wheels.t)))
     return RunScale(name, cfg["speed"]["condition"], height, scale, flow_dist, true, wheels)
 
 
