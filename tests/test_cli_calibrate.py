@@ -35,6 +35,9 @@ def test_manual_calibration_file_is_used_by_run(tmp_path, capsys):
     assert "[night] s(h)" in text and fig.stat().st_size > 1000
     curve = cal.read_calibration(out).curve("night")
     np.testing.assert_allclose(curve.scales, [1.0, 1.05, 1.08, 1.09], rtol=2e-3)
+    # The exact wheels cover the 15 m: no slip.
+    wheels = cal.read_calibration(out).wheels
+    assert wheels is not None and abs(wheels.slip) < 2e-3 and "wheel slip" in text
     # A day curve added later keeps the night one.
     assert main(["calibrate", "manual", runs[0], "-o", str(out), "--distance", "15", *SETS]) == 0
     assert set(cal.read_calibration(out).curves) == {"day", "night"}
@@ -69,6 +72,15 @@ def test_batch_calibration_command(tmp_path, capsys):
     assert c.curve("day").coefficients[0] == pytest.approx(1.1, rel=1e-9)
     assert len(c.segments) == 1 and windows.exists()
     assert "windows accepted" in capsys.readouterr().out
+    # With a file declaring 2 % wheel slip, the fit is against 2 % less ground, and the batch
+    # file keeps the slip.
+    slipping = tmp_path / "slip.toml"
+    cal.write_calibration(slipping, cal.Calibration(wheels=cal.WheelSlip(0.02, 0.0, np.zeros(0))))
+    given = ["--set", f"speed.calibration={slipping}"]
+    assert main(["calibrate", "batch", run, "-o", str(out), *SETS, *given]) == 0
+    c = cal.read_calibration(out)
+    assert c.curve("day").coefficients[0] == pytest.approx(1.1 * 1.02, rel=1e-9)
+    assert c.wheels is not None and c.wheels.slip == 0.02
 
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):

@@ -124,6 +124,9 @@ def main_batch(args: argparse.Namespace) -> int:
     result = run_detailed(log, cfg)
     w = result.windows
     fit = cal.fit_batch(w, cfg["speed"]["condition"], cfg["autocal"]["bandwidth_m"])
+    # The windows were judged against the wheels corrected by the input file's slip: keep it.
+    given = cal.load_calibration(cfg)
+    fit = cal.with_curves(fit, {}, given.wheels if given is not None else None)
     cal.write_calibration(args.output, fit)
     print(f"{int(w.accepted.sum())} of {len(w)} windows accepted")
     for name, c in fit.curves.items():
