@@ -296,6 +296,16 @@ def test_wheel_slip_divides_the_wheel_speed_and_the_config_overrides_the_file():
         run_detailed(log, config("autocal.wheel_slip=-1.5"))
 
 
+def test_wheel_slip_leaves_out_implausible_runs():
+    def run(label: str, wheel: float) -> cal.RunScale:
+        return cal.RunScale(label, "day", 0.3, 1.0, 10.0, 10.0, wheel)
+
+    w = cal.fit_wheel_slip([run("a", 10.1), run("b", 10.05), run("dead", 0.0), run("n", np.nan)])
+    assert w is not None and w.labels == ("a", "b") and w.left_out == ("dead",)
+    assert w.slip == pytest.approx(0.0075) and w.std == pytest.approx(0.0025)
+    assert cal.fit_wheel_slip([run("dead", 0.0)]) is None
+
+
 def test_fit_curve_matches_numpy_polyfit():
     rng = np.random.default_rng(2)
     h = np.repeat([0.2, 0.3, 0.4, 0.5, 0.6], 3)

@@ -50,3 +50,9 @@ def test_round_trip_in_row_order_across_blocks(tmp_path: Path, suffix: str) -> N
         np.testing.assert_allclose(back[name], single[:, j], rtol=5e-7, atol=0.0)
     assert np.isnan(back["b"][5])
     np.testing.assert_allclose(back["last"], last, rtol=5e-7, atol=0.0)
+
+
+def test_empty_tables_write_only_the_header(tmp_path: Path) -> None:
+    path = tmp_path / "empty.csv"
+    write_table(path, {"t": np.empty(0)}, (("a", "b"), [np.empty((0, 2))]))
+    assert path.read_text() == "t,a,b\n"

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
@@ -34,6 +32,7 @@ _KERNEL_MODULES = (
     "calibration.py",
     "odometry.py",
     "_kernel.py",
+    "io/csvfloat.py",
 )
 
 
@@ -69,8 +68,9 @@ def invalidate_if_changed() -> None:
         pass
     try:
         cache.mkdir(exist_ok=True)
-        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
-            f.unlink(missing_ok=True)
+        for d in (cache, here / "io" / "__pycache__"):
+            for f in list(d.glob("*.nbi")) + list(d.glob("*.nbc")):
+                f.unlink(missing_ok=True)
         stamp.write_text(want)
     except OSError:
         # A read-only install cannot hold a cache anyway; numba then compiles in memory.
@@ -87,18 +87,22 @@ def cached_design(key: str, design: Callable[[], list[list[float]]]) -> list[lis
         table = json.loads(cache.read_text())
     except (OSError, ValueError):
         table = {}
-    if full in table:
-        return list(table[full])
+    if not isinstance(table, dict):
+        table = {}  # not ours: start again
+    hit = table.get(full)
+    if isinstance(hit, list) and all(
+        isinstance(row, list) and all(isinstance(x, float) for x in row) for row in hit
+    ):
+        return hit
     value = design()
     # The newest 32 designs (dicts keep insertion order).
     table = {k: table[k] for k in list(table)[-31:]}
     table[full] = value
+    from .io.tables import atomic_path  # a miss only: it imports pyarrow
+
     try:
-        cache.parent.mkdir(exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=cache.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(table, f)
-        os.replace(tmp, cache)
+        with atomic_path(cache) as tmp:
+            tmp.write_text(json.dumps(table))
     except OSError:
         pass  # a read-only install designs every time
     return value

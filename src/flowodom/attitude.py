@@ -81,7 +81,8 @@ def quat_mul_rotvec(q: Array, o: int, rx: float, ry: float, rz: float, out: Arra
     ny = w * by - x * bz + y * bw + z * bx
     nz = w * bz + x * by - y * bx + z * bw
     n2 = nw * nw + nx * nx + ny * ny + nz * nz
-    # Renormalise: near unit norm one Newton step for 1/sqrt is exact to double precision.
+    # Renormalise: near unit norm one Newton step for 1/sqrt (error (3/8)(n2 - 1)^2; a unit
+    # quaternion stays within 1e-15 of norm 1, where that is far below double precision).
     n = 1.5 - 0.5 * n2 if abs(n2 - 1.0) < 1e-6 else 1.0 / math.sqrt(n2)
     out[p] = nw * n
     out[p + 1] = nx * n
@@ -209,16 +210,16 @@ def tilt_filter(
     """The low-pass half of the matched complementary pair: Butterworth second-order sections
     (scipy's sos layout) and their steady-state initial conditions per unit input
     (`sosfilt_zi`). The high-pass half is exactly 1 - low-pass."""
-    if not 0.0 < cutoff_hz < 0.5 * rate_hz:
-        raise ConfigError(
-            f"attitude.tilt_cutoff_hz = {cutoff_hz} must lie in (0, {0.5 * rate_hz:g}) Hz "
-            f"for an IMU at {rate_hz:g} Hz"
-        )
-    if not 1 <= order <= 8:
-        raise ConfigError(f"attitude.tilt_order = {order} must be 1 to 8")
     # The rate to 6 significant digits (an IMU clock's own error is larger), so every log of
     # one IMU shares the design and its cache entry.
     rate = float(f"{rate_hz:.6g}")
+    if not 0.0 < cutoff_hz < 0.5 * rate:
+        raise ConfigError(
+            f"attitude.tilt_cutoff_hz = {cutoff_hz} must lie in (0, {0.5 * rate:g}) Hz "
+            f"for an IMU at {rate:g} Hz"
+        )
+    if not 1 <= order <= 8:
+        raise ConfigError(f"attitude.tilt_order = {order} must be 1 to 8")
 
     def design() -> list[list[float]]:
         from scipy import signal

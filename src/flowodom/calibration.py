@@ -157,6 +157,7 @@ YAW_LOWPASS_S = 0.2  # time constant of the yaw-rate low-pass: gyro noise off, a
 RIDGE = 0.2  # slope prior: heights spread much less than RIDGE * bandwidth fit a local constant
 SEGMENT_LAG = 8  # windows: ~30 s of accepted driving apart
 PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's flow/wheel ratio outside this is a fault, not a scale
+MAX_WHEEL_SLIP = 0.3  # a calibration run's wheel/true distance beyond 1 +- this is a fault
 
 
 # ---- compiled per-sample code (called from odometry.step) ---------------------------------
@@ -599,6 +600,7 @@ class WheelSlip:
     std: float
     runs: Array
     labels: tuple[str, ...] = ()
+    left_out: tuple[str, ...] = ()  # runs whose wheel distance is implausible (not saved)
 
 
 @dataclass(frozen=True)
@@ -1038,14 +1040,20 @@ def fit_manual(runs: Sequence[RunScale]) -> dict[str, ScaleCurve]:
 
 def fit_wheel_slip(runs: Sequence[RunScale]) -> WheelSlip | None:
     """The wheels' base slip from the calibration runs that had wheels (None without any):
-    the mean of wheel distance over true distance minus 1, with its standard error."""
+    the mean of wheel distance over true distance minus 1, with its standard error. One
+    value for all the runs given: calibrate each terrain into its own file."""
     with_wheels = [r for r in runs if math.isfinite(r.wheel_distance)]
-    if not with_wheels:
+    # A wheel that reads nothing, or a run out and back (the wheel distance is signed), is
+    # no slip: such runs are left out and named.
+    slip = {r.label: r.wheel_distance / r.true_distance - 1.0 for r in with_wheels}
+    good = [r for r in with_wheels if abs(slip[r.label]) < MAX_WHEEL_SLIP]
+    bad = tuple(r.label for r in with_wheels if r not in good)
+    if not good:
         return None
-    slips = np.array([r.wheel_distance / r.true_distance - 1.0 for r in with_wheels])
+    slips = np.array([slip[r.label] for r in good])
     n = len(slips)
     std = float(np.std(slips, ddof=1) / math.sqrt(n)) if n > 1 else math.nan
-    return WheelSlip(float(np.mean(slips)), std, slips, tuple(r.label for r in with_wheels))
+    return WheelSlip(float(np.mean(slips)), std, slips, tuple(r.label for r in good), bad)
 
 
 def with_curves(

@@ -9,7 +9,7 @@ from typing import Any
 from .. import calibration as cal
 from ..errors import InputError
 from ..odometry import run_detailed
-from .common import add_config_options, add_input_options, load
+from .common import add_config_options, add_input_options, load, warn
 
 
 def register(sub: Any) -> None:
@@ -108,6 +108,11 @@ def main_manual(args: argparse.Namespace) -> int:
             f"wheel slip {100 * wheels.slip:.2f} % +- {100 * wheels.std:.2f} % "
             f"from {wheels.runs.size} runs with wheels"
         )
+        if wheels.left_out:
+            warn(
+                f"left out of the wheel slip (wheel distance off by more than "
+                f"{100 * cal.MAX_WHEEL_SLIP:.0f} %): {', '.join(wheels.left_out)}"
+            )
     if kept:
         print(f"kept condition(s) {', '.join(kept)} from the existing {out}")
     if args.plot:

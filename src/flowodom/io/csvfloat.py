@@ -140,7 +140,8 @@ def format_rows(lines: bytes, values: NDArray[np.float32]) -> bytes:
     text = np.frombuffer(lines, dtype=np.uint8)
     rows, cols = values.shape
     buf = np.empty(len(text) + rows * (FIELD_MAX * cols + 1), dtype=np.uint8)
-    n = append_fields(text, np.ascontiguousarray(values), buf, POW10)
+    # float32 always: wider values would overrun the power table and the field bound.
+    n = append_fields(text, np.ascontiguousarray(values, dtype=np.float32), buf, POW10)
     return buf[:n].tobytes()
 
 

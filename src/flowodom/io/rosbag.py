@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from ..errors import InputError
 from ..log import FlowStream, ImuStream, ReferenceStream, WheelStream
 from ..trajectory import Trajectory
-from . import BAG_FORMATS
+from . import BAG_FORMATS, bag_format_for  # noqa: F401  (their old home)
 from .recording import (
     Channel,
     ReadOptions,

@@ -192,7 +192,7 @@ def write_table(
     parts = [np.asarray(columns[n])[:, None] for n in tail_names]
     if block is not None:
         tail_names += list(block[0])
-        parts += [np.asarray(a).reshape(len(a), -1) for a in block[1]]
+        parts += [a[:, None] if a.ndim == 1 else a for a in map(np.asarray, block[1])]
     n_rows = len(next(iter(columns.values()))) if columns else len(parts[0]) if parts else 0
     tail = np.empty((n_rows, len(tail_names)), dtype=np.float32)
     if parts:
