@@ -11,9 +11,9 @@ from scipy.spatial.transform import Rotation
 
 from flowodom import build_config, run
 from flowodom.attitude import (
-    _angle,
     _sos_step,
     _tilt,
+    angle,
     euler_jacobian,
     matrix_from_quat,
     quat_from_rpy,
@@ -263,7 +263,7 @@ def test_kernel_rotations_match_scipy() -> None:
         got = Rotation.from_quat(np.roll(st[S_Q : S_Q + 4], -1))
         worst_tilt = max(worst_tilt, (want.inv() * got).magnitude())
         y, x = rng.normal(0.0, 1.0, 2) * [10.0 ** rng.uniform(-6, 1), 1.0]
-        worst_atan = max(worst_atan, abs(_angle(y, x) - math.atan2(y, x)))
+        worst_atan = max(worst_atan, abs(angle(y, x) - math.atan2(y, x)))
         # J maps a small world-frame rotation to Euler-angle changes (finite difference).
         m = rot.as_matrix()
         j = np.array(euler_jacobian(m[0, 0], m[1, 0], m[2, 0])).reshape(3, 2)

@@ -316,10 +316,11 @@ def _sos_hold(st: Array, prm: Array, channel: int, x: float) -> None:
 
 
 @kernel(inline=True)
-def _angle(y: float, x: float) -> float:
-    """atan2(y, x). The accelerometer and gyro tilts mostly agree within 14 degrees: there,
-    one half-angle step and the odd series of atan to h^17 (|h| < 0.124, so the first term
-    left out is below 1e-17 relative); twice as fast as libm's atan2."""
+def angle(y: float, x: float) -> float:
+    """atan2(y, x), twice as fast as libm's within 14 degrees of the x axis (|y| < x / 4),
+    where the kernel's angles mostly are (tilt differences, roll and pitch): there one
+    half-angle step and the odd series of atan to h^17 (|h| < 0.124, so the first term left
+    out is below 1e-17 relative)."""
     if x > 0.0 and abs(y) < 0.25 * x:
         u = y / x
         h = u / (1.0 + math.sqrt(1.0 + u * u))
@@ -341,10 +342,10 @@ def _tilt(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, stil
     gx = 2.0 * (x * z - w * y)
     gy = 2.0 * (y * z + w * x)
     gz = 1.0 - 2.0 * (x * x + y * y)
-    dr = _angle(ay * gz - az * gy, az * gz + ay * gy)
+    dr = angle(ay * gz - az * gy, az * gz + ay * gy)
     ha = math.sqrt(ay * ay + az * az)
     hg = math.sqrt(gy * gy + gz * gz)
-    dp = _angle(gx * ha - ax * hg, ha * hg + ax * gx)
+    dp = angle(gx * ha - ax * hg, ha * hg + ax * gx)
     if still:
         st[S_TILT_SUM] += dr
         st[S_TILT_SUM + 1] += dp

@@ -140,8 +140,10 @@ def _write_row(st: Array, t: float, out: Array, k: int) -> None:
     for i in range(4):
         out[k, O_Q + i] = st[W_Q + i]
     r = W_R
-    out[k, O_RPY] = math.atan2(st[r + 7], st[r + 8])
-    out[k, O_RPY + 1] = math.asin(max(-1.0, min(1.0, -st[r + 6])))
+    # Roll and pitch are small on most ground: `_angle` takes its series there.
+    sp = max(-1.0, min(1.0, -st[r + 6]))
+    out[k, O_RPY] = attitude.angle(st[r + 7], st[r + 8])
+    out[k, O_RPY + 1] = attitude.angle(sp, math.sqrt(1.0 - sp * sp))
     out[k, O_RPY + 2] = math.atan2(st[r + 3], st[r])
     out[k, O_SPEED] = st[S_SPEED]
     # Report the attitude block in Euler angles: C = T P T^T with T = diag(I, J); J's rows
