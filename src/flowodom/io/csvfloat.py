@@ -53,8 +53,9 @@ def _put_digits(buf: NDArray[np.uint8], p: int, m: int, n: int, k: int) -> int:
 
 
 @kernel(inline=True)
-def put_g7(v: float, buf: NDArray[np.uint8], p: int, pow10: NDArray[np.float64]) -> int:
-    """Write '%.7g' % v at buf[p:]; returns the position after it."""
+def put_g7(v: float, e2: int, buf: NDArray[np.uint8], p: int, pow10: NDArray[np.float64]) -> int:
+    """Write '%.7g' % v at buf[p:]; returns the position after it. e2 is v's binary exponent
+    as frexp gives it (from the float32 bit pattern; below -125, frexp is asked)."""
     if math.isnan(v):
         for i in range(3):
             buf[p + i] = _NAN[i]
@@ -71,7 +72,9 @@ def put_g7(v: float, buf: NDArray[np.uint8], p: int, pow10: NDArray[np.float64])
         buf[p] = 48
         return p + 1
     # Decimal exponent: from the binary one, then corrected by the rounded mantissa's length.
-    x = int(math.floor((math.frexp(v)[1] - 1) * 0.30102999566398120))
+    if e2 < -125:  # subnormal: the bit pattern's exponent field says nothing
+        e2 = math.frexp(v)[1]
+    x = int(math.floor((e2 - 1) * 0.30102999566398120))
     if v >= pow10[x + 1 + POW_OFFSET]:
         x += 1
     m = _mantissa(v, x, pow10)
@@ -108,11 +111,13 @@ def put_g7(v: float, buf: NDArray[np.uint8], p: int, pow10: NDArray[np.float64])
 def append_fields(
     lines: NDArray[np.uint8],
     values: NDArray[np.float32],
+    bits: NDArray[np.uint32],
     buf: NDArray[np.uint8],
     pow10: NDArray[np.float64],
 ) -> int:
     """CSV rows: each of `lines` (one text line per row, '\\n'-terminated; may be empty,
-    then the rows start with the values) extended by its row of `values` as ',%.7g' fields.
+    then the rows start with the values) extended by its row of `values` as ',%.7g' fields;
+    `bits` is `values` viewed as uint32.
     Writes into buf (len(lines) + rows * (FIELD_MAX * columns + 1) bytes suffice) and
     returns the number of bytes written."""
     rows, cols = values.shape
@@ -129,7 +134,8 @@ def append_fields(
             if j > 0 or len(lines):
                 buf[p] = 44  # ','
                 p += 1
-            p = put_g7(float(values[i, j]), buf, p, pow10)
+            e2 = int((bits[i, j] >> 23) & 0xFF) - 126
+            p = put_g7(float(values[i, j]), e2, buf, p, pow10)
         buf[p] = 10
         p += 1
     return p
@@ -141,7 +147,8 @@ def format_rows(lines: bytes, values: NDArray[np.float32]) -> bytes:
     rows, cols = values.shape
     buf = np.empty(len(text) + rows * (FIELD_MAX * cols + 1), dtype=np.uint8)
     # float32 always: wider values would overrun the power table and the field bound.
-    n = append_fields(text, np.ascontiguousarray(values, dtype=np.float32), buf, POW10)
+    single = np.ascontiguousarray(values, dtype=np.float32)
+    n = append_fields(text, single, single.view(np.uint32), buf, POW10)
     return buf[:n].tobytes()
 
 
