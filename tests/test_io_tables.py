@@ -16,10 +16,12 @@ SPECIAL += [0.1, 1 / 3, 2.0**-11, 123456789.0, 1.4e-45, 3.4e38, 1e-40, 100.0, 1.
 
 
 def test_g7_equals_c_printf_over_the_float32_range() -> None:
+    """Random magnitudes, random bit patterns (subnormals, every exponent) and edge cases."""
     rng = np.random.default_rng(7)
     n = 200_000
     v = (rng.standard_normal(n) * 10.0 ** rng.uniform(-45, 38, n)).astype(np.float32)
-    v = np.concatenate([v, np.array(SPECIAL, dtype=np.float32)])
+    patterns = rng.integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32).view(np.float32)
+    v = np.concatenate([v, patterns[np.isfinite(patterns)], np.array(SPECIAL, dtype=np.float32)])
     got = format_rows(b"", v[:, None]).decode().split("\n")[:-1]
     want = [f"{float(x):.7g}" for x in v]  # C's %.7g
     assert got == want
