@@ -260,7 +260,7 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "wheel_slip": Key(
                 math.nan,
                 "the wheels' base slip on this terrain (surface speed over ground speed, minus 1; "
-                "sand ~0.01): their speed is divided by 1 + slip before it calibrates the flow "
+                "sand ~0.005): their speed is divided by 1 + slip before it calibrates the flow "
                 "or stands in for it; nan: from the calibration file, else 0",
             ),
         },
