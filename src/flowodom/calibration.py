@@ -755,8 +755,8 @@ def set_params(prm: Array, cfg: Config, cal: Calibration | None) -> None:
     if mode == MODE_MANUAL and cal is None:
         raise InputError("[speed] scale", "'manual' needs a [speed] calibration file")
     # A file with only the wheels' slip (no curves) leaves the scale to the online fit.
-    slip_only = cal is not None and not cal.curves and cal.wheels is not None
-    if cal is not None and mode != MODE_NONE and not (slip_only and mode != MODE_MANUAL):
+    has_curve = cal is not None and (cal.curves or cal.wheels is None or mode == MODE_MANUAL)
+    if cal is not None and has_curve and mode != MODE_NONE:
         curve = cal.curve(sp["condition"])
         prm[P_MAN_OK] = 1.0
         prm[P_MAN_C : P_MAN_C + 3] = curve.coefficients
@@ -1042,18 +1042,21 @@ def fit_wheel_slip(runs: Sequence[RunScale]) -> WheelSlip | None:
     """The wheels' base slip from the calibration runs that had wheels (None without any):
     the mean of wheel distance over true distance minus 1, with its standard error. One
     value for all the runs given: calibrate each terrain into its own file."""
-    with_wheels = [r for r in runs if math.isfinite(r.wheel_distance)]
+    measured = [
+        (r.label, r.wheel_distance / r.true_distance - 1.0)
+        for r in runs
+        if math.isfinite(r.wheel_distance)
+    ]
     # A wheel that reads nothing, or a run out and back (the wheel distance is signed), is
     # no slip: such runs are left out and named.
-    slip = {r.label: r.wheel_distance / r.true_distance - 1.0 for r in with_wheels}
-    good = [r for r in with_wheels if abs(slip[r.label]) < MAX_WHEEL_SLIP]
-    bad = tuple(r.label for r in with_wheels if r not in good)
+    good = [(label, x) for label, x in measured if abs(x) < MAX_WHEEL_SLIP]
+    bad = tuple(label for label, x in measured if abs(x) >= MAX_WHEEL_SLIP)
     if not good:
         return None
-    slips = np.array([slip[r.label] for r in good])
+    slips = np.array([x for _, x in good])
     n = len(slips)
     std = float(np.std(slips, ddof=1) / math.sqrt(n)) if n > 1 else math.nan
-    return WheelSlip(float(np.mean(slips)), std, slips, tuple(r.label for r in good), bad)
+    return WheelSlip(float(np.mean(slips)), std, slips, tuple(label for label, _ in good), bad)
 
 
 def with_curves(

@@ -140,7 +140,7 @@ def _write_row(st: Array, t: float, out: Array, k: int) -> None:
     for i in range(4):
         out[k, O_Q + i] = st[W_Q + i]
     r = W_R
-    # Roll and pitch are small on most ground: `_angle` takes its series there.
+    # Roll and pitch are small on most ground: `attitude.angle` takes its series there.
     sp = max(-1.0, min(1.0, -st[r + 6]))
     out[k, O_RPY] = attitude.angle(st[r + 7], st[r + 8])
     out[k, O_RPY + 1] = attitude.angle(sp, math.sqrt(1.0 - sp * sp))
@@ -358,7 +358,6 @@ def payload_rows() -> Array:
 def preload() -> None:
     """Load (or compile) the batch kernel now, e.g. in a thread while files are read: loading
     numba's cached machine code takes a third of a second."""
-
     t = np.empty(0)
     d = np.empty((0, 1))
     st = np.zeros(S_SIZE)

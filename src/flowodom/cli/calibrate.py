@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -131,7 +132,8 @@ def main_batch(args: argparse.Namespace) -> int:
     fit = cal.fit_batch(w, cfg["speed"]["condition"], cfg["autocal"]["bandwidth_m"])
     # The windows were judged against the wheels corrected by the input file's slip: keep it.
     given = cal.load_calibration(cfg)
-    fit = cal.with_curves(fit, {}, given.wheels if given is not None else None)
+    if given is not None:
+        fit = replace(fit, wheels=given.wheels)
     cal.write_calibration(args.output, fit)
     print(f"{int(w.accepted.sum())} of {len(w)} windows accepted")
     for name, c in fit.curves.items():
