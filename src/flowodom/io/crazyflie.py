@@ -34,7 +34,15 @@ from numpy.typing import NDArray
 
 from ..errors import InputError
 from ..log import FlowStream, ImuStream, Origin, ReferenceStream
-from .recording import Channel, ReadOptions, Recording, Truncation, check_truncation, fill_height
+from .recording import (
+    Channel,
+    ReadOptions,
+    Recording,
+    Truncation,
+    check_truncation,
+    fill_height,
+    read_bytes,
+)
 
 MAGIC = 0xBC
 # struct type characters (standard sizes, little-endian) -> numpy dtypes of the same layout
@@ -177,14 +185,7 @@ def read_usd_events(path: str | Path, allow_truncated: bool = False) -> EventLog
     """Parse a Crazyflie uSD event log; raise InputError naming the file and byte offset or
     record. A file cut off mid-record (or damaged from some record on) is an error that says how
     much was readable, unless `allow_truncated`, which keeps every record before the damage."""
-    p = Path(path)
-    src = str(p)
-    try:
-        b = p.read_bytes()
-    except FileNotFoundError:
-        raise InputError(src, "no such file") from None
-    except OSError as e:
-        raise InputError(src, f"cannot read: {e.strerror}") from None
+    src, b = read_bytes(path)
     version, types, start = _header(b, src)
     sizes = {eid: _RECORD_HEAD + et.payload.size for eid, et in types.items()}
     offsets: list[int] = []

@@ -32,6 +32,7 @@ from .recording import (
     geodetic_to_enu,
     increasing,
     origin,
+    read_bytes,
     scan_verdict,
 )
 
@@ -147,12 +148,7 @@ class _Collect:
 def read_mavlink(path: str | Path, opts: ReadOptions | None = None) -> Recording:
     """Read a MAVLink .tlog or an ArduPilot DataFlash .bin log into a Recording."""
     opts = opts or ReadOptions()
-    p = Path(path)
-    src = str(p)
-    try:
-        data = p.read_bytes()
-    except OSError as e:
-        raise InputError(src, f"cannot read: {e.strerror}") from None
+    src, data = read_bytes(path)
     if data.startswith(DF_HEAD):
         return _read_dataflash(src, data, opts)
     return _read_tlog(src, data, opts)

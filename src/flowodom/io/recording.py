@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -79,6 +80,15 @@ class Truncation:
             f"truncated mid-record: {self.readable_bytes} of {self.size_bytes} bytes readable "
             f"({lost} bytes dropped; {self.detail})"
         )
+
+
+def read_bytes(path: str | Path) -> tuple[str, bytes]:
+    """A recording file's name (for errors) and its whole content."""
+    src = str(path)
+    try:
+        return src, Path(path).read_bytes()
+    except OSError as e:
+        raise InputError(src, f"cannot read: {e.strerror}") from None
 
 
 def check_truncation(source: str, cut: Truncation | None, opts: ReadOptions) -> None:

@@ -32,6 +32,7 @@ from .recording import (
     ned_to_enu,
     origin,
     quat_ned_frd_to_enu_flu,
+    read_bytes,
     scan_verdict,
 )
 
@@ -74,12 +75,7 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
     from pyulog import ULog
 
     opts = opts or ReadOptions()
-    p = Path(path)
-    src = str(p)
-    try:
-        data = p.read_bytes()
-    except OSError as e:
-        raise InputError(src, f"cannot read: {e.strerror}") from None
+    src, data = read_bytes(path)
     if not data.startswith(MAGIC) or len(data) < HEADER_SIZE:
         raise InputError(src, "not a ULog file (expected the 'ULog' header at byte 0)")
     end, count, problem = scan(data)
