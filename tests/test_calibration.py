@@ -332,24 +332,107 @@ def test_calibration_file_round_trip(tmp_path):
     np.testing.assert_allclose(back.curve("night").covariance, c.covariance, rtol=1e-15)
     assert back.curve("night").labels == ("a", "b", "c", "d")
     assert back.segments[0].t_start == -math.inf and back.segments[0].t_end == 100.0
+    assert back.segments[0].trusted
+    untrusted = cal.Calibration({"night": c}, (cal.Segment(0.0, 5.0, seg.curve, False),))
+    cal.write_calibration(tmp_path / "u.toml", untrusted)
+    assert not cal.read_calibration(tmp_path / "u.toml").segments[0].trusted
+    text = (tmp_path / "u.toml").read_text().replace("trusted = false", 'trusted = "no"')
+    (tmp_path / "u.toml").write_text(text)
+    with pytest.raises(cal.InputError, match="trusted must be true or false"):
+        cal.read_calibration(tmp_path / "u.toml")
     with pytest.raises(cal.InputError, match="no curve for condition 'day'"):
         back.curve("day")
+
+
+def _windows(t0: np.ndarray, scale: np.ndarray, reason: np.ndarray, height=0.3) -> cal.Windows:
+    """Window records at start times t0 (3 s long) with these scales and reasons."""
+    rec = np.zeros((len(t0), len(cal.WINDOW_COLUMNS)))
+    rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 5] = t0, t0 + 3.0, height, scale
+    rec[:, 6] = reason == cal.R_OK
+    rec[:, 7] = reason
+    return cal.Windows(rec)
 
 
 def test_batch_fit_splits_where_the_scale_changes():
     rng = np.random.default_rng(3)
     n = 40
-    rec = np.zeros((n, 8))
-    rec[:, 0] = np.arange(n) * 3.0
-    rec[:, 1] = rec[:, 0] + 3.0
-    rec[:, 2] = 0.3
-    rec[:, 5] = np.where(np.arange(n) < 25, 1.0, 1.06) + 0.002 * rng.standard_normal(n)
-    rec[:, 6] = 1.0
-    fit = cal.fit_batch(cal.Windows(rec), "day", 0.05)
+    scale = np.where(np.arange(n) < 25, 1.0, 1.06) + 0.002 * rng.standard_normal(n)
+    fit = cal.fit_batch(_windows(np.arange(n) * 3.0, scale, np.zeros(n)), "day", 0.05)
     assert len(fit.segments) == 2
     assert fit.segments[1].t_start == 75.0
     assert fit.segments[0].curve.coefficients[0] == pytest.approx(1.0, abs=0.002)
     assert fit.segments[1].curve.coefficients[0] == pytest.approx(1.06, abs=0.002)
+
+
+def test_batch_fit_finds_a_surface_seen_only_in_refused_windows():
+    """Accepted windows on 1.00, then turns only (refused) on 1.05 after a parked gap, then
+    accepted windows back on 1.00: three pieces, the middle one untrusted and fitted to the
+    turns, with their offset elsewhere in its variance; parked windows are ignored."""
+    rng = np.random.default_rng(5)
+    t0 = np.arange(120) * 3.0
+    piece = np.repeat([0, 1, 2], 40)
+    turn = (np.arange(120) % 4 == 0) | (piece == 1)
+    reason = np.where(turn, cal.R_WHEELS, cal.R_OK).astype(float)
+    reason[38:42] = cal.R_STATIONARY
+    scale = np.where(piece == 1, 1.05, 1.0) + 0.002 * rng.standard_normal(120)
+    scale[turn] -= 0.004  # turns read a little low
+    scale[38:42] = 7.0  # parked: flow over wheel noise
+    fit = cal.fit_batch(_windows(t0, scale, reason), "day", 0.05)
+    segs = fit.segments
+    assert [s.trusted for s in segs] == [True, False, True]
+    # The change is in the middle of the parked gap (last window before ends at 114 s).
+    assert segs[1].t_start == pytest.approx(0.5 * (114.0 + 126.0))
+    assert segs[1].t_end == 240.0 and segs[2].t_start == 240.0
+    assert segs[0].curve.coefficients[0] == pytest.approx(1.0, abs=0.002)
+    assert segs[1].curve.coefficients[0] == pytest.approx(1.046, abs=0.002)
+    # The turns' offset from the accepted windows (-0.004) counts into the untrusted level.
+    assert np.sqrt(segs[1].curve.covariance[0, 0]) > 0.0035
+    assert fit.curve("day").heights.size == (~turn & (reason == cal.R_OK)).sum()
+
+
+def test_batch_fit_ignores_slip_bursts_and_follows_height():
+    """A burst the heuristics let through (three windows reading 8 % low) does not move the
+    piece; with heights spread, the fit is linear in height and a height change is no
+    surface change."""
+    rng = np.random.default_rng(6)
+    n = 60
+    h = 0.2 + 0.2 * rng.random(n)
+    scale = 0.9 + 0.5 * h + 0.002 * rng.standard_normal(n)
+    scale[20:23] -= 0.08
+    fit = cal.fit_batch(_windows(np.arange(n) * 3.0, scale, np.zeros(n), h), "day", 0.05)
+    assert len(fit.segments) == 1
+    c = fit.segments[0].curve
+    assert c.coefficients[:2] == pytest.approx([0.9, 0.5], abs=0.005)
+    assert c.heights.size == n - 3
+
+
+def test_wander_fit_recovers_a_gauss_markov_texture():
+    """Residuals: a 1 %, 20 s first-order Gauss-Markov wander plus 0.2 % white noise sampled
+    every 3 s; the variogram fit recovers them within their sampling error."""
+    rng = np.random.default_rng(7)
+    n, dt, tau, sd = 6000, 3.0, 20.0, 0.01
+    phi = math.exp(-dt / tau)
+    x = np.empty(n)
+    x[0] = sd * rng.standard_normal()
+    for i in range(1, n):
+        x[i] = phi * x[i - 1] + sd * math.sqrt(1 - phi * phi) * rng.standard_normal()
+    t = np.arange(n) * dt
+    w = cal._fit_wander(t, x + 0.002 * rng.standard_normal(n))
+    assert w.var == pytest.approx(sd**2, rel=0.25)
+    assert w.tau == pytest.approx(tau, rel=0.3)
+    assert w.white_var == pytest.approx(0.002**2, abs=2e-6)
+
+
+def test_wander_level_variance_analytic():
+    w = cal.Wander(0.0, 1e-4, 20.0)
+    # One sample d seconds from the one time it stands for: 2 var (1 - exp(-d / tau)).
+    for d in (0.0, 5.0, 60.0):
+        v = w.level_var(np.array([0.0]), np.array([d]))
+        assert v == pytest.approx(2e-4 * (1 - math.exp(-d / 20.0)), rel=1e-12, abs=1e-18)
+    t = np.arange(50) * 3.0
+    assert w.level_var(t, t) == pytest.approx(0.0, abs=1e-18)
+    # Samples over the first half stand for the whole: less than for the second half alone.
+    assert w.level_var(t[:25], t) < w.level_var(t[:25], t[25:])
 
 
 def test_batch_mode_uses_the_whole_log():

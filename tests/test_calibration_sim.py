@@ -100,38 +100,72 @@ def test_manual_fit_recovers_the_day_and_night_curves():
         assert c.height_range[1] - c.height_range[0] == pytest.approx(0.4, abs=0.01)
 
 
-def test_mixed_surfaces_online_and_batch_scale(mixed):
+def _span_errors(res, truth) -> list[float]:
+    """Per surface: error of the mean scale over the moving samples on it (a batch fit has no
+    time to converge: its scale stands for the whole span; parked, the scale is unused)."""
+    tr = res.trajectory
+    true = np.interp(tr.t, truth.t, truth.flow_scale)
+    surf = np.interp(tr.t, truth.t, truth.surface).round()
+    moving = np.interp(tr.t, truth.t, truth.stationary.astype(float)) < 0.5
+    errors = []
+    for k in np.unique(surf):
+        on = moving & (surf == k)
+        if on.sum() > 1000:
+            errors.append(float(np.mean(tr.extra["scale"][on]) / np.mean(true[on]) - 1))
+    return errors
+
+
+def test_mixed_surfaces_online_scale(mixed):
     online = run_detailed(mixed.log, build_config(mixed.log.meta))
-    batch = run_detailed(mixed.log, build_config(mixed.log.meta, sets=["speed.scale=batch"]))
     e_online = _late_errors(online, mixed.truth)
-    e_batch = _late_errors(batch, mixed.truth)
     assert len(e_online) >= 3
     assert max(abs(e) for e in e_online) < 0.02
-    # Wheels over-report distance by their slip (0.4-1 % per surface here: base slip, slopes,
-    # bursts), which calibration against wheel odometry cannot see: the batch fit is held to
-    # the online bound here, to 1.5 % with the slip measured on sand, and to 1 % without slip.
-    assert max(abs(e) for e in e_batch) < 0.02
 
 
-def test_mixed_surfaces_with_the_sand_wheel_slip(mixed, sand_calibration):
-    """The slip measured on sand corrects the wheels on every surface; one terrain's value
-    leaves the surfaces' spread (0.4-1 % here), so the issue's 1 % is met on average only."""
+def test_mixed_surfaces_batch_within_one_percent(sand_calibration):
+    """Batch calibration with the wheel slip measured on sand, over five drives: every
+    surface's scale within 1 %. The wheels' slip differs by surface (0.1-0.6 % base), which
+    one terrain's value corrects only partly; the rest is the texture's wander."""
     slip_only = cal.Calibration(wheels=sand_calibration[0].wheels)
-    cfg = build_config(mixed.log.meta, sets=["speed.scale=batch"])
-    e = np.abs(_late_errors(run_detailed(mixed.log, cfg, calibration=slip_only), mixed.truth))
-    plain = np.abs(_late_errors(run_detailed(mixed.log, cfg), mixed.truth))
-    assert len(e) >= 3 and e.mean() < 0.01 and e.max() < 0.015
-    assert e.mean() < 0.7 * plain.mean()
+    errors, plain = [], []
+    for seed in range(5):
+        r = sim.simulate("mixed-surfaces", seed=seed, overrides=MIXED)
+        cfg = build_config(r.log.meta, sets=["speed.scale=batch"])
+        errors += _span_errors(run_detailed(r.log, cfg, calibration=slip_only), r.truth)
+        plain += _span_errors(run_detailed(r.log, cfg), r.truth)
+    e, p = np.abs(errors), np.abs(plain)
+    assert len(e) >= 18
+    assert e.max() < 0.01 and e.mean() < 0.006
+    # Without the slip the wheels' over-reading stays in the scale.
+    assert p.max() < 0.015 and e.mean() < 0.9 * p.mean()
 
 
-def test_mixed_surfaces_batch_within_one_percent_without_base_slip():
+def test_batch_pieces_follow_the_surfaces_and_their_uncertainty_is_honest():
+    """Without base slip (the wheels then read true distance but for slopes and bursts) the
+    pieces' reported level uncertainty (the texture's wander between the windows fitted and
+    the span they stand for) covers their error."""
     no_slip = {**MIXED, **{f"surface.{s}.slip": 0.0 for s in MIXED["path.surfaces"]}}
-    r = sim.simulate("mixed-surfaces", seed=1, overrides=no_slip)
-    batch = run_detailed(r.log, build_config(r.log.meta, sets=["speed.scale=batch"]))
-    errors = np.abs(_late_errors(batch, r.truth))
-    # What remains is the texture's 1 % wander where a surface has few accepted windows (the
-    # first surface here: 13 windows within 40 s) and the slopes' slip.
-    assert len(errors) >= 3 and errors.mean() < 0.01 and errors.max() < 0.015
+    z, span = [], []
+    for seed in range(5):
+        r = sim.simulate("mixed-surfaces", seed=seed, overrides=no_slip)
+        res = run_detailed(r.log, build_config(r.log.meta, sets=["speed.scale=batch"]))
+        span += _span_errors(res, r.truth)
+        changes = r.truth.t[np.flatnonzero(np.diff(r.truth.surface)) + 1]
+        segs = res.calibration.segments
+        # One piece per surface here, each boundary within a minute of the true change (the
+        # texture can carry one surface towards the next, and refused windows read off by a
+        # few tenths of a percent).
+        assert len(segs) == len(changes) + 1
+        np.testing.assert_allclose([s.t_start for s in segs[1:]], changes, atol=60.0)
+        moving = ~r.truth.stationary
+        for s in segs:
+            on = moving & (r.truth.t >= s.t_start) & (r.truth.t < s.t_end)
+            c0 = s.curve.coefficients[0]
+            rel_std = np.sqrt(s.curve.covariance[0, 0]) / c0
+            z.append((c0 / r.truth.flow_scale[on].mean() - 1) / rel_std)
+    z = np.asarray(z)
+    assert np.abs(span).max() < 0.01
+    assert np.sqrt(np.mean(z**2)) < 1.6 and np.abs(z).max() < 3.5
 
 
 def test_heuristics_refuse_turns_and_slip_and_accept_clean_windows(mixed):

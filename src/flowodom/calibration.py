@@ -155,7 +155,11 @@ assert A_PITCH < CAL_WINDOW
 B_W, B_W2, B_H, B_HH, B_S, B_HS, B_SS, B_N = range(CAL_BIN_STATS)
 YAW_LOWPASS_S = 0.2  # time constant of the yaw-rate low-pass: gyro noise off, a 1 s turn on
 RIDGE = 0.2  # slope prior: heights spread much less than RIDGE * bandwidth fit a local constant
-SEGMENT_LAG = 8  # windows: ~30 s of accepted driving apart
+SEGMENT_LAG = 8  # windows: ~30 s of driving apart
+# Moving windows whose flow/wheel ratio still follows the surface: refused as turns or hills,
+# not for want of motion or as a fault. The batch fit finds surface changes in them.
+SEGMENT_REASONS = (R_OK, R_WHEELS, R_YAW, R_SLOPE)
+UNTRUSTED_SIGMA = 0.02  # bias of refused windows' ratio when the log cannot measure it
 PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's flow/wheel ratio outside this is a fault, not a scale
 MAX_WHEEL_SLIP = 0.3  # a calibration run's wheel/true distance beyond 1 +- this is a fault
 
@@ -589,6 +593,7 @@ class Segment:
     t_start: float
     t_end: float
     curve: ScaleCurve
+    trusted: bool = True  # False: too few accepted windows, fitted to refused moving ones
 
 
 @dataclass(frozen=True)
@@ -669,7 +674,8 @@ def calibration_to_toml(cal: Calibration) -> dict[str, Any]:
         }
     if cal.segments:
         doc["segment"] = [
-            {"t_start": s.t_start, "t_end": s.t_end, **_curve_table(s.curve)} for s in cal.segments
+            {"t_start": s.t_start, "t_end": s.t_end, "trusted": s.trusted, **_curve_table(s.curve)}
+            for s in cal.segments
         ]
     return doc
 
@@ -712,7 +718,10 @@ def read_calibration(path: str | Path) -> Calibration:
             t0, t1 = float(s["t_start"]), float(s["t_end"])
         except (KeyError, TypeError, ValueError):
             raise InputError(where, "needs numeric t_start and t_end") from None
-        segments.append(Segment(t0, t1, _curve_from_table(s, where)))
+        trusted = s.get("trusted", True)
+        if not isinstance(trusted, bool):
+            raise InputError(where, f"trusted must be true or false, not {trusted!r}")
+        segments.append(Segment(t0, t1, _curve_from_table(s, where), trusted))
     wheels = None
     if "wheels" in doc:
         w = doc["wheels"]
@@ -841,50 +850,180 @@ def warnings(st: Array, n_flow: int) -> tuple[str, ...]:
 # ---- batch fit ----------------------------------------------------------------------------
 
 
-def _rss(h: Array, s: Array, degree: int) -> float:
-    x = np.vander(h, degree + 1, increasing=True)
-    coef, *_ = np.linalg.lstsq(x, s, rcond=None)
-    r = s - x @ coef
-    return float(r @ r)
+def _winsorized(s: Array, half: int = 4) -> Array:
+    """s with each point pulled to within 3 robust sigma of its running median (2 half + 1
+    points): a window spoiled by a slip burst cannot pose as a change of surface."""
+    if len(s) < 2 * half + 1:
+        return s.copy()
+    med = np.median(
+        np.lib.stride_tricks.sliding_window_view(np.pad(s, half, mode="edge"), 2 * half + 1),
+        axis=1,
+    )
+    r = s - med
+    lim = 3.0 * 1.4826 * float(np.median(np.abs(r)))
+    return med + np.clip(r, -lim, lim)
+
+
+def _mad_var(d: Array) -> float:
+    """Variance of a point from differences d of two points (robust: median absolute value)."""
+    return (1.4826 * float(np.median(np.abs(d - np.median(d))))) ** 2 / 2.0 if len(d) else 0.0
+
+
+def _noise(s: Array) -> tuple[float, float]:
+    """(variance of a point, variance inflation of a mean) of a slowly wandering sequence.
+
+    The variance comes from differences SEGMENT_LAG points apart, so the texture's wander
+    counts as noise; the inflation (1 + rho) / (1 - rho) from the lag-1 correlation rho says
+    how many times fewer independent points the sequence holds than it has.
+    """
+    n = len(s)
+    if n < 3:
+        return 0.0, 1.0
+    var = _mad_var(s[min(SEGMENT_LAG, n - 1) :] - s[: -min(SEGMENT_LAG, n - 1)])
+    if var <= 0.0:
+        return 0.0, 1.0
+    rho = min(max(1.0 - _mad_var(s[1:] - s[:-1]) / var, 0.0), 0.95)
+    return var, (1.0 + rho) / (1.0 - rho)
 
 
 def _split_points(h: Array, s: Array, degree: int, min_size: int) -> list[int]:
     """Change points of s over time by binary segmentation with a BIC penalty: a split is kept
-    when it lowers the residual sum of squares by more than (degree + 2) sigma^2 log n."""
+    when it lowers the residual sum of squares (a fit of `degree` <= 1 in height h per piece)
+    by more than (degree + 2) sigma^2 log n, sigma^2 inflated for the points' correlation."""
     n = len(s)
-    if n < 2 * min_size:
-        return []
-    # Scatter from differences LAG points apart: robust to the level changes looked for, and
-    # far enough apart that slowly wandering texture counts as noise rather than as changes.
-    lag = min(SEGMENT_LAG, n - 1)
-    diff = s[lag:] - s[:-lag]
-    sigma = 1.4826 * float(np.median(np.abs(diff - np.median(diff)))) / math.sqrt(2)
-    penalty = (degree + 2) * max(sigma, 1e-6) ** 2 * math.log(n)
+    var, inflation = _noise(s)
+    # BIC over the independent points the correlated sequence holds.
+    penalty = (degree + 2) * max(var, 1e-12) * inflation * math.log(max(n / inflation, 2.0))
+    # Prefix sums of the centred points make every piece's residual sum of squares O(1).
+    hc, sc = h - h.mean(), s - s.mean()
+    c = np.zeros((6, n + 1))
+    for row, v in enumerate((np.ones(n), hc, hc * hc, sc, hc * sc, sc * sc)):
+        np.cumsum(v, out=c[row, 1:])
+
+    def rss(a: NDArray[np.intp] | int, b: NDArray[np.intp] | int) -> Array:
+        m, sh, shh, ss, shs, sss = (c[:, b] - c[:, a]).reshape(6, -1)
+        out = sss - ss * ss / m
+        if degree:
+            vh = shh - sh * sh / m
+            ok = vh > 1e-12 * m
+            out = out - np.where(ok, (shs - sh * ss / m) ** 2 / np.where(ok, vh, 1.0), 0.0)
+        return np.maximum(out, 0.0)
+
     cuts: list[int] = []
     stack = [(0, n)]
     while stack:
         a, b = stack.pop()
         if b - a < 2 * min_size:
             continue
-        whole = _rss(h[a:b], s[a:b], degree)
-        best, best_k = 0.0, -1
-        for k in range(a + min_size, b - min_size + 1):
-            gain = whole - _rss(h[a:k], s[a:k], degree) - _rss(h[k:b], s[k:b], degree)
-            if gain > best:
-                best, best_k = gain, k
-        if best > penalty:
-            cuts.append(best_k)
-            stack += [(a, best_k), (best_k, b)]
+        k = np.arange(a + min_size, b - min_size + 1)
+        gain = rss(a, b)[0] - rss(np.full_like(k, a), k) - rss(k, np.full_like(k, b))
+        best = int(np.argmax(gain))
+        if gain[best] > penalty:
+            cuts.append(int(k[best]))
+            stack += [(a, int(k[best])), (int(k[best]), b)]
     return sorted(cuts)
 
 
-def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int = 5) -> Calibration:
-    """Post-hoc calibration from all accepted windows of a log at once (Fig. 12).
+@dataclass(frozen=True)
+class Wander:
+    """The windows' scale residuals as white noise plus a first-order Gauss-Markov wander (the
+    texture): variances (scale^2) and the wander's correlation time (s)."""
 
-    The accepted (height, scale) points in time order are split where the scale changes (a new
-    surface) and each piece gets its own curve (linear in height when its heights spread over
-    more than half the kernel bandwidth, else constant); the curve over all points is the
-    condition's curve, reusable as a manual calibration.
+    white_var: float
+    var: float
+    tau: float
+
+    def level_var(self, sampled: Array, span: Array) -> float:
+        """Variance of the mean wander at times `sampled` (s) about its mean over times `span`
+        (s): how far a piece's fitted level can sit from the scale it is applied over."""
+        x, y = _thin(sampled), _thin(span)
+
+        def k(p: Array, q: Array) -> float:
+            return float(np.mean(np.exp(-np.abs(p[:, None] - q[None, :]) / self.tau)))
+
+        return max(self.var * (k(x, x) + k(y, y) - 2.0 * k(x, y)), 0.0)
+
+
+def _thin(t: Array, most: int = 1500) -> Array:
+    # Evenly spaced in index: a mean over pairs needs no more points than this.
+    return t if len(t) <= most else t[np.linspace(0, len(t) - 1, most).astype(np.int64)]
+
+
+def _fit_wander(t: Array, r: Array, most_lag: int = 40) -> Wander:
+    """Fit gamma(d) = white + var (1 - exp(-d / tau)) to the binned robust variogram of
+    residuals r at times t (s), over pairs up to `most_lag` points apart."""
+    d, g = [], []
+    for k in range(1, min(most_lag, len(r) - 1) + 1):
+        d.append(t[k:] - t[:-k])
+        g.append(0.5 * (r[k:] - r[:-k]) ** 2)
+    if not d:
+        return Wander(0.0, 0.0, 1.0)
+    dd, gg = np.concatenate(d), np.concatenate(g)
+    edges = np.geomspace(max(float(dd.min()), 1e-3), max(float(dd.max()), 2e-3), 25)
+    which = np.clip(np.searchsorted(edges, dd, side="right") - 1, 0, len(edges) - 2)
+    lag, gamma, count = [], [], []
+    for i in np.unique(which):
+        m = which == i
+        if m.sum() >= 5:
+            lag.append(float(np.median(dd[m])))
+            # Median of a chi-square(1) variable is 0.4549 times its mean: robust to bursts.
+            gamma.append(float(np.median(gg[m])) / 0.4549)
+            count.append(float(m.sum()))
+    if len(lag) < 3:
+        v = float(np.median(gg)) / 0.4549 if len(gg) else 0.0
+        return Wander(v, 0.0, 1.0)
+    from scipy.optimize import nnls
+
+    lg, gm, wt = np.array(lag), np.array(gamma), np.sqrt(np.array(count))
+    best: tuple[float, Wander] | None = None
+    # The variances are linear given tau: non-negative least squares on a grid of tau.
+    for tau in np.geomspace(lg[0], 10.0 * lg[-1], 60):
+        x = np.column_stack([np.ones_like(lg), 1.0 - np.exp(-lg / tau)])
+        coef, err = nnls(x * wt[:, None], gm * wt)
+        if best is None or err < best[0]:
+            best = (float(err), Wander(float(coef[0]), float(coef[1]), float(tau)))
+    assert best is not None
+    return best[1]
+
+
+def _robust_curve(h: Array, s: Array, degree: int, clip: float = 4.0) -> ScaleCurve:
+    """fit_curve without the points more than `clip` robust sigma off the curve (a slip burst
+    the heuristics let through), refitted until none is left out anew."""
+    keep = np.ones(len(s), dtype=bool)
+    for _ in range(10):  # converges in two or three; the cap stops a two-state cycle
+        c = fit_curve(h[keep], s[keep], degree=degree)
+        r = s - c(h)
+        sigma = 1.4826 * float(np.median(np.abs(r[keep])))
+        new = np.abs(r) <= clip * sigma
+        if sigma == 0.0 or new.sum() < degree + 2 or np.array_equal(new, keep):
+            break
+        keep = new
+    return c
+
+
+def _piece_curve(
+    h: Array, s: Array, degree: int, wander: Wander, sampled: Array, span: Array, bias_var: float
+) -> ScaleCurve:
+    """The robust fit of one piece. Its covariance is that of the scatter plus, as a shift of
+    the whole curve, bias_var and the texture's wander between the windows fitted (at times
+    `sampled`, s) and the moving time the piece stands for (`span`, s)."""
+    c = _robust_curve(h, s, degree)
+    cov = c.covariance.copy()
+    cov[0, 0] += wander.level_var(sampled, span) + bias_var
+    return replace(c, covariance=cov)
+
+
+def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int = 5) -> Calibration:
+    """Post-hoc calibration from all windows of a log at once (Fig. 12).
+
+    Where the surface changes is found in the flow/wheel ratio of every moving window (those
+    refused only as turns or hills as well as the accepted ones: the ratio still follows the
+    surface, and they fill the gaps between accepted windows); each piece between changes gets
+    its own curve from its accepted windows (linear in height when their heights spread over
+    more than half the kernel bandwidth, else constant). A piece with fewer than `min_size`
+    accepted windows is fitted to its refused moving windows and marked untrusted, with their
+    offset from the accepted ones elsewhere in the log added to its variance. The curve over
+    all accepted points is the condition's curve, reusable as a manual calibration.
     """
     ok = windows.accepted
     if not ok.any():
@@ -895,19 +1034,53 @@ def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int 
             "batch calibration",
             f"none of {len(windows)} windows accepted ({common or 'the log has no wheels?'})",
         )
-    t0 = windows.column("t_start")[ok]
-    h, s = windows.column("height")[ok], windows.column("scale")[ok]
-    degree = 1 if np.std(h) > 0.5 * bandwidth else 0
-    cuts = [0, *_split_points(h, s, degree, min_size), len(s)]
+    sc = windows.column("scale")
+    moving = np.isin(windows.column("reason"), SEGMENT_REASONS) & (sc > PLAUSIBLE[0])
+    moving &= sc < PLAUSIBLE[1]
+    t0 = windows.column("t_start")[moving]
+    h, s, trusted = windows.column("height")[moving], sc[moving], ok[moving]
+
+    def degree(x: Array) -> int:
+        return 1 if np.std(x) > 0.5 * bandwidth else 0
+
+    s_robust = _winsorized(s)
+    cuts = [0, *_split_points(h, s_robust, degree(h), min_size), len(s)]
+    pieces = list(zip(cuts[:-1], cuts[1:], strict=True))
+    # How far refused windows sit from the accepted ones where a piece has both.
+    offsets = []
+    for a, b in pieces:
+        is_acc = trusted[a:b]
+        if is_acc.sum() >= min_size and (~is_acc).sum() >= min_size:
+            offsets.append(np.median(s_robust[a:b][~is_acc]) - np.median(s[a:b][is_acc]))
+    bias_var = float(np.mean(np.square(offsets))) if offsets else UNTRUSTED_SIGMA**2
+    # A change happened in the gap between two pieces' windows (stops, slow driving): its
+    # middle, which leaves the least time wrongly assigned.
+    t1 = windows.column("t_end")[moving]
+    mid = 0.5 * (t0 + t1)
+    edges = [0.5 * (t1[a - 1] + t0[a]) for a in cuts[1:-1]]
+    resid = np.concatenate(
+        [fit_curve(h[a:b], s_robust[a:b], degree=degree(h[a:b])).residuals for a, b in pieces]
+    )
+    wander = _fit_wander(mid, resid)
     segments = []
-    for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)):
-        seg_deg = 1 if np.std(h[a:b]) > 0.5 * bandwidth else 0
-        # A change happened somewhere in the gap before a piece's first window; like the
-        # online estimate, the previous piece's scale holds until a window shows the new one.
-        start = -math.inf if i == 0 else t0[a]
-        end = math.inf if b == len(s) else t0[b]
-        segments.append(Segment(start, end, fit_curve(h[a:b], s[a:b], degree=seg_deg)))
-    overall = fit_curve(h, s, degree=2 if np.std(h) > 0.5 * bandwidth else 0)
+    for i, (a, b) in enumerate(pieces):
+        acc = np.flatnonzero(trusted[a:b]) + a
+        good = len(acc) >= min_size
+        use = acc if good else np.arange(a, b)
+        curve = _piece_curve(
+            h[use],
+            (s if good else s_robust)[use],
+            degree(h[use]),
+            wander,
+            mid[use],
+            mid[a:b],
+            0.0 if good else bias_var,
+        )
+        start = -math.inf if i == 0 else edges[i - 1]
+        end = math.inf if b == len(s) else edges[i]
+        segments.append(Segment(start, end, curve, trusted=good))
+    hs, ss = windows.column("height")[ok], windows.column("scale")[ok]
+    overall = _robust_curve(hs, ss, degree=2 if np.std(hs) > 0.5 * bandwidth else 0)
     return Calibration({condition: overall}, tuple(segments), "batch")
 
 

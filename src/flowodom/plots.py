@@ -187,10 +187,18 @@ def jumps(tracks: Mapping[str, XY]) -> Figure:
 def calibration(curves: Mapping[str, ScaleCurve], segments: Sequence[Segment] = ()) -> Figure:
     """Velocity scale against height (Fig. 9 and 12): each condition's calibration points with
     its fitted s(h) and +-1 sigma band (the curve's own uncertainty); for a batch fit each
-    segment's points and curve, and the curve over all points in black."""
+    segment's points and curve (dotted where untrusted: fitted to refused windows), and the
+    curve over all accepted points in black."""
     fig = _figure()
     ax = fig.axes[0]
-    groups = [(f"segment {i + 1}", s.curve, "--") for i, s in enumerate(segments)]
+    groups = [
+        (
+            f"segment {i + 1}" + ("" if s.trusted else ", untrusted"),
+            s.curve,
+            "--" if s.trusted else ":",
+        )
+        for i, s in enumerate(segments)
+    ]
     if not segments:
         groups = [(name, c, "-") for name, c in curves.items()]
     for i, (name, c, style) in enumerate(groups):

@@ -139,7 +139,8 @@ def main_batch(args: argparse.Namespace) -> int:
     for name, c in fit.curves.items():
         print(_describe(name, c))
     for i, s in enumerate(fit.segments):
-        print(_describe(f"segment {i + 1}: t {s.t_start:.1f}..{s.t_end:.1f} s", s.curve))
+        untrusted = "" if s.trusted else ", untrusted: too few accepted windows"
+        print(_describe(f"segment {i + 1}: t {s.t_start:.1f}..{s.t_end:.1f} s{untrusted}", s.curve))
     if args.windows:
         w.write_csv(args.windows)
     if args.plot:
