@@ -367,7 +367,8 @@ def test_batch_fit_splits_where_the_scale_changes():
 def test_batch_fit_finds_a_surface_seen_only_in_refused_windows():
     """Accepted windows on 1.00, then turns only (refused) on 1.05 after a parked gap, then
     accepted windows back on 1.00: three pieces, the middle one untrusted and fitted to the
-    turns, with their offset elsewhere in its variance; parked windows are ignored."""
+    turns, with their offset from the accepted windows elsewhere (-0.004 here, measured in the
+    two other pieces) in its variance; parked windows are ignored."""
     rng = np.random.default_rng(5)
     t0 = np.arange(120) * 3.0
     piece = np.repeat([0, 1, 2], 40)
@@ -384,10 +385,46 @@ def test_batch_fit_finds_a_surface_seen_only_in_refused_windows():
     assert segs[1].t_start == pytest.approx(0.5 * (114.0 + 126.0))
     assert segs[1].t_end == 240.0 and segs[2].t_start == 240.0
     assert segs[0].curve.coefficients[0] == pytest.approx(1.0, abs=0.002)
-    assert segs[1].curve.coefficients[0] == pytest.approx(1.046, abs=0.002)
-    # The turns' offset from the accepted windows (-0.004) counts into the untrusted level.
-    assert np.sqrt(segs[1].curve.covariance[0, 0]) > 0.0035
+    assert segs[1].curve.coefficients[0] == pytest.approx(1.046, abs=0.0015)
+    # The offset counts into the untrusted level's variance: about its size, not the 2 %
+    # assumed when no piece of the log has both kinds of windows.
+    assert 0.0035 < np.sqrt(segs[1].curve.covariance[0, 0]) < 0.006
     assert fit.curve("day").heights.size == (~turn & (reason == cal.R_OK)).sum()
+
+
+def test_batch_fit_takes_a_burst_for_no_surface():
+    """Three windows of a slip burst (6, 16 and 6 % low) inside steady driving: pulled to
+    their neighbours' median they make no piece of their own (without that, every one of
+    these drives splits in three), and the longest piece's level stays within 0.1 %."""
+    pieces, levels = [], []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        scale = 1.0 + 0.002 * rng.standard_normal(80)
+        scale[40:43] -= [0.06, 0.16, 0.06]
+        fit = cal.fit_batch(_windows(np.arange(80) * 3.0, scale, np.zeros(80)), "day", 0.05)
+        pieces.append(len(fit.segments))
+        longest = max(fit.segments, key=lambda s: s.curve.heights.size)
+        levels.append(longest.curve.coefficients[0])
+    assert pieces.count(1) >= 15
+    np.testing.assert_allclose(levels, 1.0, atol=0.001)
+
+
+def test_batch_fit_of_degenerate_windows():
+    """Identical scales, a single window, and windows out of time order: finite fits with
+    positive semi-definite covariances, no split made up."""
+    one = cal.fit_batch(_windows(np.array([0.0]), np.array([1.02]), np.zeros(1)), "day", 0.05)
+    assert len(one.segments) == 1 and one.segments[0].curve.coefficients[0] == 1.02
+    flat = cal.fit_batch(_windows(np.arange(60) * 3.0, np.full(60, 1.0), np.zeros(60)), "d", 0.05)
+    assert len(flat.segments) == 1
+    rng = np.random.default_rng(8)
+    t0 = rng.permutation(60) * 3.0
+    scale = np.where(t0 < 90.0, 1.0, 1.05) + 0.001 * rng.standard_normal(60)
+    shuffled = cal.fit_batch(_windows(t0, scale, np.zeros(60)), "day", 0.05)
+    assert [s.t_start for s in shuffled.segments] == [-math.inf, 90.0]
+    for fit in (one, flat, shuffled):
+        for s in fit.segments:
+            cov = s.curve.covariance
+            assert np.all(np.isfinite(cov)) and np.all(np.linalg.eigvalsh(cov) >= -1e-18)
 
 
 def test_batch_fit_ignores_slip_bursts_and_follows_height():
@@ -420,7 +457,12 @@ def test_wander_fit_recovers_a_gauss_markov_texture():
     w = cal._fit_wander(t, x + 0.002 * rng.standard_normal(n))
     assert w.var == pytest.approx(sd**2, rel=0.25)
     assert w.tau == pytest.approx(tau, rel=0.3)
-    assert w.white_var == pytest.approx(0.002**2, abs=2e-6)
+    # The white part is only told apart at the shortest lag: the variogram there.
+    gamma3 = 0.002**2 + sd**2 * (1 - math.exp(-dt / tau))
+    assert w.white_var + w.var * (1 - math.exp(-dt / w.tau)) == pytest.approx(gamma3, rel=0.2)
+    # White residuals alone: no wander is made up.
+    white = cal._fit_wander(t[:400], 0.002 * rng.standard_normal(400))
+    assert white.var == 0.0 and white.white_var == pytest.approx(0.002**2, rel=0.25)
 
 
 def test_wander_level_variance_analytic():

@@ -156,6 +156,10 @@ B_W, B_W2, B_H, B_HH, B_S, B_HS, B_SS, B_N = range(CAL_BIN_STATS)
 YAW_LOWPASS_S = 0.2  # time constant of the yaw-rate low-pass: gyro noise off, a 1 s turn on
 RIDGE = 0.2  # slope prior: heights spread much less than RIDGE * bandwidth fit a local constant
 SEGMENT_LAG = 8  # windows: ~30 s of driving apart
+WINSOR_SIGMA = 3.0  # a window is pulled to this many robust sigma of its neighbours' median
+CLIP_SIGMA = 4.0  # a window this many robust sigma off its piece's curve is a fault
+SCALE_FLOOR = 1e-4  # smallest scatter of window scales the batch fit believes (resolution)
+CHI2_1_MEDIAN = 0.4549  # median of a chi-square variable of one degree of freedom
 # Moving windows whose flow/wheel ratio still follows the surface: refused as turns or hills,
 # not for want of motion or as a fault. The batch fit finds surface changes in them.
 SEGMENT_REASONS = (R_OK, R_WHEELS, R_YAW, R_SLOPE)
@@ -850,23 +854,94 @@ def warnings(st: Array, n_flow: int) -> tuple[str, ...]:
 # ---- batch fit ----------------------------------------------------------------------------
 
 
-def _winsorized(s: Array, half: int = 4) -> Array:
-    """s with each point pulled to within 3 robust sigma of its running median (2 half + 1
-    points): a window spoiled by a slip burst cannot pose as a change of surface."""
+def _robust_sigma(x: Array) -> float:
+    """Standard deviation of Gaussian x from its median absolute deviation."""
+    return 1.4826 * float(np.median(np.abs(x - np.median(x)))) if len(x) else 0.0
+
+
+def _running_median(s: Array, half: int) -> Array:
+    """Median of the 2 half + 1 points about each point (edges repeated): follows steps."""
     if len(s) < 2 * half + 1:
-        return s.copy()
-    med = np.median(
-        np.lib.stride_tricks.sliding_window_view(np.pad(s, half, mode="edge"), 2 * half + 1),
-        axis=1,
-    )
-    r = s - med
-    lim = 3.0 * 1.4826 * float(np.median(np.abs(r)))
-    return med + np.clip(r, -lim, lim)
+        return np.full(len(s), np.median(s)) if len(s) else s.copy()
+    window = np.lib.stride_tricks.sliding_window_view(np.pad(s, half, mode="edge"), 2 * half + 1)
+    return np.asarray(np.median(window, axis=1))
 
 
-def _mad_var(d: Array) -> float:
-    """Variance of a point from differences d of two points (robust: median absolute value)."""
-    return (1.4826 * float(np.median(np.abs(d - np.median(d))))) ** 2 / 2.0 if len(d) else 0.0
+def _winsorized(s: Array, half: int = 4) -> Array:
+    """s with each point pulled to within WINSOR_SIGMA robust sigma of its running median (2 half
+    + 1 points): a burst of slip that spoils a few windows cannot pose as a change of surface."""
+    med = _running_median(s, half)
+    lim = WINSOR_SIGMA * max(_robust_sigma(s - med), SCALE_FLOOR)
+    return med + np.clip(s - med, -lim, lim)
+
+
+@dataclass(frozen=True)
+class Wander:
+    """The windows' scale residuals as white noise plus a first-order Gauss-Markov wander (the
+    texture): variances (scale^2) and the wander's correlation time (s)."""
+
+    white_var: float
+    var: float
+    tau: float
+
+    def level_var(self, sampled: Array, span: Array) -> float:
+        """Variance of the mean wander at times `sampled` (s) about its mean over times `span`
+        (s): how far a piece's fitted level can sit from the scale it is applied over."""
+        x, y = _thin(sampled), _thin(span)
+        k = _kernel_mean(x, x, self.tau) + _kernel_mean(y, y, self.tau)
+        return max(self.var * (k - 2.0 * _kernel_mean(x, y, self.tau)), 0.0)
+
+
+def _kernel_mean(p: Array, q: Array, tau: float) -> float:
+    # The Gauss-Markov correlation exp(-|dt| / tau) averaged over all pairs.
+    return float(np.mean(np.exp(-np.abs(p[:, None] - q[None, :]) / tau)))
+
+
+def _thin(t: Array, most: int = 1500) -> Array:
+    # Evenly spaced in index: a mean over pairs needs no more points than this.
+    return t if len(t) <= most else t[np.linspace(0, len(t) - 1, most).astype(np.int64)]
+
+
+def _fit_wander(t: Array, r: Array, most_lag: int = 40) -> Wander:
+    """Fit gamma(d) = white + var (1 - exp(-d / tau)) to the binned robust variogram of
+    residuals r at increasing times t (s), over pairs up to `most_lag` points apart (and a
+    quarter of the points, so that every lag has pairs enough)."""
+    lags = range(1, min(most_lag, len(r) // 4) + 1)
+    floor = Wander(SCALE_FLOOR**2, 0.0, 1.0)
+    if not lags:
+        return floor
+    dd = np.concatenate([t[k:] - t[:-k] for k in lags])
+    gg = np.concatenate([0.5 * (r[k:] - r[:-k]) ** 2 for k in lags])
+    dd, gg = dd[dd > 0.0], gg[dd > 0.0]
+    if len(dd) < 15:
+        return floor
+    edges = np.geomspace(dd.min(), dd.max() * (1 + 1e-9), 25)
+    which = np.searchsorted(edges, dd, side="right") - 1
+    bins = [m for m in (which == i for i in np.unique(which)) if m.sum() >= 20]
+    if len(bins) < 3:
+        return floor
+    from scipy.optimize import nnls
+
+    lag = np.array([np.median(dd[m]) for m in bins])
+    # Per bin, half squared differences are var * chi-square(1): their median, over the
+    # chi-square's median, is robust to bursts.
+    gamma = np.array([np.median(gg[m]) for m in bins]) / CHI2_1_MEDIAN
+    wt = np.sqrt([m.sum() for m in bins])
+    # White noise alone, against white plus wander, chosen by AIC (3 parameters against 1): a
+    # handful of bins cannot tell a slow wander from scatter.
+    white = float(np.sum(wt**2 * gamma) / np.sum(wt**2))
+    err = float(np.sum((wt * (gamma - white)) ** 2))
+    best = (len(lag) * math.log(max(err, 1e-300)) + 2.0, Wander(white, 0.0, 1.0))
+    # The variances are linear given tau: non-negative least squares on a grid of tau, no
+    # longer than the longest lag seen allows to tell.
+    for tau in np.geomspace(lag[0], 2.0 * lag[-1], 60):
+        x = np.column_stack([np.ones_like(lag), 1.0 - np.exp(-lag / tau)])
+        coef, res = nnls(x * wt[:, None], gamma * wt)
+        aic = len(lag) * math.log(max(res * res, 1e-300)) + 6.0
+        if aic < best[0]:
+            best = (aic, Wander(float(coef[0]), float(coef[1]), float(tau)))
+    w = best[1]
+    return replace(w, white_var=max(w.white_var, SCALE_FLOOR**2))
 
 
 def _noise(s: Array) -> tuple[float, float]:
@@ -876,24 +951,28 @@ def _noise(s: Array) -> tuple[float, float]:
     counts as noise; the inflation (1 + rho) / (1 - rho) from the lag-1 correlation rho says
     how many times fewer independent points the sequence holds than it has.
     """
-    n = len(s)
-    if n < 3:
-        return 0.0, 1.0
-    var = _mad_var(s[min(SEGMENT_LAG, n - 1) :] - s[: -min(SEGMENT_LAG, n - 1)])
-    if var <= 0.0:
-        return 0.0, 1.0
-    rho = min(max(1.0 - _mad_var(s[1:] - s[:-1]) / var, 0.0), 0.95)
+    lag = min(SEGMENT_LAG, len(s) - 1)
+    var = max(_robust_sigma(s[lag:] - s[:-lag]) ** 2 / 2.0, SCALE_FLOOR**2)
+    rho = min(max(1.0 - _robust_sigma(s[1:] - s[:-1]) ** 2 / 2.0 / var, 0.0), 0.95)
     return var, (1.0 + rho) / (1.0 - rho)
 
 
 def _split_points(h: Array, s: Array, degree: int, min_size: int) -> list[int]:
     """Change points of s over time by binary segmentation with a BIC penalty: a split is kept
-    when it lowers the residual sum of squares (a fit of `degree` <= 1 in height h per piece)
-    by more than (degree + 2) sigma^2 log n, sigma^2 inflated for the points' correlation."""
+    when it lowers the residual sum of squares (per piece a fit of `degree` <= 1 in height h)
+    by more than (degree + 2) sigma^2 F log(n / F), sigma^2 and F from `_noise`, and leaves
+    pieces of at least `min_size` points.
+
+    The penalty is the one for independent points spaced as the correlated ones are worth; it
+    counts the wander's variance short (measured: about 0.6 false splits per 400 windows of
+    an unchanging surface with a 1 %, 20 s wander), which is chosen: a missed change biases a
+    whole surface, a false split costs only the precision that each piece's variance reports.
+    """
     n = len(s)
+    if n < 3 * min_size:  # too few to tell their own noise from a change
+        return []
     var, inflation = _noise(s)
-    # BIC over the independent points the correlated sequence holds.
-    penalty = (degree + 2) * max(var, 1e-12) * inflation * math.log(max(n / inflation, 2.0))
+    penalty = (degree + 2) * var * inflation * math.log(max(n / inflation, 2.0))
     # Prefix sums of the centred points make every piece's residual sum of squares O(1).
     hc, sc = h - h.mean(), s - s.mean()
     c = np.zeros((6, n + 1))
@@ -917,113 +996,65 @@ def _split_points(h: Array, s: Array, degree: int, min_size: int) -> list[int]:
             continue
         k = np.arange(a + min_size, b - min_size + 1)
         gain = rss(a, b)[0] - rss(np.full_like(k, a), k) - rss(k, np.full_like(k, b))
-        best = int(np.argmax(gain))
-        if gain[best] > penalty:
-            cuts.append(int(k[best]))
-            stack += [(a, int(k[best])), (int(k[best]), b)]
+        j = int(k[np.argmax(gain)])
+        if float(np.max(gain)) > penalty:
+            cuts.append(j)
+            stack += [(a, j), (j, b)]
     return sorted(cuts)
 
 
-@dataclass(frozen=True)
-class Wander:
-    """The windows' scale residuals as white noise plus a first-order Gauss-Markov wander (the
-    texture): variances (scale^2) and the wander's correlation time (s)."""
-
-    white_var: float
-    var: float
-    tau: float
-
-    def level_var(self, sampled: Array, span: Array) -> float:
-        """Variance of the mean wander at times `sampled` (s) about its mean over times `span`
-        (s): how far a piece's fitted level can sit from the scale it is applied over."""
-        x, y = _thin(sampled), _thin(span)
-
-        def k(p: Array, q: Array) -> float:
-            return float(np.mean(np.exp(-np.abs(p[:, None] - q[None, :]) / self.tau)))
-
-        return max(self.var * (k(x, x) + k(y, y) - 2.0 * k(x, y)), 0.0)
+def _height_degree(h: Array, bandwidth: float) -> int:
+    """1 (linear in height) when heights h (m) spread over more than half the bandwidth."""
+    return 1 if len(h) > 2 and np.std(h) > 0.5 * bandwidth else 0
 
 
-def _thin(t: Array, most: int = 1500) -> Array:
-    # Evenly spaced in index: a mean over pairs needs no more points than this.
-    return t if len(t) <= most else t[np.linspace(0, len(t) - 1, most).astype(np.int64)]
-
-
-def _fit_wander(t: Array, r: Array, most_lag: int = 40) -> Wander:
-    """Fit gamma(d) = white + var (1 - exp(-d / tau)) to the binned robust variogram of
-    residuals r at times t (s), over pairs up to `most_lag` points apart."""
-    d, g = [], []
-    for k in range(1, min(most_lag, len(r) - 1) + 1):
-        d.append(t[k:] - t[:-k])
-        g.append(0.5 * (r[k:] - r[:-k]) ** 2)
-    if not d:
-        return Wander(0.0, 0.0, 1.0)
-    dd, gg = np.concatenate(d), np.concatenate(g)
-    edges = np.geomspace(max(float(dd.min()), 1e-3), max(float(dd.max()), 2e-3), 25)
-    which = np.clip(np.searchsorted(edges, dd, side="right") - 1, 0, len(edges) - 2)
-    lag, gamma, count = [], [], []
-    for i in np.unique(which):
-        m = which == i
-        if m.sum() >= 5:
-            lag.append(float(np.median(dd[m])))
-            # Median of a chi-square(1) variable is 0.4549 times its mean: robust to bursts.
-            gamma.append(float(np.median(gg[m])) / 0.4549)
-            count.append(float(m.sum()))
-    if len(lag) < 3:
-        v = float(np.median(gg)) / 0.4549 if len(gg) else 0.0
-        return Wander(v, 0.0, 1.0)
-    from scipy.optimize import nnls
-
-    lg, gm, wt = np.array(lag), np.array(gamma), np.sqrt(np.array(count))
-    best: tuple[float, Wander] | None = None
-    # The variances are linear given tau: non-negative least squares on a grid of tau.
-    for tau in np.geomspace(lg[0], 10.0 * lg[-1], 60):
-        x = np.column_stack([np.ones_like(lg), 1.0 - np.exp(-lg / tau)])
-        coef, err = nnls(x * wt[:, None], gm * wt)
-        if best is None or err < best[0]:
-            best = (float(err), Wander(float(coef[0]), float(coef[1]), float(tau)))
-    assert best is not None
-    return best[1]
-
-
-def _robust_curve(h: Array, s: Array, degree: int, clip: float = 4.0) -> ScaleCurve:
-    """fit_curve without the points more than `clip` robust sigma off the curve (a slip burst
-    the heuristics let through), refitted until none is left out anew."""
+def _robust_curve(h: Array, s: Array, degree: int) -> ScaleCurve:
+    """fit_curve without the points more than CLIP_SIGMA robust sigma off the curve (a slip
+    burst the heuristics let through), refitted until none is left out anew."""
     keep = np.ones(len(s), dtype=bool)
     for _ in range(10):  # converges in two or three; the cap stops a two-state cycle
         c = fit_curve(h[keep], s[keep], degree=degree)
         r = s - c(h)
+        # The residuals' own scale about the curve (they are centred on it by the fit).
         sigma = 1.4826 * float(np.median(np.abs(r[keep])))
-        new = np.abs(r) <= clip * sigma
-        if sigma == 0.0 or new.sum() < degree + 2 or np.array_equal(new, keep):
+        new = np.abs(r) <= CLIP_SIGMA * max(sigma, SCALE_FLOOR)
+        if new.sum() < degree + 2 or np.array_equal(new, keep):
             break
         keep = new
     return c
 
 
-def _piece_curve(
-    h: Array, s: Array, degree: int, wander: Wander, sampled: Array, span: Array, bias_var: float
-) -> ScaleCurve:
-    """The robust fit of one piece. Its covariance is that of the scatter plus, as a shift of
-    the whole curve, bias_var and the texture's wander between the windows fitted (at times
-    `sampled`, s) and the moving time the piece stands for (`span`, s)."""
+def _piece_curve(h: Array, s: Array, degree: int, level_var: float) -> ScaleCurve:
+    """The robust fit of one piece with `level_var` added to its covariance as a shift of the
+    whole curve."""
     c = _robust_curve(h, s, degree)
     cov = c.covariance.copy()
-    cov[0, 0] += wander.level_var(sampled, span) + bias_var
+    cov[0, 0] += level_var
     return replace(c, covariance=cov)
+
+
+def _residuals(h: Array, s: Array, cuts: list[int], bandwidth: float) -> Array:
+    return np.concatenate(
+        [
+            s[a:b] - fit_curve(h[a:b], s[a:b], degree=_height_degree(h[a:b], bandwidth))(h[a:b])
+            for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+        ]
+    )
 
 
 def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int = 5) -> Calibration:
     """Post-hoc calibration from all windows of a log at once (Fig. 12).
 
     Where the surface changes is found in the flow/wheel ratio of every moving window (those
-    refused only as turns or hills as well as the accepted ones: the ratio still follows the
-    surface, and they fill the gaps between accepted windows); each piece between changes gets
-    its own curve from its accepted windows (linear in height when their heights spread over
-    more than half the kernel bandwidth, else constant). A piece with fewer than `min_size`
-    accepted windows is fitted to its refused moving windows and marked untrusted, with their
-    offset from the accepted ones elsewhere in the log added to its variance. The curve over
-    all accepted points is the condition's curve, reusable as a manual calibration.
+    refused only as turns, yaw or hills as well as the accepted ones: the ratio still follows
+    the surface, and they fill the gaps between accepted windows); each piece between changes
+    gets its own curve from its accepted windows (linear in height when their heights spread
+    over more than half the kernel bandwidth, else constant). A piece with fewer than
+    `min_size` accepted windows is fitted to all its moving windows, moved by the refused
+    windows' mean offset from the accepted ones elsewhere in the log, and marked untrusted.
+    Each piece's variance includes the texture's wander between the windows fitted and the
+    moving time it stands for. The curve over all accepted points is the condition's curve,
+    reusable as a manual calibration.
     """
     ok = windows.accepted
     if not ok.any():
@@ -1034,53 +1065,47 @@ def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int 
             "batch calibration",
             f"none of {len(windows)} windows accepted ({common or 'the log has no wheels?'})",
         )
-    sc = windows.column("scale")
-    moving = np.isin(windows.column("reason"), SEGMENT_REASONS) & (sc > PLAUSIBLE[0])
-    moving &= sc < PLAUSIBLE[1]
-    t0 = windows.column("t_start")[moving]
-    h, s, trusted = windows.column("height")[moving], sc[moving], ok[moving]
-
-    def degree(x: Array) -> int:
-        return 1 if np.std(x) > 0.5 * bandwidth else 0
-
-    s_robust = _winsorized(s)
-    cuts = [0, *_split_points(h, s_robust, degree(h), min_size), len(s)]
+    scale = windows.column("scale")
+    plausible = (scale > PLAUSIBLE[0]) & (scale < PLAUSIBLE[1])
+    moving = np.flatnonzero(np.isin(windows.column("reason"), SEGMENT_REASONS) & plausible)
+    moving = moving[np.argsort(windows.column("t_start")[moving], kind="stable")]
+    t0, t1 = windows.column("t_start")[moving], windows.column("t_end")[moving]
+    h, s, trusted = windows.column("height")[moving], scale[moving], ok[moving]
+    mid = 0.5 * (t0 + t1)
+    n, deg = len(s), _height_degree(h, bandwidth)
+    # Winsorize about the height curve, so that driving higher is not taken for a burst.
+    trend = fit_curve(h, s, degree=deg)(h)
+    s_robust = _winsorized(s - trend) + trend
+    # The noise is judged about the height curve: driving higher is no scatter.
+    cuts = [0, *_split_points(h, s_robust - trend, deg, 2 * min_size), n]
+    noise = _fit_wander(mid, _residuals(h, s_robust, cuts, bandwidth))
     pieces = list(zip(cuts[:-1], cuts[1:], strict=True))
-    # How far refused windows sit from the accepted ones where a piece has both.
+    # How far refused windows read from the accepted ones, where a piece has both.
     offsets = []
     for a, b in pieces:
         is_acc = trusted[a:b]
         if is_acc.sum() >= min_size and (~is_acc).sum() >= min_size:
-            offsets.append(np.median(s_robust[a:b][~is_acc]) - np.median(s[a:b][is_acc]))
+            offsets.append(float(np.median(s_robust[a:b][~is_acc]) - np.median(s[a:b][is_acc])))
+    # Not subtracted: it differs with the reason and the surface (turns read closer to the
+    # accepted windows than hills); what it has been counts as the untrusted level's error.
     bias_var = float(np.mean(np.square(offsets))) if offsets else UNTRUSTED_SIGMA**2
     # A change happened in the gap between two pieces' windows (stops, slow driving): its
     # middle, which leaves the least time wrongly assigned.
-    t1 = windows.column("t_end")[moving]
-    mid = 0.5 * (t0 + t1)
-    edges = [0.5 * (t1[a - 1] + t0[a]) for a in cuts[1:-1]]
-    resid = np.concatenate(
-        [fit_curve(h[a:b], s_robust[a:b], degree=degree(h[a:b])).residuals for a, b in pieces]
-    )
-    wander = _fit_wander(mid, resid)
+    edges = [-math.inf, *(0.5 * (t1[a - 1] + t0[a]) for a in cuts[1:-1]), math.inf]
     segments = []
     for i, (a, b) in enumerate(pieces):
         acc = np.flatnonzero(trusted[a:b]) + a
-        good = len(acc) >= min_size
+        good = len(acc) >= min_size or len(acc) == b - a
         use = acc if good else np.arange(a, b)
         curve = _piece_curve(
             h[use],
             (s if good else s_robust)[use],
-            degree(h[use]),
-            wander,
-            mid[use],
-            mid[a:b],
-            0.0 if good else bias_var,
+            _height_degree(h[use], bandwidth),
+            noise.level_var(mid[use], mid[a:b]) + (0.0 if good else bias_var),
         )
-        start = -math.inf if i == 0 else edges[i - 1]
-        end = math.inf if b == len(s) else edges[i]
-        segments.append(Segment(start, end, curve, trusted=good))
-    hs, ss = windows.column("height")[ok], windows.column("scale")[ok]
-    overall = _robust_curve(hs, ss, degree=2 if np.std(hs) > 0.5 * bandwidth else 0)
+        segments.append(Segment(edges[i], edges[i + 1], curve, trusted=good))
+    hs = windows.column("height")[ok]
+    overall = _robust_curve(hs, scale[ok], degree=2 * _height_degree(hs, bandwidth))
     return Calibration({condition: overall}, tuple(segments), "batch")
 
 
