@@ -212,6 +212,28 @@ def test_meta_noise_densities_are_honest_for_the_gyro():
     assert var == pytest.approx(density**2 * horizon, rel=0.15)
 
 
+def test_meta_gyro_density_counts_the_scale_factor_over_the_net_heading_change():
+    # With only a scale-factor error, the heading error is that error times the net heading
+    # change, which turning back undoes: the density's random walk has the same variance on
+    # average over the log as the simulated error (independent of the plan: the truth's own
+    # unwrapped yaw), well below what the total angle turned would give.
+    quiet = {
+        "imu.gyro_arw_deg_sqrt_h": 0.0,
+        "imu.gyro_bias_instability_deg_h": 0.0,
+        "imu.gyro_bias_deg_h": 0.0,
+    }
+    r = simulate("moses-lake-night", overrides=quiet)
+    t = r.truth.t
+    yaw = _rot(r.truth.quat).as_euler("ZYX")[:, 0]
+    psi = np.unwrap(yaw) - np.unwrap(yaw)[0]
+    sigma = r.params["imu"]["gyro_scale_ppm"] * 1e-6
+    density = r.log.meta["noise"]["gyro_density"]
+    horizon = t[-1] - t[0]
+    assert density**2 * horizon / 2 == pytest.approx(sigma**2 * np.mean(psi**2), rel=0.05)
+    turned = np.sum(np.abs(np.diff(np.unwrap(yaw))))
+    assert density**2 * horizon < 0.25 * (sigma * turned) ** 2
+
+
 def test_flow_scale_noise_quantisation_and_height_match_configuration():
     over = {
         "flow.scale_wander": 0.0,

@@ -385,7 +385,7 @@ def honest_densities(m: Motion, p: Params) -> tuple[float, float]:
     Speed: the texture wander of the scale (Gauss-Markov, over the driving time, times the mean
     square speed), white flow noise at the surfaces' mean quality and the constant bias
     (T_drive^2).
-    Gyro: angle random walk, the scale factor times the total angle turned, and the bias
+    Gyro: angle random walk, the scale factor times the net angle turned, and the bias
     wander (bias-instability bank) over each stretch between stops, where the default
     estimator measures the bias; the turn-on bias only when the log never stops. Deterministic
     errors the default estimator removes (the scale curve s(h), the planet's rotation) are not
@@ -405,7 +405,11 @@ def honest_densities(m: Motion, p: Params) -> tuple[float, float]:
     )
     var_v += white2 / fp["rate_hz"] * horizon
     var_v += (fp["bias_mps"] * t_drive) ** 2
-    turned_rad = float(np.sum(np.abs(m.yaw_rate_cmd))) / ip["rate_hz"]
+    # A scale-factor error turns the heading by itself times the net (unwrapped) heading
+    # change, which comes back as the vehicle turns back; as a random walk with the same mean
+    # variance over the log, twice the mean square.
+    heading_change = np.cumsum(m.yaw_rate_cmd) / ip["rate_hz"]
+    net2 = 2.0 * float(np.mean(heading_change**2))
     bank = flicker_bank(ip["flicker_tau_min_s"], ip["flicker_tau_max_s"])
     var_w = (ip["gyro_arw_deg_sqrt_h"] * ARW_UNIT) ** 2 * horizon
     # The default estimator measures the bias at every stop, so the slow bias wander and the
@@ -416,7 +420,7 @@ def honest_densities(m: Motion, p: Params) -> tuple[float, float]:
         var_w += bank.integral_var(b, stretch)
     if not stops:
         var_w += (ip["gyro_bias_deg_h"] * DEG_H * horizon) ** 2
-    var_w += (ip["gyro_scale_ppm"] * 1e-6 * turned_rad) ** 2
+    var_w += (ip["gyro_scale_ppm"] * 1e-6) ** 2 * net2
     return math.sqrt(var_v / horizon), math.sqrt(var_w / horizon)
 
 
