@@ -61,6 +61,15 @@ def test_simulate_writes_a_log_that_reads_and_runs(tmp_path, capsys):
     driving = np.abs(truth["speed"]) > 0.05
     estimated = np.sum(np.abs(raw.speed[1:]) * np.diff(raw.t))
     assert estimated / distance == pytest.approx(np.mean(truth["flow_scale"][driving]), rel=0.01)
+    # The truth file is a reference for `evaluate` (its text columns are not in the way), and
+    # the same as the log's reference where that has no error: the final errors agree.
+    capsys.readouterr()
+    ev = ["evaluate", str(tmp_path / "traj.csv"), "--reference", str(out / "truth.csv")]
+    assert main([*ev, "-o", str(tmp_path / "ev")]) == 0
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    end = np.array([truth[k][-1] for k in "xyz"])
+    err = np.linalg.norm(traj.position[-1, :2] - end[:2])
+    assert metrics["final_position_error_m"] == pytest.approx(err, abs=0.05)
 
 
 def test_simulate_rejects_unknown_parameters_in_one_line(tmp_path, capsys):

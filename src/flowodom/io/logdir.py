@@ -92,10 +92,14 @@ def read_log_dir(path: str | Path) -> Log:
     return log.validate()
 
 
+REFERENCE_COLUMNS = ("t", "x", "y", "z", "lat", "lon", "alt", "qw", "qx", "qy", "qz")
+
+
 def read_reference_table(p: Path) -> ReferenceStream:
     """`t, x, y, z` (ENU m) or `t, lat, lon, alt` (deg, deg, m; to ENU about the first fix),
-    optional `qw, qx, qy, qz`."""
-    c = read_table(p, ("t",))
+    optional `qw, qx, qy, qz`; other columns are ignored."""
+    # Only these: a reference may carry more (the simulator's truth.csv: surface names).
+    c = read_table(p, ("t",), keep=REFERENCE_COLUMNS)
     o = _origin(p)
     geodetic = None
     if all(k in c for k in ("x", "y", "z")):

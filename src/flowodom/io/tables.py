@@ -27,9 +27,13 @@ os.umask(_UMASK)
 
 
 def read_table(
-    path: Path, required: tuple[str, ...], text_columns: tuple[str, ...] = ()
+    path: Path,
+    required: tuple[str, ...],
+    text_columns: tuple[str, ...] = (),
+    keep: tuple[str, ...] | None = None,
 ) -> Columns:
-    """Read every column of a CSV or Parquet file as float64 (text_columns stay strings).
+    """Read every column of a CSV or Parquet file as float64 (text_columns stay strings);
+    with `keep`, only those columns (the others, whatever they hold, are dropped).
 
     Raises InputError naming the file, the CSV line and the column for a missing column,
     a non-numeric cell or an empty table.
@@ -42,11 +46,13 @@ def read_table(
         except (pa.ArrowException, OSError) as e:
             raise InputError(str(path), f"not a readable Parquet file: {e}") from None
         cols = {
-            name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names
+            name: table.column(name).to_numpy(zero_copy_only=False)
+            for name in table.column_names
+            if keep is None or name in keep
         }
         first = 0
     else:
-        cols = _read_csv(path, text_columns)
+        cols = _read_csv(path, text_columns, keep)
         first = 2
     missing = [c for c in required if c not in cols]
     if missing:
@@ -78,7 +84,9 @@ def _is_number(v: Any) -> bool:
     return v is not None
 
 
-def _read_csv(path: Path, text_columns: tuple[str, ...]) -> dict[str, Any]:
+def _read_csv(
+    path: Path, text_columns: tuple[str, ...], keep: tuple[str, ...] | None
+) -> dict[str, Any]:
     try:
         header = path.open("r", newline="").readline()
     except (OSError, UnicodeDecodeError) as e:
@@ -87,6 +95,9 @@ def _read_csv(path: Path, text_columns: tuple[str, ...]) -> dict[str, Any]:
     if not header.strip():
         raise InputError(str(path), "file is empty (no header line)")
     _check_complete_last_line(path)
+    if keep is not None:
+        # Columns not kept are read as text, so that whatever they hold is no error.
+        text_columns = (*text_columns, *(n for n in names if n not in keep))
     types = {n: (pa.string() if n in text_columns else pa.float64()) for n in names}
     try:
         table = pacsv.read_csv(
@@ -94,11 +105,11 @@ def _read_csv(path: Path, text_columns: tuple[str, ...]) -> dict[str, Any]:
             read_options=pacsv.ReadOptions(column_names=names, skip_rows=1),
             convert_options=pacsv.ConvertOptions(column_types=types, strings_can_be_null=False),
         )
-        return {n: table.column(n).to_numpy(zero_copy_only=False) for n in names}
+        cols = {n: table.column(n).to_numpy(zero_copy_only=False) for n in names}
     except pa.ArrowInvalid:
         # The fast reader failed; scan slowly to say exactly which line and field is wrong.
-        pass
-    return _scan_csv(path, names, text_columns)
+        cols = _scan_csv(path, names, text_columns)
+    return cols if keep is None else {n: v for n, v in cols.items() if n in keep}
 
 
 def _check_complete_last_line(path: Path) -> None:
