@@ -506,6 +506,43 @@ def test_run_scale_from_reference_and_from_distance():
     assert d.scale == pytest.approx(1.1, rel=1e-3)
 
 
+def test_batch_carries_a_piece_along_the_logs_height_curve():
+    """A piece seen only at 0.33 m, driven at 0.13 m too: its level times the log's curve
+    (over all accepted points) from 0.33 to 0.13 m; beyond that curve's heights, the manual
+    fallback."""
+    overall = cal.fit_curve([0.13, 0.13, 0.33, 0.33], [1.16, 1.16, 1.09, 1.09], degree=1)
+    piece = cal.fit_curve([0.33, 0.33, 0.33], [1.05, 1.05, 1.05])
+    fit = cal.Calibration({"day": overall}, (cal.Segment(-math.inf, math.inf, piece),))
+    manual = cal.Calibration({"day": cal.fit_curve([0.3, 0.6, 0.9], [1.0, 1.2, 1.4])})
+    prm = make_params(config(), manual)
+    heights = np.array([0.33, 0.13, 0.23, 0.9])
+    scale, var, src = cal.batch_scales(fit, np.zeros(4), heights, prm)
+    np.testing.assert_allclose(scale[:3], [1.05, 1.05 * 1.16 / 1.09, 1.05 * 1.125 / 1.09])
+    assert np.all(var[:3] >= 0.0) and (src[:3] == cal.SRC_BATCH).all()
+    assert src[3] == cal.SRC_MANUAL and scale[3] == pytest.approx(1.4)
+
+
+def test_batch_curve_over_two_heights_is_a_line_and_a_hill_is_no_surface():
+    """Accepted windows at two heights fit a line, not a parabola through two clusters; a
+    stretch of refused windows reading 1.5 % low (a hill) is a piece of its own but keeps
+    the accepted curve, since refused windows are not trusted to 2 %."""
+    rng = np.random.default_rng(9)
+    h = np.where(np.arange(80) < 40, 0.13, 0.33) + 0.001 * rng.standard_normal(80)
+    line = 1.2 - 0.35 * h
+    reason = np.zeros(80)
+    scale = line + 0.002 * rng.standard_normal(80)
+    hill = (np.arange(80) >= 60) & (np.arange(80) < 80)
+    reason[hill] = cal.R_SLOPE
+    scale[hill] -= 0.015
+    fit = cal.fit_batch(_windows(np.arange(80) * 3.0, scale, reason, h), "day", 0.05)
+    c = fit.curve("day")
+    assert c.coefficients[2] == 0.0
+    assert c.coefficients[:2] == pytest.approx([1.2, -0.35], abs=0.01)
+    last = fit.segments[-1]
+    assert not last.trusted and last.t_start > 150.0
+    assert last.curve(0.33) == pytest.approx(1.2 - 0.35 * 0.33, abs=0.002)
+
+
 def test_batch_falls_back_outside_the_fitted_heights():
     # Only the low stretch has trustworthy windows; the high one turns all along.
     log = drive([Seg(30.0, height=0.3), Seg(30.0, height=0.6, yaw_rate=0.05)])

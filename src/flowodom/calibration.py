@@ -1003,9 +1003,14 @@ def _split_points(h: Array, s: Array, degree: int, min_size: int) -> list[int]:
     return sorted(cuts)
 
 
-def _height_degree(h: Array, bandwidth: float) -> int:
-    """1 (linear in height) when heights h (m) spread over more than half the bandwidth."""
-    return 1 if len(h) > 2 and np.std(h) > 0.5 * bandwidth else 0
+def _height_degree(h: Array, bandwidth: float, most: int = 1) -> int:
+    """Polynomial degree in height the points at heights h (m) support: up to `most`, and
+    one less than the heights they sit at, counted half a bandwidth apart (a cluster of
+    heights is one); 0 when they spread over less than half the bandwidth."""
+    if len(h) < 3 or np.std(h) <= 0.5 * bandwidth:
+        return 0
+    clusters = len(np.unique(np.round(h / (0.5 * bandwidth))))
+    return max(0, min(most, clusters - 1))
 
 
 def _robust_curve(h: Array, s: Array, degree: int) -> ScaleCurve:
@@ -1092,6 +1097,8 @@ def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int 
     # A change happened in the gap between two pieces' windows (stops, slow driving): its
     # middle, which leaves the least time wrongly assigned.
     edges = [-math.inf, *(0.5 * (t1[a - 1] + t0[a]) for a in cuts[1:-1]), math.inf]
+    hs = windows.column("height")[ok]
+    overall = _robust_curve(hs, scale[ok], degree=_height_degree(hs, bandwidth, most=2))
     segments = []
     for i, (a, b) in enumerate(pieces):
         acc = np.flatnonzero(trusted[a:b]) + a
@@ -1103,9 +1110,18 @@ def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int 
             _height_degree(h[use], bandwidth),
             noise.level_var(mid[use], mid[a:b]) + (0.0 if good else bias_var),
         )
+        if not good:
+            # Refused windows that agree with the accepted ones of the whole log within their
+            # own bias say no more than that (a hill, not a surface): keep the trusted curve.
+            hp = h[a:b]
+            gap = float(np.mean(curve(hp) - overall(hp)))
+            spread = float(np.mean(curve.std(hp)) ** 2 + np.mean(overall.std(hp)) ** 2)
+            if gap * gap <= 4.0 * spread:
+                level = noise.level_var(mid[trusted], mid[a:b])
+                cov = overall.covariance.copy()
+                cov[0, 0] += level
+                curve = replace(overall, covariance=cov)
         segments.append(Segment(edges[i], edges[i + 1], curve, trusted=good))
-    hs = windows.column("height")[ok]
-    overall = _robust_curve(hs, scale[ok], degree=2 * _height_degree(hs, bandwidth))
     return Calibration({condition: overall}, tuple(segments), "batch")
 
 
@@ -1115,12 +1131,16 @@ def batch_scales(
     """Scale, variance and source per flow sample (times t s, heights m) from a batch fit.
 
     Within a segment's height range widened by the kernel bandwidth its curve applies
-    (variance: the curve's coefficient covariance); elsewhere the manual fallback or 1.
+    (variance: the curve's coefficient covariance). Beyond it, within the range of the fit's
+    curve over all accepted points, the segment's level at its nearest height carried along
+    that curve's shape (the surface scales the curve; eq. 8 per condition); elsewhere the
+    manual fallback or 1.
     """
     scale = np.empty(len(t))
     var = np.empty(len(t))
     src = np.full(len(t), float(SRC_BATCH))
     bw = prm[P_AC_BW]
+    overall = next(iter(cal.curves.values()), None)
     starts = np.array([seg.t_start for seg in cal.segments])
     idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(starts) - 1)
     for i, seg in enumerate(cal.segments):
@@ -1129,10 +1149,20 @@ def batch_scales(
         scale[m] = c(height[m])
         var[m] = c.std(height[m]) ** 2
         lo, hi = c.height_range
-        out = np.flatnonzero(m & ((height < lo - bw) | (height > hi + bw)))
-        fb = np.empty((3, len(out)))
-        fallback_scales(prm, np.ascontiguousarray(height[out]), fb[0], fb[1], fb[2])
-        scale[out], var[out], src[out] = fb
+        out = m & ((height < lo - bw) | (height > hi + bw))
+        if overall is not None:
+            o_lo, o_hi = overall.height_range
+            shape = out & (height >= o_lo - bw) & (height <= o_hi + bw)
+            h, near = height[shape], np.clip(height[shape], lo, hi)
+            ratio = overall(h) / overall(near)
+            level = c(near)
+            scale[shape] = level * ratio
+            var[shape] = (ratio * c.std(near)) ** 2 + (level / overall(near) * overall.std(h)) ** 2
+            out &= ~shape
+        rest = np.flatnonzero(out)
+        fb = np.empty((3, len(rest)))
+        fallback_scales(prm, np.ascontiguousarray(height[rest]), fb[0], fb[1], fb[2])
+        scale[rest], var[rest], src[rest] = fb
     return scale, var, src
 
 
