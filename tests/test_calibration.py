@@ -410,18 +410,23 @@ def test_batch_fit_takes_a_burst_for_no_surface():
 
 
 def test_batch_fit_of_degenerate_windows():
-    """Identical scales, a single window, and windows out of time order: finite fits with
-    positive semi-definite covariances, no split made up."""
+    """Identical scales, scales a hundred-thousandth apart (below any sensor's resolution),
+    a single window, and windows out of time order: finite fits with positive semi-definite
+    covariances, no split made up."""
     one = cal.fit_batch(_windows(np.array([0.0]), np.array([1.02]), np.zeros(1)), "day", 0.05)
     assert len(one.segments) == 1 and one.segments[0].curve.coefficients[0] == 1.02
+    assert one.segments[0].trusted  # few windows, but all of them accepted
     flat = cal.fit_batch(_windows(np.arange(60) * 3.0, np.full(60, 1.0), np.zeros(60)), "d", 0.05)
     assert len(flat.segments) == 1
+    steps = 1.0 + 1e-5 * np.random.default_rng(0).integers(0, 2, 200)
+    fine = cal.fit_batch(_windows(np.arange(200) * 3.0, steps, np.zeros(200)), "day", 0.05)
+    assert len(fine.segments) == 1
     rng = np.random.default_rng(8)
     t0 = rng.permutation(60) * 3.0
     scale = np.where(t0 < 90.0, 1.0, 1.05) + 0.001 * rng.standard_normal(60)
     shuffled = cal.fit_batch(_windows(t0, scale, np.zeros(60)), "day", 0.05)
     assert [s.t_start for s in shuffled.segments] == [-math.inf, 90.0]
-    for fit in (one, flat, shuffled):
+    for fit in (one, flat, fine, shuffled):
         for s in fit.segments:
             cov = s.curve.covariance
             assert np.all(np.isfinite(cov)) and np.all(np.linalg.eigvalsh(cov) >= -1e-18)
@@ -508,39 +513,59 @@ def test_run_scale_from_reference_and_from_distance():
 
 def test_batch_carries_a_piece_along_the_logs_height_curve():
     """A piece seen only at 0.33 m, driven at 0.13 m too: its level times the log's curve
-    (over all accepted points) from 0.33 to 0.13 m; beyond that curve's heights, the manual
-    fallback."""
-    overall = cal.fit_curve([0.13, 0.13, 0.33, 0.33], [1.16, 1.16, 1.09, 1.09], degree=1)
-    piece = cal.fit_curve([0.33, 0.33, 0.33], [1.05, 1.05, 1.05])
+    (over all accepted points) from 0.33 to 0.13 m, continuous at the piece's edge, with the
+    variance of a Monte Carlo over both curves' coefficients; beyond that curve's heights,
+    the manual fallback."""
+    rng = np.random.default_rng(10)
+    h_all = np.repeat([0.13, 0.33], 6)
+    overall = cal.fit_curve(h_all, 1.225 - 0.35 * h_all + 0.003 * rng.standard_normal(12))
+    piece = cal.fit_curve(np.full(5, 0.33), 1.05 + 0.004 * rng.standard_normal(5))
     fit = cal.Calibration({"day": overall}, (cal.Segment(-math.inf, math.inf, piece),))
     manual = cal.Calibration({"day": cal.fit_curve([0.3, 0.6, 0.9], [1.0, 1.2, 1.4])})
     prm = make_params(config(), manual)
-    heights = np.array([0.33, 0.13, 0.23, 0.9])
-    scale, var, src = cal.batch_scales(fit, np.zeros(4), heights, prm)
-    np.testing.assert_allclose(scale[:3], [1.05, 1.05 * 1.16 / 1.09, 1.05 * 1.125 / 1.09])
-    assert np.all(var[:3] >= 0.0) and (src[:3] == cal.SRC_BATCH).all()
-    assert src[3] == cal.SRC_MANUAL and scale[3] == pytest.approx(1.4)
+    heights = np.array([0.33, 0.13, 0.23, 0.33 - 1e-9, 0.9])
+    scale, var, src = cal.batch_scales(fit, np.zeros(5), heights, prm, "day")
+    ratio = overall(heights[1:3]) / overall(0.33)
+    np.testing.assert_allclose(scale[1:3], piece(0.33) * ratio, rtol=1e-12)
+    assert scale[3] == pytest.approx(scale[0], abs=1e-8)
+    assert (src[:4] == cal.SRC_BATCH).all()
+    assert src[4] == cal.SRC_MANUAL and scale[4] == pytest.approx(1.4)
+    # Monte Carlo over both curves' coefficients (the overall curve enters twice).
+    n = 20000
+    co = rng.multivariate_normal(overall.coefficients, overall.covariance, n)
+    cp = rng.normal(piece.coefficients[0], np.sqrt(piece.covariance[0, 0]), n)
+
+    def s_of(c: np.ndarray, x: float) -> np.ndarray:
+        return c[:, 0] + c[:, 1] * x + c[:, 2] * x * x
+
+    for j, x in ((1, 0.13), (2, 0.23)):
+        mc = cp * s_of(co, x) / s_of(co, 0.33)
+        assert var[j] == pytest.approx(np.var(mc), rel=0.1)
 
 
 def test_batch_curve_over_two_heights_is_a_line_and_a_hill_is_no_surface():
-    """Accepted windows at two heights fit a line, not a parabola through two clusters; a
-    stretch of refused windows reading 1.5 % low (a hill) is a piece of its own but keeps
-    the accepted curve, since refused windows are not trusted to 2 %."""
+    """Accepted windows at two heights fit a line, not a parabola through two clusters
+    (straddling rounding bins); a stretch of hill windows alone reading 1.5 % low is a piece
+    of its own, but keeps the accepted curve: hill windows among accepted ones have read
+    that much low before."""
     rng = np.random.default_rng(9)
-    h = np.where(np.arange(80) < 40, 0.13, 0.33) + 0.001 * rng.standard_normal(80)
+    i = np.arange(120)
+    h = np.where(i < 60, 0.1125, 0.3125) + 0.001 * rng.standard_normal(120)
     line = 1.2 - 0.35 * h
-    reason = np.zeros(80)
-    scale = line + 0.002 * rng.standard_normal(80)
-    hill = (np.arange(80) >= 60) & (np.arange(80) < 80)
+    reason = np.zeros(120)
+    scale = line + 0.002 * rng.standard_normal(120)
+    hill = (i >= 100) | (i % 3 == 0)
     reason[hill] = cal.R_SLOPE
     scale[hill] -= 0.015
-    fit = cal.fit_batch(_windows(np.arange(80) * 3.0, scale, reason, h), "day", 0.05)
+    fit = cal.fit_batch(_windows(i * 3.0, scale, reason, h), "day", 0.05)
     c = fit.curve("day")
     assert c.coefficients[2] == 0.0
     assert c.coefficients[:2] == pytest.approx([1.2, -0.35], abs=0.01)
     last = fit.segments[-1]
-    assert not last.trusted and last.t_start > 150.0
-    assert last.curve(0.33) == pytest.approx(1.2 - 0.35 * 0.33, abs=0.002)
+    assert not last.trusted and last.t_start > 280.0
+    assert last.curve(0.3125) == pytest.approx(1.2 - 0.35 * 0.3125, abs=0.002)
+    # ... uncertain by the gap it did not follow.
+    assert np.sqrt(last.curve.covariance[0, 0]) > 0.01
 
 
 def test_batch_falls_back_outside_the_fitted_heights():

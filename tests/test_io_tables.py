@@ -1,13 +1,16 @@
-"""Writing tables: the compiled '%.7g' formatter against C's, and CSV/Parquet round trips in
-row order across the blocks formatted in parallel."""
+"""Tables: the compiled '%.7g' formatter against C's, CSV/Parquet round trips in row order
+across the blocks formatted in parallel, and reading only the columns asked for."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
+from flowodom.errors import InputError
 from flowodom.io.csvfloat import format_rows
 from flowodom.io.tables import read_table, write_table
 
@@ -58,3 +61,26 @@ def test_empty_tables_write_only_the_header(tmp_path: Path) -> None:
     path = tmp_path / "empty.csv"
     write_table(path, {"t": np.empty(0)}, (("a", "b"), [np.empty((0, 2))]))
     assert path.read_text() == "t,a,b\n"
+
+
+def test_read_table_keeps_only_the_columns_asked_for(tmp_path: Path) -> None:
+    p = tmp_path / "ref.csv"
+    p.write_text("t,x,y,surface\n0,1,2,sand\n1,2,3,mud\n")
+    c = read_table(p, ("t",), keep=("t", "x", "y"))
+    assert set(c) == {"t", "x", "y"} and c["y"].tolist() == [2.0, 3.0]
+    with pytest.raises(InputError, match="non-numeric value 'sand'"):
+        read_table(p, ("t",))
+    # A kept column still names the file, line and field of a bad value.
+    p.write_text("t,x,y,surface\n0,1,2,sand\n1,2,oops,mud\n")
+    with pytest.raises(InputError, match=r"ref\.csv, row 3, field 'y': non-numeric value 'oops'"):
+        read_table(p, ("t",), keep=("t", "x", "y"))
+    # A missing column is named with what the header has, kept or not.
+    p.write_text("time,east,north\n0,1,2\n")
+    with pytest.raises(InputError, match="missing column.*t .*has: time, east, north"):
+        read_table(p, ("t",), keep=("t", "x"))
+    p.write_text("t,x,x\n0,1,2\n")
+    with pytest.raises(InputError, match="x named twice"):
+        read_table(p, ("t",))
+    q = tmp_path / "ref.parquet"
+    pq.write_table(pa.table({"t": [0.0, 1.0], "x": [1.0, 2.0], "note": ["a", "b"]}), q)
+    assert set(read_table(q, ("t",), keep=("t", "x"))) == {"t", "x"}

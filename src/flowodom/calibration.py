@@ -1005,12 +1005,18 @@ def _split_points(h: Array, s: Array, degree: int, min_size: int) -> list[int]:
 
 def _height_degree(h: Array, bandwidth: float, most: int = 1) -> int:
     """Polynomial degree in height the points at heights h (m) support: up to `most`, and
-    one less than the heights they sit at, counted half a bandwidth apart (a cluster of
-    heights is one); 0 when they spread over less than half the bandwidth."""
-    if len(h) < 3 or np.std(h) <= 0.5 * bandwidth:
+    one less than the groups of heights they sit at (in sorted order, a height more than
+    half a bandwidth above its group's first starts a new one); 0 when they spread over less
+    than half the bandwidth."""
+    if len(h) < 3 or not np.std(h) > 0.5 * bandwidth:
         return 0
-    clusters = len(np.unique(np.round(h / (0.5 * bandwidth))))
-    return max(0, min(most, clusters - 1))
+    groups, first = 0, -math.inf
+    for x in np.sort(h):
+        if x > first + 0.5 * bandwidth:
+            groups, first = groups + 1, x
+            if groups > most:
+                break
+    return max(0, min(most, groups - 1))
 
 
 def _robust_curve(h: Array, s: Array, degree: int) -> ScaleCurve:
@@ -1029,16 +1035,15 @@ def _robust_curve(h: Array, s: Array, degree: int) -> ScaleCurve:
     return c
 
 
-def _piece_curve(h: Array, s: Array, degree: int, level_var: float) -> ScaleCurve:
-    """The robust fit of one piece with `level_var` added to its covariance as a shift of the
-    whole curve."""
-    c = _robust_curve(h, s, degree)
+def _with_level_var(c: ScaleCurve, level_var: float) -> ScaleCurve:
+    """c with level_var (scale^2) added to its covariance as a shift of the whole curve."""
     cov = c.covariance.copy()
     cov[0, 0] += level_var
     return replace(c, covariance=cov)
 
 
 def _residuals(h: Array, s: Array, cuts: list[int], bandwidth: float) -> Array:
+    """s about each piece's own least-squares curve in height h (pieces between `cuts`)."""
     return np.concatenate(
         [
             s[a:b] - fit_curve(h[a:b], s[a:b], degree=_height_degree(h[a:b], bandwidth))(h[a:b])
@@ -1055,11 +1060,12 @@ def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int 
     the surface, and they fill the gaps between accepted windows); each piece between changes
     gets its own curve from its accepted windows (linear in height when their heights spread
     over more than half the kernel bandwidth, else constant). A piece with fewer than
-    `min_size` accepted windows is fitted to all its moving windows, moved by the refused
-    windows' mean offset from the accepted ones elsewhere in the log, and marked untrusted.
-    Each piece's variance includes the texture's wander between the windows fitted and the
-    moving time it stands for. The curve over all accepted points is the condition's curve,
-    reusable as a manual calibration.
+    `min_size` accepted windows is marked untrusted and fitted to all its moving windows,
+    the refused windows' offset from the accepted ones elsewhere in the log in its variance;
+    where that offset was measured and the piece agrees with the curve over all accepted
+    points within it, that curve instead. Each piece's variance includes the texture's wander
+    between the windows fitted and the moving time it stands for. The curve over all
+    accepted points is the condition's curve, reusable as a manual calibration.
     """
     ok = windows.accepted
     if not ok.any():
@@ -1104,66 +1110,91 @@ def fit_batch(windows: Windows, condition: str, bandwidth: float, min_size: int 
         acc = np.flatnonzero(trusted[a:b]) + a
         good = len(acc) >= min_size or len(acc) == b - a
         use = acc if good else np.arange(a, b)
-        curve = _piece_curve(
-            h[use],
-            (s if good else s_robust)[use],
-            _height_degree(h[use], bandwidth),
+        curve = _with_level_var(
+            _robust_curve(
+                h[use], (s if good else s_robust)[use], _height_degree(h[use], bandwidth)
+            ),
             noise.level_var(mid[use], mid[a:b]) + (0.0 if good else bias_var),
         )
-        if not good:
+        if not good and offsets:
             # Refused windows that agree with the accepted ones of the whole log within their
-            # own bias say no more than that (a hill, not a surface): keep the trusted curve.
+            # measured bias say no more than a hill would: keep the trusted curve, uncertain
+            # by the gap too (it may still be another surface).
             hp = h[a:b]
             gap = float(np.mean(curve(hp) - overall(hp)))
             spread = float(np.mean(curve.std(hp)) ** 2 + np.mean(overall.std(hp)) ** 2)
             if gap * gap <= 4.0 * spread:
                 level = noise.level_var(mid[trusted], mid[a:b])
-                cov = overall.covariance.copy()
-                cov[0, 0] += level
-                curve = replace(overall, covariance=cov)
+                curve = _with_level_var(overall, level + gap * gap)
         segments.append(Segment(edges[i], edges[i + 1], curve, trusted=good))
     return Calibration({condition: overall}, tuple(segments), "batch")
 
 
 def batch_scales(
-    cal: Calibration, t: Array, height: Array, prm: Array
+    cal: Calibration, t: Array, height: Array, prm: Array, condition: str
 ) -> tuple[Array, Array, Array]:
     """Scale, variance and source per flow sample (times t s, heights m) from a batch fit.
 
-    Within a segment's height range widened by the kernel bandwidth its curve applies
-    (variance: the curve's coefficient covariance). Beyond it, within the range of the fit's
-    curve over all accepted points, the segment's level at its nearest height carried along
-    that curve's shape (the surface scales the curve; eq. 8 per condition); elsewhere the
-    manual fallback or 1.
+    Within a segment's heights its curve applies (variance: the curve's coefficient
+    covariance). Beyond them, within the heights of the fit's curve over all accepted points
+    (of `condition`, widened by the kernel bandwidth), the segment's level at its nearest
+    height carried along that curve's shape: this project's model of a surface is a factor
+    on the condition's s(h) of eq. 8. Else within the segment's heights widened by the
+    bandwidth its curve, held; elsewhere the manual fallback or 1.
     """
     scale = np.empty(len(t))
     var = np.empty(len(t))
     src = np.full(len(t), float(SRC_BATCH))
     bw = prm[P_AC_BW]
-    overall = next(iter(cal.curves.values()), None)
-    starts = np.array([seg.t_start for seg in cal.segments])
-    idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(starts) - 1)
-    for i, seg in enumerate(cal.segments):
+    overall = cal.curves.get(condition)
+    segments = cal.segments
+    if not segments and overall is not None:
+        segments = (Segment(-math.inf, math.inf, overall),)
+    starts = np.array([seg.t_start for seg in segments])
+    idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, max(len(starts) - 1, 0))
+    done = np.zeros(len(t), dtype=bool)
+    for i, seg in enumerate(segments):
         m = idx == i
         c = seg.curve
-        scale[m] = c(height[m])
-        var[m] = c.std(height[m]) ** 2
         lo, hi = c.height_range
-        out = m & ((height < lo - bw) | (height > hi + bw))
+        inside = m & (height >= lo) & (height <= hi)
+        scale[inside], var[inside] = c(height[inside]), c.std(height[inside]) ** 2
+        done |= inside
         if overall is not None:
             o_lo, o_hi = overall.height_range
-            shape = out & (height >= o_lo - bw) & (height <= o_hi + bw)
-            h, near = height[shape], np.clip(height[shape], lo, hi)
-            ratio = overall(h) / overall(near)
-            level = c(near)
-            scale[shape] = level * ratio
-            var[shape] = (ratio * c.std(near)) ** 2 + (level / overall(near) * overall.std(h)) ** 2
-            out &= ~shape
-        rest = np.flatnonzero(out)
-        fb = np.empty((3, len(rest)))
-        fallback_scales(prm, np.ascontiguousarray(height[rest]), fb[0], fb[1], fb[2])
-        scale[rest], var[rest], src[rest] = fb
+            cand = np.flatnonzero(m & ~inside & (height >= o_lo - bw) & (height <= o_hi + bw))
+            carried = _carry(c, overall, height[cand])
+            ok = np.isfinite(carried[0])
+            scale[cand[ok]], var[cand[ok]] = carried[0][ok], carried[1][ok]
+            done[cand[ok]] = True
+        held = m & ~done & (height >= lo - bw) & (height <= hi + bw)
+        scale[held], var[held] = c(height[held]), c.std(height[held]) ** 2
+        done |= held
+    rest = np.flatnonzero(~done)
+    fb = np.empty((3, len(rest)))
+    fallback_scales(prm, np.ascontiguousarray(height[rest]), fb[0], fb[1], fb[2])
+    scale[rest], var[rest], src[rest] = fb
     return scale, var, src
+
+
+def _carry(c: ScaleCurve, overall: ScaleCurve, h: Array) -> tuple[Array, Array]:
+    """(scale, variance) at heights h (m) outside c's: c at its nearest height times the
+    ratio of `overall` between h and there; NaN where that ratio is not a plausible scale."""
+    near = np.clip(h, *c.height_range)
+    o_h, o_near = overall(h), overall(near)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = o_h / o_near
+    level = c(near)
+    good = (o_near > 0.0) & (ratio > PLAUSIBLE[0]) & (ratio < PLAUSIBLE[1])
+
+    def jac(x: Array) -> Array:
+        xc = np.clip(x, *overall.height_range)
+        return np.column_stack([np.ones_like(xc), xc, xc * xc])
+
+    # First order in both curves' coefficients; the overall curve enters twice, correlated.
+    g = (level / np.where(good, o_near, 1.0))[:, None] * (jac(h) - ratio[:, None] * jac(near))
+    v = (ratio * c.std(near)) ** 2 + np.einsum("ni,ij,nj->n", g, overall.covariance, g)
+    return np.where(good, level * ratio, np.nan), np.where(good, v, np.nan)
 
 
 # ---- manual calibration runs --------------------------------------------------------------

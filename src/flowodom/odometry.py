@@ -801,7 +801,7 @@ def _replay(
     st = initial_state(pose)
     prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
     if batch is not None:
-        scales = cal.batch_scales(batch[0], log.flow.t, batch[1], prm)
+        scales = cal.batch_scales(batch[0], log.flow.t, batch[1], prm, cfg["speed"]["condition"])
         flow = np.ascontiguousarray(np.column_stack([data[2][:, :4], *scales]))
         data = (data[0], data[1], flow, data[3], data[4])
     if cfg["reference"]["use_attitude"]:

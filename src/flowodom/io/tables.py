@@ -56,8 +56,9 @@ def read_table(
         first = 2
     missing = [c for c in required if c not in cols]
     if missing:
+        names = _header(path) if path.suffix != ".parquet" else list(pq.read_schema(path).names)
         raise InputError(
-            str(path), f"missing column(s) {', '.join(missing)} (has: {', '.join(cols) or 'none'})"
+            str(path), f"missing column(s) {', '.join(missing)} (has: {', '.join(names) or 'none'})"
         )
     out: Columns = {}
     for name, values in cols.items():
@@ -87,13 +88,7 @@ def _is_number(v: Any) -> bool:
 def _read_csv(
     path: Path, text_columns: tuple[str, ...], keep: tuple[str, ...] | None
 ) -> dict[str, Any]:
-    try:
-        header = path.open("r", newline="").readline()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(str(path), f"cannot read: {e}") from None
-    names = [h.strip() for h in next(csv.reader([header]), [])]
-    if not header.strip():
-        raise InputError(str(path), "file is empty (no header line)")
+    names = _header(path)
     _check_complete_last_line(path)
     if keep is not None:
         # Columns not kept are read as text, so that whatever they hold is no error.
@@ -110,6 +105,21 @@ def _read_csv(
         # The fast reader failed; scan slowly to say exactly which line and field is wrong.
         cols = _scan_csv(path, names, text_columns)
     return cols if keep is None else {n: v for n, v in cols.items() if n in keep}
+
+
+def _header(path: Path) -> list[str]:
+    """The column names of a CSV file's header line, each once."""
+    try:
+        header = path.open("r", newline="").readline()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(str(path), f"cannot read: {e}") from None
+    if not header.strip():
+        raise InputError(str(path), "file is empty (no header line)")
+    names = [h.strip() for h in next(csv.reader([header]), [])]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(str(path), f"column(s) {', '.join(twice)} named twice", row=1)
+    return names
 
 
 def _check_complete_last_line(path: Path) -> None:

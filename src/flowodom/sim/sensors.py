@@ -385,7 +385,8 @@ def honest_densities(m: Motion, p: Params) -> tuple[float, float]:
     Speed: the texture wander of the scale (Gauss-Markov, over the driving time, times the mean
     square speed), white flow noise at the surfaces' mean quality and the constant bias
     (T_drive^2).
-    Gyro: angle random walk, the scale factor times the net angle turned, and the bias
+    Gyro: angle random walk, the scale factor times the net heading change (its mean square
+    over the log, doubled: the random walk of the same mean variance), and the bias
     wander (bias-instability bank) over each stretch between stops, where the default
     estimator measures the bias; the turn-on bias only when the log never stops. Deterministic
     errors the default estimator removes (the scale curve s(h), the planet's rotation) are not
