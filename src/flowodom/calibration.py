@@ -544,10 +544,14 @@ class ScaleCurve:
         c = self.coefficients
         return np.asarray(c[0] + c[1] * hc + c[2] * hc * hc)
 
+    def design(self, h: Array | float) -> Array:
+        """(N, 3) derivatives of s at heights h (m) by the coefficients: 1, h, h^2 clamped."""
+        hc = np.clip(np.atleast_1d(np.asarray(h, dtype=np.float64)), *self.height_range)
+        return np.column_stack([np.ones_like(hc), hc, hc * hc])
+
     def std(self, h: Array | float) -> Array:
         """Standard deviation of the curve itself at heights h (m) (coefficient covariance)."""
-        hc = np.clip(np.atleast_1d(np.asarray(h, dtype=np.float64)), *self.height_range)
-        g = np.column_stack([np.ones_like(hc), hc, hc * hc])
+        g = self.design(h)
         return np.sqrt(np.einsum("ni,ij,nj->n", g, self.covariance, g))
 
     @property
@@ -1157,19 +1161,19 @@ def batch_scales(
         m = idx == i
         c = seg.curve
         lo, hi = c.height_range
-        inside = m & (height >= lo) & (height <= hi)
-        scale[inside], var[inside] = c(height[inside]), c.std(height[inside]) ** 2
-        done |= inside
+        # The segment's own curve, held beyond its heights by up to the bandwidth ...
+        own = m & (height >= lo - bw) & (height <= hi + bw)
+        scale[own], var[own] = c(height[own]), c.std(height[own]) ** 2
+        done |= own
         if overall is not None:
+            # ... unless the log's curve carries it beyond them.
             o_lo, o_hi = overall.height_range
-            cand = np.flatnonzero(m & ~inside & (height >= o_lo - bw) & (height <= o_hi + bw))
+            beyond = (height < lo) | (height > hi)
+            cand = np.flatnonzero(m & beyond & (height >= o_lo - bw) & (height <= o_hi + bw))
             carried = _carry(c, overall, height[cand])
             ok = np.isfinite(carried[0])
             scale[cand[ok]], var[cand[ok]] = carried[0][ok], carried[1][ok]
             done[cand[ok]] = True
-        held = m & ~done & (height >= lo - bw) & (height <= hi + bw)
-        scale[held], var[held] = c(height[held]), c.std(height[held]) ** 2
-        done |= held
     rest = np.flatnonzero(~done)
     fb = np.empty((3, len(rest)))
     fallback_scales(prm, np.ascontiguousarray(height[rest]), fb[0], fb[1], fb[2])
@@ -1186,13 +1190,9 @@ def _carry(c: ScaleCurve, overall: ScaleCurve, h: Array) -> tuple[Array, Array]:
         ratio = o_h / o_near
     level = c(near)
     good = (o_near > 0.0) & (ratio > PLAUSIBLE[0]) & (ratio < PLAUSIBLE[1])
-
-    def jac(x: Array) -> Array:
-        xc = np.clip(x, *overall.height_range)
-        return np.column_stack([np.ones_like(xc), xc, xc * xc])
-
     # First order in both curves' coefficients; the overall curve enters twice, correlated.
-    g = (level / np.where(good, o_near, 1.0))[:, None] * (jac(h) - ratio[:, None] * jac(near))
+    slope = overall.design(h) - ratio[:, None] * overall.design(near)
+    g = (level / np.where(good, o_near, 1.0))[:, None] * slope
     v = (ratio * c.std(near)) ** 2 + np.einsum("ni,ij,nj->n", g, overall.covariance, g)
     return np.where(good, level * ratio, np.nan), np.where(good, v, np.nan)
 
