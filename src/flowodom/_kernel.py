@@ -98,7 +98,7 @@ def cached_design(key: str, design: Callable[[], list[list[float]]]) -> list[lis
     # The newest 32 designs (dicts keep insertion order).
     table = {k: table[k] for k in list(table)[-31:]}
     table[full] = value
-    from .io.tables import atomic_path  # a miss only: it imports pyarrow
+    from .atomic import atomic_path
 
     try:
         with atomic_path(cache) as tmp:

@@ -692,7 +692,7 @@ def write_calibration(path: str | Path, cal: Calibration) -> None:
     """Write a calibration TOML file atomically."""
     import tomli_w
 
-    from .io.tables import write_atomic_text
+    from .atomic import write_atomic_text
 
     text = tomli_w.dumps(calibration_to_toml(cal))
 

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .io.tables import atomic_path
+from .atomic import atomic_path
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

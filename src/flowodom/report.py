@@ -22,10 +22,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import plots
+from .atomic import write_atomic_text
 from .config import render_toml
 from .evaluate import variants as var
 from .evaluate.metrics import Evaluation, evaluate, jump_measure, summary_rows
-from .io.tables import write_atomic_text
 from .log import Log, ReferenceStream
 from .trajectory import Trajectory
 

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from .atomic import write_atomic_text
 from .errors import InputError
-from .io.tables import read_table, write_atomic_text, write_table
+from .io.tables import read_table, write_table
 
 Array = NDArray[np.float64]
 

@@ -32,8 +32,8 @@ def register(sub: Any) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from .. import plots
+    from ..atomic import write_atomic_text
     from ..evaluate import variants as var
-    from ..io.tables import write_atomic_text
     from ..report import exact_reference
     from .common import load, note
     from .report import read_truth_reference

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..io.tables import write_atomic_text
+from ..atomic import write_atomic_text
 from ..log import ReferenceStream
 from ..trajectory import Trajectory
 from . import quat

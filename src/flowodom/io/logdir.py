@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from ..atomic import write_atomic_text
 from ..config import read_toml
 from ..errors import ConfigError, InputError
 from ..log import (
@@ -19,7 +20,7 @@ from ..log import (
     StationaryStream,
     WheelStream,
 )
-from .tables import Columns, read_table, write_atomic_text, write_table
+from .tables import Columns, read_table, write_table
 
 
 def _find(d: Path, stem: str) -> Path | None:

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from ..atomic import atomic_path
 from ..errors import InputError
 from ..log import FlowStream, ImuStream, ReferenceStream, WheelStream
 from ..trajectory import Trajectory
@@ -39,7 +40,6 @@ from .recording import (
 )
 from .ros1_salvage import SalvagedBag, index_missing
 from .ros_fields import STAMP, Field, columns, quat, vec
-from .tables import atomic_path
 
 Array = NDArray[np.float64]
 

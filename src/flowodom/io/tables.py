@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import csv
 import os
-import tempfile
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -17,13 +15,10 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
+from ..atomic import atomic_path
 from ..errors import InputError
 
 Columns = dict[str, np.ndarray]
-
-# The process's umask (reading it means setting it, so once, at import).
-_UMASK = os.umask(0o022)
-os.umask(_UMASK)
 
 
 def read_table(
@@ -165,32 +160,6 @@ def _scan_csv(path: Path, names: list[str], text_columns: tuple[str, ...]) -> di
                         str(path), f"non-numeric value {cell!r}", row=line, field=n
                     ) from None
     return cols
-
-
-@contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """A temporary path beside `path` that replaces it only if the block finishes.
-
-    A failure part-way leaves no partial output file behind.
-    """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        # mkstemp makes the file private (0600); give it the mode a plain open() would.
-        os.chmod(tmp, 0o666 & ~_UMASK)
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def write_atomic_text(path: str | Path, write: Callable[[IO[str]], None]) -> None:
-    """Write a text file through `write(f)`, atomically."""
-    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
-        write(f)
 
 
 def write_table(
