@@ -7,6 +7,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from flowodom import Odometer
 from flowodom.log import FlowStream, ImuStream, Log
 
 G = 9.80665
@@ -63,3 +64,25 @@ def planar_log(
         meta=meta,
     )
     return log.validate()
+
+
+def feed(odo: Odometer, log: Log) -> None:
+    """Every sample of `log` into a streaming Odometer in time order, ties in the batch order
+    (IMU, flow, wheels, stationary)."""
+    events = [(t, 0, i) for i, t in enumerate(log.imu.t)]
+    events += [(t, 1, i) for i, t in enumerate(log.flow.t)]
+    if log.wheels is not None:
+        events += [(t, 2, i) for i, t in enumerate(log.wheels.t)]
+    if log.stationary is not None:
+        events += [(t, 3, i) for i, t in enumerate(log.stationary.t)]
+    for t, kind, i in sorted(events):
+        if kind == 0:
+            odo.add_imu(t, log.imu.gyro[i], log.imu.accel[i])
+        elif kind == 1:
+            odo.add_flow(t, *log.flow.v[i], log.flow.height[i], log.flow.quality[i])
+        elif kind == 2:
+            assert log.wheels is not None
+            odo.add_wheels(t, log.wheels.speed[i])
+        else:
+            assert log.stationary is not None
+            odo.add_stationary(t, bool(log.stationary.stationary[i]))

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from flowodom import Odometer, run
 from flowodom.axes import check_axes, mount_rpy_deg, signed_permutations
 from flowodom.config import build_config
 from flowodom.log import FlowStream, ImuStream, Log
-from flowodom.odometry import Odometer, run
+from synth import feed
 
 G = 9.80665
 # Only the section 2.1 pipeline: no accelerometer tilt, bias or stationary logic in the way.
@@ -74,10 +75,10 @@ def _cfg(mount: list[float], rpy0: tuple[float, float, float] = (0, 0, 0), *extr
 def test_pure_rotation_gives_zero_velocity_after_compensation() -> None:
     rate = np.array([0.3, -0.2, 0.1])
     log = angular_log(rate, np.zeros(3), 1.0, CF_MOUNT, duration=2.0)
-    tr = run(log, _cfg(CF_MOUNT))
+    tr = run(log, _cfg(CF_MOUNT)).trajectory
     assert np.abs(tr.position).max() < 1e-9
     # Without compensation the same rocking reads as motion: the test can fail.
-    raw = run(log, _cfg(CF_MOUNT, (0, 0, 0), "flow.gyro_compensation=false"))
+    raw = run(log, _cfg(CF_MOUNT, (0, 0, 0), "flow.gyro_compensation=false")).trajectory
     assert np.linalg.norm(raw.position[-1]) > 0.3
 
 
@@ -88,7 +89,7 @@ def test_translation_at_known_height_gives_rate_times_height(mount: list[float])
     log = angular_log(np.zeros(3), v, h, mount)
     # The model: the flow magnitude is |v| / h.
     assert np.allclose(np.linalg.norm(log.flow.v, axis=1), np.linalg.norm(v) / h)
-    tr = run(log, _cfg(mount))
+    tr = run(log, _cfg(mount)).trajectory
     span = tr.t[-1] - tr.t[0]
     assert np.allclose(tr.position[-1], v * span, atol=1e-9)
     assert np.allclose(tr.speed, np.linalg.norm(v), atol=1e-12)
@@ -103,33 +104,27 @@ def test_tilt_fixed_height_and_projection() -> None:
     cos_tilt = np.cos(np.radians(12.0)) * np.cos(np.radians(5.0))
     assert np.allclose(log.flow.height, 1.5 / cos_tilt)
     fixed = ("flow.height_source=fixed", "flow.fixed_height_m=1.5")
-    tr = run(log, _cfg(CF_MOUNT, rpy0, *fixed))
+    tr = run(log, _cfg(CF_MOUNT, rpy0, *fixed)).trajectory
     span = tr.t[-1] - tr.t[0]
     assert np.allclose(tr.position[-1], v * span, atol=1e-9)
     assert np.allclose(tr.extra["height"], 1.5 / cos_tilt)
     # The logged range gives the same answer.
-    assert np.allclose(run(log, _cfg(CF_MOUNT, rpy0)).position[-1], v * span, atol=1e-9)
+    assert np.allclose(run(log, _cfg(CF_MOUNT, rpy0)).trajectory.position[-1], v * span, atol=1e-9)
 
 
 def test_min_height_drops_samples() -> None:
     log = angular_log(np.zeros(3), np.array([0.3, 0.0, 0.0]), 0.05, CF_MOUNT, duration=1.0)
-    assert len(run(log, _cfg(CF_MOUNT, (0, 0, 0), "flow.min_height_m=0.08"))) == 0
-    assert len(run(log, _cfg(CF_MOUNT))) == len(log.flow.t)
+    assert len(run(log, _cfg(CF_MOUNT, (0, 0, 0), "flow.min_height_m=0.08")).trajectory) == 0
+    assert len(run(log, _cfg(CF_MOUNT)).trajectory) == len(log.flow.t)
 
 
 def test_streaming_equals_batch_for_angular_flow() -> None:
     rate = np.array([0.05, -0.08, 0.2])
     log = angular_log(rate, np.array([0.3, 0.1, 0.0]), 0.8, CF_MOUNT, (3.0, -2.0, 10.0), 2.0)
     cfg = _cfg(CF_MOUNT, (3.0, -2.0, 10.0))
-    batch = run(log, cfg)
+    batch = run(log, cfg).trajectory
     odo = Odometer(cfg)
-    events = [(t, 0, i) for i, t in enumerate(log.imu.t)]
-    events += [(t, 1, i) for i, t in enumerate(log.flow.t)]
-    for t, kind, i in sorted(events):
-        if kind == 0:
-            odo.add_imu(t, log.imu.gyro[i], log.imu.accel[i])
-        else:
-            odo.add_flow(t, log.flow.v[i, 0], log.flow.v[i, 1], log.flow.height[i])
+    feed(odo, log)
     stream = odo.trajectory()
     assert np.allclose(stream.position, batch.position, atol=1e-9, rtol=0)
 
@@ -231,6 +226,6 @@ def test_reference_attitude_is_used_for_the_tilt() -> None:
     fixed = ("flow.height_source=fixed", "flow.fixed_height_m=1.5", "initial.position=config")
     wrong = _cfg(CF_MOUNT, (0.0, 0.0, 0.0), *fixed)
     span = log.flow.t[-1] - log.flow.t[0]
-    assert np.linalg.norm(run(log, wrong).position[-1] - v * span) > 0.1
-    tr = run(log, _cfg(CF_MOUNT, (0.0, 0.0, 0.0), *fixed, "reference.use_attitude=true"))
+    assert np.linalg.norm(run(log, wrong).trajectory.position[-1] - v * span) > 0.1
+    tr = run(log, _cfg(CF_MOUNT, (0.0, 0.0, 0.0), *fixed, "reference.use_attitude=true")).trajectory
     assert np.allclose(tr.position[-1], v * span, atol=1e-9)

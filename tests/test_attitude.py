@@ -9,21 +9,20 @@ import pytest
 from scipy import signal
 from scipy.spatial.transform import Rotation
 
-from flowodom import build_config, run
-from flowodom.attitude import (
-    _sos_step,
-    _tilt,
-    angle,
+from flowodom import build_config, run, sim
+from flowodom import parameters as P
+from flowodom import state as S
+from flowodom.log import FlowStream, ImuStream, Log, StationaryStream, WheelStream
+from flowodom.rotations import (
     euler_jacobian,
+    fast_atan2,
     matrix_from_quat,
     quat_from_rpy,
     quat_mul_rotvec,
-    refresh,
-    tilt_filter,
 )
-from flowodom.log import FlowStream, ImuStream, Log, StationaryStream, WheelStream
-from flowodom.odometry import initial_pose, initial_state, make_params
-from flowodom.state import P_SIZE, P_TILT_ON, S_Q, S_QG, S_SIZE, S_TILT_D
+from flowodom.start import initial_pose, initial_state, make_params
+from flowodom.tilt import _sos_step, refresh, tilt_filter
+from flowodom.tilt import update as tilt_update
 from synth import G, planar_log
 
 EARTH = 7.292115e-5
@@ -79,7 +78,7 @@ def test_every_switch_off_is_section_2_1() -> None:
         rng=rng,
     )
     cfg = build_config(log.meta, sets=ALL_OFF + ["site.latitude_deg=47"])
-    traj = run(log, cfg)
+    traj = run(log, cfg).trajectory
     # Independent: merge by time (IMU first), mid-point rate, exp map, trapezoid on v.
     q = Rotation.from_euler("ZYX", [0.0, 0.1, 0.0])
     r_bs = Rotation.from_euler("z", 20.0, degrees=True)
@@ -107,8 +106,8 @@ def test_every_switch_off_is_section_2_1() -> None:
             out.append(np.r_[pos, qf.as_quat()[[3, 0, 1, 2]]])
     ref = np.array(out)
     np.testing.assert_allclose(traj.position, ref[:, :3], rtol=0, atol=1e-9)
-    sign = np.sign(ref[:, 3:4] * traj.quat[:, :1])
-    np.testing.assert_allclose(traj.quat, sign * ref[:, 3:], rtol=0, atol=1e-9)
+    sign = np.sign(ref[:, 3:4] * traj.quat_wxyz[:, :1])
+    np.testing.assert_allclose(traj.quat_wxyz, sign * ref[:, 3:], rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("yaw0", [0.0, 2.0])
@@ -119,8 +118,10 @@ def test_earth_rate_removal_over_an_hour_parked(yaw0: float) -> None:
         "attitude.clamp_rate_when_stationary=false",
         "attitude.estimate_gyro_bias=false",
     ]
-    on = run(log, build_config(log.meta, sets=sets))
-    off = run(log, build_config(log.meta, sets=[*sets, "attitude.remove_planet_rate=false"]))
+    on = run(log, build_config(log.meta, sets=sets)).trajectory
+    off = run(
+        log, build_config(log.meta, sets=[*sets, "attitude.remove_planet_rate=false"])
+    ).trajectory
     drift_on = math.degrees(abs(on.yaw[-1] - yaw0))
     drift_off = math.degrees(abs(off.yaw[-1] - yaw0))
     assert drift_on < 0.01
@@ -163,7 +164,7 @@ def _bias_trial(estimate: bool, seed: int) -> float:
         meta={"site": {"latitude_deg": LAT}, "initial": {"attitude": "config"}},
     )
     cfg = build_config(log.meta, sets=[f"attitude.estimate_gyro_bias={str(estimate).lower()}"])
-    traj = run(log.validate(), cfg)
+    traj = run(log.validate(), cfg).trajectory
     if estimate:
         got = traj.extra["bias_gz"][-1]
         assert got == pytest.approx(bias, abs=3 * ARW / math.sqrt(290.0) + 1e-7)
@@ -194,7 +195,7 @@ def test_gyrocompass_error_within_three_sigma() -> None:
                 "attitude.gyrocompass_min_s=60",
             ],
         )
-        traj = run(log, cfg)
+        traj = run(log, cfg).trajectory
         err = (traj.yaw[-1] - yaw + math.pi) % (2 * math.pi) - math.pi
         sigma = math.sqrt(traj.cov_entry("yaw", "yaw")[-1])
         sigmas.append(sigma)
@@ -221,9 +222,11 @@ def test_complementary_pair_sums_to_one_and_cuts_at_fc() -> None:
             x = amp if k == 0 else 0.0
             roll_g = x if path == "gyro" else 0.0
             roll_a = x if path == "accel" else 0.0
-            st[S_QG : S_QG + 4] = quat_from_rpy(roll_g, 0.0, 0.0)
-            _tilt(st, prm, float(k) / fs, 0.0, G * math.sin(roll_a), G * math.cos(roll_a), False)
-            h[k] = (roll_g + st[S_TILT_D]) / amp
+            st[S.QG : S.QG + 4] = quat_from_rpy(roll_g, 0.0, 0.0)
+            tilt_update(
+                st, prm, float(k) / fs, 0.0, G * math.sin(roll_a), G * math.cos(roll_a), False
+            )
+            h[k] = (roll_g + st[S.TILT_D]) / amp
         responses.append(np.fft.rfft(h))
     total = responses[0] + responses[1]
     np.testing.assert_allclose(total, 1.0, atol=1e-9)
@@ -241,29 +244,29 @@ def test_kernel_rotations_match_scipy() -> None:
     exponential map (series for small steps), the tilt-corrected attitude (two small rotations
     instead of Euler angles), atan2 (half-angle series) and the Euler-rate Jacobian."""
     rng = np.random.default_rng(3)
-    st = np.zeros(S_SIZE)
-    prm = np.zeros(P_SIZE)
-    prm[P_TILT_ON] = 1.0
+    st = np.zeros(S.SIZE)
+    prm = np.zeros(P.SIZE)
+    prm[P.TILT_ON] = 1.0
     worst_exp = worst_tilt = worst_atan = worst_jac = 0.0
     for _ in range(500):
         ypr = rng.uniform([-np.pi, -1.5, -np.pi], [np.pi, 1.5, np.pi])
         rot = Rotation.from_euler("ZYX", ypr)
-        st[S_QG : S_QG + 4] = np.roll(rot.as_quat(), 1)
+        st[S.QG : S.QG + 4] = np.roll(rot.as_quat(), 1)
         q = quat_from_rpy(ypr[2], ypr[1], ypr[0])
-        assert abs(abs(q @ st[S_QG : S_QG + 4]) - 1.0) < 1e-14
+        assert abs(abs(q @ st[S.QG : S.QG + 4]) - 1.0) < 1e-14
         np.testing.assert_allclose(matrix_from_quat(q), rot.as_matrix(), atol=1e-14)
         rv = rng.normal(0.0, 10.0 ** rng.uniform(-9, 0), 3)  # series and closed form
-        quat_mul_rotvec(st, S_QG, rv[0], rv[1], rv[2], st, S_Q)
-        got = Rotation.from_quat(np.roll(st[S_Q : S_Q + 4], -1))
+        quat_mul_rotvec(st, S.QG, rv[0], rv[1], rv[2], st, S.Q)
+        got = Rotation.from_quat(np.roll(st[S.Q : S.Q + 4], -1))
         worst_exp = max(worst_exp, ((rot * Rotation.from_rotvec(rv)).inv() * got).magnitude())
         dr, dp = rng.normal(0.0, 0.2, 2)
-        st[S_TILT_D : S_TILT_D + 2] = dr, dp
+        st[S.TILT_D : S.TILT_D + 2] = dr, dp
         refresh(st, prm)
         want = Rotation.from_euler("ZYX", [ypr[0], ypr[1] + dp, ypr[2] + dr])
-        got = Rotation.from_quat(np.roll(st[S_Q : S_Q + 4], -1))
+        got = Rotation.from_quat(np.roll(st[S.Q : S.Q + 4], -1))
         worst_tilt = max(worst_tilt, (want.inv() * got).magnitude())
         y, x = rng.normal(0.0, 1.0, 2) * [10.0 ** rng.uniform(-6, 1), 1.0]
-        worst_atan = max(worst_atan, abs(angle(y, x) - math.atan2(y, x)))
+        worst_atan = max(worst_atan, abs(fast_atan2(y, x) - math.atan2(y, x)))
         # J maps a small world-frame rotation to Euler-angle changes (finite difference).
         m = rot.as_matrix()
         j = np.array(euler_jacobian(m[0, 0], m[1, 0], m[2, 0])).reshape(3, 2)
@@ -283,7 +286,7 @@ def test_tilt_filter_design_cached_exactly() -> None:
     """The design comes from scipy once, then from the cache, bit for bit."""
     import uuid
 
-    from flowodom._kernel import cached_design
+    from flowodom.tilt import cached_design
 
     want = signal.butter(3, 0.07, fs=123.0, output="sos")
     for rate in (123.0, 123.0000001):  # the rate to 6 digits
@@ -315,9 +318,9 @@ def test_tilt_across_the_wrap_around() -> None:
     st = initial_state(initial_pose(cfg, np.array([[0.0, 0.0, G]])))
     roll_a = math.radians(179.0)
     for k in range(2000):
-        st[S_QG : S_QG + 4] = quat_from_rpy(math.radians(-179.0), 0.0, 0.0)
-        _tilt(st, prm, k / 100.0, 0.0, G * math.sin(roll_a), G * math.cos(roll_a), False)
-    fused = math.radians(-179.0) + st[S_TILT_D]
+        st[S.QG : S.QG + 4] = quat_from_rpy(math.radians(-179.0), 0.0, 0.0)
+        tilt_update(st, prm, k / 100.0, 0.0, G * math.sin(roll_a), G * math.cos(roll_a), False)
+    fused = math.radians(-179.0) + st[S.TILT_D]
     assert math.degrees((fused - roll_a + math.pi) % (2 * math.pi) - math.pi) == pytest.approx(
         0.0, abs=1e-6
     )
@@ -332,8 +335,8 @@ def test_tilt_filter_bounds_roll_pitch_error_and_variance() -> None:
     g = log.imu.gyro.copy()
     g[:, 0] += math.radians(20.0) / 3600.0  # 20 deg/h roll bias
     log = Log(ImuStream(log.imu.t, g, log.imu.accel), log.flow, meta=log.meta)
-    on = run(log, build_config(log.meta))
-    off = run(log, build_config(log.meta, sets=["attitude.gravity_tilt=false"]))
+    on = run(log, build_config(log.meta)).trajectory
+    off = run(log, build_config(log.meta, sets=["attitude.gravity_tilt=false"])).trajectory
     assert np.max(np.abs(np.degrees(on.rpy[:, 0]))) < 0.5
     assert abs(math.degrees(off.rpy[-1, 0])) > 3.0
     var_roll = on.cov_entry("roll", "roll")
@@ -373,7 +376,7 @@ def _turn_and_stop_log(
 @pytest.mark.parametrize("source", ["imu", "wheels", "auto"])
 def test_stationary_detection_turn_in_place_and_stop(source: str) -> None:
     log, _ = _turn_and_stop_log(np.random.default_rng(4))
-    traj = run(log, build_config(log.meta, sets=[f"stationary.source={source}"]))
+    traj = run(log, build_config(log.meta, sets=[f"stationary.source={source}"])).trajectory
     flag = traj.extra["stationary"]
     turning = traj.t < 60.0
     assert not flag[turning].any()  # no false detection during the 1 deg/s turn
@@ -389,14 +392,14 @@ def test_stationary_from_the_log_stream() -> None:
     log, _ = _turn_and_stop_log(np.random.default_rng(4))
     st = StationaryStream(np.array([0.0, 60.0]), np.array([False, True]))
     log = Log(log.imu, log.flow, log.wheels, st, meta=log.meta).validate()
-    traj = run(log, build_config(log.meta))
+    traj = run(log, build_config(log.meta)).trajectory
     flag = traj.extra["stationary"]
     assert not flag[traj.t < 60.0].any() and flag[traj.t >= 60.0].all()
 
 
 def test_covariance_does_not_grow_while_parked_and_clamped() -> None:
     log, _ = _turn_and_stop_log(np.random.default_rng(4))
-    traj = run(log, build_config(log.meta, sets=["stationary.source=wheels"]))
+    traj = run(log, build_config(log.meta, sets=["stationary.source=wheels"])).trajectory
     parked = traj.t > 62.0
     yaw_var = traj.cov_entry("yaw", "yaw")[parked]
     # Only the Euler-angle view moves (roll/pitch follow gravity): no growth.
@@ -409,11 +412,10 @@ def test_covariance_does_not_grow_while_parked_and_clamped() -> None:
 
 def test_roll_pitch_under_a_degree_on_moses_lake_night() -> None:
     """The paper: roll and pitch errors 'typically much less than a degree at all times'."""
-    sim = pytest.importorskip("flowodom.sim")
     from scipy.spatial.transform import Slerp
 
     result = sim.simulate("moses-lake-night", 0)
-    traj = run(result.log, build_config(result.log.meta))
+    traj = run(result.log, build_config(result.log.meta)).trajectory
     truth = result.truth
     rot = Slerp(truth.t, Rotation.from_quat(truth.quat[:, [1, 2, 3, 0]]))(traj.t)
     true_rp = rot.as_euler("ZYX")[:, [2, 1]]
@@ -422,6 +424,8 @@ def test_roll_pitch_under_a_degree_on_moses_lake_night() -> None:
     assert err.max() < 1.0, err.max()
     # The HG1700 alone keeps under half a degree on this drive too; gravity cuts its mean
     # error (measured: 0.02/0.05 deg against 0.13/0.14 deg roll/pitch).
-    off = run(result.log, build_config(result.log.meta, sets=["attitude.gravity_tilt=false"]))
+    off = run(
+        result.log, build_config(result.log.meta, sets=["attitude.gravity_tilt=false"])
+    ).trajectory
     err_off = np.degrees(np.abs((off.rpy[:, :2] - true_rp + np.pi) % (2 * np.pi) - np.pi))
     assert err.mean() < 0.5 * err_off.mean()

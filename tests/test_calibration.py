@@ -9,11 +9,16 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from flowodom import Odometer, run
 from flowodom import calibration as cal
+from flowodom import state as S
+from flowodom.calibration import batch as cbatch
+from flowodom.calibration import online, runs, scale
 from flowodom.config import build_config
+from flowodom.errors import ConfigError, InputError
 from flowodom.log import FlowStream, ImuStream, Log, StationaryStream, WheelStream
-from flowodom.odometry import Odometer, make_params, run_detailed
-from flowodom.state import S_SIZE
+from flowodom.start import make_params
+from synth import feed
 
 G = 9.80665
 TRACK = 0.7
@@ -87,13 +92,13 @@ def config(*sets: str) -> dict:
 
 def test_online_learns_the_scale_and_dead_reckons_the_true_distance():
     log = drive([Seg(60.0)])
-    res = run_detailed(log, config())
+    res = run(log, config())
     tr = res.trajectory
     w = res.windows
     assert len(w) == 19 and w.accepted.all()
     np.testing.assert_allclose(w.column("scale"), 1.1, rtol=1e-9)
     np.testing.assert_allclose(w.column("height"), 0.3, rtol=1e-12)
-    online = tr.extra["scale_source"] == cal.SRC_ONLINE
+    online = tr.extra["scale_source"] == scale.SRC_ONLINE
     # min_points = 3 kernel-weighted points, counted at the 1 cm bin centres 0.5 cm away
     # (weight exp(-0.5 (0.5 / 5)^2) < 1 each): learned at the fourth window's end (t = 12 s).
     first = tr.t[np.argmax(online)]
@@ -102,7 +107,7 @@ def test_online_learns_the_scale_and_dead_reckons_the_true_distance():
     np.testing.assert_allclose(tr.speed[online], 0.5, rtol=1e-9)
     assert tr.extra["scale_std"][online].max() < 1e-6
     # Until then scale 1, and the user is told.
-    assert (tr.extra["scale_source"][tr.t < 12.0] == cal.SRC_UNIT).all()
+    assert (tr.extra["scale_source"][tr.t < 12.0] == scale.SRC_UNIT).all()
     assert len(res.warnings) == 1 and "used scale 1" in res.warnings[0]
     np.testing.assert_allclose(tr.speed[tr.t < 12.0], 0.55, rtol=1e-9)
 
@@ -110,21 +115,9 @@ def test_online_learns_the_scale_and_dead_reckons_the_true_distance():
 def test_streaming_equals_batch():
     log = drive([Seg(20.0), Seg(6.0, yaw_rate=0.2), Seg(10.0, height=0.5), Seg(5.0, parked=True)])
     cfg = config()
-    batch = run_detailed(log, cfg)
+    batch = run(log, cfg)
     odo = Odometer(cfg)
-    events = [(t, 0, i) for i, t in enumerate(log.imu.t)]
-    events += [(t, 1, i) for i, t in enumerate(log.flow.t)]
-    events += [(t, 2, i) for i, t in enumerate(log.wheels.t)]
-    events += [(t, 3, i) for i, t in enumerate(log.stationary.t)]
-    for t, kind, i in sorted(events):
-        if kind == 0:
-            odo.add_imu(t, log.imu.gyro[i], log.imu.accel[i])
-        elif kind == 1:
-            odo.add_flow(t, *log.flow.v[i], log.flow.height[i], log.flow.quality[i])
-        elif kind == 2:
-            odo.add_wheels(t, log.wheels.speed[i])
-        else:
-            odo.add_stationary(t, bool(log.stationary.stationary[i]))
+    feed(odo, log)
     s = odo.trajectory()
     b = batch.trajectory
     for name in ("scale", "scale_std", "scale_source"):
@@ -146,7 +139,7 @@ def test_each_heuristic_refuses_its_window():
         Seg(9.0, speed=-0.5, wheels=(1.0, -1.0, 1.0, 1.0)),  # a wheel the other way
         Seg(9.0),
     ]
-    res = run_detailed(drive(segs), config("autocal.min_quality=0.5"))
+    res = run(drive(segs), config("online.min_quality=0.5"))
     w = res.windows
     expect = [
         "accepted",
@@ -168,9 +161,9 @@ def test_each_heuristic_refuses_its_window():
 def _points_state(points: list[tuple[float, float]], *sets: str):
     cfg = config(*sets)
     prm = make_params(cfg)
-    st = np.zeros(S_SIZE)
+    st = np.zeros(S.SIZE)
     for h, s in points:
-        cal._learn(st, prm, h, s)
+        online._learn(st, prm, h, s)
     return st, prm
 
 
@@ -182,10 +175,10 @@ def test_local_fit_equals_weighted_least_squares():
     st, prm = _points_state(list(zip(h, s, strict=True)))
     bw = 0.05
     for h0 in (0.25, 0.31, 0.38):
-        a, var, count = cal.local_fit(st, prm, h0)
+        a, var, count = online.local_fit(st, prm, h0)
         k = np.exp(-0.5 * ((h - h0) / bw) ** 2)
         x = np.column_stack([np.ones_like(h), h - h0])
-        xtx = x.T @ (k[:, None] * x) + np.diag([0.0, k.sum() * (cal.RIDGE * bw) ** 2])
+        xtx = x.T @ (k[:, None] * x) + np.diag([0.0, k.sum() * (online.RIDGE * bw) ** 2])
         coef = np.linalg.solve(xtx, x.T @ (k * s))
         assert a == pytest.approx(coef[0], abs=1e-12)
         assert count == pytest.approx(k.sum(), rel=1e-12)
@@ -199,11 +192,11 @@ def test_local_fit_equals_weighted_least_squares():
 def test_forgetting_weighs_points_by_their_age():
     # Ten points at scale 1.0, then 60 s of moving time, then ten at 1.1: constant fit at one
     # height is the weighted mean with weights exp(-age / memory).
-    st, prm = _points_state([(0.3, 1.0)] * 10, "autocal.memory_s=30")
-    cal._forget(st, prm, 60.0)
+    st, prm = _points_state([(0.3, 1.0)] * 10, "online.memory_s=30")
+    online._forget(st, prm, 60.0)
     for _ in range(10):
-        cal._learn(st, prm, 0.3, 1.1)
-    a, _, count = cal.local_fit(st, prm, 0.3)
+        online._learn(st, prm, 0.3, 1.1)
+    a, _, count = online.local_fit(st, prm, 0.3)
     lam = math.exp(-2.0)
     assert a == pytest.approx((10 * lam * 1.0 + 10 * 1.1) / (10 * lam + 10), rel=1e-12)
     assert count == pytest.approx(20.0)
@@ -211,17 +204,17 @@ def test_forgetting_weighs_points_by_their_age():
 
 def test_fallback_to_the_manual_curve_and_to_one_at_an_unseen_height():
     log = drive([Seg(30.0, height=0.3), Seg(30.0, height=0.6)])
-    res = run_detailed(log, config())
+    res = run(log, config())
     tr = res.trajectory
     # New height from t = 30 s; its own points are enough from the fourth window on (42 s).
     high = (tr.t > 30.0) & (tr.t < 42.0)
-    assert (tr.extra["scale_source"][high] == cal.SRC_UNIT).all()
+    assert (tr.extra["scale_source"][high] == scale.SRC_UNIT).all()
     assert any("used scale 1" in m for m in res.warnings)
     manual = cal.Calibration({"day": cal.fit_curve([0.3, 0.6, 0.9], [1.0, 1.2, 1.4])})
-    res = run_detailed(log, config(), calibration=manual)
+    res = run(log, config(), calibration=manual)
     tr = res.trajectory
     np.testing.assert_allclose(tr.extra["scale"][high], 1.2, rtol=1e-9)
-    assert (tr.extra["scale_source"][high] == cal.SRC_MANUAL).all()
+    assert (tr.extra["scale_source"][high] == scale.SRC_MANUAL).all()
     assert any("fell back to the manual curve" in m for m in res.warnings)
     # At the learned height the online scale holds (1.1, not the manual 1.0).
     mid = (tr.t > 12.0) & (tr.t < 29.0)
@@ -241,7 +234,7 @@ def test_manual_scale_and_its_covariance():
     )
     log = drive([Seg(30.0)], scale=lambda h: np.full_like(h, 1.25))
     sets = ("speed.scale=manual", "speed.scale_correlation_s=20", "noise.speed_density=0.01")
-    res = run_detailed(log, config(*sets), calibration=cal.Calibration({"day": curve}))
+    res = run(log, config(*sets), calibration=cal.Calibration({"day": curve}))
     tr = res.trajectory
     np.testing.assert_allclose(tr.speed, 0.5, rtol=1e-12)
     var_s = 1e-4 + 0.01**2
@@ -262,48 +255,46 @@ def test_clamp_when_stationary_and_wheel_speed_source():
         log.wheels,
         log.stationary,
     )
-    tr = run_detailed(biased, config("speed.scale=none")).trajectory
+    tr = run(biased, config("speed.scale=none")).trajectory
     parked = (tr.t > 10.0) & (tr.t < 20.0)
     assert np.all(tr.speed[parked] == 0.0)
     assert np.ptp(tr.position[parked, 0]) == 0.0
-    free = run_detailed(biased, config("speed.scale=none", "speed.clamp_when_stationary=false"))
+    free = run(biased, config("speed.scale=none", "speed.clamp_when_stationary=false"))
     assert free.trajectory.speed[parked] == pytest.approx(0.01)
-    wheels = run_detailed(log, config("speed.source=wheels")).trajectory
+    wheels = run(log, config("speed.source=wheels")).trajectory
     expect = np.array([log.wheels.speed[log.wheels.t <= t][-1].mean() for t in wheels.t[5:]])
     expect[parked[5:]] = 0.0  # clamped while parked, whatever the source
     np.testing.assert_allclose(wheels.speed[5:], expect, rtol=1e-12)
-    assert (wheels.extra["scale_source"] == cal.SRC_WHEELS).all()
+    assert (wheels.extra["scale_source"] == scale.SRC_WHEELS).all()
 
 
 def test_wheel_slip_divides_the_wheel_speed_and_the_config_overrides_the_file():
     log = drive([Seg(10.0), Seg(10.0, speed=0.3)])
-    plain = run_detailed(log, config("speed.source=wheels")).trajectory
+    plain = run(log, config("speed.source=wheels")).trajectory
     slip_file = cal.Calibration(wheels=cal.WheelSlip(0.02, 0.001, np.array([0.02])))
-    slipped = run_detailed(log, config("speed.source=wheels"), calibration=slip_file)
+    slipped = run(log, config("speed.source=wheels"), calibration=slip_file)
     np.testing.assert_allclose(slipped.trajectory.speed, plain.speed / 1.02, rtol=1e-12)
-    forced = run_detailed(
-        log, config("speed.source=wheels", "autocal.wheel_slip=0.05"), calibration=slip_file
-    )
+    forced = run(log, config("speed.source=wheels", "wheels.slip=0.05"), calibration=slip_file)
     np.testing.assert_allclose(forced.trajectory.speed, plain.speed / 1.05, rtol=1e-12)
     # The online fit compares the flow (scale 1.1 here) with the wheels' ground speed: a
     # declared slip of 2 % says the ground moved 2 % less than these exact wheels turned.
-    learned = run_detailed(log, config("autocal.wheel_slip=0.02")).trajectory
-    naive = run_detailed(log, config()).trajectory
+    learned = run(log, config("wheels.slip=0.02")).trajectory
+    naive = run(log, config()).trajectory
     moving = learned.t > 15.0
     assert np.median(naive.extra["scale"][moving]) == pytest.approx(1.1, rel=1e-9)
     assert np.median(learned.extra["scale"][moving]) == pytest.approx(1.1 * 1.02, rel=1e-9)
-    with pytest.raises(cal.InputError, match="wheel_slip"):
-        run_detailed(log, config("autocal.wheel_slip=-1.5"))
+    with pytest.raises(ConfigError, match="wheels.slip = -1.5 is outside"):
+        run(log, config("wheels.slip=-1.5"))
 
 
 def test_wheel_slip_leaves_out_implausible_runs():
-    def run(label: str, wheel: float) -> cal.RunScale:
-        return cal.RunScale(label, "day", 0.3, 1.0, 10.0, 10.0, wheel)
+    def run(label: str, wheel: float) -> runs.RunScale:
+        return runs.RunScale(label, "day", 0.3, 1.0, 10.0, 10.0, wheel)
 
-    w = cal.fit_wheel_slip([run("a", 10.1), run("b", 10.05), run("dead", 0.0), run("n", np.nan)])
+    w = runs.fit_wheel_slip([run("a", 10.1), run("b", 10.05), run("dead", 0.0), run("n", np.nan)])
     assert w is not None and w.labels == ("a", "b") and w.left_out == ("dead",)
     assert w.slip == pytest.approx(0.0075) and w.std == pytest.approx(0.0025)
-    assert cal.fit_wheel_slip([run("dead", 0.0)]) is None
+    assert runs.fit_wheel_slip([run("dead", 0.0)]) is None
 
 
 def test_fit_curve_matches_numpy_polyfit():
@@ -338,19 +329,19 @@ def test_calibration_file_round_trip(tmp_path):
     assert not cal.read_calibration(tmp_path / "u.toml").segments[0].trusted
     text = (tmp_path / "u.toml").read_text().replace("trusted = false", 'trusted = "no"')
     (tmp_path / "u.toml").write_text(text)
-    with pytest.raises(cal.InputError, match="trusted must be true or false"):
+    with pytest.raises(InputError, match="trusted must be true or false"):
         cal.read_calibration(tmp_path / "u.toml")
-    with pytest.raises(cal.InputError, match="no curve for condition 'day'"):
+    with pytest.raises(InputError, match="no curve for condition 'day'"):
         back.curve("day")
 
 
-def _windows(t0: np.ndarray, scale: np.ndarray, reason: np.ndarray, height=0.3) -> cal.Windows:
+def _windows(t0: np.ndarray, scale: np.ndarray, reason: np.ndarray, height=0.3) -> online.Windows:
     """Window records at start times t0 (3 s long) with these scales and reasons."""
-    rec = np.zeros((len(t0), len(cal.WINDOW_COLUMNS)))
+    rec = np.zeros((len(t0), len(S.WINDOW_COLUMNS)))
     rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 5] = t0, t0 + 3.0, height, scale
-    rec[:, 6] = reason == cal.R_OK
+    rec[:, 6] = reason == online.R_OK
     rec[:, 7] = reason
-    return cal.Windows(rec)
+    return online.Windows(rec)
 
 
 def test_batch_fit_splits_where_the_scale_changes():
@@ -373,8 +364,8 @@ def test_batch_fit_finds_a_surface_seen_only_in_refused_windows():
     t0 = np.arange(120) * 3.0
     piece = np.repeat([0, 1, 2], 40)
     turn = (np.arange(120) % 4 == 0) | (piece == 1)
-    reason = np.where(turn, cal.R_WHEELS, cal.R_OK).astype(float)
-    reason[38:42] = cal.R_STATIONARY
+    reason = np.where(turn, online.R_WHEELS, online.R_OK).astype(float)
+    reason[38:42] = online.R_STATIONARY
     scale = np.where(piece == 1, 1.05, 1.0) + 0.002 * rng.standard_normal(120)
     scale[turn] -= 0.004  # turns read a little low
     scale[38:42] = 7.0  # parked: flow over wheel noise
@@ -389,7 +380,7 @@ def test_batch_fit_finds_a_surface_seen_only_in_refused_windows():
     # The offset counts into the untrusted level's variance: about its size, not the 2 %
     # assumed when no piece of the log has both kinds of windows.
     assert 0.0035 < np.sqrt(segs[1].curve.covariance[0, 0]) < 0.006
-    assert fit.curve("day").heights.size == (~turn & (reason == cal.R_OK)).sum()
+    assert fit.curve("day").heights.size == (~turn & (reason == online.R_OK)).sum()
 
 
 def test_batch_fit_takes_a_burst_for_no_surface():
@@ -459,19 +450,19 @@ def test_wander_fit_recovers_a_gauss_markov_texture():
     for i in range(1, n):
         x[i] = phi * x[i - 1] + sd * math.sqrt(1 - phi * phi) * rng.standard_normal()
     t = np.arange(n) * dt
-    w = cal._fit_wander(t, x + 0.002 * rng.standard_normal(n))
+    w = cbatch._fit_wander(t, x + 0.002 * rng.standard_normal(n))
     assert w.var == pytest.approx(sd**2, rel=0.25)
     assert w.tau == pytest.approx(tau, rel=0.3)
     # The white part is only told apart at the shortest lag: the variogram there.
     gamma3 = 0.002**2 + sd**2 * (1 - math.exp(-dt / tau))
     assert w.white_var + w.var * (1 - math.exp(-dt / w.tau)) == pytest.approx(gamma3, rel=0.2)
     # White residuals alone: no wander is made up.
-    white = cal._fit_wander(t[:400], 0.002 * rng.standard_normal(400))
+    white = cbatch._fit_wander(t[:400], 0.002 * rng.standard_normal(400))
     assert white.var == 0.0 and white.white_var == pytest.approx(0.002**2, rel=0.25)
 
 
 def test_wander_level_variance_analytic():
-    w = cal.Wander(0.0, 1e-4, 20.0)
+    w = cbatch.Wander(0.0, 1e-4, 20.0)
     # One sample d seconds from the one time it stands for: 2 var (1 - exp(-d / tau)).
     for d in (0.0, 5.0, 60.0):
         v = w.level_var(np.array([0.0]), np.array([d]))
@@ -484,11 +475,11 @@ def test_wander_level_variance_analytic():
 
 def test_batch_mode_uses_the_whole_log():
     log = drive([Seg(60.0)])
-    res = run_detailed(log, config("speed.scale=batch"))
+    res = run(log, config("speed.scale=batch"))
     tr = res.trajectory
     # Every sample, even the first, gets the scale fitted from all windows.
     np.testing.assert_allclose(tr.extra["scale"], 1.1, rtol=1e-9)
-    assert (tr.extra["scale_source"] == cal.SRC_BATCH).all()
+    assert (tr.extra["scale_source"] == scale.SRC_BATCH).all()
     assert res.calibration is not None and res.warnings == ()
 
 
@@ -504,10 +495,10 @@ def test_run_scale_from_reference_and_from_distance():
     pos[200:210, 1] += 1.5  # a reference position jump
     ref = ReferenceStream(t, pos)
     with_ref = Log(log.imu, log.flow, log.wheels, log.stationary, ref).validate()
-    r = cal.run_scale(with_ref, config(), label="run")
+    r = runs.run_scale(with_ref, config(), label="run")
     assert r.scale == pytest.approx(1.1, rel=2e-3)
     assert r.height == pytest.approx(0.3)
-    d = cal.run_scale(log, config(), distance=20.0)
+    d = runs.run_scale(log, config(), distance=20.0)
     assert d.scale == pytest.approx(1.1, rel=1e-3)
 
 
@@ -524,12 +515,12 @@ def test_batch_carries_a_piece_along_the_logs_height_curve():
     manual = cal.Calibration({"day": cal.fit_curve([0.3, 0.6, 0.9], [1.0, 1.2, 1.4])})
     prm = make_params(config(), manual)
     heights = np.array([0.33, 0.13, 0.23, 0.33 - 1e-9, 0.9])
-    scale, var, src = cal.batch_scales(fit, np.zeros(5), heights, prm, "day")
+    s, var, src = cbatch.batch_scales(fit, np.zeros(5), heights, prm, "day")
     ratio = overall(heights[1:3]) / overall(0.33)
-    np.testing.assert_allclose(scale[1:3], piece(0.33) * ratio, rtol=1e-12)
-    assert scale[3] == pytest.approx(scale[0], abs=1e-8)
-    assert (src[:4] == cal.SRC_BATCH).all()
-    assert src[4] == cal.SRC_MANUAL and scale[4] == pytest.approx(1.4)
+    np.testing.assert_allclose(s[1:3], piece(0.33) * ratio, rtol=1e-12)
+    assert s[3] == pytest.approx(s[0], abs=1e-8)
+    assert (src[:4] == scale.SRC_BATCH).all()
+    assert src[4] == scale.SRC_MANUAL and s[4] == pytest.approx(1.4)
     # Monte Carlo over both curves' coefficients (the overall curve enters twice).
     n = 20000
     co = rng.multivariate_normal(overall.coefficients, overall.covariance, n)
@@ -555,7 +546,7 @@ def test_batch_curve_over_two_heights_is_a_line_and_a_hill_is_no_surface():
     reason = np.zeros(120)
     scale = line + 0.002 * rng.standard_normal(120)
     hill = (i >= 100) | (i % 3 == 0)
-    reason[hill] = cal.R_SLOPE
+    reason[hill] = online.R_SLOPE
     scale[hill] -= 0.015
     fit = cal.fit_batch(_windows(i * 3.0, scale, reason, h), "day", 0.05)
     c = fit.curve("day")
@@ -572,10 +563,10 @@ def test_batch_falls_back_outside_the_fitted_heights():
     # Only the low stretch has trustworthy windows; the high one turns all along.
     log = drive([Seg(30.0, height=0.3), Seg(30.0, height=0.6, yaw_rate=0.05)])
     manual = cal.Calibration({"day": cal.fit_curve([0.3, 0.6, 0.9], [1.0, 1.2, 1.4])})
-    res = run_detailed(log, config("speed.scale=batch"), calibration=manual)
+    res = run(log, config("speed.scale=batch"), calibration=manual)
     tr = res.trajectory
     high = tr.t > 30.0
     np.testing.assert_allclose(tr.extra["scale"][~high], 1.1, rtol=1e-9)
-    assert (tr.extra["scale_source"][high] == cal.SRC_MANUAL).all()
+    assert (tr.extra["scale_source"][high] == scale.SRC_MANUAL).all()
     np.testing.assert_allclose(tr.extra["scale"][high], 1.2, rtol=1e-9)
     assert any("fell back to the manual curve" in m for m in res.warnings)

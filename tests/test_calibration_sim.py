@@ -7,17 +7,16 @@ import numpy as np
 import pytest
 
 from flowodom import calibration as cal
+from flowodom import run, sim
+from flowodom.calibration import online, runs, scale
 from flowodom.config import build_config
-from flowodom.odometry import run_detailed
-
-sim = pytest.importorskip("flowodom.sim")
-from flowodom.sim.params import DEFAULTS  # noqa: E402
+from flowodom.sim.params import DEFAULTS
 
 # Four of mixed-surfaces' surfaces (the last two barely track), 330 s of driving each.
 MIXED = {"duration_s": 1500.0, "path.surfaces": ["asphalt", "grass", "sand", "mud"]}
 
 
-def _window_truth(w: cal.Windows, truth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _window_truth(w: online.Windows, truth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per window: any truth slip/turn label, any parked sample, mean true scale."""
     slip, parked, scale = [], [], []
     for a, b in zip(w.column("t_start"), w.column("t_end"), strict=True):
@@ -52,14 +51,14 @@ def mixed():
 def sand_calibration(tmp_path_factory):
     """`flowodom calibrate manual` on the night runs of calibration-heights (on sand, with a
     reference and wheels): the night curve and the wheels' slip, through the file."""
-    runs = sim.simulate_runs("calibration-heights", 5, {"calibration.lightings": ["night"]})
-    scales = [cal.run_scale(r.log, build_config(r.log.meta), label=r.name) for r in runs]
+    logs = sim.simulate_runs("calibration-heights", 5, {"calibration.lightings": ["night"]})
+    scales = [runs.run_scale(r.log, build_config(r.log.meta), label=r.name) for r in logs]
     path = tmp_path_factory.mktemp("cal") / "calibration.toml"
-    fitted = cal.with_curves(None, cal.fit_manual(scales), cal.fit_wheel_slip(scales))
+    fitted = cal.with_curves(None, runs.fit_manual(scales), runs.fit_wheel_slip(scales))
     cal.write_calibration(path, fitted)
     # The runs' true slip: the simulator's slip ratio weighted by the distance driven.
     true = []
-    for r in runs:
+    for r in logs:
         speed = np.linalg.norm(np.gradient(r.truth.position[:, :2], r.truth.t, axis=0), axis=1)
         true.append(np.sum(speed * r.truth.slip_ratio) / np.sum(speed))
     return cal.read_calibration(path), float(np.mean(true))
@@ -77,16 +76,16 @@ def test_wheel_slip_from_the_calibration_runs(sand_calibration):
 
 
 def test_manual_fit_recovers_the_day_and_night_curves():
-    runs = sim.simulate_runs(
+    logs = sim.simulate_runs(
         "calibration-heights", seed=0, overrides={"path.start_stop_s": 5, "path.end_stop_s": 5}
     )
     scales = [
-        cal.run_scale(
+        runs.run_scale(
             r.log, build_config(r.log.meta, sets=[f"speed.condition={r.info['lighting']}"])
         )
-        for r in runs
+        for r in logs
     ]
-    curves = cal.fit_manual(scales)
+    curves = runs.fit_manual(scales)
     assert set(curves) == {"day", "night"}
     sand = DEFAULTS["surface"]["sand"]["scale"]
     for cond, c in curves.items():
@@ -116,7 +115,7 @@ def _span_errors(res, truth) -> list[float]:
 
 
 def test_mixed_surfaces_online_scale(mixed):
-    online = run_detailed(mixed.log, build_config(mixed.log.meta))
+    online = run(mixed.log, build_config(mixed.log.meta))
     e_online = _late_errors(online, mixed.truth)
     assert len(e_online) >= 3
     assert max(abs(e) for e in e_online) < 0.02
@@ -131,8 +130,8 @@ def test_mixed_surfaces_batch_within_one_percent(sand_calibration):
     for seed in range(5):
         r = sim.simulate("mixed-surfaces", seed=seed, overrides=MIXED)
         cfg = build_config(r.log.meta, sets=["speed.scale=batch"])
-        errors += _span_errors(run_detailed(r.log, cfg, calibration=slip_only), r.truth)
-        plain += _span_errors(run_detailed(r.log, cfg), r.truth)
+        errors += _span_errors(run(r.log, cfg, calibration=slip_only), r.truth)
+        plain += _span_errors(run(r.log, cfg), r.truth)
     e, p = np.abs(errors), np.abs(plain)
     assert len(e) >= 18
     assert e.max() < 0.01 and e.mean() < 0.006
@@ -148,7 +147,7 @@ def test_batch_pieces_follow_the_surfaces_and_their_uncertainty_is_honest():
     z, span = [], []
     for seed in range(5):
         r = sim.simulate("mixed-surfaces", seed=seed, overrides=no_slip)
-        res = run_detailed(r.log, build_config(r.log.meta, sets=["speed.scale=batch"]))
+        res = run(r.log, build_config(r.log.meta, sets=["speed.scale=batch"]))
         span += _span_errors(res, r.truth)
         changes = r.truth.t[np.flatnonzero(np.diff(r.truth.surface)) + 1]
         segs = res.calibration.segments
@@ -169,7 +168,7 @@ def test_batch_pieces_follow_the_surfaces_and_their_uncertainty_is_honest():
 
 
 def test_heuristics_refuse_turns_and_slip_and_accept_clean_windows(mixed):
-    res = run_detailed(mixed.log, build_config(mixed.log.meta))
+    res = run(mixed.log, build_config(mixed.log.meta))
     w = res.windows
     slip, parked, true = _window_truth(w, mixed.truth)
     clean = ~slip & ~parked
@@ -188,11 +187,11 @@ def test_moses_lake_night_distance_with_online_calibration(sand_calibration):
     for seed in (0, 1):
         r = sim.simulate("moses-lake-night", seed=seed, scale=0.5)
         dist = {}
-        for scale, calib in (("none", None), ("online", None), ("online", sand_calibration[0])):
-            cfg = build_config(r.log.meta, sets=[f"speed.scale={scale}"])
-            tr = run_detailed(r.log, cfg, calibration=calib)
+        for method, calib in (("none", None), ("online", None), ("online", sand_calibration[0])):
+            cfg = build_config(r.log.meta, sets=[f"speed.scale={method}"])
+            tr = run(r.log, cfg, calibration=calib)
             d = np.trapezoid(np.abs(tr.trajectory.speed), tr.trajectory.t)
-            dist[scale, calib is not None] = abs(d / r.info["distance_m"] - 1)
+            dist[method, calib is not None] = abs(d / r.info["distance_m"] - 1)
         assert dist["online", True] <= 0.01
         assert dist["none", False] > 10 * dist["online", True]
         errors.append(dist["online", False] - dist["online", True])
@@ -203,7 +202,7 @@ def test_moses_lake_night_distance_with_online_calibration(sand_calibration):
 def test_fallback_when_driving_at_a_height_without_data():
     over = {"path.heights_m": [0.4, 0.7], "path.length_m": 200.0, "path.stop_every": 3}
     r = sim.simulate("moses-lake-night", seed=2, overrides=over)
-    res = run_detailed(r.log, build_config(r.log.meta))
+    res = run(r.log, build_config(r.log.meta))
     tr = res.trajectory
     src = tr.extra["scale_source"]
     h = tr.extra["height"]
@@ -212,5 +211,5 @@ def test_fallback_when_driving_at_a_height_without_data():
     assert at_new.any()
     # The first samples at the new height have no local points: scale 1, with a warning.
     first = np.flatnonzero(at_new)[:100]
-    assert (src[first] == cal.SRC_UNIT).all()
+    assert (src[first] == scale.SRC_UNIT).all()
     assert any("used scale 1" in m for m in res.warnings)

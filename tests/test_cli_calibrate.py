@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from flowodom import calibration as cal
+from flowodom import state as S
 from flowodom.cli import main
 from flowodom.io import write_log_dir
 from flowodom.io.tables import read_table
@@ -58,7 +59,7 @@ def test_run_writes_windows_and_warns_once(tmp_path, capsys):
     captured = capsys.readouterr()
     assert captured.err.count("warning: speed scale") == 1
     w = read_table(traj.parent / "calibration_windows.csv", ("t_start",), ("reason",))
-    assert list(w) == list(cal.WINDOW_COLUMNS)
+    assert list(w) == list(S.WINDOW_COLUMNS)
     assert "stationary" in set(w["reason"]) and "accepted" in set(w["reason"])
     np.testing.assert_allclose(w["scale"][w["accepted"] == 1], 1.1, rtol=1e-9)
 

@@ -11,8 +11,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from flowodom.cli import main as cli_main
-from flowodom.io import read_log_dir
-from flowodom.trajectory import read_trajectory
+from flowodom.io import read_log_dir, read_trajectory
 from ulog_writer import SENSOR_COMBINED, SENSOR_OPTICAL_FLOW, ULogWriter
 
 HEIGHT = 0.8  # m

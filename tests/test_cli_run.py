@@ -12,8 +12,8 @@ import pytest
 
 from flowodom.cli import main
 from flowodom.config import SCHEMA, default_config, render_toml
-from flowodom.io import read_log, write_log_dir
-from flowodom.trajectory import COV_COLUMNS, POSE_COLUMNS, read_trajectory
+from flowodom.io import read_log, read_trajectory, write_log_dir
+from flowodom.trajectory import COV_COLUMNS, POSE_COLUMNS
 from synth import planar_log
 
 
@@ -42,7 +42,7 @@ def test_run_writes_every_column(logdir: Path, tmp_path: Path, capsys) -> None:
     traj = read_trajectory(out)
     log = read_log(logdir)
     assert len(traj) == len(log.flow.t)
-    np.testing.assert_allclose(np.linalg.norm(traj.quat, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(traj.quat_wxyz, axis=1), 1.0, atol=1e-12)
     # The yaw column agrees with the quaternion and with the integrated gyro.
     assert traj.yaw[-1] == pytest.approx(0.02 * traj.t[-1], rel=1e-6)
 

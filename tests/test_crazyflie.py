@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flowodom import run
 from flowodom.cli import main as cli
 from flowodom.config import build_config
 from flowodom.errors import InputError
 from flowodom.io import read_log, read_log_dir, sniff_format
 from flowodom.io.crazyflie import PMW3901_COUNTS_PER_RAD, crazyflie_meta, read_crazyflie
 from flowodom.io.recording import ReadOptions
-from flowodom.odometry import run
 from usd_fixture import FLOWDECK_TYPES, usd_bytes, write_usd
 
 GYRO = (10.0, -5.0, 3.0)  # deg/s, exact in float32
@@ -69,8 +69,8 @@ def test_dispatch_run_and_convert(usd: Path, tmp_path: Path) -> None:
     back = read_log_dir(conv)
     assert back.meta == crazyflie_meta()
     assert np.allclose(back.flow.v, log.flow.v)
-    a = run(log, build_config(log.meta))
-    b = run(back, build_config(back.meta))
+    a = run(log, build_config(log.meta)).trajectory
+    b = run(back, build_config(back.meta)).trajectory
     assert np.allclose(a.position, b.position, atol=1e-9)
 
 
@@ -149,7 +149,7 @@ def test_real_log_holonomic_ends_within_2_percent_of_path(name: str) -> None:
     log = read_log(_real(name))
     cfg = build_config(log.meta, sets=["motion.model=holonomic"])
     assert cfg["flow"]["gyro_compensation"] and cfg["flow"]["height_source"] == "range"
-    tr = run(log, cfg)
+    tr = run(log, cfg).trajectory
     ref = log.reference
     assert ref is not None
     path = float(np.linalg.norm(np.diff(ref.position, axis=0), axis=1).sum())

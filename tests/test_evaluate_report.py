@@ -16,7 +16,7 @@ from flowodom import build_config, plots, run
 from flowodom.cli import main
 from flowodom.evaluate import evaluate
 from flowodom.evaluate.metrics import jump_measure
-from flowodom.io import write_log_dir
+from flowodom.io import write_log_dir, write_trajectory
 from flowodom.report import write_report
 from test_evaluate import random_walk_case
 from test_evaluate_variants import biased_log
@@ -86,7 +86,7 @@ def figure_ids(page: str) -> dict[str, bytes]:
 def test_report_contains_every_figure_the_data_allow(tmp_path: Path) -> None:
     log = biased_log()
     cfg = build_config(log.meta)
-    traj = run(log, cfg)
+    traj = run(log, cfg).trajectory
     path = write_report(log, traj, cfg, tmp_path / "r.html", truth=log.reference)
     page = path.read_text()
     figs = figure_ids(page)
@@ -113,8 +113,8 @@ def test_evaluate_command_writes_metrics_and_prints_a_table(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     log = biased_log()
-    traj = run(log, build_config(log.meta))
-    traj.write_csv(tmp_path / "traj.csv")
+    traj = run(log, build_config(log.meta)).trajectory
+    write_trajectory(traj, tmp_path / "traj.csv")
     write_log_dir(log, tmp_path / "log")
     assert (
         main(
@@ -142,7 +142,7 @@ def test_evaluate_command_bad_reference_is_one_line_and_no_output(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     log = biased_log()
-    run(log, build_config(log.meta)).write_csv(tmp_path / "traj.csv")
+    write_trajectory(run(log, build_config(log.meta)).trajectory, tmp_path / "traj.csv")
     (tmp_path / "ref.csv").write_text("t,x,y,z\n0,0,0,0\n1,abc,0,0\n")
     code = main(
         [
@@ -182,7 +182,7 @@ def test_report_without_reference_shows_the_paths(tmp_path: Path) -> None:
 
     log = dataclasses.replace(biased_log(), reference=None)
     cfg = build_config(log.meta)
-    page = write_report(log, run(log, cfg), cfg, tmp_path / "r.html").read_text()
+    page = write_report(log, run(log, cfg).trajectory, cfg, tmp_path / "r.html").read_text()
     figs = set(figure_ids(page))
     assert {"fig6-overhead", "fig7-altitude"} <= figs
     assert not figs & {"fig3-drift", "fig13-east", "fig8-jumps"}
@@ -197,7 +197,7 @@ def test_report_shows_the_manual_calibration_when_configured(tmp_path: Path) -> 
     write_calibration(tmp_path / "cal.toml", Calibration({"day": curve}))
     log = biased_log()
     cfg = build_config(log.meta, sets=[f'speed.calibration="{tmp_path / "cal.toml"}"'])
-    page = write_report(log, run(log, cfg), cfg, tmp_path / "r.html").read_text()
+    page = write_report(log, run(log, cfg).trajectory, cfg, tmp_path / "r.html").read_text()
     assert "fig9-calibration" in figure_ids(page)
     fig = plots.calibration({"day": curve})
     points = fig.axes[0].lines[0]

@@ -8,25 +8,22 @@ from typing import Any
 import pytest
 
 from flowodom import build_config, run
-from flowodom.evaluate import Evaluation, evaluate
+from flowodom import sim as sim_mod
+from flowodom.calibration import write_calibration
+from flowodom.evaluate import Evaluation, evaluate, exact_reference
 from flowodom.log import ReferenceStream
-from flowodom.report import exact_reference
-
-sim_mod = pytest.importorskip("flowodom.sim", reason="the simulator (issue 3) is not built yet")
 
 
 @pytest.fixture(scope="module")
 def moses_lake(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Evaluation]:
     # The demo's system: online scale calibration falling back to the manual night curve
     # from the simulated calibration trials (Fig. 9), everything else from the log's meta.
-    from flowodom.cli.demo import _manual_calibration
-
     calibration = tmp_path_factory.mktemp("cal") / "calibration.toml"
-    _manual_calibration(0, calibration)
+    write_calibration(calibration, sim_mod.manual_calibration(0))
     sim = sim_mod.simulate("moses-lake-night", 0)
     log = sim.log
     cfg = build_config(log.meta, sets=[f"speed.calibration={str(calibration)!r}"])
-    traj = run(log, cfg)
+    traj = run(log, cfg).trajectory
     every = max(1, round(sim.params["imu"]["rate_hz"] / sim.params["truth"]["rate_hz"]))
     tr = sim.truth
     truth = ReferenceStream(tr.t[::every], tr.position[::every], tr.quat[::every])

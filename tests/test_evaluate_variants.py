@@ -39,13 +39,13 @@ def biased_log():
 def test_reference_attitude_replaces_the_integrated_one() -> None:
     log = biased_log()
     base = build_config(log.meta, sets=["attitude.estimate_gyro_bias=false"])
-    integrated = run(log, base)
+    integrated = run(log, base).trajectory
     ins = run(
         log,
         build_config(
             log.meta, sets=["attitude.estimate_gyro_bias=false", "reference.use_attitude=true"]
         ),
-    )
+    ).trajectory
     truth = circle_reference(ins.t)
     yaw_err = np.angle(np.exp(1j * (ins.yaw - RATE * ins.t)))
     assert np.max(np.abs(yaw_err)) < 1e-9  # the reference's (exact) yaw at every flow time

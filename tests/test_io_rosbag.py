@@ -16,11 +16,11 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from scipy.spatial.transform import Rotation
 
-from flowodom.attitude import quat_from_rpy
 from flowodom.cli import main as cli_main
 from flowodom.errors import InputError
 from flowodom.io import ReadOptions, read_log, read_recording, sniff_format
 from flowodom.io.rosbag import write_trajectory_bag
+from flowodom.rotations import quat_from_rpy
 from flowodom.trajectory import Trajectory
 
 T0 = 1_700_000_000.0
@@ -437,7 +437,7 @@ def test_trajectory_bag_round_trip(tmp_path: Path, fmt: str, name: str) -> None:
         assert ts == round(traj.t[k] * 1e9)
         p, q = m.pose.pose.position, m.pose.pose.orientation
         np.testing.assert_allclose([p.x, p.y, p.z], traj.position[k], atol=1e-12)
-        np.testing.assert_allclose([q.w, q.x, q.y, q.z], traj.quat[k], atol=1e-12)
+        np.testing.assert_allclose([q.w, q.x, q.y, q.z], traj.quat_wxyz[k], atol=1e-12)
         np.testing.assert_allclose(m.pose.covariance.reshape(6, 6), traj.cov[k], atol=1e-12)
         assert m.twist.twist.linear.x == 1.5
         assert m.twist.covariance[0] == 0.04 and m.twist.covariance[35] == 0.001

@@ -10,13 +10,12 @@ import pytest
 from scipy.integrate import cumulative_trapezoid
 from scipy.spatial.transform import Rotation
 
-from flowodom.attitude import rpy_from_quat
+from flowodom import run
 from flowodom.cli import main
 from flowodom.config import build_config
-from flowodom.io import read_log
-from flowodom.odometry import run
+from flowodom.io import read_log, read_trajectory
+from flowodom.rotations import rpy_from_quat
 from flowodom.sim import IDEAL, read_truth, simulate
-from flowodom.trajectory import read_trajectory
 
 # Paper section 2.1 only: every section 2.2 / 2.3 improvement off.
 SECTION_2_1 = (
@@ -134,11 +133,11 @@ def test_estimator_reproduces_a_noise_free_drive():
     # body origin (body height above the ground contact) as the rover rolls on the hill.
     r = simulate("moses-lake-night", scale=0.3, overrides=IDEAL)
     cfg = build_config(r.log.meta, sets=SECTION_2_1)
-    traj = run(r.log, cfg)
+    traj = run(r.log, cfg).trajectory
     t = r.truth
     i = np.searchsorted(t.t, traj.t)
     assert np.array_equal(t.t[i], traj.t)
-    assert np.abs(_yaw_error_deg(traj.quat, t.quat[i])).max() < 1e-4
+    assert np.abs(_yaw_error_deg(traj.quat_wxyz, t.quat[i])).max() < 1e-4
     assert np.abs(traj.speed - np.sign(t.speed[i]) * np.hypot(*t.vel_body[i, :2].T)).max() < 1e-9
     # Independent non-holonomic integration of the truth (trapezoid at the IMU rate).
     rot = Rotation.from_quat(t.quat[:, [1, 2, 3, 0]]).as_matrix()
@@ -156,12 +155,14 @@ def test_estimator_error_on_the_default_noisy_drive_is_paper_like():
     # Section 2.1 alone drifts with the Earth's rotation (about 11 deg/h of yaw at 47 N) and the
     # uncalibrated night-on-sand scale (about +10 %): the sizes the later sections remove.
     r = simulate("moses-lake-night", scale=0.3)
-    traj = run(r.log, build_config(r.log.meta, sets=SECTION_2_1))
+    traj = run(r.log, build_config(r.log.meta, sets=SECTION_2_1)).trajectory
     t = r.truth
     i = np.searchsorted(t.t, traj.t)
     hours = (t.t[-1] - t.t[0]) / 3600.0
     lat = math.radians(47.1)
     earth_yaw = math.degrees(7.292115e-5 * math.sin(lat)) * 3600.0 * hours
-    assert _yaw_error_deg(traj.quat[-1:], t.quat[i[-1:]])[0] == pytest.approx(earth_yaw, abs=0.5)
+    assert _yaw_error_deg(traj.quat_wxyz[-1:], t.quat[i[-1:]])[0] == pytest.approx(
+        earth_yaw, abs=0.5
+    )
     s_est = np.sum(np.abs(traj.speed[1:]) * np.diff(traj.t))
     assert s_est / t.distance == pytest.approx(r.info["scale_true"], rel=0.01)

@@ -10,31 +10,37 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from .config import build_config, default_config
-    from .io import read_log
+    from .batch import RunResult, run
+    from .config import Config, build_config, default_config
+    from .errors import FlowodomWarning
+    from .io import read_log, read_trajectory, write_trajectory
     from .log import FlowStream, ImuStream, Log, ReferenceStream, StationaryStream, WheelStream
-    from .odometry import Odometer, Pose, run
-    from .trajectory import Trajectory, read_trajectory
+    from .stream import Odometer, Pose
+    from .trajectory import Trajectory
 
 __version__ = "0.1.0"
 
 # Imported on first use (PEP 562): `import flowodom.x` then loads only what x needs, so a
 # command such as `flowodom evaluate` does not pay for the compiled estimator's imports.
 _LAZY = {
+    "Config": "config",
     "build_config": "config",
     "default_config": "config",
+    "FlowodomWarning": "errors",
     "read_log": "io",
+    "read_trajectory": "io",
+    "write_trajectory": "io",
     "FlowStream": "log",
     "ImuStream": "log",
     "Log": "log",
     "ReferenceStream": "log",
     "StationaryStream": "log",
     "WheelStream": "log",
-    "Odometer": "odometry",
-    "Pose": "odometry",
-    "run": "odometry",
+    "Odometer": "stream",
+    "Pose": "stream",
+    "RunResult": "batch",
+    "run": "batch",
     "Trajectory": "trajectory",
-    "read_trajectory": "trajectory",
 }
 
 
@@ -45,12 +51,15 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
+    "Config",
     "FlowStream",
+    "FlowodomWarning",
     "ImuStream",
     "Log",
     "Odometer",
     "Pose",
     "ReferenceStream",
+    "RunResult",
     "StationaryStream",
     "Trajectory",
     "WheelStream",
@@ -59,4 +68,5 @@ __all__ = [
     "read_log",
     "read_trajectory",
     "run",
+    "write_trajectory",
 ]

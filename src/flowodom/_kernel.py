@@ -6,16 +6,19 @@ the per-sample path that was three quarters of the batch run's time. The kernel 
 allocates, so it does not need the runtime; the callers own every array.
 
 numba's `cache=True` keys a compiled function on its own source file only, so after an edit to
-a function it calls in another module (or an upgrade in place) a stale machine-code cache would
-run. The estimator's kernel spans several modules: when any of them changes, drop the cache.
+a function it inlines or a constant it freezes from another module (or an upgrade in place) a
+stale machine-code cache would run. So the cache is dropped whenever any module the kernel is
+built from changes: every module of the package that compiles a kernel function, and every
+package module those import (found from their import lines, not kept by hand). Importing this
+module checks that, before any kernel function can load its cache.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import re
 from collections.abc import Callable
-from importlib import metadata
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -23,23 +26,14 @@ from numba import njit
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-_KERNEL_MODULES = (
-    "state.py",
-    "attitude.py",
-    "stationary.py",
-    "speed.py",
-    "covariance.py",
-    "calibration.py",
-    "odometry.py",
-    "_kernel.py",
-    "io/csvfloat.py",
-)
-
-
 # `_nrt` is numba's own switch for the runtime, not in its type stubs. `contract` lets a
 # multiply and an add fuse into one FMA (one rounding instead of two; no reordering, no
 # change to NaN or infinity handling): the series and the covariance are chains of them.
 _OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False, "fastmath": {"contract"}}
+_PACKAGE = Path(__file__).parent
+_STAMP = _PACKAGE / "__pycache__" / "kernel-sources.json"
+# `from . import a, b as c`, `from .x.y import z`, `from .. import p as P`: relative imports.
+_IMPORT = re.compile(r"^\s*from\s+(\.+)([\w.]*)\s+import\s+\(?([^)\n]*)", re.MULTILINE)
 
 
 def kernel(*, inline: bool = False, nogil: bool = False) -> Callable[[F], F]:
@@ -51,58 +45,68 @@ def kernel(*, inline: bool = False, nogil: bool = False) -> Callable[[F], F]:
     return wrap
 
 
-def invalidate_if_changed() -> None:
-    here = Path(__file__).parent
+def _module_file(base: Path, name: str) -> Path | None:
+    p = base.joinpath(*name.split(".")) if name else base
+    for candidate in (p.with_suffix(".py"), p / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _imports(path: Path, text: str) -> set[Path]:
+    """The package modules a module imports relatively (each `from . import a` name that is a
+    module counts, as does the package's __init__)."""
+    out: set[Path] = set()
+    for dots, mod, names in _IMPORT.findall(text):
+        base = path.parent
+        for _ in range(len(dots) - 1):
+            base = base.parent
+        if (f := _module_file(base, mod)) is not None:
+            out.add(f)
+        for name in names.split(","):
+            sub = name.split(" as ")[0].strip()
+            if sub and (f := _module_file(base, f"{mod}.{sub}" if mod else sub)) is not None:
+                out.add(f)
+    return {p for p in out if _PACKAGE in p.parents or p.parent == _PACKAGE}
+
+
+def kernel_sources() -> list[Path]:
+    """Every module of the package a compiled kernel is built from (see the module doc)."""
+    texts = {p: p.read_text() for p in _PACKAGE.rglob("*.py")}
+    todo = [p for p, text in texts.items() if "@kernel(" in text]
+    seen = {_PACKAGE / "_kernel.py", *todo}
+    while todo:
+        p = todo.pop()
+        for dep in _imports(p, texts[p]):
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    return sorted(seen)
+
+
+def _invalidate_if_changed() -> None:
+    files = sorted(_PACKAGE.rglob("*.py"))
+    stat = [[str(p), p.stat().st_mtime_ns, p.stat().st_size] for p in files]
+    try:
+        stamp = json.loads(_STAMP.read_text())
+    except (OSError, ValueError):
+        stamp = {}
+    if isinstance(stamp, dict) and stamp.get("stat") == stat:
+        return
     digest = hashlib.sha256()
-    for name in _KERNEL_MODULES:
-        p = here / name
-        if p.exists():
-            digest.update(p.read_bytes())
-    cache = here / "__pycache__"
-    stamp = cache / "kernel-sources.sha256"
+    for p in kernel_sources():
+        digest.update(p.read_bytes())
     want = digest.hexdigest()
     try:
-        if stamp.read_text() == want:
-            return
-    except OSError:
-        pass
-    try:
-        cache.mkdir(exist_ok=True)
-        for d in (cache, here / "io" / "__pycache__"):
-            for f in list(d.glob("*.nbi")) + list(d.glob("*.nbc")):
-                f.unlink(missing_ok=True)
-        stamp.write_text(want)
+        if not (isinstance(stamp, dict) and stamp.get("digest") == want):
+            for d in _PACKAGE.rglob("__pycache__"):
+                for f in [*d.glob("*.nbi"), *d.glob("*.nbc")]:
+                    f.unlink(missing_ok=True)
+        _STAMP.parent.mkdir(exist_ok=True)
+        _STAMP.write_text(json.dumps({"stat": stat, "digest": want}))
     except OSError:
         # A read-only install cannot hold a cache anyway; numba then compiles in memory.
         pass
 
 
-def cached_design(key: str, design: Callable[[], list[list[float]]]) -> list[list[float]]:
-    """Numbers designed once (a filter's coefficients), from a JSON file beside the compiled
-    kernel, keyed by `key` and scipy's version: `design()` runs only on a miss. Importing
-    scipy.signal for the design costs ~0.45 s, more than a long log's estimation takes."""
-    cache = Path(__file__).parent / "__pycache__" / "designs.json"
-    full = f"scipy {metadata.version('scipy')}: {key}"
-    try:
-        table = json.loads(cache.read_text())
-    except (OSError, ValueError):
-        table = {}
-    if not isinstance(table, dict):
-        table = {}  # not ours: start again
-    hit = table.get(full)
-    if isinstance(hit, list) and all(
-        isinstance(row, list) and all(isinstance(x, float) for x in row) for row in hit
-    ):
-        return hit
-    value = design()
-    # The newest 32 designs (dicts keep insertion order).
-    table = {k: table[k] for k in list(table)[-31:]}
-    table[full] = value
-    from .atomic import atomic_path
-
-    try:
-        with atomic_path(cache) as tmp:
-            tmp.write_text(json.dumps(table))
-    except OSError:
-        pass  # a read-only install designs every time
-    return value
+_invalidate_if_changed()

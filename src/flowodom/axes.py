@@ -20,10 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import uniform_filter1d
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from .errors import InputError
 from .log import Log
+from .quat import slerp_at
 
 Array = NDArray[np.float64]
 
@@ -156,7 +157,7 @@ def check_axes(
         pos = np.column_stack([np.interp(tf, ref.t, ref.position[:, i]) for i in range(3)])
         vw = np.diff(pos, axis=0) / np.diff(tf)[:, None]
         mid = np.clip(0.5 * (tf[1:] + tf[:-1]), ref.t[0], ref.t[-1])
-        att = Slerp(ref.t, Rotation.from_quat(ref.quat[:, [1, 2, 3, 0]]))(mid)
+        att = Rotation.from_quat(slerp_at(ref.t, ref.quat, mid), scalar_first=True)
         vb = att.inv().apply(vw)
     idx = np.flatnonzero(ok)
     if len(idx) < 20:

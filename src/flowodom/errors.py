@@ -32,3 +32,8 @@ class InputError(FlowodomError):
 
 class ConfigError(FlowodomError):
     """An unknown or ill-typed configuration key."""
+
+
+class FlowodomWarning(UserWarning):
+    """Something the user should know about a result (a calibration fallback, a gap), issued
+    through Python's `warnings` by the library; the command line prints it once itself."""

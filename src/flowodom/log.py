@@ -212,11 +212,19 @@ class Log:
     meta: dict[str, Any] = field(default_factory=dict)
     source: str = "<memory>"
 
+    # Set once validate() has passed, so a log the readers validated is not checked again by
+    # every run (a long log's check costs a quarter of its estimation). A changed copy
+    # (`dataclasses.replace`) starts unchecked.
+    _valid: bool = field(default=False, init=False, repr=False, compare=False)
+
     def validate(self) -> Log:
         """Check every stream; raise `InputError` naming file, row and field. Returns self."""
+        if self._valid:
+            return self
         for s in (self.imu, self.flow, self.wheels, self.stationary, self.reference):
             if s is not None:
                 s.validate()
+        object.__setattr__(self, "_valid", True)
         return self
 
     @property

@@ -23,8 +23,10 @@ import numpy as np
 
 from . import plots
 from .atomic import write_atomic_text
-from .config import render_toml
+from .calibration import load_calibration
+from .config import Config, render_toml
 from .evaluate import variants as var
+from .evaluate.associate import exact_reference
 from .evaluate.metrics import Evaluation, evaluate, jump_measure, summary_rows
 from .log import Log, ReferenceStream
 from .trajectory import Trajectory
@@ -32,7 +34,6 @@ from .trajectory import Trajectory
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-Config = Mapping[str, Mapping[str, Any]]
 
 # The variants drawn in the figures besides the full run (Figs. 6, 7, 10, 11, 12).
 FIGURE_VARIANTS = (
@@ -151,11 +152,7 @@ def figures(
                 }
             ),
         )
-    manual = None
-    if cfg.get("speed", {}).get("calibration"):
-        from .calibration import load_calibration
-
-        manual = load_calibration(cfg)
+    manual = load_calibration(cfg)
     if manual is not None and manual.curves:
         add(
             "fig9-calibration",
@@ -278,13 +275,6 @@ def _finite(x: Any) -> Any:
     if isinstance(x, list | tuple):
         return [_finite(v) for v in x]
     return x
-
-
-def exact_reference(cfg: Config) -> dict[str, dict[str, Any]]:
-    """cfg with the reference-noise terms zero: for evaluation against an exact truth."""
-    out = {k: dict(v) for k, v in cfg.items()}
-    out["reference"].update(sigma_xy_m=0.0, sigma_z_m=0.0, sigma_yaw_deg=0.0)
-    return out
 
 
 def write_report(

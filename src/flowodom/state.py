@@ -1,179 +1,206 @@
-"""Layout of the compiled estimator's state and parameter vectors.
+"""Layout of the compiled estimator's state vector and of the rows it reads and writes.
 
 The estimator is one event-driven state machine (`odometry.step`) compiled with numba; batch
 replay loops over a merged event table and streaming calls the same step once per sample, so the
-two give identical numbers. Its state and parameters are flat float64 vectors so that one call
-crosses the Python/numba boundary cheaply; the offsets below name their fields. Each concept's
-module (attitude, speed, covariance, odometry) reads and writes only its own fields.
+two give identical numbers. Its state is a flat float64 vector so that one call crosses the
+Python/numba boundary cheaply; the offsets below name its fields. Kernel code reads them as
+`from . import state as S; st[S.POS + i]`: numba freezes a module's integers as compile-time
+constants, so a name costs nothing (the same machine code as a literal).
+
+Each block below says which module writes its fields; other modules only read them, except
+where a field's comment names a second writer. Every layout (the state, its sub-records, the
+event payloads and the output rows) is built by `_Layout`, which hands out consecutive offsets
+and remembers their names (`describe`).
 """
 
 from __future__ import annotations
 
-from ._kernel import invalidate_if_changed
-
-invalidate_if_changed()
-
-# Event kinds, in the order they are processed when time stamps tie.
-EV_IMU = 0
-EV_FLOW = 1
-EV_WHEELS = 2
-EV_STATIONARY = 3
-EVENT_WIDTH = 12  # payload columns of an event row (wheels: up to 8)
-# Flow payload columns 8..11: the reference attitude (qw qx qy qz) at the flow time, used in
-# place of the integrated attitude with [reference] use_attitude (batch); NaN otherwise.
-FLOW_REF_Q = 8
+import numpy as np
+from numpy.typing import NDArray
 
 
 class _Layout:
-    """Hands out consecutive offsets, so fields can be added without renumbering."""
+    """Hands out consecutive offsets by name, so fields can be added without renumbering."""
 
     def __init__(self) -> None:
         self.size = 0
+        self.fields: dict[str, tuple[int, int]] = {}
 
-    def field(self, size: int = 1) -> int:
+    def field(self, name: str, size: int = 1) -> int:
         offset = self.size
+        self.fields[name] = (offset, size)
         self.size += size
         return offset
 
 
-# ---- state vector -------------------------------------------------------------------------
-# Offsets are handed out in order by _Layout.field(size): add a field on a line of its own.
-_s = _Layout()
-S_T_IMU = _s.field(1)  # time of the last IMU sample (s)
-S_HAS_IMU = _s.field(1)  # 1 once an IMU sample was processed
-S_Q = _s.field(4)  # attitude quaternion body->world, qw qx qy qz (4)
-S_W = _s.field(3)  # last corrected body angular rate (rad/s, 3)
-S_T_FLOW = _s.field(1)  # time of the last flow sample used (s)
-S_HAS_FLOW = _s.field(1)
-S_POS = _s.field(3)  # position, ENU m (3)
-S_VEL = _s.field(3)  # world velocity at the last flow sample (m/s, 3)
-S_SPEED = _s.field(1)  # signed body speed at the last flow sample (m/s)
-S_AXES = _s.field(6)  # world directions of body x and y at the last flow sample (speed noise)
-S_T_COV = _s.field(1)  # time the covariance refers to (s)
-# 6x6 covariance of [position (3), attitude error (3, world-frame small angles)], row-major
-S_COV = _s.field(36)
-S_NOUT = _s.field(1)  # number of output rows written
-S_HEIGHT = _s.field(1)  # last flow height (m)
-S_QUALITY = _s.field(1)  # last flow quality
-S_WHEEL_SPEED = _s.field(1)  # mean wheel speed of the last wheel sample (m/s)
-S_T_WHEELS = _s.field(1)
-S_STATIONARY_LOG = _s.field(1)  # the log's own stationary flag (0/1)
-S_STATIONARY = _s.field(1)  # the estimator's stationary verdict (0/1) used by every clamp
-# Improved attitude (attitude.py) and stationary detection (stationary.py), paper section 2.2.
-S_QG = _s.field(4)  # gyro-only attitude (no tilt correction), qw qx qy qz
-S_BIAS = _s.field(3)  # gyro bias estimate (rad/s)
-S_BIAS_SUM = _s.field(3)  # sum of planet-free gyro samples in the current stop
-S_BIAS_N = _s.field(1)
-S_STAT_T0 = _s.field(1)  # start of the current stationary period (s), nan while moving
-S_STAT_HELD = _s.field(1)  # stationary verdict at the last flow sample (covariance)
-S_EMA_INIT = _s.field(1)  # 1 once the IMU window statistics are seeded
-S_EMA_G = _s.field(3)  # windowed mean gyro (rad/s)
-S_EMA_G2 = _s.field(3)  # windowed mean squared gyro
-S_EMA_A = _s.field(3)  # windowed mean accel (m/s^2)
-S_EMA_A2 = _s.field(3)
-S_COND_T0 = _s.field(1)  # since when the detector's condition holds (s), nan if not
-S_HAS_LOG_STAT = _s.field(1)  # 1 once the log's stationary stream was seen
-S_HAS_WHEELS = _s.field(1)
-S_WHEELS_STILL = _s.field(1)  # 1: every wheel below the threshold at the last wheel sample
-S_FLOW_RAW_SPEED = _s.field(1)  # |flow speed| before scale and clamps (m/s)
-S_TILT_Z = _s.field(16)  # low-pass states: 2 channels (roll, pitch) x 4 sections x 2
-S_TILT_D = _s.field(2)  # last low-passed accel-minus-gyro roll, pitch (rad)
-S_TILT_SUM = _s.field(2)  # sum of accel-minus-gyro roll, pitch in the current stop
-S_TILT_N = _s.field(1)
-S_MOVED = _s.field(1)  # 1 once the vehicle has left its first stop
-S_GC_SUM = _s.field(2)  # level-frame horizontal gyro sum while parked (gyrocompass)
-S_GC_N = _s.field(1)
-# Velocity scale calibration (calibration.py, paper section 2.3).
-CAL_BINS = 256  # height bins of the online fit's sufficient statistics
-CAL_BIN_STATS = 8  # per bin: sum w, w^2, w h, w h^2, w s, w h s, w s^2, and the count
-CAL_WINDOW = 16  # the open window's accumulators (calibration.py names them)
-CAL_RECORD = 8  # a closed window: t_start t_end height wheel flow scale accepted reason
-S_SCALE = _s.field(1)  # velocity scale applied to the last flow sample
-S_SCALE_VAR = _s.field(1)  # its variance
-S_SCALE_SRC = _s.field(1)  # where it came from (calibration.SRC_*)
-S_CAL_N_FALLBACK = _s.field(1)  # flow samples that fell back to the manual curve
-S_CAL_N_UNIT = _s.field(1)  # flow samples that used scale 1 for want of any calibration
-S_CAL_YAW_LP = _s.field(1)  # low-passed body yaw rate (rad/s) for the turn heuristic
-S_CAL_WIN = _s.field(CAL_WINDOW)
-S_CAL_LAST = _s.field(CAL_RECORD)  # the last closed window
-S_CAL_NWIN = _s.field(1)  # windows closed so far
-S_CAL_VER = _s.field(1)  # version of the learned data, bumped on every change
-S_CAL_FORGET_DT = _s.field(1)  # moving time (s) not yet forgotten (applied at the next point)
-S_CAL_STATS = _s.field(CAL_BINS * CAL_BIN_STATS)
-S_CAL_CACHE = _s.field(CAL_BINS * 4)  # per bin centre: version + 1, scale, variance, source
-# Angular flow (speed.py): height above ground at the last angular sample, for its rate.
-S_ANG_H = _s.field(1)  # height above ground (m), nan before the first sample
-S_ANG_T = _s.field(1)  # its time (s)
-S_ANG_VZ = _s.field(1)  # vertical velocity from the height change (m/s)
-# Scratch space for the compiled step (so the inner loop never allocates); keep it last.
-S_WORK = _s.field(19)
-W_VB = S_WORK  # body velocity (3)
-W_Q = S_WORK + 3  # attitude at the flow time (4)
-W_R = S_WORK + 7  # its rotation matrix (9)
-W_VW = S_WORK + 16  # world velocity (3)
-S_SIZE = _s.size
+# ---- event kinds and payloads ---------------------------------------------------------------
+# Event kinds, in the order they are processed when time stamps tie.
+EV_IMU, EV_FLOW, EV_WHEELS, EV_STATIONARY = range(4)
+_ev = _Layout()  # a flow event's payload row (IMU: gyro xyz, accel xyz; wheels: the speeds)
+FLOW_V = _ev.field("FLOW_V", 2)  # sensor-frame velocity m/s (angular: rad/s)
+FLOW_H = _ev.field("FLOW_H")  # range along the optical axis (m)
+FLOW_QUALITY = _ev.field("FLOW_QUALITY")
+FLOW_SCALE = _ev.field("FLOW_SCALE", 3)  # batch mode: scale, its variance, its source
+# The reference attitude (qw qx qy qz) at the flow time, used in place of the integrated
+# attitude with [reference] use_attitude (batch); NaN otherwise.
+FLOW_REF_Q = _ev.field("FLOW_REF_Q", 4)
+EVENT_WIDTH = _ev.size  # payload columns of an event row
+MAX_WHEELS = 8  # a wheels event's payload: up to this many speeds
 
-# ---- parameter vector ---------------------------------------------------------------------
-_p = _Layout()
-P_HOLONOMIC = _p.field(1)  # 1: holonomic velocity model
-P_R_BS = _p.field(9)  # rotation sensor->body, row-major 3x3 (9)
-P_LEVER = _p.field(3)  # sensor lever arm in the body frame (m, 3)
-P_FWD = _p.field(3)  # body-frame direction of the sensor axis nearest to forward (3)
-P_MIN_QUALITY = _p.field(1)
-P_SPEED_VAR = _p.field(1)  # speed noise density squared (m^2/s^2 per Hz)
-P_GYRO_VAR = _p.field(1)  # gyro noise density squared (rad^2/s^2 per Hz)
-# [attitude], [site] (attitude.py)
-P_PLANET_W = _p.field(3)  # planet rotation in the world frame (rad/s), 0 when not removed
-P_BIAS_ON = _p.field(1)
-P_BIAS_MIN_S = _p.field(1)
-P_TILT_ON = _p.field(1)
-P_TILT_NSEC = _p.field(1)  # number of second-order sections
-P_TILT_SOS = _p.field(24)  # up to 4 sections of b0 b1 b2 a0 a1 a2
-P_TILT_ZI = _p.field(8)  # their steady-state states for a unit input
-P_TILT_RESET_S = _p.field(1)
-P_TILT_VAR = _p.field(1)  # roll/pitch variance bound with the tilt filter on (rad^2)
-P_CLAMP_RATE = _p.field(1)
-P_GC_ON = _p.field(1)
-P_GC_MIN_S = _p.field(1)
-P_GC_HORIZ = _p.field(1)  # horizontal planet rate, rate * cos(latitude) (rad/s)
-P_GC_BIAS_VAR = _p.field(1)  # residual gyro bias variance (rad^2/s^2)
-# [stationary] (stationary.py)
-P_STAT_SOURCE = _p.field(1)  # stationary.SOURCE_*
-P_STAT_TAU = _p.field(1)
-P_STAT_GYRO = _p.field(1)
-P_STAT_GYRO_VAR = _p.field(1)  # gyro variance threshold (rad^2/s^2)
-P_STAT_ACC_VAR = _p.field(1)  # accel variance threshold (m^2/s^4)
-P_STAT_USE_FLOW = _p.field(1)
-P_STAT_FLOW = _p.field(1)
-P_STAT_WHEEL = _p.field(1)
-P_STAT_ENTER_S = _p.field(1)
-# [speed] and [autocal] (calibration.py)
-P_SPEED_SOURCE = _p.field(1)  # 0: flow, 1: wheels
-P_SCALE_MODE = _p.field(1)  # calibration.MODE_*
-P_CLAMP_STATIONARY = _p.field(1)  # 1: speed = 0 while st[S_STATIONARY]
-P_SCALE_TAU = _p.field(1)  # correlation time of the scale error (s), for the covariance
-P_UNIT_VAR = _p.field(1)  # scale variance where no calibration applies (scale 1 used)
-P_MAN_OK = _p.field(1)  # 1: a manual curve s(h) = c0 + c1 h + c2 h^2 is loaded
-P_MAN_C = _p.field(3)
-P_MAN_COV = _p.field(9)  # its coefficient covariance, row-major
-P_MAN_VAR0 = _p.field(1)  # its residual variance (run-to-run scatter)
-P_MAN_H = _p.field(2)  # its height range (m), evaluation is clamped into it
-P_AC_ON = _p.field(1)  # 1: collect windows and learn (online, batch)
-P_AC_WINDOW = _p.field(1)  # window length (s)
-P_AC_WHEEL_TOL = _p.field(1)  # max |wheel - mean| / |mean|
-P_AC_NOISE_FLOOR = _p.field(1)  # min |mean wheel speed| (m/s)
-P_AC_MAX_YAW = _p.field(1)  # max |low-passed yaw rate| (rad/s)
-P_AC_BW = _p.field(1)  # kernel bandwidth over height (m)
-P_AC_MIN_POINTS = _p.field(1)  # min kernel-weighted count of local points
-P_AC_MIN_QUALITY = _p.field(1)  # min flow quality in a window
-P_AC_MEMORY = _p.field(1)  # forgetting time constant over moving time (s); inf: none
-P_AC_BIN = _p.field(1)  # height bin width (m)
-P_AC_MAX_PITCH = _p.field(1)  # max |sin pitch| (wheels slip uphill)
-P_WHEEL_SLIP = _p.field(1)  # wheels' base slip ratio: ground speed = wheel / (1 + slip)
-# [flow] kind = angular (speed.py)
-P_ANGULAR = _p.field(1)  # 1: the flow payload is image-motion rate (rad/s), made metric
-P_ANG_SCALE = _p.field(1)  # multiplies the logged rate (calibration)
-P_ANG_GYRO = _p.field(1)  # 1: remove the body rotation rate (gyro compensation)
-P_FIXED_HEIGHT = _p.field(1)  # fixed height above ground (m); 0: the logged range
-P_MIN_HEIGHT = _p.field(1)  # range along the optical axis below which a sample is dropped (m)
-P_SIZE = _p.size
+# ---- sub-records ------------------------------------------------------------------------------
+# The online calibration's open window (calibration/online.py), at st[ONLINE_WIN:].
+_win = _Layout()
+WIN_STARTED = _win.field("WIN_STARTED")
+WIN_T0 = _win.field("WIN_T0")
+WIN_NF = _win.field("WIN_NF")  # flow samples
+WIN_SF = _win.field("WIN_SF")  # sum of raw (unscaled) signed flow speed
+WIN_SH = _win.field("WIN_SH")  # sum of height
+WIN_QMIN = _win.field("WIN_QMIN")  # lowest flow quality
+WIN_NW = _win.field("WIN_NW")  # wheel samples
+WIN_SW = _win.field("WIN_SW")  # sum of mean wheel speed
+WIN_DEV = _win.field("WIN_DEV")  # largest |wheel - mean| / |mean|
+WIN_WMIN = _win.field("WIN_WMIN")  # smallest |mean wheel speed|
+WIN_NPOS = _win.field("WIN_NPOS")  # wheel samples with every wheel forward
+WIN_NNEG = _win.field("WIN_NNEG")  # ... every wheel backward
+WIN_NMIX = _win.field("WIN_NMIX")  # ... wheels disagreeing on direction
+WIN_YAW = _win.field("WIN_YAW")  # largest |low-passed yaw rate|
+WIN_STAT = _win.field("WIN_STAT")  # 1 if stationary at any time
+WIN_PITCH = _win.field("WIN_PITCH")  # largest |sin pitch|
+WIN_SIZE = _win.size
+
+# A closed window's verdict (`calibration.online.Windows` columns, in this order).
+_rec = _Layout()
+REC_T_START = _rec.field("REC_T_START")
+REC_T_END = _rec.field("REC_T_END")
+REC_HEIGHT = _rec.field("REC_HEIGHT")
+REC_WHEEL_SPEED = _rec.field("REC_WHEEL_SPEED")
+REC_FLOW_SPEED = _rec.field("REC_FLOW_SPEED")
+REC_SCALE = _rec.field("REC_SCALE")
+REC_ACCEPTED = _rec.field("REC_ACCEPTED")
+REC_REASON = _rec.field("REC_REASON")
+REC_SIZE = _rec.size
+WINDOW_COLUMNS = tuple(name[4:].lower() for name in _rec.fields)
+
+# Per height bin, the online fit's sufficient statistics (sums of w, w^2, w h, w h^2, w s,
+# w h s, w s^2, and the count).
+_bin = _Layout()
+BIN_W = _bin.field("BIN_W")
+BIN_W2 = _bin.field("BIN_W2")
+BIN_H = _bin.field("BIN_H")
+BIN_HH = _bin.field("BIN_HH")
+BIN_S = _bin.field("BIN_S")
+BIN_HS = _bin.field("BIN_HS")
+BIN_SS = _bin.field("BIN_SS")
+BIN_N = _bin.field("BIN_N")
+BIN_SIZE = _bin.size
+ONLINE_BINS = 256  # height bins of the online fit
+
+# ---- output rows (odometry writes one per flow sample: the trajectory's columns) -----------
+_out = _Layout()
+OUT_T = _out.field("OUT_T")
+OUT_POS = _out.field("OUT_POS", 3)
+OUT_Q = _out.field("OUT_Q", 4)
+OUT_RPY = _out.field("OUT_RPY", 3)
+OUT_SPEED = _out.field("OUT_SPEED")
+OUT_COV = _out.field("OUT_COV", 21)  # upper triangle over x y z roll pitch yaw
+OUT_HEIGHT = _out.field("OUT_HEIGHT")
+OUT_QUALITY = _out.field("OUT_QUALITY")
+OUT_STATIONARY = _out.field("OUT_STATIONARY")
+OUT_BIAS = _out.field("OUT_BIAS", 3)
+OUT_SCALE = _out.field("OUT_SCALE")
+OUT_SCALE_STD = _out.field("OUT_SCALE_STD")
+OUT_SCALE_SOURCE = _out.field("OUT_SCALE_SOURCE")
+OUT_WIDTH = _out.size
+OUT_EXTRA = OUT_HEIGHT  # the per-sample extras follow the pose and its covariance
+EXTRA_COLUMNS = (
+    "height",
+    "quality",
+    "stationary",
+    "bias_gx",
+    "bias_gy",
+    "bias_gz",
+    "scale",
+    "scale_std",
+    "scale_source",
+)
+
+# ---- the state vector -------------------------------------------------------------------------
+_s = _Layout()
+# Attitude (attitude.py; the tilt filter's fields: tilt.py).
+T_IMU = _s.field("T_IMU")  # time of the last IMU sample (s)
+HAS_IMU = _s.field("HAS_IMU")  # 1 once an IMU sample was processed
+Q = _s.field("Q", 4)  # attitude quaternion body->world, qw qx qy qz
+W = _s.field("W", 3)  # last corrected body angular rate (rad/s)
+QG = _s.field("QG", 4)  # gyro-only attitude (no tilt correction), qw qx qy qz
+BIAS = _s.field("BIAS", 3)  # gyro bias estimate (rad/s)
+BIAS_SUM = _s.field("BIAS_SUM", 3)  # sum of planet-free gyro samples in the current stop
+BIAS_N = _s.field("BIAS_N")
+GC_SUM = _s.field("GC_SUM", 2)  # level-frame horizontal gyro sum while parked (gyrocompass)
+GC_N = _s.field("GC_N")
+TILT_Z = _s.field("TILT_Z", 16)  # low-pass states: 2 channels (roll, pitch) x 4 sections x 2
+TILT_D = _s.field("TILT_D", 2)  # last low-passed accel-minus-gyro roll, pitch (rad)
+TILT_SUM = _s.field("TILT_SUM", 2)  # sum of accel-minus-gyro roll, pitch in the current stop
+TILT_N = _s.field("TILT_N")
+# Stationary detection (stationary.py).
+STATIONARY_LOG = _s.field("STATIONARY_LOG")  # the log's own stationary flag (0/1)
+STATIONARY = _s.field("STATIONARY")  # the estimator's stationary verdict (0/1), every clamp's
+STAT_T0 = _s.field("STAT_T0")  # start of the current stationary period (s), nan while moving
+HAS_LOG_STAT = _s.field("HAS_LOG_STAT")  # 1 once the log's stationary stream was seen
+HAS_WHEELS = _s.field("HAS_WHEELS")
+WHEELS_STILL = _s.field("WHEELS_STILL")  # 1: every wheel below the threshold at the last sample
+EMA_INIT = _s.field("EMA_INIT")  # 1 once the IMU window statistics are seeded
+EMA_G = _s.field("EMA_G", 3)  # windowed mean gyro (rad/s)
+EMA_G2 = _s.field("EMA_G2", 3)  # windowed mean squared gyro
+EMA_A = _s.field("EMA_A", 3)  # windowed mean accel (m/s^2)
+EMA_A2 = _s.field("EMA_A2", 3)
+COND_T0 = _s.field("COND_T0")  # since when the detector's condition holds (s), nan if not
+MOVED = _s.field("MOVED")  # 1 once the vehicle has left its first stop (also odometry: flow)
+# Dead reckoning (odometry.py; the covariance is propagated by covariance.py, its attitude
+# rows bounded by tilt.py and its yaw reset by the gyrocompass in attitude.py).
+T_FLOW = _s.field("T_FLOW")  # time of the last flow sample used (s)
+HAS_FLOW = _s.field("HAS_FLOW")
+POS = _s.field("POS", 3)  # position, ENU m
+VEL = _s.field("VEL", 3)  # world velocity at the last flow sample (m/s)
+SPEED = _s.field("SPEED")  # signed body speed at the last flow sample (m/s)
+AXES = _s.field("AXES", 6)  # world directions of body x and y at the last flow sample
+T_COV = _s.field("T_COV")  # time the covariance refers to (s)
+# 6x6 covariance of [position (3), attitude error (3, world-frame small angles)], row-major
+COV = _s.field("COV", 36)
+STAT_HELD = _s.field("STAT_HELD")  # stationary verdict at the last flow sample (covariance)
+NOUT = _s.field("NOUT")  # number of output rows written
+HEIGHT = _s.field("HEIGHT")  # last flow height (m)
+QUALITY = _s.field("QUALITY")  # last flow quality
+FLOW_RAW_SPEED = _s.field("FLOW_RAW_SPEED")  # |flow speed| before scale and clamps (m/s)
+WHEEL_SPEED = _s.field("WHEEL_SPEED")  # mean wheel speed over the ground, last sample (m/s)
+T_WHEELS = _s.field("T_WHEELS")
+SCALE = _s.field("SCALE")  # velocity scale applied to the last flow sample
+SCALE_VAR = _s.field("SCALE_VAR")  # its variance
+SCALE_SRC = _s.field("SCALE_SRC")  # where it came from (calibration.scale.SRC_*)
+# Angular flow (speed.py): height above ground at the last angular sample, for its rate.
+ANG_H = _s.field("ANG_H")  # height above ground (m), nan before the first sample
+ANG_T = _s.field("ANG_T")  # its time (s)
+ANG_VZ = _s.field("ANG_VZ")  # vertical velocity from the height change (m/s)
+# The scale for each flow sample (calibration/scale.py): fallbacks counted for the warnings.
+SCALE_N_FALLBACK = _s.field("SCALE_N_FALLBACK")  # samples that fell back to the manual curve
+SCALE_N_UNIT = _s.field("SCALE_N_UNIT")  # samples that used scale 1 for want of any calibration
+# Online calibration (calibration/online.py, paper section 2.3).
+ONLINE_YAW_LP = _s.field("ONLINE_YAW_LP")  # low-passed body yaw rate (rad/s), turn heuristic
+ONLINE_WIN = _s.field("ONLINE_WIN", WIN_SIZE)  # the open window (WIN_* offsets)
+ONLINE_LAST = _s.field("ONLINE_LAST", REC_SIZE)  # the last closed window (REC_* offsets)
+ONLINE_NWIN = _s.field("ONLINE_NWIN")  # windows closed so far
+ONLINE_VER = _s.field("ONLINE_VER")  # version of the learned data, bumped on every change
+ONLINE_FORGET_DT = _s.field("ONLINE_FORGET_DT")  # moving time (s) not yet forgotten
+ONLINE_STATS = _s.field("ONLINE_STATS", ONLINE_BINS * BIN_SIZE)  # per bin: BIN_* sums
+# Per bin centre, its cached local fit: the data version it is of (+ 1), scale, variance.
+ONLINE_CACHE = _s.field("ONLINE_CACHE", ONLINE_BINS * 3)
+# Scratch space for the compiled step (so the inner loop never allocates); keep it last.
+W_VB = _s.field("W_VB", 3)  # body velocity
+W_Q = _s.field("W_Q", 4)  # attitude at the flow time
+W_R = _s.field("W_R", 9)  # its rotation matrix, row-major
+W_VW = _s.field("W_VW", 3)  # world velocity
+SIZE = _s.size
+
+
+def describe(st: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
+    """The state vector's fields by name (copies), for debugging."""
+    return {name: st[o : o + n].copy() for name, (o, n) in _s.fields.items()}

@@ -1,22 +1,26 @@
-"""`Trajectory`: the estimator's output, one row per flow sample, and its CSV / TUM files.
+"""`Trajectory`: the estimator's output, one row per flow sample (files: `io.trajfile`).
 
 Columns: t (s), x y z (ENU m), qw qx qy qz (body to world), roll pitch yaw (rad, ZYX),
 speed (m/s, signed), then the 21 upper-triangle entries `cov_<a>_<b>` of the covariance over
-(x, y, z, roll, pitch, yaw) in m^2, m rad and rad^2, then per-sample extras (height, ...).
+(x, y, z, roll, pitch, yaw) in m^2, m rad and rad^2, then per-sample extras: height (m, the
+range along the optical axis), quality, stationary (0/1), bias_gx..gz (rad/s), scale,
+scale_std and scale_source (0 none, 1 manual curve, 2 online, 3 batch, 4 scale 1 for want of
+any calibration, 5 wheels as the speed source).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .atomic import write_atomic_text
 from .errors import InputError
-from .io.tables import read_table, write_table
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 Array = NDArray[np.float64]
 
@@ -36,7 +40,7 @@ class Trajectory:
 
     t: Array
     position: Array  # (N, 3) ENU m
-    quat: Array  # (N, 4) qw qx qy qz, body to world
+    quat_wxyz: Array  # (N, 4) qw qx qy qz, body to world
     rpy: Array  # (N, 3) rad
     speed: Array  # (N,) m/s
     cov_upper: Array  # (N, 21) upper-triangle covariance entries in COV_COLUMNS order
@@ -59,12 +63,19 @@ class Trajectory:
     def yaw(self) -> Array:
         return self.rpy[:, 2]
 
+    @property
+    def rotation(self) -> Rotation:
+        """The attitudes as one scipy Rotation (body to world)."""
+        from scipy.spatial.transform import Rotation
+
+        return Rotation.from_quat(self.quat_wxyz, scalar_first=True)
+
     def columns(self) -> dict[str, Array]:
         cols: dict[str, Array] = {"t": self.t}
         for i, n in enumerate("xyz"):
             cols[n] = self.position[:, i]
         for i, n in enumerate(("qw", "qx", "qy", "qz")):
-            cols[n] = self.quat[:, i]
+            cols[n] = self.quat_wxyz[:, i]
         for i, n in enumerate(("roll", "pitch", "yaw")):
             cols[n] = self.rpy[:, i]
         cols["speed"] = self.speed
@@ -84,38 +95,14 @@ class Trajectory:
         return cls(
             t=np.asarray(cols["t"], dtype=np.float64),
             position=np.column_stack([cols[c] for c in "xyz"]),
-            quat=np.column_stack([cols[c] for c in ("qw", "qx", "qy", "qz")]),
+            quat_wxyz=np.column_stack([cols[c] for c in ("qw", "qx", "qy", "qz")]),
             rpy=np.column_stack([cols[c] for c in ("roll", "pitch", "yaw")]),
             speed=np.asarray(cols["speed"], dtype=np.float64),
             cov_upper=np.column_stack([cols[c] for c in COV_COLUMNS]),
             extra={k: np.asarray(v) for k, v in cols.items() if k not in known},
         )
 
-    def write_csv(self, path: str | Path) -> None:
-        """CSV (or Parquet for a .parquet name) with the columns above, written atomically.
-
-        Time and position keep full float64 precision; every other column is written with
-        float32's 7 significant digits (1e-7 rad of attitude), in a fraction of the time
-        shortest-representation formatting takes.
-        """
-        cols = self.columns()
-        full = {k: cols.pop(k) for k in ("t", "x", "y", "z")}
-        extras = [k for k in cols if k in self.extra]
-        parts = [self.quat, self.rpy, self.speed, self.cov_upper, *(cols[k] for k in extras)]
-        write_table(path, full, (list(cols), parts))
-
-    def write_tum(self, path: str | Path) -> None:
-        """TUM format `t tx ty tz qx qy qz qw` (for evo and friends), written atomically."""
-        rows = np.column_stack([self.t, self.position, self.quat[:, [1, 2, 3, 0]]])
-        write_atomic_text(path, lambda f: np.savetxt(f, rows, fmt="%.9f"))
-
 
 def cov_from_pairs(pairs: Array) -> Array:
     """(N, 6, 6) symmetric covariances from (N, 21) upper-triangle entries in COV_COLUMNS order."""
     return np.take(pairs, FULL_FROM_PAIRS, axis=1).reshape(-1, 6, 6)  # take: 8x fancy indexing
-
-
-def read_trajectory(path: str | Path) -> Trajectory:
-    """Read a flowodom trajectory CSV/Parquet."""
-    p = Path(path)
-    return Trajectory.from_columns(read_table(p, ("t",)), str(p))

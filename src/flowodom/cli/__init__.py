@@ -10,9 +10,10 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 
-from ..errors import FlowodomError
+from ..errors import FlowodomError, FlowodomWarning
 
 COMMANDS = (
     "run",
@@ -70,7 +71,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     _prefer_small_pages()
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            # Each command prints the library's warnings itself, once, in its own words.
+            warnings.simplefilter("ignore", FlowodomWarning)
+            return int(args.func(args) or 0)
     except FlowodomError as e:
         print(f"flowodom: error: {e}", file=sys.stderr)
         return 2

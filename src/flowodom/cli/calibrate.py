@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from .. import calibration as cal
+from ..batch import fit_scale
+from ..calibration import runs
+from ..config import Config
 from ..errors import InputError
-from ..odometry import run_detailed
+from ..io.tables import write_table
+from ..log import Log
 from .common import add_config_options, add_input_options, load, warn
 
 
@@ -63,10 +66,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     add_input_options(p)
 
 
-def _load(args: argparse.Namespace, path: str) -> tuple[Any, dict[str, dict[str, Any]]]:
+def _load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
     log, cfg = load(args, path)
     if args.condition:
-        cfg["speed"]["condition"] = args.condition
+        cfg = cfg.replace({"speed": {"condition": args.condition}}, where="--condition")
     return log, cfg
 
 
@@ -85,18 +88,18 @@ def _describe(name: str, c: cal.ScaleCurve) -> str:
 def main_manual(args: argparse.Namespace) -> int:
     if args.distance is not None and len(args.distance) != len(args.runs):
         raise InputError("--distance", f"{len(args.distance)} distances for {len(args.runs)} runs")
-    runs = []
+    scales = []
     for i, path in enumerate(args.runs):
         log, cfg = _load(args, path)
         dist = None if args.distance is None else args.distance[i]
-        r = cal.run_scale(log, cfg, dist, label=path)
-        runs.append(r)
+        r = runs.run_scale(log, cfg, dist, label=path)
+        scales.append(r)
         print(
             f"{path}: {r.condition}, height {r.height:.3f} m, scale {r.scale:.4f} "
             f"(flow {r.flow_distance:.2f} m / true {r.true_distance:.2f} m)"
         )
-    curves = cal.fit_manual(runs)
-    wheels = cal.fit_wheel_slip(runs)
+    curves = runs.fit_manual(scales)
+    wheels = runs.fit_wheel_slip(scales)
     out = Path(args.output)
     old = cal.read_calibration(out) if out.exists() else None
     kept = [c for c in (old.curves if old else {}) if c not in curves]
@@ -112,7 +115,7 @@ def main_manual(args: argparse.Namespace) -> int:
         if wheels.left_out:
             warn(
                 f"left out of the wheel slip (wheel distance off by more than "
-                f"{100 * cal.MAX_WHEEL_SLIP:.0f} %): {', '.join(wheels.left_out)}"
+                f"{100 * runs.MAX_WHEEL_SLIP:.0f} %): {', '.join(wheels.left_out)}"
             )
     if kept:
         print(f"kept condition(s) {', '.join(kept)} from the existing {out}")
@@ -126,14 +129,8 @@ def main_manual(args: argparse.Namespace) -> int:
 
 def main_batch(args: argparse.Namespace) -> int:
     log, cfg = _load(args, args.log)
-    cfg["speed"]["scale"] = "online"
-    result = run_detailed(log, cfg)
-    w = result.windows
-    fit = cal.fit_batch(w, cfg["speed"]["condition"], cfg["autocal"]["bandwidth_m"])
-    # The windows were judged against the wheels corrected by the input file's slip: keep it.
-    given = cal.load_calibration(cfg)
-    if given is not None:
-        fit = replace(fit, wheels=given.wheels)
+    fit, online = fit_scale(log, cfg)
+    w = online.windows
     cal.write_calibration(args.output, fit)
     print(f"{int(w.accepted.sum())} of {len(w)} windows accepted")
     for name, c in fit.curves.items():
@@ -142,7 +139,7 @@ def main_batch(args: argparse.Namespace) -> int:
         untrusted = "" if s.trusted else ", untrusted: too few accepted windows"
         print(_describe(f"segment {i + 1}: t {s.t_start:.1f}..{s.t_end:.1f} s{untrusted}", s.curve))
     if args.windows:
-        w.write_csv(args.windows)
+        write_table(args.windows, w.columns())
     if args.plot:
         from .. import plots
 

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
 
-from ..config import build_config
+from ..config import Config, build_config, for_log
 from ..io import ReadOptions, read_log
 from ..log import Log
 
@@ -48,8 +47,7 @@ def warn(message: str) -> None:
     print(f"flowodom: warning: {message}", file=sys.stderr)
 
 
-def load(args: argparse.Namespace, path: str) -> tuple[Log, dict[str, dict[str, Any]]]:
+def load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
     """Read the input and build its configuration (defaults < meta.toml < --config < --set)."""
     log = read_log(path, reader_options(args), on_note=note)
-    cfg = build_config(log.meta, args.config, args.set, meta_source=f"{log.source}/meta.toml")
-    return log, cfg
+    return log, for_log(log, args.config, args.set)

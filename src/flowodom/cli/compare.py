@@ -33,16 +33,16 @@ def register(sub: Any) -> None:
 def main(args: argparse.Namespace) -> int:
     from .. import plots
     from ..atomic import write_atomic_text
+    from ..evaluate import exact_reference
     from ..evaluate import variants as var
-    from ..report import exact_reference
+    from ..sim import truth_reference
     from .common import load, note
-    from .report import read_truth_reference
 
     log, cfg = load(args, args.log)
     runs, skipped = var.run_variants(log, cfg, tuple(args.only) if args.only else None)
     for s in skipped:
         note(f"variant not run: {s}")
-    truth = read_truth_reference(args.log)
+    truth = truth_reference(args.log)
     reference = truth if truth is not None else log.reference
     rows = var.table(runs, reference, exact_reference(cfg) if truth is not None else cfg)
     against = "truth.csv" if truth is not None else "the log's reference"

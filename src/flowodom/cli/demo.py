@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 from typing import Any
 
 from .common import add_config_options
@@ -33,12 +32,12 @@ def register(sub: Any) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..config import build_config
-    from ..evaluate import evaluate, format_table, summary_rows, write_metrics
-    from ..io import read_log
+    from ..batch import run
+    from ..calibration import write_calibration
+    from ..evaluate import evaluate, exact_reference, format_table, summary_rows, write_metrics
+    from ..io import read_log, write_trajectory
     from ..log import ReferenceStream
-    from ..odometry import run_detailed
-    from ..sim import output_dir, simulate, write_sim
+    from ..sim import manual_calibration, output_dir, simulate, write_sim
     from .common import warn
 
     out = output_dir(args.output)
@@ -46,25 +45,26 @@ def main(args: argparse.Namespace) -> int:
     sim = simulate("moses-lake-night", args.seed, scale=args.scale)
     write_sim(sim, out)
     calibration = out / "calibration.toml"
-    curve = _manual_calibration(args.seed, calibration)
+    # The paper's manual calibration trials: the online calibration falls back to its curve.
+    manual = manual_calibration(args.seed)
+    write_calibration(calibration, manual)
+    curve = manual.curves["night"]
     t1 = time.perf_counter()
     log = read_log(out)
     sets = [f"speed.calibration={str(calibration)!r}", *args.set]
-    cfg = build_config(log.meta, args.config, sets, meta_source=f"{out}/meta.toml")
-    result = run_detailed(log, cfg)
+    result = run(log, args.config, sets=sets)
+    cfg = result.config
     for message in result.warnings:
         warn(message)
     traj = result.trajectory
-    traj.write_csv(out / "trajectory.csv")
+    write_trajectory(traj, out / "trajectory.csv")
     t2 = time.perf_counter()
 
     # Against the exact truth: the reference-noise terms of the bounds are zero.
     truth = sim.truth
     every = max(1, round(sim.params["imu"]["rate_hz"] / sim.params["truth"]["rate_hz"]))
     ref = ReferenceStream(truth.t[::every], truth.position[::every], truth.quat[::every])
-    ev_cfg = build_config(log.meta, args.config, args.set)
-    ev_cfg["reference"].update(sigma_xy_m=0.0, sigma_z_m=0.0, sigma_yaw_deg=0.0)
-    ev = evaluate(traj, ref, ev_cfg)
+    ev = evaluate(traj, ref, exact_reference(cfg))
     write_metrics(out / "metrics.json", ev.metrics)
     t3 = time.perf_counter()
 
@@ -91,18 +91,3 @@ def main(args: argparse.Namespace) -> int:
     report = write_report(log, traj, cfg, out / "report.html", truth=ref)
     print(f"report (figures, variants, config) -> {report} ({time.perf_counter() - t3:.1f} s)")
     return 0
-
-
-def _manual_calibration(seed: int, path: Path) -> Any:
-    """The paper's manual calibration trials: straight night runs at several body heights
-    (the calibration-heights preset), their scales fitted by a quadratic s(h), written to
-    `path`; returns the night curve. The online calibration falls back to it."""
-    from .. import calibration as cal
-    from ..config import build_config
-    from ..sim import simulate_runs
-
-    runs = simulate_runs("calibration-heights", seed, {"calibration.lightings": ["night"]})
-    scales = [cal.run_scale(r.log, build_config(r.log.meta), label=r.name) for r in runs]
-    curves = cal.fit_manual(scales)
-    cal.write_calibration(path, cal.with_curves(None, curves))
-    return curves["night"]

@@ -36,22 +36,19 @@ def register(sub: Any) -> None:
     p.set_defaults(func=main)
 
 
-def reference_config(ref_path: str, args: argparse.Namespace) -> dict[str, dict[str, Any]]:
-    """Config for evaluation: a reference log directory's meta.toml (its reference noise),
-    then --config files and --set overrides."""
-    from ..config import build_config, read_toml
-
-    meta_p = Path(ref_path) / "meta.toml"
-    meta = read_toml(meta_p) if meta_p.is_file() else None
-    return build_config(meta, args.config, args.set, meta_source=str(meta_p))
-
-
 def main(args: argparse.Namespace) -> int:
     # Imports here keep `flowodom evaluate` fast: no estimator or plotting code is loaded.
-    from ..evaluate import evaluate, format_table, read_reference, summary_rows, write_metrics
-    from ..trajectory import read_trajectory
+    from ..evaluate import (
+        evaluate,
+        format_table,
+        read_reference,
+        reference_config,
+        summary_rows,
+        write_metrics,
+    )
+    from ..io import read_trajectory
 
-    cfg = reference_config(args.reference, args)
+    cfg = reference_config(args.reference, args.config, args.set)
     traj = read_trajectory(args.trajectory)
     ref = read_reference(args.reference)
     ev = evaluate(traj, ref, cfg, args.align)

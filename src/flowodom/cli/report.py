@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 from .common import add_config_options, add_input_options
@@ -25,34 +24,14 @@ def register(sub: Any) -> None:
     p.set_defaults(func=main)
 
 
-def read_truth_reference(log_path: str) -> Any:
-    """The simulator's truth.csv in a log directory as a ReferenceStream, or None."""
-    p = Path(log_path) / "truth.csv"
-    if not p.is_file():
-        return None
-    import numpy as np
-
-    from ..log import Origin, ReferenceStream
-    from ..sim import read_truth
-
-    c = read_truth(p)
-    ref = ReferenceStream(
-        c["t"],
-        np.column_stack([c["x"], c["y"], c["z"]]),
-        np.column_stack([c["qw"], c["qx"], c["qy"], c["qz"]]),
-        origin=Origin(str(p)),
-    )
-    ref.validate()
-    return ref
-
-
 def main(args: argparse.Namespace) -> int:
-    from ..odometry import run
+    from ..batch import run
     from ..report import write_report
+    from ..sim import truth_reference
     from .common import load
 
     log, cfg = load(args, args.log)
-    traj = run(log, cfg)
-    path = write_report(log, traj, cfg, args.output, truth=read_truth_reference(args.log))
+    traj = run(log, cfg).trajectory
+    path = write_report(log, traj, cfg, args.output, truth=truth_reference(args.log))
     print(f"report -> {path}")
     return 0

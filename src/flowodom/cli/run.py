@@ -7,9 +7,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from ..io import BAG_FORMATS, bag_format_for
+from ..io.trajfile import FORMATS, format_for
 from .common import add_config_options, add_input_options, load, warn
 
 
@@ -28,7 +26,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--format",
-        choices=("csv", "tum", *BAG_FORMATS),
+        choices=FORMATS,
         default=None,
         help="csv: every column with covariance; tum: 't tx ty tz qx qy qz qw' for evo; "
         "ros1, ros2 (a bag directory), mcap: nav_msgs/Odometry with covariance for rviz and "
@@ -60,30 +58,27 @@ def main(args: argparse.Namespace) -> int:
     loader.start()
     log, cfg = load(args, args.log)
     loader.join()
-    from ..odometry import run_detailed
+    from ..batch import run
+    from ..io import write_trajectory
+    from ..io.tables import write_table
 
-    result = run_detailed(log, cfg)
+    result = run(log, cfg)
     traj = result.trajectory
     for message in result.warnings:
         warn(message)
-    fmt = args.format or bag_format_for(args.output) or "csv"
-    if fmt == "tum":
-        traj.write_tum(args.output)
-    elif fmt in BAG_FORMATS:
-        # White noise of density d averaged over one flow interval dt has variance d^2 / dt.
-        dt = float(np.median(np.diff(traj.t))) if len(traj) > 1 else 1.0
-        noise = cfg["noise"]
-        var = (noise["speed_density"] ** 2 / dt, noise["gyro_density"] ** 2 / dt)
-        from ..io.rosbag import write_trajectory_bag
-
-        write_trajectory_bag(traj, args.output, fmt, twist_var=var)
-    else:
-        traj.write_csv(args.output)
+    noise = cfg["noise"]
+    write_trajectory(
+        traj,
+        args.output,
+        args.format or format_for(args.output),
+        speed_density=noise["speed_density"],
+        gyro_density=noise["gyro_density"],
+    )
     print(f"{len(traj)} poses over {traj.t[-1] - traj.t[0]:.1f} s -> {args.output}")
     # Without wheels every window is refused for want of data: nothing worth a file.
     if len(result.windows) and (log.wheels is not None or args.windows):
         windows = args.windows or str(Path(args.output).parent / "calibration_windows.csv")
-        result.windows.write_csv(windows)
+        write_table(windows, result.windows.columns())
         n_ok = int(result.windows.accepted.sum())
         print(f"{n_ok} of {len(result.windows)} calibration windows accepted -> {windows}")
     return 0

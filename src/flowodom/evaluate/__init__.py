@@ -1,7 +1,13 @@
 """Evaluation against a reference (paper section 3): association, alignment, errors with
 predicted bounds, drift rates (Fig. 3) and accuracy metrics (docs/metrics.md)."""
 
-from .associate import Associated, associate, read_reference
+from .associate import (
+    Associated,
+    associate,
+    exact_reference,
+    read_reference,
+    reference_config,
+)
 from .metrics import Evaluation, evaluate, format_table, summary_rows, write_metrics
 
 __all__ = [
@@ -9,8 +15,10 @@ __all__ = [
     "Evaluation",
     "associate",
     "evaluate",
+    "exact_reference",
     "format_table",
     "read_reference",
+    "reference_config",
     "summary_rows",
     "write_metrics",
 ]

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from . import quat as q
+from .. import quat as q
 from .associate import Associated
 
 Array = NDArray[np.float64]
@@ -79,7 +79,8 @@ def fit(a: Associated, method: str) -> tuple[Array, Array]:
 
         q_r, q_e = a.ref_quat[0], a.est_quat[0]
         r = (
-            Rotation.from_quat(q_r[[1, 2, 3, 0]]) * Rotation.from_quat(q_e[[1, 2, 3, 0]]).inv()
+            Rotation.from_quat(q_r, scalar_first=True)
+            * Rotation.from_quat(q_e, scalar_first=True).inv()
         ).as_matrix()
         return r, a.ref_pos[0] - r @ a.est_pos[0]
     if method in ("yaw", "se3"):

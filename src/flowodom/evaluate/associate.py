@@ -8,16 +8,18 @@ are left out.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import quat
+from ..config import Config, ConfigLayer, build_config, read_toml
 from ..errors import InputError
 from ..log import Origin, ReferenceStream
 from ..trajectory import Trajectory, cov_from_pairs
-from . import quat
 
 Array = NDArray[np.float64]
 
@@ -90,7 +92,7 @@ def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) ->
         t=tk,
         index=keep.astype(np.int64),
         est_pos=traj.position[rows],
-        est_quat=traj.quat[rows],
+        est_quat=traj.quat_wxyz[rows],
         est_cov=cov_from_pairs(np.ascontiguousarray(traj.cov_upper[rows])),
         est_speed=traj.speed[rows],
         ref_pos=ref_pos,
@@ -139,3 +141,19 @@ def read_reference(path: str | Path) -> ReferenceStream:
         ref = read_tum(p)
     ref.validate()
     return ref
+
+
+def reference_config(
+    path: str | Path, files: Iterable[ConfigLayer] = (), sets: Iterable[str] = ()
+) -> Config:
+    """The configuration an evaluation against the reference at `path` uses: a reference log
+    directory's meta.toml (its reference noise), then `files` and `sets`."""
+    meta_p = Path(path) / "meta.toml"
+    meta = read_toml(meta_p) if meta_p.is_file() else None
+    return build_config(meta, files, sets, meta_source=str(meta_p))
+
+
+def exact_reference(cfg: Config) -> Config:
+    """cfg with the reference-noise terms zero: for evaluation against an exact truth."""
+    zero = {"sigma_xy_m": 0.0, "sigma_z_m": 0.0, "sigma_yaw_deg": 0.0}
+    return cfg.replace({"reference": zero}, where="exact truth")

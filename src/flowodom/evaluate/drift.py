@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import quat
+from .. import quat
 from .associate import Associated
 from .errors import t_ppf
 

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import quat
 from ..atomic import write_atomic_text
 from ..log import ReferenceStream
 from ..trajectory import Trajectory
-from . import quat
 from .align import align
 from .associate import Associated, associate
 from .drift import Drift, drift

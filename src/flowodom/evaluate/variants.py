@@ -2,21 +2,19 @@
 
 Full odometry; the reference (INS) attitude in place of the integrated one; wheel odometry;
 each velocity-scale method; each section 2.2 improvement switched off. A variant is offered
-only when every key it sets exists in `flowodom.config.SCHEMA` (with that value among the
-key's choices) and the log has what it needs, so the table grows as features land.
+when the log has what it needs; its keys are checked like any configuration (a renamed key is
+an error, never a silently missing row).
 """
 
 from __future__ import annotations
 
-import copy
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from ..config import SCHEMA
+from ..config import Config
 from ..log import Log
 
-Config = Mapping[str, Mapping[str, Any]]
 Overrides = dict[str, dict[str, Any]]
 
 
@@ -36,7 +34,7 @@ def _has_wheels(log: Log, cfg: Config) -> bool:
 
 
 def _has_calibration(log: Log, cfg: Config) -> bool:
-    return bool(cfg.get("speed", {}).get("calibration"))
+    return bool(cfg["speed"]["calibration"])
 
 
 Need = Callable[[Log, Config], bool]
@@ -89,17 +87,6 @@ _TABLE: tuple[tuple[str, str, Overrides, tuple[Need, ...]], ...] = (
 )
 
 
-def _in_schema(overrides: Overrides) -> bool:
-    for section, keys in overrides.items():
-        if section not in SCHEMA:
-            return False
-        for key, value in keys.items():
-            spec = SCHEMA[section][1].get(key)
-            if spec is None or (spec.choices is not None and value not in spec.choices):
-                return False
-    return True
-
-
 def _changes(cfg: Config, overrides: Overrides) -> bool:
     return any(cfg[s][k] != v for s, keys in overrides.items() for k, v in keys.items())
 
@@ -110,7 +97,7 @@ def available(log: Log, cfg: Config) -> list[Variant]:
     'full'."""
     out = []
     for name, doc, overrides, needs in _TABLE:
-        if not _in_schema(overrides) or not all(n(log, cfg) for n in needs):
+        if not all(n(log, cfg) for n in needs):
             continue
         if overrides and not _changes(cfg, overrides):
             continue
@@ -118,12 +105,9 @@ def available(log: Log, cfg: Config) -> list[Variant]:
     return out
 
 
-def apply(cfg: Config, v: Variant) -> dict[str, dict[str, Any]]:
+def apply(cfg: Config, v: Variant) -> Config:
     """A copy of cfg with the variant's overrides."""
-    out = copy.deepcopy({s: dict(k) for s, k in cfg.items()})
-    for section, keys in v.overrides.items():
-        out[section].update(keys)
-    return out
+    return cfg.replace(v.overrides, where=f"variant {v.name}")
 
 
 @dataclass(frozen=True)
@@ -138,15 +122,15 @@ def run_variants(
 ) -> tuple[list[VariantRun], list[str]]:
     """Run every available variant (or those named) over a log. Returns the runs and, for
     variants that could not run on this log, one message each."""
+    from ..batch import run
     from ..errors import FlowodomError
-    from ..odometry import run_detailed
 
     runs, skipped = [], []
     for v in available(log, cfg):
         if names is not None and v.name not in names:
             continue
         try:
-            res = run_detailed(log, apply(cfg, v), progress=False)
+            res = run(log, apply(cfg, v), progress=False)
         except FlowodomError as e:
             skipped.append(f"{v.name}: {e}")
             continue

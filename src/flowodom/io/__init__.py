@@ -13,26 +13,19 @@ from ..errors import InputError
 from ..log import Log
 from .logdir import read_log_dir, write_log_dir
 from .recording import ReadOptions, Recording
+from .trajfile import read_trajectory, write_trajectory
 
 __all__ = [
-    "BAG_FORMATS",
     "ReadOptions",
     "Recording",
-    "bag_format_for",
     "read_log",
     "read_log_dir",
     "read_recording",
+    "read_trajectory",
     "sniff_format",
     "write_log_dir",
+    "write_trajectory",
 ]
-
-CONTAINER_FORMATS = ("ros1", "ros2", "mcap", "ulog", "dataflash", "tlog", "crazyflie")
-BAG_FORMATS = ("ros1", "ros2", "mcap")  # what `io.rosbag.write_trajectory_bag` writes
-
-
-def bag_format_for(path: str | Path) -> str | None:
-    """'ros1' for .bag, 'mcap' for .mcap, else None."""
-    return {".bag": "ros1", ".mcap": "mcap"}.get(Path(path).suffix.lower())
 
 
 def sniff_format(path: str | Path) -> str | None:

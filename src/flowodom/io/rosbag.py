@@ -25,7 +25,6 @@ from ..atomic import atomic_path
 from ..errors import InputError
 from ..log import FlowStream, ImuStream, ReferenceStream, WheelStream
 from ..trajectory import Trajectory
-from . import BAG_FORMATS, bag_format_for  # noqa: F401  (their old home)
 from .recording import (
     Channel,
     ReadOptions,
@@ -481,7 +480,7 @@ def write_trajectory_bag(
     """
     from rosbags.typesys import Stores, get_typestore
 
-    if fmt not in BAG_FORMATS:
+    if fmt not in ("ros1", "ros2", "mcap"):
         raise ValueError(f"unknown bag format {fmt!r}")
     store = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
     msgs = list(_odometry_messages(traj, store, frame_id, child_frame_id, twist_var))
@@ -541,7 +540,7 @@ def _odometry_messages(
     # Plain Python numbers: the message classes are built once per pose, so numpy scalar
     # indexing would dominate the writer's time.
     ns_all = np.round(traj.t * 1e9).astype(np.int64).tolist()
-    pos, quat, speed = traj.position.tolist(), traj.quat.tolist(), traj.speed.tolist()
+    pos, quat, speed = traj.position.tolist(), traj.quat_wxyz.tolist(), traj.speed.tolist()
     for k, ns in enumerate(ns_all):
         stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
         hdr = (

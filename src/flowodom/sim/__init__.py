@@ -18,12 +18,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..attitude import rpy_from_quat
+from ..calibration.curves import Calibration
 from ..config import build_config
 from ..errors import ConfigError, InputError
 from ..io import write_log_dir
 from ..io.tables import read_table, write_table
-from ..log import Log
+from ..log import Log, Origin, ReferenceStream
+from ..rotations import rpy_from_quat
 from . import sensors
 from .params import IDEAL, PRESETS, Params, parameter_table, parse_set, preset_names, resolve
 from .sensors import flow_scale, gauss_markov, gm_allan_var, imu_errors
@@ -41,6 +42,7 @@ __all__ = [
     "gauss_markov",
     "gm_allan_var",
     "imu_errors",
+    "manual_calibration",
     "output_dir",
     "parameter_table",
     "parse_set",
@@ -49,6 +51,7 @@ __all__ = [
     "resolve",
     "simulate",
     "simulate_runs",
+    "truth_reference",
     "write_sim",
 ]
 
@@ -342,3 +345,32 @@ def read_truth(path: str | Path) -> dict[str, np.ndarray]:
     if p.is_dir():
         p = p / "truth.csv"
     return read_table(p, ("t", "x", "y", "z", "qw", "qx", "qy", "qz"), TRUTH_TEXT)
+
+
+def truth_reference(log_dir: str | Path) -> ReferenceStream | None:
+    """The simulator's truth.csv in a log directory as a validated ReferenceStream (position
+    and attitude), or None when there is none."""
+    p = Path(log_dir) / "truth.csv"
+    if not p.is_file():
+        return None
+    c = read_truth(p)
+    ref = ReferenceStream(
+        c["t"],
+        np.column_stack([c["x"], c["y"], c["z"]]),
+        np.column_stack([c["qw"], c["qx"], c["qy"], c["qz"]]),
+        origin=Origin(str(p)),
+    )
+    ref.validate()
+    return ref
+
+
+def manual_calibration(seed: int, lightings: Sequence[str] = ("night",)) -> Calibration:
+    """The paper's manual calibration trials, simulated: straight runs at several body
+    heights (the calibration-heights preset) in each lighting, their scales fitted by a
+    quadratic s(h) per condition (`calibration.runs`)."""
+    from ..calibration import with_curves
+    from ..calibration.runs import fit_manual, run_scale
+
+    runs = simulate_runs("calibration-heights", seed, {"calibration.lightings": list(lightings)})
+    scales = [run_scale(r.log, build_config(r.log.meta), label=r.name) for r in runs]
+    return with_curves(None, fit_manual(scales))

@@ -2,18 +2,19 @@
 
 Every leaf of `DEFAULTS` can be overridden by its dotted name (`imu.grade`, `path.length_m`,
 `surface.sand.scale`, `duration_s`). An unknown name or a value of the wrong type is an error
-that lists what is known. IMU keys left at NaN take the value of the chosen `imu.grade`.
+that lists what is known; values are checked by the configuration's own rules
+(`flowodom.config.coerce`). IMU keys left at NaN take the value of the chosen `imu.grade`.
 """
 
 from __future__ import annotations
 
 import copy
 import math
-import tomllib
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from ..attitude import PLANETS  # rotation rate (rad/s) and gravity (m/s^2)
+from ..config import coerce, parse_value
+from ..constants import PLANETS  # rotation rate (rad/s) and gravity (m/s^2)
 from ..errors import ConfigError
 
 Params = dict[str, Any]
@@ -341,53 +342,19 @@ def _flatten(overrides: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _coerce(name: str, default: Any, value: Any, where: str) -> Any:
-    def bad(what: str) -> ConfigError:
-        return ConfigError(f"{where}: {name} must be {what}, got {value!r}")
-
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise bad("true or false")
-        return value
-    if isinstance(default, int) or isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise bad("a number")
-        if isinstance(default, int) and not isinstance(default, bool):
-            if float(value) != int(value):
-                raise bad("an integer")
-            value = int(value)
-        else:
-            value = float(value)
-        if isinstance(value, float) and math.isnan(value) and not math.isnan(float(default)):
-            raise bad("a number (not NaN)")
-        return value
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise bad("a string")
-        choices = CHOICES.get(name)
-        if choices is not None and value not in choices:
-            raise ConfigError(f"{where}: {name} = {value!r} is not one of {', '.join(choices)}")
-        return value
-    if isinstance(default, list):
-        if isinstance(value, str):
-            raise bad('a TOML list, e.g. [0.3, 0.5] or ["sand", "mud"] (strings quoted)')
-        if not isinstance(value, list) or not value and default:
-            raise bad("a non-empty list")
-        if isinstance(default[0], str):
-            if not all(isinstance(x, str) for x in value):
-                raise bad("a list of strings")
-            allowed = _LIST_CHOICES.get(name)
-            unknown = [x for x in value if allowed is not None and x not in allowed]
-            if unknown:
-                raise ConfigError(
-                    f"{where}: {name}: unknown {unknown[0]!r} (known: {', '.join(allowed or ())})"
-                )
-            return list(value)
-        if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
-            raise bad("a list of numbers")
-        if name.endswith(("_deg", "_m", "_curve")) and len(default) == 3 and len(value) != 3:
-            raise bad("a list of 3 numbers")
-        return [float(x) for x in value]
-    raise AssertionError(f"default of {name} has unsupported type")
+    # Vectors of a fixed size (angles, positions, a curve's coefficients) keep their length.
+    fixed = isinstance(default, list) and len(default) == 3
+    fixed = fixed and name.endswith(("_deg", "_m", "_curve"))
+    if isinstance(default, list) and default and not value:
+        raise ConfigError(f"{where}: {name} must be a non-empty list, got {value!r}")
+    return coerce(
+        name,
+        default,
+        value,
+        where,
+        choices=CHOICES.get(name) or _LIST_CHOICES.get(name),
+        length=3 if fixed else None,
+    )
 
 
 def _set(tree: Params, name: str, value: Any) -> None:
@@ -453,10 +420,7 @@ def parse_set(items: Iterable[str]) -> dict[str, Any]:
         name = lhs.strip()
         if not sep or not name:
             raise ConfigError(f"--set {item!r}: expected name=value, e.g. imu.grade=mems")
-        try:
-            out[name] = tomllib.loads(f"v = {rhs.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[name] = rhs.strip()
+        out[name] = parse_value(rhs)
     return out
 
 

@@ -15,9 +15,9 @@ from numpy.typing import NDArray
 from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
-from ..attitude import quat_from_rpy
 from ..errors import ConfigError
 from ..log import FlowStream, ImuStream, ReferenceStream, StationaryStream, WheelStream
+from ..rotations import quat_from_rpy
 from .params import Params
 from .vehicle import Motion
 

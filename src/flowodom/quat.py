@@ -1,7 +1,8 @@
-"""Vectorised qw-first quaternion operations on (N, 4) arrays.
+"""Vectorised qw-first quaternion operations on (N, 4) arrays, and interpolation in time.
 
 scipy's Rotation does the same, but its composition costs about 0.1 s per 100k rotations here;
-evaluation composes several times per run and must stay well under a second.
+evaluation composes several times per run and must stay well under a second, and the run's
+set-up should not pay scipy.spatial's import for one interpolation.
 """
 
 from __future__ import annotations
@@ -71,3 +72,17 @@ def slerp(q0: Array, q1: Array, w: Array) -> Array:
     b = np.where(small, w, np.sin(w * th) / safe)
     q = a[:, None] * q0 + b[:, None] * q1
     return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def slerp_at(t_ref: Array, q_ref: Array, t: Array | float) -> Array:
+    """The attitudes q_ref (N, 4) at increasing times t_ref (s) slerped to times t (clamped
+    into [t_ref[0], t_ref[-1]]): (M, 4), or (4,) for a scalar t."""
+    scalar = np.ndim(t) == 0
+    tc = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), t_ref[0], t_ref[-1])
+    if len(t_ref) == 1:
+        q = np.repeat(q_ref[:1] / np.linalg.norm(q_ref[0]), len(tc), axis=0)
+    else:
+        i = np.clip(np.searchsorted(t_ref, tc, side="right") - 1, 0, len(t_ref) - 2)
+        w = (tc - t_ref[i]) / (t_ref[i + 1] - t_ref[i])
+        q = slerp(q_ref[i], q_ref[i + 1], w)
+    return q[0] if scalar else q

@@ -1,31 +1,36 @@
-"""The configuration: every key, its default and its meaning, in one table.
+"""The configuration table: every key, its default, its meaning and its domain.
 
-Precedence, lowest first: these defaults, the log's own `meta.toml`, each `--config FILE` in
-order, then each `--set section.key=value`. Unknown sections or keys are an error, so a typo
-never silently does nothing. `flowodom config` prints this table as commented TOML.
+One place documents and checks every key: the CLI, meta.toml, `--config` files and the Python
+API all go through it (`flowodom.config`). A key's `domain` is an interval such as "[0, 10]"
+or "(0, inf)" (each number of a list must lie in it); a number outside it, NaN, or infinity
+(unless the interval includes it) is refused. NaN is a value only where the default is NaN.
 """
 
 from __future__ import annotations
 
-import copy
 import math
-import tomllib
-from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError
+from ..constants import PLANETS, STANDARD_GRAVITY
 
 
 @dataclass(frozen=True)
 class Key:
+    """One configuration key: default, meaning, allowed strings or numeric interval."""
+
     default: Any
     doc: str
     choices: tuple[str, ...] | None = None
+    domain: str | None = None
 
 
-# One place documents every key. Later features add their sections here, next to their doc.
+# Numeric limits shared by many keys: a density or sigma this large (squared, it must stay far
+# from overflow) means a unit mistake, not a sensor.
+_DENSITY = "[0, 1e3]"
+_SIGMA_DEG = "[0, 180]"
+_TIME_S = "(0, 1e7]"
+
 SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
     "motion": (
         "How flow speed becomes a velocity (paper section 2.1).",
@@ -50,19 +55,23 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "mount_rpy_deg": Key(
                 [0.0, 0.0, 0.0],
                 "rotation from sensor frame to body frame as roll, pitch, yaw (deg, ZYX)",
+                domain="[-360, 360]",
             ),
             "lever_arm_m": Key(
                 [0.0, 0.0, 0.0],
                 "sensor position in the body frame (m); its rotational velocity is removed",
+                domain="[-100, 100]",
             ),
             "min_quality": Key(
                 -math.inf,
                 "flow samples with quality below this are dropped as tracking failures",
+                domain="[-inf, 255]",
             ),
             "angular_scale": Key(
                 1.0,
                 "angular flow: factor on the logged image-motion rate; nominal counts-per-radian "
                 "over the true one calibrates a sensor (docs/angular-flow.md)",
+                domain="(0, 100]",
             ),
             "gyro_compensation": Key(
                 True,
@@ -79,11 +88,13 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 0.0,
                 "angular flow: height above the ground (m) when height_source = fixed, for "
                 "sensors without a range finder",
+                domain="[0, 1e4]",
             ),
             "min_height_m": Key(
                 0.0,
                 "angular flow: samples whose range along the optical axis is below this (m) are "
                 "dropped (the sensor cannot focus; PMW3901: about 0.08)",
+                domain="[0, 1e4]",
             ),
         },
     ),
@@ -91,14 +102,19 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
         "Noise densities for covariance propagation (eq. 6). Defaults are the paper's measured "
         "drift rates: 1.2 m/sqrt(h) in distance and 2.5 deg/sqrt(h) in heading.",
         {
-            "speed_density": Key(0.02, "speed white-noise density, m/s per sqrt(Hz)"),
+            "speed_density": Key(
+                0.02, "speed white-noise density, m/s per sqrt(Hz)", domain=_DENSITY
+            ),
             "gyro_density": Key(
-                7.27e-4, "angular-rate white-noise density, rad/s per sqrt(Hz) (all axes)"
+                7.27e-4,
+                "angular-rate white-noise density, rad/s per sqrt(Hz) (all axes)",
+                domain=_DENSITY,
             ),
             "gyro_bias_sigma": Key(
                 4.8e-6,
                 "gyro bias left after calibration (rad/s; 1 deg/h, an HG1700): bounds the "
                 "gyrocompass heading accuracy",
+                domain=_DENSITY,
             ),
         },
     ),
@@ -115,9 +131,16 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 math.nan,
                 "site latitude (deg, north positive); nan: from the log's geodetic reference, "
                 "else unknown (planet-rate removal and gyrocompassing then stay off)",
+                domain="[-90, 90]",
             ),
-            "rotation_rate": Key(7.292115e-5, "planet rotation rate when planet = custom (rad/s)"),
-            "gravity": Key(9.80665, "gravity when planet = custom (m/s^2)"),
+            "rotation_rate": Key(
+                PLANETS["earth"][0],
+                "planet rotation rate when planet = custom (rad/s)",
+                domain="[-1, 1]",
+            ),
+            "gravity": Key(
+                STANDARD_GRAVITY, "gravity when planet = custom (m/s^2)", domain="(0, 1e3]"
+            ),
         },
     ),
     "attitude": (
@@ -132,24 +155,35 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "estimate_gyro_bias": Key(
                 True, "average the gyro while stationary (planet rate removed) and subtract it"
             ),
-            "bias_min_s": Key(2.0, "a stop must last this long (s) before its mean is the bias"),
+            "bias_min_s": Key(
+                2.0,
+                "a stop must last this long (s) before its mean is the bias",
+                domain="[0, 1e7]",
+            ),
             "gravity_tilt": Key(
                 True,
                 "merge accelerometer roll/pitch (low-pass) with gyro roll/pitch (the exactly "
                 "complementary high-pass): a matched Butterworth pair",
             ),
-            "tilt_cutoff_hz": Key(0.05, "cutoff of the complementary pair (Hz)"),
-            "tilt_order": Key(2, "Butterworth order of the low-pass (second-order sections)"),
+            "tilt_cutoff_hz": Key(0.05, "cutoff of the complementary pair (Hz)", domain="(0, 1e3]"),
+            "tilt_order": Key(
+                2, "Butterworth order of the low-pass (second-order sections)", domain="[1, 8]"
+            ),
             "tilt_reset_s": Key(
                 2.0,
                 "after this long stationary (s), roll/pitch are reset to the accelerometer's "
                 "(the paper's stationary tilt reset)",
+                domain="[0, 1e7]",
             ),
             "tilt_sigma_deg": Key(
-                0.1, "accelerometer tilt error floor (deg): linear acceleration, accel bias"
+                0.1,
+                "accelerometer tilt error floor (deg): linear acceleration, accel bias",
+                domain=_SIGMA_DEG,
             ),
             "imu_rate_hz": Key(
-                0.0, "nominal IMU rate for the filter design (Hz); 0: from the first samples"
+                0.0,
+                "nominal IMU rate for the filter design (Hz); 0: from the first samples",
+                domain="[0, 1e5]",
             ),
             "clamp_rate_when_stationary": Key(
                 True, "hold the attitude (angular rate = 0) while stationary"
@@ -159,7 +193,9 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "while stationary before the first motion, estimate heading from the sensed "
                 "planet rate (needs a tactical-grade gyro) and start from it",
             ),
-            "gyrocompass_min_s": Key(60.0, "minimum parked time (s) before gyrocompassing"),
+            "gyrocompass_min_s": Key(
+                60.0, "minimum parked time (s) before gyrocompassing", domain=_TIME_S
+            ),
         },
     ),
     "stationary": (
@@ -172,22 +208,38 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "speed, when use_flow)",
                 ("auto", "log", "wheels", "imu"),
             ),
-            "time_constant_s": Key(0.2, "averaging time of the IMU window statistics (s)"),
-            "gyro_threshold": Key(
-                0.005, "largest |mean rate| per axis, bias removed (rad/s); a 1 deg/s turn fails"
+            "time_constant_s": Key(
+                0.2, "averaging time of the IMU window statistics (s)", domain=_TIME_S
             ),
-            "gyro_std_threshold": Key(0.01, "largest rate standard deviation per axis (rad/s)"),
+            "gyro_threshold": Key(
+                0.005,
+                "largest |mean rate| per axis, bias removed (rad/s); a 1 deg/s turn fails",
+                domain="[0, 100]",
+            ),
+            "gyro_std_threshold": Key(
+                0.01, "largest rate standard deviation per axis (rad/s)", domain="[0, 100]"
+            ),
             "accel_std_threshold": Key(
-                0.05, "largest accelerometer standard deviation per axis (m/s^2)"
+                0.05,
+                "largest accelerometer standard deviation per axis (m/s^2)",
+                domain="[0, 1e3]",
             ),
             "use_flow": Key(
                 True,
                 "imu source also needs the flow speed below flow_threshold: an IMU cannot tell "
                 "parked from smooth straight driving",
             ),
-            "flow_threshold": Key(0.01, "largest flow speed when stationary (m/s)"),
-            "wheel_threshold": Key(0.005, "largest wheel speed when stationary (m/s)"),
-            "enter_s": Key(0.3, "the condition must hold this long (s) to declare stationary"),
+            "flow_threshold": Key(
+                0.01, "largest flow speed when stationary (m/s)", domain="[0, 100]"
+            ),
+            "wheel_threshold": Key(
+                0.005, "largest wheel speed when stationary (m/s)", domain="[0, 100]"
+            ),
+            "enter_s": Key(
+                0.3,
+                "the condition must hold this long (s) to declare stationary",
+                domain="[0, 1e7]",
+            ),
         },
     ),
     "speed": (
@@ -203,7 +255,7 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "scale": Key(
                 "online",
                 "none: s = 1; manual: the calibration file's curve s(h) for `condition`; online: "
-                "learned while driving against trusted wheel odometry ([autocal]), the manual "
+                "learned while driving against trusted wheel odometry ([online]), the manual "
                 "curve (else 1, with a warning) where there are no local data; batch: fitted from "
                 "all accepted windows of the log at once, then the log is run again",
                 ("none", "manual", "online", "batch"),
@@ -223,45 +275,85 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 0.1,
                 "relative scale error assumed where no calibration applies (scale 1 used): "
                 "commodity flow sensors are often 10% off, so the covariance says so",
+                domain="[0, 10]",
             ),
             "scale_correlation_s": Key(
                 60.0,
                 "correlation time (s) of the calibration's scale error: it adds "
                 "2 tau var(s)/s^2 V^2 to the speed noise density squared (docs/calibration.md)",
+                domain=_TIME_S,
             ),
         },
     ),
-    "autocal": (
-        "Online scale auto-calibration (paper section 2.3): every window, trust heuristics decide "
-        "whether the wheel odometry is good enough to learn a (height, scale) point from.",
+    "wheels": (
+        "The wheel encoders.",
         {
-            "window_s": Key(3.0, "window length (s)"),
-            "wheel_tolerance": Key(
-                0.05, "every wheel within this fraction of the mean wheel speed (slip, turns)"
-            ),
-            "noise_floor": Key(0.03, "the mean wheel speed must stay above this (m/s)"),
-            "max_yaw_rate": Key(
-                0.008, "the low-passed (0.2 s) IMU yaw rate must stay below this (rad/s)"
-            ),
-            "max_pitch": Key(
-                0.025, "|pitch| must stay below this (rad): wheels slip uphill, skid downhill"
-            ),
-            "bandwidth_m": Key(0.05, "Gaussian kernel bandwidth over height (m)"),
-            "min_points": Key(
-                3.0, "kernel-weighted count of local points needed, else the fallback is used"
-            ),
-            "min_quality": Key(-math.inf, "every flow sample's quality in a window at least this"),
-            "memory_s": Key(
-                60.0,
-                "old points are forgotten with this time constant (s of moving time, applied as "
-                "new points arrive), so the scale follows surface changes; inf: never",
-            ),
-            "height_max_m": Key(2.56, "heights above this share the top height bin (m)"),
-            "wheel_slip": Key(
+            "slip": Key(
                 math.nan,
                 "the wheels' base slip on this terrain (surface speed over ground speed, minus 1; "
                 "sand ~0.005): their speed is divided by 1 + slip before it calibrates the flow "
                 "or stands in for it; nan: from the calibration file, else 0",
+                domain="(-1, 1)",
+            ),
+        },
+    ),
+    "online": (
+        "Online scale calibration (paper section 2.3, the paper's auto-calibration): every "
+        "window, trust heuristics decide whether the wheel odometry is good enough to learn a "
+        "(height, scale) point from.",
+        {
+            "window_s": Key(3.0, "window length (s)", domain="[0.1, 1e5]"),
+            "wheel_tolerance": Key(
+                0.05,
+                "every wheel within this fraction of the mean wheel speed (slip, turns)",
+                domain="[0, 10]",
+            ),
+            "noise_floor": Key(
+                0.03, "the mean wheel speed must stay above this (m/s)", domain="[0, 100]"
+            ),
+            "max_yaw_rate": Key(
+                0.008,
+                "the low-passed (0.2 s) IMU yaw rate must stay below this (rad/s)",
+                domain="[0, 100]",
+            ),
+            "max_pitch": Key(
+                0.025,
+                "|pitch| must stay below this (rad): wheels slip uphill, skid downhill",
+                domain="[0, 1.5708]",
+            ),
+            "bandwidth_m": Key(
+                0.05, "Gaussian kernel bandwidth over height (m)", domain="[0.001, 100]"
+            ),
+            "min_points": Key(
+                3.0,
+                "kernel-weighted count of local points needed, else the fallback is used",
+                domain="[0, 1e6]",
+            ),
+            "min_quality": Key(
+                -math.inf,
+                "every flow sample's quality in a window at least this",
+                domain="[-inf, 255]",
+            ),
+            "memory_s": Key(
+                60.0,
+                "old points are forgotten with this time constant (s of moving time, applied as "
+                "new points arrive), so the scale follows surface changes; inf: never",
+                domain="[1, inf]",
+            ),
+            "height_max_m": Key(
+                2.56, "heights above this share the top height bin (m)", domain="[0.01, 1e4]"
+            ),
+        },
+    ),
+    "batch": (
+        "The post-hoc batch scale fit (paper Fig. 12, `[speed] scale = batch`, `flowodom "
+        "calibrate batch`; docs/calibration.md).",
+        {
+            "min_windows": Key(
+                5,
+                "a piece between surface changes needs this many accepted windows for its own "
+                "curve; with fewer it is fitted to its refused moving windows and untrusted",
+                domain="[1, 1e6]",
             ),
         },
     ),
@@ -274,9 +366,13 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "use the reference attitude (slerped to each flow time) instead of the integrated "
                 "one, as the paper's 'INS attitude' runs; isolates the flow sensor's error",
             ),
-            "sigma_xy_m": Key(0.0, "reference horizontal position noise, 1 sigma per axis (m)"),
-            "sigma_z_m": Key(0.0, "reference vertical position noise, 1 sigma (m)"),
-            "sigma_yaw_deg": Key(0.0, "reference heading noise, 1 sigma (deg)"),
+            "sigma_xy_m": Key(
+                0.0, "reference horizontal position noise, 1 sigma per axis (m)", domain="[0, 1e6]"
+            ),
+            "sigma_z_m": Key(
+                0.0, "reference vertical position noise, 1 sigma (m)", domain="[0, 1e6]"
+            ),
+            "sigma_yaw_deg": Key(0.0, "reference heading noise, 1 sigma (deg)", domain=_SIGMA_DEG),
         },
     ),
     "evaluate": (
@@ -289,25 +385,45 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "se3: best rotation + translation (Umeyama)",
                 ("none", "origin", "yaw", "se3"),
             ),
-            "max_gap_s": Key(1.0, "reference gaps longer than this are not interpolated (s)"),
-            "drift_window_step_s": Key(30.0, "drift window lengths are multiples of this (s)"),
+            "max_gap_s": Key(
+                1.0, "reference gaps longer than this are not interpolated (s)", domain=_TIME_S
+            ),
+            "drift_window_step_s": Key(
+                30.0, "drift window lengths are multiples of this (s)", domain=_TIME_S
+            ),
             "drift_max_window_s": Key(
-                600.0, "longest drift window (s); at most a third of the run is used"
+                600.0,
+                "longest drift window (s); at most a third of the run is used",
+                domain=_TIME_S,
             ),
             "drift_floor": Key(
                 True,
                 "fit sigma^2 = k^2 T + c^2: the constant c absorbs the reference's own noise; "
                 "false: sigma = k sqrt(T) (exact references)",
             ),
-            "drift_sample_s": Key(1.0, "drift series are averaged over bins of this length (s)"),
-            "drift_blocks": Key(10, "time blocks of the jackknife giving drift intervals"),
-            "rpe_delta_s": Key(10.0, "time-based relative pose error interval (s)"),
-            "rpe_delta_m": Key(10.0, "distance-based relative pose error interval (m)"),
-            "path_bin_s": Key(1.0, "path length: positions averaged over bins of this (s)"),
-            "path_min_step_m": Key(
-                0.5, "path length: a point counts once this far from the last counted one (m)"
+            "drift_sample_s": Key(
+                1.0, "drift series are averaged over bins of this length (s)", domain=_TIME_S
             ),
-            "jump_threshold_m": Key(0.05, "smoothness: per-step jumps above this are counted (m)"),
+            "drift_blocks": Key(
+                10, "time blocks of the jackknife giving drift intervals", domain="[2, 1000]"
+            ),
+            "rpe_delta_s": Key(10.0, "time-based relative pose error interval (s)", domain=_TIME_S),
+            "rpe_delta_m": Key(
+                10.0, "distance-based relative pose error interval (m)", domain="(0, 1e7]"
+            ),
+            "path_bin_s": Key(
+                1.0, "path length: positions averaged over bins of this (s)", domain=_TIME_S
+            ),
+            "path_min_step_m": Key(
+                0.5,
+                "path length: a point counts once this far from the last counted one (m)",
+                domain="[0, 1e6]",
+            ),
+            "jump_threshold_m": Key(
+                0.05,
+                "smoothness: per-step jumps above this are counted (m)",
+                domain="[0, 1e6]",
+            ),
         },
     ),
     "initial": (
@@ -320,26 +436,36 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "accelerometer, yaw from rpy_deg; reference; config: rpy_deg as given",
                 ("auto", "accel", "reference", "config"),
             ),
-            "rpy_deg": Key([0.0, 0.0, 0.0], "initial roll, pitch, yaw (deg, ZYX, body to ENU)"),
+            "rpy_deg": Key(
+                [0.0, 0.0, 0.0],
+                "initial roll, pitch, yaw (deg, ZYX, body to ENU)",
+                domain="[-360, 360]",
+            ),
             "accel_window_s": Key(
-                0.5, "how many seconds of accelerometer samples give the initial tilt"
+                0.5,
+                "how many seconds of accelerometer samples give the initial tilt",
+                domain="[0, 1e4]",
             ),
             "position": Key(
                 "auto",
                 "auto: the reference's first position if the log has one, else xyz_m",
                 ("auto", "reference", "config"),
             ),
-            "xyz_m": Key([0.0, 0.0, 0.0], "initial position (m, ENU)"),
+            "xyz_m": Key([0.0, 0.0, 0.0], "initial position (m, ENU)", domain="[-1e9, 1e9]"),
             "sigma_xyz_m": Key(
                 0.0,
                 "initial position standard deviation (m, each axis); starting on the "
                 "reference takes at least its [reference] sigma_xy_m / sigma_z_m",
+                domain="[0, 1e6]",
             ),
-            "sigma_tilt_deg": Key(0.2, "initial roll and pitch standard deviation (deg)"),
+            "sigma_tilt_deg": Key(
+                0.2, "initial roll and pitch standard deviation (deg)", domain=_SIGMA_DEG
+            ),
             "sigma_yaw_deg": Key(
                 0.5,
                 "initial yaw standard deviation (deg); starting on a reference attitude takes "
                 "at least its [reference] sigma_yaw_deg",
+                domain=_SIGMA_DEG,
             ),
         },
     ),
@@ -368,131 +494,8 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
     ),
 }
 
-
-def default_config() -> dict[str, dict[str, Any]]:
-    """A fresh nested dict of every default."""
-    return {
-        s: {k: copy.deepcopy(v.default) for k, v in keys.items()} for s, (_, keys) in SCHEMA.items()
-    }
-
-
-def _coerce(section: str, key: str, value: Any, where: str) -> Any:
-    spec = SCHEMA[section][1][key]
-    d = spec.default
-    name = f"{section}.{key}"
-    if isinstance(d, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: {name} must be true or false, got {value!r}")
-        return value
-    if isinstance(d, float):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: {name} must be a number, got {value!r}")
-        return float(value)
-    if isinstance(d, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: {name} must be an integer, got {value!r}")
-        return value
-    if isinstance(d, str):
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: {name} must be a string, got {value!r}")
-        if spec.choices is not None and value not in spec.choices:
-            raise ConfigError(
-                f"{where}: {name} = {value!r} is not one of {', '.join(spec.choices)}"
-            )
-        return value
-    if isinstance(d, list):
-        if not isinstance(value, list) or not all(
-            isinstance(x, int | float) and not isinstance(x, bool) for x in value
-        ):
-            raise ConfigError(f"{where}: {name} must be a list of numbers, got {value!r}")
-        if d and len(value) != len(d):
-            raise ConfigError(f"{where}: {name} needs {len(d)} numbers, got {len(value)}")
-        return [float(x) for x in value]
-    raise AssertionError(f"schema default of {name} has unsupported type")
-
-
-def merge(cfg: dict[str, dict[str, Any]], fragment: Mapping[str, Any], where: str) -> None:
-    """Apply a config fragment in place, rejecting unknown sections and keys."""
-    for section, body in fragment.items():
-        if section not in SCHEMA:
-            raise ConfigError(f"{where}: unknown section [{section}] (known: {', '.join(SCHEMA)})")
-        if not isinstance(body, Mapping):
-            raise ConfigError(f"{where}: [{section}] must be a table")
-        for key, value in body.items():
-            if key not in SCHEMA[section][1]:
-                known = ", ".join(SCHEMA[section][1])
-                raise ConfigError(f"{where}: unknown key {section}.{key} (known: {known})")
-            cfg[section][key] = _coerce(section, key, value, where)
-
-
-def parse_set(item: str) -> dict[str, dict[str, Any]]:
-    """`section.key=value` (value in TOML syntax; a bare word is taken as a string)."""
-    lhs, sep, rhs = item.partition("=")
-    section, dot, key = lhs.strip().partition(".")
-    if not sep or not dot or not section or not key:
-        raise ConfigError(f"--set {item!r}: expected section.key=value")
-    rhs = rhs.strip()
-    try:
-        value = tomllib.loads(f"v = {rhs}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = rhs
-    return {section: {key: value}}
-
-
-def read_toml(path: str | Path) -> dict[str, Any]:
-    p = Path(path)
-    try:
-        with p.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: config file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML: {e}") from None
-
-
-def build_config(
-    meta: Mapping[str, Any] | None = None,
-    files: Iterable[str | Path] = (),
-    sets: Iterable[str] = (),
-    meta_source: str = "meta.toml",
-) -> dict[str, dict[str, Any]]:
-    """Defaults, then the log's meta, then config files, then --set overrides."""
-    cfg = default_config()
-    if meta:
-        merge(cfg, meta, meta_source)
-    for f in files:
-        merge(cfg, read_toml(f), str(f))
-    for s in sets:
-        merge(cfg, parse_set(s), f"--set {s}")
-    return cfg
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "-inf" if v < 0 else "inf"
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return str(v)
-
-
-def render_toml(cfg: Mapping[str, Mapping[str, Any]] | None = None) -> str:
-    """The configuration as TOML with a comment per key (defaults when `cfg` is None)."""
-    cfg = cfg if cfg is not None else default_config()
-    out: list[str] = []
-    for section, (doc, keys) in SCHEMA.items():
-        out.append(f"# {doc}")
-        out.append(f"[{section}]")
-        for key, spec in keys.items():
-            choices = f" [{' | '.join(spec.choices)}]" if spec.choices else ""
-            out.append(f"# {spec.doc}{choices}")
-            out.append(f"{key} = {_toml_value(cfg[section][key])}")
-        out.append("")
-    return "\n".join(out)
+# Keys that moved, old (section, key) -> new; configuration files written before still work.
+RENAMED: dict[tuple[str, str], tuple[str, str]] = {
+    **{("autocal", k): ("online", k) for k in SCHEMA["online"][1]},
+    ("autocal", "wheel_slip"): ("wheels", "slip"),
+}

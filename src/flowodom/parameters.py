@@ -1,0 +1,77 @@
+"""Layout of the compiled estimator's parameter vector (what the configuration fixes).
+
+Read in kernel code as `from . import parameters as P; prm[P.MIN_QUALITY]` (compile-time
+constants, as for `state`). Each block is filled by the named module's set-up function from
+the configuration (`odometry.make_params` calls them all).
+"""
+
+from __future__ import annotations
+
+from .state import _Layout
+
+_p = _Layout()
+# Velocity model and flow sensor (odometry.make_params, speed.py).
+HOLONOMIC = _p.field("HOLONOMIC")  # 1: holonomic velocity model
+R_BS = _p.field("R_BS", 9)  # rotation sensor->body, row-major 3x3
+LEVER = _p.field("LEVER", 3)  # sensor lever arm in the body frame (m)
+FWD = _p.field("FWD", 3)  # body-frame direction of the sensor axis nearest to forward
+MIN_QUALITY = _p.field("MIN_QUALITY")
+SPEED_VAR = _p.field("SPEED_VAR")  # speed noise density squared (m^2/s^2 per Hz)
+GYRO_VAR = _p.field("GYRO_VAR")  # gyro noise density squared (rad^2/s^2 per Hz)
+# [flow] kind = angular (speed.py).
+ANGULAR = _p.field("ANGULAR")  # 1: the flow payload is image-motion rate (rad/s), made metric
+ANG_SCALE = _p.field("ANG_SCALE")  # multiplies the logged rate (calibration)
+ANG_GYRO = _p.field("ANG_GYRO")  # 1: remove the body rotation rate (gyro compensation)
+FIXED_HEIGHT = _p.field("FIXED_HEIGHT")  # fixed height above ground (m); 0: the logged range
+MIN_HEIGHT = _p.field("MIN_HEIGHT")  # range along the optical axis below which a sample drops
+# The speed measured (speed.fill_params): source and stationary clamp, the wheels' slip.
+SPEED_SOURCE = _p.field("SPEED_SOURCE")  # 0: flow, 1: wheels
+CLAMP_STATIONARY = _p.field("CLAMP_STATIONARY")  # 1: speed = 0 while stationary
+WHEEL_SLIP = _p.field("WHEEL_SLIP")  # wheels' base slip ratio: ground = wheel / (1 + slip)
+# [attitude], [site] (attitude.fill_params; the tilt filter: tilt.fill_params).
+PLANET_W = _p.field("PLANET_W", 3)  # planet rotation in the world frame (rad/s), 0: not removed
+BIAS_ON = _p.field("BIAS_ON")
+BIAS_MIN_S = _p.field("BIAS_MIN_S")
+CLAMP_RATE = _p.field("CLAMP_RATE")
+GC_ON = _p.field("GC_ON")
+GC_MIN_S = _p.field("GC_MIN_S")
+GC_HORIZ = _p.field("GC_HORIZ")  # horizontal planet rate, rate * cos(latitude) (rad/s)
+GC_BIAS_VAR = _p.field("GC_BIAS_VAR")  # residual gyro bias variance (rad^2/s^2)
+TILT_ON = _p.field("TILT_ON")
+TILT_NSEC = _p.field("TILT_NSEC")  # number of second-order sections
+TILT_SOS = _p.field("TILT_SOS", 24)  # up to 4 sections of b0 b1 b2 a0 a1 a2
+TILT_ZI = _p.field("TILT_ZI", 8)  # their steady-state states for a unit input
+TILT_RESET_S = _p.field("TILT_RESET_S")
+TILT_VAR = _p.field("TILT_VAR")  # roll/pitch variance bound with the tilt filter on (rad^2)
+# [stationary] (stationary.fill_params).
+STAT_SOURCE = _p.field("STAT_SOURCE")  # stationary.SOURCE_*
+STAT_TAU = _p.field("STAT_TAU")
+STAT_GYRO = _p.field("STAT_GYRO")
+STAT_GYRO_VAR = _p.field("STAT_GYRO_VAR")  # gyro variance threshold (rad^2/s^2)
+STAT_ACC_VAR = _p.field("STAT_ACC_VAR")  # accel variance threshold (m^2/s^4)
+STAT_USE_FLOW = _p.field("STAT_USE_FLOW")
+STAT_FLOW = _p.field("STAT_FLOW")
+STAT_WHEEL = _p.field("STAT_WHEEL")
+STAT_ENTER_S = _p.field("STAT_ENTER_S")
+# [speed] scale and the manual curve (calibration.scale.fill_params).
+SCALE_MODE = _p.field("SCALE_MODE")  # calibration.scale.MODE_*
+SCALE_TAU = _p.field("SCALE_TAU")  # correlation time of the scale error (s), for the covariance
+UNIT_VAR = _p.field("UNIT_VAR")  # scale variance where no calibration applies (scale 1 used)
+MANUAL_OK = _p.field("MANUAL_OK")  # 1: a manual curve s(h) = c0 + c1 h + c2 h^2 is loaded
+MANUAL_C = _p.field("MANUAL_C", 3)
+MANUAL_COV = _p.field("MANUAL_COV", 9)  # its coefficient covariance, row-major
+MANUAL_VAR0 = _p.field("MANUAL_VAR0")  # its residual variance (run-to-run scatter)
+MANUAL_H = _p.field("MANUAL_H", 2)  # its height range (m), evaluation is clamped into it
+# [online] (calibration.online.fill_params).
+ONLINE_ON = _p.field("ONLINE_ON")  # 1: collect windows and learn (online, batch)
+ONLINE_WINDOW = _p.field("ONLINE_WINDOW")  # window length (s)
+ONLINE_WHEEL_TOL = _p.field("ONLINE_WHEEL_TOL")  # max |wheel - mean| / |mean|
+ONLINE_NOISE_FLOOR = _p.field("ONLINE_NOISE_FLOOR")  # min |mean wheel speed| (m/s)
+ONLINE_MAX_YAW = _p.field("ONLINE_MAX_YAW")  # max |low-passed yaw rate| (rad/s)
+ONLINE_MAX_PITCH = _p.field("ONLINE_MAX_PITCH")  # max |sin pitch| (wheels slip uphill)
+ONLINE_BW = _p.field("ONLINE_BW")  # kernel bandwidth over height (m)
+ONLINE_MIN_POINTS = _p.field("ONLINE_MIN_POINTS")  # min kernel-weighted count of local points
+ONLINE_MIN_QUALITY = _p.field("ONLINE_MIN_QUALITY")  # min flow quality in a window
+ONLINE_MEMORY = _p.field("ONLINE_MEMORY")  # forgetting time constant, moving time (s); inf: none
+ONLINE_BIN = _p.field("ONLINE_BIN")  # height bin width (m)
+SIZE = _p.size

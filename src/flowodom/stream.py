@@ -1,0 +1,221 @@
+"""Streaming dead reckoning: the compiled step fed one sample at a time (`Odometer`).
+
+The same `odometry.step` as the batch run, with the same set-up (`start`), so a log fed sample
+by sample in time order gives the batch run's numbers (tested to 1e-9). `Odometer.for_log`
+starts one with exactly the configuration and start pose `batch.run` would use for a log.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import state as S
+from .calibration import online, scale
+from .calibration.curves import Calibration, load_calibration
+from .config import Config, ConfigLayer, build_config, for_log
+from .errors import InputError
+from .log import Log
+from .odometry import rows_to_trajectory, step
+from .start import (
+    initial_pose,
+    initial_state,
+    make_params,
+    nominal_imu_rate,
+    reference_at,
+)
+from .trajectory import FULL_FROM_PAIRS, Trajectory
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Pose:
+    """The estimate after the latest flow sample."""
+
+    t: float  # s
+    position: Array  # ENU m
+    quat_wxyz: Array  # body to world, qw qx qy qz
+    rpy: Array  # roll, pitch, yaw (rad, ZYX)
+    speed: float  # m/s, signed
+    cov: Array  # 6x6 over x, y, z (m), roll, pitch, yaw (rad)
+
+    @property
+    def rotation(self) -> Rotation:
+        """The attitude as a scipy Rotation (body to world)."""
+        from scipy.spatial.transform import Rotation
+
+        return Rotation.from_quat(self.quat_wxyz, scalar_first=True)
+
+
+class Odometer:
+    """Streaming dead reckoning: feed samples in time order, read `pose` at any time.
+
+    `attitude0` (qw qx qy qz) and `position0` (ENU m) fix the start; otherwise `[initial]`
+    decides, and a tilt from the accelerometer makes the odometer hold the first
+    `accel_window_s` seconds of samples until it knows it. At equal time stamps feed the IMU
+    sample first (the batch order).
+    """
+
+    def __init__(
+        self,
+        config: Config | Mapping[str, Any] | None = None,
+        *,
+        attitude0: Sequence[float] | Array | None = None,
+        position0: Sequence[float] | Array | None = None,
+        calibration: Calibration | None = None,
+    ) -> None:
+        self.config = config if isinstance(config, Config) else build_config(None, [config or {}])
+        if self.config["speed"]["scale"] == "batch":
+            raise InputError("Odometer", "[speed] scale = 'batch' is post hoc: use run()")
+        if calibration is None:
+            calibration = load_calibration(self.config)
+        self._calibration = calibration
+        self._prm = np.empty(0)
+        self._windows: list[Array] = []
+        self._out = np.empty((1024, S.OUT_WIDTH))
+        self._row = np.full(S.EVENT_WIDTH, np.nan)
+        self._t_last = -math.inf
+        self._st: Array | None = None
+        self._pending: list[tuple[int, float, Array]] = []
+        self._t_first_imu = math.nan
+        self._attitude0 = None if attitude0 is None else np.asarray(attitude0, dtype=np.float64)
+        self._position0 = None if position0 is None else np.asarray(position0, dtype=np.float64)
+        ini = self.config["initial"]
+        mode = ini["attitude"]
+        needs_accel = mode == "accel" or (mode == "auto" and self._attitude0 is None)
+        att = self.config["attitude"]
+        needs_rate = att["gravity_tilt"] and att["imu_rate_hz"] <= 0.0
+        if self._attitude0 is None and mode == "reference":
+            raise InputError("Odometer", "[initial] attitude = 'reference' needs attitude0")
+        if not (needs_accel or needs_rate):
+            self._start(np.empty(0), None)
+
+    @classmethod
+    def for_log(
+        cls,
+        log: Log,
+        config: ConfigLayer | Sequence[ConfigLayer] | None = None,
+        sets: Iterable[str] = (),
+        calibration: Calibration | None = None,
+    ) -> Odometer:
+        """An Odometer set up as `batch.run(log, config, sets)` would be: the log's own
+        settings under `config` and `sets`, starting from the log's reference at its first
+        sample when it has one. Feed it the log's samples in time order."""
+        cfg = for_log(log, config, sets)
+        position0, attitude0 = reference_at(log, log.t_start)
+        return cls(cfg, attitude0=attitude0, position0=position0, calibration=calibration)
+
+    def _start(self, imu_t: Array, accel: Array | None) -> None:
+        """Set up from the start-up window's IMU samples, exactly as `run` does."""
+        pose = initial_pose(
+            self.config, accel, reference_position=self._position0, reference_quat=self._attitude0
+        )
+        rate = nominal_imu_rate(self.config, imu_t)
+        self._prm = make_params(self.config, self._calibration, rate)
+        self._st = initial_state(pose)
+
+    def _feed(self, kind: int, t: float, values: Sequence[float]) -> bool:
+        if not t >= self._t_last:
+            raise InputError(
+                "Odometer", f"time {t!r} s is before the previous sample {self._t_last!r} s"
+            )
+        for v in values:
+            if not math.isfinite(v):
+                raise InputError("Odometer", f"non-finite value {v!r} at t = {t!r} s")
+        self._t_last = t
+        row = self._row
+        row[:] = np.nan
+        row[: len(values)] = values
+        if self._st is None:
+            self._pending.append((kind, t, row.copy()))
+            if kind == S.EV_IMU and math.isnan(self._t_first_imu):
+                self._t_first_imu = t
+            window = self.config["initial"]["accel_window_s"]
+            if not t >= self._t_first_imu + window:  # also while no IMU sample came (nan)
+                return False
+            t_end = self._t_first_imu + window
+            first = [e for e in self._pending if e[0] == S.EV_IMU and e[1] <= t_end]
+            self._start(np.array([e[1] for e in first]), np.array([e[2][3:6] for e in first]))
+            pending, self._pending = self._pending, []
+            wrote = False
+            for kind_p, t_p, row_p in pending:
+                wrote = self._step(kind_p, t_p, row_p) or wrote
+            return wrote
+        return self._step(kind, t, row)
+
+    def _step(self, kind: int, t: float, row: Array) -> bool:
+        assert self._st is not None
+        k = int(self._st[S.NOUT])
+        if k == len(self._out):
+            self._out = np.concatenate([self._out, np.empty_like(self._out)])
+        nwin = self._st[S.ONLINE_NWIN]
+        wrote = bool(step(kind, t, row, self._st, self._prm, self._out, k))
+        if self._st[S.ONLINE_NWIN] > nwin:
+            self._windows.append(self._st[S.ONLINE_LAST : S.ONLINE_LAST + S.REC_SIZE].copy())
+        return wrote
+
+    def add_imu(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> None:
+        """IMU sample: gyro rad/s, accel m/s^2 (specific force), body frame."""
+        self._feed(S.EV_IMU, t, (gyro[0], gyro[1], gyro[2], accel[0], accel[1], accel[2]))
+
+    def add_flow(
+        self, t: float, vx: float, vy: float, height: float, quality: float = math.nan
+    ) -> Pose | None:
+        """Flow sample (sensor frame m/s; with [flow] kind = angular, rad/s about the sensor axes,
+        docs/angular-flow.md), height m; returns the new pose, None if held/dropped."""
+        if not height > 0.0:
+            raise InputError("Odometer", f"height {height!r} m must be > 0 at t = {t!r} s")
+        values = (vx, vy, height) if math.isnan(quality) else (vx, vy, height, quality)
+        return self.pose if self._feed(S.EV_FLOW, t, values) else None
+
+    def add_wheels(self, t: float, speeds: Sequence[float]) -> None:
+        """Wheel surface speeds (m/s, forward positive), up to `state.MAX_WHEELS` wheels."""
+        if not 1 <= len(speeds) <= S.MAX_WHEELS:
+            raise InputError("Odometer", f"1 to {S.MAX_WHEELS} wheel speeds expected")
+        self._feed(S.EV_WHEELS, t, tuple(speeds))
+
+    def add_stationary(self, t: float, stationary: bool) -> None:
+        """The vehicle's own knowledge that it is parked (from t on)."""
+        self._feed(S.EV_STATIONARY, t, (1.0 if stationary else 0.0,))
+
+    @property
+    def pose(self) -> Pose | None:
+        """The estimate after the latest flow sample (None before the first)."""
+        if self._st is None or self._st[S.NOUT] == 0:
+            return None
+        row = self._out[int(self._st[S.NOUT]) - 1].copy()
+        return Pose(
+            float(row[S.OUT_T]),
+            row[S.OUT_POS : S.OUT_POS + 3],
+            row[S.OUT_Q : S.OUT_Q + 4],
+            row[S.OUT_RPY : S.OUT_RPY + 3],
+            float(row[S.OUT_SPEED]),
+            row[S.OUT_COV : S.OUT_COV + 21][FULL_FROM_PAIRS].reshape(6, 6),
+        )
+
+    @property
+    def windows(self) -> online.Windows:
+        """Every closed calibration window's verdict so far."""
+        if not self._windows:
+            return online.empty_windows()
+        return online.Windows(np.array(self._windows))
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """Calibration fallbacks so far, as messages (empty when none)."""
+        n = 0 if self._st is None else int(self._st[S.NOUT])
+        return () if self._st is None else scale.warnings(self._st, n)
+
+    def trajectory(self) -> Trajectory:
+        """Every pose so far."""
+        n = 0 if self._st is None else int(self._st[S.NOUT])
+        return rows_to_trajectory(self._out[:n].copy())
