@@ -101,7 +101,7 @@ def test_run_writes_mcap_and_ros1(tmp_path: Path) -> None:
         assert msgs[-1].twist.covariance[0] == pytest.approx(0.02**2 / 0.01, rel=1e-6)
 
 
-def test_convert_refuses_a_file_without_flow(
+def test_convert_writes_a_file_without_flow_and_run_refuses_it(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     w = ULogWriter(0)
@@ -115,7 +115,11 @@ def test_convert_refuses_a_file_without_flow(
     src = tmp_path / "noflow.ulg"
     src.write_bytes(w.bytes())
     out = tmp_path / "out"
-    assert cli_main(["convert", str(src), "-o", str(out)]) == 2
+    # Issue 13: a recording without flow still converts (an IMU to look at, a reference).
+    assert cli_main(["convert", str(src), "-o", str(out)]) == 0
+    assert "no flow stream: no flow.csv written" in capsys.readouterr().err
+    assert (out / "imu.csv").exists() and not (out / "flow.csv").exists()
+    assert cli_main(["run", str(src), "-o", str(tmp_path / "t.csv")]) == 2
     err = capsys.readouterr().err
     assert "no flow stream in this PX4 ULog (expected sensor_optical_flow" in err
-    assert not out.exists()  # no half-written log directory
+    assert not (tmp_path / "t.csv").exists()  # no half-written output

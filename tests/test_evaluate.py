@@ -366,7 +366,7 @@ def test_ate_and_rpe_equal_an_independent_matrix_computation() -> None:
         res["rotation"]["rmse_deg"], math.sqrt(np.mean(np.square(ang))), rel_tol=1e-6
     )
 
-    s_ref = path_length(t, ref_p, bin_s=1e-3, min_step_m=0.0)
+    s_ref = path_length(t, ref_p, window_s=1e-3, min_step_m=0.0)
     out = rpe(a, delta_s=5.0, delta_m=10.0, s_ref=s_ref)
     i, j = pairs_by_time(t, 5.0)
     np.testing.assert_array_equal(j - i, 10)  # uniform 0.5 s sampling
@@ -386,7 +386,7 @@ def test_ate_and_rpe_equal_an_independent_matrix_computation() -> None:
 
 
 def test_rpe_equals_evo_when_installed() -> None:
-    evo = pytest.importorskip("evo")  # optional: never a dependency
+    pytest.importorskip("evo")  # optional: never a dependency
     from evo.core import metrics, sync  # type: ignore[import-not-found]
     from evo.core.trajectory import PoseTrajectory3D  # type: ignore[import-not-found]
 
@@ -417,7 +417,6 @@ def test_rpe_equals_evo_when_installed() -> None:
     )
     ours = rpe(a, 1.0, 1e9, np.zeros(n))["time"]["rmse_m"]
     assert math.isclose(ours, rpe_m.get_statistic(metrics.StatisticsType.rmse), rel_tol=1e-9)
-    assert evo is not None
 
 
 def test_path_length_ignores_noise_at_rest_and_counts_motion() -> None:
@@ -425,7 +424,7 @@ def test_path_length_ignores_noise_at_rest_and_counts_motion() -> None:
     t = np.arange(0.0, 600.0, 0.02)
     x = np.clip(t - 200.0, 0.0, 100.0) * 0.5  # 200 s parked, 200 s at 0.5 m/s, then parked
     pos = np.column_stack([x, 0 * t, 0 * t]) + rng.normal(0, 0.3, (len(t), 3))
-    s = path_length(t, pos, bin_s=1.0, min_step_m=0.5)
+    s = path_length(t, pos)
     assert abs(s[-1] - 50.0) < 1.0
     assert s[np.searchsorted(t, 190.0)] < 0.5
 

@@ -14,7 +14,7 @@ from flowodom import run
 from flowodom.cli import main
 from flowodom.config import build_config
 from flowodom.io import read_log, read_trajectory
-from flowodom.rotations import rpy_from_quat
+from flowodom.quat import rpy_from_quat
 from flowodom.sim import IDEAL, read_truth, simulate
 
 # Paper section 2.1 only: every section 2.2 / 2.3 improvement off.

@@ -86,3 +86,12 @@ def slerp_at(t_ref: Array, q_ref: Array, t: Array | float) -> Array:
         w = (tc - t_ref[i]) / (t_ref[i + 1] - t_ref[i])
         q = slerp(q_ref[i], q_ref[i + 1], w)
     return q[0] if scalar else q
+
+
+def rpy_from_quat(q: Array) -> Array:
+    """(N, 3) roll, pitch, yaw (rad, ZYX) of (N, 4) qw-first quaternions."""
+    from scipy.spatial.transform import Rotation  # here: its import costs ~0.4 s per command
+
+    q = np.atleast_2d(q)
+    ypr = Rotation.from_quat(q, scalar_first=True).as_euler("ZYX")
+    return ypr[:, ::-1]

@@ -26,8 +26,8 @@ from .atomic import write_atomic_text
 from .calibration import load_calibration
 from .config import Config, render_toml
 from .evaluate import variants as var
-from .evaluate.associate import exact_reference
 from .evaluate.metrics import Evaluation, evaluate, jump_measure, summary_rows
+from .evaluate.reference import exact_reference
 from .log import Log, ReferenceStream
 from .trajectory import Trajectory
 

@@ -138,12 +138,3 @@ def matrix_from_quat(q: Array) -> Array:
     r = np.empty(9)
     rotation_matrix(np.asarray(q, dtype=np.float64), 0, r, 0)
     return r.reshape(3, 3)
-
-
-def rpy_from_quat(q: Array) -> Array:
-    """(N, 3) roll, pitch, yaw (rad, ZYX) of (N, 4) qw-first quaternions."""
-    from scipy.spatial.transform import Rotation  # here: its import costs ~0.4 s per command
-
-    q = np.atleast_2d(q)
-    ypr = Rotation.from_quat(q, scalar_first=True).as_euler("ZYX")
-    return ypr[:, ::-1]

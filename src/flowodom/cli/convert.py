@@ -29,10 +29,20 @@ def main(args: argparse.Namespace) -> int:
     rec = read_recording(args.file, reader_options(args))
     for n in rec.notes:
         note(n)
-    log = rec.to_log()
-    write_log_dir(log, args.output)
-    parts = [f"imu {len(log.imu.t)}", f"flow {len(log.flow.t)} ({log.flow.kind})"]
-    for name, s in (("wheels", log.wheels), ("reference", log.reference)):
+    if rec.flow is None:
+        # Still worth a directory: a reference to evaluate against, an IMU to look at.
+        note("no flow stream: no flow.csv written (the directory cannot be run, only read)")
+        rec.validate()
+    else:
+        rec.to_log()
+    write_log_dir(rec, args.output)
+    parts = []
+    for name, s in (
+        ("imu", rec.imu),
+        ("flow", rec.flow),
+        ("wheels", rec.wheels),
+        ("reference", rec.reference),
+    ):
         if s is not None:
             parts.append(f"{name} {len(s.t)}")
     print(f"{rec.format} -> {args.output}: {', '.join(parts)} samples")

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from .common import add_config_options
+from .common import add_config_options, add_input_options, reader_options
 
 
 def register(sub: Any) -> None:
@@ -33,6 +33,7 @@ def register(sub: Any) -> None:
         help="alignment before errors are taken (default: [evaluate] align, i.e. none)",
     )
     add_config_options(p)
+    add_input_options(p)
     p.set_defaults(func=main)
 
 
@@ -41,16 +42,16 @@ def main(args: argparse.Namespace) -> int:
     from ..evaluate import (
         evaluate,
         format_table,
-        read_reference,
+        load_reference,
         reference_config,
         summary_rows,
         write_metrics,
     )
     from ..io import read_trajectory
 
-    cfg = reference_config(args.reference, args.config, args.set)
     traj = read_trajectory(args.trajectory)
-    ref = read_reference(args.reference)
+    ref, meta = load_reference(args.reference, reader_options(args))
+    cfg = reference_config(meta, args.config, args.set, where=f"{args.reference} (reference)")
     ev = evaluate(traj, ref, cfg, args.align)
     out = Path(args.output) / "metrics.json"
     write_metrics(out, ev.metrics)

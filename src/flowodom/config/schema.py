@@ -411,13 +411,29 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             "rpe_delta_m": Key(
                 10.0, "distance-based relative pose error interval (m)", domain="(0, 1e7]"
             ),
-            "path_bin_s": Key(
-                1.0, "path length: positions averaged over bins of this (s)", domain=_TIME_S
+            "path_window_s": Key(
+                0.0,
+                "path length: positions smoothed (Savitzky-Golay, order 2) over this (s); 0: "
+                "from their own noise, so that it inflates the length by under 0.5 %",
+                domain="[0, 1e5]",
             ),
             "path_min_step_m": Key(
-                0.5,
-                "path length: a point counts once this far from the last counted one (m)",
+                0.0,
+                "path length: a point counts once this far from the last counted one (m); 0: "
+                "from the smoothed noise (a noisy fix at rest adds nothing)",
                 domain="[0, 1e6]",
+            ),
+            "distance_window_s": Key(
+                2.0,
+                "distance error: both paths smoothed alike over at least this (s), so that "
+                "neither one's jitter counts as distance",
+                domain="[0, 1e5]",
+            ),
+            "nees_skip_s": Key(
+                10.0,
+                "NEES is also averaged after this long (s): at the start a covariance that "
+                "starts exact is tiny, and a few errors there would swamp the mean",
+                domain="[0, 1e7]",
             ),
             "jump_threshold_m": Key(
                 0.05,

@@ -1,14 +1,9 @@
 """Evaluation against a reference (paper section 3): association, alignment, errors with
 predicted bounds, drift rates (Fig. 3) and accuracy metrics (docs/metrics.md)."""
 
-from .associate import (
-    Associated,
-    associate,
-    exact_reference,
-    read_reference,
-    reference_config,
-)
+from .associate import Associated, associate
 from .metrics import Evaluation, evaluate, format_table, summary_rows, write_metrics
+from .reference import exact_reference, load_reference, read_reference, reference_config
 
 __all__ = [
     "Associated",
@@ -17,6 +12,7 @@ __all__ = [
     "evaluate",
     "exact_reference",
     "format_table",
+    "load_reference",
     "read_reference",
     "reference_config",
     "summary_rows",

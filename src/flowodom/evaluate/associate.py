@@ -8,17 +8,14 @@ are left out.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .. import quat
-from ..config import Config, ConfigLayer, build_config, read_toml
 from ..errors import InputError
-from ..log import Origin, ReferenceStream
+from ..log import ReferenceStream
 from ..trajectory import Trajectory, cov_from_pairs
 
 Array = NDArray[np.float64]
@@ -98,62 +95,3 @@ def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) ->
         ref_pos=ref_pos,
         ref_quat=ref_quat,
     )
-
-
-def read_tum(path: Path) -> ReferenceStream:
-    """A TUM trajectory file (`t tx ty tz qx qy qz qw`, '#' comments) as a reference."""
-    try:
-        rows = np.loadtxt(path, comments="#", ndmin=2, dtype=np.float64)
-    except (ValueError, OSError) as e:
-        raise InputError(str(path), f"not a TUM file (t tx ty tz qx qy qz qw): {e}") from None
-    if rows.shape[0] == 0 or rows.shape[1] != 8:
-        raise InputError(str(path), f"TUM rows need 8 numbers, got {rows.shape[1]} per row")
-    origin = Origin(str(path), "line", 1)
-    return ReferenceStream(rows[:, 0], rows[:, 1:4], rows[:, [7, 4, 5, 6]], None, origin)
-
-
-def read_reference(path: str | Path) -> ReferenceStream:
-    """A reference from a log directory (its reference.csv), a reference CSV/Parquet
-    (ENU `t, x, y, z` or `t, lat, lon, alt`, optional `qw..qz`), a TUM file, or any recording
-    flowodom reads (a bag's ground truth, a ULog's GPS, a Crazyflie's motion capture);
-    validated."""
-    from ..io import read_log, sniff_format
-    from ..io.logdir import read_reference_table
-
-    p = Path(path)
-    fmt = sniff_format(p) if p.exists() else None
-    if fmt is not None and fmt != "logdir":
-        log = read_log(p)
-        if log.reference is None:
-            raise InputError(str(p), "the recording holds no reference (ground truth, GPS)")
-        return log.reference
-    if p.is_dir():
-        found = [p / f"reference{ext}" for ext in (".csv", ".parquet")]
-        existing = [f for f in found if f.exists()]
-        if not existing:
-            raise InputError(str(p), "log directory has no reference.csv")
-        ref = read_reference_table(existing[0])
-    elif not p.exists():
-        raise InputError(str(p), "file not found")
-    elif p.suffix in (".csv", ".parquet"):
-        ref = read_reference_table(p)
-    else:
-        ref = read_tum(p)
-    ref.validate()
-    return ref
-
-
-def reference_config(
-    path: str | Path, files: Iterable[ConfigLayer] = (), sets: Iterable[str] = ()
-) -> Config:
-    """The configuration an evaluation against the reference at `path` uses: a reference log
-    directory's meta.toml (its reference noise), then `files` and `sets`."""
-    meta_p = Path(path) / "meta.toml"
-    meta = read_toml(meta_p) if meta_p.is_file() else None
-    return build_config(meta, files, sets, meta_source=str(meta_p))
-
-
-def exact_reference(cfg: Config) -> Config:
-    """cfg with the reference-noise terms zero: for evaluation against an exact truth."""
-    zero = {"sigma_xy_m": 0.0, "sigma_z_m": 0.0, "sigma_yaw_deg": 0.0}
-    return cfg.replace({"reference": zero}, where="exact truth")

@@ -125,8 +125,10 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
 def _positive_definite(c: Array) -> NDArray[np.bool_]:
     """Sylvester's criterion on (N, d, d) matrices, d <= 3, relative to their trace: every
     leading minor clearly positive (cheaper than eigenvalues for 100k matrices)."""
+    finite: NDArray[np.bool_] = np.asarray(np.isfinite(c).all(axis=(1, 2)))
+    c = np.where(finite[:, None, None], c, 1.0)  # a trajectory without covariance: no NEES
     scale = np.maximum(np.trace(c, axis1=1, axis2=2), 1e-300)
-    ok = c[:, 0, 0] > 1e-12 * scale
+    ok = finite & (c[:, 0, 0] > 1e-12 * scale)
     m2 = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
     ok &= m2 > 1e-12 * scale**2
     if c.shape[1] == 3:
@@ -152,11 +154,16 @@ def autocorrelation_time(x: Array, c: float = 5.0) -> float:
     return float(max(taus[w], 1.0))
 
 
-def nees_summary(nees: Array, dof: int, alpha: float = 0.05) -> dict[str, Any]:
-    """Mean NEES with its chi-square bounds (effective sample count), and the fractions of
-    samples inside the per-sample two-sided (1 - alpha) interval and below the 3-sigma
-    equivalent quantile chi2.ppf(0.9973, dof)."""
-    v = nees[np.isfinite(nees)]
+def nees_summary(
+    nees: Array, dof: int, alpha: float = 0.05, t: Array | None = None, skip_s: float = 0.0
+) -> dict[str, Any]:
+    """Mean NEES with its chi-square bounds (effective sample count), its median against the
+    chi-square median, the same mean after the first `skip_s` seconds of times t (the
+    start-up, where a covariance that starts exact is tiny), and the fractions of samples
+    inside the per-sample two-sided (1 - alpha) interval and below the 3-sigma equivalent
+    quantile chi2.ppf(0.9973, dof)."""
+    finite = np.isfinite(nees)
+    v = nees[finite]
     if len(v) == 0:
         return {"dof": dof, "samples": 0}
     lo, hi = chi2_ppf(np.array([alpha / 2, 1 - alpha / 2]), dof)
@@ -165,23 +172,38 @@ def nees_summary(nees: Array, dof: int, alpha: float = 0.05) -> dict[str, Any]:
     mlo, mhi = chi2_ppf(np.array([alpha / 2, 1 - alpha / 2]), n_eff * dof) / n_eff
     mean = float(v.mean())
     bound3 = float(chi2_ppf(THREE_SIGMA_P, dof))
-    return {
+    out = {
         "dof": dof,
         "samples": int(len(v)),
         "mean": mean,
         "mean_bounds": [float(mlo), float(mhi)],
         "mean_within_bounds": bool(mlo <= mean <= mhi),
+        "verdict": "below" if mean < mlo else "above" if mean > mhi else "inside",
+        "median": float(np.median(v)),
+        "median_expected": float(chi2_ppf(np.array([0.5]), dof)[0]),
         "effective_samples": float(n_eff),
         "sample_bounds": [float(lo), float(hi)],
         "fraction_within_sample_bounds": float(np.mean((v >= lo) & (v <= hi))),
         "bound_3sigma": bound3,
         "fraction_below_3sigma_bound": float(np.mean(v <= bound3)),
     }
+    if t is not None and skip_s > 0.0:
+        late = nees[finite & (t >= t[0] + skip_s)]
+        if len(late):
+            out["after_skip"] = {
+                "skip_s": skip_s,
+                "samples": int(len(late)),
+                "mean": float(late.mean()),
+                "median": float(np.median(late)),
+            }
+    return out
 
 
-def error_summary(s: ErrorSeries) -> dict[str, Any]:
-    """Per component: RMS, max |error|, final error and the fraction of samples inside the
-    predicted +-3 sigma (over samples with sigma > 0); plus the NEES summary."""
+def error_summary(s: ErrorSeries, nees_skip_s: float = 0.0) -> dict[str, Any]:
+    """Per component: RMS, max |error|, final error, median |error| and 3-sigma bound, and the
+    fraction of samples inside the predicted +-3 sigma (over samples with sigma > 0); plus
+    the NEES summary (`nees_summary`, skipping the first `nees_skip_s` s for its late
+    mean)."""
     out: dict[str, Any] = {}
     for k, e in s.error.items():
         sig = s.sigma[k]
@@ -193,9 +215,11 @@ def error_summary(s: ErrorSeries) -> dict[str, Any]:
             f"max_abs_{unit}": float(np.max(np.abs(e)) * scale),
             f"final_{unit}": float(e[-1] * scale),
             f"final_sigma_{unit}": float(sig[-1] * scale),
+            f"median_abs_{unit}": float(np.median(np.abs(e)) * scale),
+            f"median_3sigma_{unit}": float(np.median(3.0 * sig) * scale),
             "fraction_inside_3sigma": float(np.mean(np.abs(e[has]) <= 3.0 * sig[has]))
             if has.any()
             else None,
         }
-    out["nees"] = nees_summary(s.nees, s.nees_dof)
+    out["nees"] = nees_summary(s.nees, s.nees_dof, t=s.t, skip_s=nees_skip_s)
     return out

@@ -28,6 +28,14 @@ from .drift import Drift, drift
 from .errors import ErrorSeries, RefNoise, error_series, error_summary
 
 Array = NDArray[np.float64]
+
+MAD_TO_SIGMA = 1.4826  # median absolute deviation of a Gaussian, times this, is its sigma
+PATH_INFLATION = 0.005  # the path length's excess from noise left after smoothing, at most
+SPEED_SPAN_S = 2.0
+PATH_NOISE_GAIN = 96.0  # see path_window
+# Real noise is not white (quantisation, jitter): no shorter a window, which a 1 rad/s turn
+# passes unchanged (the filter is exact on quadratics; the turn's quartic term is 1e-4).
+PATH_MIN_WINDOW_S = 0.25
 Config = Mapping[str, Mapping[str, Any]]
 
 
@@ -51,6 +59,7 @@ def ate(a: Associated) -> dict[str, Any]:
     out: dict[str, Any] = {
         "translation": _stats(np.linalg.norm(e, axis=1), "m"),
         "horizontal": _stats(np.linalg.norm(e[:, :2], axis=1), "m"),
+        "vertical": _stats(np.abs(e[:, 2]), "m"),
     }
     if a.ref_quat is not None:
         ang = quat.angle(quat.mul(quat.conj(a.ref_quat), a.est_quat))
@@ -135,27 +144,81 @@ def rpe(a: Associated, delta_s: float, delta_m: float, s_ref: Array) -> dict[str
     return out
 
 
-def path_length(t: Array, pos: Array, bin_s: float = 1.0, min_step_m: float = 0.5) -> Array:
-    """Distance travelled (m) at each sample, robust to position noise and jumps at rest:
-    positions averaged over `bin_s` bins, then a point counts only once it is `min_step_m`
-    from the last counted one (a noisy fix at rest adds nothing). Interpolated to t."""
-    t0 = float(t[0])
-    nb = max(int((t[-1] - t0) / bin_s) + 1, 1)
-    b = np.minimum(((t - t0) / bin_s).astype(np.int64), nb - 1)
-    n = np.bincount(b, minlength=nb)
-    has = n > 0
-    centre = np.column_stack([np.bincount(b, pos[:, k], nb) for k in range(3)])[has] / n[has, None]
-    tc = np.bincount(b, t, nb)[has] / n[has]
-    cum = np.zeros(len(tc))
-    last = centre[0]
-    total = 0.0
-    for k in range(1, len(tc)):
-        step = math.dist(centre[k], last)
-        if step >= min_step_m:
-            total += step
-            last = centre[k]
+def position_noise(pos: Array) -> float:
+    """The white noise of positions sampled densely along a smooth path (m, per axis): from
+    their second differences, which motion hardly moves (its acceleration times dt^2) and
+    noise of sigma spreads to sqrt(6) sigma; robust (median absolute deviation)."""
+    if len(pos) < 3:
+        return 0.0
+    d2 = pos[2:] - 2.0 * pos[1:-1] + pos[:-2]
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    return float(np.max(MAD_TO_SIGMA * mad) / math.sqrt(6.0))
+
+
+def path_window(t: Array, pos: Array, sigma: float | None = None) -> float:
+    """The smoothing window (s) of `path_length` for positions with white noise sigma (m;
+    None: `position_noise`): long enough that the noise left inflates the length by under
+    PATH_INFLATION, and no shorter than five samples or PATH_MIN_WINDOW_S.
+
+    A second-order Savitzky-Golay filter over w at rate f leaves velocity noise of variance
+    about 12 sigma^2 / (f w^3) per axis; across the path at speed v its two axes lengthen
+    each step by its variance over 2 v^2, 12 sigma^2 / (f w^3 v^2) in all. PATH_NOISE_GAIN
+    is eight times that gain, measured on noisy circles and tracks (the noise left is not
+    white)."""
+    if len(t) < 3:
+        return 0.0
+    dt = float(np.median(np.diff(t)))
+    s = position_noise(pos) if sigma is None else sigma
+    # The speed while moving, from displacements SPEED_SPAN_S apart: short enough to follow a
+    # tight turn (a 1 m turn at 1 m/s reads 16 % slow), long enough that noise hardly adds.
+    j = np.searchsorted(t, t + SPEED_SPAN_S)
+    ok = j < len(t)
+    d = np.linalg.norm(pos[j[ok]] - pos[ok], axis=1)
+    moving = d > 3.0 * math.sqrt(2.0) * s
+    v = float(np.median(d[moving])) / SPEED_SPAN_S if moving.any() else 0.0
+    w = (PATH_NOISE_GAIN * s * s * dt / (max(v, 1e-3) ** 2 * PATH_INFLATION)) ** (1.0 / 3.0)
+    return max(w, 5.0 * dt, PATH_MIN_WINDOW_S)
+
+
+def path_length(t: Array, pos: Array, window_s: float = 0.0, min_step_m: float = 0.0) -> Array:
+    """Distance travelled (m) at each sample, converging on smooth paths and not inflated by
+    position noise: positions resampled evenly and smoothed by a second-order Savitzky-Golay
+    filter over `window_s` (0: `path_window`), then every step summed that leaves the last
+    counted point by at least `min_step_m` (0: from the smoothed noise, so that a noisy fix
+    at rest adds nothing). Interpolated to t."""
+    if len(t) < 2:
+        return np.zeros(len(t))
+    w = window_s if window_s > 0.0 else path_window(t, pos)
+    dt = float(np.median(np.diff(t)))
+    grid = np.arange(t[0], t[-1] + 0.5 * dt, dt)
+    g = np.column_stack([np.interp(grid, t, pos[:, k]) for k in range(pos.shape[1])])
+    n = int(round(w / dt)) // 2 * 2 + 1
+    if n >= 5 and len(grid) > n:
+        from scipy.signal import savgol_filter
+
+        g = savgol_filter(g, n, 2, axis=0, mode="interp")
+    if min_step_m > 0.0:
+        step_min = min_step_m
+    else:
+        # A second-order filter over n points keeps about 2.25 / n of the noise's variance; two
+        # such points differ by more than 5 sqrt(2) of it in 3-D once in 10^4.
+        step_min = 5.0 * math.sqrt(2.0) * position_noise(pos) * math.sqrt(2.25 / max(n, 1))
+    if step_min <= 0.0:
+        cum = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(g, axis=0), axis=1))]
+        return np.interp(t, grid, cum)
+    # The smoothed path is smooth over the window: a tenth of it apart, its chords fall short
+    # of a 1 m turn at 1 m/s by under 0.2 %, and the sequential count stays short.
+    every = max(1, n // 10)
+    tk, gk = grid[::every], g[::every]
+    cum = np.zeros(len(tk))
+    last, total = gk[0], 0.0
+    for k in range(1, len(tk)):
+        d = math.dist(gk[k], last)
+        if d >= step_min:
+            total += d
+            last = gk[k]
         cum[k] = total
-    return np.interp(t, tc, cum)
+    return np.interp(t, tk, cum)
 
 
 def jump_measure(t: Array, pos: Array) -> Array:
@@ -207,8 +270,16 @@ def evaluate(
     raw = associate(traj, ref, ev["max_gap_s"])
     a, r, t = align(raw, method)
     errs = error_series(a, RefNoise.from_config(cfg))
-    s_ref = path_length(a.t, a.ref_pos, ev["path_bin_s"], ev["path_min_step_m"])
-    s_est = path_length(a.t, a.est_pos, ev["path_bin_s"], ev["path_min_step_m"])
+    s_ref = path_length(a.t, a.ref_pos, ev["path_window_s"], ev["path_min_step_m"])
+    s_est = path_length(a.t, a.est_pos, ev["path_window_s"], ev["path_min_step_m"])
+    # The distance error compares both paths smoothed alike: the estimate's own jitter (and
+    # the reference's) would otherwise weigh in, each differently.
+    w_cmp = max(
+        ev["distance_window_s"],
+        ev["path_window_s"] or max(path_window(a.t, a.ref_pos), path_window(a.t, a.est_pos)),
+    )
+    d_ref = path_length(a.t, a.ref_pos, w_cmp, ev["path_min_step_m"])[-1]
+    d_est = path_length(a.t, a.est_pos, w_cmp, ev["path_min_step_m"])[-1]
     dr = drift(
         a,
         ev["drift_window_step_s"],
@@ -228,15 +299,16 @@ def evaluate(
         "estimate_path_length_m": float(s_est[-1]),
         "final_position_error_m": float(np.linalg.norm(e_end)),
         "final_horizontal_error_m": float(np.linalg.norm(e_end[:2])),
+        "final_vertical_error_m": float(e_end[2]),
         "final_error_percent_of_distance": 100.0 * float(np.linalg.norm(e_end)) / length
         if length > 0
         else None,
-        "distance_error_percent": 100.0 * (float(s_est[-1]) - length) / length
-        if length > 0
+        "distance_error_percent": 100.0 * float(d_est - d_ref) / float(d_ref)
+        if d_ref > 0
         else None,
         "ate": ate(a),
         "rpe": rpe(a, ev["rpe_delta_s"], ev["rpe_delta_m"], s_ref),
-        "errors": error_summary(errs),
+        "errors": error_summary(errs, ev["nees_skip_s"]),
         "drift": dr.summary(),
         "smoothness": {
             "estimate": smoothness(traj.t, traj.position, ev["jump_threshold_m"]),
@@ -280,6 +352,10 @@ def summary_rows(m: Mapping[str, Any]) -> list[tuple[str, str]]:
         ("path length (m)", f(m["path_length_m"], "{:.2f}")),
         ("distance error (%)", f(m["distance_error_percent"], "{:+.2f}")),
         ("final position error (m)", f(m["final_position_error_m"])),
+        (
+            "final horizontal / vertical (m)",
+            f"{f(m['final_horizontal_error_m'])} / {f(m['final_vertical_error_m'], '{:+.3f}')}",
+        ),
         ("final error (% of distance)", f(m["final_error_percent_of_distance"], "{:.2f}")),
         ("final heading error (deg)", f(m.get("final_heading_error_deg"), "{:+.2f}")),
         ("heading error (deg/m)", f(m.get("heading_error_deg_per_m"), "{:.4f}")),
@@ -289,14 +365,18 @@ def summary_rows(m: Mapping[str, Any]) -> list[tuple[str, str]]:
         ("drift distance (m/sqrt h)", f(d.get("distance_m_per_sqrt_h"))),
         ("drift heading (deg/sqrt h)", f(d.get("heading_deg_per_sqrt_h"))),
     ]
-    for k in ("east", "north", "heading", "along", "cross"):
+    for k in ("east", "north", "up", "heading", "along", "cross"):
         if k in e:
             rows.append((f"{k} inside 3 sigma", f(e[k]["fraction_inside_3sigma"], "{:.1%}")))
     nees = e["nees"]
     if nees.get("samples"):
         lo, hi = nees["mean_bounds"]
         rows.append(
-            (f"mean NEES (dof {nees['dof']})", f"{nees['mean']:.2f} in [{lo:.2f}, {hi:.2f}]")
+            (
+                f"mean NEES (dof {nees['dof']})",
+                f"{nees['mean']:.3g} {nees['verdict']} [{lo:.3g}, {hi:.3g}]; median "
+                f"{nees['median']:.3g} (chi-square {nees['median_expected']:.3g})",
+            )
         )
     sm = m["smoothness"]
     rows.append(("jumps est / ref", f"{sm['estimate']['jumps']} / {sm['reference']['jumps']}"))

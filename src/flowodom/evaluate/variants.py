@@ -149,7 +149,7 @@ def table(runs: list[VariantRun], reference: Any, cfg: Config) -> list[dict[str,
         tr = r.trajectory
         row: dict[str, Any] = {"variant": r.variant.name, "doc": r.variant.doc}
         if reference is None:
-            s = path_length(tr.t, tr.position, ev_cfg["path_bin_s"], ev_cfg["path_min_step_m"])
+            s = path_length(tr.t, tr.position, ev_cfg["path_window_s"], ev_cfg["path_min_step_m"])
             row.update(path_length_m=float(s[-1]), final_position=tr.position[-1].tolist())
         else:
             m = evaluate(tr, reference, cfg).metrics

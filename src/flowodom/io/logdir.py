@@ -20,6 +20,7 @@ from ..log import (
     StationaryStream,
     WheelStream,
 )
+from .recording import Recording
 from .tables import Columns, read_table, write_table
 
 
@@ -128,29 +129,31 @@ def read_reference_table(p: Path) -> ReferenceStream:
     return ReferenceStream(c["t"], pos, quat, geodetic, o)
 
 
-def write_log_dir(log: Log, path: str | Path) -> None:
-    """Write a Log in the directory format (each file atomically)."""
+def write_log_dir(log: Log | Recording, path: str | Path) -> None:
+    """Write a Log (or the streams a Recording holds) in the directory format, each file
+    atomically; a stream that is missing has no file."""
     d = Path(path)
     d.mkdir(parents=True, exist_ok=True)
-    g, a = log.imu.gyro, log.imu.accel
-    write_table(
-        d / "imu.csv",
-        {
-            "t": log.imu.t,
-            "gx": g[:, 0],
-            "gy": g[:, 1],
-            "gz": g[:, 2],
-            "ax": a[:, 0],
-            "ay": a[:, 1],
-            "az": a[:, 2],
-        },
-    )
-    f = log.flow
-    names = ("vx", "vy") if f.kind == "metric" else ("wx", "wy")
-    cols = {"t": f.t, names[0]: f.v[:, 0], names[1]: f.v[:, 1], "height": f.height}
-    if not np.isnan(f.quality).all():
-        cols["quality"] = f.quality
-    write_table(d / "flow.csv", cols)
+    if log.imu is not None:
+        g, a = log.imu.gyro, log.imu.accel
+        write_table(
+            d / "imu.csv",
+            {
+                "t": log.imu.t,
+                "gx": g[:, 0],
+                "gy": g[:, 1],
+                "gz": g[:, 2],
+                "ax": a[:, 0],
+                "ay": a[:, 1],
+                "az": a[:, 2],
+            },
+        )
+    if (f := log.flow) is not None:
+        names = ("vx", "vy") if f.kind == "metric" else ("wx", "wy")
+        cols = {"t": f.t, names[0]: f.v[:, 0], names[1]: f.v[:, 1], "height": f.height}
+        if not np.isnan(f.quality).all():
+            cols["quality"] = f.quality
+        write_table(d / "flow.csv", cols)
     if log.wheels is not None:
         w = log.wheels
         write_table(

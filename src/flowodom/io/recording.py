@@ -136,6 +136,13 @@ class Recording:
     notes: list[str] = field(default_factory=list)
     expected: dict[str, str] = field(default_factory=dict)  # per stream: what would have fed it
 
+    def validate(self) -> Recording:
+        """Check every stream it holds (`Log.validate`'s checks). Returns self."""
+        for s in (self.imu, self.flow, self.wheels, self.stationary, self.reference):
+            if s is not None:
+                s.validate()
+        return self
+
     def to_log(self) -> Log:
         """The validated Log; an InputError says which stream is missing and what was found."""
         for name, stream in (("imu", self.imu), ("flow", self.flow)):

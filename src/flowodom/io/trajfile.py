@@ -1,7 +1,10 @@
-"""Trajectory files: flowodom's CSV/Parquet (every column), TUM for evo, and the dispatch to
-the ROS bag / MCAP writer (`rosbag.write_trajectory_bag`).
+"""Trajectory files: flowodom's CSV/Parquet (every column), TUM and KITTI pose files (read
+and, for TUM, written, as evo does), and the dispatch to the ROS bag / MCAP writer.
 
-TUM is `t tx ty tz qx qy qz qw` (scalar last, as evo and the TUM benchmark write it).
+TUM is `t tx ty tz qx qy qz qw` per line (scalar last, as evo and the TUM benchmark write it,
+`#` comments); KITTI is the 12 numbers of a 3x4 pose matrix [R | t] per line, row-major, with
+no time: the line's index stands in for it (one pose per frame). Which one a file is comes
+from its content, whatever its name (TUM files often end in .txt).
 """
 
 from __future__ import annotations
@@ -9,10 +12,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..atomic import write_atomic_text
+from ..errors import InputError
+from ..log import Origin
 from ..trajectory import Trajectory
 from .tables import read_table, write_table
+
+Array = NDArray[np.float64]
 
 FORMATS = ("csv", "tum", "ros1", "ros2", "mcap")
 
@@ -69,7 +77,65 @@ def write_trajectory(
         raise ValueError(f"unknown trajectory format {fmt!r} (one of {', '.join(FORMATS)})")
 
 
-def read_trajectory(path: str | Path) -> Trajectory:
-    """Read a flowodom trajectory CSV/Parquet."""
+def sniff_poses(path: str | Path) -> str | None:
+    """'tum' or 'kitti' from the first line that is not a comment (8 or 12 numbers separated
+    by white space), else None."""
+    try:
+        with Path(path).open("rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return None
+    for raw in head.decode("utf-8", "replace").splitlines():
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        fields = line.split()
+        try:
+            [float(x) for x in fields]
+        except ValueError:
+            return None
+        return {8: "tum", 12: "kitti"}.get(len(fields))
+    return None
+
+
+def read_poses(path: str | Path) -> tuple[Array, Array, Array, Origin]:
+    """A TUM or KITTI file's times (s; KITTI: the line index), positions (m) and attitudes
+    (qw qx qy qz), with the origin for error messages."""
     p = Path(path)
+    fmt = sniff_poses(p)
+    if fmt is None:
+        raise InputError(str(p), "not a TUM (t tx ty tz qx qy qz qw) or KITTI (3x4 pose) file")
+    try:
+        rows = np.loadtxt(p, comments="#", ndmin=2, dtype=np.float64)
+    except (ValueError, OSError) as e:
+        raise InputError(str(p), f"not a {fmt.upper()} file: {e}") from None
+    want = 8 if fmt == "tum" else 12
+    if rows.shape[1] != want:
+        raise InputError(str(p), f"{fmt.upper()} rows need {want} numbers, got {rows.shape[1]}")
+    bad = np.argwhere(~np.isfinite(rows))
+    if bad.size:
+        raise InputError(str(p), "value is not finite", row=int(bad[0, 0]) + 1, row_name="line")
+    origin = Origin(str(p), "line", 1)
+    if fmt == "tum":
+        return rows[:, 0], rows[:, 1:4], rows[:, [7, 4, 5, 6]], origin
+    from scipy.spatial.transform import Rotation
+
+    m = rows.reshape(-1, 3, 4)
+    quat = Rotation.from_matrix(m[:, :, :3]).as_quat(scalar_first=True)
+    return np.arange(len(rows), dtype=np.float64), m[:, :, 3].copy(), quat, origin
+
+
+def read_trajectory(path: str | Path) -> Trajectory:
+    """A trajectory from a flowodom CSV/Parquet file (every column), or a TUM or KITTI pose
+    file (poses only: covariance, speed and extras unknown, NaN)."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(str(p), "is a directory, not a trajectory file (expected .csv, TUM...)")
+    if p.suffix != ".parquet" and sniff_poses(p) is not None:
+        t, pos, quat, _ = read_poses(p)
+        from ..quat import rpy_from_quat
+
+        n = len(t)
+        nan = np.full(n, np.nan)
+        return Trajectory(t, pos, quat, rpy_from_quat(quat), nan, np.full((n, 21), np.nan))
     return Trajectory.from_columns(read_table(p, ("t",)), str(p))

@@ -24,7 +24,7 @@ from ..errors import ConfigError, InputError
 from ..io import write_log_dir
 from ..io.tables import read_table, write_table
 from ..log import Log, Origin, ReferenceStream
-from ..rotations import rpy_from_quat
+from ..quat import rpy_from_quat
 from . import sensors
 from .params import IDEAL, PRESETS, Params, parameter_table, parse_set, preset_names, resolve
 from .sensors import flow_scale, gauss_markov, gm_allan_var, imu_errors
