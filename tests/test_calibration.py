@@ -223,7 +223,8 @@ def test_fallback_to_the_manual_curve_and_to_one_at_an_unseen_height():
 
 def test_manual_scale_and_its_covariance():
     # A constant curve s = 1.25 with known variance: speed = flow / s, and the along-track
-    # variance grows at sigma_V^2 + 2 tau var(s) / s^2 V^2 per second.
+    # variance is sigma_V^2 t plus the Gauss-Markov scale error's integral, stationary from the
+    # start: V^2 var(s) / s^2 2 tau^2 (t / tau - 1 + exp(-t / tau)).
     curve = cal.ScaleCurve(
         np.array([1.25, 0.0, 0.0]),
         np.diag([1e-4, 0.0, 0.0]),
@@ -238,10 +239,15 @@ def test_manual_scale_and_its_covariance():
     tr = res.trajectory
     np.testing.assert_allclose(tr.speed, 0.5, rtol=1e-12)
     var_s = 1e-4 + 0.01**2
-    rate = 0.01**2 + 2 * 20 * var_s / 1.25**2 * 0.5**2
     pxx = tr.cov_entry("x", "x")
-    slope = (pxx[-1] - pxx[100]) / (tr.t[-1] - tr.t[100])
-    assert slope == pytest.approx(rate, rel=1e-9)
+    moving = tr.speed > 0.0
+    t = tr.t[moving] - tr.t[moving][0]
+    tau = 20.0
+    gm = 2 * tau**2 * (t / tau - 1 + np.exp(-t / tau))
+    want = 0.01**2 * t + var_s / 1.25**2 * 0.5**2 * gm
+    growth = pxx[moving] - pxx[moving][0]
+    # First order in dt / tau (0.01 s / 20 s): the discrete step's only approximation.
+    np.testing.assert_allclose(growth[100:], want[100:], rtol=2e-3)
     np.testing.assert_allclose(tr.extra["scale_std"], math.sqrt(var_s), rtol=1e-12)
     assert res.warnings == ()
 

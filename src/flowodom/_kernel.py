@@ -33,7 +33,7 @@ _OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False, "fastmath": {"contract
 _PACKAGE = Path(__file__).parent
 _STAMP = _PACKAGE / "__pycache__" / "kernel-sources.json"
 # `from . import a, b as c`, `from .x.y import z`, `from .. import p as P`: relative imports.
-_IMPORT = re.compile(r"^\s*from\s+(\.+)([\w.]*)\s+import\s+\(?([^)\n]*)", re.MULTILINE)
+_IMPORT = re.compile(r"^\s*from\s+(\.+)([\w.]*)\s+import\s+(\([^)]*\)|[^\n]*)", re.MULTILINE)
 
 
 def kernel(*, inline: bool = False, nogil: bool = False) -> Callable[[F], F]:
@@ -54,18 +54,21 @@ def _module_file(base: Path, name: str) -> Path | None:
 
 
 def _imports(path: Path, text: str) -> set[Path]:
-    """The package modules a module imports relatively (each `from . import a` name that is a
-    module counts, as does the package's __init__)."""
+    """The package modules a module imports relatively: each imported name that is a module,
+    and the module (or package __init__) that any other imported name is defined in."""
     out: set[Path] = set()
     for dots, mod, names in _IMPORT.findall(text):
         base = path.parent
         for _ in range(len(dots) - 1):
             base = base.parent
-        if (f := _module_file(base, mod)) is not None:
-            out.add(f)
-        for name in names.split(","):
-            sub = name.split(" as ")[0].strip()
-            if sub and (f := _module_file(base, f"{mod}.{sub}" if mod else sub)) is not None:
+        for name in names.strip("()").replace("\n", " ").split(","):
+            sub = name.split(" as ")[0].split("#")[0].strip()
+            if not sub:
+                continue
+            f = _module_file(base, f"{mod}.{sub}" if mod else sub)
+            if f is None:
+                f = _module_file(base, mod)  # an attribute of that module
+            if f is not None:
                 out.add(f)
     return {p for p in out if _PACKAGE in p.parents or p.parent == _PACKAGE}
 

@@ -22,7 +22,7 @@ from . import stationary, tilt
 from ._kernel import kernel
 from .constants import PLANETS
 from .errors import ConfigError
-from .rotations import euler, quat_mul_rotvec, set_euler
+from .rotations import euler, matrix_from_quat, quat_from_rpy, quat_mul_rotvec, set_euler
 
 Array = NDArray[np.float64]
 
@@ -64,6 +64,34 @@ def attitude_at(st: Array, t: float, out: Array, p: int) -> None:
             out[p + i] = st[S.Q + i]
 
 
+def imu_rotation(cfg: Mapping[str, Mapping[str, Any]]) -> Array:
+    """The rotation IMU frame -> body frame of `[imu] mount_rpy_deg` (3x3)."""
+    roll, pitch, yaw = np.radians(cfg["imu"]["mount_rpy_deg"])
+    return matrix_from_quat(quat_from_rpy(roll, pitch, yaw))
+
+
+@kernel(inline=True)
+def imu_to_body(prm: Array, d: Array) -> None:
+    """An IMU payload d (gyro rad/s, accel m/s^2, IMU frame) into the body frame in place:
+    rotated by the mounting, and the accelerometer's centripetal acceleration w x (w x r)
+    at its lever arm r removed (its tangential part needs the angular acceleration, which a
+    single sample does not have: a few mm/s^2 for a 0.1 m arm at 1 rad/s^2)."""
+    if prm[P.IMU_ON] == 0.0:
+        return
+    r = P.R_BI
+    for k in (0, 3):
+        x, y, z = d[k], d[k + 1], d[k + 2]
+        d[k] = prm[r] * x + prm[r + 1] * y + prm[r + 2] * z
+        d[k + 1] = prm[r + 3] * x + prm[r + 4] * y + prm[r + 5] * z
+        d[k + 2] = prm[r + 6] * x + prm[r + 7] * y + prm[r + 8] * z
+    wx, wy, wz = d[0], d[1], d[2]
+    lx, ly, lz = prm[P.IMU_LEVER], prm[P.IMU_LEVER + 1], prm[P.IMU_LEVER + 2]
+    cx, cy, cz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx  # w x r
+    d[3] -= wy * cz - wz * cy
+    d[4] -= wz * cx - wx * cz
+    d[5] -= wx * cy - wy * cx
+
+
 def tilt_from_accel(accel: Array) -> tuple[float, float]:
     """Roll and pitch (rad) from a mean specific force (m/s^2, body frame) at rest."""
     ax, ay, az = (float(v) for v in np.mean(np.atleast_2d(accel), axis=0))
@@ -84,6 +112,11 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
     imu_rate_hz is the nominal IMU rate the tilt filter is designed for; needs P.GYRO_VAR.
     """
     a = cfg["attitude"]
+    imu = cfg["imu"]
+    if any(imu["mount_rpy_deg"]) or any(imu["lever_arm_m"]):
+        prm[P.IMU_ON] = 1.0
+        prm[P.R_BI : P.R_BI + 9] = imu_rotation(cfg).ravel()
+        prm[P.IMU_LEVER : P.IMU_LEVER + 3] = imu["lever_arm_m"]
     rate, _ = planet(cfg)
     lat = math.radians(cfg["site"]["latitude_deg"])
     known = math.isfinite(lat)

@@ -128,10 +128,12 @@ def _run(
         # Nothing to fit: the online run already used the fallback everywhere.
         note = "speed scale: no calibration window accepted, so no batch fit"
         return replace(first, warnings=(note, *first.warnings))
-    # The heights the estimator used (an angular sensor's may differ from the log's column).
+    # The heights the estimator used (an angular sensor's may differ from the log's column),
+    # and the image rates a manual curve over rate falls back at.
     seen = first.trajectory
     heights = np.interp(log.flow.t, seen.t, seen.extra["height"])
-    result = _replay(log, cfg, calibration, progress, batch=(fit, heights))
+    rates = np.interp(log.flow.t, seen.t, seen.extra["flow_rate"])
+    result = _replay(log, cfg, calibration, progress, batch=(fit, heights, rates))
     return replace(result, calibration=fit)
 
 
@@ -171,7 +173,7 @@ def _replay(
     cfg: Config,
     calibration: Calibration | None,
     progress: bool | None,
-    batch: tuple[Calibration, Array] | None = None,
+    batch: tuple[Calibration, Array, Array] | None = None,
 ) -> RunResult:
     if cfg["flow"]["kind"] != log.flow.kind:
         raise ConfigError(
@@ -185,7 +187,8 @@ def _replay(
     st = initial_state(pose)
     prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
     if batch is not None:
-        scales = batch_scales(batch[0], log.flow.t, batch[1], prm, cfg["speed"]["condition"])
+        fit, heights, rates = batch
+        scales = batch_scales(fit, log.flow.t, heights, prm, cfg["speed"]["condition"], rates)
         flow = np.ascontiguousarray(np.column_stack([data[2][:, : S.FLOW_SCALE], *scales]))
         data = (data[0], data[1], flow, data[3], data[4])
     if cfg["reference"]["use_attitude"]:

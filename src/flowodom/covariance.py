@@ -14,6 +14,15 @@ n_V the speed noise (density sigma_V) along the velocity directions N, n_w the g
 which is eq. 6's G Q G^T with its typesetting slips corrected. Exact discretisations compose, so
 stepping at flow times equals stepping at every IMU sample; on straight constant-speed motion the
 planar block is eq. 7 exactly.
+
+The velocity scale (eq. 8) is known only to its calibration's uncertainty, and that error
+persists: it is a seventh error state s (relative scale error), first-order Gauss-Markov with
+correlation time tau, d(dp)/dt = ... + v s, ds/dt = -s / tau + n_s. Over a short drive it is a
+constant error (position error s times the displacement, which stays bounded on a loop); over
+a long one a random walk in distance of density 2 tau sigma_s^2 V^2. `propagate_scale` adds its
+terms: with u = P_ps - dt [v]x P_ts, P_pp += dt (u v^T + v u^T) + dt^2 P_ss v v^T,
+P_pt += dt v P_ts^T, then P_ps = phi (u + dt P_ss v), P_ts = phi P_ts and
+P_ss = phi^2 P_ss + sigma_s^2 (1 - phi^2), phi = exp(-dt / tau).
 """
 
 from __future__ import annotations
@@ -162,3 +171,55 @@ def _pt(p: Array, o: int, i: int, j: int, inc: float) -> None:
     v = p[o + 6 * i + j + 3] + inc
     p[o + 6 * i + j + 3] = v
     p[o + 6 * (j + 3) + i] = v
+
+
+@kernel(inline=True)
+def propagate_scale(p: Array, o: int, c: int, ov: int, dt: float, phi: float, q_ss: float) -> None:
+    """Add the scale error's terms to the 6x6 covariance at p[o:o+36] over dt (s), and
+    propagate its covariance p[c:c+7] (with position, with attitude, its variance): see the
+    module doc. p[ov:ov+3] is the world velocity (m/s), phi the Gauss-Markov decay over dt,
+    q_ss the variance it gains. Call after `propagate` (the terms use the old p[c:])."""
+    if dt <= 0.0:
+        return
+    vx, vy, vz = p[ov], p[ov + 1], p[ov + 2]
+    t0, t1, t2 = p[c + 3], p[c + 4], p[c + 5]
+    sss = p[c + 6]
+    u0 = p[c] - dt * (vy * t2 - vz * t1)
+    u1 = p[c + 1] - dt * (vz * t0 - vx * t2)
+    u2 = p[c + 2] - dt * (vx * t1 - vy * t0)
+    d2s = dt * dt * sss
+    _pp(p, o, 0, 0, dt * 2.0 * u0 * vx + d2s * vx * vx)
+    _pp(p, o, 0, 1, dt * (u0 * vy + vx * u1) + d2s * vx * vy)
+    _pp(p, o, 0, 2, dt * (u0 * vz + vx * u2) + d2s * vx * vz)
+    _pp(p, o, 1, 1, dt * 2.0 * u1 * vy + d2s * vy * vy)
+    _pp(p, o, 1, 2, dt * (u1 * vz + vy * u2) + d2s * vy * vz)
+    _pp(p, o, 2, 2, dt * 2.0 * u2 * vz + d2s * vz * vz)
+    _pt(p, o, 0, 0, dt * vx * t0)
+    _pt(p, o, 0, 1, dt * vx * t1)
+    _pt(p, o, 0, 2, dt * vx * t2)
+    _pt(p, o, 1, 0, dt * vy * t0)
+    _pt(p, o, 1, 1, dt * vy * t1)
+    _pt(p, o, 1, 2, dt * vy * t2)
+    _pt(p, o, 2, 0, dt * vz * t0)
+    _pt(p, o, 2, 1, dt * vz * t1)
+    _pt(p, o, 2, 2, dt * vz * t2)
+    p[c] = phi * (u0 + dt * sss * vx)
+    p[c + 1] = phi * (u1 + dt * sss * vy)
+    p[c + 2] = phi * (u2 + dt * sss * vz)
+    p[c + 3] = phi * t0
+    p[c + 4] = phi * t1
+    p[c + 5] = phi * t2
+    p[c + 6] = phi * phi * sss + q_ss
+
+
+@kernel(inline=True)
+def fix_altitude(p: Array, o: int, c: int, var: float) -> None:
+    """The altitude is set, not propagated ([motion] vertical = hold or range): its row and
+    column of the covariance at p[o:o+36] (and its covariance with the scale error at p[c:])
+    become 0 but for its variance `var` (m^2). The result is the marginal of the other states
+    beside an independent altitude: still symmetric positive semi-definite."""
+    for j in range(6):
+        p[o + 12 + j] = 0.0
+        p[o + 6 * j + 2] = 0.0
+    p[o + 14] = var
+    p[c + 2] = 0.0

@@ -20,7 +20,7 @@ from . import parameters as P
 from . import state as S
 from ._kernel import kernel
 from .calibration import online, scale
-from .covariance import propagate
+from .covariance import fix_altitude, propagate, propagate_scale
 from .rotations import euler_jacobian, fast_atan2, rotation_matrix
 from .trajectory import Trajectory
 
@@ -85,6 +85,7 @@ def _write_row(st: Array, t: float, out: Array, k: int) -> None:
     out[k, S.OUT_SCALE] = st[S.SCALE]
     out[k, S.OUT_SCALE_STD] = math.sqrt(st[S.SCALE_VAR])
     out[k, S.OUT_SCALE_SOURCE] = st[S.SCALE_SRC]
+    out[k, S.OUT_FLOW_RATE] = st[S.RATE_LP]
 
 
 @kernel()
@@ -95,7 +96,8 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     tilt.refresh(st, prm)
     if prm[P.ANGULAR] > 0.0 and not speed.angular_to_metric(prm, st, t, d):
         return 0
-    s, s_var, s_src = scale.flow_scale(st, prm, d)
+    rate = speed.image_rate(st, t, d[S.FLOW_V], d[S.FLOW_V + 1], d[S.FLOW_H])
+    s, s_var, s_src = scale.flow_scale(st, prm, d, rate)
     speed.body_velocity(prm, st, d[S.FLOW_V] / s, d[S.FLOW_V + 1] / s)
     spd = speed.signed_speed(prm, st)
     st[S.FLOW_RAW_SPEED] = abs(spd)
@@ -112,21 +114,28 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
             st[vw + i] = st[r + 3 * i] * st[S.W_VB] + st[r + 3 * i + 1] * st[S.W_VB + 1]
         else:
             st[vw + i] = spd * st[r + 3 * i]
-    if prm[P.ANGULAR] > 0.0:
+    vertical = prm[P.VERTICAL]
+    if vertical == speed.VERTICAL_HOLD:
+        st[vw + 2] = 0.0
+    elif prm[P.ANGULAR] > 0.0 and vertical == speed.VERTICAL_INTEGRATE:
         speed.along_axis_velocity(prm, st)
     # Covariance over the interval since the last flow sample, with that sample's velocity;
-    # a clamped attitude integrates no gyro noise.
+    # a clamped attitude integrates no gyro noise. The scale error's terms use the scale the
+    # last sample had, as the velocity does.
     held_still = st[S.STAT_HELD] > 0.0 and prm[P.CLAMP_RATE] > 0.0
+    dt = t - st[S.T_COV]
     propagate(
         st,
         S.COV,
         S.VEL,
         S.AXES,
         holonomic,
-        t - st[S.T_COV],
-        prm[P.SPEED_VAR] + scale.scale_noise(st, prm),
+        dt,
+        prm[P.SPEED_VAR],
         0.0 if held_still else prm[P.GYRO_VAR],
     )
+    phi, q_ss = scale.scale_error(st, prm, dt)
+    propagate_scale(st, S.COV, S.SCALE_COV, S.VEL, dt, phi, q_ss)
     tilt.bound_tilt_covariance(st, prm)
     st[S.T_COV] = t
     st[S.STAT_HELD] = st[S.STATIONARY]
@@ -134,6 +143,12 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
         h = 0.5 * (t - st[S.T_FLOW])
         for i in range(3):
             st[S.POS + i] += h * (st[vw + i] + st[S.VEL + i])
+    if vertical != speed.VERTICAL_INTEGRATE:
+        z, z_var = speed.altitude(prm, st, d[S.FLOW_H])
+        if not math.isnan(z):
+            st[S.POS + 2] = z
+        if not math.isnan(z_var):
+            fix_altitude(st, S.COV, S.SCALE_COV, z_var)
     for i in range(3):
         st[S.VEL + i] = st[vw + i]
     for i in range(3):
@@ -144,6 +159,9 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     st[S.HAS_FLOW] = 1.0
     st[S.HEIGHT] = d[S.FLOW_H]
     st[S.QUALITY] = d[S.FLOW_QUALITY]
+    if st[S.HAS_FLOW] == 0.0 or st[S.SCALE] == 0.0:
+        # The calibration's error is there from the first sample: its stationary variance.
+        st[S.SCALE_COV + 6] = s_var / (s * s) if s_var > 0.0 and s > 0.0 else 0.0
     st[S.SCALE] = s
     st[S.SCALE_VAR] = s_var
     st[S.SCALE_SRC] = s_src
@@ -163,6 +181,7 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
         st[S.T_COV] = t
     online.advance(st, prm, t)
     if kind == S.EV_IMU:
+        attitude.imu_to_body(prm, d)
         online.on_imu(st, prm, t, d[2])
         attitude.imu_update(st, prm, t, d[0], d[1], d[2], d[3], d[4], d[5])
         return 0

@@ -12,6 +12,8 @@ from .state import _Layout
 _p = _Layout()
 # Velocity model and flow sensor (odometry.make_params, speed.py).
 HOLONOMIC = _p.field("HOLONOMIC")  # 1: holonomic velocity model
+VERTICAL = _p.field("VERTICAL")  # [motion] vertical: speed.VERTICAL_*
+RANGE_VAR = _p.field("RANGE_VAR")  # variance of a range reading (m^2)
 R_BS = _p.field("R_BS", 9)  # rotation sensor->body, row-major 3x3
 LEVER = _p.field("LEVER", 3)  # sensor lever arm in the body frame (m)
 FWD = _p.field("FWD", 3)  # body-frame direction of the sensor axis nearest to forward
@@ -24,6 +26,10 @@ ANG_SCALE = _p.field("ANG_SCALE")  # multiplies the logged rate (calibration)
 ANG_GYRO = _p.field("ANG_GYRO")  # 1: remove the body rotation rate (gyro compensation)
 FIXED_HEIGHT = _p.field("FIXED_HEIGHT")  # fixed height above ground (m); 0: the logged range
 MIN_HEIGHT = _p.field("MIN_HEIGHT")  # range along the optical axis below which a sample drops
+# [imu] mounting (attitude.fill_params): applied to every IMU sample first.
+IMU_ON = _p.field("IMU_ON")  # 1: rotate (and move) the IMU into the body frame
+R_BI = _p.field("R_BI", 9)  # rotation IMU->body, row-major 3x3
+IMU_LEVER = _p.field("IMU_LEVER", 3)  # IMU position in the body frame (m)
 # The speed measured (speed.fill_params): source and stationary clamp, the wheels' slip.
 SPEED_SOURCE = _p.field("SPEED_SOURCE")  # 0: flow, 1: wheels
 CLAMP_STATIONARY = _p.field("CLAMP_STATIONARY")  # 1: speed = 0 while stationary
@@ -56,6 +62,7 @@ STAT_ENTER_S = _p.field("STAT_ENTER_S")
 # [speed] scale and the manual curve (calibration.scale.fill_params).
 SCALE_MODE = _p.field("SCALE_MODE")  # calibration.scale.MODE_*
 SCALE_TAU = _p.field("SCALE_TAU")  # correlation time of the scale error (s), for the covariance
+MANUAL_VAR = _p.field("MANUAL_VAR")  # what the manual curve is a function of: curves.VAR_*
 UNIT_VAR = _p.field("UNIT_VAR")  # scale variance where no calibration applies (scale 1 used)
 MANUAL_OK = _p.field("MANUAL_OK")  # 1: a manual curve s(h) = c0 + c1 h + c2 h^2 is loaded
 MANUAL_C = _p.field("MANUAL_C", 3)

@@ -26,6 +26,12 @@ Array = NDArray[np.float64]
 # The optical axis must be within acos(0.1) = 84 deg of the vertical: beyond that the ground is
 # out of sight, and the velocity along the axis cannot be set from the height's rate.
 MIN_AXIS_COS = 0.1
+# [motion] vertical: how the altitude is known.
+VERTICAL_INTEGRATE, VERTICAL_HOLD, VERTICAL_RANGE = 0.0, 1.0, 2.0
+VERTICAL = {"integrate": VERTICAL_INTEGRATE, "hold": VERTICAL_HOLD, "range": VERTICAL_RANGE}
+# The image-motion rate a calibration curve may be a function of, low-passed over this (s): a
+# count of PMW3901 motion jitters from sample to sample; the scale it shows does not.
+RATE_LOWPASS_S = 1.0
 
 
 @kernel(inline=True)
@@ -100,11 +106,13 @@ def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
     r20 = 2.0 * (qx * qz - qw * qy)
     r21 = 2.0 * (qy * qz + qw * qx)
     r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    c = -s * (r20 * prm[r + 2] + r21 * prm[r + 5] + r22 * prm[r + 8])
+    c = axis_cos(prm, r20, r21, r22)
     if c < MIN_AXIS_COS:  # looking nearly sideways: the ground is out of sight
         return False
     # Range along the tilted optical axis <-> height above flat ground: h = range * cos(tilt).
     rng = prm[P.FIXED_HEIGHT] / c if prm[P.FIXED_HEIGHT] > 0.0 else d[2]
+    # The first reading places the ground, even one too close to focus (on the pad).
+    place_ground(prm, st, rng, c, r20, r21, r22)
     if not rng >= prm[P.MIN_HEIGHT]:
         return False
     h = rng * c
@@ -165,3 +173,63 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], wheel_slip: fl
     if math.isnan(slip):
         slip = wheel_slip if math.isfinite(wheel_slip) else 0.0
     prm[P.WHEEL_SLIP] = slip
+
+
+@kernel(inline=True)
+def axis_cos(prm: Array, r20: float, r21: float, r22: float) -> float:
+    """cos(tilt) of the optical axis (facing the ground) for the body-to-world rotation whose
+    bottom row is (r20, r21, r22)."""
+    r = P.R_BS
+    s = 1.0 if prm[r + 8] <= 0.0 else -1.0
+    return -s * (r20 * prm[r + 2] + r21 * prm[r + 5] + r22 * prm[r + 8])
+
+
+@kernel(inline=True)
+def place_ground(
+    prm: Array, st: Array, rng: float, c: float, r20: float, r21: float, r22: float
+) -> None:
+    """[motion] vertical = range: the flat ground's height from the first range reading (m,
+    along the optical axis, cos(tilt) c) at the current position, once; its variance is the
+    altitude's there plus one reading's."""
+    if prm[P.VERTICAL] != VERTICAL_RANGE or not math.isnan(st[S.GROUND_Z]):
+        return
+    if not c >= MIN_AXIS_COS or not math.isfinite(rng):
+        return
+    lz = r20 * prm[P.LEVER] + r21 * prm[P.LEVER + 1] + r22 * prm[P.LEVER + 2]
+    st[S.GROUND_Z] = st[S.POS + 2] + lz - rng * c
+    st[S.GROUND_VAR] = st[S.COV + 14] + prm[P.RANGE_VAR] * c * c
+
+
+@kernel(inline=True)
+def altitude(prm: Array, st: Array, rng: float) -> tuple[float, float]:
+    """The altitude (m) and its variance (m^2) the flow sample sets by `[motion] vertical`
+    (after its position step, st[S.W_R:] its attitude): hold keeps the altitude (NaN) at its
+    start variance; range puts the body over the ground by the range (m, along the optical
+    axis); NaN where nothing is set (integrate, or no ground in sight)."""
+    mode = prm[P.VERTICAL]
+    if mode == VERTICAL_HOLD:
+        return math.nan, st[S.Z_VAR0]
+    if mode != VERTICAL_RANGE:
+        return math.nan, math.nan
+    r = S.W_R
+    r20, r21, r22 = st[r + 6], st[r + 7], st[r + 8]
+    c = axis_cos(prm, r20, r21, r22)
+    place_ground(prm, st, rng, c, r20, r21, r22)
+    if not c >= MIN_AXIS_COS or math.isnan(st[S.GROUND_Z]):
+        return math.nan, math.nan
+    lz = r20 * prm[P.LEVER] + r21 * prm[P.LEVER + 1] + r22 * prm[P.LEVER + 2]
+    return st[S.GROUND_Z] + rng * c - lz, st[S.GROUND_VAR] + prm[P.RANGE_VAR] * c * c
+
+
+@kernel(inline=True)
+def image_rate(st: Array, t: float, vx: float, vy: float, rng: float) -> float:
+    """The image-motion rate |v| / range (rad/s) of a flow sample (sensor-frame velocity m/s,
+    range m), low-passed over RATE_LOWPASS_S; kept in st[S.RATE_LP]."""
+    rate = math.sqrt(vx * vx + vy * vy) / rng
+    if math.isnan(st[S.RATE_LP]):
+        st[S.RATE_LP] = rate
+    else:
+        dt = t - st[S.T_RATE]
+        st[S.RATE_LP] += dt / (RATE_LOWPASS_S + dt) * (rate - st[S.RATE_LP])
+    st[S.T_RATE] = t
+    return st[S.RATE_LP]

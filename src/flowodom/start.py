@@ -51,6 +51,8 @@ def make_params(
     imu_rate_hz is the nominal IMU rate (see `nominal_imu_rate`)."""
     prm = np.zeros(P.SIZE)
     prm[P.HOLONOMIC] = 1.0 if cfg["motion"]["model"] == "holonomic" else 0.0
+    prm[P.VERTICAL] = speed.VERTICAL[cfg["motion"]["vertical"]]
+    prm[P.RANGE_VAR] = cfg["flow"]["range_sigma_m"] ** 2
     roll, pitch, yaw = np.radians(cfg["flow"]["mount_rpy_deg"])
     r_bs = matrix_from_quat(quat_from_rpy(roll, pitch, yaw))
     prm[P.R_BS : P.R_BS + 9] = r_bs.ravel()
@@ -107,7 +109,8 @@ def initial_pose(
     else:
         if accel is None or len(accel) == 0:
             raise InputError("[initial] attitude", "needs accelerometer samples for the tilt")
-        roll, pitch = attitude.tilt_from_accel(accel)
+        # In the body frame, as the compiled step sees every sample (`attitude.imu_to_body`).
+        roll, pitch = attitude.tilt_from_accel(np.atleast_2d(accel) @ attitude.imu_rotation(cfg).T)
         quat = quat_from_rpy(roll, pitch, yaw)
     pmode = ini["position"]
     if pmode == "reference" or (pmode == "auto" and reference_position is not None):
@@ -146,6 +149,9 @@ def initial_state(pose: InitialPose) -> Array:
     st[S.HEIGHT] = np.nan
     st[S.QUALITY] = np.nan
     st[S.ANG_H] = np.nan
+    st[S.RATE_LP] = np.nan
+    st[S.GROUND_Z] = np.nan
+    st[S.Z_VAR0] = pose.cov[2, 2]
     return st
 
 

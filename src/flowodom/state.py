@@ -110,6 +110,7 @@ OUT_BIAS = _out.field("OUT_BIAS", 3)
 OUT_SCALE = _out.field("OUT_SCALE")
 OUT_SCALE_STD = _out.field("OUT_SCALE_STD")
 OUT_SCALE_SOURCE = _out.field("OUT_SCALE_SOURCE")
+OUT_FLOW_RATE = _out.field("OUT_FLOW_RATE")
 OUT_WIDTH = _out.size
 OUT_EXTRA = OUT_HEIGHT  # the per-sample extras follow the pose and its covariance
 EXTRA_COLUMNS = (
@@ -122,6 +123,7 @@ EXTRA_COLUMNS = (
     "scale",
     "scale_std",
     "scale_source",
+    "flow_rate",
 )
 
 # ---- the state vector -------------------------------------------------------------------------
@@ -166,6 +168,12 @@ AXES = _s.field("AXES", 6)  # world directions of body x and y at the last flow 
 T_COV = _s.field("T_COV")  # time the covariance refers to (s)
 # 6x6 covariance of [position (3), attitude error (3, world-frame small angles)], row-major
 COV = _s.field("COV", 36)
+# The relative scale error's covariance with position (3) and attitude (3), and its variance:
+# the 7th state of the covariance, a first-order Gauss-Markov error (covariance.py).
+SCALE_COV = _s.field("SCALE_COV", 7)
+Z_VAR0 = _s.field("Z_VAR0")  # [motion] vertical = hold: the altitude's variance at the start
+GROUND_Z = _s.field("GROUND_Z")  # vertical = range: the ground plane's height (m), nan: not yet
+GROUND_VAR = _s.field("GROUND_VAR")  # its variance (m^2)
 STAT_HELD = _s.field("STAT_HELD")  # stationary verdict at the last flow sample (covariance)
 NOUT = _s.field("NOUT")  # number of output rows written
 HEIGHT = _s.field("HEIGHT")  # last flow height (m)
@@ -180,6 +188,9 @@ SCALE_SRC = _s.field("SCALE_SRC")  # where it came from (calibration.scale.SRC_*
 ANG_H = _s.field("ANG_H")  # height above ground (m), nan before the first sample
 ANG_T = _s.field("ANG_T")  # its time (s)
 ANG_VZ = _s.field("ANG_VZ")  # vertical velocity from the height change (m/s)
+# The image-motion rate |flow| / range (rad/s), low-passed (speed.py): a calibration variable.
+RATE_LP = _s.field("RATE_LP")  # nan before the first flow sample
+T_RATE = _s.field("T_RATE")
 # The scale for each flow sample (calibration/scale.py): fallbacks counted for the warnings.
 SCALE_N_FALLBACK = _s.field("SCALE_N_FALLBACK")  # samples that fell back to the manual curve
 SCALE_N_UNIT = _s.field("SCALE_N_UNIT")  # samples that used scale 1 for want of any calibration

@@ -199,7 +199,7 @@ def _split_points(h: Array, s: Array, degree: int, min_size: int) -> list[int]:
     return sorted(cuts)
 
 
-def _height_degree(h: Array, bandwidth: float, most: int = 1) -> int:
+def height_degree(h: Array, bandwidth: float, most: int = 1) -> int:
     """Polynomial degree in height the points at heights h (m) support: up to `most`, and
     one less than the groups of heights they sit at (in sorted order, a height more than
     half a bandwidth above its group's first starts a new one); 0 when they spread over less
@@ -215,12 +215,12 @@ def _height_degree(h: Array, bandwidth: float, most: int = 1) -> int:
     return max(0, min(most, groups - 1))
 
 
-def _robust_curve(h: Array, s: Array, degree: int) -> ScaleCurve:
+def robust_curve(h: Array, s: Array, degree: int, variable: str = "height") -> ScaleCurve:
     """fit_curve without the points more than CLIP_SIGMA robust sigma off the curve (a slip
     burst the heuristics let through), refitted until none is left out anew."""
     keep = np.ones(len(s), dtype=bool)
     for _ in range(10):  # converges in two or three; the cap stops a two-state cycle
-        c = fit_curve(h[keep], s[keep], degree=degree)
+        c = fit_curve(h[keep], s[keep], degree=degree, variable=variable)
         r = s - c(h)
         # The residuals' own scale about the curve (they are centred on it by the fit).
         sigma = robust_sigma(r[keep], centre=0.0)
@@ -242,7 +242,7 @@ def _residuals(h: Array, s: Array, cuts: list[int], bandwidth: float) -> Array:
     """s about each piece's own least-squares curve in height h (pieces between `cuts`)."""
     return np.concatenate(
         [
-            s[a:b] - fit_curve(h[a:b], s[a:b], degree=_height_degree(h[a:b], bandwidth))(h[a:b])
+            s[a:b] - fit_curve(h[a:b], s[a:b], degree=height_degree(h[a:b], bandwidth))(h[a:b])
             for a, b in zip(cuts[:-1], cuts[1:], strict=True)
         ]
     )
@@ -274,7 +274,7 @@ def _moving_windows(windows: Windows, bandwidth: float) -> tuple[_Moving, int]:
     idx = idx[np.argsort(windows.column("t_start")[idx], kind="stable")]
     t0, t1 = windows.column("t_start")[idx], windows.column("t_end")[idx]
     h, s = windows.column("height")[idx], scale[idx]
-    deg = _height_degree(h, bandwidth)
+    deg = height_degree(h, bandwidth)
     trend = fit_curve(h, s, degree=deg)(h)
     s_robust = _winsorized(s - trend) + trend
     trusted = windows.accepted[idx]
@@ -314,8 +314,8 @@ def _piece_curve(
     # the accepted windows than hills); what it has been counts as the untrusted level's error.
     bias_var = float(np.mean(np.square(offsets))) if offsets else UNTRUSTED_SIGMA**2
     curve = _with_level_var(
-        _robust_curve(
-            mv.h[use], (mv.s if good else mv.s_robust)[use], _height_degree(mv.h[use], bandwidth)
+        robust_curve(
+            mv.h[use], (mv.s if good else mv.s_robust)[use], height_degree(mv.h[use], bandwidth)
         ),
         noise.level_var(mv.mid[use], mv.mid[a:b]) + (0.0 if good else bias_var),
     )
@@ -372,8 +372,8 @@ def fit_batch(
     # middle, which leaves the least time wrongly assigned.
     edges = [-math.inf, *(0.5 * (mv.t1[a - 1] + mv.t0[a]) for a in cuts[1:-1]), math.inf]
     hs = windows.column("height")[ok]
-    overall = _robust_curve(
-        hs, windows.column("scale")[ok], degree=_height_degree(hs, bandwidth, most=2)
+    overall = robust_curve(
+        hs, windows.column("scale")[ok], degree=height_degree(hs, bandwidth, most=2)
     )
     segments = []
     for i, (a, b) in enumerate(pieces):
@@ -383,9 +383,10 @@ def fit_batch(
 
 
 def batch_scales(
-    cal: Calibration, t: Array, height: Array, prm: Array, condition: str
+    cal: Calibration, t: Array, height: Array, prm: Array, condition: str, rate: Array | None = None
 ) -> tuple[Array, Array, Array]:
-    """Scale, variance and source per flow sample (times t s, heights m) from a batch fit.
+    """Scale, variance and source per flow sample (times t s, heights m, image rates rad/s for
+    a manual fallback over rate) from a batch fit.
 
     Within a segment's heights its curve applies (variance: the curve's coefficient
     covariance). Beyond them, within the heights of the fit's curve over all accepted points
@@ -424,7 +425,15 @@ def batch_scales(
             done[cand[ok]] = True
     rest = np.flatnonzero(~done)
     fb = np.empty((3, len(rest)))
-    fallback_scales(prm, np.ascontiguousarray(height[rest]), fb[0], fb[1], fb[2])
+    rates = np.zeros(len(t)) if rate is None else rate
+    fallback_scales(
+        prm,
+        np.ascontiguousarray(height[rest]),
+        np.ascontiguousarray(rates[rest]),
+        fb[0],
+        fb[1],
+        fb[2],
+    )
     scale[rest], var[rest], src[rest] = fb
     return scale, var, src
 

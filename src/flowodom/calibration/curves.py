@@ -29,7 +29,10 @@ class ScaleCurve:
     """s(h) = c0 + c1 h + c2 h^2 fitted to points (height m, scale), valid over height_range.
 
     `covariance` is the coefficients' (3x3, zero rows for unused degrees), `residual_std` the
-    scatter of the points about the curve.
+    scatter of the points about the curve. `variable` is what h is: "height" (m, the paper's
+    s(h)), or "rate", the image-motion rate (rad/s) an angular sensor's response bends with
+    (fitted against a reference, `calibration.reference`); `heights` and `height_range` then
+    hold rates.
     """
 
     coefficients: Array
@@ -39,6 +42,7 @@ class ScaleCurve:
     heights: Array
     scales: Array
     labels: tuple[str, ...] = ()
+    variable: str = "height"
 
     def __call__(self, h: Array | float) -> Array:
         """Scale at heights h (m), clamped into the fitted range."""
@@ -66,10 +70,11 @@ def fit_curve(
     scales: Sequence[float] | Array,
     labels: Sequence[str] = (),
     degree: int = 2,
+    variable: str = "height",
 ) -> ScaleCurve:
     """Least-squares polynomial s(h) of at most `degree` (lower when the points cannot support
     it: degree + 2 points at degree + 1 distinct heights are needed so a residual variance
-    remains), with covariance sigma^2 (X^T X)^-1."""
+    remains), with covariance sigma^2 (X^T X)^-1; h is the `variable` (ScaleCurve)."""
     h = np.asarray(heights, dtype=np.float64)
     s = np.asarray(scales, dtype=np.float64)
     if h.size == 0:
@@ -93,6 +98,7 @@ def fit_curve(
         heights=h,
         scales=s,
         labels=tuple(labels),
+        variable=variable,
     )
 
 
@@ -146,6 +152,9 @@ def _curve_table(c: ScaleCurve) -> dict[str, Any]:
         "points_scale": [float(x) for x in c.scales],
         "points_residual": [float(x) for x in c.residuals],
         "points_label": list(c.labels),
+        # h is this: "height" (m) or "rate" (image-motion rate, rad/s; the *_m names then
+        # hold rad/s).
+        "variable": c.variable,
     }
 
 
@@ -158,20 +167,24 @@ def _curve_from_table(t: Any, where: str) -> ScaleCurve:
         scales = np.asarray(t.get("points_scale", []), dtype=np.float64)
         labels = tuple(str(x) for x in t.get("points_label", []))
         resid = float(t.get("residual_std", 0.0))
+        variable = str(t.get("variable", "height"))
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(where, f"not a valid scale curve: {e!r}") from None
     if coef.shape != (3,) or cov.shape != (3, 3) or heights.shape != scales.shape:
         raise InputError(where, "coefficients need 3 numbers and covariance 3x3")
     if not (np.all(np.isfinite(coef)) and np.all(np.isfinite(cov)) and lo <= hi):
         raise InputError(where, "coefficients, covariance and height range must be finite")
-    return ScaleCurve(coef, cov, resid, (lo, hi), heights, scales, labels)
+    if variable not in ("height", "rate"):
+        raise InputError(where, f"variable {variable!r} is not height or rate")
+    return ScaleCurve(coef, cov, resid, (lo, hi), heights, scales, labels, variable)
 
 
 def calibration_to_toml(cal: Calibration) -> dict[str, Any]:
     doc: dict[str, Any] = {
         "format": "flowodom-calibration",
         "version": 1,
-        "model": "s(h) = c0 + c1 h + c2 h^2, h in m, clamped into height_range_m",
+        "model": "s(h) = c0 + c1 h + c2 h^2, h the curve's variable (height in m, or image "
+        "rate in rad/s), clamped into height_range_m",
         "condition": {name: _curve_table(c) for name, c in cal.curves.items()},
     }
     if cal.wheels is not None:

@@ -4,9 +4,10 @@
 `online`: the online fit at the sample's height (`online`), interpolated between the two
 nearest bin centres; where a centre has no local fit, the manual curve, else 1 (counted, so
 the run can warn). `batch`: precomputed per sample by the batch fit (`batch.batch_scales`)
-and carried in the flow payload. The scale's variance enters the covariance through
-`scale_noise`: an error of correlation time tau in s adds 2 tau var(s)/s^2 V^2 to the speed
-noise density squared (docs/calibration.md).
+and carried in the flow payload. A manual curve is a function of height (m) or, for a curve
+fitted against a reference on an angular sensor, of the image-motion rate (rad/s). The
+scale's relative variance is the stationary variance of the covariance's scale error state
+(`scale_error`, `covariance.propagate_scale`; docs/calibration.md).
 """
 
 from __future__ import annotations
@@ -34,16 +35,21 @@ MODE_NONE, MODE_MANUAL, MODE_ONLINE, MODE_BATCH = range(4)
 # as the speed source).
 SOURCES = ("none", "manual", "online", "batch", "unit", "wheels")
 SRC_NONE, SRC_MANUAL, SRC_ONLINE, SRC_BATCH, SRC_UNIT, SRC_WHEELS = range(len(SOURCES))
+# What a manual curve is a function of (`ScaleCurve.variable`): the flow sensor's height, or
+# the image-motion rate an angular sensor's response bends with.
+VAR_HEIGHT, VAR_RATE = 0.0, 1.0
 
 
 @kernel()
-def manual_scale(prm: Array, h: float) -> tuple[float, float]:
-    """The manual curve at height h (m), clamped into its height range: (scale, variance).
+def manual_scale(prm: Array, h: float, rate: float) -> tuple[float, float]:
+    """The manual curve at height h (m) or image rate (rad/s), as the curve's variable says,
+    clamped into its range: (scale, variance).
 
     The variance is the prediction variance of a new run: coefficient covariance plus the
     run-to-run residual variance.
     """
-    hc = min(max(h, prm[P.MANUAL_H]), prm[P.MANUAL_H + 1])
+    x = rate if prm[P.MANUAL_VAR] == VAR_RATE else h
+    hc = min(max(x, prm[P.MANUAL_H]), prm[P.MANUAL_H + 1])
     g0, g1, g2 = 1.0, hc, hc * hc
     s = prm[P.MANUAL_C] + prm[P.MANUAL_C + 1] * g1 + prm[P.MANUAL_C + 2] * g2
     c = P.MANUAL_COV
@@ -56,32 +62,35 @@ def manual_scale(prm: Array, h: float) -> tuple[float, float]:
 
 
 @kernel()
-def fallback_scale(prm: Array, h: float) -> tuple[float, float, float]:
+def fallback_scale(prm: Array, h: float, rate: float) -> tuple[float, float, float]:
     """The manual curve if one is loaded, else scale 1: (scale, variance, source)."""
     if prm[P.MANUAL_OK] > 0.0:
-        s, var = manual_scale(prm, h)
+        s, var = manual_scale(prm, h, rate)
         return s, var, float(SRC_MANUAL)
     return 1.0, prm[P.UNIT_VAR], float(SRC_UNIT)
 
 
 @kernel()
-def fallback_scales(prm: Array, heights: Array, scale: Array, var: Array, src: Array) -> None:
-    """`fallback_scale` at every height (m), into the output arrays."""
+def fallback_scales(
+    prm: Array, heights: Array, rates: Array, scale: Array, var: Array, src: Array
+) -> None:
+    """`fallback_scale` at every height (m) and image rate (rad/s), into the output arrays."""
     for i in range(len(heights)):
-        scale[i], var[i], src[i] = fallback_scale(prm, heights[i])
+        scale[i], var[i], src[i] = fallback_scale(prm, heights[i], rates[i])
 
 
 @kernel(inline=True)
-def _centre(st: Array, prm: Array, j: int) -> tuple[float, float, float]:
+def _centre(st: Array, prm: Array, j: int, rate: float) -> tuple[float, float, float]:
     s, var = online.centre_fit(st, prm, j)
     if math.isnan(s):
-        return fallback_scale(prm, (j + 0.5) * prm[P.ONLINE_BIN])
+        return fallback_scale(prm, (j + 0.5) * prm[P.ONLINE_BIN], rate)
     return s, var, float(SRC_ONLINE)
 
 
 @kernel()
-def scale_at(st: Array, prm: Array, height: float) -> tuple[float, float, float]:
-    """Scale at `height` (m) by the configured mode: (scale, variance, source SRC_*).
+def scale_at(st: Array, prm: Array, height: float, rate: float) -> tuple[float, float, float]:
+    """Scale at `height` (m) and image rate (rad/s) by the configured mode: (scale, variance,
+    source SRC_*).
 
     Online: linear interpolation between the fits at the two nearest bin centres (each the
     local fit or its fallback), source that of the nearer centre.
@@ -90,26 +99,27 @@ def scale_at(st: Array, prm: Array, height: float) -> tuple[float, float, float]
     if mode == MODE_NONE:
         return 1.0, 0.0, float(SRC_NONE)
     if mode != MODE_ONLINE:
-        return fallback_scale(prm, height)
+        return fallback_scale(prm, height, rate)
     u = height / prm[P.ONLINE_BIN] - 0.5
     j0 = min(max(int(math.floor(u)), 0), S.ONLINE_BINS - 2)
     f = min(max(u - j0, 0.0), 1.0)
-    s0, v0, src0 = _centre(st, prm, j0)
-    s1, v1, src1 = _centre(st, prm, j0 + 1)
+    s0, v0, src0 = _centre(st, prm, j0, rate)
+    s1, v1, src1 = _centre(st, prm, j0 + 1, rate)
     return s0 + f * (s1 - s0), v0 + f * (v1 - v0), src0 if f < 0.5 else src1
 
 
 @kernel()
-def flow_scale(st: Array, prm: Array, d: Array) -> tuple[float, float, float]:
-    """The scale for flow payload d (vx vy height quality [scale variance source]); counts
-    fallbacks. Batch mode reads the scale precomputed per sample from d[S.FLOW_SCALE:]."""
+def flow_scale(st: Array, prm: Array, d: Array, rate: float) -> tuple[float, float, float]:
+    """The scale for flow payload d (vx vy height quality [scale variance source]) at image
+    rate `rate` (rad/s); counts fallbacks. Batch mode reads the scale precomputed per sample
+    from d[S.FLOW_SCALE:]."""
     if prm[P.SPEED_SOURCE] > 0.0:
         return 1.0, 0.0, float(SRC_WHEELS)
     mode = int(prm[P.SCALE_MODE])
     if mode == MODE_BATCH:
         s, var, src = d[S.FLOW_SCALE], d[S.FLOW_SCALE + 1], d[S.FLOW_SCALE + 2]
     else:
-        s, var, src = scale_at(st, prm, d[2])
+        s, var, src = scale_at(st, prm, d[S.FLOW_H], rate)
     if src == SRC_UNIT:
         st[S.SCALE_N_UNIT] += 1.0
     elif src == SRC_MANUAL and mode != MODE_MANUAL:
@@ -118,15 +128,16 @@ def flow_scale(st: Array, prm: Array, d: Array) -> tuple[float, float, float]:
 
 
 @kernel(inline=True)
-def scale_noise(st: Array, prm: Array) -> float:
-    """Speed noise density squared (m^2/s^2 per Hz) added by the scale's uncertainty over the
-    interval since the last flow sample: 2 tau var(s)/s^2 V^2 (docs/calibration.md)."""
+def scale_error(st: Array, prm: Array, dt: float) -> tuple[float, float]:
+    """The scale error state's Gauss-Markov decay over dt (s) and the variance it gains
+    (`covariance.propagate_scale`): its stationary variance is the relative variance of the
+    scale the last flow sample used, var(s) / s^2, with correlation time `[speed]
+    scale_correlation_s`."""
+    phi = math.exp(-dt / prm[P.SCALE_TAU]) if dt > 0.0 else 1.0
     var = st[S.SCALE_VAR]
     s = st[S.SCALE]
-    if not var > 0.0 or not s > 0.0:
-        return 0.0
-    v = st[S.SPEED]
-    return 2.0 * prm[P.SCALE_TAU] * var / (s * s) * v * v
+    rel = var / (s * s) if var > 0.0 and s > 0.0 else 0.0
+    return phi, rel * (1.0 - phi * phi)
 
 
 def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], cal: Calibration | None) -> None:
@@ -148,6 +159,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], cal: Calibrati
         prm[P.MANUAL_COV : P.MANUAL_COV + 9] = curve.covariance.ravel()
         prm[P.MANUAL_VAR0] = curve.residual_std**2
         prm[P.MANUAL_H : P.MANUAL_H + 2] = curve.height_range
+        prm[P.MANUAL_VAR] = VAR_RATE if curve.variable == "rate" else VAR_HEIGHT
 
 
 def warnings(st: Array, n_flow: int) -> tuple[str, ...]:

@@ -1,10 +1,13 @@
-"""`flowodom calibrate manual|batch`: velocity scale calibration files (paper section 2.3)."""
+"""`flowodom calibrate manual|batch|reference`: velocity scale calibration files (paper section
+2.3)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from .. import calibration as cal
 from ..batch import fit_scale
@@ -56,6 +59,22 @@ def register(sub: Any) -> None:
     )
     _common(b)
     b.set_defaults(func=main_batch)
+
+    r = cmd.add_parser(
+        "reference",
+        help="logs with a reference (motion capture, GPS) -> s(h), or s(rate) for angular flow",
+        description="Dead-reckon each LOG with scale 1 and compare windows of it with the "
+        "log's reference (moving, long against the reference's noise, not spinning): one curve "
+        "for the condition over height, or over the image-motion rate for angular sensors "
+        "([calibrate] variable). Curves of other conditions and the wheel slip already in "
+        "the output file are kept.",
+    )
+    r.add_argument("logs", nargs="+", metavar="LOG", help="logs with a reference")
+    r.add_argument(
+        "--windows", metavar="CSV", help="also write every window's verdict, all logs in one"
+    )
+    _common(r)
+    r.set_defaults(func=main_reference)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -145,4 +164,31 @@ def main_batch(args: argparse.Namespace) -> int:
 
         plots.save(plots.calibration(fit.curves, fit.segments), args.plot)
     print(f"-> {args.output}")
+    return 0
+
+
+def main_reference(args: argparse.Namespace) -> int:
+    from ..calibration.reference import calibrate_reference
+
+    loaded = [_load(args, path) for path in args.logs]
+    condition = loaded[0][1]["speed"]["condition"]
+    out = Path(args.output)
+    old = cal.read_calibration(out) if out.exists() else None
+    result, curve, windows = calibrate_reference(
+        [log for log, _ in loaded], [cfg for _, cfg in loaded], condition, old
+    )
+    cal.write_calibration(out, result)
+    for path, w in zip(args.logs, windows, strict=True):
+        print(f"{path}: {int(w.accepted.sum())} of {len(w)} windows accepted")
+    print(_describe(condition, curve))
+    if args.windows:
+        cols = [w.columns() for w in windows]
+        merged = {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
+        merged["log"] = np.concatenate([np.full(len(w), w.source, dtype=object) for w in windows])
+        write_table(args.windows, merged)
+    if args.plot:
+        from .. import plots
+
+        plots.save(plots.calibration({condition: curve}), args.plot)
+    print(f"-> {out}")
     return 0

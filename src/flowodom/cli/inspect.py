@@ -77,7 +77,8 @@ def render(rec: Recording) -> str:
         )
     for section, body in rec.meta.items():
         for key, value in body.items():
-            out.append(f"meta: {section}.{key} = {value!r}")
+            why = rec.why.get(f"{section}.{key}")
+            out.append(f"meta: {section}.{key} = {value!r}" + (f"  ({why})" if why else ""))
     out.extend(f"note: {n}" for n in rec.notes)
     missing = [name for name, s in (("imu", rec.imu), ("flow", rec.flow)) if s is None]
     if missing:

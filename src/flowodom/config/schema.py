@@ -41,6 +41,30 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "vector in the body frame, for platforms that slide sideways",
                 ("nonholonomic", "holonomic"),
             ),
+            "vertical": Key(
+                "integrate",
+                "integrate: the altitude follows the 3-D velocity (the paper's 6-D model, hills); "
+                "hold: it stays at the start's (robot_localization's two_d_mode, flat sites); "
+                "range: the flow sensor's range over flat ground sets it (multirotors)",
+                ("integrate", "hold", "range"),
+            ),
+        },
+    ),
+    "imu": (
+        "The IMU's mounting on the body: gyro and accelerometer are rotated (and the "
+        "accelerometer's lever-arm rotation removed) before anything else.",
+        {
+            "mount_rpy_deg": Key(
+                [0.0, 0.0, 0.0],
+                "rotation from IMU frame to body frame as roll, pitch, yaw (deg, ZYX); "
+                "`flowodom check-axes --imu` finds it from the data",
+                domain="[-360, 360]",
+            ),
+            "lever_arm_m": Key(
+                [0.0, 0.0, 0.0],
+                "IMU position in the body frame (m); its centripetal acceleration is removed",
+                domain="[-100, 100]",
+            ),
         },
     ),
     "flow": (
@@ -89,6 +113,12 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "angular flow: height above the ground (m) when height_source = fixed, for "
                 "sensors without a range finder",
                 domain="[0, 1e4]",
+            ),
+            "range_sigma_m": Key(
+                0.01,
+                "noise of one range reading, 1 sigma (m): the altitude's with motion.vertical = "
+                "range",
+                domain="[0, 100]",
             ),
             "min_height_m": Key(
                 0.0,
@@ -279,8 +309,9 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "scale_correlation_s": Key(
                 60.0,
-                "correlation time (s) of the calibration's scale error: it adds "
-                "2 tau var(s)/s^2 V^2 to the speed noise density squared (docs/calibration.md)",
+                "correlation time (s) of the calibration's scale error, a first-order "
+                "Gauss-Markov state of the covariance: a constant error over shorter drives, a "
+                "random walk of density 2 tau var(s) over longer ones (docs/calibration.md)",
                 domain=_TIME_S,
             ),
         },
@@ -342,6 +373,34 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "height_max_m": Key(
                 2.56, "heights above this share the top height bin (m)", domain="[0.01, 1e4]"
+            ),
+        },
+    ),
+    "calibrate": (
+        "Calibrating the flow's scale against a reference (`flowodom calibrate reference`; "
+        "docs/calibration.md): windows of the log with scale 1 against the reference.",
+        {
+            "window_s": Key(
+                1.0,
+                "shortest window (s); longer where the reference's noise needs it (a window's "
+                "displacement at least 28 times [reference] sigma_xy_m)",
+                domain="[0.1, 1e5]",
+            ),
+            "min_distance_m": Key(
+                0.3, "a window's reference displacement at least this (m)", domain="[0, 1e6]"
+            ),
+            "max_rotation_rate": Key(
+                3.0,
+                "the body's rotation rate must stay below this (rad/s): an angular sensor's "
+                "gyro compensation errs most while it spins",
+                domain="(0, 1e3]",
+            ),
+            "variable": Key(
+                "auto",
+                "what the curve is a function of: height (m, the paper's s(h)); rate (image-"
+                "motion rate, rad/s, which an angular sensor's response bends with); auto: rate "
+                "for angular flow, else height",
+                ("auto", "height", "rate"),
             ),
         },
     ),

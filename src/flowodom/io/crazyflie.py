@@ -68,20 +68,40 @@ FLOWDECK_MOUNT_RPY_DEG = [180.0, 0.0, 180.0]
 
 
 def crazyflie_meta() -> dict[str, Any]:
-    """The Flow deck's sensor model and mounting as a config fragment (meta.toml): `flowodom run`
-    needs no further settings on a converted Crazyflie log."""
+    """The Flow deck's sensor model and mounting, and the platform's motion, as a config
+    fragment (meta.toml): `flowodom run` needs no further settings on a Crazyflie log. Each
+    key and why: `META_WHY`."""
     return {
+        "motion": {"model": "holonomic", "vertical": "range"},
         "flow": {
             "kind": "angular",
             "mount_rpy_deg": list(FLOWDECK_MOUNT_RPY_DEG),
             "height_source": "range",
             # The PMW3901 does not focus closer than about 80 mm (sitting on the floor).
             "min_height_m": 0.08,
+            # The VL53L1x time of flight: +-20 mm typical ranging error indoors.
+            "range_sigma_m": 0.02,
         },
+        # Measured on the 14 shared flights against motion capture: this density puts east and
+        # north inside their 3 sigma with a bound about four times the typical error.
+        "noise": {"speed_density": 0.04},
         # A multirotor's accelerometer senses thrust, not gravity: it reads about level at any
         # tilt, so it must not correct roll and pitch.
         "attitude": {"gravity_tilt": False},
     }
+
+
+META_WHY = {
+    "motion.model": "a quadrotor slides sideways: the full 2-D flow, not a speed along x",
+    "motion.vertical": "a flyer's altitude is the time-of-flight range over the floor",
+    "flow.kind": "the PMW3901 reports image motion (counts -> rad/s)",
+    "flow.mount_rpy_deg": "the Flow deck's sensor axes (found by check-axes on real flights)",
+    "flow.height_source": "the VL53L1x time-of-flight range along the optical axis",
+    "flow.min_height_m": "the PMW3901 cannot focus closer than about 8 cm",
+    "flow.range_sigma_m": "the VL53L1x's typical ranging error",
+    "noise.speed_density": "measured on real Flow deck flights against motion capture",
+    "attitude.gravity_tilt": "a multirotor's accelerometer senses thrust, not gravity",
+}
 
 
 @dataclass(frozen=True)
@@ -343,6 +363,7 @@ def read_crazyflie(
         flow=flow,
         reference=reference,
         meta=crazyflie_meta(),
+        why=dict(META_WHY),
         truncation=ev.truncation,
         notes=notes,
     )

@@ -132,6 +132,8 @@ class Recording:
     stationary: StationaryStream | None = None
     reference: ReferenceStream | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    # Why the reader set each meta key ("section.key" -> reason), for `flowodom inspect`.
+    why: dict[str, str] = field(default_factory=dict)
     truncation: Truncation | None = None
     notes: list[str] = field(default_factory=list)
     expected: dict[str, str] = field(default_factory=dict)  # per stream: what would have fed it
