@@ -87,6 +87,11 @@ _TABLE: tuple[tuple[str, str, Overrides, tuple[Need, ...]], ...] = (
 )
 
 
+def names() -> tuple[str, ...]:
+    """Every variant's name, whether or not this build or a given log supports it."""
+    return tuple(row[0] for row in _TABLE)
+
+
 def _changes(cfg: Config, overrides: Overrides) -> bool:
     return any(cfg[s][k] != v for s, keys in overrides.items() for k, v in keys.items())
 
