@@ -27,6 +27,9 @@ COMMANDS = (
     "check_axes",
     "simulate",
     "demo",
+    "batch",
+    "study",
+    "tune",
 )
 
 
