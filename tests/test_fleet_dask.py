@@ -1,0 +1,190 @@
+"""`batch`, `study` and `tune` on real Dask clusters: a `dask scheduler` with a `dask worker`
+started as separate processes on 127.0.0.1, and a batch on its own LocalCluster killed part-way
+and resumed."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from fleet_sim import ESTIMATOR, WHITE, write_logs
+from flowodom.cli import main
+from flowodom.config import build_config
+from flowodom.evaluate import evaluate, read_reference
+from flowodom.io import read_log
+from flowodom.odometry import run
+from flowodom.sim import simulate, write_sim
+
+
+def sim_sets(overrides: dict[str, object]) -> list[str]:
+    return [f"--set=sim.{k}={json.dumps(v)}" for k, v in overrides.items()]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[str]:
+    """`dask scheduler` and one `dask worker` (one single-threaded process) started as
+    separate processes on 127.0.0.1, by the scheduler's address; stopped afterwards."""
+    from flowodom.odometry import preload
+
+    preload()  # the worker loads numba's cache instead of compiling the kernel
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "dask"]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    procs = [
+        subprocess.Popen(
+            [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            **quiet,  # type: ignore[call-overload]
+        )
+    ]
+    try:
+        worker = [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1"]
+        worker += ["--no-dashboard", "--death-timeout", "60"]
+        procs.append(subprocess.Popen(worker, **quiet))  # type: ignore[call-overload]
+        yield address
+    finally:
+        for p in procs:  # nothing of theirs needs a graceful close: the results are written
+            p.kill()
+            p.wait(timeout=20)
+
+
+def test_batch_rows_match_a_direct_run_and_failures_count(tmp_path, cluster) -> None:
+    logs = write_logs(tmp_path, range(2), 10.0)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "imu.csv").write_text("t,gx\nnot,a number\n")
+    out = tmp_path / "out"
+    args = ["batch", *logs, str(bad), "-o", str(out), "--scheduler", cluster, "--quiet"]
+    args += [
+        "--grid",
+        "noise.gyro_density=1e-4,1e-3",
+        "--reports",
+        "1",
+        *sum((["--set", s] for s in ESTIMATOR), []),
+    ]
+    assert main(args) == 2  # the bad log fails in both variants
+    rows = pq.read_table(out / "metrics.parquet").to_pylist()
+    assert len(rows) == 6
+    assert {r["status"] for r in rows if r["log"] == "bad"} == {"failed"}
+    assert all("bad" in r["error"] for r in rows if r["log"] == "bad")
+    # The same numbers as `run` + `evaluate` in this process, against truth.csv.
+    log = read_log(logs[0])
+    cfg = build_config(log.meta, sets=[*ESTIMATOR, "noise.gyro_density=1e-3"])
+    exact = build_config(
+        log.meta,
+        sets=[
+            *ESTIMATOR,
+            "noise.gyro_density=1e-3",
+            "reference.sigma_xy_m=0",
+            "reference.sigma_z_m=0",
+            "reference.sigma_yaw_deg=0",
+        ],
+    )
+    m = evaluate(run(log, cfg), read_reference(Path(logs[0]) / "truth.csv"), exact).metrics
+    row = next(r for r in rows if r["log"] == "log0" and r["variant"] == "noise.gyro_density=0.001")
+    assert row["final_position_error_m"] == pytest.approx(m["final_position_error_m"], rel=1e-9)
+    assert row["errors.nees.mean"] == pytest.approx(m["errors"]["nees"]["mean"], rel=1e-9)
+    assert (out / "log0" / "noise.gyro_density=0.001" / "traj.csv").is_file()
+    page = (out / "summary.html").read_text()
+    assert "report.html" in page and "Not finished" in page
+    assert len(list(out.glob("*/*/report.html"))) == 1
+
+
+def test_a_killed_batch_resumes_with_only_the_missing_tasks(tmp_path, cluster) -> None:
+    """Killed while on its own LocalCluster (a worker process per --workers), resumed on the
+    cluster started by hand."""
+    logs = write_logs(tmp_path, range(2), 10.0)
+    slow = tmp_path / "slow"
+    os.mkfifo(slow)  # reading it blocks until a writer comes: the task that sleeps
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "flowodom", "batch", *logs, str(slow), "-o", str(out)]
+    cmd += ["--workers", "1", "--quiet", "--reports", "0"]
+    proc = subprocess.Popen(
+        cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        done = [out / f"log{i}" / "full" / "task.json" for i in range(2)]
+        deadline = time.monotonic() + 120
+        while not all(p.is_file() for p in done):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    assert not (out / "metrics.parquet").exists()  # killed before the table: none half-written
+    slow.unlink()
+    write_sim(simulate("moses-lake-night", 7, {**WHITE, "path.length_m": 10.0}), slow)
+    assert (
+        main(
+            [
+                "batch",
+                *logs,
+                str(slow),
+                "-o",
+                str(out),
+                "--workers",
+                "1",
+                "--quiet",
+                "--reports",
+                "0",
+            ]
+        )
+        == 0
+    )
+    rows = {r["log"]: r for r in pq.read_table(out / "metrics.parquet").to_pylist()}
+    assert [rows[n]["resumed"] for n in ("log0", "log1", "slow")] == [True, True, False]
+    assert all(r["status"] == "ok" for r in rows.values())
+
+
+def test_study_nees_inside_its_bounds_and_above_with_halved_densities(tmp_path, cluster) -> None:
+    honest = simulate("moses-lake-night", 0, {**WHITE, "path.length_m": 20.0}).info
+    common = ["--seeds", "0-5", "--scheduler", cluster, "--quiet", "--step", "5"]
+    common += sim_sets({**WHITE, "path.length_m": 20.0}) + [f"--set={s}" for s in ESTIMATOR]
+    assert main(["study", "moses-lake-night", "-o", str(tmp_path / "ok"), *common]) == 0
+    half = [
+        f"--set=noise.speed_density={honest['speed_density'] / 2}",
+        f"--set=noise.gyro_density={honest['gyro_density'] / 2}",
+    ]
+    assert main(["study", "moses-lake-night", "-o", str(tmp_path / "half"), *common, *half]) == 0
+    ok = json.loads((tmp_path / "ok" / "study.json").read_text())["default"]
+    bad = json.loads((tmp_path / "half" / "study.json").read_text())["default"]
+    assert ok["runs"] == bad["runs"] == 6
+    assert ok["verdict"] == "consistent" and ok["fraction_of_times"]["inside"] >= 0.9
+    assert bad["verdict"] == "optimistic" and bad["fraction_of_times"]["above"] >= 0.9
+    # Twice the error of what is predicted: about four times the average NEES.
+    ratio = np.nanmean(np.array(bad["average_nees"][2:]) / np.array(ok["average_nees"][2:]))
+    assert 2.5 < ratio < 5.5
+    for name in ("study.html", "nees.png", "fig3-drift.png", "runs.parquet"):
+        assert (tmp_path / "ok" / name).is_file()
+
+
+def test_tune_recovers_the_densities_of_simulated_logs(tmp_path, cluster, capsys) -> None:
+    logs = write_logs(tmp_path, range(6), 60.0)
+    true = simulate("moses-lake-night", 0, WHITE).info
+    out = tmp_path / "noise.toml"
+    start = ["--set=noise.speed_density=0.02", "--set=noise.gyro_density=0.001"]
+    args = ["tune", *logs, "-o", str(out), "--scheduler", cluster, "--quiet", *start]
+    assert main(args + [f"--set={s}" for s in ESTIMATOR]) == 0
+    fitted = tomllib.loads(out.read_text())["noise"]
+    assert fitted["speed_density"] == pytest.approx(true["speed_density"], rel=0.15)
+    assert fitted["gyro_density"] == pytest.approx(true["gyro_density"], rel=0.15)
+    text = capsys.readouterr().out
+    assert "mean NEES before" in text and "--config" in text
