@@ -24,6 +24,28 @@ def add_cluster_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def add_log_options(p: argparse.ArgumentParser) -> None:
+    """The logs of `batch` and `tune` and where their reference comes from."""
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log directories, recordings or URLs")
+    p.add_argument(
+        "--reference-from",
+        metavar="LOG|FILE",
+        help="evaluate against this log's reference or this reference file; {log} and {name} "
+        "stand for each log's path and name, e.g. '{log}/mocap.tum'",
+    )
+    p.add_argument("--allow-truncated", action="store_true", help="as for `run`")
+
+
+def add_grid_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2,...",
+        help="run every value (repeatable: the cross product of all grids)",
+    )
+
+
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "batch",
@@ -35,25 +57,13 @@ def register(sub: Any) -> None:
         "whose results exist for the same inputs are skipped, so a killed batch resumes. The "
         "exit status is the number of failed tasks (at most 125).",
     )
-    p.add_argument("logs", nargs="+", metavar="LOG", help="log directories, recordings or URLs")
+    add_log_options(p)
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="results directory")
-    p.add_argument(
-        "--grid",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=V1,V2,...",
-        help="run every value (repeatable: the cross product of all grids)",
-    )
+    add_grid_option(p)
     p.add_argument(
         "--variants",
         metavar="NAME,...",
         help="compare's named variants, e.g. full,ins-attitude,no-gyro-bias (crossed with --grid)",
-    )
-    p.add_argument(
-        "--reference-from",
-        metavar="LOG|FILE",
-        help="evaluate against this log's reference or this reference file; {log} and {name} "
-        "stand for each log's path and name, e.g. '{log}/mocap.tum'",
     )
     p.add_argument(
         "--reports",
@@ -62,7 +72,6 @@ def register(sub: Any) -> None:
         metavar="N",
         help="write the HTML report of the N worst logs (default 10; 0: none)",
     )
-    p.add_argument("--allow-truncated", action="store_true", help="as for `run`")
     add_config_options(p)
     add_cluster_options(p)
     p.set_defaults(func=main)

@@ -6,7 +6,7 @@ import argparse
 from typing import Any
 
 from ..sim.params import PRESETS
-from .batch import add_cluster_options
+from .batch import add_cluster_options, add_grid_option
 
 
 def register(sub: Any) -> None:
@@ -33,13 +33,7 @@ def register(sub: Any) -> None:
         help="sim.NAME=VALUE: a simulator parameter (e.g. sim.duration_s=600); SECTION.KEY="
         "VALUE: an estimator key (repeatable)",
     )
-    p.add_argument(
-        "--grid",
-        action="append",
-        default=[],
-        metavar="NAME=V1,V2,...",
-        help="run every value, simulator or estimator (repeatable: the cross product)",
-    )
+    add_grid_option(p)
     p.add_argument(
         "--config", action="append", default=[], metavar="FILE", help="estimator TOML config"
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from .batch import add_cluster_options
+from .batch import add_cluster_options, add_log_options
 from .common import add_config_options
 
 
@@ -19,7 +19,7 @@ def register(sub: Any) -> None:
         "the logs are probed in parallel on Dask. Writes a config file to pass with --config "
         "and prints each log's mean NEES before and after.",
     )
-    p.add_argument("logs", nargs="+", metavar="LOG", help="log directories, recordings or URLs")
+    add_log_options(p)
     p.add_argument("-o", "--output", required=True, metavar="TOML", help="config file to write")
     p.add_argument(
         "--keys",
@@ -34,8 +34,6 @@ def register(sub: Any) -> None:
         metavar="N",
         help="spaced-out times per log in the likelihood (default 20)",
     )
-    p.add_argument("--reference-from", metavar="LOG|FILE", help="as for `batch`")
-    p.add_argument("--allow-truncated", action="store_true", help="as for `run`")
     add_config_options(p)
     add_cluster_options(p)
     p.set_defaults(func=main)

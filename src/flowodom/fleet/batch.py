@@ -118,14 +118,7 @@ def _row(task: LogTask) -> dict[str, Any]:
 def run_task(task: LogTask) -> dict[str, Any]:
     """One (log, variant) on a worker: the row of metrics.parquet. Never raises: a failure is
     a row with status 'failed' and its one-line error."""
-    t0 = time.perf_counter()
-    row = _row(task)
-    try:
-        row.update(_run_task(task))
-    except Exception as e:  # every failure becomes the task's one-line error
-        row["error"] = engine.one_line(e)
-    row["task_time_s"] = time.perf_counter() - t0
-    return row
+    return engine.guarded(_row(task), lambda: _run_task(task))
 
 
 def _run_task(task: LogTask) -> dict[str, Any]:

@@ -14,7 +14,8 @@ import json
 import math
 import shutil
 import tempfile
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -181,6 +182,18 @@ def one_line(e: BaseException) -> str:
 
     text = str(e).strip().splitlines()[0] if str(e).strip() else ""
     return text if isinstance(e, FlowodomError) else f"{type(e).__name__}: {text}"
+
+
+def guarded(row: dict[str, Any], work: Callable[[], Mapping[str, Any]]) -> dict[str, Any]:
+    """A worker's task: `row` updated with what `work()` returns, or with the one-line error
+    of its failure (never raised: the other tasks go on), and the task's time (s)."""
+    t0 = time.perf_counter()
+    try:
+        row.update(work())
+    except Exception as e:  # every failure becomes the task's one-line error
+        row["error"] = one_line(e)
+    row["task_time_s"] = time.perf_counter() - t0
+    return row
 
 
 def check_fragments(fragments: Sequence[Fragment]) -> None:

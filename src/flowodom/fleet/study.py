@@ -106,14 +106,8 @@ def plan(
 
 def run_task(task: StudyTask) -> dict[str, Any]:
     """One seed on a worker: its row (with `series` for the accumulator). Never raises."""
-    t0 = time.perf_counter()
     row: dict[str, Any] = {"variant": task.variant, "seed": task.seed, "status": "failed"}
-    try:
-        row.update(_run_task(task))
-    except Exception as e:  # every failure becomes the run's one-line error
-        row["error"] = engine.one_line(e)
-    row["task_time_s"] = time.perf_counter() - t0
-    return row
+    return engine.guarded(row, lambda: _run_task(task))
 
 
 def _run_task(task: StudyTask) -> dict[str, Any]:
