@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from flowodom.covariance import propagate_planar
+from covariance_oracles import propagate_planar
 from flowodom.errors import ConfigError, InputError
 from flowodom.fleet import batch, engine, inputs, study
 from flowodom.fleet.consistency import Accumulator, summarise

@@ -20,11 +20,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from fleet_sim import ESTIMATOR, WHITE, write_logs
+from flowodom import run
 from flowodom.cli import main
 from flowodom.config import build_config
 from flowodom.evaluate import evaluate, read_reference
 from flowodom.io import read_log
-from flowodom.odometry import run
 from flowodom.sim import simulate, write_sim
 
 
@@ -98,7 +98,8 @@ def test_batch_rows_match_a_direct_run_and_failures_count(tmp_path, cluster) -> 
             "reference.sigma_yaw_deg=0",
         ],
     )
-    m = evaluate(run(log, cfg), read_reference(Path(logs[0]) / "truth.csv"), exact).metrics
+    truth = read_reference(Path(logs[0]) / "truth.csv")
+    m = evaluate(run(log, cfg).trajectory, truth, exact).metrics
     row = next(r for r in rows if r["log"] == "log0" and r["variant"] == "noise.gyro_density=0.001")
     assert row["final_position_error_m"] == pytest.approx(m["final_position_error_m"], rel=1e-9)
     assert row["errors.nees.mean"] == pytest.approx(m["errors"]["nees"]["mean"], rel=1e-9)

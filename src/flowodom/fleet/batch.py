@@ -123,6 +123,7 @@ def run_task(task: LogTask) -> dict[str, Any]:
 
 def _run_task(task: LogTask) -> dict[str, Any]:
     from ..evaluate import evaluate, write_metrics
+    from ..io import write_trajectory
 
     d = task.directory
     src = task.source
@@ -151,7 +152,7 @@ def _run_task(task: LogTask) -> dict[str, Any]:
         result = engine.run(loaded.log, cfg)
         run_time = time.perf_counter() - t0
         traj = result.trajectory
-        traj.write_csv(d / "traj.csv")
+        write_trajectory(traj, d / "traj.csv")
         if loaded.reference is None:
             metrics: dict[str, Any] = {"poses": len(traj), "duration_s": traj.t[-1] - traj.t[0]}
         else:
@@ -197,8 +198,8 @@ class ReportTask:
 
 def report_task(rt: ReportTask) -> str | None:
     """The HTML report of a finished task beside its trajectory; its one-line error if not."""
+    from ..io import read_trajectory
     from ..report import write_report
-    from ..trajectory import read_trajectory
 
     task = rt.task
     try:

@@ -8,7 +8,6 @@ calls the estimator, so an estimator API change is a change here alone.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import math
@@ -21,14 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..config import build_config, merge, parse_set, read_toml
+from ..config import Config, build_config, parse_set, read_toml
 from ..errors import ConfigError, InputError
 
 if TYPE_CHECKING:
+    from ..batch import RunResult
     from ..log import Log, ReferenceStream
-    from ..odometry import RunResult
-
-Config = Mapping[str, Mapping[str, Any]]
 
 
 @dataclass(frozen=True)
@@ -49,9 +46,7 @@ def user_fragments(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -
 
 def derive(cfg: Config, fragment: Fragment) -> Config:
     """A new configuration: `cfg` with `fragment` applied (validated); `cfg` is unchanged."""
-    out = copy.deepcopy({s: dict(k) for s, k in cfg.items()})
-    merge(out, fragment.body, fragment.where)
-    return out
+    return cfg.replace(fragment.body, where=fragment.where)
 
 
 def config(
@@ -60,7 +55,7 @@ def config(
     meta_source: str = "meta.toml",
 ) -> Config:
     """Defaults < the log's meta < each fragment in order (--config files, --set, variants)."""
-    cfg: Config = build_config(meta, meta_source=meta_source)
+    cfg = build_config(meta, meta_source=meta_source)
     for f in fragments:
         cfg = derive(cfg, f)
     return cfg
@@ -68,9 +63,16 @@ def config(
 
 def run(log: Log, cfg: Config) -> RunResult:
     """The estimator over a whole log (no progress bar: workers have no terminal)."""
-    from ..odometry import run_detailed
+    import warnings
 
-    return run_detailed(log, cfg, progress=False)
+    from ..batch import run as run_log
+    from ..errors import FlowodomWarning
+
+    # The warnings are in the result (a row's `warnings`); issued too, a worker would print
+    # them into the terminal of whoever started it.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        return run_log(log, cfg, progress=False)
 
 
 EXACT_REFERENCE = Fragment(

@@ -33,6 +33,14 @@ def _fig(rows: int, cols: int, size: tuple[float, float]) -> tuple[Figure, np.nd
     return fig, fig.subplots(rows, cols, squeeze=False).ravel()
 
 
+def declared(rows: Sequence[Mapping[str, Any]], variant: str) -> dict[str, float]:
+    """Mean over a variant's runs of the densities the estimator used and the simulator's
+    honest ones (m/s and rad/s per sqrt(Hz))."""
+    keys = ("speed_density", "gyro_density", "true_speed_density", "true_gyro_density")
+    mine = [r for r in rows if r["variant"] == variant and r["status"] == "ok"]
+    return {k: sum(float(r[k]) for r in mine) / len(mine) for k in keys} if mine else {}
+
+
 def nees_figure(results: Results) -> Figure:
     """Average NEES over runs against time, with its chi-square bounds for that many runs."""
     fig, (ax,) = _fig(1, 1, (8, 4))
@@ -169,8 +177,6 @@ def write(
     results: Results, rows: Sequence[Mapping[str, Any]], out: Path, preset: str
 ) -> list[Path]:
     """study.json, nees.png, axes.png, fig3-drift.png, drift-rates.png and study.html."""
-    from .study import declared
-
     variants = list(results)
     dens = {v: declared(rows, v) for v in variants}
     text = json.dumps({v: {**results[v], "densities": dens[v]} for v in variants}, indent=1)

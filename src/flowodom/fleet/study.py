@@ -10,7 +10,7 @@ and `--grid`) are simulator parameters; the others are estimator configuration k
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -198,11 +198,3 @@ def study(
     files = [summary.write_rows(rows, out / "runs.parquet")]
     files += report_study.write(results, rows, out, tasks[0].preset)
     return StudyResult(rows, results, failed, files)
-
-
-def declared(rows: Sequence[Mapping[str, Any]], variant: str) -> dict[str, float]:
-    """Mean over a variant's runs of the densities the estimator used and the simulator's
-    honest ones (m/s and rad/s per sqrt(Hz))."""
-    keys = ("speed_density", "gyro_density", "true_speed_density", "true_gyro_density")
-    mine = [r for r in rows if r["variant"] == variant and r["status"] == "ok"]
-    return {k: sum(float(r[k]) for r in mine) / len(mine) for k in keys} if mine else {}
