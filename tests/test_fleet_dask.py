@@ -189,3 +189,22 @@ def test_tune_recovers_the_densities_of_simulated_logs(tmp_path, cluster, capsys
     assert fitted["gyro_density"] == pytest.approx(true["gyro_density"], rel=0.15)
     text = capsys.readouterr().out
     assert "mean NEES before" in text and "--config" in text
+
+
+def test_tune_on_crazyflie_flights_says_why_a_flight_stays_outside(
+    cluster, tmp_path, capsys
+) -> None:
+    data = os.environ.get("FLOWODOM_REAL_DATA")
+    flights = [Path(data or "-") / "crazyflie-flowdeck" / f for f in ("0425-traj1", "0425-traj11")]
+    if not all(f.is_file() for f in flights):
+        pytest.skip("FLOWODOM_REAL_DATA/crazyflie-flowdeck not available")
+    out = tmp_path / "cf.toml"
+    args = ["tune", *map(str, flights), "-o", str(out), "--scheduler", cluster, "--quiet"]
+    assert main([*args, "--set", "motion.model=holonomic"]) == 0
+    text = capsys.readouterr().out
+    for f in flights:
+        (line,) = [x for x in text.splitlines() if x.startswith(f"{f.name} ")]
+        if line.endswith("outside"):  # the after column: then the report says why
+            assert f"{f.name}: outside its bounds: its " in text
+    fitted = tomllib.loads(out.read_text())["noise"]
+    assert fitted["speed_density"] > 0 and fitted["gyro_density"] > 0
