@@ -123,7 +123,7 @@ def test_streaming_equals_batch_for_angular_flow() -> None:
     log = angular_log(rate, np.array([0.3, 0.1, 0.0]), 0.8, CF_MOUNT, (3.0, -2.0, 10.0), 2.0)
     cfg = _cfg(CF_MOUNT, (3.0, -2.0, 10.0))
     batch = run(log, cfg).trajectory
-    odo = Odometer(cfg)
+    odo = Odometer(cfg, history=None)
     feed(odo, log)
     stream = odo.trajectory()
     assert np.allclose(stream.position, batch.position, atol=1e-9, rtol=0)

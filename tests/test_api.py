@@ -70,7 +70,7 @@ def test_python_cli_and_streaming_agree_with_the_logs_own_settings(
     # Every other column is written with float32's 7 significant digits.
     np.testing.assert_allclose(cli.cov_upper, traj.cov_upper, rtol=1e-6, atol=1e-12)
 
-    odo = Odometer.for_log(log, sets=SETS)
+    odo = Odometer.for_log(log, sets=SETS, history=None)
     feed(odo, log)
     stream = odo.trajectory()
     assert len(stream) == len(traj)

@@ -116,7 +116,7 @@ def test_streaming_equals_batch():
     log = drive([Seg(20.0), Seg(6.0, yaw_rate=0.2), Seg(10.0, height=0.5), Seg(5.0, parked=True)])
     cfg = config()
     batch = run(log, cfg)
-    odo = Odometer(cfg)
+    odo = Odometer(cfg, history=None)
     feed(odo, log)
     s = odo.trajectory()
     b = batch.trajectory

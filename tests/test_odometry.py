@@ -94,7 +94,7 @@ def test_streaming_equals_batch() -> None:
     )
     cfg = build_config(log.meta, sets=["flow.lever_arm_m=[0.3, 0.1, -0.2]"])
     batch = run(log, cfg).trajectory
-    odo = Odometer(cfg)
+    odo = Odometer(cfg, history=None)
     feed(odo, log)
     stream = odo.trajectory()
     assert len(stream) == len(batch)
@@ -112,7 +112,7 @@ def test_streaming_accel_initialisation_matches_batch() -> None:
     log = planar_log(duration=5.0, speed=0.2, pitch=0.1)
     cfg = build_config(None)  # attitude from the accelerometer
     batch = run(log, cfg).trajectory
-    odo = Odometer(cfg)
+    odo = Odometer(cfg, history=None)
     for t, g, a in zip(log.imu.t, log.imu.gyro, log.imu.accel, strict=True):
         odo.add_imu(t, g, a)
         for k in np.flatnonzero((log.flow.t > t) & (log.flow.t <= t + 1 / 200 - 1e-12)):

@@ -31,7 +31,7 @@ Payloads = tuple[Array, Array, Array, Array, Array]
 
 
 @kernel(inline=True)
-def _write_row(st: Array, t: float, out: Array, k: int) -> None:
+def write_row(st: Array, t: float, out: Array, k: int) -> None:
     """Output row k at time t from the state, the attitude st[S.W_Q:] and its rotation st[S.W_R:].
 
     Every value written element by element: no views or temporaries in the inner loop."""
@@ -147,7 +147,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     st[S.SCALE] = s
     st[S.SCALE_VAR] = s_var
     st[S.SCALE_SRC] = s_src
-    _write_row(st, t, out, k)
+    write_row(st, t, out, k)
     st[S.NOUT] += 1.0
     return 1
 

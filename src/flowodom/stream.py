@@ -8,20 +8,24 @@ starts one with exactly the configuration and start pose `batch.run` would use f
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from . import parameters as P
 from . import state as S
+from . import tilt
 from .calibration import online, scale
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, build_config, for_log
+from .covariance import propagate
 from .errors import InputError
 from .log import Log
-from .odometry import rows_to_trajectory, step
+from .odometry import rows_to_trajectory, step, write_row
 from .start import (
     initial_pose,
     initial_state,
@@ -47,6 +51,21 @@ class Pose:
     rpy: Array  # roll, pitch, yaw (rad, ZYX)
     speed: float  # m/s, signed
     cov: Array  # 6x6 over x, y, z (m), roll, pitch, yaw (rad)
+    # The whole output row (`state.OUT_*`): the trajectory's columns, extras included.
+    row: Array = field(repr=False, compare=False, default_factory=lambda: np.empty(0))
+
+    @classmethod
+    def from_row(cls, row: Array) -> Pose:
+        """The Pose of one output row (`state.OUT_*` layout)."""
+        return cls(
+            float(row[S.OUT_T]),
+            row[S.OUT_POS : S.OUT_POS + 3],
+            row[S.OUT_Q : S.OUT_Q + 4],
+            row[S.OUT_RPY : S.OUT_RPY + 3],
+            float(row[S.OUT_SPEED]),
+            row[S.OUT_COV : S.OUT_COV + 21][FULL_FROM_PAIRS].reshape(6, 6),
+            row,
+        )
 
     @property
     def rotation(self) -> Rotation:
@@ -63,6 +82,10 @@ class Odometer:
     decides, and a tilt from the accelerometer makes the odometer hold the first
     `accel_window_s` seconds of samples until it knows it. At equal time stamps feed the IMU
     sample first (the batch order).
+
+    `history` is how many of the latest poses `trajectory()` (and calibration window verdicts,
+    `windows`) it keeps: 0 (default) keeps only the latest pose (`pose`), so a long stream
+    uses constant memory; None keeps everything.
     """
 
     def __init__(
@@ -72,7 +95,10 @@ class Odometer:
         attitude0: Sequence[float] | Array | None = None,
         position0: Sequence[float] | Array | None = None,
         calibration: Calibration | None = None,
+        history: int | None = 0,
     ) -> None:
+        if history is not None and history < 0:
+            raise InputError("Odometer", f"history = {history!r} must be >= 0 or None")
         self.config = config if isinstance(config, Config) else build_config(None, [config or {}])
         if self.config["speed"]["scale"] == "batch":
             raise InputError("Odometer", "[speed] scale = 'batch' is post hoc: use run()")
@@ -80,8 +106,10 @@ class Odometer:
             calibration = load_calibration(self.config)
         self._calibration = calibration
         self._prm = np.empty(0)
-        self._windows: list[Array] = []
-        self._out = np.empty((1024, S.OUT_WIDTH))
+        self._windows: deque[Array] = deque(maxlen=history)
+        # Output rows: a ring of the last `history` poses (at least the latest), or every pose.
+        self._history = history
+        self._out = np.empty((1024 if history is None else max(history, 1), S.OUT_WIDTH))
         self._row = np.full(S.EVENT_WIDTH, np.nan)
         self._t_last = -math.inf
         self._st: Array | None = None
@@ -106,13 +134,20 @@ class Odometer:
         config: ConfigLayer | Sequence[ConfigLayer] | None = None,
         sets: Iterable[str] = (),
         calibration: Calibration | None = None,
+        history: int | None = 0,
     ) -> Odometer:
         """An Odometer set up as `batch.run(log, config, sets)` would be: the log's own
         settings under `config` and `sets`, starting from the log's reference at its first
         sample when it has one. Feed it the log's samples in time order."""
         cfg = for_log(log, config, sets)
         position0, attitude0 = reference_at(log, log.t_start)
-        return cls(cfg, attitude0=attitude0, position0=position0, calibration=calibration)
+        return cls(
+            cfg,
+            attitude0=attitude0,
+            position0=position0,
+            calibration=calibration,
+            history=history,
+        )
 
     def _start(self, imu_t: Array, accel: Array | None) -> None:
         """Set up from the start-up window's IMU samples, exactly as `run` does."""
@@ -155,7 +190,9 @@ class Odometer:
     def _step(self, kind: int, t: float, row: Array) -> bool:
         assert self._st is not None
         k = int(self._st[S.NOUT])
-        if k == len(self._out):
+        if self._history is not None:
+            k %= len(self._out)
+        elif k == len(self._out):
             self._out = np.concatenate([self._out, np.empty_like(self._out)])
         nwin = self._st[S.ONLINE_NWIN]
         wrote = bool(step(kind, t, row, self._st, self._prm, self._out, k))
@@ -192,19 +229,57 @@ class Odometer:
         """The estimate after the latest flow sample (None before the first)."""
         if self._st is None or self._st[S.NOUT] == 0:
             return None
-        row = self._out[int(self._st[S.NOUT]) - 1].copy()
-        return Pose(
-            float(row[S.OUT_T]),
-            row[S.OUT_POS : S.OUT_POS + 3],
-            row[S.OUT_Q : S.OUT_Q + 4],
-            row[S.OUT_RPY : S.OUT_RPY + 3],
-            float(row[S.OUT_SPEED]),
-            row[S.OUT_COV : S.OUT_COV + 21][FULL_FROM_PAIRS].reshape(6, 6),
+        return Pose.from_row(self._out[(int(self._st[S.NOUT]) - 1) % len(self._out)].copy())
+
+    def pose_at(self, t: float) -> Pose | None:
+        """The latest pose with its covariance grown to time t (s) as the estimator grows it
+        over an interval without flow (the last velocity, speed and gyro noise): what is known
+        at t when the flow sensor has gone silent. Position and attitude stay those of the
+        last flow sample."""
+        pose = self.pose
+        if pose is None or not t > pose.t:
+            return pose
+        assert self._st is not None
+        st, prm = self._st.copy(), self._prm
+        held_still = st[S.STAT_HELD] > 0.0 and prm[P.CLAMP_RATE] > 0.0
+        propagate(
+            st,
+            S.COV,
+            S.VEL,
+            S.AXES,
+            prm[P.HOLONOMIC] > 0.0,
+            t - st[S.T_COV],
+            prm[P.SPEED_VAR] + scale.scale_noise(st, prm),
+            0.0 if held_still else prm[P.GYRO_VAR],
         )
+        tilt.bound_tilt_covariance(st, prm)
+        out = np.empty((1, S.OUT_WIDTH))
+        write_row(st, pose.t, out, 0)
+        return Pose.from_row(out[0])
+
+    @property
+    def count(self) -> int:
+        """Poses made so far (kept or not)."""
+        return 0 if self._st is None else int(self._st[S.NOUT])
+
+    def latest(self, n: int) -> list[Pose]:
+        """The last n poses made, oldest first, as far as they are kept (`history`; the latest
+        always is): e.g. the poses made at once when the start-up window is released."""
+        count = self.count
+        kept = count if self._history is None else min(count, max(self._history, 1))
+        slots = np.arange(count - min(n, kept), count)
+        if self._history is not None:
+            slots %= len(self._out)
+        return [Pose.from_row(self._out[k].copy()) for k in slots]
+
+    @property
+    def t_last(self) -> float:
+        """Time (s) of the latest sample fed (-inf before the first)."""
+        return self._t_last
 
     @property
     def windows(self) -> online.Windows:
-        """Every closed calibration window's verdict so far."""
+        """The closed calibration windows' verdicts kept (`history`), oldest first."""
         if not self._windows:
             return online.empty_windows()
         return online.Windows(np.array(self._windows))
@@ -216,6 +291,11 @@ class Odometer:
         return () if self._st is None else scale.warnings(self._st, n)
 
     def trajectory(self) -> Trajectory:
-        """Every pose so far."""
+        """The poses kept (`history`): every pose so far with history=None, else the last
+        `history` of them, oldest first."""
         n = 0 if self._st is None else int(self._st[S.NOUT])
-        return rows_to_trajectory(self._out[:n].copy())
+        if self._history is None:
+            return rows_to_trajectory(self._out[:n].copy())
+        keep = min(n, self._history)
+        slots = np.arange(n - keep, n) % len(self._out)
+        return rows_to_trajectory(self._out[slots])
