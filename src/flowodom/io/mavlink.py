@@ -20,7 +20,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
-from ..log import FlowStream, ImuStream, ReferenceStream
+from ..log import FlowStream, ImuStream, ReferenceStream, WheelStream
+from .mavlink_messages import (
+    DOWNWARD,
+    TLOG_FLOW,
+    TLOG_GPS,
+    TLOG_HEIGHT,
+    TLOG_IMU,
+    TLOG_WHEELS,
+    flow_time,
+    message_time,
+    message_values,
+    wheel_speeds,
+)
 from .recording import (
     FRD_SENSOR_MOUNT_RPY_DEG,
     Channel,
@@ -40,18 +52,12 @@ Array = NDArray[np.float64]
 
 DF_HEAD = b"\xa3\x95"
 DF_FMT = 0x80
-G = 9.80665
-DOWNWARD = 25  # MAV_SENSOR_ROTATION_PITCH_270: facing down
-
 # The message types each stream accepts, in order of preference for the default choice.
-TLOG_IMU = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
-TLOG_FLOW = ("OPTICAL_FLOW_RAD", "OPTICAL_FLOW")
-TLOG_HEIGHT = ("DISTANCE_SENSOR",)
-TLOG_GPS = ("GPS_RAW_INT",)
 DF_IMU = ("IMU", "IMU2")
 DF_FLOW = ("OF",)
 DF_HEIGHT = ("RFND",)
 DF_GPS = ("GPS",)
+DF_WHEELS: tuple[str, ...] = ()
 
 
 # ---- framing scans: where each record starts, and where the file stops being readable --------
@@ -179,7 +185,7 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
     mav = mavlink.MAVLink(None)
     mav.robust_parsing = False
     col = _Collect()
-    wanted = {*TLOG_IMU, *TLOG_FLOW, *TLOG_HEIGHT, *TLOG_GPS}
+    wanted = {*TLOG_IMU, *TLOG_FLOW, *TLOG_HEIGHT, *TLOG_GPS, *TLOG_WHEELS}
     for k, pos in enumerate(starts):
         stop = starts[k + 1] if k + 1 < len(starts) else end
         try:
@@ -190,52 +196,21 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
             ) from None
         name = msg.get_type()
         recv = int.from_bytes(data[pos : pos + 8], "big") * 1e-6
-        t = _tlog_time(msg, recv)
-        col.add(name, t, _tlog_values(msg) if name in wanted else None, recv)
+        t = message_time(msg, recv)
+        col.add(name, t, message_values(msg) if name in wanted else None, recv)
     notes: list[str] = []
     if imu := next((n for n in TLOG_IMU if col.rows.get(n)), None):
         col.one_clock(imu, notes)
     rec = _assemble(
-        src, "MAVLink tlog", col, opts, cut, (TLOG_IMU, TLOG_FLOW, TLOG_HEIGHT, TLOG_GPS)
+        src,
+        "MAVLink tlog",
+        col,
+        opts,
+        cut,
+        (TLOG_IMU, TLOG_FLOW, TLOG_HEIGHT, TLOG_GPS, TLOG_WHEELS),
     )
     rec.notes.extend(notes)
     return rec
-
-
-def _tlog_time(msg: Any, recv: float) -> float:
-    if hasattr(msg, "time_usec"):
-        return float(msg.time_usec) * 1e-6
-    if hasattr(msg, "time_boot_ms"):
-        return float(msg.time_boot_ms) * 1e-3
-    return recv
-
-
-def _tlog_values(msg: Any) -> tuple[float, ...] | None:
-    """(gx gy gz ax ay az) rad/s m/s^2 FRD; (fx fy height quality kind) for flow; (range m,);
-    (lat lon alt) for GPS. None for a sample that carries no valid value."""
-    name = msg.get_type()
-    if name == "HIGHRES_IMU":
-        return (msg.xgyro, msg.ygyro, msg.zgyro, msg.xacc, msg.yacc, msg.zacc)
-    if name in TLOG_IMU:  # milli-rad/s and milli-g (ArduPilot fills RAW_IMU with these too)
-        g = np.array([msg.xgyro, msg.ygyro, msg.zgyro]) * 1e-3
-        a = np.array([msg.xacc, msg.yacc, msg.zacc]) * 1e-3 * G
-        return (*g, *a)
-    if name == "OPTICAL_FLOW_RAD":
-        if msg.integration_time_us <= 0:
-            return None
-        dt = msg.integration_time_us * 1e-6
-        return (msg.integrated_x / dt, msg.integrated_y / dt, msg.distance, msg.quality, 1.0, dt)
-    if name == "OPTICAL_FLOW":
-        return (msg.flow_comp_m_x, msg.flow_comp_m_y, msg.ground_distance, msg.quality, 0.0, 0.0)
-    if name == "DISTANCE_SENSOR":
-        ok = msg.orientation == DOWNWARD and msg.min_distance <= msg.current_distance
-        ok = ok and msg.current_distance <= msg.max_distance
-        return (msg.current_distance * 1e-2 if ok else np.nan,)
-    if name == "GPS_RAW_INT":
-        if msg.fix_type < 3:
-            return None
-        return (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-    return None
 
 
 def _read_dataflash(src: str, data: bytes, opts: ReadOptions) -> Recording:
@@ -262,7 +237,12 @@ def _read_dataflash(src: str, data: bytes, opts: ReadOptions) -> Recording:
     finally:
         os.unlink(tmp)
     return _assemble(
-        src, "ArduPilot DataFlash", col, opts, cut, (DF_IMU, DF_FLOW, DF_HEIGHT, DF_GPS)
+        src,
+        "ArduPilot DataFlash",
+        col,
+        opts,
+        cut,
+        (DF_IMU, DF_FLOW, DF_HEIGHT, DF_GPS, DF_WHEELS),
     )
 
 
@@ -295,13 +275,14 @@ def _assemble(
     cut: Truncation | None,
     families: tuple[tuple[str, ...], ...],
 ) -> Recording:
-    imu_n, flow_n, height_n, gps_n = families
+    imu_n, flow_n, height_n, gps_n, wheels_n = families
     have = {n: len(col.rows[n]) for n in col.count}
     chosen = {
         "imu": _pick("imu", have, imu_n, opts, src),
         "flow": _pick("flow", have, flow_n, opts, src),
         "height": _pick("height", have, height_n, opts, src),
         "reference": _pick("reference", have, gps_n, opts, src),
+        "wheels": _pick("wheels", have, wheels_n, opts, src),
     }
     rec = Recording(src, fmt, [], truncation=cut)
     rec.expected = {"imu": " or ".join(imu_n), "flow": " or ".join(flow_n)}
@@ -338,8 +319,7 @@ def _assemble(
     if got := take("flow"):
         name, t, v, idx = got
         angular = bool(v[0, 4])
-        if angular and v[0, 5] > 0:
-            t = t - 0.5 * v[:, 5]  # a mean rate over the interval belongs to its middle
+        t = flow_time(t, v[:, 4], v[:, 5])
         flow = v[:, :2]
         height = None
         if h := take("height"):
@@ -364,6 +344,17 @@ def _assemble(
         name, t, v, idx = got
         pos, geo = geodetic_to_enu(v)
         rec.reference = ReferenceStream(t, pos, None, geo, origin(src, f"{name} message", idx))
+    if (got := take("wheels")) and len(got[1]) > 1:
+        name, t, v, idx = got
+        speeds = [
+            wheel_speeds(t[k - 1], tuple(v[k - 1]), t[k], tuple(v[k])) for k in range(1, len(t))
+        ]
+        rec.wheels = WheelStream(
+            t[1:],
+            np.array(speeds, dtype=np.float64),
+            tuple(f"wheel{i}" for i in range(v.shape[1])),
+            origin(src, f"{name} message", idx[1:]),
+        )
     return rec
 
 
@@ -376,5 +367,6 @@ def _describe(role: str | None, name: str) -> str:
         "flow": f"flow, {'angular (rad/s)' if angular else 'metric (m/s)'}, FRD sensor axes",
         "height": "flow height (range m)",
         "reference": "reference (geodetic -> ENU about the first fix)",
+        "wheels": "wheels (distance differences, m/s)",
     }
     return desc[role]
