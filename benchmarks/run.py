@@ -25,11 +25,12 @@ from flowodom.io import write_log_dir
 from flowodom.log import FlowStream, ImuStream, Log, WheelStream
 
 
-def make_log(minutes: float, seed: int = 0) -> Log:
-    """A rover driving laps (straight runs, turns, stops) with noisy 200/100/20 Hz sensors."""
+def make_log(minutes: float, seed: int = 0, imu_rate: float = 200.0) -> Log:
+    """A rover driving laps (straight runs, turns, stops) with noisy IMU (200 Hz unless
+    `imu_rate`), 100 Hz flow and 20 Hz wheels."""
     rng = np.random.default_rng(seed)
     duration = 60.0 * minutes
-    ti = np.arange(0.0, duration, 1 / 200)
+    ti = np.arange(0.0, duration, 1 / imu_rate)
     tf = np.arange(0.002, duration, 1 / 100)
     tw = np.arange(0.004, duration, 1 / 20)
     phase = (ti % 120.0) / 120.0

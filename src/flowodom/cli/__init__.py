@@ -27,6 +27,7 @@ COMMANDS = (
     "check_axes",
     "simulate",
     "demo",
+    "live",
 )
 
 

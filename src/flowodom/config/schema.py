@@ -485,6 +485,43 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             ),
         },
     ),
+    "live": (
+        "`flowodom live`: streams from a MAVLink link or a replayed log (docs/live.md).",
+        {
+            "max_latency_s": Key(
+                0.05,
+                "reorder buffer: samples are held this long (s, vehicle clock) to merge the "
+                "streams in time order; a sample arriving later than that is counted and dropped",
+                domain="[0, 10]",
+            ),
+            "stale_s": Key(
+                0.5, "a stream silent this long (s) is reported on the status line", domain=_TIME_S
+            ),
+            "odometry_rate_hz": Key(
+                30.0, "--send-odometry: MAVLink ODOMETRY messages per second", domain="(0, 1e3]"
+            ),
+            "flush_s": Key(
+                0.5,
+                "the trajectory file is written and synced to disk at least this often (s)",
+                domain="(0, 1]",
+            ),
+            "view_rate_hz": Key(
+                30.0, "--view: messages per second on each Foxglove channel", domain="(0, 1e3]"
+            ),
+            "start_wait_s": Key(
+                1.0,
+                "MAVLink: how long (s) after the first IMU message to wait for the link's other "
+                "message types and a GPS fix (latitude, reference origin) before starting",
+                domain="[0, 60]",
+            ),
+            "system_id": Key(1, "MAVLink system id flowodom sends as", domain="[1, 255]"),
+            "component_id": Key(
+                197,
+                "MAVLink component id flowodom sends as (197: visual-inertial odometry)",
+                domain="[1, 255]",
+            ),
+        },
+    ),
     "topics": (
         "Which topics (ROS bags, MCAP) or messages (ULog, MAVLink, DataFlash) a reader maps to "
         "each stream (docs/readers.md). Empty: the reader's default for that format; '-': none.",

@@ -220,6 +220,12 @@ def _csv_parts(
         yield from pool.map(text, starts)
 
 
+def csv_rows(lead: Mapping[str, np.ndarray], tail: NDArray[np.float32]) -> bytes:
+    """The CSV lines (no header) of one block of rows, as `write_table` writes them: the
+    `lead` columns at full precision, then `tail`'s columns as float32 ('%.7g')."""
+    return b"".join(_csv_parts(lead, tail))
+
+
 def _format_csv(table: pa.Table) -> pa.Buffer:
     sink = pa.BufferOutputStream()
     options = pacsv.WriteOptions(include_header=False, quoting_style="none")

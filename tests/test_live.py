@@ -1,0 +1,152 @@
+"""`flowodom live --replay`: the live path (reorder buffer, streaming odometer, sinks) gives
+the batch run's numbers, merges out-of-order samples and counts the ones too late."""
+
+from __future__ import annotations
+
+import math
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flowodom import build_config, read_log, read_trajectory, run
+from flowodom.cli import main
+from flowodom.io import write_log_dir
+from flowodom.live import Pipeline, ReorderBuffer, ReplaySource, TrajectoryFile
+from flowodom.live.reorder import FLOW, IMU, HeightTrack
+from flowodom.live.status import Latency
+from mavlink_sender import rover_log
+
+
+@pytest.fixture(scope="module")
+def simlog(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("live") / "log"
+    write_log_dir(rover_log(30.0), path)
+    return path
+
+
+def test_replay_at_max_rate_writes_what_run_writes(simlog: Path, tmp_path: Path) -> None:
+    assert main(["run", str(simlog), "-o", str(tmp_path / "run.csv")]) == 0
+    out = tmp_path / "live.csv"
+    assert main(["live", "--replay", str(simlog), "--rate", "max", "-o", str(out)]) == 0
+    batch, live = read_trajectory(tmp_path / "run.csv"), read_trajectory(out)
+    assert len(live) == len(batch) > 2000
+    for a, b in (
+        (live.t, batch.t),
+        (live.position, batch.position),
+        (live.quat_wxyz, batch.quat_wxyz),
+        (live.cov_upper, batch.cov_upper),
+        (live.extra["scale"], batch.extra["scale"]),
+    ):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    # Same text, column for column (the pose, covariance and every extra run writes).
+    run_lines = (tmp_path / "run.csv").read_text().splitlines()
+    live_lines = out.read_text().splitlines()
+    names = run_lines[0].split(",")
+    cols = [live_lines[0].split(",").index(n) for n in names]
+    for a, b in zip(run_lines[1::97], live_lines[1::97], strict=True):
+        cells = b.split(",")
+        assert a.split(",") == [cells[c] for c in cols]
+
+
+class Shuffled:
+    """A source that delivers another's samples shuffled within `jitter_s` (vehicle time),
+    with the samples at `late` indices held back `late_s` more."""
+
+    def __init__(self, inner: ReplaySource, jitter_s: float, late: set[int], late_s: float):
+        self.inner, self.name = inner, inner.name
+        rng = random.Random(4)
+        keyed = []
+        k = 0
+        while (got := inner.poll(0.0)) is not None:
+            for s in got:
+                delay = rng.uniform(0.0, jitter_s) + (late_s if k in late else 0.0)
+                keyed.append((s[0] + delay, s))
+                k += 1
+        keyed.sort(key=lambda e: e[0])
+        self.samples = [s for _, s in keyed]
+        self.at = 0
+
+    def poll(self, timeout: float):  # type: ignore[no-untyped-def]
+        if self.at >= len(self.samples):
+            return None
+        self.at += 64
+        return self.samples[self.at - 64 : self.at]
+
+    def setup(self):  # type: ignore[no-untyped-def]
+        return self.inner.setup()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_shuffled_within_the_buffer_is_the_batch_run_and_late_samples_are_counted(
+    simlog: Path, tmp_path: Path
+) -> None:
+    log = read_log(simlog)
+    cfg = build_config(log.meta)
+    batch = run(log, cfg).trajectory
+    n_imu = len(log.imu.t)
+    # 30 ms of shuffling inside the 50 ms buffer: the batch run's samples and numbers.
+    out = tmp_path / "a.csv"
+    src = Shuffled(ReplaySource(log, cfg), 0.03, set(), 0.0)
+    summary = Pipeline(src, [TrajectoryFile(out, "csv", 0.5)], cfg).run()
+    traj = read_trajectory(out)
+    assert sum(summary.dropped_late) == 0 and summary.poses == len(batch)
+    np.testing.assert_allclose(traj.position, batch.position, rtol=0, atol=1e-9)
+    # Six IMU samples 120 ms late (beyond the buffer): dropped and counted, never applied.
+    late = {1000, 1600, 2500, 3100, 4000, n_imu // 2}
+    src = Shuffled(ReplaySource(log, cfg), 0.03, late, 0.12)
+    kinds = [src.samples[i][1] for i in range(len(src.samples))]
+    assert kinds.count(IMU) == n_imu
+    out = tmp_path / "b.csv"
+    summary = Pipeline(src, [TrajectoryFile(out, "csv", 0.5)], cfg).run()
+    traj = read_trajectory(out)
+    late_kinds = [k for k in (IMU, FLOW) if summary.dropped_late[k]]
+    assert sum(summary.dropped_late) >= 6 and late_kinds
+    assert np.all(np.diff(traj.t) > 0) and summary.poses == len(traj)
+    assert len(traj) + summary.dropped_late[FLOW] == len(batch)
+    assert np.isfinite(traj.position).all() and np.isfinite(traj.cov_upper).all()
+
+
+def test_reorder_buffer_releases_in_time_order_and_drops_late() -> None:
+    buf = ReorderBuffer(0.05)
+    out: list = []
+    times = [0.00, 0.03, 0.01, 0.02, 0.10, 0.04, 0.20]
+    for i, t in enumerate(times):
+        buf.push((t, IMU, i, (), 0.0))
+        buf.pop_ready(out)
+    # At 0.20 everything up to 0.15 is out; 0.04 came while 0.05 was still open.
+    assert [s[0] for s in out] == [0.00, 0.01, 0.02, 0.03, 0.04, 0.10]
+    buf.push((0.08, IMU, 9, (), 0.0))  # older than 0.10, already released: too late
+    buf.push((0.20, IMU, 10, (), 0.0))  # the same time twice: the first is kept
+    buf.flush(out)
+    assert [s[0] for s in out][-1] == 0.20 and len(out) == 7
+    assert buf.dropped_late[IMU] == 1 and buf.dropped_duplicate[IMU] == 1
+
+
+def test_height_track_interpolates_and_holds() -> None:
+    h = HeightTrack()
+    assert math.isnan(h.at(1.0))
+    for t, v in ((1.0, 0.4), (1.1, math.nan), (1.2, 0.6), (1.3, 0.0)):
+        h.add(t, v)
+    assert h.at(1.1) == pytest.approx(0.5) and h.at(0.5) == 0.4 and h.at(9.0) == 0.6
+
+
+def test_latency_quantiles() -> None:
+    lat = Latency()
+    for v in np.linspace(1e-4, 1e-3, 1001):
+        lat.add(float(v))
+    assert lat.quantile(0.5) == pytest.approx(5.5e-4, rel=0.05)
+    assert lat.quantile(0.99) == pytest.approx(9.9e-4, rel=0.05)
+
+
+def test_bad_rate_and_parquet_output_are_one_line_errors(
+    simlog: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["live", "--replay", str(simlog), "--rate", "0"]) == 2
+    out = str(tmp_path / "x.parquet")
+    assert main(["live", "--replay", str(simlog), "--rate", "max", "-o", out]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(e.startswith("flowodom: error:") for e in err)

@@ -1,0 +1,135 @@
+"""`flowodom live --mavlink` over UDP on 127.0.0.1: a pymavlink sender plays a simulated log,
+the live trajectory equals the batch run of the same messages (as a .tlog), ODOMETRY comes
+back with the trajectory's pose and covariance, shuffled and late messages are merged or
+counted."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from flowodom import read_trajectory
+from flowodom.cli import main
+from flowodom.live.mavframes import quat_enu_flu_to_ned_frd
+from mavlink_sender import drain, messages, play, rover_log, shuffled, write_tlog
+
+TIMEOUT_S = 60.0
+
+
+@pytest.fixture(scope="module")
+def msgs() -> list[tuple[int, Any]]:
+    return messages(rover_log(20.0))
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def last_time(path: Path) -> float:
+    """The time of the last complete line of a growing trajectory CSV (-1 before any)."""
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return -1.0
+    return float(lines[-1].split(",")[0]) if len(lines) > 1 else -1.0
+
+
+def live_run(
+    args: list[str], sent: list[tuple[int, Any]], rate: float, out: Path
+) -> tuple[list[Any], str]:
+    """Start `flowodom live --mavlink udpin:127.0.0.1:PORT -o OUT ARGS`, play `sent` to it,
+    wait until the trajectory file reaches the last flow sample (or a timeout), stop it with
+    Ctrl-C (SIGINT); returns what came back over the link and its stderr."""
+    t_end = max(t for t, m in sent if m.get_type() == "OPTICAL_FLOW") * 1e-6
+    port = free_port()
+    cmd = [sys.executable, "-m", "flowodom", "live", "--mavlink", f"udpin:127.0.0.1:{port}"]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [*cmd, "-o", str(out), *args], stderr=subprocess.PIPE, text=True, env=env
+    )
+    inbox: list[Any] = []
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1)
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()  # the link is open once it says so
+        assert "listening on" in line, line
+        play(sent, conn, rate, inbox)
+        deadline = time.monotonic() + TIMEOUT_S
+        while time.monotonic() < deadline and last_time(out) < t_end - 0.2:
+            drain(conn, inbox)
+            time.sleep(0.05)
+        drain(conn, inbox)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=TIMEOUT_S)
+    finally:
+        conn.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    return inbox, line + err
+
+
+def test_udp_live_equals_batch_and_sends_odometry(
+    msgs: list[tuple[int, Any]], tmp_path: Path
+) -> None:
+    tlog = write_tlog(msgs, tmp_path / "sent.tlog")
+    assert main(["run", str(tlog), "-o", str(tmp_path / "run.csv")]) == 0
+    out = tmp_path / "live.csv"
+    inbox, err = live_run(["--send-odometry"], msgs, 5.0, out)
+    batch, live = read_trajectory(tmp_path / "run.csv"), read_trajectory(out)
+    assert "0 samples dropped" in err
+    assert len(live) == len(batch) > 1000
+    np.testing.assert_allclose(live.t, batch.t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(live.position, batch.position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(live.cov_upper, batch.cov_upper, rtol=0, atol=1e-12)
+
+    odo = [m for m in inbox if m.get_type() == "ODOMETRY"]
+    span = batch.t[-1] - batch.t[0]
+    assert 25 * span * 0.9 < len(odo) <= 30 * span + 2  # live.odometry_rate_hz = 30
+    index = {round(t * 1e6): k for k, t in enumerate(batch.t)}
+    cov = batch.cov
+    for m in odo[::7]:
+        k = index[m.time_usec]
+        x, y, z = batch.position[k]
+        assert (m.frame_id, m.child_frame_id) == (20, 12)  # LOCAL_FRD, BODY_FRD
+        np.testing.assert_allclose([m.x, m.y, m.z], [y, x, -z], rtol=1e-6, atol=1e-5)
+        q = quat_enu_flu_to_ned_frd(tuple(batch.quat_wxyz[k]))
+        assert abs(float(np.dot(m.q, q))) == pytest.approx(1.0, abs=1e-6)
+        c = m.pose_covariance
+        # Upper triangle row-major over (north, east, down, roll, pitch, yaw).
+        assert c[0] == pytest.approx(cov[k, 1, 1], rel=1e-5)
+        assert c[1] == pytest.approx(cov[k, 1, 0], rel=1e-5, abs=1e-12)
+        assert c[6] == pytest.approx(cov[k, 0, 0], rel=1e-5)
+        assert c[20] == pytest.approx(cov[k, 5, 5], rel=1e-5)
+        assert c[5] == pytest.approx(-cov[k, 1, 5], rel=1e-5, abs=1e-12)  # north-yaw
+
+
+def test_udp_shuffled_messages_merge_and_late_ones_are_counted(
+    msgs: list[tuple[int, Any]], tmp_path: Path
+) -> None:
+    late = {len(msgs) // 5 * i + 3 for i in range(1, 5)}
+    sent = shuffled(msgs, 0.03, late, 0.15)
+    out = tmp_path / "live.csv"
+    _, err = live_run([], sent, 5.0, out)
+    live = read_trajectory(out)
+    got = re.search(r"(\d+) samples dropped \(late (\d+)", err)
+    assert got is not None, err
+    n_late = sum(1 for k in late if msgs[k][1].get_type() != "HEARTBEAT")
+    assert int(got.group(2)) == n_late
+    assert np.all(np.diff(live.t) > 0)
+    n_flow = sum(1 for _, m in msgs if m.get_type() == "OPTICAL_FLOW")
+    assert len(live) >= n_flow - n_late
