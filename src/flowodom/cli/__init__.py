@@ -30,6 +30,7 @@ COMMANDS = (
     "batch",
     "study",
     "tune",
+    "live",
 )
 
 
