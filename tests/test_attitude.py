@@ -20,7 +20,7 @@ from flowodom.rotations import (
     quat_from_rpy,
     quat_mul_rotvec,
 )
-from flowodom.start import initial_pose, initial_state, make_params
+from flowodom.start import StartInputs, initial_pose, initial_state, make_params
 from flowodom.tilt import _sos_step, refresh, tilt_filter
 from flowodom.tilt import update as tilt_update
 from synth import G, planar_log
@@ -215,7 +215,7 @@ def test_complementary_pair_sums_to_one_and_cuts_at_fc() -> None:
     n = 1 << 16
     responses = []
     for path in ("accel", "gyro"):
-        st = initial_state(initial_pose(cfg, log.imu.accel))
+        st = initial_state(initial_pose(cfg, StartInputs(accel=log.imu.accel)))
         h = np.empty(n)
         amp = 1e-4
         for k in range(n):
@@ -305,7 +305,9 @@ def test_tilt_filter_design_cached_exactly() -> None:
 
 def test_sos_is_stable_for_long_runs_at_200_hz() -> None:
     prm = make_params(build_config(None), None, 200.0)
-    st = initial_state(initial_pose(build_config(None), np.array([[0.0, 0.0, G]])))
+    st = initial_state(
+        initial_pose(build_config(None), StartInputs(accel=np.array([[0.0, 0.0, G]])))
+    )
     for _ in range(200_000):
         y = _sos_step(st, prm, 0, 1.0)
     assert y == pytest.approx(1.0, abs=1e-9)
@@ -315,7 +317,7 @@ def test_tilt_across_the_wrap_around() -> None:
     """Upside down (roll near 180 deg): the filter follows the wrapped difference."""
     cfg = build_config(None, sets=["attitude.tilt_cutoff_hz=1.0"])
     prm = make_params(cfg, None, 100.0)
-    st = initial_state(initial_pose(cfg, np.array([[0.0, 0.0, G]])))
+    st = initial_state(initial_pose(cfg, StartInputs(accel=np.array([[0.0, 0.0, G]]))))
     roll_a = math.radians(179.0)
     for k in range(2000):
         st[S.QG : S.QG + 4] = quat_from_rpy(math.radians(-179.0), 0.0, 0.0)

@@ -97,10 +97,15 @@ def test_udp_live_equals_batch_and_sends_odometry(
     np.testing.assert_allclose(live.position, batch.position, rtol=0, atol=1e-9)
     np.testing.assert_allclose(live.cov_upper, batch.cov_upper, rtol=0, atol=1e-12)
 
-    odo = [m for m in inbox if m.get_type() == "ODOMETRY"]
+    index = {round(t * 1e6): k for k, t in enumerate(batch.t)}
+    sent_odo = [m for m in inbox if m.get_type() == "ODOMETRY"]
+    # A sender stalled by a loaded machine leaves the flow silent: the poses sent meanwhile
+    # are the latest one grown to the IMU's time, not flow poses.
+    odo = [m for m in sent_odo if m.time_usec in index]
+    fill = [m.time_usec for m in sent_odo if m.time_usec not in index]
     span = batch.t[-1] - batch.t[0]
     assert 25 * span * 0.9 < len(odo) <= 30 * span + 2  # live.odometry_rate_hz = 30
-    index = {round(t * 1e6): k for k, t in enumerate(batch.t)}
+    assert len(fill) <= 0.1 * len(odo)
     cov = batch.cov
     for m in odo[::7]:
         k = index[m.time_usec]

@@ -8,7 +8,7 @@ from flowodom import _kernel
 from flowodom import parameters as P
 from flowodom import state as S
 from flowodom.config import default_config
-from flowodom.start import initial_pose, initial_state
+from flowodom.start import StartInputs, initial_pose, initial_state
 
 
 def test_every_layout_field_is_named_by_its_module_constant() -> None:
@@ -27,7 +27,7 @@ def test_every_layout_field_is_named_by_its_module_constant() -> None:
 
 
 def test_describe_names_the_state() -> None:
-    pose = initial_pose(default_config(), np.array([[0.0, 0.0, 9.81]]))
+    pose = initial_pose(default_config(), StartInputs(accel=np.array([[0.0, 0.0, 9.81]])))
     st = initial_state(pose)
     d = S.describe(st)
     assert sum(len(v) for v in d.values()) == S.SIZE

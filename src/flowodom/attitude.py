@@ -64,10 +64,25 @@ def attitude_at(st: Array, t: float, out: Array, p: int) -> None:
             out[p + i] = st[S.Q + i]
 
 
-def imu_rotation(cfg: Mapping[str, Mapping[str, Any]]) -> Array:
-    """The rotation IMU frame -> body frame of `[imu] mount_rpy_deg` (3x3)."""
-    roll, pitch, yaw = np.radians(cfg["imu"]["mount_rpy_deg"])
-    return matrix_from_quat(quat_from_rpy(roll, pitch, yaw))
+def fill_imu_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]]) -> None:
+    """Write `[imu]` (the IMU's mounting) into the parameter vector."""
+    imu = cfg["imu"]
+    if any(imu["mount_rpy_deg"]) or any(imu["lever_arm_m"]):
+        roll, pitch, yaw = np.radians(imu["mount_rpy_deg"])
+        prm[P.IMU_ON] = 1.0
+        prm[P.R_BI : P.R_BI + 9] = matrix_from_quat(quat_from_rpy(roll, pitch, yaw)).ravel()
+        prm[P.IMU_LEVER : P.IMU_LEVER + 3] = imu["lever_arm_m"]
+
+
+def body_accel(cfg: Mapping[str, Mapping[str, Any]], gyro: Array, accel: Array) -> Array:
+    """IMU samples' specific force (N, 3) in the body frame, as the compiled step sees each
+    (`imu_to_body`): for the start-up window's tilt."""
+    prm = np.zeros(P.SIZE)
+    fill_imu_params(prm, cfg)
+    rows = np.column_stack([np.atleast_2d(gyro), np.atleast_2d(accel)])
+    for row in rows:
+        imu_to_body(prm, row)
+    return rows[:, 3:]
 
 
 @kernel(inline=True)
@@ -112,11 +127,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
     imu_rate_hz is the nominal IMU rate the tilt filter is designed for; needs P.GYRO_VAR.
     """
     a = cfg["attitude"]
-    imu = cfg["imu"]
-    if any(imu["mount_rpy_deg"]) or any(imu["lever_arm_m"]):
-        prm[P.IMU_ON] = 1.0
-        prm[P.R_BI : P.R_BI + 9] = imu_rotation(cfg).ravel()
-        prm[P.IMU_LEVER : P.IMU_LEVER + 3] = imu["lever_arm_m"]
+    fill_imu_params(prm, cfg)
     rate, _ = planet(cfg)
     lat = math.radians(cfg["site"]["latitude_deg"])
     known = math.isfinite(lat)

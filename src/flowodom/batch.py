@@ -32,7 +32,7 @@ from .start import (
     initial_state,
     make_params,
     nominal_imu_rate,
-    reference_at,
+    start_inputs,
     start_window,
 )
 from .trajectory import Trajectory
@@ -120,6 +120,7 @@ def _fit(
 def _run(
     log: Log, cfg: Config, calibration: Calibration | None, progress: bool | None
 ) -> RunResult:
+    log = log.after(cfg["initial"]["time_s"])
     calibration = _calibration(log, cfg, calibration)
     if cfg["speed"]["scale"] != "batch":
         return _replay(log, cfg, calibration, progress)
@@ -182,8 +183,7 @@ def _replay(
         )
     times, data = log_streams(log)
     in_window = start_window(cfg, log.imu.t)
-    ref_pos, ref_quat = reference_at(log, log.t_start)
-    pose = initial_pose(cfg, log.imu.accel[in_window], ref_pos, ref_quat)
+    pose = initial_pose(cfg, start_inputs(cfg, log))
     st = initial_state(pose)
     prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
     if batch is not None:

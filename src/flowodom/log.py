@@ -6,7 +6,8 @@ Every reader builds these streams and calls `Log.validate()`; estimators only ev
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -197,6 +198,28 @@ class ReferenceStream:
 
 
 @dataclass(frozen=True)
+class OrientationStream:
+    """The attitude an IMU reports of itself (its AHRS: sensor_msgs/Imu orientation, PX4's
+    vehicle_attitude, MAVLink ATTITUDE), after the reader's frame conversion: `quat` (N, 4)
+    qw qx qy qz of the body (the IMU frame rotated into it when the mounting is known) in
+    ENU, and `sigma` (N, 3) its roll, pitch, yaw 1-sigma (rad), NaN where not reported."""
+
+    t: Array
+    quat: Array
+    sigma: Array
+    origin: Origin = field(default_factory=lambda: _unknown("orientation"))
+
+    def validate(self) -> None:
+        o = self.origin
+        _check_time(self.t, o)
+        _check_finite(self.quat, o, ("qw", "qx", "qy", "qz"))
+        n = np.linalg.norm(self.quat, axis=1)
+        bad = np.flatnonzero(np.abs(n - 1.0) > 1e-2)
+        if bad.size:
+            raise o.error(f"orientation quaternion norm {n[bad[0]]:.4g} is not 1", int(bad[0]))
+
+
+@dataclass(frozen=True)
 class Log:
     """One recording: the streams the estimators use plus the settings that travel with it.
 
@@ -211,6 +234,7 @@ class Log:
     reference: ReferenceStream | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     source: str = "<memory>"
+    orientation: OrientationStream | None = None
 
     # Set once validate() has passed, so a log the readers validated is not checked again by
     # every run (a long log's check costs a quarter of its estimation). A changed copy
@@ -224,8 +248,47 @@ class Log:
         for s in (self.imu, self.flow, self.wheels, self.stationary, self.reference):
             if s is not None:
                 s.validate()
+        if self.orientation is not None:
+            self.orientation.validate()
         object.__setattr__(self, "_valid", True)
         return self
+
+    def after(self, t: float) -> Log:
+        """The log from time t (s) on (NaN: the whole log), as a GPS outage begins: every
+        stream's samples before t dropped but the reference's, which stays whole (the fix
+        history a start may use; evaluation scores only where there are poses)."""
+        if not math.isfinite(t):
+            return self
+
+        def cut(s: Any) -> Any:
+            if s is None:
+                return None
+            keep = s.t >= t
+            if not keep.any():
+                raise s.origin.error(f"no samples after initial.time_s = {t:g} s")
+            arrays = {
+                f.name: getattr(s, f.name)[keep]
+                for f in fields(s)
+                if isinstance(getattr(s, f.name), np.ndarray)
+                and len(getattr(s, f.name)) == len(keep)
+            }
+            rows = s.origin.rows
+            first = int(np.argmax(keep))
+            o = replace(
+                s.origin,
+                rows=rows[keep] if rows is not None else None,
+                first=s.origin.first + first,
+            )
+            return replace(s, origin=o, **arrays)
+
+        return replace(
+            self,
+            imu=cut(self.imu),
+            flow=cut(self.flow),
+            wheels=cut(self.wheels),
+            stationary=cut(self.stationary),
+            orientation=cut(self.orientation),
+        )
 
     @property
     def t_start(self) -> float:

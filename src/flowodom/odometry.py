@@ -88,6 +88,28 @@ def write_row(st: Array, t: float, out: Array, k: int) -> None:
     out[k, S.OUT_FLOW_RATE] = st[S.RATE_LP]
 
 
+@kernel(inline=True)
+def grow_covariance(st: Array, prm: Array, t: float) -> None:
+    """The covariance st[S.COV:] (and the scale error's) grown from st[S.T_COV] to t (s) over
+    the last flow sample's velocity (eq. 6): a clamped attitude integrates no gyro noise; the
+    scale error's terms use the scale the last sample had, as the velocity does."""
+    held_still = st[S.STAT_HELD] > 0.0 and prm[P.CLAMP_RATE] > 0.0
+    dt = t - st[S.T_COV]
+    propagate(
+        st,
+        S.COV,
+        S.VEL,
+        S.AXES,
+        prm[P.HOLONOMIC] > 0.0,
+        dt,
+        prm[P.SPEED_VAR],
+        0.0 if held_still else prm[P.GYRO_VAR],
+    )
+    phi, q_ss = scale.scale_error(st, prm, dt)
+    propagate_scale(st, S.COV, S.SCALE_COV, S.VEL, dt, phi, q_ss)
+    tilt.bound_tilt_covariance(st, prm)
+
+
 @kernel()
 def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) -> int:
     if d[S.FLOW_QUALITY] < prm[P.MIN_QUALITY]:
@@ -119,24 +141,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
         st[vw + 2] = 0.0
     elif prm[P.ANGULAR] > 0.0 and vertical == speed.VERTICAL_INTEGRATE:
         speed.along_axis_velocity(prm, st)
-    # Covariance over the interval since the last flow sample, with that sample's velocity;
-    # a clamped attitude integrates no gyro noise. The scale error's terms use the scale the
-    # last sample had, as the velocity does.
-    held_still = st[S.STAT_HELD] > 0.0 and prm[P.CLAMP_RATE] > 0.0
-    dt = t - st[S.T_COV]
-    propagate(
-        st,
-        S.COV,
-        S.VEL,
-        S.AXES,
-        holonomic,
-        dt,
-        prm[P.SPEED_VAR],
-        0.0 if held_still else prm[P.GYRO_VAR],
-    )
-    phi, q_ss = scale.scale_error(st, prm, dt)
-    propagate_scale(st, S.COV, S.SCALE_COV, S.VEL, dt, phi, q_ss)
-    tilt.bound_tilt_covariance(st, prm)
+    grow_covariance(st, prm, t)
     st[S.T_COV] = t
     st[S.STAT_HELD] = st[S.STATIONARY]
     if st[S.HAS_FLOW] > 0.0:

@@ -88,48 +88,135 @@ class InitialPose:
     cov: Array
 
 
-def initial_pose(
-    cfg: Settings,
-    accel: Array | None = None,
-    reference_position: Array | None = None,
-    reference_quat: Array | None = None,
-) -> InitialPose:
-    """Resolve `[initial]`: from config, the first accelerometer samples (m/s^2, (N, 3), the
-    first `accel_window_s` seconds) or the reference pose at the start."""
+@dataclass(frozen=True)
+class StartInputs:
+    """What the start may be known from, besides the configuration: the start-up window's IMU
+    samples (accelerometer m/s^2 and gyro rad/s, (N, 3) each, IMU frame), the reference's
+    position (ENU m) and attitude (qw qx qy qz) at the start, the IMU's own orientation there
+    (qw qx qy qz, and its roll, pitch, yaw 1-sigma in rad, NaN where unknown), and the heading
+    of the reference's course (rad, ENU yaw) with its 1-sigma (rad). Each may be missing."""
+
+    accel: Array | None = None
+    gyro: Array | None = None
+    position: Array | None = None
+    quat: Array | None = None
+    imu_quat: Array | None = None
+    imu_sigma: Array | None = None
+    track: tuple[float, float] | None = None
+
+
+def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
+    """Resolve `[initial]` (see its keys) from the configuration and `start`."""
     ini = cfg["initial"]
     mode = ini["attitude"]
     roll, pitch, yaw = np.radians(ini["rpy_deg"])
-    if mode == "reference" or (mode == "auto" and reference_quat is not None):
-        if reference_quat is None:
+    syaw = math.radians(ini["sigma_yaw_deg"])
+    ref = cfg["reference"]
+    from_ref_att = mode == "reference" or (mode == "auto" and start.quat is not None)
+    if from_ref_att:
+        if start.quat is None:
             raise InputError("[initial] attitude", "'reference' needs a reference with qw..qz")
-        quat = np.asarray(reference_quat, dtype=np.float64)
+        quat = np.asarray(start.quat, dtype=np.float64)
         quat = quat / np.linalg.norm(quat)
+        syaw = max(syaw, math.radians(ref["sigma_yaw_deg"]))
     elif mode == "config":
         quat = quat_from_rpy(roll, pitch, yaw)
+    elif mode == "imu":
+        if start.imu_quat is None:
+            raise InputError(
+                "[initial] attitude",
+                "'imu' needs the IMU's own orientation (sensor_msgs/Imu orientation, "
+                "vehicle_attitude, ATTITUDE): this log has none",
+            )
+        quat = np.asarray(start.imu_quat, dtype=np.float64)
+        quat = quat / np.linalg.norm(quat)
+        if start.imu_sigma is not None and math.isfinite(start.imu_sigma[2]):
+            syaw = max(syaw, float(start.imu_sigma[2]))
     else:
-        if accel is None or len(accel) == 0:
+        if start.accel is None or len(start.accel) == 0:
             raise InputError("[initial] attitude", "needs accelerometer samples for the tilt")
+        accel = np.atleast_2d(start.accel)
+        gyro = np.zeros_like(accel) if start.gyro is None else start.gyro
         # In the body frame, as the compiled step sees every sample (`attitude.imu_to_body`).
-        roll, pitch = attitude.tilt_from_accel(np.atleast_2d(accel) @ attitude.imu_rotation(cfg).T)
+        roll, pitch = attitude.tilt_from_accel(attitude.body_accel(cfg, gyro, accel))
+        if mode == "track":
+            if start.track is None:
+                raise InputError(
+                    "[initial] attitude",
+                    "'track' needs a reference that moves initial.track_m along its course",
+                )
+            yaw, sigma = start.track
+            syaw = max(syaw, sigma)
         quat = quat_from_rpy(roll, pitch, yaw)
     pmode = ini["position"]
-    if pmode == "reference" or (pmode == "auto" and reference_position is not None):
-        if reference_position is None:
+    from_ref_pos = pmode == "reference" or (pmode == "auto" and start.position is not None)
+    if from_ref_pos:
+        if start.position is None:
             raise InputError("[initial] position", "'reference' needs a reference stream")
-        position = np.asarray(reference_position, dtype=np.float64)
+        position = np.asarray(start.position, dtype=np.float64)
     else:
         position = np.asarray(ini["xyz_m"], dtype=np.float64)
     # Starting on the reference inherits its noise: a fix's error stays in every later pose.
-    ref = cfg["reference"]
-    from_ref_pos = pmode == "reference" or (pmode == "auto" and reference_position is not None)
-    from_ref_att = mode == "reference" or (mode == "auto" and reference_quat is not None)
     sxy = sz = ini["sigma_xyz_m"]
     if from_ref_pos:
         sxy, sz = max(sxy, ref["sigma_xy_m"]), max(sz, ref["sigma_z_m"])
-    syaw = max(ini["sigma_yaw_deg"], ref["sigma_yaw_deg"]) if from_ref_att else ini["sigma_yaw_deg"]
-    cov = np.diag([sxy**2, sxy**2, sz**2, 0.0, 0.0, math.radians(syaw) ** 2])
+    cov = np.diag([sxy**2, sxy**2, sz**2, 0.0, 0.0, syaw**2])
     cov[3, 3] = cov[4, 4] = math.radians(ini["sigma_tilt_deg"]) ** 2
     return InitialPose(position, quat, cov)
+
+
+def track_heading(
+    t: Array, pos: Array, t0: float, metres: float, sigma_xy: float, before: bool = False
+) -> tuple[float, float] | None:
+    """The heading (rad, ENU yaw) of a reference's course over its first `metres` from t0 (s)
+    (or its last `metres` before t0), and its 1-sigma (rad): the straight line through the
+    positions (m, (N, 3)) by least squares, pointing the way travelled; its angle's sigma
+    from the positions' scatter across it (at least sigma_xy) over the line's length. None
+    when the course is shorter."""
+    sel = t <= t0 if before else t >= t0
+    tt, p = t[sel], pos[sel, :2]
+    if before:
+        tt, p = tt[::-1], p[::-1]
+    if len(p) < 3:
+        return None
+    gone = np.linalg.norm(p - p[0], axis=1)
+    reach = np.flatnonzero(gone >= metres)
+    if not reach.size:
+        return None
+    seg = p[: reach[0] + 1]
+    c = seg - seg.mean(axis=0)
+    _, sv, vt = np.linalg.svd(c, full_matrices=False)
+    d = vt[0] * (1.0 if np.dot(vt[0], seg[-1] - seg[0]) >= 0.0 else -1.0)
+    if before:
+        d = -d  # the course led up to t0
+    n = len(seg)
+    across = float(sv[1] / math.sqrt(max(n - 2, 1))) if len(sv) > 1 else 0.0
+    length = float(np.linalg.norm(seg[-1] - seg[0]))
+    sigma = max(across, sigma_xy) * math.sqrt(12.0 / n) / max(length, 1e-9)
+    return math.atan2(d[1], d[0]), sigma
+
+
+def start_inputs(cfg: Settings, log: Log) -> StartInputs:
+    """Everything `initial_pose` may start a log from (at its first sample)."""
+    t0 = log.t_start
+    window = start_window(cfg, log.imu.t)
+    position, quat = reference_at(log, t0)
+    imu_quat = imu_sigma = None
+    o = log.orientation
+    if o is not None and o.t[0] <= t0 + cfg["initial"]["accel_window_s"]:
+        k = int(np.clip(np.searchsorted(o.t, t0), 0, len(o.t) - 1))
+        imu_quat, imu_sigma = o.quat[k], o.sigma[k]
+    track = None
+    ref = log.reference
+    if ref is not None and cfg["initial"]["attitude"] == "track":
+        before = math.isfinite(cfg["initial"]["time_s"])
+        metres = cfg["initial"]["track_m"]
+        track = track_heading(
+            ref.t, ref.position, t0, metres, cfg["reference"]["sigma_xy_m"], before
+        )
+    return StartInputs(
+        log.imu.accel[window], log.imu.gyro[window], position, quat, imu_quat, imu_sigma, track
+    )
 
 
 def initial_state(pose: InitialPose) -> Array:

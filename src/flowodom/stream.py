@@ -10,28 +10,26 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import parameters as P
 from . import state as S
-from . import tilt
 from .calibration import online, scale
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, build_config, for_log
-from .covariance import propagate
 from .errors import InputError
 from .log import Log
-from .odometry import rows_to_trajectory, step, write_row
+from .odometry import grow_covariance, rows_to_trajectory, step, write_row
 from .start import (
+    StartInputs,
     initial_pose,
     initial_state,
     make_params,
     nominal_imu_rate,
-    reference_at,
+    start_inputs,
 )
 from .trajectory import FULL_FROM_PAIRS, Trajectory
 
@@ -96,6 +94,7 @@ class Odometer:
         position0: Sequence[float] | Array | None = None,
         calibration: Calibration | None = None,
         history: int | None = 0,
+        start: StartInputs | None = None,
     ) -> None:
         if history is not None and history < 0:
             raise InputError("Odometer", f"history = {history!r} must be >= 0 or None")
@@ -115,14 +114,19 @@ class Odometer:
         self._st: Array | None = None
         self._pending: list[tuple[int, float, Array]] = []
         self._t_first_imu = math.nan
-        self._attitude0 = None if attitude0 is None else np.asarray(attitude0, dtype=np.float64)
-        self._position0 = None if position0 is None else np.asarray(position0, dtype=np.float64)
+        # What the start is known from besides the IMU's start-up window (which it waits for).
+        start = start or StartInputs()
+        if attitude0 is not None:
+            start = replace(start, quat=np.asarray(attitude0, dtype=np.float64))
+        if position0 is not None:
+            start = replace(start, position=np.asarray(position0, dtype=np.float64))
+        self._start_inputs = start
         ini = self.config["initial"]
         mode = ini["attitude"]
-        needs_accel = mode == "accel" or (mode == "auto" and self._attitude0 is None)
+        needs_accel = mode in ("accel", "track") or (mode == "auto" and start.quat is None)
         att = self.config["attitude"]
         needs_rate = att["gravity_tilt"] and att["imu_rate_hz"] <= 0.0
-        if self._attitude0 is None and mode == "reference":
+        if start.quat is None and mode == "reference":
             raise InputError("Odometer", "[initial] attitude = 'reference' needs attitude0")
         if not (needs_accel or needs_rate):
             self._start(np.empty(0), None)
@@ -137,23 +141,20 @@ class Odometer:
         history: int | None = 0,
     ) -> Odometer:
         """An Odometer set up as `batch.run(log, config, sets)` would be: the log's own
-        settings under `config` and `sets`, starting from the log's reference at its first
-        sample when it has one. Feed it the log's samples in time order."""
+        settings under `config` and `sets`, starting as the batch run starts (from the log's
+        reference, the IMU's own orientation or the reference's course, as `[initial]`
+        says). Feed it the log's samples in time order (from `initial.time_s` when set)."""
         cfg = for_log(log, config, sets)
-        position0, attitude0 = reference_at(log, log.t_start)
-        return cls(
-            cfg,
-            attitude0=attitude0,
-            position0=position0,
-            calibration=calibration,
-            history=history,
-        )
+        log = log.after(cfg["initial"]["time_s"])
+        return cls(cfg, calibration=calibration, history=history, start=start_inputs(cfg, log))
 
-    def _start(self, imu_t: Array, accel: Array | None) -> None:
-        """Set up from the start-up window's IMU samples, exactly as `run` does."""
-        pose = initial_pose(
-            self.config, accel, reference_position=self._position0, reference_quat=self._attitude0
-        )
+    def _start(self, imu_t: Array, imu: Array | None) -> None:
+        """Set up from the start-up window's IMU samples (gyro, accel columns), exactly as
+        `run` does."""
+        start = self._start_inputs
+        if imu is not None:
+            start = replace(start, accel=imu[:, 3:6], gyro=imu[:, :3])
+        pose = initial_pose(self.config, start)
         rate = nominal_imu_rate(self.config, imu_t)
         self._prm = make_params(self.config, self._calibration, rate)
         self._st = initial_state(pose)
@@ -179,7 +180,7 @@ class Odometer:
                 return False
             t_end = self._t_first_imu + window
             first = [e for e in self._pending if e[0] == S.EV_IMU and e[1] <= t_end]
-            self._start(np.array([e[1] for e in first]), np.array([e[2][3:6] for e in first]))
+            self._start(np.array([e[1] for e in first]), np.array([e[2][:6] for e in first]))
             pending, self._pending = self._pending, []
             wrote = False
             for kind_p, t_p, row_p in pending:
@@ -240,19 +241,8 @@ class Odometer:
         if pose is None or not t > pose.t:
             return pose
         assert self._st is not None
-        st, prm = self._st.copy(), self._prm
-        held_still = st[S.STAT_HELD] > 0.0 and prm[P.CLAMP_RATE] > 0.0
-        propagate(
-            st,
-            S.COV,
-            S.VEL,
-            S.AXES,
-            prm[P.HOLONOMIC] > 0.0,
-            t - st[S.T_COV],
-            prm[P.SPEED_VAR] + scale.scale_noise(st, prm),
-            0.0 if held_still else prm[P.GYRO_VAR],
-        )
-        tilt.bound_tilt_covariance(st, prm)
+        st = self._st.copy()
+        grow_covariance(st, self._prm, t)
         out = np.empty((1, S.OUT_WIDTH))
         write_row(st, pose.t, out, 0)
         return Pose.from_row(out[0])

@@ -42,6 +42,7 @@ R_OK, R_NO_REFERENCE, R_STATIONARY, R_SHORT, R_ROTATING, R_IMPLAUSIBLE = range(l
 COLUMNS = ("t_start", "t_end", "x", "reference_speed", "flow_speed", "scale", "accepted")
 PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's ratio outside this is a fault, not a scale
 NOISE_RATIO = 20.0  # a window's reference displacement at least this many times its noise
+WINDOW_MARGIN = 1.6  # windows this much longer than the noise needs at the median speed
 RATE_BANDWIDTH = 0.1  # rad/s: rates closer than half this do not support a slope
 
 
@@ -89,10 +90,17 @@ def reference_windows(log: Log, cfg: Config) -> RefWindows:
     c = cfg["calibrate"]
     variable = _variable(cfg)
     sigma = cfg["reference"]["sigma_xy_m"]
-    # Long enough that the reference's own noise is small against the distance it measures.
-    step = np.linalg.norm(np.diff(ref.position[:, :2], axis=0), axis=1)
-    speed = float(np.sum(step) / max(ref.t[-1] - ref.t[0], 1e-9))
-    window = max(c["window_s"], NOISE_RATIO * math.sqrt(2.0) * sigma / max(speed, 1e-3))
+    # Long enough that the reference's own noise is small against the distance it measures
+    # at the typical moving speed (the dead reckoning's: a noisy reference's steps overstate
+    # it), with room for the scale error and the speed's spread (WINDOW_MARGIN).
+    moving = traj.extra["stationary"][1:] < 0.5
+    rate = np.linalg.norm(np.diff(traj.position[:, :2], axis=0), axis=1) / np.maximum(
+        np.diff(traj.t), 1e-9
+    )
+    speed = float(np.median(rate[moving])) if moving.any() else 0.0
+    window = max(
+        c["window_s"], WINDOW_MARGIN * NOISE_RATIO * math.sqrt(2.0) * sigma / max(speed, 1e-3)
+    )
     t0 = float(traj.t[0])
     edges = np.arange(t0, float(traj.t[-1]) + window, window)
     k = np.searchsorted(traj.t, edges)

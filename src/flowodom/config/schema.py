@@ -508,8 +508,23 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "auto",
                 "auto: the reference's first attitude if the log has one, else roll and pitch "
                 "from the first accelerometer samples and yaw from rpy_deg; accel: tilt from the "
-                "accelerometer, yaw from rpy_deg; reference; config: rpy_deg as given",
-                ("auto", "accel", "reference", "config"),
+                "accelerometer, yaw from rpy_deg; reference; config: rpy_deg as given; imu: the "
+                "IMU's own orientation (its AHRS, a magnetometer's heading) with its covariance; "
+                "track: tilt from the accelerometer, heading from the reference's course over "
+                "its first track_m (GPS-only references)",
+                ("auto", "accel", "reference", "config", "imu", "track"),
+            ),
+            "track_m": Key(
+                10.0,
+                "attitude = track: the reference's course is fitted over this distance (m)",
+                domain="(0, 1e6]",
+            ),
+            "time_s": Key(
+                math.nan,
+                "start dead reckoning at this time (s, the log's clock) from the reference's "
+                "state there, as a GPS outage begins (with attitude = track, the course "
+                "before it); nan: at the log's start",
+                domain="[-1e12, 1e12]",
             ),
             "rpy_deg": Key(
                 [0.0, 0.0, 0.0],
@@ -578,6 +593,18 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 197,
                 "MAVLink component id flowodom sends as (197: visual-inertial odometry)",
                 domain="[1, 255]",
+            ),
+        },
+    ),
+    "frames": (
+        "Coordinate frames the recording lacks (a launch file's static transforms).",
+        {
+            "static": Key(
+                [],
+                "static transforms, each 'x y z yaw pitch roll parent child' (m, rad; the order "
+                "of ROS's static_transform_publisher) or 'x y z qx qy qz qw parent child'; "
+                "merged with a bag's /tf_static, these win (`flowodom inspect` says which was "
+                "used for each sensor)",
             ),
         },
     ),

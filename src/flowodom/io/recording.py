@@ -17,7 +17,16 @@ from numpy.typing import NDArray
 
 from ..config import SCHEMA
 from ..errors import InputError
-from ..log import FlowStream, ImuStream, Log, Origin, ReferenceStream, StationaryStream, WheelStream
+from ..log import (
+    FlowStream,
+    ImuStream,
+    Log,
+    OrientationStream,
+    Origin,
+    ReferenceStream,
+    StationaryStream,
+    WheelStream,
+)
 
 if TYPE_CHECKING:
     from scipy.spatial.transform import Rotation
@@ -36,12 +45,42 @@ class ReadOptions:
         default_factory=lambda: {k: str(v.default) for k, v in SCHEMA["topics"][1].items()}
     )
     allow_truncated: bool = False
+    # `[frames] static`: transforms "x y z yaw pitch roll parent child" (or with a quaternion
+    # "x y z qx qy qz qw parent child"), static_transform_publisher's argument order.
+    static: tuple[str, ...] = ()
 
     @classmethod
     def from_config(
         cls, cfg: Mapping[str, Mapping[str, Any]], allow_truncated: bool = False
     ) -> ReadOptions:
-        return cls({k: str(cfg["topics"][k]) for k in TOPIC_KEYS}, allow_truncated)
+        topics = {k: str(cfg["topics"][k]) for k in TOPIC_KEYS}
+        return cls(topics, allow_truncated, tuple(cfg["frames"]["static"]))
+
+    def static_edges(self) -> dict[str, tuple[str, Rotation, Array]]:
+        """`static` as child -> (parent, rotation child-to-parent, translation m)."""
+        from scipy.spatial.transform import Rotation
+
+        out = {}
+        for item in self.static:
+            f = item.split()
+            try:
+                xyz = np.array([float(x) for x in f[:3]])
+                if len(f) == 8:
+                    rot = Rotation.from_euler("ZYX", [float(x) for x in f[3:6]])
+                elif len(f) == 9:
+                    rot = Rotation.from_quat([float(x) for x in f[3:7]])
+                else:
+                    raise ValueError
+            except ValueError:
+                raise InputError(
+                    "[frames] static",
+                    f"{item!r}: expected 'x y z yaw pitch roll parent child' (m, rad) or "
+                    "'x y z qx qy qz qw parent child'",
+                ) from None
+            if not np.isfinite(xyz).all() or not np.isfinite(rot.as_quat()).all():
+                raise InputError("[frames] static", f"{item!r}: values must be finite")
+            out[f[-1]] = (f[-2], rot, xyz)
+        return out
 
     def topic(self, key: str) -> str:
         """The configured topic for stream `key`: '' for the format's default, '-' for none."""
@@ -131,6 +170,7 @@ class Recording:
     wheels: WheelStream | None = None
     stationary: StationaryStream | None = None
     reference: ReferenceStream | None = None
+    orientation: OrientationStream | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     # Why the reader set each meta key ("section.key" -> reason), for `flowodom inspect`.
     why: dict[str, str] = field(default_factory=dict)
@@ -140,7 +180,14 @@ class Recording:
 
     def validate(self) -> Recording:
         """Check every stream it holds (`Log.validate`'s checks). Returns self."""
-        for s in (self.imu, self.flow, self.wheels, self.stationary, self.reference):
+        for s in (
+            self.imu,
+            self.flow,
+            self.wheels,
+            self.stationary,
+            self.reference,
+            self.orientation,
+        ):
             if s is not None:
                 s.validate()
         return self
@@ -165,6 +212,7 @@ class Recording:
             self.reference,
             self.meta,
             source=self.source,
+            orientation=self.orientation,
         )
         return log.validate()
 

@@ -33,15 +33,29 @@ def quat(path: str) -> tuple[Field, ...]:
     return tuple((f"{path}.{a}", "<f8") for a in "wxyz")
 
 
+def diagonal(path: str, n: int, which: tuple[int, ...]) -> tuple[Field, ...]:
+    """Elements `which` of the diagonal of the n x n row-major covariance array at path."""
+    return tuple((f"{path}[{(n + 1) * i}]", "<f8") for i in which)
+
+
 def get(msg: Any, path: str) -> Any:
+    """The field at a dotted path; `name[i]` takes element i of an array field."""
     for name in path.split("."):
+        name, _, index = name.partition("[")
         msg = getattr(msg, name)
+        if index:
+            msg = msg[int(index[:-1])]
     return msg
 
 
 def _set(msg: Any, path: str, value: Any) -> None:
     head, _, last = path.rpartition(".")
-    setattr(get(msg, head) if head else msg, last, value)
+    parent = get(msg, head) if head else msg
+    name, _, index = last.partition("[")
+    if index:
+        getattr(parent, name)[int(index[:-1])] = value
+    else:
+        setattr(parent, name, value)
 
 
 def _pattern(byte: int, dtype: str) -> Any:

@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from ..atomic import atomic_path
 from ..errors import InputError
-from ..log import FlowStream, ImuStream, ReferenceStream, WheelStream
+from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream, WheelStream
 from ..trajectory import Trajectory
 from .recording import (
     Channel,
@@ -38,7 +38,7 @@ from .recording import (
     origin,
 )
 from .ros1_salvage import SalvagedBag, index_missing
-from .ros_fields import STAMP, Field, columns, quat, vec
+from .ros_fields import STAMP, Field, columns, diagonal, quat, vec
 
 Array = NDArray[np.float64]
 
@@ -60,6 +60,9 @@ ACCEPTS: dict[str, tuple[str, ...]] = {
     "wheels": (ODOM, TWIST, TWIST_COV),
     "reference": (POSE, POSE_COV, ODOM, NAVSAT),
 }
+# An Odometry topic with one of these in its name is a wheel controller's (diff_drive_controller,
+# ros_control's *_velocity_controller, ...): wheel odometry, the trusted speed.
+_WHEELS = re.compile(r"wheel|controller|diff_drive|encoder|^/?odom$", re.IGNORECASE)
 # An Odometry topic with one of these in its name is a ground truth, not a velocity source.
 _TRUTH = re.compile(r"ground_?truth|\bgt\b|mocap|vicon|optitrack|truth", re.IGNORECASE)
 
@@ -237,20 +240,26 @@ def _choose(
 
 
 def _fields(msgtype: str, role: str) -> tuple[Field, ...]:
-    """The numeric fields a stream takes from a message type, header stamp first."""
+    """The numeric fields a stream takes from a message type, header stamp first; covariances
+    as their diagonal elements (`_post` says which)."""
     if msgtype == IMU:
-        return STAMP + vec("angular_velocity") + vec("linear_acceleration")
+        own = quat("orientation") + diagonal("orientation_covariance", 3, (0, 1, 2))
+        return STAMP + vec("angular_velocity") + vec("linear_acceleration") + own
     if msgtype == RANGE:
         return STAMP + (("range", "<f4"), ("min_range", "<f4"), ("max_range", "<f4"))
     if msgtype == NAVSAT:
         geo = (("latitude", "<f8"), ("longitude", "<f8"), ("altitude", "<f8"))
-        return STAMP + geo + (("status.status", "<i1"),)
+        cov = diagonal("position_covariance", 3, (0, 1, 2))
+        return STAMP + geo + (("status.status", "<i1"),) + cov
     if role == "reference":
         pose = "pose" if msgtype == POSE else "pose.pose"
-        return STAMP + vec(f"{pose}.position") + quat(f"{pose}.orientation")
+        cov = () if msgtype == POSE else diagonal("pose.covariance", 6, (0, 1, 2))
+        return STAMP + vec(f"{pose}.position") + quat(f"{pose}.orientation") + cov
     linear = vec("twist.linear" if msgtype == TWIST else "twist.twist.linear")
+    cov = () if msgtype == TWIST else diagonal("twist.covariance", 6, (0,))
     # An Odometry velocity source carries its altitude in pose z (the AR.Drone's does).
-    return STAMP + linear + ((("pose.pose.position.z", "<f8"),) if msgtype == ODOM else ())
+    z = (("pose.pose.position.z", "<f8"),) if msgtype == ODOM else ()
+    return STAMP + linear + z + cov
 
 
 def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
@@ -287,6 +296,12 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
                     np.array(_vec(tr.transform.translation)),
                 )
 
+    # The configuration's transforms win over the bag's (a launch file's, not recorded).
+    from_config = opts.static_edges()
+    tf_edges.update(from_config)
+    tf_source = {
+        child: "[frames] static" if child in from_config else tf_topic for child in tf_edges
+    }
     streams: dict[str, _Rows] = {}
     span = {t: (min(v) * 1e-9, max(v) * 1e-9) for t, v in bag_times.items() if v}
     store = reader.typestore
@@ -328,7 +343,7 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
             else _describe(role.get(topic), topics[topic])
         )
         rec.channels.append(Channel(topic, topics[topic], len(bag_times[topic]), t0, t1, maps))
-    _build(rec, streams, chosen, topics, tf_edges, opts)
+    _build(rec, streams, chosen, topics, tf_edges, tf_source, opts)
     return rec
 
 
@@ -342,12 +357,13 @@ def _decode(reader: Any, raw: bytes, msgtype: str, src: str, topic: str, i: int)
 
 
 def _post(msgtype: str, v: Array) -> Array:
-    """Invalid readings to NaN: a range outside its limits, a fix with status < 0."""
+    """Invalid readings to NaN: a range outside its limits, a fix with status < 0 (its lat,
+    lon, alt; then its position variances, east north up, kept)."""
     if msgtype == RANGE:
         ok = (v[:, 1] <= v[:, 0]) & (v[:, 0] <= v[:, 2])
         return np.where(ok, v[:, 0], np.nan)[:, None]
     if msgtype == NAVSAT:
-        return np.where(v[:, 3:4] >= 0, v[:, :3], np.nan)
+        return np.column_stack([np.where(v[:, 3:4] >= 0, v[:, :3], np.nan), v[:, 4:7]])
     return v
 
 
@@ -386,6 +402,7 @@ def _build(
     chosen: dict[str, str | None],
     topics: dict[str, str],
     tf_edges: dict[str, tuple[str, Rotation, Array]],
+    tf_source: dict[str, str],
     opts: ReadOptions,
 ) -> None:
     src, notes = rec.source, rec.notes
@@ -401,19 +418,22 @@ def _build(
 
     if got := take("imu"):
         t, v, idx, topic, frame = got
-        gyro, accel = v[:, :3], v[:, 3:]
+        gyro, accel = v[:, :3], v[:, 3:6]
         mount = _chain(tf_edges, base, frame) if frame and frame != base else None
+        rot = Rotation.identity()
         if mount is not None and mount[0].magnitude() > 1e-12:
-            gyro, accel = mount[0].apply(gyro), mount[0].apply(accel)
-            notes.append(f"{topic}: rotated from {frame} into {base} by /tf_static")
+            rot = mount[0]
+            gyro, accel = rot.apply(gyro), rot.apply(accel)
+            notes.append(f"{topic}: rotated from {frame} into {base} by {tf_source[frame]}")
         rec.imu = ImuStream(t, gyro, accel, origin(src, f"{topic} message", idx))
+        rec.orientation = _orientation(t, v[:, 6:10], v[:, 10:13], rot, src, topic, idx, notes)
 
     if got := take("flow"):
         t, v, idx, topic, frame = got
         height = None
         if h := take("height"):
             height = fill_height(t, h[0], h[1][:, 0], notes, h[3])
-        elif v.shape[1] > 3:  # Odometry: its pose z
+        elif topics[topic] == ODOM:  # its pose z
             height = fill_height(t, t, v[:, 3], notes, f"{topic} pose.z")
         if height is None:
             height = np.ones(len(t))
@@ -428,7 +448,17 @@ def _build(
         )
         if frame and frame != base and (mount := _chain(tf_edges, base, frame)) is not None:
             rec.meta.update(mount_meta(*mount))
-            notes.append(f"{topic}: flow mounting {frame} in {base} from /tf_static -> [flow]")
+            notes.append(f"{topic}: flow mounting {frame} in {base} from {tf_source[frame]}")
+        if topics[topic] in (ODOM, TWIST_COV):
+            _speed_noise(rec, v[:, -1], t, topic)
+        if topics[topic] == ODOM and _WHEELS.search(topic):
+            # Wheel odometry as the speed: the trusted speed itself, nothing to calibrate.
+            rec.meta.setdefault("speed", {})["scale"] = "none"
+            rec.why["speed.scale"] = (
+                f"{topic} is a wheel controller's odometry (by its name): its speed is the "
+                "trusted one, with no flow scale to calibrate"
+            )
+            notes.append(f"{topic}: wheel odometry, the speed source ([speed] scale = none)")
 
     if got := take("wheels"):
         t, v, idx, topic, _ = got
@@ -443,19 +473,73 @@ def _build(
         t, v, idx, topic, _ = got
         o = origin(src, f"{topic} message", idx)
         if topics[topic] == NAVSAT:
-            ok = np.isfinite(v).all(axis=1)
+            ok = np.isfinite(v[:, :3]).all(axis=1)
             if not ok.all():
                 notes.append(f"{topic}: {int((~ok).sum())} fixes without a valid fix dropped")
             if ok.any():
-                pos, geo = geodetic_to_enu(v[ok])
+                pos, geo = geodetic_to_enu(v[ok, :3])
                 o = origin(src, f"{topic} message", idx[ok])
                 rec.reference = ReferenceStream(t[ok], pos, None, geo, o)
+                _reference_noise(rec, v[ok, 3:6], topic, "position_covariance")
         else:
             orient: Array | None = v[:, 3:7]
             if not np.all(np.abs(np.linalg.norm(v[:, 3:7], axis=1) - 1.0) < 1e-2):
                 notes.append(f"{topic}: orientation not a unit quaternion: position only")
                 orient = None
             rec.reference = ReferenceStream(t, v[:, :3], orient, None, o)
+            if v.shape[1] > 7:
+                _reference_noise(rec, v[:, 7:10], topic, "pose covariance")
+
+
+def _reference_noise(rec: Recording, var: Array, topic: str, what: str) -> None:
+    """`[reference] sigma_xy_m, sigma_z_m` from the messages' position variances (east, north,
+    up; m^2), the median over the messages that report one: evaluation adds it to the
+    bounds. A key the user sets wins (it is only a default in the log's meta)."""
+    ok = (var > 0.0).all(axis=1) & np.isfinite(var).all(axis=1)
+    if not ok.any():
+        return
+    xy = float(np.sqrt(np.median(0.5 * (var[ok, 0] + var[ok, 1]))))
+    z = float(np.sqrt(np.median(var[ok, 2])))
+    rec.meta.setdefault("reference", {}).update(sigma_xy_m=xy, sigma_z_m=z)
+    why = f"the median of {topic}'s {what} over {int(ok.sum())} messages"
+    rec.why.update({"reference.sigma_xy_m": why, "reference.sigma_z_m": why})
+
+
+def _speed_noise(rec: Recording, var: Array, t: Array, topic: str) -> None:
+    """`[noise] speed_density` from a twist's forward-speed variance (m^2/s^2) at its rate: a
+    density d averaged over one interval dt has variance d^2 / dt."""
+    ok = (var > 0.0) & np.isfinite(var)
+    if not ok.any() or len(t) < 2:
+        return
+    dt = float(np.median(np.diff(t)))
+    density = float(np.sqrt(np.median(var[ok]) * dt))
+    rec.meta.setdefault("noise", {})["speed_density"] = density
+    rec.why["noise.speed_density"] = (
+        f"{topic}'s twist covariance (median speed variance over one {dt:.3g} s interval)"
+    )
+
+
+def _orientation(
+    t: Array,
+    q: Array,
+    var: Array,
+    mount: Rotation,
+    src: str,
+    topic: str,
+    idx: NDArray[np.int64],
+    notes: list[str],
+) -> OrientationStream | None:
+    """The IMU's own orientation (REP-145: the IMU frame in ENU), as the body's: None when
+    the messages say they have none (covariance -1) or their quaternions are not unit ones."""
+    ok = (var[:, 0] != -1.0) & (np.abs(np.linalg.norm(q, axis=1) - 1.0) < 1e-2)
+    if not ok.any():
+        return None
+    if not ok.all():
+        notes.append(f"{topic}: orientation in {int(ok.sum())} of {len(ok)} messages only")
+    body = Rotation.from_quat(q[ok], scalar_first=True) * mount.inv()
+    sigma = np.where(var[ok] > 0.0, np.sqrt(np.abs(var[ok])), np.nan)
+    o = origin(src, f"{topic} message", idx[ok])
+    return OrientationStream(t[ok], body.as_quat(scalar_first=True), sigma, o)
 
 
 # ---- writing ----------------------------------------------------------------------------------
