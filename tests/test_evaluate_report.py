@@ -25,16 +25,35 @@ from test_evaluate_variants import biased_log
 def test_overhead_and_altitude_plot_the_given_tracks() -> None:
     t = np.linspace(0, 10, 50)
     a, b = (t, np.sin(t)), (t, np.cos(t))
-    fig = plots.overhead({"one": a, "two": b}, reference=(t, t * 0.0))
+    fig = plots.overhead({"one": a, "two": b}, reference=(t, t * 0.0), reference_label="truth")
     ax = fig.axes[0]
-    labels = [ln.get_label() for ln in ax.lines]
-    assert labels == ["reference", "one", "two"]
-    np.testing.assert_array_equal(ax.lines[1].get_xydata(), np.column_stack(a))
-    np.testing.assert_array_equal(ax.lines[2].get_xydata(), np.column_stack(b))
+    by = {ln.get_label(): ln for ln in ax.lines}
+    assert {"truth", "one", "two", "start", "end"} <= set(by)
+    np.testing.assert_array_equal(by["one"].get_xydata(), np.column_stack(a))
+    np.testing.assert_array_equal(by["two"].get_xydata(), np.column_stack(b))
+    # Start and end marked in the track's colour.
+    np.testing.assert_array_equal(by["start"].get_xydata(), [[a[0][0], a[1][0]]])
+    np.testing.assert_array_equal(by["end"].get_xydata(), [[a[0][-1], a[1][-1]]])
+    assert by["start"].get_color() == by["one"].get_color() != by["two"].get_color()
     zoom = plots.overhead({"one": a}, reference=(t, t * 0.0), zoom_end_m=2.0).axes[0]
     assert zoom.get_xlim() == pytest.approx((8.0, 12.0))
     alt = plots.altitude({"one": (t, 2 * t)}, (t, t)).axes[0]
     np.testing.assert_array_equal(alt.lines[1].get_ydata(), 2 * t)
+
+
+def test_overhead_grid_draws_one_panel_per_track_on_equal_shared_axes() -> None:
+    t = np.linspace(0, 10, 50)
+    tracks = {f"v{i}": (t, np.sin(t) + i) for i in range(5)}
+    fig = plots.overhead_grid(tracks, (t, 0 * t), reference_label="reference")
+    shown = [ax for ax in fig.axes if ax.get_visible()]
+    assert [ax.get_title() for ax in shown] == list(tracks)
+    for ax, (x, y) in zip(shown, tracks.values(), strict=True):
+        lines = {ln.get_label(): ln for ln in ax.lines}
+        np.testing.assert_array_equal(lines[ax.get_title()].get_ydata(), y)
+        assert ax.get_xlim() == shown[0].get_xlim() and ax.get_ylim() == shown[0].get_ylim()
+        assert ax.get_aspect() == 1.0
+        lo, hi = ax.get_xlim()
+        assert lo <= x.min() and hi >= x.max()
 
 
 def test_error_figure_plots_the_error_and_three_sigma() -> None:
@@ -86,8 +105,9 @@ def figure_ids(page: str) -> dict[str, bytes]:
 def test_report_contains_every_figure_the_data_allow(tmp_path: Path) -> None:
     log = biased_log()
     cfg = build_config(log.meta)
-    traj = run(log, cfg).trajectory
-    path = write_report(log, traj, cfg, tmp_path / "r.html", truth=log.reference)
+    result = run(log, cfg)
+    traj = result.trajectory
+    path = write_report(log, result, tmp_path / "r.html", truth=log.reference)
     page = path.read_text()
     figs = figure_ids(page)
     expected = {
@@ -99,6 +119,16 @@ def test_report_contains_every_figure_the_data_allow(tmp_path: Path) -> None:
         "fig13-east",
         "fig14-north",
         "fig15-heading",
+        "error-up",
+        "error-along",
+        "error-cross",
+        "nees",
+        "sensor-flow",
+        "sensor-range",
+        "sensor-accel",
+        "sensor-roll-pitch",
+        "sensor-speed",
+        "sensor-scale",
     }
     assert expected <= set(figs)
     assert all(png.startswith(b"\x89PNG\r\n\x1a\n") for png in figs.values())
@@ -132,7 +162,12 @@ def test_evaluate_command_writes_metrics_and_prints_a_table(
         == 0
     )
     out = capsys.readouterr().out
-    assert "ATE RMSE (m)" in out and "drift heading (deg/sqrt h)" in out
+    assert "drift heading (deg/sqrt h)" in out and "alignment" in out and "yaw (" in out
+    ate = next(line for line in out.splitlines() if line.startswith("ATE (m)"))
+    assert all(k in ate for k in ("rmse", "mean", "median", "std", "min", "max"))
+    # The NEES in words, with what it means for the covariance.
+    nees = next(line for line in out.splitlines() if line.startswith("mean NEES"))
+    assert any(f"{w} [" in nees for w in ("below", "inside", "above")) and "covariance" in nees
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["alignment"]["method"] == "yaw"
     assert m["poses"] == len(traj)
@@ -182,7 +217,7 @@ def test_report_without_reference_shows_the_paths(tmp_path: Path) -> None:
 
     log = dataclasses.replace(biased_log(), reference=None)
     cfg = build_config(log.meta)
-    page = write_report(log, run(log, cfg).trajectory, cfg, tmp_path / "r.html").read_text()
+    page = write_report(log, run(log, cfg), tmp_path / "r.html").read_text()
     figs = set(figure_ids(page))
     assert {"fig6-overhead", "fig7-altitude"} <= figs
     assert not figs & {"fig3-drift", "fig13-east", "fig8-jumps"}
@@ -197,7 +232,7 @@ def test_report_shows_the_manual_calibration_when_configured(tmp_path: Path) -> 
     write_calibration(tmp_path / "cal.toml", Calibration({"day": curve}))
     log = biased_log()
     cfg = build_config(log.meta, sets=[f'speed.calibration="{tmp_path / "cal.toml"}"'])
-    page = write_report(log, run(log, cfg).trajectory, cfg, tmp_path / "r.html").read_text()
+    page = write_report(log, run(log, cfg), tmp_path / "r.html").read_text()
     assert "fig9-calibration" in figure_ids(page)
     fig = plots.calibration({"day": curve})
     points = fig.axes[0].lines[0]

@@ -65,11 +65,13 @@ def test_reference_attitude_needs_a_reference_attitude() -> None:
 def test_variants_follow_the_schema_and_the_log() -> None:
     log = biased_log()
     cfg = build_config(log.meta)
-    names = [v.name for v in variants.available(log, cfg)]
+    offered, why = variants.offered(log, cfg)
+    names = [v.name for v in offered]
     assert names[0] == "full"
     assert "ins-attitude" in names
-    assert "wheels" not in names  # the log has no wheels
-    for v in variants.available(log, cfg):
+    assert "wheels" not in names and why["wheels"] == "the log has no wheel odometry"
+    assert set(names) | set(why) == set(variants.NAMES)
+    for v in offered:
         for section, keys in v.overrides.items():
             for key, value in keys.items():
                 assert key in SCHEMA[section][1]
@@ -77,4 +79,4 @@ def test_variants_follow_the_schema_and_the_log() -> None:
         applied = variants.apply(cfg, v)
         assert all(applied[s][k] == val for s, kv in v.overrides.items() for k, val in kv.items())
     no_ref = dataclasses.replace(log, reference=None)
-    assert "ins-attitude" not in [v.name for v in variants.available(no_ref, cfg)]
+    assert variants.offered(no_ref, cfg)[1]["ins-attitude"] == "the log has no reference"

@@ -3,8 +3,9 @@
 A `ScaleCurve` is a polynomial s(h) of at most degree 2 in height with its coefficient
 covariance; a `Calibration` holds one per condition class (day, night, ...), the wheels' base
 slip when the calibration runs had wheels, and for a batch fit the log's segments (surfaces).
-The calibration file is TOML (`write_calibration`, `read_calibration`); `with_curves` merges
-new curves into an existing calibration, keeping its other conditions.
+The calibration file is TOML (`write_calibration`, `read_calibration`); `with_curves` adds
+curves to a calibration, and `merge` merges a new one into an existing file's content, saying
+what changed; `describe` and `implausible` are what a person reads of a fit.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from numpy.typing import NDArray
 
 from ..atomic import write_atomic_text
 from ..errors import InputError
+from ..numfmt import polynomial, sig
 
 Array = NDArray[np.float64]
 
@@ -273,3 +275,124 @@ def with_curves(
     return replace(
         base, curves={**base.curves, **curves}, wheels=wheels if wheels is not None else base.wheels
     )
+
+
+# A velocity scale outside this range is no sensor's; a wheel slip beyond this is a fault or
+# a wrong --distance (sand slips about 0.5 %).
+PLAUSIBLE_SCALE = (0.5, 2.0)
+PLAUSIBLE_SLIP = 0.05
+
+
+def _symbol(c: ScaleCurve) -> tuple[str, str]:
+    """The curve's variable as written and its unit: height h (m) or image rate r (rad/s)."""
+    return ("h", "m") if c.variable == "height" else ("r", "rad/s")
+
+
+def curve_text(c: ScaleCurve) -> str:
+    """`s(h) = 1.261 - 0.840 h + 0.982 h^2` (h in m; `s(r)` of the image rate r in rad/s)."""
+    x, _ = _symbol(c)
+    return f"s({x}) = {polynomial([float(v) for v in c.coefficients], x)}"
+
+
+def describe(c: ScaleCurve) -> str:
+    """The curve, where it holds, how well it is known and how well it fits its points."""
+    lo, hi = c.height_range
+    grid = np.linspace(lo, hi, 21)
+    worst = float(np.max(c.std(grid)))
+    x, unit = _symbol(c)
+    return (
+        f"{curve_text(c)} for {x} {sig(lo)}-{sig(hi)} {unit} from {c.heights.size} points: "
+        f"+- {sig(worst, 2)} (1 sigma, worst over that range), residual std "
+        f"{sig(c.residual_std, 2)}"
+    )
+
+
+def segment_text(i: int, s: Segment) -> str:
+    """`segment 2: from 120.0 s to the end (untrusted: ...)` in the log's time."""
+    start = "from the start" if not math.isfinite(s.t_start) else f"from {s.t_start:.1f} s"
+    end = "to the end" if not math.isfinite(s.t_end) else f"to {s.t_end:.1f} s"
+    span = (
+        "the whole log"
+        if not (math.isfinite(s.t_start) or math.isfinite(s.t_end))
+        else (f"{start} {end}")
+    )
+    trust = "" if s.trusted else " (untrusted: too few accepted windows, fitted to refused ones)"
+    return f"segment {i}, {span}{trust}: {describe(s.curve)}"
+
+
+def slip_text(w: WheelSlip) -> str:
+    return f"wheel slip {sig(100 * w.slip, 2)} % +- {sig(100 * w.std, 2)} % from {w.runs.size} runs"
+
+
+def implausible(cal: Calibration) -> list[str]:
+    """One message per fitted value that is implausible or less certain than itself."""
+    out = []
+    for name, c in cal.curves.items():
+        s = c(np.asarray(c.height_range))
+        if np.any(s < PLAUSIBLE_SCALE[0]) or np.any(s > PLAUSIBLE_SCALE[1]):
+            out.append(
+                f"[{name}] scale {sig(float(s.min()))}-{sig(float(s.max()))} is implausible "
+                f"(a flow sensor's lies within {PLAUSIBLE_SCALE[0]}-{PLAUSIBLE_SCALE[1]}): "
+                "check the runs' distances or references"
+            )
+    w = cal.wheels
+    if w is not None:
+        if abs(w.slip) > PLAUSIBLE_SLIP:
+            out.append(
+                f"{slip_text(w)} is implausible (sand slips about 0.5 %, more than "
+                f"{sig(100 * PLAUSIBLE_SLIP)} % is a fault): check the --distance values"
+            )
+        elif math.isfinite(w.std) and w.std > abs(w.slip):
+            out.append(
+                f"{slip_text(w)}: its uncertainty is larger than itself, so it says little; "
+                "check the --distance values or drive longer runs"
+            )
+    return out
+
+
+def read_existing(path: str | Path) -> Calibration | None:
+    """The calibration already at `path` (None when there is no file), to merge into; a
+    file there that is not a calibration file is refused, never overwritten."""
+    p = Path(path)
+    if not p.exists():
+        return None
+    try:
+        return read_calibration(p)
+    except InputError as e:
+        raise InputError(
+            str(p), f"exists and is not a flowodom calibration file, so it is not overwritten ({e})"
+        ) from None
+
+
+def _same_slip(a: WheelSlip, b: WheelSlip) -> bool:
+    return a.slip == b.slip and (a.std == b.std or math.isnan(a.std) and math.isnan(b.std))
+
+
+def merge(old: Calibration | None, new: Calibration) -> tuple[Calibration, list[str]]:
+    """`new` merged into `old`: a condition's curve is replaced only by the same condition's,
+    other conditions are kept; the wheel slip and the segments are new's when it has them,
+    else old's. Returns the merged calibration and one line per change or kept part."""
+    if old is None:
+        return new, []
+    said = []
+    for name in new.curves:
+        if name in old.curves:
+            said.append(f"[{name}] replaced (was {curve_text(old.curves[name])})")
+        else:
+            said.append(f"[{name}] added")
+    said += [
+        f"[{name}] kept: {curve_text(c)}"
+        for name, c in old.curves.items()
+        if name not in new.curves
+    ]
+    wheels = new.wheels if new.wheels is not None else old.wheels
+    if old.wheels is not None:
+        said.append(
+            f"{slip_text(old.wheels)} "
+            + ("kept" if new.wheels is None or _same_slip(new.wheels, old.wheels) else "replaced")
+        )
+    segments = new.segments or old.segments
+    if old.segments:
+        said.append(f"{len(old.segments)} segment(s) " + ("replaced" if new.segments else "kept"))
+    merged = Calibration({**old.curves, **new.curves}, segments, new.source, wheels)
+    return merged, said

@@ -1,57 +1,97 @@
 """The `flowodom` command: subcommands only (parse, call the library, print).
 
-Each subcommand lives in its own module with `register(subparsers)`; add new ones to COMMANDS.
-Errors in the user's input exit with status 2 and one line, never a traceback.
+Each subcommand lives in its own module with `configure(parser)`, which adds its description,
+arguments and `func`; add new ones to COMMANDS with their one-line help. Only the module of the
+command being run is imported (the top-level help and a mistyped command import none), so
+start-up stays fast. Errors in the user's input exit with status 2 and one line, never a
+traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import os
 import sys
 import warnings
 from collections.abc import Sequence
+from typing import NoReturn
 
+from .. import __version__
 from ..errors import FlowodomError, FlowodomWarning
 
-COMMANDS = (
-    "run",
-    "config_cmd",
-    "inspect",
-    "convert",
-    "evaluate",
-    "compare",
-    "report",
-    "calibrate",
-    "check_axes",
-    "simulate",
-    "demo",
-    "batch",
-    "study",
-    "tune",
-    "live",
-)
+# command -> (module, one-line help). The order is the help's order.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("run", "dead-reckon a log into a trajectory"),
+    "config": ("config_cmd", "print the full configuration with a comment per key"),
+    "inspect": ("inspect", "list the streams/topics of a recording and how each would map"),
+    "convert": ("convert", "convert a recording (ROS, MCAP, PX4, MAVLink, Crazyflie) into a log"),
+    "evaluate": (
+        "evaluate",
+        "compare a trajectory with a reference; print a table, write metrics.json",
+    ),
+    "compare": (
+        "compare",
+        "run the paper's variants on a log; print one table, write one overlay figure",
+    ),
+    "report": ("report", "run the odometry on a log and write a self-contained HTML report"),
+    "calibrate": ("calibrate", "fit the flow sensor's velocity scale s(h) into a calibration file"),
+    "check-axes": (
+        "check_axes",
+        "find the flow sensor's axis swap and signs from the gyro (and reference)",
+    ),
+    "simulate": (
+        "simulate",
+        "simulate a Scarab-like rover and write its log directory with truth.csv",
+    ),
+    "demo": (
+        "demo",
+        "simulate moses-lake-night, run the odometry, print its error against the truth",
+    ),
+    "batch": (
+        "batch",
+        "run many logs and variants on Dask; write metrics.parquet and summary.html",
+    ),
+    "study": (
+        "study",
+        "Monte Carlo of the simulator on Dask: NEES consistency test, drift with intervals",
+    ),
+    "tune": (
+        "tune",
+        "fit the noise densities that make the covariance honest on logs with a reference",
+    ),
+    "live": ("live", "live odometry from MAVLink, or a log replayed through the live path"),
+}
 
 
-def build_parser(modules: Sequence[str] = COMMANDS) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors that point at the command's --help."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser(commands: Sequence[str] = tuple(COMMANDS)) -> Parser:
+    """The parser; the commands in `commands` get their full arguments, the others only their
+    name and help (enough for the top-level help and for rejecting a mistyped command)."""
+    parser = Parser(
         prog="flowodom",
         description="Optical-flow + IMU dead reckoning with covariance (Dille et al. 2009).",
     )
+    parser.add_argument("--version", action="version", version=f"flowodom {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in modules:
-        importlib.import_module(f"{__name__}.{name}").register(sub)
+    for name, (module, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_)
+        if name in commands:
+            importlib.import_module(f"{__name__}.{module}").configure(p)
     return parser
 
 
-def _module_of(argv: Sequence[str]) -> str | None:
-    """The module of the command being run (`check-axes` -> check_axes, `config` ->
-    config_cmd), so only it is imported: start-up stays fast for every command."""
-    if not argv or argv[0].startswith("-"):
-        return None
-    base = argv[0].replace("-", "_")
-    return next((m for m in (base, f"{base}_cmd") if m in COMMANDS), None)
+def _unknown_command(word: str) -> str:
+    close = difflib.get_close_matches(word, COMMANDS, n=1)
+    hint = f"did you mean '{close[0]}'? " if close else ""
+    return f"flowodom: error: unknown command '{word}': {hint}commands: {', '.join(COMMANDS)}\n"
 
 
 def _prefer_small_pages() -> None:
@@ -70,9 +110,12 @@ def _prefer_small_pages() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    only = _module_of(argv)
-    parser = build_parser((only,) if only else COMMANDS)
-    args = parser.parse_args(argv)
+    command = argv[0] if argv and not argv[0].startswith("-") else None
+    if command is not None and command not in COMMANDS:
+        sys.stderr.write(_unknown_command(command))
+        return 2
+    args = build_parser((command,) if command else ()).parse_args(argv)
+    args.argv = argv  # for the provenance of what a command writes
     _prefer_small_pages()
     try:
         with warnings.catch_warnings():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from .common import add_config_options
 
@@ -46,16 +45,14 @@ def add_grid_option(p: argparse.ArgumentParser) -> None:
     )
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "batch",
-        help="run many logs and variants on Dask; write metrics.parquet and summary.html",
-        description="One Dask task per (log, variant): read the log on the worker (a path or "
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "One Dask task per (log, variant): read the log on the worker (a path or "
         "any URL fsspec opens), run, evaluate against truth.csv beside the log, the "
         "--reference-from source or the log's reference; write DIR/<log>/<variant>/traj.csv "
         "and metrics.json, DIR/metrics.parquet (one row per task) and DIR/summary.html. Tasks "
         "whose results exist for the same inputs are skipped, so a killed batch resumes. The "
-        "exit status is the number of failed tasks (at most 125).",
+        "exit status is the number of failed tasks (at most 125)."
     )
     add_log_options(p)
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="results directory")

@@ -4,8 +4,6 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -16,15 +14,15 @@ from ..config import Config
 from ..errors import InputError
 from ..io.tables import write_table
 from ..log import Log
-from .common import add_config_options, add_input_options, load, warn
+from ..numfmt import sig
+from .common import add_config_options, add_input_options, estimator_step, load, warn
+from .progress import Steps
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "calibrate",
-        help="fit the flow sensor's velocity scale s(h) into a calibration file",
-        description="Velocity scale calibration (paper section 2.3, eq. 8). The calibration "
-        "file is read by `run` through [speed] calibration (docs/calibration.md).",
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Velocity scale calibration (paper section 2.3, eq. 8). The calibration "
+        "file is read by `run` through [speed] calibration (docs/calibration.md)."
     )
     cmd = p.add_subparsers(dest="method", required=True, metavar="METHOD")
 
@@ -88,75 +86,93 @@ def _common(p: argparse.ArgumentParser) -> None:
 def _load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
     log, cfg = load(args, path)
     if args.condition:
+        own = cfg["speed"]["condition"]
+        if "condition" in log.meta.get("speed", {}) and own != args.condition:
+            warn(
+                f"{path}: its meta.toml says condition '{own}'; --condition relabels it "
+                f"'{args.condition}'"
+            )
         cfg = cfg.replace({"speed": {"condition": args.condition}}, where="--condition")
     return log, cfg
 
 
-def _describe(name: str, c: cal.ScaleCurve) -> str:
-    sd = [
-        f"{v:.5g} +- {e:.2g}"
-        for v, e in zip(c.coefficients, c.covariance.diagonal() ** 0.5, strict=True)
-    ]
-    lo, hi = c.height_range
-    return (
-        f"[{name}] s(h) = c0 + c1 h + c2 h^2: {', '.join(sd)}; residual std "
-        f"{c.residual_std:.3g} over {c.heights.size} points, h {lo:.3f}-{hi:.3f} m"
-    )
+def _save(
+    path: str,
+    merged: cal.Calibration,
+    old: cal.Calibration | None,
+    new: cal.Calibration,
+) -> None:
+    """Write `merged` (`new` merged into `old`, the file's content) to `path`, and say what
+    changed and which fitted values look wrong."""
+    cal.write_calibration(path, merged)
+    for line in cal.merge(old, new)[1]:
+        print(f"{path}: {line}")
+    for message in cal.implausible(new):
+        warn(message)
+
+
+def _merge_save(path: str, new: cal.Calibration) -> None:
+    """Merge `new` into the calibration file at `path` (refusing any other file there)."""
+    old = cal.read_existing(path)
+    _save(path, cal.merge(old, new)[0], old, new)
 
 
 def main_manual(args: argparse.Namespace) -> int:
     if args.distance is not None and len(args.distance) != len(args.runs):
         raise InputError("--distance", f"{len(args.distance)} distances for {len(args.runs)} runs")
+    cal.read_existing(args.output)  # refuse a foreign file before the runs are dead-reckoned
     scales = []
-    for i, path in enumerate(args.runs):
-        log, cfg = _load(args, path)
-        dist = None if args.distance is None else args.distance[i]
-        r = runs.run_scale(log, cfg, dist, label=path)
-        scales.append(r)
+    with Steps() as steps:
+        for i, path in enumerate(args.runs):
+            steps.begin(f"reading {path}")
+            log, cfg = _load(args, path)
+            if i == 0:
+                estimator_step(steps, f"dead reckoning {path}")
+            else:
+                steps.begin(f"dead reckoning {path}")
+            dist = None if args.distance is None else args.distance[i]
+            scales.append(runs.run_scale(log, cfg, dist, label=path))
+    for r in scales:
         print(
-            f"{path}: {r.condition}, height {r.height:.3f} m, scale {r.scale:.4f} "
-            f"(flow {r.flow_distance:.2f} m / true {r.true_distance:.2f} m)"
+            f"{r.label}: {r.condition}, height {sig(r.height)} m, scale {sig(r.scale, 4)} "
+            f"(flow {sig(r.flow_distance, 4)} m / true {sig(r.true_distance, 4)} m)"
         )
     curves = runs.fit_manual(scales)
     wheels = runs.fit_wheel_slip(scales)
-    out = Path(args.output)
-    old = cal.read_calibration(out) if out.exists() else None
-    kept = [c for c in (old.curves if old else {}) if c not in curves]
-    result = cal.with_curves(old, curves, wheels)
-    cal.write_calibration(out, result)
     for name, c in curves.items():
-        print(_describe(name, c))
+        print(f"[{name}] {cal.describe(c)}")
     if wheels is not None:
-        print(
-            f"wheel slip {100 * wheels.slip:.2f} % +- {100 * wheels.std:.2f} % "
-            f"from {wheels.runs.size} runs with wheels"
-        )
+        print(cal.slip_text(wheels) + " with wheels")
         if wheels.left_out:
             warn(
                 f"left out of the wheel slip (wheel distance off by more than "
                 f"{100 * runs.MAX_WHEEL_SLIP:.0f} %): {', '.join(wheels.left_out)}"
             )
-    if kept:
-        print(f"kept condition(s) {', '.join(kept)} from the existing {out}")
+    _merge_save(args.output, cal.Calibration(curves, wheels=wheels))
     if args.plot:
         from .. import plots
 
         plots.save(plots.calibration(curves), args.plot)
-    print(f"-> {out}")
+    print(f"-> {args.output}")
     return 0
 
 
 def main_batch(args: argparse.Namespace) -> int:
-    log, cfg = _load(args, args.log)
-    fit, online = fit_scale(log, cfg)
+    cal.read_existing(args.output)
+    with Steps() as steps:
+        steps.begin(f"reading {args.log}")
+        log, cfg = _load(args, args.log)
+        estimator_step(steps, "batch calibration")
+        fit, online = fit_scale(log, cfg)
     w = online.windows
-    cal.write_calibration(args.output, fit)
     print(f"{int(w.accepted.sum())} of {len(w)} windows accepted")
     for name, c in fit.curves.items():
-        print(_describe(name, c))
-    for i, s in enumerate(fit.segments):
-        untrusted = "" if s.trusted else ", untrusted: too few accepted windows"
-        print(_describe(f"segment {i + 1}: t {s.t_start:.1f}..{s.t_end:.1f} s{untrusted}", s.curve))
+        print(f"[{name}] {cal.describe(c)}")
+    # One trusted segment is the curve above: said once.
+    if len(fit.segments) > 1 or any(not seg.trusted for seg in fit.segments):
+        for i, seg in enumerate(fit.segments):
+            print(cal.segment_text(i + 1, seg))
+    _merge_save(args.output, fit)
     if args.windows:
         write_table(args.windows, w.columns())
     if args.plot:
@@ -172,15 +188,14 @@ def main_reference(args: argparse.Namespace) -> int:
 
     loaded = [_load(args, path) for path in args.logs]
     condition = loaded[0][1]["speed"]["condition"]
-    out = Path(args.output)
-    old = cal.read_calibration(out) if out.exists() else None
+    old = cal.read_existing(args.output)
     result, curve, windows = calibrate_reference(
         [log for log, _ in loaded], [cfg for _, cfg in loaded], condition, old
     )
-    cal.write_calibration(out, result)
     for path, w in zip(args.logs, windows, strict=True):
         print(f"{path}: {int(w.accepted.sum())} of {len(w)} windows accepted")
-    print(_describe(condition, curve))
+    print(f"[{condition}] {cal.describe(curve)}")
+    _save(args.output, result, old, cal.Calibration({condition: curve}))
     if args.windows:
         cols = [w.columns() for w in windows]
         merged = {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
@@ -190,5 +205,5 @@ def main_reference(args: argparse.Namespace) -> int:
         from .. import plots
 
         plots.save(plots.calibration({condition: curve}), args.plot)
-    print(f"-> {out}")
+    print(f"-> {args.output}")
     return 0

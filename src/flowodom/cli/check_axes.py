@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-from typing import Any
 
 from scipy.spatial.transform import Rotation
 
@@ -12,13 +11,11 @@ from ..axes import AxesReport, check_axes
 from .common import add_config_options, add_input_options, load
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "check-axes",
-        help="find the flow sensor's axis swap and signs from the gyro (and reference)",
-        description="Correlate an angular flow sensor's output with the gyro during rotations "
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Correlate an angular flow sensor's output with the gyro during rotations "
         "(and, when the log has a reference, with the full flow model) for all 8 signed axis "
-        "permutations, and print the [flow] mount_rpy_deg that fits, with the evidence.",
+        "permutations, and print the [flow] mount_rpy_deg that fits, with the evidence."
     )
     p.add_argument("log", help="log directory or recording with angular flow")
     add_config_options(p)

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from ..config import Config, build_config, for_log
 from ..io import ReadOptions, read_log
 from ..log import Log
+from .progress import Steps
 
 
 def add_config_options(p: argparse.ArgumentParser) -> None:
@@ -18,9 +21,21 @@ def add_config_options(p: argparse.ArgumentParser) -> None:
         "--set",
         action="append",
         default=[],
+        type=key_value,
         metavar="SECTION.KEY=VALUE",
         help="override one config key (repeatable), e.g. --set motion.model=holonomic",
     )
+
+
+def key_value(item: str) -> str:
+    """An argparse type for `--set`: the form key=value, checked while parsing so that
+    `--set motion.model holonomic` says so instead of 'unrecognized arguments'."""
+    if "=" not in item:
+        raise argparse.ArgumentTypeError(
+            f"{item!r} is not KEY=VALUE: write --set {item.strip() or 'section.key'}=VALUE "
+            "(with '=' and no spaces around it)"
+        )
+    return item
 
 
 def add_input_options(p: argparse.ArgumentParser) -> None:
@@ -51,3 +66,28 @@ def load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
     """Read the input and build its configuration (defaults < meta.toml < --config < --set)."""
     log = read_log(path, reader_options(args), on_note=note)
     return log, for_log(log, args.config, args.set)
+
+
+# How long numba takes to compile the estimator on this project's 2-core machines (the
+# cached machine code then loads in a third of a second).
+COMPILE_ESTIMATE = "2 min"
+
+
+def compile_notice() -> None:
+    """One line before the estimator is first compiled, which numba does once after an
+    install (it caches the machine code beside the package): without it, the first command
+    that runs the estimator is silent for minutes. Only looks for the kernel's cache index."""
+    from .. import _kernel  # drops a stale cache first, so the check sees what numba will load
+
+    dirs = [Path(_kernel.__file__).parent / "__pycache__"]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]))
+    if not any(next(d.rglob("odometry.run_streams-*.nbi"), None) for d in dirs if d.is_dir()):
+        note(f"compiling the estimator (first run after install only, about {COMPILE_ESTIMATE})")
+
+
+def estimator_step(steps: Steps, what: str) -> None:
+    """Start the step that runs the estimator first, with the compile notice before it."""
+    steps.end()
+    compile_notice()
+    steps.begin(what)

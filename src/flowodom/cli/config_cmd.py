@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from ..config import build_config, render_toml
 from .common import add_config_options
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "config",
-        help="print the full configuration with a comment per key",
-        description="Print the default configuration as TOML, or the result of applying "
-        "--config files and --set overrides to it.",
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Print the default configuration as TOML, or the result of applying "
+        "--config files and --set overrides to it."
     )
     add_config_options(p)
     p.set_defaults(func=main)

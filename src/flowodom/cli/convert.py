@@ -3,22 +3,19 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
-from ..io import read_recording, write_log_dir
+from ..io import READS, read_recording, write_log_dir
 from .common import add_config_options, add_input_options, note, reader_options
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "convert",
-        help="convert a ROS bag, MCAP, ULog, tlog or DataFlash file into a log directory",
-        description="Read a recording and write it in the log directory format "
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Read a recording and write it in the log directory format "
         "(docs/log-format.md) so it can be looked at and edited; the sensor model and mounting "
         "the reader knows (PX4 flow sensors, /tf_static) go into meta.toml, so `flowodom run` "
-        "works on the result with no further settings.",
+        "works on the result with no further settings."
     )
-    p.add_argument("file", help="the recording (docs/readers.md)")
+    p.add_argument("file", help=f"the recording: {READS} (docs/readers.md)")
     p.add_argument("-o", "--output", required=True, metavar="LOGDIR", help="log directory")
     add_config_options(p)
     add_input_options(p)

@@ -4,18 +4,16 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
+from ..errors import InputError
 from .common import add_config_options, add_input_options, reader_options
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "evaluate",
-        help="compare a trajectory with a reference; print a table, write metrics.json",
-        description="Errors (east, north, up, heading, along/cross-track) with their predicted "
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Errors (east, north, up, heading, along/cross-track) with their predicted "
         "3-sigma bounds and NEES, drift rates (Fig. 3), ATE/RPE, final error and smoothness of "
-        "a trajectory against a reference (docs/metrics.md).",
+        "a trajectory against a reference (docs/metrics.md)."
     )
     p.add_argument("trajectory", help="trajectory CSV/Parquet written by `flowodom run`")
     p.add_argument(
@@ -37,6 +35,11 @@ def register(sub: Any) -> None:
     p.set_defaults(func=main)
 
 
+def _not_a_directory(path: str, what: str, expected: str) -> None:
+    if Path(path).is_dir():
+        raise InputError(path, f"is a directory, but {what} is {expected}")
+
+
 def main(args: argparse.Namespace) -> int:
     # Imports here keep `flowodom evaluate` fast: no estimator or plotting code is loaded.
     from ..evaluate import (
@@ -45,10 +48,17 @@ def main(args: argparse.Namespace) -> int:
         load_reference,
         reference_config,
         summary_rows,
+        verdict,
         write_metrics,
     )
     from ..io import read_trajectory
 
+    _not_a_directory(
+        args.trajectory,
+        "TRAJECTORY (the first argument)",
+        "a trajectory file written by `flowodom run` (CSV, Parquet, TUM or KITTI); the log "
+        "directory goes after --reference",
+    )
     traj = read_trajectory(args.trajectory)
     ref, meta = load_reference(args.reference, reader_options(args))
     cfg = reference_config(meta, args.config, args.set, where=f"{args.reference} (reference)")
@@ -56,5 +66,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.output) / "metrics.json"
     write_metrics(out, ev.metrics)
     print(format_table(summary_rows(ev.metrics), f"{args.trajectory} vs {args.reference}"))
+    print()
+    print("\n".join(verdict(ev.metrics, args.reference)))
     print(f"-> {out}")
     return 0

@@ -4,23 +4,19 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
-from ..io import Recording, read_log_dir, read_recording, sniff_format
+from ..io import READS, Recording, read_log_dir, read_recording, sniff_format
 from ..io.recording import Channel
 from ..log import Log
 from .common import add_config_options, add_input_options, reader_options
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "inspect",
-        help="list the streams/topics of a recording and how each would map",
-        description="List what a log directory, ROS bag, MCAP, ULog, tlog or DataFlash file "
-        "holds: topics or message types, counts, mean rates, time span, and which flowodom "
-        "stream each would feed ([topics] config chooses).",
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        f"List what a recording ({READS}) holds: topics or message types, counts, mean "
+        "rates, time span, and which flowodom stream each would feed ([topics] config chooses)."
     )
-    p.add_argument("file", help="the recording (docs/readers.md)")
+    p.add_argument("file", help=f"the recording: {READS} (docs/readers.md)")
     add_config_options(p)
     add_input_options(p)
     p.set_defaults(func=main)

@@ -17,13 +17,11 @@ RATES = {"max": math.inf}
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "live",
-        help="live odometry from MAVLink, or a log replayed through the live path",
-        description="Dead-reckon samples as they arrive (MAVLink) or replay a log through the "
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Dead-reckon samples as they arrive (MAVLink) or replay a log through the "
         "same path; write the trajectory as it goes, send MAVLink ODOMETRY, show a Foxglove "
-        "view. Ctrl-C stops cleanly.",
+        "view. Ctrl-C stops cleanly."
     )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument(

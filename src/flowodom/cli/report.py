@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from .common import add_config_options, add_input_options
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "report",
-        help="run the odometry on a log and write a self-contained HTML report",
-        description="Dead-reckon a log, evaluate it against the log's reference (and against "
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Dead-reckon a log, evaluate it against the log's reference (and against "
         "truth.csv when the log directory has one, as simulated logs do), run the variants the "
         "paper compares, and write one HTML file with the figures embedded, the tables and the "
-        "configuration used.",
+        "configuration used."
     )
     p.add_argument("log", help="log directory or recording")
     p.add_argument("-o", "--output", default="report.html", help="(default report.html)")
@@ -28,10 +25,25 @@ def main(args: argparse.Namespace) -> int:
     from ..batch import run
     from ..report import write_report
     from ..sim import truth_reference
-    from .common import load
+    from .common import estimator_step, load, warn
+    from .progress import Steps
 
-    log, cfg = load(args, args.log)
-    traj = run(log, cfg).trajectory
-    path = write_report(log, traj, cfg, args.output, truth=truth_reference(args.log))
+    with Steps() as steps:
+        steps.begin(f"reading {args.log}")
+        log, cfg = load(args, args.log)
+        truth = truth_reference(args.log)
+        estimator_step(steps, "dead reckoning")
+        result = run(log, cfg, progress=False)
+        path = write_report(
+            log,
+            result,
+            args.output,
+            truth=truth,
+            on_step=lambda what: steps.begin(f"report: {what}"),
+            command=args.argv,
+            input_path=args.log,
+        )
+    for message in result.warnings:
+        warn(f"dead reckoning: {message}")
     print(f"report -> {path}")
     return 0

@@ -5,22 +5,19 @@ from __future__ import annotations
 import argparse
 import threading
 from pathlib import Path
-from typing import Any
 
+from ..io import READS
 from ..io.trajfile import FORMATS, format_for
-from .common import add_config_options, add_input_options, load, warn
+from .common import add_config_options, add_input_options, compile_notice, load, warn
+from .progress import Steps
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "run",
-        help="dead-reckon a log into a trajectory",
-        description="Dead-reckon a log (paper section 2.1) and write one pose with its "
-        "covariance per flow sample.",
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Dead-reckon a log (paper section 2.1) and write one pose with its "
+        "covariance per flow sample."
     )
-    p.add_argument(
-        "log", help="log directory, ROS bag, MCAP, ULog, tlog or DataFlash (docs/readers.md)"
-    )
+    p.add_argument("log", help=f"{READS} (docs/readers.md)")
     p.add_argument(
         "-o", "--output", required=True, help="output file (.csv, .parquet, TUM, .bag, .mcap)"
     )
@@ -44,6 +41,7 @@ def register(sub: Any) -> None:
 
 
 def _load_compiled() -> None:
+    compile_notice()
     from ..io import csvfloat
     from ..odometry import preload
 
@@ -56,24 +54,29 @@ def main(args: argparse.Namespace) -> int:
     # while the files are parsed: pyarrow reads without the GIL; together they are a second.
     loader = threading.Thread(target=_load_compiled, daemon=True)
     loader.start()
-    log, cfg = load(args, args.log)
-    loader.join()
-    from ..batch import run
-    from ..io import write_trajectory
-    from ..io.tables import write_table
+    with Steps() as steps:
+        steps.begin(f"reading {args.log}")
+        log, cfg = load(args, args.log)
+        steps.begin("loading the estimator")
+        loader.join()
+        from ..batch import run
+        from ..io import write_trajectory
+        from ..io.tables import write_table
 
-    result = run(log, cfg)
-    traj = result.trajectory
+        steps.begin("dead reckoning")
+        result = run(log, cfg)
+        traj = result.trajectory
+        steps.begin(f"writing {args.output}")
+        noise = cfg["noise"]
+        write_trajectory(
+            traj,
+            args.output,
+            args.format or format_for(args.output),
+            speed_density=noise["speed_density"],
+            gyro_density=noise["gyro_density"],
+        )
     for message in result.warnings:
         warn(message)
-    noise = cfg["noise"]
-    write_trajectory(
-        traj,
-        args.output,
-        args.format or format_for(args.output),
-        speed_density=noise["speed_density"],
-        gyro_density=noise["gyro_density"],
-    )
     print(f"{len(traj)} poses over {traj.t[-1] - traj.t[0]:.1f} s -> {args.output}")
     # Without wheels every window is refused for want of data: nothing worth a file.
     if len(result.windows) and (log.wheels is not None or args.windows):

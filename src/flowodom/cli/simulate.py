@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from ..sim.params import PRESETS
+from .common import key_value
 
 
-def register(sub: Any) -> None:
+def configure(p: argparse.ArgumentParser) -> None:
     presets = "; ".join(f"{name}: {doc}" for name, (doc, _) in PRESETS.items())
-    p = sub.add_parser(
-        "simulate",
-        help="simulate a Scarab-like rover and write its log directory with truth.csv",
-        description="Simulate a skid-steered rover with an optical-flow unit, IMU, wheel "
+    p.description = (
+        "Simulate a skid-steered rover with an optical-flow unit, IMU, wheel "
         "encoders and GPS-INS, and write the log directory (imu.csv, flow.csv, wheels.csv, "
-        "stationary.csv, reference.csv, meta.toml) plus truth.csv. Presets: " + presets,
+        "stationary.csv, reference.csv, meta.toml) plus truth.csv. Presets: " + presets
     )
     p.add_argument("preset", choices=tuple(PRESETS), metavar="PRESET", help=", ".join(PRESETS))
     p.add_argument("-o", "--output", metavar="DIR", help="log directory to write")
@@ -24,6 +22,7 @@ def register(sub: Any) -> None:
         "--set",
         action="append",
         default=[],
+        type=key_value,
         metavar="NAME=VALUE",
         help="override a simulator parameter (repeatable), e.g. --set imu.grade=mems "
         "--set duration_s=600; --show-params lists them",

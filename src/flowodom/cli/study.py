@@ -3,24 +3,21 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from ..sim.params import PRESETS
 from .batch import add_cluster_options, add_grid_option
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "study",
-        help="Monte Carlo of the simulator on Dask: NEES consistency test, drift with intervals",
-        description="Simulate, run and evaluate one log per seed (per --grid combination) on "
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Simulate, run and evaluate one log per seed (per --grid combination) on "
         "Dask workers, against the simulator's truth. Writes DIR/runs.parquet (one row per "
         "run), DIR/study.json, DIR/study.html and figures: the average NEES over runs at "
         "each time against its chi-square bounds (the consistency test), the fraction of runs "
         "inside 3 sigma per axis, drift ensembles with intervals (the paper's Fig. 3) and "
         "drift rates. --set/--grid names starting with sim. are simulator parameters (see "
         "`flowodom simulate PRESET --show-params`), the others estimator keys. Runs already "
-        "done with the same inputs are not run again.",
+        "done with the same inputs are not run again."
     )
     p.add_argument("preset", choices=tuple(PRESETS), metavar="PRESET", help=", ".join(PRESETS))
     p.add_argument("--seeds", default="0-9", help="seeds, e.g. 0-499 or 0,3,7-9 (default 0-9)")

@@ -9,15 +9,13 @@ from .batch import add_cluster_options, add_log_options
 from .common import add_config_options
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "tune",
-        help="fit the noise densities that make the covariance honest on logs with a reference",
-        description="Maximise the likelihood of the errors against the reference (truth.csv "
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Maximise the likelihood of the errors against the reference (truth.csv "
         "beside a simulated log, --reference-from, or the log's own) at spaced-out times, "
         "given the predicted covariance plus the reference's noise, over the chosen keys; "
         "the logs are probed in parallel on Dask. Writes a config file to pass with --config "
-        "and prints each log's mean NEES before and after.",
+        "and prints each log's mean NEES before and after."
     )
     add_log_options(p)
     p.add_argument("-o", "--output", required=True, metavar="TOML", help="config file to write")

@@ -2,8 +2,9 @@
 predicted bounds, drift rates (Fig. 3) and accuracy metrics (docs/metrics.md)."""
 
 from .associate import Associated, associate
-from .metrics import Evaluation, evaluate, format_table, summary_rows, write_metrics
+from .metrics import Evaluation, evaluate, write_metrics
 from .reference import exact_reference, load_reference, read_reference, reference_config
+from .summary import format_table, nees_text, sig, summary_rows, verdict
 
 __all__ = [
     "Associated",
@@ -13,8 +14,11 @@ __all__ = [
     "exact_reference",
     "format_table",
     "load_reference",
+    "nees_text",
     "read_reference",
+    "sig",
     "reference_config",
     "summary_rows",
+    "verdict",
     "write_metrics",
 ]

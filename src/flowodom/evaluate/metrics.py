@@ -47,6 +47,7 @@ def _stats(x: Array, unit: str) -> dict[str, float]:
         f"mean_{unit}": float(np.mean(x)),
         f"median_{unit}": float(np.median(x)),
         f"std_{unit}": float(np.std(x)),
+        f"min_{unit}": float(np.min(x)),
         f"max_{unit}": float(np.max(x)),
     }
 
@@ -337,55 +338,3 @@ def write_metrics(path: str | Path, metrics: Mapping[str, Any]) -> None:
     """metrics.json, written atomically."""
     text = json.dumps(_clean(dict(metrics)), indent=2)
     write_atomic_text(path, lambda f: print(text, file=f))
-
-
-def summary_rows(m: Mapping[str, Any]) -> list[tuple[str, str]]:
-    """The headline numbers of a metrics dict as (name, formatted value) rows."""
-
-    def f(v: Any, fmt: str = "{:.3f}") -> str:
-        return "-" if v is None else fmt.format(v)
-
-    e = m["errors"]
-    d = m["drift"]
-    rows = [
-        ("duration (s)", f(m["duration_s"], "{:.1f}")),
-        ("path length (m)", f(m["path_length_m"], "{:.2f}")),
-        ("distance error (%)", f(m["distance_error_percent"], "{:+.2f}")),
-        ("final position error (m)", f(m["final_position_error_m"])),
-        (
-            "final horizontal / vertical (m)",
-            f"{f(m['final_horizontal_error_m'])} / {f(m['final_vertical_error_m'], '{:+.3f}')}",
-        ),
-        ("final error (% of distance)", f(m["final_error_percent_of_distance"], "{:.2f}")),
-        ("final heading error (deg)", f(m.get("final_heading_error_deg"), "{:+.2f}")),
-        ("heading error (deg/m)", f(m.get("heading_error_deg_per_m"), "{:.4f}")),
-        ("ATE RMSE (m)", f(m["ate"]["translation"].get("rmse_m"))),
-        ("RPE time RMSE (m)", f(m["rpe"].get("time", {}).get("rmse_m"))),
-        ("RPE distance (%)", f(m["rpe"].get("distance", {}).get("rmse_percent"), "{:.2f}")),
-        ("drift distance (m/sqrt h)", f(d.get("distance_m_per_sqrt_h"))),
-        ("drift heading (deg/sqrt h)", f(d.get("heading_deg_per_sqrt_h"))),
-    ]
-    for k in ("east", "north", "up", "heading", "along", "cross"):
-        if k in e:
-            rows.append((f"{k} inside 3 sigma", f(e[k]["fraction_inside_3sigma"], "{:.1%}")))
-    nees = e["nees"]
-    if nees.get("samples"):
-        lo, hi = nees["mean_bounds"]
-        rows.append(
-            (
-                f"mean NEES (dof {nees['dof']})",
-                f"{nees['mean']:.3g} {nees['verdict']} [{lo:.3g}, {hi:.3g}]; median "
-                f"{nees['median']:.3g} (chi-square {nees['median_expected']:.3g})",
-            )
-        )
-    sm = m["smoothness"]
-    rows.append(("jumps est / ref", f"{sm['estimate']['jumps']} / {sm['reference']['jumps']}"))
-    return rows
-
-
-def format_table(rows: list[tuple[str, str]], title: str | None = None) -> str:
-    """Two aligned columns."""
-    w = max(len(k) for k, _ in rows)
-    lines = [title] if title else []
-    lines += [f"{k:<{w}}  {v}" for k, v in rows]
-    return "\n".join(lines)

@@ -25,19 +25,24 @@ class Variant:
     overrides: Overrides
 
 
-def _has_ref_attitude(log: Log, cfg: Config) -> bool:
-    return log.reference is not None and log.reference.quat is not None
+def _has_ref_attitude(log: Log, cfg: Config) -> str | None:
+    if log.reference is None:
+        return "the log has no reference"
+    return None if log.reference.quat is not None else "the log's reference has no attitude"
 
 
-def _has_wheels(log: Log, cfg: Config) -> bool:
-    return log.wheels is not None
+def _has_wheels(log: Log, cfg: Config) -> str | None:
+    return None if log.wheels is not None else "the log has no wheel odometry"
 
 
-def _has_calibration(log: Log, cfg: Config) -> bool:
-    return bool(cfg["speed"]["calibration"])
+def _has_calibration(log: Log, cfg: Config) -> str | None:
+    if cfg["speed"]["calibration"]:
+        return None
+    return "no calibration file ([speed] calibration; see flowodom calibrate manual)"
 
 
-Need = Callable[[Log, Config], bool]
+# What a variant needs of the log or configuration: None when it has it, else why not.
+Need = Callable[[Log, Config], str | None]
 
 # (name, doc, overrides, what the log or config must provide). Order is the table's order.
 _TABLE: tuple[tuple[str, str, Overrides, tuple[Need, ...]], ...] = (
@@ -96,18 +101,26 @@ def _changes(cfg: Config, overrides: Overrides) -> bool:
     return any(cfg[s][k] != v for s, keys in overrides.items() for k, v in keys.items())
 
 
-def available(log: Log, cfg: Config) -> list[Variant]:
-    """The variants this build and this log support. A variant that would not change the
-    configuration (a switch already off, the method already chosen) is left out, except
-    'full'."""
-    out = []
+NAMES = tuple(row[0] for row in _TABLE)
+
+
+def offered(log: Log, cfg: Config) -> tuple[list[Variant], dict[str, str]]:
+    """The variants this log and configuration support, and why each other one is not
+    offered: what it needs is missing, or it would not change the configuration (a switch
+    already off, the method already chosen; 'full' is always offered)."""
+    out, why = [], {}
     for name, doc, overrides, needs in _TABLE:
-        if not all(n(log, cfg) for n in needs):
-            continue
-        if overrides and not _changes(cfg, overrides):
-            continue
-        out.append(Variant(name, doc, overrides))
-    return out
+        missing = [m for n in needs if (m := n(log, cfg)) is not None]
+        if missing:
+            why[name] = "; ".join(missing)
+        elif overrides and not _changes(cfg, overrides):
+            keys = ", ".join(
+                f"{s}.{k} = {v!r}" for s, kv in overrides.items() for k, v in kv.items()
+            )
+            why[name] = f"the same as full (the configuration already has {keys})"
+        else:
+            out.append(Variant(name, doc, overrides))
+    return out, why
 
 
 def apply(cfg: Config, v: Variant) -> Config:
@@ -123,17 +136,30 @@ class VariantRun:
 
 
 def run_variants(
-    log: Log, cfg: Config, names: tuple[str, ...] | None = None
+    log: Log,
+    cfg: Config,
+    names: tuple[str, ...] | None = None,
+    on_step: Callable[[str], None] | None = None,
 ) -> tuple[list[VariantRun], list[str]]:
-    """Run every available variant (or those named) over a log. Returns the runs and, for
-    variants that could not run on this log, one message each."""
+    """Run every available variant (or those named: an unknown name is an error that lists
+    the known ones) over a log. Returns the runs and, for every variant asked for (all by
+    default) that was not run, one message saying why. `on_step` hears of each run."""
     from ..batch import run
-    from ..errors import FlowodomError
+    from ..errors import ConfigError, FlowodomError
 
-    runs, skipped = [], []
-    for v in available(log, cfg):
-        if names is not None and v.name not in names:
-            continue
+    unknown = [n for n in names or () if n not in NAMES]
+    if unknown:
+        raise ConfigError(
+            f"unknown variant {', '.join(map(repr, unknown))}: the variants are {', '.join(NAMES)}"
+        )
+    todo, why = offered(log, cfg)
+    wanted = NAMES if names is None else names
+    skipped = [f"{n}: {why[n]}" for n in wanted if n in why]
+    todo = [v for v in todo if v.name in wanted]
+    runs = []
+    for i, v in enumerate(todo):
+        if on_step is not None:
+            on_step(f"variant {v.name} ({i + 1} of {len(todo)})")
         try:
             res = run(log, apply(cfg, v), progress=False)
         except FlowodomError as e:

@@ -15,7 +15,14 @@ from .logdir import read_log_dir, write_log_dir
 from .recording import ReadOptions, Recording
 from .trajfile import read_trajectory, write_trajectory
 
+# Every input `read_log` and `read_recording` accept, for help texts and errors.
+READS = (
+    "a log directory, ROS 1 bag, ROS 2 bag, MCAP, PX4 ULog, MAVLink .tlog, ArduPilot "
+    "DataFlash .bin or Crazyflie uSD log"
+)
+
 __all__ = [
+    "READS",
     "ReadOptions",
     "Recording",
     "read_log",
@@ -52,7 +59,7 @@ def sniff_format(path: str | Path) -> str | None:
 
 
 def read_recording(path: str | Path, options: ReadOptions | None = None) -> Recording:
-    """What a ROS bag, MCAP, ULog, tlog or DataFlash file holds, mapped into streams."""
+    """What a ROS bag, MCAP, ULog, tlog, DataFlash or Crazyflie file holds, as streams."""
     p = Path(path)
     if not p.exists():
         raise InputError(str(p), "no such file or directory")
@@ -75,8 +82,7 @@ def read_recording(path: str | Path, options: ReadOptions | None = None) -> Reco
         return read_mavlink(p, options)
     raise InputError(
         str(p),
-        "unsupported input: expected a log directory, ROS 1/2 bag, MCAP, PX4 ULog, MAVLink "
-        ".tlog or ArduPilot DataFlash .bin (see docs/readers.md)",
+        f"unsupported input: expected {READS} (see docs/readers.md)",
     )
 
 

@@ -1,4 +1,5 @@
-"""The paper's figures (headless matplotlib, PNG), each from the data it shows.
+"""The paper's figures (headless matplotlib, PNG), each from the data it shows; the raw
+sensor panels of the report are in `plots.sensors`.
 
 Every function returns a `matplotlib.figure.Figure` built without pyplot (no global state, no
 display), so tests can read back the plotted lines; `save` writes one atomically. matplotlib is
@@ -15,19 +16,22 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .atomic import atomic_path
+from ..atomic import atomic_path
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from .calibration import ScaleCurve, Segment
-    from .evaluate.drift import Drift
-    from .evaluate.errors import ErrorSeries
+    from ..calibration import ScaleCurve, Segment
+    from ..evaluate.drift import Drift
 
 Array = NDArray[np.float64]
 XY = tuple[Array, Array]
 
 REFERENCE_STYLE: dict[str, Any] = {"color": "k", "lw": 1.2, "label": "reference"}
+# Start and end of a path: a hollow circle and a filled square.
+START_STYLE: dict[str, Any] = {"marker": "o", "ms": 7, "mfc": "none", "mew": 1.5, "ls": "none"}
+END_STYLE: dict[str, Any] = {"marker": "s", "ms": 6, "ls": "none"}
+TIME_LABEL = "time since start (s)"
 
 
 def _figure(rows: int = 1, cols: int = 1, size: tuple[float, float] = (6.4, 4.4)) -> Figure:
@@ -44,20 +48,36 @@ def save(fig: Figure, path: str | Path, dpi: int = 110) -> None:
         fig.savefig(tmp, format="png", dpi=dpi)
 
 
+def _ends(ax: Any, x: Array, y: Array, colour: str, legend: bool) -> None:
+    """Start and end markers of one path (labelled once per axes when `legend`)."""
+    ax.plot(x[:1], y[:1], color=colour, label="start" if legend else "_start", **START_STYLE)
+    ax.plot(x[-1:], y[-1:], color=colour, label="end" if legend else "_end", **END_STYLE)
+
+
+def _reference(ax: Any, reference: XY | None, label: str) -> None:
+    if reference is not None:
+        ax.plot(reference[0], reference[1], **{**REFERENCE_STYLE, "label": label})
+
+
 def overhead(
     tracks: Mapping[str, XY],
     reference: XY | None = None,
     title: str = "Overhead trajectory",
     zoom_end_m: float | None = None,
+    reference_label: str = "reference",
 ) -> Figure:
-    """East against north of each track and the reference (Figs. 6, 10; with `zoom_end_m`
-    the view is the square of that half-width around the reference's end, as Fig. 11)."""
+    """East against north of a few tracks (distinct colours, start and end marked) and the
+    reference labelled `reference_label` (Figs. 6, 10; with `zoom_end_m` the view is the
+    square of that half-width around the reference's end, as Fig. 11). Equal aspect."""
     fig = _figure()
     ax = fig.axes[0]
-    if reference is not None:
-        ax.plot(reference[0], reference[1], **REFERENCE_STYLE)
-    for name, (x, y) in tracks.items():
-        ax.plot(x, y, lw=1.0, label=name)
+    _reference(ax, reference, reference_label)
+    for i, (name, (x, y)) in enumerate(tracks.items()):
+        ax.plot(x, y, lw=1.0, color=f"C{i % 10}", label=name)
+    # Markers after every line, so the legend lists the tracks first.
+    for i, (x, y) in enumerate(tracks.values()):
+        if len(x):
+            _ends(ax, x, y, f"C{i % 10}", legend=i == 0)
     if zoom_end_m is not None:
         ends = [reference] if reference is not None else list(tracks.values())
         cx, cy = float(ends[0][0][-1]), float(ends[0][1][-1])
@@ -68,19 +88,66 @@ def overhead(
     ax.set_ylabel("north (m)")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", loc="upper left")
+    ax.legend(fontsize="small", loc="best")
     return fig
 
 
-def altitude(tracks: Mapping[str, XY], reference: XY | None = None) -> Figure:
+def overhead_grid(
+    tracks: Mapping[str, XY],
+    reference: XY | None = None,
+    title: str = "Overhead trajectories",
+    reference_label: str = "reference",
+    cols: int = 3,
+) -> Figure:
+    """Small multiples: one panel per track with the reference, all on the same equal-aspect
+    axes limits, start and end marked (for more tracks than one overlay keeps readable)."""
+    n = max(len(tracks), 1)
+    cols = min(cols, n)
+    rows = -(-n // cols)
+    fig = _figure(rows, cols, size=(3.4 * cols + 0.4, 3.2 * rows + 0.6))
+    xs = [float(a) for x, _ in tracks.values() for a in (np.min(x), np.max(x)) if len(x)]
+    ys = [float(a) for _, y in tracks.values() for a in (np.min(y), np.max(y)) if len(y)]
+    if reference is not None and len(reference[0]):
+        xs += [float(np.min(reference[0])), float(np.max(reference[0]))]
+        ys += [float(np.min(reference[1])), float(np.max(reference[1]))]
+    cx = 0.5 * (min(xs, default=0.0) + max(xs, default=1.0))
+    cy = 0.5 * (min(ys, default=0.0) + max(ys, default=1.0))
+    half = 0.55 * max(np.ptp(xs) if xs else 1.0, np.ptp(ys) if ys else 1.0, 1e-3)
+    for i, ax in enumerate(fig.axes):
+        if i >= len(tracks):
+            ax.set_visible(False)
+            continue
+        name, (x, y) = list(tracks.items())[i]
+        _reference(ax, reference, reference_label)
+        ax.plot(x, y, lw=1.0, color="C0", label=name)
+        if len(x):
+            _ends(ax, x, y, "C0", legend=i == 0)
+        ax.set_xlim(cx - half, cx + half)
+        ax.set_ylim(cy - half, cy + half)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_title(name, fontsize="medium")
+        ax.grid(True, alpha=0.3)
+        ax.tick_params(labelsize="small")
+        if i % cols == 0:
+            ax.set_ylabel("north (m)")
+        if i >= (rows - 1) * cols or i + cols >= len(tracks):
+            ax.set_xlabel("east (m)")
+    fig.suptitle(title)
+    if tracks:
+        fig.axes[0].legend(fontsize="x-small", loc="best")
+    return fig
+
+
+def altitude(
+    tracks: Mapping[str, XY], reference: XY | None = None, reference_label: str = "reference"
+) -> Figure:
     """Up (m) against time (s) of each track and the reference (Fig. 7)."""
     fig = _figure(size=(6.4, 3.6))
     ax = fig.axes[0]
-    if reference is not None:
-        ax.plot(reference[0], reference[1], **REFERENCE_STYLE)
+    _reference(ax, reference, reference_label)
     for name, (t, z) in tracks.items():
         ax.plot(t, z, lw=1.0, label=name)
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel("up (m)")
     ax.set_title("Altitude")
     ax.grid(True, alpha=0.3)
@@ -88,15 +155,15 @@ def altitude(tracks: Mapping[str, XY], reference: XY | None = None) -> Figure:
     return fig
 
 
-def yaw(t: Array, est_yaw: Array, ref_yaw: Array) -> Figure:
+def yaw(t: Array, est_yaw: Array, ref_yaw: Array, reference_label: str = "reference") -> Figure:
     """Integrated and reference yaw (deg, unwrapped) against time (Fig. 4)."""
     fig = _figure(size=(6.4, 3.6))
     ax = fig.axes[0]
-    ax.plot(t, np.degrees(np.unwrap(ref_yaw)), **REFERENCE_STYLE)
+    ax.plot(t, np.degrees(np.unwrap(ref_yaw)), **{**REFERENCE_STYLE, "label": reference_label})
     ax.plot(t, np.degrees(np.unwrap(est_yaw)), lw=1.0, label="integrated")
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel("yaw (deg)")
-    ax.set_title("Yaw: integrated and reference")
+    ax.set_title(f"Yaw: integrated and {reference_label}")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize="small", loc="upper left")
     return fig
@@ -114,7 +181,7 @@ def error_with_bounds(
     ax.plot(t, 3.0 * sigma * scale, "r--", lw=1.0, label="predicted +3 sigma")
     ax.plot(t, -3.0 * sigma * scale, "r--", lw=1.0, label="predicted -3 sigma")
     inside = float(np.mean(np.abs(error) <= 3.0 * sigma)) if len(t) else math.nan
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel(f"{name} error ({unit})")
     ax.set_title(f"{name.capitalize()} error and prediction ({inside:.1%} inside 3 sigma)")
     ax.grid(True, alpha=0.3)
@@ -122,23 +189,31 @@ def error_with_bounds(
     return fig
 
 
-def errors(
-    series: ErrorSeries, names: tuple[str, ...] = ("east", "north", "heading")
-) -> dict[str, Figure]:
-    """`error_with_bounds` for each named component present in an error series."""
-    out = {}
-    for n in names:
-        if n in series.error:
-            deg = n == "heading"
-            out[n] = error_with_bounds(
-                series.t,
-                series.error[n],
-                series.sigma[n],
-                n,
-                "deg" if deg else "m",
-                math.degrees(1.0) if deg else 1.0,
-            )
-    return out
+def nees(
+    t: Array,
+    values: Array,
+    dof: int,
+    mean: float,
+    mean_bounds: Sequence[float],
+    sample_bounds: Sequence[float],
+) -> Figure:
+    """NEES over time (log scale) with the per-sample 95 % chi-square interval (dashed) and
+    the mean NEES with its 95 % bounds (band): inside them the covariance is consistent."""
+    fig = _figure(size=(6.4, 3.6))
+    ax = fig.axes[0]
+    ax.plot(t, np.maximum(values, 1e-6), lw=0.6, color="0.45", label="NEES per sample")
+    for b in sample_bounds:
+        ax.axhline(b, color="r", ls="--", lw=1.0)
+    ax.lines[-1].set_label("per-sample 95 % interval")
+    ax.axhspan(mean_bounds[0], mean_bounds[1], color="C2", alpha=0.3, label="mean's 95 % bounds")
+    ax.axhline(mean, color="C0", lw=1.5, label=f"mean {mean:.3g}")
+    ax.set_yscale("log")
+    ax.set_xlabel(TIME_LABEL)
+    ax.set_ylabel(f"NEES (dof {dof})")
+    ax.set_title("Covariance consistency: NEES over time")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small", loc="best")
+    return fig
 
 
 def drift(d: Drift) -> Figure:
@@ -176,7 +251,7 @@ def jumps(tracks: Mapping[str, XY]) -> Figure:
     for name, (t, j) in tracks.items():
         ax.plot(t, np.maximum(j, 1e-6), lw=0.8, label=name)
     ax.set_yscale("log")
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel(TIME_LABEL)
     ax.set_ylabel("per-step jump (m)")
     ax.set_title("Smoothness: per-step jumps")
     ax.grid(True, alpha=0.3)

@@ -1,0 +1,94 @@
+"""One self-contained HTML report of a run: a verdict in words first (accuracy, covariance
+consistency, every warning of the run), where it came from, the metrics tables, the variants
+compared, the paper's figures (embedded PNG), raw-sensor panels, and the configuration used.
+
+`write_report(log, result, path, truth=None)` is what `flowodom report` and `flowodom demo`
+call. With a reference in the log, the errors are taken against it as in the paper (its noise,
+`[reference] sigma_*`, widens the predicted bounds); a `truth` (simulator) adds an evaluation
+against the exact truth, which then leads the verdict, the figures and the variants table.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from ..atomic import write_atomic_text
+from ..batch import RunResult
+from ..evaluate import variants as var
+from ..evaluate.metrics import Evaluation, evaluate
+from ..evaluate.reference import exact_reference
+from ..evaluate.summary import verdict
+from ..log import Log, ReferenceStream
+from .figures import FIGURE_VARIANTS, Against, ReportFigure, paper_figures
+from .page import render_html
+from .provenance import provenance
+from .sensors import sensor_figures
+
+__all__ = ["FIGURE_VARIANTS", "ReportFigure", "write_report"]
+
+
+def write_report(
+    log: Log,
+    result: RunResult,
+    path: str | Path,
+    truth: ReferenceStream | None = None,
+    runs: list[var.VariantRun] | None = None,
+    on_step: Callable[[str], None] | None = None,
+    command: Sequence[str] | None = None,
+    input_path: str | Path | None = None,
+) -> Path:
+    """Write the HTML report of `result` (the full run of `log`) to `path`.
+
+    `runs` are variant runs already made (as by `flowodom compare`); by default the variants
+    the figures need are run here. `on_step(what)` hears of each stage; `command` (the
+    arguments after `flowodom`) and `input_path` (the file or directory read, for its size
+    and hash) go into the provenance. Returns the path written.
+    """
+    step = on_step if on_step is not None else (lambda what: None)
+    traj, cfg = result.trajectory, result.config
+    notes: list[str] = []
+    if runs is None:
+        runs, skipped = var.run_variants(log, cfg, FIGURE_VARIANTS, on_step=step)
+        notes += [f"variant not run: {s}" for s in skipped]
+    step("evaluating")
+    summaries: dict[str, dict[str, Any]] = {}
+    against: Against | None = None
+    primary: Evaluation | None = None
+    if log.reference is not None:
+        primary = evaluate(traj, log.reference, cfg)
+        summaries["reference"] = primary.metrics
+        against = Against(log.reference, "reference", "log's reference")
+    full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
+    if truth is not None:
+        exact = exact_reference(cfg)
+        primary = evaluate(traj, truth, exact)
+        summaries["truth"] = primary.metrics
+        against = Against(truth, "truth", "simulator's truth")
+        variant_rows = var.table([full, *runs], truth, exact)
+        notes.append("variants are evaluated against the simulator's truth")
+    else:
+        variant_rows = var.table([full, *runs], log.reference, cfg)
+    words = verdict(
+        None if primary is None else primary.metrics,
+        "nothing" if against is None else f"the {against.caption}",
+        result.warnings,
+    )
+    step("drawing the figures")
+    figs = paper_figures(traj, primary, against, runs, cfg, log) + sensor_figures(
+        log, traj, against
+    )
+    step("writing the page")
+    page = render_html(
+        f"flowodom report: {log.source}",
+        words,
+        provenance(log, command, input_path),
+        summaries,
+        variant_rows,
+        figs,
+        cfg,
+        notes,
+    )
+    write_atomic_text(path, lambda f: print(page, file=f))
+    return Path(path)
