@@ -118,3 +118,49 @@ def test_batch_without_trustworthy_windows_says_why(tmp_path, capsys):
     assert main(["calibrate", "batch", str(p), "-o", str(tmp_path / "b.toml"), *SETS]) == 2
     assert "none of 6 windows accepted (wheel speeds disagree: 6)" in capsys.readouterr().err
     assert not (tmp_path / "b.toml").exists()
+
+
+def test_batch_merges_into_a_manual_file_and_says_what_changed(tmp_path, capsys):
+    runs = _logs(tmp_path, [(0.2, 1.0), (0.3, 1.05), (0.4, 1.08), (0.5, 1.09)])
+    out = tmp_path / "cal.toml"
+    manual = ["calibrate", "manual", *runs, "-o", str(out), "--distance", *["15"] * 4]
+    assert main([*manual, "--condition", "night", *SETS]) == 0
+    text = capsys.readouterr().out
+    assert "[night] s(h) = " in text and "+ -" not in text and "inf" not in text
+    before = cal.read_calibration(out)
+    # The README's order: the batch fit of a day log goes into the same file.
+    assert main(["calibrate", "batch", runs[1], "-o", str(out), *SETS]) == 0
+    text = capsys.readouterr().out
+    after = cal.read_calibration(out)
+    assert set(after.curves) == {"night", "day"}
+    np.testing.assert_array_equal(after.curve("night").scales, before.curve("night").scales)
+    assert after.wheels is not None and after.wheels.slip == before.wheels.slip
+    assert "[day] added" in text and "[night] kept" in text and "wheel slip" in text
+    assert "segment 1" not in text  # one trusted segment is the curve itself
+
+
+def test_calibrate_refuses_to_overwrite_another_file(tmp_path, capsys):
+    (run,) = _logs(tmp_path, [(0.3, 1.1)])
+    out = tmp_path / "notes.toml"
+    out.write_text("title = 'my notes'\n")
+    assert main(["calibrate", "batch", run, "-o", str(out), *SETS]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not a flowodom calibration file" in err
+    assert out.read_text() == "title = 'my notes'\n"
+
+
+def test_manual_calibration_warns_of_implausible_slip_and_relabelling(tmp_path, capsys):
+    import dataclasses
+
+    paths = []
+    for i, h in enumerate((0.2, 0.3, 0.4)):
+        log = drive([Seg(5.0, parked=True), Seg(30.0, height=h)])
+        log = dataclasses.replace(log, meta={"speed": {"condition": "day"}})
+        paths.append(tmp_path / f"day{i}")
+        write_log_dir(log, paths[-1])
+    # 15 m driven, 14 m claimed: the wheels then seem to slip 7 %.
+    args = ["calibrate", "manual", *map(str, paths), "-o", str(tmp_path / "c.toml")]
+    assert main([*args, "--distance", "14", "14", "14", "--condition", "night", *SETS]) == 0
+    err = capsys.readouterr().err
+    assert "implausible" in err and "--distance" in err
+    assert err.count("--condition relabels it 'night'") == 3

@@ -4,19 +4,23 @@ commands."""
 from __future__ import annotations
 
 import base64
+import html
 import json
 import math
 import re
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from flowodom import build_config, plots, run
+from flowodom import __version__, build_config, plots, run
 from flowodom.cli import main
-from flowodom.evaluate import evaluate
+from flowodom.evaluate import evaluate, sig
 from flowodom.evaluate.metrics import jump_measure
 from flowodom.io import write_log_dir, write_trajectory
+from flowodom.io.tables import write_table
 from flowodom.report import write_report
 from test_evaluate import random_walk_case
 from test_evaluate_variants import biased_log
@@ -102,13 +106,27 @@ def figure_ids(page: str) -> dict[str, bytes]:
     return {k: base64.b64decode(v) for k, v in found}
 
 
-def test_report_contains_every_figure_the_data_allow(tmp_path: Path) -> None:
+# The tests of one report page share it: on one xdist worker (make test: --dist loadgroup).
+REPORT_PAGE = pytest.mark.xdist_group("report-page")
+
+
+@pytest.fixture(scope="module")
+def cli_report(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`flowodom report` of the biased circle with its reference as truth.csv too (as the
+    simulator writes it), made once for the tests of its page."""
+    d = tmp_path_factory.mktemp("report")
     log = biased_log()
-    cfg = build_config(log.meta)
-    result = run(log, cfg)
-    traj = result.trajectory
-    path = write_report(log, result, tmp_path / "r.html", truth=log.reference)
-    page = path.read_text()
+    write_log_dir(log, d / "log")
+    ref = log.reference
+    truth = dict(zip("txyz", [ref.t, *ref.position.T], strict=True))
+    write_table(d / "log" / "truth.csv", {**truth, **dict(zip(QUAT, ref.quat.T, strict=True))})
+    assert main(["report", str(d / "log"), "-o", str(d / "report.html")]) == 0
+    return d / "report.html"
+
+
+@REPORT_PAGE
+def test_report_contains_every_figure_the_data_allow(cli_report: Path) -> None:
+    page = cli_report.read_text()
     figs = figure_ids(page)
     expected = {
         "fig3-drift",
@@ -135,8 +153,10 @@ def test_report_contains_every_figure_the_data_allow(tmp_path: Path) -> None:
     assert "[reference]" in page and "use_attitude" in page  # the configuration used
     assert "against truth" in page and "against reference" in page
     assert "ins-attitude" in page  # the variants table
-    ev = evaluate(traj, log.reference, cfg)
-    assert f"{ev.metrics['final_position_error_m']:.3f}" in page
+    log = biased_log()
+    cfg = build_config(log.meta)
+    ev = evaluate(run(log, cfg).trajectory, log.reference, cfg)
+    assert f"<td>{sig(ev.metrics['final_position_error_m'])} (" in page
 
 
 def test_evaluate_command_writes_metrics_and_prints_a_table(
@@ -200,19 +220,94 @@ def test_compare_and_report_commands(tmp_path: Path, capsys: pytest.CaptureFixtu
     log = biased_log()
     write_log_dir(log, tmp_path / "log")
     assert main(["compare", str(tmp_path / "log"), "-o", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert "full" in out and "ins-attitude" in out
     rows = json.loads((tmp_path / "compare.json").read_text())
     by = {r["variant"]: r for r in rows}
     # The reference attitude removes the gyro's heading error; the integrated run keeps it.
     assert by["ins-attitude"]["final_position_error_m"] < 0.1 * by["full"]["final_position_error_m"]
     assert (tmp_path / "compare.png").read_bytes().startswith(b"\x89PNG")
-    assert main(["report", str(tmp_path / "log"), "-o", str(tmp_path / "report.html")]) == 0
-    page = (tmp_path / "report.html").read_text()
-    assert {"fig6-overhead", "fig13-east"} <= set(figure_ids(page))
+    # Every variant not run says why, once.
+    assert err.count("variant not run: wheels: the log has no wheel odometry") == 1
+    assert "variant not run: scale-manual: no calibration file" in err
+    assert "wheels" not in by
 
 
-def test_report_without_reference_shows_the_paths(tmp_path: Path) -> None:
+@REPORT_PAGE
+def test_report_command_gives_the_verdict_warnings_and_provenance(cli_report: Path) -> None:
+    page = cli_report.read_text()
+    verdict = page[page.index("<h2>Verdict</h2>") : page.index("<h2>Provenance</h2>")]
+    # The truth leads the verdict when there is one.
+    assert "Against the simulator&#x27;s truth: distance travelled" in verdict
+    assert any(f"is {w} its 95 % bounds" in verdict for w in ("below", "inside", "above"))
+    log = biased_log()
+    warnings = run(log, build_config(log.meta)).warnings
+    for w in warnings:
+        assert f"Warning: {html.escape(w)}" in verdict
+    assert warnings or "The run gave no warnings." in verdict
+    prov = page[page.index("<h2>Provenance</h2>") : page.index("<h2>Accuracy")]
+    assert f"<dt>flowodom</dt><dd>{__version__}</dd>" in prov
+    assert "flowodom report " in prov and "sha256 " in prov and "UTC" in prov
+    assert re.search(r"imu stream</dt><dd>[^<]*imu.csv: \d+ samples, [\d.]+ Hz", prov)
+    # Captions only of what is there: no wheels in this log.
+    assert "wheel odometry against" not in page
+
+
+QUAT = ("qw", "qx", "qy", "qz")
+BROWSER = next((b for b in ("chromium", "chromium-browser") if shutil.which(b)), None)
+
+# Run in the page once it has loaded: the images that did not decode and how much wider than
+# the window the page is; the answer goes into the title, which --dump-dom prints.
+CHECK = """<script>window.addEventListener('load', () => {
+  const imgs = [...document.images];
+  const broken = imgs.filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.alt);
+  const over = document.documentElement.scrollWidth - window.innerWidth;
+  document.title = 'CHECK' + JSON.stringify({images: imgs.length, broken, over}) + 'END';
+});</script>"""
+
+
+@REPORT_PAGE
+@pytest.mark.skipif(BROWSER is None, reason="no Chromium installed (apt-get install chromium)")
+def test_report_loads_every_image_and_fits_the_window(cli_report: Path, tmp_path: Path) -> None:
+    page = cli_report.read_text()
+    checked = tmp_path / "checked.html"
+    checked.write_text(page.replace("</body>", CHECK + "</body>"))
+    for width in (1280, 700):
+        args = [
+            str(BROWSER),
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--no-first-run",
+            f"--user-data-dir={tmp_path / f'profile-{width}'}",
+            f"--window-size={width},900",
+            "--virtual-time-budget=10000",
+            "--dump-dom",
+            checked.as_uri(),
+        ]
+        dom = subprocess.run(args, capture_output=True, text=True, timeout=120).stdout
+        found = re.search(r"CHECK(.*?)END", dom)
+        assert found, f"the check did not run: {dom[:300]!r}"
+        result = json.loads(html.unescape(found.group(1)))
+        assert result["images"] == page.count("<figure ") > 10
+        assert result["broken"] == []
+        assert result["over"] <= 0, f"the page is {result['over']} px wider than {width} px"
+
+
+@pytest.fixture
+def undrawn(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Figures built but not rasterised: for tests of which figures a report has (drawing
+    them is most of a report's time)."""
+    from flowodom.report import figures, sensors
+
+    for module in (figures, sensors):
+        monkeypatch.setattr(module, "_png", lambda fig: b"\x89PNG\r\n\x1a\n")
+
+
+def test_report_without_reference_shows_the_paths(tmp_path: Path, undrawn: None) -> None:
     import dataclasses
 
     log = dataclasses.replace(biased_log(), reference=None)
@@ -224,7 +319,7 @@ def test_report_without_reference_shows_the_paths(tmp_path: Path) -> None:
     assert "Accuracy and consistency" not in page
 
 
-def test_report_shows_the_manual_calibration_when_configured(tmp_path: Path) -> None:
+def test_report_shows_the_manual_calibration_when_configured(tmp_path: Path, undrawn: None) -> None:
     from flowodom.calibration import Calibration, fit_curve, write_calibration
 
     h = np.array([0.2, 0.3, 0.4, 0.5, 0.6])

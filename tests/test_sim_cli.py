@@ -107,6 +107,8 @@ def test_simulate_calibration_heights_writes_one_directory_per_run(tmp_path, cap
     index = (tmp_path / "runs.csv").read_text().splitlines()
     assert index[0].startswith("name,lighting,surfaces,distance_m")
     assert len(index) == 5
+    # Shortest round-trip numbers of the parameters, not their sums' float noise.
+    assert not any("99999" in line or "00000" in line for line in index[1:])
     log = read_log(tmp_path / runs[3])
     assert np.median(log.flow.height) == pytest.approx(0.55 - 0.12, abs=0.011)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from ..config import Config, build_config, for_log
@@ -73,16 +74,22 @@ def load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
 COMPILE_ESTIMATE = "2 min"
 
 
+def kernel_cached(dirs: Sequence[Path]) -> bool:
+    """Whether numba's cache index of the batch kernel is in one of `dirs` (a cheap look:
+    no numba import, no cache load)."""
+    return any(next(d.rglob("odometry.run_streams-*.nbi"), None) for d in dirs if d.is_dir())
+
+
 def compile_notice() -> None:
     """One line before the estimator is first compiled, which numba does once after an
     install (it caches the machine code beside the package): without it, the first command
-    that runs the estimator is silent for minutes. Only looks for the kernel's cache index."""
+    that runs the estimator is silent for minutes."""
     from .. import _kernel  # drops a stale cache first, so the check sees what numba will load
 
     dirs = [Path(_kernel.__file__).parent / "__pycache__"]
     if os.environ.get("NUMBA_CACHE_DIR"):
         dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]))
-    if not any(next(d.rglob("odometry.run_streams-*.nbi"), None) for d in dirs if d.is_dir()):
+    if not kernel_cached(dirs):
         note(f"compiling the estimator (first run after install only, about {COMPILE_ESTIMATE})")
 
 

@@ -308,13 +308,15 @@ def write_sim(result: SimResult | Sequence[SimResult], directory: str | Path) ->
         "scale_true",
         "duration_s",
     )
+    text = ("name", "lighting", "surfaces")
+    # Rounded to 12 significant digits: a height of 0.12 + 0.08 m is 0.2, not the
+    # 0.19999999999999998 its sum rounds to (the parameters have far fewer digits).
     write_table(
         d / "runs.csv",
         {
-            k: np.array(
-                [r.info[k] for r in result],
-                dtype=object if k in ("name", "lighting", "surfaces") else np.float64,
-            )
+            k: np.array([r.info[k] for r in result], dtype=object)
+            if k in text
+            else np.array([float(f"{r.info[k]:.12g}") for r in result])
             for k in keys
         },
     )
