@@ -333,3 +333,17 @@ def test_report_shows_the_manual_calibration_when_configured(tmp_path: Path, und
     points = fig.axes[0].lines[0]
     np.testing.assert_allclose(points.get_xdata(), h)
     np.testing.assert_allclose(points.get_ydata(), 1.0 + 0.1 * h + 0.2 * h * h)
+
+
+def test_altitude_warning_when_the_range_climbs_and_the_altitude_does_not() -> None:
+    import dataclasses
+
+    from flowodom.report import altitude_warning
+
+    log = biased_log()
+    traj = run(log, build_config(log.meta)).trajectory
+    assert altitude_warning(log, traj) is None  # a rover: its range stays put
+    f = log.flow
+    climbing = dataclasses.replace(log, flow=dataclasses.replace(f, height=f.height + f.t / 60.0))
+    text = altitude_warning(climbing, traj)
+    assert text is not None and "range changes by +2.0 m" in text

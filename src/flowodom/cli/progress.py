@@ -57,16 +57,14 @@ class Steps:
             return
         from tqdm import tqdm
 
-        # No total: the bar shows what runs and for how long (a stage reports no fraction).
-        with tqdm(
-            desc=f"flowodom: {what}",
-            bar_format="{desc} {elapsed}",
-            file=self.stream,
-            leave=False,
-            initial=0,
-        ) as bar:
-            while not self._stop.wait(REFRESH_S):
-                bar.refresh()
+        # No total: a stage reports no fraction, so the bar says what runs and for how long.
+        with tqdm(bar_format="{desc}", file=self.stream, leave=False) as bar:
+            while True:
+                bar.set_description_str(
+                    f"flowodom: {what}: {time.perf_counter() - self._t0:.0f} s", refresh=True
+                )
+                if self._stop.wait(REFRESH_S):
+                    return
 
     def __enter__(self) -> Steps:
         return self

@@ -52,10 +52,11 @@ def series(
     """Named lines against time (range, accelerometer axes, speed), with a reference."""
     fig = _figure(size=(6.4, 3.4))
     ax = fig.axes[0]
-    if reference is not None:
-        ax.plot(reference[0], reference[1], **{**REFERENCE_STYLE, "label": reference_label})
     for name, (t, y) in lines.items():
         ax.plot(t, y, lw=0.8, label=name)
+    # Over the lines: a noisy estimate would hide it.
+    if reference is not None:
+        ax.plot(reference[0], reference[1], **{**REFERENCE_STYLE, "label": reference_label})
     _finish(ax, ylabel, title)
     return fig
 

@@ -14,6 +14,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..atomic import write_atomic_text
 from ..batch import RunResult
 from ..evaluate import variants as var
@@ -21,12 +23,47 @@ from ..evaluate.metrics import Evaluation, evaluate
 from ..evaluate.reference import exact_reference
 from ..evaluate.summary import verdict
 from ..log import Log, ReferenceStream
+from ..numfmt import sig
+from ..trajectory import Trajectory
 from .figures import FIGURE_VARIANTS, Against, ReportFigure, paper_figures
 from .page import render_html
 from .provenance import provenance
 from .sensors import sensor_figures
 
-__all__ = ["FIGURE_VARIANTS", "ReportFigure", "write_report"]
+__all__ = ["FIGURE_VARIANTS", "ReportFigure", "altitude_warning", "write_report"]
+
+# Seconds at each end of a log over which its height and altitude are taken (medians: a
+# spike at take-off or landing is not the level).
+END_S = 2.0
+# The range must change by this much (m) for the vehicle to have climbed or descended: a
+# rover's sensor stays at its mounting height, over hills too.
+CLIMB_M = 0.5
+
+
+def _ends(t: np.ndarray, x: np.ndarray) -> float:
+    """Median of x over the last END_S seconds minus that over the first."""
+    first, last = t <= t[0] + END_S, t >= t[-1] - END_S
+    return float(np.median(x[last]) - np.median(x[first]))
+
+
+def altitude_warning(log: Log, traj: Trajectory) -> str | None:
+    """A warning when the odometry's altitude change disagrees with the flow sensor's range
+    change over a climb or descent (an aircraft over level ground: the flow measures no
+    vertical motion, so the estimate's up comes from its tilt alone), else None."""
+    if len(traj) < 2:
+        return None
+    climb = _ends(log.flow.t, log.flow.height)
+    if abs(climb) < CLIMB_M:
+        return None
+    up = _ends(traj.t, traj.position[:, 2])
+    if abs(up - climb) <= max(1.0, 0.5 * abs(climb)):
+        return None
+    return (
+        f"the odometry's altitude changes by {sig(up, 2, sign=True)} m from start to end "
+        f"while the flow sensor's range changes by {sig(climb, 2, sign=True)} m: over level "
+        "ground they would agree; the flow measures no vertical motion, so the estimate's up "
+        "(from its tilt alone) is not to be trusted"
+    )
 
 
 def write_report(
@@ -70,10 +107,11 @@ def write_report(
         notes.append("variants are evaluated against the simulator's truth")
     else:
         variant_rows = var.table([full, *runs], log.reference, cfg)
+    altitude = altitude_warning(log, traj)
     words = verdict(
         None if primary is None else primary.metrics,
         "nothing" if against is None else f"the {against.caption}",
-        result.warnings,
+        [*result.warnings, *([altitude] if altitude else [])],
     )
     step("drawing the figures")
     figs = paper_figures(traj, primary, against, runs, cfg, log) + sensor_figures(

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..calibration.scale import SOURCES
 from ..log import Log
+from ..numfmt import sig
 from ..plots import sensors
 from ..trajectory import Trajectory
 from .figures import Against, ReportFigure, _peaks, _png, _thin
@@ -32,6 +33,13 @@ def _reference_speed(ref_t: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np
         return tc[:0], tc[:0]
     v = np.hypot(np.diff(mean[0]), np.diff(mean[1])) / np.diff(tc)
     return 0.5 * (tc[1:] + tc[:-1]), v
+
+
+def _time_share(t: np.ndarray, on: np.ndarray) -> float:
+    """The fraction of the time from t[0] to t[-1] that a held flag is on."""
+    if len(t) < 2 or t[-1] <= t[0]:
+        return float(np.mean(on)) if len(on) else 0.0
+    return float(np.sum(np.diff(t) * (np.asarray(on[:-1]) > 0)) / (t[-1] - t[0]))
 
 
 def _rpy_deg(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -114,23 +122,24 @@ def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[
             "(manual curve, online, batch, unit: scale 1 for want of any calibration, wheels).",
             sensors.scale(tt, sc, sd, src, SOURCES),
         )
-    lines = {}
+    held = {}
     if log.stationary is not None:
         # Each flag holds until the next; the last one to the log's end.
         s = log.stationary
-        lines["the log's flag"] = (
+        held["the log's flag"] = (
             np.append(s.t, log.t_end) - t0,
             np.append(s.stationary, s.stationary[-1:]).astype(float),
         )
     if "stationary" in x:
+        held["the estimator's verdict"] = (traj.t - t0, x["stationary"])
+    if held:
+        share = [f"{name} {sig(100.0 * _time_share(t, on))} %" for name, (t, on) in held.items()]
         # Thinned by each block's maximum: a short stop stays visible.
-        lines["the estimator's verdict"] = _peaks(traj.t - t0, x["stationary"])
-    if lines:
+        lines = {name: _peaks(t, on) for name, (t, on) in held.items()}
         add(
             "sensor-stationary",
-            "When the vehicle was stationary: "
-            + " and ".join(lines)
-            + " (the rate and speed clamps act while it is).",
+            "When the vehicle was stationary (the rate and speed clamps act while it is); "
+            f"stationary for {', '.join(share)} of the time.",
             sensors.stationary(lines),
         )
     return out
