@@ -69,9 +69,9 @@ def load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
     return log, for_log(log, args.config, args.set)
 
 
-# How long numba takes to compile the estimator on this project's 2-core machines (the
-# cached machine code then loads in a third of a second).
-COMPILE_ESTIMATE = "2 min"
+# How long numba takes to compile the estimator on this project's 2-core machines, idle to
+# loaded (the cached machine code then loads in a third of a second).
+COMPILE_ESTIMATE = "2 to 5 min"
 
 
 def kernel_cached(dirs: Sequence[Path]) -> bool:

@@ -323,18 +323,18 @@ def evaluate(
     return Evaluation(a, errs, dr, s_ref, m, ref)
 
 
-def _clean(x: Any) -> Any:
+def json_safe(x: Any) -> Any:
     """JSON-safe: NaN and inf become null."""
     if isinstance(x, float):
         return x if math.isfinite(x) else None
     if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
+        return [json_safe(v) for v in x]
     return x
 
 
 def write_metrics(path: str | Path, metrics: Mapping[str, Any]) -> None:
     """metrics.json, written atomically."""
-    text = json.dumps(_clean(dict(metrics)), indent=2)
+    text = json.dumps(json_safe(dict(metrics)), indent=2)
     write_atomic_text(path, lambda f: print(text, file=f))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from ..atomic import atomic_path
 
 if TYPE_CHECKING:
+    from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
     from ..calibration import ScaleCurve, Segment
@@ -46,6 +47,21 @@ def save(fig: Figure, path: str | Path, dpi: int = 110) -> None:
     """Write a figure as PNG, atomically."""
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
+
+
+Corner = Literal["best", "upper left", "upper right"]
+
+
+def label_axes(
+    ax: Axes, xlabel: str, ylabel: str, title: str, legend: Corner | None = "upper left"
+) -> None:
+    """Axis labels, title, a light grid and (unless `legend` is None) a legend there."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    if legend is not None:
+        ax.legend(fontsize="small", loc=legend)
 
 
 def _ends(ax: Any, x: Array, y: Array, colour: str, legend: bool) -> None:
@@ -84,11 +100,7 @@ def overhead(
         ax.set_xlim(cx - zoom_end_m, cx + zoom_end_m)
         ax.set_ylim(cy - zoom_end_m, cy + zoom_end_m)
     ax.set_aspect("equal", adjustable="box" if zoom_end_m is not None else "datalim")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", loc="best")
+    label_axes(ax, "east (m)", "north (m)", title, "best")
     return fig
 
 
@@ -147,11 +159,7 @@ def altitude(
     _reference(ax, reference, reference_label)
     for name, (t, z) in tracks.items():
         ax.plot(t, z, lw=1.0, label=name)
-    ax.set_xlabel(TIME_LABEL)
-    ax.set_ylabel("up (m)")
-    ax.set_title("Altitude")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", loc="upper left")
+    label_axes(ax, TIME_LABEL, "up (m)", "Altitude", "upper left")
     return fig
 
 
@@ -161,11 +169,7 @@ def yaw(t: Array, est_yaw: Array, ref_yaw: Array, reference_label: str = "refere
     ax = fig.axes[0]
     ax.plot(t, np.degrees(np.unwrap(ref_yaw)), **{**REFERENCE_STYLE, "label": reference_label})
     ax.plot(t, np.degrees(np.unwrap(est_yaw)), lw=1.0, label="integrated")
-    ax.set_xlabel(TIME_LABEL)
-    ax.set_ylabel("yaw (deg)")
-    ax.set_title(f"Yaw: integrated and {reference_label}")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", loc="upper left")
+    label_axes(ax, TIME_LABEL, "yaw (deg)", f"Yaw: integrated and {reference_label}", "upper left")
     return fig
 
 
@@ -181,11 +185,13 @@ def error_with_bounds(
     ax.plot(t, 3.0 * sigma * scale, "r--", lw=1.0, label="predicted +3 sigma")
     ax.plot(t, -3.0 * sigma * scale, "r--", lw=1.0, label="predicted -3 sigma")
     inside = float(np.mean(np.abs(error) <= 3.0 * sigma)) if len(t) else math.nan
-    ax.set_xlabel(TIME_LABEL)
-    ax.set_ylabel(f"{name} error ({unit})")
-    ax.set_title(f"{name.capitalize()} error and prediction ({inside:.1%} inside 3 sigma)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", loc="upper left")
+    label_axes(
+        ax,
+        TIME_LABEL,
+        f"{name} error ({unit})",
+        f"{name.capitalize()} error and prediction ({inside:.1%} inside 3 sigma)",
+        "upper left",
+    )
     return fig
 
 
@@ -208,11 +214,9 @@ def nees(
     ax.axhspan(mean_bounds[0], mean_bounds[1], color="C2", alpha=0.3, label="mean's 95 % bounds")
     ax.axhline(mean, color="C0", lw=1.5, label=f"mean {mean:.3g}")
     ax.set_yscale("log")
-    ax.set_xlabel(TIME_LABEL)
-    ax.set_ylabel(f"NEES (dof {dof})")
-    ax.set_title("Covariance consistency: NEES over time")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", loc="best")
+    label_axes(
+        ax, TIME_LABEL, f"NEES (dof {dof})", "Covariance consistency: NEES over time", "best"
+    )
     return fig
 
 
@@ -251,11 +255,7 @@ def jumps(tracks: Mapping[str, XY]) -> Figure:
     for name, (t, j) in tracks.items():
         ax.plot(t, np.maximum(j, 1e-6), lw=0.8, label=name)
     ax.set_yscale("log")
-    ax.set_xlabel(TIME_LABEL)
-    ax.set_ylabel("per-step jump (m)")
-    ax.set_title("Smoothness: per-step jumps")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", loc="upper left")
+    label_axes(ax, TIME_LABEL, "per-step jump (m)", "Smoothness: per-step jumps", "upper left")
     return fig
 
 
@@ -289,9 +289,11 @@ def calibration(curves: Mapping[str, ScaleCurve], segments: Sequence[Segment] = 
         for name, c in curves.items():
             h = np.linspace(*c.height_range, 100)
             ax.plot(h, c(h), "k-", lw=1.5, label=f"{name}: all points")
-    ax.set_xlabel("sensor height h (m)")
-    ax.set_ylabel("velocity scale s = flow / true speed")
-    ax.set_title("Optical velocity scale calibration")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    label_axes(
+        ax,
+        "sensor height h (m)",
+        "velocity scale s = flow / true speed",
+        "Optical velocity scale calibration",
+        "best",
+    )
     return fig

@@ -11,20 +11,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import REFERENCE_STYLE, TIME_LABEL, XY, Array, _figure
+from . import REFERENCE_STYLE, TIME_LABEL, XY, Array, _figure, label_axes
 
 if TYPE_CHECKING:
-    from matplotlib.axes import Axes
     from matplotlib.figure import Figure
-
-
-def _finish(ax: Axes, ylabel: str, title: str, legend: bool = True) -> None:
-    ax.set_xlabel(TIME_LABEL)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    if legend:
-        ax.legend(fontsize="small", loc="upper right")
 
 
 def flow_and_gyro(t: Array, flow: Array, kind: str, gyro: XY | None = None) -> Figure:
@@ -38,7 +28,13 @@ def flow_and_gyro(t: Array, flow: Array, kind: str, gyro: XY | None = None) -> F
         ax.plot(t, flow[:, i], lw=0.7, label=f"flow {axis}")
         if gyro is not None:
             ax.plot(gyro[0], gyro[1][:, i], lw=0.7, color="C3", alpha=0.8, label=f"gyro {axis}")
-        _finish(ax, f"{axis} ({unit})", f"Flow {axis}" + (" and gyro" if gyro else ""))
+        label_axes(
+            ax,
+            TIME_LABEL,
+            f"{axis} ({unit})",
+            f"Flow {axis}" + (" and gyro" if gyro else ""),
+            "upper right",
+        )
     return fig
 
 
@@ -57,7 +53,7 @@ def series(
     # Over the lines: a noisy estimate would hide it.
     if reference is not None:
         ax.plot(reference[0], reference[1], **{**REFERENCE_STYLE, "label": reference_label})
-    _finish(ax, ylabel, title)
+    label_axes(ax, TIME_LABEL, ylabel, title, "upper right")
     return fig
 
 
@@ -76,7 +72,7 @@ def roll_pitch(
                 reference[0], reference[1][:, i], **{**REFERENCE_STYLE, "label": reference_label}
             )
         ax.plot(t, rpy_deg[:, i], lw=0.8, label="estimate")
-        _finish(ax, f"{name} (deg)", name.capitalize())
+        label_axes(ax, TIME_LABEL, f"{name} (deg)", name.capitalize(), "upper right")
     return fig
 
 
@@ -87,13 +83,13 @@ def scale(t: Array, value: Array, std: Array, source: Array, names: Sequence[str
     top, bottom = fig.axes
     top.plot(t, value, lw=0.8, label="scale")
     top.fill_between(t, value - std, value + std, alpha=0.3, lw=0, label="+-1 sigma")
-    _finish(top, "scale s", "Velocity scale applied")
+    label_axes(top, TIME_LABEL, "scale s", "Velocity scale applied", "upper right")
     used = np.unique(source[np.isfinite(source)]).astype(int)
     for k in used:
         on = source == k
         bottom.plot(t[on], np.full(int(on.sum()), k), "|", ms=8, label=names[k])
     bottom.set_yticks(list(used), [names[k] for k in used])
-    _finish(bottom, "source", "Where the scale came from", legend=False)
+    label_axes(bottom, TIME_LABEL, "source", "Where the scale came from", None)
     return fig
 
 
@@ -106,5 +102,5 @@ def stationary(lines: Mapping[str, XY]) -> Figure:
             t, i, i + 0.8 * np.asarray(on, dtype=float), step="post", lw=0, alpha=0.7, label=name
         )
     ax.set_yticks([i + 0.4 for i in range(len(lines))], list(lines))
-    _finish(ax, "", "Stationary (filled) and moving")
+    label_axes(ax, TIME_LABEL, "", "Stationary (filled) and moving", "upper right")
     return fig

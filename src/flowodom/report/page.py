@@ -7,12 +7,12 @@ from __future__ import annotations
 import base64
 import html
 import json
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..config import Config, render_toml
 from ..evaluate import variants as var
+from ..evaluate.metrics import json_safe
 from ..evaluate.summary import summary_rows
 from .figures import ReportFigure
 
@@ -38,16 +38,6 @@ def _table(rows: Sequence[Sequence[str]], header: bool = True) -> str:
         "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in body
     )
     return f"<div class='scroll'><table>{'<tr>' + h + '</tr>' if h else ''}{cells}</table></div>"
-
-
-def _finite(x: Any) -> Any:
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    return x
 
 
 def _figures(figs: Sequence[ReportFigure]) -> list[str]:
@@ -106,7 +96,7 @@ def render_html(
         f"<pre>{html.escape(render_toml(cfg))}</pre>",
     ]
     for n, m in summaries.items():
-        text = json.dumps(_finite(m), indent=1)
+        text = json.dumps(json_safe(m), indent=1)
         parts.append(
             f"<details><summary>metrics.json against {html.escape(n)}</summary>"
             f"<pre>{html.escape(text)}</pre></details>"
