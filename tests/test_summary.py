@@ -3,6 +3,7 @@ verdict, and calibration curves written as a person writes them."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from flowodom.evaluate.summary import nees_verdict, verdict
@@ -35,7 +36,10 @@ def test_polynomial_signs_are_operators() -> None:
 
 
 def _nees(mean: float) -> dict[str, object]:
-    return {"samples": 100, "dof": 3, "mean": mean, "mean_bounds": [2.36, 3.71]}
+    from flowodom.evaluate.errors import nees_summary
+
+    # A constant series: its mean is `mean`, its bounds those of many independent samples.
+    return nees_summary(np.full(400, mean) + np.tile([-1e-9, 1e-9], 200), 3)
 
 
 def test_nees_says_below_inside_above_and_what_it_means() -> None:
@@ -65,6 +69,7 @@ def test_verdict_names_the_accuracy_consistency_and_every_warning() -> None:
     assert words[1].startswith("Covariance too optimistic") and "above" in words[1]
     assert words[2] == "Warning: no calibration for 3485 of 3485 samples"
     assert verdict(m, "x", [])[-1] == "The run gave no warnings."
+    assert "above its 95 % bounds" in words[1]
     assert verdict(None, "nothing", None) == [
         "No reference or truth: the accuracy and the covariance cannot be judged."
     ]
