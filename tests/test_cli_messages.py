@@ -14,6 +14,8 @@ from flowodom import __version__, build_config, run
 from flowodom.cli import main
 from flowodom.cli.common import kernel_cached
 from flowodom.cli.progress import Steps
+from flowodom.errors import ConfigError
+from flowodom.evaluate import variants
 from flowodom.io import write_log_dir, write_trajectory
 from test_evaluate_variants import biased_log
 
@@ -63,9 +65,12 @@ def test_compare_refuses_unknown_and_explains_unavailable_variants(
 ) -> None:
     write_log_dir(biased_log(), tmp_path / "log")
     base = ["compare", str(tmp_path / "log"), "-o", str(tmp_path)]
-    assert main([*base, "--only", "fulll"]) == 2
+    with pytest.raises(SystemExit) as e:
+        main([*base, "--only", "fulll"])
     err = capsys.readouterr().err
-    assert "unknown variant 'fulll'" in err and "full, ins-attitude, wheels" in err
+    assert e.value.code == 2 and "invalid choice: 'fulll'" in err and "'ins-attitude'" in err
+    with pytest.raises(ConfigError, match="unknown variant 'fulll': the variants are full, ins"):
+        variants.run_variants(biased_log(), build_config(), ("fulll",))
     assert main([*base, "--only", "wheels"]) == 2
     err = capsys.readouterr().err
     assert "wheels: the log has no wheel odometry" in err

@@ -26,6 +26,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--only",
         action="append",
         metavar="VARIANT",
+        choices=NAMES,
         help="run only these variants (repeatable): " + ", ".join(NAMES),
     )
     add_config_options(p)
