@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from ..axes import AxesReport, check_axes
 from .common import add_config_options, add_input_options, load
+from .progress import Steps
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -88,7 +89,10 @@ def _same(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
 
 
 def main(args: argparse.Namespace) -> int:
-    log, cfg = load(args, args.log)
-    rep = check_axes(log, min_height_m=cfg["flow"]["min_height_m"])
+    with Steps() as steps:
+        steps.begin(f"reading {args.log}")
+        log, cfg = load(args, args.log)
+        steps.begin("correlating the flow with the gyro")
+        rep = check_axes(log, min_height_m=cfg["flow"]["min_height_m"])
     print(render(rep, tuple(cfg["flow"]["mount_rpy_deg"])))
     return 0

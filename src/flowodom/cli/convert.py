@@ -6,6 +6,7 @@ import argparse
 
 from ..io import READS, read_recording, write_log_dir
 from .common import add_config_options, add_input_options, note, reader_options
+from .progress import Steps
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -23,16 +24,20 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    rec = read_recording(args.file, reader_options(args))
-    for n in rec.notes:
-        note(n)
-    if rec.flow is None:
-        # Still worth a directory: a reference to evaluate against, an IMU to look at.
-        note("no flow stream: no flow.csv written (the directory cannot be run, only read)")
-        rec.validate()
-    else:
-        rec.to_log()
-    write_log_dir(rec, args.output)
+    with Steps() as steps:
+        steps.begin(f"reading {args.file}")
+        rec = read_recording(args.file, reader_options(args))
+        steps.end()
+        for n in rec.notes:
+            note(n)
+        if rec.flow is None:
+            # Still worth a directory: a reference to evaluate against, an IMU to look at.
+            note("no flow stream: no flow.csv written (the directory cannot be run, only read)")
+            rec.validate()
+        else:
+            rec.to_log()
+        steps.begin(f"writing {args.output}")
+        write_log_dir(rec, args.output)
     parts = []
     for name, s in (
         ("imu", rec.imu),

@@ -9,6 +9,7 @@ from ..io import READS, Recording, read_log_dir, read_recording, sniff_format
 from ..io.recording import Channel
 from ..log import Log
 from .common import add_config_options, add_input_options, reader_options
+from .progress import Steps
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -84,9 +85,11 @@ def render(rec: Recording) -> str:
 
 def main(args: argparse.Namespace) -> int:
     p = Path(args.file)
-    if p.is_dir() and sniff_format(p) == "logdir":
-        rec = log_dir_recording(read_log_dir(p))
-    else:
-        rec = read_recording(p, reader_options(args))
+    with Steps() as steps:
+        steps.begin(f"reading {args.file}")
+        if p.is_dir() and sniff_format(p) == "logdir":
+            rec = log_dir_recording(read_log_dir(p))
+        else:
+            rec = read_recording(p, reader_options(args))
     print(render(rec))
     return 0

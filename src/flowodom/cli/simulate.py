@@ -6,6 +6,7 @@ import argparse
 
 from ..sim.params import PRESETS
 from .common import key_value
+from .progress import Steps
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -50,8 +51,11 @@ def main(args: argparse.Namespace) -> int:
     if not args.output:
         raise ConfigError("simulate: -o DIR is required (where the log directory goes)")
     output_dir(args.output)
-    runs = simulate_runs(args.preset, args.seed, overrides)
-    dirs = write_sim(runs[0] if len(runs) == 1 else runs, args.output)
+    with Steps() as steps:
+        steps.begin(f"simulating {args.preset}")
+        runs = simulate_runs(args.preset, args.seed, overrides)
+        steps.begin(f"writing {args.output}")
+        dirs = write_sim(runs[0] if len(runs) == 1 else runs, args.output)
     for r, d in zip(runs, dirs, strict=True):
         i = r.info
         print(
