@@ -136,7 +136,7 @@ def test_batch_merges_into_a_manual_file_and_says_what_changed(tmp_path, capsys)
     np.testing.assert_array_equal(after.curve("night").scales, before.curve("night").scales)
     assert after.wheels is not None and after.wheels.slip == before.wheels.slip
     assert "[day] added" in text and "[night] kept" in text and "wheel slip" in text
-    assert "segment 1" not in text  # one trusted segment is the curve itself
+    assert "segment 1, the whole log: s(h) = " in text and "[day] over all accepted" in text
 
 
 def test_calibrate_refuses_to_overwrite_another_file(tmp_path, capsys):

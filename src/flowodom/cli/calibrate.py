@@ -166,12 +166,12 @@ def main_batch(args: argparse.Namespace) -> int:
         fit, online = fit_scale(log, cfg)
     w = online.windows
     print(f"{int(w.accepted.sum())} of {len(w)} windows accepted")
+    # The pieces carry the texture's wander in their uncertainty; the condition's curve over
+    # all accepted windows (kept for reuse as a manual curve) only the windows' scatter.
+    for i, seg in enumerate(fit.segments):
+        print(cal.segment_text(i + 1, seg))
     for name, c in fit.curves.items():
-        print(f"[{name}] {cal.describe(c)}")
-    # One trusted segment is the curve above: said once.
-    if len(fit.segments) > 1 or any(not seg.trusted for seg in fit.segments):
-        for i, seg in enumerate(fit.segments):
-            print(cal.segment_text(i + 1, seg))
+        print(f"[{name}] over all accepted windows, its +- their scatter only: {cal.describe(c)}")
     _merge_save(args.output, fit)
     if args.windows:
         write_table(args.windows, w.columns())
