@@ -312,7 +312,7 @@ def test_report_without_reference_shows_the_paths(tmp_path: Path, undrawn: None)
 
     log = dataclasses.replace(biased_log(), reference=None)
     cfg = build_config(log.meta)
-    page = write_report(log, run(log, cfg), tmp_path / "r.html").read_text()
+    page = write_report(log, run(log, cfg).trajectory, cfg, tmp_path / "r.html").read_text()
     figs = set(figure_ids(page))
     assert {"fig6-overhead", "fig7-altitude"} <= figs
     assert not figs & {"fig3-drift", "fig13-east", "fig8-jumps"}
@@ -327,7 +327,7 @@ def test_report_shows_the_manual_calibration_when_configured(tmp_path: Path, und
     write_calibration(tmp_path / "cal.toml", Calibration({"day": curve}))
     log = biased_log()
     cfg = build_config(log.meta, sets=[f'speed.calibration="{tmp_path / "cal.toml"}"'])
-    page = write_report(log, run(log, cfg), tmp_path / "r.html").read_text()
+    page = write_report(log, run(log, cfg).trajectory, cfg, tmp_path / "r.html").read_text()
     assert "fig9-calibration" in figure_ids(page)
     fig = plots.calibration({"day": curve})
     points = fig.axes[0].lines[0]

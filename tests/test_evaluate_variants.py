@@ -70,7 +70,7 @@ def test_variants_follow_the_schema_and_the_log() -> None:
     assert names[0] == "full"
     assert "ins-attitude" in names
     assert "wheels" not in names and why["wheels"] == "the log has no wheel odometry"
-    assert set(names) | set(why) == set(variants.NAMES)
+    assert set(names) | set(why) == set(variants.names())
     for v in offered:
         for section, keys in v.overrides.items():
             for key, value in keys.items():

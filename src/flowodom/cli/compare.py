@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..evaluate.variants import NAMES
+from ..evaluate.variants import names
 from .common import add_config_options, add_input_options
 from .progress import Steps
 
@@ -26,8 +26,8 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--only",
         action="append",
         metavar="VARIANT",
-        choices=NAMES,
-        help="run only these variants (repeatable): " + ", ".join(NAMES),
+        choices=names(),
+        help="run only these variants (repeatable): " + ", ".join(names()),
     )
     add_config_options(p)
     add_input_options(p)

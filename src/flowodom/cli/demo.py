@@ -65,9 +65,11 @@ def main(args: argparse.Namespace) -> int:
         write_metrics(out / "metrics.json", ev.metrics)
         report = write_report(
             log,
-            result,
+            traj,
+            cfg,
             out / "report.html",
             truth=ref,
+            warnings=result.warnings,
             on_step=lambda what: steps.begin(f"report: {what}"),
             command=args.argv,
             input_path=out,

@@ -36,9 +36,11 @@ def main(args: argparse.Namespace) -> int:
         result = run(log, cfg, progress=False)
         path = write_report(
             log,
-            result,
+            result.trajectory,
+            result.config,
             args.output,
             truth=truth,
+            warnings=result.warnings,
             on_step=lambda what: steps.begin(f"report: {what}"),
             command=args.argv,
             input_path=args.log,

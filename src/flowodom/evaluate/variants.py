@@ -101,9 +101,6 @@ def _changes(cfg: Config, overrides: Overrides) -> bool:
     return any(cfg[s][k] != v for s, keys in overrides.items() for k, v in keys.items())
 
 
-NAMES = tuple(row[0] for row in _TABLE)
-
-
 def offered(log: Log, cfg: Config) -> tuple[list[Variant], dict[str, str]]:
     """The variants this log and configuration support, and why each other one is not
     offered: what it needs is missing, or it would not change the configuration (a switch
@@ -138,22 +135,21 @@ class VariantRun:
 def run_variants(
     log: Log,
     cfg: Config,
-    names: tuple[str, ...] | None = None,
+    only: tuple[str, ...] | None = None,
     on_step: Callable[[str], None] | None = None,
 ) -> tuple[list[VariantRun], list[str]]:
-    """Run every available variant (or those named: an unknown name is an error that lists
+    """Run every available variant (or those in `only`: an unknown name is an error that lists
     the known ones) over a log. Returns the runs and, for every variant asked for (all by
     default) that was not run, one message saying why. `on_step` hears of each run."""
     from ..batch import run
     from ..errors import ConfigError, FlowodomError
 
-    unknown = [n for n in names or () if n not in NAMES]
+    unknown = [n for n in only or () if n not in names()]
     if unknown:
-        raise ConfigError(
-            f"unknown variant {', '.join(map(repr, unknown))}: the variants are {', '.join(NAMES)}"
-        )
+        asked = ", ".join(map(repr, unknown))
+        raise ConfigError(f"unknown variant {asked}: the variants are {', '.join(names())}")
     todo, why = offered(log, cfg)
-    wanted = NAMES if names is None else names
+    wanted = names() if only is None else only
     skipped = [f"{n}: {why[n]}" for n in wanted if n in why]
     todo = [v for v in todo if v.name in wanted]
     runs = []

@@ -93,9 +93,9 @@ def _configured(task: LogTask, loaded: Loaded) -> engine.Config | None:
     does not apply to this log), then the grid values."""
     cfg = loaded.cfg
     if task.variant.named is not None:
-        from ..evaluate.variants import available
+        from ..evaluate.variants import offered
 
-        match = [v for v in available(loaded.log, cfg) if v.name == task.variant.named]
+        match = [v for v in offered(loaded.log, cfg)[0] if v.name == task.variant.named]
         if not match:
             return None
         cfg = engine.derive(cfg, Fragment(f"variant {match[0].name}", match[0].overrides))

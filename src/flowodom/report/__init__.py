@@ -2,10 +2,11 @@
 consistency, every warning of the run), where it came from, the metrics tables, the variants
 compared, the paper's figures (embedded PNG), raw-sensor panels, and the configuration used.
 
-`write_report(log, result, path, truth=None)` is what `flowodom report` and `flowodom demo`
-call. With a reference in the log, the errors are taken against it as in the paper (its noise,
-`[reference] sigma_*`, widens the predicted bounds); a `truth` (simulator) adds an evaluation
-against the exact truth, which then leads the verdict, the figures and the variants table.
+`write_report(log, traj, cfg, path, truth=None, warnings=...)` is what `flowodom report`,
+`flowodom demo` and the fleet's batch call. With a reference in the log, the errors are taken
+against it as in the paper (its noise, `[reference] sigma_*`, widens the predicted bounds); a
+`truth` (simulator) adds an evaluation against the exact truth, which then leads the verdict,
+the figures and the variants table.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..atomic import write_atomic_text
-from ..batch import RunResult
+from ..config import Config
 from ..evaluate import variants as var
 from ..evaluate.metrics import Evaluation, evaluate
 from ..evaluate.reference import exact_reference
@@ -68,23 +69,25 @@ def altitude_warning(log: Log, traj: Trajectory) -> str | None:
 
 def write_report(
     log: Log,
-    result: RunResult,
+    traj: Trajectory,
+    cfg: Config,
     path: str | Path,
     truth: ReferenceStream | None = None,
     runs: list[var.VariantRun] | None = None,
+    warnings: Sequence[str] | None = None,
     on_step: Callable[[str], None] | None = None,
     command: Sequence[str] | None = None,
     input_path: str | Path | None = None,
 ) -> Path:
-    """Write the HTML report of `result` (the full run of `log`) to `path`.
+    """Write the HTML report of `traj` (the full run of `log` with `cfg`) to `path`.
 
     `runs` are variant runs already made (as by `flowodom compare`); by default the variants
-    the figures need are run here. `on_step(what)` hears of each stage; `command` (the
-    arguments after `flowodom`) and `input_path` (the file or directory read, for its size
-    and hash) go into the provenance. Returns the path written.
+    the figures need are run here. `warnings` are the run's (`RunResult.warnings`; None: not
+    known, as for a trajectory read from a file), said in the verdict. `on_step(what)` hears
+    of each stage; `command` (the arguments after `flowodom`) and `input_path` (the file or
+    directory read, for its size and hash) go into the provenance. Returns the path written.
     """
     step = on_step if on_step is not None else (lambda what: None)
-    traj, cfg = result.trajectory, result.config
     notes: list[str] = []
     if runs is None:
         runs, skipped = var.run_variants(log, cfg, FIGURE_VARIANTS, on_step=step)
@@ -111,7 +114,7 @@ def write_report(
     words = verdict(
         None if primary is None else primary.metrics,
         "nothing" if against is None else f"the {against.caption}",
-        [*result.warnings, *([altitude] if altitude else [])],
+        None if warnings is None else [*warnings, *([altitude] if altitude else [])],
     )
     step("drawing the figures")
     figs = paper_figures(traj, primary, against, runs, cfg, log) + sensor_figures(
