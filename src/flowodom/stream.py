@@ -22,7 +22,7 @@ from . import tilt
 from .calibration import online, scale
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, build_config, for_log
-from .covariance import propagate
+from .covariance import propagate, propagate_scale
 from .errors import InputError
 from .log import Log
 from .odometry import rows_to_trajectory, step, write_row
@@ -242,16 +242,20 @@ class Odometer:
         assert self._st is not None
         st, prm = self._st.copy(), self._prm
         held_still = st[S.STAT_HELD] > 0.0 and prm[P.CLAMP_RATE] > 0.0
+        dt = t - st[S.T_COV]
+        # As odometry.step grows it: the speed and gyro noise, then the scale error's terms.
         propagate(
             st,
             S.COV,
             S.VEL,
             S.AXES,
             prm[P.HOLONOMIC] > 0.0,
-            t - st[S.T_COV],
-            prm[P.SPEED_VAR] + scale.scale_noise(st, prm),
+            dt,
+            prm[P.SPEED_VAR],
             0.0 if held_still else prm[P.GYRO_VAR],
         )
+        phi, q_ss = scale.scale_error(st, prm, dt)
+        propagate_scale(st, S.COV, S.SCALE_COV, S.VEL, dt, phi, q_ss)
         tilt.bound_tilt_covariance(st, prm)
         out = np.empty((1, S.OUT_WIDTH))
         write_row(st, pose.t, out, 0)
