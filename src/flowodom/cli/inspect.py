@@ -4,23 +4,20 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
-from ..io import Recording, read_log_dir, read_recording, sniff_format
+from ..io import READS, Recording, read_log_dir, read_recording, sniff_format
 from ..io.recording import Channel
 from ..log import Log
 from .common import add_config_options, add_input_options, reader_options
+from .progress import Steps
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "inspect",
-        help="list the streams/topics of a recording and how each would map",
-        description="List what a log directory, ROS bag, MCAP, ULog, tlog or DataFlash file "
-        "holds: topics or message types, counts, mean rates, time span, and which flowodom "
-        "stream each would feed ([topics] config chooses).",
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        f"List what a recording ({READS}) holds: topics or message types, counts, mean "
+        "rates, time span, and which flowodom stream each would feed ([topics] config chooses)."
     )
-    p.add_argument("file", help="the recording (docs/readers.md)")
+    p.add_argument("file", help=f"the recording: {READS} (docs/readers.md)")
     add_config_options(p)
     add_input_options(p)
     p.set_defaults(func=main)
@@ -88,9 +85,11 @@ def render(rec: Recording) -> str:
 
 def main(args: argparse.Namespace) -> int:
     p = Path(args.file)
-    if p.is_dir() and sniff_format(p) == "logdir":
-        rec = log_dir_recording(read_log_dir(p))
-    else:
-        rec = read_recording(p, reader_options(args))
+    with Steps() as steps:
+        steps.begin(f"reading {args.file}")
+        if p.is_dir() and sniff_format(p) == "logdir":
+            rec = log_dir_recording(read_log_dir(p))
+        else:
+            rec = read_recording(p, reader_options(args))
     print(render(rec))
     return 0
