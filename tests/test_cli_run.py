@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import tomllib
@@ -197,8 +198,9 @@ def test_evaluate_takes_a_raw_recording_as_reference(tmp_path: Path, capsys) -> 
         capsys, "evaluate", str(traj), "--reference", str(log), "-o", str(tmp_path / "eval")
     )
     assert code == 0, err
-    final = float(next(x for x in out.splitlines() if x.startswith("final error (%")).split()[-1])
-    assert final < 2.0
+    assert "final position error (m)" in out
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert metrics["final_error_percent_of_distance"] < 2.0
 
 
 def test_outputs_get_the_usual_file_mode(logdir: Path, tmp_path: Path, capsys) -> None:

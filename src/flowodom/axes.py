@@ -58,9 +58,9 @@ class Candidate:
         """'sensor x = body -x, sensor y = body +y, optical axis = body -z'."""
         parts = []
         for name, col in (("sensor x", 0), ("sensor y", 1)):
-            parts.append(f"{name} = body {_signed_axis(self.r_bs[:, col])}")
+            parts.append(f"{name} = body {signed_axis(self.r_bs[:, col])}")
         down = self.r_bs[:, 2] if self.r_bs[2, 2] <= 0 else -self.r_bs[:, 2]
-        parts.append(f"optical axis = body {_signed_axis(down)}")
+        parts.append(f"optical axis = body {signed_axis(down)}")
         return ", ".join(parts)
 
 
@@ -85,7 +85,8 @@ class AxesReport:
         return self.candidates[0].score - self.candidates[1].score
 
 
-def _signed_axis(v: Array) -> str:
+def signed_axis(v: Array) -> str:
+    """'+x', '-z', ...: the axis a vector lies nearest to, with its sign."""
     i = int(np.argmax(np.abs(v)))
     return ("+" if v[i] > 0 else "-") + _AXIS_NAMES[i]
 
@@ -129,7 +130,8 @@ def _bandpass(x: Array, n_lo: int, n_hi: int) -> Array:
     )
 
 
-def _corr(a: Array, b: Array) -> float:
+def correlation(a: Array, b: Array) -> float:
+    """Pearson correlation of two series (0 when either is constant)."""
     sa, sb = float(np.std(a)), float(np.std(b))
     return float(np.mean((a - a.mean()) * (b - b.mean())) / (sa * sb)) if sa > 0 and sb > 0 else 0.0
 
@@ -181,8 +183,8 @@ def check_axes(
             v = vb[idx]
             trans = np.column_stack([-s * v @ r_bs[:, 1], s * v @ r_bs[:, 0]]) / rng[idx, None]
             model = w[idx] @ r_bs[:, :2] + trans
-            full = (_corr(flow[idx, 0], model[:, 0]), _corr(flow[idx, 1], model[:, 1]))
-        corr = (_corr(flow_hp[:, 0], pred[:, 0]), _corr(flow_hp[:, 1], pred[:, 1]))
+            full = (correlation(flow[idx, 0], model[:, 0]), correlation(flow[idx, 1], model[:, 1]))
+        corr = (correlation(flow_hp[:, 0], pred[:, 0]), correlation(flow_hp[:, 1], pred[:, 1]))
         cands.append(Candidate(mount_rpy_deg(r_bs), r_bs, corr, gain, res, full))
     cands.sort(key=lambda c: -c.score)
     best = cands[0]

@@ -33,6 +33,7 @@ from .start import (
     make_params,
     nominal_imu_rate,
     start_inputs,
+    start_warnings,
     start_window,
 )
 from .trajectory import Trajectory
@@ -183,7 +184,8 @@ def _replay(
         )
     times, data = log_streams(log)
     in_window = start_window(cfg, log.imu.t)
-    pose = initial_pose(cfg, start_inputs(cfg, log))
+    start = start_inputs(cfg, log)
+    pose = initial_pose(cfg, start)
     st = initial_state(pose)
     prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
     if batch is not None:
@@ -210,4 +212,5 @@ def _replay(
         run_streams(times, data, cursor, total, st, prm, out, win, rows)
     n = int(st[S.NOUT])
     windows = online.Windows(win[: min(int(st[S.ONLINE_NWIN]), len(win))])
-    return RunResult(rows_to_trajectory(out[:n]), windows, scale.warnings(st, n), cfg)
+    warned = start_warnings(cfg, start) + scale.warnings(st, n)
+    return RunResult(rows_to_trajectory(out[:n]), windows, warned, cfg)

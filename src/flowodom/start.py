@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from . import attitude, speed, stationary
 from . import parameters as P
+from . import quat as quat_lib
 from . import state as S
 from .calibration import online, scale
 from .calibration.curves import Calibration
@@ -128,7 +129,9 @@ def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
                 "'imu' needs the IMU's own orientation (sensor_msgs/Imu orientation, "
                 "vehicle_attitude, ATTITUDE): this log has none",
             )
-        quat = np.asarray(start.imu_quat, dtype=np.float64)
+        # The IMU frame's orientation; the body's is that times the mounting's inverse.
+        q_bi = quat_from_rpy(*np.radians(cfg["imu"]["mount_rpy_deg"]))
+        quat = quat_lib.mul(np.asarray(start.imu_quat, dtype=np.float64), quat_lib.conj(q_bi))[0]
         quat = quat / np.linalg.norm(quat)
         if start.imu_sigma is not None and math.isfinite(start.imu_sigma[2]):
             syaw = max(syaw, float(start.imu_sigma[2]))
@@ -216,6 +219,32 @@ def start_inputs(cfg: Settings, log: Log) -> StartInputs:
         )
     return StartInputs(
         log.imu.accel[window], log.imu.gyro[window], position, quat, imu_quat, imu_sigma, track
+    )
+
+
+MOUNT_WARN_DEG = 30.0  # no vehicle starts tilted this far: the IMU's axes are not the body's
+
+
+def start_warnings(cfg: Settings, start: StartInputs) -> tuple[str, ...]:
+    """What the start-up window says is wrong with the configuration: gravity far from the
+    body's up means the IMU's mounting ([imu] mount_rpy_deg) is missing or wrong."""
+    if start.accel is None or len(start.accel) == 0:
+        return ()
+    gyro = np.zeros_like(start.accel) if start.gyro is None else start.gyro
+    g = attitude.body_accel(cfg, gyro, start.accel).mean(axis=0)
+    norm = float(np.linalg.norm(g))
+    if not norm > 0.0:
+        return ()
+    off = math.degrees(math.acos(float(np.clip(g[2] / norm, -1.0, 1.0))))
+    if off <= MOUNT_WARN_DEG:
+        return ()
+    axis = "xyz"[int(np.argmax(np.abs(g)))]
+    sign = "+" if g["xyz".index(axis)] > 0 else "-"
+    return (
+        f"at the start the accelerometer reads gravity {off:.0f} deg from the body's up "
+        f"(along its {sign}{axis}): the IMU's axes are not the body's; set [imu] "
+        "mount_rpy_deg (`flowodom check-axes --imu LOG` finds it) or the bag's static "
+        "transform ([frames] static)",
     )
 
 

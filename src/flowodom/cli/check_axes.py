@@ -1,4 +1,5 @@
-"""`flowodom check-axes LOG`: which way the angular flow sensor is mounted, with the evidence."""
+"""`flowodom check-axes LOG`: which way the angular flow sensor is mounted, with the evidence;
+`--imu`: which way the IMU is (up from gravity, forward from the speed source)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import math
 from scipy.spatial.transform import Rotation
 
 from ..axes import AxesReport, check_axes
+from ..imu_axes import ImuAxes, imu_axes
 from .common import add_config_options, add_input_options, load
 from .progress import Steps
 
@@ -19,6 +21,12 @@ def configure(p: argparse.ArgumentParser) -> None:
         "permutations, and print the [flow] mount_rpy_deg that fits, with the evidence."
     )
     p.add_argument("log", help="log directory or recording with angular flow")
+    p.add_argument(
+        "--imu",
+        action="store_true",
+        help="check the IMU's mounting instead: up from gravity while still, forward from the "
+        "accelerometer against the speed source (metric flow or wheels), as [imu] mount_rpy_deg",
+    )
     add_config_options(p)
     add_input_options(p)
     p.set_defaults(func=main)
@@ -88,11 +96,59 @@ def _same(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
     return bool((ra.inv() * rb).magnitude() < 1e-6)
 
 
+def _rpy(a: tuple[float, ...]) -> str:
+    return "[" + ", ".join(f"{x:g}" for x in a) + "]"
+
+
+def render_imu(rep: ImuAxes, current: tuple[float, ...]) -> str:
+    """The IMU report: up (and how it was found), forward candidates, the verdict."""
+    if rep.still_s:
+        how = f"the mean specific force over {rep.still_s:.1f} s still"
+    else:
+        how = "the median direction of the specific force (never still: a flyer's thrust)"
+    lines = [f"up = IMU {rep.up} ({how}); {rep.tilt_deg:.2f} deg off that axis"]
+    if not rep.candidates:
+        lines.append(
+            "forward: no speed source (metric flow or wheels) to tell it; taken as the IMU "
+            "axis nearest body x"
+        )
+    else:
+        lines.append(
+            "forward candidates: corr along (accel vs d speed/dt), across (vs speed x yaw rate)"
+        )
+        for c in rep.candidates:
+            lines.append(f"  IMU {c.axis}: {_fmt(c.along)} {_fmt(c.across)}")
+        if rep.forward is None:
+            lines.append("warning: the log neither speeds up nor turns: forward is undecided")
+        elif rep.margin < 0.3:
+            lines.append(
+                "warning: weak evidence (a multirotor's accelerometer reads its thrust, not its "
+                "acceleration; a ground vehicle should start, stop and turn in the log)"
+            )
+    lines.append(
+        f"best: [imu] mount_rpy_deg = {_rpy(rep.mount_rpy_deg)}; levelled: "
+        f"{_rpy(rep.refined_mount_rpy_deg)}"
+    )
+    if not _same(rep.mount_rpy_deg, current):
+        lines.append(
+            "the current config does not match: set [imu] mount_rpy_deg as above (or "
+            f"--set imu.mount_rpy_deg={_rpy(rep.mount_rpy_deg).replace(' ', '')})"
+        )
+    return "\n".join(lines)
+
+
 def main(args: argparse.Namespace) -> int:
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)
-        steps.begin("correlating the flow with the gyro")
-        rep = check_axes(log, min_height_m=cfg["flow"]["min_height_m"])
-    print(render(rep, tuple(cfg["flow"]["mount_rpy_deg"])))
+        if args.imu:
+            steps.begin("finding the IMU's up and forward axes")
+            imu_rep = imu_axes(log)
+        else:
+            steps.begin("correlating the flow with the gyro")
+            rep = check_axes(log, min_height_m=cfg["flow"]["min_height_m"])
+    if args.imu:
+        print(render_imu(imu_rep, tuple(cfg["imu"]["mount_rpy_deg"])))
+    else:
+        print(render(rep, tuple(cfg["flow"]["mount_rpy_deg"])))
     return 0

@@ -181,15 +181,24 @@ def path_window(t: Array, pos: Array, sigma: float | None = None) -> float:
     return max(w, 5.0 * dt, PATH_MIN_WINDOW_S)
 
 
-def path_length(t: Array, pos: Array, window_s: float = 0.0, min_step_m: float = 0.0) -> Array:
+def path_length(
+    t: Array,
+    pos: Array,
+    window_s: float = 0.0,
+    min_step_m: float = 0.0,
+    sigma: float | None = None,
+) -> Array:
     """Distance travelled (m) at each sample, converging on smooth paths and not inflated by
     position noise: positions resampled evenly and smoothed by a second-order Savitzky-Golay
     filter over `window_s` (0: `path_window`), then every step summed that leaves the last
     counted point by at least `min_step_m` (0: from the smoothed noise, so that a noisy fix
-    at rest adds nothing). Interpolated to t."""
+    at rest adds nothing). `sigma`: the positions' white noise (m; None: `position_noise`,
+    which only positions at their own rate tell, not ones interpolated from a slower
+    source). Interpolated to t."""
     if len(t) < 2:
         return np.zeros(len(t))
-    w = window_s if window_s > 0.0 else path_window(t, pos)
+    noise = position_noise(pos) if sigma is None else sigma
+    w = window_s if window_s > 0.0 else path_window(t, pos, noise)
     dt = float(np.median(np.diff(t)))
     grid = np.arange(t[0], t[-1] + 0.5 * dt, dt)
     g = np.column_stack([np.interp(grid, t, pos[:, k]) for k in range(pos.shape[1])])
@@ -203,7 +212,7 @@ def path_length(t: Array, pos: Array, window_s: float = 0.0, min_step_m: float =
     else:
         # A second-order filter over n points keeps about 2.25 / n of the noise's variance; two
         # such points differ by more than 5 sqrt(2) of it in 3-D once in 10^4.
-        step_min = 5.0 * math.sqrt(2.0) * position_noise(pos) * math.sqrt(2.25 / max(n, 1))
+        step_min = 5.0 * math.sqrt(2.0) * noise * math.sqrt(2.25 / max(n, 1))
     if step_min <= 0.0:
         cum = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(g, axis=0), axis=1))]
         return np.interp(t, grid, cum)
@@ -271,16 +280,23 @@ def evaluate(
     raw = associate(traj, ref, ev["max_gap_s"])
     a, r, t = align(raw, method)
     errs = error_series(a, RefNoise.from_config(cfg))
-    s_ref = path_length(a.t, a.ref_pos, ev["path_window_s"], ev["path_min_step_m"])
-    s_est = path_length(a.t, a.est_pos, ev["path_window_s"], ev["path_min_step_m"])
+    # Each side's noise from its own samples: the reference, interpolated to the estimate's
+    # times, looks smoother than it is when it is the slower (a 5 Hz GPS against 10 Hz wheels).
+    span = (ref.t >= a.t[0]) & (ref.t <= a.t[-1])
+    n_ref = position_noise(ref.position[span]) if span.sum() >= 3 else None
+    n_est = position_noise(a.est_pos)
+    step = ev["path_min_step_m"]
+    s_ref = path_length(a.t, a.ref_pos, ev["path_window_s"], step, n_ref)
+    s_est = path_length(a.t, a.est_pos, ev["path_window_s"], step, n_est)
     # The distance error compares both paths smoothed alike: the estimate's own jitter (and
     # the reference's) would otherwise weigh in, each differently.
     w_cmp = max(
         ev["distance_window_s"],
-        ev["path_window_s"] or max(path_window(a.t, a.ref_pos), path_window(a.t, a.est_pos)),
+        ev["path_window_s"]
+        or max(path_window(a.t, a.ref_pos, n_ref), path_window(a.t, a.est_pos, n_est)),
     )
-    d_ref = path_length(a.t, a.ref_pos, w_cmp, ev["path_min_step_m"])[-1]
-    d_est = path_length(a.t, a.est_pos, w_cmp, ev["path_min_step_m"])[-1]
+    d_ref = path_length(a.t, a.ref_pos, w_cmp, step, n_ref)[-1]
+    d_est = path_length(a.t, a.est_pos, w_cmp, step, n_est)[-1]
     dr = drift(
         a,
         ev["drift_window_step_s"],

@@ -425,6 +425,11 @@ def _build(
             rot = mount[0]
             gyro, accel = rot.apply(gyro), rot.apply(accel)
             notes.append(f"{topic}: rotated from {frame} into {base} by {tf_source[frame]}")
+        elif mount is None and frame and frame != base:
+            notes.append(
+                f"{topic}: no static transform from {frame} to {base}: its axes are taken as "
+                "the body's (else [imu] mount_rpy_deg or [frames] static)"
+            )
         rec.imu = ImuStream(t, gyro, accel, origin(src, f"{topic} message", idx))
         rec.orientation = _orientation(t, v[:, 6:10], v[:, 10:13], rot, src, topic, idx, notes)
 
