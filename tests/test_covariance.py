@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -28,6 +29,26 @@ def test_planar_covariance_equals_eq7() -> None:
         expected = straight_line_closed_form(p0, speed, traj.t[k], SIGMA_V, SIGMA_W)
         got = cov[k][np.ix_([0, 1, 5], [0, 1, 5])]
         np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15)
+
+
+def test_gyro_offset_is_eq7_with_its_gauss_markov_density() -> None:
+    """[noise] gyro_offset_sigma: eq. 7 with the gyro density^2 raised by 2 tau sigma^2, and
+    the heading's variance (sigma t)^2 of a constant offset at t = 2 tau."""
+    speed, sigma, tau = 0.4, 2.9e-3, 30.0
+    log = planar_log(duration=200.0, speed=speed, flow_offset=0.0)
+    sets = [f"noise.gyro_offset_sigma={sigma}", f"noise.gyro_offset_correlation_s={tau}"]
+    cfg = build_config(log.meta, sets=sets)
+    traj = run(log, cfg).trajectory
+    sy = math.radians(cfg["initial"]["sigma_yaw_deg"])
+    p0 = np.diag([0.0, 0.0, sy**2])
+    sw = math.sqrt(SIGMA_W**2 + 2.0 * tau * sigma**2)
+    for k in (100, len(traj) // 2, len(traj) - 1):
+        expected = straight_line_closed_form(p0, speed, traj.t[k], SIGMA_V, sw)
+        got = traj.cov[k][np.ix_([0, 1, 5], [0, 1, 5])]
+        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15)
+    k = int(np.searchsorted(traj.t, 2.0 * tau))
+    offset_var = traj.cov[k, 5, 5] - sy**2 - SIGMA_W**2 * traj.t[k]
+    assert offset_var == pytest.approx((sigma * traj.t[k]) ** 2, rel=1e-6)
 
 
 def test_eq6_steps_compose_to_eq7() -> None:

@@ -21,7 +21,7 @@ from pymavlink import mavutil
 
 from flowodom import read_trajectory
 from flowodom.cli import main
-from flowodom.live.mavframes import quat_enu_flu_to_ned_frd
+from flowodom.live.mavframes import QUALITY_FLOW, QUALITY_PREDICTED, quat_enu_flu_to_ned_frd
 from mavlink_sender import drain, messages, play, rover_log, shuffled, write_tlog
 
 TIMEOUT_S = 60.0
@@ -101,8 +101,10 @@ def test_udp_live_equals_batch_and_sends_odometry(
     sent_odo = [m for m in inbox if m.get_type() == "ODOMETRY"]
     # A sender stalled by a loaded machine leaves the flow silent: the poses sent meanwhile
     # are the latest one grown to the IMU's time, not flow poses.
-    odo = [m for m in sent_odo if m.time_usec in index]
-    fill = [m.time_usec for m in sent_odo if m.time_usec not in index]
+    odo = [m for m in sent_odo if m.quality == QUALITY_FLOW]
+    fill = [m for m in sent_odo if m.quality == QUALITY_PREDICTED]
+    assert len(odo) + len(fill) == len(sent_odo)
+    assert all(m.time_usec in index for m in odo)
     span = batch.t[-1] - batch.t[0]
     assert 25 * span * 0.9 < len(odo) <= 30 * span + 2  # live.odometry_rate_hz = 30
     assert len(fill) <= 0.1 * len(odo)
@@ -121,6 +123,13 @@ def test_udp_live_equals_batch_and_sends_odometry(
         assert c[6] == pytest.approx(cov[k, 0, 0], rel=1e-5)
         assert c[20] == pytest.approx(cov[k, 5, 5], rel=1e-5)
         assert c[5] == pytest.approx(-cov[k, 1, 5], rel=1e-5, abs=1e-12)  # north-yaw
+    last_flow = None  # a fill-in grows the latest flow pose: its variance never shrinks
+    for m in sent_odo:
+        if m.quality == QUALITY_FLOW:
+            last_flow = m
+        elif last_flow is not None:
+            assert m.time_usec >= last_flow.time_usec
+            assert m.pose_covariance[0] >= last_flow.pose_covariance[0] * (1 - 1e-6)
 
 
 def test_udp_shuffled_messages_merge_and_late_ones_are_counted(

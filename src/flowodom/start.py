@@ -61,7 +61,12 @@ def make_params(
     prm[P.FWD : P.FWD + 3] = speed.forward_axis(r_bs)
     prm[P.MIN_QUALITY] = cfg["flow"]["min_quality"]
     prm[P.SPEED_VAR] = cfg["noise"]["speed_density"] ** 2
-    prm[P.GYRO_VAR] = cfg["noise"]["gyro_density"] ** 2
+    noise = cfg["noise"]
+    # A constant offset integrates to an angle of variance sigma^2 t^2; as a Gauss-Markov
+    # error of correlation time tau it is white noise of density^2 2 tau sigma^2 over t >> tau
+    # (the scale error's treatment, docs/calibration.md).
+    offset_var = 2.0 * noise["gyro_offset_correlation_s"] * noise["gyro_offset_sigma"] ** 2
+    prm[P.GYRO_VAR] = noise["gyro_density"] ** 2 + offset_var
     fl = cfg["flow"]
     prm[P.ANGULAR] = 1.0 if fl["kind"] == "angular" else 0.0
     prm[P.ANG_SCALE] = fl["angular_scale"]

@@ -155,6 +155,14 @@ def fit_reference(
     """The curve of `condition` from the reference windows of every log (each with its own
     configuration), and every log's windows."""
     windows = [reference_windows(log, cfg) for log, cfg in zip(logs, configs, strict=True)]
+    return fit_windows(windows, configs[0]["online"]["bandwidth_m"]), windows
+
+
+def fit_windows(windows: Sequence[RefWindows], bandwidth_m: float) -> ScaleCurve:
+    """The curve through the accepted windows of several logs (`reference_windows`; a
+    leave-one-out study reuses them); `bandwidth_m`: [online] bandwidth_m, for curves over
+    height."""
+    windows = list(windows)
     variables = {w.variable for w in windows}
     if len(variables) > 1:
         raise InputError("calibrate reference", "the logs mix metric and angular flow sensors")
@@ -168,10 +176,10 @@ def fit_reference(
     x = np.concatenate([w.column("x")[a] for w, a in zip(windows, ok, strict=True)])
     s = np.concatenate([w.column("scale")[a] for w, a in zip(windows, ok, strict=True)])
     labels = tuple(w.source for w, a in zip(windows, ok, strict=True) for _ in range(int(a.sum())))
-    bandwidth = configs[0]["online"]["bandwidth_m"] if variable == "height" else RATE_BANDWIDTH
+    bandwidth = bandwidth_m if variable == "height" else RATE_BANDWIDTH
     degree = height_degree(x, bandwidth, most=2 if variable == "height" else 1)
     curve = robust_curve(x, s, degree, variable=variable)
-    curve = ScaleCurve(
+    return ScaleCurve(
         curve.coefficients,
         curve.covariance,
         _between_logs_std(curve, windows, ok),
@@ -181,7 +189,6 @@ def fit_reference(
         labels,
         variable,
     )
-    return curve, windows
 
 
 def _between_logs_std(

@@ -140,6 +140,20 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "angular-rate white-noise density, rad/s per sqrt(Hz) (all axes)",
                 domain=_DENSITY,
             ),
+            "gyro_offset_sigma": Key(
+                0.0,
+                "gyro offset a run cannot remove (rad/s, each axis): a MEMS gyro's turn-on "
+                "bias where the log has no stop to average it, 1.7e-3 to 9e-3 (0.1 to 0.5 "
+                "deg/s); the covariance carries it as a Gauss-Markov error of correlation time "
+                "gyro_offset_correlation_s (docs/metrics.md)",
+                domain=_DENSITY,
+            ),
+            "gyro_offset_correlation_s": Key(
+                30.0,
+                "correlation time of that offset (s): the variance is exact at twice this "
+                "time and conservative before it",
+                domain=_TIME_S,
+            ),
             "gyro_bias_sigma": Key(
                 4.8e-6,
                 "gyro bias left after calibration (rad/s; 1 deg/h, an HG1700): bounds the "

@@ -82,9 +82,12 @@ def crazyflie_meta() -> dict[str, Any]:
             # The VL53L1x time of flight: +-20 mm typical ranging error indoors.
             "range_sigma_m": 0.02,
         },
-        # Measured on the 14 shared flights against motion capture: this density puts east and
-        # north inside their 3 sigma with a bound about four times the typical error.
-        "noise": {"speed_density": 0.04},
+        # Measured on the 14 shared flights against motion capture. The heading drifts 0.01 to
+        # 0.30 deg/s (rms 0.17 deg/s, the same sign on 13 of 14): the BMI088's turn-on offset,
+        # which no stop before take-off lets the estimator average away. With it, this speed
+        # density gives a median mean NEES of 2.6 (chi-square dof 3: 3), east, north and up
+        # inside 3 sigma 100 % of the time on the median flight (83 % on the worst).
+        "noise": {"speed_density": 0.03, "gyro_offset_sigma": 2.9e-3},
         # A multirotor's accelerometer senses thrust, not gravity: it reads about level at any
         # tilt, so it must not correct roll and pitch.
         "attitude": {"gravity_tilt": False},
@@ -100,6 +103,7 @@ META_WHY = {
     "flow.min_height_m": "the PMW3901 cannot focus closer than about 8 cm",
     "flow.range_sigma_m": "the VL53L1x's typical ranging error",
     "noise.speed_density": "measured on real Flow deck flights against motion capture",
+    "noise.gyro_offset_sigma": "the heading drift rate of real flights against motion capture",
     "attitude.gravity_tilt": "a multirotor's accelerometer senses thrust, not gravity",
 }
 

@@ -56,13 +56,24 @@ def pose_covariance(cov: np.ndarray) -> list[float]:
     return [s * float(cov[i, j]) for i, j, s in _UPPER]
 
 
+QUALITY_FLOW = 100
+# MAVLink's quality runs 1 (worst) to 100 (best): a pose only grown to the IMU's time while the
+# flow is silent has no new position information.
+QUALITY_PREDICTED = 1
+
+
 def odometry_fields(
-    pose: Pose, previous: Pose | None, speed_var: float, rate_var: float
+    pose: Pose,
+    previous: Pose | None,
+    speed_var: float,
+    rate_var: float,
+    quality: int = QUALITY_FLOW,
 ) -> dict[str, Any]:
     """The keyword arguments of pymavlink's `odometry_send` for a pose: velocity from the
     position change since `previous` in the body frame (the signed speed along body x for the
     first pose), rates from its attitude change; twist variances `speed_var` (m^2/s^2) and
-    `rate_var` (rad^2/s^2) on the diagonal."""
+    `rate_var` (rad^2/s^2) on the diagonal; `quality` QUALITY_FLOW for a pose the flow made,
+    QUALITY_PREDICTED for one grown while the flow is silent."""
     x, y, z = (float(v) for v in pose.position)
     q = quat_enu_flu_to_ned_frd(tuple(float(v) for v in pose.quat_wxyz))
     vel = (pose.speed, 0.0, 0.0)
@@ -97,5 +108,5 @@ def odometry_fields(
         "velocity_covariance": vcov,
         "reset_counter": 0,
         "estimator_type": MAV_ESTIMATOR_TYPE_VIO,
-        "quality": 100,
+        "quality": quality,
     }

@@ -24,7 +24,7 @@ from ..errors import InputError
 from ..odometry import rows_to_trajectory
 from ..stream import Odometer, Pose
 from ..trajectory import COV_COLUMNS, POSE_COLUMNS
-from .mavframes import odometry_fields
+from .mavframes import QUALITY_FLOW, QUALITY_PREDICTED, odometry_fields
 from .reorder import Sample
 from .source import Setup
 
@@ -169,9 +169,9 @@ class OdometrySender(SinkBase):
         if flow_silent and now - self._last_wall >= self.period:
             pose = odometer.pose_at(odometer.t_last)
             if pose is not None:
-                self._send(pose, None)
+                self._send(pose, None, QUALITY_PREDICTED)
 
-    def _send(self, pose: Pose, received: float | None) -> None:
+    def _send(self, pose: Pose, received: float | None, quality: int = QUALITY_FLOW) -> None:
         import time
 
         fields = odometry_fields(
@@ -179,6 +179,7 @@ class OdometrySender(SinkBase):
             self._prev,
             self.speed_density**2 / self._dt,
             self.gyro_density**2 / self._dt,
+            quality,
         )
         self.connection.mav.odometry_send(**fields)
         now = time.perf_counter()

@@ -1,0 +1,225 @@
+"""The real-data benchmark (issue 13): every real log in $FLOWODOM_REAL_DATA that can be
+dead-reckoned and scored, flowodom beside a naive integration written here.
+
+    FLOWODOM_REAL_DATA=../shared/data .venv/bin/python benchmarks/real.py [--workers 2]
+
+Crazyflie flights (crazyflie-flowdeck/*): the reader's platform settings (holonomic, altitude
+from the range, measured noise), the angular scale calibrated leave-one-out: `calibrate
+reference` on every other flight, this one run with that curve. The naive integration: flow
+(rad/s) minus the gyro's rate over each flow interval, about the sensor's axes, times the
+range; rotated into the world by an attitude integrated from the gyro alone from the
+reference's first attitude; trapezoid; the altitude from the range times the tilt's cosine.
+Both start on the reference's first pose and are scored by `flowodom.evaluate` alike.
+
+Columns: distance error (%), final error (% of the path), ATE (translation rmse, m), RPE per
+10 m (rmse, % of 10 m), the smallest of east/north/up inside 3 sigma, mean and median NEES
+(dof 3; the naive integration has no covariance). Targets: median |distance error| < 2 %,
+flowodom's ATE below the naive one's on at least 80 % of the flights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flowodom import run
+from flowodom.calibration import Calibration
+from flowodom.calibration.reference import RefWindows, fit_windows, reference_windows
+from flowodom.config import Config, for_log
+from flowodom.evaluate import evaluate
+from flowodom.fleet.cluster import connect, execute
+from flowodom.io import read_log
+from flowodom.log import Log
+from flowodom.quat import mul, rpy_from_quat
+from flowodom.rotations import matrix_from_quat, quat_from_rpy
+from flowodom.trajectory import Trajectory
+
+CRAZYFLIE = "crazyflie-flowdeck"
+
+
+def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
+    angle = np.linalg.norm(r, axis=1, keepdims=True)
+    half = 0.5 * angle
+    k = np.where(angle > 1e-15, np.sin(half) / np.maximum(angle, 1e-300), 0.5)
+    return np.column_stack([np.cos(half[:, 0]), k * r])
+
+
+def naive(log: Log, cfg: Config) -> Trajectory:
+    """The thirty-line integration of the module doc (angular flow sensors)."""
+    imu, f, ref = log.imu, log.flow, log.reference
+    assert ref is not None and ref.quat is not None
+    # Gyro attitude, body to world, from the reference's first attitude (midpoint rates).
+    q = np.empty((len(imu.t), 4))
+    q[0] = ref.quat[0] / np.linalg.norm(ref.quat[0])
+    steps = _quat_from_rotvec(0.5 * (imu.gyro[1:] + imu.gyro[:-1]) * np.diff(imu.t)[:, None])
+    for k in range(len(steps)):
+        q[k + 1] = mul(q[k], steps[k])[0]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    k = np.clip(np.searchsorted(imu.t, f.t), 0, len(imu.t) - 1)
+    rot = np.stack([matrix_from_quat(x) for x in q[k]])
+    # The gyro's mean rate over each flow interval, in the sensor's axes.
+    angle = np.vstack(
+        [
+            np.zeros(3),
+            np.cumsum(0.5 * (imu.gyro[1:] + imu.gyro[:-1]) * np.diff(imu.t)[:, None], axis=0),
+        ]
+    )
+    at = np.column_stack([np.interp(f.t, imu.t, angle[:, i]) for i in range(3)])
+    dt = np.diff(f.t, prepend=f.t[0] - np.median(np.diff(f.t)))
+    rate = np.diff(np.vstack([at[:1] - imu.gyro[0] * dt[0], at]), axis=0) / dt[:, None]
+    roll, pitch, yaw = np.radians(cfg["flow"]["mount_rpy_deg"])
+    r_bs = matrix_from_quat(quat_from_rpy(roll, pitch, yaw))
+    w_s = rate @ r_bs  # body rate in sensor axes: R_bs^T w
+    s = 1.0 if r_bs[2, 2] < 0 else -1.0  # +1 when the sensor's z points at the ground
+    fx, fy = f.v[:, 0] - w_s[:, 0], f.v[:, 1] - w_s[:, 1]
+    v_s = np.column_stack([s * f.height * fy, -s * f.height * fx, np.zeros(len(f.t))])
+    v_w = np.einsum("nij,nj->ni", rot, v_s @ r_bs.T)
+    pos = np.empty((len(f.t), 3))
+    p0 = np.array([np.interp(f.t[0], ref.t, ref.position[:, i]) for i in range(3)])
+    pos[0] = p0
+    pos[1:] = p0 + np.cumsum(0.5 * (v_w[1:] + v_w[:-1]) * np.diff(f.t)[:, None], axis=0)
+    h = f.height * rot[:, 2, 2]
+    pos[:, 2] = p0[2] + h - h[0]
+    n = len(f.t)
+    quat = q[k]
+    return Trajectory(
+        f.t, pos, quat, rpy_from_quat(quat), np.linalg.norm(v_w, axis=1), np.zeros((n, 21))
+    )
+
+
+def _scores(traj: Trajectory, log: Log, cfg: Config, covariance: bool) -> dict[str, Any]:
+    assert log.reference is not None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m = evaluate(traj, log.reference, cfg).metrics
+    e = m["errors"]
+    rpe = m["rpe"].get("distance", {})
+    row = {
+        "distance_pct": m["distance_error_percent"],
+        "final_pct": m["final_error_percent_of_distance"],
+        "ate_m": m["ate"]["translation"]["rmse_m"],
+        "rpe10_pct": rpe.get("rmse_percent", math.nan),
+        "path_m": m["path_length_m"],
+    }
+    if covariance:
+        row["inside3_min"] = min(e[a]["fraction_inside_3sigma"] for a in ("east", "north", "up"))
+        row["ratio3_max"] = max(
+            e[a]["median_3sigma_m"] / max(e[a]["median_abs_m"], 1e-12)
+            for a in ("east", "north", "up")
+        )
+        row["nees_mean"] = e["nees"].get("mean", math.nan)
+        row["nees_median"] = e["nees"].get("median", math.nan)
+    return row
+
+
+def _windows(path: str) -> RefWindows:
+    log = read_log(path)
+    return reference_windows(log, for_log(log))
+
+
+def _flight(task: tuple[str, Calibration, list[str]]) -> dict[str, Any]:
+    path, calibration, sets = task
+    log = read_log(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run(log, sets=[*sets, "speed.scale=manual"], calibration=calibration)
+        plain = run(log, sets=sets)
+    cfg = res.config
+    return {
+        "flowodom": _scores(res.trajectory, log, cfg, True),
+        "uncalibrated": _scores(plain.trajectory, log, cfg, True),
+        "naive": _scores(naive(log, cfg), log, cfg, False),
+    }
+
+
+def _collect(client: Any, tasks: list[Any], fn: Any, desc: str) -> dict[Any, Any]:
+    out: dict[Any, Any] = {}
+
+    def done(task: Any, result: Any) -> bool:
+        if isinstance(result, BaseException):
+            print(f"{task}: {result}", file=sys.stderr)
+            return True
+        out[task if isinstance(task, str) else task[0]] = result
+        return False
+
+    execute(client, tasks, fn, done, len(tasks), desc=desc)
+    return out
+
+
+def _fmt(x: float, spec: str) -> str:
+    return "-" if x is None or not math.isfinite(x) else format(x, spec)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, default=None, help="local Dask workers (one per core)")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="for every run"
+    )
+    args = ap.parse_args()
+    root = os.environ.get("FLOWODOM_REAL_DATA")
+    if not root or not (Path(root) / CRAZYFLIE).is_dir():
+        print(
+            "benchmarks/real.py: set FLOWODOM_REAL_DATA to the shared data folder", file=sys.stderr
+        )
+        return 2
+    flights = sorted(
+        str(p) for p in (Path(root) / CRAZYFLIE).iterdir() if not p.name.startswith(".")
+    )
+    with connect(workers=args.workers) as client:
+        windows = _collect(client, flights, _windows, "reference windows")
+        bandwidth = for_log(read_log(flights[0]))["online"]["bandwidth_m"]
+        tasks = []
+        for path in flights:
+            others = [windows[p] for p in flights if p != path and p in windows]
+            curve = fit_windows(others, bandwidth)
+            tasks.append((path, Calibration({"day": curve}), args.set))
+        rows = _collect(client, tasks, _flight, "flights")
+    head = (
+        f"{'flight':14s} {'':12s} {'dist %':>7s} {'final %':>7s} {'ATE m':>6s} {'RPE10 %':>7s} "
+        f"{'in 3s':>6s} {'3s/med':>6s} {'NEES':>7s} {'median':>6s}"
+    )
+    print(head)
+    for path in flights:
+        if path not in rows:
+            continue
+        name = Path(path).name
+        for kind in ("flowodom", "uncalibrated", "naive"):
+            r = rows[path][kind]
+            print(
+                f"{name if kind == 'flowodom' else '':14s} {kind:12s} {r['distance_pct']:+7.2f} "
+                f"{r['final_pct']:7.2f} {r['ate_m']:6.3f} {_fmt(r['rpe10_pct'], '7.2f'):>7s} "
+                f"{_fmt(r.get('inside3_min', math.nan), '6.2f'):>6s} "
+                f"{_fmt(r.get('ratio3_max', math.nan), '6.1f'):>6s} "
+                f"{_fmt(r.get('nees_mean', math.nan), '7.1f'):>7s} "
+                f"{_fmt(r.get('nees_median', math.nan), '6.2f'):>6s}"
+            )
+    done = [rows[p] for p in flights if p in rows]
+    print()
+    for kind in ("flowodom", "uncalibrated", "naive"):
+        d = np.median([abs(r[kind]["distance_pct"]) for r in done])
+        f = np.median([r[kind]["final_pct"] for r in done])
+        a = np.median([r[kind]["ate_m"] for r in done])
+        nees = np.median([r[kind].get("nees_mean", math.nan) for r in done])
+        inside = np.median([r[kind].get("inside3_min", math.nan) for r in done])
+        print(
+            f"median {kind:12s} |distance| {d:5.2f} %  final {f:5.2f} %  ATE {a:.3f} m  "
+            f"mean NEES {_fmt(nees, '.2f')} (3 expected)  worst axis inside 3 sigma "
+            f"{_fmt(100 * inside, '.0f')} %"
+        )
+    better = sum(r["flowodom"]["ate_m"] < r["naive"]["ate_m"] for r in done)
+    print(
+        f"flowodom ATE below the naive integration's on {better} of {len(done)} flights "
+        f"({100 * better / max(len(done), 1):.0f} %; target 80 %)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
