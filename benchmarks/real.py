@@ -113,6 +113,9 @@ def _scores(traj: Trajectory, log: Log, cfg: Config, covariance: bool) -> dict[s
             e[a]["median_3sigma_m"] / max(e[a]["median_abs_m"], 1e-12)
             for a in ("east", "north", "up")
         )
+        for a in ("east", "north", "up"):
+            row[f"inside3_{a}"] = e[a]["fraction_inside_3sigma"]
+            row[f"ratio3_{a}"] = e[a]["median_3sigma_m"] / max(e[a]["median_abs_m"], 1e-12)
         row["nees_mean"] = e["nees"].get("mean", math.nan)
         row["nees_median"] = e["nees"].get("median", math.nan)
     return row
@@ -212,6 +215,13 @@ def main() -> int:
             f"median {kind:12s} |distance| {d:5.2f} %  final {f:5.2f} %  ATE {a:.3f} m  "
             f"mean NEES {_fmt(nees, '.2f')} (3 expected)  worst axis inside 3 sigma "
             f"{_fmt(100 * inside, '.0f')} %"
+        )
+    for a in ("east", "north", "up"):
+        inside = np.median([r["flowodom"][f"inside3_{a}"] for r in done])
+        ratio = np.median([r["flowodom"][f"ratio3_{a}"] for r in done])
+        print(
+            f"flowodom {a:5s}: inside 3 sigma {100 * inside:.0f} % (target 95 %), 3 sigma / "
+            f"|error| {ratio:.1f} (target <= 6; 4.4 for a Gaussian error), medians"
         )
     better = sum(r["flowodom"]["ate_m"] < r["naive"]["ate_m"] for r in done)
     print(

@@ -24,6 +24,7 @@ from flowodom.evaluate.metrics import (
     pairs_by_time,
     path_length,
     rpe,
+    smoothness,
 )
 from flowodom.log import ReferenceStream
 from flowodom.trajectory import COV_PAIRS, Trajectory
@@ -437,6 +438,25 @@ def test_jump_measure_sees_a_pose_jump_on_a_smooth_path() -> None:
     j = jump_measure(t, pos)
     assert abs(j.max() - 0.2) < 1e-3  # half the jump at each of the two samples around it
     assert set(np.flatnonzero(j > 0.1)) == {49, 50}
+
+
+def test_jumps_count_only_beyond_the_streams_own_noise() -> None:
+    """A 100 Hz reference with 15 cm of white noise on x and y: no fix counts as a jump, and
+    three 3 m leaps count twice each (half of each at the two samples around it)."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 600.0, 0.01)
+    pos = np.column_stack([0.5 * t, 0 * t, 0 * t])
+    pos[:, :2] += rng.normal(0.0, 0.15, (len(t), 2))
+    quiet = smoothness(t, pos, 0.05)
+    # The median of a 2-D jump of variance 1.5 sigma^2 per axis is sqrt(1.5 * 2 ln 2) sigma.
+    assert quiet["median_m"] == pytest.approx(0.15 * math.sqrt(3.0 * math.log(2.0)), rel=0.02)
+    assert quiet["jumps"] == 0
+    assert quiet["threshold_m"] == pytest.approx(5.0 * quiet["median_m"])
+    for k in (10_000, 30_000, 50_000):
+        pos[k:, 0] += 3.0
+    assert smoothness(t, pos, 0.05)["jumps"] == 6
+    smooth = np.column_stack([0.5 * t, np.sin(0.1 * t), 0 * t])
+    assert smoothness(t, smooth, 0.05)["threshold_m"] == 0.05  # the fixed threshold for smooth
 
 
 # ---- evaluate end to end -------------------------------------------------------------------

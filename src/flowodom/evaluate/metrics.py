@@ -242,18 +242,29 @@ def jump_measure(t: Array, pos: Array) -> Array:
     return np.concatenate([[0.0], np.linalg.norm(pos[1:-1] - mid, axis=1), [0.0]])
 
 
+# A jump counts only beyond this many times the stream's median per-step jump: white position
+# noise of sigma per axis gives a median of 1.4 (2-D) to 1.9 (3-D) sigma, and 5 medians (6-8
+# of the jump's own standard deviations, odds below 1e-7 per sample) are out of the noise's
+# reach, so a noisy reference's fixes are not counted as jumps.
+JUMP_NOISE_FACTOR = 5.0
+
+
 def smoothness(t: Array, pos: Array, threshold_m: float) -> dict[str, Any]:
-    """Summary of `jump_measure`: RMS, 99th percentile, max (m) and jumps above threshold."""
+    """Summary of `jump_measure`: RMS, 99th percentile, max and median (m), and the jumps
+    above `threshold_m` and above JUMP_NOISE_FACTOR times the median (the threshold used)."""
     j = jump_measure(t, pos)
     dur = max(float(t[-1] - t[0]), 1e-9)
-    n = int(np.sum(j > threshold_m))
+    median = float(np.median(j[1:-1])) if len(j) > 2 else 0.0
+    used = max(threshold_m, JUMP_NOISE_FACTOR * median)
+    n = int(np.sum(j > used))
     return {
         "rms_m": float(np.sqrt(np.mean(j * j))),
         "p99_m": float(np.percentile(j, 99)),
         "max_m": float(np.max(j)),
+        "median_m": median,
         "jumps": n,
         "jumps_per_hour": 3600.0 * n / dur,
-        "threshold_m": threshold_m,
+        "threshold_m": used,
     }
 
 
