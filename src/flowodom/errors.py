@@ -2,6 +2,26 @@
 
 from __future__ import annotations
 
+import re
+
+
+def one_line(text: str, limit: int | None = None) -> str:
+    """`text` on one line (line breaks and the indentation after them become one space),
+    cut to `limit` characters: third-party messages embed whole message definitions or YAML
+    excerpts, and an error is one line."""
+    flat = re.sub(r"\s*[\r\n]+\s*", " ", text).strip()
+    if limit is not None and len(flat) > limit:
+        flat = flat[: limit - 3].rstrip() + "..."
+    return flat
+
+
+def describe(e: BaseException, limit: int = 160) -> str:
+    """A third-party exception as a short phrase: its type and its message, on one line."""
+    if isinstance(e, MemoryError):
+        return "MemoryError (a damaged length field asks for more memory than there is)"
+    text = one_line(str(e), limit)
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
 
 class FlowodomError(Exception):
     """Base class: a problem with what the user gave us, reported without a traceback."""
@@ -24,7 +44,7 @@ class InputError(FlowodomError):
             where.append(f"{row_name} {row}")
         if field is not None:
             where.append(f"field '{field}'")
-        super().__init__(f"{', '.join(where)}: {message}")
+        super().__init__(one_line(f"{', '.join(where)}: {message}"))
         self.source = source
         self.row = row
         self.field = field

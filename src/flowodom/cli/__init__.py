@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from .. import __version__
-from ..errors import FlowodomError, FlowodomWarning
+from ..errors import FlowodomError, FlowodomWarning, one_line
 
 # command -> (module, one-line help). The order is the help's order.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -123,7 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             warnings.simplefilter("ignore", FlowodomWarning)
             return int(args.func(args) or 0)
     except FlowodomError as e:
-        print(f"flowodom: error: {e}", file=sys.stderr)
+        print(f"flowodom: error: {one_line(str(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("flowodom: interrupted", file=sys.stderr)

@@ -193,6 +193,13 @@ def _header(b: bytes, src: str) -> tuple[int, dict[int, EventType], int]:
                     row=var_at,
                     row_name="byte offset",
                 )
+            if var[:-3] in fields:
+                raise InputError(
+                    src,
+                    f"variable {var[:-3]} of event {name} declared twice",
+                    row=var_at,
+                    row_name="byte offset",
+                )
             fields.append(var[:-3])
             chars.append(var[-2])
         if eid in types:

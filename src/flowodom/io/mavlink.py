@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import InputError
+from ..errors import InputError, describe
 from ..log import FlowStream, ImuStream, ReferenceStream, WheelStream
 from .mavlink_messages import (
     DOWNWARD,
@@ -101,7 +101,10 @@ def scan_dataflash(data: bytes) -> tuple[int, int, str | None]:
         if pos + size > len(data):
             return pos, n, "truncated"
         if kind == DF_FMT:
-            lengths[data[pos + 3]] = data[pos + 4]
+            defined, length = data[pos + 3], data[pos + 4]
+            if length < 3:  # shorter than the message header: the scan would stand still
+                return pos, n, f"FMT at byte offset {pos} gives type {defined} length {length}"
+            lengths[defined] = length
         pos, n = pos + size, n + 1
     return pos, n, None
 
@@ -192,7 +195,10 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
             msg = mav.decode(bytearray(data[pos + 8 : stop]))
         except Exception as e:  # pymavlink raises MAVError and struct errors on a bad frame
             raise InputError(
-                src, f"bad MAVLink frame at byte offset {pos + 8}: {e}", row=k, row_name="record"
+                src,
+                f"bad MAVLink frame at byte offset {pos + 8}: {describe(e)}",
+                row=k,
+                row_name="record",
             ) from None
         name = msg.get_type()
         recv = int.from_bytes(data[pos : pos + 8], "big") * 1e-6
@@ -221,19 +227,23 @@ def _read_dataflash(src: str, data: bytes, opts: ReadOptions) -> Recording:
     col = _Collect()
     wanted = {*DF_IMU, *DF_FLOW, *DF_HEIGHT, *DF_GPS}
     fd, tmp = tempfile.mkstemp(suffix=".bin")
+    n = 0
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data[:end])
         with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
             reader = DFReader.DFReader_binary(tmp, zero_time_base=False)
             while (m := reader.recv_msg()) is not None:
+                n += 1
                 name = m.get_type()
                 if name in ("FMT", "FMTU", "MULT", "UNIT", "PARM", "MSG"):
                     continue
                 t = float(getattr(m, "TimeUS", 0)) * 1e-6
                 col.add(name, t, _df_values(m) if name in wanted else None)
-    except (ValueError, KeyError, IndexError, OSError) as e:
-        raise InputError(src, f"corrupt DataFlash log: {type(e).__name__}: {e}") from None
+    except Exception as e:  # pymavlink raises assorted types on a damaged format or message
+        raise InputError(
+            src, f"corrupt DataFlash log: {describe(e)}", row=n, row_name="message"
+        ) from None
     finally:
         os.unlink(tmp)
     return _assemble(

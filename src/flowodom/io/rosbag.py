@@ -12,7 +12,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from ..atomic import atomic_path
-from ..errors import InputError
+from ..errors import FlowodomError, InputError, describe
 from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream, WheelStream
 from ..trajectory import Trajectory
 from .recording import (
@@ -159,8 +159,7 @@ def _mcap_truncation(path: Path, tmp: Path) -> tuple[Truncation | None, Path]:
 
 def read_rosbag(path: str | Path, opts: ReadOptions | None = None) -> Recording:
     """Read a ROS 1 bag, ROS 2 bag (directory or .db3) or MCAP file into a Recording."""
-    from rosbags.highlevel import AnyReader, AnyReaderError
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.highlevel import AnyReaderError
 
     opts = opts or ReadOptions()
     p = Path(path)
@@ -168,35 +167,43 @@ def read_rosbag(path: str | Path, opts: ReadOptions | None = None) -> Recording:
     kind = sniff(p) if p.exists() else None
     if kind is None:
         raise InputError(src, "not a ROS 1 bag, ROS 2 bag or MCAP file (unrecognised header)")
-    cut: Truncation | None = None
     with tempfile.TemporaryDirectory(prefix="flowodom-bag-") as tmpdir:
-        tmp = Path(tmpdir)
-        bag = p
-        if kind == "ros1" and p.is_file() and index_missing(p):
-            try:
-                salvaged = SalvagedBag(p.read_bytes())
-            except (ValueError, KeyError, OSError, EOFError) as e:
-                raise InputError(src, f"corrupt ROS 1 bag: {e}") from None
-            cut = salvaged.truncation
-            check_truncation(src, cut, opts)
-            rec = _read(salvaged, src, opts, kind)
-            rec.notes.append("ROS 1 bag without an index (not closed): read record by record")
-            return _with_truncation(rec, cut)
-        if kind == "mcap":
-            cut, bag = _mcap_truncation(p, tmp)
-            check_truncation(src, cut, opts)
-        elif p.is_file() and p.suffix != (".bag" if kind == "ros1" else ".db3"):
-            # rosbags picks the format by file name; give it the name the content says.
-            bag = tmp / (p.stem + (".bag" if kind == "ros1" else ".db3"))
-            os.symlink(p.resolve(), bag)
         try:
-            with AnyReader([bag], default_typestore=get_typestore(Stores.LATEST)) as reader:
-                rec = _read(reader, src, opts, kind)
+            rec, cut = _open_and_read(p, Path(tmpdir), kind, opts)
+        except FlowodomError:
+            raise
         except AnyReaderError as e:
-            raise InputError(src, f"cannot read {kind} bag: {e}") from None
-        except (OSError, EOFError, ValueError, KeyError, IndexError) as e:
-            raise InputError(src, f"corrupt {kind} bag: {type(e).__name__}: {e}") from None
+            raise InputError(src, f"cannot read {kind} bag: {describe(e)}") from None
+        except Exception as e:
+            # rosbags, sqlite, the decompressors, and message classes built from the bag's own
+            # (perhaps damaged) definitions raise assorted types: all of it is a corrupt bag.
+            raise InputError(src, f"corrupt {kind} bag: {describe(e)}") from None
     return _with_truncation(rec, cut)
+
+
+def _open_and_read(
+    p: Path, tmp: Path, kind: str, opts: ReadOptions
+) -> tuple[Recording, Truncation | None]:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    src = str(p)
+    if kind == "ros1" and p.is_file() and index_missing(p):
+        salvaged = SalvagedBag(p.read_bytes())
+        check_truncation(src, salvaged.truncation, opts)
+        rec = _read(salvaged, src, opts, kind)
+        rec.notes.append("ROS 1 bag without an index (not closed): read record by record")
+        return rec, salvaged.truncation
+    cut, bag = None, p
+    if kind == "mcap":
+        cut, bag = _mcap_truncation(p, tmp)
+        check_truncation(src, cut, opts)
+    elif p.is_file() and p.suffix != (".bag" if kind == "ros1" else ".db3"):
+        # rosbags picks the format by file name; give it the name the content says.
+        bag = tmp / (p.stem + (".bag" if kind == "ros1" else ".db3"))
+        os.symlink(p.resolve(), bag)
+    with AnyReader([bag], default_typestore=get_typestore(Stores.LATEST)) as reader:
+        return _read(reader, src, opts, kind), cut
 
 
 def _with_truncation(rec: Recording, cut: Truncation | None) -> Recording:
@@ -281,7 +288,7 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
     raws: dict[str, list[bytes]] = {t: [] for t in role}
     bag_times: dict[str, list[int]] = {t: [] for t in topics}
     tf_edges: dict[str, tuple[str, Rotation, Array]] = {}
-    for conn, bag_ns, raw in reader.messages():
+    for conn, bag_ns, raw in _messages(reader, src, kind):
         topic = conn.topic
         bag_times[topic].append(bag_ns)
         if topic in raws:
@@ -312,9 +319,7 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
         msgtype = topics[topic]
 
         def error(i: int, e: Exception, topic: str = topic, msgtype: str = msgtype) -> Exception:
-            return InputError(
-                src, f"cannot decode as {msgtype}: {e}", row=i, row_name=f"{topic} message"
-            )
+            return _decode_error(src, msgtype, topic, i, e)
 
         cols = columns(
             msgs,
@@ -347,13 +352,33 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
     return rec
 
 
+def _messages(reader: Any, src: str, kind: str) -> Iterator[tuple[Any, int, bytes]]:
+    """The reader's messages; damage found on the way is an InputError saying how many
+    messages came before it."""
+    it = iter(reader.messages())
+    n = 0
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except Exception as e:  # rosbags raises assorted types on a damaged chunk or index
+            raise InputError(src, f"corrupt {kind} bag after {n} messages: {describe(e)}") from None
+        n += 1
+        yield item
+
+
 def _decode(reader: Any, raw: bytes, msgtype: str, src: str, topic: str, i: int) -> Any:
     try:
         return reader.deserialize(raw, msgtype)
     except Exception as e:  # rosbags raises several types for a damaged payload
-        raise InputError(
-            src, f"cannot decode as {msgtype}: {e}", row=i, row_name=f"{topic} message"
-        ) from None
+        raise _decode_error(src, msgtype, topic, i, e) from None
+
+
+def _decode_error(src: str, msgtype: str, topic: str, i: int, e: Exception) -> InputError:
+    return InputError(
+        src, f"cannot decode as {msgtype}: {describe(e)}", row=i, row_name=f"{topic} message"
+    )
 
 
 def _post(msgtype: str, v: Array) -> Array:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import InputError
+from ..errors import InputError, describe
 from ..log import FlowStream, ImuStream, ReferenceStream
 from .recording import (
     FRD_SENSOR_MOUNT_RPY_DEG,
@@ -85,7 +85,7 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
         with contextlib.redirect_stdout(io.StringIO()):
             ulog = ULog(io.BytesIO(data[:end]))
     except Exception as e:  # pyulog raises assorted errors on a damaged header
-        raise InputError(src, f"corrupt ULog: {type(e).__name__}: {e}") from None
+        raise InputError(src, f"corrupt ULog: {describe(e)}") from None
 
     rec = Recording(src, "PX4 ULog", [], truncation=cut)
     rec.expected = {"imu": "sensor_combined", "flow": " or ".join(FLOW_TOPICS)}
@@ -94,12 +94,13 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
     sets = {(d.name, d.multi_id): d for d in ulog.data_list}
     chosen = _choose(sets, opts, src)
     for (name, multi), d in sorted(sets.items()):
-        t = d.data["timestamp"] * 1e-6
         label = name if multi == 0 else f"{name}.{multi}"
+        if "timestamp" not in d.data:  # every uORB message starts with it
+            raise InputError(src, f"corrupt ULog: {label} has no timestamp field")
+        t = d.data["timestamp"] * 1e-6
         role = next((k for k, v in chosen.items() if v == label), None)
-        rec.channels.append(
-            Channel(label, "uORB", len(t), float(t[0]), float(t[-1]), _describe(role, name))
-        )
+        t0, t1 = (float(t[0]), float(t[-1])) if len(t) else (0.0, 0.0)
+        rec.channels.append(Channel(label, "uORB", len(t), t0, t1, _describe(role, name)))
 
     def get(key: str) -> tuple[str, dict[str, np.ndarray]] | None:
         label = chosen.get(key)
@@ -108,12 +109,15 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
         name, _, multi = label.partition(".")
         return label, sets[(name, int(multi or 0))].data
 
-    if got := get("imu"):
-        rec.imu = _imu(src, *got, rec.notes)
-    if got := get("flow"):
-        rec.flow = _flow(src, *got, get("height"), rec.notes)
-        rec.meta.update(_flow_meta(ulog.initial_parameters, got[1]))
-    rec.reference = _reference(src, get("reference"), get("attitude"), rec.notes)
+    try:
+        if got := get("imu"):
+            rec.imu = _imu(src, *got, rec.notes)
+        if got := get("flow"):
+            rec.flow = _flow(src, *got, get("height"), rec.notes)
+            rec.meta.update(_flow_meta(src, ulog.initial_parameters, got[1]))
+        rec.reference = _reference(src, get("reference"), get("attitude"), rec.notes)
+    except KeyError as e:  # a damaged format definition renamed or dropped a field
+        raise InputError(src, f"corrupt ULog: a message lacks the field {e}") from None
     return rec
 
 
@@ -245,12 +249,18 @@ def _flow(
     return FlowStream(t, v, height, quality, "angular", origin(src, f"{label} message", idx))
 
 
-def _flow_meta(params: dict[str, Any], flow: dict[str, np.ndarray]) -> dict[str, Any]:
+def _flow_meta(src: str, params: dict[str, Any], flow: dict[str, np.ndarray]) -> dict[str, Any]:
     """The PX4 vehicle's flow sensor: angular flow in FRD sensor axes aligned with the body
     (PX4 applies SENS_FLOW_ROT), so sensor -> FLU body is roll 180 deg; the lever arm is
     EKF2_OF_POS_X/Y/Z (FRD m -> FLU). A PMW3901 (device type in the device id) adds its
     minimum focus distance."""
-    pos = [float(params.get(f"EKF2_OF_POS_{a}", 0.0)) for a in "XYZ"]
+    pos = []
+    for a in "XYZ":
+        key = f"EKF2_OF_POS_{a}"
+        value = params.get(key, 0.0)
+        if not isinstance(value, int | float) or not np.isfinite(value):
+            raise InputError(src, f"corrupt ULog: parameter {key} is not a finite number")
+        pos.append(float(value))
     lever = frd_to_flu(np.array([pos]))[0]
     meta: dict[str, Any] = {
         "kind": "angular",
@@ -258,7 +268,8 @@ def _flow_meta(params: dict[str, Any], flow: dict[str, np.ndarray]) -> dict[str,
         "lever_arm_m": [round(float(x), 6) + 0.0 for x in lever],  # float32 digits; no -0.0
         "height_source": "range",
     }
-    if "device_id" in flow and is_pmw3901(int(flow["device_id"][0])):
+    dev = flow.get("device_id")
+    if dev is not None and len(dev) and dev.dtype.kind in "iu" and is_pmw3901(int(dev[0])):
         meta["min_height_m"] = PMW3901_MIN_HEIGHT_M
     return {"flow": meta}
 
@@ -298,6 +309,9 @@ def _reference(
     if not ok.all():
         notes.append(f"{label}: {int((~ok).sum())} samples without a valid position dropped")
     idx = np.flatnonzero(ok)
+    if not idx.size:
+        notes.append(f"{label}: no valid position: no reference stream")
+        return None
     keep = idx[increasing(t[idx], notes, label)]
     t = t[keep]
     pos = pos[keep]
@@ -307,15 +321,19 @@ def _reference(
     # The attitude (200 Hz on PX4) is the richer signal: keep its times inside the position
     # span and interpolate the position (5-10 Hz GPS) linearly onto them.
     al, ad = att_src
-    at = ad["timestamp"] * 1e-6
-    order = increasing(at, notes, al)
-    at = at[order]
-    q = quat_ned_frd_to_enu_flu(_cols(ad, "q[0]", "q[1]", "q[2]", "q[3]")[order])
+    q_ned = _cols(ad, "q[0]", "q[1]", "q[2]", "q[3]")
+    unit = np.abs(np.linalg.norm(q_ned, axis=1) - 1.0) < 1e-2  # False for NaN too
+    if not unit.all():
+        notes.append(f"{al}: {int((~unit).sum())} attitudes that are not unit quaternions dropped")
+    valid = np.flatnonzero(unit)
+    order = valid[increasing(ad["timestamp"][valid] * 1e-6, notes, al)]
+    at = ad["timestamp"][order] * 1e-6
     inside = (at >= t[0]) & (at <= t[-1])
     if len(t) < 2 or not inside.any():
         notes.append(f"{al}: no overlap with {label}: reference without attitude")
         return ReferenceStream(t, pos, None, geo, o)
     ta = at[inside]
+    q = quat_ned_frd_to_enu_flu(q_ned[order[inside]])
     pa = np.column_stack([np.interp(ta, t, pos[:, i]) for i in range(3)])
     notes.append(f"reference: {label} position interpolated to {al} times")
-    return ReferenceStream(ta, pa, q[inside], geo, origin(src, f"{al} message", order[inside]))
+    return ReferenceStream(ta, pa, q, geo, origin(src, f"{al} message", order[inside]))
