@@ -50,6 +50,15 @@ class InputError(FlowodomError):
         self.field = field
 
 
+class OutputError(FlowodomError, OSError):
+    """An output path that cannot be written whole, or that would overwrite an input. An
+    OSError too: callers that shrug off a failed write (a read-only cache) keep doing so."""
+
+    def __init__(self, path: str, message: str) -> None:
+        super().__init__(one_line(f"{path}: {message}"))
+        self.path = path
+
+
 class ConfigError(FlowodomError):
     """An unknown or ill-typed configuration key."""
 

@@ -15,7 +15,15 @@ from ..errors import InputError
 from ..io.tables import write_table
 from ..log import Log
 from ..numfmt import sig
-from .common import add_config_options, add_input_options, estimator_step, load, warn
+from .common import (
+    add_config_options,
+    add_input_options,
+    check_outputs,
+    estimator_step,
+    inputs,
+    load,
+    warn,
+)
 from .progress import Steps
 
 
@@ -117,7 +125,17 @@ def _merge_save(path: str, new: cal.Calibration) -> None:
     _save(path, cal.merge(old, new)[0], old, new)
 
 
+def _outputs(args: argparse.Namespace) -> list[tuple[str, str]]:
+    named = (
+        ("-o", args.output),
+        ("--plot", args.plot),
+        ("--windows", getattr(args, "windows", None)),
+    )
+    return [(option, path) for option, path in named if path is not None]
+
+
 def main_manual(args: argparse.Namespace) -> int:
+    check_outputs(inputs(args, *args.runs), _outputs(args))
     if args.distance is not None and len(args.distance) != len(args.runs):
         raise InputError("--distance", f"{len(args.distance)} distances for {len(args.runs)} runs")
     cal.read_existing(args.output)  # refuse a foreign file before the runs are dead-reckoned
@@ -158,6 +176,7 @@ def main_manual(args: argparse.Namespace) -> int:
 
 
 def main_batch(args: argparse.Namespace) -> int:
+    check_outputs(inputs(args, args.log), _outputs(args))
     cal.read_existing(args.output)
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
@@ -186,6 +205,7 @@ def main_batch(args: argparse.Namespace) -> int:
 def main_reference(args: argparse.Namespace) -> int:
     from ..calibration.reference import calibrate_reference
 
+    check_outputs(inputs(args, *args.logs), _outputs(args))
     loaded = [_load(args, path) for path in args.logs]
     condition = loaded[0][1]["speed"]["condition"]
     old = cal.read_existing(args.output)

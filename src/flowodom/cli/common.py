@@ -5,13 +5,18 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from ..atomic import writable_target
 from ..config import Config, build_config, for_log
+from ..errors import OutputError
 from ..io import ReadOptions, read_log
+from ..io.logdir import log_dir_files
 from ..log import Log
 from .progress import Steps
+
+Named = tuple[str, str | Path]  # (the option that gave a path, the path)
 
 
 def add_config_options(p: argparse.ArgumentParser) -> None:
@@ -98,3 +103,63 @@ def estimator_step(steps: Steps, what: str) -> None:
     steps.end()
     compile_notice()
     steps.begin(what)
+
+
+def inputs(args: argparse.Namespace, *paths: str | Path) -> list[str | Path]:
+    """What a command reads: `paths`, its --config files and the [speed] calibration file
+    that --config/--set name."""
+    calibration = build_config(None, args.config, args.set)["speed"]["calibration"]
+    return [*paths, *args.config, *([calibration] if calibration else [])]
+
+
+def check_outputs(
+    read: Iterable[str | Path], files: Iterable[Named], trees: Iterable[Named] = ()
+) -> None:
+    """Before any work: refuse an output that cannot be written whole (atomic.writable_target),
+    that is one of the files read (symbolic and hard links too), or that two options name.
+    `files` are replaced whole; `trees` are directories replaced whole (a rosbag2 bag), which
+    must not hold an input."""
+    ins = {_real(p): str(p) for given in read for p in _reads(Path(given))}
+    outs: dict[Path, str] = {}
+    for option, path in files:
+        target = writable_target(path)
+        clash = ins.get(target) or next(
+            (shown for p, shown in ins.items() if _same(p, target)), None
+        )
+        if clash is not None:
+            raise OutputError(str(path), f"{option} would overwrite an input ({clash})")
+        if target in outs:
+            raise OutputError(str(path), f"named by both {outs[target]} and {option}")
+        outs[target] = option
+    for option, path in trees:
+        d = _real(Path(path))
+        if d.exists() and not d.is_dir():
+            raise OutputError(str(path), f"{option}: exists and is not a directory")
+        writable_target(d / "metadata.yaml")
+        inside = next((shown for p, shown in ins.items() if p == d or d in p.parents), None)
+        if inside is not None:
+            raise OutputError(
+                str(path), f"{option} would replace a directory holding an input ({inside})"
+            )
+
+
+def _real(p: Path) -> Path:
+    return Path(os.path.realpath(p))
+
+
+def _same(a: Path, b: Path) -> bool:
+    """The same file under two names (a hard link, a bind mount)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _reads(p: Path) -> list[Path]:
+    """`p` and what reading it may read: a ROS 2 bag directory's files, a log directory's
+    tables, meta.toml and truth.csv (existing or not: an output there would be read next)."""
+    if not p.is_dir():
+        return [p]
+    if (p / "metadata.yaml").exists():
+        return [p, *p.iterdir()]
+    return [p, *log_dir_files(p)]

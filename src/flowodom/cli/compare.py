@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..errors import ConfigError
 from ..evaluate.variants import names
-from .common import add_config_options, add_input_options
+from .common import add_config_options, add_input_options, check_outputs, inputs
 from .progress import Steps
 
 
@@ -42,6 +42,10 @@ def main(args: argparse.Namespace) -> int:
     from ..sim import truth_reference
     from .common import estimator_step, load, note
 
+    out = Path(args.output)
+    check_outputs(
+        inputs(args, args.log), [("-o", out / "compare.png"), ("-o", out / "compare.json")]
+    )
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)
@@ -59,7 +63,6 @@ def main(args: argparse.Namespace) -> int:
         reference = truth if truth is not None else log.reference
         rows = var.table(runs, reference, exact_reference(cfg) if truth is not None else cfg)
         steps.begin("drawing compare.png")
-        out = Path(args.output)
         label = "truth" if truth is not None else "reference"
         ref_xy = None if reference is None else (reference.position[:, 0], reference.position[:, 1])
         tracks = {

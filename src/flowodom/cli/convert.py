@@ -3,9 +3,18 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from ..io import READS, read_recording, write_log_dir
-from .common import add_config_options, add_input_options, note, reader_options
+from ..io.logdir import LOG_FILES
+from .common import (
+    add_config_options,
+    add_input_options,
+    check_outputs,
+    inputs,
+    note,
+    reader_options,
+)
 from .progress import Steps
 
 
@@ -24,6 +33,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    check_outputs(inputs(args, args.file), [("-o", Path(args.output) / n) for n in LOG_FILES])
     with Steps() as steps:
         steps.begin(f"reading {args.file}")
         rec = read_recording(args.file, reader_options(args))

@@ -5,8 +5,18 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_config_options
+from ..io.logdir import LOG_FILES
+from .common import add_config_options, check_outputs, inputs
 from .progress import Steps
+
+WRITES = (
+    *LOG_FILES,
+    "truth.csv",
+    "calibration.toml",
+    "trajectory.csv",
+    "metrics.json",
+    "report.html",
+)
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -39,6 +49,7 @@ def main(args: argparse.Namespace) -> int:
     from .common import estimator_step, warn
 
     out = output_dir(args.output)
+    check_outputs(inputs(args), [("-o", out / n) for n in WRITES])
     calibration = out / "calibration.toml"
     with Steps() as steps:
         steps.begin("simulating moses-lake-night")

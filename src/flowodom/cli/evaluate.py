@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import InputError
-from .common import add_config_options, add_input_options, reader_options
+from .common import add_config_options, add_input_options, check_outputs, inputs, reader_options
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -59,11 +59,12 @@ def main(args: argparse.Namespace) -> int:
         "a trajectory file written by `flowodom run` (CSV, Parquet, TUM or KITTI); the log "
         "directory goes after --reference",
     )
+    out = Path(args.output) / "metrics.json"
+    check_outputs(inputs(args, args.trajectory, args.reference), [("-o", out)])
     traj = read_trajectory(args.trajectory)
     ref, meta = load_reference(args.reference, reader_options(args))
     cfg = reference_config(meta, args.config, args.set, where=f"{args.reference} (reference)")
     ev = evaluate(traj, ref, cfg, args.align)
-    out = Path(args.output) / "metrics.json"
     write_metrics(out, ev.metrics)
     print(format_table(summary_rows(ev.metrics), f"{args.trajectory} vs {args.reference}"))
     print()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_config_options, add_input_options
+from .common import add_config_options, add_input_options, check_outputs, inputs
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -28,6 +28,7 @@ def main(args: argparse.Namespace) -> int:
     from .common import estimator_step, load, warn
     from .progress import Steps
 
+    check_outputs(inputs(args, args.log), [("-o", args.output)])
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)

@@ -8,7 +8,15 @@ from pathlib import Path
 
 from ..io import READS
 from ..io.trajfile import FORMATS, format_for
-from .common import add_config_options, add_input_options, compile_notice, load, warn
+from .common import (
+    add_config_options,
+    add_input_options,
+    check_outputs,
+    compile_notice,
+    inputs,
+    load,
+    warn,
+)
 from .progress import Steps
 
 
@@ -50,6 +58,17 @@ def _load_compiled() -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    fmt = args.format or format_for(args.output)
+    windows = args.windows or str(Path(args.output).parent / "calibration_windows.csv")
+    out = [("-o", args.output)]
+    check_outputs(
+        inputs(args, args.log),
+        [
+            *([] if fmt == "ros2" else out),
+            ("--windows" if args.windows else "the default --windows", windows),
+        ],
+        out if fmt == "ros2" else [],
+    )
     # Import the estimator (numba, scipy) and load its compiled kernel and the CSV formatter
     # while the files are parsed: pyarrow reads without the GIL; together they are a second.
     loader = threading.Thread(target=_load_compiled, daemon=True)
@@ -71,7 +90,7 @@ def main(args: argparse.Namespace) -> int:
         write_trajectory(
             traj,
             args.output,
-            args.format or format_for(args.output),
+            fmt,
             speed_density=noise["speed_density"],
             gyro_density=noise["gyro_density"],
         )
@@ -80,7 +99,6 @@ def main(args: argparse.Namespace) -> int:
     print(f"{len(traj)} poses over {traj.t[-1] - traj.t[0]:.1f} s -> {args.output}")
     # Without wheels every window is refused for want of data: nothing worth a file.
     if len(result.windows) and (log.wheels is not None or args.windows):
-        windows = args.windows or str(Path(args.output).parent / "calibration_windows.csv")
         write_table(windows, result.windows.columns())
         n_ok = int(result.windows.accepted.sum())
         print(f"{n_ok} of {len(result.windows)} calibration windows accepted -> {windows}")

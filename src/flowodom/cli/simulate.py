@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
+from ..io.logdir import LOG_FILES
 from ..sim.params import PRESETS
-from .common import key_value
+from .common import check_outputs, key_value
 from .progress import Steps
 
 
@@ -51,6 +53,7 @@ def main(args: argparse.Namespace) -> int:
     if not args.output:
         raise ConfigError("simulate: -o DIR is required (where the log directory goes)")
     output_dir(args.output)
+    check_outputs([], [("-o", Path(args.output) / n) for n in (*LOG_FILES, "truth.csv")])
     with Steps() as steps:
         steps.begin(f"simulating {args.preset}")
         runs = simulate_runs(args.preset, args.seed, overrides)

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from ..atomic import write_atomic_text
+from ..atomic import reported, write_atomic_text
 from ..config import read_toml
 from ..errors import ConfigError, InputError
 from ..log import (
@@ -23,9 +23,19 @@ from ..log import (
 from .recording import Recording
 from .tables import Columns, read_table, write_table
 
+STREAMS = ("imu", "flow", "wheels", "stationary", "reference")
+TABLE_EXTENSIONS = (".csv", ".parquet")
+LOG_FILES = (*(f"{stem}.csv" for stem in STREAMS), "meta.toml")  # what write_log_dir writes
+
+
+def log_dir_files(d: Path) -> list[Path]:
+    """Every file reading log directory `d` may read (existing or not), truth.csv included."""
+    tables = [d / f"{stem}{ext}" for stem in STREAMS for ext in TABLE_EXTENSIONS]
+    return [*tables, d / "meta.toml", d / "truth.csv"]
+
 
 def _find(d: Path, stem: str) -> Path | None:
-    for ext in (".csv", ".parquet"):
+    for ext in TABLE_EXTENSIONS:
         p = d / f"{stem}{ext}"
         if p.exists():
             return p
@@ -133,7 +143,8 @@ def write_log_dir(log: Log | Recording, path: str | Path) -> None:
     """Write a Log (or the streams a Recording holds) in the directory format, each file
     atomically; a stream that is missing has no file."""
     d = Path(path)
-    d.mkdir(parents=True, exist_ok=True)
+    with reported(d):
+        d.mkdir(parents=True, exist_ok=True)
     if log.imu is not None:
         g, a = log.imu.gyro, log.imu.accel
         write_table(

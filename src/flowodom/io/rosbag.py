@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, reported
 from ..errors import FlowodomError, InputError, describe
 from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream, WheelStream
 from ..trajectory import Trajectory
@@ -599,8 +599,9 @@ def write_trajectory_bag(
     store = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
     msgs = list(_odometry_messages(traj, store, frame_id, child_frame_id, twist_var))
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    with reported(target):
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
     try:
         if fmt == "ros1":
             from rosbags.rosbag1 import Writer as Writer1
