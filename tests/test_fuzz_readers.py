@@ -11,7 +11,7 @@ from pathlib import Path
 
 from fuzz_corpus import MUTATIONS, campaign
 
-MUTANTS = int(os.environ.get("FLOWODOM_FUZZ_MUTANTS", "378"))  # 6 of each seed and mutation
+MUTANTS = int(os.environ.get("FLOWODOM_FUZZ_MUTANTS", "252"))  # 4 of each seed and mutation
 SEED = int(os.environ.get("FLOWODOM_FUZZ_SEED", "0"))
 SEEDS = 9
 

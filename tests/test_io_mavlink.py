@@ -123,7 +123,7 @@ def test_tlog_optical_flow_rad(tlog: Path) -> None:
     # 0.04 rad over 40 ms = 1 rad/s (FRD sensor axes, kept); stamped mid-interval.
     np.testing.assert_allclose(f.v, np.tile([1.0, -0.5], (len(f.t), 1)), rtol=1e-6)
     np.testing.assert_allclose(f.t, 1.0 + 0.04 * np.arange(len(f.t)) - 0.02)
-    np.testing.assert_allclose(f.quality, 180.0)
+    np.testing.assert_allclose(f.quality, 180.0 / 255.0)  # 0..255 -> 0..1
     assert log.meta["flow"] == {"kind": "angular", "mount_rpy_deg": [180.0, 0.0, 0.0]}
 
 

@@ -137,7 +137,7 @@ def test_flow_integral_to_rate(ulog: Path) -> None:
     # 0.02 rad over 10 ms = 2 rad/s, in the sensor's FRD axes; stamped mid-interval.
     np.testing.assert_allclose(f.v, np.tile([2.0, -1.0], (N_FLOW, 1)), rtol=1e-6)
     np.testing.assert_allclose(f.t, (T0_US + 25_000 * np.arange(N_FLOW) - 5000) * 1e-6)
-    np.testing.assert_allclose(f.quality, 200.0)
+    np.testing.assert_allclose(f.quality, 200.0 / 255.0)  # 0..255 -> 0..1
 
 
 def test_height_from_distance_sensor_skips_invalid(ulog: Path) -> None:

@@ -17,6 +17,14 @@ from .errors import InputError
 
 Array = NDArray[np.float64]
 
+# Seconds since 1970 are 1.7e9 and since boot far fewer; beyond 1e10 s (the year 2286) a time
+# is in ms, us or ns, or corrupt.
+MAX_TIME_S = 1e10
+MAX_HEIGHT_M = 1000.0
+MAX_ACCEL = 2000.0  # m/s^2, 200 g
+MAX_IMAGE_RATE = 100.0  # rad/s
+MAX_DISTANCE_M = 1e7
+
 
 @dataclass(frozen=True)
 class Origin:
@@ -59,20 +67,37 @@ class ImuStream:
         _check_finite(self.accel, o, ("ax", "ay", "az"))
         # A gyro in deg/s reads tens to hundreds during ordinary turns; no ground vehicle or hobby
         # drone spins at 40 rad/s (2300 deg/s), and commodity gyros saturate below that.
-        peak = np.abs(self.gyro)
-        if peak.size and peak.max() > 40.0:
-            i, j = np.unravel_index(int(np.argmax(peak)), peak.shape)
-            raise o.error(
-                f"gyro value {self.gyro[i, j]:.4g} exceeds 40 rad/s: looks like deg/s "
-                "(the log format wants rad/s)",
-                int(i),
-                ("gx", "gy", "gz")[j],
-            )
+        _check_bound(
+            self.gyro,
+            40.0,
+            o,
+            ("gx", "gy", "gz"),
+            "gyro value",
+            "rad/s",
+            "looks like deg/s (the log format wants rad/s)",
+        )
+        # Commodity accelerometers saturate at 16 g, high-g ones at 200 g.
+        _check_bound(
+            self.accel,
+            MAX_ACCEL,
+            o,
+            ("ax", "ay", "az"),
+            "accelerometer value",
+            "m/s^2",
+            "no accelerometer reads 200 g: a corrupt value",
+        )
         norm = float(np.median(np.linalg.norm(self.accel, axis=1))) if len(self.t) else 0.0
         if len(self.t) and norm < 1.3:
             raise o.error(
                 f"median accelerometer magnitude {norm:.3g} is below 1.3: looks like g "
                 "(the log format wants m/s^2; the Moon's gravity is 1.62 m/s^2)",
+                None,
+                "ax",
+            )
+        if norm > 50.0:
+            raise o.error(
+                f"median accelerometer magnitude {norm:.4g} is above 50 (5 g): looks like mg "
+                "or counts (the log format wants m/s^2)",
                 None,
                 "ax",
             )
@@ -86,7 +111,7 @@ class FlowStream:
     (the paper's unit). `kind == "angular"`: `v` is image-motion rate about the sensor's x and y
     axes in rad/s (PMW3901-style sensors), turned into metric velocity by `speed.py`.
     `height` (N,) is the distance to the ground along the optical axis, m; `quality` (N,) is the
-    sensor's tracking quality (NaN where not reported).
+    sensor's tracking quality from 0 (lost) to 1 (best), all NaN when not reported.
     """
 
     t: Array
@@ -111,22 +136,54 @@ class FlowStream:
                 None,
                 "height",
             )
+        _check_bound(
+            self.height[:, None],
+            MAX_HEIGHT_M,
+            o,
+            ("height",),
+            "height",
+            "m",
+            "no optical-flow sensor tracks the ground from there: a corrupt reading",
+        )
         if self.kind == "metric":
-            fast = np.flatnonzero(np.abs(self.v) > 20.0)
-            if fast.size:
-                i, j = divmod(int(fast[0]), 2)
-                raise o.error(
-                    f"flow velocity {self.v.flat[fast[0]]:.4g} exceeds 20 m/s: looks like mm/s "
-                    "or counts (the log format wants m/s)",
-                    i,
-                    ("vx", "vy")[j],
-                )
-        elif self.kind != "angular":
+            _check_bound(
+                self.v,
+                20.0,
+                o,
+                ("vx", "vy"),
+                "flow velocity",
+                "m/s",
+                "looks like mm/s or counts (the log format wants m/s)",
+            )
+        elif self.kind == "angular":
+            _check_bound(
+                self.v,
+                MAX_IMAGE_RATE,
+                o,
+                ("wx", "wy"),
+                "image-motion rate",
+                "rad/s",
+                "no flow sensor tracks that (a PMW3901 tops out near 7 rad/s): looks like counts",
+            )
+        else:
             raise o.error(f"unknown flow kind '{self.kind}' (metric or angular)")
-        nq = ~np.isnan(self.quality)
-        if np.any(~np.isfinite(self.quality[nq])):
-            i = int(np.flatnonzero(nq & ~np.isfinite(self.quality))[0])
-            raise o.error("quality is not finite", i, "quality")
+        self._check_quality()
+
+    def _check_quality(self) -> None:
+        """Quality is reported for every sample or for none (all NaN), within 0..1."""
+        q, o = self.quality, self.origin
+        missing = np.isnan(q)
+        if missing.all():
+            return
+        if missing.any():
+            i = int(np.flatnonzero(missing)[0])
+            raise o.error("quality is missing (a stream reports it for every sample)", i, "quality")
+        out = np.flatnonzero(~((q >= 0.0) & (q <= 1.0)))
+        if out.size:
+            i = int(out[0])
+            raise o.error(
+                f"quality {q[i]:.4g} is outside 0..1 (0: no tracking, 1: best)", i, "quality"
+            )
 
 
 @dataclass(frozen=True)
@@ -146,15 +203,15 @@ class WheelStream:
         if self.speed.shape[1] > 8:
             raise o.error(f"{self.speed.shape[1]} wheels given; at most 8 are supported")
         _check_finite(self.speed, o, self.names)
-        fast = np.flatnonzero(np.abs(self.speed) > 50.0)
-        if fast.size:
-            i, j = divmod(int(fast[0]), self.speed.shape[1])
-            raise o.error(
-                f"wheel speed {self.speed.flat[fast[0]]:.4g} exceeds 50 m/s: looks like rad/s, "
-                "rpm or mm/s (the log format wants surface speed in m/s)",
-                i,
-                self.names[j],
-            )
+        _check_bound(
+            self.speed,
+            50.0,
+            o,
+            self.names,
+            "wheel speed",
+            "m/s",
+            "looks like rad/s, rpm or mm/s (the log format wants surface speed in m/s)",
+        )
 
 
 @dataclass(frozen=True)
@@ -185,6 +242,15 @@ class ReferenceStream:
         o = self.origin
         _check_time(self.t, o)
         _check_finite(self.position, o, ("x", "y", "z"))
+        _check_bound(
+            self.position,
+            MAX_DISTANCE_M,
+            o,
+            ("x", "y", "z"),
+            "position",
+            "m",
+            "farther from the origin than the Earth's radius: a corrupt value",
+        )
         if self.quat is not None:
             _check_finite(self.quat, o, ("qw", "qx", "qy", "qz"))
             n = np.linalg.norm(self.quat, axis=1)
@@ -303,16 +369,43 @@ def _check_time(t: Array, o: Origin) -> None:
     if t.ndim != 1 or len(t) == 0:
         raise o.error("stream is empty (no data rows)")
     _check_finite(t[:, None], o, ("t",))
+    late = np.flatnonzero(np.abs(t) > MAX_TIME_S)
+    if late.size:
+        i = int(late[0])
+        raise o.error(
+            f"time {t[i]:.6g} s is implausible (beyond {MAX_TIME_S:g} s, the year 2286 in UNIX "
+            "time): looks like ms, us or ns, or a corrupt value (the log format wants seconds)",
+            i,
+            "t",
+        )
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0.0)
     if bad.size:
         i = int(bad[0]) + 1
         what = "duplicated" if dt[bad[0]] == 0.0 else "decreasing"
         raise o.error(
-            f"time {t[i]!r} s is {what} (previous {t[i - 1]!r} s): time must strictly increase",
+            f"time {float(t[i])!r} s is {what} (previous {float(t[i - 1])!r} s): time must "
+            "strictly increase",
             i,
             "t",
         )
+
+
+def _check_bound(
+    a: Array,
+    bound: float,
+    o: Origin,
+    names: tuple[str, ...],
+    what: str,
+    unit: str,
+    why: str,
+) -> None:
+    """Every |value| of the (N, k) array `a` at most `bound`; else an error at the first
+    sample beyond it saying `why` (a wrong unit or a corrupt value)."""
+    high = np.argwhere(np.abs(a) > bound)
+    if high.size:
+        i, j = high[0]
+        raise o.error(f"{what} {a[i, j]:.4g} exceeds {bound:g} {unit}: {why}", int(i), names[j])
 
 
 def _check_finite(a: Array, o: Origin, names: tuple[str, ...]) -> None:

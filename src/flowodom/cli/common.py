@@ -7,6 +7,9 @@ import os
 import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from ..atomic import writable_target
 from ..config import Config, build_config, for_log
@@ -15,6 +18,9 @@ from ..io import ReadOptions, read_log
 from ..io.logdir import log_dir_files
 from ..log import Log
 from .progress import Steps
+
+if TYPE_CHECKING:
+    from ..trajectory import Trajectory
 
 Named = tuple[str, str | Path]  # (the option that gave a path, the path)
 
@@ -69,9 +75,30 @@ def warn(message: str) -> None:
 
 
 def load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
-    """Read the input and build its configuration (defaults < meta.toml < --config < --set)."""
+    """Read the input and build its configuration (defaults < meta.toml < --config < --set);
+    an InputError when quality drops every flow sample (nothing would be dead-reckoned)."""
     log = read_log(path, reader_options(args), on_note=note)
-    return log, for_log(log, args.config, args.set)
+    cfg = for_log(log, args.config, args.set)
+    floor = cfg["flow"]["min_quality"]
+    q = log.flow.quality
+    if not np.isnan(q).all() and not (q >= floor).any():
+        raise log.flow.origin.error(
+            f"every flow sample's quality is below flow.min_quality = {floor:g} (the highest "
+            f"is {float(q.max()):g}): no pose to dead-reckon",
+            field="quality",
+        )
+    return log, cfg
+
+
+def require_poses(traj: Trajectory, log: Log, variant: str = "") -> None:
+    """An InputError, before anything is written, when no flow sample gave a pose."""
+    if len(traj) == 0:
+        raise log.flow.origin.error(
+            f"none of the {len(log.flow.t)} flow samples gave a pose"
+            + (f" in variant {variant}" if variant else "")
+            + ": each was dropped (quality below flow.min_quality, a range below "
+            "flow.min_height_m, or the optical axis more than 84 deg from the vertical)"
+        )
 
 
 # How long numba takes to compile the estimator on this project's 2-core machines, idle to

@@ -40,7 +40,7 @@ def main(args: argparse.Namespace) -> int:
     from ..evaluate import exact_reference
     from ..evaluate import variants as var
     from ..sim import truth_reference
-    from .common import estimator_step, load, note
+    from .common import estimator_step, load, note, require_poses
 
     out = Path(args.output)
     check_outputs(
@@ -59,6 +59,8 @@ def main(args: argparse.Namespace) -> int:
             note(f"variant not run: {s}")
         if not runs:
             raise ConfigError("compare: none of the variants asked for can run on this log")
+        for r in runs:
+            require_poses(r.trajectory, log, r.variant.name)
         steps.begin("evaluating")
         reference = truth if truth is not None else log.reference
         rows = var.table(runs, reference, exact_reference(cfg) if truth is not None else cfg)

@@ -25,7 +25,7 @@ def main(args: argparse.Namespace) -> int:
     from ..batch import run
     from ..report import write_report
     from ..sim import truth_reference
-    from .common import estimator_step, load, warn
+    from .common import estimator_step, load, require_poses, warn
     from .progress import Steps
 
     check_outputs(inputs(args, args.log), [("-o", args.output)])
@@ -35,6 +35,7 @@ def main(args: argparse.Namespace) -> int:
         truth = truth_reference(args.log)
         estimator_step(steps, "dead reckoning")
         result = run(log, cfg, progress=False)
+        require_poses(result.trajectory, log)
         path = write_report(
             log,
             result.trajectory,

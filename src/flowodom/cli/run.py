@@ -15,6 +15,7 @@ from .common import (
     compile_notice,
     inputs,
     load,
+    require_poses,
     warn,
 )
 from .progress import Steps
@@ -85,6 +86,7 @@ def main(args: argparse.Namespace) -> int:
         steps.begin("dead reckoning")
         result = run(log, cfg)
         traj = result.trajectory
+        require_poses(traj, log)
         steps.begin(f"writing {args.output}")
         noise = cfg["noise"]
         write_trajectory(

@@ -323,7 +323,7 @@ def read_crazyflie(
     dt = np.diff(tf)
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0]) + 1
-        raise origin(flow_ev).error(f"time {tf[i]!r} s does not increase", i, "t")
+        raise origin(flow_ev).error(f"time {float(tf[i])!r} s does not increase", i, "t")
     rate = counts[1:] / dt[:, None] / counts_per_rad
     rng = _column(ev, tof_ev, "estTOF", "range.zrange") * 1e-3  # 0: no reading
     height = fill_height(tf[1:], tof_ev.t, rng, notes, "estTOF")

@@ -9,8 +9,8 @@ import numpy as np
 import tomli_w
 
 from ..atomic import reported, write_atomic_text
-from ..config import read_toml
-from ..errors import ConfigError, InputError
+from ..config import build_config, read_toml
+from ..errors import InputError
 from ..log import (
     FlowStream,
     ImuStream,
@@ -51,7 +51,8 @@ def _stack(c: Columns, names: tuple[str, ...]) -> np.ndarray:
 
 
 def read_log_dir(path: str | Path) -> Log:
-    """Read and validate a log directory; raise InputError naming file, row and field."""
+    """Read and validate a log directory; raise InputError naming file, row and field
+    (ConfigError for a meta.toml that is not a valid configuration fragment)."""
     d = Path(path)
     if not d.is_dir():
         raise InputError(str(d), "not a log directory (expected imu.csv, flow.csv, ...)")
@@ -64,16 +65,26 @@ def read_log_dir(path: str | Path) -> Log:
     meta: dict[str, Any] = {}
     meta_p = d / "meta.toml"
     if meta_p.exists():
-        try:
-            meta = read_toml(meta_p)
-        except ConfigError as e:
-            raise InputError(str(meta_p), str(e)) from None
+        meta = read_toml(meta_p)
+    # Checked here, key by key (ConfigError naming the file), since the flow's kind is read
+    # from it; precedence over other settings is build_config's when a run starts.
+    kind = build_config(meta, meta_source=str(meta_p))["flow"]["kind"]
 
     flow_p = _find(d, "flow") or d / "flow.csv"
-    kind = str(meta.get("flow", {}).get("kind", "metric"))
     vcols = ("vx", "vy") if kind == "metric" else ("wx", "wy")
     c = read_table(flow_p, ("t", *vcols, "height"))
-    quality = c["quality"] if "quality" in c else np.full(len(c["t"]), np.nan)
+    if "quality" in c:
+        quality = c["quality"]
+        # A quality column needs every cell: NaN means "not reported" for the whole stream.
+        empty = np.flatnonzero(np.isnan(quality))
+        if empty.size:
+            raise _origin(flow_p).error(
+                "quality is empty or NaN (give every row a quality, or leave the column out)",
+                int(empty[0]),
+                "quality",
+            )
+    else:
+        quality = np.full(len(c["t"]), np.nan)
     flow = FlowStream(
         c["t"], _stack(c, vcols), c["height"], quality, kind=kind, origin=_origin(flow_p)
     )
@@ -92,7 +103,7 @@ def read_log_dir(path: str | Path) -> Log:
         bad = np.flatnonzero((flags != 0) & (flags != 1))
         if bad.size:
             raise _origin(p).error(
-                f"must be 0 or 1, got {flags[bad[0]]!r}", int(bad[0]), "stationary"
+                f"must be 0 or 1, got {flags[bad[0]]:g}", int(bad[0]), "stationary"
             )
         stationary = StationaryStream(c["t"], flags.astype(bool), _origin(p))
 

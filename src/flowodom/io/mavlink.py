@@ -35,6 +35,7 @@ from .mavlink_messages import (
 )
 from .recording import (
     FRD_SENSOR_MOUNT_RPY_DEG,
+    QUALITY_FULL_SCALE,
     Channel,
     ReadOptions,
     Recording,
@@ -342,7 +343,7 @@ def _assemble(
             t,
             flow,
             height,
-            v[:, 3],
+            v[:, 3] / QUALITY_FULL_SCALE,
             "angular" if angular else "metric",
             origin(src, f"{name} message", idx),
         )

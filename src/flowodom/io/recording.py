@@ -34,6 +34,8 @@ if TYPE_CHECKING:
 Array = NDArray[np.float64]
 
 TOPIC_KEYS = tuple(SCHEMA["topics"][1])
+# PX4, MAVLink and ArduPilot report flow quality from 0 to 255; a Log's runs from 0 to 1.
+QUALITY_FULL_SCALE = 255.0
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,7 @@ def read_table(
         except (TypeError, ValueError):
             bad = next(i for i, v in enumerate(values) if not _is_number(v))
             raise InputError(
-                str(path), f"non-numeric value {values[bad]!r}", row=first + bad, field=name
+                str(path), f"non-numeric value {str(values[bad])!r}", row=first + bad, field=name
             ) from None
     if not out or len(next(iter(out.values()))) == 0:
         raise InputError(str(path), "table has no data rows")
@@ -103,9 +103,11 @@ def _read_csv(
 
 
 def _header(path: Path) -> list[str]:
-    """The column names of a CSV file's header line, each once."""
+    """The column names of a CSV file's header line, each once (after a UTF-8 byte-order
+    mark, which spreadsheet programs write)."""
     try:
-        header = path.open("r", newline="").readline()
+        with path.open("r", newline="", encoding="utf-8-sig") as f:
+            header = f.readline()
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(str(path), f"cannot read: {e}") from None
     if not header.strip():
@@ -136,7 +138,8 @@ def _check_complete_last_line(path: Path) -> None:
 
 
 def _scan_csv(path: Path, names: list[str], text_columns: tuple[str, ...]) -> dict[str, Any]:
-    with path.open("r", newline="") as f:
+    # Bytes that are not UTF-8 become U+FFFD: the cell is then named as non-numeric.
+    with path.open("r", newline="", encoding="utf-8-sig", errors="replace") as f:
         reader = csv.reader(f)
         next(reader)
         cols: dict[str, list[Any]] = {n: [] for n in names}

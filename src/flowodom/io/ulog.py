@@ -22,6 +22,7 @@ from ..errors import InputError, describe
 from ..log import FlowStream, ImuStream, ReferenceStream
 from .recording import (
     FRD_SENSOR_MOUNT_RPY_DEG,
+    QUALITY_FULL_SCALE,
     Channel,
     ReadOptions,
     Recording,
@@ -228,7 +229,11 @@ def _flow(
     keep = increasing(t, notes, label)
     idx, t = idx[keep], t[keep]
     v = np.column_stack([fx[idx], fy[idx]]) / dt[idx, None]
-    quality = d["quality"][idx].astype(np.float64) if "quality" in d else np.full(len(t), np.nan)
+    quality = (
+        d["quality"][idx].astype(np.float64) / QUALITY_FULL_SCALE
+        if "quality" in d
+        else np.full(len(t), np.nan)
+    )
     height = None
     if height_src is not None:
         hl, hd = height_src
