@@ -266,7 +266,7 @@ def _df_values(m: Any) -> tuple[float, ...] | None:
     if name in DF_IMU:
         return (m.GyrX, m.GyrY, m.GyrZ, m.AccX, m.AccY, m.AccZ)
     if name == "OF":  # flow rate, rad/s; the sensor's range is logged separately (RFND)
-        return (m.flowX, m.flowY, np.nan, m.Qual, 1.0, 0.0)
+        return (m.flowX, m.flowY, np.nan, m.Qual / QUALITY_FULL_SCALE, 1.0, 0.0)
     if name == "RFND":
         orient = getattr(m, "Orient", DOWNWARD)
         dist = float(m.Dist) if hasattr(m, "Dist") else float(m.Dist1) * 1e-2
@@ -343,7 +343,7 @@ def _assemble(
             t,
             flow,
             height,
-            v[:, 3] / QUALITY_FULL_SCALE,
+            v[:, 3],
             "angular" if angular else "metric",
             origin(src, f"{name} message", idx),
         )

@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from .recording import QUALITY_FULL_SCALE
+
 G = 9.80665
 DOWNWARD = 25  # MAV_SENSOR_ROTATION_PITCH_270: facing down
 AUTOPILOT_PX4 = 12  # HEARTBEAT.autopilot (MAV_AUTOPILOT_PX4)
@@ -40,7 +42,8 @@ def message_time(msg: Any, recv: float) -> float:
 
 
 def message_values(msg: Any) -> tuple[float, ...] | None:
-    """(gx gy gz ax ay az) rad/s m/s^2 FRD; (fx fy height quality kind dt) for flow; (range m,);
+    """(gx gy gz ax ay az) rad/s m/s^2 FRD; (fx fy height quality kind dt) for flow, quality
+    0..1 (the message's 0..255 scaled); (range m,);
     (lat lon alt) for GPS; the wheels' cumulative distances (m). None for a sample that carries
     no valid value."""
     name = msg.get_type()
@@ -54,9 +57,11 @@ def message_values(msg: Any) -> tuple[float, ...] | None:
         if msg.integration_time_us <= 0:
             return None
         dt = msg.integration_time_us * 1e-6
-        return (msg.integrated_x / dt, msg.integrated_y / dt, msg.distance, msg.quality, 1.0, dt)
+        q = msg.quality / QUALITY_FULL_SCALE
+        return (msg.integrated_x / dt, msg.integrated_y / dt, msg.distance, q, 1.0, dt)
     if name == "OPTICAL_FLOW":
-        return (msg.flow_comp_m_x, msg.flow_comp_m_y, msg.ground_distance, msg.quality, 0.0, 0.0)
+        q = msg.quality / QUALITY_FULL_SCALE
+        return (msg.flow_comp_m_x, msg.flow_comp_m_y, msg.ground_distance, q, 0.0, 0.0)
     if name == "DISTANCE_SENSOR":
         ok = msg.orientation == DOWNWARD and msg.min_distance <= msg.current_distance
         ok = ok and msg.current_distance <= msg.max_distance
