@@ -3,6 +3,7 @@ and the one-line, exit-2 verdict every bad input must get."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -19,15 +20,25 @@ def logdir(tmp_path: Path) -> Path:
     return d
 
 
+# A finished step's line (cli.progress.Steps off a terminal): "flowodom: reading LOG: 0.1 s".
+STEP_LINE = re.compile(r"flowodom: .+: \d+\.\d s")
+
+
+def error_line(err: str) -> str:
+    """The one error line that must end `err`, after notes and finished steps only."""
+    *before, last = err.splitlines() or [""]
+    assert last.startswith("flowodom: error: ") and err.endswith("\n"), err
+    assert all(x.startswith("flowodom: note: ") or STEP_LINE.fullmatch(x) for x in before), err
+    return last + "\n"
+
+
 def fails(capsys: pytest.CaptureFixture[str], *argv: str | Path) -> str:
     """Run the command; it must exit 2 with one error line (after any notes). Returns it."""
+    capsys.readouterr()  # what an earlier command in the test printed
     code = main([str(a) for a in argv])
     err = capsys.readouterr().err
     assert code == 2, err
-    *before, last = err.splitlines() or [""]
-    assert last.startswith("flowodom: error: ") and err.endswith("\n"), err
-    assert all(x.startswith("flowodom: note: ") for x in before), err
-    return last + "\n"
+    return error_line(err)
 
 
 def digests(d: Path) -> dict[str, bytes]:

@@ -26,6 +26,7 @@ import numpy as np
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
+from cli_checks import error_line
 from flowodom.cli import main
 from flowodom.errors import FlowodomError
 from flowodom.io import read_log_dir, read_trajectory
@@ -241,11 +242,6 @@ def _digests(d: Path) -> dict[str, str]:
     }
 
 
-def _assert_one_line(err: str) -> None:
-    lines = err.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("flowodom: error: "), err
-
-
 def _assert_valid_trajectory(path: Path, n_flow_max: int) -> None:
     traj = read_trajectory(path)
     assert 0 < len(traj) <= n_flow_max
@@ -275,7 +271,7 @@ def test_run_exits_0_with_a_valid_trajectory_or_2_with_one_line(draft: Draft) ->
         assert _digests(log) == before
         flow = draft.tables["flow"]
         if code == 2:
-            _assert_one_line(err)
+            error_line(err)
             assert not out.parent.exists() or not any(out.parent.iterdir())
         else:
             assert code == 0, err

@@ -12,7 +12,7 @@ from .common import (
     add_config_options,
     add_input_options,
     check_outputs,
-    compile_notice,
+    estimator_step,
     inputs,
     load,
     require_poses,
@@ -50,7 +50,6 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def _load_compiled() -> None:
-    compile_notice()
     from ..io import csvfloat
     from ..odometry import preload
 
@@ -77,7 +76,9 @@ def main(args: argparse.Namespace) -> int:
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)
-        steps.begin("loading the estimator")
+        # The notice is printed here, not by the loader: a thread's line could follow the
+        # error line of a log that fails to read.
+        estimator_step(steps, "loading the estimator")
         loader.join()
         from ..batch import run
         from ..io import write_trajectory
