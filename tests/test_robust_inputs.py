@@ -26,7 +26,8 @@ def test_time_1e308_in_the_last_row(logdir, tmp_path, capsys, stream) -> None:
     rows = p.read_text().splitlines()
     set_column(p, "t", "1e308", line=len(rows))
     err = fails(capsys, "run", logdir, "-o", tmp_path / "o.csv")
-    assert f"{stream}.csv, row {len(rows)}, field 't': time 1e+308 s is implausible" in err
+    where = f"{stream}.csv, row {len(rows)}, field 't'"
+    assert f"{where}: time 1e+308 exceeds 1e+10 s: beyond the year 2286" in err
     assert not (tmp_path / "o.csv").exists()
 
 

@@ -7,6 +7,7 @@ Every reader builds these streams and calls `Log.validate()`; estimators only ev
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -27,6 +28,86 @@ MAX_DISTANCE_M = 1e7
 
 
 @dataclass(frozen=True)
+class Bound:
+    """A plausibility bound on a stream's values: |value| <= `limit` `unit`; beyond it the
+    value is in a wrong unit or corrupt (`why`). The readers' streams and the streaming
+    `Odometer`'s samples are held to the same bounds."""
+
+    limit: float
+    what: str
+    unit: str
+    why: str
+
+    def message(self, v: float) -> str:
+        return f"{self.what} {float(v):.6g} exceeds {self.limit:g} {self.unit}: {self.why}"
+
+    def check(self, a: Array, o: Origin, names: Sequence[str]) -> None:
+        """Every value of the (N, k) array `a`; an error at the first beyond the bound."""
+        high = np.argwhere(np.abs(a) > self.limit)
+        if high.size:
+            i, j = high[0]
+            raise o.error(self.message(a[i, j]), int(i), names[j])
+
+    def check_sample(self, values: Sequence[float], names: Sequence[str], where: str) -> None:
+        """One sample's values (plain floats: a streaming sample costs no array)."""
+        for v, name in zip(values, names, strict=False):
+            if abs(v) > self.limit:
+                raise InputError(where, self.message(v), field=name)
+
+
+TIME = Bound(
+    MAX_TIME_S,
+    "time",
+    "s",
+    "beyond the year 2286 in UNIX time: looks like ms, us or ns, or a corrupt value (the log "
+    "format wants seconds)",
+)
+# A gyro in deg/s reads tens to hundreds during ordinary turns; no ground vehicle or hobby
+# drone spins at 40 rad/s (2300 deg/s), and commodity gyros saturate below that.
+GYRO = Bound(40.0, "gyro value", "rad/s", "looks like deg/s (the log format wants rad/s)")
+# Commodity accelerometers saturate at 16 g, high-g ones at 200 g.
+ACCEL = Bound(
+    MAX_ACCEL, "accelerometer value", "m/s^2", "no accelerometer reads 200 g: a corrupt value"
+)
+HEIGHT = Bound(
+    MAX_HEIGHT_M,
+    "height",
+    "m",
+    "no optical-flow sensor tracks the ground from there: a corrupt reading",
+)
+METRIC_FLOW = Bound(
+    20.0, "flow velocity", "m/s", "looks like mm/s or counts (the log format wants m/s)"
+)
+ANGULAR_FLOW = Bound(
+    MAX_IMAGE_RATE,
+    "image-motion rate",
+    "rad/s",
+    "no flow sensor tracks that (a PMW3901 tops out near 7 rad/s): looks like counts",
+)
+WHEEL_SPEED = Bound(
+    50.0,
+    "wheel speed",
+    "m/s",
+    "looks like rad/s, rpm or mm/s (the log format wants surface speed in m/s)",
+)
+POSITION = Bound(
+    MAX_DISTANCE_M,
+    "position",
+    "m",
+    "farther from the origin than the Earth's radius: a corrupt value",
+)
+IMU_NAMES = ("gx", "gy", "gz", "ax", "ay", "az")
+QUAT_NAMES = ("qw", "qx", "qy", "qz")
+
+
+def quality_problem(q: float) -> str | None:
+    """Why a reported flow quality cannot be used (None when it can): it runs from 0 to 1."""
+    if 0.0 <= q <= 1.0:
+        return None
+    return f"quality {float(q):.4g} is outside 0..1 (0: no tracking, 1: best)"
+
+
+@dataclass(frozen=True)
 class Origin:
     """Where a stream came from, so an error can name the file and the row or message.
 
@@ -37,12 +118,14 @@ class Origin:
     row_name: str = "row"
     first: int = 2
     rows: NDArray[np.int64] | None = None
+    # One value given in code (the Odometer's start pose), not a table: no row to name.
+    single: bool = False
 
     def row(self, i: int) -> int:
         return int(self.rows[i]) if self.rows is not None else self.first + int(i)
 
     def error(self, message: str, i: int | None = None, field: str | None = None) -> InputError:
-        row = None if i is None else self.row(i)
+        row = None if i is None or self.single else self.row(i)
         return InputError(self.source, message, row=row, field=field, row_name=self.row_name)
 
 
@@ -63,44 +146,32 @@ class ImuStream:
     def validate(self) -> None:
         o = self.origin
         _check_time(self.t, o)
-        _check_finite(self.gyro, o, ("gx", "gy", "gz"))
-        _check_finite(self.accel, o, ("ax", "ay", "az"))
-        # A gyro in deg/s reads tens to hundreds during ordinary turns; no ground vehicle or hobby
-        # drone spins at 40 rad/s (2300 deg/s), and commodity gyros saturate below that.
-        _check_bound(
-            self.gyro,
-            40.0,
-            o,
-            ("gx", "gy", "gz"),
-            "gyro value",
-            "rad/s",
-            "looks like deg/s (the log format wants rad/s)",
+        check_finite(self.gyro, o, ("gx", "gy", "gz"))
+        check_finite(self.accel, o, ("ax", "ay", "az"))
+        GYRO.check(self.gyro, o, IMU_NAMES[:3])
+        ACCEL.check(self.accel, o, IMU_NAMES[3:])
+        check_accel_scale(self.accel, o)
+
+
+def check_accel_scale(accel: Array, o: Origin) -> None:
+    """The median specific force of (N, 3) `accel` is about 1 g: in m/s^2, not g or mg."""
+    if not len(accel):
+        return
+    norm = float(np.median(np.linalg.norm(accel, axis=1)))
+    if norm < 1.3:
+        raise o.error(
+            f"median accelerometer magnitude {norm:.3g} is below 1.3: looks like g "
+            "(the log format wants m/s^2; the Moon's gravity is 1.62 m/s^2)",
+            None,
+            "ax",
         )
-        # Commodity accelerometers saturate at 16 g, high-g ones at 200 g.
-        _check_bound(
-            self.accel,
-            MAX_ACCEL,
-            o,
-            ("ax", "ay", "az"),
-            "accelerometer value",
-            "m/s^2",
-            "no accelerometer reads 200 g: a corrupt value",
+    if norm > 50.0:
+        raise o.error(
+            f"median accelerometer magnitude {norm:.4g} is above 50 (5 g): looks like mg "
+            "or counts (the log format wants m/s^2)",
+            None,
+            "ax",
         )
-        norm = float(np.median(np.linalg.norm(self.accel, axis=1))) if len(self.t) else 0.0
-        if len(self.t) and norm < 1.3:
-            raise o.error(
-                f"median accelerometer magnitude {norm:.3g} is below 1.3: looks like g "
-                "(the log format wants m/s^2; the Moon's gravity is 1.62 m/s^2)",
-                None,
-                "ax",
-            )
-        if norm > 50.0:
-            raise o.error(
-                f"median accelerometer magnitude {norm:.4g} is above 50 (5 g): looks like mg "
-                "or counts (the log format wants m/s^2)",
-                None,
-                "ax",
-            )
 
 
 @dataclass(frozen=True)
@@ -124,8 +195,8 @@ class FlowStream:
     def validate(self) -> None:
         o = self.origin
         _check_time(self.t, o)
-        _check_finite(self.v, o, ("vx", "vy") if self.kind == "metric" else ("wx", "wy"))
-        _check_finite(self.height[:, None], o, ("height",))
+        check_finite(self.v, o, ("vx", "vy") if self.kind == "metric" else ("wx", "wy"))
+        check_finite(self.height[:, None], o, ("height",))
         bad = np.flatnonzero(self.height <= 0.0)
         if bad.size:
             raise o.error(f"height {self.height[bad[0]]:.4g} must be > 0 m", int(bad[0]), "height")
@@ -136,35 +207,11 @@ class FlowStream:
                 None,
                 "height",
             )
-        _check_bound(
-            self.height[:, None],
-            MAX_HEIGHT_M,
-            o,
-            ("height",),
-            "height",
-            "m",
-            "no optical-flow sensor tracks the ground from there: a corrupt reading",
-        )
+        HEIGHT.check(self.height[:, None], o, ("height",))
         if self.kind == "metric":
-            _check_bound(
-                self.v,
-                20.0,
-                o,
-                ("vx", "vy"),
-                "flow velocity",
-                "m/s",
-                "looks like mm/s or counts (the log format wants m/s)",
-            )
+            METRIC_FLOW.check(self.v, o, ("vx", "vy"))
         elif self.kind == "angular":
-            _check_bound(
-                self.v,
-                MAX_IMAGE_RATE,
-                o,
-                ("wx", "wy"),
-                "image-motion rate",
-                "rad/s",
-                "no flow sensor tracks that (a PMW3901 tops out near 7 rad/s): looks like counts",
-            )
+            ANGULAR_FLOW.check(self.v, o, ("wx", "wy"))
         else:
             raise o.error(f"unknown flow kind '{self.kind}' (metric or angular)")
         self._check_quality()
@@ -181,9 +228,7 @@ class FlowStream:
         out = np.flatnonzero(~((q >= 0.0) & (q <= 1.0)))
         if out.size:
             i = int(out[0])
-            raise o.error(
-                f"quality {q[i]:.4g} is outside 0..1 (0: no tracking, 1: best)", i, "quality"
-            )
+            raise o.error(str(quality_problem(q[i])), i, "quality")
 
 
 @dataclass(frozen=True)
@@ -202,16 +247,8 @@ class WheelStream:
             raise o.error("needs at least one wheel column after t")
         if self.speed.shape[1] > 8:
             raise o.error(f"{self.speed.shape[1]} wheels given; at most 8 are supported")
-        _check_finite(self.speed, o, self.names)
-        _check_bound(
-            self.speed,
-            50.0,
-            o,
-            self.names,
-            "wheel speed",
-            "m/s",
-            "looks like rad/s, rpm or mm/s (the log format wants surface speed in m/s)",
-        )
+        check_finite(self.speed, o, self.names)
+        WHEEL_SPEED.check(self.speed, o, self.names)
 
 
 @dataclass(frozen=True)
@@ -241,26 +278,10 @@ class ReferenceStream:
     def validate(self) -> None:
         o = self.origin
         _check_time(self.t, o)
-        _check_finite(self.position, o, ("x", "y", "z"))
-        _check_bound(
-            self.position,
-            MAX_DISTANCE_M,
-            o,
-            ("x", "y", "z"),
-            "position",
-            "m",
-            "farther from the origin than the Earth's radius: a corrupt value",
-        )
+        check_finite(self.position, o, ("x", "y", "z"))
+        POSITION.check(self.position, o, ("x", "y", "z"))
         if self.quat is not None:
-            _check_finite(self.quat, o, ("qw", "qx", "qy", "qz"))
-            n = np.linalg.norm(self.quat, axis=1)
-            bad = np.flatnonzero(np.abs(n - 1.0) > 1e-2)
-            if bad.size:
-                raise o.error(
-                    f"quaternion norm {n[bad[0]]:.4g} is not 1 (order qw, qx, qy, qz)",
-                    int(bad[0]),
-                    "qw",
-                )
+            check_quaternions(self.quat, o)
 
 
 @dataclass(frozen=True)
@@ -278,11 +299,7 @@ class OrientationStream:
     def validate(self) -> None:
         o = self.origin
         _check_time(self.t, o)
-        _check_finite(self.quat, o, ("qw", "qx", "qy", "qz"))
-        n = np.linalg.norm(self.quat, axis=1)
-        bad = np.flatnonzero(np.abs(n - 1.0) > 1e-2)
-        if bad.size:
-            raise o.error(f"orientation quaternion norm {n[bad[0]]:.4g} is not 1", int(bad[0]))
+        check_quaternions(self.quat, o)
 
 
 @dataclass(frozen=True)
@@ -368,16 +385,8 @@ class Log:
 def _check_time(t: Array, o: Origin) -> None:
     if t.ndim != 1 or len(t) == 0:
         raise o.error("stream is empty (no data rows)")
-    _check_finite(t[:, None], o, ("t",))
-    late = np.flatnonzero(np.abs(t) > MAX_TIME_S)
-    if late.size:
-        i = int(late[0])
-        raise o.error(
-            f"time {t[i]:.6g} s is implausible (beyond {MAX_TIME_S:g} s, the year 2286 in UNIX "
-            "time): looks like ms, us or ns, or a corrupt value (the log format wants seconds)",
-            i,
-            "t",
-        )
+    check_finite(t[:, None], o, ("t",))
+    TIME.check(t[:, None], o, ("t",))
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0.0)
     if bad.size:
@@ -391,24 +400,18 @@ def _check_time(t: Array, o: Origin) -> None:
         )
 
 
-def _check_bound(
-    a: Array,
-    bound: float,
-    o: Origin,
-    names: tuple[str, ...],
-    what: str,
-    unit: str,
-    why: str,
-) -> None:
-    """Every |value| of the (N, k) array `a` at most `bound`; else an error at the first
-    sample beyond it saying `why` (a wrong unit or a corrupt value)."""
-    high = np.argwhere(np.abs(a) > bound)
-    if high.size:
-        i, j = high[0]
-        raise o.error(f"{what} {a[i, j]:.4g} exceeds {bound:g} {unit}: {why}", int(i), names[j])
+def check_quaternions(q: Array, o: Origin) -> None:
+    """(N, 4) qw qx qy qz, each finite and of norm 1 (to 1 %: a unit quaternion rounded)."""
+    check_finite(q, o, QUAT_NAMES)
+    n = np.linalg.norm(q, axis=1)
+    bad = np.flatnonzero(np.abs(n - 1.0) > 1e-2)
+    if bad.size:
+        raise o.error(
+            f"quaternion norm {n[bad[0]]:.4g} is not 1 (order qw, qx, qy, qz)", int(bad[0]), "qw"
+        )
 
 
-def _check_finite(a: Array, o: Origin, names: tuple[str, ...]) -> None:
+def check_finite(a: Array, o: Origin, names: tuple[str, ...]) -> None:
     ok = np.isfinite(a)
     if not ok.all():
         i, j = np.argwhere(~ok)[0]

@@ -21,7 +21,24 @@ from .calibration import online, scale
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, build_config, for_log
 from .errors import InputError
-from .log import Log
+from .log import (
+    ACCEL,
+    ANGULAR_FLOW,
+    GYRO,
+    HEIGHT,
+    IMU_NAMES,
+    METRIC_FLOW,
+    POSITION,
+    TIME,
+    WHEEL_SPEED,
+    Bound,
+    Log,
+    Origin,
+    check_accel_scale,
+    check_finite,
+    check_quaternions,
+    quality_problem,
+)
 from .odometry import grow_covariance, rows_to_trajectory, step, write_row
 from .start import (
     StartInputs,
@@ -37,6 +54,23 @@ if TYPE_CHECKING:
     from scipy.spatial.transform import Rotation
 
 Array = NDArray[np.float64]
+
+# Where the errors about the start pose point: values given in code, not a file's rows.
+_ORIGIN = Origin("Odometer", single=True)
+_STREAMS = ("IMU", "flow", "wheels", "stationary")  # by event kind (state.EV_*)
+# The bounds a file's streams are held to (log.py), by the sample's values they apply to.
+Checks = tuple[tuple[Bound, slice, tuple[str, ...]], ...]
+_IMU_CHECKS: Checks = ((GYRO, slice(0, 3), IMU_NAMES[:3]), (ACCEL, slice(3, 6), IMU_NAMES[3:]))
+_FLOW_CHECKS: dict[str, Checks] = {
+    kind: ((bound, slice(0, 2), names), (HEIGHT, slice(2, 3), ("height",)))
+    for kind, bound, names in (
+        ("metric", METRIC_FLOW, ("vx", "vy")),
+        ("angular", ANGULAR_FLOW, ("wx", "wy")),
+    )
+}
+_WHEEL_CHECKS: Checks = (
+    (WHEEL_SPEED, slice(0, S.MAX_WHEELS), tuple(f"wheel {i}" for i in range(S.MAX_WHEELS))),
+)
 
 
 @dataclass(frozen=True)
@@ -111,15 +145,23 @@ class Odometer:
         self._out = np.empty((1024 if history is None else max(history, 1), S.OUT_WIDTH))
         self._row = np.full(S.EVENT_WIDTH, np.nan)
         self._t_last = -math.inf
+        # Each stream's latest time: a time repeated within one stream is an error (as in a
+        # file); across streams equal times are ordinary.
+        self._t_stream = [-math.inf] * len(_STREAMS)
         self._st: Array | None = None
         self._pending: list[tuple[int, float, Array]] = []
         self._t_first_imu = math.nan
         # What the start is known from besides the IMU's start-up window (which it waits for).
         start = start or StartInputs()
         if attitude0 is not None:
-            start = replace(start, quat=np.asarray(attitude0, dtype=np.float64))
+            quat = _vector(attitude0, 4, "attitude0")
+            check_quaternions(quat[None, :], _ORIGIN)
+            start = replace(start, quat=quat)
         if position0 is not None:
-            start = replace(start, position=np.asarray(position0, dtype=np.float64))
+            position = _vector(position0, 3, "position0")
+            check_finite(position[None, :], _ORIGIN, ("x", "y", "z"))
+            POSITION.check(position[None, :], _ORIGIN, ("x", "y", "z"))
+            start = replace(start, position=position)
         self._start_inputs = start
         ini = self.config["initial"]
         mode = ini["attitude"]
@@ -153,21 +195,37 @@ class Odometer:
         `run` does."""
         start = self._start_inputs
         if imu is not None:
+            # The start-up window is where a stream in g or mg shows, as a file's median does.
+            check_accel_scale(imu[:, 3:6], _ORIGIN)
             start = replace(start, accel=imu[:, 3:6], gyro=imu[:, :3])
         pose = initial_pose(self.config, start)
         rate = nominal_imu_rate(self.config, imu_t)
         self._prm = make_params(self.config, self._calibration, rate)
         self._st = initial_state(pose)
 
-    def _feed(self, kind: int, t: float, values: Sequence[float]) -> bool:
+    def _feed(self, kind: int, t: float, values: Sequence[float], checks: Checks = ()) -> bool:
+        t = float(t)
+        if not math.isfinite(t):
+            raise InputError("Odometer", f"time {t!r} s is not finite", field="t")
+        TIME.check_sample((t,), ("t",), "Odometer")
         if not t >= self._t_last:
             raise InputError(
                 "Odometer", f"time {t!r} s is before the previous sample {self._t_last!r} s"
             )
+        if not t > self._t_stream[kind]:
+            raise InputError(
+                "Odometer",
+                f"time {t!r} s is duplicated in the {_STREAMS[kind]} stream: time must "
+                "strictly increase within a stream",
+                field="t",
+            )
         for v in values:
             if not math.isfinite(v):
-                raise InputError("Odometer", f"non-finite value {v!r} at t = {t!r} s")
+                raise InputError("Odometer", f"non-finite value {float(v)!r} at t = {t!r} s")
+        for bound, part, names in checks:
+            bound.check_sample(values[part], names, "Odometer")
         self._t_last = t
+        self._t_stream[kind] = t
         row = self._row
         row[:] = np.nan
         row[: len(values)] = values
@@ -203,7 +261,8 @@ class Odometer:
 
     def add_imu(self, t: float, gyro: Sequence[float], accel: Sequence[float]) -> None:
         """IMU sample: gyro rad/s, accel m/s^2 (specific force), body frame."""
-        self._feed(S.EV_IMU, t, (gyro[0], gyro[1], gyro[2], accel[0], accel[1], accel[2]))
+        values = (gyro[0], gyro[1], gyro[2], accel[0], accel[1], accel[2])
+        self._feed(S.EV_IMU, t, values, _IMU_CHECKS)
 
     def add_flow(
         self, t: float, vx: float, vy: float, height: float, quality: float = math.nan
@@ -212,14 +271,18 @@ class Odometer:
         docs/angular-flow.md), height m; returns the new pose, None if held/dropped."""
         if not height > 0.0:
             raise InputError("Odometer", f"height {height!r} m must be > 0 at t = {t!r} s")
+        bad_quality = None if math.isnan(quality) else quality_problem(quality)
+        if bad_quality:
+            raise InputError("Odometer", bad_quality, field="quality")
         values = (vx, vy, height) if math.isnan(quality) else (vx, vy, height, quality)
-        return self.pose if self._feed(S.EV_FLOW, t, values) else None
+        checks = _FLOW_CHECKS[self.config["flow"]["kind"]]
+        return self.pose if self._feed(S.EV_FLOW, t, values, checks) else None
 
     def add_wheels(self, t: float, speeds: Sequence[float]) -> None:
         """Wheel surface speeds (m/s, forward positive), up to `state.MAX_WHEELS` wheels."""
         if not 1 <= len(speeds) <= S.MAX_WHEELS:
             raise InputError("Odometer", f"1 to {S.MAX_WHEELS} wheel speeds expected")
-        self._feed(S.EV_WHEELS, t, tuple(speeds))
+        self._feed(S.EV_WHEELS, t, tuple(speeds), _WHEEL_CHECKS)
 
     def add_stationary(self, t: float, stationary: bool) -> None:
         """The vehicle's own knowledge that it is parked (from t on)."""
@@ -289,3 +352,14 @@ class Odometer:
         keep = min(n, self._history)
         slots = np.arange(n - keep, n) % len(self._out)
         return rows_to_trajectory(self._out[slots])
+
+
+def _vector(v: Sequence[float] | Array, n: int, name: str) -> Array:
+    """`v` as n floats, or an InputError saying what it is."""
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError("Odometer", f"{name} must be {n} numbers") from None
+    if a.shape != (n,):
+        raise InputError("Odometer", f"{name} must be {n} numbers, got shape {a.shape}")
+    return a
