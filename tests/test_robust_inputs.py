@@ -3,6 +3,7 @@ row and field, and exit status 2, before anything is written (docs/robustness.md
 
 from __future__ import annotations
 
+import os
 import warnings
 from pathlib import Path
 
@@ -200,3 +201,17 @@ def test_accelerometer_in_mg_is_refused(logdir, tmp_path, capsys) -> None:
     err = fails(capsys, "run", logdir, "-o", tmp_path / "o.csv")
     assert "imu.csv, field 'ax': median accelerometer magnitude 980.7 is above 50" in err
     assert "looks like mg" in err
+
+
+@pytest.mark.parametrize("name", ["imu.csv", "meta.toml", "--config", "recording"])
+def test_a_named_pipe_as_an_input_is_refused_without_blocking(logdir, tmp_path, capsys, name):
+    fifo = tmp_path / ("r.ulg" if name == "recording" else "c.toml" if name[0] == "-" else name)
+    if name in ("imu.csv", "meta.toml"):
+        fifo = logdir / name
+        fifo.unlink(missing_ok=True)
+    os.mkfifo(fifo)
+    log = fifo if name == "recording" else logdir
+    extra = ["--config", fifo] if name == "--config" else []
+    err = fails(capsys, "run", log, "-o", tmp_path / "out" / "o.csv", *extra)
+    assert f"{fifo}: is a named pipe, not a " in err
+    assert not (tmp_path / "out").exists()

@@ -33,6 +33,17 @@ _KINDS = (
 )
 
 
+def special_kind(path: str | Path) -> str | None:
+    """What `path` is when it exists and is neither a regular file nor a directory (symbolic
+    links followed): 'a named pipe', 'a character device'... Reading one would block (a pipe)
+    or never end (/dev/zero), so readers refuse them as writers do."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None  # missing or unreadable: the reader's own error says so
+    return next((kind for test, kind in _KINDS if test(mode)), None)
+
+
 def file_target(path: str | Path) -> Path:
     """Where an output file named `path` goes (symbolic links followed); OutputError for a
     name that cannot be replaced by a regular file: '', '-', a directory, a device, a pipe."""
@@ -52,11 +63,11 @@ def file_target(path: str | Path) -> Path:
         raise OutputError(name, f"cannot write: {e.strerror}") from None
     if stat.S_ISDIR(mode):
         raise OutputError(name, "is a directory (give a file name)")
-    for test, kind in _KINDS:
-        if test(mode):
-            raise OutputError(
-                name, f"is {kind}, not a regular file: outputs are only written to regular files"
-            )
+    kind = special_kind(target)
+    if kind is not None:
+        raise OutputError(
+            name, f"is {kind}, not a regular file: outputs are only written to regular files"
+        )
     return target
 
 

@@ -21,6 +21,7 @@ from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..atomic import special_kind
 from ..errors import ConfigError
 from .schema import RENAMED, SCHEMA, Key
 
@@ -311,6 +312,9 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """A TOML file as a dict; ConfigError in one line for a missing, unreadable, binary or
     malformed file."""
     p = Path(path)
+    kind = special_kind(p)
+    if kind is not None:
+        raise ConfigError(f"{p}: is {kind}, not a TOML file")
     try:
         with p.open("rb") as f:
             return tomllib.load(f)

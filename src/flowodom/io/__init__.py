@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from ..atomic import special_kind
 from ..errors import InputError
 from ..log import Log
 from .logdir import read_log_dir, write_log_dir
@@ -63,6 +64,9 @@ def read_recording(path: str | Path, options: ReadOptions | None = None) -> Reco
     p = Path(path)
     if not p.exists():
         raise InputError(str(p), "no such file or directory")
+    kind = special_kind(p)
+    if kind is not None:
+        raise InputError(str(p), f"is {kind}, not a recording file")
     fmt = sniff_format(p)
     if fmt in ("ros1", "ros2", "mcap"):
         from .rosbag import read_rosbag

@@ -15,7 +15,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, special_kind
 from ..errors import InputError
 
 Columns = dict[str, np.ndarray]
@@ -35,6 +35,9 @@ def read_table(
     """
     if not path.exists():
         raise InputError(str(path), "file not found")
+    kind = special_kind(path)
+    if kind is not None:
+        raise InputError(str(path), f"is {kind}, not a table file")
     if path.suffix == ".parquet":
         try:
             table = pq.read_table(path)
