@@ -50,6 +50,8 @@ class Bound:
 
     def check_sample(self, values: Sequence[float], names: Sequence[str], where: str) -> None:
         """One sample's values (plain floats: a streaming sample costs no array)."""
+        if max(map(abs, values)) <= self.limit:  # the usual case, without a Python loop
+            return
         for v, name in zip(values, names, strict=False):
             if abs(v) > self.limit:
                 raise InputError(where, self.message(v), field=name)
