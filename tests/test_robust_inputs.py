@@ -215,3 +215,13 @@ def test_a_named_pipe_as_an_input_is_refused_without_blocking(logdir, tmp_path, 
     err = fails(capsys, "run", log, "-o", tmp_path / "out" / "o.csv", *extra)
     assert f"{fifo}: is a named pipe, not a " in err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("where", ["log", "-o", "--config"])
+def test_a_nul_byte_in_a_path_is_one_line(logdir, tmp_path, capsys, where) -> None:
+    argv = {
+        "log": ["run", "a\0b", "-o", tmp_path / "o.csv"],
+        "-o": ["run", logdir, "-o", "a\0b.csv"],
+        "--config": ["run", logdir, "-o", tmp_path / "o.csv", "--config", "a\0b"],
+    }[where]
+    assert "an argument holds a NUL byte" in fails(capsys, *argv)

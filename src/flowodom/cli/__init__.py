@@ -110,6 +110,11 @@ def _prefer_small_pages() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    # No shell passes a NUL byte, but main(argv) from Python can; no path may hold one.
+    nul = next((a for a in argv if "\0" in a), None)
+    if nul is not None:
+        print(f"flowodom: error: {nul!r}: an argument holds a NUL byte", file=sys.stderr)
+        return 2
     command = argv[0] if argv and not argv[0].startswith("-") else None
     if command is not None and command not in COMMANDS:
         sys.stderr.write(_unknown_command(command))
