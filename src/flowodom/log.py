@@ -7,6 +7,7 @@ Every reader builds these streams and calls `Log.validate()`; estimators only ev
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -16,6 +17,96 @@ from numpy.typing import NDArray
 from .errors import InputError
 
 Array = NDArray[np.float64]
+
+# Seconds since 1970 are 1.7e9 and since boot far fewer; beyond 1e10 s (the year 2286) a time
+# is in ms, us or ns, or corrupt.
+MAX_TIME_S = 1e10
+MAX_HEIGHT_M = 1000.0
+MAX_ACCEL = 2000.0  # m/s^2, 200 g
+MAX_IMAGE_RATE = 100.0  # rad/s
+MAX_DISTANCE_M = 1e7
+
+
+@dataclass(frozen=True)
+class Bound:
+    """A plausibility bound on a stream's values: |value| <= `limit` `unit`; beyond it the
+    value is in a wrong unit or corrupt (`why`). The readers' streams and the streaming
+    `Odometer`'s samples are held to the same bounds."""
+
+    limit: float
+    what: str
+    unit: str
+    why: str
+
+    def message(self, v: float) -> str:
+        return f"{self.what} {float(v):.6g} exceeds {self.limit:g} {self.unit}: {self.why}"
+
+    def check(self, a: Array, o: Origin, names: Sequence[str]) -> None:
+        """Every value of the (N, k) array `a`; an error at the first beyond the bound."""
+        high = np.argwhere(np.abs(a) > self.limit)
+        if high.size:
+            i, j = high[0]
+            raise o.error(self.message(a[i, j]), int(i), names[j])
+
+    def check_sample(self, values: Sequence[float], names: Sequence[str], where: str) -> None:
+        """One sample's values (plain floats: a streaming sample costs no array)."""
+        if max(map(abs, values)) <= self.limit:  # the usual case, without a Python loop
+            return
+        for v, name in zip(values, names, strict=False):
+            if abs(v) > self.limit:
+                raise InputError(where, self.message(v), field=name)
+
+
+TIME = Bound(
+    MAX_TIME_S,
+    "time",
+    "s",
+    "beyond the year 2286 in UNIX time: looks like ms, us or ns, or a corrupt value (the log "
+    "format wants seconds)",
+)
+# A gyro in deg/s reads tens to hundreds during ordinary turns; no ground vehicle or hobby
+# drone spins at 40 rad/s (2300 deg/s), and commodity gyros saturate below that.
+GYRO = Bound(40.0, "gyro value", "rad/s", "looks like deg/s (the log format wants rad/s)")
+# Commodity accelerometers saturate at 16 g, high-g ones at 200 g.
+ACCEL = Bound(
+    MAX_ACCEL, "accelerometer value", "m/s^2", "no accelerometer reads 200 g: a corrupt value"
+)
+HEIGHT = Bound(
+    MAX_HEIGHT_M,
+    "height",
+    "m",
+    "no optical-flow sensor tracks the ground from there: a corrupt reading",
+)
+METRIC_FLOW = Bound(
+    20.0, "flow velocity", "m/s", "looks like mm/s or counts (the log format wants m/s)"
+)
+ANGULAR_FLOW = Bound(
+    MAX_IMAGE_RATE,
+    "image-motion rate",
+    "rad/s",
+    "no flow sensor tracks that (a PMW3901 tops out near 7 rad/s): looks like counts",
+)
+WHEEL_SPEED = Bound(
+    50.0,
+    "wheel speed",
+    "m/s",
+    "looks like rad/s, rpm or mm/s (the log format wants surface speed in m/s)",
+)
+POSITION = Bound(
+    MAX_DISTANCE_M,
+    "position",
+    "m",
+    "farther from the origin than the Earth's radius: a corrupt value",
+)
+IMU_NAMES = ("gx", "gy", "gz", "ax", "ay", "az")
+QUAT_NAMES = ("qw", "qx", "qy", "qz")
+
+
+def quality_problem(q: float) -> str | None:
+    """Why a reported flow quality cannot be used (None when it can): it runs from 0 to 1."""
+    if 0.0 <= q <= 1.0:
+        return None
+    return f"quality {float(q):.4g} is outside 0..1 (0: no tracking, 1: best)"
 
 
 @dataclass(frozen=True)
@@ -29,12 +120,14 @@ class Origin:
     row_name: str = "row"
     first: int = 2
     rows: NDArray[np.int64] | None = None
+    # One value given in code (the Odometer's start pose), not a table: no row to name.
+    single: bool = False
 
     def row(self, i: int) -> int:
         return int(self.rows[i]) if self.rows is not None else self.first + int(i)
 
     def error(self, message: str, i: int | None = None, field: str | None = None) -> InputError:
-        row = None if i is None else self.row(i)
+        row = None if i is None or self.single else self.row(i)
         return InputError(self.source, message, row=row, field=field, row_name=self.row_name)
 
 
@@ -55,27 +148,32 @@ class ImuStream:
     def validate(self) -> None:
         o = self.origin
         _check_time(self.t, o)
-        _check_finite(self.gyro, o, ("gx", "gy", "gz"))
-        _check_finite(self.accel, o, ("ax", "ay", "az"))
-        # A gyro in deg/s reads tens to hundreds during ordinary turns; no ground vehicle or hobby
-        # drone spins at 40 rad/s (2300 deg/s), and commodity gyros saturate below that.
-        peak = np.abs(self.gyro)
-        if peak.size and peak.max() > 40.0:
-            i, j = np.unravel_index(int(np.argmax(peak)), peak.shape)
-            raise o.error(
-                f"gyro value {self.gyro[i, j]:.4g} exceeds 40 rad/s: looks like deg/s "
-                "(the log format wants rad/s)",
-                int(i),
-                ("gx", "gy", "gz")[j],
-            )
-        norm = float(np.median(np.linalg.norm(self.accel, axis=1))) if len(self.t) else 0.0
-        if len(self.t) and norm < 1.3:
-            raise o.error(
-                f"median accelerometer magnitude {norm:.3g} is below 1.3: looks like g "
-                "(the log format wants m/s^2; the Moon's gravity is 1.62 m/s^2)",
-                None,
-                "ax",
-            )
+        check_finite(self.gyro, o, ("gx", "gy", "gz"))
+        check_finite(self.accel, o, ("ax", "ay", "az"))
+        GYRO.check(self.gyro, o, IMU_NAMES[:3])
+        ACCEL.check(self.accel, o, IMU_NAMES[3:])
+        check_accel_scale(self.accel, o)
+
+
+def check_accel_scale(accel: Array, o: Origin) -> None:
+    """The median specific force of (N, 3) `accel` is about 1 g: in m/s^2, not g or mg."""
+    if not len(accel):
+        return
+    norm = float(np.median(np.linalg.norm(accel, axis=1)))
+    if norm < 1.3:
+        raise o.error(
+            f"median accelerometer magnitude {norm:.3g} is below 1.3: looks like g "
+            "(the log format wants m/s^2; the Moon's gravity is 1.62 m/s^2)",
+            None,
+            "ax",
+        )
+    if norm > 50.0:
+        raise o.error(
+            f"median accelerometer magnitude {norm:.4g} is above 50 (5 g): looks like mg "
+            "or counts (the log format wants m/s^2)",
+            None,
+            "ax",
+        )
 
 
 @dataclass(frozen=True)
@@ -86,7 +184,7 @@ class FlowStream:
     (the paper's unit). `kind == "angular"`: `v` is image-motion rate about the sensor's x and y
     axes in rad/s (PMW3901-style sensors), turned into metric velocity by `speed.py`.
     `height` (N,) is the distance to the ground along the optical axis, m; `quality` (N,) is the
-    sensor's tracking quality (NaN where not reported).
+    sensor's tracking quality from 0 (lost) to 1 (best), all NaN when not reported.
     """
 
     t: Array
@@ -99,8 +197,8 @@ class FlowStream:
     def validate(self) -> None:
         o = self.origin
         _check_time(self.t, o)
-        _check_finite(self.v, o, ("vx", "vy") if self.kind == "metric" else ("wx", "wy"))
-        _check_finite(self.height[:, None], o, ("height",))
+        check_finite(self.v, o, ("vx", "vy") if self.kind == "metric" else ("wx", "wy"))
+        check_finite(self.height[:, None], o, ("height",))
         bad = np.flatnonzero(self.height <= 0.0)
         if bad.size:
             raise o.error(f"height {self.height[bad[0]]:.4g} must be > 0 m", int(bad[0]), "height")
@@ -111,22 +209,28 @@ class FlowStream:
                 None,
                 "height",
             )
+        HEIGHT.check(self.height[:, None], o, ("height",))
         if self.kind == "metric":
-            fast = np.flatnonzero(np.abs(self.v) > 20.0)
-            if fast.size:
-                i, j = divmod(int(fast[0]), 2)
-                raise o.error(
-                    f"flow velocity {self.v.flat[fast[0]]:.4g} exceeds 20 m/s: looks like mm/s "
-                    "or counts (the log format wants m/s)",
-                    i,
-                    ("vx", "vy")[j],
-                )
-        elif self.kind != "angular":
+            METRIC_FLOW.check(self.v, o, ("vx", "vy"))
+        elif self.kind == "angular":
+            ANGULAR_FLOW.check(self.v, o, ("wx", "wy"))
+        else:
             raise o.error(f"unknown flow kind '{self.kind}' (metric or angular)")
-        nq = ~np.isnan(self.quality)
-        if np.any(~np.isfinite(self.quality[nq])):
-            i = int(np.flatnonzero(nq & ~np.isfinite(self.quality))[0])
-            raise o.error("quality is not finite", i, "quality")
+        self._check_quality()
+
+    def _check_quality(self) -> None:
+        """Quality is reported for every sample or for none (all NaN), within 0..1."""
+        q, o = self.quality, self.origin
+        missing = np.isnan(q)
+        if missing.all():
+            return
+        if missing.any():
+            i = int(np.flatnonzero(missing)[0])
+            raise o.error("quality is missing (a stream reports it for every sample)", i, "quality")
+        out = np.flatnonzero(~((q >= 0.0) & (q <= 1.0)))
+        if out.size:
+            i = int(out[0])
+            raise o.error(str(quality_problem(q[i])), i, "quality")
 
 
 @dataclass(frozen=True)
@@ -145,16 +249,8 @@ class WheelStream:
             raise o.error("needs at least one wheel column after t")
         if self.speed.shape[1] > 8:
             raise o.error(f"{self.speed.shape[1]} wheels given; at most 8 are supported")
-        _check_finite(self.speed, o, self.names)
-        fast = np.flatnonzero(np.abs(self.speed) > 50.0)
-        if fast.size:
-            i, j = divmod(int(fast[0]), self.speed.shape[1])
-            raise o.error(
-                f"wheel speed {self.speed.flat[fast[0]]:.4g} exceeds 50 m/s: looks like rad/s, "
-                "rpm or mm/s (the log format wants surface speed in m/s)",
-                i,
-                self.names[j],
-            )
+        check_finite(self.speed, o, self.names)
+        WHEEL_SPEED.check(self.speed, o, self.names)
 
 
 @dataclass(frozen=True)
@@ -184,17 +280,10 @@ class ReferenceStream:
     def validate(self) -> None:
         o = self.origin
         _check_time(self.t, o)
-        _check_finite(self.position, o, ("x", "y", "z"))
+        check_finite(self.position, o, ("x", "y", "z"))
+        POSITION.check(self.position, o, ("x", "y", "z"))
         if self.quat is not None:
-            _check_finite(self.quat, o, ("qw", "qx", "qy", "qz"))
-            n = np.linalg.norm(self.quat, axis=1)
-            bad = np.flatnonzero(np.abs(n - 1.0) > 1e-2)
-            if bad.size:
-                raise o.error(
-                    f"quaternion norm {n[bad[0]]:.4g} is not 1 (order qw, qx, qy, qz)",
-                    int(bad[0]),
-                    "qw",
-                )
+            check_quaternions(self.quat, o)
 
 
 @dataclass(frozen=True)
@@ -212,11 +301,7 @@ class OrientationStream:
     def validate(self) -> None:
         o = self.origin
         _check_time(self.t, o)
-        _check_finite(self.quat, o, ("qw", "qx", "qy", "qz"))
-        n = np.linalg.norm(self.quat, axis=1)
-        bad = np.flatnonzero(np.abs(n - 1.0) > 1e-2)
-        if bad.size:
-            raise o.error(f"orientation quaternion norm {n[bad[0]]:.4g} is not 1", int(bad[0]))
+        check_quaternions(self.quat, o)
 
 
 @dataclass(frozen=True)
@@ -302,20 +387,33 @@ class Log:
 def _check_time(t: Array, o: Origin) -> None:
     if t.ndim != 1 or len(t) == 0:
         raise o.error("stream is empty (no data rows)")
-    _check_finite(t[:, None], o, ("t",))
+    check_finite(t[:, None], o, ("t",))
+    TIME.check(t[:, None], o, ("t",))
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0.0)
     if bad.size:
         i = int(bad[0]) + 1
         what = "duplicated" if dt[bad[0]] == 0.0 else "decreasing"
         raise o.error(
-            f"time {t[i]!r} s is {what} (previous {t[i - 1]!r} s): time must strictly increase",
+            f"time {float(t[i])!r} s is {what} (previous {float(t[i - 1])!r} s): time must "
+            "strictly increase",
             i,
             "t",
         )
 
 
-def _check_finite(a: Array, o: Origin, names: tuple[str, ...]) -> None:
+def check_quaternions(q: Array, o: Origin) -> None:
+    """(N, 4) qw qx qy qz, each finite and of norm 1 (to 1 %: a unit quaternion rounded)."""
+    check_finite(q, o, QUAT_NAMES)
+    n = np.linalg.norm(q, axis=1)
+    bad = np.flatnonzero(np.abs(n - 1.0) > 1e-2)
+    if bad.size:
+        raise o.error(
+            f"quaternion norm {n[bad[0]]:.4g} is not 1 (order qw, qx, qy, qz)", int(bad[0]), "qw"
+        )
+
+
+def check_finite(a: Array, o: Origin, names: tuple[str, ...]) -> None:
     ok = np.isfinite(a)
     if not ok.all():
         i, j = np.argwhere(~ok)[0]

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from .. import __version__
-from ..errors import FlowodomError, FlowodomWarning
+from ..errors import FlowodomError, FlowodomWarning, one_line
 
 # command -> (module, one-line help). The order is the help's order.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -110,6 +110,11 @@ def _prefer_small_pages() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    # No shell passes a NUL byte, but main(argv) from Python can; no path may hold one.
+    nul = next((a for a in argv if "\0" in a), None)
+    if nul is not None:
+        print(f"flowodom: error: {nul!r}: an argument holds a NUL byte", file=sys.stderr)
+        return 2
     command = argv[0] if argv and not argv[0].startswith("-") else None
     if command is not None and command not in COMMANDS:
         sys.stderr.write(_unknown_command(command))
@@ -123,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             warnings.simplefilter("ignore", FlowodomWarning)
             return int(args.func(args) or 0)
     except FlowodomError as e:
-        print(f"flowodom: error: {e}", file=sys.stderr)
+        print(f"flowodom: error: {one_line(str(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("flowodom: interrupted", file=sys.stderr)

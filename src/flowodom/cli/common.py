@@ -5,13 +5,24 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import numpy as np
+
+from ..atomic import writable_target
 from ..config import Config, build_config, for_log
+from ..errors import OutputError
 from ..io import ReadOptions, read_log
+from ..io.logdir import log_dir_files
 from ..log import Log
 from .progress import Steps
+
+if TYPE_CHECKING:
+    from ..trajectory import Trajectory
+
+Named = tuple[str, str | Path]  # (the option that gave a path, the path)
 
 
 def add_config_options(p: argparse.ArgumentParser) -> None:
@@ -64,9 +75,30 @@ def warn(message: str) -> None:
 
 
 def load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
-    """Read the input and build its configuration (defaults < meta.toml < --config < --set)."""
+    """Read the input and build its configuration (defaults < meta.toml < --config < --set);
+    an InputError when quality drops every flow sample (nothing would be dead-reckoned)."""
     log = read_log(path, reader_options(args), on_note=note)
-    return log, for_log(log, args.config, args.set)
+    cfg = for_log(log, args.config, args.set)
+    floor = cfg["flow"]["min_quality"]
+    q = log.flow.quality
+    if not np.isnan(q).all() and not (q >= floor).any():
+        raise log.flow.origin.error(
+            f"every flow sample's quality is below flow.min_quality = {floor:g} (the highest "
+            f"is {float(q.max()):g}): no pose to dead-reckon",
+            field="quality",
+        )
+    return log, cfg
+
+
+def require_poses(traj: Trajectory, log: Log, variant: str = "") -> None:
+    """An InputError, before anything is written, when no flow sample gave a pose."""
+    if len(traj) == 0:
+        raise log.flow.origin.error(
+            f"none of the {len(log.flow.t)} flow samples gave a pose"
+            + (f" in variant {variant}" if variant else "")
+            + ": each was dropped (quality below flow.min_quality, a range below "
+            "flow.min_height_m, or the optical axis more than 84 deg from the vertical)"
+        )
 
 
 # How long numba takes to compile the estimator on this project's 2-core machines, idle to
@@ -98,3 +130,63 @@ def estimator_step(steps: Steps, what: str) -> None:
     steps.end()
     compile_notice()
     steps.begin(what)
+
+
+def inputs(args: argparse.Namespace, *paths: str | Path) -> list[str | Path]:
+    """What a command reads: `paths`, its --config files and the [speed] calibration file
+    that --config/--set name."""
+    calibration = build_config(None, args.config, args.set)["speed"]["calibration"]
+    return [*paths, *args.config, *([calibration] if calibration else [])]
+
+
+def check_outputs(
+    read: Iterable[str | Path], files: Iterable[Named], trees: Iterable[Named] = ()
+) -> None:
+    """Before any work: refuse an output that cannot be written whole (atomic.writable_target),
+    that is one of the files read (symbolic and hard links too), or that two options name.
+    `files` are replaced whole; `trees` are directories replaced whole (a rosbag2 bag), which
+    must not hold an input."""
+    ins = {_real(p): str(p) for given in read for p in _reads(Path(given))}
+    outs: dict[Path, str] = {}
+    for option, path in files:
+        target = writable_target(path)
+        clash = ins.get(target) or next(
+            (shown for p, shown in ins.items() if _same(p, target)), None
+        )
+        if clash is not None:
+            raise OutputError(str(path), f"{option} would overwrite an input ({clash})")
+        if target in outs:
+            raise OutputError(str(path), f"named by both {outs[target]} and {option}")
+        outs[target] = option
+    for option, path in trees:
+        d = _real(Path(path))
+        if d.exists() and not d.is_dir():
+            raise OutputError(str(path), f"{option}: exists and is not a directory")
+        writable_target(d / "metadata.yaml")
+        inside = next((shown for p, shown in ins.items() if p == d or d in p.parents), None)
+        if inside is not None:
+            raise OutputError(
+                str(path), f"{option} would replace a directory holding an input ({inside})"
+            )
+
+
+def _real(p: Path) -> Path:
+    return Path(os.path.realpath(p))
+
+
+def _same(a: Path, b: Path) -> bool:
+    """The same file under two names (a hard link, a bind mount)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _reads(p: Path) -> list[Path]:
+    """`p` and what reading it may read: a ROS 2 bag directory's files, a log directory's
+    tables, meta.toml and truth.csv (existing or not: an output there would be read next)."""
+    if not p.is_dir():
+        return [p]
+    if (p / "metadata.yaml").exists():
+        return [p, *p.iterdir()]
+    return [p, *log_dir_files(p)]

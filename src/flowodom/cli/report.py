@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_config_options, add_input_options
+from .common import add_config_options, add_input_options, check_outputs, inputs
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -25,15 +25,17 @@ def main(args: argparse.Namespace) -> int:
     from ..batch import run
     from ..report import write_report
     from ..sim import truth_reference
-    from .common import estimator_step, load, warn
+    from .common import estimator_step, load, require_poses, warn
     from .progress import Steps
 
+    check_outputs(inputs(args, args.log), [("-o", args.output)])
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)
         truth = truth_reference(args.log)
         estimator_step(steps, "dead reckoning")
         result = run(log, cfg, progress=False)
+        require_poses(result.trajectory, log)
         path = write_report(
             log,
             result.trajectory,

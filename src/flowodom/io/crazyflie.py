@@ -197,6 +197,13 @@ def _header(b: bytes, src: str) -> tuple[int, dict[int, EventType], int]:
                     row=var_at,
                     row_name="byte offset",
                 )
+            if var[:-3] in fields:
+                raise InputError(
+                    src,
+                    f"variable {var[:-3]} of event {name} declared twice",
+                    row=var_at,
+                    row_name="byte offset",
+                )
             fields.append(var[:-3])
             chars.append(var[-2])
         if eid in types:
@@ -320,7 +327,7 @@ def read_crazyflie(
     dt = np.diff(tf)
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0]) + 1
-        raise origin(flow_ev).error(f"time {tf[i]!r} s does not increase", i, "t")
+        raise origin(flow_ev).error(f"time {float(tf[i])!r} s does not increase", i, "t")
     rate = counts[1:] / dt[:, None] / counts_per_rad
     rng = _column(ev, tof_ev, "estTOF", "range.zrange") * 1e-3  # 0: no reading
     height = fill_height(tf[1:], tof_ev.t, rng, notes, "estTOF")
