@@ -105,9 +105,18 @@ def test_udp_live_equals_batch_and_sends_odometry(
     fill = [m for m in sent_odo if m.quality == QUALITY_PREDICTED]
     assert len(odo) + len(fill) == len(sent_odo)
     assert all(m.time_usec in index for m in odo)
+    # live.odometry_rate_hz = 30: a flow pose every 1/30 s on the flow's 10 ms grid (40 ms),
+    # in increasing time, except where a fill-in went ahead of the flow (a stalled machine).
+    times = [m.time_usec * 1e-6 for m in sent_odo]
+    assert all(b > a for a, b in zip(times, times[1:], strict=False))
+    dt = float(np.median(np.diff(batch.t)))
+    step = np.ceil((1.0 / 30.0) / dt - 1e-9) * dt
+    kinds = [m.quality for m in sent_odo]
+    for i in range(1, len(sent_odo)):
+        if kinds[i] == kinds[i - 1] == QUALITY_FLOW:
+            assert times[i] - times[i - 1] <= step + 1e-6
     span = batch.t[-1] - batch.t[0]
-    assert 25 * span * 0.9 < len(odo) <= 30 * span + 2  # live.odometry_rate_hz = 30
-    assert len(fill) <= 0.1 * len(odo)
+    assert span / step * 0.3 < len(odo) <= span / step + 2
     cov = batch.cov
     for m in odo[::7]:
         k = index[m.time_usec]

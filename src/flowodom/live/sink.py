@@ -168,7 +168,8 @@ class OdometrySender(SinkBase):
     def tick(self, now: float, odometer: Odometer, flow_silent: bool) -> None:
         if flow_silent and now - self._last_wall >= self.period:
             pose = odometer.pose_at(odometer.t_last)
-            if pose is not None:
+            # Only newer than the last message: an autopilot drops older ones.
+            if pose is not None and pose.t > self._last_t:
                 self._send(pose, None, QUALITY_PREDICTED)
 
     def _send(self, pose: Pose, received: float | None, quality: int = QUALITY_FLOW) -> None:
