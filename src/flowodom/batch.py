@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from . import gaps
 from . import state as S
 from .calibration import batch_scales, fit_batch, online, scale
 from .calibration.batch import nothing_accepted
@@ -170,6 +171,18 @@ def _with_reference_attitude(log: Log, flow: Array) -> Array:
     return np.ascontiguousarray(np.column_stack([flow, pad, q]))
 
 
+def _check_overlap(log: Log) -> None:
+    """Streams that do not overlap in time cannot be merged: a clock offset or wrong files."""
+    imu, flow = log.imu.t, log.flow.t
+    if flow[0] > imu[-1] or imu[0] > flow[-1]:
+        raise InputError(
+            log.source,
+            f"the imu ({imu[0]:.6g} to {imu[-1]:.6g} s) and the flow ({flow[0]:.6g} to "
+            f"{flow[-1]:.6g} s) do not overlap in time: different clocks or different "
+            "recordings",
+        )
+
+
 def _replay(
     log: Log,
     cfg: Config,
@@ -182,6 +195,7 @@ def _replay(
             f"{log.source}: the log's flow is {log.flow.kind} but flow.kind = "
             f"{cfg['flow']['kind']!r} (set it to {log.flow.kind!r})"
         )
+    _check_overlap(log)
     times, data = log_streams(log)
     in_window = start_window(cfg, log.imu.t)
     start = start_inputs(cfg, log)
@@ -206,11 +220,17 @@ def _replay(
         from tqdm import tqdm
 
         with tqdm(total=total, unit="sample", unit_scale=True, leave=False) as bar:
-            while n := run_streams(times, data, cursor, chunk, st, prm, out, win, rows):
+            while st[S.GAP_STOP] == 0.0 and (
+                n := run_streams(times, data, cursor, chunk, st, prm, out, win, rows)
+            ):
                 bar.update(n)
     else:
         run_streams(times, data, cursor, total, st, prm, out, win, rows)
+    split = gaps.refused(st, prm)
+    if split is not None:
+        stream = log.imu if split[0] == "imu" else log.flow
+        raise stream.origin.error(split[2], int(cursor[S.EV_NAMES.index(split[0])]), "t")
     n = int(st[S.NOUT])
     windows = online.Windows(win[: min(int(st[S.ONLINE_NWIN]), len(win))])
-    warned = start_warnings(cfg, start) + scale.warnings(st, n)
+    warned = start_warnings(cfg, start) + gaps.warnings(st, prm) + scale.warnings(st, n)
     return RunResult(rows_to_trajectory(out[:n]), windows, warned, cfg)

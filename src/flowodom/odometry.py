@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from . import attitude, speed, stationary, tilt
+from . import attitude, gaps, speed, stationary, tilt
 from . import parameters as P
 from . import state as S
 from ._kernel import kernel
@@ -31,7 +31,7 @@ Payloads = tuple[Array, Array, Array, Array, Array]
 
 
 @kernel(inline=True)
-def write_row(st: Array, t: float, out: Array, k: int) -> None:
+def write_row(st: Array, prm: Array, t: float, out: Array, k: int) -> None:
     """Output row k at time t from the state, the attitude st[S.W_Q:] and its rotation st[S.W_R:].
 
     Every value written element by element: no views or temporaries in the inner loop."""
@@ -86,13 +86,15 @@ def write_row(st: Array, t: float, out: Array, k: int) -> None:
     out[k, S.OUT_SCALE_STD] = math.sqrt(st[S.SCALE_VAR])
     out[k, S.OUT_SCALE_SOURCE] = st[S.SCALE_SRC]
     out[k, S.OUT_FLOW_RATE] = st[S.RATE_LP]
+    out[k, S.OUT_GAP] = gaps.row_flags(st, prm, t)
 
 
 @kernel(inline=True)
 def grow_covariance(st: Array, prm: Array, t: float) -> None:
     """The covariance st[S.COV:] (and the scale error's) grown from st[S.T_COV] to t (s) over
     the last flow sample's velocity (eq. 6): a clamped attitude integrates no gyro noise; the
-    scale error's terms use the scale the last sample had, as the velocity does."""
+    scale error's terms use the scale the last sample had, as the velocity does; a flow or
+    IMU gap adds what the silent sensor did not measure (`gaps`)."""
     held_still = st[S.STAT_HELD] > 0.0 and prm[P.CLAMP_RATE] > 0.0
     dt = t - st[S.T_COV]
     propagate(
@@ -107,6 +109,8 @@ def grow_covariance(st: Array, prm: Array, t: float) -> None:
     )
     phi, q_ss = scale.scale_error(st, prm, dt)
     propagate_scale(st, S.COV, S.SCALE_COV, S.VEL, dt, phi, q_ss)
+    gaps.flow_growth(st, prm, dt)
+    gaps.imu_growth(st, prm, t)
     tilt.bound_tilt_covariance(st, prm)
 
 
@@ -118,6 +122,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     tilt.refresh(st, prm)
     if prm[P.ANGULAR] > 0.0 and not speed.angular_to_metric(prm, st, t, d):
         return 0
+    gaps.on_sample(S.EV_FLOW, t, st, prm)
     rate = speed.image_rate(st, t, d[S.FLOW_V], d[S.FLOW_V + 1], d[S.FLOW_H])
     s, s_var, s_src = scale.flow_scale(st, prm, d, rate)
     speed.body_velocity(prm, st, d[S.FLOW_V] / s, d[S.FLOW_V + 1] / s)
@@ -141,10 +146,16 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
         st[vw + 2] = 0.0
     elif prm[P.ANGULAR] > 0.0 and vertical == speed.VERTICAL_INTEGRATE:
         speed.along_axis_velocity(prm, st)
+    hold = st[S.GAP_HOLD] > 0.0
+    if hold:
+        # A split: the position is held, so its error has no part along the old velocity.
+        for i in range(3):
+            st[S.VEL + i] = 0.0
+        st[S.GAP_HOLD] = 0.0
     grow_covariance(st, prm, t)
     st[S.T_COV] = t
     st[S.STAT_HELD] = st[S.STATIONARY]
-    if st[S.HAS_FLOW] > 0.0:
+    if st[S.HAS_FLOW] > 0.0 and not hold:
         h = 0.5 * (t - st[S.T_FLOW])
         for i in range(3):
             st[S.POS + i] += h * (st[vw + i] + st[S.VEL + i])
@@ -170,7 +181,8 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     st[S.SCALE] = s
     st[S.SCALE_VAR] = s_var
     st[S.SCALE_SRC] = s_src
-    write_row(st, t, out, k)
+    write_row(st, prm, t, out, k)
+    st[S.GAP_FLAGS] = 0.0
     st[S.NOUT] += 1.0
     return 1
 
@@ -182,10 +194,14 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
     d holds the payload: imu gx gy gz ax ay az; flow vx vy height quality; wheels the speeds
     (NaN-padded); stationary the flag.
     """
+    if gaps.refuse(kind, t, d, st, prm):
+        return 0
     if math.isnan(st[S.T_COV]):
         st[S.T_COV] = t
     online.advance(st, prm, t)
     if kind == S.EV_IMU:
+        gaps.on_sample(kind, t, st, prm)
+        st[S.GAP_IMU_VAR] = 0.0
         attitude.imu_to_body(prm, d)
         online.on_imu(st, prm, t, d[2])
         attitude.imu_update(st, prm, t, d[0], d[1], d[2], d[3], d[4], d[5])
@@ -267,6 +283,8 @@ def run_streams(
                 row[c] = d[i, c]
         nwin = int(st[S.ONLINE_NWIN])
         step(kind, t, row, st, prm, out, int(st[S.NOUT]))
+        if st[S.GAP_STOP] > 0.0:
+            break  # a split refused: cursor[kind] is the sample that ends it
         if st[S.ONLINE_NWIN] > nwin and nwin < len(win):
             for c in range(S.REC_SIZE):
                 win[nwin, c] = st[S.ONLINE_LAST + c]

@@ -81,4 +81,11 @@ ONLINE_MIN_POINTS = _p.field("ONLINE_MIN_POINTS")  # min kernel-weighted count o
 ONLINE_MIN_QUALITY = _p.field("ONLINE_MIN_QUALITY")  # min flow quality in a window
 ONLINE_MEMORY = _p.field("ONLINE_MEMORY")  # forgetting time constant, moving time (s); inf: none
 ONLINE_BIN = _p.field("ONLINE_BIN")  # height bin width (m)
+# [gaps] (gaps.fill_params).
+GAP_MAX_IMU = _p.field("GAP_MAX_IMU")  # an IMU silence over this (s) is a gap
+GAP_MAX_FLOW = _p.field("GAP_MAX_FLOW")  # ... a flow silence
+GAP_SPLIT = _p.field("GAP_SPLIT")  # a gap over this (s) splits the log
+GAP_RESTART = _p.field("GAP_RESTART")  # 1: restart at a split; 0: refuse the log
+GAP_RATE_VAR = _p.field("GAP_RATE_VAR")  # unmeasured angular rate's variance (rad^2/s^2)
+GAP_SPEED_VAR = _p.field("GAP_SPEED_VAR")  # unmeasured velocity's variance (m^2/s^2)
 SIZE = _p.size

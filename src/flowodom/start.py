@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import attitude, speed, stationary
+from . import attitude, gaps, speed, stationary
 from . import parameters as P
 from . import quat as quat_lib
 from . import state as S
@@ -77,6 +77,7 @@ def make_params(
     online.fill_params(prm, cfg)
     attitude.fill_params(prm, cfg, imu_rate_hz)
     stationary.fill_params(prm, cfg)
+    gaps.fill_params(prm, cfg)
     return prm
 
 

@@ -36,6 +36,7 @@ class _Layout:
 # ---- event kinds and payloads ---------------------------------------------------------------
 # Event kinds, in the order they are processed when time stamps tie.
 EV_IMU, EV_FLOW, EV_WHEELS, EV_STATIONARY = range(4)
+EV_NAMES = ("imu", "flow", "wheels", "stationary")  # the streams, by kind
 _ev = _Layout()  # a flow event's payload row (IMU: gyro xyz, accel xyz; wheels: the speeds)
 FLOW_V = _ev.field("FLOW_V", 2)  # sensor-frame velocity m/s (angular: rad/s)
 FLOW_H = _ev.field("FLOW_H")  # range along the optical axis (m)
@@ -111,6 +112,7 @@ OUT_SCALE = _out.field("OUT_SCALE")
 OUT_SCALE_STD = _out.field("OUT_SCALE_STD")
 OUT_SCALE_SOURCE = _out.field("OUT_SCALE_SOURCE")
 OUT_FLOW_RATE = _out.field("OUT_FLOW_RATE")
+OUT_GAP = _out.field("OUT_GAP")  # gaps.GAP_* bits: what this pose was extrapolated over
 OUT_WIDTH = _out.size
 OUT_EXTRA = OUT_HEIGHT  # the per-sample extras follow the pose and its covariance
 EXTRA_COLUMNS = (
@@ -124,6 +126,7 @@ EXTRA_COLUMNS = (
     "scale_std",
     "scale_source",
     "flow_rate",
+    "gap",
 )
 
 # ---- the state vector -------------------------------------------------------------------------
@@ -204,6 +207,14 @@ ONLINE_FORGET_DT = _s.field("ONLINE_FORGET_DT")  # moving time (s) not yet forgo
 ONLINE_STATS = _s.field("ONLINE_STATS", ONLINE_BINS * BIN_SIZE)  # per bin: BIN_* sums
 # Per bin centre, its cached local fit: the data version it is of (+ 1), scale, variance.
 ONLINE_CACHE = _s.field("ONLINE_CACHE", ONLINE_BINS * 3)
+# Gaps in the IMU and flow streams (gaps.py).
+GAP_IMU_VAR = _s.field("GAP_IMU_VAR")  # attitude variance added for the IMU's silence
+GAP_FLAGS = _s.field("GAP_FLAGS")  # gaps.GAP_* bits of gaps ended since the last row
+GAP_HOLD = _s.field("GAP_HOLD")  # 1: a flow split, the next flow sample does not integrate
+GAP_N = _s.field("GAP_N")  # gaps recorded so far
+GAP_LONG = _s.field("GAP_LONG", 4)  # the longest: kind + 1, start (s), length (s), split
+GAP_REC = _s.field("GAP_REC", 4 * 16)  # the first 16 of them, GAP_LONG's layout
+GAP_STOP = _s.field("GAP_STOP", 3)  # a split refused (on_split = error): kind + 1, t0, length
 # Scratch space for the compiled step (so the inner loop never allocates); keep it last.
 W_VB = _s.field("W_VB", 3)  # body velocity
 W_Q = _s.field("W_Q", 4)  # attitude at the flow time

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from . import gaps
 from . import state as S
 from .calibration import online, scale
 from .calibration.curves import Calibration, load_calibration
@@ -111,6 +112,7 @@ class Odometer:
         self._out = np.empty((1024 if history is None else max(history, 1), S.OUT_WIDTH))
         self._row = np.full(S.EVENT_WIDTH, np.nan)
         self._t_last = -math.inf
+        self._t_kind = [-math.inf] * 4  # each stream's latest time: no stream repeats one
         self._st: Array | None = None
         self._pending: list[tuple[int, float, Array]] = []
         self._t_first_imu = math.nan
@@ -167,7 +169,9 @@ class Odometer:
         for v in values:
             if not math.isfinite(v):
                 raise InputError("Odometer", f"non-finite value {v!r} at t = {t!r} s")
+        previous = self._t_last, self._t_kind[kind]
         self._t_last = t
+        self._t_kind[kind] = t
         row = self._row
         row[:] = np.nan
         row[: len(values)] = values
@@ -186,7 +190,11 @@ class Odometer:
             for kind_p, t_p, row_p in pending:
                 wrote = self._step(kind_p, t_p, row_p) or wrote
             return wrote
-        return self._step(kind, t, row)
+        try:
+            return self._step(kind, t, row)
+        except InputError:
+            self._t_last, self._t_kind[kind] = previous  # refused: as if never fed
+            raise
 
     def _step(self, kind: int, t: float, row: Array) -> bool:
         assert self._st is not None
@@ -197,6 +205,11 @@ class Odometer:
             self._out = np.concatenate([self._out, np.empty_like(self._out)])
         nwin = self._st[S.ONLINE_NWIN]
         wrote = bool(step(kind, t, row, self._st, self._prm, self._out, k))
+        split = gaps.refused(self._st, self._prm)
+        if split is not None:
+            # The sample was not processed (the state is as before it): refuse it alone.
+            self._st[S.GAP_STOP] = 0.0
+            raise InputError("Odometer", split[2])
         if self._st[S.ONLINE_NWIN] > nwin:
             self._windows.append(self._st[S.ONLINE_LAST : S.ONLINE_LAST + S.REC_SIZE].copy())
         return wrote
@@ -244,7 +257,7 @@ class Odometer:
         st = self._st.copy()
         grow_covariance(st, self._prm, t)
         out = np.empty((1, S.OUT_WIDTH))
-        write_row(st, pose.t, out, 0)
+        write_row(st, self._prm, pose.t, out, 0)
         return Pose.from_row(out[0])
 
     @property
@@ -276,9 +289,10 @@ class Odometer:
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        """Calibration fallbacks so far, as messages (empty when none)."""
-        n = 0 if self._st is None else int(self._st[S.NOUT])
-        return () if self._st is None else scale.warnings(self._st, n)
+        """Gaps and calibration fallbacks so far, as messages (empty when none)."""
+        if self._st is None:
+            return ()
+        return gaps.warnings(self._st, self._prm) + scale.warnings(self._st, self.count)
 
     def trajectory(self) -> Trajectory:
         """The poses kept (`history`): every pose so far with history=None, else the last

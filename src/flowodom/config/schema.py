@@ -328,6 +328,52 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             ),
         },
     ),
+    "gaps": (
+        "Gaps in the IMU or flow stream (docs/gaps.md): a silence longer than max_imu_s or "
+        "max_flow_s is reported (one warning per gap), marked in the trajectory's `gap` column "
+        "and grows the covariance by what was not measured; one longer than split_s stops the "
+        "run or restarts dead reckoning, as on_split says.",
+        {
+            "max_imu_s": Key(
+                0.5,
+                "an IMU silence longer than this (s) is a gap (the Crazyflie's uSD logs: at most "
+                "0.04 s between samples)",
+                domain=_TIME_S,
+            ),
+            "max_flow_s": Key(
+                1.0,
+                "a flow silence (no usable sample: missing, or quality below flow.min_quality) "
+                "longer than this (s) is a gap (the Crazyflie's flow deck: up to 0.27 s)",
+                domain=_TIME_S,
+            ),
+            "split_s": Key(
+                60.0,
+                "a gap longer than this (s) splits the log: nothing is known of the motion over "
+                "it (time jumps, a logger restarted)",
+                domain=_TIME_S,
+            ),
+            "on_split": Key(
+                "error",
+                "error: refuse the log (exit 2) at the first split; restart: hold the position "
+                "and attitude across it, grow the covariance by the gap and dead-reckon on",
+                ("error", "restart"),
+            ),
+            "rate_sigma": Key(
+                0.1,
+                "1-sigma (rad/s, each axis) of the unmeasured angular rate's departure from the "
+                "one held across an IMU gap: the attitude variance grows by (rate_sigma T)^2 "
+                "over a gap of T s",
+                domain=_DENSITY,
+            ),
+            "speed_sigma": Key(
+                0.5,
+                "1-sigma (m/s, each axis) of the unmeasured velocity's departure from the one "
+                "extrapolated across a flow gap: the position variance grows by "
+                "(speed_sigma T)^2 over a gap of T s",
+                domain=_DENSITY,
+            ),
+        },
+    ),
     "online": (
         "Online scale calibration (paper section 2.3, the paper's auto-calibration): every "
         "window, trust heuristics decide whether the wheel odometry is good enough to learn a "
