@@ -191,6 +191,21 @@ def test_streams_that_do_not_overlap_are_refused(log: Log) -> None:
         _run(shifted)
 
 
+def test_the_odometer_refuses_a_duplicate_time_in_one_stream() -> None:
+    odo = Odometer({"initial": {"attitude": "config"}, "attitude": {"gravity_tilt": False}})
+    odo.add_imu(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8))
+    odo.add_flow(0.0, 0.1, 0.0, 0.4)  # the same time in another stream is fine
+    with pytest.raises(InputError, match=r"imu time 0\.0 s is duplicated"):
+        odo.add_imu(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8))
+    odo.add_imu(0.01, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8))
+    with pytest.raises(InputError, match=r"flow time 0\.0 s is duplicated|before the previous"):
+        odo.add_flow(0.0, 0.1, 0.0, 0.4)
+    odo.add_flow(0.01, 0.1, 0.0, 0.4)
+    with pytest.raises(InputError, match=r"flow time 0\.01 s is duplicated"):
+        odo.add_flow(0.01, 0.1, 0.0, 0.4)
+    assert odo.count == 2
+
+
 def test_cli_refuses_a_split_in_one_line(log: Log, tmp_path: Path, capsys) -> None:
     d = tmp_path / "log"
     write_log_dir(_jump(log, 30.0, 3600.0), d)

@@ -166,6 +166,12 @@ class Odometer:
             raise InputError(
                 "Odometer", f"time {t!r} s is before the previous sample {self._t_last!r} s"
             )
+        if t == self._t_kind[kind]:
+            raise InputError(
+                "Odometer",
+                f"{S.EV_NAMES[kind]} time {t!r} s is duplicated: each stream's time must "
+                "strictly increase",
+            )
         for v in values:
             if not math.isfinite(v):
                 raise InputError("Odometer", f"non-finite value {v!r} at t = {t!r} s")
