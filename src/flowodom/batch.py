@@ -10,9 +10,10 @@ runs twice: online to collect the windows, then with the scale fitted from all o
 
 from __future__ import annotations
 
+import math
 import sys
 import warnings as _warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -26,9 +27,11 @@ from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, for_log
 from .errors import ConfigError, FlowodomWarning, InputError
 from .log import Log
-from .odometry import Payloads, Streams, payload_rows, rows_to_trajectory, run_streams
+from .merge import PASS_SAMPLES, Chunk, merge_streams
+from .odometry import Payloads, Streams, rows_to_trajectory
 from .quat import slerp_at
 from .start import (
+    StartInputs,
     initial_pose,
     initial_state,
     make_params,
@@ -160,6 +163,12 @@ def log_streams(log: Log) -> tuple[Streams, Payloads]:
     return times, (c(log.imu.gyro), c(log.imu.accel), c(flow), c(w_d), c(s_d))
 
 
+def _by_stream(times: Streams, data: Payloads) -> list[tuple[Array, tuple[Array, ...]]]:
+    """`log_streams`' tuples regrouped per stream: (times, payload tables), in kind order."""
+    gyro, accel, flow, wheels, flag = data
+    return list(zip(times, ((gyro, accel), (flow,), (wheels,), (flag,)), strict=True))
+
+
 def _with_reference_attitude(log: Log, flow: Array) -> Array:
     """The flow payload with the reference attitude slerped to each flow time in columns
     FLOW_REF_Q.. (`[reference] use_attitude`: the paper's INS-attitude runs)."""
@@ -171,16 +180,37 @@ def _with_reference_attitude(log: Log, flow: Array) -> Array:
     return np.ascontiguousarray(np.column_stack([flow, pad, q]))
 
 
-def _check_overlap(log: Log) -> None:
-    """Streams that do not overlap in time cannot be merged: a clock offset or wrong files."""
-    imu, flow = log.imu.t, log.flow.t
-    if flow[0] > imu[-1] or imu[0] > flow[-1]:
+def _check_overlap(source: str, imu: tuple[float, float], flow: tuple[float, float]) -> None:
+    """Streams that do not overlap in time (first and last times, s) cannot be merged: a clock
+    offset or wrong files."""
+    if flow[0] > imu[1] or imu[0] > flow[1]:
         raise InputError(
-            log.source,
-            f"the imu ({imu[0]:.6g} to {imu[-1]:.6g} s) and the flow ({flow[0]:.6g} to "
-            f"{flow[-1]:.6g} s) do not overlap in time: different clocks or different "
+            source,
+            f"the imu ({imu[0]:.6g} to {imu[1]:.6g} s) and the flow ({flow[0]:.6g} to "
+            f"{flow[1]:.6g} s) do not overlap in time: different clocks or different "
             "recordings",
         )
+
+
+def _setup(
+    log: Log, cfg: Config, calibration: Calibration | None
+) -> tuple[StartInputs, Array, Array]:
+    """The start inputs, initial state and parameter vector of a log (or of its head)."""
+    if cfg["flow"]["kind"] != log.flow.kind:
+        raise ConfigError(
+            f"{log.source}: the log's flow is {log.flow.kind} but flow.kind = "
+            f"{cfg['flow']['kind']!r} (set it to {log.flow.kind!r})"
+        )
+    in_window = start_window(cfg, log.imu.t)
+    start = start_inputs(cfg, log)
+    st = initial_state(initial_pose(cfg, start))
+    prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
+    return start, st, prm
+
+
+def _run_warnings(cfg: Config, start: StartInputs, st: Array, prm: Array) -> tuple[str, ...]:
+    n = int(st[S.NOUT])
+    return start_warnings(cfg, start) + gaps.warnings(st, prm) + scale.warnings(st, n)
 
 
 def _replay(
@@ -190,18 +220,10 @@ def _replay(
     progress: bool | None,
     batch: tuple[Calibration, Array, Array] | None = None,
 ) -> RunResult:
-    if cfg["flow"]["kind"] != log.flow.kind:
-        raise ConfigError(
-            f"{log.source}: the log's flow is {log.flow.kind} but flow.kind = "
-            f"{cfg['flow']['kind']!r} (set it to {log.flow.kind!r})"
-        )
-    _check_overlap(log)
+    span = (log.imu.t[0], log.imu.t[-1]), (log.flow.t[0], log.flow.t[-1])
+    _check_overlap(log.source, *span)
+    start, st, prm = _setup(log, cfg, calibration)
     times, data = log_streams(log)
-    in_window = start_window(cfg, log.imu.t)
-    start = start_inputs(cfg, log)
-    pose = initial_pose(cfg, start)
-    st = initial_state(pose)
-    prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
     if batch is not None:
         fit, heights, rates = batch
         scales = batch_scales(fit, log.flow.t, heights, prm, cfg["speed"]["condition"], rates)
@@ -209,28 +231,84 @@ def _replay(
         data = (data[0], data[1], flow, data[3], data[4])
     if cfg["reference"]["use_attitude"]:
         data = (data[0], data[1], _with_reference_attitude(log, data[2]), data[3], data[4])
-    out = np.empty((len(log.flow.t), S.OUT_WIDTH))
-    win = np.empty((int((log.t_end - log.t_start) / cfg["online"]["window_s"]) + 2, S.REC_SIZE))
-    cursor = np.zeros(4, dtype=np.int64)
-    rows = payload_rows()
+    chunks = [[(t, tables, 0)] if len(t) else [] for t, tables in _by_stream(times, data)]
+    streams = (log.wheels, log.stationary)
+    origins = [
+        log.imu.origin,
+        log.flow.origin,
+        *(s.origin if s else log.imu.origin for s in streams),
+    ]
+    parts: list[Array] = []
     total = sum(len(t) for t in times)
     show = sys.stderr.isatty() and sys.stdout.isatty() if progress is None else progress
-    chunk = 1 << 18
-    if show and total > 4 * chunk:
+    window_s = cfg["online"]["window_s"]
+    if show and total > 4 * PASS_SAMPLES:
         from tqdm import tqdm
 
         with tqdm(total=total, unit="sample", unit_scale=True, leave=False) as bar:
-            while st[S.GAP_STOP] == 0.0 and (
-                n := run_streams(times, data, cursor, chunk, st, prm, out, win, rows)
-            ):
-                bar.update(n)
+            windows = merge_streams(chunks, origins, st, prm, window_s, parts.append, bar)
     else:
-        run_streams(times, data, cursor, total, st, prm, out, win, rows)
-    split = gaps.refused(st, prm)
-    if split is not None:
-        stream = log.imu if split[0] == "imu" else log.flow
-        raise stream.origin.error(split[2], int(cursor[S.EV_NAMES.index(split[0])]), "t")
-    n = int(st[S.NOUT])
-    windows = online.Windows(win[: min(int(st[S.ONLINE_NWIN]), len(win))])
-    warned = start_warnings(cfg, start) + gaps.warnings(st, prm) + scale.warnings(st, n)
-    return RunResult(rows_to_trajectory(out[:n]), windows, warned, cfg)
+        windows = merge_streams(chunks, origins, st, prm, window_s, parts.append)
+    # One part unless a stream's chunk ended early (none here): the trajectory views it.
+    out = parts[0] if len(parts) == 1 else np.concatenate(parts or [np.empty((0, S.OUT_WIDTH))])
+    return RunResult(rows_to_trajectory(out), windows, _run_warnings(cfg, start, st, prm), cfg)
+
+
+@dataclass(frozen=True)
+class ChunkedRun:
+    """A run in chunks (`run_chunks`): its poses went to `emit`; how many, the first and last
+    pose's times (s), every calibration window's verdict, the warnings, the configuration."""
+
+    rows: int
+    t_first: float
+    t_last: float
+    windows: online.Windows
+    warnings: tuple[str, ...]
+    config: Config
+
+
+def run_chunks(
+    head: Log,
+    chunks: Sequence[Iterable[Chunk]],
+    emit: Callable[[Array], None],
+    config: ConfigLayer | Sequence[ConfigLayer] | None = None,
+    *,
+    sets: Iterable[str] = (),
+    calibration: Calibration | None = None,
+) -> ChunkedRun:
+    """`run` on a log too long to hold, with the same numbers: `head` is its start (the first
+    chunks, the reference, the meta: the configuration and the start pose come from it as
+    `run` takes them from the whole log), `chunks` its streams (imu, flow, wheels, stationary)
+    chunk by chunk (`merge.Chunk`, validated, each stream's times increasing across its
+    chunks), and each block of output rows (`state.OUT_*`) goes to `emit` as it is made.
+    `[speed] scale = batch`, `reference.use_attitude` and `initial.time_s` need the whole log
+    first: ConfigError."""
+    cfg = for_log(head, config, sets)
+    for key, off in (("speed.scale", "batch"), ("reference.use_attitude", True)):
+        section, name = key.split(".")
+        if cfg[section][name] == off:
+            raise ConfigError(f"{key} = {off!r} needs the whole log: run() it")
+    if math.isfinite(cfg["initial"]["time_s"]):
+        raise ConfigError("initial.time_s needs the whole log: run() it")
+    start, st, prm = _setup(head, cfg, _calibration(head, cfg, calibration))
+    spans = [[math.inf, -math.inf], [math.inf, -math.inf]]
+    made = [0, math.nan, math.nan]
+
+    def spanned(k: int) -> Iterator[Chunk]:
+        for chunk in chunks[k]:
+            spans[k][0] = min(spans[k][0], chunk[0][0])
+            spans[k][1] = chunk[0][-1]
+            yield chunk
+
+    def counted(rows: Array) -> None:
+        made[0] += len(rows)
+        made[1] = rows[0, S.OUT_T] if made[0] == len(rows) else made[1]
+        made[2] = rows[-1, S.OUT_T]
+        emit(rows)
+
+    streams = [spanned(0), spanned(1), *chunks[2:]]
+    origins = [head.imu.origin, head.flow.origin, head.imu.origin, head.imu.origin]
+    windows = merge_streams(streams, origins, st, prm, cfg["online"]["window_s"], counted)
+    _check_overlap(head.source, (spans[0][0], spans[0][1]), (spans[1][0], spans[1][1]))
+    warned = _run_warnings(cfg, start, st, prm)
+    return ChunkedRun(int(made[0]), made[1], made[2], windows, warned, cfg)

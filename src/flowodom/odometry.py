@@ -232,6 +232,7 @@ def run_streams(
     data: Payloads,
     cursor: NDArray[np.int64],
     limit: int,
+    t_stop: float,
     st: Array,
     prm: Array,
     out: Array,
@@ -239,10 +240,11 @@ def run_streams(
     rows: Array,
 ) -> int:
     """Batch: `step` over up to `limit` samples of the four time-sorted streams (imu, flow,
-    wheels, stationary), merged in time order with ties in that order. `cursor` holds each
-    stream's next index and is advanced in place; returns the number of samples consumed.
-    Calibration window verdicts go to the rows of `win` (S.REC_SIZE wide). `rows` is
-    (4, S.EVENT_WIDTH) scratch, NaN-filled by `payload_rows`."""
+    wheels, stationary) up to time `t_stop` (s, inclusive), merged in time order with ties in
+    that order. `cursor` holds each stream's next index (advanced in place), then the number
+    of the output row out[0] and of the window win[0] (a log run in chunks: `batch`); returns
+    the number of samples consumed. Calibration window verdicts go to the rows of `win`
+    (S.REC_SIZE wide). `rows` is (4, S.EVENT_WIDTH) scratch, NaN-filled by `payload_rows`."""
     # One payload row per stream: a stream always fills the same columns, so the rest stay
     # NaN without resetting; no per-sample views of the payload tables.
     r0, r1, r2, r3 = rows[0], rows[1], rows[2], rows[3]
@@ -265,7 +267,7 @@ def run_streams(
         if i3 < n3 and times[3][i3] < t:
             t = times[3][i3]
             kind = 3
-        if kind < 0:
+        if kind < 0 or t > t_stop:
             break
         i = cursor[kind]
         # A separate row array per stream, chosen by branch: indexing a 2-D table by kind
@@ -281,11 +283,11 @@ def run_streams(
             d = flow if kind == S.EV_FLOW else wheels if kind == S.EV_WHEELS else flag
             for c in range(d.shape[1]):
                 row[c] = d[i, c]
-        nwin = int(st[S.ONLINE_NWIN])
-        step(kind, t, row, st, prm, out, int(st[S.NOUT]))
+        nwin = int(st[S.ONLINE_NWIN]) - cursor[5]
+        step(kind, t, row, st, prm, out, int(st[S.NOUT]) - cursor[4])
         if st[S.GAP_STOP] > 0.0:
             break  # a split refused: cursor[kind] is the sample that ends it
-        if st[S.ONLINE_NWIN] > nwin and nwin < len(win):
+        if st[S.ONLINE_NWIN] - cursor[5] > nwin and nwin < len(win):
             for c in range(S.REC_SIZE):
                 win[nwin, c] = st[S.ONLINE_LAST + c]
         cursor[kind] = i + 1
@@ -307,8 +309,9 @@ def preload() -> None:
     run_streams(
         (t, t, t, t),
         (d, d, d, d, d),
-        np.zeros(4, dtype=np.int64),
+        np.zeros(6, dtype=np.int64),
         0,
+        np.inf,
         st,
         np.zeros(P.SIZE),
         np.empty((0, S.OUT_WIDTH)),

@@ -1,0 +1,112 @@
+"""A log run in chunks (`batch.run_chunks`, `merge`) gives the whole log's numbers, wherever
+the chunks are cut: at equal times across streams, one sample long, inside a gap, with the
+wheels' chunks far from the others'."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from flowodom import run
+from flowodom import state as S
+from flowodom.batch import log_streams, run_chunks
+from flowodom.errors import FlowodomWarning, InputError
+from flowodom.log import Log, WheelStream
+from synth import planar_log
+
+SETS = ("speed.scale=online", "online.window_s=2")
+
+
+@pytest.fixture(scope="module")
+def log() -> Log:
+    base = planar_log(duration=40.0, speed=lambda t: 0.3 + 0.1 * np.sin(0.2 * t), yaw_rate=0.03)
+    tw = np.arange(0.004, 40.0, 1 / 20)
+    speed = 0.3 + 0.1 * np.sin(0.2 * tw)
+    wheels = WheelStream(tw, np.column_stack([speed * 1.02, speed * 0.98]), ("l", "r"))
+    # A flow gap, so that a cut can fall inside it.
+    keep = (base.flow.t < 20.0) | (base.flow.t > 22.0)
+    f = base.flow
+    flow = replace(f, t=f.t[keep], v=f.v[keep], height=f.height[keep], quality=f.quality[keep])
+    return replace(base, flow=flow, wheels=wheels).validate()
+
+
+def _chunks(log: Log, cuts: list[list[int]]) -> list[list[tuple]]:
+    times, data = log_streams(log)
+    tables = [(data[0], data[1]), (data[2],), (data[3],), (data[4],)]
+    out = []
+    for t, tabs, at in zip(times, tables, cuts, strict=True):
+        edges = [0, *sorted(set(at)), len(t)]
+        out.append(
+            [
+                (t[a:b], tuple(np.ascontiguousarray(x[a:b]) for x in tabs), a)
+                for a, b in zip(edges, edges[1:], strict=False)
+                if b > a
+            ]
+        )
+    return out
+
+
+def _run_chunked(log: Log, cuts: list[list[int]], *sets: str) -> tuple[np.ndarray, object]:
+    rows: list[np.ndarray] = []
+    head = replace(log, imu=_head(log.imu, 2000), flow=_head(log.flow, 1000), wheels=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        res = run_chunks(head, _chunks(log, cuts), rows.append, sets=(*SETS, *sets))
+    return np.concatenate(rows), res
+
+
+def _head(s, n):  # type: ignore[no-untyped-def]
+    names = ("t", "gyro", "accel", "v", "height", "quality")
+    return replace(s, **{k: getattr(s, k)[:n] for k in names if hasattr(s, k)})
+
+
+def _awkward(log: Log) -> list[list[int]]:
+    ti, tf = log.imu.t, log.flow.t
+    rng = np.random.default_rng(1)
+    imu_cuts = list(rng.integers(1, len(ti) - 1, 7))
+    flow_cuts = list(rng.integers(1, len(tf) - 1, 7))
+    # An IMU and a flow chunk ending at the same time: the IMU sample goes first either way.
+    same = np.intersect1d(np.round(ti, 9), np.round(tf, 9))
+    if same.size:
+        imu_cuts.append(int(np.searchsorted(ti, same[0] - 1e-12)) + 1)
+        flow_cuts.append(int(np.searchsorted(tf, same[0] - 1e-12)) + 1)
+    # One-sample chunks, a cut inside the flow gap, and the wheels' cuts far from the rest.
+    imu_cuts += [100, 101, 102]
+    flow_cuts += [int(np.searchsorted(tf, 20.0)), 50, 51]
+    wheel_cuts = [1, 2, 700]
+    return [imu_cuts, flow_cuts, wheel_cuts, []]
+
+
+def test_chunks_give_the_whole_runs_numbers(log: Log) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        whole = run(log, sets=SETS)
+    rows, res = _run_chunked(log, _awkward(log))
+    tr = whole.trajectory
+    assert res.rows == len(tr) == len(rows)  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(rows[:, S.OUT_T], tr.t)
+    np.testing.assert_allclose(rows[:, S.OUT_POS : S.OUT_POS + 3], tr.position, atol=1e-9)
+    np.testing.assert_allclose(rows[:, S.OUT_COV : S.OUT_COV + 21], tr.cov_upper, atol=1e-12)
+    assert np.count_nonzero(rows[:, S.OUT_GAP]) == 1  # the flow gap, marked once
+    windows = res.windows  # type: ignore[attr-defined]
+    assert len(windows) == len(whole.windows) > 5
+    np.testing.assert_array_equal(windows.columns()["scale"], whole.windows.columns()["scale"])
+    assert res.warnings == whole.warnings  # type: ignore[attr-defined]
+    assert (res.t_first, res.t_last) == (tr.t[0], tr.t[-1])  # type: ignore[attr-defined]
+
+
+def test_a_split_in_a_later_chunk_names_its_row(log: Log) -> None:
+    ti = log.imu.t.copy()
+    ti[5000:] += 1000.0
+    jumped = replace(log, imu=replace(log.imu, t=ti))
+    with pytest.raises(InputError, match="sample 5000, field 't': imu time 1025"):
+        _run_chunked(jumped, [[3000, 4999], [], [], []])
+
+
+def test_streams_that_do_not_overlap_are_refused_in_chunks(log: Log) -> None:
+    late = replace(log, flow=replace(log.flow, t=log.flow.t + 100.0), wheels=None)
+    with pytest.raises(InputError, match="do not overlap"):
+        _run_chunked(late, [[3000], [500], [], []])
