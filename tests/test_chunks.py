@@ -110,3 +110,43 @@ def test_streams_that_do_not_overlap_are_refused_in_chunks(log: Log) -> None:
     late = replace(log, flow=replace(log.flow, t=log.flow.t + 100.0), wheels=None)
     with pytest.raises(InputError, match="do not overlap"):
         _run_chunked(late, [[3000], [500], [], []])
+
+
+def test_a_csv_log_read_in_chunks_gives_the_whole_runs_numbers(log: Log, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from flowodom.io import read_log_dir, write_log_dir
+    from flowodom.io.logdir import read_log_dir_chunks
+
+    d = tmp_path / "log"
+    write_log_dir(log, d)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        whole = run(read_log_dir(d), sets=SETS)
+        head, chunks = read_log_dir_chunks(d, rows=777)  # chunks end anywhere in each file
+        rows: list[np.ndarray] = []
+        res = run_chunks(head, chunks, rows.append, sets=SETS)
+    out = np.concatenate(rows)
+    tr = whole.trajectory
+    assert len(out) == len(tr) and len(rows) > 4
+    np.testing.assert_allclose(out[:, S.OUT_POS : S.OUT_POS + 3], tr.position, atol=1e-9)
+    np.testing.assert_allclose(out[:, S.OUT_COV : S.OUT_COV + 21], tr.cov_upper, atol=1e-12)
+    assert res.warnings == whole.warnings and len(res.windows) == len(whole.windows)
+
+
+def test_a_bad_row_in_a_later_chunk_is_named(log: Log, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from flowodom.io import write_log_dir
+    from flowodom.io.logdir import read_log_dir_chunks
+
+    d = tmp_path / "log"
+    write_log_dir(log, d)
+    lines = (d / "imu.csv").read_text().splitlines()
+    t_prev = lines[5001].split(",")[0]
+    lines[5002] = ",".join([t_prev, *lines[5002].split(",")[1:]])  # line 5003 repeats 5002's t
+    (d / "imu.csv").write_text("\n".join(lines) + "\n")
+    head, chunks = read_log_dir_chunks(d, rows=1000)
+    with pytest.raises(InputError, match=r"imu\.csv, row 5003, field 't': time .* is duplicated"):
+        run_chunks(head, chunks, lambda rows: None, sets=SETS)
+    lines[5002] = lines[5002].replace(",", ",x", 1)  # a non-numeric cell: located by the scan
+    (d / "imu.csv").write_text("\n".join(lines) + "\n")
+    head, chunks = read_log_dir_chunks(d, rows=1000)
+    with pytest.raises(InputError, match=r"row 5003, field 'gx': non-numeric"):
+        run_chunks(head, chunks, lambda rows: None, sets=SETS)

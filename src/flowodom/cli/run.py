@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import math
 import threading
 from pathlib import Path
+from typing import Any
 
+from ..config import Config, for_log
+from ..errors import InputError
 from ..io import READS
 from ..io.trajfile import FORMATS, format_for
+from ..log import Log
 from .common import add_config_options, add_input_options, compile_notice, load, warn
 from .progress import Steps
 
@@ -54,34 +59,75 @@ def main(args: argparse.Namespace) -> int:
     # while the files are parsed: pyarrow reads without the GIL; together they are a second.
     loader = threading.Thread(target=_load_compiled, daemon=True)
     loader.start()
+    fmt = args.format or format_for(args.output)
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
-        log, cfg = load(args, args.log)
-        steps.begin("loading the estimator")
-        loader.join()
-        from ..batch import run
-        from ..io import write_trajectory
-        from ..io.tables import write_table
+        chunked = _chunked(args, fmt)
+        if chunked is not None:
+            steps.begin("loading the estimator")
+            loader.join()
+            steps.begin(f"dead reckoning {args.log} -> {args.output}")
+            result = _run_chunked(args, *chunked)
+            poses, t_first, t_last = result.rows, result.t_first, result.t_last
+        else:
+            log, cfg = load(args, args.log)
+            steps.begin("loading the estimator")
+            loader.join()
+            from ..batch import run
+            from ..io import write_trajectory
 
-        steps.begin("dead reckoning")
-        result = run(log, cfg)
-        traj = result.trajectory
-        steps.begin(f"writing {args.output}")
-        noise = cfg["noise"]
-        write_trajectory(
-            traj,
-            args.output,
-            args.format or format_for(args.output),
-            speed_density=noise["speed_density"],
-            gyro_density=noise["gyro_density"],
-        )
+            steps.begin("dead reckoning")
+            result = run(log, cfg)
+            traj = result.trajectory
+            steps.begin(f"writing {args.output}")
+            noise = cfg["noise"]
+            write_trajectory(
+                traj,
+                args.output,
+                fmt,
+                speed_density=noise["speed_density"],
+                gyro_density=noise["gyro_density"],
+            )
+            poses, t_first, t_last = len(traj), traj.t[0], traj.t[-1]
     for message in result.warnings:
         warn(message)
-    print(f"{len(traj)} poses over {traj.t[-1] - traj.t[0]:.1f} s -> {args.output}")
+    print(f"{poses} poses over {t_last - t_first:.1f} s -> {args.output}")
     # Without wheels every window is refused for want of data: nothing worth a file.
-    if len(result.windows) and (log.wheels is not None or args.windows):
+    has_wheels = (Path(args.log) / "wheels.csv").is_file() if chunked else log.wheels is not None
+    if len(result.windows) and (has_wheels or args.windows):
+        from ..io.tables import write_table
+
         windows = args.windows or str(Path(args.output).parent / "calibration_windows.csv")
         write_table(windows, result.windows.columns())
         n_ok = int(result.windows.accepted.sum())
         print(f"{n_ok} of {len(result.windows)} calibration windows accepted -> {windows}")
     return 0
+
+
+def _chunked(args: argparse.Namespace, fmt: str) -> tuple[Log, list[Any], Config] | None:
+    """A CSV log directory's head, chunks and configuration when the run can go chunk by
+    chunk into a CSV trajectory (bounded memory on a day-long log), else None."""
+    from ..io.logdir import chunkable, read_log_dir_chunks
+
+    if fmt != "csv" or str(args.output).endswith(".parquet") or not chunkable(args.log):
+        return None
+    head, chunks = read_log_dir_chunks(args.log)
+    cfg = for_log(head, args.config, args.set)
+    whole = (
+        cfg["speed"]["scale"] == "batch"
+        or cfg["reference"]["use_attitude"]
+        or math.isfinite(cfg["initial"]["time_s"])
+    )
+    return None if whole else (head, chunks, cfg)
+
+
+def _run_chunked(args: argparse.Namespace, head: Log, chunks: list[Any], cfg: Config) -> Any:
+    from ..batch import run_chunks
+    from ..io.trajfile import csv_writer
+    from ..odometry import rows_to_trajectory
+
+    with csv_writer(args.output) as write:
+        result = run_chunks(head, chunks, lambda rows: write(rows_to_trajectory(rows)), cfg)
+        if not result.rows:
+            raise InputError(args.log, "no flow sample was used: no pose to write")
+    return result

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import itertools
+import queue
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +25,7 @@ from ..log import (
     WheelStream,
 )
 from .recording import Recording
-from .tables import Columns, read_table, write_table
+from .tables import Columns, read_table, read_table_chunks, write_table
 
 
 def _find(d: Path, stem: str) -> Path | None:
@@ -171,3 +175,134 @@ def write_log_dir(log: Log | Recording, path: str | Path) -> None:
     if log.meta:
         text = tomli_w.dumps(log.meta)
         write_atomic_text(d / "meta.toml", lambda fh: print(text, end="", file=fh))
+
+
+# One chunk of a stream as `batch.run_chunks` takes it: times, payload tables, first index.
+Chunk = tuple[np.ndarray, tuple[np.ndarray, ...], int]
+CHUNK_ROWS = 1 << 16  # rows per chunk: a few MB of samples per stream, whatever the length
+
+
+def chunkable(path: str | Path) -> bool:
+    """Whether `read_log_dir_chunks` reads this input: a directory of CSV tables."""
+    d = Path(path)
+    return (
+        d.is_dir()
+        and (d / "imu.csv").is_file()
+        and (d / "flow.csv").is_file()
+        and not any((d / f"{s}.parquet").exists() for s in _STREAMS)
+    )
+
+
+_STREAMS = ("imu", "flow", "wheels", "stationary", "reference")
+
+
+def read_log_dir_chunks(
+    path: str | Path, rows: int = CHUNK_ROWS
+) -> tuple[Log, list[Iterator[Chunk]]]:
+    """A CSV log directory read in chunks of about `rows` rows, for a log too long to hold:
+    the log's head (the first chunk of each stream, the whole reference, meta.toml) and each
+    stream's chunks (imu, flow, wheels, stationary; `batch.run_chunks`), read as they are
+    taken. Every chunk is validated as `read_log_dir` validates the whole stream (the unit
+    checks on medians look at each chunk), and each stream's time must increase across them."""
+    d = Path(path)
+    meta: dict[str, Any] = {}
+    if (d / "meta.toml").exists():
+        try:
+            meta = read_toml(d / "meta.toml")
+        except ConfigError as e:
+            raise InputError(str(d / "meta.toml"), str(e)) from None
+    kind = str(meta.get("flow", {}).get("kind", "metric"))
+    vcols = ("vx", "vy") if kind == "metric" else ("wx", "wy")
+
+    def imu(c: Columns, o: Origin) -> tuple[ImuStream, tuple[np.ndarray, ...]]:
+        s = ImuStream(c["t"], _stack(c, ("gx", "gy", "gz")), _stack(c, ("ax", "ay", "az")), o)
+        return s, (s.gyro, s.accel)
+
+    def flow(c: Columns, o: Origin) -> tuple[FlowStream, tuple[np.ndarray, ...]]:
+        q = c["quality"] if "quality" in c else np.full(len(c["t"]), np.nan)
+        s = FlowStream(c["t"], _stack(c, vcols), c["height"], q, kind=kind, origin=o)
+        return s, (np.column_stack([s.v, s.height, s.quality]),)
+
+    def wheels(c: Columns, o: Origin) -> tuple[WheelStream, tuple[np.ndarray, ...]]:
+        names = tuple(n for n in c if n != "t")
+        speed = _stack(c, names) if names else np.zeros((len(c["t"]), 0))
+        s = WheelStream(c["t"], speed, names, o)
+        return s, (s.speed,)
+
+    def flags(c: Columns, o: Origin) -> tuple[StationaryStream, tuple[np.ndarray, ...]]:
+        f = c["stationary"]
+        bad = np.flatnonzero((f != 0) & (f != 1))
+        if bad.size:
+            raise o.error(f"must be 0 or 1, got {f[bad[0]]!r}", int(bad[0]), "stationary")
+        s = StationaryStream(c["t"], f.astype(bool), o)
+        return s, (np.ascontiguousarray(f[:, None]),)
+
+    specs = (
+        ("imu", ("t", "gx", "gy", "gz", "ax", "ay", "az"), imu),
+        ("flow", ("t", *vcols, "height"), flow),
+        ("wheels", ("t",), wheels),
+        ("stationary", ("t", "stationary"), flags),
+    )
+    heads: list[Any] = []
+    chunks: list[Iterator[Chunk]] = []
+    for stem, required, make in specs:
+        p = d / f"{stem}.csv"
+        if not p.is_file():
+            heads.append(None)
+            chunks.append(iter(()))
+            continue
+        it = _ahead(_stream_chunks(p, required, make, rows))
+        first = next(it)
+        heads.append(first[0])
+        chunks.append(itertools.chain([first[1]], (c for _, c in it)))
+    reference = (
+        read_reference_table(d / "reference.csv") if (d / "reference.csv").is_file() else None
+    )
+    head = Log(heads[0], heads[1], None, None, reference, meta, source=str(d)).validate()
+    return head, chunks
+
+
+def _ahead(chunks: Iterator[Any]) -> Iterator[Any]:
+    """`chunks` read one ahead in a thread, so that parsing the next chunk (pyarrow, without
+    the GIL) overlaps dead-reckoning the last; an error is raised where it would have been."""
+    q: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=1)
+
+    def fill() -> None:
+        try:
+            for chunk in chunks:
+                q.put((True, chunk))
+            q.put((False, None))
+        except BaseException as e:  # handed to the consumer
+            q.put((False, e))
+
+    threading.Thread(target=fill, name="flowodom-read", daemon=True).start()
+    while True:
+        ok, item = q.get()
+        if not ok:
+            if item is not None:
+                raise item
+            return
+        yield item
+
+
+def _stream_chunks(
+    path: Path, required: tuple[str, ...], make: Any, rows: int
+) -> Iterator[tuple[Any, Chunk]]:
+    """The validated chunks of one stream's CSV file, with the stream object of each."""
+    last = -np.inf
+    for first, cols in read_table_chunks(path, required, rows):
+        stream, tables = make(cols, Origin(str(path), "row", 2 + first))
+        stream.validate()
+        t = stream.t
+        if not t[0] > last:
+            t0 = float(t[0])
+            what = "duplicated" if t0 == last else "decreasing"
+            raise stream.origin.error(
+                f"time {t0!r} s is {what} (previous {last!r} s): time must strictly increase",
+                0,
+                "t",
+            )
+        last = float(t[-1])
+        # Writeable, C-ordered: the one array type the compiled merge is specialised for.
+        t = np.require(t, np.float64, ["C", "W"])
+        yield stream, (t, tuple(np.require(x, np.float64, ["C", "W"]) for x in tables), first)

@@ -102,6 +102,60 @@ def _read_csv(
     return cols if keep is None else {n: v for n, v in cols.items() if n in keep}
 
 
+def read_table_chunks(
+    path: Path, required: tuple[str, ...], rows: int
+) -> Iterator[tuple[int, Columns]]:
+    """A CSV file's numeric columns in chunks of roughly `rows` rows (at least one chunk),
+    each with the index of its first row: for files too long to hold. Errors as
+    `read_table`'s."""
+    if not path.exists():
+        raise InputError(str(path), "file not found")
+    names = _header(path)
+    missing = [c for c in required if c not in names]
+    if missing:
+        raise InputError(
+            str(path), f"missing column(s) {', '.join(missing)} (has: {', '.join(names)})"
+        )
+    _check_complete_last_line(path)
+    read = pacsv.ReadOptions(column_names=names)
+    convert = pacsv.ConvertOptions(
+        column_types={n: pa.float64() for n in names}, strings_can_be_null=False
+    )
+    # Blocks of whole lines, each parsed as one table on every core: pyarrow's own streaming
+    # reader parses far ahead of what is taken (half a file held before the first chunk).
+    block = max(rows * 100, 1 << 14)  # bytes: a sensor row is some 100 characters
+    first = 0
+    with path.open("rb") as f:
+        f.readline()
+        rest = b""
+        while data := f.read(block):
+            buf = rest + data
+            cut = buf.rfind(b"\n") + 1
+            buf, rest = buf[:cut], buf[cut:]
+            if buf:
+                cols = _parse_block(path, names, buf, read, convert)
+                yield first, cols
+                first += len(cols[names[0]])
+    if first == 0:
+        raise InputError(str(path), "table has no data rows")
+
+
+def _parse_block(
+    path: Path,
+    names: list[str],
+    buf: bytes,
+    read: pacsv.ReadOptions,
+    convert: pacsv.ConvertOptions,
+) -> Columns:
+    try:
+        table = pacsv.read_csv(pa.py_buffer(buf), read_options=read, convert_options=convert)
+    except pa.ArrowInvalid:
+        # The fast reader failed; scan slowly to say exactly which line and field is wrong.
+        _scan_csv(path, names, ())
+        raise InputError(str(path), "not a readable CSV table") from None
+    return {n: table.column(n).to_numpy() for n in names}
+
+
 def _header(path: Path) -> list[str]:
     """The column names of a CSV file's header line, each once."""
     try:

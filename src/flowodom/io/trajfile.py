@@ -9,16 +9,21 @@ from its content, whatever its name (TUM files often end in .txt).
 
 from __future__ import annotations
 
+import queue
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..atomic import write_atomic_text
+from ..atomic import atomic_path, write_atomic_text
 from ..errors import InputError
 from ..log import Origin
 from ..trajectory import Trajectory
-from .tables import read_table, write_table
+from .tables import csv_rows, read_table, write_table
 
 Array = NDArray[np.float64]
 
@@ -38,11 +43,60 @@ def write_csv(traj: Trajectory, path: str | Path) -> None:
     float32's 7 significant digits (1e-7 rad of attitude), in a fraction of the time
     shortest-representation formatting takes.
     """
+    full, names, parts = _csv_columns(traj)
+    write_table(path, full, (names, parts))
+
+
+def _csv_columns(traj: Trajectory) -> tuple[dict[str, Array], list[str], list[Array]]:
+    """The CSV's full-precision columns, then the names and arrays of the float32 ones."""
     cols = traj.columns()
     full = {k: cols.pop(k) for k in ("t", "x", "y", "z")}
     extras = [k for k in cols if k in traj.extra]
     parts = [traj.quat_wxyz, traj.rpy, traj.speed, traj.cov_upper, *(cols[k] for k in extras)]
-    write_table(path, full, (list(cols), parts))
+    return full, list(cols), parts
+
+
+@contextmanager
+def csv_writer(path: str | Path) -> Iterator[Callable[[Trajectory], None]]:
+    """Write a trajectory CSV block by block, as `write_csv` writes it whole (a run too long
+    to hold: `flowodom run` on a day-long log): yields `write(traj)` for each block in order
+    (the blocks are formatted and written in a thread while the caller makes the next one;
+    it must not change them); the file appears, atomically, when the block ends, and never
+    on an error."""
+    blocks: queue.Queue[Trajectory | None] = queue.Queue(maxsize=1)
+    failed: list[BaseException] = []
+
+    def drain(f: BinaryIO) -> None:
+        header = True
+        while (traj := blocks.get()) is not None:
+            if failed:
+                continue
+            try:
+                full, names, parts = _csv_columns(traj)
+                if header:
+                    f.write((",".join([*full, *names]) + "\n").encode())
+                    header = False
+                tail = [p[:, None] if p.ndim == 1 else p for p in parts]
+                f.write(csv_rows(full, np.concatenate(tail, axis=1, dtype=np.float32)))
+            except BaseException as e:  # re-raised in the caller's thread
+                failed.append(e)
+
+    with atomic_path(path) as tmp, tmp.open("wb") as f:
+        thread = threading.Thread(target=drain, args=(f,), name="flowodom-csv", daemon=True)
+        thread.start()
+
+        def write(traj: Trajectory) -> None:
+            if failed:
+                raise failed[0]
+            blocks.put(traj)
+
+        try:
+            yield write
+        finally:
+            blocks.put(None)
+            thread.join()
+        if failed:
+            raise failed[0]
 
 
 def write_tum(traj: Trajectory, path: str | Path) -> None:
