@@ -179,7 +179,7 @@ def write_log_dir(log: Log | Recording, path: str | Path) -> None:
 
 # One chunk of a stream as `batch.run_chunks` takes it: times, payload tables, first index.
 Chunk = tuple[np.ndarray, tuple[np.ndarray, ...], int]
-CHUNK_ROWS = 1 << 16  # rows per chunk: a few MB of samples per stream, whatever the length
+CHUNK_ROWS = 1 << 14  # rows per chunk: a few MB of samples per stream, whatever the length
 
 
 def chunkable(path: str | Path) -> bool:
