@@ -117,11 +117,13 @@ def test_byte_order_mark_is_accepted(logdir, tmp_path) -> None:
 
 
 def test_numbers_print_as_numbers(logdir, tmp_path, capsys) -> None:
-    cell = (logdir / "flow.csv").read_text().splitlines()[4].split(",")[0]
+    original = (logdir / "flow.csv").read_text()
+    cell = original.splitlines()[4].split(",")[0]
     set_column(logdir / "flow.csv", "t", cell, line=6)
     err = fails(capsys, "run", logdir, "-o", tmp_path / "o.csv")
     t = repr(float(cell))
     assert f"flow.csv, row 6, field 't': time {t} s is duplicated (previous {t} s)" in err
+    (logdir / "flow.csv").write_text(original)  # one error at a time: which comes first is not
     (logdir / "stationary.csv").write_text("t,stationary\n0.0,2\n")
     err = fails(capsys, "run", logdir, "-o", tmp_path / "o.csv")
     assert "stationary.csv, row 2, field 'stationary': must be 0 or 1, got 2" in err

@@ -75,7 +75,7 @@ def test_full_disk_leaves_no_partial_file(logdir, tmp_path, capsys, monkeypatch)
     out = tmp_path / "out"
     err = fails(capsys, "run", logdir, "-o", out / "traj.csv")
     assert "traj.csv: cannot write: No space left on device" in err
-    assert os.listdir(out) == []  # neither the file nor its temporary
+    assert not out.exists()  # neither the file nor its temporary, nor the directory made for it
 
 
 def test_output_error_is_an_os_error_for_callers_that_shrug_off_a_failed_write(tmp_path) -> None:

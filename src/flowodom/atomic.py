@@ -105,18 +105,28 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     OutputError naming `path`.
     """
     target = file_target(path)
+    # The directories this creates, deepest first: a failure removes them again, so a run
+    # written as it goes (a day-long log in blocks) leaves nothing behind either.
+    created = [d for d in (target.parent, *target.parent.parents) if not d.exists()]
     with reported(path):
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
         os.close(fd)
+        done = False
         try:
             yield Path(tmp)
             # mkstemp makes the file private (0600); give it the mode a plain open() would.
             os.chmod(tmp, 0o666 & ~_UMASK)
             os.replace(tmp, target)
+            done = True
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)
+            for d in created if not done else ():
+                try:
+                    d.rmdir()
+                except OSError:  # not empty: something else was put there meanwhile
+                    break
 
 
 def write_atomic_text(path: str | Path, write: Callable[[IO[str]], None]) -> None:

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from . import gaps
 from . import state as S
 from .calibration import online, scale
 from .calibration.curves import Calibration, load_calibration
@@ -224,6 +225,7 @@ class Odometer:
                 raise InputError("Odometer", f"non-finite value {float(v)!r} at t = {t!r} s")
         for bound, part, names in checks:
             bound.check_sample(values[part], names, "Odometer")
+        previous = self._t_last, self._t_stream[kind]
         self._t_last = t
         self._t_stream[kind] = t
         row = self._row
@@ -244,7 +246,11 @@ class Odometer:
             for kind_p, t_p, row_p in pending:
                 wrote = self._step(kind_p, t_p, row_p) or wrote
             return wrote
-        return self._step(kind, t, row)
+        try:
+            return self._step(kind, t, row)
+        except InputError:
+            self._t_last, self._t_stream[kind] = previous  # refused: as if never fed
+            raise
 
     def _step(self, kind: int, t: float, row: Array) -> bool:
         assert self._st is not None
@@ -255,6 +261,11 @@ class Odometer:
             self._out = np.concatenate([self._out, np.empty_like(self._out)])
         nwin = self._st[S.ONLINE_NWIN]
         wrote = bool(step(kind, t, row, self._st, self._prm, self._out, k))
+        split = gaps.refused(self._st, self._prm)
+        if split is not None:
+            # The sample was not processed (the state is as before it): refuse it alone.
+            self._st[S.GAP_STOP] = 0.0
+            raise InputError("Odometer", split[2])
         if self._st[S.ONLINE_NWIN] > nwin:
             self._windows.append(self._st[S.ONLINE_LAST : S.ONLINE_LAST + S.REC_SIZE].copy())
         return wrote
@@ -307,7 +318,7 @@ class Odometer:
         st = self._st.copy()
         grow_covariance(st, self._prm, t)
         out = np.empty((1, S.OUT_WIDTH))
-        write_row(st, pose.t, out, 0)
+        write_row(st, self._prm, pose.t, out, 0)
         return Pose.from_row(out[0])
 
     @property
@@ -339,9 +350,10 @@ class Odometer:
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        """Calibration fallbacks so far, as messages (empty when none)."""
-        n = 0 if self._st is None else int(self._st[S.NOUT])
-        return () if self._st is None else scale.warnings(self._st, n)
+        """Gaps and calibration fallbacks so far, as messages (empty when none)."""
+        if self._st is None:
+            return ()
+        return gaps.warnings(self._st, self._prm) + scale.warnings(self._st, self.count)
 
     def trajectory(self) -> Trajectory:
         """The poses kept (`history`): every pose so far with history=None, else the last

@@ -13,10 +13,10 @@ import numpy as np
 
 from ..atomic import writable_target
 from ..config import Config, build_config, for_log
-from ..errors import OutputError
+from ..errors import InputError, OutputError
 from ..io import ReadOptions, read_log
 from ..io.logdir import log_dir_files
-from ..log import Log
+from ..log import Log, Origin
 from .progress import Steps
 
 if TYPE_CHECKING:
@@ -79,26 +79,37 @@ def load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
     an InputError when quality drops every flow sample (nothing would be dead-reckoned)."""
     log = read_log(path, reader_options(args), on_note=note)
     cfg = for_log(log, args.config, args.set)
-    floor = cfg["flow"]["min_quality"]
     q = log.flow.quality
-    if not np.isnan(q).all() and not (q >= floor).any():
-        raise log.flow.origin.error(
+    if not np.isnan(q).all():
+        check_quality(log.flow.origin, cfg, float(np.nanmax(q)))
+    return log, cfg
+
+
+def check_quality(origin: Origin, cfg: Config, best: float) -> None:
+    """An InputError when the flow's best quality `best` is below flow.min_quality."""
+    floor = cfg["flow"]["min_quality"]
+    if not best >= floor:
+        raise origin.error(
             f"every flow sample's quality is below flow.min_quality = {floor:g} (the highest "
-            f"is {float(q.max()):g}): no pose to dead-reckon",
+            f"is {best:g}): no pose to dead-reckon",
             field="quality",
         )
-    return log, cfg
 
 
 def require_poses(traj: Trajectory, log: Log, variant: str = "") -> None:
     """An InputError, before anything is written, when no flow sample gave a pose."""
     if len(traj) == 0:
-        raise log.flow.origin.error(
-            f"none of the {len(log.flow.t)} flow samples gave a pose"
-            + (f" in variant {variant}" if variant else "")
-            + ": each was dropped (quality below flow.min_quality, a range below "
-            "flow.min_height_m, or the optical axis more than 84 deg from the vertical)"
-        )
+        raise no_poses(log.flow.origin, len(log.flow.t), variant)
+
+
+def no_poses(origin: Origin, samples: int, variant: str = "") -> InputError:
+    """The error of a run in which none of the `samples` flow samples gave a pose."""
+    return origin.error(
+        f"none of the {samples} flow samples gave a pose"
+        + (f" in variant {variant}" if variant else "")
+        + ": each was dropped (quality below flow.min_quality, a range below "
+        "flow.min_height_m, or the optical axis more than 84 deg from the vertical)"
+    )
 
 
 # How long numba takes to compile the estimator on this project's 2-core machines, idle to

@@ -3,18 +3,27 @@
 from __future__ import annotations
 
 import argparse
+import math
 import threading
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
+import numpy as np
+
+from ..config import Config, for_log
 from ..io import READS
 from ..io.trajfile import FORMATS, format_for
+from ..log import Log
 from .common import (
     add_config_options,
     add_input_options,
     check_outputs,
+    check_quality,
     estimator_step,
     inputs,
     load,
+    no_poses,
     require_poses,
     warn,
 )
@@ -75,34 +84,93 @@ def main(args: argparse.Namespace) -> int:
     loader.start()
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
-        log, cfg = load(args, args.log)
+        chunked = _chunked(args, fmt)
+        log = None if chunked is None else chunked[0]
+        if chunked is None:
+            log, cfg = load(args, args.log)
         # The notice is printed here, not by the loader: a thread's line could follow the
         # error line of a log that fails to read.
         estimator_step(steps, "loading the estimator")
         loader.join()
-        from ..batch import run
-        from ..io import write_trajectory
-        from ..io.tables import write_table
+        if chunked is not None:
+            steps.begin(f"dead reckoning {args.log} -> {args.output}")
+            result = _run_chunked(args, *chunked)
+            poses, t_first, t_last = result.rows, result.t_first, result.t_last
+        else:
+            from ..batch import run
+            from ..io import write_trajectory
 
-        steps.begin("dead reckoning")
-        result = run(log, cfg)
-        traj = result.trajectory
-        require_poses(traj, log)
-        steps.begin(f"writing {args.output}")
-        noise = cfg["noise"]
-        write_trajectory(
-            traj,
-            args.output,
-            fmt,
-            speed_density=noise["speed_density"],
-            gyro_density=noise["gyro_density"],
-        )
+            assert log is not None
+            steps.begin("dead reckoning")
+            result = run(log, cfg)
+            traj = result.trajectory
+            require_poses(traj, log)
+            steps.begin(f"writing {args.output}")
+            noise = cfg["noise"]
+            write_trajectory(
+                traj,
+                args.output,
+                fmt,
+                speed_density=noise["speed_density"],
+                gyro_density=noise["gyro_density"],
+            )
+            poses, t_first, t_last = len(traj), traj.t[0], traj.t[-1]
     for message in result.warnings:
         warn(message)
-    print(f"{len(traj)} poses over {traj.t[-1] - traj.t[0]:.1f} s -> {args.output}")
+    print(f"{poses} poses over {t_last - t_first:.1f} s -> {args.output}")
     # Without wheels every window is refused for want of data: nothing worth a file.
-    if len(result.windows) and (log.wheels is not None or args.windows):
+    if chunked is not None:
+        has_wheels = (Path(args.log) / "wheels.csv").is_file()
+    else:
+        has_wheels = log is not None and log.wheels is not None
+    if len(result.windows) and (has_wheels or args.windows):
+        from ..io.tables import write_table
+
         write_table(windows, result.windows.columns())
         n_ok = int(result.windows.accepted.sum())
         print(f"{n_ok} of {len(result.windows)} calibration windows accepted -> {windows}")
     return 0
+
+
+def _chunked(args: argparse.Namespace, fmt: str) -> tuple[Log, list[Any], Config] | None:
+    """A CSV log directory's head, chunks and configuration when the run can go chunk by
+    chunk into a CSV trajectory (bounded memory on a day-long log), else None."""
+    from ..io.logdir import chunkable, read_log_dir_chunks
+
+    if fmt != "csv" or str(args.output).endswith(".parquet") or not chunkable(args.log):
+        return None
+    head, chunks = read_log_dir_chunks(args.log)
+    cfg = for_log(head, args.config, args.set)
+    whole = (
+        cfg["speed"]["scale"] == "batch"
+        or cfg["reference"]["use_attitude"]
+        or math.isfinite(cfg["initial"]["time_s"])
+    )
+    return None if whole else (head, chunks, cfg)
+
+
+def _run_chunked(args: argparse.Namespace, head: Log, chunks: list[Any], cfg: Config) -> Any:
+    from ..batch import run_chunks
+    from ..io.trajfile import csv_writer
+    from ..odometry import rows_to_trajectory
+
+    seen = {"samples": 0, "best": -math.inf, "rated": False}
+
+    def flow_chunks(it: Iterator[Any]) -> Iterator[Any]:
+        """The flow's chunks as they are read, counting samples and the best quality."""
+        for chunk in it:
+            q = chunk[1][0][:, 3]
+            seen["samples"] += len(q)
+            if not np.isnan(q).all():
+                seen["rated"] = True
+                seen["best"] = max(seen["best"], float(np.nanmax(q)))
+            yield chunk
+
+    chunks = [flow_chunks(c) if k == 1 else c for k, c in enumerate(chunks)]
+    with csv_writer(args.output) as write:
+        result = run_chunks(head, chunks, lambda rows: write(rows_to_trajectory(rows)), cfg)
+        if not result.rows:
+            if seen["rated"]:
+                check_quality(head.flow.origin, cfg, float(seen["best"]))
+            raise no_poses(head.flow.origin, int(seen["samples"]))
+    return result

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import itertools
+import queue
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +25,7 @@ from ..log import (
     WheelStream,
 )
 from .recording import Recording
-from .tables import Columns, read_table, write_table
+from .tables import Columns, read_table, read_table_chunks, write_table
 
 STREAMS = ("imu", "flow", "wheels", "stationary", "reference")
 TABLE_EXTENSIONS = (".csv", ".parquet")
@@ -50,6 +54,59 @@ def _stack(c: Columns, names: tuple[str, ...]) -> np.ndarray:
     return np.column_stack([c[n] for n in names]).astype(np.float64)
 
 
+IMU_COLUMNS = ("t", "gx", "gy", "gz", "ax", "ay", "az")
+
+
+def _flow_columns(kind: str) -> tuple[str, ...]:
+    return ("t", "vx", "vy", "height") if kind == "metric" else ("t", "wx", "wy", "height")
+
+
+def _imu_stream(c: Columns, o: Origin) -> ImuStream:
+    return ImuStream(c["t"], _stack(c, ("gx", "gy", "gz")), _stack(c, ("ax", "ay", "az")), o)
+
+
+def _flow_stream(c: Columns, o: Origin, kind: str) -> FlowStream:
+    if "quality" in c:
+        quality = c["quality"]
+        # A quality column needs every cell: NaN means "not reported" for the whole stream.
+        empty = np.flatnonzero(np.isnan(quality))
+        if empty.size:
+            raise o.error(
+                "quality is empty or NaN (give every row a quality, or leave the column out)",
+                int(empty[0]),
+                "quality",
+            )
+    else:
+        quality = np.full(len(c["t"]), np.nan)
+    v = _stack(c, _flow_columns(kind)[1:3])
+    return FlowStream(c["t"], v, c["height"], quality, kind=kind, origin=o)
+
+
+def _wheel_stream(c: Columns, o: Origin) -> WheelStream:
+    names = tuple(n for n in c if n != "t")
+    speed = _stack(c, names) if names else np.zeros((len(c["t"]), 0))
+    return WheelStream(c["t"], speed, names, o)
+
+
+def _stationary_stream(c: Columns, o: Origin) -> StationaryStream:
+    flags = c["stationary"]
+    bad = np.flatnonzero((flags != 0) & (flags != 1))
+    if bad.size:
+        raise o.error(f"must be 0 or 1, got {flags[bad[0]]:g}", int(bad[0]), "stationary")
+    return StationaryStream(c["t"], flags.astype(bool), o)
+
+
+def _meta(d: Path) -> tuple[dict[str, Any], str]:
+    """The directory's meta.toml (empty without one) and the flow's kind it declares."""
+    meta: dict[str, Any] = {}
+    meta_p = d / "meta.toml"
+    if meta_p.exists():
+        meta = read_toml(meta_p)
+    # Checked here, key by key (ConfigError naming the file), since the flow's kind is read
+    # from it; precedence over other settings is build_config's when a run starts.
+    return meta, str(build_config(meta, meta_source=str(meta_p))["flow"]["kind"])
+
+
 def read_log_dir(path: str | Path) -> Log:
     """Read and validate a log directory; raise InputError naming file, row and field
     (ConfigError for a meta.toml that is not a valid configuration fragment)."""
@@ -57,55 +114,16 @@ def read_log_dir(path: str | Path) -> Log:
     if not d.is_dir():
         raise InputError(str(d), "not a log directory (expected imu.csv, flow.csv, ...)")
     imu_p = _find(d, "imu") or d / "imu.csv"
-    c = read_table(imu_p, ("t", "gx", "gy", "gz", "ax", "ay", "az"))
-    imu = ImuStream(
-        c["t"], _stack(c, ("gx", "gy", "gz")), _stack(c, ("ax", "ay", "az")), _origin(imu_p)
-    )
-
-    meta: dict[str, Any] = {}
-    meta_p = d / "meta.toml"
-    if meta_p.exists():
-        meta = read_toml(meta_p)
-    # Checked here, key by key (ConfigError naming the file), since the flow's kind is read
-    # from it; precedence over other settings is build_config's when a run starts.
-    kind = build_config(meta, meta_source=str(meta_p))["flow"]["kind"]
-
+    imu = _imu_stream(read_table(imu_p, IMU_COLUMNS), _origin(imu_p))
+    meta, kind = _meta(d)
     flow_p = _find(d, "flow") or d / "flow.csv"
-    vcols = ("vx", "vy") if kind == "metric" else ("wx", "wy")
-    c = read_table(flow_p, ("t", *vcols, "height"))
-    if "quality" in c:
-        quality = c["quality"]
-        # A quality column needs every cell: NaN means "not reported" for the whole stream.
-        empty = np.flatnonzero(np.isnan(quality))
-        if empty.size:
-            raise _origin(flow_p).error(
-                "quality is empty or NaN (give every row a quality, or leave the column out)",
-                int(empty[0]),
-                "quality",
-            )
-    else:
-        quality = np.full(len(c["t"]), np.nan)
-    flow = FlowStream(
-        c["t"], _stack(c, vcols), c["height"], quality, kind=kind, origin=_origin(flow_p)
-    )
-
+    flow = _flow_stream(read_table(flow_p, _flow_columns(kind)), _origin(flow_p), kind)
     wheels = None
     if p := _find(d, "wheels"):
-        c = read_table(p, ("t",))
-        names = tuple(n for n in c if n != "t")
-        speed = _stack(c, names) if names else np.zeros((len(c["t"]), 0))
-        wheels = WheelStream(c["t"], speed, names, _origin(p))
-
+        wheels = _wheel_stream(read_table(p, ("t",)), _origin(p))
     stationary = None
     if p := _find(d, "stationary"):
-        c = read_table(p, ("t", "stationary"))
-        flags = c["stationary"]
-        bad = np.flatnonzero((flags != 0) & (flags != 1))
-        if bad.size:
-            raise _origin(p).error(
-                f"must be 0 or 1, got {flags[bad[0]]:g}", int(bad[0]), "stationary"
-            )
-        stationary = StationaryStream(c["t"], flags.astype(bool), _origin(p))
+        stationary = _stationary_stream(read_table(p, ("t", "stationary")), _origin(p))
 
     reference = None
     if p := _find(d, "reference"):
@@ -193,3 +211,120 @@ def write_log_dir(log: Log | Recording, path: str | Path) -> None:
     if log.meta:
         text = tomli_w.dumps(log.meta)
         write_atomic_text(d / "meta.toml", lambda fh: print(text, end="", file=fh))
+
+
+# One chunk of a stream as `batch.run_chunks` takes it: times, payload tables, first index.
+Chunk = tuple[np.ndarray, tuple[np.ndarray, ...], int]
+CHUNK_ROWS = 1 << 14  # rows per chunk: a few MB of samples per stream, whatever the length
+
+
+def chunkable(path: str | Path) -> bool:
+    """Whether `read_log_dir_chunks` reads this input: a directory of CSV tables."""
+    d = Path(path)
+    return (
+        d.is_dir()
+        and (d / "imu.csv").is_file()
+        and (d / "flow.csv").is_file()
+        and not any((d / f"{s}.parquet").exists() for s in _STREAMS)
+    )
+
+
+_STREAMS = ("imu", "flow", "wheels", "stationary", "reference")
+
+
+def read_log_dir_chunks(
+    path: str | Path, rows: int = CHUNK_ROWS
+) -> tuple[Log, list[Iterator[Chunk]]]:
+    """A CSV log directory read in chunks of about `rows` rows, for a log too long to hold:
+    the log's head (the first chunk of each stream, the whole reference, meta.toml) and each
+    stream's chunks (imu, flow, wheels, stationary; `batch.run_chunks`), read as they are
+    taken. Every chunk is validated as `read_log_dir` validates the whole stream (the unit
+    checks on medians look at each chunk), and each stream's time must increase across them."""
+    d = Path(path)
+    meta, kind = _meta(d)
+
+    def imu(c: Columns, o: Origin) -> tuple[ImuStream, tuple[np.ndarray, ...]]:
+        s = _imu_stream(c, o)
+        return s, (s.gyro, s.accel)
+
+    def flow(c: Columns, o: Origin) -> tuple[FlowStream, tuple[np.ndarray, ...]]:
+        s = _flow_stream(c, o, kind)
+        return s, (np.column_stack([s.v, s.height, s.quality]),)
+
+    def wheels(c: Columns, o: Origin) -> tuple[WheelStream, tuple[np.ndarray, ...]]:
+        s = _wheel_stream(c, o)
+        return s, (s.speed,)
+
+    def flags(c: Columns, o: Origin) -> tuple[StationaryStream, tuple[np.ndarray, ...]]:
+        s = _stationary_stream(c, o)
+        return s, (np.ascontiguousarray(s.stationary.astype(np.float64)[:, None]),)
+
+    specs = (
+        ("imu", IMU_COLUMNS, imu),
+        ("flow", _flow_columns(kind), flow),
+        ("wheels", ("t",), wheels),
+        ("stationary", ("t", "stationary"), flags),
+    )
+    heads: list[Any] = []
+    chunks: list[Iterator[Chunk]] = []
+    for stem, required, make in specs:
+        p = d / f"{stem}.csv"
+        if not p.is_file():
+            heads.append(None)
+            chunks.append(iter(()))
+            continue
+        it = _ahead(_stream_chunks(p, required, make, rows))
+        first = next(it)
+        heads.append(first[0])
+        chunks.append(itertools.chain([first[1]], (c for _, c in it)))
+    reference = (
+        read_reference_table(d / "reference.csv") if (d / "reference.csv").is_file() else None
+    )
+    head = Log(heads[0], heads[1], None, None, reference, meta, source=str(d)).validate()
+    return head, chunks
+
+
+def _ahead(chunks: Iterator[Any]) -> Iterator[Any]:
+    """`chunks` read one ahead in a thread, so that parsing the next chunk (pyarrow, without
+    the GIL) overlaps dead-reckoning the last; an error is raised where it would have been."""
+    q: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=1)
+
+    def fill() -> None:
+        try:
+            for chunk in chunks:
+                q.put((True, chunk))
+            q.put((False, None))
+        except BaseException as e:  # handed to the consumer
+            q.put((False, e))
+
+    threading.Thread(target=fill, name="flowodom-read", daemon=True).start()
+    while True:
+        ok, item = q.get()
+        if not ok:
+            if item is not None:
+                raise item
+            return
+        yield item
+
+
+def _stream_chunks(
+    path: Path, required: tuple[str, ...], make: Any, rows: int
+) -> Iterator[tuple[Any, Chunk]]:
+    """The validated chunks of one stream's CSV file, with the stream object of each."""
+    last = -np.inf
+    for first, cols in read_table_chunks(path, required, rows):
+        stream, tables = make(cols, Origin(str(path), "row", 2 + first))
+        stream.validate()
+        t = stream.t
+        if not t[0] > last:
+            t0 = float(t[0])
+            what = "duplicated" if t0 == last else "decreasing"
+            raise stream.origin.error(
+                f"time {t0!r} s is {what} (previous {last!r} s): time must strictly increase",
+                0,
+                "t",
+            )
+        last = float(t[-1])
+        # Writeable, C-ordered: the one array type the compiled merge is specialised for.
+        t = np.require(t, np.float64, ["C", "W"])
+        yield stream, (t, tuple(np.require(x, np.float64, ["C", "W"]) for x in tables), first)
