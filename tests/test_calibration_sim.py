@@ -8,6 +8,7 @@ import pytest
 
 from flowodom import calibration as cal
 from flowodom import run, sim
+from flowodom.batch import fit_scale
 from flowodom.calibration import online, runs, scale
 from flowodom.config import build_config
 from flowodom.sim.params import DEFAULTS
@@ -213,3 +214,25 @@ def test_fallback_when_driving_at_a_height_without_data():
     first = np.flatnonzero(at_new)[:100]
     assert (src[first] == scale.SRC_UNIT).all()
     assert any("used scale 1" in m for m in res.warnings)
+
+
+def test_batch_scale_uncertainty_includes_the_wheel_slip(sand_calibration):
+    """The batch fit learns against the wheels less the calibration file's slip, so that
+    slip's standard error is every piece's too. Here half of moses-lake-night (seed 0) with
+    the seed-5 sand calibration; on the demo's full run with its own runs' slip (0.56 +- 0.14
+    %) the fit is 1.1022 against a true 1.1059: -2.5 sigma on the texture's +- 0.0015 alone,
+    -1.7 with the slip's (+- 0.0021); without a slip 1.0961 (-6.5 sigma)."""
+    r = sim.simulate("moses-lake-night", seed=0, scale=0.5)
+    true = r.info["scale_true"]
+    calibration = sand_calibration[0]
+    w = calibration.wheels
+    with_slip, _ = fit_scale(r.log, calibration=calibration)
+    bare, _ = fit_scale(r.log, calibration=cal.Calibration(calibration.curves))
+    h = np.array([r.info["sensor_height_m"]])
+    c, b = with_slip.segments[0].curve, bare.segments[0].curve
+    # The slip's share: its standard error times the level, in quadrature.
+    extra = c.std(h)[0] ** 2 - b.std(h)[0] ** 2
+    assert extra == pytest.approx((c(h)[0] * w.std) ** 2, rel=0.3)
+    assert abs(c(h)[0] - true) < 2.5 * c.std(h)[0]
+    # The file's slip takes out the wheels' over-reading: the bare fit is low by about it.
+    assert (c(h)[0] - b(h)[0]) / c(h)[0] == pytest.approx(w.slip, abs=2 * w.std)

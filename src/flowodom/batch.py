@@ -10,6 +10,7 @@ runs twice: online to collect the windows, then with the scale fitted from all o
 
 from __future__ import annotations
 
+import math
 import sys
 import warnings as _warnings
 from collections.abc import Iterable, Sequence
@@ -20,7 +21,7 @@ from numpy.typing import NDArray
 
 from . import state as S
 from .calibration import batch_scales, fit_batch, online, scale
-from .calibration.batch import nothing_accepted
+from .calibration.batch import nothing_accepted, with_slip_uncertainty
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, for_log
 from .errors import ConfigError, FlowodomWarning, InputError
@@ -114,8 +115,13 @@ def _fit(
         cfg["online"]["bandwidth_m"],
         cfg["batch"]["min_windows"],
     )
-    # The windows were judged against the wheels corrected by the given file's slip: keep it.
-    return replace(fit, wheels=calibration.wheels if calibration else None), first
+    wheels = calibration.wheels if calibration else None
+    if wheels is not None and math.isnan(cfg["wheels"]["slip"]) and math.isfinite(wheels.std):
+        # The windows were judged against the wheels corrected by the file's slip: its
+        # standard error is every piece's too (left out, the slip's error on sand was 2-3
+        # times the texture's and the demo's fit sat 2.6 sigma off).
+        fit = with_slip_uncertainty(fit, wheels.std)
+    return replace(fit, wheels=wheels), first
 
 
 def _run(

@@ -332,6 +332,19 @@ def _piece_curve(
     return curve, good
 
 
+def with_slip_uncertainty(cal: Calibration, slip_std: float) -> Calibration:
+    """cal with each segment's level uncertain by the wheels' base slip too (`slip_std`, the
+    standard error of the slip the windows' wheels were corrected by, a fraction): a window's
+    scale is the flow over the wheels' ground speed, so an error d in that slip moves every
+    window's scale, and the level fitted to them, by d times itself. The condition's curve
+    keeps the windows' scatter only."""
+    segments = []
+    for seg in cal.segments:
+        level = float(seg.curve(np.array([np.mean(seg.curve.height_range)]))[0])
+        segments.append(replace(seg, curve=_with_level_var(seg.curve, (level * slip_std) ** 2)))
+    return replace(cal, segments=tuple(segments))
+
+
 def nothing_accepted(windows: Windows) -> InputError:
     """The error of a log with no accepted window, with the commonest reasons."""
     common = ", ".join(f"{r}: {n}" for r, n in Counter(windows.reasons).most_common(3))

@@ -166,8 +166,10 @@ def main_batch(args: argparse.Namespace) -> int:
         fit, online = fit_scale(log, cfg)
     w = online.windows
     print(f"{int(w.accepted.sum())} of {len(w)} windows accepted")
-    # The pieces carry the texture's wander in their uncertainty; the condition's curve over
-    # all accepted windows (kept for reuse as a manual curve) only the windows' scatter.
+    _say_slip(cfg, fit)
+    # The pieces carry the texture's wander (and the wheel slip's error) in their uncertainty;
+    # the condition's curve over all accepted windows (kept for reuse as a manual curve) only
+    # the windows' scatter.
     for i, seg in enumerate(fit.segments):
         print(cal.segment_text(i + 1, seg))
     for name, c in fit.curves.items():
@@ -181,6 +183,22 @@ def main_batch(args: argparse.Namespace) -> int:
         plots.save(plots.calibration(fit.curves, fit.segments), args.plot)
     print(f"-> {args.output}")
     return 0
+
+
+def _say_slip(cfg: Config, fit: cal.Calibration) -> None:
+    """What the windows' wheels were corrected by: the batch scale is the flow's against them,
+    so a slip left in them biases it by as much."""
+    slip = float(cfg["wheels"]["slip"])
+    if np.isfinite(slip):
+        print(f"against the wheels less [wheels] slip = {sig(100 * slip)} % (its error not in +-)")
+    elif fit.wheels is not None:
+        print(f"against the wheels less the calibration file's {cal.slip_text(fit.wheels)}")
+    else:
+        warn(
+            "the wheels' slip is not taken out (no wheel slip in the calibration file and "
+            "[wheels] slip unset): the scale is low by the slip (about 0.5 % on sand); "
+            "`flowodom calibrate manual` fits it from runs with a reference"
+        )
 
 
 def main_reference(args: argparse.Namespace) -> int:

@@ -45,8 +45,8 @@ GRADES: dict[str, dict[str, float]] = {
 }
 
 
-def _surface(scale: float, quality: float, slip: float) -> dict[str, float]:
-    return {"scale": scale, "quality": quality, "slip": slip}
+def _surface(scale: float, quality: float, slip: float, slope_slip: float) -> dict[str, float]:
+    return {"scale": scale, "quality": quality, "slip": slip, "slope_slip": slope_slip}
 
 
 DEFAULTS: Params = {
@@ -106,14 +106,19 @@ DEFAULTS: Params = {
     },
     "surface": {
         # scale: multiplies the height curve; quality: mean tracking quality (0..1);
-        # slip: base longitudinal wheel slip ratio.
-        "sand": _surface(1.06, 0.70, 0.005),
-        "dirt": _surface(1.00, 0.85, 0.002),
-        "mud": _surface(0.98, 0.80, 0.006),
-        "grass": _surface(1.03, 0.75, 0.004),
-        "asphalt": _surface(0.99, 0.90, 0.001),
-        "poured_concrete": _surface(1.02, 0.32, 0.001),
-        "painted_concrete": _surface(0.95, 0.10, 0.001),
+        # slip: base longitudinal wheel slip ratio; slope_slip: extra slip ratio per unit sine
+        # of the uphill slope (half that, negative, downhill). Loose sand shears under the
+        # drawbar pull a slope asks for, so its slip grows fastest (about 12 % on a 7 deg
+        # flank); a firm surface barely slips more. Assumed, not from the paper: with 0.3 on
+        # sand the wheels' only unlearnable error on moses-lake-night was 0.3 % of the
+        # distance and they beat the flow (docs/simulator.md, "Wheels against flow").
+        "sand": _surface(1.06, 0.70, 0.005, 1.0),
+        "dirt": _surface(1.00, 0.85, 0.002, 0.3),
+        "mud": _surface(0.98, 0.80, 0.006, 0.8),
+        "grass": _surface(1.03, 0.75, 0.004, 0.4),
+        "asphalt": _surface(0.99, 0.90, 0.001, 0.1),
+        "poured_concrete": _surface(1.02, 0.32, 0.001, 0.1),
+        "painted_concrete": _surface(0.95, 0.10, 0.001, 0.1),
     },
     "flow": {
         "rate_hz": 100.0,
@@ -154,7 +159,6 @@ DEFAULTS: Params = {
         "rate_hz": 20.0,
         "track_m": 0.7,  # distance between the left and right wheels
         "skid_factor": 1.6,  # turning in place spins the wheels this much faster than ideal
-        "slope_slip": 0.3,  # extra slip ratio per unit sine of the uphill slope
         "burst_per_h": 6.0,  # slip bursts (a wheel pair digs in) per hour of driving
         "burst_s": 4.0,
         "burst_slip": 0.2,
@@ -295,10 +299,12 @@ IDEAL: Params = {
         "height_noise_m": 0.0,
         "height_resolution_m": 1e-9,
     },
-    "surface": {s: {"scale": 1.0, "quality": 1.0, "slip": 0.0} for s in DEFAULTS["surface"]},
+    "surface": {
+        s: {"scale": 1.0, "quality": 1.0, "slip": 0.0, "slope_slip": 0.0}
+        for s in DEFAULTS["surface"]
+    },
     "wheels": {
         "skid_factor": 1.0,
-        "slope_slip": 0.0,
         "burst_per_h": 0.0,
         "radius_static": 0.0,
         "radius_wander": 0.0,

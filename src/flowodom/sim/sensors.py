@@ -297,8 +297,9 @@ def wheels(m: Motion, p: Params, rng: np.random.Generator) -> tuple[WheelStream,
     wz = m.omega_body[:, 2]
     driving = m.speed_cmd != 0.0
     base = np.array([p["surface"][s]["slip"] for s in m.surfaces])[m.surface]
+    per_slope = np.array([p["surface"][s]["slope_slip"] for s in m.surfaces])[m.surface]
     uphill = m.rot[:, 2, 0] * np.sign(m.speed_cmd)
-    slope = w["slope_slip"] * (np.maximum(uphill, 0.0) - 0.5 * np.maximum(-uphill, 0.0))
+    slope = per_slope * (np.maximum(uphill, 0.0) - 0.5 * np.maximum(-uphill, 0.0))
     common = (base + slope) * driving
     b_left, b_right = _bursts(m, p, rng)
     half = 0.5 * w["skid_factor"] * w["track_m"] * wz
