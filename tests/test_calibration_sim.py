@@ -219,9 +219,9 @@ def test_fallback_when_driving_at_a_height_without_data():
 def test_batch_scale_uncertainty_includes_the_wheel_slip(sand_calibration):
     """The batch fit learns against the wheels less the calibration file's slip, so that
     slip's standard error is every piece's too. Here half of moses-lake-night (seed 0) with
-    the seed-5 sand calibration; on the demo's full run with its own runs' slip (0.56 +- 0.14
-    %) the fit is 1.1022 against a true 1.1059: -2.5 sigma on the texture's +- 0.0015 alone,
-    -1.7 with the slip's (+- 0.0021); without a slip 1.0961 (-6.5 sigma)."""
+    the seed-5 sand calibration; on the demo's full run with its own runs' slip (0.50 +- 0.13
+    %) the fit is 1.1015 against a true 1.1059: -2.9 sigma on the texture's +- 0.0015 alone,
+    -2.1 with the slip's (+- 0.0021); without a slip 1.0961 (-6.5 sigma)."""
     r = sim.simulate("moses-lake-night", seed=0, scale=0.5)
     true = r.info["scale_true"]
     calibration = sand_calibration[0]

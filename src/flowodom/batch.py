@@ -118,8 +118,8 @@ def _fit(
     wheels = calibration.wheels if calibration else None
     if wheels is not None and math.isnan(cfg["wheels"]["slip"]) and math.isfinite(wheels.std):
         # The windows were judged against the wheels corrected by the file's slip: its
-        # standard error is every piece's too (left out, the slip's error on sand was 2-3
-        # times the texture's and the demo's fit sat 2.6 sigma off).
+        # standard error is every piece's too (left out, the slip's error on sand was about
+        # the texture's and the demo's fit sat 2.9 sigma off, 2.1 with it).
         fit = with_slip_uncertainty(fit, wheels.std)
     return replace(fit, wheels=wheels), first
 

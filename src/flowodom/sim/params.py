@@ -107,18 +107,15 @@ DEFAULTS: Params = {
     "surface": {
         # scale: multiplies the height curve; quality: mean tracking quality (0..1);
         # slip: base longitudinal wheel slip ratio; slope_slip: extra slip ratio per unit sine
-        # of the uphill slope (half that, negative, downhill). Loose sand shears under the
-        # drawbar pull a slope asks for, so its slip grows fastest (about 12 % on a 7 deg
-        # flank); a firm surface barely slips more. Assumed, not from the paper: with 0.3 on
-        # sand the wheels' only unlearnable error on moses-lake-night was 0.3 % of the
-        # distance and they beat the flow (docs/simulator.md, "Wheels against flow").
-        "sand": _surface(1.06, 0.70, 0.005, 1.0),
+        # of the uphill slope (half that, negative, downhill). moses-lake-night's loose sand
+        # slips more (its preset).
+        "sand": _surface(1.06, 0.70, 0.005, 0.3),
         "dirt": _surface(1.00, 0.85, 0.002, 0.3),
-        "mud": _surface(0.98, 0.80, 0.006, 0.8),
-        "grass": _surface(1.03, 0.75, 0.004, 0.4),
-        "asphalt": _surface(0.99, 0.90, 0.001, 0.1),
-        "poured_concrete": _surface(1.02, 0.32, 0.001, 0.1),
-        "painted_concrete": _surface(0.95, 0.10, 0.001, 0.1),
+        "mud": _surface(0.98, 0.80, 0.006, 0.3),
+        "grass": _surface(1.03, 0.75, 0.004, 0.3),
+        "asphalt": _surface(0.99, 0.90, 0.001, 0.3),
+        "poured_concrete": _surface(1.02, 0.32, 0.001, 0.3),
+        "painted_concrete": _surface(0.95, 0.10, 0.001, 0.3),
     },
     "flow": {
         "rate_hz": 100.0,
@@ -207,6 +204,11 @@ PRESETS: dict[str, tuple[str, Params]] = {
             "site": {"latitude_deg": 47.1},
             "path": {"length_m": 700.0, "stop_every": 5, "stop_min_s": 60.0},
             "terrain": {"hills": 2, "hill_height_m": 2.0},
+            # Loose sand shears under the drawbar pull a slope asks for: about 12 % slip up a
+            # 7 deg flank. Assumed, not from the paper: at the default 0.3 the wheels' only
+            # unlearnable slip here was 0.3 % of the distance and they beat the flow
+            # (docs/simulator.md, "Wheels against flow").
+            "surface": {"sand": {"slope_slip": 1.0}},
         },
     ),
     "drift-2h": (
