@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from flowodom import build_config, run
 from flowodom.cli import main as cli_main
 from flowodom.errors import InputError
 from flowodom.io import ReadOptions, read_log, read_recording, sniff_format
@@ -186,6 +187,24 @@ def test_attitude_ned_frd_to_enu_flu(
     # Body up (FLU z) stays world up when level.
     if rpy_frd_deg[1] == 0.0:
         np.testing.assert_allclose(rot.apply([0.0, 0.0, 1.0]), [0.0, 0.0, 1.0], atol=1e-6)
+
+
+def test_attitude_is_the_orientation_initial_attitude_imu_starts_from(tmp_path: Path) -> None:
+    """vehicle_attitude is also the log's orientation stream, with or without a reference:
+    PX4 yaw 30 deg (east of north) starts the run at ENU yaw 60 deg."""
+    path = make_ulog(tmp_path / "a.ulg", attitude=(0.0, 0.0, math.radians(30.0)))
+    for opts in (ReadOptions(), ReadOptions({"reference": "-"})):
+        log = read_log(path, opts)
+        o = log.orientation
+        assert o is not None and len(o.t) == N_IMU and np.isnan(o.sigma).all()
+        yaw = Rotation.from_quat(o.quat, scalar_first=True).as_euler("ZYX", degrees=True)[:, 0]
+        np.testing.assert_allclose(yaw, 60.0, atol=1e-4)
+    cfg = build_config(log.meta, sets=["initial.attitude=imu", "initial.sigma_yaw_deg=3"])
+    traj = run(log, cfg).trajectory
+    # The first pose is at the first flow sample, a few ms in: the 1 rad/s yaw has moved it
+    # by under half a degree.
+    assert math.degrees(traj.rpy[0, 2]) == pytest.approx(60.0, abs=0.5)
+    assert math.degrees(math.sqrt(traj.cov[0, 5, 5])) == pytest.approx(3.0, rel=0.01)
 
 
 def test_roll_right_wing_down(tmp_path: Path) -> None:

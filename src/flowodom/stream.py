@@ -74,6 +74,12 @@ _WHEEL_CHECKS: Checks = (
 )
 
 
+def _fast_limit(checks: Checks) -> float:
+    """The smallest bound of `checks` (inf without any): a sample whose values' magnitudes
+    sum to no more passes every one of them."""
+    return min((bound.limit for bound, _, _ in checks), default=math.inf)
+
+
 @dataclass(frozen=True)
 class Pose:
     """The estimate after the latest flow sample."""
@@ -149,6 +155,9 @@ class Odometer:
         # Each stream's latest time: a time repeated within one stream is an error (as in a
         # file); across streams equal times are ordinary.
         self._t_stream = [-math.inf] * len(_STREAMS)
+        self._flow_checks = _FLOW_CHECKS[self.config["flow"]["kind"]]
+        # By event kind (state.EV_*): what the fast path of `_feed` holds a sample's sum to.
+        self._fast = [_fast_limit(c) for c in (_IMU_CHECKS, self._flow_checks, _WHEEL_CHECKS, ())]
         self._st: Array | None = None
         self._pending: list[tuple[int, float, Array]] = []
         self._t_first_imu = math.nan
@@ -206,25 +215,14 @@ class Odometer:
 
     def _feed(self, kind: int, t: float, values: Sequence[float], checks: Checks = ()) -> bool:
         t = float(t)
-        if not math.isfinite(t):
-            raise InputError("Odometer", f"time {t!r} s is not finite", field="t")
-        TIME.check_sample((t,), ("t",), "Odometer")
-        if not t >= self._t_last:
-            raise InputError(
-                "Odometer", f"time {t!r} s is before the previous sample {self._t_last!r} s"
-            )
-        if not t > self._t_stream[kind]:
-            raise InputError(
-                "Odometer",
-                f"time {t!r} s is duplicated in the {_STREAMS[kind]} stream: time must "
-                "strictly increase within a stream",
-                field="t",
-            )
-        for v in values:
-            if not math.isfinite(v):
-                raise InputError("Odometer", f"non-finite value {float(v)!r} at t = {t!r} s")
-        for bound, part, names in checks:
-            bound.check_sample(values[part], names, "Odometer")
+        # The usual sample passes in a few C-level operations: in time, and its values' sum
+        # of magnitudes (NaN and inf never pass) within the smallest bound of its checks.
+        if not (
+            self._t_stream[kind] < t
+            and self._t_last <= t <= TIME.limit
+            and sum(map(abs, values)) <= self._fast[kind]
+        ):
+            self._check(kind, t, values, checks)
         previous = self._t_last, self._t_stream[kind]
         self._t_last = t
         self._t_stream[kind] = t
@@ -252,6 +250,28 @@ class Odometer:
             self._t_last, self._t_stream[kind] = previous  # refused: as if never fed
             raise
 
+    def _check(self, kind: int, t: float, values: Sequence[float], checks: Checks) -> None:
+        """Every check of a sample, each with its own message (InputError)."""
+        if not math.isfinite(t):
+            raise InputError("Odometer", f"time {t!r} s is not finite", field="t")
+        TIME.check_sample((t,), ("t",), "Odometer")
+        if not t >= self._t_last:
+            raise InputError(
+                "Odometer", f"time {t!r} s is before the previous sample {self._t_last!r} s"
+            )
+        if not t > self._t_stream[kind]:
+            raise InputError(
+                "Odometer",
+                f"time {t!r} s is duplicated in the {_STREAMS[kind]} stream: time must "
+                "strictly increase within a stream",
+                field="t",
+            )
+        for v in values:
+            if not math.isfinite(v):
+                raise InputError("Odometer", f"non-finite value {float(v)!r} at t = {t!r} s")
+        for bound, part, names in checks:
+            bound.check_sample(values[part], names, "Odometer")
+
     def _step(self, kind: int, t: float, row: Array) -> bool:
         assert self._st is not None
         k = int(self._st[S.NOUT])
@@ -261,7 +281,7 @@ class Odometer:
             self._out = np.concatenate([self._out, np.empty_like(self._out)])
         nwin = self._st[S.ONLINE_NWIN]
         wrote = bool(step(kind, t, row, self._st, self._prm, self._out, k))
-        split = gaps.refused(self._st, self._prm)
+        split = gaps.refused(self._st, self._prm) if self._st[S.GAP_STOP] != 0.0 else None
         if split is not None:
             # The sample was not processed (the state is as before it): refuse it alone.
             self._st[S.GAP_STOP] = 0.0
@@ -286,8 +306,7 @@ class Odometer:
         if bad_quality:
             raise InputError("Odometer", bad_quality, field="quality")
         values = (vx, vy, height) if math.isnan(quality) else (vx, vy, height, quality)
-        checks = _FLOW_CHECKS[self.config["flow"]["kind"]]
-        return self.pose if self._feed(S.EV_FLOW, t, values, checks) else None
+        return self.pose if self._feed(S.EV_FLOW, t, values, self._flow_checks) else None
 
     def add_wheels(self, t: float, speeds: Sequence[float]) -> None:
         """Wheel surface speeds (m/s, forward positive), up to `state.MAX_WHEELS` wheels."""

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError, describe
-from ..log import FlowStream, ImuStream, ReferenceStream
+from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream
 from .recording import (
     FRD_SENSOR_MOUNT_RPY_DEG,
     QUALITY_FULL_SCALE,
@@ -116,7 +116,18 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
         if got := get("flow"):
             rec.flow = _flow(src, *got, get("height"), rec.notes)
             rec.meta.update(_flow_meta(src, ulog.initial_parameters, got[1]))
-        rec.reference = _reference(src, get("reference"), get("attitude"), rec.notes)
+        attitude = None
+        if ("vehicle_attitude", 0) in sets:
+            attitude = _attitudes("vehicle_attitude", sets[("vehicle_attitude", 0)].data, rec.notes)
+            if len(attitude[1]):
+                # The autopilot's own attitude (its EKF, a magnetometer's heading): what
+                # `[initial] attitude = imu` starts from; PX4 logs no variance beside it.
+                t_att, q_att, rows = attitude[1:]
+                sigma = np.full((len(t_att), 3), np.nan)
+                o = origin(src, "vehicle_attitude message", rows)
+                rec.orientation = OrientationStream(t_att, q_att, sigma, o)
+        chosen_attitude = attitude if get("attitude") else None
+        rec.reference = _reference(src, get("reference"), chosen_attitude, rec.notes)
     except KeyError as e:  # a damaged format definition renamed or dropped a field
         raise InputError(src, f"corrupt ULog: a message lacks the field {e}") from None
     return rec
@@ -287,7 +298,7 @@ def is_pmw3901(device_id: int) -> bool:
 def _reference(
     src: str,
     pos_src: tuple[str, dict[str, np.ndarray]] | None,
-    att_src: tuple[str, dict[str, np.ndarray]] | None,
+    att_src: tuple[str, Array, Array, NDArray[np.int64]] | None,
     notes: list[str],
 ) -> ReferenceStream | None:
     if pos_src is None:
@@ -325,20 +336,28 @@ def _reference(
         return ReferenceStream(t, pos, None, geo, o)
     # The attitude (200 Hz on PX4) is the richer signal: keep its times inside the position
     # span and interpolate the position (5-10 Hz GPS) linearly onto them.
-    al, ad = att_src
-    q_ned = _cols(ad, "q[0]", "q[1]", "q[2]", "q[3]")
-    unit = np.abs(np.linalg.norm(q_ned, axis=1) - 1.0) < 1e-2  # False for NaN too
-    if not unit.all():
-        notes.append(f"{al}: {int((~unit).sum())} attitudes that are not unit quaternions dropped")
-    valid = np.flatnonzero(unit)
-    order = valid[increasing(ad["timestamp"][valid] * 1e-6, notes, al)]
-    at = ad["timestamp"][order] * 1e-6
+    al, at, q_enu, order = att_src
     inside = (at >= t[0]) & (at <= t[-1])
     if len(t) < 2 or not inside.any():
         notes.append(f"{al}: no overlap with {label}: reference without attitude")
         return ReferenceStream(t, pos, None, geo, o)
     ta = at[inside]
-    q = quat_ned_frd_to_enu_flu(q_ned[order[inside]])
     pa = np.column_stack([np.interp(ta, t, pos[:, i]) for i in range(3)])
     notes.append(f"reference: {label} position interpolated to {al} times")
-    return ReferenceStream(ta, pa, q, geo, origin(src, f"{al} message", order[inside]))
+    return ReferenceStream(ta, pa, q_enu[inside], geo, origin(src, f"{al} message", order[inside]))
+
+
+def _attitudes(
+    label: str, d: dict[str, np.ndarray], notes: list[str]
+) -> tuple[str, Array, Array, NDArray[np.int64]]:
+    """vehicle_attitude's unit quaternions in time order, FRD/NED -> FLU/ENU: (label, t s,
+    qw qx qy qz, their message indices)."""
+    q_ned = _cols(d, "q[0]", "q[1]", "q[2]", "q[3]")
+    unit = np.abs(np.linalg.norm(q_ned, axis=1) - 1.0) < 1e-2  # False for NaN too
+    if not unit.all():
+        notes.append(
+            f"{label}: {int((~unit).sum())} attitudes that are not unit quaternions dropped"
+        )
+    valid = np.flatnonzero(unit)
+    order = valid[increasing(d["timestamp"][valid] * 1e-6, notes, label)]
+    return label, d["timestamp"][order] * 1e-6, quat_ned_frd_to_enu_flu(q_ned[order]), order
