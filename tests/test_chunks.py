@@ -112,18 +112,20 @@ def test_streams_that_do_not_overlap_are_refused_in_chunks(log: Log) -> None:
         _run_chunked(late, [[3000], [500], [], []])
 
 
-def test_a_csv_log_read_in_chunks_gives_the_whole_runs_numbers(log: Log, tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize("source", ["flow", "wheels"])
+def test_a_csv_log_read_in_chunks_gives_the_whole_runs_numbers(log: Log, tmp_path, source) -> None:  # type: ignore[no-untyped-def]
     from flowodom.io import read_log_dir, write_log_dir
     from flowodom.io.logdir import read_log_dir_chunks
 
     d = tmp_path / "log"
     write_log_dir(log, d)
+    sets = (*SETS, f"speed.source={source}")  # wheels: the head must carry the wheels too
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FlowodomWarning)
-        whole = run(read_log_dir(d), sets=SETS)
+        whole = run(read_log_dir(d), sets=sets)
         head, chunks = read_log_dir_chunks(d, rows=777)  # chunks end anywhere in each file
         rows: list[np.ndarray] = []
-        res = run_chunks(head, chunks, rows.append, sets=SETS)
+        res = run_chunks(head, chunks, rows.append, sets=sets)
     out = np.concatenate(rows)
     tr = whole.trajectory
     assert len(out) == len(tr) and len(rows) > 4

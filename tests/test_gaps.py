@@ -116,6 +116,9 @@ def test_pose_at_grows_over_a_flow_silence(log: Log) -> None:
     # Not a gap yet: only the noise and the heading's share.
     soon = odo.pose_at(pose.t + 0.5)
     assert soon is not None and soon.cov[0, 0] - pose.cov[0, 0] < 0.01
+    # Stamped at the time it is grown to; position and attitude are the last flow pose's.
+    assert later.t == pose.t + 5.0 and soon.t == pose.t + 0.5
+    np.testing.assert_array_equal(later.position, pose.position)
 
 
 def _stream(log: Log, *sets: str) -> Odometer:

@@ -150,3 +150,54 @@ def test_bad_rate_and_parquet_output_are_one_line_errors(
     assert main(["live", "--replay", str(simlog), "--rate", "max", "-o", out]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(e.startswith("flowodom: error:") for e in err)
+
+
+class _Link:
+    """A pymavlink connection's `mav.odometry_send`, kept."""
+
+    def __init__(self) -> None:
+        self.mav = self
+        self.sent: list[dict[str, float]] = []
+
+    def odometry_send(self, **fields: float) -> None:
+        self.sent.append(fields)
+
+
+def test_odometry_keeps_coming_while_the_flow_is_silent(simlog: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Flow stops at 10 s while the IMU goes on: every wall-clock period a fill-in is sent,
+    stamped at the latest IMU time (quality 1), its variance growing, in increasing time."""
+    from flowodom import Odometer
+    from flowodom.live.mavframes import QUALITY_FLOW, QUALITY_PREDICTED
+    from flowodom.live.sink import OdometrySender
+
+    log = read_log(simlog)
+    cfg = build_config(log.meta)
+    odo = Odometer.for_log(log)
+    link = _Link()
+    sender = OdometrySender(link, cfg["live"]["odometry_rate_hz"])
+    sender.start(type("Setup", (), {"config": cfg})())  # type: ignore[arg-type]
+    wall = [0.0]
+    monkeypatch.setattr("time.perf_counter", lambda: wall[0])
+    imu, flow = log.imu, log.flow
+    j = 0
+    for i in range(len(imu.t)):
+        while j < len(flow.t) and flow.t[j] < min(imu.t[i], 10.0):  # time order, IMU first
+            pose = odo.add_flow(flow.t[j], *flow.v[j], flow.height[j])
+            if pose is not None:
+                sender.pose(pose, wall[0])
+            j += 1
+        odo.add_imu(imu.t[i], imu.gyro[i], imu.accel[i])
+        if imu.t[i] > 10.0 and i % 10 == 0:  # 20 ticks a second of wall clock, flow silent
+            wall[0] += 0.05
+            sender.tick(wall[0], odo, True)
+        if imu.t[i] > 15.0:
+            break
+    flows = [m for m in link.sent if m["quality"] == QUALITY_FLOW]
+    fills = [m for m in link.sent if m["quality"] == QUALITY_PREDICTED]
+    assert len(flows) > 200
+    assert abs(len(fills) - 5.0 * 20) <= 2  # every tick: 50 ms apart is over the 1/30 s period
+    t = [m["time_usec"] for m in link.sent]
+    assert all(b > a for a, b in zip(t, t[1:], strict=False))
+    assert fills[-1]["time_usec"] == pytest.approx(15.0e6, abs=1e4)
+    var = [m["pose_covariance"][0] for m in fills]
+    assert all(b >= a for a, b in zip(var, var[1:], strict=False)) and var[-1] > 2 * var[0]

@@ -142,3 +142,8 @@ def test_an_accelerometer_in_g_shows_in_the_start_up_window() -> None:
         for i in range(100):
             o.add_imu(i * 0.01, (0, 0, 0), (0, 0, 1.0))
     assert "median accelerometer magnitude 1 is below 1.3: looks like g" in one_line(e)
+    # The refused sample changed nothing: fed again at its time, it meets the same window
+    # (not "duplicated"), and the odometer has not started.
+    with pytest.raises(InputError) as again:
+        o.add_imu(0.5, (0, 0, 0), (0, 0, 9.8))
+    assert "looks like g" in one_line(again) and o.pose is None

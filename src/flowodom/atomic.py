@@ -109,18 +109,19 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     # written as it goes (a day-long log in blocks) leaves nothing behind either.
     created = [d for d in (target.parent, *target.parent.parents) if not d.exists()]
     with reported(path):
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        os.close(fd)
         done = False
+        tmp = ""
         try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+            os.close(fd)
             yield Path(tmp)
             # mkstemp makes the file private (0600); give it the mode a plain open() would.
             os.chmod(tmp, 0o666 & ~_UMASK)
             os.replace(tmp, target)
             done = True
         finally:
-            if os.path.exists(tmp):
+            if tmp and os.path.exists(tmp):
                 os.unlink(tmp)
             for d in created if not done else ():
                 try:

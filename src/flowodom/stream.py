@@ -219,7 +219,8 @@ class Odometer:
         # of magnitudes (NaN and inf never pass) within the smallest bound of its checks.
         if not (
             self._t_stream[kind] < t
-            and self._t_last <= t <= TIME.limit
+            and self._t_last <= t
+            and -TIME.limit <= t <= TIME.limit
             and sum(map(abs, values)) <= self._fast[kind]
         ):
             self._check(kind, t, values, checks)
@@ -229,26 +230,35 @@ class Odometer:
         row = self._row
         row[:] = np.nan
         row[: len(values)] = values
-        if self._st is None:
-            self._pending.append((kind, t, row.copy()))
-            if kind == S.EV_IMU and math.isnan(self._t_first_imu):
-                self._t_first_imu = t
-            window = self.config["initial"]["accel_window_s"]
-            if not t >= self._t_first_imu + window:  # also while no IMU sample came (nan)
-                return False
-            t_end = self._t_first_imu + window
-            first = [e for e in self._pending if e[0] == S.EV_IMU and e[1] <= t_end]
-            self._start(np.array([e[1] for e in first]), np.array([e[2][:6] for e in first]))
-            pending, self._pending = self._pending, []
-            wrote = False
-            for kind_p, t_p, row_p in pending:
-                wrote = self._step(kind_p, t_p, row_p) or wrote
-            return wrote
         try:
-            return self._step(kind, t, row)
+            return self._hold(kind, t, row) if self._st is None else self._step(kind, t, row)
         except InputError:
             self._t_last, self._t_stream[kind] = previous  # refused: as if never fed
             raise
+
+    def _hold(self, kind: int, t: float, row: Array) -> bool:
+        """Before the start: keep the sample until the start-up window is complete, then
+        start and run everything held (whether a pose was written)."""
+        self._pending.append((kind, t, row.copy()))
+        first_imu = self._t_first_imu
+        if kind == S.EV_IMU and math.isnan(first_imu):
+            self._t_first_imu = t
+        window = self.config["initial"]["accel_window_s"]
+        if not t >= self._t_first_imu + window:  # also while no IMU sample came (nan)
+            return False
+        t_end = self._t_first_imu + window
+        first = [e for e in self._pending if e[0] == S.EV_IMU and e[1] <= t_end]
+        try:
+            self._start(np.array([e[1] for e in first]), np.array([e[2][:6] for e in first]))
+        except InputError:  # the start-up window refused (an accelerometer in g): undo this one
+            self._pending.pop()
+            self._t_first_imu = first_imu
+            raise
+        pending, self._pending = self._pending, []
+        wrote = False
+        for kind_p, t_p, row_p in pending:
+            wrote = self._step(kind_p, t_p, row_p) or wrote
+        return wrote
 
     def _check(self, kind: int, t: float, values: Sequence[float], checks: Checks) -> None:
         """Every check of a sample, each with its own message (InputError)."""
@@ -328,8 +338,8 @@ class Odometer:
     def pose_at(self, t: float) -> Pose | None:
         """The latest pose with its covariance grown to time t (s) as the estimator grows it
         over an interval without flow (the last velocity, speed and gyro noise): what is known
-        at t when the flow sensor has gone silent. Position and attitude stay those of the
-        last flow sample."""
+        at t when the flow sensor has gone silent, stamped t. Position and attitude stay
+        those of the last flow sample."""
         pose = self.pose
         if pose is None or not t > pose.t:
             return pose
@@ -337,7 +347,7 @@ class Odometer:
         st = self._st.copy()
         grow_covariance(st, self._prm, t)
         out = np.empty((1, S.OUT_WIDTH))
-        write_row(st, self._prm, pose.t, out, 0)
+        write_row(st, self._prm, t, out, 0)
         return Pose.from_row(out[0])
 
     @property

@@ -556,7 +556,8 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "jump_threshold_m": Key(
                 0.05,
-                "smoothness: per-step jumps above this are counted (m)",
+                "smoothness: per-step jumps above this and above five times the stream's own "
+                "median jump are counted (m)",
                 domain="[0, 1e6]",
             ),
         },

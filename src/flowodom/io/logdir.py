@@ -269,7 +269,7 @@ def read_log_dir_chunks(
     chunks: list[Iterator[Chunk]] = []
     for stem, required, make in specs:
         p = d / f"{stem}.csv"
-        if not p.is_file():
+        if not p.exists():  # a pipe or a directory by that name is refused, not skipped
             heads.append(None)
             chunks.append(iter(()))
             continue
@@ -278,9 +278,9 @@ def read_log_dir_chunks(
         heads.append(first[0])
         chunks.append(itertools.chain([first[1]], (c for _, c in it)))
     reference = (
-        read_reference_table(d / "reference.csv") if (d / "reference.csv").is_file() else None
+        read_reference_table(d / "reference.csv") if (d / "reference.csv").exists() else None
     )
-    head = Log(heads[0], heads[1], None, None, reference, meta, source=str(d)).validate()
+    head = Log(heads[0], heads[1], heads[2], heads[3], reference, meta, source=str(d)).validate()
     return head, chunks
 
 

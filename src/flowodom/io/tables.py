@@ -33,11 +33,7 @@ def read_table(
     Raises InputError naming the file, the CSV line and the column for a missing column,
     a non-numeric cell or an empty table.
     """
-    if not path.exists():
-        raise InputError(str(path), "file not found")
-    kind = special_kind(path)
-    if kind is not None:
-        raise InputError(str(path), f"is {kind}, not a table file")
+    _check_readable(path)
     if path.suffix == ".parquet":
         try:
             table = pq.read_table(path)
@@ -105,14 +101,22 @@ def _read_csv(
     return cols if keep is None else {n: v for n, v in cols.items() if n in keep}
 
 
+def _check_readable(path: Path) -> None:
+    """An InputError for a table that is missing, or a pipe, device, socket or directory."""
+    if not path.exists():
+        raise InputError(str(path), "file not found")
+    kind = special_kind(path)
+    if kind is not None:
+        raise InputError(str(path), f"is {kind}, not a table file")
+
+
 def read_table_chunks(
     path: Path, required: tuple[str, ...], rows: int
 ) -> Iterator[tuple[int, Columns]]:
     """A CSV file's numeric columns in chunks of roughly `rows` rows (at least one chunk),
     each with the index of its first row: for files too long to hold. Errors as
     `read_table`'s."""
-    if not path.exists():
-        raise InputError(str(path), "file not found")
+    _check_readable(path)
     names = _header(path)
     missing = [c for c in required if c not in names]
     if missing:
