@@ -6,12 +6,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint bench clean
 
+# The install ends by compiling the estimator (numba caches it), so that no command a user runs
+# first pays the 2 to 5 min, and the test workers do not compile it side by side.
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e ".[test]"
-	# Compile the estimator now (numba caches it), so that no command a user runs first pays
-	# the 2 to 5 min, and the test workers do not compile it side by side.
 	$(BIN)/python -c "from flowodom.cli.common import compile_notice; compile_notice(); \
 	from flowodom.odometry import preload; preload(); \
 	from flowodom.live.pipeline import warm_up; warm_up()"

@@ -58,6 +58,17 @@ def test_round_trip_units_and_frames(usd: Path) -> None:
     assert PMW3901_COUNTS_PER_RAD == pytest.approx(35 / np.radians(42) * 10)
 
 
+def test_provenance_names_the_event_type_of_each_stream(usd: Path) -> None:
+    from flowodom.report.provenance import provenance
+
+    rows = dict(provenance(read_log(usd)))
+    assert rows["imu stream"].startswith(f"{usd} estGyroscope: ")
+    assert rows["flow stream"].startswith(f"{usd} estFlow: ")
+    assert rows["reference stream"].startswith(f"{usd} estPose: ")
+    n_flow = sum(1 for r in _records() if r[0] == 4) - 1
+    assert f"{n_flow} samples, 100 Hz" in rows["flow stream"]
+
+
 def test_dispatch_run_and_convert(usd: Path, tmp_path: Path) -> None:
     assert sniff_format(usd) == "crazyflie"
     log = read_log(usd)

@@ -306,8 +306,9 @@ def read_crazyflie(
     src = ev.source
     notes = [ev.truncation.message()] if ev.truncation else []
 
-    def origin(e: Events) -> Origin:
-        return Origin(src, "record", 0, e.record)
+    def origin(name: str, e: Events, rows: NDArray[np.int64] | None = None) -> Origin:
+        # Named by the event type, so that errors and the report's provenance say which.
+        return Origin(src, f"{name} record", 0, e.record if rows is None else rows)
 
     gyro_ev = _need(ev, "estGyroscope")
     acc_ev = _need(ev, "estAcceleration")
@@ -315,10 +316,12 @@ def read_crazyflie(
     acc_g = np.column_stack([_column(ev, acc_ev, "estAcceleration", f"acc.{a}") for a in "xyz"])
     bad = np.flatnonzero(np.diff(acc_ev.t) <= 0)
     if bad.size:
-        raise origin(acc_ev).error("time stamps must strictly increase", int(bad[0]) + 1, "t")
+        raise origin("estAcceleration", acc_ev).error(
+            "time stamps must strictly increase", int(bad[0]) + 1, "t"
+        )
     tg = gyro_ev.t
     accel = G0 * np.column_stack([np.interp(tg, acc_ev.t, acc_g[:, i]) for i in range(3)])
-    imu = ImuStream(tg, np.radians(gyro), accel, origin(gyro_ev))
+    imu = ImuStream(tg, np.radians(gyro), accel, origin("estGyroscope", gyro_ev))
 
     flow_ev = _need(ev, "estFlow")
     tof_ev = _need(ev, "estTOF")
@@ -327,7 +330,7 @@ def read_crazyflie(
     dt = np.diff(tf)
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0]) + 1
-        raise origin(flow_ev).error(f"time {float(tf[i])!r} s does not increase", i, "t")
+        raise origin("estFlow", flow_ev).error(f"time {float(tf[i])!r} s does not increase", i, "t")
     rate = counts[1:] / dt[:, None] / counts_per_rad
     rng = _column(ev, tof_ev, "estTOF", "range.zrange") * 1e-3  # 0: no reading
     height = fill_height(tf[1:], tof_ev.t, rng, notes, "estTOF")
@@ -339,7 +342,7 @@ def read_crazyflie(
         height,
         np.full(len(rate), np.nan),
         kind="angular",
-        origin=Origin(src, "record", 0, flow_ev.record[1:]),
+        origin=origin("estFlow", flow_ev, flow_ev.record[1:]),
     )
 
     reference = None
@@ -353,7 +356,7 @@ def read_crazyflie(
             np.column_stack([c["x"], c["y"], c["z"]]),
             np.column_stack([c["qw"], c["qx"], c["qy"], c["qz"]]),
             None,
-            origin(pose),
+            origin("estPose", pose),
         )
     maps = {
         "estGyroscope": "imu gyro (deg/s -> rad/s)",
