@@ -201,3 +201,12 @@ def test_odometry_keeps_coming_while_the_flow_is_silent(simlog: Path, monkeypatc
     assert fills[-1]["time_usec"] == pytest.approx(15.0e6, abs=1e4)
     var = [m["pose_covariance"][0] for m in fills]
     assert all(b >= a for a, b in zip(var, var[1:], strict=False)) and var[-1] > 2 * var[0]
+
+
+def test_replay_never_writes_onto_its_input(simlog: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    imu = simlog / "imu.csv"
+    before = imu.read_bytes()
+    assert main(["live", "--replay", str(simlog), "--rate", "max", "-o", str(imu)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "imu.csv" in err[0] and "input" in err[0]
+    assert imu.read_bytes() == before

@@ -11,7 +11,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from .common import add_config_options, add_input_options, load, note
+from .common import add_config_options, add_input_options, check_outputs, inputs, load, note
 
 RATES = {"max": math.inf}
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -82,6 +82,8 @@ def main(args: argparse.Namespace) -> int:
     from ..live.status import terminal
 
     rate = _rate(args.rate)
+    if args.output:  # written as it grows: never onto what is read
+        check_outputs(inputs(args, *([args.replay] if args.replay else [])), [("-o", args.output)])
     if args.replay:
         log, cfg = load(args, args.replay)
         if cfg["speed"]["scale"] == "batch" or cfg["reference"]["use_attitude"]:
