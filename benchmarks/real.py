@@ -108,14 +108,12 @@ def _scores(traj: Trajectory, log: Log, cfg: Config, covariance: bool) -> dict[s
         "path_m": m["path_length_m"],
     }
     if covariance:
-        row["inside3_min"] = min(e[a]["fraction_inside_3sigma"] for a in ("east", "north", "up"))
-        row["ratio3_max"] = max(
-            e[a]["median_3sigma_m"] / max(e[a]["median_abs_m"], 1e-12)
-            for a in ("east", "north", "up")
-        )
-        for a in ("east", "north", "up"):
+        axes = ("east", "north", "up")
+        for a in axes:
             row[f"inside3_{a}"] = e[a]["fraction_inside_3sigma"]
             row[f"ratio3_{a}"] = e[a]["median_3sigma_m"] / max(e[a]["median_abs_m"], 1e-12)
+        row["inside3_min"] = min(row[f"inside3_{a}"] for a in axes)
+        row["ratio3_max"] = max(row[f"ratio3_{a}"] for a in axes)
         row["nees_mean"] = e["nees"].get("mean", math.nan)
         row["nees_median"] = e["nees"].get("median", math.nan)
     return row

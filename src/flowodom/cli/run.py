@@ -154,15 +154,14 @@ def _run_chunked(args: argparse.Namespace, head: Log, chunks: list[Any], cfg: Co
     from ..io.trajfile import csv_writer
     from ..odometry import rows_to_trajectory
 
-    seen = {"samples": 0, "best": -math.inf, "rated": False}
+    # The flow's samples and best quality (-inf while none is rated), counted as it is read.
+    seen = {"samples": 0, "best": -math.inf}
 
     def flow_chunks(it: Iterator[Any]) -> Iterator[Any]:
-        """The flow's chunks as they are read, counting samples and the best quality."""
         for chunk in it:
             q = chunk[1][0][:, 3]
             seen["samples"] += len(q)
             if not np.isnan(q).all():
-                seen["rated"] = True
                 seen["best"] = max(seen["best"], float(np.nanmax(q)))
             yield chunk
 
@@ -170,7 +169,7 @@ def _run_chunked(args: argparse.Namespace, head: Log, chunks: list[Any], cfg: Co
     with csv_writer(args.output) as write:
         result = run_chunks(head, chunks, lambda rows: write(rows_to_trajectory(rows)), cfg)
         if not result.rows:
-            if seen["rated"]:
+            if math.isfinite(seen["best"]):
                 check_quality(head.flow.origin, cfg, float(seen["best"]))
             raise no_poses(head.flow.origin, int(seen["samples"]))
     return result
