@@ -88,7 +88,7 @@ def main() -> None:
     args = ap.parse_args()
     warm_up()
     fast = replay(args.minutes, 1000.0, 0.0, True)
-    s = fast["summary"]
+    s, mem = fast["summary"], fast["mem"]
     speed = replay(args.minutes, 200.0, 0.05, False)
     rows = [
         ("latency receipt -> pose, 1 kHz IMU, p50", f"{s.pose_p50 * 1e3:.3f} ms", ""),
@@ -99,7 +99,7 @@ def main() -> None:
         ("replay 200 Hz IMU log, rate max", f"{speed['speed']:.0f}x real time", ">= 20x"),
         (
             "resident memory at 10 % / end (1 kHz)",
-            f"{fast['mem'].get('10%', 0):.0f} / {fast['mem'].get('end', 0):.0f} MB",
+            f"{mem['10%']:.0f} / {mem['end']:.0f} MB ({mem['end'] - mem['10%']:+.0f})",
             "no growth",
         ),
         ("trajectory file (1 kHz run)", f"{fast['file_mb']:.0f} MB", ""),

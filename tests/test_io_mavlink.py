@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from scipy.spatial.transform import Rotation
 
 from dataflash_writer import DataFlashWriter
+from flowodom import build_config, run
 from flowodom.cli import main as cli_main
 from flowodom.errors import InputError
 from flowodom.io import ReadOptions, read_log, read_recording, sniff_format
@@ -22,7 +24,14 @@ LAT0, LON0 = 47.1, -119.3
 UNIX_US = 1_600_000_000_000_000  # the ground station's clock when the vehicle booted
 
 
-def make_tlog(path: Path, *, metric: bool = False, gps_unix: bool = False) -> Path:
+# The autopilot's attitude in the fixtures (FRD in NED, rad): roll, pitch, yaw east of north.
+RPY_NED = (0.1, 0.2, 1.0)
+
+
+def make_tlog(
+    path: Path, *, metric: bool = False, gps_unix: bool = False, attitude: str = ""
+) -> Path:
+    """`attitude`: "" none, "euler" ATTITUDE, "quaternion" ATTITUDE_QUATERNION (RPY_NED)."""
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     out = bytearray()
 
@@ -49,6 +58,12 @@ def make_tlog(path: Path, *, metric: bool = False, gps_unix: bool = False) -> Pa
                 ),
                 t + 200,
             )
+        if attitude == "euler":
+            rec(mavlink.MAVLink_attitude_message(t // 1000, *RPY_NED, 0, 0, 0), t + 50)
+        elif attitude == "quaternion":
+            q = Rotation.from_euler("ZYX", RPY_NED[::-1]).as_quat(scalar_first=True)
+            q = q if k != 3 else [0.0, 0.0, 0.0, 0.0]  # a message that is not a rotation
+            rec(mavlink.MAVLink_attitude_quaternion_message(t // 1000, *q, 0, 0, 0), t + 50)
         if k % 25 == 0:
             rec(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3), t + 300)
             fix = 3 if k != 25 else 1
@@ -77,12 +92,15 @@ def make_bin(path: Path) -> Path:
     w.fmt(131, "OF", "QBffff", "TimeUS,Qual,flowX,flowY,bodyX,bodyY")
     w.fmt(132, "RFND", "QBfB", "TimeUS,Instance,Dist,Orient")
     w.fmt(133, "GPS", "QBLLf", "TimeUS,Status,Lat,Lng,Alt")
+    w.fmt(134, "ATT", "Qffffff", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw")
     for k in range(N_IMU):
         t = 2_000_000 + 4000 * k  # 250 Hz
         w.msg("IMU", t, 0, 0.1, 0.2, 1.0, 0.5, -0.5, -9.8)
         w.msg("IMU", t + 1, 1, 9.0, 9.0, 9.0, 9.0, 9.0, 9.0)  # a second IMU: not the primary
         if k % 4 == 0:
             w.msg("OF", t + 10, 150, 0.3, -0.6, 0.01, 0.02)
+            r, p, y = np.degrees(RPY_NED)
+            w.msg("ATT", t + 15, 0.0, r, 0.0, p, 0.0, y)
         if k % 10 == 0:
             w.msg("RFND", t + 20, 0, 0.5 + 0.01 * k, 25)
         if k % 20 == 0:
@@ -231,6 +249,48 @@ def test_dataflash_round_trip(dfbin: Path) -> None:
     np.testing.assert_allclose(
         ref.position[:, 0], 1e-5 * np.arange(0, N_IMU, 20) * m_per_deg_lon, rtol=3e-3
     )
+
+
+def _flu_enu_rpy(quat: np.ndarray) -> np.ndarray:
+    return Rotation.from_quat(quat, scalar_first=True).as_euler("ZYX")[:, ::-1]
+
+
+@pytest.mark.parametrize("attitude", ["euler", "quaternion", "dataflash"])
+def test_autopilot_attitude_is_the_orientation_initial_attitude_imu_starts_from(
+    tmp_path: Path, attitude: str
+) -> None:
+    """ATTITUDE, ATTITUDE_QUATERNION (tlog) and ATT (DataFlash, degrees) are the log's
+    orientation stream. In FLU / ENU the roll is the same, the pitch changes sign (y points
+    left, not right) and the yaw is measured from east, counter-clockwise: 90 deg - yaw."""
+    if attitude == "dataflash":
+        path, n = make_bin(tmp_path / "a.bin"), N_IMU // 4
+    else:
+        path, n = make_tlog(tmp_path / "a.tlog", attitude=attitude), N_IMU
+    log = read_log(path)
+    o = log.orientation
+    assert o is not None and np.isnan(o.sigma).all()
+    # The zeroed quaternion is dropped, with a note.
+    assert len(o.t) == (n - 1 if attitude == "quaternion" else n)
+    roll, pitch, yaw = RPY_NED
+    expected = np.tile([roll, -pitch, math.pi / 2 - yaw], (len(o.t), 1))
+    np.testing.assert_allclose(_flu_enu_rpy(o.quat), expected, atol=1e-6)
+    # The trajectory starts there: roll and pitch too (the accelerometer's level tilt is not
+    # used with initial.attitude = imu).
+    cfg = build_config(log.meta, sets=["initial.attitude=imu", "initial.sigma_yaw_deg=4"])
+    traj = run(log, cfg).trajectory
+    np.testing.assert_allclose(traj.rpy[0], expected[0], atol=0.03)
+    assert math.degrees(math.sqrt(traj.cov[0, 5, 5])) == pytest.approx(4.0, rel=0.01)
+
+
+def test_autopilot_attitude_can_be_left_out(tmp_path: Path) -> None:
+    log = read_log(
+        make_tlog(tmp_path / "a.tlog", attitude="euler"), ReadOptions({"orientation": "-"})
+    )
+    assert log.orientation is None
+    with pytest.raises(InputError, match="ATTITUDE_QUATERNION, ATTITUDE"):
+        read_log(
+            make_tlog(tmp_path / "b.tlog", attitude="euler"), ReadOptions({"orientation": "ATT"})
+        )
 
 
 def test_dataflash_truncated_and_corrupt(

@@ -199,6 +199,7 @@ def test_attitude_is_the_orientation_initial_attitude_imu_starts_from(tmp_path: 
         assert o is not None and len(o.t) == N_IMU and np.isnan(o.sigma).all()
         yaw = Rotation.from_quat(o.quat, scalar_first=True).as_euler("ZYX", degrees=True)[:, 0]
         np.testing.assert_allclose(yaw, 60.0, atol=1e-4)
+    assert read_log(path, ReadOptions({"orientation": "-"})).orientation is None
     cfg = build_config(log.meta, sets=["initial.attitude=imu", "initial.sigma_yaw_deg=3"])
     traj = run(log, cfg).trajectory
     # The first pose is at the first flow sample, a few ms in: the 1 rad/s yaw has moved it

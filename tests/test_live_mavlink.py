@@ -5,6 +5,7 @@ counted."""
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import signal
@@ -18,10 +19,15 @@ from typing import Any
 import numpy as np
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from scipy.spatial.transform import Rotation
 
-from flowodom import read_trajectory
+from flowodom import build_config, read_log, read_trajectory, run
 from flowodom.cli import main
+from flowodom.errors import InputError
+from flowodom.live import Pipeline, TrajectoryFile
 from flowodom.live.mavframes import QUALITY_FLOW, QUALITY_PREDICTED, quat_enu_flu_to_ned_frd
+from flowodom.live.mavlink import MavlinkSource
 from mavlink_sender import drain, messages, play, rover_log, shuffled, write_tlog
 
 TIMEOUT_S = 60.0
@@ -156,3 +162,55 @@ def test_udp_shuffled_messages_merge_and_late_ones_are_counted(
     assert np.all(np.diff(live.t) > 0)
     n_flow = sum(1 for _, m in msgs if m.get_type() == "OPTICAL_FLOW")
     assert len(live) >= n_flow - n_late
+
+
+class _Messages:
+    """A link that delivers a list of messages once (no network), then nothing."""
+
+    def __init__(self, sent: list[tuple[int, Any]]) -> None:
+        self.pending = [m for _, m in sent]
+
+    def recv_match(self, blocking: bool = True, timeout: float = 0.0) -> Any:
+        return self.pending.pop(0) if self.pending else None
+
+    def close(self) -> None:
+        pass
+
+
+class _Ends(MavlinkSource):
+    """The link's source, ending once its messages are taken and it has started."""
+
+    def poll(self, timeout: float) -> Any:
+        got = super().poll(timeout)
+        return None if not got and not self.connection.pending and self._setup else got
+
+
+@pytest.mark.parametrize("kind", ["ATTITUDE", "ATTITUDE_QUATERNION"])
+def test_live_initial_attitude_imu_from_the_autopilots_attitude(
+    msgs: list[tuple[int, Any]], tmp_path: Path, kind: str
+) -> None:
+    """The rover heads east (ENU yaw 0); the autopilot says yaw 1 rad east of north, roll 0.05,
+    pitch 0.1 (FRD/NED): with initial.attitude = imu the live run starts at ENU roll 0.05,
+    pitch -0.1, yaw 90 deg - 1 rad, as the tlog reader's run does."""
+    rpy = (0.05, 0.1, 1.0)
+    if kind == "ATTITUDE":
+        att = lambda t: mavlink.MAVLink_attitude_message(t // 1000, *rpy, 0, 0, 0)  # noqa: E731
+    else:
+        q = Rotation.from_euler("ZYX", rpy[::-1]).as_quat(scalar_first=True)
+        att = lambda t: mavlink.MAVLink_attitude_quaternion_message(t // 1000, *q, 0, 0, 0)  # noqa: E731
+    head = [(t, m) for t, m in msgs if t < msgs[0][0] + 3_000_000]
+    sent = sorted(
+        head + [(t, att(t)) for t in range(head[0][0], head[-1][0], 100_000)], key=lambda e: e[0]
+    )
+    cfg = build_config(None, sets=["initial.attitude=imu", "live.start_wait_s=0"])
+    out = tmp_path / "live.csv"
+    source = _Ends("test link", cfg, connection=_Messages(sent))
+    Pipeline(source, [TrajectoryFile(out, "csv", 0.5)], cfg).run()
+    first = read_trajectory(out).rpy[0]
+    np.testing.assert_allclose(first, [0.05, -0.1, math.pi / 2 - 1.0], atol=0.01)
+    batch = run(read_log(write_tlog(sent, tmp_path / "a.tlog")), cfg).trajectory
+    np.testing.assert_allclose(batch.rpy[0], first, atol=1e-7)  # the file: 9 digits
+    # Without an attitude on the link it is one line naming what is missing.
+    source = _Ends("test link", cfg, connection=_Messages(head))
+    with pytest.raises(InputError, match="needs the autopilot's attitude"):
+        Pipeline(source, [], cfg).run()

@@ -688,6 +688,12 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 "reference pose: PoseStamped, Odometry or NavSatFix topic; vehicle_local_position, "
                 "vehicle_attitude, GPS message",
             ),
+            "orientation": Key(
+                "",
+                "the IMU's or autopilot's own attitude, for initial.attitude = imu: "
+                "ATTITUDE_QUATERNION, ATTITUDE or ATT (MAVLink, DataFlash); '-': none. ROS "
+                "bags use the IMU message's orientation, ULog vehicle_attitude",
+            ),
             "tf_static": Key("/tf_static", "static transforms giving the sensor mountings"),
             "base_frame": Key("base_link", "the body frame that mountings are relative to"),
         },

@@ -67,6 +67,13 @@ def read_recording(path: str | Path, options: ReadOptions | None = None) -> Reco
     kind = special_kind(p)
     if kind is not None:
         raise InputError(str(p), f"is {kind}, not a recording file")
+    rec = _read_format(p, options)
+    if options is not None and options.topic("orientation") == "-":
+        rec.orientation = None  # "-": no orientation stream, whatever the format
+    return rec
+
+
+def _read_format(p: Path, options: ReadOptions | None) -> Recording:
     fmt = sniff_format(p)
     if fmt in ("ros1", "ros2", "mcap"):
         from .rosbag import read_rosbag

@@ -20,14 +20,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError, describe
-from ..log import FlowStream, ImuStream, ReferenceStream, WheelStream
+from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream, WheelStream
 from .mavlink_messages import (
     DOWNWARD,
+    TLOG_ATTITUDE,
     TLOG_FLOW,
     TLOG_GPS,
     TLOG_HEIGHT,
     TLOG_IMU,
     TLOG_WHEELS,
+    attitude_quats,
     flow_time,
     message_time,
     message_values,
@@ -45,6 +47,7 @@ from .recording import (
     geodetic_to_enu,
     increasing,
     origin,
+    quat_ned_frd_to_enu_flu,
     read_bytes,
     scan_verdict,
 )
@@ -59,6 +62,7 @@ DF_FLOW = ("OF",)
 DF_HEIGHT = ("RFND",)
 DF_GPS = ("GPS",)
 DF_WHEELS: tuple[str, ...] = ()
+DF_ATTITUDE = ("ATT",)
 
 
 # ---- framing scans: where each record starts, and where the file stops being readable --------
@@ -189,7 +193,7 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
     mav = mavlink.MAVLink(None)
     mav.robust_parsing = False
     col = _Collect()
-    wanted = {*TLOG_IMU, *TLOG_FLOW, *TLOG_HEIGHT, *TLOG_GPS, *TLOG_WHEELS}
+    wanted = {*TLOG_IMU, *TLOG_FLOW, *TLOG_HEIGHT, *TLOG_GPS, *TLOG_WHEELS, *TLOG_ATTITUDE}
     for k, pos in enumerate(starts):
         stop = starts[k + 1] if k + 1 < len(starts) else end
         try:
@@ -214,7 +218,7 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
         col,
         opts,
         cut,
-        (TLOG_IMU, TLOG_FLOW, TLOG_HEIGHT, TLOG_GPS, TLOG_WHEELS),
+        (TLOG_IMU, TLOG_FLOW, TLOG_HEIGHT, TLOG_GPS, TLOG_WHEELS, TLOG_ATTITUDE),
     )
     rec.notes.extend(notes)
     return rec
@@ -226,7 +230,7 @@ def _read_dataflash(src: str, data: bytes, opts: ReadOptions) -> Recording:
     end, count, problem = scan_dataflash(data)
     cut = scan_verdict(src, problem, end, len(data), count, "message", "DataFlash", opts)
     col = _Collect()
-    wanted = {*DF_IMU, *DF_FLOW, *DF_HEIGHT, *DF_GPS}
+    wanted = {*DF_IMU, *DF_FLOW, *DF_HEIGHT, *DF_GPS, *DF_ATTITUDE}
     fd, tmp = tempfile.mkstemp(suffix=".bin")
     n = 0
     try:
@@ -253,7 +257,7 @@ def _read_dataflash(src: str, data: bytes, opts: ReadOptions) -> Recording:
         col,
         opts,
         cut,
-        (DF_IMU, DF_FLOW, DF_HEIGHT, DF_GPS, DF_WHEELS),
+        (DF_IMU, DF_FLOW, DF_HEIGHT, DF_GPS, DF_WHEELS, DF_ATTITUDE),
     )
 
 
@@ -275,6 +279,8 @@ def _df_values(m: Any) -> tuple[float, ...] | None:
         if m.Status < 3:
             return None
         return (m.Lat, m.Lng, m.Alt)
+    if name == "ATT":  # degrees
+        return (np.radians(m.Roll), np.radians(m.Pitch), np.radians(m.Yaw))
     return None
 
 
@@ -286,7 +292,7 @@ def _assemble(
     cut: Truncation | None,
     families: tuple[tuple[str, ...], ...],
 ) -> Recording:
-    imu_n, flow_n, height_n, gps_n, wheels_n = families
+    imu_n, flow_n, height_n, gps_n, wheels_n, attitude_n = families
     have = {n: len(col.rows[n]) for n in col.count}
     chosen = {
         "imu": _pick("imu", have, imu_n, opts, src),
@@ -294,6 +300,7 @@ def _assemble(
         "height": _pick("height", have, height_n, opts, src),
         "reference": _pick("reference", have, gps_n, opts, src),
         "wheels": _pick("wheels", have, wheels_n, opts, src),
+        "orientation": _pick("orientation", have, attitude_n, opts, src),
     }
     rec = Recording(src, fmt, [], truncation=cut)
     rec.expected = {"imu": " or ".join(imu_n), "flow": " or ".join(flow_n)}
@@ -366,7 +373,28 @@ def _assemble(
             tuple(f"wheel{i}" for i in range(v.shape[1])),
             origin(src, f"{name} message", idx[1:]),
         )
+    if got := take("orientation"):
+        rec.orientation = _orientation(src, *got, notes)
     return rec
+
+
+def _orientation(
+    src: str, name: str, t: Array, v: Array, idx: NDArray[np.int64], notes: list[str]
+) -> OrientationStream | None:
+    """The autopilot's own attitude (its EKF, a magnetometer's heading), FRD/NED -> FLU/ENU:
+    what `[initial] attitude = imu` starts from. Neither message carries a variance."""
+    q = attitude_quats(v)
+    unit = np.abs(np.linalg.norm(q, axis=1) - 1.0) < 1e-2  # False for NaN too
+    if not unit.all():
+        notes.append(f"{name}: {int((~unit).sum())} attitudes that are not rotations dropped")
+    if not unit.any():
+        return None
+    return OrientationStream(
+        t[unit],
+        quat_ned_frd_to_enu_flu(q[unit]),
+        np.full((int(unit.sum()), 3), np.nan),
+        origin(src, f"{name} message", idx[unit]),
+    )
 
 
 def _describe(role: str | None, name: str) -> str:
@@ -379,5 +407,6 @@ def _describe(role: str | None, name: str) -> str:
         "height": "flow height (range m)",
         "reference": "reference (geodetic -> ENU about the first fix)",
         "wheels": "wheels (distance differences, m/s)",
+        "orientation": "the autopilot's attitude (FRD/NED -> FLU/ENU), for initial.attitude = imu",
     }
     return desc[role]

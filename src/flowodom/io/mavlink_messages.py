@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .recording import QUALITY_FULL_SCALE
 
@@ -23,6 +24,7 @@ TLOG_FLOW = ("OPTICAL_FLOW_RAD", "OPTICAL_FLOW")
 TLOG_HEIGHT = ("DISTANCE_SENSOR",)
 TLOG_GPS = ("GPS_RAW_INT", "GLOBAL_POSITION_INT")
 TLOG_WHEELS = ("WHEEL_DISTANCE",)
+TLOG_ATTITUDE = ("ATTITUDE_QUATERNION", "ATTITUDE")  # the autopilot's own attitude (its EKF)
 
 # ArduPilot fills RAW_IMU with the scaled values of SCALED_IMU (milli-rad/s, milli-g); PX4 with
 # the sensors' raw counts, whose scale the message does not carry.
@@ -30,6 +32,20 @@ RAW_IMU_FROM_PX4 = (
     "RAW_IMU from a PX4 autopilot holds raw sensor counts without their scale: "
     "stream HIGHRES_IMU instead (topics.imu)"
 )
+
+
+def attitude_quats(v: ArrayLike) -> NDArray[np.float64]:
+    """(N, 4) qw qx qy qz of FRD in NED as they are (ATTITUDE_QUATERNION), or from (N, 3) roll
+    pitch yaw (rad, ZYX: ATTITUDE, DataFlash ATT); NaN rows for non-finite angles."""
+    a = np.atleast_2d(np.asarray(v, dtype=np.float64))
+    if a.shape[1] == 4:
+        return a
+    from scipy.spatial.transform import Rotation
+
+    out = np.full((len(a), 4), np.nan)
+    ok = np.isfinite(a).all(axis=1)
+    out[ok] = Rotation.from_euler("ZYX", a[ok, ::-1]).as_quat(scalar_first=True)
+    return out
 
 
 def message_time(msg: Any, recv: float) -> float:
@@ -44,8 +60,9 @@ def message_time(msg: Any, recv: float) -> float:
 def message_values(msg: Any) -> tuple[float, ...] | None:
     """(gx gy gz ax ay az) rad/s m/s^2 FRD; (fx fy height quality kind dt) for flow, quality
     0..1 (the message's 0..255 scaled); (range m,);
-    (lat lon alt) for GPS; the wheels' cumulative distances (m). None for a sample that carries
-    no valid value."""
+    (lat lon alt) for GPS; the wheels' cumulative distances (m); the attitude of FRD in NED as
+    (qw qx qy qz) from ATTITUDE_QUATERNION or (roll pitch yaw) rad from ATTITUDE. None for a
+    sample that carries no valid value."""
     name = msg.get_type()
     if name == "HIGHRES_IMU":
         return (msg.xgyro, msg.ygyro, msg.zgyro, msg.xacc, msg.yacc, msg.zacc)
@@ -74,6 +91,10 @@ def message_values(msg: Any) -> tuple[float, ...] | None:
         if msg.lat == 0 and msg.lon == 0:  # the autopilot's "no position yet"
             return None
         return (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+    if name == "ATTITUDE_QUATERNION":
+        return (msg.q1, msg.q2, msg.q3, msg.q4)
+    if name == "ATTITUDE":
+        return (msg.roll, msg.pitch, msg.yaw)
     if name == "WHEEL_DISTANCE":
         if not 1 <= msg.count <= 8:
             return None

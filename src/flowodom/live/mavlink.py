@@ -28,17 +28,20 @@ from ..errors import InputError
 from ..io.mavlink_messages import (
     AUTOPILOT_PX4,
     RAW_IMU_FROM_PX4,
+    TLOG_ATTITUDE,
     TLOG_FLOW,
     TLOG_GPS,
     TLOG_HEIGHT,
     TLOG_IMU,
     TLOG_WHEELS,
+    attitude_quats,
     flow_time,
     message_time,
     message_values,
     wheel_speeds,
 )
-from ..io.recording import FRD_SENSOR_MOUNT_RPY_DEG
+from ..io.recording import FRD_SENSOR_MOUNT_RPY_DEG, quat_ned_frd_to_enu_flu
+from ..start import StartInputs
 from ..stream import Odometer
 from .reorder import FLOW, HEIGHT, IMU, REFERENCE, WHEELS, Sample
 from .source import Setup
@@ -51,7 +54,7 @@ FAMILIES = {
     "reference": (REFERENCE, TLOG_GPS),
     "wheels": (WHEELS, TLOG_WHEELS),
 }
-WANTED = {name for _, names in FAMILIES.values() for name in names}
+WANTED = {name for _, names in FAMILIES.values() for name in names} | set(TLOG_ATTITUDE)
 CLOCK_JUMP_S = 60.0  # a type whose clock is this far from the IMU's keeps another clock
 MAX_EARLY = 100_000  # messages kept while the source waits to start
 RECEIVE_BUFFER_BYTES = 4 << 20
@@ -103,6 +106,9 @@ class MavlinkSource:
         self._offset: dict[str, float] = {}  # per type: receipt minus own time (s)
         self._origin: tuple[float, float, float] | None = None
         self._wheels: tuple[float, tuple[float, ...]] | None = None
+        # The autopilot's attitudes (type, time, values) while the source waits to start:
+        # what `initial.attitude = imu` starts from.
+        self._attitudes: deque[tuple[str, float, tuple[float, ...]]] = deque(maxlen=MAX_EARLY)
         self._setup: Setup | None = None
 
     def poll(self, timeout: float) -> list[Sample]:
@@ -136,6 +142,10 @@ class MavlinkSource:
         if name not in self._offset:
             self._offset[name] = time.time() - t
         self._seen.add(name)
+        if name in TLOG_ATTITUDE:
+            if self._chosen is None:
+                self._attitudes.append((name, t, values))
+            return
         if name in TLOG_IMU and math.isnan(self._first_imu_wall):
             self._first_imu_wall = received
         if self._chosen is None:
@@ -147,7 +157,8 @@ class MavlinkSource:
         if math.isnan(self._first_imu_wall) or not self._seen & set(TLOG_FLOW):
             return False
         waited = time.perf_counter() - self._first_imu_wall >= self.start_wait_s
-        return waited or (bool(self._seen & set(TLOG_GPS)) and self._all_seen())
+        attitude = self.config["initial"]["attitude"] != "imu" or bool(self._attitudes)
+        return waited or (bool(self._seen & set(TLOG_GPS)) and self._all_seen() and attitude)
 
     def _all_seen(self) -> bool:
         """Every family the configuration names explicitly has arrived."""
@@ -190,9 +201,35 @@ class MavlinkSource:
             cfg = cfg.replace({"site": {"latitude_deg": self._origin[0]}}, where=self.name)
         # Dead reckoning starts on the first GPS fix (the reference's origin) when there is one.
         position0 = np.zeros(3) if self._origin is not None else None
+        start = StartInputs(imu_quat=self._start_attitude(cfg))
         return Setup(
-            cfg, lambda history: Odometer(cfg, position0=position0, history=history), self._origin
+            cfg,
+            lambda history: Odometer(cfg, position0=position0, history=history, start=start),
+            self._origin,
         )
+
+    def _start_attitude(self, cfg: Config) -> np.ndarray | None:
+        """With `initial.attitude = imu`: the autopilot's attitude (FLU in ENU) nearest the
+        first IMU sample, of the `topics.orientation` type or the first of TLOG_ATTITUDE."""
+        if cfg["initial"]["attitude"] != "imu":
+            return None
+        want = cfg["topics"]["orientation"]
+        if want not in ("", "-") and want not in TLOG_ATTITUDE:
+            raise InputError(
+                self.name, f"topics.orientation = '{want}': expected one of {TLOG_ATTITUDE}"
+            )
+        kind = want or next((n for n in TLOG_ATTITUDE if n in self._seen), "")
+        t_imu = min((e[1] for e in self._early if e[0] in TLOG_IMU), default=math.nan)
+        got = [(abs(t - t_imu), attitude_quats(v)) for n, t, v in self._attitudes if n == kind]
+        rotations = [(dt, q) for dt, q in got if abs(np.linalg.norm(q) - 1.0) < 1e-2]
+        if not rotations:
+            raise InputError(
+                self.name,
+                "initial.attitude = imu needs the autopilot's attitude (ATTITUDE_QUATERNION or "
+                "ATTITUDE): none usable arrived within live.start_wait_s",
+            )
+        quat = quat_ned_frd_to_enu_flu(min(rotations, key=lambda e: e[0])[1])
+        return quat[0]
 
     def _convert(
         self, name: str, t: float, received: float, values: tuple[float, ...], out: list[Sample]
