@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from flowodom.cli import main as cli_main
 from flowodom.errors import InputError
 from flowodom.io import ReadOptions, read_log, read_recording, sniff_format
-from flowodom.io.rosbag import write_trajectory_bag
+from flowodom.io.bag_writer import write_trajectory_bag
 from flowodom.rotations import quat_from_rpy
 from flowodom.trajectory import Trajectory
 

@@ -22,6 +22,17 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 Field = tuple[str, str]  # attribute path, little-endian numpy dtype
 
+# The message types the readers and the writer use.
+IMU = "sensor_msgs/msg/Imu"
+ODOM = "nav_msgs/msg/Odometry"
+TWIST = "geometry_msgs/msg/TwistStamped"
+TWIST_COV = "geometry_msgs/msg/TwistWithCovarianceStamped"
+RANGE = "sensor_msgs/msg/Range"
+NAVSAT = "sensor_msgs/msg/NavSatFix"
+POSE = "geometry_msgs/msg/PoseStamped"
+POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
+TF = "tf2_msgs/msg/TFMessage"
+
 STAMP: tuple[Field, ...] = (("header.stamp.sec", "<u4"), ("header.stamp.nanosec", "<u4"))
 
 

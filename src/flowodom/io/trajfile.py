@@ -122,7 +122,7 @@ def write_trajectory(
     elif fmt == "tum":
         write_tum(traj, path)
     elif fmt in ("ros1", "ros2", "mcap"):
-        from .rosbag import write_trajectory_bag
+        from .bag_writer import write_trajectory_bag
 
         dt = float(np.median(np.diff(traj.t))) if len(traj) > 1 else 1.0
         var = (speed_density**2 / dt, gyro_density**2 / dt)
