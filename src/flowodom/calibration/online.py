@@ -177,7 +177,9 @@ def advance(st: Array, prm: Array, t: float) -> None:
     if t < t0 + length:
         return
     _close_window(st, prm, t0, t0 + length)
-    _reset_window(st, t0 + length * math.floor((t - t0) / length), stationary)
+    # At least one window on: t0 + length may round to t while (t - t0) / length is under 1
+    # (t0 = 126.7 s, 6 s windows), and the same window would close again at every sample.
+    _reset_window(st, t0 + length * max(math.floor((t - t0) / length), 1.0), stationary)
 
 
 @kernel(inline=True)
