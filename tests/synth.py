@@ -66,15 +66,17 @@ def planar_log(
     return log.validate()
 
 
-def feed(odo: Odometer, log: Log) -> None:
+def feed(odo: Odometer, log: Log, reference: bool = False) -> None:
     """Every sample of `log` into a streaming Odometer in time order, ties in the batch order
-    (IMU, flow, wheels, stationary)."""
+    (IMU, flow, wheels, stationary, and with `reference` the reference's positions)."""
     events = [(t, 0, i) for i, t in enumerate(log.imu.t)]
     events += [(t, 1, i) for i, t in enumerate(log.flow.t)]
     if log.wheels is not None:
         events += [(t, 2, i) for i, t in enumerate(log.wheels.t)]
     if log.stationary is not None:
         events += [(t, 3, i) for i, t in enumerate(log.stationary.t)]
+    if reference and log.reference is not None:
+        events += [(t, 4, i) for i, t in enumerate(log.reference.t)]
     for t, kind, i in sorted(events):
         if kind == 0:
             odo.add_imu(t, log.imu.gyro[i], log.imu.accel[i])
@@ -83,6 +85,9 @@ def feed(odo: Odometer, log: Log) -> None:
         elif kind == 2:
             assert log.wheels is not None
             odo.add_wheels(t, log.wheels.speed[i])
-        else:
+        elif kind == 3:
             assert log.stationary is not None
             odo.add_stationary(t, bool(log.stationary.stationary[i]))
+        else:
+            assert log.reference is not None
+            odo.add_reference(t, log.reference.position[i])

@@ -37,7 +37,7 @@ def _chunks(log: Log, cuts: list[list[int]]) -> list[list[tuple]]:
     times, data = log_streams(log)
     tables = [(data[0], data[1]), (data[2],), (data[3],), (data[4],)]
     out = []
-    for t, tabs, at in zip(times, tables, cuts, strict=True):
+    for t, tabs, at in zip(times[:4], tables, cuts, strict=True):
         edges = [0, *sorted(set(at)), len(t)]
         out.append(
             [

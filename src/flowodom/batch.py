@@ -27,14 +27,17 @@ from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, for_log
 from .errors import ConfigError, FlowodomWarning, InputError
 from .log import Log
-from .merge import PASS_SAMPLES, Chunk, merge_streams
-from .odometry import Payloads, Streams, rows_to_trajectory
+from .merge import PASS_SAMPLES, Chunk, log_origins, log_streams, merge_streams, whole_chunks
+from .odometry import rows_to_trajectory
 from .quat import slerp_at
 from .start import (
     StartInputs,
+    feeds_reference,
     initial_pose,
     initial_state,
+    learned_before,
     make_params,
+    needs_reference,
     nominal_imu_rate,
     start_inputs,
     start_warnings,
@@ -43,6 +46,8 @@ from .start import (
 from .trajectory import Trajectory
 
 Array = NDArray[np.float64]
+# What the online calibration learned before initial.time_s (`start.learned_before`).
+Prior = tuple[Array | None, online.Windows]
 
 
 @dataclass(frozen=True)
@@ -102,13 +107,21 @@ def fit_scale(
 def _calibration(log: Log, cfg: Config, calibration: Calibration | None) -> Calibration | None:
     if cfg["speed"]["source"] == "wheels" and log.wheels is None:
         raise InputError(log.source, "[speed] source = 'wheels' needs a wheels stream")
+    needs_reference(log, cfg)
     return calibration if calibration is not None else load_calibration(cfg)
 
 
 def _fit(
-    log: Log, cfg: Config, calibration: Calibration | None, progress: bool | None
+    log: Log,
+    cfg: Config,
+    calibration: Calibration | None,
+    progress: bool | None,
+    prior: Prior | None = None,
 ) -> tuple[Calibration | None, RunResult]:
-    first = _replay(log, cfg.replace({"speed": {"scale": "online"}}), calibration, progress)
+    online_cfg = cfg.replace({"speed": {"scale": "online"}})
+    if prior is None:
+        prior = (None, online.empty_windows())
+    first = _replay(log, online_cfg, calibration, progress, prior)
     first = replace(first, config=cfg)
     if not first.windows.accepted.any():
         return None, first
@@ -130,11 +143,12 @@ def _fit(
 def _run(
     log: Log, cfg: Config, calibration: Calibration | None, progress: bool | None
 ) -> RunResult:
-    log = log.after(cfg["initial"]["time_s"])
+    whole, log = log, log.after(cfg["initial"]["time_s"])
     calibration = _calibration(log, cfg, calibration)
+    prior = learned_before(cfg, whole, calibration)
     if cfg["speed"]["scale"] != "batch":
-        return _replay(log, cfg, calibration, progress)
-    fit, first = _fit(log, cfg, calibration, progress)
+        return _replay(log, cfg, calibration, progress, prior)
+    fit, first = _fit(log, cfg, calibration, progress, prior)
     if fit is None:
         # Nothing to fit: the online run already used the fallback everywhere.
         note = "speed scale: no calibration window accepted, so no batch fit"
@@ -144,34 +158,8 @@ def _run(
     seen = first.trajectory
     heights = np.interp(log.flow.t, seen.t, seen.extra["height"])
     rates = np.interp(log.flow.t, seen.t, seen.extra["flow_rate"])
-    result = _replay(log, cfg, calibration, progress, batch=(fit, heights, rates))
+    result = _replay(log, cfg, calibration, progress, prior, batch=(fit, heights, rates))
     return replace(result, calibration=fit)
-
-
-def log_streams(log: Log) -> tuple[Streams, Payloads]:
-    """A Log's streams as the (times, payloads) tuples `run_streams` merges (kind order)."""
-    f = log.flow
-    empty_t, empty_d = np.empty(0), np.empty((0, 1))
-    w_t, w_d = (log.wheels.t, log.wheels.speed) if log.wheels is not None else (empty_t, empty_d)
-    s = log.stationary
-    s_t, s_d = (
-        (s.t, s.stationary.astype(np.float64)[:, None]) if s is not None else (empty_t, empty_d)
-    )
-
-    # One array type for all (numba compiles a homogeneous tuple): contiguous, writeable;
-    # no copy of a table that already is.
-    def c(x: Array) -> Array:
-        return np.require(x, dtype=np.float64, requirements=["C", "W"])
-
-    flow = np.column_stack([f.v, f.height, f.quality])
-    times = (c(log.imu.t), c(f.t), c(w_t), c(s_t))
-    return times, (c(log.imu.gyro), c(log.imu.accel), c(flow), c(w_d), c(s_d))
-
-
-def _by_stream(times: Streams, data: Payloads) -> list[tuple[Array, tuple[Array, ...]]]:
-    """`log_streams`' tuples regrouped per stream: (times, payload tables), in kind order."""
-    gyro, accel, flow, wheels, flag = data
-    return list(zip(times, ((gyro, accel), (flow,), (wheels,), (flag,)), strict=True))
 
 
 def _with_reference_attitude(log: Log, flow: Array) -> Array:
@@ -198,24 +186,26 @@ def _check_overlap(source: str, imu: tuple[float, float], flow: tuple[float, flo
 
 
 def _setup(
-    log: Log, cfg: Config, calibration: Calibration | None
+    log: Log, cfg: Config, calibration: Calibration | None, learned: Array | None = None
 ) -> tuple[StartInputs, Array, Array]:
-    """The start inputs, initial state and parameter vector of a log (or of its head)."""
+    """The start inputs, initial state and parameter vector of a log (or of its head), with
+    what the online calibration `learned` before it (`learned_before`)."""
     if cfg["flow"]["kind"] != log.flow.kind:
         raise ConfigError(
             f"{log.source}: the log's flow is {log.flow.kind} but flow.kind = "
             f"{cfg['flow']['kind']!r} (set it to {log.flow.kind!r})"
         )
     in_window = start_window(cfg, log.imu.t)
-    start = start_inputs(cfg, log)
-    st = initial_state(initial_pose(cfg, start))
+    start = replace(start_inputs(cfg, log), learned=learned)
+    st = initial_state(initial_pose(cfg, start), start.learned)
     prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
     return start, st, prm
 
 
 def _run_warnings(cfg: Config, start: StartInputs, st: Array, prm: Array) -> tuple[str, ...]:
     n = int(st[S.NOUT])
-    return start_warnings(cfg, start) + gaps.warnings(st, prm) + scale.warnings(st, n)
+    learned = online.warnings(st, prm)
+    return start_warnings(cfg, start) + gaps.warnings(st, prm) + scale.warnings(st, n) + learned
 
 
 def _replay(
@@ -223,26 +213,22 @@ def _replay(
     cfg: Config,
     calibration: Calibration | None,
     progress: bool | None,
+    prior: Prior,
     batch: tuple[Calibration, Array, Array] | None = None,
 ) -> RunResult:
     span = (log.imu.t[0], log.imu.t[-1]), (log.flow.t[0], log.flow.t[-1])
     _check_overlap(log.source, *span)
-    start, st, prm = _setup(log, cfg, calibration)
-    times, data = log_streams(log)
+    start, st, prm = _setup(log, cfg, calibration, prior[0])
+    times, data = log_streams(log, feeds_reference(cfg))
     if batch is not None:
         fit, heights, rates = batch
         scales = batch_scales(fit, log.flow.t, heights, prm, cfg["speed"]["condition"], rates)
         flow = np.ascontiguousarray(np.column_stack([data[2][:, : S.FLOW_SCALE], *scales]))
-        data = (data[0], data[1], flow, data[3], data[4])
+        data = (data[0], data[1], flow, *data[3:])
     if cfg["reference"]["use_attitude"]:
-        data = (data[0], data[1], _with_reference_attitude(log, data[2]), data[3], data[4])
-    chunks = [[(t, tables, 0)] if len(t) else [] for t, tables in _by_stream(times, data)]
-    streams = (log.wheels, log.stationary)
-    origins = [
-        log.imu.origin,
-        log.flow.origin,
-        *(s.origin if s else log.imu.origin for s in streams),
-    ]
+        data = (data[0], data[1], _with_reference_attitude(log, data[2]), *data[3:])
+    chunks = whole_chunks(times, data)
+    origins = log_origins(log)
     parts: list[Array] = []
     total = sum(len(t) for t in times)
     show = sys.stderr.isatty() and sys.stdout.isatty() if progress is None else progress
@@ -256,6 +242,7 @@ def _replay(
         windows = merge_streams(chunks, origins, st, prm, window_s, parts.append)
     # One part unless a stream's chunk ended early (none here): the trajectory views it.
     out = parts[0] if len(parts) == 1 else np.concatenate(parts or [np.empty((0, S.OUT_WIDTH))])
+    windows = online.windows_of([prior[1].records, windows.records], prm)
     return RunResult(rows_to_trajectory(out), windows, _run_warnings(cfg, start, st, prm), cfg)
 
 
@@ -283,7 +270,8 @@ def run_chunks(
 ) -> ChunkedRun:
     """`run` on a log too long to hold, with the same numbers: `head` is its start (the first
     chunks, the reference, the meta: the configuration and the start pose come from it as
-    `run` takes them from the whole log), `chunks` its streams (imu, flow, wheels, stationary)
+    `run` takes them from the whole log), `chunks` its streams (imu, flow, wheels,
+    stationary; the reference the online calibration may learn against comes from the head)
     chunk by chunk (`merge.Chunk`, validated, each stream's times increasing across its
     chunks), and each block of output rows (`state.OUT_*`) goes to `emit` as it is made.
     `[speed] scale = batch`, `reference.use_attitude` and `initial.time_s` need the whole log
@@ -311,8 +299,11 @@ def run_chunks(
         made[2] = rows[-1, S.OUT_T]
         emit(rows)
 
-    streams = [spanned(0), spanned(1), *chunks[2:]]
-    origins = [head.imu.origin, head.flow.origin, head.imu.origin, head.imu.origin]
+    ref = head.reference if feeds_reference(cfg) else None
+    # The reference is read whole into the head: one chunk.
+    reference = [(ref.t, (np.ascontiguousarray(ref.position),), 0)] if ref is not None else []
+    streams = [spanned(0), spanned(1), *chunks[2:4], reference]
+    origins = log_origins(head)
     windows = merge_streams(streams, origins, st, prm, cfg["online"]["window_s"], counted)
     _check_overlap(head.source, (spans[0][0], spans[0][1]), (spans[1][0], spans[1][1]))
     warned = _run_warnings(cfg, start, st, prm)

@@ -7,7 +7,7 @@ Every reader builds these streams and calls `Log.validate()`; estimators only ev
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -344,13 +344,40 @@ class Log:
         history a start may use; evaluation scores only where there are poses)."""
         if not math.isfinite(t):
             return self
+        return self._select(lambda x: x >= t, f"no samples after initial.time_s = {t:g} s", True)
 
-        def cut(s: Any) -> Any:
+    def before(self, t: float) -> Log:
+        """The log before time t (s), the reference's samples included: what there was before
+        a GPS outage that begins at t (`initial.time_s`)."""
+        cut = self._select(lambda x: x < t, f"no samples before initial.time_s = {t:g} s", False)
+        ref = self.reference
+        if ref is None:
+            return cut
+        keep = ref.t < t
+        if keep.all():
+            return cut
+        if not keep.any():
+            return replace(cut, reference=None)
+        quat = ref.quat[keep] if ref.quat is not None else None
+        return replace(
+            cut, reference=replace(ref, t=ref.t[keep], position=ref.position[keep], quat=quat)
+        )
+
+    def _select(
+        self, keep_at: Callable[[Array], NDArray[np.bool_]], empty: str, every: bool
+    ) -> Log:
+        """The log with each stream's samples where keep_at(its times) holds (the reference
+        whole); `empty`: the error of the IMU or flow (`every`: any stream) left without
+        any, an optional stream left without any is dropped."""
+
+        def cut(s: Any, required: bool = every) -> Any:
             if s is None:
                 return None
-            keep = s.t >= t
+            keep = keep_at(s.t)
             if not keep.any():
-                raise s.origin.error(f"no samples after initial.time_s = {t:g} s")
+                if not required:
+                    return None
+                raise s.origin.error(empty)
             arrays = {
                 f.name: getattr(s, f.name)[keep]
                 for f in fields(s)
@@ -368,8 +395,8 @@ class Log:
 
         return replace(
             self,
-            imu=cut(self.imu),
-            flow=cut(self.flow),
+            imu=cut(self.imu, True),
+            flow=cut(self.flow, True),
             wheels=cut(self.wheels),
             stationary=cut(self.stationary),
             orientation=cut(self.orientation),

@@ -25,9 +25,10 @@ from .rotations import euler_jacobian, fast_atan2, rotation_matrix
 from .trajectory import Trajectory
 
 Array = NDArray[np.float64]
-Streams = tuple[Array, Array, Array, Array]
-# Payload tables: gyro and accelerometer apart (no copy into one table), flow, wheels, flag.
-Payloads = tuple[Array, Array, Array, Array, Array]
+Streams = tuple[Array, Array, Array, Array, Array]
+# Payload tables: gyro and accelerometer apart (no copy into one table), flow, wheels, flag,
+# reference position.
+Payloads = tuple[Array, Array, Array, Array, Array, Array]
 
 
 @kernel(inline=True)
@@ -147,6 +148,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     elif prm[P.ANGULAR] > 0.0 and vertical == speed.VERTICAL_INTEGRATE:
         speed.along_axis_velocity(prm, st)
     hold = st[S.GAP_HOLD] > 0.0
+    online.on_motion(st, prm, t, st[vw] * s, st[vw + 1] * s, hold)
     if hold:
         # A split: the position is held, so its error has no part along the old velocity.
         for i in range(3):
@@ -192,8 +194,13 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
     """Process one sample; returns 1 when it wrote output row out[k] (flow samples), else 0.
 
     d holds the payload: imu gx gy gz ax ay az; flow vx vy height quality; wheels the speeds
-    (NaN-padded); stationary the flag.
+    (NaN-padded); stationary the flag; reference x y z (ENU m, only the online calibration's).
     """
+    if kind == S.EV_REFERENCE:
+        # Not a sensor of the dead reckoning: no gap, and it does not start its clock.
+        online.advance(st, prm, t)
+        online.on_reference(st, prm, t, d)
+        return 0
     if gaps.refuse(kind, t, d, st, prm):
         return 0
     if math.isnan(st[S.T_COV]):
@@ -203,7 +210,7 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
         gaps.on_sample(kind, t, st, prm)
         st[S.GAP_IMU_VAR] = 0.0
         attitude.imu_to_body(prm, d)
-        online.on_imu(st, prm, t, d[2])
+        online.on_imu(st, prm, t, d[0], d[1], d[2])
         attitude.imu_update(st, prm, t, d[0], d[1], d[2], d[3], d[4], d[5])
         return 0
     if kind == S.EV_FLOW:
@@ -239,20 +246,22 @@ def run_streams(
     win: Array,
     rows: Array,
 ) -> int:
-    """Batch: `step` over up to `limit` samples of the four time-sorted streams (imu, flow,
-    wheels, stationary) up to time `t_stop` (s, inclusive), merged in time order with ties in
-    that order. `cursor` holds each stream's next index (advanced in place), then the number
-    of the output row out[0] and of the window win[0] (a log run in chunks: `batch`); returns
-    the number of samples consumed. Calibration window verdicts go to the rows of `win`
-    (S.REC_SIZE wide). `rows` is (4, S.EVENT_WIDTH) scratch, NaN-filled by `payload_rows`."""
+    """Batch: `step` over up to `limit` samples of the five time-sorted streams (imu, flow,
+    wheels, stationary, reference) up to time `t_stop` (s, inclusive), merged in time order
+    with ties in that order. `cursor` holds each stream's next index (advanced in place),
+    then the number of the output row out[0] and of the window win[0] (a log run in chunks:
+    `batch`); returns the number of samples consumed. Calibration window verdicts go to the
+    rows of `win` (S.REC_SIZE wide). `rows` is (5, S.EVENT_WIDTH) scratch, NaN-filled by
+    `payload_rows`."""
     # One payload row per stream: a stream always fills the same columns, so the rest stay
     # NaN without resetting; no per-sample views of the payload tables.
-    r0, r1, r2, r3 = rows[0], rows[1], rows[2], rows[3]
-    gyro, accel, flow, wheels, flag = data
+    r0, r1, r2, r3, r4 = rows[0], rows[1], rows[2], rows[3], rows[4]
+    gyro, accel, flow, wheels, flag, ref = data
     n0, n1, n2, n3 = len(times[0]), len(times[1]), len(times[2]), len(times[3])
+    n4 = len(times[4])
     done = 0
     while done < limit:
-        i0, i1, i2, i3 = cursor[0], cursor[1], cursor[2], cursor[3]
+        i0, i1, i2, i3, i4 = cursor[0], cursor[1], cursor[2], cursor[3], cursor[4]
         kind = -1
         t = np.inf
         if i0 < n0:
@@ -267,12 +276,15 @@ def run_streams(
         if i3 < n3 and times[3][i3] < t:
             t = times[3][i3]
             kind = 3
+        if i4 < n4 and times[4][i4] < t:
+            t = times[4][i4]
+            kind = 4
         if kind < 0 or t > t_stop:
             break
         i = cursor[kind]
         # A separate row array per stream, chosen by branch: indexing a 2-D table by kind
         # would make a view per sample, which costs more than the step's arithmetic.
-        row = r0 if kind == 0 else r1 if kind == 1 else r2 if kind == 2 else r3
+        row = r0 if kind == 0 else r1 if kind == 1 else r2 if kind == 2 else r3 if kind == 3 else r4
         # The IMU row's constant width lets the compiler copy it in six moves; a loop of
         # unknown length becomes gather/scatter vector code that costs more than the copy.
         if kind == S.EV_IMU:
@@ -280,14 +292,22 @@ def run_streams(
                 row[c] = gyro[i, c]
                 row[3 + c] = accel[i, c]
         else:
-            d = flow if kind == S.EV_FLOW else wheels if kind == S.EV_WHEELS else flag
+            d = (
+                flow
+                if kind == S.EV_FLOW
+                else wheels
+                if kind == S.EV_WHEELS
+                else flag
+                if kind == S.EV_STATIONARY
+                else ref
+            )
             for c in range(d.shape[1]):
                 row[c] = d[i, c]
-        nwin = int(st[S.ONLINE_NWIN]) - cursor[5]
-        step(kind, t, row, st, prm, out, int(st[S.NOUT]) - cursor[4])
+        nwin = int(st[S.ONLINE_NWIN]) - cursor[6]
+        step(kind, t, row, st, prm, out, int(st[S.NOUT]) - cursor[5])
         if st[S.GAP_STOP] > 0.0:
             break  # a split refused: cursor[kind] is the sample that ends it
-        if st[S.ONLINE_NWIN] - cursor[5] > nwin and nwin < len(win):
+        if st[S.ONLINE_NWIN] - cursor[6] > nwin and nwin < len(win):
             for c in range(S.REC_SIZE):
                 win[nwin, c] = st[S.ONLINE_LAST + c]
         cursor[kind] = i + 1
@@ -297,7 +317,7 @@ def run_streams(
 
 def payload_rows() -> Array:
     """The scratch payload rows `run_streams` takes (the kernel allocates nothing)."""
-    return np.full((4, S.EVENT_WIDTH), np.nan)
+    return np.full((5, S.EVENT_WIDTH), np.nan)
 
 
 def preload() -> None:
@@ -307,9 +327,9 @@ def preload() -> None:
     d = np.empty((0, 1))
     st = np.zeros(S.SIZE)
     run_streams(
-        (t, t, t, t),
-        (d, d, d, d, d),
-        np.zeros(6, dtype=np.int64),
+        (t, t, t, t, t),
+        (d, d, d, d, d, d),
+        np.zeros(7, dtype=np.int64),
         0,
         np.inf,
         st,

@@ -81,6 +81,10 @@ ONLINE_MIN_POINTS = _p.field("ONLINE_MIN_POINTS")  # min kernel-weighted count o
 ONLINE_MIN_QUALITY = _p.field("ONLINE_MIN_QUALITY")  # min flow quality in a window
 ONLINE_MEMORY = _p.field("ONLINE_MEMORY")  # forgetting time constant, moving time (s); inf: none
 ONLINE_BIN = _p.field("ONLINE_BIN")  # height bin width (m)
+ONLINE_SOURCE = _p.field("ONLINE_SOURCE")  # what windows are judged against: online.SOURCE_*
+ONLINE_REF_SIGMA = _p.field("ONLINE_REF_SIGMA")  # the reference's horizontal noise (m)
+ONLINE_MIN_DIST = _p.field("ONLINE_MIN_DIST")  # min reference displacement in a window (m)
+ONLINE_MAX_SPIN = _p.field("ONLINE_MAX_SPIN")  # max |body rotation rate| in a window (rad/s)
 # [gaps] (gaps.fill_params).
 GAP_MAX_IMU = _p.field("GAP_MAX_IMU")  # an IMU silence over this (s) is a gap
 GAP_MAX_FLOW = _p.field("GAP_MAX_FLOW")  # ... a flow silence

@@ -24,6 +24,7 @@ from .calibration import online, scale
 from .calibration.curves import Calibration
 from .errors import ConfigError, InputError
 from .log import Log
+from .merge import log_origins, log_streams, merge_streams, whole_chunks
 from .quat import slerp_at
 from .rotations import matrix_from_quat, quat_from_rpy
 
@@ -101,7 +102,9 @@ class StartInputs:
     samples (accelerometer m/s^2 and gyro rad/s, (N, 3) each, IMU frame), the reference's
     position (ENU m) and attitude (qw qx qy qz) at the start, the IMU's own orientation there
     (qw qx qy qz, and its roll, pitch, yaw 1-sigma in rad, NaN where unknown), and the heading
-    of the reference's course (rad, ENU yaw) with its 1-sigma (rad). Each may be missing."""
+    of the reference's course (rad, ENU yaw) with its 1-sigma (rad), and what the online
+    calibration learned before the start (a state vector, `learned_before`). Each may be
+    missing."""
 
     accel: Array | None = None
     gyro: Array | None = None
@@ -110,6 +113,7 @@ class StartInputs:
     imu_quat: Array | None = None
     imu_sigma: Array | None = None
     track: tuple[float, float] | None = None
+    learned: Array | None = None
 
 
 def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
@@ -254,9 +258,13 @@ def start_warnings(cfg: Settings, start: StartInputs) -> tuple[str, ...]:
     )
 
 
-def initial_state(pose: InitialPose) -> Array:
-    """The state vector at the start (`state` layout)."""
+def initial_state(pose: InitialPose, learned: Array | None = None) -> Array:
+    """The state vector at the start (`state` layout), with what the online calibration
+    `learned` before it (`learned_before`) when given."""
     st = np.zeros(S.SIZE)
+    if learned is not None:
+        online.carry(learned, st)
+    st[S.ONLINE_T_DISP] = np.nan
     st[S.Q : S.Q + 4] = pose.quat
     st[S.QG : S.QG + 4] = pose.quat
     st[S.STAT_T0] = np.nan
@@ -275,6 +283,54 @@ def initial_state(pose: InitialPose) -> Array:
     st[S.GROUND_Z] = np.nan
     st[S.Z_VAR0] = pose.cov[2, 2]
     return st
+
+
+def needs_reference(log: Log, cfg: Settings) -> None:
+    """InputError when the online calibration learns against a reference the log lacks."""
+    if log.reference is None and online.uses_reference(cfg):
+        raise InputError(
+            log.source,
+            "[online] source = 'reference' needs a reference stream (motion capture, GPS) "
+            "to learn the scale against: this log has none",
+        )
+
+
+def feeds_reference(cfg: Settings) -> bool:
+    """Whether the run is fed the reference's positions: the online calibration learns
+    against it, and not only before initial.time_s (`learned_before`: after it the reference
+    is what the run is scored against, the GPS that went out)."""
+    return online.uses_reference(cfg) and not math.isfinite(cfg["initial"]["time_s"])
+
+
+def learned_before(
+    cfg: Settings, log: Log, calibration: Calibration | None
+) -> tuple[Array | None, online.Windows]:
+    """With `initial.time_s` and `[online] source = reference`: what the online calibration
+    learned over the log before the start (the GPS before its outage), run from the log's
+    beginning through the same compiled step (its pose there is not kept), as a state vector
+    for `initial_state`, and that stretch's window verdicts; else None and no windows. `log`
+    is the whole log (not yet `Log.after` the start)."""
+    t0 = cfg["initial"]["time_s"]
+    if not math.isfinite(t0) or not online.uses_reference(cfg):
+        return None, online.empty_windows()
+    early = log.before(t0)
+    needs_reference(early, cfg)
+    # Any start will do: a window's point is made of distances, which no heading changes.
+    ini = {"time_s": math.nan, "attitude": "auto", "position": "auto"}
+    pre = {
+        **cfg,
+        "initial": {**cfg["initial"], **ini},
+        "speed": {**cfg["speed"], "scale": "online"},
+        "reference": {**cfg["reference"], "use_attitude": False},
+    }
+    window = start_window(pre, early.imu.t)
+    st = initial_state(initial_pose(pre, start_inputs(pre, early)))
+    prm = make_params(pre, calibration, nominal_imu_rate(pre, early.imu.t[window]))
+    chunks = whole_chunks(*log_streams(early, True))
+    windows = merge_streams(
+        chunks, log_origins(early), st, prm, cfg["online"]["window_s"], lambda rows: None
+    )
+    return st, windows
 
 
 def reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:

@@ -35,9 +35,11 @@ class _Layout:
 
 # ---- event kinds and payloads ---------------------------------------------------------------
 # Event kinds, in the order they are processed when time stamps tie.
-EV_IMU, EV_FLOW, EV_WHEELS, EV_STATIONARY = range(4)
-EV_NAMES = ("imu", "flow", "wheels", "stationary")  # the streams, by kind
-_ev = _Layout()  # a flow event's payload row (IMU: gyro xyz, accel xyz; wheels: the speeds)
+EV_IMU, EV_FLOW, EV_WHEELS, EV_STATIONARY, EV_REFERENCE = range(5)
+EV_NAMES = ("imu", "flow", "wheels", "stationary", "reference")  # the streams, by kind
+# A flow event's payload row (IMU: gyro xyz, accel xyz; wheels: the speeds; reference: its
+# position x y z, ENU m).
+_ev = _Layout()
 FLOW_V = _ev.field("FLOW_V", 2)  # sensor-frame velocity m/s (angular: rad/s)
 FLOW_H = _ev.field("FLOW_H")  # range along the optical axis (m)
 FLOW_QUALITY = _ev.field("FLOW_QUALITY")
@@ -67,6 +69,16 @@ WIN_NMIX = _win.field("WIN_NMIX")  # ... wheels disagreeing on direction
 WIN_YAW = _win.field("WIN_YAW")  # largest |low-passed yaw rate|
 WIN_STAT = _win.field("WIN_STAT")  # 1 if stationary at any time
 WIN_PITCH = _win.field("WIN_PITCH")  # largest |sin pitch|
+# Against a reference ([online] source = reference): its first and latest sample in the window
+# (time, horizontal position) and the flow's unscaled displacement then (ONLINE_DISP).
+WIN_SPIN = _win.field("WIN_SPIN")  # largest |body rotation rate| (rad/s)
+WIN_NR = _win.field("WIN_NR")  # reference samples
+WIN_TR0 = _win.field("WIN_TR0")
+WIN_R0 = _win.field("WIN_R0", 2)
+WIN_D0 = _win.field("WIN_D0", 2)
+WIN_TR1 = _win.field("WIN_TR1")
+WIN_R1 = _win.field("WIN_R1", 2)
+WIN_D1 = _win.field("WIN_D1", 2)
 WIN_SIZE = _win.size
 
 # A closed window's verdict (`calibration.online.Windows` columns, in this order).
@@ -204,6 +216,13 @@ ONLINE_LAST = _s.field("ONLINE_LAST", REC_SIZE)  # the last closed window (REC_*
 ONLINE_NWIN = _s.field("ONLINE_NWIN")  # windows closed so far
 ONLINE_VER = _s.field("ONLINE_VER")  # version of the learned data, bumped on every change
 ONLINE_FORGET_DT = _s.field("ONLINE_FORGET_DT")  # moving time (s) not yet forgotten
+# Against a reference: the flow's horizontal world displacement with scale 1 (m, from the
+# start), its velocity at the last flow sample (m/s) and that sample's time (s, nan: none yet).
+ONLINE_DISP = _s.field("ONLINE_DISP", 2)
+ONLINE_VRAW = _s.field("ONLINE_VRAW", 2)
+ONLINE_T_DISP = _s.field("ONLINE_T_DISP")
+ONLINE_NREF = _s.field("ONLINE_NREF")  # windows the reference covered
+ONLINE_NSHORT = _s.field("ONLINE_NSHORT")  # ... of them too short for the reference's noise
 ONLINE_STATS = _s.field("ONLINE_STATS", ONLINE_BINS * BIN_SIZE)  # per bin: BIN_* sums
 # Per bin centre, its cached local fit: the data version it is of (+ 1), scale, variance.
 ONLINE_CACHE = _s.field("ONLINE_CACHE", ONLINE_BINS * 3)

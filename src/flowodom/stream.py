@@ -43,9 +43,12 @@ from .log import (
 from .odometry import grow_covariance, rows_to_trajectory, step, write_row
 from .start import (
     StartInputs,
+    feeds_reference,
     initial_pose,
     initial_state,
+    learned_before,
     make_params,
+    needs_reference,
     nominal_imu_rate,
     start_inputs,
 )
@@ -58,7 +61,7 @@ Array = NDArray[np.float64]
 
 # Where the errors about the start pose point: values given in code, not a file's rows.
 _ORIGIN = Origin("Odometer", single=True)
-_STREAMS = ("IMU", "flow", "wheels", "stationary")  # by event kind (state.EV_*)
+_STREAMS = ("IMU", "flow", "wheels", "stationary", "reference")  # by event kind (state.EV_*)
 # The bounds a file's streams are held to (log.py), by the sample's values they apply to.
 Checks = tuple[tuple[Bound, slice, tuple[str, ...]], ...]
 _IMU_CHECKS: Checks = ((GYRO, slice(0, 3), IMU_NAMES[:3]), (ACCEL, slice(3, 6), IMU_NAMES[3:]))
@@ -72,6 +75,7 @@ _FLOW_CHECKS: dict[str, Checks] = {
 _WHEEL_CHECKS: Checks = (
     (WHEEL_SPEED, slice(0, S.MAX_WHEELS), tuple(f"wheel {i}" for i in range(S.MAX_WHEELS))),
 )
+_REFERENCE_CHECKS: Checks = ((POSITION, slice(0, 3), ("x", "y", "z")),)
 
 
 def _fast_limit(checks: Checks) -> float:
@@ -157,7 +161,10 @@ class Odometer:
         self._t_stream = [-math.inf] * len(_STREAMS)
         self._flow_checks = _FLOW_CHECKS[self.config["flow"]["kind"]]
         # By event kind (state.EV_*): what the fast path of `_feed` holds a sample's sum to.
-        self._fast = [_fast_limit(c) for c in (_IMU_CHECKS, self._flow_checks, _WHEEL_CHECKS, ())]
+        checks = (_IMU_CHECKS, self._flow_checks, _WHEEL_CHECKS, (), _REFERENCE_CHECKS)
+        self._fast = [_fast_limit(c) for c in checks]
+        # The reference is a stream of the estimator only while the calibration learns from it.
+        self._uses_reference = feeds_reference(self.config)
         self._st: Array | None = None
         self._pending: list[tuple[int, float, Array]] = []
         self._t_first_imu = math.nan
@@ -195,10 +202,19 @@ class Odometer:
         """An Odometer set up as `batch.run(log, config, sets)` would be: the log's own
         settings under `config` and `sets`, starting as the batch run starts (from the log's
         reference, the IMU's own orientation or the reference's course, as `[initial]`
-        says). Feed it the log's samples in time order (from `initial.time_s` when set)."""
+        says), with what the online calibration learned against the reference before
+        `initial.time_s` (`start.learned_before`). Feed it the log's samples in time order
+        (from `initial.time_s` when set)."""
         cfg = for_log(log, config, sets)
-        log = log.after(cfg["initial"]["time_s"])
-        return cls(cfg, calibration=calibration, history=history, start=start_inputs(cfg, log))
+        whole, log = log, log.after(cfg["initial"]["time_s"])
+        needs_reference(log, cfg)
+        if calibration is None:
+            calibration = load_calibration(cfg)
+        learned, windows = learned_before(cfg, whole, calibration)
+        start = replace(start_inputs(cfg, log), learned=learned)
+        odo = cls(cfg, calibration=calibration, history=history, start=start)
+        odo._windows.extend(windows.records)
+        return odo
 
     def _start(self, imu_t: Array, imu: Array | None) -> None:
         """Set up from the start-up window's IMU samples (gyro, accel columns), exactly as
@@ -211,7 +227,7 @@ class Odometer:
         pose = initial_pose(self.config, start)
         rate = nominal_imu_rate(self.config, imu_t)
         self._prm = make_params(self.config, self._calibration, rate)
-        self._st = initial_state(pose)
+        self._st = initial_state(pose, start.learned)
 
     def _feed(self, kind: int, t: float, values: Sequence[float], checks: Checks = ()) -> bool:
         t = float(t)
@@ -328,6 +344,18 @@ class Odometer:
         """The vehicle's own knowledge that it is parked (from t on)."""
         self._feed(S.EV_STATIONARY, t, (1.0 if stationary else 0.0,))
 
+    def add_reference(self, t: float, position_enu: Sequence[float]) -> None:
+        """A reference position (ENU m: motion capture, a GPS fix) for the online calibration
+        to learn against with `[online] source = reference` (otherwise, and with
+        `initial.time_s`, where the reference is the outage's: `for_log`, only checked)."""
+        p = _vector(position_enu, 3, "position_enu")
+        if self._uses_reference:
+            self._feed(S.EV_REFERENCE, t, (p[0], p[1], p[2]), _REFERENCE_CHECKS)
+            return
+        # Not a stream of the estimator: its values are checked, its times are not ordered.
+        check_finite(p[None, :], _ORIGIN, ("x", "y", "z"))
+        POSITION.check(p[None, :], _ORIGIN, ("x", "y", "z"))
+
     @property
     def pose(self) -> Pose | None:
         """The estimate after the latest flow sample (None before the first)."""
@@ -373,16 +401,18 @@ class Odometer:
     @property
     def windows(self) -> online.Windows:
         """The closed calibration windows' verdicts kept (`history`), oldest first."""
+        source = self.config["online"]["source"]
         if not self._windows:
-            return online.empty_windows()
-        return online.Windows(np.array(self._windows))
+            return online.empty_windows(source)
+        return online.Windows(np.array(self._windows), source)
 
     @property
     def warnings(self) -> tuple[str, ...]:
         """Gaps and calibration fallbacks so far, as messages (empty when none)."""
         if self._st is None:
             return ()
-        return gaps.warnings(self._st, self._prm) + scale.warnings(self._st, self.count)
+        st, prm = self._st, self._prm
+        return gaps.warnings(st, prm) + scale.warnings(st, self.count) + online.warnings(st, prm)
 
     def trajectory(self) -> Trajectory:
         """The poses kept (`history`): every pose so far with history=None, else the last

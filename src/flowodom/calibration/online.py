@@ -3,23 +3,28 @@
 Every window (3 s), a battery of trust heuristics decides whether the wheel odometry was good
 (all wheels agree with the mean and on direction, speed above the noise floor, small yaw rate,
 level enough, adequate flow quality, not stationary). An accepted window adds a point (mean
-height, flow speed / wheel speed). A recursive locally weighted linear least squares over
-height gives the scale at the current height: fixed-memory sufficient statistics per height
-bin (1 cm), forgotten exponentially over moving time so the scale follows surface changes, and
-a Gaussian kernel over bins at query time, cached per bin centre until the data change. Where
+height, flow speed / wheel speed). With `[online] source = reference` the trusted source is the
+log's reference (motion capture, a GPS before an outage) while its samples come: a window's
+point is the flow's horizontal displacement with scale 1 over the reference's between the
+window's first and last reference samples, judged by `reference_verdict` (the verdict of
+`calibrate reference`'s windows) and by the flow's quality. A recursive locally weighted
+linear least squares over height gives the scale at the current height: fixed-memory
+sufficient statistics per height bin (1 cm), forgotten exponentially over moving time so the
+scale follows surface changes, and a Gaussian kernel over bins at query time, cached per bin
+centre until the data change. Where
 the kernel-weighted count of local points is too small there is no local fit (NaN) and
 `scale` falls back to the manual curve.
 
 Compiled per-sample code called from `odometry.step`, so streaming and batch replay give
 identical numbers; its state is the `ONLINE_*` fields of the state vector (`state`), the open
-window's accumulators at `WIN_*` offsets and each closed window's verdict at `REC_*` offsets.
+window's accumulators at `WIN_*` offsets and each closed window's verdict at `REC_*` offsets
+(`verdicts`: the reasons, and the table of a run's verdicts).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -28,40 +33,36 @@ from numpy.typing import NDArray
 from .. import parameters as P
 from .. import state as S
 from .._kernel import kernel
+from .verdicts import (
+    NOISE_RATIO,
+    PLAUSIBLE,
+    R_DIRECTION,
+    R_FLOW_DIRECTION,
+    R_IMPLAUSIBLE,
+    R_NO_DATA,
+    R_NO_REFERENCE,
+    R_NOISE_FLOOR,
+    R_OK,
+    R_QUALITY,
+    R_SHORT,
+    R_SLOPE,
+    R_STATIONARY,
+    R_WHEELS,
+    R_YAW,
+    SOURCE_REFERENCE,
+    SOURCES,
+    reference_verdict,
+)
+from .verdicts import REASONS as REASONS
+from .verdicts import Windows as Windows
+from .verdicts import empty_windows as empty_windows
+from .verdicts import windows_of as windows_of
 
 Array = NDArray[np.float64]
 
-# Window verdicts, in the order the heuristics are tested (the first failing one is reported).
-REASONS = (
-    "accepted",
-    "no flow or wheel data",
-    "stationary",
-    "below noise floor",
-    "wheels disagree on direction",
-    "wheel speeds disagree",
-    "yaw rate",
-    "slope",
-    "flow quality",
-    "flow and wheels disagree on direction",
-    "implausible scale",
-)
-(
-    R_OK,
-    R_NO_DATA,
-    R_STATIONARY,
-    R_NOISE_FLOOR,
-    R_DIRECTION,
-    R_WHEELS,
-    R_YAW,
-    R_SLOPE,
-    R_QUALITY,
-    R_FLOW_DIRECTION,
-    R_IMPLAUSIBLE,
-) = range(len(REASONS))
 YAW_LOWPASS_S = 0.2  # time constant of the yaw-rate low-pass: gyro noise off, a 1 s turn on
 RIDGE = 0.2  # slope prior: heights spread much less than RIDGE * bandwidth fit a local constant
 KERNEL_REACH = 4.0  # bandwidths: bins farther than this carry under exp(-8) of the weight
-PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's flow/wheel ratio outside this is a fault, not a scale
 
 
 @kernel()
@@ -105,11 +106,11 @@ def _learn(st: Array, prm: Array, h: float, s: float) -> None:
     st[S.ONLINE_VER] += 1.0
 
 
-@kernel()
-def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
+@kernel(inline=True)
+def _wheel_verdict(st: Array, prm: Array) -> tuple[int, float, float, float]:
+    """The open window against the wheels: (reason, wheel speed m/s, flow speed m/s, scale)."""
     w = S.ONLINE_WIN
     nf, nw = st[w + S.WIN_NF], st[w + S.WIN_NW]
-    h = st[w + S.WIN_SH] / nf if nf > 0 else np.nan
     vf = st[w + S.WIN_SF] / nf if nf > 0 else np.nan
     vw = st[w + S.WIN_SW] / nw if nw > 0 else np.nan
     s = vf / vw if nf > 0 and nw > 0 and vw != 0.0 else np.nan
@@ -136,9 +137,59 @@ def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
         reason = R_IMPLAUSIBLE
     else:
         reason = R_OK
+    return reason, vw, vf, s
+
+
+@kernel(inline=True)
+def _reference_verdict(st: Array, prm: Array) -> tuple[int, float, float, float]:
+    """The open window against the reference, between its first and last reference sample:
+    (reason, reference speed m/s, flow speed m/s, scale)."""
+    w = S.ONLINE_WIN
+    span = st[w + S.WIN_TR1] - st[w + S.WIN_TR0]
+    covered = st[w + S.WIN_NR] >= 2.0 and span > 0.0
+    if not covered:
+        span = np.nan
+    d_ref = math.hypot(
+        st[w + S.WIN_R1] - st[w + S.WIN_R0], st[w + S.WIN_R1 + 1] - st[w + S.WIN_R0 + 1]
+    )
+    d_flow = math.hypot(
+        st[w + S.WIN_D1] - st[w + S.WIN_D0], st[w + S.WIN_D1 + 1] - st[w + S.WIN_D0 + 1]
+    )
+    s = d_flow / d_ref if covered and d_ref > 0.0 else np.nan
+    if st[w + S.WIN_NF] == 0:
+        return R_NO_DATA, np.nan, np.nan, np.nan
+    reason = reference_verdict(
+        covered,
+        st[w + S.WIN_STAT] > 0.0,
+        d_ref,
+        s,
+        st[w + S.WIN_SPIN],
+        prm[P.ONLINE_REF_SIGMA],
+        prm[P.ONLINE_MIN_DIST],
+        prm[P.ONLINE_MAX_SPIN],
+    )
+    if reason == R_OK and st[w + S.WIN_QMIN] < prm[P.ONLINE_MIN_QUALITY]:
+        reason = R_QUALITY
+    if covered:
+        st[S.ONLINE_NREF] += 1.0
+        st[S.ONLINE_NSHORT] += 1.0 if reason == R_SHORT else 0.0
+    return reason, d_ref / span, d_flow / span, s
+
+
+@kernel()
+def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
+    w = S.ONLINE_WIN
+    nf = st[w + S.WIN_NF]
+    h = st[w + S.WIN_SH] / nf if nf > 0 else np.nan
+    if prm[P.ONLINE_SOURCE] == SOURCE_REFERENCE:
+        reason, vw, vf, s = _reference_verdict(st, prm)
+    else:
+        reason, vw, vf, s = _wheel_verdict(st, prm)
     # Forget over moving time only (a parked vehicle keeps its calibration), and only when a
     # new point arrives: without new evidence the old points remain the best estimate.
-    if reason != R_NO_DATA and reason != R_STATIONARY and reason != R_NOISE_FLOOR:
+    # Without the reference the window's motion is unknown but for the stationary verdict.
+    unseen = reason == R_NO_REFERENCE and st[w + S.WIN_STAT] > 0.0
+    if reason != R_NO_DATA and reason != R_STATIONARY and reason != R_NOISE_FLOOR and not unseen:
         st[S.ONLINE_FORGET_DT] += t1 - t0
     if reason == R_OK:
         _forget(st, prm, st[S.ONLINE_FORGET_DT])
@@ -183,10 +234,13 @@ def advance(st: Array, prm: Array, t: float) -> None:
 
 
 @kernel(inline=True)
-def on_imu(st: Array, prm: Array, t: float, wz: float) -> None:
-    """IMU sample at t (s), body yaw rate wz (rad/s); call before the attitude update."""
+def on_imu(st: Array, prm: Array, t: float, wx: float, wy: float, wz: float) -> None:
+    """IMU sample at t (s), body rotation rate wx wy wz (rad/s); call before the attitude
+    update."""
     if prm[P.ONLINE_ON] <= 0.0:
         return
+    a = S.ONLINE_WIN + S.WIN_SPIN
+    st[a] = max(st[a], math.sqrt(wx * wx + wy * wy + wz * wz))
     if st[S.HAS_IMU] > 0.0:
         dt = t - st[S.T_IMU]
         st[S.ONLINE_YAW_LP] += dt / (YAW_LOWPASS_S + dt) * (wz - st[S.ONLINE_YAW_LP])
@@ -246,6 +300,48 @@ def on_flow(st: Array, prm: Array, raw_speed: float, height: float, quality: flo
     st[w + S.WIN_SH] += height
     if not math.isnan(quality):
         st[w + S.WIN_QMIN] = min(st[w + S.WIN_QMIN], quality)
+
+
+@kernel(inline=True)
+def on_motion(st: Array, prm: Array, t: float, vx: float, vy: float, hold: bool) -> None:
+    """Against a reference: the flow sample at t (s) whose horizontal world velocity with scale
+    1 is (vx, vy) m/s extends the flow's displacement by the trapezoid rule, as the position
+    is (not across a split: `hold`)."""
+    if prm[P.ONLINE_ON] <= 0.0 or prm[P.ONLINE_SOURCE] != SOURCE_REFERENCE:
+        return
+    dt = t - st[S.ONLINE_T_DISP]
+    if dt > 0.0 and not hold:
+        st[S.ONLINE_DISP] += 0.5 * dt * (st[S.ONLINE_VRAW] + vx)
+        st[S.ONLINE_DISP + 1] += 0.5 * dt * (st[S.ONLINE_VRAW + 1] + vy)
+    st[S.ONLINE_VRAW] = vx
+    st[S.ONLINE_VRAW + 1] = vy
+    st[S.ONLINE_T_DISP] = t
+
+
+@kernel(inline=True)
+def on_reference(st: Array, prm: Array, t: float, d: Array) -> None:
+    """A reference sample at t (s), position d[0:3] (ENU m): the window's first or latest,
+    paired with the flow's displacement carried on to t at its last velocity."""
+    if prm[P.ONLINE_ON] <= 0.0 or prm[P.ONLINE_SOURCE] != SOURCE_REFERENCE:
+        return
+    dt = t - st[S.ONLINE_T_DISP]
+    if not dt >= 0.0:  # no flow yet (nan): nothing to pair it with
+        return
+    w = S.ONLINE_WIN
+    dx = st[S.ONLINE_DISP] + dt * st[S.ONLINE_VRAW]
+    dy = st[S.ONLINE_DISP + 1] + dt * st[S.ONLINE_VRAW + 1]
+    if st[w + S.WIN_NR] == 0.0:
+        st[w + S.WIN_TR0] = t
+        st[w + S.WIN_R0] = d[0]
+        st[w + S.WIN_R0 + 1] = d[1]
+        st[w + S.WIN_D0] = dx
+        st[w + S.WIN_D0 + 1] = dy
+    st[w + S.WIN_TR1] = t
+    st[w + S.WIN_R1] = d[0]
+    st[w + S.WIN_R1 + 1] = d[1]
+    st[w + S.WIN_D1] = dx
+    st[w + S.WIN_D1 + 1] = dy
+    st[w + S.WIN_NR] += 1.0
 
 
 @kernel(inline=True)
@@ -310,12 +406,40 @@ def centre_fit(st: Array, prm: Array, j: int) -> tuple[float, float]:
     return st[c + 1], st[c + 2]
 
 
+def carry(learned: Array, st: Array) -> None:
+    """What a run learned (its state vector `learned`: the fit's sums and the counts its
+    warnings use) into the state st of a run that goes on from there."""
+    for a, n in (
+        (S.ONLINE_VER, 2),
+        (S.ONLINE_NREF, 2),
+        (S.ONLINE_STATS, S.ONLINE_BINS * S.BIN_SIZE),
+        (S.ONLINE_CACHE, S.ONLINE_BINS * 3),
+    ):
+        st[a : a + n] = learned[a : a + n]
+
+
+def learns(cfg: Mapping[str, Mapping[str, Any]]) -> bool:
+    """Whether the run collects windows: the flow is the speed source and the scale is online
+    or batch."""
+    sp = cfg["speed"]
+    return bool(sp["scale"] in ("online", "batch") and sp["source"] == "flow")
+
+
+def uses_reference(cfg: Mapping[str, Mapping[str, Any]]) -> bool:
+    """Whether the run learns against the reference ([online] source = reference), which it
+    then needs as a stream."""
+    return learns(cfg) and cfg["online"]["source"] == "reference"
+
+
 def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]]) -> None:
-    """Write the `[online]` settings into the parameter vector; the windows are collected when
-    the flow is the speed source and the scale is online or batch."""
-    sp, on = cfg["speed"], cfg["online"]
-    learn = sp["scale"] in ("online", "batch") and sp["source"] == "flow"
-    prm[P.ONLINE_ON] = 1.0 if learn else 0.0
+    """Write the `[online]` settings into the parameter vector (windows are collected when
+    `learns`); against a reference, `[calibrate]`'s window rules and `[reference]`'s noise."""
+    on, cal = cfg["online"], cfg["calibrate"]
+    prm[P.ONLINE_ON] = 1.0 if learns(cfg) else 0.0
+    prm[P.ONLINE_SOURCE] = SOURCES.index(on["source"])
+    prm[P.ONLINE_REF_SIGMA] = cfg["reference"]["sigma_xy_m"]
+    prm[P.ONLINE_MIN_DIST] = cal["min_distance_m"]
+    prm[P.ONLINE_MAX_SPIN] = cal["max_rotation_rate"]
     prm[P.ONLINE_WINDOW] = on["window_s"]
     prm[P.ONLINE_WHEEL_TOL] = on["wheel_tolerance"]
     prm[P.ONLINE_NOISE_FLOOR] = on["noise_floor"]
@@ -328,38 +452,15 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]]) -> None:
     prm[P.ONLINE_BIN] = on["height_max_m"] / S.ONLINE_BINS
 
 
-# ---- window verdicts ----------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Windows:
-    """Every closed window's verdict: columns of `state.WINDOW_COLUMNS` (reason as a REASONS
-    index)."""
-
-    records: Array  # (N, S.REC_SIZE)
-
-    def __len__(self) -> int:
-        return len(self.records)
-
-    def column(self, name: str) -> Array:
-        return self.records[:, S.WINDOW_COLUMNS.index(name)]
-
-    @property
-    def accepted(self) -> NDArray[np.bool_]:
-        return self.column("accepted") > 0.5
-
-    @property
-    def reasons(self) -> list[str]:
-        return [REASONS[int(r)] for r in self.column("reason")]
-
-    def columns(self) -> dict[str, Any]:
-        """The table of `calibration_windows.csv`: t_start, t_end, height, wheel_speed,
-        flow_speed, scale, accepted (0/1), reason (text)."""
-        cols: dict[str, Any] = {n: self.column(n) for n in S.WINDOW_COLUMNS[:-2]}
-        cols["accepted"] = self.accepted.astype(np.int64)
-        cols["reason"] = np.array(self.reasons, dtype=object)
-        return cols
-
-
-def empty_windows() -> Windows:
-    return Windows(np.empty((0, S.REC_SIZE)))
+def warnings(st: Array, prm: Array) -> tuple[str, ...]:
+    """Against a reference: most windows it covered too short for its noise means the windows
+    are too short for it (each needs 28 sigma_xy_m of travel)."""
+    n, short = int(st[S.ONLINE_NREF]), int(st[S.ONLINE_NSHORT])
+    if prm[P.ONLINE_ON] <= 0.0 or not short > n // 2:
+        return ()
+    need = NOISE_RATIO * math.sqrt(2.0) * prm[P.ONLINE_REF_SIGMA]
+    return (
+        f"online calibration: {short} of {n} windows the reference covered were too short for "
+        f"its noise (reference.sigma_xy_m = {prm[P.ONLINE_REF_SIGMA]:.3g} m: each needs "
+        f"{need:.3g} m of travel); lengthen online.window_s",
+    )

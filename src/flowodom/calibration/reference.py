@@ -27,21 +27,11 @@ from ..errors import InputError
 from ..log import Log
 from .batch import height_degree, robust_curve
 from .curves import Calibration, ScaleCurve
+from .verdicts import NOISE_RATIO, R_OK, REASONS, reference_verdict
 
 Array = NDArray[np.float64]
 
-REASONS = (
-    "accepted",
-    "no reference",
-    "stationary",
-    "too short for the reference's noise",
-    "rotating",
-    "implausible scale",
-)
-R_OK, R_NO_REFERENCE, R_STATIONARY, R_SHORT, R_ROTATING, R_IMPLAUSIBLE = range(len(REASONS))
 COLUMNS = ("t_start", "t_end", "x", "reference_speed", "flow_speed", "scale", "accepted")
-PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's ratio outside this is a fault, not a scale
-NOISE_RATIO = 20.0  # a window's reference displacement at least this many times its noise
 WINDOW_MARGIN = 1.6  # windows this much longer than the noise needs at the median speed
 RATE_BANDWIDTH = 0.1  # rad/s: rates closer than half this do not support a slope
 
@@ -49,7 +39,8 @@ RATE_BANDWIDTH = 0.1  # rad/s: rates closer than half this do not support a slop
 @dataclass(frozen=True)
 class RefWindows:
     """Every window's verdict against the reference, one row per window: COLUMNS (x is the
-    curve's variable: height m or image rate rad/s), and the reason as a REASONS index."""
+    curve's variable: height m or image rate rad/s), and the reason as a `verdicts.REASONS`
+    index (`verdicts`: the online calibration judges its windows against a reference alike)."""
 
     records: Array  # (N, len(COLUMNS))
     reason: NDArray[np.int64]
@@ -123,18 +114,17 @@ def reference_windows(log: Log, cfg: Config) -> RefWindows:
         span = max(te - ts, 1e-9)
         g = (gyro_t >= ts) & (gyro_t <= te)
         spin = float(gyro[g].max()) if g.any() else 0.0
-        if not inside:
-            reason = R_NO_REFERENCE
-        elif traj.extra["stationary"][a:b].max() > 0.5 or d_ref < c["min_distance_m"]:
-            reason = R_STATIONARY
-        elif d_ref < NOISE_RATIO * math.sqrt(2.0) * sigma:
-            reason = R_SHORT
-        elif spin > c["max_rotation_rate"]:
-            reason = R_ROTATING
-        elif not PLAUSIBLE[0] < s < PLAUSIBLE[1]:
-            reason = R_IMPLAUSIBLE
-        else:
-            reason = R_OK
+        still = bool(traj.extra["stationary"][a:b].max() > 0.5)
+        reason = reference_verdict(
+            inside,
+            still,
+            d_ref,
+            s,
+            spin,
+            sigma,
+            float(c["min_distance_m"]),
+            float(c["max_rotation_rate"]),
+        )
         x = float(np.nanmean(x_all[a:b]))
         rows.append([ts, te, x, d_ref / span, d_est / span, s, float(reason == R_OK)])
         reasons.append(reason)

@@ -118,12 +118,15 @@ def main(args: argparse.Namespace) -> int:
     for message in result.warnings:
         warn(message)
     print(f"{poses} poses over {t_last - t_first:.1f} s -> {args.output}")
-    # Without wheels every window is refused for want of data: nothing worth a file.
-    if chunked is not None:
-        has_wheels = (Path(args.log) / "wheels.csv").is_file()
+    # Without what the windows are judged against (wheels, or the reference) every window is
+    # refused for want of data: nothing worth a file.
+    if result.windows.source == "reference":
+        has_source = log is not None and log.reference is not None
+    elif chunked is not None:
+        has_source = (Path(args.log) / "wheels.csv").is_file()
     else:
-        has_wheels = log is not None and log.wheels is not None
-    if len(result.windows) and (has_wheels or args.windows):
+        has_source = log is not None and log.wheels is not None
+    if len(result.windows) and (has_source or args.windows):
         from ..io.tables import write_table
 
         write_table(windows, result.windows.columns())

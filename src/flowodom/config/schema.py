@@ -390,10 +390,25 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
     ),
     "online": (
         "Online scale calibration (paper section 2.3, the paper's auto-calibration): every "
-        "window, trust heuristics decide whether the wheel odometry is good enough to learn a "
-        "(height, scale) point from.",
+        "window, trust heuristics decide whether the wheel odometry (or the reference) is good "
+        "enough to learn a (height, scale) point from.",
         {
-            "window_s": Key(3.0, "window length (s)", domain="[0.1, 1e5]"),
+            "source": Key(
+                "wheels",
+                "what the windows are judged against: wheels (the wheel odometry's speed, the "
+                "paper's); reference (the log's reference, motion capture or a GPS, while it is "
+                "there: each window's horizontal displacement, by [calibrate]'s rules and "
+                "[reference] sigma_xy_m; with initial.time_s the log before it is the "
+                "reference's stretch and the learned scale carries on from the start; "
+                "docs/calibration.md)",
+                ("wheels", "reference"),
+            ),
+            "window_s": Key(
+                3.0,
+                "window length (s); against a noisy reference each window needs 28 times "
+                "[reference] sigma_xy_m of travel",
+                domain="[0.1, 1e5]",
+            ),
             "wheel_tolerance": Key(
                 0.05,
                 "every wheel within this fraction of the mean wheel speed (slip, turns)",

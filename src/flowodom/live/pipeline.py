@@ -180,7 +180,9 @@ class Pipeline:
                 odo.add_wheels(t, values)
             elif kind == STATIONARY:
                 odo.add_stationary(t, values[0] > 0.5)
-            elif kind != REFERENCE:
+            elif kind == REFERENCE:
+                odo.add_reference(t, values[:3])
+            else:
                 raise InputError(self.source.name, f"unknown sample kind {kind}")
             for sink in self._samplers:
                 sink.sample(s)
