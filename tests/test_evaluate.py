@@ -501,3 +501,13 @@ def test_evaluate_without_reference_attitude_drops_heading() -> None:
     assert m["drift"]["heading_deg_per_sqrt_h"] is None
     assert m["drift"]["distance_m_per_sqrt_h"] > 0
     assert "rotation" not in m["ate"] and "rmse_deg" not in m["rpe"]["time"]
+
+
+@pytest.mark.parametrize("n", [0, 1])
+def test_evaluating_an_empty_trajectory_is_an_input_error(n: int) -> None:
+    """A run that started after its last flow sample (initial.time_s) has no poses."""
+    ref = ReferenceStream(np.array([0.0, 1.0]), np.zeros((2, 3)))
+    t = np.arange(n, dtype=float)
+    traj = make_traj(t, np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)), np.zeros((n, 6, 6)))
+    with pytest.raises(InputError, match=f"the trajectory has {n} poses"):
+        evaluate(traj, ref, build_config(None))

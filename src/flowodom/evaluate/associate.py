@@ -53,6 +53,9 @@ def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) ->
     """
     t = traj.t
     tr = ref.t
+    if len(t) < 2 or len(tr) < 1:
+        what, n = ("trajectory", len(t)) if len(t) < 2 else ("reference", len(tr))
+        raise InputError(ref.origin.source, f"the {what} has {n} poses: nothing to evaluate")
     j = np.searchsorted(tr, t, side="right")
     inside = (t >= tr[0]) & (t <= tr[-1])
     # Bracketing samples tr[j-1] <= t < tr[j] (t == tr[-1] uses the last interval).
