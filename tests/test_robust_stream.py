@@ -147,3 +147,71 @@ def test_an_accelerometer_in_g_shows_in_the_start_up_window() -> None:
     with pytest.raises(InputError) as again:
         o.add_imu(0.5, (0, 0, 0), (0, 0, 9.8))
     assert "looks like g" in one_line(again) and o.pose is None
+
+
+# Found by the property suite (test_robust_odometer.py), each kept as a regression test.
+
+
+def _state(o: Odometer) -> np.ndarray:
+    assert o._st is not None
+    return o._st.copy()
+
+
+def test_a_refused_split_leaves_no_trace_in_the_state() -> None:
+    o = odometer()
+    drive(o)
+    before = _state(o)
+    with pytest.raises(InputError, match="a gap of 10000 s over gaps.split_s"):
+        o.add_imu(1e4, (0, 0, 0), G)
+    np.testing.assert_array_equal(_state(o), before)  # the refused split's record too
+
+
+@pytest.mark.parametrize("t", [math.inf, math.nan, 1e308])
+def test_pose_at_a_time_no_sample_could_have_is_refused(t) -> None:
+    o = odometer()
+    drive(o)
+    with pytest.raises(InputError) as e:
+        o.pose_at(t)  # the covariance grown to it was inf
+    assert one_line(e).startswith("Odometer, field 't': ")
+    assert o.pose_at(-math.inf).t == o.pose.t  # `t_last` before any sample: the latest pose
+    assert Odometer(attitude0=[1, 0, 0, 0]).pose_at(math.nan) is None  # no pose yet
+
+
+def test_a_configuration_the_set_up_refuses_is_refused_at_once() -> None:
+    # The tilt waits for the start-up window; the configuration's own error does not.
+    with pytest.raises(ConfigError, match="fixed_height_m > 0"):
+        Odometer({"flow": {"height_source": "fixed"}})
+    with pytest.raises(InputError, match="'track' needs a reference"):
+        Odometer({"initial": {"attitude": "track"}})
+
+
+def test_a_start_up_window_refused_by_the_imu_rate_changes_nothing() -> None:
+    # A 1000 Hz tilt cutoff is valid, but not for this 100 Hz IMU: known at the window's end.
+    o = Odometer({"speed": {"scale": "none"}, "attitude": {"tilt_cutoff_hz": 1000.0}})
+    for i in range(50):
+        o.add_imu(i * 0.01, (0, 0, 0), G)
+    with pytest.raises(InputError) as e:
+        o.add_imu(0.5, (0, 0, 0), G)
+    assert one_line(e).startswith(
+        "Odometer: attitude.tilt_cutoff_hz = 1000.0 must lie in (0, 50) Hz"
+    )
+    assert o._st is None and len(o._pending) == 50 and o.t_last == 0.49
+
+
+def test_a_split_at_the_start_up_windows_release_changes_nothing() -> None:
+    o = Odometer({"speed": {"scale": "none"}, "attitude": {"gravity_tilt": False}})
+    o.add_imu(0.0, (0, 0, 0), G)
+    with pytest.raises(InputError, match="a gap of 100 s over gaps.split_s"):
+        o.add_imu(100.0, (0, 0, 0), G)  # releases the window, and ends a split
+    assert o._st is None and len(o._pending) == 1 and o.t_last == 0.0 and o.pose is None
+
+
+def test_a_height_too_small_to_be_a_range_is_refused() -> None:
+    o = odometer()
+    drive(o)
+    with pytest.raises(InputError) as e:
+        o.add_flow(0.5, 0.3, 0.0, 5e-324)  # its image-motion rate was inf
+    assert "height 4.941e-324 must be > 0 m (at least 0.0001 m" in one_line(e)
+    flow = FlowStream(np.arange(2.0), np.zeros((2, 2)), np.array([0.4, 5e-324]), np.full(2, 0.5))
+    with pytest.raises(InputError, match="sample 1, field 'height': height 4.941e-324 must be > 0"):
+        flow.validate()

@@ -22,6 +22,9 @@ Array = NDArray[np.float64]
 # is in ms, us or ns, or corrupt.
 MAX_TIME_S = 1e10
 MAX_HEIGHT_M = 1000.0
+# No flow sensor ranges the ground from closer than 0.1 mm; a height of 5e-324 m would make
+# the image-motion rate (speed over height) infinite.
+MIN_HEIGHT_M = 1e-4
 MAX_ACCEL = 2000.0  # m/s^2, 200 g
 MAX_IMAGE_RATE = 100.0  # rad/s
 MAX_DISTANCE_M = 1e7
@@ -107,6 +110,11 @@ def quality_problem(q: float) -> str | None:
     if 0.0 <= q <= 1.0:
         return None
     return f"quality {float(q):.4g} is outside 0..1 (0: no tracking, 1: best)"
+
+
+def height_problem(h: float) -> str:
+    """Why a height (m) below `MIN_HEIGHT_M` cannot be used."""
+    return f"height {float(h):.4g} must be > 0 m (at least {MIN_HEIGHT_M:g} m: no range is closer)"
 
 
 @dataclass(frozen=True)
@@ -199,9 +207,9 @@ class FlowStream:
         _check_time(self.t, o)
         check_finite(self.v, o, ("vx", "vy") if self.kind == "metric" else ("wx", "wy"))
         check_finite(self.height[:, None], o, ("height",))
-        bad = np.flatnonzero(self.height <= 0.0)
+        bad = np.flatnonzero(self.height < MIN_HEIGHT_M)
         if bad.size:
-            raise o.error(f"height {self.height[bad[0]]:.4g} must be > 0 m", int(bad[0]), "height")
+            raise o.error(height_problem(self.height[bad[0]]), int(bad[0]), "height")
         if len(self.t) and float(np.median(self.height)) > 100.0:
             raise o.error(
                 f"median height {np.median(self.height):.4g} m is implausible: looks like mm "

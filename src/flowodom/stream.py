@@ -21,7 +21,8 @@ from . import state as S
 from .calibration import online, scale
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, build_config, for_log
-from .errors import InputError
+from .constants import STANDARD_GRAVITY
+from .errors import FlowodomError, InputError
 from .log import (
     ACCEL,
     ANGULAR_FLOW,
@@ -29,6 +30,7 @@ from .log import (
     HEIGHT,
     IMU_NAMES,
     METRIC_FLOW,
+    MIN_HEIGHT_M,
     POSITION,
     TIME,
     WHEEL_SPEED,
@@ -38,6 +40,7 @@ from .log import (
     check_accel_scale,
     check_finite,
     check_quaternions,
+    height_problem,
     quality_problem,
 )
 from .odometry import grow_covariance, rows_to_trajectory, step, write_row
@@ -180,7 +183,9 @@ class Odometer:
         needs_rate = att["gravity_tilt"] and att["imu_rate_hz"] <= 0.0
         if start.quat is None and mode == "reference":
             raise InputError("Odometer", "[initial] attitude = 'reference' needs attitude0")
-        if not (needs_accel or needs_rate):
+        if needs_accel or needs_rate:
+            self._check_setup()
+        else:
             self._start(np.empty(0), None)
 
     @classmethod
@@ -199,6 +204,15 @@ class Odometer:
         cfg = for_log(log, config, sets)
         log = log.after(cfg["initial"]["time_s"])
         return cls(cfg, calibration=calibration, history=history, start=start_inputs(cfg, log))
+
+    def _check_setup(self) -> None:
+        """What the set-up can refuse without a sample, refused now rather than at the end of
+        the start-up window: the parameters (but the tilt filter's design, which needs the
+        window's IMU rate) and the initial pose (from a stand-in level accelerometer)."""
+        make_params(self.config.replace({"attitude": {"gravity_tilt": False}}), self._calibration)
+        initial_pose(
+            self.config, replace(self._start_inputs, accel=np.array([[0.0, 0.0, STANDARD_GRAVITY]]))
+        )
 
     def _start(self, imu_t: Array, imu: Array | None) -> None:
         """Set up from the start-up window's IMU samples (gyro, accel columns), exactly as
@@ -248,23 +262,26 @@ class Odometer:
             return False
         t_end = self._t_first_imu + window
         first = [e for e in self._pending if e[0] == S.EV_IMU and e[1] <= t_end]
+        pending, self._pending = self._pending, []
         try:
             self._start(np.array([e[1] for e in first]), np.array([e[2][:6] for e in first]))
-        except InputError:  # the start-up window refused (an accelerometer in g): undo this one
-            self._pending.pop()
+            wrote = False
+            for kind_p, t_p, row_p in pending:
+                wrote = self._step(kind_p, t_p, row_p) or wrote
+        except FlowodomError as e:
+            # Refused at the release (an accelerometer in g, a tilt filter the IMU's rate
+            # cannot have, a split among the samples held): not started, this sample refused.
+            self._st, self._prm, self._pending = None, np.empty(0), pending[:-1]
             self._t_first_imu = first_imu
-            raise
-        pending, self._pending = self._pending, []
-        wrote = False
-        for kind_p, t_p, row_p in pending:
-            wrote = self._step(kind_p, t_p, row_p) or wrote
+            self._windows.clear()
+            if isinstance(e, InputError):
+                raise
+            raise InputError("Odometer", str(e)) from None
         return wrote
 
     def _check(self, kind: int, t: float, values: Sequence[float], checks: Checks) -> None:
         """Every check of a sample, each with its own message (InputError)."""
-        if not math.isfinite(t):
-            raise InputError("Odometer", f"time {t!r} s is not finite", field="t")
-        TIME.check_sample((t,), ("t",), "Odometer")
+        _check_time(t)
         if not t >= self._t_last:
             raise InputError(
                 "Odometer", f"time {t!r} s is before the previous sample {self._t_last!r} s"
@@ -293,8 +310,9 @@ class Odometer:
         wrote = bool(step(kind, t, row, self._st, self._prm, self._out, k))
         split = gaps.refused(self._st, self._prm) if self._st[S.GAP_STOP] != 0.0 else None
         if split is not None:
-            # The sample was not processed (the state is as before it): refuse it alone.
-            self._st[S.GAP_STOP] = 0.0
+            # The sample was not processed (the state is as before it): refuse it alone,
+            # and forget the refusal's record too.
+            self._st[S.GAP_STOP : S.GAP_STOP + 3] = 0.0
             raise InputError("Odometer", split[2])
         if self._st[S.ONLINE_NWIN] > nwin:
             self._windows.append(self._st[S.ONLINE_LAST : S.ONLINE_LAST + S.REC_SIZE].copy())
@@ -310,8 +328,8 @@ class Odometer:
     ) -> Pose | None:
         """Flow sample (sensor frame m/s; with [flow] kind = angular, rad/s about the sensor axes,
         docs/angular-flow.md), height m; returns the new pose, None if held/dropped."""
-        if not height > 0.0:
-            raise InputError("Odometer", f"height {height!r} m must be > 0 at t = {t!r} s")
+        if not height >= MIN_HEIGHT_M:
+            raise InputError("Odometer", f"{height_problem(height)} at t = {t!r} s")
         bad_quality = None if math.isnan(quality) else quality_problem(quality)
         if bad_quality:
             raise InputError("Odometer", bad_quality, field="quality")
@@ -339,10 +357,12 @@ class Odometer:
         """The latest pose with its covariance grown to time t (s) as the estimator grows it
         over an interval without flow (the last velocity, speed and gyro noise): what is known
         at t when the flow sensor has gone silent, stamped t. Position and attitude stay
-        those of the last flow sample."""
+        those of the last flow sample. A later time no sample could have (NaN, inf, beyond
+        1e10 s) is an InputError: the covariance would grow without bound."""
         pose = self.pose
-        if pose is None or not t > pose.t:
+        if pose is None or t <= pose.t:  # -inf too: `t_last` before any sample
             return pose
+        _check_time(t)
         assert self._st is not None
         st = self._st.copy()
         grow_covariance(st, self._prm, t)
@@ -393,6 +413,13 @@ class Odometer:
         keep = min(n, self._history)
         slots = np.arange(n - keep, n) % len(self._out)
         return rows_to_trajectory(self._out[slots])
+
+
+def _check_time(t: float) -> None:
+    """A time (s) a sample may have: finite and within the bound of a file's times."""
+    if not math.isfinite(t):
+        raise InputError("Odometer", f"time {t!r} s is not finite", field="t")
+    TIME.check_sample((t,), ("t",), "Odometer")
 
 
 def _vector(v: Sequence[float] | Array, n: int, name: str) -> Array:

@@ -19,6 +19,7 @@ from typing import Protocol
 
 from ..config import Config
 from ..errors import InputError
+from ..log import MIN_HEIGHT_M
 from ..stream import Odometer, Pose
 from .reorder import FLOW, HEIGHT, IMU, REFERENCE, STATIONARY, WHEELS, HeightTrack, ReorderBuffer
 from .reorder import Sample as Sample
@@ -171,7 +172,7 @@ class Pipeline:
                 height = values[2]
                 if math.isnan(height):
                     height = self.heights.at(t)
-                if not height > 0.0:
+                if not height >= MIN_HEIGHT_M:
                     self.status.invalid[FLOW] += 1
                     continue
                 if odo.add_flow(t, values[0], values[1], height, values[3]) is not None:

@@ -17,6 +17,7 @@ from collections import deque
 import numpy as np
 
 from .. import state as S
+from ..log import MIN_HEIGHT_M
 
 # Sample kinds: the estimator's events first (their numbers are `state.EV_*`, which also
 # orders ties as the batch run does), then the streams it does not take.
@@ -88,8 +89,9 @@ class HeightTrack:
         self._h: deque[float] = deque(maxlen=keep)
 
     def add(self, t: float, height: float) -> None:
-        """One reading; invalid ones (NaN, <= 0: no echo) carry no height and are skipped."""
-        if not height > 0.0 or not math.isfinite(height):
+        """One reading; invalid ones (NaN, below `MIN_HEIGHT_M`: no echo) carry no height and
+        are skipped."""
+        if not height >= MIN_HEIGHT_M or not math.isfinite(height):
             return
         if self._t and t <= self._t[-1]:  # late or repeated: the readings stay sorted
             return
