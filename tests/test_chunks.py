@@ -152,3 +152,15 @@ def test_a_bad_row_in_a_later_chunk_is_named(log: Log, tmp_path) -> None:  # typ
     head, chunks = read_log_dir_chunks(d, rows=1000)
     with pytest.raises(InputError, match=r"row 5003, field 'gx': non-numeric"):
         run_chunks(head, chunks, lambda rows: None, sets=SETS)
+
+
+def test_a_stream_far_from_the_others_does_not_size_the_window_buffer(log: Log) -> None:
+    # One stationary sample 1e9 s on: the verdict buffer was sized by the span (240 GB).
+    from flowodom.log import StationaryStream
+
+    far = StationaryStream(np.array([0.0, 1e9]), np.array([False, False]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        got = run(replace(log, stationary=far), sets=SETS).trajectory
+        want = run(replace(log, stationary=None), sets=SETS).trajectory
+    np.testing.assert_array_equal(got.position, want.position)

@@ -66,7 +66,10 @@ def merge_streams(
         left = [(t[i], t[-1]) for t, i in zip(times, cursor[:4], strict=False) if i < len(t)]
         span = max(b for _, b in left) - min(a for a, _ in left) if left else 0.0
         out = np.empty((len(times[1]) - int(cursor[1]), S.OUT_WIDTH))
-        win = np.empty((int(span / window_s) + 2, S.REC_SIZE))
+        # A window closes at most once per window_s and once per sample: a stream's time
+        # jump (a wheel sample 1e9 s on) must not size the buffer.
+        samples = sum(len(t) - int(i) for t, i in zip(times, cursor[:4], strict=False))
+        win = np.empty((min(int(span / window_s), samples) + 2, S.REC_SIZE))
         cursor[4], cursor[5] = int(st[S.NOUT]), int(st[S.ONLINE_NWIN])
         while st[S.GAP_STOP] == 0.0 and (
             n := run_streams(
