@@ -4,8 +4,10 @@ wheels' chunks far from the others'."""
 
 from __future__ import annotations
 
+import re
 import warnings
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,6 +156,97 @@ def test_a_bad_row_in_a_later_chunk_is_named(log: Log, tmp_path) -> None:  # typ
         run_chunks(head, chunks, lambda rows: None, sets=SETS)
 
 
+def _read_in_chunks(d: Path, rows: int = 777) -> None:
+    """Read a log directory in chunks to the end (every check made), as a chunked run does."""
+    from flowodom.io.logdir import read_log_dir_chunks
+
+    _, chunks = read_log_dir_chunks(d, rows=rows)
+    for stream in chunks:
+        for _ in stream:
+            pass
+
+
+@pytest.mark.parametrize(
+    ("stream", "stretch", "expect"),
+    [
+        # The block from row 32770 on is mostly in g: refused, whole and in chunks alike (the
+        # whole log's median was fine: accepted whole, refused in chunks).
+        ("imu", slice(40000, None), r"imu\.csv, row 32770, field 'ax': median accelerometer "),
+        ("flow", slice(22000, None), r"flow\.csv, row 16386, field 'height': median height "),
+        # A short stretch fills a chunk but not a block: accepted both ways (it was refused in
+        # chunks, accepted whole).
+        ("imu", slice(20000, 21500), None),
+    ],
+)
+def test_units_are_checked_on_the_same_samples_whole_and_in_chunks(
+    tmp_path: Path, stream: str, stretch: slice, expect: str | None
+) -> None:
+    from flowodom.io import read_log_dir, write_log_dir
+    from flowodom.log import UNIT_BLOCK
+
+    log = planar_log(duration=340.0)  # 68000 IMU and 34000 flow samples: 4 and 2 blocks
+    assert len(log.imu.t) > 4 * UNIT_BLOCK and len(log.flow.t) > 2 * UNIT_BLOCK
+    if stream == "imu":
+        accel = log.imu.accel.copy()
+        accel[stretch] /= 9.80665  # in g
+        log = replace(log, imu=replace(log.imu, accel=accel))
+    else:
+        height = log.flow.height.copy()
+        height[stretch] *= 1000.0  # in mm
+        log = replace(log, flow=replace(log.flow, height=height))
+    d = tmp_path / "log"
+    write_log_dir(log, d)
+    if expect is None:
+        read_log_dir(d)
+        _read_in_chunks(d)
+        return
+    with pytest.raises(InputError, match=expect) as whole:
+        read_log_dir(d)
+    with pytest.raises(InputError) as chunked:
+        _read_in_chunks(d)
+    assert str(chunked.value) == str(whole.value)
+
+
+def test_a_bad_cell_late_in_a_file_is_found_in_bounded_memory(tmp_path: Path) -> None:
+    import tracemalloc
+
+    from flowodom.io.tables import read_table_chunks
+
+    n = 100_000  # 5 MB of CSV; its cells as Python floats in lists would be 22 MB
+    p = tmp_path / "imu.csv"
+    body = "".join(f"{0.005 * i:.3f},0.125,0.125,0.125,0.125,0.125,9.8\n" for i in range(n - 1))
+    p.write_text(f"t,gx,gy,gz,ax,ay,az\n{body}{0.005 * n:.3f},0.1,0.1,x,0.1,0.1,9.8\n")
+    tracemalloc.start()
+    try:
+        with pytest.raises(InputError, match=rf"imu\.csv, row {n + 1}, field 'gz': non-numeric"):
+            for _ in read_table_chunks(p, ("t",), rows=1000):
+                pass
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 4e6, peak  # a block's rows, not the file's
+
+
+@pytest.mark.parametrize("cell", ["1_0", "\uff11", "0x10"])
+def test_a_cell_python_reads_but_csv_does_not_is_refused_whole_and_in_chunks(
+    tmp_path: Path, cell: str
+) -> None:
+    # float() reads '1_0' as 10 and a full-width digit as 1: accepted whole (by the slow
+    # reader), refused in chunks ('not a readable CSV table').
+    from flowodom.io.tables import read_table, read_table_chunks
+
+    p = tmp_path / "flow.csv"
+    lines = [f"{0.01 * i:.2f},0.3,0.0,0.4" for i in range(20000)]
+    lines[15000] = f"150.00,0.3,{cell},0.4"
+    p.write_text("t,vx,vy,height\n" + "\n".join(lines) + "\n", encoding="utf-8")
+    expect = f"flow.csv, row 15002, field 'vy': non-numeric value {cell!r}"
+    with pytest.raises(InputError, match=re.escape(expect)):
+        read_table(p, ("t",))
+    with pytest.raises(InputError, match=re.escape(expect)):
+        for _ in read_table_chunks(p, ("t",), rows=300):
+            pass
+
+
 def test_a_stream_far_from_the_others_does_not_size_the_window_buffer(log: Log) -> None:
     # One stationary sample 1e9 s on: the verdict buffer was sized by the span (240 GB).
     from flowodom.log import StationaryStream
@@ -164,3 +257,35 @@ def test_a_stream_far_from_the_others_does_not_size_the_window_buffer(log: Log) 
         got = run(replace(log, stationary=far), sets=SETS).trajectory
         want = run(replace(log, stationary=None), sets=SETS).trajectory
     np.testing.assert_array_equal(got.position, want.position)
+
+
+def test_a_run_that_needs_the_whole_log_does_not_read_it_in_chunks_first(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # It read every stream's first chunks, and left a thread per stream reading ahead.
+    import flowodom.io.logdir as logdir
+    from flowodom.cli import main
+    from flowodom.io import write_log_dir
+
+    d = tmp_path / "log"
+    write_log_dir(planar_log(duration=3.0), d)
+
+    def refused(*args: object, **kwargs: object) -> None:
+        raise AssertionError("read in chunks")
+
+    monkeypatch.setattr(logdir, "read_log_dir_chunks", refused)
+    assert main(["run", str(d), "-o", str(tmp_path / "t.csv"), "--set", "initial.time_s=1"]) == 0
+
+
+def test_a_reader_thread_ends_when_its_chunks_are_dropped() -> None:
+    import threading
+
+    from flowodom.io.logdir import _ahead
+
+    before = set(threading.enumerate())
+    it = _ahead(iter(range(10)))
+    assert next(it) == 0
+    (reader,) = set(threading.enumerate()) - before
+    it.close()  # as when another stream's error ends the run
+    reader.join(5.0)
+    assert not reader.is_alive()

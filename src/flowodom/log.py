@@ -7,7 +7,7 @@ Every reader builds these streams and calls `Log.validate()`; estimators only ev
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -153,35 +153,105 @@ class ImuStream:
     accel: Array
     origin: Origin = field(default_factory=lambda: _unknown("imu"))
 
-    def validate(self) -> None:
+    def validate(self, units: bool = True) -> None:
+        """Every check; `units=False` leaves out the unit check (`accel_check`), for a
+        stream read in chunks that makes it over the whole stream."""
         o = self.origin
         _check_time(self.t, o)
         check_finite(self.gyro, o, ("gx", "gy", "gz"))
         check_finite(self.accel, o, ("ax", "ay", "az"))
         GYRO.check(self.gyro, o, IMU_NAMES[:3])
         ACCEL.check(self.accel, o, IMU_NAMES[3:])
-        check_accel_scale(self.accel, o)
+        if units:
+            _check_blocks(accel_check(o), np.linalg.norm(self.accel, axis=1))
 
 
 def check_accel_scale(accel: Array, o: Origin) -> None:
     """The median specific force of (N, 3) `accel` is about 1 g: in m/s^2, not g or mg."""
-    if not len(accel):
-        return
-    norm = float(np.median(np.linalg.norm(accel, axis=1)))
-    if norm < 1.3:
+    if len(accel):
+        _accel_median(np.linalg.norm(accel, axis=1), o)
+
+
+def _accel_median(norm: Array, o: Origin, i: int | None = None) -> None:
+    """The unit check of accelerometer magnitudes (m/s^2) `norm`: their median is about 1 g
+    (the error at sample i when given)."""
+    median = float(np.median(norm))
+    if median < 1.3:
         raise o.error(
-            f"median accelerometer magnitude {norm:.3g} is below 1.3: looks like g "
+            f"median accelerometer magnitude {median:.3g} is below 1.3: looks like g "
             "(the log format wants m/s^2; the Moon's gravity is 1.62 m/s^2)",
-            None,
+            i,
             "ax",
         )
-    if norm > 50.0:
+    if median > 50.0:
         raise o.error(
-            f"median accelerometer magnitude {norm:.4g} is above 50 (5 g): looks like mg "
+            f"median accelerometer magnitude {median:.4g} is above 50 (5 g): looks like mg "
             "or counts (the log format wants m/s^2)",
-            None,
+            i,
             "ax",
         )
+
+
+def _height_median(height: Array, o: Origin, i: int | None = None) -> None:
+    """The unit check of heights (m): their median is no more than 100 m, not mm."""
+    median = float(np.median(height))
+    if median > 100.0:
+        raise o.error(
+            f"median height {median:.4g} m is implausible: looks like mm (the log format "
+            "wants metres)",
+            i,
+            "height",
+        )
+
+
+# The unit checks look at the medians of blocks of this many samples of a stream, the last
+# block taking the remainder (up to twice as many): a stretch in the wrong unit shows in any
+# log, and a log read in chunks is checked on the same blocks as read whole.
+UNIT_BLOCK = 1 << 14
+
+
+class UnitCheck:
+    """A stream's unit check (`check(values, origin, index)`, `_accel_median` or
+    `_height_median`) over its blocks of `UNIT_BLOCK` values as they come in pieces (`add`,
+    then `finish`): the blocks, and so the verdict, of the whole stream's check whatever the
+    pieces. Holds at most two blocks' values."""
+
+    def __init__(self, check: Callable[[Array, Origin, int | None], None], o: Origin) -> None:
+        self._check, self._origin = check, o
+        self._held: list[Array] = []
+        self._n = 0  # values held
+        self._first = 0  # index in the stream of the first held value
+
+    def add(self, values: Array) -> None:
+        self._held.append(values)
+        self._n += len(values)
+        if self._n >= 2 * UNIT_BLOCK:
+            held = np.concatenate(self._held)
+            while len(held) >= 2 * UNIT_BLOCK:
+                self._check(held[:UNIT_BLOCK], self._origin, self._first)
+                held, self._first = held[UNIT_BLOCK:], self._first + UNIT_BLOCK
+            self._held, self._n = [held], len(held)
+
+    def finish(self) -> None:
+        """The last block's check: the whole stream's when it is the only one (no row)."""
+        if self._n:
+            held = np.concatenate(self._held)
+            self._check(held, self._origin, None if self._first == 0 else self._first)
+
+
+def accel_check(o: Origin) -> UnitCheck:
+    """The accelerometer's unit check; `add` takes specific-force magnitudes (m/s^2)."""
+    return UnitCheck(_accel_median, o)
+
+
+def height_check(o: Origin) -> UnitCheck:
+    """The flow's unit check; `add` takes heights (m)."""
+    return UnitCheck(_height_median, o)
+
+
+def _check_blocks(check: UnitCheck, values: Array) -> None:
+    check.add(values)
+    check.finish()
 
 
 @dataclass(frozen=True)
@@ -202,7 +272,9 @@ class FlowStream:
     kind: str = "metric"
     origin: Origin = field(default_factory=lambda: _unknown("flow"))
 
-    def validate(self) -> None:
+    def validate(self, units: bool = True) -> None:
+        """Every check; `units=False` leaves out the unit check (`height_check`), for a
+        stream read in chunks that makes it over the whole stream."""
         o = self.origin
         _check_time(self.t, o)
         check_finite(self.v, o, ("vx", "vy") if self.kind == "metric" else ("wx", "wy"))
@@ -210,13 +282,8 @@ class FlowStream:
         bad = np.flatnonzero(self.height < MIN_HEIGHT_M)
         if bad.size:
             raise o.error(height_problem(self.height[bad[0]]), int(bad[0]), "height")
-        if len(self.t) and float(np.median(self.height)) > 100.0:
-            raise o.error(
-                f"median height {np.median(self.height):.4g} m is implausible: looks like mm "
-                "(the log format wants metres)",
-                None,
-                "height",
-            )
+        if units:
+            _check_blocks(height_check(o), self.height)
         HEIGHT.check(self.height[:, None], o, ("height",))
         if self.kind == "metric":
             METRIC_FLOW.check(self.v, o, ("vx", "vy"))
@@ -334,16 +401,21 @@ class Log:
     # (`dataclasses.replace`) starts unchecked.
     _valid: bool = field(default=False, init=False, repr=False, compare=False)
 
-    def validate(self) -> Log:
-        """Check every stream; raise `InputError` naming file, row and field. Returns self."""
+    def validate(self, units: bool = True) -> Log:
+        """Check every stream; raise `InputError` naming file, row and field. Returns self.
+        `units=False` leaves out the unit checks of the IMU and flow (the head of a log read
+        in chunks, whose streams are checked whole as they are read)."""
         if self._valid:
             return self
-        for s in (self.imu, self.flow, self.wheels, self.stationary, self.reference):
+        self.imu.validate(units)
+        self.flow.validate(units)
+        for s in (self.wheels, self.stationary, self.reference):
             if s is not None:
                 s.validate()
         if self.orientation is not None:
             self.orientation.validate()
-        object.__setattr__(self, "_valid", True)
+        if units:
+            object.__setattr__(self, "_valid", True)
         return self
 
     def after(self, t: float) -> Log:

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Config, for_log
+from ..config import Config, build_config, for_log
 from ..io import READS
 from ..io.trajfile import FORMATS, format_for
 from ..log import Log
@@ -135,18 +135,22 @@ def main(args: argparse.Namespace) -> int:
 def _chunked(args: argparse.Namespace, fmt: str) -> tuple[Log, list[Any], Config] | None:
     """A CSV log directory's head, chunks and configuration when the run can go chunk by
     chunk into a CSV trajectory (bounded memory on a day-long log), else None."""
-    from ..io.logdir import chunkable, read_log_dir_chunks
+    from ..io.logdir import chunkable, log_dir_meta, read_log_dir_chunks
 
     if fmt != "csv" or str(args.output).endswith(".parquet") or not chunkable(args.log):
         return None
-    head, chunks = read_log_dir_chunks(args.log)
-    cfg = for_log(head, args.config, args.set)
-    whole = (
+    # Decided from meta.toml and the options before any table is read: what needs the whole
+    # log is read whole, once.
+    meta = log_dir_meta(args.log)
+    cfg = build_config(meta, args.config, args.set, meta_source=f"{args.log}/meta.toml")
+    if (
         cfg["speed"]["scale"] == "batch"
         or cfg["reference"]["use_attitude"]
         or math.isfinite(cfg["initial"]["time_s"])
-    )
-    return None if whole else (head, chunks, cfg)
+    ):
+        return None
+    head, chunks = read_log_dir_chunks(args.log)
+    return head, chunks, for_log(head, args.config, args.set)
 
 
 def _run_chunked(args: argparse.Namespace, head: Log, chunks: list[Any], cfg: Config) -> Any:

@@ -23,6 +23,8 @@ from ..log import (
     ReferenceStream,
     StationaryStream,
     WheelStream,
+    accel_check,
+    height_check,
 )
 from .recording import Recording
 from .tables import Columns, read_table, read_table_chunks, write_table
@@ -105,6 +107,11 @@ def _meta(d: Path) -> tuple[dict[str, Any], str]:
     # Checked here, key by key (ConfigError naming the file), since the flow's kind is read
     # from it; precedence over other settings is build_config's when a run starts.
     return meta, str(build_config(meta, meta_source=str(meta_p))["flow"]["kind"])
+
+
+def log_dir_meta(path: str | Path) -> dict[str, Any]:
+    """A log directory's meta.toml as a configuration fragment (empty without one), checked."""
+    return _meta(Path(path))[0]
 
 
 def read_log_dir(path: str | Path) -> Log:
@@ -239,7 +246,8 @@ def read_log_dir_chunks(
     the log's head (the first chunk of each stream, the whole reference, meta.toml) and each
     stream's chunks (imu, flow, wheels, stationary; `batch.run_chunks`), read as they are
     taken. Every chunk is validated as `read_log_dir` validates the whole stream (the unit
-    checks on medians look at each chunk), and each stream's time must increase across them."""
+    checks on medians over the same blocks of samples), and each stream's time must increase
+    across them."""
     d = Path(path)
     meta, kind = _meta(d)
 
@@ -259,62 +267,92 @@ def read_log_dir_chunks(
         s = _stationary_stream(c, o)
         return s, (np.ascontiguousarray(s.stationary.astype(np.float64)[:, None]),)
 
+    # The unit checks over the whole stream (its blocks, as `read_log_dir` makes them), with
+    # what each takes of a chunk.
+    def norms(s: ImuStream) -> np.ndarray:
+        return np.linalg.norm(s.accel, axis=1)
+
+    def heights(s: FlowStream) -> np.ndarray:
+        return s.height
+
     specs = (
-        ("imu", IMU_COLUMNS, imu),
-        ("flow", _flow_columns(kind), flow),
-        ("wheels", ("t",), wheels),
-        ("stationary", ("t", "stationary"), flags),
+        ("imu", IMU_COLUMNS, imu, (accel_check, norms)),
+        ("flow", _flow_columns(kind), flow, (height_check, heights)),
+        ("wheels", ("t",), wheels, None),
+        ("stationary", ("t", "stationary"), flags, None),
     )
     heads: list[Any] = []
     chunks: list[Iterator[Chunk]] = []
-    for stem, required, make in specs:
+    for stem, required, make, units in specs:
         p = d / f"{stem}.csv"
         if not p.exists():  # a pipe or a directory by that name is refused, not skipped
             heads.append(None)
             chunks.append(iter(()))
             continue
-        it = _ahead(_stream_chunks(p, required, make, rows))
+        it = _ahead(_stream_chunks(p, required, make, rows, units))
         first = next(it)
         heads.append(first[0])
         chunks.append(itertools.chain([first[1]], (c for _, c in it)))
     reference = (
         read_reference_table(d / "reference.csv") if (d / "reference.csv").exists() else None
     )
-    head = Log(heads[0], heads[1], heads[2], heads[3], reference, meta, source=str(d)).validate()
-    return head, chunks
+    head = Log(heads[0], heads[1], heads[2], heads[3], reference, meta, source=str(d))
+    return head.validate(units=False), chunks
 
 
 def _ahead(chunks: Iterator[Any]) -> Iterator[Any]:
     """`chunks` read one ahead in a thread, so that parsing the next chunk (pyarrow, without
-    the GIL) overlaps dead-reckoning the last; an error is raised where it would have been."""
+    the GIL) overlaps dead-reckoning the last; an error is raised where it would have been.
+    The thread ends when the consumer stops early too (another stream's error)."""
     q: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=1)
+    stop = threading.Event()
+
+    def put(item: tuple[bool, Any]) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                pass
+        return False
 
     def fill() -> None:
         try:
             for chunk in chunks:
-                q.put((True, chunk))
-            q.put((False, None))
+                if not put((True, chunk)):
+                    return
+            put((False, None))
         except BaseException as e:  # handed to the consumer
-            q.put((False, e))
+            put((False, e))
 
     threading.Thread(target=fill, name="flowodom-read", daemon=True).start()
-    while True:
-        ok, item = q.get()
-        if not ok:
-            if item is not None:
-                raise item
-            return
-        yield item
+    try:
+        while True:
+            ok, item = q.get()
+            if not ok:
+                if item is not None:
+                    raise item
+                return
+            yield item
+    finally:
+        stop.set()
 
 
 def _stream_chunks(
-    path: Path, required: tuple[str, ...], make: Any, rows: int
+    path: Path, required: tuple[str, ...], make: Any, rows: int, units: Any
 ) -> Iterator[tuple[Any, Chunk]]:
-    """The validated chunks of one stream's CSV file, with the stream object of each."""
+    """The validated chunks of one stream's CSV file, with the stream object of each;
+    `units` (a `log.UnitCheck` maker and what it takes of a chunk's stream, or None) checks
+    the units over the whole stream."""
     last = -np.inf
+    check = None if units is None else units[0](_origin(path))
     for first, cols in read_table_chunks(path, required, rows):
         stream, tables = make(cols, Origin(str(path), "row", 2 + first))
-        stream.validate()
+        if check is None:
+            stream.validate()
+        else:
+            stream.validate(units=False)
+            check.add(units[1](stream))
         t = stream.t
         if not t[0] > last:
             t0 = float(t[0])
@@ -328,3 +366,5 @@ def _stream_chunks(
         # Writeable, C-ordered: the one array type the compiled merge is specialised for.
         t = np.require(t, np.float64, ["C", "W"])
         yield stream, (t, tuple(np.require(x, np.float64, ["C", "W"]) for x in tables), first)
+    if check is not None:
+        check.finish()

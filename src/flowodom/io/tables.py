@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import csv
+import io
+import itertools
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 import pyarrow as pa
@@ -97,7 +99,9 @@ def _read_csv(
         cols = {n: table.column(n).to_numpy(zero_copy_only=False) for n in names}
     except pa.ArrowInvalid:
         # The fast reader failed; scan slowly to say exactly which line and field is wrong.
-        cols = _scan_csv(path, names, text_columns)
+        with _open_text(path) as f:
+            f.readline()  # the header
+            cols = _joined(names, _scan_csv(path, names, text_columns, f, 2))
     return cols if keep is None else {n: v for n, v in cols.items() if n in keep}
 
 
@@ -133,16 +137,17 @@ def read_table_chunks(
     block = max(rows * 100, 1 << 14)  # bytes: a sensor row is some 100 characters
     first = 0
     with path.open("rb") as f:
-        f.readline()
+        offset = len(f.readline())  # of the block in the file (bytes)
         rest = b""
         while data := f.read(block):
             buf = rest + data
             cut = buf.rfind(b"\n") + 1
             buf, rest = buf[:cut], buf[cut:]
             if buf:
-                cols = _parse_block(path, names, buf, read, convert)
+                cols = _parse_block(path, names, buf, offset, read, convert)
                 yield first, cols
                 first += len(cols[names[0]])
+                offset += len(buf)
     if first == 0:
         raise InputError(str(path), "table has no data rows")
 
@@ -151,16 +156,37 @@ def _parse_block(
     path: Path,
     names: list[str],
     buf: bytes,
+    offset: int,
     read: pacsv.ReadOptions,
     convert: pacsv.ConvertOptions,
 ) -> Columns:
+    """One block of whole lines of `path`, from byte `offset` on, as columns."""
     try:
         table = pacsv.read_csv(pa.py_buffer(buf), read_options=read, convert_options=convert)
     except pa.ArrowInvalid:
-        # The fast reader failed; scan slowly to say exactly which line and field is wrong.
-        _scan_csv(path, names, ())
-        raise InputError(str(path), "not a readable CSV table") from None
+        # The fast reader failed: scan this block slowly, as `read_table` scans the file, to
+        # say which line and field is wrong (or read what only the slow reader reads, such
+        # as spaces around numbers). Its first line's number costs a pass over the bytes
+        # before it, made only here.
+        line = _lines_before(path, offset) + 1
+        text = io.StringIO(buf.decode("utf-8", errors="replace"), newline="")
+        return _joined(names, _scan_csv(path, names, (), text, line))
     return {n: table.column(n).to_numpy() for n in names}
+
+
+def _lines_before(path: Path, offset: int) -> int:
+    """How many lines of `path` end before byte `offset` (read a megabyte at a time)."""
+    lines = 0
+    with path.open("rb") as f:
+        while offset > 0 and (data := f.read(min(offset, 1 << 20))):
+            lines += data.count(b"\n")
+            offset -= len(data)
+    return lines
+
+
+def _open_text(path: Path) -> TextIO:
+    # Bytes that are not UTF-8 become U+FFFD: the cell is then named as non-numeric.
+    return path.open("r", newline="", encoding="utf-8-sig", errors="replace")
 
 
 def _header(path: Path) -> list[str]:
@@ -198,13 +224,25 @@ def _check_complete_last_line(path: Path) -> None:
             )
 
 
-def _scan_csv(path: Path, names: list[str], text_columns: tuple[str, ...]) -> dict[str, Any]:
-    # Bytes that are not UTF-8 become U+FFFD: the cell is then named as non-numeric.
-    with path.open("r", newline="", encoding="utf-8-sig", errors="replace") as f:
-        reader = csv.reader(f)
-        next(reader)
+SCAN_ROWS = 1 << 14  # rows the slow reader holds as Python objects at a time
+
+
+def _scan_csv(
+    path: Path,
+    names: list[str],
+    text_columns: tuple[str, ...],
+    text: TextIO,
+    first_line: int,
+    rows: int = SCAN_ROWS,
+) -> Iterator[Columns]:
+    """The CSV lines of `text` (line `first_line` of `path` on) as columns, `rows` rows at
+    a time, each cell checked: the slow reader, which names the line and field that is
+    wrong, in memory bounded by `rows` whatever the file's length."""
+    reader = csv.reader(text)
+    while True:
         cols: dict[str, list[Any]] = {n: [] for n in names}
-        for line, row in enumerate(reader, start=2):
+        for row in itertools.islice(reader, rows):
+            line = first_line + reader.line_num - 1
             if not row or all(not c.strip() for c in row):
                 raise InputError(str(path), "empty line", row=line)
             if len(row) != len(names):
@@ -218,12 +256,30 @@ def _scan_csv(path: Path, names: list[str], text_columns: tuple[str, ...]) -> di
                     cols[n].append(cell.strip())
                     continue
                 try:
+                    # Python's float() reads more than a CSV number: '1_0', non-ASCII digits.
+                    if "_" in cell or not cell.isascii():
+                        raise ValueError(cell)
                     cols[n].append(float(cell))
                 except ValueError:
                     raise InputError(
                         str(path), f"non-numeric value {cell!r}", row=line, field=n
                     ) from None
-    return cols
+        got = len(cols[names[0]])
+        if got:
+            yield {
+                n: np.array(v, dtype=object if n in text_columns else np.float64)
+                for n, v in cols.items()
+            }
+        if got < rows:
+            return
+
+
+def _joined(names: list[str], parts: Iterable[Columns]) -> Columns:
+    """The columns of consecutive blocks of rows as one table."""
+    blocks = list(parts)
+    if not blocks:
+        return {n: np.empty(0) for n in names}
+    return {n: np.concatenate([b[n] for b in blocks]) for n in names}
 
 
 def write_table(
