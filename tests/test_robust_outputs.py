@@ -198,3 +198,31 @@ def test_convert_refuses_its_input_inside_the_output(tmp_path, capsys) -> None:
     shutil.copy(src, d / "imu.csv")  # a ULog under an odd name
     assert "would overwrite an input" in fails(capsys, "convert", d / "imu.csv", "-o", d)
     assert (d / "imu.csv").read_bytes() == src.read_bytes()
+
+
+def test_fleet_commands_refuse_an_output_that_is_an_input(logdir, tmp_path, capsys) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("")
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "summary.html").write_text("")  # an (empty) TOML file given as --config
+    (results / "study.json").write_text("")
+    cases = [
+        (["tune", logdir, "-o", logdir / "imu.csv"], "-o would overwrite an input"),
+        (["tune", logdir, "-o", logdir / "wheels.csv"], "-o would overwrite an input"),
+        (["tune", logdir, "-o", cfg, "--config", cfg], "-o would overwrite an input"),
+        (["tune", logdir, "-o", results], "is a directory (give a file name)"),
+        (["batch", logdir, "-o", logdir], "-o is an input"),
+        (["batch", logdir, "-o", results, "--config", results / "summary.html"], "overwrite"),
+        # The task's trajectory goes to DIR/<log>/<variant>/traj.csv.
+        (
+            ["batch", logdir, "-o", tmp_path, "--reference-from", logdir / "full" / "traj.csv"],
+            "log/full/traj.csv: -o would overwrite an input",
+        ),
+        (["study", "drift-2h", "-o", results, "--config", results / "study.json"], "overwrite"),
+    ]
+    before = {d: digests(d) for d in (logdir, tmp_path, results)}
+    for argv, expect in cases:
+        assert expect in fails(capsys, *argv), argv
+    assert before == {d: digests(d) for d in (logdir, tmp_path, results)}
+    assert sorted(os.listdir(results)) == ["study.json", "summary.html"]

@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
-from .common import add_config_options
+from .common import add_config_options, check_results, inputs
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from ..fleet.inputs import LogSource
 
 
 def add_cluster_options(p: argparse.ArgumentParser) -> None:
@@ -74,14 +80,28 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.set_defaults(func=main)
 
 
+def fleet_inputs(args: argparse.Namespace, srcs: list[LogSource]) -> list[str | Path]:
+    """What a fleet command reads on this machine: the logs and --reference-from sources
+    that are local paths, the --config files and the calibration file they name."""
+    from ..fleet import engine
+
+    urls = [u for s in srcs for u in (s.url, s.reference_url()) if u is not None]
+    return inputs(args, *(engine.local_path(u) for u in urls if not engine.is_url(u)))
+
+
 def main(args: argparse.Namespace) -> int:
-    from ..fleet import batch, cluster, engine, inputs
+    from pathlib import Path
+
+    from ..fleet import batch, cluster, engine
+    from ..fleet import inputs as fleet_sources
     from .common import note
 
     fragments = engine.user_fragments(args.config, args.set)
-    srcs = inputs.sources(args.logs, fragments, args.reference_from, args.allow_truncated)
+    srcs = fleet_sources.sources(args.logs, fragments, args.reference_from, args.allow_truncated)
     named = [v.strip() for v in args.variants.split(",") if v.strip()] if args.variants else None
     tasks = batch.plan(srcs, args.output, named, args.grid)
+    task_files = [Path(t.source.name, t.variant.name, f) for t in tasks for f in batch.TASK_WRITES]
+    check_results(fleet_inputs(args, srcs), "-o", args.output, [*batch.WRITES, *task_files])
     n_logs = len(srcs)
     print(f"{len(tasks)} tasks: {n_logs} logs x {len(tasks) // n_logs} variants")
     with cluster.connect(args.scheduler, args.workers, note) as client:

@@ -181,6 +181,22 @@ def check_outputs(
             )
 
 
+def check_results(
+    read: Iterable[str | Path], option: str, out: str | Path, files: Iterable[str | Path]
+) -> None:
+    """`check_outputs` for a results directory `out` and the `files` (paths relative to it)
+    a command writes there: it must not be one of the inputs either (`batch LOG -o LOG`
+    would mix its results into the log)."""
+    read = list(read)
+    d = _real(Path(out))
+    clash = next((given for given in read if _real(Path(given)) == d), None)
+    if clash is not None:
+        raise OutputError(
+            str(out), f"{option} is an input ({clash}): give results their own directory"
+        )
+    check_outputs(read, [(option, Path(out) / f) for f in files])
+
+
 def _real(p: Path) -> Path:
     return Path(os.path.realpath(p))
 

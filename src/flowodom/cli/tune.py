@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from .batch import add_cluster_options, add_log_options
+from .batch import add_cluster_options, add_log_options, fleet_inputs
 from .common import add_config_options
 
 
@@ -48,17 +48,15 @@ def _nees(r: dict[str, Any]) -> str:
 def main(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..errors import InputError
     from ..fleet import cluster, engine, inputs, tune
-    from .common import note
+    from .common import check_outputs, note
 
     keys = [k.strip() for k in args.keys.split(",") if k.strip()]
     tune.check_keys(keys)
     out = Path(args.output)
-    if out.is_dir():
-        raise InputError(str(out), "is a directory (tune writes a TOML file)")
     fragments = engine.user_fragments(args.config, args.set)
     srcs = inputs.sources(args.logs, fragments, args.reference_from, args.allow_truncated)
+    check_outputs(fleet_inputs(args, srcs), [("-o", out)])
     with cluster.connect(args.scheduler, args.workers, note) as client:
         result = tune.tune(srcs, keys, client, args.samples, not args.quiet, note)
     for r in result.failed:

@@ -25,6 +25,11 @@ if TYPE_CHECKING:
 
 # Bumped when a task's outputs change meaning, so older results are not taken as current.
 FORMAT = 1
+# What a batch writes in its results directory, and in each task's directory in it.
+ROWS, SUMMARY = "metrics.parquet", "summary.html"
+TRAJ, METRICS, REPORT = "traj.csv", "metrics.json", "report.html"
+WRITES = (ROWS, SUMMARY)
+TASK_WRITES = (TRAJ, METRICS, REPORT, engine.DONE)
 # The metric that ranks the worst logs in the summary, with the fallback without distance.
 WORST_BY = ("final_error_percent_of_distance", "ate.translation.rmse_m")
 
@@ -140,7 +145,7 @@ def _run_task(task: LogTask) -> dict[str, Any]:
         done = engine.finished(d, key)
         if done is not None:
             return {**done, "resumed": True}
-        (d / "report.html").unlink(missing_ok=True)  # a report of older results
+        (d / REPORT).unlink(missing_ok=True)  # a report of older results
         loaded = inputs.load(src, path)
         cfg = _configured(task, loaded)
         out: dict[str, Any] = {"hash": key, "resumed": False}
@@ -152,12 +157,12 @@ def _run_task(task: LogTask) -> dict[str, Any]:
         result = engine.run(loaded.log, cfg)
         run_time = time.perf_counter() - t0
         traj = result.trajectory
-        write_trajectory(traj, d / "traj.csv")
+        write_trajectory(traj, d / TRAJ)
         if loaded.reference is None:
             metrics: dict[str, Any] = {"poses": len(traj), "duration_s": traj.t[-1] - traj.t[0]}
         else:
             metrics = evaluate(traj, loaded.reference, loaded.evaluation_config(cfg)).metrics
-            write_metrics(d / "metrics.json", metrics)
+            write_metrics(d / METRICS, metrics)
         out.update(
             status="ok",
             reference=loaded.against,
@@ -203,7 +208,7 @@ def report_task(rt: ReportTask) -> str | None:
 
     task = rt.task
     try:
-        target = task.directory / "report.html"
+        target = task.directory / REPORT
         if target.is_file():
             return None
         with engine.fetched(task.source.url) as path:
@@ -211,7 +216,7 @@ def report_task(rt: ReportTask) -> str | None:
             cfg = _configured(task, loaded)
             if cfg is None:
                 return "variant does not apply to this log"
-            traj = read_trajectory(task.directory / "traj.csv")
+            traj = read_trajectory(task.directory / TRAJ)
             truth = loaded.reference if loaded.exact else None
             write_report(loaded.log, traj, cfg, target, truth=truth)
         return None
@@ -256,6 +261,6 @@ def batch(
             return result is not None
 
         cluster.execute(client, work, report_task, reported, len(work), progress, "reports")
-    metrics = summary.write_rows(ordered, out / "metrics.parquet")
-    page = summary.write_batch_summary(ordered, chosen, out / "summary.html")
+    metrics = summary.write_rows(ordered, out / ROWS)
+    page = summary.write_batch_summary(ordered, chosen, out / SUMMARY)
     return BatchResult(ordered, failed, metrics, page)

@@ -20,6 +20,10 @@ if TYPE_CHECKING:
 
 Results = Mapping[str, Mapping[str, Any]]
 DEG = math.degrees(1.0)
+# What `write` writes in the study directory.
+JSON, PAGE = "study.json", "study.html"
+FIGURES = ("nees.png", "axes.png", "fig3-drift.png", "drift-rates.png")
+WRITES = (JSON, *FIGURES, PAGE)
 
 
 def _arr(x: Any) -> np.ndarray:
@@ -180,17 +184,17 @@ def write(
     variants = list(results)
     dens = {v: declared(rows, v) for v in variants}
     text = json.dumps({v: {**results[v], "densities": dens[v]} for v in variants}, indent=1)
-    files = [out / "study.json"]
+    files = [out / JSON]
     write_atomic_text(files[0], lambda f: print(text, file=f))
     sections = [("Consistency test", summary.table(HEADER, verdict_rows(results)))]
     if results:
         figs = [
-            ("nees.png", "Average NEES over runs", nees_figure(results)),
-            ("axes.png", "Inside 3 sigma, per axis", axes_figure(results)),
-            ("fig3-drift.png", "Drift ensembles (Fig. 3)", drift_figure(results, dens)),
-            ("drift-rates.png", "Drift rates per run", rates_figure(rows, variants)),
+            ("Average NEES over runs", nees_figure(results)),
+            ("Inside 3 sigma, per axis", axes_figure(results)),
+            ("Drift ensembles (Fig. 3)", drift_figure(results, dens)),
+            ("Drift rates per run", rates_figure(rows, variants)),
         ]
-        for name, title, fig in figs:
+        for name, (title, fig) in zip(FIGURES, figs, strict=True):
             data = summary.png(fig)
             files.append(_save(data, out / name))
             sections.append((title, summary.png_tag(data, title)))
@@ -200,5 +204,5 @@ def write(
             [html.escape(r["variant"]), str(r["seed"]), summary.fmt(r.get("error"))] for r in failed
         ]
         sections.append(("Failed runs", summary.table(["variant", "seed", "error"], cells)))
-    files.append(summary.write_page(out / "study.html", f"flowodom study: {preset}", sections))
+    files.append(summary.write_page(out / PAGE, f"flowodom study: {preset}", sections))
     return files

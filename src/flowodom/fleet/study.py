@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import ConfigError, InputError
-from . import engine
+from . import engine, report_study
 from .consistency import Accumulator
 from .engine import Fragment
 
@@ -24,6 +24,9 @@ if TYPE_CHECKING:
     from distributed import Client
 
 FORMAT = 1
+# What a study writes in its directory (and each run's record in tasks/).
+ROWS = "runs.parquet"
+WRITES = (ROWS, *report_study.WRITES)
 SIM = "sim"  # the pseudo-section of simulator parameters in --set and --grid
 
 
@@ -170,7 +173,7 @@ def study(
     on_note: Callable[[str], None] | None = None,
 ) -> StudyResult:
     """Run every task; write runs.parquet, study.json, the figures and study.html."""
-    from . import cluster, report_study, summary
+    from . import cluster, summary
 
     note = on_note or (lambda _m: None)
     acc: dict[str, Accumulator] = {}
@@ -195,6 +198,6 @@ def study(
     rows.sort(key=lambda r: (r["variant"], r["seed"]))
     out = Path(tasks[0].out)
     results = {v: a.result() for v, a in acc.items()}
-    files = [summary.write_rows(rows, out / "runs.parquet")]
+    files = [summary.write_rows(rows, out / ROWS)]
     files += report_study.write(results, rows, out, tasks[0].preset)
     return StudyResult(rows, results, failed, files)
