@@ -215,3 +215,15 @@ def test_a_height_too_small_to_be_a_range_is_refused() -> None:
     flow = FlowStream(np.arange(2.0), np.zeros((2, 2)), np.array([0.4, 5e-324]), np.full(2, 0.5))
     with pytest.raises(InputError, match="sample 1, field 'height': height 4.941e-324 must be > 0"):
         flow.validate()
+
+
+def test_a_refused_release_keeps_the_held_samples_as_fed() -> None:
+    # The step turns an IMU payload into the body frame in place: the held rows came back
+    # turned, and were turned again at the next release.
+    cfg = {"speed": {"scale": "none"}, "attitude": {"gravity_tilt": False}}
+    cfg["imu"] = {"mount_rpy_deg": [0.0, 0.0, 90.0]}
+    o = Odometer(cfg)
+    o.add_imu(0.0, (0.01, 0.0, 0.0), (1.0, 0.0, 9.8))
+    with pytest.raises(InputError, match="a gap of 100 s"):
+        o.add_imu(100.0, (0, 0, 0), G)
+    np.testing.assert_array_equal(o._pending[0][2][:6], [0.01, 0, 0, 1.0, 0, 9.8])

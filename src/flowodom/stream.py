@@ -267,7 +267,9 @@ class Odometer:
             self._start(np.array([e[1] for e in first]), np.array([e[2][:6] for e in first]))
             wrote = False
             for kind_p, t_p, row_p in pending:
-                wrote = self._step(kind_p, t_p, row_p) or wrote
+                # A copy: the step turns the payload in place (the IMU's mounting), and the
+                # held rows must stay as fed should the release be refused.
+                wrote = self._step(kind_p, t_p, row_p.copy()) or wrote
         except FlowodomError as e:
             # Refused at the release (an accelerometer in g, a tilt filter the IMU's rate
             # cannot have, a split among the samples held): not started, this sample refused.
