@@ -97,6 +97,7 @@ def overrides(draw: st.DrawFn) -> dict[str, dict[str, Any]]:
     return cfg
 
 
+ATTITUDE_CELLS = (0.0, 0.5, -0.5, 1.0, math.nan)  # an attitude0 mostly not a unit quaternion
 # Mostly a sensor's ordinary steps; now and then a tie, a step back, a gap or a jump.
 STEPS = (0.01,) * 12 + (0.005, 0.02, 0.05, 1e-9, 0.0, -0.003, -1e3, 0.7, 7.0, 100.0, 1e4, 1e10)
 TIMES = (math.nan, math.inf, -math.inf, 1e308, -1e10 - 1.0, 1e10)
@@ -187,11 +188,14 @@ class OdometerMachine(RuleBasedStateMachine):
 
     @initialize(
         cfg=overrides(),
-        attitude0=st.one_of(
-            st.sampled_from([None, None, None, [1.0, 0.0, 0.0, 0.0], [0.6, 0.0, 0.0, 0.8]]),
-            st.lists(st.sampled_from([0.0, 0.5, -0.5, 1.0, math.nan]), min_size=4, max_size=4),
+        attitude0=st.integers(0, 9).flatmap(
+            lambda i: (
+                st.lists(st.sampled_from(ATTITUDE_CELLS), min_size=4, max_size=4)
+                if i == 0
+                else st.sampled_from([None, None, None, [1.0, 0.0, 0.0, 0.0], [0.6, 0.0, 0.0, 0.8]])
+            )
         ),
-        position0=st.sampled_from([None, None, None, [1.0, -2.0, 0.5], [1e300, 0.0, 0.0]]),
+        position0=st.sampled_from([None] * 6 + [[1.0, -2.0, 0.5], [1e300, 0.0, 0.0]]),
         quality=st.booleans(),
         history=st.sampled_from([None, None, 0, 1, 5]),
         wheels=st.integers(1, 3),
@@ -204,6 +208,7 @@ class OdometerMachine(RuleBasedStateMachine):
         except FlowodomError as e:
             self._one_line(e)
             event("refused at the start")
+            event(f"refused at the start: {str(e)[:70]}")
             # Carry on with the plain configuration: the samples' properties still hold.
             cfg, attitude0, position0 = {"speed": {"scale": "none"}}, None, None
             self.o = Odometer(cfg, history=history)
@@ -419,8 +424,8 @@ class OdometerMachine(RuleBasedStateMachine):
 
 
 OdometerMachine.TestCase.settings = settings(
-    max_examples=_EXAMPLES or 40,
-    stateful_step_count=30,
+    max_examples=_EXAMPLES or 100,
+    stateful_step_count=40,
     derandomize=not _EXAMPLES,
     database=None,
     deadline=None,
