@@ -19,16 +19,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from . import gaps
 from . import state as S
-from .calibration import batch_scales, fit_batch, online, scale
+from .calibration import batch_scales, fit_batch, online
 from .calibration.batch import nothing_accepted, with_slip_uncertainty
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, for_log
 from .errors import ConfigError, FlowodomWarning, InputError
 from .log import Log
 from .merge import PASS_SAMPLES, Chunk, merge_streams
-from .odometry import Payloads, Streams, rows_to_trajectory
+from .odometry import Payloads, Streams, rows_to_trajectory, state_warnings
 from .quat import slerp_at
 from .start import (
     StartInputs,
@@ -214,8 +213,7 @@ def _setup(
 
 
 def _run_warnings(cfg: Config, start: StartInputs, st: Array, prm: Array) -> tuple[str, ...]:
-    n = int(st[S.NOUT])
-    return start_warnings(cfg, start) + gaps.warnings(st, prm) + scale.warnings(st, n)
+    return start_warnings(cfg, start) + state_warnings(st, prm)
 
 
 def _replay(

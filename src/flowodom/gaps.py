@@ -43,6 +43,7 @@ Array = NDArray[np.float64]
 GAP_IMU = 1  # the IMU was silent (a gap ended since the last pose, or one is going on)
 GAP_FLOW = 2  # the flow was silent since the last pose
 GAP_SPLIT = 4  # one of them was a split: dead reckoning restarted
+GAP_CLIP = 8  # an IMU axis was clipped (saturation) since the last pose
 LOST_VAR = math.pi**2 / 3.0  # rad^2: a uniformly unknown angle's variance
 MAX_RECORDS = (S.GAP_STOP - S.GAP_REC) // 4
 _LIMIT_KEY = ("max_imu_s", "max_flow_s")

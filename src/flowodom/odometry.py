@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from . import attitude, gaps, speed, stationary, tilt
+from . import attitude, gaps, gyro_units, saturation, speed, stationary, tilt
 from . import parameters as P
 from . import state as S
 from ._kernel import kernel
@@ -202,9 +202,11 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
     if kind == S.EV_IMU:
         gaps.on_sample(kind, t, st, prm)
         st[S.GAP_IMU_VAR] = 0.0
+        saturation.on_imu(st, prm, t, d)
         attitude.imu_to_body(prm, d)
         online.on_imu(st, prm, t, d[2])
         attitude.imu_update(st, prm, t, d[0], d[1], d[2], d[3], d[4], d[5])
+        gyro_units.on_imu(st, t)
         return 0
     if kind == S.EV_FLOW:
         return _flow_step(st, prm, t, d, out, k)
@@ -293,6 +295,17 @@ def run_streams(
         cursor[kind] = i + 1
         done += 1
     return done
+
+
+def state_warnings(st: Array, prm: Array) -> tuple[str, ...]:
+    """What the compiled step recorded in state `st` for the user: gaps, clipped IMU spans, a
+    gyro that looks like deg/s, calibration fallbacks (batch and streaming alike)."""
+    return (
+        gaps.warnings(st, prm)
+        + saturation.warnings(st)
+        + gyro_units.warnings(st)
+        + scale.warnings(st, int(st[S.NOUT]))
+    )
 
 
 def payload_rows() -> Array:

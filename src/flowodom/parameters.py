@@ -88,4 +88,9 @@ GAP_SPLIT = _p.field("GAP_SPLIT")  # a gap over this (s) splits the log
 GAP_RESTART = _p.field("GAP_RESTART")  # 1: restart at a split; 0: refuse the log
 GAP_RATE_VAR = _p.field("GAP_RATE_VAR")  # unmeasured angular rate's variance (rad^2/s^2)
 GAP_SPEED_VAR = _p.field("GAP_SPEED_VAR")  # unmeasured velocity's variance (m^2/s^2)
+# [imu] clipping (saturation.fill_params).
+CLIP_RUN = _p.field("CLIP_RUN")  # equal readings in a row that make a clipped span
+CLIP_GYRO_RANGE = _p.field("CLIP_GYRO_RANGE")  # gyro full scale (rad/s), inf: unknown
+CLIP_ACCEL_RANGE = _p.field("CLIP_ACCEL_RANGE")  # accelerometer full scale (m/s^2), inf: unknown
+CLIP_EXCESS = _p.field("CLIP_EXCESS")  # 1-sigma of the rate beyond a clipped one, per its size
 SIZE = _p.size

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import attitude, gaps, speed, stationary
+from . import attitude, gaps, saturation, speed, stationary
 from . import parameters as P
 from . import quat as quat_lib
 from . import state as S
@@ -83,6 +83,7 @@ def make_params(
     attitude.fill_params(prm, cfg, imu_rate_hz)
     stationary.fill_params(prm, cfg)
     gaps.fill_params(prm, cfg)
+    saturation.fill_params(prm, cfg)
     return prm
 
 
@@ -273,6 +274,7 @@ def initial_state(pose: InitialPose) -> Array:
     st[S.ANG_H] = np.nan
     st[S.RATE_LP] = np.nan
     st[S.GROUND_Z] = np.nan
+    st[S.UNIT_T0] = np.nan
     st[S.Z_VAR0] = pose.cov[2, 2]
     return st
 

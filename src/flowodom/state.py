@@ -215,6 +215,26 @@ GAP_N = _s.field("GAP_N")  # gaps recorded so far
 GAP_LONG = _s.field("GAP_LONG", 4)  # the longest: kind + 1, start (s), length (s), split
 GAP_REC = _s.field("GAP_REC", 4 * 16)  # the first 16 of them, GAP_LONG's layout
 GAP_STOP = _s.field("GAP_STOP", 3)  # a split refused (on_split = error): kind + 1, t0, length
+# Clipped IMU axes (saturation.py): gyro x y z, then accel x y z, in the IMU's own frame.
+CLIP_LAST = _s.field("CLIP_LAST", 6)  # last reading
+CLIP_LEN = _s.field("CLIP_LEN", 6)  # consecutive samples with that reading
+CLIP_T0 = _s.field("CLIP_T0", 6)  # the run is integrated from: the sample before it (s)
+CLIP_CHG0 = _s.field("CLIP_CHG0", 6)  # CLIP_NCHG at the run's first sample (set at its second)
+CLIP_HI = _s.field("CLIP_HI", 6)  # highest reading since the axis first changed (nan before)
+CLIP_LO = _s.field("CLIP_LO", 6)  # lowest
+CLIP_ON = _s.field("CLIP_ON", 6)  # 1: the current run is clipped
+CLIP_VAR = _s.field("CLIP_VAR", 3)  # attitude variance added for the current gyro span
+CLIP_COUNT = _s.field("CLIP_COUNT")  # clipped spans ended so far
+CLIP_LONG = _s.field("CLIP_LONG", 4)  # the longest: axis + 1, start, end (s), reading
+CLIP_REC = _s.field("CLIP_REC", 4 * 8)  # the first 8 of them, CLIP_LONG's layout
+CLIP_NCHG = _s.field("CLIP_NCHG")  # IMU samples in which some reading changed
+CLIP_TPREV = _s.field("CLIP_TPREV")  # time of the IMU sample before the last (s)
+CLIP_SLOW = _s.field("CLIP_SLOW")  # 1: some axis is clipped or repeats its reading
+# The gyro's unit checked against the accelerometer (gyro_units.py).
+UNIT_T0 = _s.field("UNIT_T0")  # start of the open window (s), nan: none open
+UNIT_G0 = _s.field("UNIT_G0", 2)  # gravity's body x, y by the gyro-only attitude at its start
+UNIT_A0 = _s.field("UNIT_A0", 2)  # ... by the accelerometer
+UNIT_SUM = _s.field("UNIT_SUM", 9)  # windows; sums of dg x, y, dg^2 x, y; da the same
 # Scratch space for the compiled step (so the inner loop never allocates); keep it last.
 W_VB = _s.field("W_VB", 3)  # body velocity
 W_Q = _s.field("W_Q", 4)  # attitude at the flow time

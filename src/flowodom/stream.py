@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from . import gaps
 from . import state as S
-from .calibration import online, scale
+from .calibration import online
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, build_config, for_log
 from .errors import InputError
@@ -40,7 +40,7 @@ from .log import (
     check_quaternions,
     quality_problem,
 )
-from .odometry import grow_covariance, rows_to_trajectory, step, write_row
+from .odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
 from .start import (
     StartInputs,
     initial_pose,
@@ -379,10 +379,11 @@ class Odometer:
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        """Gaps and calibration fallbacks so far, as messages (empty when none)."""
+        """Gaps, clipped IMU spans, a gyro in deg/s and calibration fallbacks so far, as
+        messages (empty when none)."""
         if self._st is None:
             return ()
-        return gaps.warnings(self._st, self._prm) + scale.warnings(self._st, self.count)
+        return state_warnings(self._st, self._prm)
 
     def trajectory(self) -> Trajectory:
         """The poses kept (`history`): every pose so far with history=None, else the last

@@ -52,7 +52,7 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
     ),
     "imu": (
         "The IMU's mounting on the body: gyro and accelerometer are rotated (and the "
-        "accelerometer's lever-arm rotation removed) before anything else.",
+        "accelerometer's lever-arm rotation removed) before anything else; its clipped axes.",
         {
             "mount_rpy_deg": Key(
                 [0.0, 0.0, 0.0],
@@ -64,6 +64,30 @@ SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {
                 [0.0, 0.0, 0.0],
                 "IMU position in the body frame (m); its centripetal acceleration is removed",
                 domain="[-100, 100]",
+            ),
+            "clip_run": Key(
+                10,
+                "an axis reading one value for this many samples in a row, at its highest or "
+                "lowest, while the other axes change, is clipped (docs/gaps.md, Clipped IMU)",
+                domain="[2, 1e6]",
+            ),
+            "gyro_range_rad_s": Key(
+                math.inf,
+                "gyro full scale (rad/s, the reading it saturates at): readings at or beyond it "
+                "are clipped at once; inf: unknown, found from runs of equal readings",
+                domain="(0, inf]",
+            ),
+            "accel_range_m_s2": Key(
+                math.inf,
+                "accelerometer full scale (m/s^2), as gyro_range_rad_s",
+                domain="(0, inf]",
+            ),
+            "clip_excess": Key(
+                1.0,
+                "1-sigma of the true rate beyond a clipped gyro reading c, as a fraction of |c|: "
+                "the attitude variance about that axis grows by (clip_excess c T)^2 over a "
+                "clipped span of T s",
+                domain="[0, 1e3]",
             ),
         },
     ),
