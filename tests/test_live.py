@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import random
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -210,3 +211,23 @@ def test_replay_never_writes_onto_its_input(simlog: Path, capsys) -> None:  # ty
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "imu.csv" in err[0] and "input" in err[0]
     assert imu.read_bytes() == before
+
+
+def test_replay_warns_as_run_does(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """The Odometer's warnings (here a gyro clipped at 0.07 rad/s on a 0.08 rad/s circle)
+    reach live's stderr, line for line as run's."""
+    log = rover_log(20.0, yaw_rate=0.08)
+    gyro = log.imu.gyro.copy()
+    gyro[:, 2] = np.minimum(gyro[:, 2], 0.07)
+    path = tmp_path / "log"
+    write_log_dir(replace(log, imu=replace(log.imu, gyro=gyro)), path)
+    capsys.readouterr()
+
+    def warned(args: list[str]) -> list[str]:
+        assert main(args) == 0
+        return [w for w in capsys.readouterr().err.splitlines() if "clipped" in w]
+
+    ran = warned(["run", str(path), "-o", str(tmp_path / "run.csv")])
+    lived = warned(["live", "--replay", str(path), "--rate", "max", "-o", str(tmp_path / "l.csv")])
+    assert len(ran) == 9 and "more clipped IMU spans" in ran[-1]
+    assert lived == ran

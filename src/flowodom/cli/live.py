@@ -11,7 +11,15 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from .common import add_config_options, add_input_options, check_outputs, inputs, load, note
+from .common import (
+    add_config_options,
+    add_input_options,
+    check_outputs,
+    inputs,
+    load,
+    note,
+    warn,
+)
 
 RATES = {"max": math.inf}
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -147,6 +155,8 @@ def main(args: argparse.Namespace) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    for message in summary.warnings:
+        warn(message)
     dropped = sum(summary.dropped_late) + sum(summary.dropped_duplicate) + sum(summary.invalid)
     where = f" -> {args.output}" if args.output else ""
     print(f"{summary.poses} poses ({summary.ended}){where}")

@@ -74,6 +74,7 @@ class Summary:
     odometry_p50: float
     odometry_p99: float
     ended: str  # "end of stream", "stopped"
+    warnings: tuple[str, ...] = ()  # the Odometer's (gaps, clipped IMU, ...), as run's
 
 
 class Pipeline:
@@ -132,6 +133,7 @@ class Pipeline:
             st.odometry_latency.quantile(0.5),
             st.odometry_latency.quantile(0.99),
             ended,
+            () if self.odometer is None else self.odometer.warnings,
         )
 
     def _arrive(self, s: Sample) -> None:
