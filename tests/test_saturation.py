@@ -156,9 +156,8 @@ def test_a_clipped_accelerometer_is_reported_and_streaming_agrees(rover: sim.Sim
     log = replace(log, imu=replace(log.imu, accel=acc))
     res = _run(log)
     accel = [w for w in res.warnings if "accel z clipped" in w]
-    assert accel and float(re.search(r"clipped at (\S+) m/s", accel[0]).group(1)) == pytest.approx(  # type: ignore[union-attr]
-        top, rel=1e-3
-    )
+    value = re.search(r"clipped at (\S+) m/s", accel[0]) if accel else None
+    assert value and float(value.group(1)) == pytest.approx(top, rel=1e-3)
     assert any("more clipped IMU spans; the longest" in w for w in res.warnings)
     odo = Odometer.for_log(log)
     with warnings.catch_warnings():
