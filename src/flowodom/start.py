@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import attitude, gaps, speed, stationary
+from . import attitude, gaps, saturation, speed, stationary
 from . import parameters as P
 from . import quat as quat_lib
 from . import state as S
@@ -84,6 +84,7 @@ def make_params(
     attitude.fill_params(prm, cfg, imu_rate_hz)
     stationary.fill_params(prm, cfg)
     gaps.fill_params(prm, cfg)
+    saturation.fill_params(prm, cfg)
     return prm
 
 
@@ -281,6 +282,7 @@ def initial_state(pose: InitialPose, learned: Array | None = None) -> Array:
     st[S.ANG_H] = np.nan
     st[S.RATE_LP] = np.nan
     st[S.GROUND_Z] = np.nan
+    st[S.UNIT_T0] = np.nan
     st[S.Z_VAR0] = pose.cov[2, 2]
     return st
 

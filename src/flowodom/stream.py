@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from . import gaps
 from . import state as S
-from .calibration import online, scale
+from .calibration import online
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, build_config, for_log
 from .constants import STANDARD_GRAVITY
@@ -43,7 +43,7 @@ from .log import (
     height_problem,
     quality_problem,
 )
-from .odometry import grow_covariance, rows_to_trajectory, step, write_row
+from .odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
 from .start import (
     StartInputs,
     feeds_reference,
@@ -226,9 +226,8 @@ class Odometer:
         the start-up window: the parameters (but the tilt filter's design, which needs the
         window's IMU rate) and the initial pose (from a stand-in level accelerometer)."""
         make_params(self.config.replace({"attitude": {"gravity_tilt": False}}), self._calibration)
-        initial_pose(
-            self.config, replace(self._start_inputs, accel=np.array([[0.0, 0.0, STANDARD_GRAVITY]]))
-        )
+        level = np.array([[0.0, 0.0, STANDARD_GRAVITY]])
+        initial_pose(self.config, replace(self._start_inputs, accel=level, gyro=np.zeros((1, 3))))
 
     def _start(self, imu_t: Array, imu: Array | None) -> None:
         """Set up from the start-up window's IMU samples (gyro, accel columns), exactly as
@@ -430,11 +429,11 @@ class Odometer:
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        """Gaps and calibration fallbacks so far, as messages (empty when none)."""
+        """Gaps, clipped IMU spans, a gyro in deg/s and calibration fallbacks so far, as
+        messages (empty when none)."""
         if self._st is None:
             return ()
-        st, prm = self._st, self._prm
-        return gaps.warnings(st, prm) + scale.warnings(st, self.count) + online.warnings(st, prm)
+        return state_warnings(self._st, self._prm)
 
     def trajectory(self) -> Trajectory:
         """The poses kept (`history`): every pose so far with history=None, else the last
