@@ -172,7 +172,10 @@ def _read_in_chunks(d: Path, rows: int = 777) -> None:
         # The block from row 32770 on is mostly in g: refused, whole and in chunks alike (the
         # whole log's median was fine: accepted whole, refused in chunks).
         ("imu", slice(40000, None), r"imu\.csv, row 32770, field 'ax': median accelerometer "),
-        ("flow", slice(22000, None), r"flow\.csv, row 16386, field 'height': median height "),
+        # Heights in mm from the start: refused. Above 100 m after the first block (a drone
+        # cruising high) is a height, not mm: accepted.
+        ("flow", slice(0, None), r"flow\.csv, row 2, field 'height': median height "),
+        ("flow", slice(22000, None), None),
         # A short stretch fills a chunk but not a block: accepted both ways (it was refused in
         # chunks, accepted whole).
         ("imu", slice(20000, 21500), None),

@@ -9,6 +9,7 @@ import csv
 import dataclasses
 import math
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -136,6 +137,16 @@ def test_streaming_and_chunks_give_the_batch_numbers(short: Log) -> None:
     out = np.concatenate(rows)
     np.testing.assert_allclose(out[:, S.OUT_POS : S.OUT_POS + 3], batch.position, atol=1e-9)
     np.testing.assert_array_equal(chunked.windows.records, res.windows.records)  # type: ignore[attr-defined]
+    # A read-only reference (as pyarrow reads it) runs through the same compiled merge: one
+    # signature, not a second compile of the whole step in the middle of a run.
+    from flowodom.odometry import run_streams
+
+    frozen = replace(short.reference, t=short.reference.t.copy())  # type: ignore[arg-type]
+    frozen.t.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        run_chunks(replace(short, reference=frozen), chunks, rows.append, sets=SHORT_SETS)
+    assert len(run_streams.signatures) == 1
 
 
 def test_streaming_from_initial_time_carries_what_was_learned_before(short: Log) -> None:

@@ -213,6 +213,9 @@ def test_fleet_commands_refuse_an_output_that_is_an_input(logdir, tmp_path, caps
         (["tune", logdir, "-o", cfg, "--config", cfg], "-o would overwrite an input"),
         (["tune", logdir, "-o", results], "is a directory (give a file name)"),
         (["batch", logdir, "-o", logdir], "-o is an input"),
+        # Results inside a log directory, or a log's results landing in it.
+        (["batch", logdir, "-o", logdir / "res"], "inside the input"),
+        (["batch", logdir, "-o", tmp_path], "-o would write log/full/traj.csv inside the input"),
         (["batch", logdir, "-o", results, "--config", results / "summary.html"], "overwrite"),
         # The task's trajectory goes to DIR/<log>/<variant>/traj.csv.
         (

@@ -135,6 +135,29 @@ def test_a_known_full_scale_clips_at_once_as_the_runs_do(rover: sim.SimResult) -
     assert not np.any(by_run.extra["gap"][early].astype(int) & GAP_CLIP)
 
 
+def test_readings_past_the_full_scale_that_vary_are_one_span(rover: sim.SimResult) -> None:
+    """A part whose real range is wider than the configured one reads on past it, never twice
+    the same: each stretch beyond the range is still one span, its variance (c T)^2."""
+    g = _clipped(rover.log).imu.gyro.copy()
+    over = np.abs(g[:, 2]) >= CLIP
+    rng = np.random.default_rng(3)
+    g[over, 2] = np.sign(g[over, 2]) * (CLIP + rng.uniform(0.0, 1e-3, int(over.sum())))
+    log = _gyro(rover.log, g)
+    spans = _true_spans(log, run=1)  # a flicker past the range is a span too
+    assert sum(t1 - t0 > 1.0 for t0, t1 in spans) >= 3
+    res = _run(log, f"imu.gyro_range_rad_s={CLIP}", "imu.clip_run=1000000")
+    found = [m for m in (SPAN.search(w) for w in res.warnings if "longest" not in w) if m]
+    assert len(found) == min(len(spans), 8)
+    assert any(f"{len(spans) - 8} more clipped IMU spans" in w for w in res.warnings)
+    for m, (t0, t1) in zip(found, spans, strict=False):
+        assert float(m.group(2)) == pytest.approx(t0, abs=0.006)  # from its first reading on
+        assert float(m.group(3)) == pytest.approx(t1, abs=1e-5)
+    base = _run(log, f"imu.gyro_range_rad_s={CLIP}", "imu.clip_run=1000000", "imu.clip_excess=0")
+    grown = res.trajectory.cov[-1, 5, 5] - base.trajectory.cov[-1, 5, 5]
+    # c is the latest reading, up to 1 % over the range: the growth within 2 % of (CLIP T)^2.
+    assert grown == pytest.approx(sum((CLIP * (t1 - t0)) ** 2 for t0, t1 in spans), rel=0.03)
+
+
 def test_without_clipping_nothing_changes(rover: sim.SimResult) -> None:
     res = _run(rover.log)
     off = _run(rover.log, "imu.clip_run=1000000", "imu.clip_excess=0")

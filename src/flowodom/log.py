@@ -214,39 +214,51 @@ class UnitCheck:
     """A stream's unit check (`check(values, origin, index)`, `_accel_median` or
     `_height_median`) over its blocks of `UNIT_BLOCK` values as they come in pieces (`add`,
     then `finish`): the blocks, and so the verdict, of the whole stream's check whatever the
-    pieces. Holds at most two blocks' values."""
+    pieces. `blocks` limits it to the first blocks (None: all). Holds at most two blocks'
+    values."""
 
-    def __init__(self, check: Callable[[Array, Origin, int | None], None], o: Origin) -> None:
+    def __init__(
+        self,
+        check: Callable[[Array, Origin, int | None], None],
+        o: Origin,
+        blocks: int | None = None,
+    ) -> None:
         self._check, self._origin = check, o
+        self._left = blocks  # blocks still to check (None: every one)
         self._held: list[Array] = []
         self._n = 0  # values held
         self._first = 0  # index in the stream of the first held value
 
     def add(self, values: Array) -> None:
+        if self._left == 0:
+            return
         self._held.append(values)
         self._n += len(values)
         if self._n >= 2 * UNIT_BLOCK:
             held = np.concatenate(self._held)
-            while len(held) >= 2 * UNIT_BLOCK:
+            while len(held) >= 2 * UNIT_BLOCK and self._left != 0:
                 self._check(held[:UNIT_BLOCK], self._origin, self._first)
                 held, self._first = held[UNIT_BLOCK:], self._first + UNIT_BLOCK
-            self._held, self._n = [held], len(held)
+                self._left = None if self._left is None else self._left - 1
+            self._held, self._n = ([held], len(held)) if self._left != 0 else ([], 0)
 
     def finish(self) -> None:
         """The last block's check: the whole stream's when it is the only one (no row)."""
-        if self._n:
+        if self._n and self._left != 0:
             held = np.concatenate(self._held)
             self._check(held, self._origin, None if self._first == 0 else self._first)
 
 
 def accel_check(o: Origin) -> UnitCheck:
-    """The accelerometer's unit check; `add` takes specific-force magnitudes (m/s^2)."""
+    """The accelerometer's unit check; `add` takes specific-force magnitudes (m/s^2). About
+    1 g holds all along, so every block is checked."""
     return UnitCheck(_accel_median, o)
 
 
 def height_check(o: Origin) -> UnitCheck:
-    """The flow's unit check; `add` takes heights (m)."""
-    return UnitCheck(_height_median, o)
+    """The flow's unit check; `add` takes heights (m). Only the first block: a log starts near
+    the ground, where heights in mm stand out, while a drone may later cruise above 100 m."""
+    return UnitCheck(_height_median, o, blocks=1)
 
 
 def _check_blocks(check: UnitCheck, values: Array) -> None:

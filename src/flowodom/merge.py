@@ -56,10 +56,10 @@ def merge_streams(
     rows = payload_rows()
     verdicts: list[Array] = []
     while True:
-        times = tuple(c[0] if c is not None else _EMPTY_T for c in cur)
+        times = tuple(kernel_array(c[0]) if c is not None else _EMPTY_T for c in cur)
         imu = cur[0][1] if cur[0] is not None else (_EMPTY_D, _EMPTY_D)
         rest = [c[1][0] if c is not None else _EMPTY_D for c in cur[1:]]
-        data = (imu[0], imu[1], *rest)
+        data = tuple(kernel_array(d) for d in (imu[0], imu[1], *rest))
         limits = [
             c[0][-1] for c, a in zip(cur, ahead, strict=True) if c is not None and a is not None
         ]
@@ -109,6 +109,13 @@ def merge_streams(
     return online.windows_of(verdicts, prm)
 
 
+def kernel_array(x: Array) -> Array:
+    """`x` as the one array type `run_streams` is compiled for (numba compiles a homogeneous
+    tuple; a read-only table, as pyarrow gives, would compile it again): float64, contiguous,
+    writeable; no copy of an array that already is."""
+    return np.require(x, dtype=np.float64, requirements=["C", "W"])
+
+
 def log_streams(log: Log, reference: bool = False) -> tuple[Streams, Payloads]:
     """A Log's streams as the (times, payloads) tuples `run_streams` merges (kind order); the
     reference's positions only with `reference` (the online calibration learns against it)."""
@@ -120,11 +127,7 @@ def log_streams(log: Log, reference: bool = False) -> tuple[Streams, Payloads]:
         (s.t, s.stationary.astype(np.float64)[:, None]) if s is not None else (empty_t, empty_d)
     )
 
-    # One array type for all (numba compiles a homogeneous tuple): contiguous, writeable;
-    # no copy of a table that already is.
-    def c(x: Array) -> Array:
-        return np.require(x, dtype=np.float64, requirements=["C", "W"])
-
+    c = kernel_array
     r = log.reference if reference else None
     r_t, r_d = (r.t, r.position) if r is not None else (empty_t, empty_d)
     flow = np.column_stack([f.v, f.height, f.quality])

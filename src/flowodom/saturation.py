@@ -158,13 +158,18 @@ def _follow(st: Array, prm: Array, t: float, d: Array, k: int) -> None:
     changed = 1.0 if k > 0 else 0.0
     for i in range(k, 6):
         v = d[i]
+        # A span found by the full scale lasts while the readings stay beyond it, equal or not
+        # (a part whose real range is wider than the one configured reads on past it).
+        over = abs(v) >= prm[P.CLIP_GYRO_RANGE if i < 3 else P.CLIP_ACCEL_RANGE]
+        going = st[S.CLIP_ON + i] > 0.0 and over
         if v != st[S.CLIP_LAST + i]:
             changed = 1.0
-            _end(st, i)
+            if not going:
+                _end(st, i)
             _changed(st, i, v)
         else:
             st[S.CLIP_LEN + i] += 1.0
-            if st[S.CLIP_LEN + i] == 2.0:
+            if st[S.CLIP_LEN + i] == 2.0 and not going:
                 # The run began at the previous sample: the mid-point rule integrates its
                 # reading from the one before; the other axes' changes count from there on.
                 st[S.CLIP_T0 + i] = st[S.CLIP_TPREV]

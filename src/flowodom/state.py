@@ -71,7 +71,7 @@ WIN_STAT = _win.field("WIN_STAT")  # 1 if stationary at any time
 WIN_PITCH = _win.field("WIN_PITCH")  # largest |sin pitch|
 # Against a reference ([online] source = reference): its first and latest sample in the window
 # (time, horizontal position) and the flow's unscaled displacement then (ONLINE_DISP).
-WIN_SPIN = _win.field("WIN_SPIN")  # largest |body rotation rate| (rad/s)
+WIN_SPIN = _win.field("WIN_SPIN")  # largest squared body rotation rate (rad^2/s^2)
 WIN_NR = _win.field("WIN_NR")  # reference samples
 WIN_TR0 = _win.field("WIN_TR0")
 WIN_R0 = _win.field("WIN_R0", 2)

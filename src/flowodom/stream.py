@@ -278,6 +278,7 @@ class Odometer:
         t_end = self._t_first_imu + window
         first = [e for e in self._pending if e[0] == S.EV_IMU and e[1] <= t_end]
         pending, self._pending = self._pending, []
+        kept = len(self._windows)  # those learned before initial.time_s (`for_log`) stay
         try:
             self._start(np.array([e[1] for e in first]), np.array([e[2][:6] for e in first]))
             wrote = False
@@ -290,7 +291,8 @@ class Odometer:
             # cannot have, a split among the samples held): not started, this sample refused.
             self._st, self._prm, self._pending = None, np.empty(0), pending[:-1]
             self._t_first_imu = first_imu
-            self._windows.clear()
+            while len(self._windows) > kept:
+                self._windows.pop()
             if isinstance(e, InputError):
                 raise
             raise InputError("Odometer", str(e)) from None

@@ -163,7 +163,7 @@ def _reference_verdict(st: Array, prm: Array) -> tuple[int, float, float, float]
         st[w + S.WIN_STAT] > 0.0,
         d_ref,
         s,
-        st[w + S.WIN_SPIN],
+        math.sqrt(st[w + S.WIN_SPIN]),
         prm[P.ONLINE_REF_SIGMA],
         prm[P.ONLINE_MIN_DIST],
         prm[P.ONLINE_MAX_SPIN],
@@ -239,8 +239,9 @@ def on_imu(st: Array, prm: Array, t: float, wx: float, wy: float, wz: float) -> 
     update."""
     if prm[P.ONLINE_ON] <= 0.0:
         return
+    # Squared (the root taken once per window, and only where a verdict reads it).
     a = S.ONLINE_WIN + S.WIN_SPIN
-    st[a] = max(st[a], math.sqrt(wx * wx + wy * wy + wz * wz))
+    st[a] = max(st[a], wx * wx + wy * wy + wz * wz)
     if st[S.HAS_IMU] > 0.0:
         dt = t - st[S.T_IMU]
         st[S.ONLINE_YAW_LP] += dt / (YAW_LOWPASS_S + dt) * (wz - st[S.ONLINE_YAW_LP])

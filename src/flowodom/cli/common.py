@@ -185,8 +185,9 @@ def check_results(
     read: Iterable[str | Path], option: str, out: str | Path, files: Iterable[str | Path]
 ) -> None:
     """`check_outputs` for a results directory `out` and the `files` (paths relative to it)
-    a command writes there: it must not be one of the inputs either (`batch LOG -o LOG`
-    would mix its results into the log)."""
+    a command writes there: it must not be one of the inputs either, nor put a file inside an
+    input directory (`batch LOG -o LOG`, `-o LOG/res` or `batch logs/a -o logs` would mix
+    results into a log)."""
     read = list(read)
     d = _real(Path(out))
     clash = next((given for given in read if _real(Path(given)) == d), None)
@@ -195,6 +196,16 @@ def check_results(
             str(out), f"{option} is an input ({clash}): give results their own directory"
         )
     check_outputs(read, [(option, Path(out) / f) for f in files])
+    dirs = [(given, _real(Path(given))) for given in read if Path(given).is_dir()]
+    for f in files:
+        target = _real(Path(out) / f)
+        inside = next((given for given, r in dirs if r in target.parents), None)
+        if inside is not None:
+            raise OutputError(
+                str(out),
+                f"{option} would write {f} inside the input {inside}: give results their own "
+                "directory",
+            )
 
 
 def _real(p: Path) -> Path:

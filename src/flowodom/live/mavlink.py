@@ -214,13 +214,24 @@ class MavlinkSource:
         if cfg["initial"]["attitude"] != "imu":
             return None
         want = cfg["topics"]["orientation"]
-        if want not in ("", "-") and want not in TLOG_ATTITUDE:
+        if want == "-":
+            raise InputError(
+                self.name, "initial.attitude = imu needs an orientation: topics.orientation = '-'"
+            )
+        if want and want not in TLOG_ATTITUDE:
             raise InputError(
                 self.name, f"topics.orientation = '{want}': expected one of {TLOG_ATTITUDE}"
             )
         kind = want or next((n for n in TLOG_ATTITUDE if n in self._seen), "")
-        t_imu = min((e[1] for e in self._early if e[0] in TLOG_IMU), default=math.nan)
-        got = [(abs(t - t_imu), attitude_quats(v)) for n, t, v in self._attitudes if n == kind]
+        imu = [e for e in self._early if e[0] in TLOG_IMU]
+        t_imu = min((e[1] for e in imu), default=math.nan)
+        # On the IMU's clock, as `_convert` puts every type (a clock over a minute off is
+        # re-timed through the receipt).
+        jump = self._offset.get(kind, 0.0) - self._offset.get(imu[0][0], 0.0) if imu else 0.0
+        shift = jump if abs(jump) > CLOCK_JUMP_S else 0.0
+        got = [
+            (abs(t + shift - t_imu), attitude_quats(v)) for n, t, v in self._attitudes if n == kind
+        ]
         rotations = [(dt, q) for dt, q in got if abs(np.linalg.norm(q) - 1.0) < 1e-2]
         if not rotations:
             raise InputError(
