@@ -231,3 +231,54 @@ def test_replay_warns_as_run_does(tmp_path: Path, capsys) -> None:  # type: igno
     lived = warned(["live", "--replay", str(path), "--rate", "max", "-o", str(tmp_path / "l.csv")])
     assert len(ran) == 9 and "more clipped IMU spans" in ran[-1]
     assert lived == ran
+
+
+def test_the_trajectory_file_waits_for_a_slow_disk_and_reports_a_failed_one(
+    simlog: Path, tmp_path: Path, monkeypatch
+) -> None:  # type: ignore[no-untyped-def]
+    """A replay faster than the disk waits for the writer (at most QUEUED_FLUSHES flushes
+    held: memory stays flat); a writer whose disk fails is reported as one error, not waited
+    for forever."""
+    import threading
+    import time
+
+    from flowodom import Odometer
+    from flowodom.live.sink import QUEUED_FLUSHES
+
+    log = read_log(simlog)
+    odo = Odometer.for_log(log)
+    for t, g, a in zip(log.imu.t[:400], log.imu.gyro[:400], log.imu.accel[:400], strict=True):
+        odo.add_imu(t, g, a)
+    j = int(np.searchsorted(log.flow.t, log.imu.t[399], side="right"))
+    got = odo.add_flow(log.flow.t[j], *log.flow.v[j], log.flow.height[j])  # a pose to write
+    assert got is not None
+    slow = 0.05
+    monkeypatch.setattr(TrajectoryFile, "_text", lambda self, rows: time.sleep(slow) or b"")
+    out = TrajectoryFile(tmp_path / "slow.csv", "csv", 0.0)
+    t0 = time.perf_counter()
+    for k in range(30):
+        out.pose(got, 0.0)
+        out.tick(float(k + 1), odo, False)
+        assert out._queue.qsize() <= QUEUED_FLUSHES
+    # 30 flushes of 50 ms each through a queue of 8: the producer waited for the writer.
+    assert time.perf_counter() - t0 >= (30 - QUEUED_FLUSHES - 2) * slow
+    out.close()
+    monkeypatch.undo()
+    if not Path("/dev/full").exists():
+        return
+    full = TrajectoryFile("/dev/full", "csv", 0.0)
+    done = threading.Event()
+
+    def flood() -> None:
+        with pytest.raises(Exception) as e:
+            for k in range(1000):
+                full.pose(got, 0.0)
+                full.tick(float(k + 1), odo, False)
+            full.close()
+        assert "cannot write" in str(e.value)
+        done.set()
+
+    worker = threading.Thread(target=flood, daemon=True)
+    worker.start()
+    worker.join(timeout=20.0)
+    assert done.is_set(), "the pipeline hung on a writer that had stopped"

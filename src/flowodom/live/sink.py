@@ -30,6 +30,9 @@ from .source import Setup
 
 Array = NDArray[np.float64]
 FILE_FORMATS = ("csv", "tum")
+# Flushes waiting for the writer thread at most: beyond, a replay faster than the disk waits
+# for it (memory stays bounded); a live link's flushes, `flush_s` apart, never queue up.
+QUEUED_FLUSHES = 8
 
 
 class SinkBase:
@@ -81,7 +84,7 @@ class TrajectoryFile(SinkBase):
         self._rows = np.empty((256, S.OUT_WIDTH))
         self._n = 0
         self._last_flush = -np.inf
-        self._queue: queue.Queue[Array | None] = queue.Queue()
+        self._queue: queue.Queue[Array | None] = queue.Queue(maxsize=QUEUED_FLUSHES)
         self._error: OSError | None = None
         self._thread = threading.Thread(target=self._write_loop, name="flowodom-traj", daemon=True)
         self._thread.start()
@@ -96,20 +99,37 @@ class TrajectoryFile(SinkBase):
         if now - self._last_flush >= self.flush_s:
             self._last_flush = now
             self._hand_over()
-        if self._error is not None:
-            raise InputError(str(self.path), f"cannot write: {self._error.strerror}")
+        self._raise()
 
     def close(self) -> None:
-        self._hand_over()
-        self._queue.put(None)
-        self._thread.join()
-        if self._error is not None:
-            raise InputError(str(self.path), f"cannot write: {self._error.strerror}")
+        try:
+            self._hand_over()
+            self._put(None)
+        finally:
+            self._thread.join()
+        self._raise()
 
     def _hand_over(self) -> None:
         # A flush always syncs, rows or not: the header is on disk from the first second.
-        self._queue.put(self._rows[: self._n].copy())
+        self._put(self._rows[: self._n].copy())
         self._n = 0
+
+    def _put(self, item: Array | None) -> None:
+        """Queue `item` for the writer, waiting while it is behind; a writer that has
+        stopped (a write failed) is reported, not waited for."""
+        while True:
+            self._raise()
+            try:
+                self._queue.put(item, timeout=0.2)
+                return
+            except queue.Full:
+                if not self._thread.is_alive():
+                    self._raise()
+                    raise InputError(str(self.path), "the writer stopped") from None
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            raise InputError(str(self.path), f"cannot write: {self._error.strerror}")
 
     def _write_loop(self) -> None:
         f = self._f
@@ -122,7 +142,10 @@ class TrajectoryFile(SinkBase):
         except OSError as e:
             self._error = e
         finally:
-            f.close()
+            try:
+                f.close()  # flushes what is left: fails again on a full disk
+            except OSError as e:
+                self._error = self._error or e
 
     def _text(self, rows: Array) -> bytes:
         traj = rows_to_trajectory(rows)
