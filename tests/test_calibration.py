@@ -576,3 +576,11 @@ def test_batch_falls_back_outside_the_fitted_heights():
     assert (tr.extra["scale_source"][high] == scale.SRC_MANUAL).all()
     np.testing.assert_allclose(tr.extra["scale"][high], 1.2, rtol=1e-9)
     assert any("fell back to the manual curve" in m for m in res.warnings)
+
+
+@pytest.mark.parametrize(
+    ("source", "hint"), [("wheels", "no wheels?"), ("reference", "no reference?")]
+)
+def test_a_batch_fit_without_windows_names_its_source(source: str, hint: str) -> None:
+    err = cbatch.nothing_accepted(online.empty_windows(source))
+    assert f"none of 0 windows accepted (the log has {hint})" in str(err)

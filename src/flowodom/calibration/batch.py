@@ -22,6 +22,7 @@ from ..errors import InputError
 from .curves import Calibration, ScaleCurve, Segment, fit_curve
 from .online import PLAUSIBLE, R_OK, R_SLOPE, R_WHEELS, R_YAW, Windows
 from .scale import SRC_BATCH, fallback_scales
+from .verdicts import R_ROTATING
 
 Array = NDArray[np.float64]
 
@@ -33,9 +34,10 @@ CLIP_SIGMA = 4.0  # a window this many robust sigma off its piece's curve is a f
 AGREE_SIGMA = 2.0  # an untrusted piece within this many sigma of the log's curve keeps it
 SCALE_FLOOR = 1e-4  # smallest scatter of window scales the batch fit believes (resolution)
 CHI2_1_MEDIAN = 0.4549  # median of a chi-square variable of one degree of freedom
-# Moving windows whose flow/wheel ratio still follows the surface: refused as turns or hills,
-# not for want of motion or as a fault. The batch fit finds surface changes in them.
-SEGMENT_REASONS = (R_OK, R_WHEELS, R_YAW, R_SLOPE)
+# Moving windows whose flow/wheel (or flow/reference) ratio still follows the surface: refused
+# as turns or hills, not for want of motion or as a fault. The batch fit finds surface
+# changes in them.
+SEGMENT_REASONS = (R_OK, R_WHEELS, R_YAW, R_SLOPE, R_ROTATING)
 UNTRUSTED_SIGMA = 0.02  # bias of refused windows' ratio when the log cannot measure it
 # The variogram of the wander: pairs up to this many windows apart, log-spaced lag bins, the
 # pairs a bin needs, and the grid of correlation times tried.
@@ -348,9 +350,9 @@ def with_slip_uncertainty(cal: Calibration, slip_std: float) -> Calibration:
 def nothing_accepted(windows: Windows) -> InputError:
     """The error of a log with no accepted window, with the commonest reasons."""
     common = ", ".join(f"{r}: {n}" for r, n in Counter(windows.reasons).most_common(3))
+    missing = f"the log has no {'reference' if windows.source == 'reference' else 'wheels'}?"
     return InputError(
-        "batch calibration",
-        f"none of {len(windows)} windows accepted ({common or 'the log has no wheels?'})",
+        "batch calibration", f"none of {len(windows)} windows accepted ({common or missing})"
     )
 
 
