@@ -208,3 +208,30 @@ def test_tune_on_crazyflie_flights_says_why_a_flight_stays_outside(
             assert f"{f.name}: outside its bounds: its " in text
     fitted = tomllib.loads(out.read_text())["noise"]
     assert fitted["speed_density"] > 0 and fitted["gyro_density"] > 0
+
+
+def test_local_workers_keep_glibc_s_trim_threshold_and_format_on_one_thread() -> None:
+    """Dask's MALLOC_TRIM_THRESHOLD_ made every task ~45 % slower; OMP_NUM_THREADS=1 (Dask's)
+    is also flowodom's thread count, so a one-thread worker formats CSV on one thread."""
+    from flowodom.fleet import cluster
+    from flowodom.io.tables import threads
+
+    def environ() -> tuple[str | None, str | None, int]:
+        return (
+            os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+            os.environ.get("OMP_NUM_THREADS"),
+            threads(),
+        )
+
+    with cluster.connect(None, 1) as client:
+        (got,) = client.run(environ).values()
+    assert got == (None, "1", 1)
+
+
+def test_threads_follow_omp_num_threads(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from flowodom.io.tables import threads
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert threads() == 3
+    monkeypatch.setenv("OMP_NUM_THREADS", "junk")
+    assert threads() == len(os.sched_getaffinity(0))

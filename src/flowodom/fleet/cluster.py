@@ -30,6 +30,22 @@ def default_workers() -> int:
     return max(cores or 1, 1)
 
 
+PRE_SPAWN = "distributed.nanny.pre-spawn-environ"
+
+
+def _worker_environ() -> dict[str, object]:
+    """Dask's environment for a worker process, without its MALLOC_TRIM_THRESHOLD_: glibc
+    then hands every freed block over 64 KiB back to the system, and a task's numpy arrays
+    are mapped and faulted in anew each time (a task ran 45 % slower in a worker than in the
+    client). A worker runs one log at a time, so its memory stays bounded by one log without
+    it."""
+    import dask
+
+    env = dict(dask.config.get(PRE_SPAWN, default={}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return env
+
+
 def _warm_kernel() -> None:
     """Compile (or load) the estimator's kernel once here, so that local workers starting
     together load numba's cache instead of each compiling it (a minute of CPU on a fresh
@@ -50,6 +66,7 @@ def connect(
     127.0.0.1. Tells `on_note` the dashboard address."""
     import logging
 
+    import dask
     from distributed import Client, LocalCluster
 
     note = on_note or (lambda _m: None)
@@ -65,6 +82,7 @@ def connect(
             if n < 1:
                 raise FlowodomError(f"--workers must be at least 1, got {n}")
             _warm_kernel()
+            stack.enter_context(dask.config.set({PRE_SPAWN: _worker_environ()}))
             cluster = stack.enter_context(
                 LocalCluster(
                     n_workers=n,

@@ -335,9 +335,19 @@ def _csv_parts(
         return csvfloat.format_rows(lines, tail[i : i + rows]) if tail.shape[1] else lines
 
     starts = range(0, max(len(tail), 1), rows)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    with ThreadPoolExecutor(min(cores or 1, len(starts))) as pool:
+    with ThreadPoolExecutor(min(threads(), len(starts))) as pool:
         yield from pool.map(text, starts)
+
+
+def threads() -> int:
+    """Threads to format or parse on: OMP_NUM_THREADS when set, as pyarrow's own pool
+    honours it (Dask sets 1 in each worker, whose siblings have the other cores), else every
+    core this process may use."""
+    given = os.environ.get("OMP_NUM_THREADS", "")
+    if given.isdigit() and int(given) > 0:
+        return int(given)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(cores or 1, 1)
 
 
 def csv_rows(lead: Mapping[str, np.ndarray], tail: NDArray[np.float32]) -> bytes:
