@@ -521,11 +521,17 @@ def _check_time(t: Array, o: Origin) -> None:
         )
 
 
+def is_rotation(q: Array) -> NDArray[np.bool_]:
+    """Which of (N, 4) quaternions are unit ones, to 1 % (a unit quaternion rounded in a log);
+    False for NaN."""
+    return np.abs(np.linalg.norm(q, axis=1) - 1.0) <= 1e-2
+
+
 def check_quaternions(q: Array, o: Origin) -> None:
-    """(N, 4) qw qx qy qz, each finite and of norm 1 (to 1 %: a unit quaternion rounded)."""
+    """(N, 4) qw qx qy qz, each finite and a rotation (`is_rotation`)."""
     check_finite(q, o, QUAT_NAMES)
     n = np.linalg.norm(q, axis=1)
-    bad = np.flatnonzero(np.abs(n - 1.0) > 1e-2)
+    bad = np.flatnonzero(~is_rotation(q))
     if bad.size:
         raise o.error(
             f"quaternion norm {n[bad[0]]:.4g} is not 1 (order qw, qx, qy, qz)", int(bad[0]), "qw"

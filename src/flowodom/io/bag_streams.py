@@ -12,7 +12,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream, WheelStream
+from ..log import (
+    FlowStream,
+    ImuStream,
+    OrientationStream,
+    ReferenceStream,
+    WheelStream,
+    is_rotation,
+)
 from .recording import (
     ReadOptions,
     Recording,
@@ -150,7 +157,7 @@ def build_streams(
                 reference_noise(rec, v[ok, 3:6], topic, "position_covariance")
         else:
             orient: Array | None = v[:, 3:7]
-            if not np.all(np.abs(np.linalg.norm(v[:, 3:7], axis=1) - 1.0) < 1e-2):
+            if not is_rotation(v[:, 3:7]).all():
                 notes.append(f"{topic}: orientation not a unit quaternion: position only")
                 orient = None
             rec.reference = ReferenceStream(t, v[:, :3], orient, None, o)
@@ -198,7 +205,7 @@ def imu_orientation(
 ) -> OrientationStream | None:
     """The IMU's own orientation (REP-145: the IMU frame in ENU), as the body's: None when
     the messages say they have none (covariance -1) or their quaternions are not unit ones."""
-    ok = (var[:, 0] != -1.0) & (np.abs(np.linalg.norm(q, axis=1) - 1.0) < 1e-2)
+    ok = (var[:, 0] != -1.0) & is_rotation(q)
     if not ok.any():
         return None
     if not ok.all():

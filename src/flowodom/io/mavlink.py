@@ -49,6 +49,7 @@ from .recording import (
     origin,
     quat_ned_frd_to_enu_flu,
     read_bytes,
+    rotations,
     scan_verdict,
 )
 
@@ -384,9 +385,7 @@ def _orientation(
     """The autopilot's own attitude (its EKF, a magnetometer's heading), FRD/NED -> FLU/ENU:
     what `[initial] attitude = imu` starts from. Neither message carries a variance."""
     q = attitude_quats(v)
-    unit = np.abs(np.linalg.norm(q, axis=1) - 1.0) < 1e-2  # False for NaN too
-    if not unit.all():
-        notes.append(f"{name}: {int((~unit).sum())} attitudes that are not rotations dropped")
+    unit = rotations(q, notes, name)
     if not unit.any():
         return None
     return OrientationStream(

@@ -26,6 +26,7 @@ from ..log import (
     ReferenceStream,
     StationaryStream,
     WheelStream,
+    is_rotation,
 )
 
 if TYPE_CHECKING:
@@ -235,6 +236,15 @@ def increasing(t: Array, notes: list[str], what: str) -> NDArray[np.int64]:
     if dropped := len(t) - len(idx):
         notes.append(f"{what}: dropped {dropped} duplicated or out-of-order samples")
     return idx.astype(np.int64)
+
+
+def rotations(q: Array, notes: list[str], what: str) -> NDArray[np.bool_]:
+    """Which of (N, 4) attitude quaternions are rotations (`log.is_rotation`); the others are
+    to be dropped, and are counted in `notes`."""
+    ok = is_rotation(q)
+    if not ok.all():
+        notes.append(f"{what}: {int((~ok).sum())} attitudes that are not unit quaternions dropped")
+    return ok
 
 
 def origin(source: str, row_name: str, rows: NDArray[np.int64]) -> Origin:

@@ -34,6 +34,7 @@ from .recording import (
     origin,
     quat_ned_frd_to_enu_flu,
     read_bytes,
+    rotations,
     scan_verdict,
 )
 
@@ -353,11 +354,6 @@ def _attitudes(
     """vehicle_attitude's unit quaternions in time order, FRD/NED -> FLU/ENU: (label, t s,
     qw qx qy qz, their message indices)."""
     q_ned = _cols(d, "q[0]", "q[1]", "q[2]", "q[3]")
-    unit = np.abs(np.linalg.norm(q_ned, axis=1) - 1.0) < 1e-2  # False for NaN too
-    if not unit.all():
-        notes.append(
-            f"{label}: {int((~unit).sum())} attitudes that are not unit quaternions dropped"
-        )
-    valid = np.flatnonzero(unit)
+    valid = np.flatnonzero(rotations(q_ned, notes, label))
     order = valid[increasing(d["timestamp"][valid] * 1e-6, notes, label)]
     return label, d["timestamp"][order] * 1e-6, quat_ned_frd_to_enu_flu(q_ned[order]), order

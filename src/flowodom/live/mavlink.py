@@ -41,6 +41,7 @@ from ..io.mavlink_messages import (
     wheel_speeds,
 )
 from ..io.recording import FRD_SENSOR_MOUNT_RPY_DEG, quat_ned_frd_to_enu_flu
+from ..log import is_rotation
 from ..start import StartInputs
 from ..stream import Odometer
 from .reorder import FLOW, HEIGHT, IMU, REFERENCE, WHEELS, Sample
@@ -232,7 +233,7 @@ class MavlinkSource:
         got = [
             (abs(t + shift - t_imu), attitude_quats(v)) for n, t, v in self._attitudes if n == kind
         ]
-        rotations = [(dt, q) for dt, q in got if abs(np.linalg.norm(q) - 1.0) < 1e-2]
+        rotations = [(dt, q) for dt, q in got if is_rotation(q)[0]]
         if not rotations:
             raise InputError(
                 self.name,
