@@ -5,7 +5,9 @@ dead-reckoned and scored, flowodom beside a naive integration written here.
 
 Crazyflie flights (crazyflie-flowdeck/*): the reader's platform settings (holonomic, altitude
 from the range, measured noise), the angular scale calibrated leave-one-out: `calibrate
-reference` on every other flight, this one run with that curve. The naive integration: flow
+reference` on every other flight, this one run with that curve (the figure the reader's
+built-in calibration, fitted on all 14, stands for on a new flight); "uncalibrated" is run
+without any calibration. The naive integration: flow
 (rad/s) minus the gyro's rate over each flow interval, about the sensor's axes, times the
 range; rotated into the world by an attitude integrated from the gyro alone from the
 reference's first attitude; trapezoid; the altitude from the range times the tilt's cosine.
@@ -130,7 +132,8 @@ def _flight(task: tuple[str, Calibration, list[str]]) -> dict[str, Any]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = run(log, sets=[*sets, "speed.scale=manual"], calibration=calibration)
-        plain = run(log, sets=sets)
+        # Without the reader's built-in Flow deck calibration (fitted on these flights).
+        plain = run(log, sets=[*sets, "speed.scale=online", "speed.calibration=''"])
     cfg = res.config
     return {
         "flowodom": _scores(res.trajectory, log, cfg, True),

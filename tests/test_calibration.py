@@ -341,6 +341,25 @@ def test_calibration_file_round_trip(tmp_path):
         back.curve("day")
 
 
+def test_the_built_in_flow_deck_calibration_is_its_points_fit():
+    """`flowodom:crazyflie-flowdeck` is read like a file: a falling s(r) whose points are 14
+    flights' windows, centred on the curve, and whose residual std is the scatter of the
+    flights' median residuals (what a new flight's scale errs by, recomputed here)."""
+    assert "crazyflie-flowdeck" in cal.builtin_calibrations()
+    c = cal.read_calibration("flowodom:crazyflie-flowdeck").curve("day")
+    assert c.variable == "rate" and c.coefficients[1] < 0.0
+    r = np.linspace(*c.height_range, 9)
+    assert np.all(np.diff(c(r)) < 0.0) and 0.6 < c(r).min() < c(r).max() < 1.05
+    labels = np.array(c.labels)
+    assert len(set(c.labels)) == 14 and labels.size == c.heights.size
+    medians = [np.median(c.residuals[labels == name]) for name in sorted(set(c.labels))]
+    assert abs(np.median(c.residuals)) < 0.01
+    assert c.residual_std == pytest.approx(np.std(medians, ddof=1), rel=1e-9)
+    with pytest.raises(InputError, match="no such built-in calibration.*flowodom:crazyflie"):
+        cal.read_calibration("flowodom:nothing")
+    assert cal.calibration_file("cal/flowodom.toml").name == "flowodom.toml"
+
+
 def _windows(t0: np.ndarray, scale: np.ndarray, reason: np.ndarray, height=0.3) -> online.Windows:
     """Window records at start times t0 (3 s long) with these scales and reasons."""
     rec = np.zeros((len(t0), len(S.WINDOW_COLUMNS)))

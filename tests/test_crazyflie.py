@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flowodom import run
+from flowodom import FlowodomWarning, run
 from flowodom.cli import main as cli
 from flowodom.config import build_config
 from flowodom.errors import InputError
@@ -156,18 +156,26 @@ def _real(name: str) -> Path:
 
 
 @pytest.mark.parametrize("name", LOGS)
-def test_real_log_holonomic_ends_within_2_percent_of_path(name: str) -> None:
+def test_real_log_run_as_read_travels_the_true_distance(name: str) -> None:
+    """The reader's settings alone (holonomic, the Flow deck's built-in calibration) give the
+    distance travelled within 3 % and the end within 3 % of the path; without the calibration
+    the same flight is more than 4 % short."""
+    from flowodom.evaluate import evaluate
+
     log = read_log(_real(name))
-    cfg = build_config(log.meta, sets=["motion.model=holonomic"])
+    cfg = build_config(log.meta)
     assert cfg["flow"]["gyro_compensation"] and cfg["flow"]["height_source"] == "range"
-    tr = run(log, cfg).trajectory
+    assert cfg["motion"]["model"] == "holonomic"
+    assert cfg["speed"]["calibration"] == "flowodom:crazyflie-flowdeck"
     ref = log.reference
     assert ref is not None
-    path = float(np.linalg.norm(np.diff(ref.position, axis=0), axis=1).sum())
-    end = np.array([np.interp(tr.t[-1], ref.t, ref.position[:, i]) for i in range(3)])
-    err = float(np.linalg.norm(tr.position[-1] - end))
-    assert path > 20.0
-    assert err < 0.02 * path, f"{name}: {err:.3f} m = {100 * err / path:.2f} % of {path:.1f} m"
+    m = evaluate(run(log, cfg).trajectory, ref, cfg).metrics
+    assert m["path_length_m"] > 20.0
+    assert abs(m["distance_error_percent"]) < 3.0, m["distance_error_percent"]
+    assert m["final_error_percent_of_distance"] < 3.0, m["final_error_percent_of_distance"]
+    with pytest.warns(FlowodomWarning, match="no calibration"):
+        plain = run(log, sets=["speed.scale=online", "speed.calibration=''"]).trajectory
+    assert evaluate(plain, ref, cfg).metrics["distance_error_percent"] < -4.0
 
 
 @pytest.mark.parametrize("name", LOGS)

@@ -166,7 +166,7 @@ def test_reference_calibration_on_real_flights(tmp_path: Path) -> None:
         res = run(log, sets=["speed.scale=manual", f"speed.calibration='{path}'"])
         m = evaluate(res.trajectory, log.reference, res.config).metrics
         with pytest.warns(FlowodomWarning, match="no calibration"):
-            uncal = run(log).trajectory
+            uncal = run(log, sets=["speed.scale=online", "speed.calibration=''"]).trajectory
         m0 = evaluate(uncal, log.reference, res.config).metrics
         rate = float(np.nanmedian(res.trajectory.extra["flow_rate"]))
         bound = 300.0 * math.hypot(float(curve.std(np.array([rate]))[0]), curve.residual_std)

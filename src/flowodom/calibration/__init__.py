@@ -17,10 +17,13 @@ on its own (it dead-reckons each run, so it sits above the estimator).
 
 from .batch import batch_scales, fit_batch
 from .curves import (
+    BUILTIN,
     Calibration,
     ScaleCurve,
     Segment,
     WheelSlip,
+    builtin_calibrations,
+    calibration_file,
     curve_text,
     describe,
     fit_curve,
@@ -37,6 +40,7 @@ from .curves import (
 from .online import REASONS, Windows, empty_windows
 
 __all__ = [
+    "BUILTIN",
     "REASONS",
     "Calibration",
     "ScaleCurve",
@@ -44,6 +48,8 @@ __all__ = [
     "WheelSlip",
     "Windows",
     "batch_scales",
+    "builtin_calibrations",
+    "calibration_file",
     "curve_text",
     "describe",
     "empty_windows",

@@ -217,11 +217,34 @@ def write_calibration(path: str | Path, cal: Calibration) -> None:
     write_atomic_text(path, write)
 
 
+# `[speed] calibration = "flowodom:NAME"` names a calibration shipped with flowodom
+# (calibration/builtin/NAME.toml): a platform's measured sensor response, which its reader sets.
+BUILTIN = "flowodom:"
+
+
+def builtin_calibrations() -> tuple[str, ...]:
+    """The names of the calibrations shipped with flowodom (`flowodom:NAME`)."""
+    return tuple(sorted(f.stem for f in (Path(__file__).parent / "builtin").glob("*.toml")))
+
+
+def calibration_file(name: str | Path) -> Path:
+    """The file `[speed] calibration` names: a path, or `flowodom:NAME`, a shipped one."""
+    text = str(name)
+    if not text.startswith(BUILTIN):
+        return Path(name)
+    stem = text[len(BUILTIN) :]
+    if stem not in builtin_calibrations():
+        known = ", ".join(BUILTIN + n for n in builtin_calibrations())
+        raise InputError(text, f"no such built-in calibration (built in: {known})")
+    return Path(__file__).parent / "builtin" / f"{stem}.toml"
+
+
 def read_calibration(path: str | Path) -> Calibration:
-    """Read a calibration file written by `flowodom calibrate`."""
+    """Read a calibration file written by `flowodom calibrate` (or a built-in one,
+    `flowodom:NAME`)."""
     import tomllib
 
-    p = Path(path)
+    p = calibration_file(path)
     try:
         doc = tomllib.loads(p.read_text())
     except FileNotFoundError:
@@ -257,7 +280,7 @@ def read_calibration(path: str | Path) -> Calibration:
             raise InputError(f"{p} [wheels]", f"slip {slip!r} must lie in (-1, 1)")
         labels = tuple(str(x) for x in w.get("points_label", []))
         wheels = WheelSlip(slip, std, runs, labels)
-    return Calibration(curves, tuple(segments), str(p), wheels)
+    return Calibration(curves, tuple(segments), str(path), wheels)
 
 
 def load_calibration(cfg: Mapping[str, Mapping[str, Any]]) -> Calibration | None:

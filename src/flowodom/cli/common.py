@@ -146,8 +146,10 @@ def estimator_step(steps: Steps, what: str) -> None:
 def inputs(args: argparse.Namespace, *paths: str | Path) -> list[str | Path]:
     """What a command reads: `paths`, its --config files and the [speed] calibration file
     that --config/--set name."""
+    from ..calibration import calibration_file
+
     calibration = build_config(None, args.config, args.set)["speed"]["calibration"]
-    return [*paths, *args.config, *([calibration] if calibration else [])]
+    return [*paths, *args.config, *([calibration_file(calibration)] if calibration else [])]
 
 
 def check_outputs(

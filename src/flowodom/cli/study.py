@@ -46,6 +46,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from ..calibration import calibration_file
     from ..fleet import cluster, engine, study
     from .common import check_results, note
 
@@ -53,7 +54,7 @@ def main(args: argparse.Namespace) -> int:
     seeds = study.parse_seeds(args.seeds)
     tasks = study.plan(args.preset, seeds, args.output, fragments, args.grid, args.step)
     calibration = engine.config(None, study.split(fragments)[1])["speed"]["calibration"]
-    read = [*args.config, *([calibration] if calibration else [])]
+    read = [*args.config, *([calibration_file(calibration)] if calibration else [])]
     check_results(read, "-o", args.output, study.WRITES)
     print(f"{len(tasks)} runs of {args.preset}: {len(seeds)} seeds x {len(tasks) // len(seeds)}")
     with cluster.connect(args.scheduler, args.workers, note) as client:

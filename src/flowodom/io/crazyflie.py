@@ -65,6 +65,8 @@ PMW3901_COUNTS_PER_RAD = 35.0 / math.radians(42.0) / 0.1
 # are rates about the sensor axes, PX4's convention), and the optical axis points down: sensor
 # x = body -x, y = body +y, z = body -z, a half turn about body y = roll 180, yaw 180 deg.
 FLOWDECK_MOUNT_RPY_DEG = [180.0, 0.0, 180.0]
+# A calibration shipped with flowodom (calibration/builtin/crazyflie-flowdeck.toml).
+BUILTIN_CALIBRATION = "flowodom:crazyflie-flowdeck"
 
 
 def crazyflie_meta() -> dict[str, Any]:
@@ -91,6 +93,10 @@ def crazyflie_meta() -> dict[str, Any]:
         # A multirotor's accelerometer senses thrust, not gravity: it reads about level at any
         # tilt, so it must not correct roll and pitch.
         "attitude": {"gravity_tilt": False},
+        # The PMW3901 under-reads more the faster the image moves (5-20 % short at 0.6-1.5 m/s
+        # and 1.5 m): its response measured on the shared flights against motion capture,
+        # 1.1 % median distance error on each flight calibrated without it (benchmarks/real.py).
+        "speed": {"scale": "manual", "calibration": BUILTIN_CALIBRATION},
     }
 
 
@@ -105,6 +111,9 @@ META_WHY = {
     "noise.speed_density": "measured on real Flow deck flights against motion capture",
     "noise.gyro_offset_sigma": "the heading drift rate of real flights against motion capture",
     "attitude.gravity_tilt": "a multirotor's accelerometer senses thrust, not gravity",
+    "speed.scale": "the Flow deck's measured response (speed.calibration) scales the flow",
+    "speed.calibration": "the PMW3901's under-reading at fast image motion, measured against "
+    "motion capture on 14 flights (replace it with your own: flowodom calibrate reference)",
 }
 
 

@@ -1,0 +1,5 @@
+"""`python -m flowodom` is the `flowodom` command."""
+
+from .cli import entry
+
+entry()

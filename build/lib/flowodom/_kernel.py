@@ -1,0 +1,115 @@
+"""The compiled estimator kernel: how its functions are compiled, and its on-disk cache.
+
+Every kernel function is compiled without numba's reference-counting runtime (NRT). With it,
+each call that passes an array does an atomic increment and decrement per array argument; on
+the per-sample path that was three quarters of the batch run's time. The kernel never
+allocates, so it does not need the runtime; the callers own every array.
+
+numba's `cache=True` keys a compiled function on its own source file only, so after an edit to
+a function it inlines or a constant it freezes from another module (or an upgrade in place) a
+stale machine-code cache would run. So the cache is dropped whenever any module the kernel is
+built from changes: every module of the package that compiles a kernel function, and every
+package module those import (found from their import lines, not kept by hand). Importing this
+module checks that, before any kernel function can load its cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+from numba import njit
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+# `_nrt` is numba's own switch for the runtime, not in its type stubs. `contract` lets a
+# multiply and an add fuse into one FMA (one rounding instead of two; no reordering, no
+# change to NaN or infinity handling): the series and the covariance are chains of them.
+_OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False, "fastmath": {"contract"}}
+_PACKAGE = Path(__file__).parent
+_STAMP = _PACKAGE / "__pycache__" / "kernel-sources.json"
+# `from . import a, b as c`, `from .x.y import z`, `from .. import p as P`: relative imports.
+_IMPORT = re.compile(r"^\s*from\s+(\.+)([\w.]*)\s+import\s+(\([^)]*\)|[^\n]*)", re.MULTILINE)
+
+
+def kernel(*, inline: bool = False, nogil: bool = False) -> Callable[[F], F]:
+    """Compile a kernel function (cached, no NRT); `inline` inlines it into its callers at
+    numba's IR level (small per-sample helpers, where a call costs more than the body);
+    `nogil` releases the GIL while it runs (for long calls in threads: releasing it costs
+    microseconds per call, which the streaming API cannot afford)."""
+    wrap: Callable[[F], F] = njit(inline="always" if inline else "never", nogil=nogil, **_OPTIONS)
+    return wrap
+
+
+def _module_file(base: Path, name: str) -> Path | None:
+    p = base.joinpath(*name.split(".")) if name else base
+    for candidate in (p.with_suffix(".py"), p / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _imports(path: Path, text: str) -> set[Path]:
+    """The package modules a module imports relatively: each imported name that is a module,
+    and the module (or package __init__) that any other imported name is defined in."""
+    out: set[Path] = set()
+    for dots, mod, names in _IMPORT.findall(text):
+        base = path.parent
+        for _ in range(len(dots) - 1):
+            base = base.parent
+        for name in names.strip("()").replace("\n", " ").split(","):
+            sub = name.split(" as ")[0].split("#")[0].strip()
+            if not sub:
+                continue
+            f = _module_file(base, f"{mod}.{sub}" if mod else sub)
+            if f is None:
+                f = _module_file(base, mod)  # an attribute of that module
+            if f is not None:
+                out.add(f)
+    return {p for p in out if _PACKAGE in p.parents or p.parent == _PACKAGE}
+
+
+def kernel_sources() -> list[Path]:
+    """Every module of the package a compiled kernel is built from (see the module doc)."""
+    texts = {p: p.read_text() for p in _PACKAGE.rglob("*.py")}
+    todo = [p for p, text in texts.items() if "@kernel(" in text]
+    seen = {_PACKAGE / "_kernel.py", *todo}
+    while todo:
+        p = todo.pop()
+        for dep in _imports(p, texts[p]):
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    return sorted(seen)
+
+
+def _invalidate_if_changed() -> None:
+    files = sorted(_PACKAGE.rglob("*.py"))
+    stat = [[str(p), p.stat().st_mtime_ns, p.stat().st_size] for p in files]
+    try:
+        stamp = json.loads(_STAMP.read_text())
+    except (OSError, ValueError):
+        stamp = {}
+    if isinstance(stamp, dict) and stamp.get("stat") == stat:
+        return
+    digest = hashlib.sha256()
+    for p in kernel_sources():
+        digest.update(p.read_bytes())
+    want = digest.hexdigest()
+    try:
+        if not (isinstance(stamp, dict) and stamp.get("digest") == want):
+            for d in _PACKAGE.rglob("__pycache__"):
+                for f in [*d.glob("*.nbi"), *d.glob("*.nbc")]:
+                    f.unlink(missing_ok=True)
+        _STAMP.parent.mkdir(exist_ok=True)
+        _STAMP.write_text(json.dumps({"stat": stat, "digest": want}))
+    except OSError:
+        # A read-only install cannot hold a cache anyway; numba then compiles in memory.
+        pass
+
+
+_invalidate_if_changed()

@@ -1,0 +1,307 @@
+"""Batch dead reckoning over a whole log (`run`): the API most callers use.
+
+`run(log, config, sets=...)` builds the log's configuration exactly as the command line does
+(defaults < the log's meta < `config` < `sets`), validates the log, merges its streams in time
+order inside compiled code (`odometry.run_streams`) and returns a `RunResult`: the trajectory,
+every online calibration window's verdict, the warnings (also issued through Python's
+`warnings` as `FlowodomWarning`), and the batch fit with `[speed] scale = "batch"` (the log then
+runs twice: online to collect the windows, then with the scale fitted from all of them).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import warnings as _warnings
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import state as S
+from .calibration import batch_scales, fit_batch, online
+from .calibration.batch import nothing_accepted, with_slip_uncertainty
+from .calibration.curves import Calibration, load_calibration
+from .config import Config, ConfigLayer, for_log
+from .errors import ConfigError, FlowodomWarning, InputError
+from .log import Log
+from .merge import PASS_SAMPLES, Chunk, log_origins, log_streams, merge_streams, whole_chunks
+from .odometry import rows_to_trajectory, state_warnings
+from .quat import slerp_at
+from .start import (
+    StartInputs,
+    feeds_reference,
+    initial_pose,
+    initial_state,
+    learned_before,
+    make_params,
+    needs_reference,
+    nominal_imu_rate,
+    start_inputs,
+    start_warnings,
+    start_window,
+)
+from .trajectory import Trajectory
+
+Array = NDArray[np.float64]
+# What the online calibration learned before initial.time_s (`start.learned_before`).
+Prior = tuple[Array | None, online.Windows]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A batch run: the trajectory, every calibration window's verdict, warnings to show the
+    user once (calibration fallbacks), the configuration used, and the batch calibration when
+    `scale = "batch"`."""
+
+    trajectory: Trajectory
+    windows: online.Windows
+    warnings: tuple[str, ...]
+    config: Config
+    calibration: Calibration | None = None
+
+
+def run(
+    log: Log,
+    config: ConfigLayer | Sequence[ConfigLayer] | None = None,
+    *,
+    sets: Iterable[str] = (),
+    calibration: Calibration | None = None,
+    progress: bool | None = None,
+) -> RunResult:
+    """Dead-reckon a log: defaults < `log.meta` < `config` (a `Config`, a fragment, a TOML
+    path, or a sequence of them) < `sets`, exactly as `flowodom run LOG --config ... --set
+    ...`; the same numbers as feeding `Odometer.for_log(log, config, sets)`. `calibration`
+    overrides the file named by `[speed] calibration`; `progress` shows a bar (default: when
+    stderr and stdout are terminals)."""
+    log.validate()
+    cfg = for_log(log, config, sets)
+    result = _run(log, cfg, calibration, progress)
+    for message in result.warnings:
+        _warnings.warn(message, FlowodomWarning, stacklevel=2)
+    return result
+
+
+def fit_scale(
+    log: Log,
+    config: ConfigLayer | Sequence[ConfigLayer] | None = None,
+    *,
+    sets: Iterable[str] = (),
+    calibration: Calibration | None = None,
+    progress: bool | None = None,
+) -> tuple[Calibration, RunResult]:
+    """The batch scale fit of a log (paper Fig. 12, `flowodom calibrate batch`): the log run
+    with the online calibration's trust heuristics to judge every window, then all accepted
+    windows fitted at once. Returns the fit and that online run; InputError when no window
+    was accepted. Configuration as for `run`."""
+    log.validate()
+    cfg = for_log(log, config, sets)
+    fit, first = _fit(log, cfg, _calibration(log, cfg, calibration), progress)
+    if fit is None:
+        raise nothing_accepted(first.windows)
+    return fit, first
+
+
+def _calibration(log: Log, cfg: Config, calibration: Calibration | None) -> Calibration | None:
+    if cfg["speed"]["source"] == "wheels" and log.wheels is None:
+        raise InputError(log.source, "[speed] source = 'wheels' needs a wheels stream")
+    needs_reference(log, cfg)
+    return calibration if calibration is not None else load_calibration(cfg)
+
+
+def _fit(
+    log: Log,
+    cfg: Config,
+    calibration: Calibration | None,
+    progress: bool | None,
+    prior: Prior | None = None,
+) -> tuple[Calibration | None, RunResult]:
+    online_cfg = cfg.replace({"speed": {"scale": "online"}})
+    if prior is None:
+        prior = (None, online.empty_windows())
+    first = _replay(log, online_cfg, calibration, progress, prior)
+    first = replace(first, config=cfg)
+    if not first.windows.accepted.any():
+        return None, first
+    fit = fit_batch(
+        first.windows,
+        cfg["speed"]["condition"],
+        cfg["online"]["bandwidth_m"],
+        cfg["batch"]["min_windows"],
+    )
+    wheels = calibration.wheels if calibration else None
+    if wheels is not None and math.isnan(cfg["wheels"]["slip"]) and math.isfinite(wheels.std):
+        # The windows were judged against the wheels corrected by the file's slip: its
+        # standard error is every piece's too (left out, the slip's error on sand was about
+        # the texture's and the demo's fit sat 2.9 sigma off, 2.1 with it).
+        fit = with_slip_uncertainty(fit, wheels.std)
+    return replace(fit, wheels=wheels), first
+
+
+def _run(
+    log: Log, cfg: Config, calibration: Calibration | None, progress: bool | None
+) -> RunResult:
+    whole, log = log, log.after(cfg["initial"]["time_s"])
+    calibration = _calibration(log, cfg, calibration)
+    prior = learned_before(cfg, whole, calibration)
+    if cfg["speed"]["scale"] != "batch":
+        return _replay(log, cfg, calibration, progress, prior)
+    fit, first = _fit(log, cfg, calibration, progress, prior)
+    if fit is None:
+        # Nothing to fit: the online run already used the fallback everywhere.
+        note = "speed scale: no calibration window accepted, so no batch fit"
+        return replace(first, warnings=(note, *first.warnings))
+    # The heights the estimator used (an angular sensor's may differ from the log's column),
+    # and the image rates a manual curve over rate falls back at.
+    seen = first.trajectory
+    heights = np.interp(log.flow.t, seen.t, seen.extra["height"])
+    rates = np.interp(log.flow.t, seen.t, seen.extra["flow_rate"])
+    result = _replay(log, cfg, calibration, progress, prior, batch=(fit, heights, rates))
+    return replace(result, calibration=fit)
+
+
+def _with_reference_attitude(log: Log, flow: Array) -> Array:
+    """The flow payload with the reference attitude slerped to each flow time in columns
+    FLOW_REF_Q.. (`[reference] use_attitude`: the paper's INS-attitude runs)."""
+    ref = log.reference
+    if ref is None or ref.quat is None:
+        raise InputError(log.source, "[reference] use_attitude needs a reference with qw..qz")
+    q = slerp_at(ref.t, ref.quat, log.flow.t)
+    pad = np.full((len(flow), S.FLOW_REF_Q - flow.shape[1]), np.nan)
+    return np.ascontiguousarray(np.column_stack([flow, pad, q]))
+
+
+def _check_overlap(source: str, imu: tuple[float, float], flow: tuple[float, float]) -> None:
+    """Streams that do not overlap in time (first and last times, s) cannot be merged: a clock
+    offset or wrong files."""
+    if flow[0] > imu[1] or imu[0] > flow[1]:
+        raise InputError(
+            source,
+            f"the imu ({imu[0]:.6g} to {imu[1]:.6g} s) and the flow ({flow[0]:.6g} to "
+            f"{flow[1]:.6g} s) do not overlap in time: different clocks or different "
+            "recordings",
+        )
+
+
+def _setup(
+    log: Log, cfg: Config, calibration: Calibration | None, learned: Array | None = None
+) -> tuple[StartInputs, Array, Array]:
+    """The start inputs, initial state and parameter vector of a log (or of its head), with
+    what the online calibration `learned` before it (`learned_before`)."""
+    if cfg["flow"]["kind"] != log.flow.kind:
+        raise ConfigError(
+            f"{log.source}: the log's flow is {log.flow.kind} but flow.kind = "
+            f"{cfg['flow']['kind']!r} (set it to {log.flow.kind!r})"
+        )
+    in_window = start_window(cfg, log.imu.t)
+    start = replace(start_inputs(cfg, log), learned=learned)
+    st = initial_state(initial_pose(cfg, start), start.learned)
+    prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
+    return start, st, prm
+
+
+def _run_warnings(cfg: Config, start: StartInputs, st: Array, prm: Array) -> tuple[str, ...]:
+    return start_warnings(cfg, start) + state_warnings(st, prm)
+
+
+def _replay(
+    log: Log,
+    cfg: Config,
+    calibration: Calibration | None,
+    progress: bool | None,
+    prior: Prior,
+    batch: tuple[Calibration, Array, Array] | None = None,
+) -> RunResult:
+    span = (log.imu.t[0], log.imu.t[-1]), (log.flow.t[0], log.flow.t[-1])
+    _check_overlap(log.source, *span)
+    start, st, prm = _setup(log, cfg, calibration, prior[0])
+    times, data = log_streams(log, feeds_reference(cfg))
+    if batch is not None:
+        fit, heights, rates = batch
+        scales = batch_scales(fit, log.flow.t, heights, prm, cfg["speed"]["condition"], rates)
+        flow = np.ascontiguousarray(np.column_stack([data[2][:, : S.FLOW_SCALE], *scales]))
+        data = (data[0], data[1], flow, *data[3:])
+    if cfg["reference"]["use_attitude"]:
+        data = (data[0], data[1], _with_reference_attitude(log, data[2]), *data[3:])
+    chunks = whole_chunks(times, data)
+    origins = log_origins(log)
+    parts: list[Array] = []
+    total = sum(len(t) for t in times)
+    show = sys.stderr.isatty() and sys.stdout.isatty() if progress is None else progress
+    window_s = cfg["online"]["window_s"]
+    if show and total > 4 * PASS_SAMPLES:
+        from tqdm import tqdm
+
+        with tqdm(total=total, unit="sample", unit_scale=True, leave=False) as bar:
+            windows = merge_streams(chunks, origins, st, prm, window_s, parts.append, bar)
+    else:
+        windows = merge_streams(chunks, origins, st, prm, window_s, parts.append)
+    # One part unless a stream's chunk ended early (none here): the trajectory views it.
+    out = parts[0] if len(parts) == 1 else np.concatenate(parts or [np.empty((0, S.OUT_WIDTH))])
+    windows = online.windows_of([prior[1].records, windows.records], prm)
+    return RunResult(rows_to_trajectory(out), windows, _run_warnings(cfg, start, st, prm), cfg)
+
+
+@dataclass(frozen=True)
+class ChunkedRun:
+    """A run in chunks (`run_chunks`): its poses went to `emit`; how many, the first and last
+    pose's times (s), every calibration window's verdict, the warnings, the configuration."""
+
+    rows: int
+    t_first: float
+    t_last: float
+    windows: online.Windows
+    warnings: tuple[str, ...]
+    config: Config
+
+
+def run_chunks(
+    head: Log,
+    chunks: Sequence[Iterable[Chunk]],
+    emit: Callable[[Array], None],
+    config: ConfigLayer | Sequence[ConfigLayer] | None = None,
+    *,
+    sets: Iterable[str] = (),
+    calibration: Calibration | None = None,
+) -> ChunkedRun:
+    """`run` on a log too long to hold, with the same numbers: `head` is its start (the first
+    chunks, the reference, the meta: the configuration and the start pose come from it as
+    `run` takes them from the whole log), `chunks` its streams (imu, flow, wheels,
+    stationary; the reference the online calibration may learn against comes from the head)
+    chunk by chunk (`merge.Chunk`, validated, each stream's times increasing across its
+    chunks), and each block of output rows (`state.OUT_*`) goes to `emit` as it is made.
+    `[speed] scale = batch`, `reference.use_attitude` and `initial.time_s` need the whole log
+    first: ConfigError."""
+    cfg = for_log(head, config, sets)
+    for key, off in (("speed.scale", "batch"), ("reference.use_attitude", True)):
+        section, name = key.split(".")
+        if cfg[section][name] == off:
+            raise ConfigError(f"{key} = {off!r} needs the whole log: run() it")
+    if math.isfinite(cfg["initial"]["time_s"]):
+        raise ConfigError("initial.time_s needs the whole log: run() it")
+    start, st, prm = _setup(head, cfg, _calibration(head, cfg, calibration))
+    spans = [[math.inf, -math.inf], [math.inf, -math.inf]]
+    made = [0, math.nan, math.nan]
+
+    def spanned(k: int) -> Iterator[Chunk]:
+        for chunk in chunks[k]:
+            spans[k][0] = min(spans[k][0], chunk[0][0])
+            spans[k][1] = chunk[0][-1]
+            yield chunk
+
+    def counted(rows: Array) -> None:
+        made[0] += len(rows)
+        made[1] = rows[0, S.OUT_T] if made[0] == len(rows) else made[1]
+        made[2] = rows[-1, S.OUT_T]
+        emit(rows)
+
+    ref = head.reference if feeds_reference(cfg) else None
+    # The reference is read whole into the head: one chunk.
+    reference = [(ref.t, (np.ascontiguousarray(ref.position),), 0)] if ref is not None else []
+    streams = [spanned(0), spanned(1), *chunks[2:4], reference]
+    origins = log_origins(head)
+    windows = merge_streams(streams, origins, st, prm, cfg["online"]["window_s"], counted)
+    _check_overlap(head.source, (spans[0][0], spans[0][1]), (spans[1][0], spans[1][1]))
+    warned = _run_warnings(cfg, start, st, prm)
+    return ChunkedRun(int(made[0]), made[1], made[2], windows, warned, cfg)

@@ -1,0 +1,67 @@
+"""Velocity scale calibration (paper section 2.3, eq. 8: v_measured = s(h) v_actual + b + noise).
+
+Three ways to know s(h), the flow sensor's scale as a function of its height above the ground:
+
+- manual (`runs`): per calibration run (a log with a reference, or a known distance) the scale
+  at the run's mean height; a quadratic s(h) per condition class (day, night, ...) with its
+  coefficient covariance and residuals, stored in a calibration file (`curves`).
+- online (`online`): while driving, windows in which the wheel odometry is trustworthy teach a
+  recursive locally weighted least squares over height; compiled per-sample code.
+- batch (`batch`): all windows of a log at once, split where the surface changes, a curve per
+  piece; `run` with `scale = "batch"` uses it and runs the log again.
+
+`scale` chooses the scale of each flow sample by `[speed] scale`, with the manual curve (else
+1) as the fallback. The names below are the package's file and curve API; `runs` is imported
+on its own (it dead-reckons each run, so it sits above the estimator).
+"""
+
+from .batch import batch_scales, fit_batch
+from .curves import (
+    BUILTIN,
+    Calibration,
+    ScaleCurve,
+    Segment,
+    WheelSlip,
+    builtin_calibrations,
+    calibration_file,
+    curve_text,
+    describe,
+    fit_curve,
+    implausible,
+    load_calibration,
+    merge,
+    read_calibration,
+    read_existing,
+    segment_text,
+    slip_text,
+    with_curves,
+    write_calibration,
+)
+from .online import REASONS, Windows, empty_windows
+
+__all__ = [
+    "BUILTIN",
+    "REASONS",
+    "Calibration",
+    "ScaleCurve",
+    "Segment",
+    "WheelSlip",
+    "Windows",
+    "batch_scales",
+    "builtin_calibrations",
+    "calibration_file",
+    "curve_text",
+    "describe",
+    "empty_windows",
+    "fit_batch",
+    "fit_curve",
+    "implausible",
+    "load_calibration",
+    "merge",
+    "read_calibration",
+    "read_existing",
+    "segment_text",
+    "slip_text",
+    "with_curves",
+    "write_calibration",
+]

@@ -1,0 +1,134 @@
+"""The online calibration's window verdicts (paper section 2.3): why a window was refused, the
+trusted sources it may be judged against, the verdict of a window against a reference (shared by
+the online calibration and `calibrate reference`), and the table of a run's verdicts
+(`Windows`, `calibration_windows.csv`). A leaf of `calibration`: compiled code and tables only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .. import parameters as P
+from .. import state as S
+from .._kernel import kernel
+
+Array = NDArray[np.float64]
+
+# Window verdicts, in the order the heuristics are tested (the first failing one is reported).
+REASONS = (
+    "accepted",
+    "no flow or wheel data",
+    "stationary",
+    "below noise floor",
+    "wheels disagree on direction",
+    "wheel speeds disagree",
+    "yaw rate",
+    "slope",
+    "flow quality",
+    "flow and wheels disagree on direction",
+    "implausible scale",
+    # Against a reference (here and in `calibrate reference`).
+    "no reference",
+    "too short for the reference's noise",
+    "rotating",
+)
+(
+    R_OK,
+    R_NO_DATA,
+    R_STATIONARY,
+    R_NOISE_FLOOR,
+    R_DIRECTION,
+    R_WHEELS,
+    R_YAW,
+    R_SLOPE,
+    R_QUALITY,
+    R_FLOW_DIRECTION,
+    R_IMPLAUSIBLE,
+    R_NO_REFERENCE,
+    R_SHORT,
+    R_ROTATING,
+) = range(len(REASONS))
+SOURCES = ("wheels", "reference")  # [online] source, as P.ONLINE_SOURCE holds it
+SOURCE_WHEELS, SOURCE_REFERENCE = range(len(SOURCES))
+PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's flow/wheel ratio outside this is a fault, not a scale
+NOISE_RATIO = 20.0  # a window's reference displacement at least this many times its noise
+
+
+@kernel()
+def reference_verdict(
+    covered: bool,
+    stationary: bool,
+    d_ref: float,
+    scale: float,
+    spin: float,
+    sigma_xy: float,
+    min_distance: float,
+    max_spin: float,
+) -> int:
+    """The verdict (a REASONS index) of a window against a reference: covered by it, the
+    vehicle moving (no stationary verdict, a reference displacement d_ref of at least
+    min_distance m), d_ref long against the noise of its two ends (each sigma_xy m), the body's
+    rotation rate (largest, rad/s) under max_spin, and the flow-over-reference ratio plausible."""
+    if not covered:
+        return R_NO_REFERENCE
+    if stationary or d_ref < min_distance:
+        return R_STATIONARY
+    if d_ref < NOISE_RATIO * math.sqrt(2.0) * sigma_xy:
+        return R_SHORT
+    if spin > max_spin:
+        return R_ROTATING
+    if not PLAUSIBLE[0] < scale < PLAUSIBLE[1]:
+        return R_IMPLAUSIBLE
+    return R_OK
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Every closed window's verdict: columns of `state.WINDOW_COLUMNS` (reason as a REASONS
+    index), judged against `source` (`SOURCES`)."""
+
+    records: Array  # (N, S.REC_SIZE)
+    source: str = "wheels"
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def column(self, name: str) -> Array:
+        return self.records[:, S.WINDOW_COLUMNS.index(name)]
+
+    @property
+    def accepted(self) -> NDArray[np.bool_]:
+        return self.column("accepted") > 0.5
+
+    @property
+    def reasons(self) -> list[str]:
+        return [REASONS[int(r)] for r in self.column("reason")]
+
+    def columns(self) -> dict[str, Any]:
+        """The table of `calibration_windows.csv`: t_start, t_end, height, wheel_speed (or
+        reference_speed), flow_speed, scale, accepted (0/1), reason (text)."""
+        trusted = "reference_speed" if self.source == "reference" else "wheel_speed"
+        cols: dict[str, Any] = {
+            trusted if n == "wheel_speed" else n: self.column(n) for n in S.WINDOW_COLUMNS[:-2]
+        }
+        cols["accepted"] = self.accepted.astype(np.int64)
+        cols["reason"] = np.array(self.reasons, dtype=object)
+        return cols
+
+
+def empty_windows(source: str = "wheels") -> Windows:
+    return Windows(np.empty((0, S.REC_SIZE)), source)
+
+
+def windows_of(records: Sequence[Array], prm: Array) -> Windows:
+    """The verdicts of a run (rows of S.REC_SIZE) with the source its parameters judge by."""
+    source = SOURCES[int(prm[P.ONLINE_SOURCE])]
+    if not len(records):
+        return empty_windows(source)
+    return Windows(np.asarray(np.concatenate(records)).reshape(-1, S.REC_SIZE), source)

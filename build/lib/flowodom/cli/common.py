@@ -1,0 +1,232 @@
+"""Options and helpers shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..atomic import writable_target
+from ..config import Config, build_config, for_log
+from ..errors import InputError, OutputError
+from ..io import ReadOptions, read_log
+from ..io.logdir import log_dir_files
+from ..log import Log, Origin
+from .progress import Steps
+
+if TYPE_CHECKING:
+    from ..trajectory import Trajectory
+
+Named = tuple[str, str | Path]  # (the option that gave a path, the path)
+
+
+def add_config_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--config", action="append", default=[], metavar="FILE", help="TOML config (repeatable)"
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        type=key_value,
+        metavar="SECTION.KEY=VALUE",
+        help="override one config key (repeatable), e.g. --set motion.model=holonomic",
+    )
+
+
+def key_value(item: str) -> str:
+    """An argparse type for `--set`: the form key=value, checked while parsing so that
+    `--set motion.model holonomic` says so instead of 'unrecognized arguments'."""
+    if "=" not in item:
+        raise argparse.ArgumentTypeError(
+            f"{item!r} is not KEY=VALUE: write --set {item.strip() or 'section.key'}=VALUE "
+            "(with '=' and no spaces around it)"
+        )
+    return item
+
+
+def add_input_options(p: argparse.ArgumentParser) -> None:
+    """Options for reading container files (ROS bags, MCAP, ULog, tlog, DataFlash)."""
+    p.add_argument(
+        "--allow-truncated",
+        action="store_true",
+        help="read a file cut off mid-record (power loss) up to the damage and report what "
+        "was dropped, instead of refusing it",
+    )
+
+
+def reader_options(args: argparse.Namespace) -> ReadOptions:
+    """Topic choice ([topics] from --config/--set) and truncation policy for the readers."""
+    cfg = build_config(None, args.config, args.set)
+    return ReadOptions.from_config(cfg, getattr(args, "allow_truncated", False))
+
+
+def note(message: str) -> None:
+    print(f"flowodom: note: {message}", file=sys.stderr)
+
+
+def warn(message: str) -> None:
+    print(f"flowodom: warning: {message}", file=sys.stderr)
+
+
+def load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
+    """Read the input and build its configuration (defaults < meta.toml < --config < --set);
+    an InputError when quality drops every flow sample (nothing would be dead-reckoned)."""
+    log = read_log(path, reader_options(args), on_note=note)
+    cfg = for_log(log, args.config, args.set)
+    q = log.flow.quality
+    if not np.isnan(q).all():
+        check_quality(log.flow.origin, cfg, float(np.nanmax(q)))
+    return log, cfg
+
+
+def check_quality(origin: Origin, cfg: Config, best: float) -> None:
+    """An InputError when the flow's best quality `best` is below flow.min_quality."""
+    floor = cfg["flow"]["min_quality"]
+    if not best >= floor:
+        raise origin.error(
+            f"every flow sample's quality is below flow.min_quality = {floor:g} (the highest "
+            f"is {best:g}): no pose to dead-reckon",
+            field="quality",
+        )
+
+
+def require_poses(traj: Trajectory, log: Log, variant: str = "") -> None:
+    """An InputError, before anything is written, when no flow sample gave a pose."""
+    if len(traj) == 0:
+        raise no_poses(log.flow.origin, len(log.flow.t), variant)
+
+
+def no_poses(origin: Origin, samples: int, variant: str = "") -> InputError:
+    """The error of a run in which none of the `samples` flow samples gave a pose."""
+    return origin.error(
+        f"none of the {samples} flow samples gave a pose"
+        + (f" in variant {variant}" if variant else "")
+        + ": each was dropped (quality below flow.min_quality, a range below "
+        "flow.min_height_m, or the optical axis more than 84 deg from the vertical)"
+    )
+
+
+# How long numba takes to compile the estimator on this project's 2-core machines, idle to
+# loaded (the cached machine code then loads in a third of a second).
+COMPILE_ESTIMATE = "2 to 5 min"
+
+
+def kernel_cached(dirs: Sequence[Path]) -> bool:
+    """Whether numba's cache index of the batch kernel is in one of `dirs` (a cheap look:
+    no numba import, no cache load)."""
+    return any(next(d.rglob("odometry.run_streams-*.nbi"), None) for d in dirs if d.is_dir())
+
+
+def compile_notice() -> None:
+    """One line before the estimator is first compiled, which numba does once after an
+    install (it caches the machine code beside the package): without it, the first command
+    that runs the estimator is silent for minutes."""
+    from .. import _kernel  # drops a stale cache first, so the check sees what numba will load
+
+    dirs = [Path(_kernel.__file__).parent / "__pycache__"]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]))
+    if not kernel_cached(dirs):
+        note(f"compiling the estimator (first run after install only, about {COMPILE_ESTIMATE})")
+
+
+def estimator_step(steps: Steps, what: str) -> None:
+    """Start the step that runs the estimator first, with the compile notice before it."""
+    steps.end()
+    compile_notice()
+    steps.begin(what)
+
+
+def inputs(args: argparse.Namespace, *paths: str | Path) -> list[str | Path]:
+    """What a command reads: `paths`, its --config files and the [speed] calibration file
+    that --config/--set name."""
+    from ..calibration import calibration_file
+
+    calibration = build_config(None, args.config, args.set)["speed"]["calibration"]
+    return [*paths, *args.config, *([calibration_file(calibration)] if calibration else [])]
+
+
+def check_outputs(
+    read: Iterable[str | Path], files: Iterable[Named], trees: Iterable[Named] = ()
+) -> None:
+    """Before any work: refuse an output that cannot be written whole (atomic.writable_target),
+    that is one of the files read (symbolic and hard links too), or that two options name.
+    `files` are replaced whole; `trees` are directories replaced whole (a rosbag2 bag), which
+    must not hold an input."""
+    ins = {_real(p): str(p) for given in read for p in _reads(Path(given))}
+    outs: dict[Path, str] = {}
+    for option, path in files:
+        target = writable_target(path)
+        clash = ins.get(target) or next(
+            (shown for p, shown in ins.items() if _same(p, target)), None
+        )
+        if clash is not None:
+            raise OutputError(str(path), f"{option} would overwrite an input ({clash})")
+        if target in outs:
+            raise OutputError(str(path), f"named by both {outs[target]} and {option}")
+        outs[target] = option
+    for option, path in trees:
+        d = _real(Path(path))
+        if d.exists() and not d.is_dir():
+            raise OutputError(str(path), f"{option}: exists and is not a directory")
+        writable_target(d / "metadata.yaml")
+        inside = next((shown for p, shown in ins.items() if p == d or d in p.parents), None)
+        if inside is not None:
+            raise OutputError(
+                str(path), f"{option} would replace a directory holding an input ({inside})"
+            )
+
+
+def check_results(
+    read: Iterable[str | Path], option: str, out: str | Path, files: Iterable[str | Path]
+) -> None:
+    """`check_outputs` for a results directory `out` and the `files` (paths relative to it)
+    a command writes there: it must not be one of the inputs either, nor put a file inside an
+    input directory (`batch LOG -o LOG`, `-o LOG/res` or `batch logs/a -o logs` would mix
+    results into a log)."""
+    read = list(read)
+    d = _real(Path(out))
+    clash = next((given for given in read if _real(Path(given)) == d), None)
+    if clash is not None:
+        raise OutputError(
+            str(out), f"{option} is an input ({clash}): give results their own directory"
+        )
+    check_outputs(read, [(option, Path(out) / f) for f in files])
+    dirs = [(given, _real(Path(given))) for given in read if Path(given).is_dir()]
+    for f in files:
+        target = _real(Path(out) / f)
+        inside = next((given for given, r in dirs if r in target.parents), None)
+        if inside is not None:
+            raise OutputError(
+                str(out),
+                f"{option} would write {f} inside the input {inside}: give results their own "
+                "directory",
+            )
+
+
+def _real(p: Path) -> Path:
+    return Path(os.path.realpath(p))
+
+
+def _same(a: Path, b: Path) -> bool:
+    """The same file under two names (a hard link, a bind mount)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _reads(p: Path) -> list[Path]:
+    """`p` and what reading it may read: a ROS 2 bag directory's files, a log directory's
+    tables, meta.toml and truth.csv (existing or not: an output there would be read next)."""
+    if not p.is_dir():
+        return [p]
+    if (p / "metadata.yaml").exists():
+        return [p, *p.iterdir()]
+    return [p, *log_dir_files(p)]

@@ -1,0 +1,53 @@
+"""`flowodom report LOG -o report.html`: run the odometry and write the one-file report."""
+
+from __future__ import annotations
+
+import argparse
+
+from .common import add_config_options, add_input_options, check_outputs, inputs
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Dead-reckon a log, evaluate it against the log's reference (and against "
+        "truth.csv when the log directory has one, as simulated logs do), run the variants the "
+        "paper compares, and write one HTML file with the figures embedded, the tables and the "
+        "configuration used."
+    )
+    p.add_argument("log", help="log directory or recording")
+    p.add_argument("-o", "--output", default="report.html", help="(default report.html)")
+    add_config_options(p)
+    add_input_options(p)
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..batch import run
+    from ..report import write_report
+    from ..sim import truth_reference
+    from .common import estimator_step, load, require_poses, warn
+    from .progress import Steps
+
+    check_outputs(inputs(args, args.log), [("-o", args.output)])
+    with Steps() as steps:
+        steps.begin(f"reading {args.log}")
+        log, cfg = load(args, args.log)
+        truth = truth_reference(args.log)
+        estimator_step(steps, "dead reckoning")
+        result = run(log, cfg, progress=False)
+        require_poses(result.trajectory, log)
+        path = write_report(
+            log,
+            result.trajectory,
+            result.config,
+            args.output,
+            truth=truth,
+            warnings=result.warnings,
+            on_step=lambda what: steps.begin(f"report: {what}"),
+            command=args.argv,
+            input_path=args.log,
+        )
+    for message in result.warnings:
+        warn(f"dead reckoning: {message}")
+    print(f"report -> {path}")
+    return 0

@@ -1,0 +1,68 @@
+"""Errors that the command line turns into one line and exit status 2."""
+
+from __future__ import annotations
+
+import re
+
+
+def one_line(text: str, limit: int | None = None) -> str:
+    """`text` on one line (line breaks and the indentation after them become one space),
+    cut to `limit` characters: third-party messages embed whole message definitions or YAML
+    excerpts, and an error is one line."""
+    flat = re.sub(r"\s*[\r\n]+\s*", " ", text).strip()
+    if limit is not None and len(flat) > limit:
+        flat = flat[: limit - 3].rstrip() + "..."
+    return flat
+
+
+def describe(e: BaseException, limit: int = 160) -> str:
+    """A third-party exception as a short phrase: its type and its message, on one line."""
+    if isinstance(e, MemoryError):
+        return "MemoryError (a damaged length field asks for more memory than there is)"
+    text = one_line(str(e), limit)
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+class FlowodomError(Exception):
+    """Base class: a problem with what the user gave us, reported without a traceback."""
+
+
+class InputError(FlowodomError):
+    """A file, stream or value that cannot be used, with where it is (file, row/message, field)."""
+
+    def __init__(
+        self,
+        source: str,
+        message: str,
+        *,
+        row: int | None = None,
+        field: str | None = None,
+        row_name: str = "row",
+    ) -> None:
+        where = [source]
+        if row is not None:
+            where.append(f"{row_name} {row}")
+        if field is not None:
+            where.append(f"field '{field}'")
+        super().__init__(one_line(f"{', '.join(where)}: {message}"))
+        self.source = source
+        self.row = row
+        self.field = field
+
+
+class OutputError(FlowodomError, OSError):
+    """An output path that cannot be written whole, or that would overwrite an input. An
+    OSError too: callers that shrug off a failed write (a read-only cache) keep doing so."""
+
+    def __init__(self, path: str, message: str) -> None:
+        super().__init__(one_line(f"{path}: {message}"))
+        self.path = path
+
+
+class ConfigError(FlowodomError):
+    """An unknown or ill-typed configuration key."""
+
+
+class FlowodomWarning(UserWarning):
+    """Something the user should know about a result (a calibration fallback, a gap), issued
+    through Python's `warnings` by the library; the command line prints it once itself."""

@@ -1,0 +1,100 @@
+"""Time association: the reference interpolated at the estimate's times.
+
+Positions are interpolated linearly and attitudes by slerp between the two reference samples
+that bracket each estimate time. Estimate samples outside the reference's time span, or inside
+a reference gap longer than `max_gap_s` (a GPS outage must not be bridged by a straight line),
+are left out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .. import quat
+from ..errors import InputError
+from ..log import ReferenceStream
+from ..trajectory import Trajectory, cov_from_pairs
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Associated:
+    """Estimate and reference on the same times (M samples, all arrays aligned).
+
+    `index` are the rows of the original trajectory kept. `ref_quat` is None when the
+    reference has no attitude. Quaternions are qw qx qy qz, body to world.
+    """
+
+    t: Array
+    index: NDArray[np.int64]
+    est_pos: Array  # (M, 3) ENU m
+    est_quat: Array  # (M, 4)
+    est_cov: Array  # (M, 6, 6) over x, y, z, roll, pitch, yaw
+    est_speed: Array  # (M,) m/s
+    ref_pos: Array  # (M, 3) ENU m
+    ref_quat: Array | None  # (M, 4) or None
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def with_estimate(self, pos: Array, quat: Array, cov: Array) -> Associated:
+        """The same association with a transformed estimate (used by alignment)."""
+        return replace(self, est_pos=pos, est_quat=quat, est_cov=cov)
+
+
+def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) -> Associated:
+    """Pair every trajectory pose inside the reference's span with the interpolated reference.
+
+    Raises InputError when the two share no time (wrong file, or clocks that differ).
+    """
+    t = traj.t
+    tr = ref.t
+    if len(t) < 2 or len(tr) < 1:
+        what, n = ("trajectory", len(t)) if len(t) < 2 else ("reference", len(tr))
+        raise InputError(ref.origin.source, f"the {what} has {n} poses: nothing to evaluate")
+    j = np.searchsorted(tr, t, side="right")
+    inside = (t >= tr[0]) & (t <= tr[-1])
+    # Bracketing samples tr[j-1] <= t < tr[j] (t == tr[-1] uses the last interval).
+    j = np.clip(j, 1, max(len(tr) - 1, 1))
+    if len(tr) > 1:
+        gap = tr[j] - tr[j - 1]
+        inside &= gap <= max_gap_s
+    keep = np.flatnonzero(inside)
+    if len(keep) < 2:
+        raise InputError(
+            ref.origin.source,
+            f"reference ({tr[0]:.3f}-{tr[-1]:.3f} s) and trajectory ({t[0]:.3f}-{t[-1]:.3f} s) "
+            "share fewer than 2 poses in time (different clocks?)",
+        )
+    tk = t[keep]
+    if len(tr) > 1:
+        jk = j[keep]
+        w = ((tk - tr[jk - 1]) / (tr[jk] - tr[jk - 1]))[:, None]
+        ref_pos = (1.0 - w) * ref.position[jk - 1] + w * ref.position[jk]
+    else:
+        ref_pos = np.repeat(ref.position[:1], len(tk), axis=0)
+    ref_quat = None
+    if ref.quat is not None:
+        q = ref.quat / np.linalg.norm(ref.quat, axis=1, keepdims=True)
+        if len(tr) > 1:
+            ref_quat = quat.slerp(q[jk - 1], q[jk], w[:, 0])
+        else:
+            ref_quat = np.repeat(q[:1], len(tk), axis=0)
+    # Usually one contiguous run of rows: slices avoid copying a long trajectory.
+    rows: slice | NDArray[np.int64] = keep
+    if keep[-1] - keep[0] + 1 == len(keep):
+        rows = slice(int(keep[0]), int(keep[-1]) + 1)
+    return Associated(
+        t=tk,
+        index=keep.astype(np.int64),
+        est_pos=traj.position[rows],
+        est_quat=traj.quat_wxyz[rows],
+        est_cov=cov_from_pairs(np.ascontiguousarray(traj.cov_upper[rows])),
+        est_speed=traj.speed[rows],
+        ref_pos=ref_pos,
+        ref_quat=ref_quat,
+    )

@@ -1,0 +1,225 @@
+"""Errors over time with their predicted bounds, and covariance consistency (NEES).
+
+Error = estimate - reference: east, north, up (m), heading (rad, wrapped to +-pi), along-track
+and cross-track (m, along the reference heading and 90 degrees to its left). The predicted
+variance of each is the estimate's covariance projected the same way plus the reference's own
+noise (`[reference] sigma_*`), because the reference is not the truth.
+
+NEES over (east, north[, heading]): e^T S^-1 e with S the predicted covariance of e; for a
+consistent estimator each sample is chi-square with d = 2 or 3 degrees of freedom. Samples
+close in time are strongly correlated (dead-reckoning errors are random walks), so the bounds
+on the time-averaged NEES use the effective sample count M / tau, tau the integrated
+autocorrelation time of the NEES series (Sokal's automatic window).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .. import quat
+from .associate import Associated
+
+Array = NDArray[np.float64]
+
+COMPONENTS = ("east", "north", "up", "heading", "along", "cross")
+THREE_SIGMA_P = math.erf(3.0 / math.sqrt(2.0))  # 0.9973: P(|N(0,1)| <= 3)
+
+
+def chi2_ppf(q: float | Array, dof: float | Array) -> Array:
+    """Chi-square quantile (the same function scipy.stats.chi2.ppf evaluates, without the
+    import cost of scipy.stats)."""
+    from scipy.special import gammaincinv
+
+    return np.asarray(2.0 * gammaincinv(np.asarray(dof) / 2.0, q), dtype=np.float64)
+
+
+def t_ppf(q: float, dof: float) -> float:
+    """Student-t quantile (scipy.stats.t.ppf)."""
+    from scipy.special import stdtrit
+
+    return float(stdtrit(dof, q))
+
+
+@dataclass(frozen=True)
+class RefNoise:
+    """The reference's own 1-sigma noise: horizontal, vertical (m), heading (rad)."""
+
+    xy: float = 0.0
+    z: float = 0.0
+    yaw: float = 0.0
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> RefNoise:
+        r = cfg["reference"]
+        return cls(r["sigma_xy_m"], r["sigma_z_m"], math.radians(r["sigma_yaw_deg"]))
+
+
+@dataclass(frozen=True)
+class ErrorSeries:
+    """Per-sample errors `error[c]` and predicted 1-sigma `sigma[c]` for c in COMPONENTS
+    (heading absent when the reference has no attitude), and the per-sample NEES."""
+
+    t: Array
+    error: dict[str, Array]
+    sigma: dict[str, Array]
+    nees: Array  # NaN where the predicted covariance is singular
+    nees_dof: int
+    est_yaw: Array
+    ref_yaw: Array | None
+
+
+def wrap(a: Array) -> Array:
+    """Angles wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
+    """Errors and predicted sigmas for an (aligned) association."""
+    e = a.est_pos - a.ref_pos
+    p = a.est_cov
+    est_yaw = quat.yaw(a.est_quat)
+    ref_yaw = None if a.ref_quat is None else quat.yaw(a.ref_quat)
+    track = est_yaw if ref_yaw is None else ref_yaw
+    c, s = np.cos(track), np.sin(track)
+    pxx, pxy, pyy = p[:, 0, 0], p[:, 0, 1], p[:, 1, 1]
+    r2 = noise.xy**2
+    err = {
+        "east": e[:, 0],
+        "north": e[:, 1],
+        "up": e[:, 2],
+        "along": c * e[:, 0] + s * e[:, 1],
+        "cross": -s * e[:, 0] + c * e[:, 1],
+    }
+    var = {
+        "east": pxx + r2,
+        "north": pyy + r2,
+        "up": p[:, 2, 2] + noise.z**2,
+        "along": c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2,
+        "cross": s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2,
+    }
+    idx = [0, 1]
+    if ref_yaw is not None:
+        err["heading"] = wrap(est_yaw - ref_yaw)
+        var["heading"] = p[:, 5, 5] + noise.yaw**2
+        idx = [0, 1, 5]
+    ev = np.column_stack([err["east"], err["north"]] + ([err["heading"]] if len(idx) == 3 else []))
+    cov = p[:, idx][:, :, idx].copy()
+    cov[:, 0, 0] += r2
+    cov[:, 1, 1] += r2
+    if len(idx) == 3:
+        cov[:, 2, 2] += noise.yaw**2
+    nees = np.full(len(a), np.nan)
+    ok = _positive_definite(cov)
+    if ok.any():
+        sol = np.linalg.solve(cov[ok], ev[ok][:, :, None])[:, :, 0]
+        nees[ok] = np.einsum("ij,ij->i", ev[ok], sol)
+    sigma = {k: np.sqrt(np.maximum(v, 0.0)) for k, v in var.items()}
+    return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
+
+
+def _positive_definite(c: Array) -> NDArray[np.bool_]:
+    """Sylvester's criterion on (N, d, d) matrices, d <= 3, relative to their trace: every
+    leading minor clearly positive (cheaper than eigenvalues for 100k matrices)."""
+    finite: NDArray[np.bool_] = np.asarray(np.isfinite(c).all(axis=(1, 2)))
+    c = np.where(finite[:, None, None], c, 1.0)  # a trajectory without covariance: no NEES
+    scale = np.maximum(np.trace(c, axis1=1, axis2=2), 1e-300)
+    ok = finite & (c[:, 0, 0] > 1e-12 * scale)
+    m2 = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
+    ok &= m2 > 1e-12 * scale**2
+    if c.shape[1] == 3:
+        ok &= np.linalg.det(c) > 1e-12 * scale**3
+    return ok
+
+
+def autocorrelation_time(x: Array, c: float = 5.0) -> float:
+    """Integrated autocorrelation time tau = 1 + 2 sum rho_k (in samples), summed up to the
+    first lag W >= c tau(W) (Sokal's automatic window); 1 for white noise."""
+    x = np.asarray(x, dtype=np.float64)
+    n = len(x)
+    if n < 4 or np.var(x) == 0.0:
+        return 1.0
+    y = x - x.mean()
+    size = 1 << (2 * n - 1).bit_length()
+    f = np.fft.rfft(y, size)
+    acf = np.fft.irfft(f * np.conj(f), size)[:n]
+    rho = acf / acf[0]
+    taus = 2.0 * np.cumsum(rho) - 1.0
+    window = np.flatnonzero(np.arange(n) >= c * taus)
+    w = int(window[0]) if window.size else n - 1
+    return float(max(taus[w], 1.0))
+
+
+def nees_summary(
+    nees: Array, dof: int, alpha: float = 0.05, t: Array | None = None, skip_s: float = 0.0
+) -> dict[str, Any]:
+    """Mean NEES with its chi-square bounds (effective sample count), its median against the
+    chi-square median, the same mean after the first `skip_s` seconds of times t (the
+    start-up, where a covariance that starts exact is tiny), and the fractions of samples
+    inside the per-sample two-sided (1 - alpha) interval and below the 3-sigma equivalent
+    quantile chi2.ppf(0.9973, dof)."""
+    finite = np.isfinite(nees)
+    v = nees[finite]
+    if len(v) == 0:
+        return {"dof": dof, "samples": 0}
+    lo, hi = chi2_ppf(np.array([alpha / 2, 1 - alpha / 2]), dof)
+    tau = autocorrelation_time(v)
+    n_eff = max(len(v) / tau, 1.0)
+    mlo, mhi = chi2_ppf(np.array([alpha / 2, 1 - alpha / 2]), n_eff * dof) / n_eff
+    mean = float(v.mean())
+    bound3 = float(chi2_ppf(THREE_SIGMA_P, dof))
+    out = {
+        "dof": dof,
+        "samples": int(len(v)),
+        "mean": mean,
+        "mean_bounds": [float(mlo), float(mhi)],
+        "mean_within_bounds": bool(mlo <= mean <= mhi),
+        "verdict": "below" if mean < mlo else "above" if mean > mhi else "inside",
+        "median": float(np.median(v)),
+        "median_expected": float(chi2_ppf(np.array([0.5]), dof)[0]),
+        "effective_samples": float(n_eff),
+        "sample_bounds": [float(lo), float(hi)],
+        "fraction_within_sample_bounds": float(np.mean((v >= lo) & (v <= hi))),
+        "bound_3sigma": bound3,
+        "fraction_below_3sigma_bound": float(np.mean(v <= bound3)),
+    }
+    if t is not None and skip_s > 0.0:
+        late = nees[finite & (t >= t[0] + skip_s)]
+        if len(late):
+            out["after_skip"] = {
+                "skip_s": skip_s,
+                "samples": int(len(late)),
+                "mean": float(late.mean()),
+                "median": float(np.median(late)),
+            }
+    return out
+
+
+def error_summary(s: ErrorSeries, nees_skip_s: float = 0.0) -> dict[str, Any]:
+    """Per component: RMS, max |error|, final error, median |error| and 3-sigma bound, and the
+    fraction of samples inside the predicted +-3 sigma (over samples with sigma > 0); plus
+    the NEES summary (`nees_summary`, skipping the first `nees_skip_s` s for its late
+    mean)."""
+    out: dict[str, Any] = {}
+    for k, e in s.error.items():
+        sig = s.sigma[k]
+        has = sig > 0.0
+        scale = math.degrees(1.0) if k == "heading" else 1.0
+        unit = "deg" if k == "heading" else "m"
+        out[k] = {
+            f"rms_{unit}": float(np.sqrt(np.mean(e**2)) * scale),
+            f"max_abs_{unit}": float(np.max(np.abs(e)) * scale),
+            f"final_{unit}": float(e[-1] * scale),
+            f"final_sigma_{unit}": float(sig[-1] * scale),
+            f"median_abs_{unit}": float(np.median(np.abs(e)) * scale),
+            f"median_3sigma_{unit}": float(np.median(3.0 * sig) * scale),
+            "fraction_inside_3sigma": float(np.mean(np.abs(e[has]) <= 3.0 * sig[has]))
+            if has.any()
+            else None,
+        }
+    out["nees"] = nees_summary(s.nees, s.nees_dof, t=s.t, skip_s=nees_skip_s)
+    return out

@@ -1,0 +1,162 @@
+"""The Dask side of the fleet commands: a client on a local cluster or an existing scheduler,
+and `execute`, which keeps a bounded number of tasks in flight and hands each result back as
+it arrives (with a progress bar), so the client holds result rows, never one future per task.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import ExitStack, contextmanager
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from ..errors import FlowodomError, InputError
+
+if TYPE_CHECKING:
+    from distributed import Client
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+# How long a command waits for an existing scheduler, and for its first worker (s).
+CONNECT_TIMEOUT_S = 20.0
+WORKER_TIMEOUT_S = 120.0
+
+
+def default_workers() -> int:
+    """One worker process per core this process may use."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(cores or 1, 1)
+
+
+PRE_SPAWN = "distributed.nanny.pre-spawn-environ"
+
+
+def _worker_environ() -> dict[str, object]:
+    """Dask's environment for a worker process, without its MALLOC_TRIM_THRESHOLD_: glibc
+    then hands every freed block over 64 KiB back to the system, and a task's numpy arrays
+    are mapped and faulted in anew each time (a task ran 45 % slower in a worker than in the
+    client). A worker runs one log at a time, so its memory stays bounded by one log without
+    it."""
+    import dask
+
+    env = dict(dask.config.get(PRE_SPAWN, default={}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return env
+
+
+def _warm_kernel() -> None:
+    """Compile (or load) the estimator's kernel once here, so that local workers starting
+    together load numba's cache instead of each compiling it (a minute of CPU on a fresh
+    checkout)."""
+    from ..odometry import preload
+
+    preload()
+
+
+@contextmanager
+def connect(
+    scheduler: str | None = None,
+    workers: int | None = None,
+    on_note: Callable[[str], None] | None = None,
+) -> Iterator[Client]:
+    """A Dask client: on `scheduler` (or $DASK_SCHEDULER_ADDRESS) when given, else on a
+    `LocalCluster` of `workers` single-threaded processes (default one per core) bound to
+    127.0.0.1. Tells `on_note` the dashboard address."""
+    import logging
+
+    import dask
+    from distributed import Client, LocalCluster
+
+    note = on_note or (lambda _m: None)
+    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+    with ExitStack() as stack:
+        if address:
+            try:
+                client = stack.enter_context(Client(address, timeout=f"{CONNECT_TIMEOUT_S}s"))
+            except (OSError, TimeoutError, ValueError) as e:
+                raise InputError(address, f"cannot connect to the Dask scheduler: {e}") from None
+        else:
+            n = workers if workers is not None else default_workers()
+            if n < 1:
+                raise FlowodomError(f"--workers must be at least 1, got {n}")
+            _warm_kernel()
+            stack.enter_context(dask.config.set({PRE_SPAWN: _worker_environ()}))
+            cluster = stack.enter_context(
+                LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address="127.0.0.1:8787",
+                    silence_logs=logging.CRITICAL,
+                )
+            )
+            client = stack.enter_context(Client(cluster))
+        note(f"Dask dashboard: {client.dashboard_link}")
+        try:
+            client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S)
+        except TimeoutError:
+            raise FlowodomError(
+                f"no Dask worker joined {client.scheduler.address} within {WORKER_TIMEOUT_S:.0f} s"
+            ) from None
+        yield client
+
+
+def _threads(client: Client) -> int:
+    info = client.scheduler_info().get("workers", {})
+    return max(sum(int(w.get("nthreads", 1)) for w in info.values()), 1)
+
+
+def execute(
+    client: Client,
+    tasks: Iterable[T],
+    fn: Callable[[T], R],
+    on_done: Callable[[T, R | BaseException], bool],
+    total: int,
+    progress: bool = True,
+    desc: str = "tasks",
+) -> int:
+    """Run `fn(task)` on the cluster for every task; `on_done(task, result)` gets each result
+    (or the exception of a task whose worker died) as it completes and says whether the task
+    failed. At most a few tasks per worker thread are queued at once. Returns the number
+    of failures."""
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    window = 2 * _threads(client) + 2
+    pending = iter(tasks)
+    inflight: dict[Any, T] = {}
+    queue = as_completed()
+
+    def submit() -> bool:
+        task = next(pending, None)
+        if task is None:
+            return False
+        fut = client.submit(fn, task, pure=False)
+        inflight[fut.key] = task
+        queue.add(fut)
+        return True
+
+    for _ in range(window):
+        if not submit():
+            break
+    failed = 0
+    with tqdm(
+        total=total, unit="task", desc=desc, disable=not progress, file=sys.stderr, smoothing=0.05
+    ) as bar:
+        for fut in queue:
+            task = inflight.pop(fut.key)
+            result: Any
+            try:
+                result = fut.result()
+            except Exception as e:  # a worker died under the task (memory, a crash)
+                result = e
+            fut.release()
+            if on_done(task, result):
+                failed += 1
+                bar.set_postfix(failed=failed, refresh=False)
+            bar.update(1)
+            submit()
+    return failed

@@ -1,0 +1,299 @@
+"""A MAVLink link as a live source (`flowodom live --mavlink URL`).
+
+Messages are converted by the same functions as the tlog reader (`io.mavlink_messages`) and
+turned from FRD / NED into FLU / ENU at this boundary. The source waits up to
+`live.start_wait_s` (wall clock) after the first IMU message before it lets the estimator
+start, to see which message types the link carries (the `[topics]` choice, or the reader's
+order of preference) and a first GPS fix (the site latitude and the reference's origin);
+until then it keeps what arrives and afterwards passes on only the chosen types.
+
+Clocks: each message type's clock is compared with the IMU's through the receipt time; a type
+more than a minute off (GPS_RAW_INT often carries UNIX time) is re-timed by receipt, as the
+tlog reader does.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from ..config import Config, build_config
+from ..errors import InputError
+from ..io.mavlink_messages import (
+    AUTOPILOT_PX4,
+    RAW_IMU_FROM_PX4,
+    TLOG_ATTITUDE,
+    TLOG_FLOW,
+    TLOG_GPS,
+    TLOG_HEIGHT,
+    TLOG_IMU,
+    TLOG_WHEELS,
+    attitude_quats,
+    flow_time,
+    message_time,
+    message_values,
+    wheel_speeds,
+)
+from ..io.recording import FRD_SENSOR_MOUNT_RPY_DEG, quat_ned_frd_to_enu_flu
+from ..log import is_rotation
+from ..start import StartInputs
+from ..stream import Odometer
+from .reorder import FLOW, HEIGHT, IMU, REFERENCE, WHEELS, Sample
+from .source import Setup
+from .status import Status
+
+FAMILIES = {
+    "imu": (IMU, TLOG_IMU),
+    "flow": (FLOW, TLOG_FLOW),
+    "height": (HEIGHT, TLOG_HEIGHT),
+    "reference": (REFERENCE, TLOG_GPS),
+    "wheels": (WHEELS, TLOG_WHEELS),
+}
+WANTED = {name for _, names in FAMILIES.values() for name in names} | set(TLOG_ATTITUDE)
+CLOCK_JUMP_S = 60.0  # a type whose clock is this far from the IMU's keeps another clock
+MAX_EARLY = 100_000  # messages kept while the source waits to start
+RECEIVE_BUFFER_BYTES = 4 << 20
+
+
+def connect(url: str, system_id: int, component_id: int) -> Any:
+    """A pymavlink connection (udpin:, udpout:, tcp:, a serial device 'DEV,BAUD'), or one
+    line naming the URL and the problem."""
+    # ODOMETRY is a MAVLink 2 message: speak version 2 from the start (pymavlink reads this
+    # when it loads its dialect).
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    try:
+        conn = mavutil.mavlink_connection(
+            url,
+            source_system=system_id,
+            source_component=component_id,
+            dialect="ardupilotmega",
+            autoreconnect=True,
+        )
+    except (OSError, ValueError) as e:
+        raise InputError(url, f"cannot open the MAVLink link: {e}") from None
+    sock = getattr(conn, "port", None)
+    if isinstance(sock, socket.socket):
+        # Room for a few seconds of a fast link while the estimator starts (the kernel caps
+        # it at net.core.rmem_max).
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+    return conn
+
+
+class MavlinkSource:
+    """Samples from a MAVLink link. `config` is the user's configuration (--config/--set),
+    laid over the link's own settings (flow kind and FRD mounting) as a log's meta is."""
+
+    def __init__(self, url: str, config: Config, connection: Any | None = None) -> None:
+        live = config["live"]
+        self.name = url
+        self.config = config
+        self.connection = connection or connect(url, live["system_id"], live["component_id"])
+        self.start_wait_s = live["start_wait_s"]
+        self.status: Status | None = None  # counts refused messages when set
+        self._arrivals = 0
+        self._autopilot = -1
+        self._first_imu_wall = math.nan
+        self._seen: set[str] = set()
+        self._chosen: dict[int, str] | None = None  # kind -> message type, once started
+        self._early: deque[tuple[str, float, float, tuple[float, ...]]] = deque(maxlen=MAX_EARLY)
+        self._offset: dict[str, float] = {}  # per type: receipt minus own time (s)
+        self._origin: tuple[float, float, float] | None = None
+        self._wheels: tuple[float, tuple[float, ...]] | None = None
+        # The autopilot's attitudes (type, time, values) while the source waits to start:
+        # what `initial.attitude = imu` starts from.
+        self._attitudes: deque[tuple[str, float, tuple[float, ...]]] = deque(maxlen=MAX_EARLY)
+        self._setup: Setup | None = None
+
+    def poll(self, timeout: float) -> list[Sample]:
+        out: list[Sample] = []
+        msg = self.connection.recv_match(blocking=True, timeout=timeout)
+        while msg is not None:
+            self._take(msg, out)
+            msg = self.connection.recv_match(blocking=False)
+        if self._chosen is None and self._ready():
+            self._start(out)
+        return out
+
+    def setup(self) -> Setup | None:
+        return self._setup
+
+    def close(self) -> None:
+        self.connection.close()
+
+    def _take(self, msg: Any, out: list[Sample]) -> None:
+        name = msg.get_type()
+        received = time.perf_counter()
+        if name == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            self._autopilot = msg.autopilot
+            return
+        if name not in WANTED:
+            return
+        values = message_values(msg)
+        if values is None:
+            return
+        t = message_time(msg, time.time())
+        if name not in self._offset:
+            self._offset[name] = time.time() - t
+        self._seen.add(name)
+        if name in TLOG_ATTITUDE:
+            if self._chosen is None:
+                self._attitudes.append((name, t, values))
+            return
+        if name in TLOG_IMU and math.isnan(self._first_imu_wall):
+            self._first_imu_wall = received
+        if self._chosen is None:
+            self._early.append((name, t, received, values))
+        else:
+            self._convert(name, t, received, values, out)
+
+    def _ready(self) -> bool:
+        if math.isnan(self._first_imu_wall) or not self._seen & set(TLOG_FLOW):
+            return False
+        waited = time.perf_counter() - self._first_imu_wall >= self.start_wait_s
+        attitude = self.config["initial"]["attitude"] != "imu" or bool(self._attitudes)
+        return waited or (bool(self._seen & set(TLOG_GPS)) and self._all_seen() and attitude)
+
+    def _all_seen(self) -> bool:
+        """Every family the configuration names explicitly has arrived."""
+        topics = self.config["topics"]
+        return all(topics[k] in ("", "-") or topics[k] in self._seen for k in FAMILIES)
+
+    def _start(self, out: list[Sample]) -> None:
+        topics = self.config["topics"]
+        chosen: dict[int, str] = {}
+        for key, (kind, order) in FAMILIES.items():
+            want = topics[key]
+            if want == "-":
+                continue
+            if want and want not in order:
+                raise InputError(self.name, f"topics.{key} = '{want}': expected one of {order}")
+            pick = want or next((n for n in order if n in self._seen), "")
+            if pick:
+                chosen[kind] = pick
+        if chosen.get(IMU) == "RAW_IMU" and self._autopilot == AUTOPILOT_PX4:
+            raise InputError(self.name, RAW_IMU_FROM_PX4)
+        self._chosen = chosen
+        early, self._early = list(self._early), deque()
+        for name, t, received, values in early:
+            self._convert(name, t, received, values, out)
+        self._setup = self._make_setup()
+
+    def _make_setup(self) -> Setup:
+        assert self._chosen is not None
+        flow = self._chosen[FLOW]
+        kind = "angular" if flow == "OPTICAL_FLOW_RAD" else "metric"
+        meta = {"flow": {"kind": kind, "mount_rpy_deg": list(FRD_SENSOR_MOUNT_RPY_DEG)}}
+        cfg = build_config(meta, [self.config], meta_source=f"{self.name} (MAVLink)")
+        if cfg["flow"]["kind"] != kind:
+            raise InputError(
+                self.name,
+                f"{flow} is {kind} flow but flow.kind = {cfg['flow']['kind']!r} "
+                f"(set it to {kind!r})",
+            )
+        if math.isnan(cfg["site"]["latitude_deg"]) and self._origin is not None:
+            cfg = cfg.replace({"site": {"latitude_deg": self._origin[0]}}, where=self.name)
+        # Dead reckoning starts on the first GPS fix (the reference's origin) when there is one.
+        position0 = np.zeros(3) if self._origin is not None else None
+        start = StartInputs(imu_quat=self._start_attitude(cfg))
+        return Setup(
+            cfg,
+            lambda history: Odometer(cfg, position0=position0, history=history, start=start),
+            self._origin,
+        )
+
+    def _start_attitude(self, cfg: Config) -> np.ndarray | None:
+        """With `initial.attitude = imu`: the autopilot's attitude (FLU in ENU) nearest the
+        first IMU sample, of the `topics.orientation` type or the first of TLOG_ATTITUDE."""
+        if cfg["initial"]["attitude"] != "imu":
+            return None
+        want = cfg["topics"]["orientation"]
+        if want == "-":
+            raise InputError(
+                self.name, "initial.attitude = imu needs an orientation: topics.orientation = '-'"
+            )
+        if want and want not in TLOG_ATTITUDE:
+            raise InputError(
+                self.name, f"topics.orientation = '{want}': expected one of {TLOG_ATTITUDE}"
+            )
+        kind = want or next((n for n in TLOG_ATTITUDE if n in self._seen), "")
+        imu = [e for e in self._early if e[0] in TLOG_IMU]
+        t_imu = min((e[1] for e in imu), default=math.nan)
+        # On the IMU's clock, as `_convert` puts every type (a clock over a minute off is
+        # re-timed through the receipt).
+        jump = self._offset.get(kind, 0.0) - self._offset.get(imu[0][0], 0.0) if imu else 0.0
+        shift = jump if abs(jump) > CLOCK_JUMP_S else 0.0
+        got = [
+            (abs(t + shift - t_imu), attitude_quats(v)) for n, t, v in self._attitudes if n == kind
+        ]
+        rotations = [(dt, q) for dt, q in got if is_rotation(q)[0]]
+        if not rotations:
+            raise InputError(
+                self.name,
+                "initial.attitude = imu needs the autopilot's attitude (ATTITUDE_QUATERNION or "
+                "ATTITUDE): none usable arrived within live.start_wait_s",
+            )
+        quat = quat_ned_frd_to_enu_flu(min(rotations, key=lambda e: e[0])[1])
+        return quat[0]
+
+    def _convert(
+        self, name: str, t: float, received: float, values: tuple[float, ...], out: list[Sample]
+    ) -> None:
+        chosen = self._chosen
+        assert chosen is not None
+        imu = chosen.get(IMU)
+        if imu is None or name not in chosen.values():
+            return
+        # A type on another clock than the IMU's (UNIX time) is re-timed through the receipt.
+        jump = self._offset[name] - self._offset.get(imu, self._offset[name])
+        if abs(jump) > CLOCK_JUMP_S:
+            t += jump
+        kind = next(k for k, n in chosen.items() if n == name)
+        sample = self._sample(kind, t, values)
+        if sample is None:
+            if self.status is not None:
+                self.status.invalid[kind] += 1
+            return
+        self._arrivals += 1
+        out.append((sample[0], kind, self._arrivals, sample[1], received))
+
+    def _sample(
+        self, kind: int, t: float, v: tuple[float, ...]
+    ) -> tuple[float, tuple[float, ...]] | None:
+        """(time, values) in the project's units and frames, or None for an unusable one."""
+        if not all(math.isfinite(x) for x in v[:2]):
+            return None
+        if kind == IMU:
+            if not all(math.isfinite(x) for x in v):
+                return None
+            return t, (v[0], -v[1], -v[2], v[3], -v[4], -v[5])
+        if kind == FLOW:
+            # The sensor's own distance, unless a range finder is streamed (its readings
+            # fill in the height at the flow time, as the reader interpolates them).
+            has_range = HEIGHT in (self._chosen or {})
+            height = math.nan if has_range or not v[2] > 0.0 else float(v[2])
+            return float(flow_time(t, v[4], v[5])), (v[0], v[1], height, v[3])
+        if kind == HEIGHT:
+            return t, v
+        if kind == REFERENCE:
+            return t, self._enu(v)
+        wheels = self._wheels
+        self._wheels = (t, v)
+        speeds = None if wheels is None else wheel_speeds(wheels[0], wheels[1], t, v)
+        return None if speeds is None else (t, speeds)
+
+    def _enu(self, lla: tuple[float, ...]) -> tuple[float, float, float]:
+        """A fix (lat deg, lon deg, alt m) as ENU m about the first fix."""
+        import pymap3d
+
+        if self._origin is None:
+            self._origin = (float(lla[0]), float(lla[1]), float(lla[2]))
+        e, n, u = pymap3d.geodetic2enu(lla[0], lla[1], lla[2], *self._origin)
+        return float(e), float(n), float(u)

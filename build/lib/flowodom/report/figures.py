@@ -1,0 +1,227 @@
+"""The report's figures: the paper's (Figs. 3-15, in its order) and the raw-sensor panels, each
+drawn only when the data allow it, with a caption that names only what it shows. Times are in
+seconds from the log's start."""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .. import plots
+from ..calibration import load_calibration
+from ..config import Config
+from ..evaluate import variants as var
+from ..evaluate.metrics import Evaluation, jump_measure
+from ..log import Log, ReferenceStream
+from ..trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+# The variants drawn in the figures besides the full run (Figs. 6, 7, 10, 11, 12).
+FIGURE_VARIANTS = (
+    "ins-attitude",
+    "wheels",
+    "scale-none",
+    "scale-manual",
+    "scale-online",
+    "scale-batch",
+)
+SCALE_VARIANTS = ("wheels", "scale-none", "scale-manual", "scale-online", "scale-batch")
+# More tracks than this go into small multiples: one overlay of more is unreadable.
+MAX_OVERLAY = 3
+# Figures draw at most this many points per line: a PNG shows no more, and drawing 350k-point
+# lines costs seconds each.
+MAX_POINTS = 5000
+ERROR_CAPTIONS = {
+    "east": ("fig13-east", "Fig. 13: easting error"),
+    "north": ("fig14-north", "Fig. 14: northing error"),
+    "up": ("error-up", "Up error"),
+    "heading": ("fig15-heading", "Figs. 5 and 15: heading error"),
+    "along": ("error-along", "Along-track error"),
+    "cross": ("error-cross", "Cross-track error"),
+}
+
+
+@dataclass(frozen=True)
+class ReportFigure:
+    key: str  # stable id, e.g. "fig6-overhead"
+    caption: str
+    png: bytes
+    section: str = "paper"  # "paper": the paper's figures; "sensors": raw-sensor panels
+
+
+def _png(fig: Figure) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    return buf.getvalue()
+
+
+def _thin(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    step = max(1, len(arrays[0]) // MAX_POINTS)
+    return tuple(a[::step] for a in arrays)
+
+
+def _peaks(t: np.ndarray, j: np.ndarray) -> plots.XY:
+    """Thinned by the maximum of each block, so no jump disappears from the figure."""
+    step = max(1, len(t) // MAX_POINTS)
+    n = len(t) // step * step
+    if step == 1 or n == 0:
+        return t, j
+    return t[:n:step], j[:n].reshape(-1, step).max(axis=1)
+
+
+def _xy(t: Trajectory) -> plots.XY:
+    x, y = _thin(t.position[:, 0], t.position[:, 1])
+    return x, y
+
+
+@dataclass(frozen=True)
+class Against:
+    """What the errors are taken against: its stream, its name in legends ('reference' or
+    'truth') and in captions."""
+
+    stream: ReferenceStream
+    label: str
+    caption: str
+
+
+def _overhead(tracks: dict[str, plots.XY], ref: plots.XY | None, title: str, label: str) -> Figure:
+    if len(tracks) > MAX_OVERLAY:
+        return plots.overhead_grid(tracks, ref, title, label)
+    return plots.overhead(tracks, ref, title, reference_label=label)
+
+
+def paper_figures(
+    traj: Trajectory,
+    ev: Evaluation | None,
+    against: Against | None,
+    runs: list[var.VariantRun],
+    cfg: Config,
+    log: Log,
+) -> list[ReportFigure]:
+    """Every paper figure the data allow, in the paper's order of figure numbers."""
+    out: list[ReportFigure] = []
+    by_name = {r.variant.name: r for r in runs}
+    t0 = log.t_start
+    vs = f" against the {against.caption}" if against is not None else ""
+    label = against.label if against is not None else "reference"
+
+    def add(key: str, caption: str, fig: Figure) -> None:
+        out.append(ReportFigure(key, caption, _png(fig)))
+
+    ref_xy = ref_z = None
+    if against is not None:
+        r = against.stream
+        rt, rx, ry, rz = _thin(r.t - t0, *r.position.T)
+        ref_xy, ref_z = (rx, ry), (rt, rz)
+    if ev is not None and ev.drift.distance is not None:
+        add(
+            "fig3-drift",
+            "Fig. 3: difference between the estimated and the "
+            f"{label}'s changes of distance travelled"
+            + (" and heading" if ev.drift.heading is not None else "")
+            + " over windows of increasing length, with the fitted random-walk rate.",
+            plots.drift(ev.drift),
+        )
+    if ev is not None and ev.errors.ref_yaw is not None:
+        s = ev.errors
+        t, est, ref_yaw = _thin(s.t - t0, s.est_yaw, ev.errors.ref_yaw)
+        add(
+            "fig4-yaw",
+            f"Fig. 4: integrated yaw and the {label}'s.",
+            plots.yaw(t, est, ref_yaw, label),
+        )
+    tracks = {"odometry (integrated attitude)": _xy(traj)}
+    heights = {"odometry (integrated attitude)": _thin(traj.t - t0, traj.position[:, 2])}
+    ins = by_name.get("ins-attitude")
+    if ins is not None:
+        tracks["odometry (reference attitude)"] = _xy(ins.trajectory)
+        heights["odometry (reference attitude)"] = _thin(
+            ins.trajectory.t - t0, ins.trajectory.position[:, 2]
+        )
+    attitude = " with integrated" + (" and with reference attitude" if ins else " attitude")
+    add(
+        "fig6-overhead",
+        f"Fig. 6: overhead view of the odometry{attitude}{vs}; start o, end \u25a0.",
+        plots.overhead(tracks, ref_xy, reference_label=label),
+    )
+    add(
+        "fig7-altitude",
+        f"Fig. 7: altitude of the odometry{attitude}{vs}.",
+        plots.altitude({k: (t, z) for k, (t, z) in heights.items()}, ref_z, label),
+    )
+    if log.reference is not None:
+        ref = log.reference
+        add(
+            "fig8-jumps",
+            "Fig. 8: per-step jumps of the odometry and of the log's reference: the integrated "
+            "solution is smooth where the reference jumps.",
+            plots.jumps(
+                {
+                    "odometry": _peaks(traj.t - t0, jump_measure(traj.t, traj.position)),
+                    "reference": _peaks(ref.t - t0, jump_measure(ref.t, ref.position)),
+                }
+            ),
+        )
+    manual = load_calibration(cfg)
+    if manual is not None and manual.curves:
+        add(
+            "fig9-calibration",
+            "Fig. 9: manual velocity-scale calibration points and the fitted s(h) per class.",
+            plots.calibration(manual.curves),
+        )
+    scale_tracks = {"full": _xy(traj)}
+    scale_tracks.update({n: _xy(by_name[n].trajectory) for n in SCALE_VARIANTS if n in by_name})
+    if len(scale_tracks) > 1:
+        what = ", ".join(n for n in scale_tracks if n != "wheels")
+        wheels = " and wheel odometry" if "wheels" in scale_tracks else ""
+        add(
+            "fig10-scaling",
+            f"Fig. 10: overhead view of the velocity scaling methods ({what}){wheels}{vs}.",
+            _overhead(scale_tracks, ref_xy, "Scaling methods", label),
+        )
+        span = float(np.ptp(traj.position[:, :2], axis=0).max())
+        add(
+            "fig11-scaling-end",
+            "Fig. 11: the same, zoomed in to the end of the run.",
+            plots.overhead(
+                scale_tracks, ref_xy, "Scaling methods (end)", max(0.05 * span, 1.0), label
+            ),
+        )
+    batch = by_name.get("scale-batch")
+    if batch is not None and batch.calibration is not None and batch.calibration.curves:
+        add(
+            "fig12-batch-calibration",
+            "Fig. 12: the points of the batch velocity-scale calibration and the fit.",
+            plots.calibration(batch.calibration.curves, batch.calibration.segments),
+        )
+    if ev is not None:
+        s = ev.errors
+        for name, (key, caption) in ERROR_CAPTIONS.items():
+            if name in s.error:
+                deg = name == "heading"
+                t, e, sig = _thin(s.t - t0, s.error[name], s.sigma[name])
+                add(
+                    key,
+                    f"{caption}{vs} and its predicted 3-sigma bounds.",
+                    plots.error_with_bounds(
+                        t, e, sig, name, "deg" if deg else "m", math.degrees(1.0) if deg else 1.0
+                    ),
+                )
+        nees = ev.metrics["errors"]["nees"]
+        if nees.get("samples"):
+            t, v = _thin(s.t - t0, s.nees)
+            add(
+                "nees",
+                f"NEES{vs} over time with its 95 % bounds: the mean inside its band is a "
+                "consistent covariance, below it too pessimistic, above it too optimistic.",
+                plots.nees(
+                    t, v, nees["dof"], nees["mean"], nees["mean_bounds"], nees["sample_bounds"]
+                ),
+            )
+    return out

@@ -1,0 +1,351 @@
+"""Where dead reckoning starts, and with what: the set-up the batch and streaming paths share.
+
+The parameter vector of the compiled step, the initial pose from `[initial]` (the configuration,
+the first accelerometer samples, or the reference at the start) and the initial state. Both
+`batch.run` and `stream.Odometer` call these with the same start-up window (the first
+`initial.accel_window_s` seconds of IMU samples), so they start from the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import attitude, gaps, saturation, speed, stationary
+from . import parameters as P
+from . import quat as quat_lib
+from . import state as S
+from .calibration import online, scale
+from .calibration.curves import Calibration
+from .errors import ConfigError, InputError
+from .log import Log
+from .merge import log_origins, log_streams, merge_streams, whole_chunks
+from .quat import slerp_at
+from .rotations import matrix_from_quat, quat_from_rpy
+
+Array = NDArray[np.float64]
+Settings = Mapping[str, Mapping[str, Any]]
+
+
+def nominal_imu_rate(cfg: Settings, imu_t: Array) -> float:
+    """The IMU rate the tilt filter is designed for (Hz): `[attitude] imu_rate_hz`, or from
+    the time stamps of the first samples (the start-up window)."""
+    rate = float(cfg["attitude"]["imu_rate_hz"])
+    if rate > 0.0 or not cfg["attitude"]["gravity_tilt"]:
+        return rate
+    if len(imu_t) < 2:
+        raise ConfigError(
+            "attitude.gravity_tilt needs the IMU rate: too few IMU samples in the first "
+            "initial.accel_window_s seconds; set attitude.imu_rate_hz"
+        )
+    return 1.0 / float(np.median(np.diff(imu_t)))
+
+
+def make_params(
+    cfg: Settings, calibration: Calibration | None = None, imu_rate_hz: float = 0.0
+) -> Array:
+    """The parameter vector of `step` from a configuration (and a calibration file's curves);
+    imu_rate_hz is the nominal IMU rate (see `nominal_imu_rate`)."""
+    prm = np.zeros(P.SIZE)
+    prm[P.HOLONOMIC] = 1.0 if cfg["motion"]["model"] == "holonomic" else 0.0
+    prm[P.VERTICAL] = speed.VERTICAL[cfg["motion"]["vertical"]]
+    prm[P.RANGE_VAR] = cfg["flow"]["range_sigma_m"] ** 2
+    roll, pitch, yaw = np.radians(cfg["flow"]["mount_rpy_deg"])
+    r_bs = matrix_from_quat(quat_from_rpy(roll, pitch, yaw))
+    prm[P.R_BS : P.R_BS + 9] = r_bs.ravel()
+    prm[P.LEVER : P.LEVER + 3] = cfg["flow"]["lever_arm_m"]
+    prm[P.FWD : P.FWD + 3] = speed.forward_axis(r_bs)
+    prm[P.MIN_QUALITY] = cfg["flow"]["min_quality"]
+    prm[P.SPEED_VAR] = cfg["noise"]["speed_density"] ** 2
+    noise = cfg["noise"]
+    # A constant offset integrates to an angle of variance sigma^2 t^2; as a Gauss-Markov
+    # error of correlation time tau it is white noise of density^2 2 tau sigma^2 over t >> tau
+    # (the scale error's treatment, docs/calibration.md).
+    offset_var = 2.0 * noise["gyro_offset_correlation_s"] * noise["gyro_offset_sigma"] ** 2
+    prm[P.GYRO_VAR] = noise["gyro_density"] ** 2 + offset_var
+    fl = cfg["flow"]
+    prm[P.ANGULAR] = 1.0 if fl["kind"] == "angular" else 0.0
+    prm[P.ANG_SCALE] = fl["angular_scale"]
+    prm[P.ANG_GYRO] = 1.0 if fl["gyro_compensation"] else 0.0
+    if fl["height_source"] == "fixed":
+        if not fl["fixed_height_m"] > 0.0:
+            raise ConfigError("flow.height_source = 'fixed' needs flow.fixed_height_m > 0")
+        prm[P.FIXED_HEIGHT] = fl["fixed_height_m"]
+    prm[P.MIN_HEIGHT] = fl["min_height_m"]
+    slip = calibration.wheels.slip if calibration and calibration.wheels else math.nan
+    speed.fill_params(prm, cfg, slip)
+    scale.fill_params(prm, cfg, calibration)
+    online.fill_params(prm, cfg)
+    attitude.fill_params(prm, cfg, imu_rate_hz)
+    stationary.fill_params(prm, cfg)
+    gaps.fill_params(prm, cfg)
+    saturation.fill_params(prm, cfg)
+    return prm
+
+
+@dataclass(frozen=True)
+class InitialPose:
+    """Where dead reckoning starts: position (ENU m), attitude qw qx qy qz, covariance 6x6."""
+
+    position: Array
+    quat: Array
+    cov: Array
+
+
+@dataclass(frozen=True)
+class StartInputs:
+    """What the start may be known from, besides the configuration: the start-up window's IMU
+    samples (accelerometer m/s^2 and gyro rad/s, (N, 3) each, IMU frame), the reference's
+    position (ENU m) and attitude (qw qx qy qz) at the start, the IMU's own orientation there
+    (qw qx qy qz, and its roll, pitch, yaw 1-sigma in rad, NaN where unknown), and the heading
+    of the reference's course (rad, ENU yaw) with its 1-sigma (rad), and what the online
+    calibration learned before the start (a state vector, `learned_before`). Each may be
+    missing."""
+
+    accel: Array | None = None
+    gyro: Array | None = None
+    position: Array | None = None
+    quat: Array | None = None
+    imu_quat: Array | None = None
+    imu_sigma: Array | None = None
+    track: tuple[float, float] | None = None
+    learned: Array | None = None
+
+
+def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
+    """Resolve `[initial]` (see its keys) from the configuration and `start`."""
+    ini = cfg["initial"]
+    mode = ini["attitude"]
+    roll, pitch, yaw = np.radians(ini["rpy_deg"])
+    syaw = math.radians(ini["sigma_yaw_deg"])
+    ref = cfg["reference"]
+    from_ref_att = mode == "reference" or (mode == "auto" and start.quat is not None)
+    if from_ref_att:
+        if start.quat is None:
+            raise InputError("[initial] attitude", "'reference' needs a reference with qw..qz")
+        quat = np.asarray(start.quat, dtype=np.float64)
+        quat = quat / np.linalg.norm(quat)
+        syaw = max(syaw, math.radians(ref["sigma_yaw_deg"]))
+    elif mode == "config":
+        quat = quat_from_rpy(roll, pitch, yaw)
+    elif mode == "imu":
+        if start.imu_quat is None:
+            raise InputError(
+                "[initial] attitude",
+                "'imu' needs the IMU's own orientation (sensor_msgs/Imu orientation, "
+                "vehicle_attitude, ATTITUDE): this log has none",
+            )
+        # The IMU frame's orientation; the body's is that times the mounting's inverse.
+        q_bi = quat_from_rpy(*np.radians(cfg["imu"]["mount_rpy_deg"]))
+        quat = quat_lib.mul(np.asarray(start.imu_quat, dtype=np.float64), quat_lib.conj(q_bi))[0]
+        quat = quat / np.linalg.norm(quat)
+        if start.imu_sigma is not None and math.isfinite(start.imu_sigma[2]):
+            syaw = max(syaw, float(start.imu_sigma[2]))
+    else:
+        if start.accel is None or len(start.accel) == 0:
+            raise InputError("[initial] attitude", "needs accelerometer samples for the tilt")
+        accel = np.atleast_2d(start.accel)
+        gyro = np.zeros_like(accel) if start.gyro is None else start.gyro
+        # In the body frame, as the compiled step sees every sample (`attitude.imu_to_body`).
+        roll, pitch = attitude.tilt_from_accel(attitude.body_accel(cfg, gyro, accel))
+        if mode == "track":
+            if start.track is None:
+                raise InputError(
+                    "[initial] attitude",
+                    "'track' needs a reference that moves initial.track_m along its course",
+                )
+            yaw, sigma = start.track
+            syaw = max(syaw, sigma)
+        quat = quat_from_rpy(roll, pitch, yaw)
+    pmode = ini["position"]
+    from_ref_pos = pmode == "reference" or (pmode == "auto" and start.position is not None)
+    if from_ref_pos:
+        if start.position is None:
+            raise InputError("[initial] position", "'reference' needs a reference stream")
+        position = np.asarray(start.position, dtype=np.float64)
+    else:
+        position = np.asarray(ini["xyz_m"], dtype=np.float64)
+    # Starting on the reference inherits its noise: a fix's error stays in every later pose.
+    sxy = sz = ini["sigma_xyz_m"]
+    if from_ref_pos:
+        sxy, sz = max(sxy, ref["sigma_xy_m"]), max(sz, ref["sigma_z_m"])
+    cov = np.diag([sxy**2, sxy**2, sz**2, 0.0, 0.0, syaw**2])
+    cov[3, 3] = cov[4, 4] = math.radians(ini["sigma_tilt_deg"]) ** 2
+    return InitialPose(position, quat, cov)
+
+
+def track_heading(
+    t: Array, pos: Array, t0: float, metres: float, sigma_xy: float, before: bool = False
+) -> tuple[float, float] | None:
+    """The heading (rad, ENU yaw) of a reference's course over its first `metres` from t0 (s)
+    (or its last `metres` before t0), and its 1-sigma (rad): the straight line through the
+    positions (m, (N, 3)) by least squares, pointing the way travelled; its angle's sigma
+    from the positions' scatter across it (at least sigma_xy) over the line's length. None
+    when the course is shorter."""
+    sel = t <= t0 if before else t >= t0
+    tt, p = t[sel], pos[sel, :2]
+    if before:
+        tt, p = tt[::-1], p[::-1]
+    if len(p) < 3:
+        return None
+    gone = np.linalg.norm(p - p[0], axis=1)
+    reach = np.flatnonzero(gone >= metres)
+    if not reach.size:
+        return None
+    seg = p[: reach[0] + 1]
+    c = seg - seg.mean(axis=0)
+    _, sv, vt = np.linalg.svd(c, full_matrices=False)
+    d = vt[0] * (1.0 if np.dot(vt[0], seg[-1] - seg[0]) >= 0.0 else -1.0)
+    if before:
+        d = -d  # the course led up to t0
+    n = len(seg)
+    across = float(sv[1] / math.sqrt(max(n - 2, 1))) if len(sv) > 1 else 0.0
+    length = float(np.linalg.norm(seg[-1] - seg[0]))
+    sigma = max(across, sigma_xy) * math.sqrt(12.0 / n) / max(length, 1e-9)
+    return math.atan2(d[1], d[0]), sigma
+
+
+def start_inputs(cfg: Settings, log: Log) -> StartInputs:
+    """Everything `initial_pose` may start a log from (at its first sample)."""
+    t0 = log.t_start
+    window = start_window(cfg, log.imu.t)
+    position, quat = reference_at(log, t0)
+    imu_quat = imu_sigma = None
+    o = log.orientation
+    if o is not None and o.t[0] <= t0 + cfg["initial"]["accel_window_s"]:
+        k = int(np.clip(np.searchsorted(o.t, t0), 0, len(o.t) - 1))
+        imu_quat, imu_sigma = o.quat[k], o.sigma[k]
+    track = None
+    ref = log.reference
+    if ref is not None and cfg["initial"]["attitude"] == "track":
+        before = math.isfinite(cfg["initial"]["time_s"])
+        metres = cfg["initial"]["track_m"]
+        track = track_heading(
+            ref.t, ref.position, t0, metres, cfg["reference"]["sigma_xy_m"], before
+        )
+    return StartInputs(
+        log.imu.accel[window], log.imu.gyro[window], position, quat, imu_quat, imu_sigma, track
+    )
+
+
+MOUNT_WARN_DEG = 30.0  # no vehicle starts tilted this far: the IMU's axes are not the body's
+
+
+def start_warnings(cfg: Settings, start: StartInputs) -> tuple[str, ...]:
+    """What the start-up window says is wrong with the configuration: gravity far from the
+    body's up means the IMU's mounting ([imu] mount_rpy_deg) is missing or wrong."""
+    if start.accel is None or len(start.accel) == 0:
+        return ()
+    gyro = np.zeros_like(start.accel) if start.gyro is None else start.gyro
+    g = attitude.body_accel(cfg, gyro, start.accel).mean(axis=0)
+    norm = float(np.linalg.norm(g))
+    if not norm > 0.0:
+        return ()
+    off = math.degrees(math.acos(float(np.clip(g[2] / norm, -1.0, 1.0))))
+    if off <= MOUNT_WARN_DEG:
+        return ()
+    axis = "xyz"[int(np.argmax(np.abs(g)))]
+    sign = "+" if g["xyz".index(axis)] > 0 else "-"
+    return (
+        f"at the start the accelerometer reads gravity {off:.0f} deg from the body's up "
+        f"(along its {sign}{axis}): the IMU's axes are not the body's; set [imu] "
+        "mount_rpy_deg (`flowodom check-axes --imu LOG` finds it) or the bag's static "
+        "transform ([frames] static)",
+    )
+
+
+def initial_state(pose: InitialPose, learned: Array | None = None) -> Array:
+    """The state vector at the start (`state` layout), with what the online calibration
+    `learned` before it (`learned_before`) when given."""
+    st = np.zeros(S.SIZE)
+    if learned is not None:
+        online.carry(learned, st)
+    st[S.ONLINE_T_DISP] = np.nan
+    st[S.Q : S.Q + 4] = pose.quat
+    st[S.QG : S.QG + 4] = pose.quat
+    st[S.STAT_T0] = np.nan
+    st[S.COND_T0] = np.nan
+    st[S.POS : S.POS + 3] = pose.position
+    st[S.COV : S.COV + 36] = pose.cov.ravel()
+    # Until the first flow sample, speed noise acts along the initial heading.
+    r = matrix_from_quat(pose.quat)
+    st[S.AXES : S.AXES + 3] = r[:, 0]
+    st[S.AXES + 3 : S.AXES + 6] = r[:, 1]
+    st[S.T_COV] = np.nan
+    st[S.HEIGHT] = np.nan
+    st[S.QUALITY] = np.nan
+    st[S.ANG_H] = np.nan
+    st[S.RATE_LP] = np.nan
+    st[S.GROUND_Z] = np.nan
+    st[S.UNIT_T0] = np.nan
+    st[S.Z_VAR0] = pose.cov[2, 2]
+    return st
+
+
+def needs_reference(log: Log, cfg: Settings) -> None:
+    """InputError when the online calibration learns against a reference the log lacks."""
+    if log.reference is None and online.uses_reference(cfg):
+        raise InputError(
+            log.source,
+            "[online] source = 'reference' needs a reference stream (motion capture, GPS) "
+            "to learn the scale against: this log has none",
+        )
+
+
+def feeds_reference(cfg: Settings) -> bool:
+    """Whether the run is fed the reference's positions: the online calibration learns
+    against it, and not only before initial.time_s (`learned_before`: after it the reference
+    is what the run is scored against, the GPS that went out)."""
+    return online.uses_reference(cfg) and not math.isfinite(cfg["initial"]["time_s"])
+
+
+def learned_before(
+    cfg: Settings, log: Log, calibration: Calibration | None
+) -> tuple[Array | None, online.Windows]:
+    """With `initial.time_s` and `[online] source = reference`: what the online calibration
+    learned over the log before the start (the GPS before its outage), run from the log's
+    beginning through the same compiled step (its pose there is not kept), as a state vector
+    for `initial_state`, and that stretch's window verdicts; else None and no windows. `log`
+    is the whole log (not yet `Log.after` the start)."""
+    t0 = cfg["initial"]["time_s"]
+    if not math.isfinite(t0) or not online.uses_reference(cfg):
+        return None, online.empty_windows()
+    early = log.before(t0)
+    needs_reference(early, cfg)
+    # Any start will do: a window's point is made of distances, which no heading changes.
+    ini = {"time_s": math.nan, "attitude": "auto", "position": "auto"}
+    pre = {
+        **cfg,
+        "initial": {**cfg["initial"], **ini},
+        "speed": {**cfg["speed"], "scale": "online"},
+        "reference": {**cfg["reference"], "use_attitude": False},
+    }
+    window = start_window(pre, early.imu.t)
+    st = initial_state(initial_pose(pre, start_inputs(pre, early)))
+    prm = make_params(pre, calibration, nominal_imu_rate(pre, early.imu.t[window]))
+    chunks = whole_chunks(*log_streams(early, True))
+    windows = merge_streams(
+        chunks, log_origins(early), st, prm, cfg["online"]["window_s"], lambda rows: None
+    )
+    return st, windows
+
+
+def reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:
+    """The log's reference position (ENU m) and attitude (qw qx qy qz, slerped) at time t (s),
+    each None when the log has none."""
+    ref = log.reference
+    if ref is None:
+        return None, None
+    pos = np.array([np.interp(t, ref.t, ref.position[:, i]) for i in range(3)])
+    quat = None if ref.quat is None else slerp_at(ref.t, ref.quat, t)
+    return pos, quat
+
+
+def start_window(cfg: Settings, imu_t: Array) -> NDArray[np.bool_]:
+    """Which IMU samples (times s) are in the start-up window: the first accel_window_s s."""
+    return np.asarray(imu_t <= imu_t[0] + cfg["initial"]["accel_window_s"])

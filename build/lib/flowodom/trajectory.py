@@ -1,0 +1,108 @@
+"""`Trajectory`: the estimator's output, one row per flow sample (files: `io.trajfile`).
+
+Columns: t (s), x y z (ENU m), qw qx qy qz (body to world), roll pitch yaw (rad, ZYX),
+speed (m/s, signed), then the 21 upper-triangle entries `cov_<a>_<b>` of the covariance over
+(x, y, z, roll, pitch, yaw) in m^2, m rad and rad^2, then per-sample extras: height (m, the
+range along the optical axis), quality, stationary (0/1), bias_gx..gz (rad/s), scale,
+scale_std and scale_source (0 none, 1 manual curve, 2 online, 3 batch, 4 scale 1 for want of
+any calibration, 5 wheels as the speed source).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
+
+Array = NDArray[np.float64]
+
+STATE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw")
+COV_PAIRS = tuple((i, j) for i in range(6) for j in range(i, 6))
+COV_COLUMNS = tuple(f"cov_{STATE_NAMES[i]}_{STATE_NAMES[j]}" for i, j in COV_PAIRS)
+# FULL_FROM_PAIRS[6 * i + j] is the upper-triangle entry holding covariance element (i, j).
+FULL_FROM_PAIRS = np.array(
+    [COV_PAIRS.index((min(i, j), max(i, j))) for i in range(6) for j in range(6)]
+)
+POSE_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "roll", "pitch", "yaw", "speed")
+
+
+@dataclass
+class Trajectory:
+    """Poses over time with their 6x6 covariance (order x, y, z, roll, pitch, yaw)."""
+
+    t: Array
+    position: Array  # (N, 3) ENU m
+    quat_wxyz: Array  # (N, 4) qw qx qy qz, body to world
+    rpy: Array  # (N, 3) rad
+    speed: Array  # (N,) m/s
+    cov_upper: Array  # (N, 21) upper-triangle covariance entries in COV_COLUMNS order
+    extra: dict[str, Array] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def cov(self) -> Array:
+        """(N, 6, 6) covariance over x, y, z (m), roll, pitch, yaw (rad)."""
+        return cov_from_pairs(self.cov_upper)
+
+    def cov_entry(self, a: str, b: str) -> Array:
+        """One covariance entry over time, e.g. cov_entry("x", "yaw") (m rad)."""
+        i, j = sorted((STATE_NAMES.index(a), STATE_NAMES.index(b)))
+        return self.cov_upper[:, COV_PAIRS.index((i, j))]
+
+    @property
+    def yaw(self) -> Array:
+        return self.rpy[:, 2]
+
+    @property
+    def rotation(self) -> Rotation:
+        """The attitudes as one scipy Rotation (body to world)."""
+        from scipy.spatial.transform import Rotation
+
+        return Rotation.from_quat(self.quat_wxyz, scalar_first=True)
+
+    def columns(self) -> dict[str, Array]:
+        cols: dict[str, Array] = {"t": self.t}
+        for i, n in enumerate("xyz"):
+            cols[n] = self.position[:, i]
+        for i, n in enumerate(("qw", "qx", "qy", "qz")):
+            cols[n] = self.quat_wxyz[:, i]
+        for i, n in enumerate(("roll", "pitch", "yaw")):
+            cols[n] = self.rpy[:, i]
+        cols["speed"] = self.speed
+        for m, name in enumerate(COV_COLUMNS):
+            cols[name] = self.cov_upper[:, m]
+        # An extra the sources never provided (e.g. quality from a sensor without one) is all
+        # NaN: leave it out rather than write NaN.
+        cols.update({k: v for k, v in self.extra.items() if len(v) == 0 or not np.isnan(v).all()})
+        return cols
+
+    @classmethod
+    def from_columns(cls, cols: Mapping[str, Array], source: str = "<memory>") -> Trajectory:
+        missing = [c for c in (*POSE_COLUMNS, *COV_COLUMNS) if c not in cols]
+        if missing:
+            raise InputError(source, f"not a flowodom trajectory: missing {', '.join(missing[:4])}")
+        known = set(POSE_COLUMNS) | set(COV_COLUMNS)
+        return cls(
+            t=np.asarray(cols["t"], dtype=np.float64),
+            position=np.column_stack([cols[c] for c in "xyz"]),
+            quat_wxyz=np.column_stack([cols[c] for c in ("qw", "qx", "qy", "qz")]),
+            rpy=np.column_stack([cols[c] for c in ("roll", "pitch", "yaw")]),
+            speed=np.asarray(cols["speed"], dtype=np.float64),
+            cov_upper=np.column_stack([cols[c] for c in COV_COLUMNS]),
+            extra={k: np.asarray(v) for k, v in cols.items() if k not in known},
+        )
+
+
+def cov_from_pairs(pairs: Array) -> Array:
+    """(N, 6, 6) symmetric covariances from (N, 21) upper-triangle entries in COV_COLUMNS order."""
+    return np.take(pairs, FULL_FROM_PAIRS, axis=1).reshape(-1, 6, 6)  # take: 8x fancy indexing
