@@ -158,3 +158,53 @@ def test_starting_on_the_reference_inherits_its_noise() -> None:
     np.testing.assert_allclose(traj.position[0], [3.0, 4.0, 1.0], atol=1e-9)
     assert traj.cov_entry("x", "x")[0] == pytest.approx(0.09, rel=1e-3)
     assert traj.cov_entry("z", "z")[0] == pytest.approx(0.25, rel=1e-6)
+
+
+def _interval_log(integration: str, holonomic: bool = False) -> tuple[Log, np.ndarray]:
+    """A straight run at a speed that varies, its flow samples the mean speed since the previous
+    sample (a PMW3901's counts over time) at 100 Hz with a fifth of the samples missing, as on
+    the Crazyflie logs; and s(t), the distance travelled by time t (m)."""
+    rng = np.random.default_rng(11)
+    ti = np.arange(0.0, 30.0, 0.005)
+    imu = ImuStream(ti, np.zeros((len(ti), 3)), np.tile([0.0, 0.0, 9.80665], (len(ti), 1)))
+    grid = np.arange(0.013, 29.9, 0.01)
+    tf = grid[rng.random(len(grid)) > 0.2]
+
+    def dist(t: np.ndarray) -> np.ndarray:
+        return 0.5 * t - 0.2 * np.cos(t) + 0.05 * np.sin(3.0 * t)
+
+    mean = np.diff(dist(tf)) / np.diff(tf)
+    v = np.column_stack([mean, np.zeros(len(mean))])
+    flow = FlowStream(tf[1:], v, np.full(len(mean), 0.4), np.full(len(mean), np.nan))
+    meta = {
+        # A still IMU would read as parked and clamp the speed: the speed is the flow's alone.
+        "speed": {"scale": "none", "clamp_when_stationary": False},
+        "flow": {"integration": integration},
+        "motion": {"model": "holonomic" if holonomic else "nonholonomic"},
+        "initial": {"attitude": "config", "rpy_deg": [0.0, 0.0, 0.0]},
+    }
+    return Log(imu, flow, meta=meta).validate(), dist(tf)
+
+
+@pytest.mark.parametrize("holonomic", [False, True])
+def test_interval_samples_integrate_over_their_own_interval(holonomic: bool) -> None:
+    """[flow] integration = interval: the run ends where the vehicle went (s(t) exactly, a
+    straight line) though the intervals are uneven; the trapezoid rule ends where the sum of
+    (v[k-1] + v[k]) / 2 dt[k], computed here, says; the Odometer gives the batch's numbers."""
+    log, s = _interval_log("interval", holonomic)
+    traj = run(log, build_config(log.meta)).trajectory
+    np.testing.assert_allclose(traj.position[:, 0] - traj.position[0, 0], s[1:] - s[1], atol=1e-9)
+    v, dt = log.flow.v[:, 0], np.diff(log.flow.t)
+    trap_log, _ = _interval_log("trapezoid", holonomic)
+    trap = run(trap_log, build_config(trap_log.meta)).trajectory
+    expected = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)])
+    np.testing.assert_allclose(trap.position[:, 0] - trap.position[0, 0], expected, atol=1e-9)
+    # The uneven intervals are what the rule changes: millimetres over the 30 s run here.
+    assert np.max(np.abs(expected - (s[1:] - s[1]))) > 2e-3
+    odo = Odometer(build_config(log.meta), history=None)
+    feed(odo, log)
+    streamed = odo.trajectory()
+    np.testing.assert_allclose(streamed.position, traj.position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(streamed.cov_upper, traj.cov_upper, rtol=0, atol=1e-12)
+    # Along the track the variance grows by the speed noise over each interval, never less.
+    assert np.all(np.isfinite(traj.cov_upper)) and np.all(np.diff(traj.cov_upper[:, 0]) >= 0.0)

@@ -149,11 +149,19 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
         speed.along_axis_velocity(prm, st)
     hold = st[S.GAP_HOLD] > 0.0
     online.on_motion(st, prm, t, st[vw] * s, st[vw + 1] * s, hold)
+    interval = prm[P.FLOW_INTERVAL] > 0.0
     if hold:
         # A split: the position is held, so its error has no part along the old velocity.
         for i in range(3):
             st[S.VEL + i] = 0.0
         st[S.GAP_HOLD] = 0.0
+    elif interval:
+        # The sample is the motion since the previous one: position and covariance move
+        # over that interval by this sample's velocity and axes, not the previous one's.
+        for i in range(3):
+            st[S.VEL + i] = st[vw + i]
+            st[S.AXES + i] = st[r + 3 * i]
+            st[S.AXES + 3 + i] = st[r + 3 * i + 1]
     grow_covariance(st, prm, t)
     st[S.T_COV] = t
     st[S.STAT_HELD] = st[S.STATIONARY]

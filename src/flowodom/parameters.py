@@ -18,6 +18,8 @@ R_BS = _p.field("R_BS", 9)  # rotation sensor->body, row-major 3x3
 LEVER = _p.field("LEVER", 3)  # sensor lever arm in the body frame (m)
 FWD = _p.field("FWD", 3)  # body-frame direction of the sensor axis nearest to forward
 MIN_QUALITY = _p.field("MIN_QUALITY")
+# 1: a flow sample is the mean since the previous one (counts), integrated over that interval
+FLOW_INTERVAL = _p.field("FLOW_INTERVAL")
 SPEED_VAR = _p.field("SPEED_VAR")  # speed noise density squared (m^2/s^2 per Hz)
 GYRO_VAR = _p.field("GYRO_VAR")  # gyro noise density squared (rad^2/s^2 per Hz)
 # [flow] kind = angular (speed.py).

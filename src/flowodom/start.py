@@ -70,6 +70,7 @@ def make_params(
     prm[P.GYRO_VAR] = noise["gyro_density"] ** 2 + offset_var
     fl = cfg["flow"]
     prm[P.ANGULAR] = 1.0 if fl["kind"] == "angular" else 0.0
+    prm[P.FLOW_INTERVAL] = 1.0 if fl["integration"] == "interval" else 0.0
     prm[P.ANG_SCALE] = fl["angular_scale"]
     prm[P.ANG_GYRO] = 1.0 if fl["gyro_compensation"] else 0.0
     if fl["height_source"] == "fixed":

@@ -87,6 +87,14 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 "sensor position in the body frame (m); its rotational velocity is removed",
                 domain="[-100, 100]",
             ),
+            "integration": Key(
+                "trapezoid",
+                "trapezoid: a sample is the velocity at its time, integrated by the trapezoid "
+                "rule between samples (eq. 4); interval: a sample is the mean over the time "
+                "since the previous one (motion counts the sensor accumulated, a PMW3901's), "
+                "integrated over that interval alone",
+                ("trapezoid", "interval"),
+            ),
             "min_quality": Key(
                 -math.inf,
                 "flow samples with quality below this are dropped as tracking failures",
@@ -435,6 +443,14 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 3.0,
                 "kernel-weighted count of local points needed, else the fallback is used",
                 domain="[0, 1e6]",
+            ),
+            "integration": Key(
+                "trapezoid",
+                "trapezoid: a sample is the velocity at its time, integrated by the trapezoid "
+                "rule between samples (eq. 4); interval: a sample is the mean over the time "
+                "since the previous one (motion counts the sensor accumulated, a PMW3901's), "
+                "integrated over that interval alone",
+                ("trapezoid", "interval"),
             ),
             "min_quality": Key(
                 -math.inf,

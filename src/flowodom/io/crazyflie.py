@@ -77,6 +77,10 @@ def crazyflie_meta() -> dict[str, Any]:
         "motion": {"model": "holonomic", "vertical": "range"},
         "flow": {
             "kind": "angular",
+            # Each estFlow record holds the counts since the previous one; a fifth of the
+            # records are missing (the deck enqueues a read only with its motion bit set), so
+            # the intervals are uneven and the trapezoid would smear a record over the next.
+            "integration": "interval",
             "mount_rpy_deg": list(FLOWDECK_MOUNT_RPY_DEG),
             "height_source": "range",
             # The PMW3901 does not focus closer than about 80 mm (sitting on the floor).
@@ -84,12 +88,13 @@ def crazyflie_meta() -> dict[str, Any]:
             # The VL53L1x time of flight: +-20 mm typical ranging error indoors.
             "range_sigma_m": 0.02,
         },
-        # Measured on the 14 shared flights against motion capture. The heading drifts 0.01 to
-        # 0.30 deg/s (rms 0.17 deg/s, the same sign on 13 of 14): the BMI088's turn-on offset,
-        # which no stop before take-off lets the estimator average away. With it, this speed
-        # density gives a median mean NEES of 2.6 (chi-square dof 3: 3), east, north and up
-        # inside 3 sigma 100 % of the time on the median flight (83 % on the worst).
-        "noise": {"speed_density": 0.03, "gyro_offset_sigma": 2.9e-3},
+        # Measured on the 14 shared flights against motion capture (benchmarks/real.py, each
+        # flight calibrated on the other 13): the heading drifts 0.01 to 0.30 deg/s, the
+        # BMI088's turn-on offset, which no stop before take-off lets the estimator average
+        # away. These give a median mean NEES of 3.2 (chi-square dof 3: 3), east, north and up
+        # inside 3 sigma 100 % of the time on the median flight (94 % on the worst), and a
+        # median 3 sigma of 4.9-5.0 median errors east and north (a Gaussian's: 4.4).
+        "noise": {"speed_density": 0.02, "gyro_offset_sigma": 2.0e-3},
         # A multirotor's accelerometer senses thrust, not gravity: it reads about level at any
         # tilt, so it must not correct roll and pitch.
         "attitude": {"gravity_tilt": False},
@@ -105,6 +110,7 @@ META_WHY = {
     "motion.vertical": "a flyer's altitude is the time-of-flight range over the floor",
     "flow.kind": "the PMW3901 reports image motion (counts -> rad/s)",
     "flow.mount_rpy_deg": "the Flow deck's sensor axes (found by check-axes on real flights)",
+    "flow.integration": "each estFlow record holds the motion counts since the previous one",
     "flow.height_source": "the VL53L1x time-of-flight range along the optical axis",
     "flow.min_height_m": "the PMW3901 cannot focus closer than about 8 cm",
     "flow.range_sigma_m": "the VL53L1x's typical ranging error",
