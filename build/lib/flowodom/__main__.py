@@ -1,5 +1,0 @@
-"""`python -m flowodom` is the `flowodom` command."""
-
-from .cli import entry
-
-entry()
