@@ -172,6 +172,10 @@ def test_real_log_run_as_read_travels_the_true_distance(name: str) -> None:
     m = evaluate(run(log, cfg).trajectory, ref, cfg).metrics
     assert m["path_length_m"] > 20.0
     assert abs(m["distance_error_percent"]) < 3.0, m["distance_error_percent"]
+    both = m["distance_compared_m"]
+    assert 100.0 * (both["estimate"] / both["reference"] - 1.0) == pytest.approx(
+        m["distance_error_percent"], rel=1e-9
+    )
     assert m["final_error_percent_of_distance"] < 3.0, m["final_error_percent_of_distance"]
     with pytest.warns(FlowodomWarning, match="no calibration"):
         plain = run(log, sets=["speed.scale=online", "speed.calibration=''"]).trajectory

@@ -208,3 +208,28 @@ def test_interval_samples_integrate_over_their_own_interval(holonomic: bool) -> 
     np.testing.assert_allclose(streamed.cov_upper, traj.cov_upper, rtol=0, atol=1e-12)
     # Along the track the variance grows by the speed noise over each interval, never less.
     assert np.all(np.isfinite(traj.cov_upper)) and np.all(np.diff(traj.cov_upper[:, 0]) >= 0.0)
+
+
+def test_interval_first_sample_grows_no_covariance_along_its_velocity() -> None:
+    """The first flow sample has no interval: with the IMU running 5 s before it, its pose's
+    covariance is the trapezoid run's (nothing moved along its 2 m/s, nothing grew)."""
+    rng = np.random.default_rng(0)
+    ti = np.arange(0.0, 8.0, 0.005)
+    # A noisy IMU, so that the vehicle is not parked (a parked one holds the covariance).
+    gyro = rng.normal(0.0, 0.01, (len(ti), 3))
+    accel = np.tile([0.0, 0.0, 9.80665], (len(ti), 1)) + rng.normal(0.0, 0.05, (len(ti), 3))
+    imu = ImuStream(ti, gyro, accel)
+    tf = np.arange(5.0, 8.0, 0.01)
+    flow = FlowStream(
+        tf, np.tile([2.0, 0.0], (len(tf), 1)), np.full(len(tf), 0.4), np.full(len(tf), np.nan)
+    )
+    first = {}
+    for integration in ("trapezoid", "interval"):
+        meta = {
+            "speed": {"scale": "none"},
+            "flow": {"integration": integration},
+            "initial": {"attitude": "config", "rpy_deg": [0.0, 0.0, 0.0]},
+        }
+        log = Log(imu, flow, meta=meta).validate()
+        first[integration] = run(log, build_config(meta)).trajectory.cov_upper[0]
+    np.testing.assert_allclose(first["interval"], first["trapezoid"], rtol=1e-12, atol=1e-15)

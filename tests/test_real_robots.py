@@ -188,3 +188,26 @@ def test_the_imu_rotation_is_in_the_initial_tilt() -> None:
     log = Log(imu, flow).validate()
     tr = run(log, sets=["imu.mount_rpy_deg=[90, 0, 0]", "speed.scale=none"]).trajectory
     np.testing.assert_allclose(tr.rpy[:, :2], 0.0, atol=1e-12)
+
+
+@pytest.mark.skipif(not REAL, reason="FLOWODOM_REAL_DATA not set")
+@pytest.mark.parametrize("integration", ["interval", "trapezoid"])
+def test_online_reference_windows_follow_the_flow_integration(integration: str) -> None:
+    """Learning against the motion capture while flying (`[online] source = reference`), the
+    windows' median scale is the one `calibrate reference` measures on the same flight, under
+    either `[flow] integration` (they integrate the flow as the position is integrated)."""
+    from flowodom.calibration.reference import reference_windows
+    from flowodom.io import read_log
+
+    path = Path(str(REAL)) / "crazyflie-flowdeck" / "0422-log00"
+    if not path.exists():
+        pytest.skip("Crazyflie flight missing")
+    log = read_log(path)
+    sets = ["speed.scale=online", "online.source=reference", "speed.calibration=''"]
+    res = run(log, sets=[*sets, f"flow.integration={integration}"])
+    online = res.windows
+    assert online.accepted.sum() >= 8
+    learned = float(np.median(online.column("scale")[online.accepted]))
+    ref = reference_windows(log, res.config)
+    measured = float(np.median(ref.column("scale")[ref.accepted]))
+    assert learned == pytest.approx(measured, abs=0.02)

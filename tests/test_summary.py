@@ -73,3 +73,7 @@ def test_verdict_names_the_accuracy_consistency_and_every_warning() -> None:
     assert verdict(None, "nothing", None) == [
         "No reference or truth: the accuracy and the covariance cannot be judged."
     ]
+    # The lengths printed are the ones the percentage compares, when the metrics have them.
+    m["distance_compared_m"] = {"estimate": 701.2, "reference": 697.6}
+    both = verdict(m, "x", [])[0]
+    assert "701.2 m against 697.6 m (+0.514 %)" in both and "703.4" not in both

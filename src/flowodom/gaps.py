@@ -3,7 +3,8 @@ the covariance by what was not measured.
 
 A stream's silence longer than `max_imu_s` / `max_flow_s` (between its consecutive samples; for
 flow, between usable samples) is a gap. The estimator extrapolates over it (the attitude at the
-rate held, the position along the velocity interpolated by the trapezoid rule) and its
+rate held, the position along the velocity interpolated by the trapezoid rule, or at the velocity
+after it with `[flow] integration = interval`) and its
 covariance grows besides the noise it always integrates, by what the missing stream would have
 measured, modelled as an unknown constant departure over the gap of length T:
 

@@ -155,9 +155,10 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
         for i in range(3):
             st[S.VEL + i] = 0.0
         st[S.GAP_HOLD] = 0.0
-    elif interval:
+    elif interval and st[S.HAS_FLOW] > 0.0:
         # The sample is the motion since the previous one: position and covariance move
-        # over that interval by this sample's velocity and axes, not the previous one's.
+        # over that interval by this sample's velocity and axes, not the previous one's
+        # (the first sample has no interval: nothing moved, nothing grows along it).
         for i in range(3):
             st[S.VEL + i] = st[vw + i]
             st[S.AXES + i] = st[r + 3 * i]

@@ -316,7 +316,8 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
             "calibration": Key(
                 "",
                 "calibration file (TOML, from `flowodom calibrate`; relative to the working "
-                "directory); empty: none",
+                "directory), or flowodom:NAME, one shipped with flowodom (flowodom:crazyflie-"
+                "flowdeck, the Crazyflie reader's); empty: none",
             ),
             "condition": Key(
                 "day", "which of the calibration file's curves applies (day, night, ...)"
@@ -443,14 +444,6 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 3.0,
                 "kernel-weighted count of local points needed, else the fallback is used",
                 domain="[0, 1e6]",
-            ),
-            "integration": Key(
-                "trapezoid",
-                "trapezoid: a sample is the velocity at its time, integrated by the trapezoid "
-                "rule between samples (eq. 4); interval: a sample is the mean over the time "
-                "since the previous one (motion counts the sensor accumulated, a PMW3901's), "
-                "integrated over that interval alone",
-                ("trapezoid", "interval"),
             ),
             "min_quality": Key(
                 -math.inf,

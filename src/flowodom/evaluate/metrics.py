@@ -334,6 +334,8 @@ def evaluate(
         "distance_error_percent": 100.0 * float(d_est - d_ref) / float(d_ref)
         if d_ref > 0
         else None,
+        # The two lengths the distance error compares (both paths smoothed over w_cmp).
+        "distance_compared_m": {"estimate": float(d_est), "reference": float(d_ref)},
         "ate": ate(a),
         "rpe": rpe(a, ev["rpe_delta_s"], ev["rpe_delta_m"], s_ref),
         "errors": error_summary(errs, ev["nees_skip_s"]),

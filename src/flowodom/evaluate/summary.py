@@ -136,9 +136,15 @@ def verdict(m: Metrics | None, against: str, warnings: Sequence[str] | None = No
         out.append("No reference or truth: the accuracy and the covariance cannot be judged.")
     else:
         dist = m["distance_error_percent"]
+        # The lengths the percentage compares, not the path lengths (each smoothed over its
+        # own noise): side by side those would not give the percentage.
+        both = m.get("distance_compared_m") or {
+            "estimate": m["estimate_path_length_m"],
+            "reference": m["path_length_m"],
+        }
         acc = [
-            f"distance travelled {sig(m['estimate_path_length_m'], 4)} m against "
-            f"{sig(m['path_length_m'], 4)} m ({sig(dist, sign=True)} %)",
+            f"distance travelled {sig(both['estimate'], 4)} m against "
+            f"{sig(both['reference'], 4)} m ({sig(dist, sign=True)} %)",
             f"final position error {sig(m['final_position_error_m'])} m"
             + (
                 ""

@@ -98,9 +98,9 @@ def crazyflie_meta() -> dict[str, Any]:
         # A multirotor's accelerometer senses thrust, not gravity: it reads about level at any
         # tilt, so it must not correct roll and pitch.
         "attitude": {"gravity_tilt": False},
-        # The PMW3901 under-reads more the faster the image moves (5-20 % short at 0.6-1.5 m/s
-        # and 1.5 m): its response measured on the shared flights against motion capture,
-        # 1.1 % median distance error on each flight calibrated without it (benchmarks/real.py).
+        # The PMW3901 under-reads more the faster the image moves (11-19 % short at 0.6-1.5
+        # m/s and 1.5 m): its response measured on the shared flights against motion capture;
+        # 0.6 % median distance error on each flight calibrated without it (benchmarks/real.py).
         "speed": {"scale": "manual", "calibration": BUILTIN_CALIBRATION},
     }
 

@@ -260,10 +260,10 @@ def jumps(tracks: Mapping[str, XY]) -> Figure:
 
 
 def calibration(curves: Mapping[str, ScaleCurve], segments: Sequence[Segment] = ()) -> Figure:
-    """Velocity scale against height (Fig. 9 and 12): each condition's calibration points with
-    its fitted s(h) and +-1 sigma band (the curve's own uncertainty); for a batch fit each
-    segment's points and curve (dotted where untrusted: fitted to refused windows), and the
-    curve over all accepted points in black."""
+    """Velocity scale against height, or image rate for an angular sensor's curves (Fig. 9 and
+    12): each condition's calibration points with its fitted curve and +-1 sigma band (the
+    curve's own uncertainty); for a batch fit each segment's points and curve (dotted where
+    untrusted: fitted to refused windows), and the curve over all accepted points in black."""
     fig = _figure()
     ax = fig.axes[0]
     groups = [
@@ -289,9 +289,10 @@ def calibration(curves: Mapping[str, ScaleCurve], segments: Sequence[Segment] = 
         for name, c in curves.items():
             h = np.linspace(*c.height_range, 100)
             ax.plot(h, c(h), "k-", lw=1.5, label=f"{name}: all points")
+    rate = any(c.variable == "rate" for _, c, _ in groups)
     label_axes(
         ax,
-        "sensor height h (m)",
+        "image-motion rate r (rad/s)" if rate else "sensor height h (m)",
         "velocity scale s = flow / true speed",
         "Optical velocity scale calibration",
         "best",

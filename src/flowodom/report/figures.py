@@ -170,9 +170,15 @@ def paper_figures(
         )
     manual = load_calibration(cfg)
     if manual is not None and manual.curves:
+        over = (
+            "s(r) over the image rate"
+            if any(c.variable == "rate" for c in manual.curves.values())
+            else "s(h)"
+        )
         add(
             "fig9-calibration",
-            "Fig. 9: manual velocity-scale calibration points and the fitted s(h) per class.",
+            f"Fig. 9: manual velocity-scale calibration points and the fitted {over} per class "
+            f"({cfg['speed']['calibration']}).",
             plots.calibration(manual.curves),
         )
     scale_tracks = {"full": _xy(traj)}
