@@ -191,3 +191,21 @@ def test_tune_keys_are_numbers() -> None:
     assert check_keys(["noise.speed_density"]) == [("noise", "speed_density")]
     with pytest.raises(ConfigError, match="not a numeric"):
         check_keys(["motion.model"])
+
+
+def test_a_refitted_calibration_is_a_new_task_input(tmp_path) -> None:
+    """The calibration a task's --set names, and the ones shipped with flowodom, are hashed
+    by content: a refitted file (same name) makes a different task hash, so a resumed batch
+    runs it again; an unchanged one the same."""
+    from flowodom.calibration import Calibration, fit_curve, write_calibration
+
+    path = tmp_path / "cal.toml"
+    write_calibration(path, Calibration({"day": fit_curve([0.2, 0.3, 0.4], [1.0, 1.1, 1.2])}))
+    frags = engine.user_fragments(sets=[f"speed.calibration='{path}'"])
+    first = engine.calibrations_digest(frags)
+    assert first == engine.calibrations_digest(frags)
+    assert len(first) == 2  # the file and the built-in Flow deck curve
+    write_calibration(path, Calibration({"day": fit_curve([0.2, 0.3, 0.4], [1.0, 1.1, 1.3])}))
+    assert engine.calibrations_digest(frags) != first
+    assert engine.task_hash(first) != engine.task_hash(engine.calibrations_digest(frags))
+    assert len(engine.calibrations_digest([])) == 1

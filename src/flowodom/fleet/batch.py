@@ -134,13 +134,15 @@ def _run_task(task: LogTask) -> dict[str, Any]:
     src = task.source
     with engine.fetched(src.url) as path:
         log_digest, ref_digest = inputs.digests(src, path)
+        fragments = [*src.fragments, *task.variant.grid]
         key = engine.task_hash(
             FORMAT,
             log_digest,
             ref_digest,
-            [f.body for f in [*src.fragments, *task.variant.grid]],
+            [f.body for f in fragments],
             task.variant.named,
             src.allow_truncated,
+            engine.calibrations_digest(fragments),
         )
         done = engine.finished(d, key)
         if done is not None:

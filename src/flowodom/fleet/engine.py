@@ -133,6 +133,20 @@ def content_hash(path: Path) -> str:
     return str(h.hexdigest())
 
 
+def calibrations_digest(fragments: Iterable[Fragment]) -> list[str]:
+    """Content hashes of the calibrations a task may read: the file its fragments name
+    (`[speed] calibration`), and the calibrations shipped with flowodom (a reader's meta may
+    name one): a refitted curve is a new input, so its tasks run again."""
+    from ..calibration import calibration_file
+    from ..calibration.curves import BUILTIN, builtin_calibrations
+
+    named = config(None, fragments)["speed"]["calibration"]
+    files = [calibration_file(BUILTIN + n) for n in builtin_calibrations()]
+    if named and not str(named).startswith(BUILTIN):
+        files.append(calibration_file(named))
+    return [content_hash(f) for f in files]
+
+
 def task_hash(*parts: Any) -> str:
     """A hash of JSON-able task inputs (content hashes, configuration, names)."""
     text = json.dumps(parts, sort_keys=True, default=str)

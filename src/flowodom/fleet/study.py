@@ -121,7 +121,13 @@ def _run_task(task: StudyTask) -> dict[str, Any]:
 
     sim_over, est = split(task.fragments)
     key = engine.task_hash(
-        FORMAT, task.preset, task.seed, sim_over, [f.body for f in est], task.step_s
+        FORMAT,
+        task.preset,
+        task.seed,
+        sim_over,
+        [f.body for f in est],
+        task.step_s,
+        engine.calibrations_digest(est),
     )
     done = engine.finished(task.directory, key)
     if done is not None:
