@@ -184,8 +184,8 @@ def _read_in_chunks(d: Path, rows: int = 777) -> None:
 def test_units_are_checked_on_the_same_samples_whole_and_in_chunks(
     tmp_path: Path, stream: str, stretch: slice, expect: str | None
 ) -> None:
+    from flowodom.checks import UNIT_BLOCK
     from flowodom.io import read_log_dir, write_log_dir
-    from flowodom.log import UNIT_BLOCK
 
     log = planar_log(duration=340.0)  # 68000 IMU and 34000 flow samples: 4 and 2 blocks
     assert len(log.imu.t) > 4 * UNIT_BLOCK and len(log.flow.t) > 2 * UNIT_BLOCK

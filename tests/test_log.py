@@ -7,8 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from flowodom.checks import Origin
 from flowodom.errors import InputError
-from flowodom.log import FlowStream, ImuStream, Log, Origin, ReferenceStream, WheelStream
+from flowodom.log import FlowStream, ImuStream, Log, ReferenceStream, WheelStream
 from synth import planar_log
 
 

@@ -21,7 +21,8 @@ from numpy.typing import NDArray
 from . import gaps
 from . import state as S
 from .calibration import online
-from .log import Log, Origin
+from .checks import Origin
+from .log import Log
 from .odometry import Payloads, Streams, payload_rows, run_streams
 
 Array = NDArray[np.float64]

@@ -20,10 +20,7 @@ from . import gaps
 from . import state as S
 from .calibration import online
 from .calibration.curves import Calibration, load_calibration
-from .config import Config, ConfigLayer, build_config, for_log
-from .constants import STANDARD_GRAVITY
-from .errors import FlowodomError, InputError
-from .log import (
+from .checks import (
     ACCEL,
     ANGULAR_FLOW,
     GYRO,
@@ -35,7 +32,6 @@ from .log import (
     TIME,
     WHEEL_SPEED,
     Bound,
-    Log,
     Origin,
     check_accel_scale,
     check_finite,
@@ -43,6 +39,10 @@ from .log import (
     height_problem,
     quality_problem,
 )
+from .config import Config, ConfigLayer, build_config, for_log
+from .constants import STANDARD_GRAVITY
+from .errors import FlowodomError, InputError
+from .log import Log
 from .odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
 from .start import (
     StartInputs,

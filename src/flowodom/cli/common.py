@@ -12,11 +12,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..atomic import writable_target
+from ..checks import Origin
 from ..config import Config, build_config, for_log
 from ..errors import InputError, OutputError
 from ..io import ReadOptions, read_log
 from ..io.logdir import log_dir_files
-from ..log import Log, Origin
+from ..log import Log
 from .progress import Steps
 
 if TYPE_CHECKING:

@@ -12,14 +12,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from ..log import (
-    FlowStream,
-    ImuStream,
-    OrientationStream,
-    ReferenceStream,
-    WheelStream,
-    is_rotation,
-)
+from ..checks import is_rotation
+from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream, WheelStream
 from .recording import (
     ReadOptions,
     Recording,

@@ -32,8 +32,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..checks import Origin
 from ..errors import InputError
-from ..log import FlowStream, ImuStream, Origin, ReferenceStream
+from ..log import FlowStream, ImuStream, ReferenceStream
 from .recording import (
     Channel,
     ReadOptions,

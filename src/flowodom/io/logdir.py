@@ -13,19 +13,10 @@ import numpy as np
 import tomli_w
 
 from ..atomic import reported, write_atomic_text
+from ..checks import Origin, accel_check, height_check
 from ..config import build_config, read_toml
 from ..errors import InputError
-from ..log import (
-    FlowStream,
-    ImuStream,
-    Log,
-    Origin,
-    ReferenceStream,
-    StationaryStream,
-    WheelStream,
-    accel_check,
-    height_check,
-)
+from ..log import FlowStream, ImuStream, Log, ReferenceStream, StationaryStream, WheelStream
 from .recording import Recording
 from .tables import Columns, read_table, read_table_chunks, write_table
 
@@ -342,7 +333,7 @@ def _stream_chunks(
     path: Path, required: tuple[str, ...], make: Any, rows: int, units: Any
 ) -> Iterator[tuple[Any, Chunk]]:
     """The validated chunks of one stream's CSV file, with the stream object of each;
-    `units` (a `log.UnitCheck` maker and what it takes of a chunk's stream, or None) checks
+    `units` (a `checks.UnitCheck` maker and what it takes of a chunk's stream, or None) checks
     the units over the whole stream."""
     last = -np.inf
     check = None if units is None else units[0](_origin(path))

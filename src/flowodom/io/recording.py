@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..checks import Origin, is_rotation
 from ..config import SCHEMA
 from ..errors import InputError
 from ..log import (
@@ -22,11 +23,9 @@ from ..log import (
     ImuStream,
     Log,
     OrientationStream,
-    Origin,
     ReferenceStream,
     StationaryStream,
     WheelStream,
-    is_rotation,
 )
 
 if TYPE_CHECKING:

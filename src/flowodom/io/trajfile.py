@@ -20,8 +20,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..atomic import atomic_path, write_atomic_text
+from ..checks import Origin
 from ..errors import InputError
-from ..log import Origin
 from ..trajectory import Trajectory
 from .tables import csv_rows, read_table, write_table
 

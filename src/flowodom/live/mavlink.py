@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import is_rotation
 from ..config import Config, build_config
 from ..errors import InputError
 from ..io.mavlink_messages import (
@@ -41,7 +42,6 @@ from ..io.mavlink_messages import (
     wheel_speeds,
 )
 from ..io.recording import FRD_SENSOR_MOUNT_RPY_DEG, quat_ned_frd_to_enu_flu
-from ..log import is_rotation
 from ..start import StartInputs
 from ..stream import Odometer
 from .reorder import FLOW, HEIGHT, IMU, REFERENCE, WHEELS, Sample

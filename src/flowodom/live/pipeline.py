@@ -17,9 +17,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
+from ..checks import MIN_HEIGHT_M
 from ..config import Config
 from ..errors import InputError
-from ..log import MIN_HEIGHT_M
 from ..stream import Odometer, Pose
 from .reorder import FLOW, HEIGHT, IMU, REFERENCE, STATIONARY, WHEELS, HeightTrack, ReorderBuffer
 from .reorder import Sample as Sample

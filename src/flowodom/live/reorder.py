@@ -17,7 +17,7 @@ from collections import deque
 import numpy as np
 
 from .. import state as S
-from ..log import MIN_HEIGHT_M
+from ..checks import MIN_HEIGHT_M
 
 # Sample kinds: the estimator's events first (their numbers are `state.EV_*`, which also
 # orders ties as the batch run does), then the streams it does not take.

@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..log import Log, Origin
+from ..checks import Origin
+from ..log import Log
 
 CHUNK = 1 << 20
 

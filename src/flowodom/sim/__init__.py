@@ -19,11 +19,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..calibration.curves import Calibration
+from ..checks import Origin
 from ..config import build_config
 from ..errors import ConfigError, InputError
 from ..io import write_log_dir
 from ..io.tables import read_table, write_table
-from ..log import Log, Origin, ReferenceStream
+from ..log import Log, ReferenceStream
 from ..quat import rpy_from_quat
 from . import sensors
 from .params import IDEAL, PRESETS, Params, parameter_table, parse_set, preset_names, resolve
