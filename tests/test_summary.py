@@ -20,6 +20,10 @@ from flowodom.numfmt import polynomial, sig
         (3506.2, 4, "3506"),
         (123456.0, 3, "1.23e5"),
         (-0.00123, 2, "-0.0012"),
+        # Rounded up into the next decade: as many digits as the rounded value has.
+        (99.97, 3, "100"),
+        (9.996, 3, "10.0"),
+        (0.0009996, 3, "0.00100"),
         (None, 3, "-"),
         (float("nan"), 3, "-"),
     ],
