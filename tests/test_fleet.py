@@ -209,3 +209,25 @@ def test_a_refitted_calibration_is_a_new_task_input(tmp_path) -> None:
     assert engine.calibrations_digest(frags) != first
     assert engine.task_hash(first) != engine.task_hash(engine.calibrations_digest(frags))
     assert len(engine.calibrations_digest([])) == 1
+    # Named by the log's own meta.toml: hashed too, and a refit changes it.
+    meta = {"speed": {"calibration": str(path)}}
+    before = engine.calibrations_digest([], meta)
+    write_calibration(path, Calibration({"day": fit_curve([0.2, 0.3, 0.4], [1.0, 1.2, 1.3])}))
+    assert engine.calibrations_digest([], meta) != before
+    # A name that is no file (a directory, a typo) is hashed by its name, never walked: the
+    # run says what is wrong, or the variant never reads it.
+    for bad in (str(tmp_path), str(tmp_path / "missing.toml")):
+        frag = engine.user_fragments(sets=[f"speed.calibration='{bad}'"])
+        assert engine.calibrations_digest(frag)[-1] == f"not a file: {bad}"
+
+
+def test_a_log_dirs_meta_is_read_alone_for_the_hash(tmp_path) -> None:
+    """`inputs.meta`: a log directory's meta.toml without reading its tables; None for a
+    recording or a meta.toml the run will refuse (the run gives the error)."""
+    d = tmp_path / "log"
+    d.mkdir()
+    assert inputs.meta(d) is None
+    (d / "meta.toml").write_text('[speed]\ncalibration = "cal.toml"\n')
+    assert inputs.meta(d) == {"speed": {"calibration": "cal.toml"}}
+    (d / "meta.toml").write_text("[speed\n")
+    assert inputs.meta(d) is None

@@ -15,7 +15,8 @@ def sig(x: float | None, digits: int = 3, sign: bool = False) -> str:
         return "0"
     plus = "+" if sign and x > 0 else ""
     # The magnitude of the rounded value: 99.97 to 3 digits is 100, not 100.0.
-    mag = math.floor(math.log10(abs(float(f"{x:.{digits - 1}e}"))))
+    rounded = float(f"{x:.{digits - 1}e}")
+    mag = math.floor(math.log10(abs(rounded if math.isfinite(rounded) else x)))
     if -3 <= mag < 5:
         return f"{plus}{x:.{max(0, digits - 1 - mag)}f}"
     m, e = f"{x:.{digits - 1}e}".split("e")

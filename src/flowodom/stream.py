@@ -65,7 +65,7 @@ Array = NDArray[np.float64]
 # Where the errors about the start pose point: values given in code, not a file's rows.
 _ORIGIN = Origin("Odometer", single=True)
 _STREAMS = ("IMU", "flow", "wheels", "stationary", "reference")  # by event kind (state.EV_*)
-# The bounds a file's streams are held to (log.py), by the sample's values they apply to.
+# The bounds a file's streams are held to (checks.py), by the sample's values they apply to.
 Checks = tuple[tuple[Bound, slice, tuple[str, ...]], ...]
 _IMU_CHECKS: Checks = ((GYRO, slice(0, 3), IMU_NAMES[:3]), (ACCEL, slice(3, 6), IMU_NAMES[3:]))
 _FLOW_CHECKS: dict[str, Checks] = {

@@ -79,7 +79,7 @@ def summary_rows(m: Metrics) -> list[tuple[str, str]]:
         ("duration (s)", sig(m["duration_s"], 4)),
         ("path length (m)", sig(m["path_length_m"], 4)),
         ("estimate path length (m)", sig(m["estimate_path_length_m"], 4)),
-        ("distance error (%)", sig(m["distance_error_percent"], sign=True)),
+        ("distance error (%)", _distance_error(m)),
         ("final position error (m)", final + ("" if pct is None else f" ({sig(pct)} % of path)")),
         (
             "final horizontal / vertical (m)",
@@ -127,6 +127,23 @@ def format_table(rows: list[tuple[str, str]], title: str | None = None) -> str:
     return "\n".join(lines)
 
 
+def _compared(m: Metrics) -> dict[str, float]:
+    """The two lengths the distance error compares (both paths smoothed alike), not the path
+    lengths (each smoothed over its own noise), whose ratio is not the distance error."""
+    return m.get("distance_compared_m") or {
+        "estimate": m["estimate_path_length_m"],
+        "reference": m["path_length_m"],
+    }
+
+
+def _distance_error(m: Metrics) -> str:
+    both = _compared(m)
+    return (
+        f"{sig(m['distance_error_percent'], sign=True)} ({sig(both['estimate'], 4)} m against "
+        f"{sig(both['reference'], 4)} m, both smoothed alike)"
+    )
+
+
 def verdict(m: Metrics | None, against: str, warnings: Sequence[str] | None = None) -> list[str]:
     """The verdict of a run in sentences: its accuracy and whether its covariance is
     consistent against `against` (e.g. "the simulator's truth"; `m` None: nothing to judge
@@ -136,12 +153,7 @@ def verdict(m: Metrics | None, against: str, warnings: Sequence[str] | None = No
         out.append("No reference or truth: the accuracy and the covariance cannot be judged.")
     else:
         dist = m["distance_error_percent"]
-        # The lengths the percentage compares, not the path lengths (each smoothed over its
-        # own noise): side by side those would not give the percentage.
-        both = m.get("distance_compared_m") or {
-            "estimate": m["estimate_path_length_m"],
-            "reference": m["path_length_m"],
-        }
+        both = _compared(m)
         acc = [
             f"distance travelled {sig(both['estimate'], 4)} m against "
             f"{sig(both['reference'], 4)} m ({sig(dist, sign=True)} %)",

@@ -142,7 +142,7 @@ def _run_task(task: LogTask) -> dict[str, Any]:
             [f.body for f in fragments],
             task.variant.named,
             src.allow_truncated,
-            engine.calibrations_digest(fragments),
+            engine.calibrations_digest(fragments, inputs.meta(path)),
         )
         done = engine.finished(d, key)
         if done is not None:

@@ -7,9 +7,9 @@ import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from . import engine
 from .engine import Config, Fragment
 
@@ -58,6 +58,20 @@ def digests(src: LogSource, path: Path) -> tuple[str, str | None]:
         return engine.content_hash(path), None
     with engine.fetched(ref) as rp:
         return engine.content_hash(path), engine.content_hash(rp)
+
+
+def meta(path: Path) -> dict[str, Any] | None:
+    """A log directory's meta.toml, read alone (before the log, for the task's hash); None
+    for a recording (its reader's meta names only what ships with flowodom) or a meta.toml
+    the run will refuse."""
+    from ..io.logdir import log_dir_meta
+
+    if not (path / "meta.toml").is_file():
+        return None
+    try:
+        return log_dir_meta(path)
+    except (InputError, ConfigError):
+        return None
 
 
 def load(src: LogSource, path: Path) -> Loaded:

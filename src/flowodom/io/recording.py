@@ -238,7 +238,7 @@ def increasing(t: Array, notes: list[str], what: str) -> NDArray[np.int64]:
 
 
 def rotations(q: Array, notes: list[str], what: str) -> NDArray[np.bool_]:
-    """Which of (N, 4) attitude quaternions are rotations (`log.is_rotation`); the others are
+    """Which of (N, 4) attitude quaternions are rotations (`checks.is_rotation`); the others are
     to be dropped, and are counted in `notes`."""
     ok = is_rotation(q)
     if not ok.all():
