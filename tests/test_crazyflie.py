@@ -69,12 +69,15 @@ def test_provenance_names_the_event_type_of_each_stream(usd: Path) -> None:
     assert f"{n_flow} samples, 100 Hz" in rows["flow stream"]
 
 
-def test_dispatch_run_and_convert(usd: Path, tmp_path: Path) -> None:
+def test_dispatch_run_and_convert(usd: Path, tmp_path: Path, capsys) -> None:
     assert sniff_format(usd) == "crazyflie"
     log = read_log(usd)
     assert log.flow.kind == "angular"
     out = tmp_path / "traj.csv"
     assert cli(["run", str(usd), "-o", str(out)]) == 0 and out.exists()
+    # The run says which calibration scaled the flow: the reader's built-in one.
+    err = capsys.readouterr().err
+    assert "note: speed scale manual, calibration flowodom:crazyflie-flowdeck [day]" in err
     conv = tmp_path / "logdir"
     assert cli(["convert", str(usd), "-o", str(conv)]) == 0
     back = read_log_dir(conv)

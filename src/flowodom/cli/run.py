@@ -24,6 +24,7 @@ from .common import (
     inputs,
     load,
     no_poses,
+    note,
     require_poses,
     warn,
 )
@@ -117,6 +118,10 @@ def main(args: argparse.Namespace) -> int:
             poses, t_first, t_last = len(traj), traj.t[0], traj.t[-1]
     for message in result.warnings:
         warn(message)
+    used = cfg if chunked is None else chunked[2]
+    if used["speed"]["calibration"] and used["speed"]["scale"] != "none":
+        sp = used["speed"]
+        note(f"speed scale {sp['scale']}, calibration {sp['calibration']} [{sp['condition']}]")
     print(f"{poses} poses over {t_last - t_first:.1f} s -> {args.output}")
     # Without what the windows are judged against (wheels, or the reference) every window is
     # refused for want of data: nothing worth a file.
