@@ -148,8 +148,11 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     elif prm[P.ANGULAR] > 0.0 and vertical == speed.VERTICAL_INTEGRATE:
         speed.along_axis_velocity(prm, st)
     hold = st[S.GAP_HOLD] > 0.0
-    online.on_motion(st, prm, t, st[vw] * s, st[vw + 1] * s, hold)
     interval = prm[P.FLOW_INTERVAL] > 0.0
+    # The previous sample's share of the interval since it ([flow] integration): the
+    # trapezoid's half (eq. 4), or none for a sample that is the motion over the interval.
+    prev = 0.0 if interval else 0.5
+    online.on_motion(st, prm, t, st[vw] * s, st[vw + 1] * s, hold, prev)
     if hold:
         # A split: the position is held, so its error has no part along the old velocity.
         for i in range(3):
@@ -167,9 +170,9 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     st[S.T_COV] = t
     st[S.STAT_HELD] = st[S.STATIONARY]
     if st[S.HAS_FLOW] > 0.0 and not hold:
-        h = 0.5 * (t - st[S.T_FLOW])
+        dt = t - st[S.T_FLOW]
         for i in range(3):
-            st[S.POS + i] += h * (st[vw + i] + st[S.VEL + i])
+            st[S.POS + i] += dt * ((1.0 - prev) * st[vw + i] + prev * st[S.VEL + i])
     if vertical != speed.VERTICAL_INTEGRATE:
         z, z_var = speed.altitude(prm, st, d[S.FLOW_H])
         if not math.isnan(z):

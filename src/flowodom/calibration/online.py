@@ -304,16 +304,17 @@ def on_flow(st: Array, prm: Array, raw_speed: float, height: float, quality: flo
 
 
 @kernel(inline=True)
-def on_motion(st: Array, prm: Array, t: float, vx: float, vy: float, hold: bool) -> None:
+def on_motion(
+    st: Array, prm: Array, t: float, vx: float, vy: float, hold: bool, prev: float
+) -> None:
     """Against a reference: the flow sample at t (s) whose horizontal world velocity with scale
-    1 is (vx, vy) m/s extends the flow's displacement as the position is extended, by the
-    trapezoid rule or over the sample's own interval (`[flow] integration`), not across a
-    split (`hold`)."""
+    1 is (vx, vy) m/s extends the flow's displacement as the position is extended, the
+    previous sample's velocity weighing `prev` of the interval (`odometry`: [flow]
+    integration), not across a split (`hold`)."""
     if prm[P.ONLINE_ON] <= 0.0 or prm[P.ONLINE_SOURCE] != SOURCE_REFERENCE:
         return
     dt = t - st[S.ONLINE_T_DISP]
     if dt > 0.0 and not hold:
-        prev = 0.0 if prm[P.FLOW_INTERVAL] > 0.0 else 0.5
         st[S.ONLINE_DISP] += dt * ((1.0 - prev) * vx + prev * st[S.ONLINE_VRAW])
         st[S.ONLINE_DISP + 1] += dt * ((1.0 - prev) * vy + prev * st[S.ONLINE_VRAW + 1])
     st[S.ONLINE_VRAW] = vx

@@ -147,10 +147,16 @@ def estimator_step(steps: Steps, what: str) -> None:
 def inputs(args: argparse.Namespace, *paths: str | Path) -> list[str | Path]:
     """What a command reads: `paths`, its --config files and the [speed] calibration file
     that --config/--set name."""
+    return [*paths, *args.config, *calibration_inputs(build_config(None, args.config, args.set))]
+
+
+def calibration_inputs(cfg: Config) -> list[Path]:
+    """The calibration file `cfg` names ([speed] calibration: a path, or a shipped one's), as
+    a list of what a command reads (empty: none)."""
     from ..calibration import calibration_file
 
-    calibration = build_config(None, args.config, args.set)["speed"]["calibration"]
-    return [*paths, *args.config, *([calibration_file(calibration)] if calibration else [])]
+    named = cfg["speed"]["calibration"]
+    return [calibration_file(named)] if named else []
 
 
 def check_outputs(

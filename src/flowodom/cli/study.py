@@ -46,16 +46,14 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..calibration import calibration_file
     from ..fleet import cluster, engine, study
-    from .common import check_results, note
+    from .common import calibration_inputs, check_results, note
 
     fragments = engine.user_fragments(args.config, args.set)
     seeds = study.parse_seeds(args.seeds)
     tasks = study.plan(args.preset, seeds, args.output, fragments, args.grid, args.step)
-    calibration = engine.config(None, study.split(fragments)[1])["speed"]["calibration"]
-    read = [*args.config, *([calibration_file(calibration)] if calibration else [])]
-    check_results(read, "-o", args.output, study.WRITES)
+    estimator = engine.config(None, study.split(fragments)[1])
+    check_results([*args.config, *calibration_inputs(estimator)], "-o", args.output, study.WRITES)
     print(f"{len(tasks)} runs of {args.preset}: {len(seeds)} seeds x {len(tasks) // len(seeds)}")
     with cluster.connect(args.scheduler, args.workers, note) as client:
         result = study.study(tasks, client, not args.quiet, note)
