@@ -9,10 +9,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from flowodom.errors import InputError
 from flowodom.io.csvfloat import format_rows
-from flowodom.io.tables import read_table, write_table
+from flowodom.io.tables import _numpy, read_table, write_table
 
 SPECIAL = [0.0, -0.0, np.nan, np.inf, -np.inf, 1e-5, 1e-4, 9.9999e-5, 1e7, 9999999.5, 1e10]
 SPECIAL += [0.1, 1 / 3, 2.0**-11, 123456789.0, 1.4e-45, 3.4e38, 1e-40, 100.0, 1.0, -2.5e-7]
@@ -84,3 +86,39 @@ def test_read_table_keeps_only_the_columns_asked_for(tmp_path: Path) -> None:
     q = tmp_path / "ref.parquet"
     pq.write_table(pa.table({"t": [0.0, 1.0], "x": [1.0, 2.0], "note": ["a", "b"]}), q)
     assert set(read_table(q, ("t",), keep=("t", "x"))) == {"t", "x"}
+
+
+@given(
+    chunks=st.lists(
+        st.lists(st.one_of(st.none(), st.floats(allow_nan=False, width=64)), max_size=40),
+        max_size=4,
+    ),
+    start=st.integers(0, 5),
+)
+@settings(max_examples=200, deadline=None)
+def test_csv_columns_convert_as_arrow_s_own_to_numpy(chunks: list, start: int) -> None:
+    """Chunked float columns with nulls and offsets (sliced chunks) give what Arrow's
+    to_numpy gives (an empty cell is NaN), and a writable array."""
+    column = pa.chunked_array([pa.array(c, pa.float64()) for c in chunks], pa.float64())
+    column = column.slice(min(start, len(column)))
+    got = _numpy(column)
+    np.testing.assert_array_equal(got, column.to_numpy())
+    assert got.dtype == np.float64 and got.flags.writeable
+    names = pa.chunked_array([pa.array(["a", "", "b"]), pa.array(["c"])])
+    assert list(_numpy(names)) == ["a", "", "b", "c"]
+
+
+def test_reading_and_writing_a_csv_does_not_import_pandas(tmp_path: Path) -> None:
+    """pyarrow's to_numpy and pa.array import pandas (0.4 s of a command's start)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np; from pathlib import Path;"
+        "from flowodom.io.tables import _numpy, read_table, write_table;"
+        f"p = Path({str(tmp_path / 't.csv')!r});"
+        "write_table(p, {'t': np.arange(3.0), 'x': np.ones(3, np.float32)});"
+        "read_table(p, ('t', 'x')); print('pandas' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -12,6 +12,7 @@ from pathlib import Path
 from ..atomic import special_kind
 from ..errors import InputError
 from ..log import Log
+from .formats import sniff_format
 from .logdir import read_log_dir, write_log_dir
 from .recording import ReadOptions, Recording
 from .trajfile import read_trajectory, write_trajectory
@@ -34,29 +35,6 @@ __all__ = [
     "write_log_dir",
     "write_trajectory",
 ]
-
-
-def sniff_format(path: str | Path) -> str | None:
-    """'logdir', 'ros1', 'ros2', 'mcap', 'ulog', 'dataflash', 'crazyflie' or 'tlog' from the
-    first bytes (tlog, which has no magic, by its extension); None when unrecognised."""
-    from .rosbag import sniff
-
-    p = Path(path)
-    if p.is_dir():
-        return sniff(p) or "logdir"
-    if (bag := sniff(p)) is not None:
-        return bag
-    with p.open("rb") as f:
-        head = f.read(8)
-    if head.startswith(b"ULog"):
-        return "ulog"
-    if head.startswith(b"\xa3\x95"):
-        return "dataflash"
-    if head.startswith(b"\xbc"):  # Crazyflie uSD event log
-        return "crazyflie"
-    if p.suffix.lower() == ".tlog":
-        return "tlog"
-    return None
 
 
 def read_recording(path: str | Path, options: ReadOptions | None = None) -> Recording:

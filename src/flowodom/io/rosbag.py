@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import FlowodomError, InputError, describe
 from .bag_streams import Rows, build_streams
+from .formats import MCAP_MAGIC, sniff_bag
 from .recording import Channel, ReadOptions, Recording, Truncation, check_truncation
 from .ros1_salvage import SalvagedBag, index_missing
 from .ros_fields import (
@@ -55,9 +56,6 @@ ACCEPTS: dict[str, tuple[str, ...]] = {
 # An Odometry topic with one of these in its name is a ground truth, not a velocity source.
 _TRUTH = re.compile(r"ground_?truth|\bgt\b|mocap|vicon|optitrack|truth", re.IGNORECASE)
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-ROS1_MAGIC = b"#ROSBAG V2.0\n"
-
 
 def _vec(v: Any) -> tuple[float, float, float]:
     return (float(v.x), float(v.y), float(v.z))
@@ -66,21 +64,6 @@ def _vec(v: Any) -> tuple[float, float, float]:
 def _frame(msg: Any, msgtype: str) -> str:
     """The frame a velocity is expressed in: Odometry twists are in child_frame_id."""
     return str(msg.child_frame_id if msgtype == ODOM else msg.header.frame_id)
-
-
-def sniff(path: Path) -> str | None:
-    """'ros1', 'mcap', 'ros2' (a rosbag2 directory or .db3) or None."""
-    if path.is_dir():
-        return "ros2" if (path / "metadata.yaml").exists() else None
-    with path.open("rb") as f:
-        head = f.read(13)
-    if head.startswith(ROS1_MAGIC):
-        return "ros1"
-    if head.startswith(MCAP_MAGIC):
-        return "mcap"
-    if head.startswith(b"SQLite format") and path.suffix == ".db3":
-        return "ros2"
-    return None
 
 
 # ---- truncated files --------------------------------------------------------------------------
@@ -143,7 +126,7 @@ def read_rosbag(path: str | Path, opts: ReadOptions | None = None) -> Recording:
     opts = opts or ReadOptions()
     p = Path(path)
     src = str(p)
-    kind = sniff(p) if p.exists() else None
+    kind = sniff_bag(p) if p.exists() else None
     if kind is None:
         raise InputError(src, "not a ROS 1 bag, ROS 2 bag or MCAP file (unrecognised header)")
     with tempfile.TemporaryDirectory(prefix="flowodom-bag-") as tmpdir:

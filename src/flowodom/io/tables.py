@@ -96,13 +96,44 @@ def _read_csv(
             read_options=pacsv.ReadOptions(column_names=names, skip_rows=1),
             convert_options=pacsv.ConvertOptions(column_types=types, strings_can_be_null=False),
         )
-        cols = {n: table.column(n).to_numpy(zero_copy_only=False) for n in names}
+        cols = {n: _numpy(table.column(n)) for n in names}
     except pa.ArrowInvalid:
         # The fast reader failed; scan slowly to say exactly which line and field is wrong.
         with _open_text(path) as f:
             f.readline()  # the header
             cols = _joined(names, _scan_csv(path, names, text_columns, f, 2))
     return cols if keep is None else {n: v for n, v in cols.items() if n in keep}
+
+
+def _numpy(column: pa.ChunkedArray) -> np.ndarray:
+    """A CSV column as numpy: float64 (an empty cell is NaN) or an object array of str.
+    Arrow's own `to_numpy` imports pandas (0.4 s of every command's start, and of every
+    fleet worker's first task), which a table of floats and names does not need."""
+    if column.type == pa.string():
+        return np.array(column.to_pylist(), dtype=object)
+    if column.type != pa.float64():
+        return column.to_numpy()
+    out = np.empty(len(column))
+    at = 0
+    for chunk in column.chunks:
+        n = len(chunk)
+        validity, data = chunk.buffers()
+        part = out[at : at + n]
+        part[:] = np.frombuffer(data, dtype=np.float64, count=n, offset=8 * chunk.offset)
+        if chunk.null_count:
+            bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
+            part[bits[chunk.offset : chunk.offset + n] == 0] = np.nan
+        at += n
+    return out
+
+
+def _arrow(values: np.ndarray) -> pa.Array:
+    """A column for Arrow's CSV writer; float64 without `pa.array`, which imports pandas."""
+    v = np.asarray(values)
+    if v.dtype != np.float64 or v.ndim != 1:
+        return pa.array(v)
+    v = np.ascontiguousarray(v)
+    return pa.Array.from_buffers(pa.float64(), len(v), [None, pa.py_buffer(v)])
 
 
 def _check_readable(path: Path) -> None:
@@ -171,7 +202,7 @@ def _parse_block(
         line = _lines_before(path, offset) + 1
         text = io.StringIO(buf.decode("utf-8", errors="replace"), newline="")
         return _joined(names, _scan_csv(path, names, (), text, line))
-    return {n: table.column(n).to_numpy() for n in names}
+    return {n: _numpy(table.column(n)) for n in names}
 
 
 def _lines_before(path: Path, offset: int) -> int:
@@ -328,7 +359,7 @@ def _csv_parts(
     `csvfloat` the float32 `tail` (N, k), both without the GIL."""
     from . import csvfloat  # here: it compiles with numba, which reading a log never needs
 
-    head = pa.table({n: pa.array(v) for n, v in lead.items()}) if lead else None
+    head = pa.table({n: _arrow(v) for n, v in lead.items()}) if lead else None
 
     def text(i: int) -> bytes:
         lines = b"" if head is None else _format_csv(head.slice(i, rows)).to_pybytes()
