@@ -219,14 +219,15 @@ def path_length(
     # The smoothed path is smooth over the window: a tenth of it apart, its chords fall short
     # of a 1 m turn at 1 m/s by under 0.2 %, and the sequential count stays short.
     every = max(1, n // 10)
-    tk, gk = grid[::every], g[::every]
-    cum = np.zeros(len(tk))
-    last, total = gk[0], 0.0
-    for k in range(1, len(tk)):
-        d = math.dist(gk[k], last)
+    tk = grid[::every]
+    points = g[::every].tolist()  # math.dist on lists: 6 times faster than on numpy rows
+    cum = [0.0] * len(points)
+    last, total = points[0], 0.0
+    for k in range(1, len(points)):
+        d = math.dist(points[k], last)
         if d >= step_min:
             total += d
-            last = gk[k]
+            last = points[k]
         cum[k] = total
     return np.interp(t, tk, cum)
 
