@@ -1,16 +1,19 @@
 """Speed of `flowodom batch` with 1 and 2 local workers on the same 16 simulated logs.
 
-    .venv/bin/python benchmarks/batch.py [--logs 16] [--scale 0.5]
+    .venv/bin/python benchmarks/batch.py [--logs 16] [--scale 0.5] [--rounds 3]
 
 Target (issue 15): on a 2-core machine, 2 workers take at most 0.6 of the time of 1 worker.
 Each run is the whole command (start-up, cluster, tasks, metrics.parquet, summary.html) into a
-fresh results directory, so nothing is resumed. Prints a table.
+fresh results directory, so nothing is resumed. A shared VM's speed drifts by tens of percent
+within minutes, so the two runs alternate for several rounds and each round's ratio compares
+runs made one after the other; the verdict is on the median round. Prints a table.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -30,6 +33,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--logs", type=int, default=16)
     ap.add_argument("--scale", type=float, default=0.5, help="moses-lake-night shortened")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating 1- and 2-worker runs")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
@@ -39,17 +43,21 @@ def main() -> None:
             write_sim(simulate("moses-lake-night", seed, scale=args.scale), d)
             logs.append(str(d))
         exe = [sys.executable, "-m", "flowodom", "batch", *logs, "--quiet", "--reports", "0"]
-        rows = []
-        for workers in (1, 2):
-            out = root / f"out{workers}"
-            rows.append((workers, timed([*exe, "-o", str(out), "--workers", str(workers)])))
-    base = rows[0][1]
+        rounds = []
+        for r in range(args.rounds):
+            walls = []
+            for workers in (1, 2):
+                out = root / f"out{r}-{workers}"
+                walls.append(timed([*exe, "-o", str(out), "--workers", str(workers)]))
+            rounds.append(walls)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"flowodom batch: {args.logs} moses-lake-night logs (scale {args.scale}), {cores} cores")
-    print(f"{'workers':>7}  {'wall (s)':>9}  {'vs 1 worker':>11}  {'target':>7}")
-    for workers, wall in rows:
-        target = "-" if workers == 1 else "<= 0.60"
-        print(f"{workers:>7}  {wall:>9.1f}  {wall / base:>11.2f}  {target:>7}")
+    print(f"{'round':>6}  {'1 worker (s)':>12}  {'2 workers (s)':>13}  {'ratio':>6}")
+    for r, (one, two) in enumerate(rounds, 1):
+        print(f"{r:>6}  {one:>12.1f}  {two:>13.1f}  {two / one:>6.2f}")
+    median = statistics.median(two / one for one, two in rounds)
+    verdict = "met" if median <= 0.60 else "not met"
+    print(f"median ratio {median:.2f} (target <= 0.60: {verdict})")
 
 
 if __name__ == "__main__":

@@ -263,6 +263,7 @@ def batch(
             return result is not None
 
         cluster.execute(client, work, report_task, reported, len(work), progress, "reports")
+    cluster.release_workers(client)
     metrics = summary.write_rows(ordered, out / ROWS)
     page = summary.write_batch_summary(ordered, chosen, out / SUMMARY)
     return BatchResult(ordered, failed, metrics, page)

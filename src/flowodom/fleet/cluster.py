@@ -81,11 +81,10 @@ def connect(
             n = workers if workers is not None else default_workers()
             if n < 1:
                 raise FlowodomError(f"--workers must be at least 1, got {n}")
-            _warm_kernel()
             stack.enter_context(dask.config.set({PRE_SPAWN: _worker_environ()}))
             cluster = stack.enter_context(
                 LocalCluster(
-                    n_workers=n,
+                    n_workers=0,
                     threads_per_worker=1,
                     processes=True,
                     host="127.0.0.1",
@@ -93,6 +92,10 @@ def connect(
                     silence_logs=logging.CRITICAL,
                 )
             )
+            # The worker processes start while this one loads (or compiles) the kernel, which
+            # they import only with their first task, from the cache this leaves.
+            cluster.scale(n)
+            _warm_kernel()
             client = stack.enter_context(Client(cluster))
         note(f"Dask dashboard: {client.dashboard_link}")
         try:
@@ -102,6 +105,15 @@ def connect(
                 f"no Dask worker joined {client.scheduler.address} within {WORKER_TIMEOUT_S:.0f} s"
             ) from None
         yield client
+
+
+def release_workers(client: Client) -> None:
+    """No more tasks: a local cluster's worker processes start exiting now, while the client
+    writes its outputs, instead of after them. A remote cluster is left as it is."""
+    from distributed import LocalCluster
+
+    if isinstance(client.cluster, LocalCluster):
+        client.cluster.scale(0)
 
 
 def _threads(client: Client) -> int:

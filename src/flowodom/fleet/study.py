@@ -198,6 +198,7 @@ def study(
         return result["status"] != "ok"
 
     failed = cluster.execute(client, iter(tasks), run_task, done, len(tasks), progress, "study")
+    cluster.release_workers(client)
     resumed = sum(1 for r in rows if r.get("resumed"))
     if resumed:
         note(f"{resumed} of {len(tasks)} runs already done with the same inputs: not run again")

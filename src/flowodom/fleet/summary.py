@@ -109,6 +109,26 @@ def values(rows: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
     return v[np.isfinite(v)]
 
 
+# Variant names longer than this are numbered under the boxes and named in a key beneath.
+LABEL_CHARS = 14
+
+
+def box_labels(variants: Sequence[str]) -> list[str]:
+    """The names under the boxes: the variants' own, or 1, 2, ... when one is too long."""
+    if all(len(v) <= LABEL_CHARS for v in variants):
+        return list(variants)
+    return [str(i) for i in range(1, len(variants) + 1)]
+
+
+def box_key(variants: Sequence[str]) -> str:
+    """The HTML key of numbered boxes ('' when they carry their names)."""
+    labels = box_labels(variants)
+    if labels == list(variants):
+        return ""
+    items = "".join(f"<li>{html.escape(v)}</li>" for v in variants)
+    return f"<p>Boxes, left to right:</p><ol>{items}</ol>"
+
+
 def box_plots(rows: Sequence[Mapping[str, Any]], variants: Sequence[str]) -> Figure | None:
     """One panel per BATCH_METRICS entry: a box per variant over the fleet's logs."""
     from matplotlib.figure import Figure
@@ -118,12 +138,23 @@ def box_plots(rows: Sequence[Mapping[str, Any]], variants: Sequence[str]) -> Fig
         return None
     cols = 3
     nrows = -(-len(shown) // cols)
-    fig = Figure(figsize=(12, 3.2 * nrows), layout="constrained")
+    height = 3.2 * nrows
+    fig = Figure(figsize=(12, height))
     axes = fig.subplots(nrows, cols, squeeze=False).ravel()
+    # Fixed margins (inches) for the titles above and the names below each panel:
+    # constrained layout drew the same figure in twice the time (0.4 s of every batch).
+    fig.subplots_adjust(
+        left=0.05,
+        right=0.98,
+        top=1 - 0.3 / height,
+        bottom=0.6 / height,
+        wspace=0.25,
+        hspace=0.9 / 2.3,
+    )
     for ax, (key, label) in zip(axes, shown, strict=False):
         data = [values([r for r in rows if r["variant"] == v], key) for v in variants]
         ax.boxplot([d if len(d) else [math.nan] for d in data], showfliers=True)
-        ax.set_xticks(range(1, len(variants) + 1), variants, rotation=20, fontsize=7)
+        ax.set_xticks(range(1, len(variants) + 1), box_labels(variants), fontsize=7)
         ax.set_title(label, fontsize=9)
         if key == "errors.nees.mean":
             ax.set_yscale("log")
@@ -156,7 +187,8 @@ def write_batch_summary(
     sections = [("Tasks", table(["variant", "ok", "failed", "skipped"], counts))]
     fig = box_plots(rows, variants)
     if fig is not None:
-        sections.append(("Distributions across the fleet", png_tag(png(fig), "box plots")))
+        plots = png_tag(png(fig), "box plots") + box_key(variants)
+        sections.append(("Distributions across the fleet", plots))
     stats = []
     for key, label in BATCH_METRICS:
         for v in variants:
