@@ -24,6 +24,7 @@ from flowodom.evaluate.metrics import (
     pairs_by_time,
     path_length,
     rpe,
+    savgol2,
     smoothness,
 )
 from flowodom.log import ReferenceStream
@@ -418,6 +419,33 @@ def test_rpe_equals_evo_when_installed() -> None:
     )
     ours = rpe(a, 1.0, 1e9, np.zeros(n))["time"]["rmse_m"]
     assert math.isclose(ours, rpe_m.get_statistic(metrics.StatisticsType.rmse), rel_tol=1e-9)
+
+
+@pytest.mark.parametrize("n", [5, 7, 31, 101])
+@pytest.mark.parametrize("extra", [1, 6, 3000])
+def test_savgol2_gives_scipy_signal_s_numbers(n: int, extra: int) -> None:
+    """Interior and both edges ("interp": the quadratic of the first / last window)."""
+    from scipy.signal import savgol_filter
+
+    rng = np.random.default_rng(n + extra)
+    y = np.cumsum(rng.normal(size=(n + extra, 3)), axis=0) * 10.0 + 1e4
+    want = savgol_filter(y, n, 2, axis=0, mode="interp")
+    np.testing.assert_allclose(savgol2(y, n), want, rtol=0, atol=1e-11 * np.abs(y).max())
+
+
+def test_evaluating_imports_no_scipy_signal() -> None:
+    """scipy.signal imports scipy's stats, spatial, interpolate and optimize (1-1.5 s)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np; from flowodom.evaluate.metrics import path_length;"
+        "t = np.arange(0.0, 60.0, 0.01); p = np.column_stack([t, np.sin(t), 0 * t]);"
+        "path_length(t, p + np.random.default_rng(0).normal(0, 0.01, p.shape));"
+        "print(sorted(m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 def test_path_length_ignores_noise_at_rest_and_counts_motion() -> None:

@@ -181,6 +181,25 @@ def path_window(t: Array, pos: Array, sigma: float | None = None) -> float:
     return max(w, 5.0 * dt, PATH_MIN_WINDOW_S)
 
 
+def savgol2(y: Array, n: int) -> Array:
+    """A second-order Savitzky-Golay smoothing of `y` (N, k) over n (odd) samples: the numbers
+    of scipy.signal.savgol_filter(y, n, 2, axis=0, mode="interp"), without importing
+    scipy.signal, which imports scipy's stats, spatial, interpolate and optimize too: 1 to 1.5 s
+    of every process that evaluates (each fleet worker, `flowodom evaluate`)."""
+    from numpy.polynomial import polynomial as poly
+    from scipy.ndimage import correlate1d
+
+    m = n // 2
+    # The fitted quadratic's value at the window's centre, as weights of its samples.
+    weights = np.linalg.pinv(np.vander(np.arange(-m, m + 1.0), 3, increasing=True))[0]
+    out = correlate1d(y, weights, axis=0, mode="nearest")
+    # The first and last m samples: the quadratic fitted to the first (last) whole window.
+    k = np.arange(float(n))
+    out[:m] = poly.polyval(k[:m], poly.polyfit(k, y[:n], 2)).T
+    out[-m:] = poly.polyval(k[-m:], poly.polyfit(k, y[-n:], 2)).T
+    return out
+
+
 def path_length(
     t: Array,
     pos: Array,
@@ -204,9 +223,7 @@ def path_length(
     g = np.column_stack([np.interp(grid, t, pos[:, k]) for k in range(pos.shape[1])])
     n = int(round(w / dt)) // 2 * 2 + 1
     if n >= 5 and len(grid) > n:
-        from scipy.signal import savgol_filter
-
-        g = savgol_filter(g, n, 2, axis=0, mode="interp")
+        g = savgol2(g, n)
     if min_step_m > 0.0:
         step_min = min_step_m
     else:
