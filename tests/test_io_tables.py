@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from flowodom.errors import InputError
 from flowodom.io.csvfloat import format_rows
-from flowodom.io.tables import _numpy, read_table, write_table
+from flowodom.io.tables import _numpy, arrow_array, read_table, write_table
 
 SPECIAL = [0.0, -0.0, np.nan, np.inf, -np.inf, 1e-5, 1e-4, 9.9999e-5, 1e7, 9999999.5, 1e10]
 SPECIAL += [0.1, 1 / 3, 2.0**-11, 123456789.0, 1.4e-45, 3.4e38, 1e-40, 100.0, 1.0, -2.5e-7]
@@ -115,10 +115,40 @@ def test_reading_and_writing_a_csv_does_not_import_pandas(tmp_path: Path) -> Non
 
     code = (
         "import sys, numpy as np; from pathlib import Path;"
-        "from flowodom.io.tables import _numpy, read_table, write_table;"
+        "from flowodom.io.tables import _numpy, arrow_array, read_table, write_table;"
         f"p = Path({str(tmp_path / 't.csv')!r});"
         "write_table(p, {'t': np.arange(3.0), 'x': np.ones(3, np.float32)});"
         "read_table(p, ('t', 'x')); print('pandas' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@given(
+    floats=st.lists(st.one_of(st.none(), st.floats(width=64))),
+    flags=st.lists(st.one_of(st.none(), st.booleans())),
+    names=st.lists(st.one_of(st.none(), st.text())),
+)
+@settings(max_examples=200, deadline=None)
+def test_arrow_arrays_from_buffers_equal_pa_array(floats: list, flags: list, names: list) -> None:
+    """Nulls, NaN, empty and non-ASCII strings: what `pa.array` builds (pandas-free)."""
+    for values, kind in ((floats, pa.float64()), (flags, pa.bool_()), (names, pa.string())):
+        got = arrow_array(values, kind)
+        got.validate(full=True)
+        assert got.to_pylist() == pa.array(values, kind).to_pylist() or kind == pa.float64()
+        assert got.null_count == sum(v is None for v in values)
+    want = [v if v is None or v == v else "nan" for v in floats]  # NaN != NaN
+    got_f = [
+        v if v is None or v == v else "nan" for v in arrow_array(floats, pa.float64()).to_pylist()
+    ]
+    assert got_f == want
+    a = np.array([1.5, np.nan, -0.0, np.inf])
+    assert str(arrow_array(a).to_pylist()) == str(a.tolist())  # NaN a value, not a null
+
+
+def test_arrow_arrays_of_numpy_columns_keep_their_type_and_values() -> None:
+    block = np.arange(12, dtype=np.float32).reshape(4, 3)
+    column = arrow_array(block[:, 1])  # a strided view
+    assert column.type == pa.float32() and column.to_pylist() == [1.0, 4.0, 7.0, 10.0]
+    assert arrow_array(np.arange(3)).type == pa.int64()
+    assert arrow_array(np.array(["a", "b"])).to_pylist() == ["a", "b"]  # through pa.array

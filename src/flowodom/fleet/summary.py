@@ -16,6 +16,7 @@ from urllib.parse import quote
 import numpy as np
 
 from ..atomic import atomic_path, write_atomic_text
+from ..io.tables import arrow_array
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -47,11 +48,13 @@ def write_rows(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
         values = [r.get(k) for r in rows]
         kinds = {type(v) for v in values if v is not None}
         if kinds <= {int, float} and kinds:
-            columns[k] = pa.array([None if v is None else float(v) for v in values], pa.float64())
+            columns[k] = arrow_array(
+                [None if v is None else float(v) for v in values], pa.float64()
+            )
         elif kinds <= {bool}:
-            columns[k] = pa.array(values, pa.bool_())
+            columns[k] = arrow_array(values, pa.bool_())
         else:
-            columns[k] = pa.array([None if v is None else str(v) for v in values], pa.string())
+            columns[k] = arrow_array([None if v is None else str(v) for v in values], pa.string())
     with atomic_path(path) as tmp:
         pq.write_table(pa.table(columns) if keys else pa.table({}), tmp)
     return Path(path)

@@ -127,13 +127,33 @@ def _numpy(column: pa.ChunkedArray) -> np.ndarray:
     return out
 
 
-def _arrow(values: np.ndarray) -> pa.Array:
-    """A column for Arrow's CSV writer; float64 without `pa.array`, which imports pandas."""
-    v = np.asarray(values)
-    if v.dtype != np.float64 or v.ndim != 1:
-        return pa.array(v)
-    v = np.ascontiguousarray(v)
-    return pa.Array.from_buffers(pa.float64(), len(v), [None, pa.py_buffer(v)])
+def arrow_array(values: Sequence[Any] | np.ndarray, kind: pa.DataType | None = None) -> pa.Array:
+    """An Arrow array of a 1-D numeric numpy array (its own type), or of a list of float, bool
+    or string values (None: null) of type `kind`, built from buffers: `pa.array` imports
+    pandas (0.3-0.4 s) to ask whether the values are pandas objects. Other values go through
+    `pa.array`."""
+    if isinstance(values, np.ndarray):
+        numeric = values.ndim == 1 and values.dtype.kind in "fiu" and values.dtype.isnative
+        if not numeric or kind is not None:
+            return pa.array(values, kind)
+        v = np.ascontiguousarray(values)
+        return pa.Array.from_buffers(pa.from_numpy_dtype(v.dtype), len(v), [None, pa.py_buffer(v)])
+    if kind not in (pa.float64(), pa.bool_(), pa.string()):
+        return pa.array(values, kind)
+    n = len(values)
+    null = np.array([v is None for v in values], bool)
+    validity = pa.py_buffer(np.packbits(~null, bitorder="little")) if null.any() else None
+    if kind == pa.string():
+        text = [b"" if v is None else str(v).encode() for v in values]
+        offsets = np.zeros(n + 1, np.int32)
+        np.cumsum([len(b) for b in text], out=offsets[1:])
+        data = [pa.py_buffer(offsets), pa.py_buffer(b"".join(text))]
+        return pa.Array.from_buffers(kind, n, [validity, *data])
+    if kind == pa.bool_():
+        bits = np.packbits(np.array([bool(v) for v in values], bool), bitorder="little")
+        return pa.Array.from_buffers(kind, n, [validity, pa.py_buffer(bits)])
+    floats = np.array([np.nan if v is None else v for v in values], np.float64)
+    return pa.Array.from_buffers(kind, n, [validity, pa.py_buffer(floats)])
 
 
 def _check_readable(path: Path) -> None:
@@ -340,8 +360,8 @@ def write_table(
         np.concatenate(parts, axis=1, out=tail, casting="same_kind")
     with atomic_path(path) as tmp:
         if str(path).endswith(".parquet"):
-            cols = {n: pa.array(v) for n, v in lead.items()}
-            cols.update({n: pa.array(tail[:, j]) for j, n in enumerate(tail_names)})
+            cols = {n: arrow_array(np.asarray(v)) for n, v in lead.items()}
+            cols.update({n: arrow_array(tail[:, j]) for j, n in enumerate(tail_names)})
             pq.write_table(pa.table(cols), tmp)
         else:
             # A plain header line (pyarrow would quote the names).
@@ -359,7 +379,7 @@ def _csv_parts(
     `csvfloat` the float32 `tail` (N, k), both without the GIL."""
     from . import csvfloat  # here: it compiles with numba, which reading a log never needs
 
-    head = pa.table({n: _arrow(v) for n, v in lead.items()}) if lead else None
+    head = pa.table({n: arrow_array(v) for n, v in lead.items()}) if lead else None
 
     def text(i: int) -> bytes:
         lines = b"" if head is None else _format_csv(head.slice(i, rows)).to_pybytes()
