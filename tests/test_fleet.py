@@ -187,6 +187,23 @@ def test_likelihood_recovers_variances_of_a_linear_model() -> None:
     assert q == pytest.approx(true, rel=0.08)
 
 
+def test_errors_that_are_no_random_walk_are_fitted_per_time() -> None:
+    """Errors that grow and shrink again (a scale error on a flight that returns): the joint
+    likelihood wants large increments, so its q leaves the errors far inside their predicted
+    variance; the per-time fit is the analytic mean of e_k^2 / k for Sigma_kk = q k."""
+    k = 20
+    t = np.arange(1, k + 1, dtype=np.float64)
+    walk = np.minimum.outer(t, t)
+    e = (0.3 * np.sin(t * 1.3))[:, None]  # out and back, every few samples
+    probe = {"values": [1.0], "e": e.tolist(), "S": walk.tolist(), "A": [walk]}
+    model = Model.of([probe])
+    joint = model.fit()
+    assert model.dof == 1.0 and model.mean_nees(joint) < model.dof / 2.0
+    per_time = model.per_time().fit()
+    assert per_time[0] == pytest.approx(np.mean(e[:, 0] ** 2 / t), rel=1e-4)
+    assert model.mean_nees(per_time) == pytest.approx(1.0, rel=1e-4)
+
+
 def test_tune_keys_are_numbers() -> None:
     assert check_keys(["noise.speed_density"]) == [("noise", "speed_density")]
     with pytest.raises(ConfigError, match="not a numeric"):

@@ -187,8 +187,10 @@ def test_tune_recovers_the_densities_of_simulated_logs(tmp_path, cluster, capsys
     fitted = tomllib.loads(out.read_text())["noise"]
     assert fitted["speed_density"] == pytest.approx(true["speed_density"], rel=0.15)
     assert fitted["gyro_density"] == pytest.approx(true["gyro_density"], rel=0.15)
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
     assert "mean NEES before" in text and "--config" in text
+    assert "at each time" not in captured.err  # random walks: the joint fit stands
 
 
 def test_tune_on_crazyflie_flights_says_why_a_flight_stays_outside(
@@ -201,7 +203,10 @@ def test_tune_on_crazyflie_flights_says_why_a_flight_stays_outside(
     out = tmp_path / "cf.toml"
     args = ["tune", *map(str, flights), "-o", str(out), "--scheduler", cluster, "--quiet"]
     assert main([*args, "--set", "motion.model=holonomic"]) == 0
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
+    # A flight's errors grow and shrink with its path: no random walk, so the per-time fit.
+    assert "fitted to the errors at each time" in captured.err
     for f in flights:
         (line,) = [x for x in text.splitlines() if x.startswith(f"{f.name} ")]
         if line.endswith("outside"):  # the after column: then the report says why

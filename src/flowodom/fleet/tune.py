@@ -12,7 +12,11 @@ x_j)): dead-reckoning errors are random walks, so the errors at different times 
 are strongly correlated, and only this joint likelihood counts what each log says once. The
 client minimises log det Sigma(q) + e' Sigma(q)^-1 e summed over logs, over log q. Anything
 not linear (the tilt covariance bound) is caught by probing again at the fitted values until
-the fit stops moving.
+the fit stops moving. When the joint fit's mean NEES at the sampled times is far from its
+expectation, the errors are no random walks of these noises (a scale error's position error
+shrinks again when a flight turns back) and their increments would set densities that make
+every error look small: the fit is then made per time (`Model.per_time`), which matches the
+mean NEES, and a note says so.
 """
 
 from __future__ import annotations
@@ -40,6 +44,9 @@ KEYS = ("noise.speed_density", "noise.gyro_density")
 PROBE_FACTOR = 2.0  # each key's probe run uses its density times this
 MAX_PROBES = 4
 TOLERANCE = 0.01  # the fit has converged when no density moves by more than this fraction
+# The joint fit stands when the mean NEES it predicts at the sampled times is within this
+# factor of its expectation; else the errors are no random walks of the tuned noises.
+RANDOM_WALK_FACTOR = 2.0
 
 
 def check_keys(keys: Sequence[str]) -> list[tuple[str, str]]:
@@ -187,6 +194,21 @@ class Model:
         q0 = [np.array(p["values"]) ** 2 for p in probes]
         return cls(q0, e, s, a, [_reduce(*x) for x in zip(e, s, a, strict=True)])
 
+    def per_time(self) -> Model:
+        """The same logs with their errors at different times taken as independent: Sigma
+        and each A keep only their per-time blocks. Its fit makes the mean NEES at the sampled
+        times match its expectation when the joint model cannot (errors that shrink again, as
+        a scale error's does when a flight returns, are no random walk)."""
+        masks = [np.kron(np.eye(len(e)), np.ones((e.shape[1],) * 2)) for e in self.e]
+        s = [x * m for x, m in zip(self.s, masks, strict=True)]
+        a = [x * m for x, m in zip(self.a, masks, strict=True)]
+        return Model(self.q0, self.e, s, a, [_reduce(*x) for x in zip(self.e, s, a, strict=True)])
+
+    @property
+    def dof(self) -> float:
+        """The expected NEES of one sampled time (its components, averaged over the logs)."""
+        return sum(e.size for e in self.e) / max(sum(len(e) for e in self.e), 1)
+
     def covariances(self, q: Array) -> list[Array]:
         """Each log's Sigma(q)."""
         return [
@@ -324,7 +346,13 @@ def tune(
             raise FlowodomError(f"tune: no log could be probed ({failed[0]['error']})")
         if round_ == 1:
             before = [{"name": p["name"], **p["nees"]} for p in ok]
-        new = np.sqrt(Model.of(ok).fit())
+        model = Model.of(ok)
+        q = model.fit()
+        predicted = model.mean_nees(q)
+        per_time = not model.dof / RANDOM_WALK_FACTOR <= predicted <= RANDOM_WALK_FACTOR * model.dof
+        if per_time:
+            q = model.per_time().fit()
+        new = np.sqrt(q)
         note(f"round {round_}: fit {', '.join(f'{v:.4g}' for v in new)}")
         if values is not None and np.max(np.abs(new / np.array(values) - 1.0)) <= TOLERANCE:
             converged = True
@@ -334,6 +362,13 @@ def tune(
         values = tuple(float(v) for v in new)
     if not converged:
         note(f"the fit still moved after {MAX_PROBES} rounds: densities of the last probe")
+    if per_time:
+        note(
+            f"the joint likelihood's densities left a mean NEES of {predicted:.2g} at the "
+            f"sampled times (expected {model.dof:.3g}): these errors do not grow like random "
+            "walks of the tuned noises, so the densities are fitted to the errors at each "
+            "time instead"
+        )
     values = tuple(float(v) for v in ok[0]["values"])
     after = []
     for p in ok:
