@@ -6,7 +6,8 @@ Target (issue 15): on a 2-core machine, 2 workers take at most 0.6 of the time o
 Each run is the whole command (start-up, cluster, tasks, metrics.parquet, summary.html) into a
 fresh results directory, so nothing is resumed. A shared VM's speed drifts by tens of percent
 within minutes, so the two runs alternate for several rounds and each round's ratio compares
-runs made one after the other; the verdict is on the median round. Prints a table.
+runs made one after the other, in alternating order; the verdict is on the median round.
+Prints a table.
 """
 
 from __future__ import annotations
@@ -44,12 +45,13 @@ def main() -> None:
             logs.append(str(d))
         exe = [sys.executable, "-m", "flowodom", "batch", *logs, "--quiet", "--reports", "0"]
         rounds = []
-        for r in range(args.rounds):
-            walls = []
-            for workers in (1, 2):
+        for r in range(max(args.rounds, 1)):
+            walls = {}
+            # 1-2, 2-1, 1-2, ...: whatever the first run of a pair pays is paid by both.
+            for workers in (1, 2) if r % 2 == 0 else (2, 1):
                 out = root / f"out{r}-{workers}"
-                walls.append(timed([*exe, "-o", str(out), "--workers", str(workers)]))
-            rounds.append(walls)
+                walls[workers] = timed([*exe, "-o", str(out), "--workers", str(workers)])
+            rounds.append((walls[1], walls[2]))
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"flowodom batch: {args.logs} moses-lake-night logs (scale {args.scale}), {cores} cores")
     print(f"{'round':>6}  {'1 worker (s)':>12}  {'2 workers (s)':>13}  {'ratio':>6}")

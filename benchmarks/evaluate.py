@@ -17,7 +17,8 @@ from scipy.spatial.transform import Rotation
 
 from flowodom.config import build_config
 from flowodom.evaluate import evaluate, read_reference, write_metrics
-from flowodom.trajectory import COV_PAIRS, Trajectory, read_trajectory
+from flowodom.io import read_trajectory, write_trajectory
+from flowodom.trajectory import COV_PAIRS, Trajectory
 
 
 def write_case(d: Path, n: int) -> tuple[Path, Path]:
@@ -35,7 +36,7 @@ def write_case(d: Path, n: int) -> tuple[Path, Path]:
     rpy = np.column_stack([0 * t, 0 * t, yaw])
     traj = Trajectory(t, est, q, rpy, np.full(n, 0.3), upper)
     traj_p = d / "traj.csv"
-    traj.write_csv(traj_p)
+    write_trajectory(traj, traj_p)
     tr = t[::2]
     ref_p = d / "reference.csv"
     ref = pos[::2] + rng.normal(0, 0.1, (len(tr), 3))

@@ -433,6 +433,13 @@ def test_savgol2_gives_scipy_signal_s_numbers(n: int, extra: int) -> None:
     np.testing.assert_allclose(savgol2(y, n), want, rtol=0, atol=1e-11 * np.abs(y).max())
 
 
+def test_savgol2_refuses_a_window_it_cannot_fit() -> None:
+    y = np.zeros((9, 3))
+    for n in (1, 4, 11):
+        with pytest.raises(ValueError, match="window"):
+            savgol2(y, n)
+
+
 def test_evaluating_imports_no_scipy_signal() -> None:
     """scipy.signal imports scipy's stats, spatial, interpolate and optimize (1-1.5 s)."""
     import subprocess

@@ -250,12 +250,14 @@ def test_a_log_dirs_meta_is_read_alone_for_the_hash(tmp_path) -> None:
     assert inputs.meta(d) is None
 
 
-def test_box_names_are_numbered_with_a_key_when_one_is_long() -> None:
-    from flowodom.fleet.summary import LABEL_CHARS, box_key, box_labels
+def test_box_names_are_numbered_with_a_key_when_they_would_overlap() -> None:
+    from flowodom.fleet.summary import PANEL_LABEL_CHARS, box_key, box_labels
 
     short = ["full", "ins-attitude"]
     assert box_labels(short) == short and box_key(short) == ""
-    long = ["full", "x" * (LABEL_CHARS + 1) + "<b>"]
+    long = ["full", "x" * PANEL_LABEL_CHARS + "<b>"]
     assert box_labels(long) == ["1", "2"]
     key = box_key(long)
     assert key.index("<li>full</li>") < key.index("&lt;b&gt;")
+    many = ["full", "ins-attitude", "scale-online", "scale-batch", "no-gyro-bias"]
+    assert box_labels(many) == ["1", "2", "3", "4", "5"]  # 5 x 12 characters

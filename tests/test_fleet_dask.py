@@ -233,6 +233,31 @@ def test_local_workers_keep_glibc_s_trim_threshold_and_format_on_one_thread() ->
     assert got == (None, "1", 1)
 
 
+def test_a_local_worker_gets_its_memory_and_only_connect_s_own_are_released() -> None:
+    """One local worker gets all the memory, as n_workers=1 gives (a cluster started with no
+    worker gives each one core's share), and release_workers scales down the cluster
+    `connect` started, never a caller's own."""
+    from distributed import Client, LocalCluster
+    from distributed.system import MEMORY_LIMIT
+
+    from flowodom.fleet import cluster
+
+    with cluster.connect(None, 1) as client:
+        limits = [w["memory_limit"] for w in client.scheduler_info()["workers"].values()]
+        assert limits == [pytest.approx(MEMORY_LIMIT, rel=0.01)]
+        cluster.release_workers(client)
+        deadline = time.monotonic() + 30
+        while client.scheduler_info()["workers"] and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not client.scheduler_info()["workers"]
+    with (
+        LocalCluster(n_workers=1, processes=False, dashboard_address=None) as own,
+        Client(own) as mine,
+    ):
+        cluster.release_workers(mine)
+        assert mine.submit(lambda: 1).result(timeout=30) == 1
+
+
 def test_threads_follow_omp_num_threads(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     from flowodom.io.tables import threads
 

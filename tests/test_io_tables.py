@@ -108,6 +108,24 @@ def test_csv_columns_convert_as_arrow_s_own_to_numpy(chunks: list, start: int) -
     assert list(_numpy(names)) == ["a", "", "b", "c"]
 
 
+def test_reading_a_log_directory_imports_neither_pandas_nor_the_ros_reader(
+    tmp_path: Path,
+) -> None:
+    import subprocess
+    import sys
+
+    from flowodom.sim import simulate, write_sim
+
+    write_sim(simulate("moses-lake-night", 0, {"path.length_m": 5.0}), tmp_path / "log")
+    code = (
+        "import sys; from flowodom.io import read_log;"
+        f"read_log({str(tmp_path / 'log')!r});"
+        "print(sorted(m for m in ('pandas', 'flowodom.io.rosbag', 'rosbags') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
 def test_reading_and_writing_a_csv_does_not_import_pandas(tmp_path: Path) -> None:
     """pyarrow's to_numpy and pa.array import pandas (0.4 s of a command's start)."""
     import subprocess

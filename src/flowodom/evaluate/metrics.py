@@ -189,6 +189,8 @@ def savgol2(y: Array, n: int) -> Array:
     from numpy.polynomial import polynomial as poly
     from scipy.ndimage import correlate1d
 
+    if n < 3 or n % 2 == 0 or len(y) < n:
+        raise ValueError(f"savgol2: the window must be odd, >= 3 and <= {len(y)}, got {n}")
     m = n // 2
     # The fitted quadratic's value at the window's centre, as weights of its samples.
     weights = np.linalg.pinv(np.vander(np.arange(-m, m + 1.0), 3, increasing=True))[0]

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import sys
+import weakref
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import ExitStack, contextmanager
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -31,6 +32,8 @@ def default_workers() -> int:
 
 
 PRE_SPAWN = "distributed.nanny.pre-spawn-environ"
+# Clients on the local clusters `connect` started, which it alone closes.
+_OWNED: weakref.WeakSet[Client] = weakref.WeakSet()
 
 
 def _worker_environ() -> dict[str, object]:
@@ -85,6 +88,9 @@ def connect(
             cluster = stack.enter_context(
                 LocalCluster(
                     n_workers=0,
+                    # What n_workers=n would give each (started with none, a worker gets
+                    # the memory of one core instead).
+                    memory_limit=1.0 / n,
                     threads_per_worker=1,
                     processes=True,
                     host="127.0.0.1",
@@ -97,6 +103,7 @@ def connect(
             cluster.scale(n)
             _warm_kernel()
             client = stack.enter_context(Client(cluster))
+            _OWNED.add(client)
         note(f"Dask dashboard: {client.dashboard_link}")
         try:
             client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S)
@@ -108,11 +115,10 @@ def connect(
 
 
 def release_workers(client: Client) -> None:
-    """No more tasks: a local cluster's worker processes start exiting now, while the client
-    writes its outputs, instead of after them. A remote cluster is left as it is."""
-    from distributed import LocalCluster
-
-    if isinstance(client.cluster, LocalCluster):
+    """No more tasks: the worker processes of a local cluster `connect` started exit now,
+    while the client writes its outputs, instead of after them. Any other cluster (remote,
+    or the caller's own) is left as it is."""
+    if client in _OWNED and client.cluster is not None:
         client.cluster.scale(0)
 
 

@@ -112,13 +112,15 @@ def values(rows: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
     return v[np.isfinite(v)]
 
 
-# Variant names longer than this are numbered under the boxes and named in a key beneath.
-LABEL_CHARS = 14
+# The characters of variant names that fit side by side under a panel's boxes (7 pt in
+# about 2.5 in); more, and the boxes are numbered and named in a key beneath.
+PANEL_LABEL_CHARS = 40
 
 
 def box_labels(variants: Sequence[str]) -> list[str]:
-    """The names under the boxes: the variants' own, or 1, 2, ... when one is too long."""
-    if all(len(v) <= LABEL_CHARS for v in variants):
+    """The names under the boxes: the variants' own, or 1, 2, ... when they would overlap
+    (each box gets the width of the longest name)."""
+    if len(variants) * max((len(v) for v in variants), default=0) <= PANEL_LABEL_CHARS:
         return list(variants)
     return [str(i) for i in range(1, len(variants) + 1)]
 
@@ -144,8 +146,9 @@ def box_plots(rows: Sequence[Mapping[str, Any]], variants: Sequence[str]) -> Fig
     height = 3.2 * nrows
     fig = Figure(figsize=(12, height))
     axes = fig.subplots(nrows, cols, squeeze=False).ravel()
-    # Fixed margins (inches) for the titles above and the names below each panel:
-    # constrained layout drew the same figure in twice the time (0.4 s of every batch).
+    # Fixed margins for the titles above and the names below each panel: 0.3 in on top,
+    # 0.6 in at the bottom, 0.9 in between rows of 2.3 in panels. Constrained layout drew the
+    # same figure in twice the time (0.4 s of every batch).
     fig.subplots_adjust(
         left=0.05,
         right=0.98,

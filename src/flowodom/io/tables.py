@@ -42,7 +42,7 @@ def read_table(
         except (pa.ArrowException, OSError) as e:
             raise InputError(str(path), f"not a readable Parquet file: {e}") from None
         cols = {
-            name: table.column(name).to_numpy(zero_copy_only=False)
+            name: _numpy(table.column(name))
             for name in table.column_names
             if keep is None or name in keep
         }
@@ -106,9 +106,10 @@ def _read_csv(
 
 
 def _numpy(column: pa.ChunkedArray) -> np.ndarray:
-    """A CSV column as numpy: float64 (an empty cell is NaN) or an object array of str.
-    Arrow's own `to_numpy` imports pandas (0.4 s of every command's start, and of every
-    fleet worker's first task), which a table of floats and names does not need."""
+    """A table's column as numpy: float64 (a null is NaN), an object array of str, or (other
+    types, from a Parquet file) Arrow's own `to_numpy`, which imports pandas: 0.4 s of every
+    command's start and of every fleet worker's first task, which floats and names do not
+    need."""
     if column.type == pa.string():
         return np.array(column.to_pylist(), dtype=object)
     if column.type != pa.float64():
@@ -145,6 +146,8 @@ def arrow_array(values: Sequence[Any] | np.ndarray, kind: pa.DataType | None = N
     validity = pa.py_buffer(np.packbits(~null, bitorder="little")) if null.any() else None
     if kind == pa.string():
         text = [b"" if v is None else str(v).encode() for v in values]
+        if sum(len(b) for b in text) >= 2**31:  # past int32 offsets: Arrow's large strings
+            return pa.array(values, kind)
         offsets = np.zeros(n + 1, np.int32)
         np.cumsum([len(b) for b in text], out=offsets[1:])
         data = [pa.py_buffer(offsets), pa.py_buffer(b"".join(text))]
