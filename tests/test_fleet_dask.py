@@ -265,3 +265,20 @@ def test_threads_follow_omp_num_threads(monkeypatch) -> None:  # type: ignore[no
     assert threads() == 3
     monkeypatch.setenv("OMP_NUM_THREADS", "junk")
     assert threads() == len(os.sched_getaffinity(0))
+
+
+def test_a_batch_with_reports_prints_no_python_warnings(tmp_path) -> None:
+    """A report's run warns (no calibration for some flow samples); the worker keeps that in
+    the report and prints nothing in the user's terminal."""
+    from flowodom.sim import simulate, write_sim
+
+    log = tmp_path / "log"
+    write_sim(simulate("drift-2h", 1, {"imu.grade": "mems", "duration_s": 120.0}), log)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "flowodom", "batch", str(log), "-o", str(out), "--quiet"]
+    done = subprocess.run(
+        [*cmd, "--workers", "1", "--reports", "1"], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    assert (out / "log" / "full" / "report.html").is_file()
+    assert "Warning" not in done.stderr, done.stderr

@@ -220,7 +220,8 @@ def report_task(rt: ReportTask) -> str | None:
                 return "variant does not apply to this log"
             traj = read_trajectory(task.directory / TRAJ)
             truth = loaded.reference if loaded.exact else None
-            write_report(loaded.log, traj, cfg, target, truth=truth)
+            with engine.quiet():
+                write_report(loaded.log, traj, cfg, target, truth=truth)
         return None
     except Exception as e:  # a report that cannot be made is noted, not fatal
         return engine.one_line(e)

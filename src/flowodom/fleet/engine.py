@@ -61,17 +61,25 @@ def config(
     return cfg
 
 
-def run(log: Log, cfg: Config) -> RunResult:
-    """The estimator over a whole log (no progress bar: workers have no terminal)."""
+@contextmanager
+def quiet() -> Iterator[None]:
+    """flowodom's warnings unissued: what a worker runs keeps them in its result (a row's
+    `warnings`, a report's own list); issued, a worker would print them, with their source
+    lines, into the terminal of whoever started it."""
     import warnings
 
-    from ..batch import run as run_log
     from ..errors import FlowodomWarning
 
-    # The warnings are in the result (a row's `warnings`); issued too, a worker would print
-    # them into the terminal of whoever started it.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FlowodomWarning)
+        yield
+
+
+def run(log: Log, cfg: Config) -> RunResult:
+    """The estimator over a whole log (no progress bar: workers have no terminal)."""
+    from ..batch import run as run_log
+
+    with quiet():
         return run_log(log, cfg, progress=False)
 
 
