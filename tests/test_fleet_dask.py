@@ -281,4 +281,4 @@ def test_a_batch_with_reports_prints_no_python_warnings(tmp_path) -> None:
     )
     assert done.returncode == 0, done.stderr
     assert (out / "log" / "full" / "report.html").is_file()
-    assert "Warning" not in done.stderr, done.stderr
+    assert "Warning" not in done.stderr, done.stderr  # neither flowodom's nor Dask's port one

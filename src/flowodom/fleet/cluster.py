@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
 import weakref
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import ExitStack, contextmanager
@@ -85,19 +86,22 @@ def connect(
             if n < 1:
                 raise FlowodomError(f"--workers must be at least 1, got {n}")
             stack.enter_context(dask.config.set({PRE_SPAWN: _worker_environ()}))
-            cluster = stack.enter_context(
-                LocalCluster(
-                    n_workers=0,
-                    # What n_workers=n would give each (started with none, a worker gets
-                    # the memory of one core instead).
-                    memory_limit=1.0 / n,
-                    threads_per_worker=1,
-                    processes=True,
-                    host="127.0.0.1",
-                    dashboard_address="127.0.0.1:8787",
-                    silence_logs=logging.CRITICAL,
+            with warnings.catch_warnings():
+                # Another cluster has 8787: Dask takes a free port, and the note below names it.
+                warnings.filterwarnings("ignore", r"Port \d+ is already in use", UserWarning)
+                cluster = stack.enter_context(
+                    LocalCluster(
+                        n_workers=0,
+                        # What n_workers=n would give each (started with none, a worker gets
+                        # the memory of one core instead).
+                        memory_limit=1.0 / n,
+                        threads_per_worker=1,
+                        processes=True,
+                        host="127.0.0.1",
+                        dashboard_address="127.0.0.1:8787",
+                        silence_logs=logging.CRITICAL,
+                    )
                 )
-            )
             # The worker processes start while this one loads (or compiles) the kernel, which
             # they import only with their first task, from the cache this leaves.
             cluster.scale(n)
