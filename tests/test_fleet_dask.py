@@ -251,7 +251,7 @@ def test_a_local_worker_gets_its_memory_and_only_connect_s_own_are_released() ->
             time.sleep(0.1)
         assert not client.scheduler_info()["workers"]
     with (
-        LocalCluster(n_workers=1, processes=False, dashboard_address=None) as own,
+        LocalCluster(n_workers=1, processes=False, dashboard_address="127.0.0.1:0") as own,
         Client(own) as mine,
     ):
         cluster.release_workers(mine)
