@@ -261,3 +261,15 @@ def test_box_names_are_numbered_with_a_key_when_they_would_overlap() -> None:
     assert key.index("<li>full</li>") < key.index("&lt;b&gt;")
     many = ["full", "ins-attitude", "scale-online", "scale-batch", "no-gyro-bias"]
     assert box_labels(many) == ["1", "2", "3", "4", "5"]  # 5 x 12 characters
+
+
+def test_the_summary_shows_inside_3_sigma_in_percent(tmp_path) -> None:
+    """As `evaluate` prints it: a fleet where 0.95 and 1.0 of the times were inside."""
+    from flowodom.fleet.summary import write_batch_summary
+
+    rows = [
+        {"log": f"l{i}", "variant": "full", "status": "ok", "errors.east.fraction_inside_3sigma": f}
+        for i, f in enumerate([0.95, 1.0])
+    ]
+    text = write_batch_summary(rows, [], tmp_path / "summary.html").read_text()
+    assert "<td>east inside 3 sigma (%)</td><td>full</td><td>2</td><td>97.5</td>" in text

@@ -30,8 +30,8 @@ BATCH_METRICS = (
     ("ate.translation.rmse_m", "ATE RMSE (m)"),
     ("drift.distance_m_per_sqrt_h", "distance drift (m/sqrt h)"),
     ("drift.heading_deg_per_sqrt_h", "heading drift (deg/sqrt h)"),
-    ("errors.east.fraction_inside_3sigma", "east inside 3 sigma"),
-    ("errors.north.fraction_inside_3sigma", "north inside 3 sigma"),
+    ("errors.east.fraction_inside_3sigma", "east inside 3 sigma (%)"),
+    ("errors.north.fraction_inside_3sigma", "north inside 3 sigma (%)"),
     ("errors.nees.mean", "mean NEES"),
 )
 
@@ -112,6 +112,12 @@ def values(rows: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
     return v[np.isfinite(v)]
 
 
+def displayed(rows: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
+    """A BATCH_METRICS column as the summary shows it: fractions as percentages, as
+    `evaluate` prints them."""
+    return values(rows, key) * (100.0 if key.endswith("fraction_inside_3sigma") else 1.0)
+
+
 # The characters of variant names that fit side by side under a panel's boxes (7 pt in
 # about 2.5 in); more, and the boxes are numbered and named in a key beneath.
 PANEL_LABEL_CHARS = 40
@@ -158,7 +164,7 @@ def box_plots(rows: Sequence[Mapping[str, Any]], variants: Sequence[str]) -> Fig
         hspace=0.9 / 2.3,
     )
     for ax, (key, label) in zip(axes, shown, strict=False):
-        data = [values([r for r in rows if r["variant"] == v], key) for v in variants]
+        data = [displayed([r for r in rows if r["variant"] == v], key) for v in variants]
         ax.boxplot([d if len(d) else [math.nan] for d in data], showfliers=True)
         ax.set_xticks(range(1, len(variants) + 1), box_labels(variants), fontsize=7)
         ax.set_title(label, fontsize=9)
@@ -198,7 +204,7 @@ def write_batch_summary(
     stats = []
     for key, label in BATCH_METRICS:
         for v in variants:
-            x = values([r for r in rows if r["variant"] == v], key)
+            x = displayed([r for r in rows if r["variant"] == v], key)
             if len(x):
                 p10, p50, p90 = np.percentile(x, [10, 50, 90])
                 stats.append([label, html.escape(v), str(len(x)), fmt(p50), fmt(p10), fmt(p90)])
