@@ -48,13 +48,12 @@ def write_rows(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
         values = [r.get(k) for r in rows]
         kinds = {type(v) for v in values if v is not None}
         if kinds <= {int, float} and kinds:
-            columns[k] = arrow_array(
-                [None if v is None else float(v) for v in values], pa.float64()
-            )
+            kind = pa.float64()
         elif kinds <= {bool}:
-            columns[k] = arrow_array(values, pa.bool_())
+            kind = pa.bool_()
         else:
-            columns[k] = arrow_array([None if v is None else str(v) for v in values], pa.string())
+            kind = pa.string()
+        columns[k] = arrow_array(values, kind)  # it converts the values to the kind
     with atomic_path(path) as tmp:
         pq.write_table(pa.table(columns) if keys else pa.table({}), tmp)
     return Path(path)

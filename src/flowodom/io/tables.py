@@ -146,10 +146,10 @@ def arrow_array(values: Sequence[Any] | np.ndarray, kind: pa.DataType | None = N
     validity = pa.py_buffer(np.packbits(~null, bitorder="little")) if null.any() else None
     if kind == pa.string():
         text = [b"" if v is None else str(v).encode() for v in values]
-        if sum(len(b) for b in text) >= 2**31:  # past int32 offsets: Arrow's large strings
+        ends = np.cumsum([len(b) for b in text], dtype=np.int64)
+        if n and ends[-1] >= 2**31:  # past int32 offsets: Arrow's large strings
             return pa.array(values, kind)
-        offsets = np.zeros(n + 1, np.int32)
-        np.cumsum([len(b) for b in text], out=offsets[1:])
+        offsets = np.concatenate([[0], ends]).astype(np.int32)
         data = [pa.py_buffer(offsets), pa.py_buffer(b"".join(text))]
         return pa.Array.from_buffers(kind, n, [validity, *data])
     if kind == pa.bool_():
