@@ -273,3 +273,29 @@ def test_the_summary_shows_inside_3_sigma_in_percent(tmp_path) -> None:
     ]
     text = write_batch_summary(rows, [], tmp_path / "summary.html").read_text()
     assert "<td>east inside 3 sigma (%)</td><td>full</td><td>2</td><td>97.5</td>" in text
+
+
+def test_the_nees_panel_labels_its_log_axis_with_plain_numbers() -> None:
+    """The NEES panel's ticks: the log axis's default choice of labels (decades across a
+    wide range, some minor ticks across a narrow one), each the plain number at its tick."""
+    from flowodom.fleet.summary import box_plots
+
+    def labels(nees: list[float]) -> dict[float, str]:
+        rows = [{"variant": "full", "errors.nees.mean": v} for v in nees]
+        fig = box_plots(rows, ["full"])
+        assert fig is not None
+        fig.draw_without_rendering()
+        ax = fig.axes[0]
+        ticks = [*ax.yaxis.get_major_ticks(), *ax.yaxis.get_minor_ticks()]
+        lo, hi = ax.get_ylim()
+        return {
+            t.get_loc(): t.label1.get_text()
+            for t in ticks
+            if lo <= t.get_loc() <= hi and t.label1.get_text()
+        }
+
+    wide = labels([0.05, 0.3, 2.0, 30.0, 110.0])
+    assert wide == {0.1: "0.1", 1.0: "1", 10.0: "10", 100.0: "100"}
+    narrow = labels([0.95, 1.7, 2.6, 4.5, 6.0])
+    assert {1.0: "1", 2.0: "2", 3.0: "3"}.items() <= narrow.items()
+    assert all(float(text) == pytest.approx(loc) for loc, text in narrow.items())

@@ -282,3 +282,41 @@ def test_a_batch_with_reports_prints_no_python_warnings(tmp_path) -> None:
     assert done.returncode == 0, done.stderr
     assert (out / "log" / "full" / "report.html").is_file()
     assert "Warning" not in done.stderr, done.stderr  # neither flowodom's nor Dask's port one
+
+
+def _sleep(s: float) -> float:
+    time.sleep(s)
+    return s
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_on_idle_comes_once_when_a_worker_thread_has_nothing_left(threads: int) -> None:
+    """With 2 threads it comes while the long last task still runs (the client's next work
+    takes the idle core); with 1 thread only after the last task."""
+    from distributed import Client, LocalCluster
+
+    from flowodom.fleet import cluster
+
+    durations = [0.05] * 5 + [1.5]
+    done: list[float] = []
+    seen: list[int] = []
+    with (
+        LocalCluster(
+            n_workers=1,
+            threads_per_worker=threads,
+            processes=False,
+            dashboard_address="127.0.0.1:0",
+        ) as local,
+        Client(local) as client,
+    ):
+        failed = cluster.execute(
+            client,
+            iter(durations),
+            _sleep,
+            lambda _t, r: bool(done.append(r)),  # type: ignore[func-returns-value]
+            len(durations),
+            progress=False,
+            on_idle=lambda: seen.append(len(done)),
+        )
+    assert failed == 0 and sorted(done) == sorted(durations)
+    assert seen == ([len(durations) - 1] if threads == 2 else [len(durations)])

@@ -247,7 +247,16 @@ def batch(
         rows[index[id(task)]] = row
         return row["status"] == "failed"
 
-    failed = cluster.execute(client, iter(tasks), run_task, done, len(tasks), progress, "batch")
+    failed = cluster.execute(
+        client,
+        iter(tasks),
+        run_task,
+        done,
+        len(tasks),
+        progress,
+        "batch",
+        on_idle=summary.prefetch_plotting,
+    )
     ordered = [rows[i] for i in range(len(tasks))]
     resumed = sum(1 for r in ordered if r.get("resumed"))
     if resumed:

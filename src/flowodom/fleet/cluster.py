@@ -139,15 +139,19 @@ def execute(
     total: int,
     progress: bool = True,
     desc: str = "tasks",
+    on_idle: Callable[[], None] | None = None,
 ) -> int:
     """Run `fn(task)` on the cluster for every task; `on_done(task, result)` gets each result
     (or the exception of a task whose worker died) as it completes and says whether the task
-    failed. At most a few tasks per worker thread are queued at once. Returns the number
-    of failures."""
+    failed. At most a few tasks per worker thread are queued at once. `on_idle()` is called
+    once, when no task is left to hand out and fewer are in flight than there are worker
+    threads: a worker is idle, and the client may start on what follows without slowing the
+    tasks still running. Returns the number of failures."""
     from distributed import as_completed
     from tqdm import tqdm
 
-    window = 2 * _threads(client) + 2
+    threads = _threads(client)
+    window = 2 * threads + 2
     pending = iter(tasks)
     inflight: dict[Any, T] = {}
     queue = as_completed()
@@ -180,5 +184,7 @@ def execute(
                 failed += 1
                 bar.set_postfix(failed=failed, refresh=False)
             bar.update(1)
-            submit()
+            if not submit() and on_idle is not None and len(inflight) < threads:
+                on_idle()
+                on_idle = None
     return failed

@@ -197,7 +197,16 @@ def study(
         rows.append(result)
         return result["status"] != "ok"
 
-    failed = cluster.execute(client, iter(tasks), run_task, done, len(tasks), progress, "study")
+    failed = cluster.execute(
+        client,
+        iter(tasks),
+        run_task,
+        done,
+        len(tasks),
+        progress,
+        "study",
+        on_idle=summary.prefetch_plotting,
+    )
     cluster.release_workers(client)
     resumed = sum(1 for r in rows if r.get("resumed"))
     if resumed:

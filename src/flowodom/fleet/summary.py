@@ -8,6 +8,7 @@ import base64
 import html
 import io
 import math
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,6 +21,7 @@ from ..io.tables import arrow_array
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
+    from matplotlib.ticker import Formatter
 
 # The per-log numbers whose distributions the batch summary shows: metrics.parquet column,
 # label. (Fraction inside 3 sigma and NEES are the covariance's honesty; the rest accuracy.)
@@ -34,6 +36,16 @@ BATCH_METRICS = (
     ("errors.north.fraction_inside_3sigma", "north inside 3 sigma (%)"),
     ("errors.nees.mean", "mean NEES"),
 )
+
+
+def prefetch_plotting() -> None:
+    """Import matplotlib's Figure in a thread (0.4 s), for the summary the command draws
+    next. For `execute`'s `on_idle`: the import then takes a core a worker has left."""
+
+    def load() -> None:
+        import matplotlib.figure  # noqa: F401
+
+    threading.Thread(target=load, name="flowodom-prefetch", daemon=True).start()
 
 
 def write_rows(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
@@ -139,6 +151,18 @@ def box_key(variants: Sequence[str]) -> str:
     return f"<p>Boxes, left to right:</p><ol>{items}</ol>"
 
 
+def plain_log_labels(minor: bool = False) -> Formatter:
+    """A log axis's default choice of labelled ticks, written as plain numbers ('2', '0.1')
+    instead of mathtext's 2 x 10^0 (also the one thing that loaded matplotlib's parser)."""
+    from matplotlib.ticker import LogFormatter
+
+    class PlainLog(LogFormatter):
+        def __call__(self, x: float, pos: int | None = None) -> str:
+            return f"{x:g}" if super().__call__(x, pos) else ""
+
+    return PlainLog(labelOnlyBase=not minor)
+
+
 def box_plots(rows: Sequence[Mapping[str, Any]], variants: Sequence[str]) -> Figure | None:
     """One panel per BATCH_METRICS entry: a box per variant over the fleet's logs."""
     from matplotlib.figure import Figure
@@ -166,9 +190,12 @@ def box_plots(rows: Sequence[Mapping[str, Any]], variants: Sequence[str]) -> Fig
         data = [displayed([r for r in rows if r["variant"] == v], key) for v in variants]
         ax.boxplot([d if len(d) else [math.nan] for d in data], showfliers=True)
         ax.set_xticks(range(1, len(variants) + 1), box_labels(variants), fontsize=7)
-        ax.set_title(label, fontsize=9)
+        # y given: matplotlib otherwise measures every tick label to place each title (0.1 s).
+        ax.set_title(label, fontsize=9, y=1.0, pad=6.0)
         if key == "errors.nees.mean":
             ax.set_yscale("log")
+            ax.yaxis.set_major_formatter(plain_log_labels())
+            ax.yaxis.set_minor_formatter(plain_log_labels(minor=True))
     for ax in axes[len(shown) :]:
         ax.set_visible(False)
     return fig
