@@ -56,10 +56,10 @@ def main() -> None:
     print(f"flowodom batch: {args.logs} moses-lake-night logs (scale {args.scale}), {cores} cores")
     print(f"{'round':>6}  {'1 worker (s)':>12}  {'2 workers (s)':>13}  {'ratio':>6}")
     for r, (one, two) in enumerate(rounds, 1):
-        print(f"{r:>6}  {one:>12.1f}  {two:>13.1f}  {two / one:>6.2f}")
+        print(f"{r:>6}  {one:>12.1f}  {two:>13.1f}  {two / one:>6.3f}")
     median = statistics.median(two / one for one, two in rounds)
     verdict = "met" if median <= 0.60 else "not met"
-    print(f"median ratio {median:.2f} (target <= 0.60: {verdict})")
+    print(f"median ratio {median:.3f} (target <= 0.60: {verdict})")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ import pytest
 
 from flowodom import __version__, build_config, run
 from flowodom.cli import main
-from flowodom.cli.common import kernel_cached
 from flowodom.cli.progress import Steps
 from flowodom.errors import ConfigError
 from flowodom.evaluate import variants
@@ -91,7 +90,9 @@ def test_steps_print_one_line_each_when_not_on_a_terminal() -> None:
 
 
 def test_compile_notice_looks_for_the_kernel_cache_index(tmp_path: Path) -> None:
-    assert not kernel_cached([tmp_path, tmp_path / "missing"])
+    from flowodom._kernel import cached
+
+    assert not cached([tmp_path, tmp_path / "missing"])
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "odometry.run_streams-189.py311.nbi").write_bytes(b"")
-    assert kernel_cached([tmp_path])
+    assert cached([tmp_path])

@@ -320,3 +320,51 @@ def test_on_idle_comes_once_when_a_worker_thread_has_nothing_left(threads: int) 
         )
     assert failed == 0 and sorted(done) == sorted(durations)
     assert seen == ([len(durations) - 1] if threads == 2 else [len(durations)])
+
+
+def test_a_local_cluster_samples_its_diagnostics_coarser_unless_configured() -> None:
+    """The scheduler times its event loop every 1 s and workers sample their stacks every
+    100 ms instead of Dask's 20 ms and 10 ms; a value the user configured is kept."""
+    import dask
+
+    from flowodom.fleet import cluster
+
+    tick, profile = cluster.DIAGNOSTICS
+
+    def seen(client) -> tuple[str, str]:  # type: ignore[no-untyped-def]
+        on_scheduler = client.run_on_scheduler(lambda: dask.config.get(tick))
+        on_workers = set(client.run(lambda: dask.config.get(profile)).values())
+        assert len(on_workers) == 1
+        return on_scheduler, on_workers.pop()
+
+    with cluster.connect(None, 1) as client:
+        assert seen(client) == ("1s", "100ms")
+    with dask.config.set({profile: "50ms"}), cluster.connect(None, 1) as client:
+        assert seen(client) == ("1s", "50ms")
+
+
+@pytest.mark.parametrize("cached", [True, False])
+def test_the_client_compiles_the_kernel_only_without_a_cache(monkeypatch, cached: bool) -> None:  # type: ignore[no-untyped-def]
+    """A fresh install: the client compiles once, so that workers starting together load
+    the cache instead of each compiling; with a cache it leaves the loading to the workers."""
+    from flowodom import _kernel, odometry
+    from flowodom.fleet import cluster
+
+    calls: list[int] = []
+    monkeypatch.setattr(_kernel, "cached", lambda: cached)
+    monkeypatch.setattr(odometry, "preload", lambda: calls.append(1))
+    cluster._warm_kernel()
+    assert calls == ([] if cached else [1])
+
+
+def test_resolving_a_calibration_file_imports_no_numba() -> None:
+    code = (
+        "import sys\nfrom flowodom.calibration import BUILTIN, calibration_file\n"
+        "from flowodom.calibration.curves import builtin_calibrations\n"
+        "calibration_file(BUILTIN + builtin_calibrations()[0])\n"
+        "print('numba' in sys.modules)\n"
+        "from flowodom.calibration import fit_batch, Windows\n"
+        "print(callable(fit_batch), 'numba' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["False", "True", "True"]

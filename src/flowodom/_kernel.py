@@ -17,12 +17,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
-
-from numba import njit
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -41,8 +40,27 @@ def kernel(*, inline: bool = False, nogil: bool = False) -> Callable[[F], F]:
     numba's IR level (small per-sample helpers, where a call costs more than the body);
     `nogil` releases the GIL while it runs (for long calls in threads: releasing it costs
     microseconds per call, which the streaming API cannot afford)."""
+    from numba import njit  # here: looking at the cache (`cached`) needs no numba
+
     wrap: Callable[[F], F] = njit(inline="always" if inline else "never", nogil=nogil, **_OPTIONS)
     return wrap
+
+
+def cache_dirs() -> list[Path]:
+    """Where numba keeps the kernel's cache: beside the package, or $NUMBA_CACHE_DIR."""
+    dirs = [_PACKAGE / "__pycache__"]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]))
+    return dirs
+
+
+def cached(dirs: Sequence[Path] | None = None) -> bool:
+    """Whether numba's cache index of the batch kernel is in one of `dirs` (default
+    `cache_dirs()`): a look at file names, without importing numba or loading the cache. (A
+    stale cache is dropped when this module is imported, so what it sees is what numba will
+    load.)"""
+    found = cache_dirs() if dirs is None else dirs
+    return any(next(d.rglob("odometry.run_streams-*.nbi"), None) for d in found if d.is_dir())
 
 
 def _module_file(base: Path, name: str) -> Path | None:

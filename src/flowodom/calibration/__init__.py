@@ -12,10 +12,16 @@ Three ways to know s(h), the flow sensor's scale as a function of its height abo
 
 `scale` chooses the scale of each flow sample by `[speed] scale`, with the manual curve (else
 1) as the fallback. The names below are the package's file and curve API; `runs` is imported
-on its own (it dead-reckons each run, so it sits above the estimator).
+on its own (it dead-reckons each run, so it sits above the estimator). `batch` and `online`
+are imported when first used: they compile with numba (0.3 s to import), which a command that
+only resolves or reads a calibration file never needs.
 """
 
-from .batch import batch_scales, fit_batch
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from .curves import (
     BUILTIN,
     Calibration,
@@ -37,7 +43,26 @@ from .curves import (
     with_curves,
     write_calibration,
 )
-from .online import REASONS, Windows, empty_windows
+
+if TYPE_CHECKING:
+    from .batch import batch_scales, fit_batch
+    from .online import REASONS, Windows, empty_windows
+
+_LAZY = {
+    "batch_scales": "batch",
+    "fit_batch": "batch",
+    "REASONS": "online",
+    "Windows": "online",
+    "empty_windows": "online",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f".{module}", __name__), name)
+
 
 __all__ = [
     "BUILTIN",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -118,22 +118,13 @@ def no_poses(origin: Origin, samples: int, variant: str = "") -> InputError:
 COMPILE_ESTIMATE = "2 to 5 min"
 
 
-def kernel_cached(dirs: Sequence[Path]) -> bool:
-    """Whether numba's cache index of the batch kernel is in one of `dirs` (a cheap look:
-    no numba import, no cache load)."""
-    return any(next(d.rglob("odometry.run_streams-*.nbi"), None) for d in dirs if d.is_dir())
-
-
 def compile_notice() -> None:
     """One line before the estimator is first compiled, which numba does once after an
     install (it caches the machine code beside the package): without it, the first command
     that runs the estimator is silent for minutes."""
-    from .. import _kernel  # drops a stale cache first, so the check sees what numba will load
+    from .. import _kernel
 
-    dirs = [Path(_kernel.__file__).parent / "__pycache__"]
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]))
-    if not kernel_cached(dirs):
+    if not _kernel.cached():
         note(f"compiling the estimator (first run after install only, about {COMPILE_ESTIMATE})")
 
 

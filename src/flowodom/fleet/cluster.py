@@ -50,13 +50,34 @@ def _worker_environ() -> dict[str, object]:
     return env
 
 
-def _warm_kernel() -> None:
-    """Compile (or load) the estimator's kernel once here, so that local workers starting
-    together load numba's cache instead of each compiling it (a minute of CPU on a fresh
-    checkout)."""
-    from ..odometry import preload
+# Dask's diagnostics, at a coarser grain on the local clusters `connect` starts: every 20 ms
+# each server times its event loop, and every 10 ms a worker samples its task's stack for the
+# dashboard's profile. Idle, that took 4 % of a core in the client and 2.5-3 % in each worker;
+# at these intervals 2 % and 1 %. Each entry is (Dask's default, ours); a value the user has
+# configured is kept.
+DIAGNOSTICS = {
+    "distributed.admin.tick.interval": ("20ms", "1s"),
+    "distributed.worker.profile.interval": ("10ms", "100ms"),
+}
 
-    preload()
+
+def _diagnostics() -> dict[str, str]:
+    import dask
+
+    return {k: ours for k, (default, ours) in DIAGNOSTICS.items() if dask.config.get(k) == default}
+
+
+def _warm_kernel() -> None:
+    """With no cache of the estimator's kernel yet (a fresh install), compile it once here, so
+    that local workers starting together load numba's cache instead of each compiling it (a
+    minute of CPU and hundreds of MB each). With one, nothing: loading it here too would take
+    a second of CPU from the workers starting beside it."""
+    from .. import _kernel
+
+    if not _kernel.cached():
+        from ..odometry import preload
+
+        preload()
 
 
 @contextmanager
@@ -85,7 +106,7 @@ def connect(
             n = workers if workers is not None else default_workers()
             if n < 1:
                 raise FlowodomError(f"--workers must be at least 1, got {n}")
-            stack.enter_context(dask.config.set({PRE_SPAWN: _worker_environ()}))
+            stack.enter_context(dask.config.set({PRE_SPAWN: _worker_environ(), **_diagnostics()}))
             with warnings.catch_warnings():
                 # Another cluster has 8787: Dask takes a free port, and the note below names it.
                 warnings.filterwarnings("ignore", r"Port \d+ is already in use", UserWarning)
