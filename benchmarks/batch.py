@@ -1,6 +1,6 @@
 """Speed of `flowodom batch` with 1 and 2 local workers on the same 16 simulated logs.
 
-    .venv/bin/python benchmarks/batch.py [--logs 16] [--scale 0.5] [--rounds 3]
+    .venv/bin/python benchmarks/batch.py [--logs 16] [--scale 0.5] [--rounds 5]
 
 Target (issue 15): on a 2-core machine, 2 workers take at most 0.6 of the time of 1 worker.
 Each run is the whole command (start-up, cluster, tasks, metrics.parquet, summary.html) into a
@@ -34,7 +34,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--logs", type=int, default=16)
     ap.add_argument("--scale", type=float, default=0.5, help="moses-lake-night shortened")
-    ap.add_argument("--rounds", type=int, default=3, help="alternating 1- and 2-worker runs")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating 1- and 2-worker runs")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)

@@ -350,11 +350,11 @@ def test_the_client_compiles_the_kernel_only_without_a_cache(monkeypatch, cached
     from flowodom import _kernel, odometry
     from flowodom.fleet import cluster
 
-    calls: list[int] = []
+    calls: list[str] = []
     monkeypatch.setattr(_kernel, "cached", lambda: cached)
-    monkeypatch.setattr(odometry, "preload", lambda: calls.append(1))
-    cluster._warm_kernel()
-    assert calls == ([] if cached else [1])
+    monkeypatch.setattr(odometry, "preload", lambda: calls.append("compiled"))
+    cluster._warm_kernel(calls.append)
+    assert calls == ([] if cached else [_kernel.COMPILE_NOTICE, "compiled"])
 
 
 def test_resolving_a_calibration_file_imports_no_numba() -> None:

@@ -31,6 +31,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 _OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False, "fastmath": {"contract"}}
 _PACKAGE = Path(__file__).parent
 _STAMP = _PACKAGE / "__pycache__" / "kernel-sources.json"
+# What a command says before numba compiles the kernel (without a cache: minutes in silence).
+COMPILE_NOTICE = "compiling the estimator (first run after install only, about 2 to 5 min)"
 # `from . import a, b as c`, `from .x.y import z`, `from .. import p as P`: relative imports.
 _IMPORT = re.compile(r"^\s*from\s+(\.+)([\w.]*)\s+import\s+(\([^)]*\)|[^\n]*)", re.MULTILINE)
 

@@ -115,9 +115,6 @@ def no_poses(origin: Origin, samples: int, variant: str = "") -> InputError:
 
 # How long numba takes to compile the estimator on this project's 2-core machines, idle to
 # loaded (the cached machine code then loads in a third of a second).
-COMPILE_ESTIMATE = "2 to 5 min"
-
-
 def compile_notice() -> None:
     """One line before the estimator is first compiled, which numba does once after an
     install (it caches the machine code beside the package): without it, the first command
@@ -125,7 +122,7 @@ def compile_notice() -> None:
     from .. import _kernel
 
     if not _kernel.cached():
-        note(f"compiling the estimator (first run after install only, about {COMPILE_ESTIMATE})")
+        note(_kernel.COMPILE_NOTICE)
 
 
 def estimator_step(steps: Steps, what: str) -> None:

@@ -67,7 +67,7 @@ def _diagnostics() -> dict[str, str]:
     return {k: ours for k, (default, ours) in DIAGNOSTICS.items() if dask.config.get(k) == default}
 
 
-def _warm_kernel() -> None:
+def _warm_kernel(note: Callable[[str], None]) -> None:
     """With no cache of the estimator's kernel yet (a fresh install), compile it once here, so
     that local workers starting together load numba's cache instead of each compiling it (a
     minute of CPU and hundreds of MB each). With one, nothing: loading it here too would take
@@ -77,6 +77,7 @@ def _warm_kernel() -> None:
     if not _kernel.cached():
         from ..odometry import preload
 
+        note(_kernel.COMPILE_NOTICE)
         preload()
 
 
@@ -126,7 +127,7 @@ def connect(
             # The worker processes start while this one loads (or compiles) the kernel, which
             # they import only with their first task, from the cache this leaves.
             cluster.scale(n)
-            _warm_kernel()
+            _warm_kernel(note)
             client = stack.enter_context(Client(cluster))
             _OWNED.add(client)
         note(f"Dask dashboard: {client.dashboard_link}")
