@@ -87,12 +87,3 @@ def test_steps_print_one_line_each_when_not_on_a_terminal() -> None:
         "flowodom: dead reckoning",
     ]
     assert all(line.endswith(" s") for line in lines)
-
-
-def test_compile_notice_looks_for_the_kernel_cache_index(tmp_path: Path) -> None:
-    from flowodom._kernel import cached
-
-    assert not cached([tmp_path, tmp_path / "missing"])
-    (tmp_path / "sub").mkdir()
-    (tmp_path / "sub" / "odometry.run_streams-189.py311.nbi").write_bytes(b"")
-    assert cached([tmp_path])

@@ -296,6 +296,23 @@ def test_the_nees_panel_labels_its_log_axis_with_plain_numbers() -> None:
 
     wide = labels([0.05, 0.3, 2.0, 30.0, 110.0])
     assert wide == {0.1: "0.1", 1.0: "1", 10.0: "10", 100.0: "100"}
+    huge = labels([2e-6, 1.0, 3e6])
+    assert {1e-6: "1e-6", 1.0: "1", 1e6: "1e6"}.items() <= huge.items()
     narrow = labels([0.95, 1.7, 2.6, 4.5, 6.0])
     assert {1.0: "1", 2.0: "2", 3.0: "3"}.items() <= narrow.items()
     assert all(float(text) == pytest.approx(loc) for loc, text in narrow.items())
+
+
+@pytest.mark.parametrize("cached", [True, False])
+def test_the_client_compiles_the_kernel_only_without_a_cache(monkeypatch, cached: bool) -> None:  # type: ignore[no-untyped-def]
+    """A fresh install: the client says so and compiles once, so that workers starting
+    together load the cache instead of each compiling; with a cache it leaves the loading to
+    the workers."""
+    from flowodom import _kernel, odometry
+    from flowodom.fleet import cluster
+
+    calls: list[str] = []
+    monkeypatch.setattr(_kernel, "cached", lambda: cached)
+    monkeypatch.setattr(odometry, "preload", lambda: calls.append("compiled"))
+    cluster._warm_kernel(calls.append)
+    assert calls == ([] if cached else [_kernel.COMPILE_NOTICE, "compiled"])

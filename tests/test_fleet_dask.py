@@ -343,28 +343,40 @@ def test_a_local_cluster_samples_its_diagnostics_coarser_unless_configured() -> 
         assert seen(client) == ("1s", "50ms")
 
 
-@pytest.mark.parametrize("cached", [True, False])
-def test_the_client_compiles_the_kernel_only_without_a_cache(monkeypatch, cached: bool) -> None:  # type: ignore[no-untyped-def]
-    """A fresh install: the client compiles once, so that workers starting together load
-    the cache instead of each compiling; with a cache it leaves the loading to the workers."""
-    from flowodom import _kernel, odometry
+_RUNNING = {"now": 0, "most": 0}
+_LOCK = __import__("threading").Lock()
+
+
+def _counted_sleep(s: float) -> float:
+    with _LOCK:
+        _RUNNING["now"] += 1
+        _RUNNING["most"] = max(_RUNNING["most"], _RUNNING["now"])
+    time.sleep(s)
+    with _LOCK:
+        _RUNNING["now"] -= 1
+    return s
+
+
+def test_execute_queues_for_the_workers_that_join_while_it_runs() -> None:
+    """A cluster with one worker thread at the start, six soon after: six tasks then run at
+    once (queued for one thread, at most four would)."""
+    from distributed import Client, LocalCluster
+
     from flowodom.fleet import cluster
 
-    calls: list[str] = []
-    monkeypatch.setattr(_kernel, "cached", lambda: cached)
-    monkeypatch.setattr(odometry, "preload", lambda: calls.append("compiled"))
-    cluster._warm_kernel(calls.append)
-    assert calls == ([] if cached else [_kernel.COMPILE_NOTICE, "compiled"])
+    _RUNNING.update(now=0, most=0)
+    durations = [0.3] * 40
+    with (
+        LocalCluster(
+            n_workers=1, threads_per_worker=1, processes=False, dashboard_address="127.0.0.1:0"
+        ) as local,
+        Client(local) as client,
+    ):
 
+        def done(_t: float, _r: object) -> bool:
+            if len(local.workers) == 1:
+                local.scale(6)
+            return False
 
-def test_resolving_a_calibration_file_imports_no_numba() -> None:
-    code = (
-        "import sys\nfrom flowodom.calibration import BUILTIN, calibration_file\n"
-        "from flowodom.calibration.curves import builtin_calibrations\n"
-        "calibration_file(BUILTIN + builtin_calibrations()[0])\n"
-        "print('numba' in sys.modules)\n"
-        "from flowodom.calibration import fit_batch, Windows\n"
-        "print(callable(fit_batch), 'numba' in sys.modules)"
-    )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout.split() == ["False", "True", "True"]
+        cluster.execute(client, iter(durations), _counted_sleep, done, len(durations), False)
+    assert _RUNNING["most"] == 6

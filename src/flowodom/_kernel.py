@@ -19,7 +19,8 @@ import hashlib
 import json
 import os
 import re
-from collections.abc import Callable, Sequence
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -30,8 +31,10 @@ F = TypeVar("F", bound=Callable[..., Any])
 # change to NaN or infinity handling): the series and the covariance are chains of them.
 _OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False, "fastmath": {"contract"}}
 _PACKAGE = Path(__file__).parent
-_STAMP = _PACKAGE / "__pycache__" / "kernel-sources.json"
+_STAMP = "kernel-sources.json"  # beside numba's cache of the package's own modules
 # What a command says before numba compiles the kernel (without a cache: minutes in silence).
+# The time is this project's 2-core machines', idle to loaded; the cache then loads in a third
+# of a second.
 COMPILE_NOTICE = "compiling the estimator (first run after install only, about 2 to 5 min)"
 # `from . import a, b as c`, `from .x.y import z`, `from .. import p as P`: relative imports.
 _IMPORT = re.compile(r"^\s*from\s+(\.+)([\w.]*)\s+import\s+(\([^)]*\)|[^\n]*)", re.MULTILINE)
@@ -48,21 +51,35 @@ def kernel(*, inline: bool = False, nogil: bool = False) -> Callable[[F], F]:
     return wrap
 
 
-def cache_dirs() -> list[Path]:
-    """Where numba keeps the kernel's cache: beside the package, or $NUMBA_CACHE_DIR."""
-    dirs = [_PACKAGE / "__pycache__"]
+def numba_cache_dir(source_dir: Path) -> Path | None:
+    """The directory numba caches the compiled functions of `source_dir`'s modules in, chosen
+    as its locators choose it (numba.core.caching): $NUMBA_CACHE_DIR/<dir>_<sha1 of its path>,
+    else the directory's __pycache__ when writable, else the user-wide cache (on Linux); None
+    where that cannot be told without importing numba (other systems' user-wide cache,
+    NUMBA_CACHE_LOCATOR_CLASSES)."""
+    if os.environ.get("NUMBA_CACHE_LOCATOR_CLASSES"):
+        return None
+    path = os.path.abspath(source_dir)
+    sub = f"{os.path.basename(path)}_{hashlib.sha1(path.encode()).hexdigest()}"
     if os.environ.get("NUMBA_CACHE_DIR"):
-        dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]))
-    return dirs
+        return Path(os.environ["NUMBA_CACHE_DIR"]) / sub
+    tree = Path(path) / "__pycache__"
+    if os.access(tree if tree.exists() else tree.parent, os.W_OK):
+        return tree
+    if sys.platform.startswith("linux"):
+        user = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+        return Path(user) / "numba" / sub
+    return None
 
 
-def cached(dirs: Sequence[Path] | None = None) -> bool:
-    """Whether numba's cache index of the batch kernel is in one of `dirs` (default
-    `cache_dirs()`): a look at file names, without importing numba or loading the cache. (A
-    stale cache is dropped when this module is imported, so what it sees is what numba will
-    load.)"""
-    found = cache_dirs() if dirs is None else dirs
-    return any(next(d.rglob("odometry.run_streams-*.nbi"), None) for d in found if d.is_dir())
+def cached() -> bool:
+    """Whether numba's cache index of the batch kernel, for this Python, is where numba will
+    look for it: a look at file names, without importing numba or loading the cache. (A stale
+    cache is dropped when this module is imported, so what it sees is what numba will load; an
+    index for another CPU it cannot tell from the name.)"""
+    d = numba_cache_dir(_PACKAGE)
+    tag = f"py{sys.version_info[0]}{sys.version_info[1]}{getattr(sys, 'abiflags', '')}"
+    return d is not None and next(d.glob(f"odometry.run_streams-*.{tag}.nbi"), None) is not None
 
 
 def _module_file(base: Path, name: str) -> Path | None:
@@ -108,10 +125,14 @@ def kernel_sources() -> list[Path]:
 
 
 def _invalidate_if_changed() -> None:
+    home = numba_cache_dir(_PACKAGE)
+    if home is None:
+        return  # numba's own check (each function's source file) is all there is
+    stamp_file = home / _STAMP
     files = sorted(_PACKAGE.rglob("*.py"))
     stat = [[str(p), p.stat().st_mtime_ns, p.stat().st_size] for p in files]
     try:
-        stamp = json.loads(_STAMP.read_text())
+        stamp = json.loads(stamp_file.read_text())
     except (OSError, ValueError):
         stamp = {}
     if isinstance(stamp, dict) and stamp.get("stat") == stat:
@@ -122,13 +143,14 @@ def _invalidate_if_changed() -> None:
     want = digest.hexdigest()
     try:
         if not (isinstance(stamp, dict) and stamp.get("digest") == want):
-            for d in _PACKAGE.rglob("__pycache__"):
+            dirs = {numba_cache_dir(p.parent) for p in files}
+            for d in (d for d in dirs if d is not None):
                 for f in [*d.glob("*.nbi"), *d.glob("*.nbc")]:
                     f.unlink(missing_ok=True)
-        _STAMP.parent.mkdir(exist_ok=True)
-        _STAMP.write_text(json.dumps({"stat": stat, "digest": want}))
+        home.mkdir(parents=True, exist_ok=True)
+        stamp_file.write_text(json.dumps({"stat": stat, "digest": want}))
     except OSError:
-        # A read-only install cannot hold a cache anyway; numba then compiles in memory.
+        # Nowhere writable: numba cannot keep a cache either, and compiles in memory.
         pass
 
 

@@ -12,9 +12,9 @@ Three ways to know s(h), the flow sensor's scale as a function of its height abo
 
 `scale` chooses the scale of each flow sample by `[speed] scale`, with the manual curve (else
 1) as the fallback. The names below are the package's file and curve API; `runs` is imported
-on its own (it dead-reckons each run, so it sits above the estimator). `batch` and `online`
-are imported when first used: they compile with numba (0.3 s to import), which a command that
-only resolves or reads a calibration file never needs.
+on its own (it dead-reckons each run, so it sits above the estimator). `batch`, `online` and
+`verdicts` are imported when first used: they compile with numba (0.3 s to import), which a
+command that only resolves or reads a calibration file never needs.
 """
 
 from __future__ import annotations
@@ -46,22 +46,29 @@ from .curves import (
 
 if TYPE_CHECKING:
     from .batch import batch_scales, fit_batch
-    from .online import REASONS, Windows, empty_windows
+    from .verdicts import REASONS, Windows, empty_windows
 
+# name -> the module defining it, imported on first use
 _LAZY = {
     "batch_scales": "batch",
     "fit_batch": "batch",
-    "REASONS": "online",
-    "Windows": "online",
-    "empty_windows": "online",
+    "REASONS": "verdicts",
+    "Windows": "verdicts",
+    "empty_windows": "verdicts",
 }
 
+if not TYPE_CHECKING:  # to mypy, the names above are imported: a misspelt one is an error
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(f".{module}", __name__), name)
+    def __getattr__(name: str) -> Any:
+        module = _LAZY.get(name)
+        if module is None:
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(f".{module}", __name__), name)
+        globals()[name] = value
+        return value
+
+    def __dir__() -> list[str]:
+        return sorted({*globals(), *_LAZY})
 
 
 __all__ = [

@@ -113,8 +113,6 @@ def no_poses(origin: Origin, samples: int, variant: str = "") -> InputError:
     )
 
 
-# How long numba takes to compile the estimator on this project's 2-core machines, idle to
-# loaded (the cached machine code then loads in a third of a second).
 def compile_notice() -> None:
     """One line before the estimator is first compiled, which numba does once after an
     install (it caches the machine code beside the package): without it, the first command

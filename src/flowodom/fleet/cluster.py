@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 import warnings
 import weakref
 from collections.abc import Callable, Iterable, Iterator
@@ -124,8 +125,8 @@ def connect(
                         silence_logs=logging.CRITICAL,
                     )
                 )
-            # The worker processes start while this one loads (or compiles) the kernel, which
-            # they import only with their first task, from the cache this leaves.
+            # The worker processes start now; they load the kernel with their first task, from
+            # numba's cache (which, on a fresh install, this one compiles first).
             cluster.scale(n)
             _warm_kernel(note)
             client = stack.enter_context(Client(cluster))
@@ -149,8 +150,12 @@ def release_workers(client: Client) -> None:
 
 
 def _threads(client: Client) -> int:
-    info = client.scheduler_info().get("workers", {})
-    return max(sum(int(w.get("nthreads", 1)) for w in info.values()), 1)
+    return max(sum(int(n) for n in client.nthreads().values()), 1)
+
+
+# How often `execute` asks the scheduler how many worker threads there are (s): workers join a
+# starting local cluster one by one, and an adaptive cluster at any time.
+THREADS_CHECK_S = 1.0
 
 
 def execute(
@@ -165,7 +170,8 @@ def execute(
 ) -> int:
     """Run `fn(task)` on the cluster for every task; `on_done(task, result)` gets each result
     (or the exception of a task whose worker died) as it completes and says whether the task
-    failed. At most a few tasks per worker thread are queued at once. `on_idle()` is called
+    failed. At most a few tasks per worker thread are queued at once, counting the threads
+    again every THREADS_CHECK_S as workers join. `on_idle()` is called
     once, when no task is left to hand out and fewer are in flight than there are worker
     threads: a worker is idle, and the client may start on what follows without slowing the
     tasks still running. Returns the number of failures."""
@@ -173,23 +179,27 @@ def execute(
     from tqdm import tqdm
 
     threads = _threads(client)
-    window = 2 * threads + 2
+    checked = time.monotonic()
     pending = iter(tasks)
+    exhausted = False
     inflight: dict[Any, T] = {}
     queue = as_completed()
 
-    def submit() -> bool:
-        task = next(pending, None)
-        if task is None:
-            return False
-        fut = client.submit(fn, task, pure=False)
-        inflight[fut.key] = task
-        queue.add(fut)
-        return True
+    def top_up() -> None:
+        nonlocal exhausted, on_idle
+        while not exhausted and len(inflight) < 2 * threads + 2:
+            task = next(pending, None)
+            if task is None:
+                exhausted = True
+                break
+            fut = client.submit(fn, task, pure=False)
+            inflight[fut.key] = task
+            queue.add(fut)
+        if exhausted and on_idle is not None and len(inflight) < threads:
+            on_idle()
+            on_idle = None
 
-    for _ in range(window):
-        if not submit():
-            break
+    top_up()
     failed = 0
     with tqdm(
         total=total, unit="task", desc=desc, disable=not progress, file=sys.stderr, smoothing=0.05
@@ -206,7 +216,7 @@ def execute(
                 failed += 1
                 bar.set_postfix(failed=failed, refresh=False)
             bar.update(1)
-            if not submit() and on_idle is not None and len(inflight) < threads:
-                on_idle()
-                on_idle = None
+            if time.monotonic() - checked >= THREADS_CHECK_S:
+                threads, checked = _threads(client), time.monotonic()
+            top_up()
     return failed

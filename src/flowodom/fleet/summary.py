@@ -43,7 +43,12 @@ def prefetch_plotting() -> None:
     next. For `execute`'s `on_idle`: the import then takes a core a worker has left."""
 
     def load() -> None:
-        import matplotlib.figure  # noqa: F401
+        # The summary's own import (from the top, matplotlib.figure, as here) waits for this
+        # one, and reports any error in it.
+        try:
+            import matplotlib.figure  # noqa: F401
+        except Exception:  # noqa: S110
+            pass
 
     threading.Thread(target=load, name="flowodom-prefetch", daemon=True).start()
 
@@ -158,7 +163,10 @@ def plain_log_labels(minor: bool = False) -> Formatter:
 
     class PlainLog(LogFormatter):
         def __call__(self, x: float, pos: int | None = None) -> str:
-            return f"{x:g}" if super().__call__(x, pos) else ""
+            if not super().__call__(x, pos):
+                return ""
+            mantissa, _, exponent = f"{x:g}".partition("e")  # 1e+06 as 1e6
+            return f"{mantissa}e{int(exponent)}" if exponent else mantissa
 
     return PlainLog(labelOnlyBase=not minor)
 
@@ -191,7 +199,7 @@ def box_plots(rows: Sequence[Mapping[str, Any]], variants: Sequence[str]) -> Fig
         ax.boxplot([d if len(d) else [math.nan] for d in data], showfliers=True)
         ax.set_xticks(range(1, len(variants) + 1), box_labels(variants), fontsize=7)
         # y given: matplotlib otherwise measures every tick label to place each title (0.1 s).
-        ax.set_title(label, fontsize=9, y=1.0, pad=6.0)
+        ax.set_title(label, fontsize=9, y=1.0)
         if key == "errors.nees.mean":
             ax.set_yscale("log")
             ax.yaxis.set_major_formatter(plain_log_labels())
