@@ -303,6 +303,23 @@ def test_the_nees_panel_labels_its_log_axis_with_plain_numbers() -> None:
     assert all(float(text) == pytest.approx(loc) for loc, text in narrow.items())
 
 
+def test_the_report_and_study_nees_figures_label_their_log_axes_with_plain_numbers() -> None:
+    from flowodom import plots
+    from flowodom.fleet.report_study import nees_figure
+
+    t = np.linspace(0.0, 100.0, 50)
+    values = 3.0 * np.exp(np.sin(t / 10.0))
+    report = plots.nees(t, values, 3, 3.2, (2.5, 3.6), (0.2, 9.3))
+    runs = {"t_s": list(t), "bounds": [[2.0] * 50, [4.2] * 50], "runs": 20, "dof": 3}
+    study = nees_figure({"default": {**runs, "average_nees": list(values)}})
+    for fig in (report, study):
+        fig.draw_without_rendering()
+        ax = fig.axes[0]
+        ticks = [*ax.yaxis.get_major_ticks(), *ax.yaxis.get_minor_ticks()]
+        shown = [(t.get_loc(), t.label1.get_text()) for t in ticks if t.label1.get_text()]
+        assert shown and all(float(text) == pytest.approx(loc) for loc, text in shown)
+
+
 @pytest.mark.parametrize("cached", [True, False])
 def test_the_client_compiles_the_kernel_only_without_a_cache(monkeypatch, cached: bool) -> None:  # type: ignore[no-untyped-def]
     """A fresh install: the client says so and compiles once, so that workers starting

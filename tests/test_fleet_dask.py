@@ -380,3 +380,37 @@ def test_execute_queues_for_the_workers_that_join_while_it_runs() -> None:
 
         cluster.execute(client, iter(durations), _counted_sleep, done, len(durations), False)
     assert _RUNNING["most"] == 6
+
+
+def test_progress_is_plain_lines_where_stderr_is_no_terminal(capsys) -> None:  # type: ignore[no-untyped-def]
+    """A CI log or a pipe gets lines (the last with the totals), never a bar's carriage
+    returns; at most one line per interval before the last."""
+    from distributed import Client, LocalCluster
+
+    from flowodom.fleet import cluster
+
+    with (
+        LocalCluster(
+            n_workers=1, threads_per_worker=1, processes=False, dashboard_address="127.0.0.1:0"
+        ) as local,
+        Client(local) as client,
+    ):
+        durations = [0.01] * 5
+        cluster.execute(client, iter(durations), _sleep, lambda _t, r: r > 1, 5, desc="batch")
+    err = capsys.readouterr().err
+    assert "\r" not in err
+    assert err.strip().splitlines()[-1].startswith("flowodom: batch: 5/5 tasks, 0 failed, ")
+    lines = cluster.ProgressLines(3, "study", every_s=0.0)
+    for done in (1, 2, 3):
+        lines.show(done, failed=done - 1)
+    shown = capsys.readouterr().err.splitlines()
+    assert [line.split(", ")[0:2] for line in shown] == [
+        ["flowodom: study: 1/3 tasks", "0 failed"],
+        ["flowodom: study: 2/3 tasks", "1 failed"],
+        ["flowodom: study: 3/3 tasks", "2 failed"],
+    ]
+    assert "s left" in shown[0] and "s left" not in shown[-1]
+    quiet = cluster.ProgressLines(3, "tune", every_s=3600.0)
+    for done in (1, 2, 3):
+        quiet.show(done, failed=0)
+    assert capsys.readouterr().err.count("\n") == 1

@@ -94,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
 
     from ..fleet import batch, cluster, engine
     from ..fleet import inputs as fleet_sources
-    from .common import note
+    from .common import note, plural
 
     fragments = engine.user_fragments(args.config, args.set)
     srcs = fleet_sources.sources(args.logs, fragments, args.reference_from, args.allow_truncated)
@@ -103,7 +103,8 @@ def main(args: argparse.Namespace) -> int:
     task_files = [Path(t.source.name, t.variant.name, f) for t in tasks for f in batch.TASK_WRITES]
     check_results(fleet_inputs(args, srcs), "-o", args.output, [*batch.WRITES, *task_files])
     n_logs = len(srcs)
-    print(f"{len(tasks)} tasks: {n_logs} logs x {len(tasks) // n_logs} variants")
+    per_log = len(tasks) // n_logs
+    print(f"{len(tasks)} tasks: {plural(n_logs, 'log')} x {plural(per_log, 'variant')}")
     with cluster.connect(args.scheduler, args.workers, note) as client:
         result = batch.batch(tasks, client, args.reports, not args.quiet, note)
     for r in result.rows:

@@ -223,3 +223,8 @@ def _reads(p: Path) -> list[Path]:
     if (p / "metadata.yaml").exists():
         return [p, *p.iterdir()]
     return [p, *log_dir_files(p)]
+
+
+def plural(n: int, word: str) -> str:
+    """'1 log', '2 logs'."""
+    return f"{n} {word}{'' if n == 1 else 's'}"

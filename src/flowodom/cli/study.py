@@ -47,14 +47,18 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from ..fleet import cluster, engine, study
-    from .common import calibration_inputs, check_results, note
+    from .common import calibration_inputs, check_results, note, plural
 
     fragments = engine.user_fragments(args.config, args.set)
     seeds = study.parse_seeds(args.seeds)
     tasks = study.plan(args.preset, seeds, args.output, fragments, args.grid, args.step)
     estimator = engine.config(None, study.split(fragments)[1])
     check_results([*args.config, *calibration_inputs(estimator)], "-o", args.output, study.WRITES)
-    print(f"{len(tasks)} runs of {args.preset}: {len(seeds)} seeds x {len(tasks) // len(seeds)}")
+    per_seed = len(tasks) // len(seeds)
+    print(
+        f"{len(tasks)} runs of {args.preset}: {plural(len(seeds), 'seed')} x "
+        f"{plural(per_seed, 'variant')}"
+    )
     with cluster.connect(args.scheduler, args.workers, note) as client:
         result = study.study(tasks, client, not args.quiet, note)
     for name, r in result.consistency.items():

@@ -42,7 +42,7 @@ def _nees(r: dict[str, Any]) -> str:
         return "-"
     lo, hi = r["mean_bounds"]
     mark = "inside" if r["mean_within_bounds"] else "outside"
-    return f"{r['mean']:8.2f} in [{lo:.2f}, {hi:.2f}] {mark}"
+    return f"{r['mean']:8.2f} {mark} [{lo:.2f}, {hi:.2f}]"
 
 
 def main(args: argparse.Namespace) -> int:

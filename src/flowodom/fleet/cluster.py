@@ -158,6 +158,30 @@ def _threads(client: Client) -> int:
 THREADS_CHECK_S = 1.0
 
 
+class ProgressLines:
+    """Progress where stderr is no terminal (CI logs, pipes): a plain line at most every
+    `every_s` seconds and the last one, instead of a bar's carriage returns."""
+
+    def __init__(self, total: int, desc: str, every_s: float = 10.0) -> None:
+        self.total, self.desc, self.every_s = total, desc, every_s
+        self.t0 = self.last = time.monotonic()
+
+    def show(self, done: int, failed: int) -> None:
+        now = time.monotonic()
+        if done < self.total and now - self.last < self.every_s:
+            return
+        self.last = now
+        elapsed = now - self.t0
+        left = self.total - done
+        eta = f", about {elapsed / done * left:.0f} s left" if done and left else ""
+        print(
+            f"flowodom: {self.desc}: {done}/{self.total} tasks, {failed} failed, "
+            f"{elapsed:.0f} s{eta}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
 def execute(
     client: Client,
     tasks: Iterable[T],
@@ -171,10 +195,10 @@ def execute(
     """Run `fn(task)` on the cluster for every task; `on_done(task, result)` gets each result
     (or the exception of a task whose worker died) as it completes and says whether the task
     failed. At most a few tasks per worker thread are queued at once, counting the threads
-    again every THREADS_CHECK_S as workers join. `on_idle()` is called
-    once, when no task is left to hand out and fewer are in flight than there are worker
-    threads: a worker is idle, and the client may start on what follows without slowing the
-    tasks still running. Returns the number of failures."""
+    again every THREADS_CHECK_S as workers join. `on_idle()` is called once, when no task is
+    left to hand out and fewer are in flight than there are worker threads: a worker is idle,
+    and the client may start on what follows without slowing the tasks still running.
+    Returns the number of failures."""
     from distributed import as_completed
     from tqdm import tqdm
 
@@ -200,9 +224,11 @@ def execute(
             on_idle = None
 
     top_up()
-    failed = 0
+    failed = done = 0
+    tty = progress and sys.stderr.isatty()
+    lines = ProgressLines(total, desc) if progress and not tty else None
     with tqdm(
-        total=total, unit="task", desc=desc, disable=not progress, file=sys.stderr, smoothing=0.05
+        total=total, unit="task", desc=desc, disable=not tty, file=sys.stderr, smoothing=0.05
     ) as bar:
         for fut in queue:
             task = inflight.pop(fut.key)
@@ -216,6 +242,9 @@ def execute(
                 failed += 1
                 bar.set_postfix(failed=failed, refresh=False)
             bar.update(1)
+            done += 1
+            if lines is not None:
+                lines.show(done, failed)
             if time.monotonic() - checked >= THREADS_CHECK_S:
                 threads, checked = _threads(client), time.monotonic()
             top_up()

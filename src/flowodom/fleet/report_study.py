@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..atomic import atomic_path, write_atomic_text
+from ..plots import plain_log_y
 from . import summary
 
 if TYPE_CHECKING:
@@ -56,7 +57,7 @@ def nees_figure(results: Results) -> Figure:
         ax.plot(t, _arr(r["average_nees"]), color=colour, label=f"{name} ({r['runs']} runs)")
     dof = max(int(r["dof"]) for r in results.values())
     ax.axhline(dof, color="k", lw=0.8, ls="--", label=f"dof = {dof}")
-    ax.set_yscale("log")
+    plain_log_y(ax)
     ax.set_xlabel("time since start (s)")
     ax.set_ylabel("average NEES over runs")
     ax.set_title("Consistency: average NEES and its 95 % bounds (shaded)")

@@ -21,7 +21,6 @@ from ..io.tables import arrow_array
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
-    from matplotlib.ticker import Formatter
 
 # The per-log numbers whose distributions the batch summary shows: metrics.parquet column,
 # label. (Fraction inside 3 sigma and NEES are the covariance's honesty; the rest accuracy.)
@@ -156,24 +155,11 @@ def box_key(variants: Sequence[str]) -> str:
     return f"<p>Boxes, left to right:</p><ol>{items}</ol>"
 
 
-def plain_log_labels(minor: bool = False) -> Formatter:
-    """A log axis's default choice of labelled ticks, written as plain numbers ('2', '0.1')
-    instead of mathtext's 2 x 10^0 (also the one thing that loaded matplotlib's parser)."""
-    from matplotlib.ticker import LogFormatter
-
-    class PlainLog(LogFormatter):
-        def __call__(self, x: float, pos: int | None = None) -> str:
-            if not super().__call__(x, pos):
-                return ""
-            mantissa, _, exponent = f"{x:g}".partition("e")  # 1e+06 as 1e6
-            return f"{mantissa}e{int(exponent)}" if exponent else mantissa
-
-    return PlainLog(labelOnlyBase=not minor)
-
-
 def box_plots(rows: Sequence[Mapping[str, Any]], variants: Sequence[str]) -> Figure | None:
     """One panel per BATCH_METRICS entry: a box per variant over the fleet's logs."""
     from matplotlib.figure import Figure
+
+    from ..plots import plain_log_y
 
     shown = [(k, lab) for k, lab in BATCH_METRICS if len(values(rows, k))]
     if not shown:
@@ -201,9 +187,7 @@ def box_plots(rows: Sequence[Mapping[str, Any]], variants: Sequence[str]) -> Fig
         # y given: matplotlib otherwise measures every tick label to place each title (0.1 s).
         ax.set_title(label, fontsize=9, y=1.0)
         if key == "errors.nees.mean":
-            ax.set_yscale("log")
-            ax.yaxis.set_major_formatter(plain_log_labels())
-            ax.yaxis.set_minor_formatter(plain_log_labels(minor=True))
+            plain_log_y(ax)
     for ax in axes[len(shown) :]:
         ax.set_visible(False)
     return fig
@@ -230,7 +214,7 @@ def write_batch_summary(
         ]
         for v in variants
     ]
-    sections = [("Tasks", table(["variant", "ok", "failed", "skipped"], counts))]
+    sections = [("Tasks", table(["variant", "ok", "failed", "variant does not apply"], counts))]
     fig = box_plots(rows, variants)
     if fig is not None:
         plots = png_tag(png(fig), "box plots") + box_key(variants)

@@ -52,6 +52,24 @@ def save(fig: Figure, path: str | Path, dpi: int = 110) -> None:
 Corner = Literal["best", "upper left", "upper right"]
 
 
+def plain_log_y(ax: Axes) -> None:
+    """A log y axis whose labelled ticks are matplotlib's default choice, written as plain
+    numbers ('2', '0.1', '1e6') instead of mathtext's 2 x 10^0: for ratios near 1, such as
+    NEES (drawing mathtext also loads its parser)."""
+    from matplotlib.ticker import LogFormatter
+
+    class PlainLog(LogFormatter):
+        def __call__(self, x: float, pos: int | None = None) -> str:
+            if not super().__call__(x, pos):
+                return ""
+            mantissa, _, exponent = f"{x:g}".partition("e")  # 1e+06 as 1e6
+            return f"{mantissa}e{int(exponent)}" if exponent else mantissa
+
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(PlainLog())
+    ax.yaxis.set_minor_formatter(PlainLog(labelOnlyBase=False))
+
+
 def label_axes(
     ax: Axes, xlabel: str, ylabel: str, title: str, legend: Corner | None = "upper left"
 ) -> None:
@@ -213,7 +231,7 @@ def nees(
     ax.lines[-1].set_label("per-sample 95 % interval")
     ax.axhspan(mean_bounds[0], mean_bounds[1], color="C2", alpha=0.3, label="mean's 95 % bounds")
     ax.axhline(mean, color="C0", lw=1.5, label=f"mean {mean:.3g}")
-    ax.set_yscale("log")
+    plain_log_y(ax)
     label_axes(
         ax, TIME_LABEL, f"NEES (dof {dof})", "Covariance consistency: NEES over time", "best"
     )
