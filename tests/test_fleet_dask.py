@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import tomllib
 from collections.abc import Iterator
@@ -284,8 +285,18 @@ def test_a_batch_with_reports_prints_no_python_warnings(tmp_path) -> None:
     assert "Warning" not in done.stderr, done.stderr  # neither flowodom's nor Dask's port one
 
 
+_RUNNING = {"now": 0, "most": 0}
+_LOCK = threading.Lock()
+
+
 def _sleep(s: float) -> float:
+    """Sleeps s; `_RUNNING` counts how many run at once (in-process workers)."""
+    with _LOCK:
+        _RUNNING["now"] += 1
+        _RUNNING["most"] = max(_RUNNING["most"], _RUNNING["now"])
     time.sleep(s)
+    with _LOCK:
+        _RUNNING["now"] -= 1
     return s
 
 
@@ -343,20 +354,6 @@ def test_a_local_cluster_samples_its_diagnostics_coarser_unless_configured() -> 
         assert seen(client) == ("1s", "50ms")
 
 
-_RUNNING = {"now": 0, "most": 0}
-_LOCK = __import__("threading").Lock()
-
-
-def _counted_sleep(s: float) -> float:
-    with _LOCK:
-        _RUNNING["now"] += 1
-        _RUNNING["most"] = max(_RUNNING["most"], _RUNNING["now"])
-    time.sleep(s)
-    with _LOCK:
-        _RUNNING["now"] -= 1
-    return s
-
-
 def test_execute_queues_for_the_workers_that_join_while_it_runs() -> None:
     """A cluster with one worker thread at the start, six soon after: six tasks then run at
     once (queued for one thread, at most four would)."""
@@ -378,7 +375,7 @@ def test_execute_queues_for_the_workers_that_join_while_it_runs() -> None:
                 local.scale(6)
             return False
 
-        cluster.execute(client, iter(durations), _counted_sleep, done, len(durations), False)
+        cluster.execute(client, iter(durations), _sleep, done, len(durations), False)
     assert _RUNNING["most"] == 6
 
 

@@ -143,8 +143,8 @@ def _invalidate_if_changed() -> None:
     want = digest.hexdigest()
     try:
         if not (isinstance(stamp, dict) and stamp.get("digest") == want):
-            dirs = {numba_cache_dir(p.parent) for p in files}
-            for d in (d for d in dirs if d is not None):
+            caches = {numba_cache_dir(d) for d in {p.parent for p in files}}
+            for d in (d for d in caches if d is not None):
                 for f in [*d.glob("*.nbi"), *d.glob("*.nbc")]:
                     f.unlink(missing_ok=True)
         home.mkdir(parents=True, exist_ok=True)

@@ -5,6 +5,7 @@ one self-contained HTML page (figures embedded) summarising the fleet's distribu
 from __future__ import annotations
 
 import base64
+import contextlib
 import html
 import io
 import math
@@ -44,10 +45,8 @@ def prefetch_plotting() -> None:
     def load() -> None:
         # The summary's own import (from the top, matplotlib.figure, as here) waits for this
         # one, and reports any error in it.
-        try:
+        with contextlib.suppress(Exception):
             import matplotlib.figure  # noqa: F401
-        except Exception:  # noqa: S110
-            pass
 
     threading.Thread(target=load, name="flowodom-prefetch", daemon=True).start()
 
