@@ -1,17 +1,32 @@
-# The two commands of the README: `make demo` and `make test`. Both create .venv when it is missing.
+# The two commands of the README: `make demo` and `make test`. Both create .venv when it is missing
+# and install the tested set of dependencies pinned in constraints.txt (README: Dependencies).
+SHELL := bash
+.SHELLFLAGS := -eo pipefail -c
 PYTHON ?= python3
-VENV := .venv
+VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Empty for the newest releases (test-latest); the tested set otherwise.
+CONSTRAINTS ?= constraints.txt
+PIN := $(if $(CONSTRAINTS),-c $(CONSTRAINTS),--upgrade --upgrade-strategy eager)
+# pip's own output is a screenful of index warnings; the install prints one line per package it
+# collects and keeps pip's full output in the venv for a failure.
+PIP_LOG := $(VENV)/pip.log
+PIP_PROGRESS := awk '/^Collecting /{n++; sub(/[<>=!~;[].*/, "", $$2); printf "flowodom: install: %d %s\n", n, $$2; fflush()} \
+	/^Installing collected packages/{print "flowodom: install: unpacking them (about a minute)"; fflush()}'
+PIP := $(BIN)/python -m pip install --no-input --progress-bar off $(PIN)
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-latest lint bench lock clean
 
 # The install ends by compiling the estimator (numba caches it), so that no command a user runs
-# first pays the 2 to 5 min, and the test workers do not compile it side by side.
-$(STAMP): pyproject.toml
+# first pays the 2 to 5 min, and the test workers do not compile it side by side. The package is
+# built without isolation so that its build tools are the pinned ones too.
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[test]"
+	@echo "flowodom: install: $(if $(CONSTRAINTS),the tested set ($$(grep -c '==' $(CONSTRAINTS)) packages in $(CONSTRAINTS)),the newest releases) into $(VENV)"
+	@if ! { $(PIP) pip setuptools wheel && $(PIP) --no-build-isolation -e ".[test]"; } 2>&1 \
+		| tee $(PIP_LOG) | $(PIP_PROGRESS); then \
+		tail -n 20 $(PIP_LOG); echo "flowodom: install failed (pip's output: $(PIP_LOG))"; exit 1; fi
 	$(BIN)/python -c "from flowodom.cli.common import compile_notice; compile_notice(); \
 	from flowodom.odometry import preload; preload(); \
 	from flowodom.live.pipeline import warm_up; warm_up()"
@@ -29,9 +44,27 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest -n 2 --dist loadgroup tests
 
+# The same suite on the newest releases of every dependency, in its own environment and numba
+# cache: run it before `make lock`, and when a dependency announces a release.
+test-latest:
+	rm -f .venv-latest/.installed
+	NUMBA_CACHE_DIR=$(abspath .venv-latest)/numba-cache $(MAKE) test VENV=.venv-latest CONSTRAINTS=
+
+# Refresh the tested set: the newest releases that the ranges in pyproject.toml admit, frozen.
+# Run `make test-latest` first; commit constraints.txt with the run that passed on it.
+lock:
+	rm -rf .venv-lock
+	$(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/python -m pip install -q --upgrade pip setuptools wheel
+	.venv-lock/bin/python -m pip install -q -e ".[test,bench]"
+	{ echo "# The tested set (make lock, $$(date -u +%F), Python $$(.venv-lock/bin/python -V | cut -d' ' -f2))."; \
+	  echo "# pyproject.toml keeps the ranges; make installs exactly these."; \
+	  .venv-lock/bin/python -m pip freeze --all --exclude-editable | LC_ALL=C sort -f; } >constraints.txt
+	rm -rf .venv-lock
+
 bench: $(STAMP)
-	$(BIN)/python -m pip install -q -e ".[bench]"
+	$(PIP) -q -e ".[bench]"
 	$(BIN)/python benchmarks/run.py
 
 clean:
-	rm -rf $(VENV) demo-out
+	rm -rf $(VENV) .venv-latest .venv-lock demo-out

@@ -109,7 +109,7 @@ def _frame(forward: Array, up: Array) -> Array:
     return np.vstack([x, np.cross(z, x), z])
 
 
-def still_mask(log: Log) -> Array:
+def still_mask(log: Log) -> NDArray[np.bool_]:
     """IMU samples when the vehicle is still: the gyro quiet, the specific force steady and
     (metric flow or wheels) the speed near zero, over at least a quarter second either side."""
     imu = log.imu
