@@ -373,6 +373,9 @@ def test_execute_queues_for_the_workers_that_join_while_it_runs() -> None:
         def done(_t: float, _r: object) -> bool:
             if len(local.workers) == 1:
                 local.scale(6)
+                # On a loaded machine the workers take seconds to join: the window under test
+                # is the one execute sees after they have, not how fast they start.
+                client.wait_for_workers(6, timeout=120)
             return False
 
         cluster.execute(client, iter(durations), _sleep, done, len(durations), False)
