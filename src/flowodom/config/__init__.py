@@ -14,6 +14,7 @@ instead of replacing them.
 
 from __future__ import annotations
 
+import datetime as dt
 import math
 import tomllib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -23,6 +24,8 @@ from typing import TYPE_CHECKING, Any
 
 from ..atomic import special_kind
 from ..errors import ConfigError
+from ..geomag import parse_date
+from .key import DATE
 from .schema import RENAMED, SCHEMA, Key
 
 if TYPE_CHECKING:
@@ -114,10 +117,14 @@ def coerce(
         nan_ok = isinstance(default, float) and math.isnan(default)
         return _number(name, value, where, isinstance(default, int), nan_ok, domain)
     if isinstance(default, str):
+        if domain == DATE and isinstance(value, dt.date):
+            value = value.isoformat()  # TOML's own date (date = 2014-08-15, unquoted)
         if not isinstance(value, str):
             raise ConfigError(f"{where}: {name} must be a string, got {show(value)}")
         if choices is not None and value not in choices:
             raise ConfigError(f"{where}: {name} = {value!r} is not one of {', '.join(choices)}")
+        if domain == DATE and value:
+            parse_date(value, f"{where}: {name}")
         return value
     if isinstance(default, list):
         if isinstance(value, str):
@@ -365,8 +372,8 @@ def for_log(
     """The configuration a run of `log` uses, exactly as the command line builds it: the
     defaults, the log's own settings (`log.meta`), then `config` (a `Config`, of which only
     the keys set above its defaults count; a fragment; a TOML file's path; or a sequence of
-    them), then `sets` (`section.key=value`). An unknown site latitude comes from the log's
-    geodetic reference."""
+    them), then `sets` (`section.key=value`). An unknown site latitude and longitude come
+    from the log's geodetic reference (its first fix)."""
     if config is None:
         layers: list[ConfigLayer] = []
     elif isinstance(config, Config | Mapping | str | Path):
@@ -375,8 +382,16 @@ def for_log(
         layers = list(config)
     cfg = build_config(log.meta, layers, sets, meta_source=f"{log.source}/meta.toml")
     ref = log.reference
-    if math.isnan(cfg["site"]["latitude_deg"]) and ref is not None and ref.geodetic_origin:
-        cfg = cfg.replace({"site": {"latitude_deg": ref.geodetic_origin[0]}}, where=log.source)
+    if ref is not None and ref.geodetic_origin:
+        site = cfg["site"]
+        lat, lon, _ = ref.geodetic_origin
+        fill = {
+            key: value
+            for key, value in (("latitude_deg", lat), ("longitude_deg", lon))
+            if math.isnan(site[key])
+        }
+        if fill:
+            cfg = cfg.replace({"site": fill}, where=log.source)
     return cfg
 
 
@@ -410,7 +425,7 @@ def render_toml(cfg: Mapping[str, Mapping[str, Any]] | None = None) -> str:
         out.append(f"[{section}]")
         for key, spec in keys.items():
             choices = f" [{' | '.join(spec.choices)}]" if spec.choices else ""
-            domain = f" (range {spec.domain})" if spec.domain else ""
+            domain = f" (range {spec.domain})" if spec.domain not in (None, DATE) else ""
             out.append(f"# {spec.doc}{choices}{domain}")
             out.append(f"{key} = {_toml_value(cfg[section][key])}")
         out.append("")

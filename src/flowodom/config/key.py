@@ -22,3 +22,5 @@ class Key:
 DENSITY = "[0, 1e3]"
 SIGMA_DEG = "[0, 180]"
 TIME_S = "(0, 1e7]"
+# The domain of a string key holding an ISO date (or nothing).
+DATE = "date"

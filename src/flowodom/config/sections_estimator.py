@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 from ..constants import PLANETS, STANDARD_GRAVITY
-from .key import DENSITY, SIGMA_DEG, TIME_S, Key
+from .key import DATE, DENSITY, SIGMA_DEG, TIME_S, Key
 
 ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
     "motion": (
@@ -185,6 +185,24 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 "site latitude (deg, north positive); nan: from the log's geodetic reference, "
                 "else unknown (planet-rate removal and gyrocompassing then stay off)",
                 domain="[-90, 90]",
+            ),
+            "longitude_deg": Key(
+                math.nan,
+                "site longitude (deg, east positive); nan: from the log's geodetic reference "
+                "(with latitude_deg and date: the magnetic field from IGRF-14)",
+                domain="[-180, 360]",
+            ),
+            "date": Key(
+                "",
+                "the log's date, ISO (2014-08-15), for the magnetic field's model; empty: the "
+                "log's own where its reader knows it",
+                domain=DATE,
+            ),
+            "declination_deg": Key(
+                math.nan,
+                "magnetic declination (deg, east positive: magnetic north east of true north); "
+                "nan: IGRF-14's at the site and date",
+                domain="[-180, 180]",
             ),
             "rotation_rate": Key(
                 PLANETS["earth"][0],

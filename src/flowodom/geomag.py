@@ -1,0 +1,148 @@
+"""The Earth's main magnetic field at a site and date: declination, inclination, strength.
+
+The model is IGRF-14 (IAGA, 2024), evaluated by `ppigrf`, IAGA's own pure-Python code: the
+definitive field (DGRF) from 1900 to 2020 and the forecast from 2020 to 2030. A log of 2014
+gets the field that was measured then, not a forecast made years before; WMM2025 and IGRF-14
+agree to a few tenths of a degree of declination away from the magnetic poles (tested against
+NOAA's published WMM2025 test values), far below the anomaly of a site or a vehicle's iron.
+
+`field_at` is the field of one place and time; `site_field` resolves `[site]` (latitude,
+longitude, date, a declination given by hand) into the field a run uses and one line saying
+where it came from.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigError
+
+MODEL = "IGRF-14"
+# IGRF-14's coefficients run from 1900.0 to its forecast's end, 2030.0.
+FIRST_DATE = dt.date(1900, 1, 1)
+LAST_DATE = dt.date(2030, 1, 1)
+
+
+@dataclass(frozen=True)
+class Field:
+    """The main field at one place and time.
+
+    `declination_rad`: magnetic north east of true north (positive east); `inclination_rad`:
+    the field below the horizontal (positive down: northern hemisphere); `strength_uT`: its
+    magnitude (microtesla)."""
+
+    declination_rad: float
+    inclination_rad: float
+    strength_uT: float
+    model: str = MODEL
+
+    def enu_uT(self) -> NDArray[np.float64]:
+        """The field vector in the local ENU frame (east, north, up), microtesla."""
+        h = self.strength_uT * math.cos(self.inclination_rad)
+        return np.array(
+            [
+                h * math.sin(self.declination_rad),
+                h * math.cos(self.declination_rad),
+                -self.strength_uT * math.sin(self.inclination_rad),
+            ]
+        )
+
+    def text(self) -> str:
+        """One line for a person: declination, inclination and strength."""
+        return (
+            f"declination {math.degrees(self.declination_rad):+.2f} deg, inclination "
+            f"{math.degrees(self.inclination_rad):+.2f} deg, {self.strength_uT:.1f} uT"
+        )
+
+
+def parse_date(text: str, where: str = "[site] date") -> dt.date:
+    """An ISO date ('2014-08-15') or date and time ('2014-08-15T10:30:00Z') as a date;
+    ConfigError naming `where` for anything else."""
+    try:
+        return dt.datetime.fromisoformat(text.strip()).date()
+    except ValueError:
+        raise ConfigError(f"{where}: {text!r} is not an ISO date (e.g. 2014-08-15)") from None
+
+
+def decimal_year(day: dt.date) -> float:
+    """The date as a decimal year at its noon (2014-07-02 -> 2014.5)."""
+    start = dt.date(day.year, 1, 1)
+    length = (dt.date(day.year + 1, 1, 1) - start).days
+    return day.year + ((day - start).days + 0.5) / length
+
+
+def field_at(lat_deg: float, lon_deg: float, alt_m: float, day: dt.date) -> Field:
+    """The IGRF-14 main field at geodetic latitude and longitude (deg), height above the
+    WGS84 ellipsoid (m), on `day` (1900-01-01 to 2030-01-01). ValueError outside them."""
+    if not (FIRST_DATE <= day <= LAST_DATE):
+        raise ValueError(f"{day.isoformat()} is outside {MODEL}'s span {FIRST_DATE}..{LAST_DATE}")
+    if not (-90.0 <= lat_deg <= 90.0 and math.isfinite(lon_deg) and math.isfinite(alt_m)):
+        raise ValueError(f"no field at latitude {lat_deg}, longitude {lon_deg}, height {alt_m}")
+    if not -1e3 <= alt_m <= 1e6:
+        raise ValueError(f"height {alt_m:g} m is not near the Earth's surface")
+    return _field(float(lat_deg), float(lon_deg) % 360.0, float(alt_m), day)
+
+
+@lru_cache(maxsize=64)
+def _field(lat_deg: float, lon_deg: float, alt_m: float, day: dt.date) -> Field:
+    import ppigrf  # pandas and the coefficient file: only for the runs that need a field
+
+    noon = dt.datetime(day.year, day.month, day.day, 12)
+    be, bn, bu = (float(np.ravel(c)[0]) for c in ppigrf.igrf(lon_deg, lat_deg, alt_m / 1e3, noon))
+    horizontal = math.hypot(be, bn)
+    return Field(math.atan2(be, bn), math.atan2(-bu, horizontal), math.hypot(horizontal, bu) / 1e3)
+
+
+@dataclass(frozen=True)
+class SiteField:
+    """The field a run uses: `declination_rad` (always known when this exists), the model's
+    `field` when the site and date are known (None for a declination given by hand alone),
+    and `note`, one line saying what was used."""
+
+    declination_rad: float
+    field: Field | None
+    note: str
+
+
+def site_field(site: Mapping[str, Any], alt_m: float = 0.0) -> SiteField | None:
+    """`[site]` resolved: `declination_deg` when set (the model's inclination and strength
+    beside it where the site is known), else the model's field at `latitude_deg`,
+    `longitude_deg` and `date` (alt_m: the site's height, m). None when neither is possible;
+    ConfigError for a date outside the model."""
+    lat, lon = float(site["latitude_deg"]), float(site["longitude_deg"])
+    text, given = str(site["date"]), float(site["declination_deg"])
+    known = math.isfinite(lat) and math.isfinite(lon) and bool(text)
+    model = None
+    if known:
+        day = parse_date(text)
+        try:
+            model = field_at(lat, lon, alt_m if math.isfinite(alt_m) else 0.0, day)
+        except ValueError as e:
+            raise ConfigError(f"[site] date: {e}") from None
+        where = f"{MODEL} at {lat:.4f}, {lon:.4f} on {day.isoformat()}"
+    if math.isfinite(given):
+        note = f"magnetic declination {given:+.2f} deg from [site] declination_deg"
+        if model is not None:
+            own = math.degrees(model.declination_rad)
+            note += f" ({where} says {own:+.2f} deg)"
+        return SiteField(math.radians(given), model, note)
+    if model is None:
+        return None
+    return SiteField(model.declination_rad, model, f"magnetic field: {model.text()} ({where})")
+
+
+def missing_site(site: Mapping[str, Any]) -> str:
+    """What `site_field` lacked, for a note: the keys to set."""
+    lack = [k for k in ("latitude_deg", "longitude_deg") if not math.isfinite(float(site[k]))]
+    if not str(site["date"]):
+        lack.append("date")
+    keys = ", ".join(f"[site] {k}" for k in lack)
+    return f"no magnetic declination: set [site] declination_deg, or {keys} for {MODEL}'s"
