@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from ..atomic import write_atomic_text
 from ..errors import InputError
 from ..numfmt import polynomial, sig
+from .iron import IronFit, iron_from_table, iron_table
 
 Array = NDArray[np.float64]
 
@@ -129,12 +130,14 @@ class WheelSlip:
 @dataclass(frozen=True)
 class Calibration:
     """What a calibration file holds: a curve per condition class, the wheels' base slip when
-    the runs had wheels, and for a batch fit the log's segments."""
+    the runs had wheels, for a batch fit the log's segments, and the magnetometer's iron
+    (`calibrate mag`)."""
 
     curves: dict[str, ScaleCurve] = field(default_factory=dict)
     segments: tuple[Segment, ...] = ()
     source: str = "<memory>"
     wheels: WheelSlip | None = None
+    mag: IronFit | None = None
 
     def curve(self, condition: str) -> ScaleCurve:
         if condition not in self.curves:
@@ -197,6 +200,8 @@ def calibration_to_toml(cal: Calibration) -> dict[str, Any]:
             "points_slip": [float(x) for x in w.runs],
             "points_label": list(w.labels),
         }
+    if cal.mag is not None:
+        doc["mag"] = iron_table(cal.mag)
     if cal.segments:
         doc["segment"] = [
             {"t_start": s.t_start, "t_end": s.t_end, "trusted": s.trusted, **_curve_table(s.curve)}
@@ -280,7 +285,8 @@ def read_calibration(path: str | Path) -> Calibration:
             raise InputError(f"{p} [wheels]", f"slip {slip!r} must lie in (-1, 1)")
         labels = tuple(str(x) for x in w.get("points_label", []))
         wheels = WheelSlip(slip, std, runs, labels)
-    return Calibration(curves, tuple(segments), str(path), wheels)
+    mag = iron_from_table(doc["mag"], f"{p} [mag]") if "mag" in doc else None
+    return Calibration(curves, tuple(segments), str(path), wheels, mag)
 
 
 def load_calibration(cfg: Mapping[str, Mapping[str, Any]]) -> Calibration | None:
@@ -417,5 +423,10 @@ def merge(old: Calibration | None, new: Calibration) -> tuple[Calibration, list[
     segments = new.segments or old.segments
     if old.segments:
         said.append(f"{len(old.segments)} segment(s) " + ("replaced" if new.segments else "kept"))
-    merged = Calibration({**old.curves, **new.curves}, segments, new.source, wheels)
+    if new.mag is not None:
+        said.append("[mag] " + ("replaced" if old.mag is not None else "added"))
+    elif old.mag is not None:
+        said.append(f"[mag] kept: {old.mag.text()}")
+    mag = new.mag if new.mag is not None else old.mag
+    merged = Calibration({**old.curves, **new.curves}, segments, new.source, wheels, mag)
     return merged, said
