@@ -301,10 +301,9 @@ def test_report_loads_every_image_and_fits_the_window(cli_report: Path, tmp_path
 def undrawn(monkeypatch: pytest.MonkeyPatch) -> None:
     """Figures built but not rasterised: for tests of which figures a report has (drawing
     them is most of a report's time)."""
-    from flowodom.report import figures, sensors
+    from flowodom.plots import render
 
-    for module in (figures, sensors):
-        monkeypatch.setattr(module, "_png", lambda fig: b"\x89PNG\r\n\x1a\n")
+    monkeypatch.setattr(render, "png", lambda fig: b"\x89PNG\r\n\x1a\n")
 
 
 def test_report_without_reference_shows_the_paths(tmp_path: Path, undrawn: None) -> None:
@@ -347,3 +346,17 @@ def test_altitude_warning_when_the_range_climbs_and_the_altitude_does_not() -> N
     climbing = dataclasses.replace(log, flow=dataclasses.replace(f, height=f.height + f.t / 60.0))
     text = altitude_warning(climbing, traj)
     assert text is not None and "range changes by +2.0 m" in text
+
+
+def test_figures_drawn_on_worker_processes_are_the_ones_drawn_here() -> None:
+    from flowodom.plots.render import Drawing, Renderer
+
+    t = np.linspace(0.0, 10.0, 200)
+    drawings = [
+        Drawing(plots.yaw, (t, 0.1 * t, 0.11 * t), {"reference_label": "truth"}),
+        Drawing(plots.altitude, ({"odometry": (t, np.sin(t))},)),
+    ]
+    here = Renderer(1).render(drawings)
+    with Renderer(2) as workers:
+        assert workers.render(drawings) == here
+    assert all(png.startswith(b"\x89PNG\r\n\x1a\n") for png in here)

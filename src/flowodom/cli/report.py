@@ -16,6 +16,14 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("log", help="log directory or recording")
     p.add_argument("-o", "--output", default="report.html", help="(default report.html)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes drawing the figures (default: one per core this process may use; "
+        "1 draws them in this process)",
+    )
     add_config_options(p)
     add_input_options(p)
     p.set_defaults(func=main)
@@ -23,13 +31,16 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from ..batch import run
+    from ..plots.render import Renderer, cores
     from ..report import write_report
     from ..sim import truth_reference
     from .common import estimator_step, load, require_poses, warn
     from .progress import Steps
 
     check_outputs(inputs(args, args.log), [("-o", args.output)])
-    with Steps() as steps:
+    # The figures' processes start (and import matplotlib) while the log is read and run.
+    workers = cores() if args.workers is None else args.workers
+    with Renderer(workers) as renderer, Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)
         truth = truth_reference(args.log)
@@ -46,6 +57,7 @@ def main(args: argparse.Namespace) -> int:
             on_step=lambda what: steps.begin(f"report: {what}"),
             command=args.argv,
             input_path=args.log,
+            renderer=renderer,
         )
     for message in result.warnings:
         warn(f"dead reckoning: {message}")

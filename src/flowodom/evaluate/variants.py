@@ -8,7 +8,7 @@ an error, never a silently missing row).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -165,10 +165,18 @@ def run_variants(
     return runs, skipped
 
 
-def table(runs: list[VariantRun], reference: Any, cfg: Config) -> list[dict[str, Any]]:
+def table(
+    runs: list[VariantRun],
+    reference: Any,
+    cfg: Config,
+    evaluated: Mapping[str, Mapping[str, Any]] | None = None,
+) -> list[dict[str, Any]]:
     """One row per run: its headline metrics against `reference` (a ReferenceStream) or,
-    without one, its path length and final position."""
+    without one, its path length and final position. `evaluated` holds the metrics of runs
+    (by variant name) already evaluated against the same reference and configuration."""
     from .metrics import evaluate, path_length
+
+    known = evaluated or {}
 
     rows = []
     ev_cfg = cfg["evaluate"]
@@ -179,7 +187,8 @@ def table(runs: list[VariantRun], reference: Any, cfg: Config) -> list[dict[str,
             s = path_length(tr.t, tr.position, ev_cfg["path_window_s"], ev_cfg["path_min_step_m"])
             row.update(path_length_m=float(s[-1]), final_position=tr.position[-1].tolist())
         else:
-            m = evaluate(tr, reference, cfg).metrics
+            name = r.variant.name
+            m = known[name] if name in known else evaluate(tr, reference, cfg).metrics
             e = m["errors"]
             row.update(
                 final_position_error_m=m["final_position_error_m"],

@@ -25,8 +25,9 @@ from ..evaluate.reference import exact_reference
 from ..evaluate.summary import verdict
 from ..log import Log, ReferenceStream
 from ..numfmt import sig
+from ..plots.render import Renderer
 from ..trajectory import Trajectory
-from .figures import FIGURE_VARIANTS, Against, ReportFigure, paper_figures
+from .figures import FIGURE_VARIANTS, Against, ReportFigure, paper_figures, start_drawing
 from .page import render_html
 from .provenance import provenance
 from .sensors import sensor_figures
@@ -78,6 +79,7 @@ def write_report(
     on_step: Callable[[str], None] | None = None,
     command: Sequence[str] | None = None,
     input_path: str | Path | None = None,
+    renderer: Renderer | None = None,
 ) -> Path:
     """Write the HTML report of `traj` (the full run of `log` with `cfg`) to `path`.
 
@@ -85,31 +87,38 @@ def write_report(
     the figures need are run here. `warnings` are the run's (`RunResult.warnings`; None: not
     known, as for a trajectory read from a file), said in the verdict. `on_step(what)` hears
     of each stage; `command` (the arguments after `flowodom`) and `input_path` (the file or
-    directory read, for its size and hash) go into the provenance. Returns the path written.
+    directory read, for its size and hash) go into the provenance. `renderer` draws the
+    figures (on its worker processes, started before this call so that their start overlaps
+    the caller's work); without one they are drawn here. Returns the path written.
     """
     step = on_step if on_step is not None else (lambda what: None)
     notes: list[str] = []
+    against: Against | None = None
+    if truth is not None:
+        against = Against(truth, "truth", "simulator's truth")
+    elif log.reference is not None:
+        against = Against(log.reference, "reference", "log's reference")
+    # The raw-sensor panels need no evaluation: drawn while the variants run.
+    sensor_pngs = start_drawing(sensor_figures(log, traj, against), renderer)
     if runs is None:
         runs, skipped = var.run_variants(log, cfg, FIGURE_VARIANTS, on_step=step)
         notes += [f"variant not run: {s}" for s in skipped]
     step("evaluating")
     summaries: dict[str, dict[str, Any]] = {}
-    against: Against | None = None
     primary: Evaluation | None = None
     if log.reference is not None:
         primary = evaluate(traj, log.reference, cfg)
         summaries["reference"] = primary.metrics
-        against = Against(log.reference, "reference", "log's reference")
     full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
     if truth is not None:
         exact = exact_reference(cfg)
         primary = evaluate(traj, truth, exact)
         summaries["truth"] = primary.metrics
-        against = Against(truth, "truth", "simulator's truth")
-        variant_rows = var.table([full, *runs], truth, exact)
+        variant_rows = var.table([full, *runs], truth, exact, {"full": primary.metrics})
         notes.append("variants are evaluated against the simulator's truth")
     else:
-        variant_rows = var.table([full, *runs], log.reference, cfg)
+        evaluated = {} if primary is None else {"full": primary.metrics}
+        variant_rows = var.table([full, *runs], log.reference, cfg, evaluated)
     altitude = altitude_warning(log, traj)
     words = verdict(
         None if primary is None else primary.metrics,
@@ -117,9 +126,8 @@ def write_report(
         None if warnings is None else [*warnings, *([altitude] if altitude else [])],
     )
     step("drawing the figures")
-    figs = paper_figures(traj, primary, against, runs, cfg, log) + sensor_figures(
-        log, traj, against
-    )
+    paper = start_drawing(paper_figures(traj, primary, against, runs, cfg, log), renderer)
+    figs = paper() + sensor_pngs()
     step("writing the page")
     page = render_html(
         f"flowodom report: {log.source}",

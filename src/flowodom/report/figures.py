@@ -4,10 +4,10 @@ seconds from the log's start."""
 
 from __future__ import annotations
 
-import io
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -17,6 +17,7 @@ from ..config import Config
 from ..evaluate import variants as var
 from ..evaluate.metrics import Evaluation, jump_measure
 from ..log import Log, ReferenceStream
+from ..plots.render import Drawing, Renderer
 from ..trajectory import Trajectory
 
 if TYPE_CHECKING:
@@ -55,10 +56,38 @@ class ReportFigure:
     section: str = "paper"  # "paper": the paper's figures; "sensors": raw-sensor panels
 
 
-def _png(fig: Figure) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    return buf.getvalue()
+@dataclass(frozen=True)
+class PlannedFigure:
+    """A figure of the report before it is drawn: what `draw` turns into a ReportFigure."""
+
+    key: str
+    caption: str
+    drawing: Drawing
+    section: str = "paper"
+
+
+class Planner(list[PlannedFigure]):
+    """The figures of one section, in order."""
+
+    def __init__(self, section: str) -> None:
+        super().__init__()
+        self.section = section
+
+    def add(
+        self, key: str, caption: str, draw: Callable[..., Figure], *args: Any, **kw: Any
+    ) -> None:
+        self.append(PlannedFigure(key, caption, Drawing(draw, args, kw), self.section))
+
+
+def start_drawing(
+    planned: Sequence[PlannedFigure], renderer: Renderer | None = None
+) -> Callable[[], list[ReportFigure]]:
+    """Start drawing the planned figures (on the renderer's processes; without one, here when
+    asked): returns the function that waits for them."""
+    pngs = (renderer or Renderer()).start([p.drawing for p in planned])
+    return lambda: [
+        ReportFigure(p.key, p.caption, b, p.section) for p, b in zip(planned, pngs(), strict=True)
+    ]
 
 
 def _thin(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -90,10 +119,10 @@ class Against:
     caption: str
 
 
-def _overhead(tracks: dict[str, plots.XY], ref: plots.XY | None, title: str, label: str) -> Figure:
-    if len(tracks) > MAX_OVERLAY:
-        return plots.overhead_grid(tracks, ref, title, label)
-    return plots.overhead(tracks, ref, title, reference_label=label)
+def _overhead(tracks: dict[str, plots.XY]) -> Callable[..., Figure]:
+    """The overlay, or small multiples for more tracks than one overlay keeps readable;
+    either takes (tracks, reference, title, reference label)."""
+    return plots.overhead_grid if len(tracks) > MAX_OVERLAY else plots.overhead
 
 
 def paper_figures(
@@ -103,17 +132,14 @@ def paper_figures(
     runs: list[var.VariantRun],
     cfg: Config,
     log: Log,
-) -> list[ReportFigure]:
+) -> list[PlannedFigure]:
     """Every paper figure the data allow, in the paper's order of figure numbers."""
-    out: list[ReportFigure] = []
+    out = Planner("paper")
+    add = out.add
     by_name = {r.variant.name: r for r in runs}
     t0 = log.t_start
     vs = f" against the {against.caption}" if against is not None else ""
     label = against.label if against is not None else "reference"
-
-    def add(key: str, caption: str, fig: Figure) -> None:
-        out.append(ReportFigure(key, caption, _png(fig)))
-
     ref_xy = ref_z = None
     if against is not None:
         r = against.stream
@@ -126,7 +152,8 @@ def paper_figures(
             f"{label}'s changes of distance travelled"
             + (" and heading" if ev.drift.heading is not None else "")
             + " over windows of increasing length, with the fitted random-walk rate.",
-            plots.drift(ev.drift),
+            plots.drift,
+            ev.drift,
         )
     if ev is not None and ev.errors.ref_yaw is not None:
         s = ev.errors
@@ -134,7 +161,11 @@ def paper_figures(
         add(
             "fig4-yaw",
             f"Fig. 4: integrated yaw and the {label}'s.",
-            plots.yaw(t, est, ref_yaw, label),
+            plots.yaw,
+            t,
+            est,
+            ref_yaw,
+            label,
         )
     tracks = {"odometry (integrated attitude)": _xy(traj)}
     heights = {"odometry (integrated attitude)": _thin(traj.t - t0, traj.position[:, 2])}
@@ -148,12 +179,18 @@ def paper_figures(
     add(
         "fig6-overhead",
         f"Fig. 6: overhead view of the odometry{attitude}{vs}; start o, end \u25a0.",
-        plots.overhead(tracks, ref_xy, reference_label=label),
+        plots.overhead,
+        tracks,
+        ref_xy,
+        reference_label=label,
     )
     add(
         "fig7-altitude",
         f"Fig. 7: altitude of the odometry{attitude}{vs}.",
-        plots.altitude({k: (t, z) for k, (t, z) in heights.items()}, ref_z, label),
+        plots.altitude,
+        {k: (t, z) for k, (t, z) in heights.items()},
+        ref_z,
+        label,
     )
     if log.reference is not None:
         ref = log.reference
@@ -161,12 +198,11 @@ def paper_figures(
             "fig8-jumps",
             "Fig. 8: per-step jumps of the odometry and of the log's reference: the integrated "
             "solution is smooth where the reference jumps.",
-            plots.jumps(
-                {
-                    "odometry": _peaks(traj.t - t0, jump_measure(traj.t, traj.position)),
-                    "reference": _peaks(ref.t - t0, jump_measure(ref.t, ref.position)),
-                }
-            ),
+            plots.jumps,
+            {
+                "odometry": _peaks(traj.t - t0, jump_measure(traj.t, traj.position)),
+                "reference": _peaks(ref.t - t0, jump_measure(ref.t, ref.position)),
+            },
         )
     manual = load_calibration(cfg)
     if manual is not None and manual.curves:
@@ -179,7 +215,8 @@ def paper_figures(
             "fig9-calibration",
             f"Fig. 9: manual velocity-scale calibration points and the fitted {over} per class "
             f"({cfg['speed']['calibration']}).",
-            plots.calibration(manual.curves),
+            plots.calibration,
+            manual.curves,
         )
     scale_tracks = {"full": _xy(traj)}
     scale_tracks.update({n: _xy(by_name[n].trajectory) for n in SCALE_VARIANTS if n in by_name})
@@ -189,22 +226,31 @@ def paper_figures(
         add(
             "fig10-scaling",
             f"Fig. 10: overhead view of the velocity scaling methods ({what}){wheels}{vs}.",
-            _overhead(scale_tracks, ref_xy, "Scaling methods", label),
+            _overhead(scale_tracks),
+            scale_tracks,
+            ref_xy,
+            "Scaling methods",
+            reference_label=label,
         )
         span = float(np.ptp(traj.position[:, :2], axis=0).max())
         add(
             "fig11-scaling-end",
             "Fig. 11: the same, zoomed in to the end of the run.",
-            plots.overhead(
-                scale_tracks, ref_xy, "Scaling methods (end)", max(0.05 * span, 1.0), label
-            ),
+            plots.overhead,
+            scale_tracks,
+            ref_xy,
+            "Scaling methods (end)",
+            max(0.05 * span, 1.0),
+            label,
         )
     batch = by_name.get("scale-batch")
     if batch is not None and batch.calibration is not None and batch.calibration.curves:
         add(
             "fig12-batch-calibration",
             "Fig. 12: the points of the batch velocity-scale calibration and the fit.",
-            plots.calibration(batch.calibration.curves, batch.calibration.segments),
+            plots.calibration,
+            batch.calibration.curves,
+            batch.calibration.segments,
         )
     if ev is not None:
         s = ev.errors
@@ -215,9 +261,13 @@ def paper_figures(
                 add(
                     key,
                     f"{caption}{vs} and its predicted 3-sigma bounds.",
-                    plots.error_with_bounds(
-                        t, e, sig, name, "deg" if deg else "m", math.degrees(1.0) if deg else 1.0
-                    ),
+                    plots.error_with_bounds,
+                    t,
+                    e,
+                    sig,
+                    name,
+                    "deg" if deg else "m",
+                    math.degrees(1.0) if deg else 1.0,
                 )
         nees = ev.metrics["errors"]["nees"]
         if nees.get("samples"):
@@ -226,8 +276,12 @@ def paper_figures(
                 "nees",
                 f"NEES{vs} over time with its 95 % bounds: the mean inside its band is a "
                 "consistent covariance, below it too pessimistic, above it too optimistic.",
-                plots.nees(
-                    t, v, nees["dof"], nees["mean"], nees["mean_bounds"], nees["sample_bounds"]
-                ),
+                plots.nees,
+                t,
+                v,
+                nees["dof"],
+                nees["mean"],
+                nees["mean_bounds"],
+                nees["sample_bounds"],
             )
     return out

@@ -3,8 +3,6 @@ so a bad one shows before its effect on the path is puzzled over."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from ..calibration.scale import SOURCES
@@ -12,10 +10,7 @@ from ..log import Log
 from ..numfmt import sig
 from ..plots import sensors
 from ..trajectory import Trajectory
-from .figures import Against, ReportFigure, _peaks, _png, _thin
-
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
+from .figures import Against, PlannedFigure, Planner, _peaks, _thin
 
 # The reference's speed is its displacement over bins of this length: finite differences of
 # a noisy fix at full rate would be all noise.
@@ -49,15 +44,13 @@ def _rpy_deg(quat_wxyz: np.ndarray) -> np.ndarray:
     return zyx[:, [2, 1]]  # roll, pitch
 
 
-def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[ReportFigure]:
+def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[PlannedFigure]:
     """Flow against gyro, range, accelerometer, roll and pitch, speed against the reference,
     the scale and its source, and the stationary timeline."""
-    out: list[ReportFigure] = []
+    out = Planner("sensors")
+    add = out.add
     t0 = log.t_start
     label = against.label if against is not None else "reference"
-
-    def add(key: str, caption: str, fig: Figure) -> None:
-        out.append(ReportFigure(key, caption, _png(fig), "sensors"))
 
     f, imu = log.flow, log.imu
     ft, fv, fh = _thin(f.t - t0, f.v, f.height)
@@ -72,19 +65,27 @@ def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[
             if angular
             else " (metric, m/s in the sensor frame)."
         ),
-        sensors.flow_and_gyro(ft, fv, f.kind, (it, gyro[:, :2]) if angular else None),
+        sensors.flow_and_gyro,
+        ft,
+        fv,
+        f.kind,
+        (it, gyro[:, :2]) if angular else None,
     )
     add(
         "sensor-range",
         "Height of the flow sensor above the ground (its range, m).",
-        sensors.series({"range": (ft, fh)}, "height (m)", "Flow sensor range"),
+        sensors.series,
+        {"range": (ft, fh)},
+        "height (m)",
+        "Flow sensor range",
     )
     add(
         "sensor-accel",
         "Accelerometer (specific force, body frame, m/s^2).",
-        sensors.series(
-            {f"a{a}": (it, acc[:, i]) for i, a in enumerate("xyz")}, "m/s^2", "Accelerometer"
-        ),
+        sensors.series,
+        {f"a{a}": (it, acc[:, i]) for i, a in enumerate("xyz")},
+        "m/s^2",
+        "Accelerometer",
     )
     tt, rpy = _thin(traj.t - t0, np.degrees(traj.rpy))
     ref_rp = None
@@ -95,7 +96,11 @@ def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[
         "sensor-roll-pitch",
         "Estimated roll and pitch"
         + (f" against the {against.caption}." if against is not None and ref_rp else "."),
-        sensors.roll_pitch(tt, rpy[:, :2], ref_rp, label),
+        sensors.roll_pitch,
+        tt,
+        rpy[:, :2],
+        ref_rp,
+        label,
     )
     ref_speed = None
     if against is not None:
@@ -111,7 +116,12 @@ def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[
             if against is not None
             else "."
         ),
-        sensors.series({"estimate": (tt, speed)}, "speed (m/s)", "Speed", ref_speed, label),
+        sensors.series,
+        {"estimate": (tt, speed)},
+        "speed (m/s)",
+        "Speed",
+        ref_speed,
+        label,
     )
     x = traj.extra
     if "scale" in x:
@@ -120,7 +130,12 @@ def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[
             "sensor-scale",
             "Velocity scale applied to each flow sample, its 1-sigma band, and its source "
             "(manual curve, online, batch, unit: scale 1 for want of any calibration, wheels).",
-            sensors.scale(tt, sc, sd, src, SOURCES),
+            sensors.scale,
+            tt,
+            sc,
+            sd,
+            src,
+            SOURCES,
         )
     held = {}
     if log.stationary is not None:
@@ -140,6 +155,7 @@ def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[
             "sensor-stationary",
             "When the vehicle was stationary (the rate and speed clamps act while it is); "
             f"stationary for {', '.join(share)} of the time.",
-            sensors.stationary(lines),
+            sensors.stationary,
+            lines,
         )
     return out

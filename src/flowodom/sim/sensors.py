@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError
@@ -49,6 +48,10 @@ def gauss_markov(
     s = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (width,))
     k = max(1, int(taus.min() / (100.0 * dt)))
     m = (n - 1) // k + 2 if k > 1 else n
+    # Imported here: scipy.signal takes 0.5-1 s to import, which every `report` and `compare`
+    # would pay for reading a truth.csv through this package.
+    from scipy.signal import lfilter
+
     coarse = np.zeros((m, width))
     for t in taus:
         a = math.exp(-k * dt / t) if t > 0.0 else 0.0
