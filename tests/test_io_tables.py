@@ -135,8 +135,9 @@ def test_reading_and_writing_a_csv_does_not_import_pandas(tmp_path: Path) -> Non
         "import sys, numpy as np; from pathlib import Path;"
         "from flowodom.io.tables import _numpy, arrow_array, read_table, write_table;"
         f"p = Path({str(tmp_path / 't.csv')!r});"
-        "write_table(p, {'t': np.arange(3.0), 'x': np.ones(3, np.float32)});"
-        "read_table(p, ('t', 'x')); print('pandas' in sys.modules)"
+        "write_table(p, {'t': np.arange(3.0), 'why': np.array(['a', 'b', 'c'], object),"
+        "'x': np.ones(3, np.float32)});"
+        "read_table(p, ('t', 'x'), ('why',)); print('pandas' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
@@ -169,4 +170,6 @@ def test_arrow_arrays_of_numpy_columns_keep_their_type_and_values() -> None:
     column = arrow_array(block[:, 1])  # a strided view
     assert column.type == pa.float32() and column.to_pylist() == [1.0, 4.0, 7.0, 10.0]
     assert arrow_array(np.arange(3)).type == pa.int64()
-    assert arrow_array(np.array(["a", "b"])).to_pylist() == ["a", "b"]  # through pa.array
+    for text in (np.array(["a", "", "é"]), np.array(["a", "", "é"], object)):
+        assert arrow_array(text).equals(pa.array(text))
+    assert arrow_array(np.array([b"a"], object)).equals(pa.array([b"a"]))  # through pa.array

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
 import os
 import sys
+import threading
 from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -24,6 +27,19 @@ if TYPE_CHECKING:
     from ..trajectory import Trajectory
 
 Named = tuple[str, str | Path]  # (the option that gave a path, the path)
+
+
+def prefetch(*modules: str) -> None:
+    """Import modules in a thread while the command reads its files (pyarrow parses without
+    the GIL, so the import takes the other core). The command's own import of a module waits
+    for this one and reports any error in it."""
+
+    def load() -> None:
+        with contextlib.suppress(Exception):
+            for name in modules:
+                importlib.import_module(name)
+
+    threading.Thread(target=load, name="flowodom-prefetch", daemon=True).start()
 
 
 def add_config_options(p: argparse.ArgumentParser) -> None:

@@ -6,7 +6,14 @@ import argparse
 from pathlib import Path
 
 from ..errors import InputError
-from .common import add_config_options, add_input_options, check_outputs, inputs, reader_options
+from .common import (
+    add_config_options,
+    add_input_options,
+    check_outputs,
+    inputs,
+    prefetch,
+    reader_options,
+)
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -61,6 +68,8 @@ def main(args: argparse.Namespace) -> int:
     )
     out = Path(args.output) / "metrics.json"
     check_outputs(inputs(args, args.trajectory, args.reference), [("-o", out)])
+    # The NEES bounds' quantiles: scipy.special takes 0.4-0.6 s to import.
+    prefetch("scipy.special")
     traj = read_trajectory(args.trajectory)
     ref, meta = load_reference(args.reference, reader_options(args))
     cfg = reference_config(meta, args.config, args.set, where=f"{args.reference} (reference)")

@@ -183,18 +183,20 @@ def path_window(t: Array, pos: Array, sigma: float | None = None) -> float:
 
 def savgol2(y: Array, n: int) -> Array:
     """A second-order Savitzky-Golay smoothing of `y` (N, k) over n (odd) samples: the numbers
-    of scipy.signal.savgol_filter(y, n, 2, axis=0, mode="interp"), without importing
-    scipy.signal, which imports scipy's stats, spatial, interpolate and optimize too: 1 to 1.5 s
-    of every process that evaluates (each fleet worker, `flowodom evaluate`)."""
+    of scipy.signal.savgol_filter(y, n, 2, axis=0, mode="interp") in numpy alone: scipy.signal
+    imports scipy's stats, spatial, interpolate and optimize too (1 to 1.5 s of every process
+    that evaluates: each fleet worker, `flowodom evaluate`), and scipy.ndimage parses its
+    docstrings as it loads (0.3-0.5 s)."""
     from numpy.polynomial import polynomial as poly
-    from scipy.ndimage import correlate1d
 
     if n < 3 or n % 2 == 0 or len(y) < n:
         raise ValueError(f"savgol2: the window must be odd, >= 3 and <= {len(y)}, got {n}")
     m = n // 2
     # The fitted quadratic's value at the window's centre, as weights of its samples.
     weights = np.linalg.pinv(np.vander(np.arange(-m, m + 1.0), 3, increasing=True))[0]
-    out = correlate1d(y, weights, axis=0, mode="nearest")
+    cols = y.reshape(len(y), -1)
+    padded = np.concatenate([np.repeat(cols[:1], m, axis=0), cols, np.repeat(cols[-1:], m, axis=0)])
+    out = np.column_stack([np.correlate(c, weights, "valid") for c in padded.T]).reshape(y.shape)
     # The first and last m samples: the quadratic fitted to the first (last) whole window.
     k = np.arange(float(n))
     out[:m] = poly.polyval(k[:m], poly.polyfit(k, y[:n], 2)).T

@@ -134,6 +134,14 @@ def arrow_array(values: Sequence[Any] | np.ndarray, kind: pa.DataType | None = N
     pandas (0.3-0.4 s) to ask whether the values are pandas objects. Other values go through
     `pa.array`."""
     if isinstance(values, np.ndarray):
+        is_text = values.dtype.kind == "U" or (
+            values.dtype.kind == "O"
+            and values.size > 0
+            and all(isinstance(v, str) for v in values.flat)
+        )
+        if values.ndim == 1 and is_text and kind in (None, pa.string()):
+            # Names and reasons (a run's calibration windows): from buffers as lists are.
+            return arrow_array(values.tolist(), pa.string())
         numeric = values.ndim == 1 and values.dtype.kind in "fiu" and values.dtype.isnative
         if not numeric or kind is not None:
             return pa.array(values, kind)
