@@ -9,7 +9,15 @@ import pytest
 
 from flowodom.checks import Origin
 from flowodom.errors import InputError
-from flowodom.log import FlowStream, ImuStream, Log, ReferenceStream, WheelStream
+from flowodom.log import (
+    FlowStream,
+    ImuStream,
+    Log,
+    MagStream,
+    OrientationStream,
+    ReferenceStream,
+    WheelStream,
+)
 from synth import planar_log
 
 
@@ -87,3 +95,37 @@ def test_empty_streams_are_refused() -> None:
         ImuStream(np.empty(0), np.empty((0, 3)), np.empty((0, 3))).validate()
     with pytest.raises(InputError, match="empty"):
         FlowStream(np.empty(0), np.empty((0, 2)), np.empty(0), np.empty(0)).validate()
+
+
+def test_mag_stream_is_checked_for_its_units() -> None:
+    t = np.arange(5.0)
+    earth = np.tile([20.0, 5.0, -45.0], (5, 1))  # uT
+    MagStream(t, earth).validate()
+    with pytest.raises(InputError, match="looks like gauss"):
+        MagStream(t, earth / 100.0).validate()
+    with pytest.raises(InputError, match="looks like milligauss"):
+        MagStream(t, earth * 10.0).validate()
+    with pytest.raises(InputError, match="looks like nT"):
+        MagStream(t, earth * 1000.0).validate()
+    b = earth.copy()
+    b[2, 1] = np.inf
+    with pytest.raises(InputError, match="not finite") as e:
+        MagStream(t, b).validate()
+    assert "field 'my'" in str(e.value)
+
+
+def test_mag_and_orientation_travel_with_the_log_and_are_cut_with_it() -> None:
+    log = _log()
+    t = np.linspace(log.t_start, log.t_end, 11)
+    mag = MagStream(t, np.tile([20.0, 5.0, -45.0], (11, 1)))
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (11, 1))
+    o = OrientationStream(t, q, np.full((11, 3), np.nan))
+    both = dataclasses.replace(log, mag=mag, orientation=o).validate()
+    later = both.after(t[5])
+    assert later.mag is not None and later.orientation is not None
+    assert np.array_equal(later.mag.t, t[5:]) and len(later.orientation.quat) == 6
+    assert later.mag.origin.row(0) == mag.origin.row(5)
+    with pytest.raises(InputError, match="norm 2 is not 1"):
+        dataclasses.replace(log, orientation=dataclasses.replace(o, quat=2 * q)).validate()
+    with pytest.raises(InputError, match="looks like gauss"):
+        dataclasses.replace(log, mag=dataclasses.replace(mag, b=mag.b * 1e-6)).validate()

@@ -100,7 +100,13 @@ POSITION = Bound(
     "m",
     "farther from the origin than the Earth's radius: a corrupt value",
 )
+# The geomagnetic field is 22-67 uT at the surface; a magnetometer's hard iron adds tens to a
+# few hundred, and commodity sensors saturate below 2000 uT (20 gauss).
+MAG = Bound(
+    5000.0, "magnetometer value", "uT", "looks like nT or milligauss (the log format wants uT)"
+)
 IMU_NAMES = ("gx", "gy", "gz", "ax", "ay", "az")
+MAG_NAMES = ("mx", "my", "mz")
 QUAT_NAMES = ("qw", "qx", "qy", "qz")
 
 
@@ -177,6 +183,26 @@ def height_median(height: Array, o: Origin, i: int | None = None) -> None:
             "wants metres)",
             i,
             "height",
+        )
+
+
+def mag_median(norm: Array, o: Origin) -> None:
+    """The unit check of magnetic field magnitudes (uT) `norm`: the median is the Earth's field
+    (22-67 uT) give or take the iron around the sensor, not gauss, tesla or milligauss."""
+    median = float(np.median(norm))
+    if median < 2.0:
+        raise o.error(
+            f"median magnetic field {median:.3g} is below 2: looks like gauss or tesla "
+            "(the log format wants microtesla; 1 gauss = 100 uT)",
+            None,
+            "mx",
+        )
+    if median > 400.0:
+        raise o.error(
+            f"median magnetic field {median:.4g} is above 400: looks like milligauss or nT "
+            "(the log format wants microtesla; 1 mG = 0.1 uT)",
+            None,
+            "mx",
         )
 
 

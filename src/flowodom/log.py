@@ -20,6 +20,8 @@ from .checks import (
     GYRO,
     HEIGHT,
     IMU_NAMES,
+    MAG,
+    MAG_NAMES,
     METRIC_FLOW,
     MIN_HEIGHT_M,
     POSITION,
@@ -33,6 +35,7 @@ from .checks import (
     check_time,
     height_check,
     height_problem,
+    mag_median,
     quality_problem,
     unknown_origin,
 )
@@ -187,6 +190,24 @@ class OrientationStream:
 
 
 @dataclass(frozen=True)
+class MagStream:
+    """The magnetometer as measured, before any iron correction: `b` (N, 3) magnetic flux
+    density in microtesla (uT), body frame (x forward, y left, z up; the reader turns the
+    sensor's own mounting into it)."""
+
+    t: Array
+    b: Array
+    origin: Origin = field(default_factory=lambda: unknown_origin("mag"))
+
+    def validate(self) -> None:
+        o = self.origin
+        check_time(self.t, o)
+        check_finite(self.b, o, MAG_NAMES)
+        MAG.check(self.b, o, MAG_NAMES)
+        mag_median(np.linalg.norm(self.b, axis=1), o)
+
+
+@dataclass(frozen=True)
 class Log:
     """One recording: the streams the estimators use plus the settings that travel with it.
 
@@ -202,6 +223,7 @@ class Log:
     meta: dict[str, Any] = field(default_factory=dict)
     source: str = "<memory>"
     orientation: OrientationStream | None = None
+    mag: MagStream | None = None
 
     # Set once validate() has passed, so a log the readers validated is not checked again by
     # every run (a long log's check costs a quarter of its estimation). A changed copy
@@ -219,8 +241,9 @@ class Log:
         for s in (self.wheels, self.stationary, self.reference):
             if s is not None:
                 s.validate()
-        if self.orientation is not None:
-            self.orientation.validate()
+        for o in (self.orientation, self.mag):
+            if o is not None:
+                o.validate()
         if units:
             object.__setattr__(self, "_valid", True)
         return self
@@ -287,6 +310,7 @@ class Log:
             wheels=cut(self.wheels),
             stationary=cut(self.stationary),
             orientation=cut(self.orientation),
+            mag=cut(self.mag),
         )
 
     @property

@@ -16,11 +16,20 @@ from ..atomic import reported, write_atomic_text
 from ..checks import Origin, accel_check, height_check
 from ..config import build_config, read_toml
 from ..errors import InputError
-from ..log import FlowStream, ImuStream, Log, ReferenceStream, StationaryStream, WheelStream
+from ..log import (
+    FlowStream,
+    ImuStream,
+    Log,
+    MagStream,
+    OrientationStream,
+    ReferenceStream,
+    StationaryStream,
+    WheelStream,
+)
 from .recording import Recording
 from .tables import Columns, read_table, read_table_chunks, write_table
 
-STREAMS = ("imu", "flow", "wheels", "stationary", "reference")
+STREAMS = ("imu", "flow", "wheels", "stationary", "reference", "mag", "orientation")
 TABLE_EXTENSIONS = (".csv", ".parquet")
 LOG_FILES = (*(f"{stem}.csv" for stem in STREAMS), "meta.toml")  # what write_log_dir writes
 
@@ -126,9 +135,47 @@ def read_log_dir(path: str | Path) -> Log:
     reference = None
     if p := _find(d, "reference"):
         reference = read_reference_table(p)
-
-    log = Log(imu, flow, wheels, stationary, reference, meta, source=str(d))
+    orientation, mag = _attitude_streams(d)
+    log = Log(
+        imu,
+        flow,
+        wheels,
+        stationary,
+        reference,
+        meta,
+        source=str(d),
+        orientation=orientation,
+        mag=mag,
+    )
     return log.validate()
+
+
+MAG_COLUMNS = ("t", "mx", "my", "mz")
+ORIENTATION_COLUMNS = ("t", "qw", "qx", "qy", "qz")
+ORIENTATION_SIGMAS = ("sigma_roll_deg", "sigma_pitch_deg", "sigma_yaw_deg")
+
+
+def _attitude_streams(d: Path) -> tuple[OrientationStream | None, MagStream | None]:
+    """`orientation` (`t, qw, qx, qy, qz` [, `sigma_roll_deg, sigma_pitch_deg,
+    sigma_yaw_deg`]) and `mag` (`t, mx, my, mz`, uT) of directory d, None where absent. Both
+    are small next to the IMU and are read whole, also by the chunked reader."""
+    orientation = mag = None
+    if p := _find(d, "orientation"):
+        c = read_table(p, ORIENTATION_COLUMNS, keep=(*ORIENTATION_COLUMNS, *ORIENTATION_SIGMAS))
+        o = _origin(p)
+        sigma = np.full((len(c["t"]), 3), np.nan)
+        for i, name in enumerate(ORIENTATION_SIGMAS):
+            if name in c:
+                s = c[name]
+                bad = np.flatnonzero(~(s > 0.0) & ~np.isnan(s))
+                if bad.size:
+                    raise o.error(f"must be > 0 deg, got {s[bad[0]]:g}", int(bad[0]), name)
+                sigma[:, i] = np.radians(s)
+        orientation = OrientationStream(c["t"], _stack(c, ORIENTATION_COLUMNS[1:]), sigma, o)
+    if p := _find(d, "mag"):
+        c = read_table(p, MAG_COLUMNS)
+        mag = MagStream(c["t"], _stack(c, MAG_COLUMNS[1:]), _origin(p))
+    return orientation, mag
 
 
 REFERENCE_COLUMNS = ("t", "x", "y", "z", "lat", "lon", "alt", "qw", "qx", "qy", "qz")
@@ -206,6 +253,16 @@ def write_log_dir(log: Log | Recording, path: str | Path) -> None:
         if r.quat is not None:
             cols.update({k: r.quat[:, i] for i, k in enumerate(("qw", "qx", "qy", "qz"))})
         write_table(d / "reference.csv", cols)
+    if (o := log.orientation) is not None:
+        cols = {"t": o.t, **{k: o.quat[:, i] for i, k in enumerate(ORIENTATION_COLUMNS[1:])}}
+        for i, name in enumerate(ORIENTATION_SIGMAS):
+            if not np.isnan(o.sigma[:, i]).all():
+                cols[name] = np.degrees(o.sigma[:, i])
+        write_table(d / "orientation.csv", cols)
+    if (m := log.mag) is not None:
+        write_table(
+            d / "mag.csv", {"t": m.t, **{k: m.b[:, i] for i, k in enumerate(MAG_COLUMNS[1:])}}
+        )
     if log.meta:
         text = tomli_w.dumps(log.meta)
         write_atomic_text(d / "meta.toml", lambda fh: print(text, end="", file=fh))
@@ -227,7 +284,7 @@ def chunkable(path: str | Path) -> bool:
     )
 
 
-_STREAMS = ("imu", "flow", "wheels", "stationary", "reference")
+_STREAMS = ("imu", "flow", "wheels", "stationary", "reference", "mag", "orientation")
 
 
 def read_log_dir_chunks(
@@ -287,7 +344,18 @@ def read_log_dir_chunks(
     reference = (
         read_reference_table(d / "reference.csv") if (d / "reference.csv").exists() else None
     )
-    head = Log(heads[0], heads[1], heads[2], heads[3], reference, meta, source=str(d))
+    orientation, mag = _attitude_streams(d)
+    head = Log(
+        heads[0],
+        heads[1],
+        heads[2],
+        heads[3],
+        reference,
+        meta,
+        source=str(d),
+        orientation=orientation,
+        mag=mag,
+    )
     return head.validate(units=False), chunks
 
 

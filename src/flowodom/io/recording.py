@@ -22,6 +22,7 @@ from ..log import (
     FlowStream,
     ImuStream,
     Log,
+    MagStream,
     OrientationStream,
     ReferenceStream,
     StationaryStream,
@@ -173,6 +174,7 @@ class Recording:
     stationary: StationaryStream | None = None
     reference: ReferenceStream | None = None
     orientation: OrientationStream | None = None
+    mag: MagStream | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     # Why the reader set each meta key ("section.key" -> reason), for `flowodom inspect`.
     why: dict[str, str] = field(default_factory=dict)
@@ -189,6 +191,7 @@ class Recording:
             self.stationary,
             self.reference,
             self.orientation,
+            self.mag,
         ):
             if s is not None:
                 s.validate()
@@ -215,6 +218,7 @@ class Recording:
             self.meta,
             source=self.source,
             orientation=self.orientation,
+            mag=self.mag,
         )
         return log.validate()
 
