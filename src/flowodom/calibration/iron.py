@@ -45,6 +45,8 @@ Array = NDArray[np.float64]
 # that along their widest) with which the ellipsoid's vertical terms are determined: a level
 # vehicle's ~0.05, one tilted through +-30 deg ~0.3, a sensor turned over by hand ~0.8.
 MIN_SPREAD_3D = 0.25
+# With the tilts known: the ellipsoid when a tenth of the samples are tilted this far.
+MIN_TILT_3D_DEG = 35.0
 MIN_SAMPLES = 50
 # The verdict's limits: a corrected field whose magnitude scatters more than this fraction of
 # F, a soft iron stretching any axis outside this range, or a hard iron larger than this many
@@ -108,6 +110,17 @@ def spread(m_uT: Array) -> float:
     return float(math.sqrt(max(lam[0], 0.0) / lam[-1])) if lam[-1] > 0 else 0.0
 
 
+def _turned_over(m: Array, tilt: Array | None) -> bool:
+    """Whether the samples see enough of the sphere for the ellipsoid: by the tilts when
+    they are known (a disturbance does not make a level vehicle turn over), else by the
+    samples' own spread."""
+    if tilt is None:
+        return spread(m) >= MIN_SPREAD_3D
+    # The angle of the body's z axis from the vertical: tilt's (2, 2) element is its cosine.
+    angle = np.degrees(np.arccos(np.clip(tilt[:, 2, 2], -1.0, 1.0)))
+    return bool(np.percentile(angle, 90) >= MIN_TILT_3D_DEG)
+
+
 def fit_iron(
     m_uT: Array,
     field_uT: float = math.nan,
@@ -122,7 +135,8 @@ def fit_iron(
     ellipsoid is scaled to the samples' own mean magnitude and the level fit cannot place the
     vertical hard iron). `tilt`: (N, 3, 3) body-to-level rotations (roll and pitch only) of
     each sample, None for a vehicle taken as level. `method`: "ellipsoid", "level" or "auto"
-    (the ellipsoid when the samples' `spread` reaches `MIN_SPREAD_3D`). InputError naming
+    (the ellipsoid when a tenth of the samples are tilted by `MIN_TILT_3D_DEG`, or without
+    tilts when their `spread` reaches `MIN_SPREAD_3D`). InputError naming
     `where` when the samples cannot give a fit."""
     m = np.asarray(m_uT, dtype=np.float64)
     ok = np.isfinite(m).all(axis=1)
@@ -134,7 +148,7 @@ def fit_iron(
         raise InputError(where, f"{len(m)} samples; an iron fit needs at least {MIN_SAMPLES}")
     cover = spread(m)
     if method == "auto":
-        method = "ellipsoid" if cover >= MIN_SPREAD_3D else "level"
+        method = "ellipsoid" if _turned_over(m, tilt) else "level"
     if method not in ("ellipsoid", "level"):  # level-hard is what level gives on an arc
         raise ValueError(f"unknown iron fit method {method!r}")
     keep = np.ones(len(m), dtype=bool)

@@ -1,5 +1,5 @@
 """`flowodom calibrate manual|batch|reference`: velocity scale calibration files (paper section
-2.3)."""
+2.3); `flowodom calibrate mag`: the magnetometer's iron, into the same file."""
 
 from __future__ import annotations
 
@@ -81,6 +81,28 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     _common(r)
     r.set_defaults(func=main_reference)
+
+    g = cmd.add_parser(
+        "mag",
+        help="logs with a magnetometer -> its hard and soft iron ([mag] of the file)",
+        description="Fit the magnetometer's hard and soft iron from the logs' own samples "
+        "(one vehicle: fitted together): an ellipsoid when they turn through enough of the "
+        "sphere, else a level fit with the field's inclination from IGRF-14 ([site] "
+        "latitude_deg, longitude_deg, date) and each sample's tilt (docs/magnetometer.md). "
+        "The scale's curves already in the output file are kept.",
+    )
+    g.add_argument("logs", nargs="+", metavar="LOG", help="logs with a magnetometer stream")
+    g.add_argument(
+        "--method",
+        choices=("auto", "ellipsoid", "level"),
+        default="auto",
+        help="the fit (auto: ellipsoid when the samples cover the sphere, else level)",
+    )
+    g.add_argument("-o", "--output", required=True, help="calibration file to write (TOML)")
+    g.add_argument("--plot", metavar="FILE", help="also draw the samples and the fit (PNG)")
+    add_config_options(g)
+    add_input_options(g)
+    g.set_defaults(func=main_mag)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -243,5 +265,32 @@ def main_reference(args: argparse.Namespace) -> int:
         from .. import plots
 
         plots.save(plots.calibration({condition: curve}), args.plot)
+    print(f"-> {args.output}")
+    return 0
+
+
+def main_mag(args: argparse.Namespace) -> int:
+    from ..calibration.maglog import log_iron
+
+    check_outputs(inputs(args, *args.logs), _outputs(args))
+    old = cal.read_existing(args.output)
+    with Steps() as steps:
+        loaded = []
+        for path in args.logs:
+            steps.begin(f"reading {path}")
+            loaded.append(load(args, path))
+        steps.begin("fitting the iron")
+        got = log_iron([log for log, _ in loaded], [cfg for _, cfg in loaded], args.method)
+    for line in got.notes:
+        print(line)
+    fit = got.fit
+    print(f"[mag] {fit.text()}")
+    if fit.verdict:
+        warn(f"the iron fit is poor: {fit.verdict}")
+    _save(args.output, cal.merge(old, cal.Calibration(mag=fit))[0], old, cal.Calibration(mag=fit))
+    if args.plot:
+        from .. import plots
+
+        plots.save(plots.iron(got), args.plot)
     print(f"-> {args.output}")
     return 0

@@ -227,6 +227,12 @@ AROUND: dict[str, tuple[str, dict[str, Key]]] = {
                 "ATTITUDE_QUATERNION, ATTITUDE or ATT (MAVLink, DataFlash); '-': none. ROS "
                 "bags use the IMU message's orientation, ULog vehicle_attitude",
             ),
+            "mag": Key(
+                "",
+                "magnetometer: sensor_msgs/MagneticField topic; sensor_mag, "
+                "vehicle_magnetometer (ULog); SCALED_IMU, SCALED_IMU2, SCALED_IMU3, RAW_IMU, "
+                "HIGHRES_IMU (MAVLink); '-': none",
+            ),
             "tf_static": Key("/tf_static", "static transforms giving the sensor mountings"),
             "base_frame": Key("base_link", "the body frame that mountings are relative to"),
         },

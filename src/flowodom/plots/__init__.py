@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from ..calibration import ScaleCurve, Segment
+    from ..calibration.maglog import LogIron
     from ..evaluate.drift import Drift
 
 Array = NDArray[np.float64]
@@ -315,4 +316,29 @@ def calibration(curves: Mapping[str, ScaleCurve], segments: Sequence[Segment] = 
         "Optical velocity scale calibration",
         "best",
     )
+    return fig
+
+
+def iron(got: LogIron) -> Figure:
+    """The magnetometer's iron fit: the levelled horizontal field of each sample, raw and
+    corrected (a circle of the site's horizontal strength when the fit is right), and the
+    corrected magnitude against time with the strength it was scaled to."""
+    fig = _figure(1, 2, (10.0, 4.4))
+    ax, mag = fig.axes
+    fit = got.fit
+    t0 = min(float(s.t[0]) for s in got.samples)
+    for i, s in enumerate(got.samples):
+        raw = np.einsum("nij,nj->ni", s.tilt, s.b)
+        cor = np.einsum("nij,nj->ni", s.tilt, fit.correct(s.b))
+        ax.plot(raw[:, 0], raw[:, 1], ".", ms=1.5, color="0.6", label="raw" if i == 0 else None)
+        ax.plot(
+            cor[:, 0], cor[:, 1], ".", ms=1.5, color=f"C{i % 10}", label=f"corrected {s.source}"
+        )
+        mag.plot(
+            s.t - t0, np.linalg.norm(fit.correct(s.b), axis=1), ".", ms=1.5, color=f"C{i % 10}"
+        )
+    mag.axhline(fit.field_uT, color="k", lw=1.2, label=f"scaled to {fit.field_uT:.1f} uT")
+    ax.set_aspect("equal", adjustable="datalim")
+    label_axes(ax, "levelled x (uT)", "levelled y (uT)", f"Magnetometer, {fit.method} fit", "best")
+    label_axes(mag, TIME_LABEL, "corrected |b| (uT)", f"residual {fit.residual_uT:.2f} uT", "best")
     return fig

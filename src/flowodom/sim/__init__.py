@@ -26,7 +26,8 @@ from ..io import write_log_dir
 from ..io.tables import read_table, write_table
 from ..log import Log, ReferenceStream
 from ..quat import rpy_from_quat
-from . import sensors
+from . import magnetic, sensors
+from .magnetic import MagTruth
 from .params import IDEAL, PRESETS, Params, parameter_table, parse_set, preset_names, resolve
 from .sensors import flow_scale, gauss_markov, gm_allan_var, imu_errors
 from .terrain import Terrain
@@ -119,6 +120,7 @@ class SimResult:
     params: Params
     info: dict[str, Any] = field(default_factory=dict)
     terrain: Terrain | None = None
+    mag: MagTruth | None = None  # what the magnetometer's samples were made of
 
 
 def _check(p: Params) -> None:
@@ -126,9 +128,14 @@ def _check(p: Params) -> None:
         raise ConfigError("path.length_m = inf needs duration_s > 0 (the drive would not end)")
     if p["scale"] <= 0.0:
         raise ConfigError(f"scale must be > 0, got {p['scale']}")
-    for key in ("imu", "flow", "wheels", "reference", "truth"):
+    for key in ("imu", "flow", "wheels", "reference", "truth", "mag", "ahrs"):
         if p[key]["rate_hz"] <= 0.0:
             raise ConfigError(f"{key}.rate_hz must be > 0")
+    if (p["mag"]["enabled"] or p["ahrs"]["north"] == "magnetic") and p["site"]["planet"] != "earth":
+        raise ConfigError("mag.enabled and ahrs.north = magnetic need site.planet = earth (IGRF)")
+    for key in ("hard_iron_uT", "soft_iron_diag", "soft_iron_offdiag", "motor_uT"):
+        if len(p["mag"][key]) != 3:
+            raise ConfigError(f"mag.{key} needs 3 values, got {len(p['mag'][key])}")
 
 
 def _meta(
@@ -153,6 +160,10 @@ def _meta(
         "noise": {"speed_density": speed_density, "gyro_density": gyro_density},
         "speed": {"condition": lighting},  # which calibration curve applies
     }
+    if p["site"]["planet"] == "earth":
+        meta["site"].update(longitude_deg=p["site"]["longitude_deg"], date=p["site"]["date"])
+    if p["mag"]["enabled"]:
+        meta["mag"] = {"mount_rpy_deg": list(p["mag"]["mount_rpy_deg"])}
     if p["site"]["planet"] == "custom":
         meta["site"]["rotation_rate"] = p["site"]["rotation_rate"]
         meta["site"]["gravity"] = p["site"]["gravity"]
@@ -183,7 +194,8 @@ def _meta(
 def _one(
     name: str, plan: Plan, p: Params, lighting: str, seeds: np.random.SeedSequence
 ) -> SimResult:
-    rngs = [np.random.default_rng(s) for s in seeds.spawn(5)]
+    # Children keep their index: the streams added later (7, 8) leave the others' draws alone.
+    rngs = [np.random.default_rng(s) for s in seeds.spawn(7)]
     m: Motion = motion(plan, p, p["imu"]["rate_hz"], rngs[0])
     imu, _ = sensors.imu(m, p, rngs[1])
     flow, ft = sensors.flow(m, p, lighting, rngs[2])
@@ -192,8 +204,15 @@ def _one(
     speed_density, gyro_density = sensors.honest_densities(m, p)
     meta = _meta(p, m, lighting, ref is not None, speed_density, gyro_density, rngs[4])
     build_config(meta, meta_source=f"simulator meta of {name}")  # keys must exist in SCHEMA
+    mag, mag_truth = magnetic.magnetometer(m, p, rngs[5]) if p["mag"]["enabled"] else (None, None)
+    orientation = None
+    if p["ahrs"]["enabled"]:
+        north = p["ahrs"]["north"] == "magnetic"
+        declination = magnetic.site_field(p).declination_rad if north else 0.0
+        orientation = magnetic.ahrs(m, p, declination, rngs[6])
+    stationary = sensors.stationary(m, p)
     log = Log(
-        imu, flow, wheels, sensors.stationary(m, p), ref, meta, source=f"<sim {name}>"
+        imu, flow, wheels, stationary, ref, meta, f"<sim {name}>", orientation, mag
     ).validate()
     truth = Truth(
         t=m.t,
@@ -226,7 +245,7 @@ def _one(
         "speed_density": speed_density,
         "gyro_density": gyro_density,
     }
-    return SimResult(name, log, truth, p, info, m.terrain)
+    return SimResult(name, log, truth, p, info, m.terrain, mag_truth)
 
 
 def simulate_runs(

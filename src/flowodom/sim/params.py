@@ -61,6 +61,8 @@ DEFAULTS: Params = {
     "site": {
         "planet": "earth",
         "latitude_deg": 47.1,
+        "longitude_deg": -119.3,  # with the date: the magnetic field (IGRF-14) of an Earth site
+        "date": "2009-05-15",
         "rotation_rate": NAN,  # planet = custom: rotation rate (rad/s)
         "gravity": NAN,  # planet = custom: gravity (m/s^2)
     },
@@ -180,6 +182,30 @@ DEFAULTS: Params = {
         "attitude_noise_deg": [0.02, 0.02, 0.1],  # roll, pitch, yaw Gauss-Markov std
         "attitude_tau_s": 60.0,
     },
+    # The magnetometer (sim/magnetic.py): the site's field through the vehicle's iron,
+    # m = A b + h (A soft iron, symmetric: diag and xy, xz, yz), motors, steel, noise.
+    "mag": {
+        "enabled": False,
+        "rate_hz": 20.0,
+        "mount_rpy_deg": [0.0, 0.0, 0.0],  # sensor -> body (meta.toml [mag] mount_rpy_deg)
+        "hard_iron_uT": [8.0, -5.0, 12.0],
+        "soft_iron_diag": [1.04, 0.97, 1.0],
+        "soft_iron_offdiag": [0.02, 0.0, 0.0],
+        "noise_uT": 0.3,  # white, per axis
+        "motor_uT": [0.0, 0.4, 1.2],  # body-frame field of the motors at cruise (or turn) rate
+        "steel_per_h": 0.0,  # spans beside steel (a fence, a culvert): a fixed world offset
+        "steel_uT": 20.0,  # its size
+        "steel_s": 20.0,  # its length
+    },
+    # An AHRS's own attitude (the orientation stream): the truth with slow and white errors.
+    "ahrs": {
+        "enabled": False,
+        "rate_hz": 50.0,
+        "noise_deg": [0.1, 0.1, 0.5],  # white roll, pitch, yaw
+        "bias_deg": [0.3, 0.3, 2.0],  # Gauss-Markov roll, pitch, yaw std
+        "tau_s": 300.0,
+        "north": "true",  # true | magnetic: its yaw from magnetic north (turned by declination)
+    },
     "stationary": {"delay_s": 0.5},  # the vehicle flags a stop this long after stopping
     "truth": {"rate_hz": 50.0},  # rows of truth.csv (the in-memory truth is at the IMU rate)
 }
@@ -189,6 +215,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "lighting": ("day", "night"),
     "site.planet": (*PLANETS, "custom"),
     "imu.grade": tuple(GRADES),
+    "ahrs.north": ("true", "magnetic"),
 }
 _LIST_CHOICES: dict[str, tuple[str, ...]] = {
     "path.surfaces": tuple(DEFAULTS["surface"]),
