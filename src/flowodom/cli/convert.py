@@ -54,6 +54,8 @@ def main(args: argparse.Namespace) -> int:
         ("flow", rec.flow),
         ("wheels", rec.wheels),
         ("reference", rec.reference),
+        ("orientation", rec.orientation),
+        ("mag", rec.mag),
     ):
         if s is not None:
             parts.append(f"{name} {len(s.t)}")

@@ -34,6 +34,8 @@ def log_dir_recording(log: Log) -> Recording:
         log.wheels,
         log.stationary,
         log.reference,
+        log.orientation,
+        log.mag,
         meta=dict(log.meta),
     )
     for name, s in (
@@ -42,6 +44,8 @@ def log_dir_recording(log: Log) -> Recording:
         ("wheels.csv", log.wheels),
         ("stationary.csv", log.stationary),
         ("reference.csv", log.reference),
+        ("orientation.csv", log.orientation),
+        ("mag.csv", log.mag),
     ):
         if s is not None:
             maps = f"flow, {log.flow.kind}" if name == "flow.csv" else name.split(".")[0]

@@ -13,7 +13,14 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from ..checks import is_rotation
-from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream, WheelStream
+from ..log import (
+    FlowStream,
+    ImuStream,
+    MagStream,
+    OrientationStream,
+    ReferenceStream,
+    WheelStream,
+)
 from .recording import (
     ReadOptions,
     Recording,
@@ -27,6 +34,7 @@ from .ros_fields import NAVSAT, ODOM, TWIST_COV
 
 Array = NDArray[np.float64]
 
+UT_PER_TESLA = 1e6  # sensor_msgs/MagneticField is in tesla
 # An Odometry topic with one of these in its name is a wheel controller's (diff_drive_controller,
 # ros_control's *_velocity_controller, ...): wheel odometry, the trusted speed.
 WHEEL_TOPIC = re.compile(r"wheel|controller|diff_drive|encoder|^/?odom$", re.IGNORECASE)
@@ -79,22 +87,35 @@ def build_streams(
         keep = increasing(r.t, notes, topic)
         return r.t[keep], r.values[keep], r.index[keep], topic, r.frame
 
-    if got := take("imu"):
-        t, v, idx, topic, frame = got
-        gyro, accel = v[:, :3], v[:, 3:6]
+    def into_body(topic: str, frame: str, key: str) -> Rotation:
+        """The rotation of a sensor's frame into the body from the static transforms (the
+        identity, said in the notes, when there is none)."""
         mount = chain(tf_edges, base, frame) if frame and frame != base else None
-        rot = Rotation.identity()
         if mount is not None and mount[0].magnitude() > 1e-12:
-            rot = mount[0]
-            gyro, accel = rot.apply(gyro), rot.apply(accel)
             notes.append(f"{topic}: rotated from {frame} into {base} by {tf_source[frame]}")
-        elif mount is None and frame and frame != base:
+            return mount[0]
+        if mount is None and frame and frame != base:
             notes.append(
                 f"{topic}: no static transform from {frame} to {base}: its axes are taken as "
-                "the body's (else [imu] mount_rpy_deg or [frames] static)"
+                f"the body's (else [{key}] mount_rpy_deg or [frames] static)"
             )
+        return Rotation.identity()
+
+    if got := take("imu"):
+        t, v, idx, topic, frame = got
+        rot = into_body(topic, frame, "imu")
+        gyro, accel = rot.apply(v[:, :3]), rot.apply(v[:, 3:6])
         rec.imu = ImuStream(t, gyro, accel, origin(src, f"{topic} message", idx))
         rec.orientation = imu_orientation(t, v[:, 6:10], v[:, 10:13], rot, src, topic, idx, notes)
+
+    if got := take("mag"):
+        t, v, idx, topic, frame = got
+        ok = np.isfinite(v).all(axis=1)
+        if not ok.all():
+            notes.append(f"{topic}: {int((~ok).sum())} messages without a finite field dropped")
+        if ok.any():
+            b = into_body(topic, frame, "mag").apply(v[ok] * UT_PER_TESLA)
+            rec.mag = MagStream(t[ok], b, origin(src, f"{topic} message", idx[ok]))
 
     if got := take("flow"):
         t, v, idx, topic, frame = got

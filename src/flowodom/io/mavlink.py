@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError, describe
-from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream, WheelStream
+from ..log import FlowStream, ImuStream, MagStream, OrientationStream, ReferenceStream, WheelStream
 from .mavlink_messages import (
     DOWNWARD,
     TLOG_ATTITUDE,
@@ -28,9 +28,11 @@ from .mavlink_messages import (
     TLOG_GPS,
     TLOG_HEIGHT,
     TLOG_IMU,
+    TLOG_MAG,
     TLOG_WHEELS,
     attitude_quats,
     flow_time,
+    mag_values,
     message_time,
     message_values,
     wheel_speeds,
@@ -128,8 +130,17 @@ class _Collect:
         self.times: dict[str, list[float]] = defaultdict(list)
         self.recv: dict[str, list[float]] = defaultdict(list)  # tlog receive time per row
 
-    def add(self, name: str, t: float, values: tuple[float, ...] | None, recv: float = 0.0) -> None:
-        i = self.count[name]
+    def add(
+        self,
+        name: str,
+        t: float,
+        values: tuple[float, ...] | None,
+        recv: float = 0.0,
+        index: int | None = None,
+    ) -> None:
+        """One message's row; `index`: its index among its type's messages when this
+        collection keeps only some of them (default: the next)."""
+        i = self.count[name] if index is None else index
         self.count[name] = i + 1
         self.times[name].append(t)
         if values is not None:
@@ -193,7 +204,7 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
     cut = scan_verdict(src, problem, end, len(data), len(starts), "record", "tlog", opts)
     mav = mavlink.MAVLink(None)
     mav.robust_parsing = False
-    col = _Collect()
+    col, mags = _Collect(), _Collect()
     wanted = {*TLOG_IMU, *TLOG_FLOW, *TLOG_HEIGHT, *TLOG_GPS, *TLOG_WHEELS, *TLOG_ATTITUDE}
     for k, pos in enumerate(starts):
         stop = starts[k + 1] if k + 1 < len(starts) else end
@@ -210,6 +221,8 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
         recv = int.from_bytes(data[pos : pos + 8], "big") * 1e-6
         t = message_time(msg, recv)
         col.add(name, t, message_values(msg) if name in wanted else None, recv)
+        if name in TLOG_MAG and (mag := mag_values(msg)) is not None:
+            mags.add(name, t, mag, recv, col.count[name] - 1)
     notes: list[str] = []
     if imu := next((n for n in TLOG_IMU if col.rows.get(n)), None):
         col.one_clock(imu, notes)
@@ -222,7 +235,26 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
         (TLOG_IMU, TLOG_FLOW, TLOG_HEIGHT, TLOG_GPS, TLOG_WHEELS, TLOG_ATTITUDE),
     )
     rec.notes.extend(notes)
+    _mag(rec, mags, opts)
     return rec
+
+
+def _mag(rec: Recording, mags: _Collect, opts: ReadOptions) -> None:
+    """The magnetometer of the IMU messages that carry one (`topics.mag`, else the first of
+    TLOG_MAG), FRD -> FLU in uT; its channel says so beside what else it feeds."""
+    have = {n: len(mags.rows[n]) for n in mags.count}
+    name = _pick("mag", have, TLOG_MAG, opts, rec.source)
+    if name is None:
+        return
+    t, v, idx = mags.arrays(name)
+    keep = increasing(t, rec.notes, f"{name} magnetometer")
+    o = origin(rec.source, f"{name} message", idx[keep])
+    rec.mag = MagStream(t[keep], frd_to_flu(v[keep]), o)
+    unit = "gauss" if name == "HIGHRES_IMU" else "milligauss"
+    for c in rec.channels:
+        if c.name == name:
+            own = f"magnetometer ({unit} -> uT, FRD -> FLU)"
+            c.maps_to = own if c.maps_to == "-" else f"{c.maps_to}; {own}"
 
 
 def _read_dataflash(src: str, data: bytes, opts: ReadOptions) -> Recording:

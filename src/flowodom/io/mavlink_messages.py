@@ -25,6 +25,12 @@ TLOG_HEIGHT = ("DISTANCE_SENSOR",)
 TLOG_GPS = ("GPS_RAW_INT", "GLOBAL_POSITION_INT")
 TLOG_WHEELS = ("WHEEL_DISTANCE",)
 TLOG_ATTITUDE = ("ATTITUDE_QUATERNION", "ATTITUDE")  # the autopilot's own attitude (its EKF)
+# The IMU messages carry the magnetometer too: HIGHRES_IMU in gauss, the others in milligauss
+# (ArduPilot's RAW_IMU holds SCALED_IMU's values).
+TLOG_MAG = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
+UT_PER_GAUSS = 100.0
+# HIGHRES_IMU.fields_updated: the bits of xmag, ymag, zmag.
+HIGHRES_MAG_BITS = 0x1C0
 
 # ArduPilot fills RAW_IMU with the scaled values of SCALED_IMU (milli-rad/s, milli-g); PX4 with
 # the sensors' raw counts, whose scale the message does not carry.
@@ -100,6 +106,24 @@ def message_values(msg: Any) -> tuple[float, ...] | None:
             return None
         return tuple(float(d) for d in msg.distance[: msg.count])
     return None
+
+
+def mag_values(msg: Any) -> tuple[float, float, float] | None:
+    """The magnetometer of an IMU message (`TLOG_MAG`) in uT, FRD; None when the message
+    carries none (all zero: no magnetometer; HIGHRES_IMU without its mag bits updated)."""
+    name = msg.get_type()
+    if name == "HIGHRES_IMU":
+        if getattr(msg, "fields_updated", HIGHRES_MAG_BITS) & HIGHRES_MAG_BITS == 0:
+            return None
+        scale = UT_PER_GAUSS
+    elif name in TLOG_MAG:
+        scale = UT_PER_GAUSS * 1e-3
+    else:
+        return None
+    v = (float(msg.xmag), float(msg.ymag), float(msg.zmag))
+    if v == (0.0, 0.0, 0.0):
+        return None
+    return (v[0] * scale, v[1] * scale, v[2] * scale)
 
 
 def flow_time(t: Any, kind: Any, dt: Any) -> Any:

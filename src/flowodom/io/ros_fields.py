@@ -32,6 +32,7 @@ NAVSAT = "sensor_msgs/msg/NavSatFix"
 POSE = "geometry_msgs/msg/PoseStamped"
 POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
 TF = "tf2_msgs/msg/TFMessage"
+MAGFIELD = "sensor_msgs/msg/MagneticField"
 
 STAMP: tuple[Field, ...] = (("header.stamp.sec", "<u4"), ("header.stamp.nanosec", "<u4"))
 

@@ -26,6 +26,7 @@ from .recording import Channel, ReadOptions, Recording, Truncation, check_trunca
 from .ros1_salvage import SalvagedBag, index_missing
 from .ros_fields import (
     IMU,
+    MAGFIELD,
     NAVSAT,
     ODOM,
     POSE,
@@ -52,6 +53,7 @@ ACCEPTS: dict[str, tuple[str, ...]] = {
     "height": (RANGE,),
     "wheels": (ODOM, TWIST, TWIST_COV),
     "reference": (POSE, POSE_COV, ODOM, NAVSAT),
+    "mag": (MAGFIELD,),
 }
 # An Odometry topic with one of these in its name is a ground truth, not a velocity source.
 _TRUTH = re.compile(r"ground_?truth|\bgt\b|mocap|vicon|optitrack|truth", re.IGNORECASE)
@@ -216,6 +218,8 @@ def _fields(msgtype: str, role: str) -> tuple[Field, ...]:
         return STAMP + vec("angular_velocity") + vec("linear_acceleration") + own
     if msgtype == RANGE:
         return STAMP + (("range", "<f4"), ("min_range", "<f4"), ("max_range", "<f4"))
+    if msgtype == MAGFIELD:
+        return STAMP + vec("magnetic_field")
     if msgtype == NAVSAT:
         geo = (("latitude", "<f8"), ("longitude", "<f8"), ("altitude", "<f8"))
         cov = diagonal("position_covariance", 3, (0, 1, 2))
@@ -238,7 +242,7 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
         topics[c.topic] = c.msgtype
         counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
     chosen: dict[str, str | None] = {}
-    for key in ("imu", "reference", "wheels", "flow", "height"):
+    for key in ("imu", "reference", "wheels", "flow", "height", "mag"):
         pick = _choose(key, topics, counts, opts, src)
         # One Odometry topic is either the velocity source or the reference, not both by default.
         if key == "flow" and pick is not None and pick in chosen.values() and not opts.topic(key):
@@ -296,7 +300,8 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
         t = np.where(stamp_ns != 0, stamp_ns, np.asarray(bag_times[topic])) * 1e-9
         span[topic] = (float(t.min()), float(t.max()))
         first = reader.deserialize(msgs[0], msgtype)
-        frame = _frame(first, msgtype) if msgtype in (TWIST, TWIST_COV, ODOM, IMU) else ""
+        framed = (TWIST, TWIST_COV, ODOM, IMU, MAGFIELD)
+        frame = _frame(first, msgtype) if msgtype in framed else ""
         streams[topic] = Rows(t, _post(msgtype, cols[:, 2:]), np.arange(len(t)), frame)
 
     fmt = {"ros1": "ROS 1 bag", "ros2": "ROS 2 bag", "mcap": "MCAP"}[kind]
@@ -363,4 +368,5 @@ def _describe(role: str | None, msgtype: str) -> str:
         "height": "flow height (range m)",
         "wheels": "wheels (forward speed m/s)",
         "reference": "reference (ENU about the first fix)" if msgtype == NAVSAT else "reference",
+        "mag": "magnetometer (T -> uT)",
     }[role]

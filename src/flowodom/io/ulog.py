@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError, describe
-from ..log import FlowStream, ImuStream, OrientationStream, ReferenceStream
+from ..log import FlowStream, ImuStream, MagStream, OrientationStream, ReferenceStream
 from .recording import (
     FRD_SENSOR_MOUNT_RPY_DEG,
     QUALITY_FULL_SCALE,
@@ -47,6 +47,10 @@ _TYPES = frozenset(b"BFIMPQARDLCSO")
 
 FLOW_TOPICS = ("sensor_optical_flow", "vehicle_optical_flow", "optical_flow")
 GPS_TOPICS = ("sensor_gps", "vehicle_gps_position")
+# vehicle_magnetometer: body FRD, PX4's own calibration applied; sensor_mag: as the driver
+# measured it (rotated into the board's FRD axes). Both in gauss.
+MAG_TOPICS = ("vehicle_magnetometer", "sensor_mag")
+UT_PER_GAUSS = 100.0
 DOWNWARD = 25  # distance_sensor.orientation ROTATION_DOWNWARD_FACING
 DEVTYPE_PMW3901 = 0x6C  # PX4 drv_sensor.h DRV_FLOW_DEVTYPE_PMW3901
 PMW3901_MIN_HEIGHT_M = 0.08  # it does not focus closer (Bitcraze Flow deck notes)
@@ -127,6 +131,8 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
                 sigma = np.full((len(t_att), 3), np.nan)
                 o = origin(src, "vehicle_attitude message", rows)
                 rec.orientation = OrientationStream(t_att, q_att, sigma, o)
+        if got := get("mag"):
+            rec.mag = _mag(src, *got, rec.notes)
         chosen_attitude = attitude if get("attitude") else None
         rec.reference = _reference(src, get("reference"), chosen_attitude, rec.notes)
     except KeyError as e:  # a damaged format definition renamed or dropped a field
@@ -142,13 +148,9 @@ def _choose(sets: dict[tuple[str, int], Any], opts: ReadOptions, src: str) -> di
         "flow": FLOW_TOPICS,
         "height": ("distance_sensor",),
         "reference": ("vehicle_local_position", *GPS_TOPICS),
+        "mag": MAG_TOPICS,
     }
-    expected = {
-        "imu": ("sensor_combined",),
-        "flow": FLOW_TOPICS,
-        "height": ("distance_sensor",),
-        "reference": ("vehicle_local_position", *GPS_TOPICS),
-    }
+    expected = defaults
     out: dict[str, str] = {}
     for key, order in defaults.items():
         want = opts.topic(key)
@@ -188,6 +190,8 @@ def _describe(role: str | None, name: str) -> str:
         if name == "vehicle_local_position"
         else "reference position (geodetic -> ENU about the first fix)",
         "attitude": "reference attitude (NED/FRD -> ENU/FLU)",
+        "mag": "magnetometer (gauss -> uT, FRD -> FLU)"
+        + (", PX4's calibration applied" if name == "vehicle_magnetometer" else ""),
     }[role]
 
 
@@ -209,6 +213,34 @@ def _imu(src: str, label: str, d: dict[str, np.ndarray], notes: list[str]) -> Im
         frd_to_flu(accel[keep]),
         origin(src, f"{label} message", keep),
     )
+
+
+def _mag(src: str, label: str, d: dict[str, np.ndarray], notes: list[str]) -> MagStream | None:
+    """vehicle_magnetometer (magnetometer_ga) or sensor_mag (x, y, z): gauss FRD -> uT FLU,
+    at the sample's own time where the message has one; non-finite samples dropped."""
+    names = (
+        ("magnetometer_ga[0]", "magnetometer_ga[1]", "magnetometer_ga[2]")
+        if "magnetometer_ga[0]" in d
+        else ("x", "y", "z")
+    )
+    try:
+        v = _cols(d, *names) * UT_PER_GAUSS
+    except KeyError as e:
+        raise InputError(
+            src, f"{label} lacks field {e} (expected {' or '.join(MAG_TOPICS)})"
+        ) from None
+    stamp = _field(d, "timestamp_sample", "timestamp")
+    assert stamp is not None
+    t = stamp * 1e-6
+    ok = np.flatnonzero(np.isfinite(v).all(axis=1))
+    if len(ok) < len(t):
+        notes.append(f"{label}: {len(t) - len(ok)} samples without a finite value dropped")
+    if not len(ok):
+        return None
+    keep = ok[increasing(t[ok], notes, label)]
+    if label.startswith("vehicle_magnetometer"):
+        notes.append(f"{label}: PX4's own iron calibration is applied to it")
+    return MagStream(t[keep], frd_to_flu(v[keep]), origin(src, f"{label} message", keep))
 
 
 def _field(d: dict[str, np.ndarray], *names: str) -> np.ndarray | None:
