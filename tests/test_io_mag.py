@@ -212,3 +212,32 @@ def test_convert_writes_the_magnetometer_and_the_attitude(
     assert cli_main(["inspect", str(out)]) == 0
     shown = capsys.readouterr().out
     assert "mag.csv" in shown and "orientation.csv" in shown
+
+
+def test_a_magnetometer_in_another_unit_is_left_out_not_the_log(tmp_path: Path) -> None:
+    """PX4's RAW_IMU holds raw counts: a 'field' of thousands of uT is no magnetometer, and the
+    log stays readable without it."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = bytearray()
+    for k in range(N):
+        t = 1_000_000 + 20_000 * k
+        msg = mavlink.MAVLink_raw_imu_message(t, 0, 0, -1000, 0, 0, 0, 30000, -30000, 30000, 0, 0)
+        out.extend(struct.pack(">Q", UNIX_US + t) + msg.pack(mav))
+    p = tmp_path / "raw.tlog"
+    p.write_bytes(bytes(out))
+    rec = read_recording(p)
+    assert rec.mag is None and rec.imu is not None
+    assert any("magnetometer left out" in n for n in rec.notes)
+
+
+def test_the_logs_own_date_for_the_field(tmp_path: Path) -> None:
+    """A tlog's receive times and a bag's header stamps are UNIX time: the log's date."""
+    tlog = read_recording(_tlog(tmp_path / "f.tlog"))
+    assert tlog.meta["site"]["date"] == "2020-09-13"  # UNIX_US + 1 s
+    assert "receive time" in tlog.why["site.date"]
+    from test_io_rosbag import write_fixture
+
+    bag = read_recording(write_fixture(tmp_path / "b.bag", "ros1"))
+    assert bag.meta["site"]["date"] == "2023-11-14"  # T0 = 1.7e9 s
+    ulog = read_recording(_ulog(tmp_path / "f.ulg", "sensor_mag"))  # no GPS: no date
+    assert "date" not in ulog.meta.get("site", {})

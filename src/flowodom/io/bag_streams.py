@@ -29,6 +29,7 @@ from .recording import (
     increasing,
     mount_meta,
     origin,
+    usable_mag,
 )
 from .ros_fields import NAVSAT, ODOM, TWIST_COV
 
@@ -115,7 +116,8 @@ def build_streams(
             notes.append(f"{topic}: {int((~ok).sum())} messages without a finite field dropped")
         if ok.any():
             b = into_body(topic, frame, "mag").apply(v[ok] * UT_PER_TESLA)
-            rec.mag = MagStream(t[ok], b, origin(src, f"{topic} message", idx[ok]))
+            o = origin(src, f"{topic} message", idx[ok])
+            rec.mag = usable_mag(MagStream(t[ok], b, o), notes)
 
     if got := take("flow"):
         t, v, idx, topic, frame = got

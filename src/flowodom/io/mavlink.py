@@ -53,6 +53,8 @@ from .recording import (
     read_bytes,
     rotations,
     scan_verdict,
+    set_date,
+    usable_mag,
 )
 
 Array = NDArray[np.float64]
@@ -236,6 +238,9 @@ def _read_tlog(src: str, data: bytes, opts: ReadOptions) -> Recording:
     )
     rec.notes.extend(notes)
     _mag(rec, mags, opts)
+    if starts:
+        first = int.from_bytes(data[starts[0] : starts[0] + 8], "big") * 1e-6
+        set_date(rec, first, "the tlog's first receive time (the ground station's UNIX clock)")
     return rec
 
 
@@ -247,9 +252,12 @@ def _mag(rec: Recording, mags: _Collect, opts: ReadOptions) -> None:
     if name is None:
         return
     t, v, idx = mags.arrays(name)
-    keep = increasing(t, rec.notes, f"{name} magnetometer")
+    finite = np.flatnonzero(np.isfinite(v).all(axis=1))
+    if len(finite) < len(t):
+        rec.notes.append(f"{name}: {len(t) - len(finite)} magnetometer samples not finite: dropped")
+    keep = finite[increasing(t[finite], rec.notes, f"{name} magnetometer")]
     o = origin(rec.source, f"{name} message", idx[keep])
-    rec.mag = MagStream(t[keep], frd_to_flu(v[keep]), o)
+    rec.mag = usable_mag(MagStream(t[keep], frd_to_flu(v[keep]), o), rec.notes)
     unit = "gauss" if name == "HIGHRES_IMU" else "milligauss"
     for c in rec.channels:
         if c.name == name:

@@ -250,6 +250,37 @@ def rotations(q: Array, notes: list[str], what: str) -> NDArray[np.bool_]:
     return ok
 
 
+# Clocks that read UNIX time say the log's date (for the magnetic field's model): anything from
+# 2000 on; a vehicle's time since boot is far smaller.
+FIRST_UNIX_S = 946_684_800.0  # 2000-01-01
+
+
+def set_date(rec: Recording, unix_s: float, why: str) -> None:
+    """`[site] date` in the recording's meta from a UNIX time (s) of the log, when it is one
+    (2000 to 2100); `why` says which clock it came from."""
+    import datetime as dt
+
+    if not (FIRST_UNIX_S <= unix_s < 4_102_444_800.0):
+        return
+    day = dt.datetime.fromtimestamp(unix_s, dt.UTC).date().isoformat()
+    rec.meta.setdefault("site", {})["date"] = day
+    rec.why["site.date"] = why
+
+
+def usable_mag(mag: MagStream | None, notes: list[str]) -> MagStream | None:
+    """A magnetometer stream that passes its checks, else None with the reason in `notes`:
+    the stream is optional, so a bad one (out of range, in the wrong unit) leaves the log
+    readable without it."""
+    if mag is None or not len(mag.t):
+        return None
+    try:
+        mag.validate()
+    except InputError as e:
+        notes.append(f"magnetometer left out: {e}")
+        return None
+    return mag
+
+
 def origin(source: str, row_name: str, rows: NDArray[np.int64]) -> Origin:
     return Origin(source, row_name, 0, np.asarray(rows, dtype=np.int64))
 

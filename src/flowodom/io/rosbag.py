@@ -22,7 +22,14 @@ from scipy.spatial.transform import Rotation
 from ..errors import FlowodomError, InputError, describe
 from .bag_streams import Rows, build_streams
 from .formats import MCAP_MAGIC, sniff_bag
-from .recording import Channel, ReadOptions, Recording, Truncation, check_truncation
+from .recording import (
+    Channel,
+    ReadOptions,
+    Recording,
+    Truncation,
+    check_truncation,
+    set_date,
+)
 from .ros1_salvage import SalvagedBag, index_missing
 from .ros_fields import (
     IMU,
@@ -316,6 +323,8 @@ def _read(reader: Any, src: str, opts: ReadOptions, kind: str) -> Recording:
         )
         rec.channels.append(Channel(topic, topics[topic], len(bag_times[topic]), t0, t1, maps))
     build_streams(rec, streams, chosen, topics, tf_edges, tf_source, opts)
+    if rec.imu is not None:
+        set_date(rec, float(rec.imu.t[0]), "the IMU's header stamps (UNIX time)")
     return rec
 
 

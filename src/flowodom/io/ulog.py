@@ -36,6 +36,8 @@ from .recording import (
     read_bytes,
     rotations,
     scan_verdict,
+    set_date,
+    usable_mag,
 )
 
 Array = NDArray[np.float64]
@@ -133,6 +135,7 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
                 rec.orientation = OrientationStream(t_att, q_att, sigma, o)
         if got := get("mag"):
             rec.mag = _mag(src, *got, rec.notes)
+        _date(rec, sets)
         chosen_attitude = attitude if get("attitude") else None
         rec.reference = _reference(src, get("reference"), chosen_attitude, rec.notes)
     except KeyError as e:  # a damaged format definition renamed or dropped a field
@@ -215,6 +218,16 @@ def _imu(src: str, label: str, d: dict[str, np.ndarray], notes: list[str]) -> Im
     )
 
 
+def _date(rec: Recording, sets: dict[tuple[str, int], Any]) -> None:
+    """The log's date from the GPS's UTC time (`time_utc_usec`), where it has one."""
+    for name in GPS_TOPICS:
+        d = sets.get((name, 0))
+        utc = d.data.get("time_utc_usec") if d is not None else None
+        if utc is not None and (utc > 0).any():
+            set_date(rec, float(utc[utc > 0][0]) * 1e-6, f"{name} time_utc_usec")
+            return
+
+
 def _mag(src: str, label: str, d: dict[str, np.ndarray], notes: list[str]) -> MagStream | None:
     """vehicle_magnetometer (magnetometer_ga) or sensor_mag (x, y, z): gauss FRD -> uT FLU,
     at the sample's own time where the message has one; non-finite samples dropped."""
@@ -240,7 +253,8 @@ def _mag(src: str, label: str, d: dict[str, np.ndarray], notes: list[str]) -> Ma
     keep = ok[increasing(t[ok], notes, label)]
     if label.startswith("vehicle_magnetometer"):
         notes.append(f"{label}: PX4's own iron calibration is applied to it")
-    return MagStream(t[keep], frd_to_flu(v[keep]), origin(src, f"{label} message", keep))
+    o = origin(src, f"{label} message", keep)
+    return usable_mag(MagStream(t[keep], frd_to_flu(v[keep]), o), notes)
 
 
 def _field(d: dict[str, np.ndarray], *names: str) -> np.ndarray | None:
