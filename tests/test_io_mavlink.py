@@ -29,9 +29,15 @@ RPY_NED = (0.1, 0.2, 1.0)
 
 
 def make_tlog(
-    path: Path, *, metric: bool = False, gps_unix: bool = False, attitude: str = ""
+    path: Path,
+    *,
+    metric: bool = False,
+    gps_unix: bool = False,
+    attitude: str = "",
+    heartbeat: tuple[int, int] = (2, 3),
 ) -> Path:
-    """`attitude`: "" none, "euler" ATTITUDE, "quaternion" ATTITUDE_QUATERNION (RPY_NED)."""
+    """`attitude`: "" none, "euler" ATTITUDE, "quaternion" ATTITUDE_QUATERNION (RPY_NED);
+    `heartbeat`: HEARTBEAT (type, autopilot), a quadrotor's on ArduPilot by default."""
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     out = bytearray()
 
@@ -65,7 +71,7 @@ def make_tlog(
             q = q if k != 3 else [0.0, 0.0, 0.0, 0.0]  # a message that is not a rotation
             rec(mavlink.MAVLink_attitude_quaternion_message(t // 1000, *q, 0, 0, 0), t + 50)
         if k % 25 == 0:
-            rec(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3), t + 300)
+            rec(mavlink.MAVLink_heartbeat_message(*heartbeat, 0, 0, 4, 3), t + 300)
             fix = 3 if k != 25 else 1
             rec(
                 mavlink.MAVLink_gps_raw_int_message(
@@ -313,3 +319,51 @@ def test_dataflash_truncated_and_corrupt(
     p.write_bytes(bytes(bad))
     with pytest.raises(InputError, match=rf"no message header 0xA3 0x95 at byte offset {pos}"):
         read_log(p)
+
+
+@pytest.mark.parametrize(
+    ("heartbeat", "copter"), [((2, 3), True), ((13, 12), True), ((10, 3), False), ((6, 8), False)]
+)
+def test_tlog_heartbeat_of_a_rotorcraft_gives_the_multirotor_setup(
+    tmp_path: Path, heartbeat: tuple[int, int], copter: bool
+) -> None:
+    """A quadrotor (2) or hexarotor (13) HEARTBEAT: the multirotor setup; a ground rover (10)
+    or a ground station's heartbeat (type 6, autopilot 8 'invalid'): none."""
+    rec = read_recording(make_tlog(tmp_path / "h.tlog", heartbeat=heartbeat))
+    assert ("motion" in rec.meta) is copter
+    if copter:
+        assert rec.meta["attitude"]["gravity_tilt"] is False
+        assert any(n.startswith(f"a multirotor (HEARTBEAT type {heartbeat[0]}") for n in rec.notes)
+
+
+def _bin_with(tmp_path: Path, msg: bytes | None, params: tuple[str, ...]) -> Path:
+    w = DataFlashWriter()
+    w.fmt(160, "PARM", "QNf", "TimeUS,Name,Value")
+    w.fmt(161, "MSG", "QZ", "TimeUS,Message")
+    if msg is not None:
+        w.msg("MSG", 0, msg)
+    for name in params:
+        w.msg("PARM", 0, name.encode(), 1.0)
+    path = make_bin(tmp_path / "v.bin")
+    path.write_bytes(w.bytes() + path.read_bytes()[89:])  # its own FMT of FMT dropped
+    return path
+
+
+@pytest.mark.parametrize(
+    ("msg", "params", "evidence"),
+    [
+        (b"ArduCopter V4.3.0 (abc)", (), "MSG 'ArduCopter V4.3.0 (abc)'"),
+        (b"Frame: HEXA/X", (), "MSG 'Frame: HEXA/X'"),
+        (None, ("FRAME_CLASS", "MOT_SPIN_ARM"), "PARM FRAME_CLASS and MOT_SPIN_ARM"),
+        (b"ArduRover V4.2.0 (abc)", ("FRAME_CLASS",), None),
+    ],
+)
+def test_dataflash_copter_evidence(
+    tmp_path: Path, msg: bytes | None, params: tuple[str, ...], evidence: str | None
+) -> None:
+    rec = read_recording(_bin_with(tmp_path, msg, params))
+    if evidence is None:
+        assert "motion" not in rec.meta
+    else:
+        assert rec.meta["motion"]["model"] == "holonomic"
+        assert any(n.startswith(f"a multirotor ({evidence}") for n in rec.notes)

@@ -28,7 +28,13 @@ def _px4_quat(roll: float, pitch: float, yaw: float) -> list[float]:
     return [w, x, y, z]
 
 
-def make_ulog(path: Path, *, attitude: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Path:
+def make_ulog(
+    path: Path,
+    *,
+    attitude: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    vehicle_type: int | None = None,
+) -> Path:
+    """`vehicle_type`: a vehicle_status message with it (1 rotary wing, 2 fixed wing)."""
     w = ULogWriter(T0_US)
     w.info("sys_name", "PX4")
     w.fmt(
@@ -60,6 +66,10 @@ def make_ulog(path: Path, *, attitude: tuple[float, float, float] = (0.0, 0.0, 0
             ("bool", "xy_valid"),
         ],
     )
+    if vehicle_type is not None:
+        w.fmt("vehicle_status", [("uint64_t", "timestamp"), ("uint8_t", "vehicle_type")])
+        status = w.add("vehicle_status")
+        w.data(status, {"timestamp": T0_US, "vehicle_type": vehicle_type})
     w.param("EKF2_OF_POS_X", 0.05)
     w.param("EKF2_OF_POS_Y", 0.02)
     w.param("EKF2_OF_POS_Z", 0.10)
@@ -369,3 +379,18 @@ def test_legacy_optical_flow_topic(tmp_path: Path) -> None:
     np.testing.assert_allclose(log.flow.v, np.tile([-1.0, 0.5], (19, 1)), rtol=1e-6)
     np.testing.assert_allclose(log.flow.height, 1.5, rtol=1e-6)
     np.testing.assert_allclose(log.flow.t, (1_000_000 + 10_000 * np.arange(1, 20) - 2500) * 1e-6)
+
+
+@pytest.mark.parametrize("vehicle_type", [None, 1, 2])
+def test_a_rotary_wing_vehicle_gets_the_multirotor_setup(
+    tmp_path: Path, vehicle_type: int | None
+) -> None:
+    rec = read_recording(make_ulog(tmp_path / "v.ulg", vehicle_type=vehicle_type))
+    if vehicle_type == 1:
+        assert rec.meta["motion"] == {"model": "holonomic", "vertical": "range"}
+        assert rec.meta["attitude"] == {"gravity_tilt": False}
+        assert rec.meta["speed"] == {"scale": "none"}
+        assert any("a multirotor (vehicle_status vehicle_type 1" in n for n in rec.notes)
+        assert "attitude.gravity_tilt" in rec.why
+    else:
+        assert "motion" not in rec.meta and "attitude" not in rec.meta

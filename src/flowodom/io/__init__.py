@@ -65,10 +65,14 @@ def _read_format(p: Path, options: ReadOptions | None) -> Recording:
         from .crazyflie import read_crazyflie
 
         return read_crazyflie(p, options)
-    if fmt in ("dataflash", "tlog"):
-        from .mavlink import read_mavlink
+    if fmt == "dataflash":
+        from .ardupilot import read_dataflash
 
-        return read_mavlink(p, options)
+        return read_dataflash(p, options)
+    if fmt == "tlog":
+        from .mavlink import read_tlog
+
+        return read_tlog(p, options)
     raise InputError(
         str(p),
         f"unsupported input: expected {READS} (see docs/readers.md)",

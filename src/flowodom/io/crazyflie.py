@@ -22,6 +22,7 @@ Mapping (units converted here, nothing estimated):
 
 from __future__ import annotations
 
+import copy
 import math
 import struct
 import zlib
@@ -36,6 +37,8 @@ from ..checks import Origin
 from ..errors import InputError
 from ..log import FlowStream, ImuStream, ReferenceStream
 from .recording import (
+    MULTIROTOR_META,
+    MULTIROTOR_WHY,
     Channel,
     ReadOptions,
     Recording,
@@ -75,7 +78,7 @@ def crazyflie_meta() -> dict[str, Any]:
     fragment (meta.toml): `flowodom run` needs no further settings on a Crazyflie log. Each
     key and why: `META_WHY`."""
     return {
-        "motion": {"model": "holonomic", "vertical": "range"},
+        **copy.deepcopy(MULTIROTOR_META),
         "flow": {
             "kind": "angular",
             # Each estFlow record holds the counts since the previous one; a fifth of the
@@ -96,9 +99,6 @@ def crazyflie_meta() -> dict[str, Any]:
         # inside 3 sigma 100 % of the time on the median flight (94 % on the worst), and a
         # median 3 sigma of 4.9-5.0 median errors east and north (a Gaussian's: 4.4).
         "noise": {"speed_density": 0.02, "gyro_offset_sigma": 2.0e-3},
-        # A multirotor's accelerometer senses thrust, not gravity: it reads about level at any
-        # tilt, so it must not correct roll and pitch.
-        "attitude": {"gravity_tilt": False},
         # The PMW3901 under-reads more the faster the image moves (11-19 % short at 0.6-1.5
         # m/s and 1.5 m): its response measured on the shared flights against motion capture;
         # 0.6 % median distance error on each flight calibrated without it (benchmarks/real.py).
@@ -107,7 +107,7 @@ def crazyflie_meta() -> dict[str, Any]:
 
 
 META_WHY = {
-    "motion.model": "a quadrotor slides sideways: the full 2-D flow, not a speed along x",
+    **MULTIROTOR_WHY,
     "motion.vertical": "a flyer's altitude is the time-of-flight range over the floor",
     "flow.kind": "the PMW3901 reports image motion (counts -> rad/s)",
     "flow.mount_rpy_deg": "the Flow deck's sensor axes (found by check-axes on real flights)",
@@ -117,7 +117,6 @@ META_WHY = {
     "flow.range_sigma_m": "the VL53L1x's typical ranging error",
     "noise.speed_density": "measured on real Flow deck flights against motion capture",
     "noise.gyro_offset_sigma": "the heading drift rate of real flights against motion capture",
-    "attitude.gravity_tilt": "a multirotor's accelerometer senses thrust, not gravity",
     "speed.scale": "the Flow deck's measured response (speed.calibration) scales the flow",
     "speed.calibration": "the PMW3901's under-reading at fast image motion, measured against "
     "motion capture on 14 flights (replace it with your own: flowodom calibrate reference)",

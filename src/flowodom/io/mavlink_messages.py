@@ -17,6 +17,12 @@ from .recording import QUALITY_FULL_SCALE
 G = 9.80665
 DOWNWARD = 25  # MAV_SENSOR_ROTATION_PITCH_270: facing down
 AUTOPILOT_PX4 = 12  # HEARTBEAT.autopilot (MAV_AUTOPILOT_PX4)
+AUTOPILOT_INVALID = 8  # HEARTBEAT.autopilot of a ground station or companion, not a vehicle
+# HEARTBEAT.type (MAV_TYPE) of rotorcraft, whose accelerometer senses thrust.
+MULTIROTOR_TYPES = {
+    2: "quadrotor", 3: "coaxial", 4: "helicopter", 13: "hexarotor", 14: "octorotor",
+    15: "tricopter", 29: "dodecarotor", 35: "decarotor",
+}  # fmt: skip
 
 # The message types each stream accepts, in order of preference for the default choice.
 TLOG_IMU = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
@@ -52,6 +58,15 @@ def attitude_quats(v: ArrayLike) -> NDArray[np.float64]:
     ok = np.isfinite(a).all(axis=1)
     out[ok] = Rotation.from_euler("ZYX", a[ok, ::-1]).as_quat(scalar_first=True)
     return out
+
+
+def multirotor_heartbeat(msg: Any) -> str | None:
+    """What a vehicle's HEARTBEAT says it is, when a rotorcraft ('HEARTBEAT type 2
+    (quadrotor)'); None for another vehicle or a ground station's heartbeat."""
+    kind = MULTIROTOR_TYPES.get(int(msg.type))
+    if kind is None or int(msg.autopilot) == AUTOPILOT_INVALID:
+        return None
+    return f"HEARTBEAT type {int(msg.type)} ({kind})"
 
 
 def message_time(msg: Any, recv: float) -> float:

@@ -345,6 +345,36 @@ def geodetic_to_enu(lla: Array) -> tuple[Array, tuple[float, float, float]]:
     return np.column_stack([e, n, u]), (lat0, lon0, alt0)
 
 
+# What any multirotor runs with, whatever its reader (the Crazyflie's adds its sensors' models).
+MULTIROTOR_META: dict[str, dict[str, Any]] = {
+    "motion": {"model": "holonomic", "vertical": "range"},
+    "attitude": {"gravity_tilt": False},
+}
+MULTIROTOR_WHY = {
+    "motion.model": "a multirotor slides sideways: the full 2-D flow, not a speed along x",
+    "motion.vertical": "a flyer's altitude is its height sensor's, over the ground",
+    "attitude.gravity_tilt": "a multirotor's accelerometer senses thrust, not gravity",
+}
+# An autopilot's flow sensor reports rad/s through its own optics; no response is known.
+AUTOPILOT_FLOW_SCALE_WHY = (
+    "the flow sensor's own rad/s, uncalibrated (flowodom calibrate reference fits a curve)"
+)
+
+
+def multirotor_setup(rec: Recording, evidence: str) -> None:
+    """Give a Recording of a multirotor flight the multirotor setup (`MULTIROTOR_META`, the
+    flow at its own scale), with the reasons and a note naming `evidence`."""
+    for section, keys in MULTIROTOR_META.items():
+        rec.meta.setdefault(section, {}).update(keys)
+    rec.meta.setdefault("speed", {})["scale"] = "none"
+    rec.why.update(MULTIROTOR_WHY)
+    rec.why["speed.scale"] = AUTOPILOT_FLOW_SCALE_WHY
+    rec.notes.append(
+        f"a multirotor ({evidence}): motion.model = holonomic, motion.vertical = range, "
+        "attitude.gravity_tilt = false, speed.scale = none (--set overrides any)"
+    )
+
+
 def mount_meta(rot: Rotation, lever: Array) -> dict[str, Any]:
     """A `[flow]` config fragment for a sensor at `lever` (m, body frame) rotated by `rot`
     (sensor frame to body frame)."""

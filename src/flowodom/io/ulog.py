@@ -30,6 +30,7 @@ from .recording import (
     frd_to_flu,
     geodetic_to_enu,
     increasing,
+    multirotor_setup,
     ned_to_enu,
     origin,
     quat_ned_frd_to_enu_flu,
@@ -140,7 +141,23 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
         rec.reference = _reference(src, get("reference"), chosen_attitude, rec.notes)
     except KeyError as e:  # a damaged format definition renamed or dropped a field
         raise InputError(src, f"corrupt ULog: a message lacks the field {e}") from None
+    if rec.flow is not None and (why := _multirotor(sets)) is not None:
+        multirotor_setup(rec, why)
     return rec
+
+
+def _multirotor(sets: dict[tuple[str, int], Any]) -> str | None:
+    """What says the vehicle is a rotorcraft: vehicle_status's vehicle_type (1: rotary wing),
+    or an older log's is_rotary_wing, in its first message."""
+    status = sets.get(("vehicle_status", 0))
+    if status is None:
+        return None
+    d = status.data
+    if "vehicle_type" in d and len(d["vehicle_type"]) and int(d["vehicle_type"][0]) == 1:
+        return "vehicle_status vehicle_type 1 (rotary wing)"
+    if "is_rotary_wing" in d and len(d["is_rotary_wing"]) and bool(d["is_rotary_wing"][0]):
+        return "vehicle_status is_rotary_wing"
+    return None
 
 
 def _choose(sets: dict[tuple[str, int], Any], opts: ReadOptions, src: str) -> dict[str, str]:

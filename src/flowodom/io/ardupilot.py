@@ -1,0 +1,149 @@
+"""ArduPilot DataFlash logs (.bin) into a `Recording`, from each message type's records at
+once (`dataflash.DataFlash`).
+
+ArduPilot logs FRD / NED; `autopilot.assemble` turns the values into FLU / ENU. Every IMU, GPS,
+barometer and range finder is logged under one message name with an instance field (`I` or
+`Instance`): the first instance is the primary sensor. Times: `TimeUS` (or an old log's
+`TimeMS`) on the vehicle's clock, in seconds.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .autopilot import Families, Messages, Rows, assemble
+from .dataflash import DataFlash
+from .mavlink_messages import DOWNWARD
+from .recording import QUALITY_FULL_SCALE, ReadOptions, Recording, read_bytes, scan_verdict
+
+Array = NDArray[np.float64]
+
+DATAFLASH = Families(
+    imu=("IMU", "IMU2"),
+    flow=("OF",),
+    # A range finder facing down; else the barometer's altitude above its zero at arming
+    # (over flat ground).
+    height=("RFND", "BARO"),
+    reference=("GPS",),
+    wheels=(),
+    orientation=("ATT",),
+)
+# Types that are the log's own bookkeeping, not a sensor's channel.
+_BOOKKEEPING = frozenset({"FMT", "FMTU", "MULT", "UNIT", "PARM", "MSG"})
+# The firmware's banner (the first MSG of a log) or its frame line names a rotorcraft.
+_COPTER_MSG = re.compile(r"^(ArduCopter|APM:Copter|ArduHeli)\b|^Frame: *(\w+)")
+# The barometer's altitude over an assumed flat ground: a few decimetres of drift and noise.
+BARO_SIGMA_M = 0.5
+
+
+def read_dataflash(path: str | Path, opts: ReadOptions | None = None) -> Recording:
+    """Read an ArduPilot DataFlash .bin log into a Recording."""
+    opts = opts or ReadOptions()
+    src, data = read_bytes(path)
+    df = DataFlash(data)
+    cut = scan_verdict(src, df.problem, df.end, len(data), df.count, "message", "DataFlash", opts)
+    msgs = Messages()
+    for name in sorted(df.names):
+        if name in _BOOKKEEPING or not (n := df.count_of(name)):
+            continue
+        t = df.times(name)
+        msgs.count[name], msgs.span[name] = n, (float(t.min()), float(t.max()))
+    for fam in (DATAFLASH.imu, DATAFLASH.flow, DATAFLASH.height, DATAFLASH.reference):
+        for name in fam:
+            if (rows := _rows(df, name, src)) is not None:
+                msgs.rows[name] = rows
+    if (rows := _rows(df, "ATT", src)) is not None:
+        msgs.rows["ATT"] = rows
+    rec = assemble(src, "ArduPilot DataFlash", msgs, opts, cut, DATAFLASH, _multirotor(df, src))
+    if rec.flow is not None and _height_from(rec) == "BARO":
+        rec.meta["flow"]["range_sigma_m"] = BARO_SIGMA_M
+        rec.why["flow.range_sigma_m"] = "the height is the barometer's, over assumed flat ground"
+        rec.notes.append("flow height: BARO altitude above its zero (no downward RFND)")
+    return rec
+
+
+def _height_from(rec: Recording) -> str | None:
+    return next((c.name for c in rec.channels if c.maps_to.startswith("flow height")), None)
+
+
+def _rows(df: DataFlash, name: str, src: str) -> Rows | None:
+    """(time s, values in `mavlink_messages.message_values`' layout, index among the type's
+    records) of the records of `name` that carry a value; None without any."""
+    r = df.records(name, src)
+    if r is None:
+        return None
+    t = df.times(name)
+    cols = r.dtype.names or ()
+    keep = np.ones(len(r), dtype=bool)
+    for inst in ("I", "Instance"):
+        if inst in cols:
+            keep &= r[inst] == 0
+    n = len(r)
+
+    def col(field: str) -> Array:
+        return np.asarray(r[field], dtype=np.float64)
+
+    if name in DATAFLASH.imu:
+        v = np.column_stack([col(c) for c in ("GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ")])
+    elif name == "OF":  # flow rate, rad/s, over the interval since the sensor's last sample
+        v = np.column_stack(
+            [
+                col("flowX"),
+                col("flowY"),
+                np.full(n, np.nan),
+                col("Qual") / QUALITY_FULL_SCALE,
+                np.ones(n),
+                _intervals(t),
+            ]
+        )
+    elif name == "RFND":
+        dist = col("Dist") if "Dist" in cols else col("Dist1") * 1e-2
+        orient_col = "Orient" if "Orient" in cols else "Orient1"
+        orient = col(orient_col) if orient_col in cols else np.full(n, DOWNWARD)
+        v = np.where((orient == DOWNWARD) & (dist > 0), dist, np.nan)[:, None]
+    elif name == "BARO":
+        v = col("Alt")[:, None]
+    elif name == "GPS":
+        keep &= col("Status") >= 3
+        v = np.column_stack([col("Lat"), col("Lng"), col("Alt")])
+    elif name == "ATT":  # degrees
+        v = np.radians(np.column_stack([col("Roll"), col("Pitch"), col("Yaw")]))
+    else:
+        return None
+    idx = np.flatnonzero(keep).astype(np.int64)
+    if len(idx) == 0:
+        return None
+    return t[idx], v[idx], idx
+
+
+def _intervals(t: Array) -> Array:
+    """Each flow sample's interval (s): the time since the previous one, at most 1.5 times the
+    median spacing (after a gap the sensor's interval is still one period); the first gets
+    the median. OF is logged at the end of its interval: its time goes to the middle."""
+    if len(t) < 2:
+        return np.zeros(len(t))
+    d = np.diff(t)
+    med = float(np.median(d[d > 0])) if (d > 0).any() else 0.0
+    return np.minimum(np.concatenate([[med], d]), 1.5 * med).clip(min=0.0)
+
+
+def _multirotor(df: DataFlash, src: str) -> str | None:
+    """What in the log says the vehicle is a rotorcraft: its firmware banner or frame line
+    (MSG), else ArduCopter's frame parameters (PARM FRAME_CLASS with MOT_SPIN_ARM, which
+    Rover and Plane do not have); None when nothing does."""
+    msg = df.records("MSG", src)
+    if msg is not None and "Message" in (msg.dtype.names or ()):
+        for text in msg["Message"]:
+            s = text.split(b"\0", 1)[0].decode("utf-8", "replace")
+            if _COPTER_MSG.match(s):
+                return f"MSG '{s}'"
+    parm = df.records("PARM", src)
+    if parm is not None and "Name" in (parm.dtype.names or ()):
+        names = {n.split(b"\0", 1)[0] for n in parm["Name"]}
+        if {b"FRAME_CLASS", b"MOT_SPIN_ARM"} <= names:
+            return "PARM FRAME_CLASS and MOT_SPIN_ARM (ArduCopter's)"
+    return None
