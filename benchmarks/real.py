@@ -13,6 +13,9 @@ range; rotated into the world by an attitude integrated from the gyro alone from
 reference's first attitude; trapezoid; the altitude from the range times the tilt's cosine.
 Both start on the reference's first pose and are scored by `flowodom.evaluate` alike.
 
+Then the DataFlash copy of each px4flow-quad flight (`dataflash_copy_rows`), run with the
+defaults as `flowodom run FLIGHT.bin` runs it.
+
 Columns: distance error (%), final error (% of the path), ATE (translation rmse, m), RPE per
 10 m (rmse, % of 10 m), the smallest of east/north/up inside 3 sigma, mean and median NEES
 (dof 3; the naive integration has no covariance). Targets: median |distance error| < 2 %,
@@ -229,7 +232,40 @@ def main() -> int:
         f"flowodom ATE below the naive integration's on {better} of {len(done)} flights "
         f"({100 * better / max(len(done), 1):.0f} %; target 80 %)"
     )
+    dataflash_copy_rows(Path(root))
     return 0
+
+
+def dataflash_copy_rows(root: Path) -> None:
+    """The DataFlash copy of each px4flow-quad flight (tests/dataflash_writer.copter_bin: the
+    ArduCopter log the flight would have been), run with the defaults as `flowodom run
+    FLIGHT.bin` runs it, scored against the log directory's reference (GPS with the
+    autopilot's attitude)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    import tempfile
+
+    from dataflash_writer import copter_bin
+
+    quads = sorted(p for p in (root / "px4flow-quad").glob("quad*") if p.is_dir())
+    if not quads:
+        return
+    print()
+    print(f"{'DataFlash copy':14s} {'defaults':12s} {'dist %':>7s} {'final %':>7s} {'ATE m':>6s} "
+          f"{'RPE10 %':>7s} {'in 3s':>6s} {'NEES':>7s}")  # fmt: skip
+    with tempfile.TemporaryDirectory() as d:
+        for quad in quads:
+            path = Path(d) / f"{quad.name}.bin"
+            path.write_bytes(copter_bin(quad))
+            log, ref = read_log(path), read_log(quad)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                res = run(log)
+            r = _scores(res.trajectory, ref, res.config, True)
+            print(
+                f"{quad.name + '.bin':14s} {'':12s} {r['distance_pct']:+7.2f} "
+                f"{r['final_pct']:7.2f} {r['ate_m']:6.2f} {_fmt(r['rpe10_pct'], '7.2f'):>7s} "
+                f"{_fmt(r['inside3_min'], '6.2f'):>6s} {_fmt(r['nees_mean'], '7.1f'):>7s}"
+            )
 
 
 if __name__ == "__main__":

@@ -303,6 +303,25 @@ def test_tilt_filter_design_cached_exactly() -> None:
     assert len(calls) == 1
 
 
+def test_tilt_filter_design_cache_follows_numba_cache_dir(monkeypatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """With NUMBA_CACHE_DIR set (a read-only install), the design cache goes there too, not
+    into the package's own __pycache__."""
+    import uuid
+
+    from flowodom import _kernel
+    from flowodom.tilt import cached_design
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    package = _kernel._PACKAGE / "__pycache__" / "designs.json"
+    before = package.read_bytes() if package.exists() else None
+    key = uuid.uuid4().hex
+    assert cached_design(key, lambda: [[0.25]]) == [[0.25]]
+    home = _kernel.numba_cache_dir(_kernel._PACKAGE)
+    assert home is not None and tmp_path in home.parents
+    assert key in (home / "designs.json").read_text()
+    assert (package.read_bytes() if package.exists() else None) == before
+
+
 def test_sos_is_stable_for_long_runs_at_200_hz() -> None:
     prm = make_params(build_config(None), None, 200.0)
     st = initial_state(

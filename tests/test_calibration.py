@@ -4,7 +4,7 @@ independent computations."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -603,3 +603,35 @@ def test_batch_falls_back_outside_the_fitted_heights():
 def test_a_batch_fit_without_windows_names_its_source(source: str, hint: str) -> None:
     err = cbatch.nothing_accepted(online.empty_windows(source))
     assert f"none of 0 windows accepted (the log has {hint})" in str(err)
+
+
+@pytest.mark.parametrize("grid", ["height_max_m = 2.56 set (clamped)", "grown to the log"])
+def test_online_calibration_applies_above_the_default_grid(grid: str):
+    """A vehicle at 3 m, above the default grid's 2.56 m (issue 25): the points it learns are
+    used at its height, whether the grid is set (points above it filed at its top, where any
+    height above it asks) or grows to cover the log (`config.online_grid`)."""
+    log = drive([Seg(60.0, height=3.0)])
+    sets = ["online.height_max_m=2.56"] if "set" in grid else []
+    res = run(log, config(*sets))
+    tr = res.trajectory
+    assert res.windows.accepted.all()
+    online = tr.extra["scale_source"] == scale.SRC_ONLINE
+    assert online[tr.t >= 13.0].all()
+    np.testing.assert_allclose(tr.extra["scale"][online], 1.1, rtol=1e-9)
+    grown = res.config["online"]["height_max_m"]
+    assert grown == (2.56 if "set" in grid else 5.12)
+    if "set" not in grid:
+        assert res.config["online"]["bandwidth_m"] == pytest.approx(0.1)
+
+
+def test_rate_curves_are_labelled_in_rad_s(tmp_path):
+    curve = cal.fit_curve([0.3, 0.6, 0.9], [1.0, 1.1, 1.3])
+    rate = replace(curve, variable="rate")
+    p = tmp_path / "c.toml"
+    cal.write_calibration(p, cal.Calibration({"day": rate}))
+    text = p.read_text()
+    assert "rate_range_rad_s" in text and "points_rate_rad_s" in text
+    assert "height_range_m" not in text.split("[condition.day]")[1]
+    back = cal.read_calibration(p).curves["day"]
+    assert back.variable == "rate" and back.height_range == rate.height_range
+    np.testing.assert_array_equal(back.heights, rate.heights)

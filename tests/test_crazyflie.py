@@ -190,7 +190,8 @@ def test_real_log_check_axes_finds_the_flowdeck_mounting(name: str) -> None:
     from flowodom.axes import check_axes
 
     log = read_log(_real(name))
-    rep = check_axes(log, min_height_m=0.08)
+    # Each estFlow record holds the counts since the previous one: [flow] integration.
+    rep = check_axes(log, min_height_m=0.08, integration="interval")
     assert rep.best.mount_rpy_deg == (180.0, 0.0, 180.0)
     assert rep.margin > 0.3
     assert rep.best.gain == pytest.approx(1.0, abs=0.1)

@@ -80,3 +80,17 @@ def test_variants_follow_the_schema_and_the_log() -> None:
         assert all(applied[s][k] == val for s, kv in v.overrides.items() for k, val in kv.items())
     no_ref = dataclasses.replace(log, reference=None)
     assert variants.offered(no_ref, cfg)[1]["ins-attitude"] == "the log has no reference"
+
+
+def test_scale_online_learns_against_the_reference_without_wheels() -> None:
+    """A log without wheels but with a reference (a flyer with GPS): `compare` runs
+    scale-online with `[online] source = reference`; without either it says why not."""
+    log = biased_log()
+    assert log.wheels is None and log.reference is not None
+    cfg = build_config(log.meta, sets=["speed.scale=none"])
+    offered, why = variants.offered(log, cfg)
+    online = next(v for v in offered if v.name == "scale-online")
+    assert online.overrides == {"speed": {"scale": "online"}, "online": {"source": "reference"}}
+    assert online.doc.endswith("against the reference")
+    bare = dataclasses.replace(log, reference=None)
+    assert "no wheel odometry and no reference" in variants.offered(bare, cfg)[1]["scale-online"]

@@ -9,13 +9,16 @@ reference trajectory, when the log has one, predicts it and checks the whole mod
 
 Both sides are compared as interval means over each flow sample's integration interval, and
 band-passed (differences of centred moving averages) so that neither slow translation nor the
-counts' quantisation noise masks the rotation.
+counts' quantisation noise masks the rotation. The lag at which the flow's rotation best
+follows the gyro's is how late the flow is stamped (`[flow] time_offset_s`); the translation
+gain compares displacements over a few seconds, where a GPS's noise averages out.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +32,13 @@ from .quat import slerp_at
 Array = NDArray[np.float64]
 
 _AXIS_NAMES = ("x", "y", "z")
+# The reference's velocity is its displacement over this window (s) for the translation gain.
+TRANSLATION_WINDOW_S = 4.0
+# The flow's lag behind the gyro is searched over +-LAG_MAX_S in steps of LAG_STEP_S (s).
+LAG_MAX_S = 0.5
+LAG_STEP_S = 0.005
+# A lag counts when its correlation is this many times the correlation without one.
+LAG_EVIDENCE = 1.25
 
 
 @dataclass(frozen=True)
@@ -74,6 +84,10 @@ class AxesReport:
     n_samples: int
     rotation_rms: float  # rms high-passed body rate about x and y (rad/s): the excitation
     translation_gain: float  # flow / predicted translation (NaN without a reference)
+    # How late the flow's rotation is after the gyro's (s; NaN when the log is too short),
+    # the candidates judged with it taken off, and the rotation correlation at that lag.
+    time_offset_s: float = math.nan
+    lag_corr: float = math.nan
 
     @property
     def best(self) -> Candidate:
@@ -113,13 +127,33 @@ def _clean(a: float) -> float:
     return 180.0 if r == -180.0 else r
 
 
-def _interval_mean(t: Array, x: Array, tf: Array) -> Array:
-    """Mean of x(t) (trapezoid) over each interval [tf[i-1], tf[i]], for i >= 1."""
-    cum = np.concatenate(
-        [np.zeros((1, x.shape[1])), np.cumsum(0.5 * (x[1:] + x[:-1]) * np.diff(t)[:, None], axis=0)]
+def _integral(t: Array, x: Array) -> Array:
+    """The trapezoid integral of x(t) from t[0], at every t."""
+    steps = 0.5 * (x[1:] + x[:-1]) * np.diff(t)[:, None]
+    return np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(steps, axis=0)])
+
+
+def _window_mean(t: Array, cum: Array, lo: Array, hi: Array) -> Array:
+    """Mean of x over each [lo, hi] from its integral `cum` at times t."""
+    at = [
+        np.column_stack([np.interp(b, t, cum[:, i]) for i in range(cum.shape[1])]) for b in (lo, hi)
+    ]
+    return (at[1] - at[0]) / (hi - lo)[:, None]
+
+
+def flow_intervals(tf: Array, integration: str) -> tuple[Array, Array]:
+    """Each flow sample's interval [lo, hi] (s): with `[flow] integration = interval` the time
+    since the previous sample (the sample is stamped at its end); otherwise (a rate at its
+    stamp, or an integrated rate stamped at its middle, as the ULog and autopilot readers
+    stamp it) halfway to each neighbour. The first sample's lo is extrapolated."""
+    d = np.diff(tf)
+    d0 = d[0] if len(d) else 0.0
+    if integration == "interval":
+        return np.concatenate([[tf[0] - d0], tf[:-1]]), tf.copy()
+    mid = 0.5 * (tf[1:] + tf[:-1])
+    return np.concatenate([[tf[0] - 0.5 * d0], mid]), np.concatenate(
+        [mid, [tf[-1] + 0.5 * d[-1] if len(d) else tf[-1]]]
     )
-    at = np.column_stack([np.interp(tf, t, cum[:, i]) for i in range(x.shape[1])])
-    return np.diff(at, axis=0) / np.diff(tf)[:, None]
 
 
 def _bandpass(x: Array, n_lo: int, n_hi: int) -> Array:
@@ -137,53 +171,90 @@ def correlation(a: Array, b: Array) -> float:
 
 
 def check_axes(
-    log: Log, min_height_m: float = 0.0, band_s: tuple[float, float] = (0.05, 0.5)
+    log: Log,
+    min_height_m: float = 0.0,
+    band_s: tuple[float, float] = (0.05, 0.5),
+    integration: str = "trapezoid",
+    window_s: float = TRANSLATION_WINDOW_S,
+    find_lag: bool = True,
 ) -> AxesReport:
     """Rank the 8 signed axis permutations of the log's angular flow sensor by how well the flow
     follows the gyro (and, with a reference, the full flow model). Samples whose range is
     below `min_height_m` (the sensor out of focus) are left out; `band_s` are the moving-average
-    lengths (s) of the rotation band-pass."""
+    lengths (s) of the rotation band-pass; `integration` is `[flow] integration` (which
+    interval each sample is the mean over: `flow_intervals`); `window_s` the window (s) the
+    translation gain compares displacements over. The flow's lag behind the gyro is found
+    first (`find_lag`) and every candidate judged with the flow moved that much earlier; the
+    report's `time_offset_s` is that lag, on top of any `[flow] time_offset_s` the caller
+    applied (`Log.flow_shifted`)."""
     f = log.flow
     if f.kind != "angular":
         raise InputError(log.source, "check-axes needs angular flow (flow kind 'angular')")
     tf = f.t
     if len(tf) < 20:
         raise InputError(log.source, f"only {len(tf)} flow samples: too few to check axes")
-    w = _interval_mean(log.imu.t, log.imu.gyro, tf)  # body rate over each flow interval
-    flow, rng = f.v[1:], f.height[1:]
-    ok = (rng >= min_height_m) & (tf[:-1] >= log.imu.t[0]) & (tf[1:] <= log.imu.t[-1])
+    lo, hi = flow_intervals(tf, integration)
+    imu = log.imu
+    cum = _integral(imu.t, imu.gyro)
+    timing = (math.nan, math.nan)
+    if find_lag:
+        # The mounting is judged where the flow's rotation lines up with the gyro's: a flow
+        # stamped 150 ms late correlates with the wrong axes at lag 0.
+        step0 = float(np.median(np.diff(tf)))
+        n = [max(1, int(round(b / step0))) for b in band_s]
+        lag, lag_corr = _flow_lag(
+            imu.t, cum, lo, hi, _bandpass(f.v, n[0], max(n[1], n[0] + 2)),
+            lambda x: _bandpass(x, n[0], max(n[1], n[0] + 2)),
+        )  # fmt: skip
+        if math.isfinite(lag) and lag != 0.0:
+            rep = check_axes(
+                log.flow_shifted(lag), min_height_m, band_s, integration, window_s, False
+            )
+            return replace(rep, time_offset_s=lag, lag_corr=lag_corr)
+        timing = (lag, lag_corr)
+    flow, rng = f.v, f.height
+    ok = (rng >= min_height_m) & (lo >= imu.t[0]) & (hi <= imu.t[-1]) & (hi > lo)
     vb = None
     ref = log.reference
     if ref is not None and ref.quat is not None and len(ref.t) > 1:
-        ok &= (tf[:-1] >= ref.t[0]) & (tf[1:] <= ref.t[-1])
-        pos = np.column_stack([np.interp(tf, ref.t, ref.position[:, i]) for i in range(3)])
-        vw = np.diff(pos, axis=0) / np.diff(tf)[:, None]
-        mid = np.clip(0.5 * (tf[1:] + tf[:-1]), ref.t[0], ref.t[-1])
-        att = Rotation.from_quat(slerp_at(ref.t, ref.quat, mid), scalar_first=True)
+        ok &= (lo >= ref.t[0]) & (hi <= ref.t[-1])
+        # The reference's velocity over a window (cut at its ends): a GPS's noise over one
+        # flow interval would swamp its motion (and dilute the gain towards 0).
+        ends = [np.clip(tf + d, ref.t[0], ref.t[-1]) for d in (-0.5 * window_s, 0.5 * window_s)]
+        at = [
+            np.column_stack([np.interp(e, ref.t, ref.position[:, i]) for i in range(3)])
+            for e in ends
+        ]
+        vw = (at[1] - at[0]) / np.maximum(ends[1] - ends[0], 1e-9)[:, None]
+        att = Rotation.from_quat(
+            slerp_at(ref.t, ref.quat, np.clip(tf, ref.t[0], ref.t[-1])), scalar_first=True
+        )
         vb = att.inv().apply(vw)
     idx = np.flatnonzero(ok)
     if len(idx) < 20:
         raise InputError(log.source, "fewer than 20 usable flow samples (range too small?)")
+    w = _window_mean(imu.t, cum, lo[idx], hi[idx])  # body rate over each flow interval
+    flow, rng = flow[idx], rng[idx]
     step = float(np.median(np.diff(tf)))
     n_lo, n_hi = (max(1, int(round(b / step))) for b in band_s)
 
     def band(x: Array) -> Array:
         return _bandpass(x, n_lo, max(n_hi, n_lo + 2))
 
-    flow_hp = band(flow[idx])
-    w_hp = band(w[idx])
+    flow_hp = band(flow)
+    w_hp = band(w)
     cands = []
     for r_bs in signed_permutations():
-        pred = band(w[idx] @ r_bs[:, :2])
+        pred = band(w @ r_bs[:, :2])
         gain = float(np.sum(pred * flow_hp) / max(np.sum(pred * pred), 1e-300))
         res = float(np.sqrt(np.mean((flow_hp - gain * pred) ** 2)))
         full = (math.nan, math.nan)
         if vb is not None:
             s = 1.0 if r_bs[2, 2] <= 0 else -1.0
             v = vb[idx]
-            trans = np.column_stack([-s * v @ r_bs[:, 1], s * v @ r_bs[:, 0]]) / rng[idx, None]
-            model = w[idx] @ r_bs[:, :2] + trans
-            full = (correlation(flow[idx, 0], model[:, 0]), correlation(flow[idx, 1], model[:, 1]))
+            trans = np.column_stack([-s * v @ r_bs[:, 1], s * v @ r_bs[:, 0]]) / rng[:, None]
+            model = w @ r_bs[:, :2] + trans
+            full = (correlation(flow[:, 0], model[:, 0]), correlation(flow[:, 1], model[:, 1]))
         corr = (correlation(flow_hp[:, 0], pred[:, 0]), correlation(flow_hp[:, 1], pred[:, 1]))
         cands.append(Candidate(mount_rpy_deg(r_bs), r_bs, corr, gain, res, full))
     cands.sort(key=lambda c: -c.score)
@@ -191,15 +262,19 @@ def check_axes(
     # Fine rotation about the optical axis: the 2-D Procrustes angle from the prediction (the
     # full model with a reference, else the rotation) to the flow.
     s_b = 1.0 if best.r_bs[2, 2] <= 0 else -1.0
-    rot = w[idx] @ best.r_bs[:, :2]
+    rot = w @ best.r_bs[:, :2]
     t_gain = math.nan
     if vb is not None:
         v = vb[idx]
         trans = np.column_stack([-s_b * v @ best.r_bs[:, 1], s_b * v @ best.r_bs[:, 0]])
-        trans /= rng[idx, None]
-        rest = flow[idx] - best.gain * rot
-        t_gain = float(np.sum(trans * rest) / max(np.sum(trans * trans), 1e-300))
-        pred, obs = rot + trans, flow[idx]
+        trans /= rng[:, None]
+        # Both sides averaged over the reference's window, so its noise averages out of the
+        # regressor too.
+        n_w = max(1, int(round(window_s / step)))
+        rest = uniform_filter1d(flow - best.gain * rot, size=n_w, axis=0, mode="nearest")
+        smooth = uniform_filter1d(trans, size=n_w, axis=0, mode="nearest")
+        t_gain = float(np.sum(smooth * rest) / max(np.sum(smooth * smooth), 1e-300))
+        pred, obs = rot + trans, flow
     else:
         pred, obs = band(rot), flow_hp
     theta = math.atan2(
@@ -215,4 +290,34 @@ def check_axes(
         len(idx),
         float(np.sqrt(np.mean(w_hp[:, :2] ** 2))),
         t_gain,
+        *timing,
     )
+
+
+def _flow_lag(
+    t: Array, cum: Array, lo: Array, hi: Array, flow_hp: Array, band: Callable[[Array], Array]
+) -> tuple[float, float]:
+    """How late (s) the flow's rotation comes after the gyro's, whatever the mounting: the lag
+    that maximises the correlation of the band-passed flow x and y with the body rates x and
+    y (either pairing, either sign) averaged over each interval moved that much earlier, in
+    steps of LAG_STEP_S over +-LAG_MAX_S, refined by a parabola; and that correlation. 0 when
+    no lag correlates LAG_EVIDENCE times better than none."""
+    lags = np.arange(-LAG_MAX_S, LAG_MAX_S + 0.5 * LAG_STEP_S, LAG_STEP_S)
+    ok = (lo - LAG_MAX_S >= t[0]) & (hi + LAG_MAX_S <= t[-1])
+    if ok.sum() < 20:
+        return math.nan, math.nan
+    scores = np.empty(len(lags))
+    for k, d in enumerate(lags):
+        g = band(_window_mean(t, cum, lo - d, hi - d)[:, :2])[ok]
+        c = [[abs(correlation(flow_hp[ok, i], g[:, j])) for j in (0, 1)] for i in (0, 1)]
+        scores[k] = 0.5 * max(c[0][0] + c[1][1], c[0][1] + c[1][0])
+    k = int(np.argmax(scores))
+    # A lag that barely beats none is the noise of a weakly rotating log: none.
+    if not scores[k] > LAG_EVIDENCE * scores[len(lags) // 2]:
+        return 0.0, float(scores[len(lags) // 2])
+    lag = float(lags[k])
+    if 0 < k < len(lags) - 1:
+        a, b, c2 = scores[k - 1], scores[k], scores[k + 1]
+        if a - 2 * b + c2 < 0:
+            lag += 0.5 * LAG_STEP_S * (a - c2) / (a - 2 * b + c2)
+    return lag, float(scores[k])

@@ -77,7 +77,7 @@ def run(
     stderr and stdout are terminals)."""
     log.validate()
     cfg = for_log(log, config, sets)
-    result = _run(log, cfg, calibration, progress)
+    result = _run(log.flow_shifted(cfg["flow"]["time_offset_s"]), cfg, calibration, progress)
     for message in result.warnings:
         _warnings.warn(message, FlowodomWarning, stacklevel=2)
     return result
@@ -97,6 +97,7 @@ def fit_scale(
     was accepted. Configuration as for `run`."""
     log.validate()
     cfg = for_log(log, config, sets)
+    log = log.flow_shifted(cfg["flow"]["time_offset_s"])
     fit, first = _fit(log, cfg, _calibration(log, cfg, calibration), progress)
     if fit is None:
         raise nothing_accepted(first.windows)
@@ -280,12 +281,16 @@ def run_chunks(
             raise ConfigError(f"{key} = {off!r} needs the whole log: run() it")
     if math.isfinite(cfg["initial"]["time_s"]):
         raise ConfigError("initial.time_s needs the whole log: run() it")
+    offset = (0.0, cfg["flow"]["time_offset_s"])  # per stream: imu, flow
+    head = head.flow_shifted(offset[1])
     start, st, prm = _setup(head, cfg, _calibration(head, cfg, calibration))
     spans = [[math.inf, -math.inf], [math.inf, -math.inf]]
     made = [0, math.nan, math.nan]
 
     def spanned(k: int) -> Iterator[Chunk]:
         for chunk in chunks[k]:
+            if offset[k]:
+                chunk = (chunk[0] - offset[k], *chunk[1:])
             spans[k][0] = min(spans[k][0], chunk[0][0])
             spans[k][1] = chunk[0][-1]
             yield chunk

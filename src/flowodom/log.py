@@ -248,6 +248,13 @@ class Log:
             object.__setattr__(self, "_valid", True)
         return self
 
+    def flow_shifted(self, offset_s: float) -> Log:
+        """The log with each flow sample moved `offset_s` (s) earlier: `[flow] time_offset_s`,
+        a sensor whose stamps come that late after the motion they show (0: this log)."""
+        if offset_s == 0.0:
+            return self
+        return replace(self, flow=replace(self.flow, t=self.flow.t - offset_s))
+
     def after(self, t: float) -> Log:
         """The log from time t (s) on (NaN: the whole log), as a GPS outage begins: every
         stream's samples before t dropped but the reference's, which stays whole (the fix

@@ -209,8 +209,10 @@ class Odometer:
         reference, the IMU's own orientation or the reference's course, as `[initial]`
         says), with what the online calibration learned against the reference before
         `initial.time_s` (`start.learned_before`). Feed it the log's samples in time order
-        (from `initial.time_s` when set)."""
+        (from `initial.time_s` when set), the flow's at their stamps minus `[flow]
+        time_offset_s` (`log.flow_shifted`, as `run` and a replay take them)."""
         cfg = for_log(log, config, sets)
+        log = log.flow_shifted(cfg["flow"]["time_offset_s"])
         whole, log = log, log.after(cfg["initial"]["time_s"])
         needs_reference(log, cfg)
         if calibration is None:

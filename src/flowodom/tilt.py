@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from . import parameters as P
 from . import state as S
-from ._kernel import kernel
+from ._kernel import kernel, numba_cache_dir
 from .atomic import atomic_path
 from .errors import ConfigError
 from .rotations import euler, fast_atan2, quat_mul_rotvec, set_euler
@@ -33,9 +33,13 @@ Array = NDArray[np.float64]
 
 def cached_design(key: str, design: Callable[[], list[list[float]]]) -> list[list[float]]:
     """Numbers designed once (a filter's coefficients), from a JSON file beside the compiled
-    kernel, keyed by `key` and scipy's version: `design()` runs only on a miss. Importing
-    scipy.signal for the design costs ~0.45 s, more than a long log's estimation takes."""
-    cache = Path(__file__).parent / "__pycache__" / "designs.json"
+    kernel (numba's cache directory), keyed by `key` and scipy's version: `design()` runs
+    only on a miss. Importing scipy.signal for the design costs ~0.45 s, more than a long
+    log's estimation takes."""
+    # Where numba keeps the kernel's cache ($NUMBA_CACHE_DIR's when set): a read-only
+    # install's package directory is never written.
+    home = numba_cache_dir(Path(__file__).parent)
+    cache = (home or Path(__file__).parent / "__pycache__") / "designs.json"
     full = f"scipy {metadata.version('scipy')}: {key}"
     try:
         table = json.loads(cache.read_text())
@@ -53,6 +57,7 @@ def cached_design(key: str, design: Callable[[], list[list[float]]]) -> list[lis
     table = {k: table[k] for k in list(table)[-31:]}
     table[full] = value
     try:
+        cache.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(cache) as tmp:
             tmp.write_text(json.dumps(table))
     except OSError:

@@ -146,19 +146,27 @@ class Calibration:
         return self.curves[condition]
 
 
+# The names of a curve's range and points by its variable: a height's in m, an image rate's
+# in rad/s.
+_VARIABLE_KEYS = {
+    "height": ("height_range_m", "points_height_m"),
+    "rate": ("rate_range_rad_s", "points_rate_rad_s"),
+}
+
+
 def _curve_table(c: ScaleCurve) -> dict[str, Any]:
+    range_key, points_key = _VARIABLE_KEYS[c.variable]
     return {
         "coefficients": [float(x) for x in c.coefficients],
         "covariance": [[float(x) for x in row] for row in c.covariance],
         "residual_std": float(c.residual_std),
-        "height_range_m": [float(c.height_range[0]), float(c.height_range[1])],
+        range_key: [float(c.height_range[0]), float(c.height_range[1])],
         "n_points": int(c.heights.size),
-        "points_height_m": [float(x) for x in c.heights],
+        points_key: [float(x) for x in c.heights],
         "points_scale": [float(x) for x in c.scales],
         "points_residual": [float(x) for x in c.residuals],
         "points_label": list(c.labels),
-        # h is this: "height" (m) or "rate" (image-motion rate, rad/s; the *_m names then
-        # hold rad/s).
+        # h is this: "height" (m) or "rate" (image-motion rate, rad/s).
         "variable": c.variable,
     }
 
@@ -167,12 +175,16 @@ def _curve_from_table(t: Any, where: str) -> ScaleCurve:
     try:
         coef = np.asarray(t["coefficients"], dtype=np.float64)
         cov = np.asarray(t["covariance"], dtype=np.float64)
-        lo, hi = (float(x) for x in t["height_range_m"])
-        heights = np.asarray(t.get("points_height_m", []), dtype=np.float64)
+        variable = str(t.get("variable", "height"))
+        # Files written before the rate's own names hold it under the height's.
+        range_key, points_key = _VARIABLE_KEYS.get(variable, _VARIABLE_KEYS["height"])
+        if range_key not in t:
+            range_key, points_key = _VARIABLE_KEYS["height"]
+        lo, hi = (float(x) for x in t[range_key])
+        heights = np.asarray(t.get(points_key, []), dtype=np.float64)
         scales = np.asarray(t.get("points_scale", []), dtype=np.float64)
         labels = tuple(str(x) for x in t.get("points_label", []))
         resid = float(t.get("residual_std", 0.0))
-        variable = str(t.get("variable", "height"))
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(where, f"not a valid scale curve: {e!r}") from None
     if coef.shape != (3,) or cov.shape != (3, 3) or heights.shape != scales.shape:
@@ -189,7 +201,7 @@ def calibration_to_toml(cal: Calibration) -> dict[str, Any]:
         "format": "flowodom-calibration",
         "version": 1,
         "model": "s(h) = c0 + c1 h + c2 h^2, h the curve's variable (height in m, or image "
-        "rate in rad/s), clamped into height_range_m",
+        "rate in rad/s), clamped into height_range_m (rate_range_rad_s)",
         "condition": {name: _curve_table(c) for name, c in cal.curves.items()},
     }
     if cal.wheels is not None:

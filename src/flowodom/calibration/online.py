@@ -93,6 +93,9 @@ def _forget(st: Array, prm: Array, dt: float) -> None:
 
 @kernel()
 def _learn(st: Array, prm: Array, h: float, s: float) -> None:
+    # Above the grid a point is filed at its top (`scale_at` asks there for any height above
+    # it): filed at its own height, the top bin's centre would weigh it at exp(-40) and more.
+    h = min(h, prm[P.ONLINE_BIN] * S.ONLINE_BINS)
     j = min(max(int(h / prm[P.ONLINE_BIN]), 0), S.ONLINE_BINS - 1)
     b = S.ONLINE_STATS + S.BIN_SIZE * j
     st[b + S.BIN_W] += 1.0

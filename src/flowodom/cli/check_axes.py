@@ -18,7 +18,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.description = (
         "Correlate an angular flow sensor's output with the gyro during rotations "
         "(and, when the log has a reference, with the full flow model) for all 8 signed axis "
-        "permutations, and print the [flow] mount_rpy_deg that fits, with the evidence."
+        "permutations, and print the [flow] mount_rpy_deg that fits, with the evidence; the "
+        "lag of the flow's rotation behind the gyro's, as [flow] time_offset_s."
     )
     p.add_argument("log", help="log directory or recording with angular flow")
     p.add_argument(
@@ -36,7 +37,11 @@ def _fmt(x: float) -> str:
     return "   -  " if math.isnan(x) else f"{x:+.3f}"
 
 
-def render(rep: AxesReport, current: tuple[float, ...]) -> str:
+# A lag below this (s) is left alone: within a few IMU samples of none.
+LAG_NOTICE_S = 0.01
+
+
+def render(rep: AxesReport, current: tuple[float, ...], offset_s: float = 0.0) -> str:
     """The report: one line per candidate (best first), then the verdict."""
     full = not math.isnan(rep.best.corr_full[0])
     lines = [
@@ -87,6 +92,14 @@ def render(rep: AxesReport, current: tuple[float, ...]) -> str:
             "the current config does not match: set [flow] mount_rpy_deg as above (or "
             f"--set flow.mount_rpy_deg=[{', '.join(f'{a:g}' for a in b.mount_rpy_deg)}])"
         )
+    if not math.isnan(rep.time_offset_s):
+        total = offset_s + rep.time_offset_s
+        lines.append(
+            f"flow timing: its rotation follows the gyro's best {rep.time_offset_s * 1e3:+.0f} ms "
+            f"later (correlation {rep.lag_corr:.2f}; flow.time_offset_s = {offset_s:g} applied)"
+        )
+        if abs(rep.time_offset_s) >= LAG_NOTICE_S:
+            lines.append(f"the flow is stamped late: --set flow.time_offset_s={total:.3f}")
     return "\n".join(lines)
 
 
@@ -146,9 +159,14 @@ def main(args: argparse.Namespace) -> int:
             imu_rep = imu_axes(log)
         else:
             steps.begin("correlating the flow with the gyro")
-            rep = check_axes(log, min_height_m=cfg["flow"]["min_height_m"])
+            offset = cfg["flow"]["time_offset_s"]
+            rep = check_axes(
+                log.flow_shifted(offset),
+                min_height_m=cfg["flow"]["min_height_m"],
+                integration=cfg["flow"]["integration"],
+            )
     if args.imu:
         print(render_imu(imu_rep, tuple(cfg["imu"]["mount_rpy_deg"])))
     else:
-        print(render(rep, tuple(cfg["flow"]["mount_rpy_deg"])))
+        print(render(rep, tuple(cfg["flow"]["mount_rpy_deg"]), offset))
     return 0

@@ -25,6 +25,7 @@ from .common import (
     load,
     no_poses,
     note,
+    reader_options,
     require_poses,
     warn,
 )
@@ -157,7 +158,7 @@ def _chunked(args: argparse.Namespace, fmt: str) -> tuple[Log, list[Any], Config
         or math.isfinite(cfg["initial"]["time_s"])
     ):
         return None
-    head, chunks = read_log_dir_chunks(args.log)
+    head, chunks = read_log_dir_chunks(args.log, flow_kind=reader_options(args).flow_kind)
     return head, chunks, for_log(head, args.config, args.set)
 
 

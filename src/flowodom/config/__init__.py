@@ -373,7 +373,9 @@ def for_log(
     defaults, the log's own settings (`log.meta`), then `config` (a `Config`, of which only
     the keys set above its defaults count; a fragment; a TOML file's path; or a sequence of
     them), then `sets` (`section.key=value`). An unknown site latitude and longitude come
-    from the log's geodetic reference (its first fix)."""
+    from the log's geodetic reference (its first fix). The online calibration's height grid
+    grows to cover the log's flow heights (`online_grid`) unless `online.height_max_m` is
+    set."""
     if config is None:
         layers: list[ConfigLayer] = []
     elif isinstance(config, Config | Mapping | str | Path):
@@ -392,7 +394,23 @@ def for_log(
         }
         if fill:
             cfg = cfg.replace({"site": fill}, where=log.source)
-    return cfg
+    return online_grid(cfg, float(log.flow.height.max(initial=0.0)), log.source)
+
+
+def online_grid(cfg: Config, height_max: float, where: str) -> Config:
+    """`cfg` with the online calibration's height grid grown to cover `height_max` (m, the
+    highest flow height of the log): `online.height_max_m` doubled until it does, and
+    `online.bandwidth_m` with it (the kernel stays as many bins wide), each unless set. A
+    stream of unknown heights (live) keeps the grid, whose top bin takes every height above
+    it."""
+    on, explicit = cfg["online"], cfg.explicit.get("online", {})
+    if "height_max_m" in explicit or not height_max > on["height_max_m"]:
+        return cfg
+    grow = 2.0 ** math.ceil(math.log2(height_max / on["height_max_m"]))
+    fragment = {"height_max_m": on["height_max_m"] * grow}
+    if "bandwidth_m" not in explicit:
+        fragment["bandwidth_m"] = on["bandwidth_m"] * grow
+    return cfg.replace({"online": fragment}, where=where)
 
 
 def default_config() -> Config:

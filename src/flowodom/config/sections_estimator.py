@@ -87,6 +87,13 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 "sensor position in the body frame (m); its rotational velocity is removed",
                 domain="[-100, 100]",
             ),
+            "time_offset_s": Key(
+                0.0,
+                "how late the flow's stamps are (s) after the motion they show: each flow "
+                "sample is taken at its stamp minus this, where a log or link meets its "
+                "configuration (run, replay, check-axes; `flowodom check-axes` estimates it)",
+                domain="[-10, 10]",
+            ),
             "integration": Key(
                 "trapezoid",
                 "trapezoid: a sample is the velocity at its time, integrated by the trapezoid "
@@ -97,8 +104,9 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "min_quality": Key(
                 -math.inf,
-                "flow samples with quality below this are dropped as tracking failures",
-                domain="[-inf, 255]",
+                "flow samples with quality below this are dropped as tracking failures "
+                "(quality 0..1: the readers scale a sensor's 0..255)",
+                domain="[-inf, 1]",
             ),
             "angular_scale": Key(
                 1.0,
@@ -465,8 +473,8 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "min_quality": Key(
                 -math.inf,
-                "every flow sample's quality in a window at least this",
-                domain="[-inf, 255]",
+                "every flow sample's quality in a window at least this (quality 0..1)",
+                domain="[-inf, 1]",
             ),
             "memory_s": Key(
                 60.0,
@@ -475,7 +483,11 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 domain="[1, inf]",
             ),
             "height_max_m": Key(
-                2.56, "heights above this share the top height bin (m)", domain="[0.01, 1e4]"
+                2.56,
+                "top of the height grid (m): heights above it share the top bin; unless set, "
+                "a log's grid (and online.bandwidth_m) doubles until it covers the log's "
+                "flow heights",
+                domain="[0.01, 1e4]",
             ),
         },
     ),

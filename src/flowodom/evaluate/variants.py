@@ -35,6 +35,23 @@ def _has_wheels(log: Log, cfg: Config) -> str | None:
     return None if log.wheels is not None else "the log has no wheel odometry"
 
 
+def _has_wheels_or_reference(log: Log, cfg: Config) -> str | None:
+    if log.wheels is not None or log.reference is not None:
+        return None
+    return "the log has no wheel odometry and no reference to learn against"
+
+
+def _online_source(log: Log, cfg: Config, overrides: Overrides) -> tuple[Overrides, str]:
+    """Without wheels the online calibration learns against the log's reference
+    (`[online] source = reference`): the overrides (those keys that change the
+    configuration) and the doc that says so."""
+    if log.wheels is not None:
+        return overrides, ""
+    both = {**overrides, "online": {"source": "reference"}}
+    changed = {s: {k: v for k, v in kv.items() if cfg[s][k] != v} for s, kv in both.items()}
+    return {s: kv for s, kv in changed.items() if kv}, " against the reference"
+
+
 def _has_calibration(log: Log, cfg: Config) -> str | None:
     if cfg["speed"]["calibration"]:
         return None
@@ -66,7 +83,12 @@ _TABLE: tuple[tuple[str, str, Overrides, tuple[Need, ...]], ...] = (
         {"speed": {"scale": "manual"}},
         (_has_calibration,),
     ),
-    ("scale-online", "online auto-calibration", {"speed": {"scale": "online"}}, (_has_wheels,)),
+    (
+        "scale-online",
+        "online auto-calibration",
+        {"speed": {"scale": "online"}},
+        (_has_wheels_or_reference,),
+    ),
     ("scale-batch", "post-hoc batch calibration", {"speed": {"scale": "batch"}}, (_has_wheels,)),
     (
         "no-planet-rate",
@@ -107,6 +129,9 @@ def offered(log: Log, cfg: Config) -> tuple[list[Variant], dict[str, str]]:
     already off, the method already chosen; 'full' is always offered)."""
     out, why = [], {}
     for name, doc, overrides, needs in _TABLE:
+        if name == "scale-online":
+            overrides, against = _online_source(log, cfg, overrides)
+            doc += against
         missing = [m for n in needs if (m := n(log, cfg)) is not None]
         if missing:
             why[name] = "; ".join(missing)

@@ -89,7 +89,7 @@ def read_log(
     hears what a reader dropped or assumed (e.g. how much of a truncated file was lost)."""
     p = Path(path)
     if p.is_dir() and sniff_format(p) == "logdir":
-        return read_log_dir(p)
+        return read_log_dir(p, options.flow_kind if options is not None else "")
     if not p.exists():
         raise InputError(str(p), "no such file or directory")
     rec = read_recording(p, options)

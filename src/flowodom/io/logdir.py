@@ -27,7 +27,7 @@ from ..log import (
     WheelStream,
 )
 from .recording import Recording
-from .tables import Columns, read_table, read_table_chunks, write_table
+from .tables import Columns, column_names, read_table, read_table_chunks, write_table
 
 STREAMS = ("imu", "flow", "wheels", "stationary", "reference", "mag", "orientation")
 TABLE_EXTENSIONS = (".csv", ".parquet")
@@ -98,32 +98,63 @@ def _stationary_stream(c: Columns, o: Origin) -> StationaryStream:
     return StationaryStream(c["t"], flags.astype(bool), o)
 
 
-def _meta(d: Path) -> tuple[dict[str, Any], str]:
-    """The directory's meta.toml (empty without one) and the flow's kind it declares."""
-    meta: dict[str, Any] = {}
+def _meta(d: Path) -> dict[str, Any]:
+    """The directory's meta.toml (empty without one), checked key by key (ConfigError naming
+    the file); precedence over other settings is build_config's when a run starts."""
     meta_p = d / "meta.toml"
-    if meta_p.exists():
-        meta = read_toml(meta_p)
-    # Checked here, key by key (ConfigError naming the file), since the flow's kind is read
-    # from it; precedence over other settings is build_config's when a run starts.
-    return meta, str(build_config(meta, meta_source=str(meta_p))["flow"]["kind"])
+    meta = read_toml(meta_p) if meta_p.exists() else {}
+    build_config(meta, meta_source=str(meta_p))
+    return meta
+
+
+def _flow_kind(meta: dict[str, Any], flow_p: Path, given: str) -> str:
+    """The flow's kind: the configuration's (`given`, from --config or --set), else
+    meta.toml's, else what the columns suggest (wx, wy without vx, vy: angular)."""
+    if given:
+        return given
+    declared = meta.get("flow", {}).get("kind")
+    if declared:
+        return str(declared)
+    names = set(column_names(flow_p)) if flow_p.exists() else set()
+    return "angular" if {"wx", "wy"} <= names and not {"vx", "vy"} & names else "metric"
+
+
+def _check_flow_columns(flow_p: Path, kind: str) -> None:
+    """An InputError naming `[flow] kind` when the flow table lacks `kind`'s columns."""
+    want = _flow_columns(kind)
+    if flow_p.exists():
+        names = column_names(flow_p)
+        if missing := [c for c in want if c not in names]:
+            other = "angular" if kind == "metric" else "metric"
+            raise InputError(
+                str(flow_p),
+                f"missing column(s) {', '.join(missing)} (has: {', '.join(names)}): "
+                f"[flow] kind = '{kind}' reads {', '.join(want[1:3])}; a sensor that logs "
+                f"{', '.join(_flow_columns(other)[1:3])} is [flow] kind = '{other}' (meta.toml, "
+                f"--config or --set flow.kind={other})",
+                row=1,
+            )
 
 
 def log_dir_meta(path: str | Path) -> dict[str, Any]:
     """A log directory's meta.toml as a configuration fragment (empty without one), checked."""
-    return _meta(Path(path))[0]
+    return _meta(Path(path))
 
 
-def read_log_dir(path: str | Path) -> Log:
+def read_log_dir(path: str | Path, flow_kind: str = "") -> Log:
     """Read and validate a log directory; raise InputError naming file, row and field
-    (ConfigError for a meta.toml that is not a valid configuration fragment)."""
+    (ConfigError for a meta.toml that is not a valid configuration fragment). `flow_kind`:
+    the configuration's `[flow] kind` when given, which decides over meta.toml's and over
+    what the columns suggest."""
     d = Path(path)
     if not d.is_dir():
         raise InputError(str(d), "not a log directory (expected imu.csv, flow.csv, ...)")
     imu_p = _find(d, "imu") or d / "imu.csv"
     imu = _imu_stream(read_table(imu_p, IMU_COLUMNS), _origin(imu_p))
-    meta, kind = _meta(d)
+    meta = _meta(d)
     flow_p = _find(d, "flow") or d / "flow.csv"
+    kind = _flow_kind(meta, flow_p, flow_kind)
+    _check_flow_columns(flow_p, kind)
     flow = _flow_stream(read_table(flow_p, _flow_columns(kind)), _origin(flow_p), kind)
     wheels = None
     if p := _find(d, "wheels"):
@@ -288,7 +319,7 @@ _STREAMS = ("imu", "flow", "wheels", "stationary", "reference", "mag", "orientat
 
 
 def read_log_dir_chunks(
-    path: str | Path, rows: int = CHUNK_ROWS
+    path: str | Path, rows: int = CHUNK_ROWS, flow_kind: str = ""
 ) -> tuple[Log, list[Iterator[Chunk]]]:
     """A CSV log directory read in chunks of about `rows` rows, for a log too long to hold:
     the log's head (the first chunk of each stream, the whole reference, meta.toml) and each
@@ -297,7 +328,9 @@ def read_log_dir_chunks(
     checks on medians over the same blocks of samples), and each stream's time must increase
     across them."""
     d = Path(path)
-    meta, kind = _meta(d)
+    meta = _meta(d)
+    kind = _flow_kind(meta, d / "flow.csv", flow_kind)
+    _check_flow_columns(d / "flow.csv", kind)
 
     def imu(c: Columns, o: Origin) -> tuple[ImuStream, tuple[np.ndarray, ...]]:
         s = _imu_stream(c, o)

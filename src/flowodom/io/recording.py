@@ -51,13 +51,18 @@ class ReadOptions:
     # `[frames] static`: transforms "x y z yaw pitch roll parent child" (or with a quaternion
     # "x y z qx qy qz qw parent child"), static_transform_publisher's argument order.
     static: tuple[str, ...] = ()
+    # `[flow] kind` where the configuration gives it ('' otherwise): it decides which columns
+    # a log directory's flow table is read from, over meta.toml and the columns' names.
+    flow_kind: str = ""
 
     @classmethod
     def from_config(
         cls, cfg: Mapping[str, Mapping[str, Any]], allow_truncated: bool = False
     ) -> ReadOptions:
         topics = {k: str(cfg["topics"][k]) for k in TOPIC_KEYS}
-        return cls(topics, allow_truncated, tuple(cfg["frames"]["static"]))
+        explicit = getattr(cfg, "explicit", {})
+        kind = str(explicit.get("flow", {}).get("kind", ""))
+        return cls(topics, allow_truncated, tuple(cfg["frames"]["static"]), kind)
 
     def static_edges(self) -> dict[str, tuple[str, Rotation, Array]]:
         """`static` as child -> (parent, rotation child-to-parent, translation m)."""

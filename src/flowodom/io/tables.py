@@ -251,6 +251,16 @@ def _open_text(path: Path) -> TextIO:
     return path.open("r", newline="", encoding="utf-8-sig", errors="replace")
 
 
+def column_names(path: Path) -> list[str]:
+    """A CSV or Parquet table's column names, without reading its rows."""
+    if path.suffix == ".parquet":
+        try:
+            return list(pq.read_schema(path).names)
+        except (pa.ArrowException, OSError) as e:
+            raise InputError(str(path), f"not a readable Parquet file: {e}") from None
+    return _header(path)
+
+
 def _header(path: Path) -> list[str]:
     """The column names of a CSV file's header line, each once (after a UTF-8 byte-order
     mark, which spreadsheet programs write)."""

@@ -279,7 +279,9 @@ class MavlinkSource:
             # fill in the height at the flow time, as the reader interpolates them).
             has_range = HEIGHT in (self._chosen or {})
             height = math.nan if has_range or not v[2] > 0.0 else float(v[2])
-            return float(flow_time(t, v[4], v[5])), (v[0], v[1], height, v[3])
+            # [flow] time_offset_s: the reorder buffer puts the sample where it belongs.
+            t_flow = float(flow_time(t, v[4], v[5])) - self.config["flow"]["time_offset_s"]
+            return t_flow, (v[0], v[1], height, v[3])
         if kind == HEIGHT:
             return t, v
         if kind == REFERENCE:

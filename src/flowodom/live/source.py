@@ -67,7 +67,8 @@ class ReplaySource:
             lambda history: Odometer.for_log(log, config, history=history),
             log.reference.geodetic_origin if log.reference is not None else None,
         )
-        self._tables, times, kinds = _streams(log)
+        # The flow at its stamps minus [flow] time_offset_s, as the batch run takes it.
+        self._tables, times, kinds = _streams(log.flow_shifted(config["flow"]["time_offset_s"]))
         # Every sample's time, kind and row in its stream, in the order the batch run merges
         # them (time, then kind); the values are fetched a block at a time.
         order = np.lexsort((kinds, times))
