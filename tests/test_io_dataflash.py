@@ -151,3 +151,8 @@ def test_copter_log_of_a_real_flight(tmp_path: Path) -> None:
     dot = np.abs(np.sum(log.orientation.quat * o[:, 1:], axis=1))
     assert np.degrees(2 * np.arccos(np.minimum(dot, 1.0))).max() < 0.1
     np.testing.assert_allclose(log.reference.position, ref.reference.position, atol=0.02)
+    # MAG: milligauss FRD -> uT FLU, mag.csv's values to the 0.1 uT the int16 holds
+    m = np.genfromtxt(src / "mag.csv", delimiter=",", skip_header=1)
+    assert log.mag is not None
+    np.testing.assert_allclose(log.mag.t, m[:, 0], atol=1e-6)
+    np.testing.assert_allclose(log.mag.b, m[:, 1:], atol=0.051)

@@ -15,10 +15,21 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from ..log import MagStream
 from .autopilot import Families, Messages, Rows, assemble
 from .dataflash import DataFlash
 from .mavlink_messages import DOWNWARD
-from .recording import QUALITY_FULL_SCALE, ReadOptions, Recording, read_bytes, scan_verdict
+from .recording import (
+    QUALITY_FULL_SCALE,
+    ReadOptions,
+    Recording,
+    frd_to_flu,
+    increasing,
+    origin,
+    read_bytes,
+    scan_verdict,
+    usable_mag,
+)
 
 Array = NDArray[np.float64]
 
@@ -36,6 +47,7 @@ DATAFLASH = Families(
 _BOOKKEEPING = frozenset({"FMT", "FMTU", "MULT", "UNIT", "PARM", "MSG"})
 # The firmware's banner (the first MSG of a log) or its frame line names a rotorcraft.
 _COPTER_MSG = re.compile(r"^(ArduCopter|APM:Copter|ArduHeli)\b|^Frame: *(\w+)")
+MILLIGAUSS_TO_UT = 0.1
 # The barometer's altitude over an assumed flat ground: a few decimetres of drift and noise.
 BARO_SIGMA_M = 0.5
 
@@ -59,11 +71,32 @@ def read_dataflash(path: str | Path, opts: ReadOptions | None = None) -> Recordi
     if (rows := _rows(df, "ATT", src)) is not None:
         msgs.rows["ATT"] = rows
     rec = assemble(src, "ArduPilot DataFlash", msgs, opts, cut, DATAFLASH, _multirotor(df, src))
+    rec.mag = _mag(df, src, opts, rec)
     if rec.flow is not None and _height_from(rec) == "BARO":
         rec.meta["flow"]["range_sigma_m"] = BARO_SIGMA_M
         rec.why["flow.range_sigma_m"] = "the height is the barometer's, over assumed flat ground"
         rec.notes.append("flow height: BARO altitude above its zero (no downward RFND)")
     return rec
+
+
+def _mag(df: DataFlash, src: str, opts: ReadOptions, rec: Recording) -> MagStream | None:
+    """The primary compass (MAG instance 0): milligauss -> uT, FRD -> FLU; '-' in
+    `topics.mag` leaves it out. Its channel says so."""
+    r = df.records("MAG", src) if opts.topic("mag") != "-" else None
+    if r is None or not {"MagX", "MagY", "MagZ"} <= set(r.dtype.names or ()):
+        return None
+    idx = np.flatnonzero(r["I"] == 0 if "I" in (r.dtype.names or ()) else np.ones(len(r), bool))
+    b = np.column_stack([np.asarray(r[c], dtype=np.float64) for c in ("MagX", "MagY", "MagZ")])
+    t = df.times("MAG")[idx]
+    keep = increasing(t, rec.notes, "MAG")
+    rows = idx[keep]
+    mag = MagStream(
+        t[keep], frd_to_flu(b[rows] * MILLIGAUSS_TO_UT), origin(src, "MAG message", rows)
+    )
+    for c in rec.channels:
+        if c.name == "MAG":
+            c.maps_to = "magnetometer (milligauss -> uT, FRD -> FLU)"
+    return usable_mag(mag, rec.notes)
 
 
 def _height_from(rec: Recording) -> str | None:
