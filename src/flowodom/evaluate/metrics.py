@@ -26,6 +26,7 @@ from .align import align
 from .associate import Associated, associate
 from .drift import Drift, drift
 from .errors import ErrorSeries, RefNoise, error_series, error_summary
+from .glitches import Glitches, find_glitches, without
 
 Array = NDArray[np.float64]
 
@@ -293,7 +294,8 @@ def smoothness(t: Array, pos: Array, threshold_m: float) -> dict[str, Any]:
 @dataclass(frozen=True)
 class Evaluation:
     """Everything `evaluate` computed: the aligned association, the error series, the drift
-    fits, the reference distance travelled per sample, and the metrics.json content."""
+    fits, the reference distance travelled per sample, the metrics.json content, the
+    reference as given and its glitches (left out of every statistic)."""
 
     assoc: Associated
     errors: ErrorSeries
@@ -301,18 +303,27 @@ class Evaluation:
     s_ref: Array
     metrics: dict[str, Any]
     reference: ReferenceStream
+    glitches: Glitches
 
 
 def evaluate(
-    traj: Trajectory, ref: ReferenceStream, cfg: Config, align_method: str | None = None
+    traj: Trajectory,
+    ref: ReferenceStream,
+    cfg: Config,
+    align_method: str | None = None,
+    t_start: float | None = None,
 ) -> Evaluation:
     """Associate, align, and compute every metric of docs/metrics.md (settings `[evaluate]`,
-    reference noise `[reference]`)."""
+    reference noise `[reference]`). The reference's glitches (`glitches`) are left out first;
+    their times are said from `t_start` (s; default the first pose of either)."""
     ev = cfg["evaluate"]
     method = align_method or ev["align"]
+    noise = RefNoise.from_config(cfg)
+    glitches = find_glitches(ref, noise.xy, noise.yaw)
+    given, ref = ref, without(ref, glitches)
     raw = associate(traj, ref, ev["max_gap_s"])
     a, r, t = align(raw, method)
-    errs = error_series(a, RefNoise.from_config(cfg))
+    errs = error_series(a, noise)
     # Each side's noise from its own samples: the reference, interpolated to the estimate's
     # times, looks smoother than it is when it is the slower (a 5 Hz GPS against 10 Hz wheels).
     span = (ref.t >= a.t[0]) & (ref.t <= a.t[-1])
@@ -364,14 +375,18 @@ def evaluate(
         "drift": dr.summary(),
         "smoothness": {
             "estimate": smoothness(traj.t, traj.position, ev["jump_threshold_m"]),
-            "reference": smoothness(ref.t, ref.position, ev["jump_threshold_m"]),
+            "reference": smoothness(given.t, given.position, ev["jump_threshold_m"]),
+        },
+        "reference_glitches": {
+            **glitches.summary(),
+            "text": glitches.text(min(traj.t[0], given.t[0]) if t_start is None else t_start),
         },
     }
     if "heading" in errs.error:
         fh = math.degrees(float(errs.error["heading"][-1]))
         m["final_heading_error_deg"] = fh
         m["heading_error_deg_per_m"] = abs(fh) / length if length > 0 else None
-    return Evaluation(a, errs, dr, s_ref, m, ref)
+    return Evaluation(a, errs, dr, s_ref, m, given, glitches)
 
 
 def json_safe(x: Any) -> Any:

@@ -147,7 +147,8 @@ def _distance_error(m: Metrics) -> str:
 def verdict(m: Metrics | None, against: str, warnings: Sequence[str] | None = None) -> list[str]:
     """The verdict of a run in sentences: its accuracy and whether its covariance is
     consistent against `against` (e.g. "the simulator's truth"; `m` None: nothing to judge
-    against), then every warning the run gave (None: the run is not known here)."""
+    against), the reference's glitches left out of it, then every warning the run gave (None:
+    the run is not known here)."""
     out = []
     if m is None:
         out.append("No reference or truth: the accuracy and the covariance cannot be judged.")
@@ -175,6 +176,9 @@ def verdict(m: Metrics | None, against: str, warnings: Sequence[str] | None = No
                 f"{v[1][0].upper()}{v[1][1:]}: mean NEES {sig(nees['mean'])} is {v[0]} its "
                 f"95 % bounds [{sig(lo)}, {sig(hi)}] (dof {nees['dof']})."
             )
+    glitch = None if m is None else m.get("reference_glitches", {}).get("text")
+    if glitch:
+        out.append(f"Warning: {glitch}.")
     if warnings is not None:
         out += [f"Warning: {w}" for w in warnings] or ["The run gave no warnings."]
     return out

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from ..config import SCHEMA
 from ..errors import ConfigError, FlowodomError
+from ..log import ReferenceStream
 from . import engine, inputs
 from .engine import Fragment
 from .inputs import LogSource
@@ -95,18 +96,23 @@ def joint_cov(p: Array, xy: Array, ref_var: Sequence[float], dof: int) -> Array:
 
 
 def _predicted(
-    loaded: inputs.Loaded, cfg: engine.Config, traj: Any, rows: NDArray[np.intp], dof: int
+    loaded: inputs.Loaded,
+    ref: ReferenceStream,
+    cfg: engine.Config,
+    traj: Any,
+    rows: NDArray[np.intp],
+    dof: int,
 ) -> Array:
-    """`joint_cov` of a trajectory's errors at associated rows, with the reference's noise
-    as `evaluate.errors` adds it."""
+    """`joint_cov` of a trajectory's errors at associated rows of `ref` (the log's reference
+    without its glitches, as `evaluate` takes it), with the reference's noise as
+    `evaluate.errors` adds it."""
     from ..evaluate.align import align
     from ..evaluate.associate import associate
     from ..evaluate.errors import RefNoise
 
-    assert loaded.reference is not None
     ev_cfg = loaded.evaluation_config(cfg)
     ev = ev_cfg["evaluate"]
-    a, _, _ = align(associate(traj, loaded.reference, ev["max_gap_s"]), ev["align"])
+    a, _, _ = align(associate(traj, ref, ev["max_gap_s"]), ev["align"])
     p = a.est_cov[rows][:, [0, 1, 5]][:, :, [0, 1, 5]]
     noise = RefNoise.from_config(ev_cfg)
     return joint_cov(p, a.ref_pos[rows, :2], (noise.xy**2, noise.xy**2, noise.yaw**2), dof)
@@ -123,6 +129,7 @@ def probe(task: Probe) -> dict[str, Any]:
 
 def _probe(task: Probe) -> dict[str, Any]:
     from ..evaluate import evaluate
+    from ..evaluate.glitches import without
 
     with engine.fetched(task.source.url) as path:
         loaded = inputs.load(task.source, path)
@@ -135,12 +142,13 @@ def _probe(task: Probe) -> dict[str, Any]:
     cfg = engine.derive(cfg, _fragment(task.keys, values))
     base = engine.run(loaded.log, cfg).trajectory
     ev = evaluate(base, loaded.reference, loaded.evaluation_config(cfg))
+    ref = without(loaded.reference, ev.glitches)
     es = ev.errors
     times = np.linspace(es.t[0], es.t[-1], task.samples + 1)[1:]
     rows = np.unique(np.clip(np.searchsorted(es.t, times), 0, len(es.t) - 1))
     comps = ["east", "north", "heading"][: es.nees_dof]
     e = np.column_stack([es.error[c][rows] for c in comps])
-    s0 = _predicted(loaded, cfg, base, rows, len(comps))
+    s0 = _predicted(loaded, ref, cfg, base, rows, len(comps))
     a = []
     for i, (section, key) in enumerate(task.keys):
         up = list(values)
@@ -148,7 +156,7 @@ def _probe(task: Probe) -> dict[str, Any]:
         frag = _fragment([(section, key)], [up[i]])
         traj = engine.run(loaded.log, engine.derive(cfg, frag)).trajectory
         dq = up[i] ** 2 - values[i] ** 2
-        a.append((_predicted(loaded, cfg, traj, rows, len(comps)) - s0) / dq)
+        a.append((_predicted(loaded, ref, cfg, traj, rows, len(comps)) - s0) / dq)
     nees = ev.metrics["errors"]["nees"]
     return {
         "name": task.source.name,

@@ -107,12 +107,12 @@ def write_report(
     summaries: dict[str, dict[str, Any]] = {}
     primary: Evaluation | None = None
     if log.reference is not None:
-        primary = evaluate(traj, log.reference, cfg)
+        primary = evaluate(traj, log.reference, cfg, t_start=log.t_start)
         summaries["reference"] = primary.metrics
     full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
     if truth is not None:
         exact = exact_reference(cfg)
-        primary = evaluate(traj, truth, exact)
+        primary = evaluate(traj, truth, exact, t_start=log.t_start)
         summaries["truth"] = primary.metrics
         variant_rows = var.table([full, *runs], truth, exact, {"full": primary.metrics})
         notes.append("variants are evaluated against the simulator's truth")
