@@ -171,3 +171,40 @@ def test_0425_traj9s_verdict_names_the_glitch_and_is_consistent() -> None:
     words = verdict(m, "the log's reference", result.warnings)
     assert words[1].startswith("Covariance consistent")
     assert any("reference jumps at 9.69 s and 14.0-14.1 s" in w for w in words)
+
+
+@pytest.mark.parametrize("method", ["origin", "yaw", "se3"])
+def test_consistency_is_judged_on_the_unaligned_errors(method: str) -> None:
+    """An alignment moves the estimate off the start its covariance grows from: the NEES and
+    the 3-sigma fractions stay those of the estimate as it ran, and the words say so."""
+    clean, _ = glitched(4)
+    traj = estimate(clean, 4)
+    cfg = build_config()
+    plain = evaluate(traj, clean, cfg).metrics  # type: ignore[arg-type]
+    moved = evaluate(traj, clean, cfg, method).metrics  # type: ignore[arg-type]
+    assert moved["errors"]["nees"] == plain["errors"]["nees"]
+    for k in ("east", "north", "heading"):
+        frac = moved["errors"][k]["fraction_inside_3sigma"]
+        assert frac == plain["errors"][k]["fraction_inside_3sigma"]
+    assert moved["alignment"]["method"] == method
+    assert moved["errors"]["consistency_unaligned"] and not plain["errors"]["consistency_unaligned"]
+    assert "on the unaligned errors" in verdict(moved, "the reference")[1]
+
+
+def test_numbers_say_what_they_mean_below_the_floor_and_without_covariance() -> None:
+    """A drift rate of 0 is below the reference's floor, and says so; a trajectory without
+    covariance says why it has no 3-sigma or NEES rows."""
+    from flowodom.evaluate import summary_rows
+
+    clean, _ = glitched(5)
+    traj = estimate(clean, 5)
+    m = evaluate(traj, clean, build_config()).metrics  # type: ignore[arg-type]
+    m["drift"].update(
+        heading_deg_per_sqrt_h=0.0, heading_ci95_deg_per_sqrt_h=[0.0, 0.0], heading_floor_deg=0.18
+    )
+    rows = dict(summary_rows(m))
+    assert rows["drift heading (deg/sqrt h)"].endswith("above the reference's floor of 0.18 deg")
+    assert "3 sigma and NEES" not in rows
+    m["errors"]["nees"] = {"dof": 3, "samples": 0}
+    rows = dict(summary_rows(m))
+    assert "no covariance" in rows["3 sigma and NEES"]

@@ -173,3 +173,20 @@ def test_the_gps_distance_and_errors(bag: Path, truth: Truth) -> None:
         e = m["errors"][axis]
         assert e["fraction_inside_3sigma"] > 0.95
         assert e["median_3sigma_m"] > 3.0 * GPS_SIGMA
+
+
+def test_check_axes_imu_gives_no_set_line_on_weak_evidence(bag: Path) -> None:
+    """Weak evidence (forward correlations close together, as on the AR.Drone bag) advises
+    nothing to set: it says what log would decide it."""
+    from dataclasses import replace
+
+    from flowodom.cli.check_axes import render_imu
+
+    rep = imu_axes(read_log(bag))
+    strong = render_imu(rep, (0.0, 0.0, 0.0))
+    assert "--set imu.mount_rpy_deg=[90,0,-90]" in strong
+    first, second, *rest = rep.candidates
+    close = (first, replace(second, along=first.along - 0.1, across=first.across - 0.1), *rest)
+    weak = render_imu(replace(rep, candidates=close), (0.0, 0.0, 0.0))
+    assert "weak evidence" in weak and "--set" not in weak
+    assert "speeds up, slows down and turns" in weak

@@ -142,7 +142,14 @@ def render_imu(rep: ImuAxes, current: tuple[float, ...]) -> str:
         f"best: [imu] mount_rpy_deg = {_rpy(rep.mount_rpy_deg)}; levelled: "
         f"{_rpy(rep.refined_mount_rpy_deg)}"
     )
-    if not _same(rep.mount_rpy_deg, current):
+    weak = bool(rep.candidates) and (rep.forward is None or rep.margin < 0.3)
+    if weak and not _same(rep.mount_rpy_deg, current):
+        # Advice would outrun its evidence: say what would decide it instead.
+        lines.append(
+            "the current config differs, but this evidence cannot tell: keep it, or record a "
+            "log in which the robot speeds up, slows down and turns, and check again"
+        )
+    elif not _same(rep.mount_rpy_deg, current):
         lines.append(
             "the current config does not match: set [imu] mount_rpy_deg as above (or "
             f"--set imu.mount_rpy_deg={_rpy(rep.mount_rpy_deg).replace(' ', '')})"

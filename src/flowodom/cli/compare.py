@@ -37,9 +37,8 @@ def configure(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from .. import plots
     from ..atomic import write_atomic_text
-    from ..evaluate import exact_reference
     from ..evaluate import variants as var
-    from ..sim import truth_reference
+    from ..evaluate.reference import judge_log
     from .common import estimator_step, load, note, require_poses
 
     out = Path(args.output)
@@ -49,7 +48,7 @@ def main(args: argparse.Namespace) -> int:
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)
-        truth = truth_reference(args.log)
+        judge = judge_log(args.log, log.reference)
         estimator_step(steps, "variants")
         runs, skipped = var.run_variants(
             log, cfg, tuple(args.only) if args.only else None, on_step=steps.begin
@@ -61,11 +60,11 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError("compare: none of the variants asked for can run on this log")
         for r in runs:
             require_poses(r.trajectory, log, r.variant.name)
-        steps.begin("evaluating")
-        reference = truth if truth is not None else log.reference
-        rows = var.table(runs, reference, exact_reference(cfg) if truth is not None else cfg)
+        steps.begin(f"evaluating {judge.words}")
+        reference = judge.stream
+        rows = var.table(runs, reference, judge.config(cfg))
         steps.begin("drawing compare.png")
-        label = "truth" if truth is not None else "reference"
+        label = "truth" if judge.exact else "reference"
         ref_xy = None if reference is None else (reference.position[:, 0], reference.position[:, 1])
         tracks = {
             r.variant.name: (r.trajectory.position[:, 0], r.trajectory.position[:, 1]) for r in runs
@@ -73,8 +72,7 @@ def main(args: argparse.Namespace) -> int:
         plots.save(
             plots.overhead_grid(tracks, ref_xy, "Variants compared", label), out / "compare.png"
         )
-    against = "truth.csv" if truth is not None else "the log's reference"
-    print(f"{log.source}: variants against {against if reference is not None else 'nothing'}")
+    print(f"{log.source}: variants {judge.words}")
     print(var.format_text(rows))
     text = json.dumps(rows, indent=2)
     write_atomic_text(out / "compare.json", lambda f: print(text, file=f))

@@ -67,7 +67,7 @@ def main(args: argparse.Namespace) -> int:
         cfg = result.config
         traj = result.trajectory
         write_trajectory(traj, out / "trajectory.csv")
-        steps.begin("evaluating against the truth")
+        steps.begin("evaluating against truth.csv")
         # Against the exact truth: the reference-noise terms of the bounds are zero.
         truth = sim.truth
         every = max(1, round(sim.params["imu"]["rate_hz"] / sim.params["truth"]["rate_hz"]))
@@ -102,7 +102,11 @@ def main(args: argparse.Namespace) -> int:
     for message in result.warnings:
         warn(f"odometry: {message}")
     print()
-    print(format_table(summary_rows(ev.metrics), "odometry against the simulator's truth"))
+    print(
+        format_table(
+            summary_rows(ev.metrics), "odometry against truth.csv (the simulator's exact truth)"
+        )
+    )
     print(f"-> {out / 'metrics.json'}")
     print(f"report (verdict, figures, variants, sensors, config) -> {report}")
     return 0

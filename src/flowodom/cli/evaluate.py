@@ -14,6 +14,7 @@ from .common import (
     prefetch,
     reader_options,
 )
+from .progress import Steps
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -48,18 +49,6 @@ def _not_a_directory(path: str, what: str, expected: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    # Imports here keep `flowodom evaluate` fast: no estimator or plotting code is loaded.
-    from ..evaluate import (
-        evaluate,
-        format_table,
-        load_reference,
-        reference_config,
-        summary_rows,
-        verdict,
-        write_metrics,
-    )
-    from ..io import read_trajectory
-
     _not_a_directory(
         args.trajectory,
         "TRAJECTORY (the first argument)",
@@ -70,13 +59,33 @@ def main(args: argparse.Namespace) -> int:
     check_outputs(inputs(args, args.trajectory, args.reference), [("-o", out)])
     # The NEES bounds' quantiles: scipy.special takes 0.4-0.6 s to import.
     prefetch("scipy.special")
-    traj = read_trajectory(args.trajectory)
-    ref, meta = load_reference(args.reference, reader_options(args))
-    cfg = reference_config(meta, args.config, args.set, where=f"{args.reference} (reference)")
-    ev = evaluate(traj, ref, cfg, args.align)
-    write_metrics(out, ev.metrics)
-    print(format_table(summary_rows(ev.metrics), f"{args.trajectory} vs {args.reference}"))
+    with Steps() as steps:
+        # One step for both: bad input in either is one line, with nothing before it.
+        steps.begin(f"reading {args.trajectory} and {args.reference}")
+        # Imports here keep `flowodom evaluate` fast: no estimator or plotting code is loaded.
+        from ..evaluate import (
+            evaluate,
+            format_table,
+            reference_config,
+            summary_rows,
+            verdict,
+            write_metrics,
+        )
+        from ..evaluate.reference import load_judge
+        from ..io import read_trajectory
+
+        traj = read_trajectory(args.trajectory)
+        judge, meta = load_judge(args.reference, reader_options(args))
+        assert judge.stream is not None
+        where = f"{args.reference} (reference)"
+        cfg = judge.config(reference_config(meta, args.config, args.set, where=where))
+        steps.begin(f"evaluating {judge.words}")
+        ev = evaluate(traj, judge.stream, cfg, args.align)
+        write_metrics(out, ev.metrics)
+    print(format_table(summary_rows(ev.metrics), f"{args.trajectory} {judge.words}"))
+    if judge.exact:
+        print(f"(the log's noisy reference: --reference {Path(args.reference) / 'reference.csv'})")
     print()
-    print("\n".join(verdict(ev.metrics, args.reference)))
+    print("\n".join(verdict(ev.metrics, judge.name)))
     print(f"-> {out}")
     return 0

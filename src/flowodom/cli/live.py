@@ -15,11 +15,13 @@ from .common import (
     add_config_options,
     add_input_options,
     check_outputs,
+    estimator_step,
     inputs,
     load,
     note,
     warn,
 )
+from .progress import Steps
 
 RATES = {"max": math.inf}
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -85,38 +87,45 @@ def _rate(text: str) -> float:
 def main(args: argparse.Namespace) -> int:
     from ..config import build_config
     from ..errors import ConfigError, InputError
-    from ..live import OdometrySender, Pipeline, ReplaySource, Status, TrajectoryFile
+    from ..live import OdometrySender, Pipeline, ReplaySource, TrajectoryFile
     from ..live.sink import file_format
     from ..live.status import terminal
 
     rate = _rate(args.rate)
     if args.output:  # written as it grows: never onto what is read
         check_outputs(inputs(args, *([args.replay] if args.replay else [])), [("-o", args.output)])
+    from ..live.pipeline import warm_up
+
+    record = args.output if args.output and Path(args.output).suffix == ".mcap" else None
+    fmt = file_format(args.output, args.format) if args.output and record is None else None
+    # The set-up says what it does (a pipe is never silent while the estimator loads).
+    with Steps() as steps:
+        if args.replay:
+            steps.begin(f"reading {args.replay}")
+            log, cfg = load(args, args.replay)
+            if cfg["speed"]["scale"] == "batch" or cfg["reference"]["use_attitude"]:
+                raise ConfigError(
+                    "live: speed.scale = 'batch' and reference.use_attitude are post hoc "
+                    "(use flowodom run)"
+                )
+        else:
+            cfg = build_config(None, args.config, args.set)
+        estimator_step(steps, "loading the estimator")
+        warm_up()
     if args.replay:
-        log, cfg = load(args, args.replay)
-        if cfg["speed"]["scale"] == "batch" or cfg["reference"]["use_attitude"]:
-            raise ConfigError(
-                "live: speed.scale = 'batch' and reference.use_attitude are post hoc "
-                "(use flowodom run)"
-            )
         source: Any = ReplaySource(log, cfg, rate)
     else:
         from ..live.mavlink import MavlinkSource
-        from ..live.pipeline import warm_up
 
-        cfg = build_config(None, args.config, args.set)
-        warm_up()
         source = MavlinkSource(args.mavlink, cfg)
         note(f"listening on {args.mavlink}")
     live = cfg["live"]
-    status = Status(live["stale_s"], terminal())
+    status = terminal(live["stale_s"])
     if hasattr(source, "status"):
         source.status = status
     sinks: list[Any] = []
     try:
-        record = args.output if args.output and Path(args.output).suffix == ".mcap" else None
-        if args.output and record is None:
-            fmt = file_format(args.output, args.format)
+        if fmt is not None:
             sinks.append(TrajectoryFile(args.output, fmt, live["flush_s"]))
         if args.view or record:
             from ..live.view import FoxgloveView

@@ -31,9 +31,9 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from ..batch import run
+    from ..evaluate.reference import judge_log
     from ..plots.render import Renderer, cores
     from ..report import write_report
-    from ..sim import truth_reference
     from .common import estimator_step, load, require_poses, warn
     from .progress import Steps
 
@@ -43,10 +43,11 @@ def main(args: argparse.Namespace) -> int:
     with Renderer(workers) as renderer, Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)
-        truth = truth_reference(args.log)
         estimator_step(steps, "dead reckoning")
         result = run(log, cfg, progress=False)
         require_poses(result.trajectory, log)
+        judge = judge_log(args.log, log.reference)
+        truth = judge.stream if judge.exact else None
         path = write_report(
             log,
             result.trajectory,
@@ -61,5 +62,5 @@ def main(args: argparse.Namespace) -> int:
         )
     for message in result.warnings:
         warn(f"dead reckoning: {message}")
-    print(f"report -> {path}")
+    print(f"report, {judge.words} -> {path}")
     return 0

@@ -199,15 +199,21 @@ def nees_summary(
     return out
 
 
-def error_summary(s: ErrorSeries, nees_skip_s: float = 0.0) -> dict[str, Any]:
+def error_summary(
+    s: ErrorSeries, nees_skip_s: float = 0.0, unaligned: ErrorSeries | None = None
+) -> dict[str, Any]:
     """Per component: RMS, max |error|, final error, median |error| and 3-sigma bound, and the
     fraction of samples inside the predicted +-3 sigma (over samples with sigma > 0); plus
     the NEES summary (`nees_summary`, skipping the first `nees_skip_s` s for its late
-    mean)."""
+    mean). The errors are those of `s`; the fractions and the NEES those of `unaligned` when
+    given (an aligned estimate no longer starts where its covariance starts: its covariance
+    speaks of the estimate as it ran)."""
+    c = s if unaligned is None else unaligned
     out: dict[str, Any] = {}
     for k, e in s.error.items():
         sig = s.sigma[k]
-        has = sig > 0.0
+        ce, cs = c.error[k], c.sigma[k]
+        has = cs > 0.0
         scale = math.degrees(1.0) if k == "heading" else 1.0
         unit = "deg" if k == "heading" else "m"
         out[k] = {
@@ -217,9 +223,10 @@ def error_summary(s: ErrorSeries, nees_skip_s: float = 0.0) -> dict[str, Any]:
             f"final_sigma_{unit}": float(sig[-1] * scale),
             f"median_abs_{unit}": float(np.median(np.abs(e)) * scale),
             f"median_3sigma_{unit}": float(np.median(3.0 * sig) * scale),
-            "fraction_inside_3sigma": float(np.mean(np.abs(e[has]) <= 3.0 * sig[has]))
+            "fraction_inside_3sigma": float(np.mean(np.abs(ce[has]) <= 3.0 * cs[has]))
             if has.any()
             else None,
         }
-    out["nees"] = nees_summary(s.nees, s.nees_dof, t=s.t, skip_s=nees_skip_s)
+    out["nees"] = nees_summary(c.nees, c.nees_dof, t=c.t, skip_s=nees_skip_s)
+    out["consistency_unaligned"] = unaligned is not None
     return out

@@ -324,6 +324,8 @@ def evaluate(
     raw = associate(traj, ref, ev["max_gap_s"])
     a, r, t = align(raw, method)
     errs = error_series(a, noise)
+    # The covariance is of the estimate as it ran: consistency is judged unaligned.
+    unaligned = None if method == "none" else error_series(raw, noise)
     # Each side's noise from its own samples: the reference, interpolated to the estimate's
     # times, looks smoother than it is when it is the slower (a 5 Hz GPS against 10 Hz wheels).
     span = (ref.t >= a.t[0]) & (ref.t <= a.t[-1])
@@ -371,7 +373,7 @@ def evaluate(
         "distance_compared_m": {"estimate": float(d_est), "reference": float(d_ref)},
         "ate": ate(a),
         "rpe": rpe(a, ev["rpe_delta_s"], ev["rpe_delta_m"], s_ref),
-        "errors": error_summary(errs, ev["nees_skip_s"]),
+        "errors": error_summary(errs, ev["nees_skip_s"], unaligned),
         "drift": dr.summary(),
         "smoothness": {
             "estimate": smoothness(traj.t, traj.position, ev["jump_threshold_m"]),

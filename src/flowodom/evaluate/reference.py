@@ -12,6 +12,7 @@ the user's own settings.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,11 +48,71 @@ def load_reference(
             meta = read_toml(p / "meta.toml")
     elif p.suffix in (".csv", ".parquet"):
         ref = read_reference_table(p)
+        # A log directory's reference.csv given by itself keeps the noise its meta.toml declares.
+        if p.stem == "reference" and (p.parent / "meta.toml").is_file():
+            meta = read_toml(p.parent / "meta.toml")
     else:
         t, pos, quat, origin = read_poses(p)
         ref = ReferenceStream(t, pos, quat, None, origin)
     ref.validate()
     return ref, meta
+
+
+TRUTH_FILE = "truth.csv"  # the simulator's exact truth, beside its log
+
+
+def truth_beside(log: str | Path) -> ReferenceStream | None:
+    """The exact truth in a log directory (the simulator's truth.csv), else None."""
+    p = Path(log) / TRUTH_FILE
+    return read_reference(p) if p.parent.is_dir() and p.is_file() else None
+
+
+@dataclass(frozen=True)
+class Judge:
+    """What a run is scored against, by the one rule every command follows: a log directory
+    with a truth.csv (a simulated log) against that exact truth; otherwise against the
+    reference (`name`: 'truth.csv', 'reference.csv' or the file's name, for 'against ...')."""
+
+    stream: ReferenceStream | None
+    name: str
+    exact: bool
+
+    @property
+    def words(self) -> str:
+        """'against truth.csv (the simulator's exact truth)' or 'against reference.csv'."""
+        if self.stream is None:
+            return "against nothing (no reference or truth)"
+        return f"against {self.name}" + (" (the simulator's exact truth)" if self.exact else "")
+
+    def config(self, cfg: Config) -> Config:
+        """`cfg` for scoring against this: without reference noise against an exact truth."""
+        return exact_reference(cfg) if self.exact else cfg
+
+
+def judge_log(log_dir: str | Path, reference: ReferenceStream | None) -> Judge:
+    """The rule for a log (its `reference`, as read): its truth.csv when it has one."""
+    truth = truth_beside(log_dir)
+    if truth is not None:
+        return Judge(truth, TRUTH_FILE, True)
+    p = Path(log_dir)
+    found = [f.name for f in (p / "reference.csv", p / "reference.parquet") if f.is_file()]
+    return Judge(reference, found[0] if found else f"{p.name}'s reference", False)
+
+
+def load_judge(
+    path: str | Path, options: ReadOptions | None = None
+) -> tuple[Judge, dict[str, Any]]:
+    """`evaluate --reference PATH` by the same rule: a log directory with a truth.csv gives
+    that; any other PATH its reference (`load_reference`). With the reference's own
+    configuration fragment (noise), which an exact truth then ignores."""
+    p = Path(path)
+    truth = truth_beside(p) if p.is_dir() else None
+    if truth is not None:
+        meta = read_toml(p / "meta.toml") if (p / "meta.toml").is_file() else {}
+        return Judge(truth, TRUTH_FILE, True), meta
+    ref, meta = load_reference(p, options)
+    name = judge_log(p, ref).name if p.is_dir() else p.name
+    return Judge(ref, name, False), meta
 
 
 def read_reference(path: str | Path, options: ReadOptions | None = None) -> ReferenceStream:

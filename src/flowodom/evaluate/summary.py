@@ -99,24 +99,40 @@ def summary_rows(m: Metrics) -> list[tuple[str, str]]:
             )
         )
     rows += [
-        (
-            "drift distance (m/sqrt h)",
-            with_interval(d.get("distance_m_per_sqrt_h"), d.get("distance_ci95_m_per_sqrt_h")),
-        ),
-        (
-            "drift heading (deg/sqrt h)",
-            with_interval(d.get("heading_deg_per_sqrt_h"), d.get("heading_ci95_deg_per_sqrt_h")),
-        ),
+        ("drift distance (m/sqrt h)", _drift(d, "distance", "m")),
+        ("drift heading (deg/sqrt h)", _drift(d, "heading", "deg")),
     ]
+    raw = ", unaligned" if e.get("consistency_unaligned") else ""
     for k in ("east", "north", "up", "heading", "along", "cross"):
         if k in e and e[k]["fraction_inside_3sigma"] is not None:
-            rows.append((f"{k} inside 3 sigma (%)", sig(100.0 * e[k]["fraction_inside_3sigma"])))
+            rows.append(
+                (f"{k} inside 3 sigma (%{raw})", sig(100.0 * e[k]["fraction_inside_3sigma"]))
+            )
     nees = e["nees"]
     if nees.get("samples"):
-        rows.append((f"mean NEES (dof {nees['dof']})", nees_text(nees)))
+        rows.append((f"mean NEES (dof {nees['dof']}{raw})", nees_text(nees)))
+    else:
+        rows.append(
+            (
+                "3 sigma and NEES",
+                "- (the trajectory has no covariance: a TUM or KITTI file holds none; "
+                "flowodom run's CSV or Parquet does)",
+            )
+        )
     sm = m["smoothness"]
     rows.append(("jumps est / ref", f"{sm['estimate']['jumps']} / {sm['reference']['jumps']}"))
     return rows
+
+
+def _drift(d: Metrics, name: str, unit: str) -> str:
+    """A drift rate with its interval; a rate of 0 says it is below the reference's floor
+    (the fitted constant: the reference's own error at a window's two ends)."""
+    rate = d.get(f"{name}_{unit}_per_sqrt_h")
+    text = with_interval(rate, d.get(f"{name}_ci95_{unit}_per_sqrt_h"))
+    floor = d.get(f"{name}_floor_{unit}")
+    if rate == 0.0 and floor is not None:
+        text += f": no drift above the reference's floor of {sig(floor, 2)} {unit}"
+    return text
 
 
 def format_table(rows: list[tuple[str, str]], title: str | None = None) -> str:
@@ -174,7 +190,13 @@ def verdict(m: Metrics | None, against: str, warnings: Sequence[str] | None = No
             lo, hi = nees["mean_bounds"]
             out.append(
                 f"{v[1][0].upper()}{v[1][1:]}: mean NEES {sig(nees['mean'])} is {v[0]} its "
-                f"95 % bounds [{sig(lo)}, {sig(hi)}] (dof {nees['dof']})."
+                f"95 % bounds [{sig(lo)}, {sig(hi)}] (dof {nees['dof']})"
+                + (
+                    ", on the unaligned errors: the covariance is of the estimate as it ran, "
+                    "from its start, which the alignment moves."
+                    if m["errors"].get("consistency_unaligned")
+                    else "."
+                )
             )
     glitch = None if m is None else m.get("reference_glitches", {}).get("text")
     if glitch:

@@ -175,11 +175,11 @@ def read_reference_source(source: str) -> ReferenceStream:
 
 
 def truth_reference(log_dir: Path) -> ReferenceStream | None:
-    """The simulator's truth.csv beside a log, as a reference; None when there is none."""
-    from ..evaluate import read_reference
+    """The simulator's truth.csv beside a log, as a reference; None when there is none (the
+    rule of `evaluate.reference.Judge`)."""
+    from ..evaluate.reference import truth_beside
 
-    p = log_dir / "truth.csv"
-    return read_reference(p) if log_dir.is_dir() and p.is_file() else None
+    return truth_beside(log_dir)
 
 
 # ---- one row per task -----------------------------------------------------------------------

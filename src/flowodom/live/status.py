@@ -1,20 +1,28 @@
 """What the live path tells its user: per-stream rates, drops, latency, the pose and its sigma.
 
 `Latency` is a fixed log-spaced histogram (constant memory over any run) giving p50 and p99;
-`Status` counts arrivals per stream, notices a stream that went silent for `stale_s` (once,
-and again when it comes back), and renders the one-line status.
+`Status` counts arrivals per stream, notices a stream that went silent for `stale_s` or for
+STALE_INTERVALS of its own mean interval, whichever is longer (a stream published every few
+seconds is not stale between its samples; once, and again when it comes back), and renders
+the one-line status: redrawn in place within the terminal's width, or off a terminal (a pipe,
+a CI log) printed as a line of its own every PIPE_EVERY_S.
 """
 
 from __future__ import annotations
 
 import math
+import shutil
 import sys
+import time
 from typing import TextIO
 
 import numpy as np
 
 from ..stream import Pose
 from .reorder import KIND_NAMES
+
+STALE_INTERVALS = 5.0
+PIPE_EVERY_S = 5.0
 
 
 class Latency:
@@ -48,11 +56,14 @@ class Latency:
 class Status:
     """Counters and the status line of a live run (wall-clock times in s, `perf_counter`)."""
 
-    def __init__(self, stale_s: float, out: TextIO | None = None) -> None:
+    def __init__(self, stale_s: float, out: TextIO | None = None, tty: bool = True) -> None:
         self.stale_s = stale_s
         self.out = out
+        self.tty = tty
+        self._printed = -math.inf  # when the last line went to a pipe (perf_counter s)
         n = len(KIND_NAMES)
         self.arrived = [0] * n
+        self._first_arrival = [math.nan] * n
         self.invalid = [0] * n  # refused by the source (non-finite, out of range, no height)
         self._last_arrival = [math.nan] * n
         self._stale = [False] * n
@@ -70,7 +81,19 @@ class Status:
             gap = now - self._last_arrival[kind]
             self._stale[kind] = False
             self.events.append(f"{KIND_NAMES[kind]} back after {gap:.1f} s")
+        if self.arrived[kind] == 1:
+            self._first_arrival[kind] = now
         self._last_arrival[kind] = now
+
+    def stale_after(self, kind: int) -> float:
+        """How long (s) stream `kind` may be silent before it is stale: `stale_s`, or
+        STALE_INTERVALS of its mean interval so far when that is longer (inf before its
+        second sample: a stream heard once has no rate to miss)."""
+        n = self.arrived[kind]
+        if n < 2:
+            return math.inf
+        mean = (self._last_arrival[kind] - self._first_arrival[kind]) / (n - 1)
+        return max(self.stale_s, STALE_INTERVALS * mean)
 
     def check(self, now: float) -> None:
         """Rates over the last second and streams gone silent (each reported once)."""
@@ -83,7 +106,7 @@ class Status:
             ]
             self._window = (list(self.arrived), now)
         for k, last in enumerate(self._last_arrival):
-            if not self._stale[k] and now - last > self.stale_s:
+            if not self._stale[k] and now - last > self.stale_after(k):
                 self._stale[k] = True
                 self.events.append(f"{KIND_NAMES[k]} silent for {now - last:.1f} s")
 
@@ -91,32 +114,49 @@ class Status:
         """Whether stream `kind` is silent (heard from before, not for `stale_s`)."""
         return self._stale[kind]
 
-    def line(self, pose: Pose | None, dropped: int, held: int) -> str:
-        """The one-line status: rates per stream, drops, latency, position and its sigma."""
-        rates = " ".join(
-            f"{KIND_NAMES[k]} {self.rates[k]:.0f}Hz{' STALE' if self._stale[k] else ''}"
-            for k in range(len(KIND_NAMES))
-            if self.arrived[k]
-        )
-        p50, p99 = self.pose_latency.quantile(0.5), self.pose_latency.quantile(0.99)
-        lat = f"lat p50 {p50 * 1e3:.2f} p99 {p99 * 1e3:.2f} ms" if p50 == p50 else "lat -"
+    def line(self, pose: Pose | None, dropped: int, held: int, width: int = 1000) -> str:
+        """The one-line status within `width` characters: the pose and its sigma first, then
+        rates per stream, drops, latency; what does not fit is left out, least needed first."""
         where = "pose -"
         if pose is not None:
             x, y, z = pose.position
             sigma = math.sqrt(max(pose.cov[0, 0] + pose.cov[1, 1], 0.0))
-            where = f"t {pose.t:.1f} s xyz {x:.2f} {y:.2f} {z:.2f} m +-{sigma:.2f} m"
+            where = f"t {pose.t:.1f} s  {x:.2f} {y:.2f} {z:.2f} m +-{sigma:.2f}"
+        rates = " ".join(
+            f"{KIND_NAMES[k]} {self.rates[k]:.0f}{' STALE' if self._stale[k] else ''}"
+            for k in range(len(KIND_NAMES))
+            if self.arrived[k]
+        )
+        p50, p99 = self.pose_latency.quantile(0.5), self.pose_latency.quantile(0.99)
+        lat = f"lat {p50 * 1e3:.2f}/{p99 * 1e3:.2f} ms" if p50 == p50 else ""
         drops = dropped + sum(self.invalid)
-        return f"{rates} | drop {drops} held {held} | {lat} | {where}"
+        parts = [where, f"{rates} Hz" if rates else "", f"drop {drops} held {held}", lat]
+        while True:
+            text = " | ".join(p for p in parts if p)
+            if len(text) <= width or len([p for p in parts if p]) == 1:
+                return text[:width]
+            parts[max(i for i, p in enumerate(parts) if p)] = ""
 
     def show(self, pose: Pose | None, dropped: int, held: int) -> None:
         """Print the notices on lines of their own, then redraw the status line in place."""
         if self.out is None:
             self.events.clear()
             return
+        if not self.tty:
+            for e in self.events:
+                self.out.write(f"flowodom: {e}\n")
+            self.events.clear()
+            now = time.perf_counter()
+            if now - self._printed >= PIPE_EVERY_S:
+                self.out.write(f"flowodom: {self.line(pose, dropped, held)}\n")
+                self._printed = now
+            self.out.flush()
+            return
         for e in self.events:
             self.out.write("\r" + " " * self._line_len + "\r" + f"flowodom: {e}\n")
         self.events.clear()
-        text = self.line(pose, dropped, held)
+        # One column short of the width: a full line would wrap on some terminals.
+        text = self.line(pose, dropped, held, shutil.get_terminal_size().columns - 1)
         pad = max(self._line_len - len(text), 0)
         self.out.write("\r" + text + " " * pad)
         self.out.flush()
@@ -124,13 +164,13 @@ class Status:
 
     def finish(self) -> None:
         """End the status line (the terminal's next output starts on a line of its own)."""
-        if self.out is not None and self._line_len:
+        if self.out is not None and self.tty and self._line_len:
             self.out.write("\n")
             self.out.flush()
             self._line_len = 0
 
 
-def terminal() -> TextIO | None:
-    """Where the status line goes: stderr when it is a terminal, else nowhere (logs and
-    pipes get the summary at the end only)."""
-    return sys.stderr if sys.stderr.isatty() else None
+def terminal(stale_s: float) -> Status:
+    """The status of a live run on stderr: a line redrawn in place on a terminal, a line every
+    PIPE_EVERY_S off one (a pipe, a CI log)."""
+    return Status(stale_s, sys.stderr, sys.stderr.isatty())

@@ -244,23 +244,28 @@ def drift(d: Drift) -> Figure:
     window length), their RMS per window length, and the fitted sqrt(k^2 T + c^2)."""
     fig = _figure(1, 2, size=(9.6, 3.8))
     per_h = math.sqrt(3600.0)
+    longest = max(
+        (float(f.windows_s[-1]) for f in (d.distance, d.heading) if f is not None), default=0.0
+    )
+    # Minutes for the paper's long drives; seconds for a flight of a minute or two.
+    tu, tname = (60.0, "min") if longest >= 180.0 else (1.0, "s")
     for ax, fit, unit, scale, label in (
         (fig.axes[0], d.distance, "m", 1.0, "distance travelled"),
         (fig.axes[1], d.heading, "deg", math.degrees(1.0), "heading"),
     ):
-        ax.set_xlabel("window length (min)")
+        ax.set_xlabel(f"window length ({tname})")
         ax.set_ylabel(f"{label} difference ({unit})")
         ax.grid(True, alpha=0.3)
         if fit is None:
             ax.set_title(f"{label}: no data")
             continue
         st, sd = fit.scatter
-        ax.plot(st / 60.0, sd * scale, ".", ms=1.5, alpha=0.3, color="0.5", label="windows")
-        ax.plot(fit.windows_s / 60.0, fit.rms * scale, "o", ms=3, label="RMS")
-        ax.plot(fit.windows_s / 60.0, -fit.rms * scale, "o", ms=3, color="C0")
+        ax.plot(st / tu, sd * scale, ".", ms=1.5, alpha=0.3, color="0.5", label="windows")
+        ax.plot(fit.windows_s / tu, fit.rms * scale, "o", ms=3, label="RMS")
+        ax.plot(fit.windows_s / tu, -fit.rms * scale, "o", ms=3, color="C0")
         t = np.linspace(0.0, float(fit.windows_s[-1]), 200)
-        ax.plot(t / 60.0, fit.model(t) * scale, "r-", lw=1.2, label="fit")
-        ax.plot(t / 60.0, -fit.model(t) * scale, "r-", lw=1.2)
+        ax.plot(t / tu, fit.model(t) * scale, "r-", lw=1.2, label="fit")
+        ax.plot(t / tu, -fit.model(t) * scale, "r-", lw=1.2)
         ax.set_title(f"{label}: {fit.rate * per_h * scale:.3g} {unit}/sqrt(h)")
         ax.legend(fontsize="small", loc="upper left")
     return fig

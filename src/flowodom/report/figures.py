@@ -194,14 +194,21 @@ def paper_figures(
     )
     if log.reference is not None:
         ref = log.reference
+        j_odo, j_ref = jump_measure(traj.t, traj.position), jump_measure(ref.t, ref.position)
+        smoother = float(np.median(j_odo)) <= float(np.median(j_ref))
         add(
             "fig8-jumps",
-            "Fig. 8: per-step jumps of the odometry and of the log's reference: the integrated "
-            "solution is smooth where the reference jumps.",
+            "Fig. 8: per-step jumps of the odometry and of the log's reference: "
+            + (
+                "the integrated solution is smooth where the reference jumps."
+                if smoother
+                else "here the odometry's steps are the larger (a reference denser and "
+                "steadier than the paper's GPS, such as motion capture)."
+            ),
             plots.jumps,
             {
-                "odometry": _peaks(traj.t - t0, jump_measure(traj.t, traj.position)),
-                "reference": _peaks(ref.t - t0, jump_measure(ref.t, ref.position)),
+                "odometry": _peaks(traj.t - t0, j_odo),
+                "reference": _peaks(ref.t - t0, j_ref),
             },
         )
     manual = load_calibration(cfg)

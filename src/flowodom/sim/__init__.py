@@ -19,12 +19,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..calibration.curves import Calibration
-from ..checks import Origin
 from ..config import build_config
 from ..errors import ConfigError, InputError
 from ..io import write_log_dir
 from ..io.tables import read_table, write_table
-from ..log import Log, ReferenceStream
+from ..log import Log
 from ..quat import rpy_from_quat
 from . import magnetic, sensors
 from .magnetic import MagTruth
@@ -53,7 +52,6 @@ __all__ = [
     "resolve",
     "simulate",
     "simulate_runs",
-    "truth_reference",
     "write_sim",
 ]
 
@@ -367,23 +365,6 @@ def read_truth(path: str | Path) -> dict[str, np.ndarray]:
     if p.is_dir():
         p = p / "truth.csv"
     return read_table(p, ("t", "x", "y", "z", "qw", "qx", "qy", "qz"), TRUTH_TEXT)
-
-
-def truth_reference(log_dir: str | Path) -> ReferenceStream | None:
-    """The simulator's truth.csv in a log directory as a validated ReferenceStream (position
-    and attitude), or None when there is none."""
-    p = Path(log_dir) / "truth.csv"
-    if not p.is_file():
-        return None
-    c = read_truth(p)
-    ref = ReferenceStream(
-        c["t"],
-        np.column_stack([c["x"], c["y"], c["z"]]),
-        np.column_stack([c["qw"], c["qx"], c["qy"], c["qz"]]),
-        origin=Origin(str(p)),
-    )
-    ref.validate()
-    return ref
 
 
 def manual_calibration(seed: int, lightings: Sequence[str] = ("night",)) -> Calibration:
