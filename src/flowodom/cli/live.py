@@ -98,9 +98,10 @@ def main(args: argparse.Namespace) -> int:
 
     record = args.output if args.output and Path(args.output).suffix == ".mcap" else None
     fmt = file_format(args.output, args.format) if args.output and record is None else None
-    # The set-up says what it does (a pipe is never silent while the estimator loads).
-    with Steps() as steps:
-        if args.replay:
+    if args.replay:
+        # A replay's set-up says what it does (a pipe is not silent while the log is read and
+        # the estimator loads); a link's first line is that it listens.
+        with Steps() as steps:
             steps.begin(f"reading {args.replay}")
             log, cfg = load(args, args.replay)
             if cfg["speed"]["scale"] == "batch" or cfg["reference"]["use_attitude"]:
@@ -108,15 +109,14 @@ def main(args: argparse.Namespace) -> int:
                     "live: speed.scale = 'batch' and reference.use_attitude are post hoc "
                     "(use flowodom run)"
                 )
-        else:
-            cfg = build_config(None, args.config, args.set)
-        estimator_step(steps, "loading the estimator")
-        warm_up()
-    if args.replay:
+            estimator_step(steps, "loading the estimator")
+            warm_up()
         source: Any = ReplaySource(log, cfg, rate)
     else:
         from ..live.mavlink import MavlinkSource
 
+        cfg = build_config(None, args.config, args.set)
+        warm_up()
         source = MavlinkSource(args.mavlink, cfg)
         note(f"listening on {args.mavlink}")
     live = cfg["live"]

@@ -1,6 +1,5 @@
 """What a command is doing, on stderr: on a terminal a live bar for every step that takes
-longer than a second, otherwise (CI logs, pipes) one plain line per step with its duration,
-and one every PIPE_EVERY_S while a step runs longer.
+longer than a second, otherwise (CI logs, pipes) one plain line per step with its duration.
 
 `Steps.begin(what)` ends the step before it and starts the next, so the library can announce
 its stages through a plain `on_step(what)` callback without knowing how they are shown.
@@ -17,9 +16,6 @@ from typing import IO
 # A step shorter than this shows no bar on a terminal (it would only flicker).
 BAR_DELAY_S = 1.0
 REFRESH_S = 0.25
-# Off a terminal a step longer than this says it is still running, every this often, so a CI
-# log or a pipe is never silent for longer.
-PIPE_EVERY_S = 4.0
 
 
 class Steps:
@@ -37,10 +33,10 @@ class Steps:
         """End the current step (if any) and start `what`."""
         self.end()
         self._what, self._t0 = what, time.perf_counter()
-        self._stop.clear()
-        show = self._bar if self.tty else self._lines
-        self._thread = threading.Thread(target=show, args=(what,), daemon=True)
-        self._thread.start()
+        if self.tty:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._bar, args=(what,), daemon=True)
+            self._thread.start()
 
     def end(self) -> float:
         """End the current step and print its line; returns its duration (s)."""
@@ -55,11 +51,6 @@ class Steps:
             print(f"flowodom: {self._what}: {elapsed:.1f} s", file=self.stream, flush=True)
         self._what = None
         return elapsed
-
-    def _lines(self, what: str) -> None:
-        while not self._stop.wait(PIPE_EVERY_S):
-            elapsed = time.perf_counter() - self._t0
-            print(f"flowodom: {what}: {elapsed:.0f} s so far", file=self.stream, flush=True)
 
     def _bar(self, what: str) -> None:
         if self._stop.wait(BAR_DELAY_S):

@@ -28,8 +28,8 @@ from ..numfmt import sig
 Array = NDArray[np.float64]
 
 # A glitch is this many times the reference's typical offset from its neighbours (noise and
-# motion together): white noise exceeds 10 of its medians with odds below 1e-20; the shared
-# motion-capture flights' worst clean sample reaches 4.
+# motion together): on the 14 shared motion-capture flights the worst clean sample reaches 32
+# times it (timestamp jitter, fast turns), 0425-traj9's jump 130 times and its flip 240 times.
 GLITCH_FACTOR = 50.0
 GLITCH_FLOOR_M = 0.01  # no position glitch below 1 cm
 GLITCH_FLOOR_RAD = math.radians(2.0)  # no attitude glitch below 2 degrees
