@@ -171,6 +171,7 @@ class Status:
 
 
 def terminal(stale_s: float) -> Status:
-    """The status of a live run on stderr: a line redrawn in place on a terminal, a line every
-    PIPE_EVERY_S off one (a pipe, a CI log)."""
-    return Status(stale_s, sys.stderr, sys.stderr.isatty())
+    """The status of a live run on stderr when it is a terminal, a line redrawn in place;
+    elsewhere (logs, pipes) only the summary at the end (a `Status(stale_s, out, tty=False)`
+    prints a line every PIPE_EVERY_S instead)."""
+    return Status(stale_s, sys.stderr if sys.stderr.isatty() else None)
