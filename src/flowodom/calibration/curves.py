@@ -20,8 +20,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..atomic import write_atomic_text
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from ..numfmt import polynomial, sig
+from . import limits
 from .iron import IronFit, iron_from_table, iron_table
 
 Array = NDArray[np.float64]
@@ -185,15 +186,17 @@ def _curve_from_table(t: Any, where: str) -> ScaleCurve:
         scales = np.asarray(t.get("points_scale", []), dtype=np.float64)
         labels = tuple(str(x) for x in t.get("points_label", []))
         resid = float(t.get("residual_std", 0.0))
-    except (KeyError, TypeError, ValueError) as e:
-        raise InputError(where, f"not a valid scale curve: {e!r}") from None
+    except (KeyError, TypeError, ValueError, OverflowError) as e:
+        raise InputError(where, f"not a valid scale curve: {e!r}"[:200]) from None
     if coef.shape != (3,) or cov.shape != (3, 3) or heights.shape != scales.shape:
         raise InputError(where, "coefficients need 3 numbers and covariance 3x3")
     if not (np.all(np.isfinite(coef)) and np.all(np.isfinite(cov)) and lo <= hi):
         raise InputError(where, "coefficients, covariance and height range must be finite")
     if variable not in ("height", "rate"):
         raise InputError(where, f"variable {variable!r} is not height or rate")
-    return ScaleCurve(coef, cov, resid, (lo, hi), heights, scales, labels, variable)
+    curve = ScaleCurve(coef, cov, resid, (lo, hi), heights, scales, labels, variable)
+    limits.check_curve(curve, where)
+    return curve
 
 
 def calibration_to_toml(cal: Calibration) -> dict[str, Any]:
@@ -259,35 +262,35 @@ def calibration_file(name: str | Path) -> Path:
 def read_calibration(path: str | Path) -> Calibration:
     """Read a calibration file written by `flowodom calibrate` (or a built-in one,
     `flowodom:NAME`)."""
-    import tomllib
+    from ..config import read_toml
 
     p = calibration_file(path)
     try:
-        doc = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(str(p), "calibration file not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise InputError(str(p), f"not valid TOML: {e}") from None
+        # The checks every TOML input gets: special files, directories, encoding, depth.
+        doc = read_toml(p, "calibration file")
+    except ConfigError as e:
+        raise InputError(str(p), str(e).removeprefix(f"{p}: ")) from None
     if doc.get("format") != "flowodom-calibration":
         raise InputError(str(p), "not a flowodom calibration file (format key missing)")
     curves = {
         str(k): _curve_from_table(v, f"{p} [condition.{k}]")
-        for k, v in doc.get("condition", {}).items()
+        for k, v in limits.table(doc, "condition", str(p), "tables").items()
     }
     segments = []
-    for i, s in enumerate(doc.get("segment", [])):
+    for i, s in enumerate(limits.table(doc, "segment", str(p), "array")):
         where = f"{p} [[segment]] {i + 1}"
         try:
             t0, t1 = float(s["t_start"]), float(s["t_end"])
         except (KeyError, TypeError, ValueError):
             raise InputError(where, "needs numeric t_start and t_end") from None
+        limits.check_span(t0, t1, where)
         trusted = s.get("trusted", True)
         if not isinstance(trusted, bool):
             raise InputError(where, f"trusted must be true or false, not {trusted!r}")
         segments.append(Segment(t0, t1, _curve_from_table(s, where), trusted))
     wheels = None
     if "wheels" in doc:
-        w = doc["wheels"]
+        w = limits.table(doc, "wheels", str(p))
         try:
             slip, std = float(w["slip"]), float(w.get("slip_std", "nan"))
             runs = np.asarray(w.get("points_slip", []), dtype=np.float64)
@@ -295,6 +298,7 @@ def read_calibration(path: str | Path) -> Calibration:
             raise InputError(f"{p} [wheels]", "needs a numeric slip") from None
         if not -1.0 < slip < 1.0:
             raise InputError(f"{p} [wheels]", f"slip {slip!r} must lie in (-1, 1)")
+        limits.check_slip_std(std, f"{p} [wheels]")
         labels = tuple(str(x) for x in w.get("points_label", []))
         wheels = WheelSlip(slip, std, runs, labels)
     mag = iron_from_table(doc["mag"], f"{p} [mag]") if "mag" in doc else None

@@ -10,7 +10,7 @@ import sys
 import threading
 from collections.abc import Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -147,18 +147,32 @@ def estimator_step(steps: Steps, what: str) -> None:
 
 
 def inputs(args: argparse.Namespace, *paths: str | Path) -> list[str | Path]:
-    """What a command reads: `paths`, its --config files and the [speed] calibration file
-    that --config/--set name."""
-    return [*paths, *args.config, *calibration_inputs(build_config(None, args.config, args.set))]
+    """What a command reads: `paths`, its --config files and every calibration file a source
+    names: --config/--set, each log directory's meta.toml under them, a recording's reader
+    (`calibration_inputs`). A meta.toml that cannot be read is left to the reader's error."""
+    from ..errors import FlowodomError
+    from ..io.logdir import log_dir_meta
+
+    metas: list[dict[str, Any] | None] = [None]
+    for p in paths:
+        if Path(p).is_dir() and (Path(p) / "meta.toml").is_file():
+            try:
+                metas.append(log_dir_meta(p))
+            except FlowodomError:
+                continue
+    cfgs = [build_config(m, args.config, args.set) for m in metas]
+    return [*paths, *args.config, *calibration_inputs(*cfgs)]
 
 
-def calibration_inputs(cfg: Config) -> list[Path]:
-    """The calibration file `cfg` names ([speed] calibration: a path, or a shipped one's), as
-    a list of what a command reads (empty: none)."""
-    from ..calibration import calibration_file
+def calibration_inputs(*cfgs: Config) -> list[Path]:
+    """The calibration files a run with `cfgs` may read: the one each names ([speed]
+    calibration), and those shipped with flowodom, which a recording's reader names."""
+    from ..calibration import builtin_calibrations, calibration_file
+    from ..calibration.curves import BUILTIN
 
-    named = cfg["speed"]["calibration"]
-    return [calibration_file(named)] if named else []
+    named = sorted({str(c["speed"]["calibration"]) for c in cfgs} - {""})
+    shipped = [calibration_file(BUILTIN + n) for n in builtin_calibrations()]
+    return [*(calibration_file(n) for n in named), *shipped]
 
 
 def check_outputs(
@@ -206,6 +220,10 @@ def check_results(
         raise OutputError(
             str(out), f"{option} is an input ({clash}): give results their own directory"
         )
+    files = list(files)
+    for f in files:
+        if d not in _real(d / f).parents:
+            raise OutputError(str(out), f"{option} would get {f} outside it: refused")
     check_outputs(read, [(option, Path(out) / f) for f in files])
     dirs = [(given, _real(Path(given))) for given in read if Path(given).is_dir()]
     for f in files:

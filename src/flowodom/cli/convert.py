@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..io import READS, read_recording, write_log_dir
-from ..io.logdir import LOG_FILES
+from ..io.logdir import log_dir_files
 from .common import (
     add_config_options,
     add_input_options,
@@ -33,7 +33,9 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    check_outputs(inputs(args, args.file), [("-o", Path(args.output) / n) for n in LOG_FILES])
+    # Every file a reader takes from LOGDIR is replaced or removed (write_log_dir).
+    outs = log_dir_files(Path(args.output))
+    check_outputs(inputs(args, args.file), [("-o", p) for p in outs])
     with Steps() as steps:
         steps.begin(f"reading {args.file}")
         rec = read_recording(args.file, reader_options(args))

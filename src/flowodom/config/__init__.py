@@ -313,11 +313,15 @@ def parse_value(text: str) -> Any:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    except (ValueError, RecursionError) as e:
+        raise ConfigError(f"--set value {_cut(text)}: {_toml_limit(e)}") from None
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
+def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
     """A TOML file as a dict; ConfigError in one line for a missing, unreadable, binary or
-    malformed file."""
+    malformed file, a special file (a pipe would block, /dev/zero never end), or one past
+    the parser's limits (integers over 4300 digits, nesting hundreds deep). `what` names the
+    file in the message."""
     p = Path(path)
     kind = special_kind(p)
     if kind is not None:
@@ -326,7 +330,7 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         with p.open("rb") as f:
             return tomllib.load(f)
     except FileNotFoundError:
-        raise ConfigError(f"{p}: config file not found") from None
+        raise ConfigError(f"{p}: {what} not found") from None
     except IsADirectoryError:
         raise ConfigError(f"{p}: is a directory, not a TOML file") from None
     except OSError as e:
@@ -335,6 +339,19 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p}: not a TOML file (not UTF-8 text)") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    except (ValueError, RecursionError) as e:
+        raise ConfigError(f"{p}: {_toml_limit(e)}") from None
+
+
+def _toml_limit(e: BaseException) -> str:
+    """What a TOML text beyond the parser's limits has (a ValueError or RecursionError)."""
+    if isinstance(e, RecursionError):
+        return "not valid TOML: arrays or tables nested too deep"
+    return f"not valid TOML: {_cut(str(e))}"
+
+
+def _cut(text: str, n: int = 60) -> str:
+    return text if len(text) <= n else f"{text[:n]}... ({len(text)} characters)"
 
 
 ConfigLayer = Config | Mapping[str, Any] | str | Path

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from distributed import Client
 
 # Bumped when a task's outputs change meaning, so older results are not taken as current.
-FORMAT = 1
+FORMAT = 2  # 2: task.json records its outputs' content hashes
 # What a batch writes in its results directory, and in each task's directory in it.
 ROWS, SUMMARY = "metrics.parquet", "summary.html"
 TRAJ, METRICS, REPORT = "traj.csv", "metrics.json", "report.html"
@@ -46,7 +46,7 @@ class Variant:
     def name(self) -> str:
         parts = [self.named] if self.named else []
         parts += [engine.fragment_label(f) for f in self.grid]
-        return "+".join(parts) or "full"
+        return engine.path_name("+".join(parts) or "full")
 
 
 @dataclass(frozen=True)
@@ -172,7 +172,7 @@ def _run_task(task: LogTask) -> dict[str, Any]:
             run_time_s=run_time,
             **engine.flatten(metrics),
         )
-        engine.mark_finished(d, out)
+        engine.mark_finished(d, out, [TRAJ] if loaded.reference is None else [TRAJ, METRICS])
         return out
 
 

@@ -92,6 +92,15 @@ EXACT_REFERENCE = Fragment(
 # ---- inputs by path or URL ------------------------------------------------------------------
 
 
+def path_name(text: str) -> str:
+    """`text` as one path component of a results directory, however it was made (a log's
+    name, a --grid value such as '../x'): '/', '\\' and NUL percent-encoded, and '', '.' and
+    '..' spelled out, so nothing lands outside `-o` or on its parent. Deterministic, so a
+    resumed batch finds its results."""
+    out = text.replace("/", "%2F").replace("\\", "%5C").replace("\0", "%00")
+    return {"": "%00", ".": "%2E", "..": "%2E%2E"}.get(out, out)
+
+
 def is_url(source: str) -> bool:
     return "://" in source and not source.startswith("file://")
 
@@ -112,8 +121,7 @@ def fetched(source: str) -> Iterator[Path]:
     try:
         fs, path = fsspec.core.url_to_fs(source)
         tmp = Path(tempfile.mkdtemp(prefix="flowodom-"))
-        name = path.rstrip("/").rpartition("/")[2] or "log"
-        target = tmp / name
+        target = tmp / path_name(path.rstrip("/").rpartition("/")[2] or "log")
         if fs.isdir(path):
             fs.get(path.rstrip("/") + "/", str(target), recursive=True)
         else:
@@ -256,22 +264,38 @@ def fragment_label(f: Fragment) -> str:
 # ---- finished tasks on disk (resuming) -------------------------------------------------------
 
 DONE = "task.json"
+OUTPUTS = "outputs"  # task.json's record of the task's files: name -> content hash
 
 
 def finished(directory: Path, key: str) -> dict[str, Any] | None:
     """The row a finished task left in `directory` when it was made from the same inputs
-    (`key`), else None. task.json is written last, so its presence means every output is."""
+    (`key`) and every output it recorded is still there with the content it had, else None
+    (a deleted or truncated traj.csv runs the task again). task.json is written last."""
     p = directory / DONE
     try:
         row = json.loads(p.read_text())
     except (OSError, ValueError):
         return None
-    return row if isinstance(row, dict) and row.get("hash") == key else None
+    if not (isinstance(row, dict) and row.get("hash") == key):
+        return None
+    recorded = row.pop(OUTPUTS, {})
+    if not isinstance(recorded, dict):
+        return None
+    for name, digest in recorded.items():
+        f = directory / path_name(str(name))
+        try:
+            if not f.is_file() or content_hash(f) != digest:
+                return None
+        except (OSError, InputError):
+            return None
+    return row
 
 
-def mark_finished(directory: Path, row: Mapping[str, Any]) -> None:
-    """Write task.json (atomically), after every other output of the task."""
+def mark_finished(directory: Path, row: Mapping[str, Any], outputs: Iterable[str] = ()) -> None:
+    """Write task.json (atomically), after every other output of the task, with the content
+    hash of each of `outputs` (file names in `directory`) for `finished` to check."""
     from ..atomic import write_atomic_text
 
-    text = json.dumps(dict(row), default=str)
+    record = {**dict(row), OUTPUTS: {n: content_hash(directory / n) for n in outputs}}
+    text = json.dumps(record, default=str)
     write_atomic_text(directory / DONE, lambda f: print(text, file=f, end=""))

@@ -4,6 +4,7 @@ log read with its configuration and the reference it is judged against."""
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,6 +104,10 @@ def check_sources(urls: Sequence[str]) -> None:
 
 def _stem(url: str) -> tuple[str, str]:
     """(parent, name) of a path or URL; a file's extension is dropped from its name."""
+    if not engine.is_url(url):  # 'logs/a/..' is named as 'logs' is, '..' by what it is
+        url = os.path.normpath(engine.local_path(url))
+        if os.path.basename(url) in (".", ".."):
+            url = os.path.abspath(url)
     parts = url.rstrip("/").split("/")
     name = parts[-1] or "log"
     parent = parts[-2] if len(parts) > 1 else ""
@@ -123,7 +128,7 @@ def log_names(urls: Sequence[str]) -> list[str]:
     out = []
     for n in names:
         seen[n] = seen.get(n, 0) + 1
-        out.append(n if names.count(n) == 1 else f"{n}-{seen[n]}")
+        out.append(engine.path_name(n if names.count(n) == 1 else f"{n}-{seen[n]}"))
     return out
 
 
@@ -136,6 +141,14 @@ def sources(
     """The checked sources of a command, named."""
     check_sources(urls)
     engine.check_fragments(fragments)
+    if reference_from is not None:
+        try:
+            reference_from.format(log="x", name="x")
+        except (IndexError, KeyError, ValueError, AttributeError) as e:
+            raise ConfigError(
+                f"--reference-from {reference_from!r}: {{log}} and {{name}} are the only "
+                f"fields (write {{{{ and }}}} for a brace): {type(e).__name__} {e}"
+            ) from None
     return [
         LogSource(u, n, tuple(fragments), reference_from, allow_truncated)
         for u, n in zip(urls, log_names(urls), strict=True)

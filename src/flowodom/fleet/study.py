@@ -30,9 +30,13 @@ WRITES = (ROWS, *report_study.WRITES)
 SIM = "sim"  # the pseudo-section of simulator parameters in --set and --grid
 
 
+MAX_SEEDS = 100_000
+
+
 def parse_seeds(text: str) -> list[int]:
-    """'0-499', '3', '0-9,20-29' -> the seeds in order, each once."""
-    seeds: list[int] = []
+    """'0-499', '3', '0-9,20-29' -> the seeds in order, each once; at most MAX_SEEDS (a
+    study of more would not finish, and its list alone can exhaust memory)."""
+    seeds: dict[int, None] = {}
     for part in text.split(","):
         a, sep, b = part.strip().partition("-")
         try:
@@ -41,8 +45,10 @@ def parse_seeds(text: str) -> list[int]:
             raise ConfigError(f"--seeds {text!r}: expected e.g. 0-499 or 0,3,7-9") from None
         if lo < 0 or hi < lo:
             raise ConfigError(f"--seeds {text!r}: {part!r} is not a range of seeds >= 0")
-        seeds += [s for s in range(lo, hi + 1) if s not in seeds]
-    return seeds
+        if hi - lo + 1 + len(seeds) > MAX_SEEDS:
+            raise ConfigError(f"--seeds {text[:60]!r}: more than {MAX_SEEDS} seeds")
+        seeds.update(dict.fromkeys(range(lo, hi + 1)))
+    return list(seeds)
 
 
 def split(fragments: Sequence[Fragment]) -> tuple[dict[str, Any], list[Fragment]]:
@@ -99,7 +105,9 @@ def plan(
         sim, est = split([*fragments, *c])
         resolve(preset, sim, "--set sim.*")
         engine.check_fragments(est)
-    names = ["+".join(engine.fragment_label(f) for f in c) or "default" for c in combos]
+    names = [
+        engine.path_name("+".join(engine.fragment_label(f) for f in c) or "default") for c in combos
+    ]
     return [
         StudyTask(preset, s, name, (*fragments, *c), step_s, str(out_p))
         for name, c in zip(names, combos, strict=True)

@@ -5,12 +5,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..atomic import special_kind
+from ..errors import InputError
+
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 
 
+def refuse_special(path: str | Path, what: str = "a recording file") -> None:
+    """An InputError for a named pipe, a device or a socket: reading one blocks (a pipe) or
+    never ends (/dev/zero). Every sniff and reader asks before it opens a file."""
+    kind = special_kind(path)
+    if kind is not None:
+        raise InputError(str(path), f"is {kind}, not {what}")
+
+
 def sniff_bag(path: Path) -> str | None:
     """'ros1', 'mcap', 'ros2' (a rosbag2 directory or .db3) or None."""
+    refuse_special(path)
     if path.is_dir():
         return "ros2" if (path / "metadata.yaml").exists() else None
     with path.open("rb") as f:

@@ -246,8 +246,12 @@ def read_reference_table(p: Path) -> ReferenceStream:
 
 def write_log_dir(log: Log | Recording, path: str | Path) -> None:
     """Write a Log (or the streams a Recording holds) in the directory format, each file
-    atomically; a stream that is missing has no file."""
+    atomically; a stream that is missing has no file. Afterwards every other file a reader
+    would take from `path` (an earlier log's reference.csv, a .parquet twin, truth.csv) is
+    removed: left, it would be read as this log's."""
     d = Path(path)
+    kept = {d / f"{n}.csv" for n in STREAMS if getattr(log, n, None) is not None}
+    kept |= {d / "meta.toml"} if log.meta else set()
     with reported(d):
         d.mkdir(parents=True, exist_ok=True)
     if log.imu is not None:
@@ -297,6 +301,10 @@ def write_log_dir(log: Log | Recording, path: str | Path) -> None:
     if log.meta:
         text = tomli_w.dumps(log.meta)
         write_atomic_text(d / "meta.toml", lambda fh: print(text, end="", file=fh))
+    with reported(d):
+        for p in log_dir_files(d):
+            if p not in kept and p.is_file():
+                p.unlink()
 
 
 # One chunk of a stream as `batch.run_chunks` takes it: times, payload tables, first index.

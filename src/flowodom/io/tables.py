@@ -271,7 +271,10 @@ def _header(path: Path) -> list[str]:
         raise InputError(str(path), f"cannot read: {e}") from None
     if not header.strip():
         raise InputError(str(path), "file is empty (no header line)")
-    names = [h.strip() for h in next(csv.reader([header]), [])]
+    try:
+        names = [h.strip() for h in next(csv.reader([header]), [])]
+    except csv.Error as e:
+        raise InputError(str(path), f"not a CSV table: {e}", row=1) from None
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise InputError(str(path), f"column(s) {', '.join(twice)} named twice", row=1)
@@ -313,7 +316,7 @@ def _scan_csv(
     reader = csv.reader(text)
     while True:
         cols: dict[str, list[Any]] = {n: [] for n in names}
-        for row in itertools.islice(reader, rows):
+        for row in _csv_rows(path, reader, first_line, rows):
             line = first_line + reader.line_num - 1
             if not row or all(not c.strip() for c in row):
                 raise InputError(str(path), "empty line", row=line)
@@ -333,8 +336,13 @@ def _scan_csv(
                         raise ValueError(cell)
                     cols[n].append(float(cell))
                 except ValueError:
+                    shown = (
+                        repr(cell)
+                        if len(cell) <= 40
+                        else f"{cell[:40]!r}... ({len(cell)} characters)"
+                    )
                     raise InputError(
-                        str(path), f"non-numeric value {cell!r}", row=line, field=n
+                        str(path), f"non-numeric value {shown}", row=line, field=n
                     ) from None
         got = len(cols[names[0]])
         if got:
@@ -344,6 +352,17 @@ def _scan_csv(
             }
         if got < rows:
             return
+
+
+def _csv_rows(path: Path, reader: Any, first_line: int, rows: int) -> Iterator[list[str]]:
+    """Up to `rows` rows of `reader` (a csv.reader), its own errors (a cell longer than its
+    field limit, 131072 characters) one line naming the line."""
+    try:
+        yield from itertools.islice(reader, rows)
+    except csv.Error as e:
+        raise InputError(
+            str(path), f"not a CSV table: {e}", row=first_line + reader.line_num - 1
+        ) from None
 
 
 def _joined(names: list[str], parts: Iterable[Columns]) -> Columns:

@@ -20,9 +20,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..atomic import atomic_path, write_atomic_text
-from ..checks import Origin
+from ..checks import Origin, check_finite, check_quaternions, check_time
 from ..errors import InputError
-from ..trajectory import Trajectory
+from ..trajectory import COV_COLUMNS, STATE_NAMES, Trajectory
+from .formats import refuse_special
 from .tables import csv_rows, read_table, write_table
 
 Array = NDArray[np.float64]
@@ -134,6 +135,7 @@ def write_trajectory(
 def sniff_poses(path: str | Path) -> str | None:
     """'tum' or 'kitti' from the first line that is not a comment (8 or 12 numbers separated
     by white space), else None."""
+    refuse_special(path, "a trajectory or reference file")
     try:
         with Path(path).open("rb") as f:
             head = f.read(4096)
@@ -186,10 +188,32 @@ def read_trajectory(path: str | Path) -> Trajectory:
     if p.is_dir():
         raise InputError(str(p), "is a directory, not a trajectory file (expected .csv, TUM...)")
     if p.suffix != ".parquet" and sniff_poses(p) is not None:
-        t, pos, quat, _ = read_poses(p)
+        t, pos, quat, origin = read_poses(p)
         from ..quat import rpy_from_quat
 
         n = len(t)
         nan = np.full(n, np.nan)
-        return Trajectory(t, pos, quat, rpy_from_quat(quat), nan, np.full((n, 21), np.nan))
-    return Trajectory.from_columns(read_table(p, ("t",)), str(p))
+        traj = Trajectory(t, pos, quat, rpy_from_quat(quat), nan, np.full((n, 21), np.nan))
+    else:
+        traj = Trajectory.from_columns(read_table(p, ("t",)), str(p))
+        origin = Origin(str(p))
+    check_trajectory(traj, origin)
+    return traj
+
+
+def check_trajectory(traj: Trajectory, o: Origin) -> None:
+    """What `flowodom run` writes and evaluation relies on: times finite and increasing,
+    positions finite, unit quaternions, and each variance (the covariance's diagonal) at or
+    above 0 (NaN: not known, as in a TUM file); an InputError naming the row and field."""
+    check_time(traj.t, o)
+    check_finite(traj.position, o, ("x", "y", "z"))
+    check_quaternions(traj.quat_wxyz, o)
+    var = traj.cov_upper[:, [COV_COLUMNS.index(f"cov_{n}_{n}") for n in STATE_NAMES]]
+    bad = np.argwhere(~(np.isnan(var) | ((var >= 0.0) & (var < np.inf))))
+    if bad.size:
+        i, j = (int(x) for x in bad[0])
+        raise o.error(
+            f"variance {float(var[i, j])!r} is not a number >= 0",
+            i,
+            f"cov_{STATE_NAMES[j]}_{STATE_NAMES[j]}",
+        )
