@@ -244,6 +244,7 @@ def test_the_trajectory_file_waits_for_a_slow_disk_and_reports_a_failed_one(
 
     from flowodom import Odometer
     from flowodom.live.sink import QUEUED_FLUSHES
+    from flowodom.live.source import Setup
 
     log = read_log(simlog)
     odo = Odometer.for_log(log)
@@ -254,7 +255,9 @@ def test_the_trajectory_file_waits_for_a_slow_disk_and_reports_a_failed_one(
     assert got is not None
     slow = 0.05
     monkeypatch.setattr(TrajectoryFile, "_text", lambda self, rows: time.sleep(slow) or b"")
+    setup = Setup(odo.config, lambda history: odo)
     out = TrajectoryFile(tmp_path / "slow.csv", "csv", 0.0)
+    out.start(setup)
     t0 = time.perf_counter()
     for k in range(30):
         out.pose(got, 0.0)
@@ -267,6 +270,7 @@ def test_the_trajectory_file_waits_for_a_slow_disk_and_reports_a_failed_one(
     if not Path("/dev/full").exists():
         return
     full = TrajectoryFile("/dev/full", "csv", 0.0)
+    full.start(setup)
     done = threading.Event()
 
     def flood() -> None:

@@ -50,6 +50,11 @@ class InputError(FlowodomError):
         self.field = field
 
 
+class SplitError(InputError):
+    """A sample the streaming estimator refused because it ends a split (`gaps.on_split =
+    error`): every later sample would be refused too, so the live path stops on it."""
+
+
 class OutputError(FlowodomError, OSError):
     """An output path that cannot be written whole, or that would overwrite an input. An
     OSError too: callers that shrug off a failed write (a read-only cache) keep doing so."""

@@ -41,7 +41,7 @@ from .checks import (
 )
 from .config import Config, ConfigLayer, build_config, for_log
 from .constants import STANDARD_GRAVITY
-from .errors import FlowodomError, InputError
+from .errors import FlowodomError, InputError, SplitError
 from .log import Log
 from .odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
 from .start import (
@@ -334,7 +334,7 @@ class Odometer:
             # The sample was not processed (the state is as before it): refuse it alone,
             # and forget the refusal's record too.
             self._st[S.GAP_STOP : S.GAP_STOP + 3] = 0.0
-            raise InputError("Odometer", split[2])
+            raise SplitError("Odometer", split[2])
         if self._st[S.ONLINE_NWIN] > nwin:
             self._windows.append(self._st[S.ONLINE_LAST : S.ONLINE_LAST + S.REC_SIZE].copy())
         return wrote

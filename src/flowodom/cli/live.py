@@ -88,6 +88,7 @@ def main(args: argparse.Namespace) -> int:
     from ..config import build_config
     from ..errors import ConfigError, InputError
     from ..live import OdometrySender, Pipeline, ReplaySource, TrajectoryFile
+    from ..live.reorder import FLOW
     from ..live.sink import file_format
     from ..live.status import terminal
 
@@ -166,6 +167,14 @@ def main(args: argparse.Namespace) -> int:
             signal.signal(sig, handler)
     for message in summary.warnings:
         warn(message)
+    if summary.poses == 0:
+        # As `flowodom run`: a run without a pose is an error, and its file was never opened.
+        flow = summary.arrived[FLOW]
+        raise InputError(
+            source.name,
+            f"no pose ({summary.ended}): {flow} flow sample(s) arrived"
+            + (", none usable" if flow else "; is the flow sensor streaming?"),
+        )
     dropped = sum(summary.dropped_late) + sum(summary.dropped_duplicate) + sum(summary.invalid)
     where = f" -> {args.output}" if args.output else ""
     print(f"{summary.poses} poses ({summary.ended}){where}")

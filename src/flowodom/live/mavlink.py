@@ -25,7 +25,7 @@ import numpy as np
 
 from ..checks import is_rotation
 from ..config import Config, build_config
-from ..errors import InputError
+from ..errors import InputError, describe
 from ..io.mavlink_messages import (
     AUTOPILOT_PX4,
     RAW_IMU_FROM_PX4,
@@ -44,6 +44,7 @@ from ..io.mavlink_messages import (
 from ..io.recording import FRD_SENSOR_MOUNT_RPY_DEG, quat_ned_frd_to_enu_flu
 from ..start import StartInputs
 from ..stream import Odometer
+from .clock import JUMP_S, VehicleClock
 from .reorder import FLOW, HEIGHT, IMU, REFERENCE, WHEELS, Sample
 from .source import Setup
 from .status import Status
@@ -55,6 +56,7 @@ FAMILIES = {
     "reference": (REFERENCE, TLOG_GPS),
     "wheels": (WHEELS, TLOG_WHEELS),
 }
+KIND_OF = {name: kind for kind, names in FAMILIES.values() for name in names}
 WANTED = {name for _, names in FAMILIES.values() for name in names} | set(TLOG_ATTITUDE)
 CLOCK_JUMP_S = 60.0  # a type whose clock is this far from the IMU's keeps another clock
 MAX_EARLY = 100_000  # messages kept while the source waits to start
@@ -77,8 +79,8 @@ def connect(url: str, system_id: int, component_id: int) -> Any:
             dialect="ardupilotmega",
             autoreconnect=True,
         )
-    except (OSError, ValueError) as e:
-        raise InputError(url, f"cannot open the MAVLink link: {e}") from None
+    except Exception as e:  # pymavlink's own: OSError, ValueError, OverflowError (port 99999)
+        raise InputError(url, f"cannot open the MAVLink link: {describe(e)}") from None
     sock = getattr(conn, "port", None)
     if isinstance(sock, socket.socket):
         # Room for a few seconds of a fast link while the estimator starts (the kernel caps
@@ -111,6 +113,18 @@ class MavlinkSource:
         # what `initial.attitude = imu` starts from.
         self._attitudes: deque[tuple[str, float, tuple[float, ...]]] = deque(maxlen=MAX_EARLY)
         self._setup: Setup | None = None
+        self.clock: VehicleClock[tuple[float, tuple[float, ...]]] = VehicleClock()
+
+    @property
+    def warnings(self) -> list[str]:
+        """Clock resets and glitches, for the run's warnings."""
+        c = self.clock
+        glitches = [
+            f"{name}: {n} message(s) stamped more than {JUMP_S:g} s off the type's clock, "
+            "and the next back on it, refused"
+            for name, n in c.glitches.items()
+        ]
+        return [*c.warnings, *glitches]
 
     def poll(self, timeout: float) -> list[Sample]:
         out: list[Sample] = []
@@ -139,7 +153,19 @@ class MavlinkSource:
         values = message_values(msg)
         if values is None:
             return
-        t = message_time(msg, time.time())
+        # A stamp off its type's clock is held until the next decides (a glitch, a gap, a
+        # reset: `clock`); what it releases is taken in order.
+        stamp = message_time(msg, time.time())
+        refused = self.clock.glitches.get(name, 0)
+        for t, item in self.clock.place(name, stamp, received, (received, values)):
+            self._take_stamped(name, t, *item, out)
+        refused = self.clock.glitches.get(name, 0) - refused
+        if refused and self.status is not None and name in KIND_OF:
+            self.status.invalid[KIND_OF[name]] += refused
+
+    def _take_stamped(
+        self, name: str, t: float, received: float, values: tuple[float, ...], out: list[Sample]
+    ) -> None:
         if name not in self._offset:
             self._offset[name] = time.time() - t
         self._seen.add(name)

@@ -19,7 +19,7 @@ from typing import Protocol
 
 from ..checks import MIN_HEIGHT_M
 from ..config import Config
-from ..errors import InputError
+from ..errors import InputError, SplitError
 from ..stream import Odometer, Pose
 from .reorder import FLOW, HEIGHT, IMU, REFERENCE, STATIONARY, WHEELS, HeightTrack, ReorderBuffer
 from .reorder import Sample as Sample
@@ -95,6 +95,8 @@ class Pipeline:
         self._pending: deque[Sample] = deque(maxlen=MAX_PENDING)
         self._ready: list[Sample] = []
         self._samplers = [s for s in sinks if s.wants_samples]
+        self.refused = 0  # samples the odometer refused (out of range, time going back)
+        self._first_refusal = ""
 
     def run(self, stop: threading.Event | None = None) -> Summary:
         """Process until the stream ends (or `stop` is set); closes the source and every sink
@@ -134,8 +136,18 @@ class Pipeline:
             st.odometry_latency.quantile(0.5),
             st.odometry_latency.quantile(0.99),
             ended,
-            () if self.odometer is None else self.odometer.warnings,
+            (*self._source_warnings(), *(() if self.odometer is None else self.odometer.warnings)),
         )
+
+    def _source_warnings(self) -> list[str]:
+        """What the source said (a clock reset) and the samples the odometer refused."""
+        out = list(getattr(self.source, "warnings", ()))
+        if self.refused:
+            out.append(
+                f"{self.source.name}: {self.refused} sample(s) refused and skipped, the run "
+                f"going on without them; the first: {self._first_refusal}"
+            )
+        return out
 
     def _arrive(self, s: Sample) -> None:
         self.status.arrival(s[1], s[4])
@@ -167,28 +179,47 @@ class Pipeline:
         odo = self.odometer
         assert odo is not None
         for s in ready:
-            t, kind, values = s[0], s[1], s[3]
-            if kind == IMU:
-                odo.add_imu(t, values[:3], values[3:])
-            elif kind == FLOW:
-                height = values[2]
-                if math.isnan(height):
-                    height = self.heights.at(t)
-                if not height >= MIN_HEIGHT_M:
-                    self.status.invalid[FLOW] += 1
-                    continue
-                if odo.add_flow(t, values[0], values[1], height, values[3]) is not None:
-                    self._emit(odo, s[4])
-            elif kind == WHEELS:
-                odo.add_wheels(t, values)
-            elif kind == STATIONARY:
-                odo.add_stationary(t, values[0] > 0.5)
-            elif kind == REFERENCE:
-                odo.add_reference(t, values[:3])
-            else:
-                raise InputError(self.source.name, f"unknown sample kind {kind}")
+            try:
+                made = self._feed(odo, s)
+            except SplitError:
+                raise  # gaps.on_split = error: every later sample would be refused too
+            except InputError as e:
+                # One bad packet costs its sample, never the run (the odometer is as if it
+                # had not come): counted, and the first said in the run's warnings.
+                self.status.invalid[s[1]] += 1
+                self.refused += 1
+                self._first_refusal = self._first_refusal or str(e)
+                continue
+            if made is None:
+                continue
+            if made:
+                self._emit(odo, s[4])
             for sink in self._samplers:
                 sink.sample(s)
+
+    def _feed(self, odo: Odometer, s: Sample) -> bool | None:
+        """One sample into the odometer: whether it made a pose, None when it was unusable
+        (a flow sample without a height); InputError when the odometer refused it."""
+        t, kind, values = s[0], s[1], s[3]
+        if kind == IMU:
+            odo.add_imu(t, values[:3], values[3:])
+        elif kind == FLOW:
+            height = values[2]
+            if math.isnan(height):
+                height = self.heights.at(t)
+            if not height >= MIN_HEIGHT_M:
+                self.status.invalid[FLOW] += 1
+                return None
+            return odo.add_flow(t, values[0], values[1], height, values[3]) is not None
+        elif kind == WHEELS:
+            odo.add_wheels(t, values)
+        elif kind == STATIONARY:
+            odo.add_stationary(t, values[0] > 0.5)
+        elif kind == REFERENCE:
+            odo.add_reference(t, values[:3])
+        else:
+            raise ValueError(f"{self.source.name}: unknown sample kind {kind}")
+        return False
 
     def _emit(self, odo: Odometer, received: float) -> None:
         """Every pose the last sample made to the sinks: one, or the start-up window's."""

@@ -73,20 +73,25 @@ class TrajectoryFile(SinkBase):
         self.path = Path(path)
         self.fmt = fmt
         self.flush_s = flush_s
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._f = self.path.open("wb")
-        except OSError as e:
-            raise InputError(str(path), f"cannot write: {e.strerror}") from None
-        if fmt == "csv":
-            names = [*POSE_COLUMNS, *COV_COLUMNS, *S.EXTRA_COLUMNS]
-            self._f.write((",".join(names) + "\n").encode())
         self._rows = np.empty((256, S.OUT_WIDTH))
         self._n = 0
         self._last_flush = -np.inf
         self._queue: queue.Queue[Array | None] = queue.Queue(maxsize=QUEUED_FLUSHES)
         self._error: OSError | None = None
+        self._f: Any = None
         self._thread = threading.Thread(target=self._write_loop, name="flowodom-traj", daemon=True)
+
+    def start(self, setup: Setup) -> None:
+        """Open (truncate) the file only now that the estimator starts: a start-up that
+        fails (a busy port, a bad URL, no flow ever) leaves an existing file as it was."""
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._f = self.path.open("wb")
+        except OSError as e:
+            raise InputError(str(self.path), f"cannot write: {e.strerror}") from None
+        if self.fmt == "csv":
+            names = [*POSE_COLUMNS, *COV_COLUMNS, *S.EXTRA_COLUMNS]
+            self._f.write((",".join(names) + "\n").encode())
         self._thread.start()
 
     def pose(self, pose: Pose, received: float) -> None:
@@ -102,6 +107,8 @@ class TrajectoryFile(SinkBase):
         self._raise()
 
     def close(self) -> None:
+        if self._f is None:
+            return  # never started: nothing was opened
         try:
             self._hand_over()
             self._put(None)

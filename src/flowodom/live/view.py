@@ -24,6 +24,7 @@ from ..errors import InputError
 from ..stream import Odometer, Pose
 from .reorder import FLOW, IMU, REFERENCE, Sample
 from .sink import SinkBase
+from .source import Setup
 
 PATH_STEP_M = 0.1  # the path keeps a point every this far
 PATH_POINTS = 5000  # and at most this many (the latest)
@@ -54,8 +55,8 @@ class FoxgloveView(SinkBase):
         self.context = foxglove.Context()
         ctx = self.context
         self.server = None
-        self._file = None
-        self._mcap = None
+        self._file: Any = None
+        self._mcap: Any = None
         if host is not None:
             try:
                 self.server = foxglove.start_server(
@@ -65,16 +66,7 @@ class FoxgloveView(SinkBase):
                 raise InputError(
                     f"{host}:{port}", f"cannot start the Foxglove server: {e}"
                 ) from None
-        if record is not None:
-            from foxglove.mcap import MCAPWriteOptions
-
-            try:
-                self._file = Path(record).open("wb")
-            except OSError as e:
-                raise InputError(str(record), f"cannot write: {e.strerror}") from None
-            # Unchunked: every flushed message is readable while the file grows.
-            options = MCAPWriteOptions(use_chunks=False, compression=None)
-            self._mcap = foxglove.open_mcap(self._file, context=ctx, writer_options=options)
+        self._record = record
         self.pose_channel = FrameTransformChannel("/flowodom/pose", context=ctx)
         self.path_channel = PosesInFrameChannel("/flowodom/path", context=ctx)
         self.ellipse_channel = SceneUpdateChannel("/flowodom/covariance", context=ctx)
@@ -87,6 +79,21 @@ class FoxgloveView(SinkBase):
         self._next = {"pose": -math.inf, IMU: -math.inf, FLOW: -math.inf}
         self._last_flush = -math.inf
         self.published = 0
+
+    def start(self, setup: Setup) -> None:
+        """Open (truncate) the MCAP file only now that the estimator starts, so a start-up
+        that fails leaves an existing file as it was."""
+        if self._record is None:
+            return
+        from foxglove.mcap import MCAPWriteOptions
+
+        try:
+            self._file = Path(self._record).open("wb")
+        except OSError as e:
+            raise InputError(str(self._record), f"cannot write: {e.strerror}") from None
+        # Unchunked: every flushed message is readable while the file grows.
+        options = MCAPWriteOptions(use_chunks=False, compression=None)
+        self._mcap = self._fg.open_mcap(self._file, context=self.context, writer_options=options)
 
     @property
     def port(self) -> int | None:
