@@ -47,6 +47,9 @@ from .trajectory import Trajectory
 Array = NDArray[np.float64]
 # What the online calibration learned before initial.time_s (`start.learned_before`).
 Prior = tuple[Array | None, online.Windows]
+# A stream whose last time and length are this many times the other's keeps ms beside s:
+# about 1000, give or take how much earlier one stream starts or later it stops.
+MS_RATIO = (500.0, 2000.0)
 
 
 @dataclass(frozen=True)
@@ -173,16 +176,31 @@ def _with_reference_attitude(log: Log, flow: Array) -> Array:
     return np.ascontiguousarray(np.column_stack([flow, pad, q]))
 
 
-def _check_overlap(source: str, imu: tuple[float, float], flow: tuple[float, float]) -> None:
+def _check_spans(log: Log, imu: tuple[float, float], flow: tuple[float, float]) -> None:
     """Streams that do not overlap in time (first and last times, s) cannot be merged: a clock
-    offset or wrong files."""
+    offset or wrong files. One whose end and length are about 1000 times the other's keeps
+    its times in ms beside the other's in s: seen at the streams' ends, where no gap inside
+    either shows it."""
     if flow[0] > imu[1] or imu[0] > flow[1]:
         raise InputError(
-            source,
+            log.source,
             f"the imu ({imu[0]:.6g} to {imu[1]:.6g} s) and the flow ({flow[0]:.6g} to "
             f"{flow[1]:.6g} s) do not overlap in time: different clocks or different "
             "recordings",
         )
+    streams = (("imu", imu, log.imu.origin), ("flow", flow, log.flow.origin))
+    for (name, a, origin), (other, b, _) in (streams, streams[::-1]):
+        if not (b[1] > 0.0 and b[1] > b[0]):
+            continue
+        ends, lengths = a[1] / b[1], (a[1] - a[0]) / (b[1] - b[0])
+        if MS_RATIO[0] < ends < MS_RATIO[1] and MS_RATIO[0] < lengths < MS_RATIO[1]:
+            raise origin.error(
+                f"{name} times run {a[0]:.6g} to {a[1]:.6g} s, {ends:.0f} times as far as the "
+                f"{other}'s ({b[0]:.6g} to {b[1]:.6g} s): in ms beside s? (the log format wants "
+                "s)",
+                None,
+                "t",
+            )
 
 
 def _setup(
@@ -198,7 +216,9 @@ def _setup(
     in_window = start_window(cfg, log.imu.t)
     start = replace(start_inputs(cfg, log), learned=learned)
     st = initial_state(initial_pose(cfg, start), start.learned)
-    prm = make_params(cfg, calibration, nominal_imu_rate(cfg, log.imu.t[in_window]))
+    first_out = min(int(in_window.sum()), len(log.imu.t) - 1)
+    rate = nominal_imu_rate(cfg, log.imu.t[in_window], log.imu.origin, log.imu.t[first_out])
+    prm = make_params(cfg, calibration, rate)
     return start, st, prm
 
 
@@ -215,7 +235,7 @@ def _replay(
     batch: tuple[Calibration, Array, Array] | None = None,
 ) -> RunResult:
     span = (log.imu.t[0], log.imu.t[-1]), (log.flow.t[0], log.flow.t[-1])
-    _check_overlap(log.source, *span)
+    _check_spans(log, *span)
     start, st, prm = _setup(log, cfg, calibration, prior[0])
     times, data = log_streams(log, feeds_reference(cfg))
     if batch is not None:
@@ -307,6 +327,6 @@ def run_chunks(
     streams = [spanned(0), spanned(1), *chunks[2:4], reference]
     origins = log_origins(head)
     windows = merge_streams(streams, origins, st, prm, cfg["online"]["window_s"], counted)
-    _check_overlap(head.source, (spans[0][0], spans[0][1]), (spans[1][0], spans[1][1]))
+    _check_spans(head, (spans[0][0], spans[0][1]), (spans[1][0], spans[1][1]))
     warned = _run_warnings(cfg, start, st, prm)
     return ChunkedRun(int(made[0]), made[1], made[2], windows, warned, cfg)

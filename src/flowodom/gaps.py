@@ -16,6 +16,12 @@ measured, modelled as an unknown constant departure over the gap of length T:
   so each position variance grows by (speed_sigma T)^2 (at the sample that ends the gap, or
   `Odometer.pose_at` within it).
 
+The IMU is silent before its first sample too, from the first flow sample used (`T_BEGIN`):
+the poses made before an IMU that starts late are extrapolated as over any gap. (A flow that
+starts late is none: the trajectory starts at its first sample.) An IMU silent over `split_s`
+while the flow goes on (it started late, stopped early, or its times are in another unit) is
+a split at the flow sample that finds it so, not only at the IMU sample that ends it.
+
 A gap over `split_s` is a split: with `on_split = error` the sample that ends it is refused
 (`refuse`: `step` leaves the state untouched and says so in `GAP_STOP`); with `restart` the
 attitude and position are held across it (nothing is known of the motion) and the covariance
@@ -82,12 +88,18 @@ def _record(st: Array, kind: int, t0: float, gap: float, split: bool) -> None:
 
 
 @kernel(inline=True)
+def imu_silence(st: Array, t: float) -> tuple[float, float]:
+    """How long the IMU has been silent at time t (s) and since when: its last sample, or
+    before its first the first flow sample used (NaN before both: no silence)."""
+    t0 = st[S.T_IMU] if st[S.HAS_IMU] > 0.0 else st[S.T_BEGIN]
+    return t - t0, t0
+
+
+@kernel(inline=True)
 def imu_growth(st: Array, prm: Array, t: float) -> None:
     """Grow the attitude variance for the IMU's silence up to time t (s): to (rate_sigma T)^2
     for a silence of T s over max_imu_s, what was added before for it subtracted."""
-    if st[S.HAS_IMU] == 0.0:
-        return
-    silence = t - st[S.T_IMU]
+    silence = imu_silence(st, t)[0]
     if not silence > prm[P.GAP_MAX_IMU]:
         return
     # At most the variance of an angle known only to lie on the circle: past it the
@@ -114,8 +126,8 @@ def flow_growth(st: Array, prm: Array, dt: float) -> None:
 def _gap(st: Array, prm: Array, kind: int, t: float) -> tuple[float, float]:
     """The stream's silence ending at t (s), its start, and 0 when it is no gap."""
     if kind == S.EV_IMU:
-        t0 = st[S.T_IMU]
-        return (t - t0 if st[S.HAS_IMU] > 0.0 and t - t0 > prm[P.GAP_MAX_IMU] else 0.0), t0
+        silence, t0 = imu_silence(st, t)
+        return (silence if silence > prm[P.GAP_MAX_IMU] else 0.0), t0
     t0 = st[S.T_FLOW]
     return (t - t0 if st[S.HAS_FLOW] > 0.0 and t - t0 > prm[P.GAP_MAX_FLOW] else 0.0), t0
 
@@ -129,11 +141,18 @@ def refuse(kind: int, t: float, d: Array, st: Array, prm: Array) -> bool:
     if kind == S.EV_FLOW and d[S.FLOW_QUALITY] < prm[P.MIN_QUALITY]:
         return False  # dropped: the silence goes on
     gap, t0 = _gap(st, prm, kind, t)
+    silent = kind
+    if not gap > prm[P.GAP_SPLIT] and kind == S.EV_FLOW:
+        # The IMU's silence as this flow sample finds it: one that never ends (it stopped
+        # early, or its times are in seconds beside the flow's in ms) is a split too.
+        gap, t0 = imu_silence(st, t)
+        silent = S.EV_IMU
     if not gap > prm[P.GAP_SPLIT]:
         return False
     st[S.GAP_STOP] = kind + 1.0
     st[S.GAP_STOP + 1] = t0
     st[S.GAP_STOP + 2] = gap
+    st[S.GAP_STOP + 3] = silent + 1.0
     return True
 
 
@@ -142,6 +161,8 @@ def on_sample(kind: int, t: float, st: Array, prm: Array) -> None:
     """An IMU sample, or a flow sample about to be used, at time t (s): record the gap it ends,
     mark the next pose, grow the attitude for the IMU's silence, and at a split make the
     attitude (IMU) or the position (flow) start afresh, held across it."""
+    if kind == S.EV_FLOW and math.isnan(st[S.T_BEGIN]):
+        st[S.T_BEGIN] = t
     gap, t0 = _gap(st, prm, kind, t)
     if gap == 0.0:
         return
@@ -162,7 +183,7 @@ def row_flags(st: Array, prm: Array, t: float) -> float:
     """The `gap` bits of a pose at time t (s): gaps ended since the last pose, and the IMU's
     silence when it goes on."""
     bits = int(st[S.GAP_FLAGS])
-    if st[S.HAS_IMU] > 0.0 and t - st[S.T_IMU] > prm[P.GAP_MAX_IMU]:
+    if imu_silence(st, t)[0] > prm[P.GAP_MAX_IMU]:
         bits |= GAP_IMU
     return float(bits)
 
@@ -207,6 +228,23 @@ def refused(st: Array, prm: Array) -> tuple[str, float, str] | None:
         return None
     name = S.EV_NAMES[int(st[S.GAP_STOP]) - 1]
     t0, gap = float(st[S.GAP_STOP + 1]), float(st[S.GAP_STOP + 2])
+    if int(st[S.GAP_STOP + 3]) - 1 != int(st[S.GAP_STOP]) - 1:
+        if st[S.HAS_IMU] > 0.0 and math.isnan(st[S.T_BEGIN]):
+            # Read in chunks, the streams' ends are known only here: say what `run` would.
+            message = (
+                f"the imu ends at t = {t0:.6g} s, before the flow's first sample at "
+                f"{t0 + gap:.6g} s: they do not overlap in time (different clocks or different "
+                "recordings)"
+            )
+            return name, t0 + gap, message
+        since = "its last sample" if st[S.HAS_IMU] > 0.0 else "the first flow sample"
+        message = (
+            f"imu: no sample from {since} at t = {t0:.6g} s to the flow's at {t0 + gap:.6g} s, "
+            f"{sig(gap)} s over gaps.split_s = {sig(prm[P.GAP_SPLIT])} s (an IMU that started "
+            "late or stopped early, or times in another unit: ms beside s?); set "
+            "gaps.on_split = 'restart' to dead-reckon on with the attitude's covariance grown"
+        )
+        return name, t0 + gap, message
     message = (
         f"{name} time {t0 + gap:.6g} s follows {t0:.6g} s: a gap of {sig(gap)} s over "
         f"gaps.split_s = {sig(prm[P.GAP_SPLIT])} s (a time jump or a restarted logger); set "

@@ -22,9 +22,11 @@ from . import quat as quat_lib
 from . import state as S
 from .calibration import online, scale
 from .calibration.curves import Calibration
+from .checks import Origin
 from .errors import ConfigError, InputError
 from .log import Log
 from .merge import log_origins, log_streams, merge_streams, whole_chunks
+from .numfmt import sig
 from .quat import slerp_at
 from .rotations import matrix_from_quat, quat_from_rpy
 
@@ -32,17 +34,28 @@ Array = NDArray[np.float64]
 Settings = Mapping[str, Mapping[str, Any]]
 
 
-def nominal_imu_rate(cfg: Settings, imu_t: Array) -> float:
+def nominal_imu_rate(
+    cfg: Settings, imu_t: Array, origin: Origin | None = None, after: float = math.nan
+) -> float:
     """The IMU rate the tilt filter is designed for (Hz): `[attitude] imu_rate_hz`, or from
-    the time stamps of the first samples (the start-up window)."""
+    the time stamps of the first samples (the start-up window). With the stream's `origin`
+    (a file's) and the time of its first sample `after` the window, a window too short to
+    tell is that file's error, at that sample."""
     rate = float(cfg["attitude"]["imu_rate_hz"])
     if rate > 0.0 or not cfg["attitude"]["gravity_tilt"]:
         return rate
     if len(imu_t) < 2:
-        raise ConfigError(
+        message = (
             "attitude.gravity_tilt needs the IMU rate: too few IMU samples in the first "
-            "initial.accel_window_s seconds; set attitude.imu_rate_hz"
+            f"initial.accel_window_s = {sig(cfg['initial']['accel_window_s'])} s"
         )
+        if origin is None:
+            raise ConfigError(f"{message}; set attitude.imu_rate_hz")
+        # An IMU in ms beside a flow in s has its samples 1000 times as far apart.
+        later = len(imu_t) == 1 and after > imu_t[0]
+        gap = f" (the next is {sig(after - imu_t[0])} s after the first: times in ms?)"
+        gap = gap if later else ""
+        raise origin.error(f"{message}{gap}; set attitude.imu_rate_hz", len(imu_t), "t")
     return 1.0 / float(np.median(np.diff(imu_t)))
 
 
@@ -284,6 +297,7 @@ def initial_state(pose: InitialPose, learned: Array | None = None) -> Array:
     st[S.RATE_LP] = np.nan
     st[S.GROUND_Z] = np.nan
     st[S.UNIT_T0] = np.nan
+    st[S.T_BEGIN] = np.nan
     st[S.Z_VAR0] = pose.cov[2, 2]
     return st
 

@@ -233,7 +233,12 @@ GAP_HOLD = _s.field("GAP_HOLD")  # 1: a flow split, the next flow sample does no
 GAP_N = _s.field("GAP_N")  # gaps recorded so far
 GAP_LONG = _s.field("GAP_LONG", 4)  # the longest: kind + 1, start (s), length (s), split
 GAP_REC = _s.field("GAP_REC", 4 * 16)  # the first 16 of them, GAP_LONG's layout
-GAP_STOP = _s.field("GAP_STOP", 3)  # a split refused (on_split = error): kind + 1, t0, length
+# A split refused (on_split = error): the refused sample's kind + 1, t0, length, and the
+# silent stream's kind + 1 (the IMU's at a flow sample while it is silent: `gaps.refuse`).
+GAP_STOP = _s.field("GAP_STOP", 4)
+# The first flow sample used (s), nan before it: an IMU that starts after it is silent
+# from there, a gap like any other.
+T_BEGIN = _s.field("T_BEGIN")
 # Clipped IMU axes (saturation.py): gyro x y z, then accel x y z, in the IMU's own frame.
 CLIP_LAST = _s.field("CLIP_LAST", 6)  # last reading
 CLIP_LEN = _s.field("CLIP_LEN", 6)  # consecutive samples with that reading

@@ -333,7 +333,7 @@ class Odometer:
         if split is not None:
             # The sample was not processed (the state is as before it): refuse it alone,
             # and forget the refusal's record too.
-            self._st[S.GAP_STOP : S.GAP_STOP + 3] = 0.0
+            self._st[S.GAP_STOP : S.GAP_STOP + 4] = 0.0
             raise SplitError("Odometer", split[2])
         if self._st[S.ONLINE_NWIN] > nwin:
             self._windows.append(self._st[S.ONLINE_LAST : S.ONLINE_LAST + S.REC_SIZE].copy())
