@@ -7,11 +7,18 @@ Only regular files are written. The rename that puts a finished file in place wo
 device node, a named pipe or a socket with a regular file, and a stream cannot be taken back
 after a failure part-way, so those (and '-', standard output) are refused (docs/robustness.md).
 A symbolic link is written through: the file it points to is replaced, the link stays.
+
+A temporary file's name says whose it is (`.NAME.HOST.PID.XXXXXXXX.tmp`): one left by a
+process that was killed (kill -9, a power cut) is removed by the next write of the same
+output on that host, and a live writer's never is (`remove_stale`).
 """
 
 from __future__ import annotations
 
 import os
+import re
+import shutil
+import socket
 import stat
 import tempfile
 from collections.abc import Callable, Iterator
@@ -42,6 +49,51 @@ def special_kind(path: str | Path) -> str | None:
     except OSError:
         return None  # missing or unreadable: the reader's own error says so
     return next((kind for test, kind in _KINDS if test(mode)), None)
+
+
+_HOST = socket.gethostname().replace("/", "_")
+_OWNED = re.compile(r"(\d+)\.\w{8}(\.tmp)?")  # what follows `temp_prefix`: PID.XXXXXXXX[.tmp]
+
+
+def temp_prefix(target: Path) -> str:
+    """The hidden name prefix of a temporary file or directory beside `target`: its name,
+    this host and this process (`remove_stale` reads them back)."""
+    return f".{target.name}.{_HOST}.{os.getpid()}."
+
+
+def remove_stale(target: Path) -> None:
+    """Remove the temporary files (and directories) beside `target` that a process of this
+    host which no longer runs left: it was killed before it could. Best effort: what cannot
+    be removed stays, and nothing else is touched."""
+    head = f".{target.name}.{_HOST}."
+    try:
+        names = [n for n in os.listdir(target.parent) if n.startswith(head)]
+    except OSError:
+        return
+    for name in names:
+        owned = _OWNED.fullmatch(name[len(head) :])
+        if owned is None or _alive(int(owned.group(1))):
+            continue
+        p = target.parent / name
+        try:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+        except OSError:
+            continue
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's (EPERM): running
+        return True
+    return True
 
 
 def file_target(path: str | Path) -> Path:
@@ -113,7 +165,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         tmp = ""
         try:
             target.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+            remove_stale(target)
+            fd, tmp = tempfile.mkstemp(prefix=temp_prefix(target), suffix=".tmp", dir=target.parent)
             os.close(fd)
             yield Path(tmp)
             # mkstemp makes the file private (0600); give it the mode a plain open() would.

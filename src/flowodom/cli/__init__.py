@@ -13,10 +13,12 @@ import argparse
 import difflib
 import importlib
 import os
+import signal
 import sys
+import threading
 import warnings
 from collections.abc import Sequence
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from .. import __version__
 from ..errors import FlowodomError, FlowodomWarning, one_line
@@ -122,6 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser((command,) if command else ()).parse_args(argv)
     args.argv = argv  # for the provenance of what a command writes
     _prefer_small_pages()
+    previous = _terminate_as_interrupt()
     try:
         with warnings.catch_warnings():
             # Each command prints the library's warnings itself, once, in its own words.
@@ -130,9 +133,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FlowodomError as e:
         print(f"flowodom: error: {one_line(str(e))}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("flowodom: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print("flowodom: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what `timeout`, systemd and batch schedulers send) as Ctrl-C is: raised in the
+    main thread, so every `finally` runs and no temporary file is left behind."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+def _terminate_as_interrupt() -> Any:
+    """Handle SIGTERM as `Terminated` while a command runs (only from the main thread, which
+    alone may set handlers, and not over a handler the caller set); the previous handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    if signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        return None
+    return signal.signal(signal.SIGTERM, _raise_terminated)
 
 
 def entry() -> None:

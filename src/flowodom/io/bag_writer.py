@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..atomic import atomic_path, reported
+from ..atomic import atomic_path, remove_stale, reported, temp_prefix
 from ..errors import InputError
 from ..trajectory import Trajectory
 from .ros_fields import ODOM
@@ -46,7 +46,8 @@ def write_trajectory_bag(
     target = Path(path)
     with reported(target):
         target.parent.mkdir(parents=True, exist_ok=True)
-        tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+        remove_stale(target)
+        tmpdir = Path(tempfile.mkdtemp(prefix=temp_prefix(target), dir=target.parent))
     try:
         if fmt == "ros1":
             from rosbags.rosbag1 import Writer as Writer1
