@@ -16,6 +16,12 @@ Both start on the reference's first pose and are scored by `flowodom.evaluate` a
 Then the DataFlash copy of each px4flow-quad flight (`dataflash_copy_rows`), run with the
 defaults as `flowodom run FLIGHT.bin` runs it.
 
+PX4Flow quadrotor flights (px4flow-quad/*, issue 30): flowodom as shipped and with each heading
+source, beside the naive integration with the gyro's attitude and with the autopilot's
+(`orientation.csv`): final horizontal error (m), ATE (m), heading error against the GPS-INS
+reference's attitude (rms and final, deg), heading inside its 3 sigma (%), mean NEES (east,
+north, heading) with its bounds. `--only quads` runs these alone.
+
 Columns: distance error (%), final error (% of the path), ATE (translation rmse, m), RPE per
 10 m (rmse, % of 10 m), the smallest of east/north/up inside 3 sigma, mean and median NEES
 (dof 3; the naive integration has no covariance). Targets: median |distance error| < 2 %,
@@ -42,11 +48,28 @@ from flowodom.evaluate import evaluate
 from flowodom.fleet.cluster import connect, execute
 from flowodom.io import read_log
 from flowodom.log import Log
-from flowodom.quat import mul, rpy_from_quat
+from flowodom.quat import mul, rpy_from_quat, slerp_at
 from flowodom.rotations import matrix_from_quat, quat_from_rpy
 from flowodom.trajectory import Trajectory
 
 CRAZYFLIE = "crazyflie-flowdeck"
+QUADS = "px4flow-quad"
+# The flights' date (InertialNav's logs of August 2014): the magnetic field's model takes the
+# site from the GPS reference's first fix.
+QUAD_SITE = ["site.date=2014-08-15"]
+# The quadrotor runs: flowodom with the defaults (`auto`: the magnetometer's heading, the
+# autopilot's roll and pitch), the gyro alone, the magnetometer with roll and pitch from
+# gravity (no autopilot attitude at all), and the autopilot's orientation (`--set`s beside the
+# log's meta.toml; the GPS reference serves only the start and the scores).
+QUAD_VARIANTS: dict[str, list[str]] = {
+    "flowodom": [],
+    "gyro": ["attitude.heading_source=gyro", "attitude.roll_pitch_source=gyro"],
+    "mag": ["attitude.heading_source=mag", "attitude.roll_pitch_source=gravity"],
+    "orientation": [
+        "attitude.heading_source=orientation",
+        "attitude.roll_pitch_source=orientation",
+    ],
+}
 
 
 def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
@@ -56,19 +79,24 @@ def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cos(half[:, 0]), k * r])
 
 
-def naive(log: Log, cfg: Config) -> Trajectory:
-    """The thirty-line integration of the module doc (angular flow sensors)."""
+def naive(log: Log, cfg: Config, autopilot: bool = False) -> Trajectory:
+    """The thirty-line integration of the module doc (angular flow sensors); `autopilot`: with
+    the log's own orientation stream (the autopilot's attitude) for the gyro's."""
     imu, f, ref = log.imu, log.flow, log.reference
     assert ref is not None and ref.quat is not None
-    # Gyro attitude, body to world, from the reference's first attitude (midpoint rates).
-    q = np.empty((len(imu.t), 4))
-    q[0] = ref.quat[0] / np.linalg.norm(ref.quat[0])
-    steps = _quat_from_rotvec(0.5 * (imu.gyro[1:] + imu.gyro[:-1]) * np.diff(imu.t)[:, None])
-    for k in range(len(steps)):
-        q[k + 1] = mul(q[k], steps[k])[0]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    k = np.clip(np.searchsorted(imu.t, f.t), 0, len(imu.t) - 1)
-    rot = np.stack([matrix_from_quat(x) for x in q[k]])
+    if autopilot:
+        assert log.orientation is not None
+        quat = slerp_at(log.orientation.t, log.orientation.quat, f.t)
+    else:
+        # Gyro attitude, body to world, from the reference's first attitude (midpoint rates).
+        q = np.empty((len(imu.t), 4))
+        q[0] = ref.quat[0] / np.linalg.norm(ref.quat[0])
+        steps = _quat_from_rotvec(0.5 * (imu.gyro[1:] + imu.gyro[:-1]) * np.diff(imu.t)[:, None])
+        for k in range(len(steps)):
+            q[k + 1] = mul(q[k], steps[k])[0]
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        quat = q[np.clip(np.searchsorted(imu.t, f.t), 0, len(imu.t) - 1)]
+    rot = np.stack([matrix_from_quat(x) for x in quat])
     # The gyro's mean rate over each flow interval, in the sensor's axes.
     angle = np.vstack(
         [
@@ -93,7 +121,6 @@ def naive(log: Log, cfg: Config) -> Trajectory:
     h = f.height * rot[:, 2, 2]
     pos[:, 2] = p0[2] + h - h[0]
     n = len(f.t)
-    quat = q[k]
     return Trajectory(
         f.t, pos, quat, rpy_from_quat(quat), np.linalg.norm(v_w, axis=1), np.zeros((n, 21))
     )
@@ -122,6 +149,66 @@ def _scores(traj: Trajectory, log: Log, cfg: Config, covariance: bool) -> dict[s
         row["nees_mean"] = e["nees"].get("mean", math.nan)
         row["nees_median"] = e["nees"].get("median", math.nan)
     return row
+
+
+def _quad_scores(traj: Trajectory, log: Log, cfg: Config) -> dict[str, Any]:
+    """Final error (m), ATE (m), heading error (rms and final, deg) and, with a covariance,
+    heading inside 3 sigma and the mean NEES with its bounds."""
+    assert log.reference is not None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m = evaluate(traj, log.reference, cfg).metrics
+    e = m["errors"]
+    nees = e["nees"]
+    return {
+        "final_m": math.hypot(e["east"]["final_m"], e["north"]["final_m"]),
+        "ate_m": m["ate"]["translation"]["rmse_m"],
+        "heading_rms_deg": e["heading"]["rms_deg"],
+        "heading_final_deg": e["heading"]["final_deg"],
+        "heading_inside3": e["heading"]["fraction_inside_3sigma"],
+        "nees_mean": nees.get("mean", math.nan),
+        "nees_bounds": nees.get("mean_bounds", [math.nan, math.nan]),
+    }
+
+
+def _quad(task: tuple[str, list[str]]) -> dict[str, Any]:
+    path, sets = task
+    log = read_log(path)
+    out: dict[str, Any] = {}
+    cfg = None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for name, extra in QUAD_VARIANTS.items():
+            try:
+                res = run(log, sets=[*QUAD_SITE, *sets, *extra])
+            except Exception as e:  # a variant this version does not offer: shown as such
+                print(f"{Path(path).name} {name}: {e}", file=sys.stderr)
+                continue
+            cfg = res.config
+            out[name] = _quad_scores(res.trajectory, log, cfg)
+    cfg = cfg or for_log(log)
+    out["naive gyro"] = _quad_scores(naive(log, cfg), log, cfg)
+    out["naive autopilot"] = _quad_scores(naive(log, cfg, autopilot=True), log, cfg)
+    return out
+
+
+def _print_quads(rows: dict[str, Any], flights: list[str]) -> None:
+    print(
+        f"\n{'flight':10s} {'':16s} {'final m':>7s} {'ATE m':>6s} {'hdg rms':>7s} "
+        f"{'hdg end':>7s} {'in 3s %':>7s} {'NEES':>7s} {'bounds':>12s}"
+    )
+    for path in flights:
+        if path not in rows:
+            continue
+        for i, (kind, r) in enumerate(rows[path].items()):
+            inside = r["heading_inside3"]
+            lo, hi = r["nees_bounds"]
+            bounds = f"{lo:.2f}-{hi:.2f}" if math.isfinite(lo) else "-"
+            print(
+                f"{Path(path).name if i == 0 else '':10s} {kind:16s} {r['final_m']:7.1f} "
+                f"{r['ate_m']:6.1f} {r['heading_rms_deg']:7.1f} {r['heading_final_deg']:+7.1f} "
+                f"{_fmt(100 * inside if inside is not None else math.nan, '7.0f'):>7s} "
+                f"{_fmt(r['nees_mean'], '7.2f'):>7s} {bounds:>12s}"
+            )
 
 
 def _windows(path: str) -> RefWindows:
@@ -169,6 +256,9 @@ def main() -> int:
     ap.add_argument(
         "--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="for every run"
     )
+    ap.add_argument(
+        "--only", choices=("crazyflie", "quads"), default=None, help="one set of flights"
+    )
     args = ap.parse_args()
     root = os.environ.get("FLOWODOM_REAL_DATA")
     if not root or not (Path(root) / CRAZYFLIE).is_dir():
@@ -179,7 +269,17 @@ def main() -> int:
     flights = sorted(
         str(p) for p in (Path(root) / CRAZYFLIE).iterdir() if not p.name.startswith(".")
     )
+    quad_dir = Path(root) / QUADS
+    quads = sorted(str(p) for p in quad_dir.glob("quad*")) if quad_dir.is_dir() else []
+    if args.only == "quads":
+        flights = []
+    if args.only == "crazyflie":
+        quads = []
     with connect(workers=args.workers) as client:
+        quad_rows = _collect(client, [(q, args.set) for q in quads], _quad, "quadrotor flights")
+        if not flights:
+            _print_quads(quad_rows, quads)
+            return 0
         windows = _collect(client, flights, _windows, "reference windows")
         bandwidth = for_log(read_log(flights[0]))["online"]["bandwidth_m"]
         tasks = []
@@ -232,6 +332,7 @@ def main() -> int:
         f"flowodom ATE below the naive integration's on {better} of {len(done)} flights "
         f"({100 * better / max(len(done), 1):.0f} %; target 80 %)"
     )
+    _print_quads(quad_rows, quads)
     dataflash_copy_rows(Path(root))
     return 0
 

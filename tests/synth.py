@@ -55,6 +55,8 @@ def planar_log(
     meta = {
         # The synthetic flow is exactly scaled: no calibration, and no scale uncertainty.
         "speed": {"scale": "none"},
+        # Nor has its gyro a bias: the paper's eq. 7 is the white gyro noise alone.
+        "noise": {"gyro_offset_sigma": 0.0},
         "flow": {"mount_rpy_deg": [0.0, 0.0, mount_yaw_deg]},
         "initial": {"attitude": "config", "rpy_deg": [0.0, float(np.degrees(pitch)), 0.0]},
     }
@@ -68,7 +70,8 @@ def planar_log(
 
 def feed(odo: Odometer, log: Log, reference: bool = False) -> None:
     """Every sample of `log` into a streaming Odometer in time order, ties in the batch order
-    (IMU, flow, wheels, stationary, and with `reference` the reference's positions)."""
+    (IMU, flow, wheels, stationary, with `reference` the reference's positions, the
+    magnetometer, the orientation)."""
     events = [(t, 0, i) for i, t in enumerate(log.imu.t)]
     events += [(t, 1, i) for i, t in enumerate(log.flow.t)]
     if log.wheels is not None:
@@ -77,6 +80,10 @@ def feed(odo: Odometer, log: Log, reference: bool = False) -> None:
         events += [(t, 3, i) for i, t in enumerate(log.stationary.t)]
     if reference and log.reference is not None:
         events += [(t, 4, i) for i, t in enumerate(log.reference.t)]
+    if log.mag is not None:
+        events += [(t, 5, i) for i, t in enumerate(log.mag.t)]
+    if log.orientation is not None:
+        events += [(t, 6, i) for i, t in enumerate(log.orientation.t)]
     for t, kind, i in sorted(events):
         if kind == 0:
             odo.add_imu(t, log.imu.gyro[i], log.imu.accel[i])
@@ -88,6 +95,12 @@ def feed(odo: Odometer, log: Log, reference: bool = False) -> None:
         elif kind == 3:
             assert log.stationary is not None
             odo.add_stationary(t, bool(log.stationary.stationary[i]))
-        else:
+        elif kind == 4:
             assert log.reference is not None
             odo.add_reference(t, log.reference.position[i])
+        elif kind == 5:
+            assert log.mag is not None
+            odo.add_mag(t, log.mag.b[i])
+        else:
+            assert log.orientation is not None
+            odo.add_orientation(t, log.orientation.quat[i], log.orientation.sigma[i])

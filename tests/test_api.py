@@ -17,7 +17,7 @@ from flowodom import FlowodomWarning, Odometer, build_config, read_log, read_tra
 from flowodom.cli import main
 from flowodom.errors import InputError
 from flowodom.io import write_log_dir
-from flowodom.stream import Pose
+from flowodom.pose import Pose
 from synth import feed, planar_log
 
 SETS = ["motion.model=holonomic", "initial.sigma_yaw_deg=2.0"]

@@ -390,7 +390,9 @@ def _turn_and_stop_log(
     wheels = WheelStream(
         wheels_t, np.column_stack([-side, side, -side, side]), ("fl", "fr", "rl", "rr")
     )
-    log = Log(ImuStream(t, gyro, accel), flow, wheels, meta={"initial": {"attitude": "config"}})
+    # The gyro is white noise about zero: its offset is known (0), the paper's eq. 7 alone.
+    meta = {"initial": {"attitude": "config"}, "noise": {"gyro_offset_sigma": 0.0}}
+    log = Log(ImuStream(t, gyro, accel), flow, wheels, meta=meta)
     return log.validate(), tf
 
 

@@ -30,6 +30,7 @@ PLAIN = [
     "attitude.clamp_rate_when_stationary=false",
     "stationary.source=log",
     "initial.attitude=config",
+    "noise.gyro_offset_sigma=0",  # the synthetic gyro is exact: no offset to guess
 ]
 
 

@@ -31,7 +31,16 @@ from ground_bag import (
     write_ground_bag,
 )
 
-MOUNTED = ["imu.mount_rpy_deg=[90, 0, -90]"]
+# The start and the gyro's heading are what these tests are about: the IMU's own orientation
+# only starts the run here (its use as a measurement all along: test_aiding).
+MOUNTED = [
+    "imu.mount_rpy_deg=[90, 0, -90]",  # first: the static transform's stand-in
+    "attitude.heading_source=gyro",
+    "attitude.roll_pitch_source=gravity",
+    # The bag's gyro has no bias, and its wheel twist's noise (0.02 m/s) keeps the stop from
+    # counting as still (stationary.flow_threshold 0.01): its offset is known, not guessed.
+    "noise.gyro_offset_sigma=0",
+]
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +99,7 @@ def test_a_static_transform_in_the_config_equals_the_mount_key(bag: Path) -> Non
     assert np.max((body.inv() * imu * MOUNT.inv()).magnitude()) < 1e-9
     sets = ["initial.attitude=imu"]
     by_key = _run(read_log(bag), [*MOUNTED, *sets]).trajectory
-    by_tf = _run(read_log(bag, ReadOptions(static=(STATIC,))), sets).trajectory
+    by_tf = _run(read_log(bag, ReadOptions(static=(STATIC,))), [*MOUNTED[1:], *sets]).trajectory
     np.testing.assert_allclose(by_tf.position, by_key.position, atol=1e-6)
     np.testing.assert_allclose(by_tf.cov, by_key.cov, atol=1e-9)
 

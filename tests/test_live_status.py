@@ -10,7 +10,7 @@ import pytest
 
 from flowodom.live import status as st
 from flowodom.live.reorder import KIND_NAMES
-from flowodom.stream import Pose
+from flowodom.pose import Pose
 
 IMU, FLOW, STATIONARY = (KIND_NAMES.index(k) for k in ("imu", "flow", "stationary"))
 

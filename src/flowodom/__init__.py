@@ -15,7 +15,8 @@ if TYPE_CHECKING:
     from .errors import FlowodomWarning
     from .io import read_log, read_trajectory, write_trajectory
     from .log import FlowStream, ImuStream, Log, ReferenceStream, StationaryStream, WheelStream
-    from .stream import Odometer, Pose
+    from .pose import Pose
+    from .stream import Odometer
     from .trajectory import Trajectory
 
 __version__ = "0.1.0"
@@ -37,7 +38,7 @@ _LAZY = {
     "StationaryStream": "log",
     "WheelStream": "log",
     "Odometer": "stream",
-    "Pose": "stream",
+    "Pose": "pose",
     "RunResult": "batch",
     "run": "batch",
     "Trajectory": "trajectory",

@@ -212,6 +212,7 @@ def imu_update(
             if t - st[S.STAT_T0] >= prm[P.BIAS_MIN_S]:
                 for i in range(3):
                     st[S.BIAS + i] = st[S.BIAS_SUM + i] / st[S.BIAS_N]
+                st[S.BIAS_LEARNED] = 1.0
         elif st[S.BIAS_N] > 0.0:
             st[S.BIAS_SUM] = st[S.BIAS_SUM + 1] = st[S.BIAS_SUM + 2] = st[S.BIAS_N] = 0.0
         cx -= st[S.BIAS]

@@ -26,7 +26,16 @@ from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, for_log
 from .errors import ConfigError, FlowodomWarning, InputError
 from .log import Log
-from .merge import PASS_SAMPLES, Chunk, log_origins, log_streams, merge_streams, whole_chunks
+from .merge import (
+    PASS_SAMPLES,
+    Chunk,
+    aid_tables,
+    kernel_array,
+    log_origins,
+    log_streams,
+    merge_streams,
+    whole_chunks,
+)
 from .odometry import rows_to_trajectory, state_warnings
 from .quat import slerp_at
 from .start import (
@@ -38,6 +47,7 @@ from .start import (
     make_params,
     needs_reference,
     nominal_imu_rate,
+    resolve_sources,
     start_inputs,
     start_warnings,
     start_window,
@@ -63,6 +73,8 @@ class RunResult:
     warnings: tuple[str, ...]
     config: Config
     calibration: Calibration | None = None
+    # What the run chose for itself and why (the heading's source), for the user to read.
+    notes: tuple[str, ...] = ()
 
 
 def run(
@@ -147,6 +159,14 @@ def _run(
     log: Log, cfg: Config, calibration: Calibration | None, progress: bool | None
 ) -> RunResult:
     whole, log = log, log.after(cfg["initial"]["time_s"])
+    cfg, note = resolve_sources(cfg, log)
+    notes = (note,) if note else ()
+    return replace(_run_resolved(whole, log, cfg, calibration, progress), notes=notes)
+
+
+def _run_resolved(
+    whole: Log, log: Log, cfg: Config, calibration: Calibration | None, progress: bool | None
+) -> RunResult:
     calibration = _calibration(log, cfg, calibration)
     prior = learned_before(cfg, whole, calibration)
     if cfg["speed"]["scale"] != "batch":
@@ -275,6 +295,7 @@ class ChunkedRun:
     windows: online.Windows
     warnings: tuple[str, ...]
     config: Config
+    notes: tuple[str, ...] = ()
 
 
 def run_chunks(
@@ -303,6 +324,7 @@ def run_chunks(
         raise ConfigError("initial.time_s needs the whole log: run() it")
     offset = (0.0, cfg["flow"]["time_offset_s"])  # per stream: imu, flow
     head = head.flow_shifted(offset[1])
+    cfg, note = resolve_sources(cfg, head)
     start, st, prm = _setup(head, cfg, _calibration(head, cfg, calibration))
     spans = [[math.inf, -math.inf], [math.inf, -math.inf]]
     made = [0, math.nan, math.nan]
@@ -322,11 +344,15 @@ def run_chunks(
         emit(rows)
 
     ref = head.reference if feeds_reference(cfg) else None
-    # The reference is read whole into the head: one chunk.
+    # The reference, the magnetometer and the orientation are read whole into the head: one
+    # chunk each.
     reference = [(ref.t, (np.ascontiguousarray(ref.position),), 0)] if ref is not None else []
-    streams = [spanned(0), spanned(1), *chunks[2:4], reference]
+    m_t, m_d, o_t, o_d = aid_tables(head)
+    aids = [[(t, (kernel_array(d),), 0)] if len(t) else [] for t, d in ((m_t, m_d), (o_t, o_d))]
+    streams = [spanned(0), spanned(1), *chunks[2:4], reference, *aids]
     origins = log_origins(head)
     windows = merge_streams(streams, origins, st, prm, cfg["online"]["window_s"], counted)
     _check_spans(head, (spans[0][0], spans[0][1]), (spans[1][0], spans[1][1]))
     warned = _run_warnings(cfg, start, st, prm)
-    return ChunkedRun(int(made[0]), made[1], made[2], windows, warned, cfg)
+    notes = (note,) if note else ()
+    return ChunkedRun(int(made[0]), made[1], made[2], windows, warned, cfg, notes)

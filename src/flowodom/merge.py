@@ -45,15 +45,17 @@ def merge_streams(
     emit: Callable[[Array], None],
     bar: Any = None,
 ) -> online.Windows:
-    """Run the five streams' chunks (imu, flow, wheels, stationary, reference; an empty iterable
-    for a missing stream) through `step` from state `st`: each pass's output rows (a fresh array
-    `emit` may keep) to `emit`, the calibration windows' verdicts returned. `origins` name the
-    streams for an error (a split refused); `bar` (tqdm) counts the samples."""
+    """Run the seven streams' chunks (imu, flow, wheels, stationary, reference, mag,
+    orientation: `state.EV_NAMES`; an empty iterable for a missing stream) through `step`
+    from state `st`: each pass's output rows (a fresh array `emit` may keep) to `emit`, the
+    calibration windows' verdicts returned. `origins` name the streams for an error (a split
+    refused); `bar` (tqdm) counts the samples."""
     its: list[Iterator[Chunk]] = [iter(c) for c in chunks]
     cur = [next(it, None) for it in its]
     # One chunk ahead: a stream's current chunk limits the horizon only if more follow.
     ahead = [next(it, None) if c is not None else None for it, c in zip(its, cur, strict=True)]
-    cursor = np.zeros(7, dtype=np.int64)
+    ns = S.N_STREAMS
+    cursor = np.zeros(ns + 2, dtype=np.int64)  # each stream's next sample, then out, win
     rows = payload_rows()
     verdicts: list[Array] = []
     while True:
@@ -65,14 +67,14 @@ def merge_streams(
             c[0][-1] for c, a in zip(cur, ahead, strict=True) if c is not None and a is not None
         ]
         horizon = min(limits, default=math.inf)
-        left = [(t[i], t[-1]) for t, i in zip(times, cursor[:5], strict=False) if i < len(t)]
+        left = [(t[i], t[-1]) for t, i in zip(times, cursor[:ns], strict=False) if i < len(t)]
         span = max(b for _, b in left) - min(a for a, _ in left) if left else 0.0
         out = np.empty((len(times[1]) - int(cursor[1]), S.OUT_WIDTH))
         # A window closes at most once per window_s and once per sample: a stream's time
         # jump (a wheel sample 1e9 s on) must not size the buffer.
-        samples = sum(len(t) - int(i) for t, i in zip(times, cursor[:5], strict=False))
+        samples = sum(len(t) - int(i) for t, i in zip(times, cursor[:ns], strict=False))
         win = np.empty((min(int(span / window_s), samples) + 2, S.REC_SIZE))
-        cursor[5], cursor[6] = int(st[S.NOUT]), int(st[S.ONLINE_NWIN])
+        cursor[ns], cursor[ns + 1] = int(st[S.NOUT]), int(st[S.ONLINE_NWIN])
         while st[S.GAP_STOP] == 0.0 and (
             n := run_streams(
                 times,  # type: ignore[arg-type]
@@ -94,12 +96,12 @@ def merge_streams(
             kind = S.EV_NAMES.index(split[0])
             first = cur[kind][2] if cur[kind] is not None else 0  # type: ignore[index]
             raise origins[kind].error(split[2], first + int(cursor[kind]), "t")
-        if made := int(st[S.NOUT]) - int(cursor[5]):
+        if made := int(st[S.NOUT]) - int(cursor[ns]):
             emit(out[:made])
-        if closed := int(st[S.ONLINE_NWIN]) - int(cursor[6]):
+        if closed := int(st[S.ONLINE_NWIN]) - int(cursor[ns + 1]):
             verdicts.append(win[: min(closed, len(win))])
         refilled = False
-        for k in range(5):
+        for k in range(ns):
             c = cur[k]
             if c is not None and ahead[k] is not None and cursor[k] == len(c[0]):
                 cur[k], ahead[k] = ahead[k], next(its[k], None)
@@ -119,7 +121,9 @@ def kernel_array(x: Array) -> Array:
 
 def log_streams(log: Log, reference: bool = False) -> tuple[Streams, Payloads]:
     """A Log's streams as the (times, payloads) tuples `run_streams` merges (kind order); the
-    reference's positions only with `reference` (the online calibration learns against it)."""
+    reference's positions only with `reference` (the online calibration learns against it).
+    The orientation's payload has its 1-sigmas with 0 for NaN (not reported), as a sample fed
+    to `Odometer.add_orientation` has."""
     f = log.flow
     empty_t, empty_d = np.empty(0), np.empty((0, 1))
     w_t, w_d = (log.wheels.t, log.wheels.speed) if log.wheels is not None else (empty_t, empty_d)
@@ -132,14 +136,27 @@ def log_streams(log: Log, reference: bool = False) -> tuple[Streams, Payloads]:
     r = log.reference if reference else None
     r_t, r_d = (r.t, r.position) if r is not None else (empty_t, empty_d)
     flow = np.column_stack([f.v, f.height, f.quality])
-    times = (c(log.imu.t), c(f.t), c(w_t), c(s_t), c(r_t))
-    return times, (c(log.imu.gyro), c(log.imu.accel), c(flow), c(w_d), c(s_d), c(r_d))
+    m_t, m_d, o_t, o_d = aid_tables(log)
+    times = (c(log.imu.t), c(f.t), c(w_t), c(s_t), c(r_t), c(m_t), c(o_t))
+    data = (c(log.imu.gyro), c(log.imu.accel), c(flow), c(w_d), c(s_d), c(r_d), c(m_d), c(o_d))
+    return times, data
+
+
+def aid_tables(log: Log) -> tuple[Array, Array, Array, Array]:
+    """The magnetometer's and the orientation's times and payloads (empty when absent)."""
+    empty_t, empty_d = np.empty(0), np.empty((0, 1))
+    m, o = log.mag, log.orientation
+    m_t, m_d = (m.t, m.b) if m is not None else (empty_t, empty_d)
+    if o is None:
+        return m_t, m_d, empty_t, empty_d
+    return m_t, m_d, o.t, np.column_stack([o.quat, np.nan_to_num(o.sigma, nan=0.0)])
 
 
 def by_stream(times: Streams, data: Payloads) -> list[tuple[Array, tuple[Array, ...]]]:
     """`log_streams`' tuples regrouped per stream: (times, payload tables), in kind order."""
-    gyro, accel, flow, wheels, flag, ref = data
-    return list(zip(times, ((gyro, accel), (flow,), (wheels,), (flag,), (ref,)), strict=True))
+    gyro, accel, flow, wheels, flag, ref, mag, ori = data
+    tables = ((gyro, accel), (flow,), (wheels,), (flag,), (ref,), (mag,), (ori,))
+    return list(zip(times, tables, strict=True))
 
 
 def whole_chunks(times: Streams, data: Payloads) -> list[list[Chunk]]:
@@ -149,5 +166,5 @@ def whole_chunks(times: Streams, data: Payloads) -> list[list[Chunk]]:
 
 def log_origins(log: Log) -> list[Origin]:
     """What `merge_streams` names a log's streams by (a missing one by the IMU's)."""
-    optional = (log.wheels, log.stationary, log.reference)
+    optional = (log.wheels, log.stationary, log.reference, log.mag, log.orientation)
     return [log.imu.origin, log.flow.origin, *(s.origin if s else log.imu.origin for s in optional)]

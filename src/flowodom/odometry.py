@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from . import attitude, gaps, gyro_units, saturation, speed, stationary, tilt
+from . import aiding, attitude, gaps, gyro_units, saturation, speed, stationary, tilt
 from . import parameters as P
 from . import state as S
 from ._kernel import kernel
@@ -25,10 +25,10 @@ from .rotations import euler_jacobian, fast_atan2, rotation_matrix
 from .trajectory import Trajectory
 
 Array = NDArray[np.float64]
-Streams = tuple[Array, Array, Array, Array, Array]
+Streams = tuple[Array, Array, Array, Array, Array, Array, Array]
 # Payload tables: gyro and accelerometer apart (no copy into one table), flow, wheels, flag,
-# reference position.
-Payloads = tuple[Array, Array, Array, Array, Array, Array]
+# reference position, magnetometer, orientation.
+Payloads = tuple[Array, Array, Array, Array, Array, Array, Array, Array]
 
 
 @kernel(inline=True)
@@ -98,6 +98,9 @@ def grow_covariance(st: Array, prm: Array, t: float) -> None:
     IMU gap adds what the silent sensor did not measure (`gaps`)."""
     held_still = st[S.STAT_HELD] > 0.0 and prm[P.CLAMP_RATE] > 0.0
     dt = t - st[S.T_COV]
+    gyro_var = prm[P.GYRO_VAR]
+    if st[S.BIAS_LEARNED] == 0.0:
+        gyro_var += prm[P.GYRO_UNLEARNED_VAR]
     propagate(
         st,
         S.COV,
@@ -106,7 +109,7 @@ def grow_covariance(st: Array, prm: Array, t: float) -> None:
         prm[P.HOLONOMIC] > 0.0,
         dt,
         prm[P.SPEED_VAR],
-        0.0 if held_still else prm[P.GYRO_VAR],
+        0.0 if held_still else gyro_var,
     )
     phi, q_ss = scale.scale_error(st, prm, dt)
     propagate_scale(st, S.COV, S.SCALE_COV, S.VEL, dt, phi, q_ss)
@@ -206,12 +209,20 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
     """Process one sample; returns 1 when it wrote output row out[k] (flow samples), else 0.
 
     d holds the payload: imu gx gy gz ax ay az; flow vx vy height quality; wheels the speeds
-    (NaN-padded); stationary the flag; reference x y z (ENU m, only the online calibration's).
+    (NaN-padded); stationary the flag; reference x y z (ENU m, only the online calibration's);
+    mag mx my mz (uT); orientation qw qx qy qz and its 1-sigmas (`state.EV_NAMES`).
     """
     if kind == S.EV_REFERENCE:
         # Not a sensor of the dead reckoning: no gap, and it does not start its clock.
         online.advance(st, prm, t)
         online.on_reference(st, prm, t, d)
+        return 0
+    # The attitude aids measure the attitude the IMU carries: no gap of their own.
+    if kind == S.EV_MAG:
+        aiding.on_mag(st, prm, t, d)
+        return 0
+    if kind == S.EV_ORIENTATION:
+        aiding.on_orientation(st, prm, t, d)
         return 0
     if gaps.refuse(kind, t, d, st, prm):
         return 0
@@ -260,22 +271,24 @@ def run_streams(
     win: Array,
     rows: Array,
 ) -> int:
-    """Batch: `step` over up to `limit` samples of the five time-sorted streams (imu, flow,
-    wheels, stationary, reference) up to time `t_stop` (s, inclusive), merged in time order
-    with ties in that order. `cursor` holds each stream's next index (advanced in place),
-    then the number of the output row out[0] and of the window win[0] (a log run in chunks:
-    `batch`); returns the number of samples consumed. Calibration window verdicts go to the
-    rows of `win` (S.REC_SIZE wide). `rows` is (5, S.EVENT_WIDTH) scratch, NaN-filled by
-    `payload_rows`."""
+    """Batch: `step` over up to `limit` samples of the seven time-sorted streams (imu, flow,
+    wheels, stationary, reference, mag, orientation) up to time `t_stop` (s, inclusive),
+    merged in time order with ties in that order. `cursor` holds each stream's next index
+    (advanced in place), then the number of the output row out[0] and of the window win[0]
+    (a log run in chunks: `batch`); returns the number of samples consumed. Calibration
+    window verdicts go to the rows of `win` (S.REC_SIZE wide). `rows` is
+    (7, S.EVENT_WIDTH) scratch, NaN-filled by `payload_rows`."""
     # One payload row per stream: a stream always fills the same columns, so the rest stay
     # NaN without resetting; no per-sample views of the payload tables.
-    r0, r1, r2, r3, r4 = rows[0], rows[1], rows[2], rows[3], rows[4]
-    gyro, accel, flow, wheels, flag, ref = data
+    r0, r1, r2, r3, r4, r5, r6 = rows[0], rows[1], rows[2], rows[3], rows[4], rows[5], rows[6]
+    gyro, accel, flow, wheels, flag, ref, mag, ori = data
     n0, n1, n2, n3 = len(times[0]), len(times[1]), len(times[2]), len(times[3])
-    n4 = len(times[4])
+    n4, n5, n6 = len(times[4]), len(times[5]), len(times[6])
+    nout, nwin0 = S.N_STREAMS, S.N_STREAMS + 1  # cursor's output-row and window entries
     done = 0
     while done < limit:
-        i0, i1, i2, i3, i4 = cursor[0], cursor[1], cursor[2], cursor[3], cursor[4]
+        i0, i1, i2, i3 = cursor[0], cursor[1], cursor[2], cursor[3]
+        i4, i5, i6 = cursor[4], cursor[5], cursor[6]
         kind = -1
         t = np.inf
         if i0 < n0:
@@ -293,12 +306,32 @@ def run_streams(
         if i4 < n4 and times[4][i4] < t:
             t = times[4][i4]
             kind = 4
+        if i5 < n5 and times[5][i5] < t:
+            t = times[5][i5]
+            kind = 5
+        if i6 < n6 and times[6][i6] < t:
+            t = times[6][i6]
+            kind = 6
         if kind < 0 or t > t_stop:
             break
         i = cursor[kind]
         # A separate row array per stream, chosen by branch: indexing a 2-D table by kind
         # would make a view per sample, which costs more than the step's arithmetic.
-        row = r0 if kind == 0 else r1 if kind == 1 else r2 if kind == 2 else r3 if kind == 3 else r4
+        row = (
+            r0
+            if kind == 0
+            else r1
+            if kind == 1
+            else r2
+            if kind == 2
+            else r3
+            if kind == 3
+            else r4
+            if kind == 4
+            else r5
+            if kind == 5
+            else r6
+        )
         # The IMU row's constant width lets the compiler copy it in six moves; a loop of
         # unknown length becomes gather/scatter vector code that costs more than the copy.
         if kind == S.EV_IMU:
@@ -314,14 +347,18 @@ def run_streams(
                 else flag
                 if kind == S.EV_STATIONARY
                 else ref
+                if kind == S.EV_REFERENCE
+                else mag
+                if kind == S.EV_MAG
+                else ori
             )
             for c in range(d.shape[1]):
                 row[c] = d[i, c]
-        nwin = int(st[S.ONLINE_NWIN]) - cursor[6]
-        step(kind, t, row, st, prm, out, int(st[S.NOUT]) - cursor[5])
+        nwin = int(st[S.ONLINE_NWIN]) - cursor[nwin0]
+        step(kind, t, row, st, prm, out, int(st[S.NOUT]) - cursor[nout])
         if st[S.GAP_STOP] > 0.0:
             break  # a split refused: cursor[kind] is the sample that ends it
-        if st[S.ONLINE_NWIN] - cursor[6] > nwin and nwin < len(win):
+        if st[S.ONLINE_NWIN] - cursor[nwin0] > nwin and nwin < len(win):
             for c in range(S.REC_SIZE):
                 win[nwin, c] = st[S.ONLINE_LAST + c]
         cursor[kind] = i + 1
@@ -339,12 +376,13 @@ def state_warnings(st: Array, prm: Array) -> tuple[str, ...]:
         + gyro_units.warnings(st)
         + scale.warnings(st, int(st[S.NOUT]))
         + online.warnings(st, prm)
+        + aiding.warnings(st, prm)
     )
 
 
 def payload_rows() -> Array:
     """The scratch payload rows `run_streams` takes (the kernel allocates nothing)."""
-    return np.full((5, S.EVENT_WIDTH), np.nan)
+    return np.full((S.N_STREAMS, S.EVENT_WIDTH), np.nan)
 
 
 def preload() -> None:
@@ -354,9 +392,9 @@ def preload() -> None:
     d = np.empty((0, 1))
     st = np.zeros(S.SIZE)
     run_streams(
-        (t, t, t, t, t),
-        (d, d, d, d, d, d),
-        np.zeros(7, dtype=np.int64),
+        (t, t, t, t, t, t, t),
+        (d, d, d, d, d, d, d, d),
+        np.zeros(S.N_STREAMS + 2, dtype=np.int64),
         0,
         np.inf,
         st,

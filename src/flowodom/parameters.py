@@ -22,6 +22,8 @@ MIN_QUALITY = _p.field("MIN_QUALITY")
 FLOW_INTERVAL = _p.field("FLOW_INTERVAL")
 SPEED_VAR = _p.field("SPEED_VAR")  # speed noise density squared (m^2/s^2 per Hz)
 GYRO_VAR = _p.field("GYRO_VAR")  # gyro noise density squared (rad^2/s^2 per Hz)
+# ... added while no stop has averaged the gyro's bias (attitude.BIAS_LEARNED)
+GYRO_UNLEARNED_VAR = _p.field("GYRO_UNLEARNED_VAR")
 # [flow] kind = angular (speed.py).
 ANGULAR = _p.field("ANGULAR")  # 1: the flow payload is image-motion rate (rad/s), made metric
 ANG_SCALE = _p.field("ANG_SCALE")  # multiplies the logged rate (calibration)
@@ -99,4 +101,21 @@ CLIP_RUN = _p.field("CLIP_RUN")  # equal readings in a row that make a clipped s
 CLIP_GYRO_RANGE = _p.field("CLIP_GYRO_RANGE")  # gyro full scale (rad/s), inf: unknown
 CLIP_ACCEL_RANGE = _p.field("CLIP_ACCEL_RANGE")  # accelerometer full scale (m/s^2), inf: unknown
 CLIP_EXCESS = _p.field("CLIP_EXCESS")  # 1-sigma of the rate beyond a clipped one, per its size
+# Attitude aids (aiding.fill_params): the magnetometer's heading and the orientation stream.
+AID_MAG = _p.field("AID_MAG")  # 1: the magnetometer holds the heading
+AID_ORI_YAW = _p.field("AID_ORI_YAW")  # 1: the orientation stream holds the heading
+AID_ORI_TILT = _p.field("AID_ORI_TILT")  # 1: ... and roll and pitch
+AID_GATE2 = _p.field("AID_GATE2")  # innovation gate, squared sigmas
+AID_BIAS_TAU = _p.field("AID_BIAS_TAU")  # the bias loop's time constant (s); 0: off
+MAG_OFFSET = _p.field("MAG_OFFSET", 3)  # hard iron (uT, body)
+MAG_SOFT = _p.field("MAG_SOFT", 9)  # soft iron, row-major: b = A (m - offset)
+MAG_VAR = _p.field("MAG_VAR")  # one heading's variance (rad^2)
+MAG_INTERVAL = _p.field("MAG_INTERVAL")  # at most one heading per this (s)
+MAG_DECL = _p.field("MAG_DECL")  # declination (rad, east positive)
+MAG_FIELD = _p.field("MAG_FIELD", 2)  # the site's magnitude (uT) and inclination (rad); nan: learn
+MAG_TOL = _p.field("MAG_TOL", 2)  # rejected beyond: magnitude fraction, inclination (rad)
+ORI_VAR = _p.field("ORI_VAR")  # an orientation angle's variance where none is reported (rad^2)
+ORI_NED = _p.field("ORI_NED")  # 1: the orientation is body FRD to NED
+ORI_TURN = _p.field("ORI_TURN")  # turn about the world's up applied to it (rad): -declination
+ORI_MOUNT = _p.field("ORI_MOUNT", 4)  # IMU from body (qw qx qy qz): the stream is the IMU's
 SIZE = _p.size

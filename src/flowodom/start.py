@@ -16,13 +16,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import attitude, gaps, saturation, speed, stationary
+from . import aiding, attitude, gaps, saturation, speed, stationary, tilt
 from . import parameters as P
 from . import quat as quat_lib
 from . import state as S
 from .calibration import online, scale
 from .calibration.curves import Calibration
 from .checks import Origin
+from .config import Config
 from .errors import ConfigError, InputError
 from .log import Log
 from .merge import log_origins, log_streams, merge_streams, whole_chunks
@@ -42,7 +43,7 @@ def nominal_imu_rate(
     (a file's) and the time of its first sample `after` the window, a window too short to
     tell is that file's error, at that sample."""
     rate = float(cfg["attitude"]["imu_rate_hz"])
-    if rate > 0.0 or not cfg["attitude"]["gravity_tilt"]:
+    if rate > 0.0 or not tilt.gravity_on(cfg["attitude"]):
         return rate
     if len(imu_t) < 2:
         message = (
@@ -57,6 +58,9 @@ def nominal_imu_rate(
         gap = gap if later else ""
         raise origin.error(f"{message}{gap}; set attitude.imu_rate_hz", len(imu_t), "t")
     return 1.0 / float(np.median(np.diff(imu_t)))
+
+
+UNLEARNED_OFFSET = 2.0e-3  # rad/s: a MEMS gyro's turn-on bias (0.11 deg/s), issue 25 item 7
 
 
 def make_params(
@@ -79,8 +83,13 @@ def make_params(
     # A constant offset integrates to an angle of variance sigma^2 t^2; as a Gauss-Markov
     # error of correlation time tau it is white noise of density^2 2 tau sigma^2 over t >> tau
     # (the scale error's treatment, docs/calibration.md).
-    offset_var = 2.0 * noise["gyro_offset_correlation_s"] * noise["gyro_offset_sigma"] ** 2
+    offset = noise["gyro_offset_sigma"]
+    two_tau = 2.0 * noise["gyro_offset_correlation_s"]
+    # nan: an offset of UNLEARNED_OFFSET while no stop has averaged the bias (a run that
+    # never stands still must not claim the gyro's white noise alone).
+    offset_var = 0.0 if math.isnan(offset) else two_tau * offset**2
     prm[P.GYRO_VAR] = noise["gyro_density"] ** 2 + offset_var
+    prm[P.GYRO_UNLEARNED_VAR] = two_tau * UNLEARNED_OFFSET**2 if math.isnan(offset) else 0.0
     fl = cfg["flow"]
     prm[P.ANGULAR] = 1.0 if fl["kind"] == "angular" else 0.0
     prm[P.FLOW_INTERVAL] = 1.0 if fl["integration"] == "interval" else 0.0
@@ -96,6 +105,10 @@ def make_params(
     scale.fill_params(prm, cfg, calibration)
     online.fill_params(prm, cfg)
     attitude.fill_params(prm, cfg, imu_rate_hz)
+    a = cfg["attitude"]
+    mag = calibration.mag if calibration is not None else None
+    iron = (mag.hard_iron_uT, mag.soft_iron) if mag is not None else None
+    aiding.fill_params(prm, cfg, a["heading_source"], a["roll_pitch_source"], iron)
     stationary.fill_params(prm, cfg)
     gaps.fill_params(prm, cfg)
     saturation.fill_params(prm, cfg)
@@ -104,11 +117,14 @@ def make_params(
 
 @dataclass(frozen=True)
 class InitialPose:
-    """Where dead reckoning starts: position (ENU m), attitude qw qx qy qz, covariance 6x6."""
+    """Where dead reckoning starts: position (ENU m), attitude qw qx qy qz, covariance 6x6;
+    `heading_guessed` when nothing was behind its heading (`initial.rpy_deg`'s, by default):
+    a magnetometer's first heading then replaces it (`aiding`)."""
 
     position: Array
     quat: Array
     cov: Array
+    heading_guessed: bool = False
 
 
 @dataclass(frozen=True)
@@ -139,6 +155,8 @@ def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
     syaw = math.radians(ini["sigma_yaw_deg"])
     ref = cfg["reference"]
     from_ref_att = mode == "reference" or (mode == "auto" and start.quat is not None)
+    if mode == "auto" and not from_ref_att and start.imu_quat is not None:
+        mode = "imu"  # the log's own orientation before the accelerometer and rpy_deg
     if from_ref_att:
         if start.quat is None:
             raise InputError("[initial] attitude", "'reference' needs a reference with qw..qz")
@@ -190,7 +208,8 @@ def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
         sxy, sz = max(sxy, ref["sigma_xy_m"]), max(sz, ref["sigma_z_m"])
     cov = np.diag([sxy**2, sxy**2, sz**2, 0.0, 0.0, syaw**2])
     cov[3, 3] = cov[4, 4] = math.radians(ini["sigma_tilt_deg"]) ** 2
-    return InitialPose(position, quat, cov)
+    guessed = not from_ref_att and mode in ("auto", "accel")
+    return InitialPose(position, quat, cov, guessed)
 
 
 def track_heading(
@@ -239,12 +258,80 @@ def start_inputs(cfg: Settings, log: Log) -> StartInputs:
     if ref is not None and cfg["initial"]["attitude"] == "track":
         before = math.isfinite(cfg["initial"]["time_s"])
         metres = cfg["initial"]["track_m"]
-        track = track_heading(
-            ref.t, ref.position, t0, metres, cfg["reference"]["sigma_xy_m"], before
-        )
+        sigma_xy = cfg["reference"]["sigma_xy_m"]
+        # Before an outage only the reference's course is left (the log is cut at its start).
+        if before:
+            track = track_heading(ref.t, ref.position, t0, metres, sigma_xy, before)
+        else:
+            track = track_fit(cfg, log, metres)
     return StartInputs(
         log.imu.accel[window], log.imu.gyro[window], position, quat, imu_quat, imu_sigma, track
     )
+
+
+def track_fit(cfg: Settings, log: Log, metres: float) -> tuple[float, float] | None:
+    """The starting heading (rad, ENU yaw) that best aligns the dead-reckoned path over the
+    reference's first `metres` with the reference's own (a least-squares rotation of the
+    two paths' displacements, not the course of a straight line), and its 1-sigma (rad)
+    from the fit's residuals (at least the reference's noise, `sigma_xy_m`) over the path's
+    extent. The path is dead-reckoned from the accelerometer's tilt and initial.rpy_deg's
+    yaw with the gyro alone and scale 1 (a scale does not turn it). None when the reference
+    moves less."""
+    ref = log.reference
+    assert ref is not None
+    t0 = log.t_start
+    sel = ref.t >= t0
+    rt, rp = ref.t[sel], ref.position[sel, :2]
+    gone = np.linalg.norm(rp - rp[0], axis=1) if len(rp) else np.empty(0)
+    reach = np.flatnonzero(gone >= metres)
+    if len(rp) < 3 or not reach.size:
+        return None
+    t1 = float(rt[reach[0]])
+    a = cfg["attitude"]
+    pre = {
+        **cfg,
+        "initial": {
+            **cfg["initial"],
+            "attitude": "accel",
+            "position": "config",
+            "xyz_m": [0.0] * 3,
+        },
+        "speed": {**cfg["speed"], "scale": "none"},
+        "reference": {**cfg["reference"], "use_attitude": False},
+        "online": {**cfg["online"], "source": "wheels"},
+        "attitude": {**a, "heading_source": "gyro"},
+    }
+    early = log.before(t1 + 1e-9)
+    window = start_window(pre, early.imu.t)
+    st = initial_state(initial_pose(pre, start_inputs(pre, early)))
+    prm = make_params(pre, None, nominal_imu_rate(pre, early.imu.t[window]))
+    rows: list[Array] = []
+    chunks = whole_chunks(*log_streams(early, False))
+    merge_streams(chunks, log_origins(early), st, prm, cfg["online"]["window_s"], rows.append)
+    if not rows:
+        return None
+    out = np.concatenate(rows)
+    dt_, dp = out[:, S.OUT_T], out[:, S.OUT_POS : S.OUT_POS + 2]
+    keep = (rt >= dt_[0]) & (rt <= t1)
+    if keep.sum() < 3:
+        return None
+    target = rp[keep] - rp[keep][0]
+    dr = np.column_stack([np.interp(rt[keep], dt_, dp[:, i]) for i in range(2)])
+    dr -= dr[0]
+    cross = float(np.sum(dr[:, 0] * target[:, 1] - dr[:, 1] * target[:, 0]))
+    dot = float(np.sum(dr[:, 0] * target[:, 0] + dr[:, 1] * target[:, 1]))
+    theta = math.atan2(cross, dot)
+    c, s = math.cos(theta), math.sin(theta)
+    turned = dr @ np.array([[c, s], [-s, c]])
+    scale = float(np.sum(turned * target) / max(float(np.sum(turned * turned)), 1e-12))
+    resid = target - scale * turned
+    n = len(target)
+    noise = max(
+        float(np.sqrt(np.sum(resid**2) / max(2 * n - 3, 1))), cfg["reference"]["sigma_xy_m"]
+    )
+    extent = float(np.sqrt(np.sum(target**2)))
+    yaw0 = math.radians(cfg["initial"]["rpy_deg"][2])
+    return math.atan2(math.sin(yaw0 + theta), math.cos(yaw0 + theta)), noise / max(extent, 1e-9)
 
 
 MOUNT_WARN_DEG = 30.0  # no vehicle starts tilted this far: the IMU's axes are not the body's
@@ -253,19 +340,30 @@ MOUNT_WARN_DEG = 30.0  # no vehicle starts tilted this far: the IMU's axes are n
 def start_warnings(cfg: Settings, start: StartInputs) -> tuple[str, ...]:
     """What the start-up window says is wrong with the configuration: gravity far from the
     body's up means the IMU's mounting ([imu] mount_rpy_deg) is missing or wrong."""
+    out: tuple[str, ...] = ()
+    ini = cfg["initial"]
+    # A magnetometer's first heading replaces the guess (`aiding`): nothing to warn of.
+    by_mag = cfg["attitude"]["heading_source"] == "mag"
+    if ini["attitude"] == "auto" and start.quat is None and start.imu_quat is None and not by_mag:
+        out = (
+            "initial.attitude = auto: the log has no reference attitude and no orientation "
+            f"stream, so the heading starts at initial.rpy_deg's yaw ({ini['rpy_deg'][2]:g} "
+            f"deg, 1-sigma initial.sigma_yaw_deg = {ini['sigma_yaw_deg']:g}) with nothing "
+            "behind it",
+        )
     if start.accel is None or len(start.accel) == 0:
-        return ()
+        return out
     gyro = np.zeros_like(start.accel) if start.gyro is None else start.gyro
     g = attitude.body_accel(cfg, gyro, start.accel).mean(axis=0)
     norm = float(np.linalg.norm(g))
     if not norm > 0.0:
-        return ()
+        return out
     off = math.degrees(math.acos(float(np.clip(g[2] / norm, -1.0, 1.0))))
     if off <= MOUNT_WARN_DEG:
-        return ()
+        return out
     axis = "xyz"[int(np.argmax(np.abs(g)))]
     sign = "+" if g["xyz".index(axis)] > 0 else "-"
-    return (
+    return out + (
         f"at the start the accelerometer reads gravity {off:.0f} deg from the body's up "
         f"(along its {sign}{axis}): the IMU's axes are not the body's; set [imu] "
         "mount_rpy_deg (`flowodom check-axes --imu LOG` finds it) or the bag's static "
@@ -299,7 +397,33 @@ def initial_state(pose: InitialPose, learned: Array | None = None) -> Array:
     st[S.UNIT_T0] = np.nan
     st[S.T_BEGIN] = np.nan
     st[S.Z_VAR0] = pose.cov[2, 2]
+    st[S.MAG_T] = -np.inf
+    st[S.AID_T] = np.nan
+    st[S.MAG_ACQUIRE] = 1.0 if pose.heading_guessed else 0.0
+    st[S.MAG_REF : S.MAG_REF + 2] = np.nan
     return st
+
+
+def resolve_sources(cfg: Config, log: Log) -> tuple[Config, str]:
+    """The configuration with `[attitude] heading_source` and `roll_pitch_source` decided for
+    this log (`auto`: what its streams allow, `aiding.sources`), and the note saying what
+    `auto` chose ('' when nothing was left to it)."""
+    heading, roll_pitch, note = aiding.sources(
+        cfg, log.mag is not None, log.orientation is not None
+    )
+    if heading == "mag" and log.mag is None or heading == "orientation" and log.orientation is None:
+        raise InputError(
+            log.source, f"attitude.heading_source = {heading!r}: the log has no {heading} stream"
+        )
+    if roll_pitch == "orientation" and log.orientation is None:
+        raise InputError(
+            log.source,
+            "attitude.roll_pitch_source = 'orientation': the log has no orientation stream",
+        )
+    a = {"heading_source": heading, "roll_pitch_source": roll_pitch}
+    site = aiding.site_note(cfg, heading)
+    note = "; ".join(n for n in (note, site) if n)
+    return cfg.replace({"attitude": a}), note
 
 
 def needs_reference(log: Log, cfg: Settings) -> None:

@@ -35,8 +35,11 @@ class _Layout:
 
 # ---- event kinds and payloads ---------------------------------------------------------------
 # Event kinds, in the order they are processed when time stamps tie.
-EV_IMU, EV_FLOW, EV_WHEELS, EV_STATIONARY, EV_REFERENCE = range(5)
-EV_NAMES = ("imu", "flow", "wheels", "stationary", "reference")  # the streams, by kind
+EV_IMU, EV_FLOW, EV_WHEELS, EV_STATIONARY, EV_REFERENCE, EV_MAG, EV_ORIENTATION = range(7)
+# The streams, by kind (the magnetometer: mx my mz uT; the orientation: qw qx qy qz, then
+# its roll, pitch, yaw 1-sigma in rad, 0 where not reported).
+EV_NAMES = ("imu", "flow", "wheels", "stationary", "reference", "mag", "orientation")
+N_STREAMS = len(EV_NAMES)
 # A flow event's payload row (IMU: gyro xyz, accel xyz; wheels: the speeds; reference: its
 # position x y z, ENU m).
 _ev = _Layout()
@@ -152,6 +155,7 @@ QG = _s.field("QG", 4)  # gyro-only attitude (no tilt correction), qw qx qy qz
 BIAS = _s.field("BIAS", 3)  # gyro bias estimate (rad/s)
 BIAS_SUM = _s.field("BIAS_SUM", 3)  # sum of planet-free gyro samples in the current stop
 BIAS_N = _s.field("BIAS_N")
+BIAS_LEARNED = _s.field("BIAS_LEARNED")  # 1 once a stop of bias_min_s averaged the bias
 GC_SUM = _s.field("GC_SUM", 2)  # level-frame horizontal gyro sum while parked (gyrocompass)
 GC_N = _s.field("GC_N")
 TILT_Z = _s.field("TILT_Z", 16)  # low-pass states: 2 channels (roll, pitch) x 4 sections x 2
@@ -259,11 +263,24 @@ UNIT_T0 = _s.field("UNIT_T0")  # start of the open window (s), nan: none open
 UNIT_G0 = _s.field("UNIT_G0", 2)  # gravity's body x, y by the gyro-only attitude at its start
 UNIT_A0 = _s.field("UNIT_A0", 2)  # ... by the accelerometer
 UNIT_SUM = _s.field("UNIT_SUM", 9)  # windows; sums of dg x, y, dg^2 x, y; da the same
+# Attitude aids (aiding.py): the magnetometer's heading and the orientation stream.
+MAG_T = _s.field("MAG_T")  # time of the last magnetometer sample looked at (s), -inf: none
+MAG_REF = _s.field("MAG_REF", 3)  # the site's field: magnitude (uT), inclination (rad), samples
+MAG_USED = _s.field("MAG_USED")  # headings used
+MAG_ACQUIRE = _s.field("MAG_ACQUIRE")  # 1: the start heading was a guess; the first heading sets it
+MAG_SPAN = _s.field("MAG_SPAN", 3)  # the open rejected span: reason (0: none), start, last (s)
+MAG_NSPAN = _s.field("MAG_NSPAN")  # rejected spans closed
+MAG_LONG = _s.field("MAG_LONG", 3)  # the longest: reason, start (s), length (s)
+MAG_REC = _s.field("MAG_REC", 3 * 8)  # the first 8 of them, MAG_LONG's layout
+ORI_USED = _s.field("ORI_USED")  # orientation samples used
+ORI_NREJ = _s.field("ORI_NREJ")  # ... rejected by the gate
+AID_T = _s.field("AID_T")  # time of the last heading correction (s), nan: none (bias loop)
 # Scratch space for the compiled step (so the inner loop never allocates); keep it last.
 W_VB = _s.field("W_VB", 3)  # body velocity
 W_Q = _s.field("W_Q", 4)  # attitude at the flow time
 W_R = _s.field("W_R", 9)  # its rotation matrix, row-major
 W_VW = _s.field("W_VW", 3)  # world velocity
+W_PH = _s.field("W_PH", 7)  # an aid's P h (aiding.py)
 SIZE = _s.size
 
 

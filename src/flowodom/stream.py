@@ -10,13 +10,13 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import gaps
+from . import gaps, tilt
 from . import state as S
 from .calibration import online
 from .calibration.curves import Calibration, load_calibration
@@ -26,6 +26,8 @@ from .checks import (
     GYRO,
     HEIGHT,
     IMU_NAMES,
+    MAG,
+    MAG_NAMES,
     METRIC_FLOW,
     MIN_HEIGHT_M,
     POSITION,
@@ -44,6 +46,7 @@ from .constants import STANDARD_GRAVITY
 from .errors import FlowodomError, InputError, SplitError
 from .log import Log
 from .odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
+from .pose import Pose
 from .start import (
     StartInputs,
     feeds_reference,
@@ -53,18 +56,17 @@ from .start import (
     make_params,
     needs_reference,
     nominal_imu_rate,
+    resolve_sources,
     start_inputs,
 )
-from .trajectory import FULL_FROM_PAIRS, Trajectory
-
-if TYPE_CHECKING:
-    from scipy.spatial.transform import Rotation
+from .trajectory import Trajectory
 
 Array = NDArray[np.float64]
 
 # Where the errors about the start pose point: values given in code, not a file's rows.
 _ORIGIN = Origin("Odometer", single=True)
-_STREAMS = ("IMU", "flow", "wheels", "stationary", "reference")  # by event kind (state.EV_*)
+# By event kind (state.EV_*).
+_STREAMS = ("IMU", "flow", "wheels", "stationary", "reference", "magnetometer", "orientation")
 # The bounds a file's streams are held to (checks.py), by the sample's values they apply to.
 Checks = tuple[tuple[Bound, slice, tuple[str, ...]], ...]
 _IMU_CHECKS: Checks = ((GYRO, slice(0, 3), IMU_NAMES[:3]), (ACCEL, slice(3, 6), IMU_NAMES[3:]))
@@ -79,46 +81,19 @@ _WHEEL_CHECKS: Checks = (
     (WHEEL_SPEED, slice(0, S.MAX_WHEELS), tuple(f"wheel {i}" for i in range(S.MAX_WHEELS))),
 )
 _REFERENCE_CHECKS: Checks = ((POSITION, slice(0, 3), ("x", "y", "z")),)
+_MAG_CHECKS: Checks = ((MAG, slice(0, 3), MAG_NAMES),)
+ANGLE_SIGMA = Bound(2 * math.pi, "orientation sigma", "rad", "looks like degrees (rad wanted)")
+# The sigmas' (rad) bound: no angle's 1-sigma is over 2 pi (the quaternion's norm is
+# `check_quaternions`').
+_ORIENTATION_CHECKS: Checks = (
+    (ANGLE_SIGMA, slice(4, 7), ("sigma_roll", "sigma_pitch", "sigma_yaw")),
+)
 
 
 def _fast_limit(checks: Checks) -> float:
     """The smallest bound of `checks` (inf without any): a sample whose values' magnitudes
     sum to no more passes every one of them."""
     return min((bound.limit for bound, _, _ in checks), default=math.inf)
-
-
-@dataclass(frozen=True)
-class Pose:
-    """The estimate after the latest flow sample."""
-
-    t: float  # s
-    position: Array  # ENU m
-    quat_wxyz: Array  # body to world, qw qx qy qz
-    rpy: Array  # roll, pitch, yaw (rad, ZYX)
-    speed: float  # m/s, signed
-    cov: Array  # 6x6 over x, y, z (m), roll, pitch, yaw (rad)
-    # The whole output row (`state.OUT_*`): the trajectory's columns, extras included.
-    row: Array = field(repr=False, compare=False, default_factory=lambda: np.empty(0))
-
-    @classmethod
-    def from_row(cls, row: Array) -> Pose:
-        """The Pose of one output row (`state.OUT_*` layout)."""
-        return cls(
-            float(row[S.OUT_T]),
-            row[S.OUT_POS : S.OUT_POS + 3],
-            row[S.OUT_Q : S.OUT_Q + 4],
-            row[S.OUT_RPY : S.OUT_RPY + 3],
-            float(row[S.OUT_SPEED]),
-            row[S.OUT_COV : S.OUT_COV + 21][FULL_FROM_PAIRS].reshape(6, 6),
-            row,
-        )
-
-    @property
-    def rotation(self) -> Rotation:
-        """The attitude as a scipy Rotation (body to world)."""
-        from scipy.spatial.transform import Rotation
-
-        return Rotation.from_quat(self.quat_wxyz, scalar_first=True)
 
 
 class Odometer:
@@ -162,9 +137,19 @@ class Odometer:
         # Each stream's latest time: a time repeated within one stream is an error (as in a
         # file); across streams equal times are ordinary.
         self._t_stream = [-math.inf] * len(_STREAMS)
+        # What `for_log` chose for itself (the heading's source) and why.
+        self.notes: tuple[str, ...] = ()
         self._flow_checks = _FLOW_CHECKS[self.config["flow"]["kind"]]
         # By event kind (state.EV_*): what the fast path of `_feed` holds a sample's sum to.
-        checks = (_IMU_CHECKS, self._flow_checks, _WHEEL_CHECKS, (), _REFERENCE_CHECKS)
+        checks = (
+            _IMU_CHECKS,
+            self._flow_checks,
+            _WHEEL_CHECKS,
+            (),
+            _REFERENCE_CHECKS,
+            _MAG_CHECKS,
+            _ORIENTATION_CHECKS,
+        )
         self._fast = [_fast_limit(c) for c in checks]
         # The reference is a stream of the estimator only while the calibration learns from it.
         self._uses_reference = feeds_reference(self.config)
@@ -187,7 +172,7 @@ class Odometer:
         mode = ini["attitude"]
         needs_accel = mode in ("accel", "track") or (mode == "auto" and start.quat is None)
         att = self.config["attitude"]
-        needs_rate = att["gravity_tilt"] and att["imu_rate_hz"] <= 0.0
+        needs_rate = tilt.gravity_on(att) and att["imu_rate_hz"] <= 0.0
         if start.quat is None and mode == "reference":
             raise InputError("Odometer", "[initial] attitude = 'reference' needs attitude0")
         if needs_accel or needs_rate:
@@ -214,6 +199,7 @@ class Odometer:
         cfg = for_log(log, config, sets)
         log = log.flow_shifted(cfg["flow"]["time_offset_s"])
         whole, log = log, log.after(cfg["initial"]["time_s"])
+        cfg, note = resolve_sources(cfg, log)
         needs_reference(log, cfg)
         if calibration is None:
             calibration = load_calibration(cfg)
@@ -221,13 +207,15 @@ class Odometer:
         start = replace(start_inputs(cfg, log), learned=learned)
         odo = cls(cfg, calibration=calibration, history=history, start=start)
         odo._windows.extend(windows.records)
+        odo.notes = (note,) if note else ()
         return odo
 
     def _check_setup(self) -> None:
         """What the set-up can refuse without a sample, refused now rather than at the end of
         the start-up window: the parameters (but the tilt filter's design, which needs the
         window's IMU rate) and the initial pose (from a stand-in level accelerometer)."""
-        make_params(self.config.replace({"attitude": {"gravity_tilt": False}}), self._calibration)
+        no_tilt = {"gravity_tilt": False, "roll_pitch_source": "gyro"}
+        make_params(self.config.replace({"attitude": no_tilt}), self._calibration)
         level = np.array([[0.0, 0.0, STANDARD_GRAVITY]])
         initial_pose(self.config, replace(self._start_inputs, accel=level, gyro=np.zeros((1, 3))))
 
@@ -366,6 +354,25 @@ class Odometer:
     def add_stationary(self, t: float, stationary: bool) -> None:
         """The vehicle's own knowledge that it is parked (from t on)."""
         self._feed(S.EV_STATIONARY, t, (1.0 if stationary else 0.0,))
+
+    def add_mag(self, t: float, field_ut: Sequence[float]) -> None:
+        """Magnetometer sample: the field (uT, body frame) as measured, before iron
+        correction (`[attitude] heading_source`)."""
+        self._feed(S.EV_MAG, t, (field_ut[0], field_ut[1], field_ut[2]), _MAG_CHECKS)
+
+    def add_orientation(
+        self,
+        t: float,
+        quat_wxyz: Sequence[float],
+        sigma_rpy: Sequence[float] = (math.nan, math.nan, math.nan),
+    ) -> None:
+        """The vehicle's own attitude (autopilot, AHRS): qw qx qy qz body to world (ENU, or as
+        `[imu] orientation_frame` and `orientation_north` say) and its roll, pitch, yaw
+        1-sigma (rad; NaN: not reported, `[attitude] orientation_sigma_deg`)."""
+        q = _vector(quat_wxyz, 4, "quat_wxyz")
+        check_quaternions(q[None, :], _ORIGIN)
+        sig = tuple(0.0 if math.isnan(s) else float(s) for s in sigma_rpy[:3])
+        self._feed(S.EV_ORIENTATION, t, (q[0], q[1], q[2], q[3], *sig), _ORIENTATION_CHECKS)
 
     def add_reference(self, t: float, position_enu: Sequence[float]) -> None:
         """A reference position (ENU m: motion capture, a GPS fix) for the online calibration

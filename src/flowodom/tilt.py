@@ -104,11 +104,18 @@ def tilt_filter(
     return table[:, :6], table[:, 6:]
 
 
+def gravity_on(a: Mapping[str, Any]) -> bool:
+    """Whether gravity holds roll and pitch for `[attitude]` a: `roll_pitch_source = gravity`,
+    or `auto` (no orientation stream chose) with `gravity_tilt`."""
+    source = a["roll_pitch_source"]
+    return bool(source == "gravity" or (source == "auto" and a["gravity_tilt"]))
+
+
 def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: float) -> None:
     """Write the tilt filter's `[attitude]` settings into the parameter vector; imu_rate_hz is
     the nominal IMU rate the filter is designed for. Needs P.GYRO_VAR filled."""
     a = cfg["attitude"]
-    if not a["gravity_tilt"]:
+    if not gravity_on(a):
         return
     sos, zi = tilt_filter(a["tilt_cutoff_hz"], a["tilt_order"], imu_rate_hz)
     prm[P.TILT_ON] = 1.0

@@ -119,6 +119,8 @@ def main(args: argparse.Namespace) -> int:
             poses, t_first, t_last = len(traj), traj.t[0], traj.t[-1]
     for message in result.warnings:
         warn(message)
+    for message in result.notes:
+        note(message)
     used = cfg if chunked is None else chunked[2]
     if used["speed"]["calibration"] and used["speed"]["scale"] != "none":
         sp = used["speed"]

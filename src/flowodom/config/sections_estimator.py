@@ -7,6 +7,7 @@ import math
 
 from ..constants import PLANETS, STANDARD_GRAVITY
 from .key import DATE, DENSITY, SIGMA_DEG, TIME_S, Key
+from .sections_aiding import ATTITUDE_AIDS, IMU_ORIENTATION
 
 ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
     "motion": (
@@ -66,6 +67,7 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 "clipped span of T s",
                 domain="[0, 1e3]",
             ),
+            **IMU_ORIENTATION,
         },
     ),
     "flow": (
@@ -158,12 +160,13 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 domain=DENSITY,
             ),
             "gyro_offset_sigma": Key(
-                0.0,
+                math.nan,
                 "gyro offset a run cannot remove (rad/s, each axis): a MEMS gyro's turn-on "
                 "bias where the log has no stop to average it, 1.7e-3 to 9e-3 (0.1 to 0.5 "
                 "deg/s); the covariance carries it as a Gauss-Markov error of correlation time "
-                "gyro_offset_correlation_s (docs/metrics.md)",
-                domain=DENSITY,
+                "gyro_offset_correlation_s (docs/metrics.md); nan: 2e-3 until a stop of "
+                "attitude.bias_min_s has averaged the bias, 0 after",
+                domain="[0, 1e3]",
             ),
             "gyro_offset_correlation_s": Key(
                 30.0,
@@ -275,6 +278,7 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
             "gyrocompass_min_s": Key(
                 60.0, "minimum parked time (s) before gyrocompassing", domain=TIME_S
             ),
+            **ATTITUDE_AIDS,
         },
     ),
     "stationary": (

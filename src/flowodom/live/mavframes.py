@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from ..pose import Pose
 from ..rotations import matrix_from_quat
-from ..stream import Pose
 from ..trajectory import COV_PAIRS
 
 MAV_FRAME_LOCAL_FRD = 20

@@ -20,7 +20,8 @@ from typing import Protocol
 from ..checks import MIN_HEIGHT_M
 from ..config import Config
 from ..errors import InputError, SplitError
-from ..stream import Odometer, Pose
+from ..pose import Pose
+from ..stream import Odometer
 from .reorder import FLOW, HEIGHT, IMU, REFERENCE, STATIONARY, WHEELS, HeightTrack, ReorderBuffer
 from .reorder import Sample as Sample
 from .source import Setup, Source

@@ -22,7 +22,8 @@ from numpy.typing import NDArray
 from .. import state as S
 from ..errors import InputError
 from ..odometry import rows_to_trajectory
-from ..stream import Odometer, Pose
+from ..pose import Pose
+from ..stream import Odometer
 from ..trajectory import COV_COLUMNS, POSE_COLUMNS
 from .mavframes import QUALITY_FLOW, QUALITY_PREDICTED, odometry_fields
 from .reorder import Sample

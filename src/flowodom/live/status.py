@@ -18,7 +18,7 @@ from typing import TextIO
 
 import numpy as np
 
-from ..stream import Pose
+from ..pose import Pose
 from .reorder import KIND_NAMES
 
 STALE_INTERVALS = 5.0

@@ -21,7 +21,8 @@ import numpy as np
 
 from .. import state as S
 from ..errors import InputError
-from ..stream import Odometer, Pose
+from ..pose import Pose
+from ..stream import Odometer
 from .reorder import FLOW, IMU, REFERENCE, Sample
 from .sink import SinkBase
 from .source import Setup

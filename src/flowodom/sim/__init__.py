@@ -155,7 +155,12 @@ def _meta(
             "min_quality": p["flow"]["min_quality"],
         },
         "site": {"planet": p["site"]["planet"], "latitude_deg": p["site"]["latitude_deg"]},
-        "noise": {"speed_density": speed_density, "gyro_density": gyro_density},
+        # The density already carries the turn-on bias where the drive never stops.
+        "noise": {
+            "speed_density": speed_density,
+            "gyro_density": gyro_density,
+            "gyro_offset_sigma": 0.0,
+        },
         "speed": {"condition": lighting},  # which calibration curve applies
     }
     if p["site"]["planet"] == "earth":

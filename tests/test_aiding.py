@@ -1,0 +1,268 @@
+"""The attitude aids (issue 30): the magnetometer's heading and the orientation stream as
+measurements, against a vehicle whose gyro has a bias no stop can average."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from flowodom import Odometer, run
+from flowodom.aiding import sources
+from flowodom.config import build_config
+from flowodom.log import Log, MagStream, OrientationStream
+from flowodom.rotations import quat_from_rpy
+from synth import feed, planar_log
+
+YAW_RATE = 0.05  # rad/s
+BIAS = 0.004  # rad/s on the gyro's z: 0.23 deg/s, 14 deg a minute
+DECL, INCL, FIELD = 11.5, -66.0, 60.0  # deg, deg (below the horizon), uT
+DURATION = 120.0
+
+
+def _truth(t: np.ndarray, yaw0: float = 0.0) -> Rotation:
+    return Rotation.from_euler("z", (yaw0 + YAW_RATE * t)[:, None])
+
+
+def _field_world(incl_deg: float = INCL) -> np.ndarray:
+    """ENU: horizontally toward magnetic north (DECL east of true north), INCL below."""
+    az, incl = math.radians(90.0 - DECL), math.radians(incl_deg)
+    h = FIELD * math.cos(incl)
+    return np.array([h * math.cos(az), h * math.sin(az), FIELD * math.sin(incl)])
+
+
+def _log(
+    mag_noise_ut: float = 0.5,
+    disturbed: tuple[float, float] | None = None,
+    duration: float = DURATION,
+    yaw0: float = 0.0,
+    incl_deg: float = INCL,
+) -> Log:
+    """The planar drive with a biased gyro, a magnetometer and an orientation stream; the
+    truth's heading starts at yaw0 (rad), where the configuration's start says 0."""
+    rng = np.random.default_rng(7)
+    log = planar_log(duration=duration, speed=0.5, yaw_rate=YAW_RATE, gyro_noise=2e-4, rng=rng)
+    gyro = log.imu.gyro.copy()
+    gyro[:, 2] += BIAS
+    tm = np.arange(0.01, duration, 0.05)
+    b = _truth(tm, yaw0).inv().apply(_field_world(incl_deg))
+    b += rng.normal(0.0, mag_noise_ut, (len(tm), 3))
+    if disturbed is not None:
+        inside = (tm >= disturbed[0]) & (tm < disturbed[0] + disturbed[1])
+        b[inside] *= 1.6  # a motor's field along the Earth's: the magnitude says so
+    to = np.arange(0.02, duration, 0.1)
+    q = _truth(to, yaw0).as_quat(scalar_first=True)
+    # The gyro is biased here: the configuration's offset is the default's, not planar_log's 0.
+    meta = {k: v for k, v in log.meta.items() if k != "noise"}
+    return dataclasses.replace(
+        log,
+        meta=meta,
+        imu=dataclasses.replace(log.imu, gyro=gyro),
+        mag=MagStream(tm, b),
+        orientation=OrientationStream(to, q, np.full((len(to), 3), np.nan)),
+    ).validate()
+
+
+SETS = ["site.declination_deg=11.5", "attitude.roll_pitch_source=gravity"]
+
+
+def _heading_error(traj: object, log: Log, yaw0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    t = traj.t  # type: ignore[attr-defined]
+    yaw = traj.rpy[:, 2]  # type: ignore[attr-defined]
+    err = np.angle(np.exp(1j * (yaw - yaw0 - YAW_RATE * t)))
+    sigma = np.sqrt(traj.cov_entry("yaw", "yaw"))  # type: ignore[attr-defined]
+    return err, sigma
+
+
+def test_the_magnetometer_bounds_the_heading_the_gyro_alone_loses() -> None:
+    log = _log()
+    gyro = run(log, sets=[*SETS, "attitude.heading_source=gyro"]).trajectory
+    mag = run(log, sets=[*SETS, "attitude.heading_source=mag"]).trajectory
+    e_gyro, _ = _heading_error(gyro, log)
+    e_mag, s_mag = _heading_error(mag, log)
+    # The gyro alone turns by its bias (0.004 rad/s over 120 s: 27 deg).
+    assert abs(e_gyro[-1]) == pytest.approx(BIAS * (DURATION - 0.003), rel=0.05)
+    # With the magnetometer the heading stays within a few degrees and inside its sigma.
+    late = mag.t > 20.0
+    assert np.degrees(np.abs(e_mag[late])).max() < 3.0
+    assert np.mean(np.abs(e_mag) <= 3.0 * s_mag) >= 0.9
+    assert np.degrees(s_mag[late]).max() < 5.0
+    # The position's error follows: far less cross-track drift.
+    truth_end = _track_end(log)
+    assert np.linalg.norm(mag.position[-1, :2] - truth_end) < 0.2 * np.linalg.norm(
+        gyro.position[-1, :2] - truth_end
+    )
+
+
+def _track_end(log: Log) -> np.ndarray:
+    t = log.flow.t
+    yaw = YAW_RATE * t
+    v = 0.5
+    x = np.concatenate([[0.0], np.cumsum(v * np.cos(yaw[:-1]) * np.diff(t))])
+    y = np.concatenate([[0.0], np.cumsum(v * np.sin(yaw[:-1]) * np.diff(t))])
+    return np.array([x[-1], y[-1]])
+
+
+def test_the_gyro_bias_is_learned_in_motion_from_the_magnetometer() -> None:
+    log = _log()
+    traj = run(log, sets=[*SETS, "attitude.heading_source=mag"]).trajectory
+    # The bias loop (an integral term of time constant 120 s) has taken 1 - exp(-1) of the
+    # 0.004 rad/s by the end, and its estimate only grows towards it.
+    b = traj.extra["bias_gz"]
+    assert 0.45 * BIAS < b[-1] < 0.85 * BIAS
+    assert np.all(b[traj.t > 30.0] > 0.0) and b[-1] > b[len(b) // 2]
+
+
+def test_a_disturbed_field_is_rejected_and_said_with_its_span() -> None:
+    log = _log(disturbed=(40.0, 6.0))
+    res = run(log, sets=[*SETS, "attitude.heading_source=mag"])
+    spans = [w for w in res.warnings if w.startswith("magnetometer:")]
+    assert len(spans) == 1, res.warnings
+    assert "from t = 40" in spans[0] and "field magnitude" in spans[0]
+    length = float(spans[0].split(" for ")[1].split(" s")[0])
+    assert 5.5 <= length <= 7.0
+    e, _ = _heading_error(res.trajectory, log)
+    assert np.degrees(np.abs(e[res.trajectory.t > 20.0])).max() < 3.0
+
+
+def test_a_long_rejected_span_feeds_the_bias_no_more_than_the_rate_it_shows() -> None:
+    # The magnetometer only for the first 20 s and after 220 s: one correction then holds
+    # 200 s of the residual bias's turn, longer than the loop's 120 s time constant.
+    log = _log(duration=260.0)
+    assert log.mag is not None
+    keep = (log.mag.t < 20.0) | (log.mag.t > 220.0)
+    log = dataclasses.replace(log, mag=MagStream(log.mag.t[keep], log.mag.b[keep]))
+    traj = run(log, sets=[*SETS, "attitude.heading_source=mag"]).trajectory
+    b = traj.extra["bias_gz"]
+    before = b[traj.t < 219.0][-1]
+    after = b[traj.t < 222.0][-1]
+    assert before < 0.5 * BIAS < after  # the correction after the span did feed it
+    # The turn over 200 s is the residual's mean rate times 200 s: fed back as that rate at
+    # most, never as 200 / 120 of it (measured: 1.007 of BIAS, from 0.13 before the span).
+    assert after < 1.02 * BIAS
+
+
+def test_a_wrong_start_heading_is_taken_from_the_magnetometer() -> None:
+    yaw0 = math.radians(100.0)
+    log = _log(yaw0=yaw0)
+    # The start's heading is a guess: initial.rpy_deg's yaw, 0.
+    meta = {**log.meta, "initial": {"attitude": "auto"}}
+    log = dataclasses.replace(log, orientation=None, meta=meta)
+    res = run(log, sets=[*SETS, "attitude.heading_source=mag"])
+    assert not any("nothing behind" in w for w in res.warnings)
+    e, s = _heading_error(res.trajectory, log, yaw0)
+    assert np.degrees(np.abs(e[res.trajectory.t > 1.0])).max() < 3.0
+    assert np.mean(np.abs(e) <= 3.0 * s) >= 0.95
+    # The gyro alone keeps the guess: 100 deg off, and says it was a guess.
+    gyro = run(log, sets=[*SETS, "attitude.heading_source=gyro"])
+    assert any("nothing behind" in w for w in gyro.warnings)
+    e_gyro, _ = _heading_error(gyro.trajectory, log, yaw0)
+    assert np.degrees(abs(e_gyro[0])) == pytest.approx(100.0, abs=0.5)
+
+
+def test_a_field_too_steep_for_a_heading_is_rejected() -> None:
+    log = _log(incl_deg=-87.0)  # tan(87 deg) = 19: near the magnetic pole
+    res = run(log, sets=[*SETS, "attitude.heading_source=mag"])
+    spans = [w for w in res.warnings if w.startswith("magnetometer:")]
+    assert len(spans) == 1 and "too steep" in spans[0] and "from t = 0.01 s" in spans[0]
+    gyro = run(log, sets=[*SETS, "attitude.heading_source=gyro"]).trajectory
+    np.testing.assert_allclose(res.trajectory.rpy, gyro.rpy, atol=1e-12)
+
+
+def test_a_mounted_imus_orientation_is_turned_to_the_body_as_its_gyro_is() -> None:
+    log = dataclasses.replace(_log(), mag=None)
+    mount = [180.0, 0.0, 90.0]  # upside down, turned a quarter
+    q_bi = Rotation.from_quat(quat_from_rpy(*np.radians(mount)), scalar_first=True)
+    o = log.orientation
+    assert o is not None
+    q_imu = Rotation.from_quat(o.quat, scalar_first=True) * q_bi
+    mounted = dataclasses.replace(
+        log,
+        imu=dataclasses.replace(
+            log.imu, gyro=q_bi.inv().apply(log.imu.gyro), accel=q_bi.inv().apply(log.imu.accel)
+        ),
+        orientation=dataclasses.replace(o, quat=q_imu.as_quat(scalar_first=True)),
+    )
+    sets = [
+        *SETS[:1],
+        "attitude.heading_source=orientation",
+        "attitude.roll_pitch_source=orientation",
+    ]
+    plain = run(log, sets=sets).trajectory
+    turned = run(mounted, sets=[*sets, f"imu.mount_rpy_deg={mount}"]).trajectory
+    np.testing.assert_allclose(turned.rpy, plain.rpy, atol=1e-9)
+    np.testing.assert_allclose(turned.position, plain.position, atol=1e-9)
+
+
+def test_the_orientation_stream_holds_the_heading_in_any_of_its_conventions() -> None:
+    log = _log()
+    plain = run(log, sets=[*SETS, "attitude.heading_source=orientation"]).trajectory
+    e, s = _heading_error(plain, log)
+    assert np.degrees(np.abs(e[plain.t > 5.0])).max() < 0.5
+    assert np.mean(np.abs(e) <= 3.0 * s) >= 0.9
+    o = log.orientation
+    assert o is not None
+    # The same attitude as an older driver gives it: body FRD to NED, magnetic north.
+    enu_ned = Rotation.from_matrix([[0, 1, 0], [1, 0, 0], [0, 0, -1]])
+    flu_frd = Rotation.from_euler("x", 180, degrees=True)
+    true_to_mag = Rotation.from_euler("z", DECL, degrees=True)  # ENU: magnetic yaw = true + D
+    r = enu_ned.inv() * true_to_mag * Rotation.from_quat(o.quat, scalar_first=True) * flu_frd
+    ned = dataclasses.replace(
+        log, orientation=dataclasses.replace(o, quat=r.as_quat(scalar_first=True))
+    )
+    sets = ["imu.orientation_frame=ned", "imu.orientation_north=magnetic"]
+    conv = run(ned, sets=[*SETS, "attitude.heading_source=orientation", *sets]).trajectory
+    np.testing.assert_allclose(conv.rpy, plain.rpy, atol=1e-6)
+
+
+def test_auto_picks_the_magnetometer_then_the_orientation_and_says_why() -> None:
+    cfg = build_config(None)
+    assert sources(cfg, True, True)[:2] == ("mag", "orientation")
+    assert sources(cfg, False, True)[:2] == ("orientation", "orientation")
+    heading, tilt, note = sources(cfg, False, False)
+    assert (heading, tilt) == ("gyro", "gravity") and "neither" in note
+    res = run(_log(), sets=SETS)
+    assert res.config["attitude"]["heading_source"] == "mag"
+    assert res.notes and "magnetometer" in res.notes[0]
+
+
+def test_a_run_never_still_and_unaided_says_its_heading_is_the_gyros() -> None:
+    log = dataclasses.replace(_log(), mag=None, orientation=None)
+    res = run(log, sets=SETS)
+    assert any("never stood still" in w for w in res.warnings)
+    # ... and its covariance carries the gyro's unaveraged offset (2e-3 rad/s): the heading
+    # error of the 0.004 rad/s bias stays within a few of its sigmas, where the gyro's
+    # white noise alone (the old default) claimed 0.2 deg.
+    e, s = _heading_error(res.trajectory, log)
+    assert abs(e[-1]) < 4.0 * s[-1]
+
+
+def test_streaming_equals_batch_with_the_aids() -> None:
+    aided = _log(disturbed=(40.0, 6.0))
+    # A start whose heading is a guess, taken from the magnetometer; an IMU mounted turned.
+    guessed = _log(yaw0=math.radians(100.0))
+    guessed = dataclasses.replace(
+        guessed, orientation=None, meta={**guessed.meta, "initial": {"attitude": "auto"}}
+    )
+    for log, source, tilt in (
+        (aided, "mag", "orientation"),
+        (aided, "orientation", "orientation"),
+        (guessed, "mag", "gravity"),
+    ):
+        sets = [*SETS, f"attitude.heading_source={source}", f"attitude.roll_pitch_source={tilt}"]
+        cfg = build_config(log.meta, sets=sets)
+        batch = run(log, cfg)
+        odo = Odometer(cfg, history=None)
+        feed(odo, log)
+        stream = odo.trajectory()
+        assert len(stream) == len(batch.trajectory)
+        for a, b in (
+            (stream.position, batch.trajectory.position),
+            (stream.quat_wxyz, batch.trajectory.quat_wxyz),
+            (stream.cov_upper, batch.trajectory.cov_upper),
+        ):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+        assert odo.warnings == batch.warnings
