@@ -22,7 +22,7 @@ from flowodom import state as S
 from flowodom.gaps import GAP_CLIP
 from flowodom.gyro_units import ratio
 from flowodom.log import Log
-from synth import feed
+from synth import feed, planar_log
 
 CLIP = 0.1  # rad/s
 SPAN = re.compile(r"gyro z clipped at (\S+) rad/s from t = (\S+) to (\S+) s")
@@ -244,3 +244,17 @@ def test_chunks_cut_inside_a_clipped_span_give_the_whole_runs_numbers(
     np.testing.assert_array_equal(rows[:, S.OUT_GAP], whole.trajectory.extra["gap"])
     assert res.warnings == whole.warnings  # type: ignore[attr-defined]
     assert any("gyro z clipped" in w for w in whole.warnings)
+
+
+def test_a_level_vehicles_gyro_noise_is_not_read_as_deg_s() -> None:
+    # A planar drive: gravity never turns, the accelerometer is exact (its windows' turn is
+    # 0), the gyro has white noise (2e-4 rad/s/sqrt(Hz): 3e-4 rad a 2 s window) and a bias.
+    log = planar_log(duration=120.0, speed=0.5, yaw_rate=0.05, gyro_noise=2e-4)
+    gyro = log.imu.gyro.copy()
+    gyro[:, 2] += 0.004
+    level = replace(log, imu=replace(log.imu, gyro=gyro))
+    assert not [w for w in _run(level).warnings if "deg/s" in w]
+    # The same gyro in deg/s: 57 times the noise, 0.016 rad a window, still told.
+    deg = replace(log, imu=replace(log.imu, gyro=np.degrees(gyro)))
+    said = [w for w in _run(deg).warnings if "looks like deg/s" in w]
+    assert len(said) == 1

@@ -10,7 +10,10 @@ window), their root-mean-square ratio. Both read the same tilt, so it is about 1
 accelerometer's extra noise lowers it: 0.2 to 1.9 on the real and simulated logs, drones
 included, whose accelerometer follows thrust rather than gravity); a gyro in deg/s gives about
 57. Windows the vehicle ends stationary in are left out (the rate clamp holds the gyro still).
-Over `RATIO` with at least `MIN_WINDOWS` windows it is a warning, not a refusal.
+Over `RATIO` with at least `MIN_WINDOWS` windows it is a warning, not a refusal. On a vehicle
+whose tilt never changes (a ground robot on a level floor, a simulated log with an exact
+accelerometer) both turns are noise, and the accelerometer's can be 0: its turn counts as at
+least `MIN_TURN` a window, so that a gyro's noise alone never reads as deg/s.
 """
 
 from __future__ import annotations
@@ -30,6 +33,9 @@ WINDOW_S = 2.0  # s
 RATIO = 10.0  # a ratio over this looks like deg/s (57.3 times rad/s)
 MIN_WINDOWS = 10
 MIN_ACCEL = 1.0  # m/s^2: a smaller specific force (free fall, a jump) shows no gravity
+# rms turn of gravity's direction per window (rad, 0.06 deg): below any real accelerometer's
+# windowed noise (a deg/s gyro's noise turns it 57 times its own, 0.01-0.1 rad on MEMS).
+MIN_TURN = 1e-3
 
 
 @kernel(inline=True)
@@ -84,9 +90,7 @@ def ratio(st: Array) -> tuple[float, int]:
     if n < 2:
         return math.nan, n
     var_g = s[3] + s[4] - (s[1] ** 2 + s[2] ** 2) / n
-    var_a = s[7] + s[8] - (s[5] ** 2 + s[6] ** 2) / n
-    if not var_a > 0.0:
-        return (math.inf if var_g > 0.0 else math.nan), n
+    var_a = max(s[7] + s[8] - (s[5] ** 2 + s[6] ** 2) / n, n * MIN_TURN**2)
     return float(np.sqrt(max(var_g, 0.0) / var_a)), n
 
 
