@@ -379,9 +379,12 @@ class OdometerMachine(RuleBasedStateMachine):
         if log is None:
             return None
         try:
+            # An Odometer fed by hand takes the flow's stamps as given ([flow] time_offset_s
+            # is applied where a log or link meets the configuration): so does this run.
+            cfg = {**self.cfg, "flow": {**self.cfg.get("flow", {}), "time_offset_s": 0.0}}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                return run(log, self.cfg, progress=False)
+                return run(log, cfg, progress=False)
         except FlowodomError as e:
             self._one_line(e)
             event("the batch run refuses the samples")

@@ -93,7 +93,8 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 0.0,
                 "how late the flow's stamps are (s) after the motion they show: each flow "
                 "sample is taken at its stamp minus this, where a log or link meets its "
-                "configuration (run, replay, check-axes; `flowodom check-axes` estimates it)",
+                "configuration (run, replay, live, check-axes; an Odometer fed by hand takes "
+                "the stamps as given; `flowodom check-axes` estimates it)",
                 domain="[-10, 10]",
             ),
             "integration": Key(
