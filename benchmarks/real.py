@@ -57,6 +57,7 @@ QUADS = "px4flow-quad"
 # The flights' date (InertialNav's logs of August 2014): the magnetic field's model takes the
 # site from the GPS reference's first fix.
 QUAD_SITE = ["site.date=2014-08-15"]
+FLIGHTS_UNIX_S = 1_408_104_000.0  # 2014-08-15 12:00 UTC
 # The quadrotor runs: flowodom with the defaults (`auto`: the magnetometer's heading, the
 # autopilot's roll and pitch), the gyro alone, the magnetometer with roll and pitch from
 # gravity (no autopilot attitude at all), and the autopilot's orientation (`--set`s beside the
@@ -356,7 +357,8 @@ def dataflash_copy_rows(root: Path) -> None:
     with tempfile.TemporaryDirectory() as d:
         for quad in quads:
             path = Path(d) / f"{quad.name}.bin"
-            path.write_bytes(copter_bin(quad))
+            # A receiver's fix carries the GPS time: the log's date (the flights' August 2014).
+            path.write_bytes(copter_bin(quad, start_unix_s=FLIGHTS_UNIX_S))
             log, ref = read_log(path), read_log(quad)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")

@@ -12,6 +12,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+# GPS time: weeks since 1980-01-06 (UNIX 315964800), leap seconds aside.
+GPS_EPOCH_UNIX_S = 315_964_800.0
+WEEK_S = 7 * 86_400.0
+
 # DataFlash format characters -> struct codes.
 _CODES = {
     "Q": "Q", "q": "q", "B": "B", "b": "b", "M": "B", "f": "f", "d": "d", "h": "h", "H": "H",
@@ -75,13 +79,15 @@ def _csv(path: Path) -> dict[str, np.ndarray]:
     return {n: np.asarray(a[n], dtype=np.float64) for n in a.dtype.names or ()}
 
 
-def copter_bin(log_dir: Path, height: str = "BARO") -> bytes:
+def copter_bin(log_dir: Path, height: str = "BARO", start_unix_s: float | None = None) -> bytes:
     """The DataFlash log ArduCopter would have written of a log directory's flight (imu.csv,
     flow.csv, reference.csv, and mag.csv / orientation.csv where present): FLU/ENU back to
     FRD/NED, SI back to ArduPilot's units (centidegrees, milligauss, cm, 1e-7 degrees). OF is
     stamped at its log time, as flow.csv is; the height of flow.csv (a barometer's here) is
     BARO's altitude, or with `height="RFND"` a downward range finder's distance; PARM and MSG
-    say it is a quadrotor, RCOU holds four motors' outputs."""
+    say it is a quadrotor, RCOU holds four motors' outputs. With `start_unix_s` (the UNIX time
+    of the first IMU sample) GPS carries its week and time of week, as a receiver's fix does;
+    without it they are 0 (no time)."""
     imu, flow, ref = (_csv(log_dir / f"{n}.csv") for n in ("imu", "flow", "reference"))
     frd = np.array([1.0, -1.0, -1.0])
     events: list[tuple[int, int, str, tuple[float | bytes, ...]]] = []
@@ -113,8 +119,12 @@ def copter_bin(log_dir: Path, height: str = "BARO") -> bytes:
             add(t, "BARO", 0, flow["height"][k], 101325.0, 2000, 0.0, 0, 0.0, 25.0, 1, 101325.0)
         add(t, "RCOU", *(1500 if i < 4 else 0 for i in range(14)))
     for k, t in enumerate(ref["t"]):
+        week, week_ms = 0, 0
+        if start_unix_s is not None:
+            gps_s = start_unix_s + (t - t0) - GPS_EPOCH_UNIX_S
+            week, week_ms = int(gps_s // WEEK_S), int(round((gps_s % WEEK_S) * 1e3))
         add(
-            t, "GPS", 0, 3, 0, 0, 10, 90, int(round(ref["lat"][k] * 1e7)),
+            t, "GPS", 0, 3, week_ms, week, 10, 90, int(round(ref["lat"][k] * 1e7)),
             int(round(ref["lon"][k] * 1e7)), int(round(ref["alt"][k] * 100)),
             ref["gps_speed"][k], ref["gps_course_deg"][k], 0.0, 0.0, 0,
         )  # fmt: skip

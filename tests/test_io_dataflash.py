@@ -117,7 +117,8 @@ def test_copter_log_of_a_real_flight(tmp_path: Path) -> None:
     OF moved to the middle of its interval."""
     src = Path(str(REAL)) / "px4flow-quad" / "quad122a"
     path = tmp_path / "quad122a.bin"
-    path.write_bytes(copter_bin(src))
+    # The flight's day (2014-08-15, 23:59:50 UTC): the GPS week and time of week say it.
+    path.write_bytes(copter_bin(src, start_unix_s=1_408_147_190.0))
     theirs = _pymavlink(path)
     df = DataFlash(path.read_bytes())
     for name in ("IMU", "OF", "ATT", "GPS", "MAG"):
@@ -132,6 +133,8 @@ def test_copter_log_of_a_real_flight(tmp_path: Path) -> None:
     assert rec.notes[0].startswith("a multirotor (MSG 'ArduCopter")
     assert rec.meta["motion"] == {"model": "holonomic", "vertical": "range"}
     assert rec.meta["attitude"]["gravity_tilt"] is False
+    # The first fix's GPS time (0.043 s in): the date the magnetic field's model needs.
+    assert rec.meta["site"]["date"] == "2014-08-15" and "GWk" in rec.why["site.date"]
     log, ref = read_log(path), read_log(src)
     np.testing.assert_allclose(log.imu.gyro, ref.imu.gyro, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(log.imu.accel, ref.imu.accel, rtol=1e-6, atol=1e-9)

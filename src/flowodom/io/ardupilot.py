@@ -28,6 +28,7 @@ from .recording import (
     origin,
     read_bytes,
     scan_verdict,
+    set_date,
     usable_mag,
 )
 
@@ -72,11 +73,31 @@ def read_dataflash(path: str | Path, opts: ReadOptions | None = None) -> Recordi
         msgs.rows["ATT"] = rows
     rec = assemble(src, "ArduPilot DataFlash", msgs, opts, cut, DATAFLASH, _multirotor(df, src))
     rec.mag = _mag(df, src, opts, rec)
+    _date(df, src, rec)
     if rec.flow is not None and _height_from(rec) == "BARO":
         rec.meta["flow"]["range_sigma_m"] = BARO_SIGMA_M
         rec.why["flow.range_sigma_m"] = "the height is the barometer's, over assumed flat ground"
         rec.notes.append("flow height: BARO altitude above its zero (no downward RFND)")
     return rec
+
+
+# GPS time's epoch (1980-01-06) in UNIX time; its leap seconds (18 since 2017) move the date
+# only in the last seconds of a UTC day, which the magnetic field's model does not feel.
+GPS_EPOCH_UNIX_S = 315_964_800.0
+WEEK_S = 604_800.0
+
+
+def _date(df: DataFlash, src: str, rec: Recording) -> None:
+    """`[site] date` from the first GPS record with a fix and a week number (GWk, GMS): the
+    magnetic declination's model needs it, and a DataFlash log has no other calendar."""
+    r = df.records("GPS", src)
+    if r is None or not {"GWk", "GMS", "Status"} <= set(r.dtype.names or ()):
+        return
+    fixed = np.flatnonzero((np.asarray(r["Status"]) >= 3) & (np.asarray(r["GWk"]) > 0))
+    if len(fixed):
+        k = fixed[0]
+        unix = GPS_EPOCH_UNIX_S + float(r["GWk"][k]) * WEEK_S + float(r["GMS"][k]) * 1e-3
+        set_date(rec, unix, "the GPS record's week and time of week (GWk, GMS)")
 
 
 def _mag(df: DataFlash, src: str, opts: ReadOptions, rec: Recording) -> MagStream | None:
