@@ -66,7 +66,13 @@ def _log(
     ).validate()
 
 
-SETS = ["site.declination_deg=11.5", "attitude.roll_pitch_source=gravity"]
+# The synthetic magnetometer's errors are white (no iron, no motors): no floor under its
+# heading's variance (attitude.mag_floor_deg, whose default a real vehicle's needs).
+SETS = [
+    "site.declination_deg=11.5",
+    "attitude.roll_pitch_source=gravity",
+    "attitude.mag_floor_deg=0",
+]
 
 
 def _heading_error(traj: object, log: Log, yaw0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -126,6 +132,26 @@ def test_a_disturbed_field_is_rejected_and_said_with_its_span() -> None:
     assert 5.5 <= length <= 7.0
     e, _ = _heading_error(res.trajectory, log)
     assert np.degrees(np.abs(e[res.trajectory.t > 20.0])).max() < 3.0
+
+
+def test_the_headings_variance_stays_on_its_floor_and_honest() -> None:
+    # The default floor (6 deg): the heading's sigma never below it once the magnetometer
+    # holds the heading, and the error (larger: the loop follows the magnetometer slowly)
+    # inside 3 sigma all along.
+    log = _log()
+    floor = 6.0
+    traj = run(log, sets=[*SETS, "attitude.heading_source=mag", f"attitude.mag_floor_deg={floor}"])
+    e, s = _heading_error(traj.trajectory, log)
+    # The start's heading is known better (0.5 deg): its sigma grows to the floor and stays.
+    reached = np.flatnonzero(np.degrees(s) >= floor)
+    assert reached.size and traj.trajectory.t[reached[0]] < 60.0
+    late = np.arange(len(s)) >= reached[0]
+    assert np.degrees(s[late]).min() >= floor * (1.0 - 1e-6)
+    assert np.degrees(s[late]).max() < floor + 0.5
+    assert np.all(np.abs(e) <= 3.0 * s)
+    # Measured: the error's largest 10.5 deg (a 14 deg/min bias the loop learns in 120 s),
+    # against 2.3 deg with no floor.
+    assert np.degrees(np.abs(e[traj.trajectory.t > 20.0])).max() < 12.0
 
 
 def test_a_long_rejected_span_feeds_the_bias_no_more_than_the_rate_it_shows() -> None:

@@ -23,7 +23,9 @@ direction enters the heading magnified by tan(I) (2.3 at 66 deg), and h says so;
 `MAX_TAN_INCLINATION` (near the magnetic poles) the linearisation fails and the sample is
 rejected. A sample whose field magnitude or inclination is off the site's (the geomagnetic
 model's where the site is known, else learned from the samples accepted) is rejected;
-rejected samples make spans, each a warning with its start and length. When the start's
+rejected samples make spans, each a warning with its start and length. The headings' errors
+are mostly the iron's and the motors' (correlated over minutes), so they never take the
+heading's variance below `[attitude] mag_floor_deg`'s. When the start's
 heading was a guess (no reference, no orientation: `initial.rpy_deg`), the first sample
 that passes the field checks sets the heading outright, with the magnetometer's variance.
 
@@ -96,6 +98,7 @@ def fill_params(
     prm[P.MAG_OFFSET : P.MAG_OFFSET + 3] = offset
     prm[P.MAG_SOFT : P.MAG_SOFT + 9] = np.asarray(soft, dtype=np.float64).ravel()
     prm[P.MAG_VAR] = math.radians(a["mag_sigma_deg"]) ** 2
+    prm[P.MAG_FLOOR] = math.radians(a["mag_floor_deg"]) ** 2
     prm[P.MAG_INTERVAL] = a["mag_interval_s"]
     known = geomag.site_field(site)
     decl = known.declination_rad if known is not None else 0.0
@@ -295,10 +298,12 @@ def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
     nu = 0.5 * math.pi - prm[P.MAG_DECL] - psi
     nu = math.atan2(math.sin(nu), math.cos(nu))
     acquire = st[S.MAG_ACQUIRE] > 0.0
+    r = prm[P.MAG_VAR]
+    hph = 0.0
     if not acquire:
         h0, h1 = -tan_i * math.cos(psi), -tan_i * math.sin(psi)
-        s = _project(st, h0, h1, 1.0) + prm[P.MAG_VAR]
-        if nu * nu > prm[P.AID_GATE2] * s:
+        hph = _project(st, h0, h1, 1.0)
+        if nu * nu > prm[P.AID_GATE2] * (hph + r):
             _reject(st, t, REJ_INNOVATION)
             return
     _close_span(st, t)
@@ -312,7 +317,17 @@ def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
     if acquire:
         _acquire(st, prm, t, nu)
     else:
-        _correct(st, prm, t, s, nu)
+        # The heading's errors are mostly the iron's and the motors' (a field that changes
+        # slowly with the attitude), not white: however many samples, the heading is known no
+        # better than the floor f. Where an update would take the heading's variance below
+        # it, the noise is raised so that it leaves exactly f; at the floor, none.
+        f = prm[P.MAG_FLOOR]
+        s = hph + r
+        p_yaw, ph_yaw = st[_p(5, 5)], st[S.W_PH + 5]
+        if p_yaw - ph_yaw * ph_yaw / s < f:
+            s = ph_yaw * ph_yaw / (p_yaw - f) if p_yaw > f else 0.0
+        if s > 0.0:
+            _correct(st, prm, t, s, nu)
     st[S.MAG_USED] += 1.0
 
 

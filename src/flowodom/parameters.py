@@ -110,6 +110,7 @@ AID_BIAS_TAU = _p.field("AID_BIAS_TAU")  # the bias loop's time constant (s); 0:
 MAG_OFFSET = _p.field("MAG_OFFSET", 3)  # hard iron (uT, body)
 MAG_SOFT = _p.field("MAG_SOFT", 9)  # soft iron, row-major: b = A (m - offset)
 MAG_VAR = _p.field("MAG_VAR")  # one heading's variance (rad^2)
+MAG_FLOOR = _p.field("MAG_FLOOR")  # the least variance the headings leave (rad^2)
 MAG_INTERVAL = _p.field("MAG_INTERVAL")  # at most one heading per this (s)
 MAG_DECL = _p.field("MAG_DECL")  # declination (rad, east positive)
 MAG_FIELD = _p.field("MAG_FIELD", 2)  # the site's magnitude (uT) and inclination (rad); nan: learn

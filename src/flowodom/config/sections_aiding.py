@@ -40,6 +40,14 @@ ATTITUDE_AIDS: dict[str, Key] = {
         "about the autopilot's)",
         domain=AID_SIGMA_DEG,
     ),
+    "mag_floor_deg": Key(
+        6.0,
+        "the least 1-sigma the magnetometer's headings leave the heading at (deg), however "
+        "many: their errors are the iron's and the motors' fields, correlated over minutes, "
+        "not white noise that averages away; 0: no floor (a calibrated, undisturbed "
+        "magnetometer)",
+        domain="[0, 180]",
+    ),
     "mag_interval_s": Key(
         0.5,
         "at most one magnetometer heading per this many seconds (s): its errors are the "
