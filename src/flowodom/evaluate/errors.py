@@ -108,7 +108,8 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
         var["heading"] = p[:, 5, 5] + noise.yaw**2
         idx = [0, 1, 5]
     ev = np.column_stack([err["east"], err["north"]] + ([err["heading"]] if len(idx) == 3 else []))
-    cov = p[:, idx][:, :, idx].copy()
+    # One gather to (M, d, d): p[:, idx][:, :, idx] made an (M, d, 6) array on the way.
+    cov = p[:, np.array(idx)[:, None], np.array(idx)]
     cov[:, 0, 0] += r2
     cov[:, 1, 1] += r2
     if len(idx) == 3:

@@ -162,10 +162,14 @@ def run_variants(
     cfg: Config,
     only: tuple[str, ...] | None = None,
     on_step: Callable[[str], None] | None = None,
+    keep: Callable[[VariantRun], VariantRun] | None = None,
 ) -> tuple[list[VariantRun], list[str]]:
     """Run every available variant (or those in `only`: an unknown name is an error that lists
     the known ones) over a log. Returns the runs and, for every variant asked for (all by
-    default) that was not run, one message saying why. `on_step` hears of each run."""
+    default) that was not run, one message saying why. `on_step` hears of each run. `keep`
+    turns each run, as soon as it is made, into what is kept of it (the report evaluates it
+    and keeps a thinned trajectory: a variant's full trajectory, about 130 MB an hour of
+    100 Hz flow, is then never held past its own evaluation)."""
     from ..batch import run
     from ..errors import ConfigError, FlowodomError
 
@@ -186,7 +190,10 @@ def run_variants(
         except FlowodomError as e:
             skipped.append(f"{v.name}: {e}")
             continue
-        runs.append(VariantRun(v, res.trajectory, res.calibration))
+        made = VariantRun(v, res.trajectory, res.calibration)
+        del res  # the full trajectory goes with `made` when `keep` drops it
+        runs.append(made if keep is None else keep(made))
+        del made
     return runs, skipped
 
 

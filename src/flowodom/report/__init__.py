@@ -27,7 +27,14 @@ from ..log import Log, ReferenceStream
 from ..numfmt import sig
 from ..plots.render import Renderer
 from ..trajectory import Trajectory
-from .figures import FIGURE_VARIANTS, Against, ReportFigure, paper_figures, start_drawing
+from .figures import (
+    FIGURE_VARIANTS,
+    Against,
+    ReportFigure,
+    paper_figures,
+    start_drawing,
+    thin_trajectory,
+)
 from .page import render_html
 from .provenance import provenance
 from .sensors import sensor_figures
@@ -100,9 +107,21 @@ def write_report(
         against = Against(log.reference, "reference", "log's reference")
     # The raw-sensor panels need no evaluation: drawn while the variants run.
     sensor_pngs = start_drawing(sensor_figures(log, traj, against), renderer)
+    # Variants are evaluated against the truth when there is one, else the log's reference.
+    row_ref, row_cfg = (truth, exact_reference(cfg)) if truth is not None else (log.reference, cfg)
+    variant_rows: list[dict[str, Any]] = []  # the full run's row goes first, once evaluated
+
+    def keep(run: var.VariantRun) -> var.VariantRun:
+        # A variant's row is evaluated on its whole trajectory as soon as it is run; only the
+        # rows the figures draw are kept (a 6 h log's variant trajectories are 0.8 GB each).
+        variant_rows.extend(var.table([run], row_ref, row_cfg))
+        return var.VariantRun(run.variant, thin_trajectory(run.trajectory), run.calibration)
+
     if runs is None:
-        runs, skipped = var.run_variants(log, cfg, FIGURE_VARIANTS, on_step=step)
+        runs, skipped = var.run_variants(log, cfg, FIGURE_VARIANTS, on_step=step, keep=keep)
         notes += [f"variant not run: {s}" for s in skipped]
+    else:
+        runs = [keep(r) for r in runs]
     step("evaluating")
     summaries: dict[str, dict[str, Any]] = {}
     primary: Evaluation | None = None
@@ -111,14 +130,12 @@ def write_report(
         summaries["reference"] = primary.metrics
     full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
     if truth is not None:
-        exact = exact_reference(cfg)
-        primary = evaluate(traj, truth, exact, t_start=log.t_start)
+        primary = None  # only its metrics are kept: the two evaluations are not held at once
+        primary = evaluate(traj, truth, row_cfg, t_start=log.t_start)
         summaries["truth"] = primary.metrics
-        variant_rows = var.table([full, *runs], truth, exact, {"full": primary.metrics})
         notes.append("variants are evaluated against the simulator's truth")
-    else:
-        evaluated = {} if primary is None else {"full": primary.metrics}
-        variant_rows = var.table([full, *runs], log.reference, cfg, evaluated)
+    evaluated = {} if primary is None else {"full": primary.metrics}
+    variant_rows[:0] = var.table([full], row_ref, row_cfg, evaluated)
     altitude = altitude_warning(log, traj)
     words = verdict(
         None if primary is None else primary.metrics,
@@ -127,6 +144,8 @@ def write_report(
     )
     step("drawing the figures")
     paper = start_drawing(paper_figures(traj, primary, against, runs, cfg, log), renderer)
+    # The planned figures hold thinned copies: the evaluation's full series can go.
+    del primary, runs
     figs = paper() + sensor_pngs()
     step("writing the page")
     page = render_html(

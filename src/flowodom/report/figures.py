@@ -90,18 +90,48 @@ def start_drawing(
     ]
 
 
+def _step(n: int) -> int:
+    """The stride that leaves at most 2 MAX_POINTS of n samples (and at least MAX_POINTS)."""
+    return max(1, n // MAX_POINTS)
+
+
 def _thin(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
-    step = max(1, len(arrays[0]) // MAX_POINTS)
-    return tuple(a[::step] for a in arrays)
+    # Copies, not strided views: a view would keep the whole series (a long log's error
+    # series, its trajectory) alive for as long as the planned figure.
+    step = _step(len(arrays[0]))
+    return tuple(np.ascontiguousarray(a[::step]) for a in arrays)
 
 
 def _peaks(t: np.ndarray, j: np.ndarray) -> plots.XY:
     """Thinned by the maximum of each block, so no jump disappears from the figure."""
-    step = max(1, len(t) // MAX_POINTS)
+    step = _step(len(t))
     n = len(t) // step * step
     if step == 1 or n == 0:
         return t, j
-    return t[:n:step], j[:n].reshape(-1, step).max(axis=1)
+    return np.ascontiguousarray(t[:n:step]), j[:n].reshape(-1, step).max(axis=1)
+
+
+def thin_trajectory(traj: Trajectory) -> Trajectory:
+    """The rows of `traj` that the figures draw (every `_step`-th, as `_thin` takes them), as
+    a trajectory of their own: what the report keeps of a variant once its table row is
+    evaluated. `_thin` of these rows keeps them all (fewer than 2 MAX_POINTS), so the
+    figures are the same as from the whole trajectory."""
+    step = _step(len(traj))
+    if step == 1:
+        return traj
+
+    def rows(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(a[::step])
+
+    return Trajectory(
+        rows(traj.t),
+        rows(traj.position),
+        rows(traj.quat_wxyz),
+        rows(traj.rpy),
+        rows(traj.speed),
+        rows(traj.cov_upper),
+        {k: rows(v) for k, v in traj.extra.items()},
+    )
 
 
 def _xy(t: Trajectory) -> plots.XY:
