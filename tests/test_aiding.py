@@ -273,12 +273,18 @@ def test_streaming_equals_batch_with_the_aids() -> None:
     guessed = dataclasses.replace(
         guessed, orientation=None, meta={**guessed.meta, "initial": {"attitude": "auto"}}
     )
-    for log, source, tilt in (
-        (aided, "mag", "orientation"),
-        (aided, "orientation", "orientation"),
-        (guessed, "mag", "gravity"),
+    # ... and the magnetometer's floor (a real vehicle's default) on the guessed start.
+    for log, source, tilt, floor in (
+        (aided, "mag", "orientation", 0.0),
+        (aided, "orientation", "orientation", 0.0),
+        (guessed, "mag", "gravity", 6.0),
     ):
-        sets = [*SETS, f"attitude.heading_source={source}", f"attitude.roll_pitch_source={tilt}"]
+        sets = [
+            *SETS,
+            f"attitude.heading_source={source}",
+            f"attitude.roll_pitch_source={tilt}",
+            f"attitude.mag_floor_deg={floor}",
+        ]
         cfg = build_config(log.meta, sets=sets)
         batch = run(log, cfg)
         odo = Odometer(cfg, history=None)
