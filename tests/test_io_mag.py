@@ -11,16 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from rosbags.rosbag1 import Writer as Writer1
-from rosbags.rosbag2 import StoragePlugin
-from rosbags.rosbag2 import Writer as Writer2
 from scipy.spatial.transform import Rotation
 
 from flowodom.cli import main as cli_main
 from flowodom.errors import InputError
 from flowodom.io import ReadOptions, read_recording
 from test_io_mavlink import UNIX_US
-from test_io_rosbag import _store
+from test_io_rosbag import _store, write_messages
 from ulog_writer import SENSOR_COMBINED, ULogWriter
 
 N = 40
@@ -159,22 +156,7 @@ def _bag(path: Path, fmt: str) -> Path:
             header=hdr(t, "mag_link"), magnetic_field=field, magnetic_field_covariance=np.zeros(9)
         )
         msgs.append(("/imu/mag", "sensor_msgs/msg/MagneticField", t, m))
-    if fmt == "ros1":
-        with Writer1(path) as w:
-            conns: dict = {}
-            for topic, ty, t, m in msgs:
-                if topic not in conns:
-                    conns[topic] = w.add_connection(topic, ty, typestore=store)
-                w.write(conns[topic], round(t * 1e9), store.serialize_ros1(m, ty))
-        return path
-    plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
-    with Writer2(path, version=9, storage_plugin=plugin) as w2:
-        conns = {}
-        for topic, ty, t, m in msgs:
-            if topic not in conns:
-                conns[topic] = w2.add_connection(topic, ty, typestore=store)
-            w2.write(conns[topic], round(t * 1e9), store.serialize_cdr(m, ty))
-    return path / f"{path.name}.mcap" if fmt == "mcap" else path
+    return write_messages(path, fmt, store, msgs)
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])

@@ -214,7 +214,22 @@ def write_fixture(
     path: Path, fmt: str, compression: str = "none", chunk: int = 1 << 20, extra: bool = False
 ) -> Path:
     store = _store(fmt)
-    msgs = _messages(store, extra)
+    return write_messages(
+        path, fmt, store, _messages(store, extra), BAG_DELAY_NS, compression, chunk
+    )
+
+
+def write_messages(  # type: ignore[no-untyped-def]
+    path: Path,
+    fmt: str,
+    store,
+    msgs: list,
+    delay_ns: int = 0,
+    compression: str = "none",
+    chunk: int = 1 << 20,
+) -> Path:
+    """(topic, type, header time s, message) into a ROS 1 bag, a ROS 2 bag or an MCAP file
+    (`fmt`), each received `delay_ns` after its stamp; the path to read it from."""
     if fmt == "ros1":
         w = Writer1(path)
         if compression != "none":
@@ -225,7 +240,7 @@ def write_fixture(
             for topic, ty, t, m in msgs:
                 if topic not in conns:
                     conns[topic] = w.add_connection(topic, ty, typestore=store)
-                w.write(conns[topic], _ns(t) + BAG_DELAY_NS, store.serialize_ros1(m, ty))
+                w.write(conns[topic], _ns(t) + delay_ns, store.serialize_ros1(m, ty))
     else:
         plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
         with Writer2(path, version=9, storage_plugin=plugin) as w:
@@ -233,7 +248,7 @@ def write_fixture(
             for topic, ty, t, m in msgs:
                 if topic not in conns:
                     conns[topic] = w.add_connection(topic, ty, typestore=store)
-                w.write(conns[topic], _ns(t) + BAG_DELAY_NS, store.serialize_cdr(m, ty))
+                w.write(conns[topic], _ns(t) + delay_ns, store.serialize_cdr(m, ty))
         if fmt == "mcap":
             return path / f"{path.name}.mcap"
     return path

@@ -22,11 +22,11 @@ from flowodom import build_config, read_log
 from flowodom.io import write_log_dir
 from flowodom.live import Pipeline, ReplaySource
 from flowodom.live.clock import CONFIRM, JUMP_S, VehicleClock
-from flowodom.live.mavlink import MavlinkSource
 from flowodom.live.reorder import FLOW, IMU
 from flowodom.live.sink import SinkBase
 from mavlink_sender import messages, rover_log
 from synth import planar_log
+from test_live_mavlink import _Ends, _Messages
 
 __all__ = ["logdir"]  # the fixture
 
@@ -179,23 +179,6 @@ def test_a_reset_is_said_once_and_times_keep_increasing(cut, down, glitches, jum
     # After a reset the time is the receipt's on the old clock (1000 s = stamp 0).
     last = 0.01 * (n - 1) if restarted else down + 0.01 * (n - 1 - cut)
     assert math.isclose(times[-1], last, abs_tol=1e-6)
-
-
-class _Messages:
-    def __init__(self, sent: list[tuple[int, Any]]) -> None:
-        self.pending = [m for _, m in sent]
-
-    def recv_match(self, blocking: bool = True, timeout: float = 0.0) -> Any:
-        return self.pending.pop(0) if self.pending else None
-
-    def close(self) -> None:
-        pass
-
-
-class _Ends(MavlinkSource):
-    def poll(self, timeout: float) -> Any:
-        got = super().poll(timeout)
-        return None if not got and not self.connection.pending and self._setup else got
 
 
 def test_an_autopilot_reboot_is_said_and_no_sample_is_dropped() -> None:
