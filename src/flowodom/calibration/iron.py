@@ -188,17 +188,10 @@ def _ellipsoid(m: Array, field_uT: float, where: str) -> tuple[Array, Array, flo
     a, b, d, e, f, p, q, r, k = coef
     c = 3.0 - a - b
     quad = np.array([[a, d, e], [d, b, f], [e, f, c]])
-    lin = np.array([p, q, r])
-    try:
-        centre = -np.linalg.solve(quad, lin)
-    except np.linalg.LinAlgError:
-        raise InputError(where, "the samples do not lie on an ellipsoid") from None
-    radius2 = float(centre @ quad @ centre - k)
-    lam, vec = np.linalg.eigh(quad)
-    if lam.min() <= 0 or radius2 <= 0:
-        raise InputError(where, "the samples do not lie on an ellipsoid (a hyperboloid fits)")
-    # Q / radius2 = W'W in the scaled units, W its symmetric square root.
-    root = vec @ np.diag(np.sqrt(lam / radius2)) @ vec.T
+    not_one = "the samples do not lie on an ellipsoid"
+    centre, root = _centre_and_root(
+        quad, np.array([p, q, r]), k, where, not_one, f"{not_one} (a hyperboloid fits)"
+    )
     hard = mu + s * centre
     # In raw units W maps the ellipsoid onto the unit sphere, scaled by F.
     unit = root / s
@@ -291,16 +284,26 @@ def _ellipse(xy: Array, where: str) -> tuple[Array, Array]:
     coef, *_ = np.linalg.lstsq(design, -2.0 * y * y, rcond=None)
     a, d, p, q, k = coef
     quad = np.array([[a, d], [d, 2.0 - a]])
+    not_one = "the horizontal samples do not lie on an ellipse"
+    centre, root = _centre_and_root(quad, np.array([p, q]), k, where, not_one, not_one)
+    return mu + s * centre, root / s
+
+
+def _centre_and_root(
+    quad: Array, lin: Array, k: float, where: str, singular: str, not_closed: str
+) -> tuple[Array, Array]:
+    """The centre of the conic or quadric x'Qx + 2 x'q + k = 0 and the symmetric W with
+    |W (x - centre)| = 1 on it (Q / radius^2 = W'W); `singular` and `not_closed` say why
+    there is none (InputError at `where`)."""
     try:
-        centre = -np.linalg.solve(quad, np.array([p, q]))
+        centre = np.asarray(-np.linalg.solve(quad, lin), dtype=np.float64)
     except np.linalg.LinAlgError:
-        raise InputError(where, "the horizontal samples do not lie on an ellipse") from None
+        raise InputError(where, singular) from None
     radius2 = float(centre @ quad @ centre - k)
     lam, vec = np.linalg.eigh(quad)
     if lam.min() <= 0 or radius2 <= 0:
-        raise InputError(where, "the horizontal samples do not lie on an ellipse")
-    root = vec @ np.diag(np.sqrt(lam / radius2)) @ vec.T
-    return mu + s * centre, root / s
+        raise InputError(where, not_closed)
+    return centre, vec @ np.diag(np.sqrt(lam / radius2)) @ vec.T
 
 
 def _heading_turn(xy: Array) -> float:
