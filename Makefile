@@ -18,21 +18,23 @@ PIP := $(BIN)/python -m pip install --no-input --progress-bar off $(PIN)
 
 .PHONY: demo test test-latest lint bench lock clean
 
-# The install ends by compiling the estimator (numba caches it), so that no command a user runs
-# first pays the 2 to 5 min, and the test workers do not compile it side by side. The package is
-# built without isolation so that its build tools are the pinned ones too.
+# The package is built without isolation so that its build tools are the pinned ones too.
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@echo "flowodom: install: $(if $(CONSTRAINTS),the tested set ($$(grep -c '==' $(CONSTRAINTS)) packages in $(CONSTRAINTS)),the newest releases) into $(VENV)"
 	@if ! { $(PIP) pip setuptools wheel && $(PIP) --no-build-isolation -e ".[test]"; } 2>&1 \
 		| tee $(PIP_LOG) | $(PIP_PROGRESS); then \
 		tail -n 20 $(PIP_LOG); echo "flowodom: install failed (pip's output: $(PIP_LOG))"; exit 1; fi
-	$(BIN)/python -c "from flowodom.cli.common import compile_notice; compile_notice(); \
-	from flowodom.odometry import preload; preload(); \
-	from flowodom.live.pipeline import warm_up; warm_up()"
 	touch $(STAMP)
 
+# Compiling the estimator (numba caches it; a third of a second once cached) before the first
+# command, so that the test workers do not compile it side by side.
+COMPILE := $(BIN)/python -c "from flowodom.cli.common import compile_notice; compile_notice(); \
+	from flowodom.odometry import preload; preload(); \
+	from flowodom.live.pipeline import warm_up; warm_up()"
+
 demo: $(STAMP)
+	$(COMPILE)
 	$(BIN)/flowodom demo -o demo-out
 
 lint: $(STAMP)
@@ -41,7 +43,11 @@ lint: $(STAMP)
 	$(BIN)/mypy src
 	$(BIN)/lint-imports --no-cache
 
-test: lint
+# The linters run on one core while the estimator compiles on the other.
+test: $(STAMP)
+	$(COMPILE) & compiling=$$!; \
+	if ! $(MAKE) --no-print-directory lint; then kill $$compiling 2>/dev/null; exit 1; fi; \
+	wait $$compiling
 	$(BIN)/python -m pytest -n 2 --dist loadgroup tests
 
 # The same suite on the newest releases of every dependency, in its own environment and numba

@@ -6,11 +6,12 @@ the per-sample path that was three quarters of the batch run's time. The kernel 
 allocates, so it does not need the runtime; the callers own every array.
 
 numba's `cache=True` keys a compiled function on its own source file only, so after an edit to
-a function it inlines or a constant it freezes from another module (or an upgrade in place) a
-stale machine-code cache would run. So the cache is dropped whenever any module the kernel is
-built from changes: every module of the package that compiles a kernel function, and every
-package module those import (found from their import lines, not kept by hand). Importing this
-module checks that, before any kernel function can load its cache.
+a function it calls (whose machine code the caller's embeds) or a constant it freezes from
+another module (or an upgrade in place) a stale machine-code cache would run. So the cache is
+dropped whenever any module the kernel is built from changes: every module of the package
+that compiles a kernel function, and every package module those import (found from their
+import lines, not kept by hand). Importing this module checks that, before any kernel function
+can load its cache.
 """
 
 from __future__ import annotations
@@ -35,19 +36,23 @@ _STAMP = "kernel-sources.json"  # beside numba's cache of the package's own modu
 # What a command says before numba compiles the kernel (without a cache: minutes in silence).
 # The time is this project's 2-core machines', idle to loaded; the cache then loads in a third
 # of a second.
-COMPILE_NOTICE = "compiling the estimator (first run after install only, about 2 to 5 min)"
+COMPILE_NOTICE = "compiling the estimator (first run after install only, about 1 to 2 min)"
 # `from . import a, b as c`, `from .x.y import z`, `from .. import p as P`: relative imports.
 _IMPORT = re.compile(r"^\s*from\s+(\.+)([\w.]*)\s+import\s+(\([^)]*\)|[^\n]*)", re.MULTILINE)
 
 
-def kernel(*, inline: bool = False, nogil: bool = False) -> Callable[[F], F]:
-    """Compile a kernel function (cached, no NRT); `inline` inlines it into its callers at
-    numba's IR level (small per-sample helpers, where a call costs more than the body);
-    `nogil` releases the GIL while it runs (for long calls in threads: releasing it costs
-    microseconds per call, which the streaming API cannot afford)."""
+def kernel(*, nogil: bool = False) -> Callable[[F], F]:
+    """Compile a kernel function (cached, no NRT); `nogil` releases the GIL while it runs (for
+    long calls in threads: releasing it costs microseconds per call, which the streaming API
+    cannot afford).
+
+    Nothing is inlined at numba's level: LLVM inlines the small helpers into their callers
+    anyway (the callee's code is linked into the caller's), at the same speed, while numba's
+    inlining typed every helper again at each call site: 151 s of the first compile against
+    61 s without it (2 cores)."""
     from numba import njit  # here: looking at the cache (`cached`) needs no numba
 
-    wrap: Callable[[F], F] = njit(inline="always" if inline else "never", nogil=nogil, **_OPTIONS)
+    wrap: Callable[[F], F] = njit(nogil=nogil, **_OPTIONS)
     return wrap
 
 

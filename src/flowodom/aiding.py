@@ -167,7 +167,7 @@ _NAMES = {
 }
 
 
-@kernel(inline=True)
+@kernel()
 def _p(i: int, j: int) -> int:
     """Where element (i, j) of the 7x7 error covariance lives in the state."""
     if i < 6 and j < 6:
@@ -179,7 +179,7 @@ def _p(i: int, j: int) -> int:
     return S.SCALE_COV + 6
 
 
-@kernel(inline=True)
+@kernel()
 def _project(st: Array, h0: float, h1: float, h2: float) -> float:
     """st[S.W_PH:] = P h for h over the attitude (h0, h1, h2); returns h^T P h."""
     for i in range(7):
@@ -187,7 +187,7 @@ def _project(st: Array, h0: float, h1: float, h2: float) -> float:
     return h0 * st[S.W_PH + 3] + h1 * st[S.W_PH + 4] + h2 * st[S.W_PH + 5]
 
 
-@kernel(inline=True)
+@kernel()
 def _turn_world(st: Array, o: int, dx: float, dy: float, dz: float) -> tuple[float, float, float]:
     """The quaternion at st[o:] turned by the world-frame rotation vector d: Exp(d) q =
     q Exp(R^T d); returns R^T d, the turn in the body frame."""
@@ -226,7 +226,7 @@ def _correct(st: Array, prm: Array, t: float, s: float, nu: float) -> None:
     tilt.refresh(st, prm)
 
 
-@kernel(inline=True)
+@kernel()
 def _reject(st: Array, t: float, reason: int) -> None:
     if st[S.MAG_SPAN] == 0.0:
         st[S.MAG_SPAN] = reason
@@ -234,7 +234,7 @@ def _reject(st: Array, t: float, reason: int) -> None:
     st[S.MAG_SPAN + 2] = t
 
 
-@kernel(inline=True)
+@kernel()
 def _close_span(st: Array, t: float) -> None:
     """The open rejected span ends at t (s), the next sample used: record it."""
     reason, t0 = st[S.MAG_SPAN], st[S.MAG_SPAN + 1]
@@ -331,7 +331,7 @@ def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
     st[S.MAG_USED] += 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def _acquire(st: Array, prm: Array, t: float, nu: float) -> None:
     """The start's guessed heading replaced by the magnetometer's: turned by nu (rad) about
     the world's up (exact for a heading: the tilt compensation does not depend on it), the
@@ -347,7 +347,7 @@ def _acquire(st: Array, prm: Array, t: float, nu: float) -> None:
     tilt.refresh(st, prm)
 
 
-@kernel(inline=True)
+@kernel()
 def _qmul(
     aw: float,
     ax: float,
@@ -366,7 +366,7 @@ def _qmul(
     )
 
 
-@kernel(inline=True)
+@kernel()
 def _angle(
     st: Array, prm: Array, t: float, h0: float, h1: float, h2: float, nu: float, r: float
 ) -> tuple[float, float, float]:

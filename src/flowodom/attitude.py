@@ -27,7 +27,7 @@ from .rotations import euler, matrix_from_quat, quat_from_rpy, quat_mul_rotvec, 
 Array = NDArray[np.float64]
 
 
-@kernel(inline=True)
+@kernel()
 def imu_step(st: Array, o: int, t: float, wx: float, wy: float, wz: float) -> None:
     """Advance the quaternion at st[o:o+4] to time t with the mid-point of the previous and
     new corrected rates (eq. 5); remember the new rate and time."""
@@ -49,7 +49,7 @@ def imu_step(st: Array, o: int, t: float, wx: float, wy: float, wz: float) -> No
     st[S.HAS_IMU] = 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def attitude_at(st: Array, t: float, out: Array, p: int) -> None:
     """out[p:p+4] = attitude at time t >= the last IMU time, held at the last rate.
 
@@ -85,7 +85,7 @@ def body_accel(cfg: Mapping[str, Mapping[str, Any]], gyro: Array, accel: Array) 
     return rows[:, 3:]
 
 
-@kernel(inline=True)
+@kernel()
 def imu_to_body(prm: Array, d: Array) -> None:
     """An IMU payload d (gyro rad/s, accel m/s^2, IMU frame) into the body frame in place:
     rotated by the mounting, and the accelerometer's centripetal acceleration w x (w x r)
@@ -150,7 +150,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
         prm[P.GC_BIAS_VAR] = cfg["noise"]["gyro_bias_sigma"] ** 2
 
 
-@kernel(inline=True)
+@kernel()
 def _gyrocompass(st: Array, prm: Array, t: float, gx: float, gy: float, gz: float) -> None:
     """Heading from the horizontal planet rate sensed while parked; sets yaw and its variance."""
     tilt.refresh(st, prm)
@@ -178,7 +178,7 @@ def _gyrocompass(st: Array, prm: Array, t: float, gx: float, gy: float, gz: floa
     st[S.COV + 35] = var
 
 
-@kernel(inline=True)
+@kernel()
 def imu_update(
     st: Array,
     prm: Array,

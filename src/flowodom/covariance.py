@@ -35,7 +35,7 @@ from ._kernel import kernel
 Array = NDArray[np.float64]
 
 
-@kernel(inline=True)
+@kernel()
 def propagate(
     p: Array,
     o: int,
@@ -159,21 +159,21 @@ def propagate(
         p[o + 6 * (i + 3) + i + 3] += sw2 * dt
 
 
-@kernel(inline=True)
+@kernel()
 def _pp(p: Array, o: int, i: int, j: int, inc: float) -> None:
     v = p[o + 6 * i + j] + inc
     p[o + 6 * i + j] = v
     p[o + 6 * j + i] = v
 
 
-@kernel(inline=True)
+@kernel()
 def _pt(p: Array, o: int, i: int, j: int, inc: float) -> None:
     v = p[o + 6 * i + j + 3] + inc
     p[o + 6 * i + j + 3] = v
     p[o + 6 * (j + 3) + i] = v
 
 
-@kernel(inline=True)
+@kernel()
 def propagate_scale(p: Array, o: int, c: int, ov: int, dt: float, phi: float, q_ss: float) -> None:
     """Add the scale error's terms to the 6x6 covariance at p[o:o+36] over dt (s), and
     propagate its covariance p[c:c+7] (with position, with attitude, its variance): see the
@@ -212,7 +212,7 @@ def propagate_scale(p: Array, o: int, c: int, ov: int, dt: float, phi: float, q_
     p[c + 6] = phi * phi * sss + q_ss
 
 
-@kernel(inline=True)
+@kernel()
 def fix_altitude(p: Array, o: int, c: int, var: float) -> None:
     """The altitude is set, not propagated ([motion] vertical = hold or range): its row and
     column of the covariance at p[o:o+36] (and its covariance with the scale error at p[c:])

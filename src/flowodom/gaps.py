@@ -67,7 +67,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]]) -> None:
     prm[P.GAP_SPEED_VAR] = g["speed_sigma"] ** 2
 
 
-@kernel(inline=True)
+@kernel()
 def _record(st: Array, kind: int, t0: float, gap: float, split: bool) -> None:
     n = int(st[S.GAP_N])
     if n < MAX_RECORDS:
@@ -87,7 +87,7 @@ def _record(st: Array, kind: int, t0: float, gap: float, split: bool) -> None:
     st[S.GAP_N] = n + 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def imu_silence(st: Array, t: float) -> tuple[float, float]:
     """How long the IMU has been silent at time t (s) and since when: its last sample, or
     before its first the first flow sample used (NaN before both: no silence)."""
@@ -95,7 +95,7 @@ def imu_silence(st: Array, t: float) -> tuple[float, float]:
     return t - t0, t0
 
 
-@kernel(inline=True)
+@kernel()
 def imu_growth(st: Array, prm: Array, t: float) -> None:
     """Grow the attitude variance for the IMU's silence up to time t (s): to (rate_sigma T)^2
     for a silence of T s over max_imu_s, what was added before for it subtracted."""
@@ -112,7 +112,7 @@ def imu_growth(st: Array, prm: Array, t: float) -> None:
         st[S.GAP_IMU_VAR] = var
 
 
-@kernel(inline=True)
+@kernel()
 def flow_growth(st: Array, prm: Array, dt: float) -> None:
     """Grow the position variance by (speed_sigma dt)^2 when the covariance is propagated over
     a flow silence of dt s over max_flow_s."""
@@ -122,7 +122,7 @@ def flow_growth(st: Array, prm: Array, dt: float) -> None:
             st[S.COV + 7 * i] += var
 
 
-@kernel(inline=True)
+@kernel()
 def _gap(st: Array, prm: Array, kind: int, t: float) -> tuple[float, float]:
     """The stream's silence ending at t (s), its start, and 0 when it is no gap."""
     if kind == S.EV_IMU:
@@ -132,7 +132,7 @@ def _gap(st: Array, prm: Array, kind: int, t: float) -> tuple[float, float]:
     return (t - t0 if st[S.HAS_FLOW] > 0.0 and t - t0 > prm[P.GAP_MAX_FLOW] else 0.0), t0
 
 
-@kernel(inline=True)
+@kernel()
 def refuse(kind: int, t: float, d: Array, st: Array, prm: Array) -> bool:
     """Before a sample at time t (s) with payload d: True when it ends a split that
     on_split = error refuses (GAP_STOP says which; the state is otherwise untouched)."""
@@ -156,7 +156,7 @@ def refuse(kind: int, t: float, d: Array, st: Array, prm: Array) -> bool:
     return True
 
 
-@kernel(inline=True)
+@kernel()
 def on_sample(kind: int, t: float, st: Array, prm: Array) -> None:
     """An IMU sample, or a flow sample about to be used, at time t (s): record the gap it ends,
     mark the next pose, grow the attitude for the IMU's silence, and at a split make the
@@ -178,7 +178,7 @@ def on_sample(kind: int, t: float, st: Array, prm: Array) -> None:
         st[S.GAP_HOLD] = 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def row_flags(st: Array, prm: Array, t: float) -> float:
     """The `gap` bits of a pose at time t (s): gaps ended since the last pose, and the IMU's
     silence when it goes on."""

@@ -38,7 +38,7 @@ MIN_ACCEL = 1.0  # m/s^2: a smaller specific force (free fall, a jump) shows no 
 MIN_TURN = 1e-3
 
 
-@kernel(inline=True)
+@kernel()
 def _start(st: Array, t: float, ax: float, ay: float, n: float) -> None:
     w, x, y, z = st[S.QG], st[S.QG + 1], st[S.QG + 2], st[S.QG + 3]
     st[S.UNIT_T0] = t
@@ -48,7 +48,7 @@ def _start(st: Array, t: float, ax: float, ay: float, n: float) -> None:
     st[S.UNIT_A0 + 1] = ay / n
 
 
-@kernel(inline=True)
+@kernel()
 def on_imu(st: Array, t: float) -> None:
     """After an IMU sample at time t (s) has updated the attitude and the window statistics:
     close the open window when it is WINDOW_S long, add its changes to the sums, open the

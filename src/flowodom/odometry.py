@@ -31,7 +31,7 @@ Streams = tuple[Array, Array, Array, Array, Array, Array, Array]
 Payloads = tuple[Array, Array, Array, Array, Array, Array, Array, Array]
 
 
-@kernel(inline=True)
+@kernel()
 def write_row(st: Array, prm: Array, t: float, out: Array, k: int) -> None:
     """Output row k at time t from the state, the attitude st[S.W_Q:] and its rotation st[S.W_R:].
 
@@ -90,7 +90,7 @@ def write_row(st: Array, prm: Array, t: float, out: Array, k: int) -> None:
     out[k, S.OUT_GAP] = gaps.row_flags(st, prm, t)
 
 
-@kernel(inline=True)
+@kernel()
 def grow_covariance(st: Array, prm: Array, t: float) -> None:
     """The covariance st[S.COV:] (and the scale error's) grown from st[S.T_COV] to t (s) over
     the last flow sample's velocity (eq. 6): a clamped attitude integrates no gyro noise; the
@@ -204,7 +204,7 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     return 1
 
 
-@kernel(inline=True)
+@kernel()
 def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: int) -> int:
     """Process one sample; returns 1 when it wrote output row out[k] (flow samples), else 0.
 

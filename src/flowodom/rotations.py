@@ -18,7 +18,7 @@ from ._kernel import kernel
 Array = NDArray[np.float64]
 
 
-@kernel(inline=True)
+@kernel()
 def quat_mul_rotvec(q: Array, o: int, rx: float, ry: float, rz: float, out: Array, p: int) -> None:
     """out[p:p+4] = q[o:o+4] * exp(r) for a body-frame rotation vector r (rad), renormalised.
 
@@ -52,7 +52,7 @@ def quat_mul_rotvec(q: Array, o: int, rx: float, ry: float, rz: float, out: Arra
     out[p + 3] = nz * n
 
 
-@kernel(inline=True)
+@kernel()
 def rotation_matrix(q: Array, o: int, r: Array, p: int) -> None:
     """r[p:p+9] = rotation matrix (row-major) of the unit quaternion q[o:o+4] (qw first).
 
@@ -69,7 +69,7 @@ def rotation_matrix(q: Array, o: int, r: Array, p: int) -> None:
     r[p + 8] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@kernel(inline=True)
+@kernel()
 def euler_jacobian(
     r00: float, r10: float, r20: float
 ) -> tuple[float, float, float, float, float, float]:
@@ -87,7 +87,7 @@ def euler_jacobian(
     return cy / cp, sy / cp, -sy, cy, cy * tp, sy * tp
 
 
-@kernel(inline=True)
+@kernel()
 def euler(st: Array, o: int) -> tuple[float, float, float]:
     """Roll, pitch, yaw (rad, ZYX) of the unit quaternion st[o:o+4]."""
     w, x, y, z = st[o], st[o + 1], st[o + 2], st[o + 3]
@@ -97,7 +97,7 @@ def euler(st: Array, o: int) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-@kernel(inline=True)
+@kernel()
 def set_euler(st: Array, o: int, roll: float, pitch: float, yaw: float) -> None:
     """st[o:o+4] = the quaternion of roll, pitch, yaw (rad, ZYX)."""
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
@@ -109,7 +109,7 @@ def set_euler(st: Array, o: int, roll: float, pitch: float, yaw: float) -> None:
     st[o + 3] = cr * cp * sy - sr * sp * cy
 
 
-@kernel(inline=True)
+@kernel()
 def fast_atan2(y: float, x: float) -> float:
     """atan2(y, x), twice as fast as libm's within 14 degrees of the x axis (|y| < x / 4),
     where the kernel's angles mostly are (tilt differences, roll and pitch): there one

@@ -59,7 +59,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]]) -> None:
     prm[P.CLIP_EXCESS] = imu["clip_excess"]
 
 
-@kernel(inline=True)
+@kernel()
 def _put(st: Array, o: int, axis: int, t0: float, t1: float, value: float) -> None:
     st[o] = axis + 1.0
     st[o + 1] = t0
@@ -67,7 +67,7 @@ def _put(st: Array, o: int, axis: int, t0: float, t1: float, value: float) -> No
     st[o + 3] = value
 
 
-@kernel(inline=True)
+@kernel()
 def _record(st: Array, axis: int, t0: float, t1: float, value: float) -> None:
     n = int(st[S.CLIP_COUNT])
     if n < MAX_RECORDS:
@@ -77,7 +77,7 @@ def _record(st: Array, axis: int, t0: float, t1: float, value: float) -> None:
     st[S.CLIP_COUNT] = n + 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def _end(st: Array, i: int) -> None:
     """Close axis i's clipped span at its last reading's time (the last IMU sample's)."""
     if st[S.CLIP_ON + i] > 0.0:
@@ -87,7 +87,7 @@ def _end(st: Array, i: int) -> None:
             st[S.CLIP_VAR + i] = 0.0
 
 
-@kernel(inline=True)
+@kernel()
 def _changed(st: Array, i: int, v: float) -> None:
     """Axis i reads a new value v: a run of one, the axis's extremes updated."""
     st[S.CLIP_LAST + i] = v
@@ -98,7 +98,7 @@ def _changed(st: Array, i: int, v: float) -> None:
         st[S.CLIP_LO + i] = v
 
 
-@kernel(inline=True)
+@kernel()
 def _clipped(st: Array, prm: Array, i: int, v: float) -> bool:
     gyro = i < 3
     if abs(v) >= prm[P.CLIP_GYRO_RANGE if gyro else P.CLIP_ACCEL_RANGE]:
@@ -111,7 +111,7 @@ def _clipped(st: Array, prm: Array, i: int, v: float) -> bool:
     return 2.0 * (st[S.CLIP_NCHG] - st[S.CLIP_CHG0 + i]) >= n - 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def _grow(st: Array, prm: Array, i: int, t: float) -> None:
     """Grow the attitude variance about gyro axis i (in the world) to (clip_excess c T)^2 for
     its span of T s so far, what was added for the span before subtracted."""
@@ -192,7 +192,7 @@ def _follow(st: Array, prm: Array, t: float, d: Array, k: int) -> None:
     st[S.CLIP_SLOW] = slow
 
 
-@kernel(inline=True)
+@kernel()
 def on_imu(st: Array, prm: Array, t: float, d: Array) -> None:
     """An IMU sample at time t (s), payload d (gyro rad/s, accel m/s^2, the IMU's frame), before
     anything else uses it: follow each axis's run of equal readings, record the clipped spans

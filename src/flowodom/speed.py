@@ -34,7 +34,7 @@ VERTICAL = {"integrate": VERTICAL_INTEGRATE, "hold": VERTICAL_HOLD, "range": VER
 RATE_LOWPASS_S = 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def body_velocity(prm: Array, st: Array, vx: float, vy: float) -> None:
     """st[S.W_VB:] = body-frame ground velocity (m/s) from sensor-frame flow (vx, vy) m/s."""
     r = P.R_BS
@@ -49,7 +49,7 @@ def body_velocity(prm: Array, st: Array, vx: float, vy: float) -> None:
     st[S.W_VB + 2] = bz - (wx * ly - wy * lx)
 
 
-@kernel(inline=True)
+@kernel()
 def signed_speed(prm: Array, st: Array) -> float:
     """Norm of the horizontal body velocity st[S.W_VB:], signed by the forward-most sensor axis
     (m/s)."""
@@ -65,7 +65,7 @@ def forward_axis(r_bs: Array) -> Array:
     return axes[int(np.argmax(axes[:, 0]))].copy()
 
 
-@kernel(inline=True)
+@kernel()
 def flow_attitude(st: Array, t: float, d: Array) -> None:
     """st[S.W_Q:S.W_Q+4] = the attitude a flow sample uses: the reference's, when the payload
     carries one (`[reference] use_attitude`), else the integrated one carried to time t."""
@@ -76,7 +76,7 @@ def flow_attitude(st: Array, t: float, d: Array) -> None:
             st[S.W_Q + i] = d[S.FLOW_REF_Q + i]
 
 
-@kernel(inline=True)
+@kernel()
 def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
     """Angular-flow sensor model (docs/angular-flow.md): turn the flow payload d = (wx, wy,
     range, quality), image-motion rate in rad/s about the sensor's x and y axes, into the
@@ -125,7 +125,7 @@ def angular_to_metric(prm: Array, st: Array, t: float, d: Array) -> bool:
     return True
 
 
-@kernel(inline=True)
+@kernel()
 def along_axis_velocity(prm: Array, st: Array) -> None:
     """Set the world velocity's (st[S.W_VW:]) component along the optical axis, which flow cannot
     see, from the rate of change of the height above ground (flat ground), in place.
@@ -148,7 +148,7 @@ def along_axis_velocity(prm: Array, st: Array) -> None:
     st[S.W_VW + 2] += lam * dz
 
 
-@kernel(inline=True)
+@kernel()
 def measured_speed(st: Array, prm: Array, spd: float) -> float:
     """The speed (m/s) the estimator integrates, and the body velocity st[S.W_VB:] in place: the
     wheels' mean speed when they are the source; zero while stationary when clamping."""
@@ -175,7 +175,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], wheel_slip: fl
     prm[P.WHEEL_SLIP] = slip
 
 
-@kernel(inline=True)
+@kernel()
 def axis_cos(prm: Array, r20: float, r21: float, r22: float) -> float:
     """cos(tilt) of the optical axis (facing the ground) for the body-to-world rotation whose
     bottom row is (r20, r21, r22)."""
@@ -184,7 +184,7 @@ def axis_cos(prm: Array, r20: float, r21: float, r22: float) -> float:
     return -s * (r20 * prm[r + 2] + r21 * prm[r + 5] + r22 * prm[r + 8])
 
 
-@kernel(inline=True)
+@kernel()
 def place_ground(
     prm: Array, st: Array, rng: float, c: float, r20: float, r21: float, r22: float
 ) -> None:
@@ -200,7 +200,7 @@ def place_ground(
     st[S.GROUND_VAR] = st[S.COV + 14] + prm[P.RANGE_VAR] * c * c
 
 
-@kernel(inline=True)
+@kernel()
 def altitude(prm: Array, st: Array, rng: float) -> tuple[float, float]:
     """The altitude (m) and its variance (m^2) the flow sample sets by `[motion] vertical`
     (after its position step, st[S.W_R:] its attitude): hold keeps the altitude (NaN) at its
@@ -221,7 +221,7 @@ def altitude(prm: Array, st: Array, rng: float) -> tuple[float, float]:
     return st[S.GROUND_Z] + rng * c - lz, st[S.GROUND_VAR] + prm[P.RANGE_VAR] * c * c
 
 
-@kernel(inline=True)
+@kernel()
 def image_rate(st: Array, t: float, vx: float, vy: float, rng: float) -> float:
     """The image-motion rate |v| / range (rad/s) of a flow sample (sensor-frame velocity m/s,
     range m), low-passed over RATE_LOWPASS_S; kept in st[S.RATE_LP]."""

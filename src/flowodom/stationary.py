@@ -42,12 +42,12 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]]) -> None:
     prm[P.STAT_ENTER_S] = c["enter_s"]
 
 
-@kernel(inline=True)
+@kernel()
 def _ema(st: Array, o: int, x: float, k: float) -> None:
     st[o] += k * (x - st[o])
 
 
-@kernel(inline=True)
+@kernel()
 def imu_window(
     st: Array,
     prm: Array,
@@ -78,7 +78,7 @@ def imu_window(
     _ema(st, S.EMA_A2 + 2, az * az, k)
 
 
-@kernel(inline=True)
+@kernel()
 def _not_rotating(st: Array, prm: Array) -> bool:
     for i in range(3):
         if abs(st[S.EMA_G + i] - st[S.BIAS + i]) > prm[P.STAT_GYRO]:
@@ -86,7 +86,7 @@ def _not_rotating(st: Array, prm: Array) -> bool:
     return True
 
 
-@kernel(inline=True)
+@kernel()
 def _imu_still(st: Array, prm: Array) -> bool:
     # The flow speed first: while driving it decides at once (the common case, and cheap).
     if prm[P.STAT_USE_FLOW] > 0.0 and st[S.HAS_FLOW] > 0.0:
@@ -104,7 +104,7 @@ def _imu_still(st: Array, prm: Array) -> bool:
     return True
 
 
-@kernel(inline=True)
+@kernel()
 def update(st: Array, prm: Array, t: float) -> None:
     """Re-decide `st[S.STATIONARY]` at time t; track when the current stop began."""
     src = prm[P.STAT_SOURCE]
@@ -139,7 +139,7 @@ def update(st: Array, prm: Array, t: float) -> None:
     st[S.STATIONARY] = 1.0 if now else 0.0
 
 
-@kernel(inline=True)
+@kernel()
 def on_wheels(st: Array, prm: Array, t: float, d: Array) -> None:
     """Record whether every wheel (NaN-padded payload, m/s) is below the threshold."""
     still = True
@@ -151,7 +151,7 @@ def on_wheels(st: Array, prm: Array, t: float, d: Array) -> None:
     update(st, prm, max(t, st[S.T_IMU]))
 
 
-@kernel(inline=True)
+@kernel()
 def on_log_flag(st: Array, prm: Array, t: float, flag: float) -> None:
     st[S.STATIONARY_LOG] = flag
     st[S.HAS_LOG_STAT] = 1.0

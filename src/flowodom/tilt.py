@@ -131,7 +131,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
     )
 
 
-@kernel(inline=True)
+@kernel()
 def _sos_step(st: Array, prm: Array, channel: int, x: float) -> float:
     # Transposed direct form II per section, states (z1, z2) at S.TILT_Z + 8 channel + 2 k.
     for k in range(int(prm[P.TILT_NSEC])):
@@ -144,7 +144,7 @@ def _sos_step(st: Array, prm: Array, channel: int, x: float) -> float:
     return x
 
 
-@kernel(inline=True)
+@kernel()
 def _sos_hold(st: Array, prm: Array, channel: int, x: float) -> None:
     # Steady state for a constant input x: the output is then x exactly.
     for k in range(int(prm[P.TILT_NSEC])):
@@ -153,7 +153,7 @@ def _sos_hold(st: Array, prm: Array, channel: int, x: float) -> None:
         st[z + 1] = prm[P.TILT_ZI + 2 * k + 1] * x
 
 
-@kernel(inline=True)
+@kernel()
 def update(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, still: bool) -> None:
     """Low-pass the accelerometer-minus-gyro roll and pitch (the complementary pair's shared
     filter): the fused angles are gyro + LP(accel - gyro) = LP(accel) + (1 - LP)(gyro)."""
@@ -186,7 +186,7 @@ def update(st: Array, prm: Array, t: float, ax: float, ay: float, az: float, sti
     st[S.TILT_D + 1] = lp
 
 
-@kernel(inline=True)
+@kernel()
 def refresh(st: Array, prm: Array) -> None:
     """Bring the output attitude st[S.Q] up to date with the last IMU sample: the gyro attitude
     with roll and pitch moved by the tilt filter (yaw stays the gyro's). Done only where the
@@ -210,7 +210,7 @@ def refresh(st: Array, prm: Array) -> None:
         set_euler(st, S.Q, rg + dr, pg + dp, yg)
 
 
-@kernel(inline=True)
+@kernel()
 def bound_tilt_covariance(st: Array, prm: Array) -> None:
     """With the tilt filter on, roll/pitch variance cannot exceed its steady-state bound:
     scale the horizontal attitude rows and columns (a congruence, so the matrix stays PSD)."""

@@ -109,7 +109,7 @@ def _learn(st: Array, prm: Array, h: float, s: float) -> None:
     st[S.ONLINE_VER] += 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def _wheel_verdict(st: Array, prm: Array) -> tuple[int, float, float, float]:
     """The open window against the wheels: (reason, wheel speed m/s, flow speed m/s, scale)."""
     w = S.ONLINE_WIN
@@ -143,7 +143,7 @@ def _wheel_verdict(st: Array, prm: Array) -> tuple[int, float, float, float]:
     return reason, vw, vf, s
 
 
-@kernel(inline=True)
+@kernel()
 def _reference_verdict(st: Array, prm: Array) -> tuple[int, float, float, float]:
     """The open window against the reference, between its first and last reference sample:
     (reason, reference speed m/s, flow speed m/s, scale)."""
@@ -210,7 +210,7 @@ def _close_window(st: Array, prm: Array, t0: float, t1: float) -> None:
     st[S.ONLINE_NWIN] += 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def advance(st: Array, prm: Array, t: float) -> None:
     """Before a sample at time t (s) is processed: close the open window when t is past its end.
 
@@ -236,7 +236,7 @@ def advance(st: Array, prm: Array, t: float) -> None:
     _reset_window(st, t0 + length * max(math.floor((t - t0) / length), 1.0), stationary)
 
 
-@kernel(inline=True)
+@kernel()
 def on_imu(st: Array, prm: Array, t: float, wx: float, wy: float, wz: float) -> None:
     """IMU sample at t (s), body rotation rate wx wy wz (rad/s); call before the attitude
     update."""
@@ -293,7 +293,7 @@ def on_wheels(st: Array, prm: Array, d: Array) -> None:
     st[w + S.WIN_WMIN] = min(st[w + S.WIN_WMIN], abs(m))
 
 
-@kernel(inline=True)
+@kernel()
 def on_flow(st: Array, prm: Array, raw_speed: float, height: float, quality: float) -> None:
     """Flow sample used by the estimator: its unscaled signed speed (m/s), height (m), quality."""
     if prm[P.ONLINE_ON] <= 0.0:
@@ -306,7 +306,7 @@ def on_flow(st: Array, prm: Array, raw_speed: float, height: float, quality: flo
         st[w + S.WIN_QMIN] = min(st[w + S.WIN_QMIN], quality)
 
 
-@kernel(inline=True)
+@kernel()
 def on_motion(
     st: Array, prm: Array, t: float, vx: float, vy: float, hold: bool, prev: float
 ) -> None:
@@ -325,7 +325,7 @@ def on_motion(
     st[S.ONLINE_T_DISP] = t
 
 
-@kernel(inline=True)
+@kernel()
 def on_reference(st: Array, prm: Array, t: float, d: Array) -> None:
     """A reference sample at t (s), position d[0:3] (ENU m): the window's first or latest,
     paired with the flow's displacement carried on to t at its last velocity."""
@@ -351,7 +351,7 @@ def on_reference(st: Array, prm: Array, t: float, d: Array) -> None:
     st[w + S.WIN_NR] += 1.0
 
 
-@kernel(inline=True)
+@kernel()
 def on_flow_dropped(st: Array, prm: Array, quality: float) -> None:
     """A flow sample dropped for low quality still counts against its window's quality."""
     if prm[P.ONLINE_ON] > 0.0:

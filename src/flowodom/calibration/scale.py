@@ -79,7 +79,7 @@ def fallback_scales(
         scale[i], var[i], src[i] = fallback_scale(prm, heights[i], rates[i])
 
 
-@kernel(inline=True)
+@kernel()
 def _centre(st: Array, prm: Array, j: int, rate: float) -> tuple[float, float, float]:
     s, var = online.centre_fit(st, prm, j)
     if math.isnan(s):
@@ -127,7 +127,7 @@ def flow_scale(st: Array, prm: Array, d: Array, rate: float) -> tuple[float, flo
     return s, var, src
 
 
-@kernel(inline=True)
+@kernel()
 def scale_error(st: Array, prm: Array, dt: float) -> tuple[float, float]:
     """The scale error state's Gauss-Markov decay over dt (s) and the variance it gains
     (`covariance.propagate_scale`): its stationary variance is the relative variance of the

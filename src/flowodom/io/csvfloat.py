@@ -24,7 +24,7 @@ _NAN = np.frombuffer(b"nan", dtype=np.uint8)
 _INF = np.frombuffer(b"inf", dtype=np.uint8)
 
 
-@kernel(inline=True)
+@kernel()
 def _mantissa(a: float, x: int, pow10: NDArray[np.float64]) -> int:
     """a / 10^(x - 6) rounded half to even, as an integer."""
     s = DIGITS - 1 - x
@@ -36,7 +36,7 @@ def _mantissa(a: float, x: int, pow10: NDArray[np.float64]) -> int:
     return int(m)
 
 
-@kernel(inline=True)
+@kernel()
 def _put_digits(buf: NDArray[np.uint8], p: int, m: int, n: int, k: int) -> int:
     """The n decimal digits of m at buf[p:], with a '.' after the first k when k < n, written
     right to left (division by the constant 10 only); returns the position after them."""
@@ -52,7 +52,7 @@ def _put_digits(buf: NDArray[np.uint8], p: int, m: int, n: int, k: int) -> int:
     return end
 
 
-@kernel(inline=True)
+@kernel()
 def put_g7(v: float, e2: int, buf: NDArray[np.uint8], p: int, pow10: NDArray[np.float64]) -> int:
     """Write '%.7g' % v at buf[p:]; returns the position after it. e2 is v's binary exponent
     as frexp gives it (from the float32 bit pattern; below -125, frexp is asked)."""
