@@ -14,7 +14,8 @@ reference's first attitude; trapezoid; the altitude from the range times the til
 Both start on the reference's first pose and are scored by `flowodom.evaluate` alike.
 
 Then the DataFlash copy of each px4flow-quad flight (`dataflash_copy_rows`), run with the
-defaults as `flowodom run FLIGHT.bin` runs it.
+defaults as `flowodom run FLIGHT.bin` runs it, beside the log directory run alike (`--only quads`
+prints it too).
 
 PX4Flow quadrotor flights (px4flow-quad/*, issue 30): flowodom as shipped and with each heading
 source, beside the naive integration with the gyro's attitude and with the autopilot's
@@ -280,6 +281,7 @@ def main() -> int:
         quad_rows = _collect(client, [(q, args.set) for q in quads], _quad, "quadrotor flights")
         if not flights:
             _print_quads(quad_rows, quads)
+            dataflash_copy_rows(Path(root))
             return 0
         windows = _collect(client, flights, _windows, "reference windows")
         bandwidth = for_log(read_log(flights[0]))["online"]["bandwidth_m"]
@@ -341,8 +343,9 @@ def main() -> int:
 def dataflash_copy_rows(root: Path) -> None:
     """The DataFlash copy of each px4flow-quad flight (tests/dataflash_writer.copter_bin: the
     ArduCopter log the flight would have been), run with the defaults as `flowodom run
-    FLIGHT.bin` runs it, scored against the log directory's reference (GPS with the
-    autopilot's attitude)."""
+    FLIGHT.bin` runs it, then the log directory run alike, both scored against the log
+    directory's reference (GPS with the autopilot's attitude, its noise as the directory
+    states it)."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     import tempfile
 
@@ -359,16 +362,21 @@ def dataflash_copy_rows(root: Path) -> None:
             path = Path(d) / f"{quad.name}.bin"
             # A receiver's fix carries the GPS time: the log's date (the flights' August 2014).
             path.write_bytes(copter_bin(quad, start_unix_s=FLIGHTS_UNIX_S))
-            log, ref = read_log(path), read_log(quad)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                res = run(log)
-            r = _scores(res.trajectory, ref, res.config, True)
-            print(
-                f"{quad.name + '.bin':14s} {'':12s} {r['distance_pct']:+7.2f} "
-                f"{r['final_pct']:7.2f} {r['ate_m']:6.2f} {_fmt(r['rpe10_pct'], '7.2f'):>7s} "
-                f"{_fmt(r['inside3_min'], '6.2f'):>6s} {_fmt(r['nees_mean'], '7.1f'):>7s}"
-            )
+            ref = read_log(quad)
+            # The log directory itself beside its copy, both with their defaults: what the
+            # copy's numbers are to be compared with (the same flight, the same scores).
+            for label, log in ((quad.name + ".bin", read_log(path)), ("  its log dir", ref)):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    res = run(log)
+                # The reference is the log directory's GPS: its noise ([reference] sigmas) is
+                # the directory's too (a .bin states none; a 0 m reference inflates the NEES).
+                r = _scores(res.trajectory, ref, for_log(ref), True)
+                print(
+                    f"{label:14s} {'':12s} {r['distance_pct']:+7.2f} {r['final_pct']:7.2f} "
+                    f"{r['ate_m']:6.2f} {_fmt(r['rpe10_pct'], '7.2f'):>7s} "
+                    f"{_fmt(r['inside3_min'], '6.2f'):>6s} {_fmt(r['nees_mean'], '7.1f'):>7s}"
+                )
 
 
 if __name__ == "__main__":
