@@ -79,7 +79,13 @@ def _csv(path: Path) -> dict[str, np.ndarray]:
     return {n: np.asarray(a[n], dtype=np.float64) for n in a.dtype.names or ()}
 
 
-def copter_bin(log_dir: Path, height: str = "BARO", start_unix_s: float | None = None) -> bytes:
+def copter_bin(
+    log_dir: Path,
+    height: str = "BARO",
+    start_unix_s: float | None = None,
+    flow_delay_ms: float = 10.0,
+    params: dict[str, float] | None = None,
+) -> bytes:
     """The DataFlash log ArduCopter would have written of a log directory's flight (imu.csv,
     flow.csv, reference.csv, and mag.csv / orientation.csv where present): FLU/ENU back to
     FRD/NED, SI back to ArduPilot's units (centidegrees, milligauss, cm, 1e-7 degrees). OF is
@@ -87,7 +93,9 @@ def copter_bin(log_dir: Path, height: str = "BARO", start_unix_s: float | None =
     BARO's altitude, or with `height="RFND"` a downward range finder's distance; PARM and MSG
     say it is a quadrotor, RCOU holds four motors' outputs. With `start_unix_s` (the UNIX time
     of the first IMU sample) GPS carries its week and time of week, as a receiver's fix does;
-    without it they are 0 (no time)."""
+    without it they are 0 (no time). The EKF is EK3 (AHRS_EKF_TYPE 3) with EK3_FLOW_DELAY
+    `flow_delay_ms`, by default the firmware's 10 ms (a real log holds every parameter; these
+    are the ones the reader takes); `params` adds or replaces PARM values."""
     imu, flow, ref = (_csv(log_dir / f"{n}.csv") for n in ("imu", "flow", "reference"))
     frd = np.array([1.0, -1.0, -1.0])
     events: list[tuple[int, int, str, tuple[float | bytes, ...]]] = []
@@ -98,7 +106,11 @@ def copter_bin(log_dir: Path, height: str = "BARO", start_unix_s: float | None =
     t0 = float(imu["t"][0])
     add(t0, "MSG", b"ArduCopter V4.0.7 (0bb18a15)")
     add(t0, "MSG", b"Frame: QUAD/X")
-    for name, value in (("FRAME_CLASS", 1.0), ("FRAME_TYPE", 1.0), ("FLOW_TYPE", 1.0)):
+    parm = {
+        "FRAME_CLASS": 1.0, "FRAME_TYPE": 1.0, "FLOW_TYPE": 1.0, "AHRS_EKF_TYPE": 3.0,
+        "EK3_FLOW_DELAY": flow_delay_ms,
+    }  # fmt: skip
+    for name, value in {**parm, **(params or {})}.items():
         add(t0, "PARM", name.encode(), value)
     for uid, label in ((ord("s"), b"s"), (ord("d"), b"deg"), (ord("m"), b"m")):
         add(t0, "UNIT", uid, label)

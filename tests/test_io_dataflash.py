@@ -5,9 +5,11 @@ redefined type; and the copter log of a real flight (tests/dataflash_writer.copt
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import math
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +17,13 @@ import pytest
 from pymavlink import DFReader
 
 from dataflash_writer import DataFlashWriter, copter_bin
+from flowodom import run
+from flowodom.config import for_log
 from flowodom.errors import InputError
+from flowodom.evaluate import evaluate
 from flowodom.io import read_log, read_recording
 from flowodom.io.dataflash import DataFlash
+from flowodom.log import Log
 
 # Two types between them hold every format character (FMT has room for 16).
 ALL = ("bBhHiIfdcCeELMqQ", "QnNZ")
@@ -106,6 +112,51 @@ def test_a_format_that_does_not_make_its_length_names_the_fmt(tmp_path: Path) ->
         df.records("BAD", "x.bin")
 
 
+def _tiny_flight(d: Path) -> Path:
+    """A log directory of 2 s: still IMU at 50 Hz, flow at 10 Hz at 1 m, a GPS fix at 5 Hz."""
+    d.mkdir()
+    t = np.arange(0.0, 2.0, 0.02)
+    imu = np.column_stack([t, np.zeros((len(t), 5)), np.full(len(t), 9.81)])
+    np.savetxt(d / "imu.csv", imu, delimiter=",", header="t,gx,gy,gz,ax,ay,az", comments="")
+    tf = np.arange(0.05, 2.0, 0.1)
+    flow = np.column_stack([tf, np.zeros((len(tf), 2)), np.ones(len(tf)), np.ones(len(tf))])
+    np.savetxt(d / "flow.csv", flow, delimiter=",", header="t,wx,wy,height,quality", comments="")
+    tr = np.arange(0.1, 2.0, 0.2)
+    ref = np.tile([-37.87, 144.68, 10.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], (len(tr), 1))
+    header = "t,lat,lon,alt,qw,qx,qy,qz,gps_speed,gps_course_deg"
+    np.savetxt(d / "reference.csv", np.column_stack([tr, ref]), delimiter=",", header=header,
+               comments="")  # fmt: skip
+    return d
+
+
+@pytest.mark.parametrize(
+    ("params", "offset", "name"),
+    [
+        ({}, 0.01, "EK3_FLOW_DELAY = 10 ms"),  # the firmware's default
+        ({"EK3_FLOW_DELAY": 120.0}, 0.12, "EK3_FLOW_DELAY = 120 ms"),
+        # The EKF in use is AHRS_EKF_TYPE's, not the other one a log lists too.
+        ({"AHRS_EKF_TYPE": 2.0, "EK2_FLOW_DELAY": 60.0}, 0.06, "EK2_FLOW_DELAY = 60 ms"),
+    ],
+)
+def test_the_ekf_flow_delay_is_the_flow_time_offset(
+    tmp_path: Path, params: dict[str, float], offset: float, name: str
+) -> None:
+    """ArduPilot's EKn_FLOW_DELAY is how far the flow lags the IMU after the end of its
+    averaging: `[flow] time_offset_s`, on top of OF's move to the middle of its interval."""
+    path = tmp_path / "f.bin"
+    path.write_bytes(copter_bin(_tiny_flight(tmp_path / "f"), params=params))
+    rec = read_recording(path)
+    assert rec.meta["flow"]["time_offset_s"] == pytest.approx(offset, abs=1e-9)
+    assert name in rec.why["flow.time_offset_s"]
+
+
+def test_a_log_without_the_ekf_flow_delay_keeps_the_default_offset(tmp_path: Path) -> None:
+    path = tmp_path / "f.bin"
+    # An implausible delay (ms) is no delay: the default stands.
+    path.write_bytes(copter_bin(_tiny_flight(tmp_path / "f"), flow_delay_ms=-5.0))
+    assert "time_offset_s" not in read_recording(path).meta["flow"]
+
+
 REAL = os.environ.get("FLOWODOM_REAL_DATA")
 needs_real = pytest.mark.skipif(not REAL, reason="FLOWODOM_REAL_DATA not set")
 
@@ -135,6 +186,7 @@ def test_copter_log_of_a_real_flight(tmp_path: Path) -> None:
     assert rec.meta["attitude"]["gravity_tilt"] is False
     # The first fix's GPS time (0.043 s in): the date the magnetic field's model needs.
     assert rec.meta["site"]["date"] == "2014-08-15" and "GWk" in rec.why["site.date"]
+    assert rec.meta["flow"]["time_offset_s"] == 0.01  # EK3_FLOW_DELAY's default
     log, ref = read_log(path), read_log(src)
     np.testing.assert_allclose(log.imu.gyro, ref.imu.gyro, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(log.imu.accel, ref.imu.accel, rtol=1e-6, atol=1e-9)
@@ -159,3 +211,31 @@ def test_copter_log_of_a_real_flight(tmp_path: Path) -> None:
     assert log.mag is not None
     np.testing.assert_allclose(log.mag.t, m[:, 0], atol=1e-6)
     np.testing.assert_allclose(log.mag.b, m[:, 1:], atol=0.051)
+
+
+@needs_real
+@pytest.mark.parametrize("quad", ["quad122a", "quad123"])
+def test_a_copter_copy_travels_as_far_as_its_log_directory(tmp_path: Path, quad: str) -> None:
+    """Issue 25: the DataFlash copies' distance errors (+20 %, +47 %) are their log
+    directories' (+24 %, +44 %): the copy adds no distance. The one stream that differs is
+    the flow's time (OF at the middle of its interval, 48 ms earlier, and the height
+    interpolated there); with the copy's flow stream the directory travels as far as the
+    copy within 1 %, whatever else its meta.toml sets (min_quality, site, reference noise)."""
+    src = Path(str(REAL)) / "px4flow-quad" / quad
+    path = tmp_path / f"{quad}.bin"
+    # No EKF flow delay: the copy's streams alone, without an offset the directory lacks.
+    path.write_bytes(copter_bin(src, start_unix_s=1_408_104_000.0, flow_delay_ms=0.0))
+    copy, ref = read_log(path), read_log(src)
+    cfg = for_log(ref)
+
+    def travelled(log: Log) -> tuple[float, float]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            m = evaluate(run(log).trajectory, ref.reference, cfg).metrics
+        return m["distance_compared_m"]["estimate"], m["distance_error_percent"]
+
+    d_copy, pct_copy = travelled(copy)
+    d_dir, pct_dir = travelled(ref)
+    d_swapped, _ = travelled(dataclasses.replace(ref, flow=copy.flow))
+    assert abs(pct_copy - pct_dir) < 6.0
+    assert abs(d_swapped - d_copy) < 0.01 * d_copy

@@ -74,6 +74,7 @@ def read_dataflash(path: str | Path, opts: ReadOptions | None = None) -> Recordi
     rec = assemble(src, "ArduPilot DataFlash", msgs, opts, cut, DATAFLASH, _multirotor(df, src))
     rec.mag = _mag(df, src, opts, rec)
     _date(df, src, rec)
+    _flow_delay(df, src, rec)
     if rec.flow is not None and _height_from(rec) == "BARO":
         rec.meta["flow"]["range_sigma_m"] = BARO_SIGMA_M
         rec.why["flow.range_sigma_m"] = "the height is the barometer's, over assumed flat ground"
@@ -98,6 +99,39 @@ def _date(df: DataFlash, src: str, rec: Recording) -> None:
         k = fixed[0]
         unix = GPS_EPOCH_UNIX_S + float(r["GWk"][k]) * WEEK_S + float(r["GMS"][k]) * 1e-3
         set_date(rec, unix, "the GPS record's week and time of week (GWk, GMS)")
+
+
+def _params(df: DataFlash, src: str) -> dict[str, float]:
+    """PARM's values by name, each its first record's: the value the vehicle booted with
+    (the EKF's parameters take effect at boot; a later change is logged but not in use)."""
+    parm = df.records("PARM", src)
+    out: dict[str, float] = {}
+    if parm is None or not {"Name", "Value"} <= set(parm.dtype.names or ()):
+        return out
+    for name, value in zip(parm["Name"], parm["Value"], strict=True):
+        out.setdefault(_text(name), float(value))
+    return out
+
+
+def _flow_delay(df: DataFlash, src: str, rec: Recording) -> None:
+    """`[flow] time_offset_s` from the running EKF's EKn_FLOW_DELAY (ms): by ArduPilot's
+    definition how far the flow lags the IMU from the end of its averaging period, which is
+    where the offset applies (OF is already moved to the middle of its interval). The EKF in
+    use is AHRS_EKF_TYPE's (2 or 3), else EK3's or EK2's, whichever the log has."""
+    if rec.flow is None:
+        return
+    p = _params(df, src)
+    kind = p.get("AHRS_EKF_TYPE")
+    order = [f"EK{int(kind)}_FLOW_DELAY"] if kind in (2.0, 3.0) else []
+    name = next((n for n in [*order, "EK3_FLOW_DELAY", "EK2_FLOW_DELAY"] if n in p), None)
+    if name is None or not 0.0 <= p[name] <= 10_000.0:  # ms; [flow] time_offset_s <= 10 s
+        return
+    rec.meta["flow"]["time_offset_s"] = round(p[name] * 1e-3, 6)
+    rec.why["flow.time_offset_s"] = f"the EKF's flow delay, PARM {name} = {p[name]:g} ms"
+
+
+def _text(b: bytes) -> str:
+    return b.split(b"\0", 1)[0].decode("utf-8", "replace")
 
 
 def _mag(df: DataFlash, src: str, opts: ReadOptions, rec: Recording) -> MagStream | None:
@@ -192,7 +226,7 @@ def _multirotor(df: DataFlash, src: str) -> str | None:
     msg = df.records("MSG", src)
     if msg is not None and "Message" in (msg.dtype.names or ()):
         for text in msg["Message"]:
-            s = text.split(b"\0", 1)[0].decode("utf-8", "replace")
+            s = _text(text)
             if _COPTER_MSG.match(s):
                 return f"MSG '{s}'"
     parm = df.records("PARM", src)
