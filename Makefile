@@ -30,7 +30,7 @@ $(STAMP): pyproject.toml constraints.txt
 # Compiling the estimator (numba caches it; a third of a second once cached) before the first
 # command, so that the test workers do not compile it side by side.
 COMPILE := $(BIN)/python -c "from flowodom.cli.common import compile_notice; compile_notice(); \
-	from flowodom.odometry import preload; preload(); \
+	from flowodom.estimator.odometry import preload; preload(); \
 	from flowodom.live.pipeline import warm_up; warm_up()"
 
 demo: $(STAMP)

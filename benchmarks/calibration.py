@@ -11,7 +11,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 from flowodom.config import build_config  # noqa: E402
-from flowodom.odometry import run, run_detailed  # noqa: E402
+from flowodom.estimator.odometry import run, run_detailed  # noqa: E402
 from run import best_of, make_log  # noqa: E402
 
 

@@ -42,8 +42,8 @@ from typing import Any
 import numpy as np
 
 from flowodom import run
+from flowodom.calibrate.reference import RefWindows, fit_windows, reference_windows
 from flowodom.calibration import Calibration
-from flowodom.calibration.reference import RefWindows, fit_windows, reference_windows
 from flowodom.config import Config, for_log
 from flowodom.evaluate import evaluate
 from flowodom.fleet.cluster import connect, execute

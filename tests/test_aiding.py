@@ -11,8 +11,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from flowodom import Odometer, run
-from flowodom.aiding import sources
 from flowodom.config import build_config
+from flowodom.estimator.aiding import sources
 from flowodom.log import Log, MagStream, OrientationStream
 from flowodom.rotations import quat_from_rpy
 from synth import feed, planar_log

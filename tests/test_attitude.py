@@ -12,6 +12,9 @@ from scipy.spatial.transform import Rotation
 from flowodom import build_config, run, sim
 from flowodom import parameters as P
 from flowodom import state as S
+from flowodom.estimator.start import StartInputs, initial_pose, initial_state, make_params
+from flowodom.estimator.tilt import _sos_step, refresh, tilt_filter
+from flowodom.estimator.tilt import update as tilt_update
 from flowodom.log import FlowStream, ImuStream, Log, StationaryStream, WheelStream
 from flowodom.rotations import (
     euler_jacobian,
@@ -20,9 +23,6 @@ from flowodom.rotations import (
     quat_from_rpy,
     quat_mul_rotvec,
 )
-from flowodom.start import StartInputs, initial_pose, initial_state, make_params
-from flowodom.tilt import _sos_step, refresh, tilt_filter
-from flowodom.tilt import update as tilt_update
 from synth import G, planar_log
 
 EARTH = 7.292115e-5
@@ -286,7 +286,7 @@ def test_tilt_filter_design_cached_exactly() -> None:
     """The design comes from scipy once, then from the cache, bit for bit."""
     import uuid
 
-    from flowodom.tilt import cached_design
+    from flowodom.estimator.tilt import cached_design
 
     want = signal.butter(3, 0.07, fs=123.0, output="sos")
     for rate in (123.0, 123.0000001):  # the rate to 6 digits
@@ -309,14 +309,14 @@ def test_tilt_filter_design_cache_follows_numba_cache_dir(monkeypatch, tmp_path)
     import uuid
 
     from flowodom import _kernel
-    from flowodom.tilt import cached_design
+    from flowodom.estimator.tilt import cached_design
 
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    package = _kernel._PACKAGE / "__pycache__" / "designs.json"
+    package = _kernel._PACKAGE / "estimator" / "__pycache__" / "designs.json"
     before = package.read_bytes() if package.exists() else None
     key = uuid.uuid4().hex
     assert cached_design(key, lambda: [[0.25]]) == [[0.25]]
-    home = _kernel.numba_cache_dir(_kernel._PACKAGE)
+    home = _kernel.numba_cache_dir(_kernel._PACKAGE / "estimator")
     assert home is not None and tmp_path in home.parents
     assert key in (home / "designs.json").read_text()
     assert (package.read_bytes() if package.exists() else None) == before

@@ -12,12 +12,13 @@ import pytest
 from flowodom import Odometer, run
 from flowodom import calibration as cal
 from flowodom import state as S
+from flowodom.calibrate import runs
 from flowodom.calibration import batch as cbatch
-from flowodom.calibration import online, runs, scale
+from flowodom.calibration import online, scale
 from flowodom.config import build_config
 from flowodom.errors import ConfigError, InputError
+from flowodom.estimator.start import make_params
 from flowodom.log import FlowStream, ImuStream, Log, StationaryStream, WheelStream
-from flowodom.start import make_params
 from synth import feed
 
 G = 9.80665

@@ -9,7 +9,8 @@ import pytest
 from flowodom import calibration as cal
 from flowodom import run, sim
 from flowodom.batch import fit_scale
-from flowodom.calibration import online, runs, scale
+from flowodom.calibrate import runs
+from flowodom.calibration import online, scale
 from flowodom.config import build_config
 from flowodom.sim.params import DEFAULTS
 

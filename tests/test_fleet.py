@@ -325,7 +325,8 @@ def test_the_client_compiles_the_kernel_only_without_a_cache(monkeypatch, cached
     """A fresh install: the client says so and compiles once, so that workers starting
     together load the cache instead of each compiling; with a cache it leaves the loading to
     the workers."""
-    from flowodom import _kernel, odometry
+    from flowodom import _kernel
+    from flowodom.estimator import odometry
     from flowodom.fleet import cluster
 
     calls: list[str] = []

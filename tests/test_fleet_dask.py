@@ -43,7 +43,7 @@ def free_port() -> int:
 def cluster() -> Iterator[str]:
     """`dask scheduler` and one `dask worker` (one single-threaded process) started as
     separate processes on 127.0.0.1, by the scheduler's address; stopped afterwards."""
-    from flowodom.odometry import preload
+    from flowodom.estimator.odometry import preload
 
     preload()  # the worker loads numba's cache instead of compiling the kernel
     port = free_port()

@@ -16,7 +16,7 @@ import pytest
 from flowodom import Odometer, run
 from flowodom.cli import main
 from flowodom.errors import FlowodomWarning, InputError
-from flowodom.gaps import GAP_FLOW, GAP_IMU, GAP_SPLIT, LOST_VAR
+from flowodom.estimator.gaps import GAP_FLOW, GAP_IMU, GAP_SPLIT, LOST_VAR
 from flowodom.io import write_log_dir
 from flowodom.log import Log
 from synth import feed, planar_log

@@ -19,7 +19,7 @@ def numba_locator_dir(kind: str, source: Path) -> Path:
     """The cache directory numba's own locator of `kind` gives a function of `source`."""
     from numba.core import caching
 
-    from flowodom.odometry import run_streams
+    from flowodom.estimator.odometry import run_streams
 
     py_func = run_streams.py_func  # type: ignore[attr-defined]
     locator = getattr(caching, kind)(py_func, str(source))
@@ -29,31 +29,29 @@ def numba_locator_dir(kind: str, source: Path) -> Path:
 def test_the_cache_directory_is_the_one_numbas_locators_choose(monkeypatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
     from numba.core import config
 
-    source = _kernel._PACKAGE / "odometry.py"
+    source = _kernel._PACKAGE / "estimator" / "odometry.py"
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     monkeypatch.delenv("NUMBA_CACHE_LOCATOR_CLASSES", raising=False)
-    assert _kernel.numba_cache_dir(_kernel._PACKAGE) == numba_locator_dir(
-        "InTreeCacheLocator", source
-    )
+    assert _kernel.numba_cache_dir(source.parent) == numba_locator_dir("InTreeCacheLocator", source)
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(config, "CACHE_DIR", str(tmp_path))
-    assert _kernel.numba_cache_dir(_kernel._PACKAGE) == numba_locator_dir(
+    assert _kernel.numba_cache_dir(source.parent) == numba_locator_dir(
         "UserProvidedCacheLocator", source
     )
     monkeypatch.delenv("NUMBA_CACHE_DIR")
     if sys.platform.startswith("linux"):  # a package directory numba cannot write to
         monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
         monkeypatch.setattr(os, "access", lambda *_a, **_k: False)
-        assert _kernel.numba_cache_dir(_kernel._PACKAGE) == numba_locator_dir(
+        assert _kernel.numba_cache_dir(source.parent) == numba_locator_dir(
             "UserWideCacheLocator", source
         )
     monkeypatch.setenv("NUMBA_CACHE_LOCATOR_CLASSES", "InTreeCacheLocator")
-    assert _kernel.numba_cache_dir(_kernel._PACKAGE) is None
+    assert _kernel.numba_cache_dir(source.parent) is None
 
 
 def test_cached_looks_only_where_numba_will_and_for_this_python(monkeypatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    home = _kernel.numba_cache_dir(_kernel._PACKAGE)
+    home = _kernel.numba_cache_dir(_kernel._PACKAGE / "estimator")
     assert home is not None and home.parent == tmp_path
     assert not _kernel.cached()
     home.mkdir()
@@ -66,7 +64,7 @@ def test_cached_looks_only_where_numba_will_and_for_this_python(monkeypatch, tmp
 
 def test_after_loading_the_kernel_its_cache_is_seen() -> None:
     """The file name `cached` looks for is the one numba writes."""
-    from flowodom.odometry import preload
+    from flowodom.estimator.odometry import preload
 
     preload()
     assert _kernel.cached()

@@ -139,7 +139,7 @@ def test_streaming_and_chunks_give_the_batch_numbers(short: Log) -> None:
     np.testing.assert_array_equal(chunked.windows.records, res.windows.records)  # type: ignore[attr-defined]
     # A read-only reference (as pyarrow reads it) runs through the same compiled merge: one
     # signature, not a second compile of the whole step in the middle of a run.
-    from flowodom.odometry import run_streams
+    from flowodom.estimator.odometry import run_streams
 
     frozen = replace(short.reference, t=short.reference.t.copy())  # type: ignore[arg-type]
     frozen.t.flags.writeable = False

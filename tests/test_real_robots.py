@@ -14,8 +14,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from flowodom import FlowodomWarning, run, sim
+from flowodom.calibrate.reference import fit_reference
 from flowodom.calibration import Calibration, write_calibration
-from flowodom.calibration.reference import fit_reference
 from flowodom.config import for_log
 from flowodom.log import FlowStream, ImuStream, Log
 from synth import G, planar_log
@@ -196,7 +196,7 @@ def test_online_reference_windows_follow_the_flow_integration(integration: str) 
     """Learning against the motion capture while flying (`[online] source = reference`), the
     windows' median scale is the one `calibrate reference` measures on the same flight, under
     either `[flow] integration` (they integrate the flow as the position is integrated)."""
-    from flowodom.calibration.reference import reference_windows
+    from flowodom.calibrate.reference import reference_windows
     from flowodom.io import read_log
 
     path = Path(str(REAL)) / "crazyflie-flowdeck" / "0422-log00"

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from flowodom import Odometer, run
 from flowodom.cli import main
 from flowodom.errors import FlowodomWarning, InputError
-from flowodom.gaps import GAP_IMU, LOST_VAR
+from flowodom.estimator.gaps import GAP_IMU, LOST_VAR
 from flowodom.io import write_log_dir
 from flowodom.log import Log
 from synth import feed, planar_log

@@ -19,8 +19,8 @@ from scipy.spatial.transform import Rotation
 
 from flowodom import FlowodomWarning, Odometer, build_config, run, sim
 from flowodom import state as S
-from flowodom.gaps import GAP_CLIP
-from flowodom.gyro_units import ratio
+from flowodom.estimator.gaps import GAP_CLIP
+from flowodom.estimator.gyro_units import ratio
 from flowodom.log import Log
 from synth import feed, planar_log
 

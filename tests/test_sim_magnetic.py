@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from flowodom.calibration.maglog import log_iron
+from flowodom.calibrate.maglog import log_iron
 from flowodom.cli import main as cli_main
 from flowodom.config import for_log
 from flowodom.errors import ConfigError

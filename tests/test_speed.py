@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from flowodom import parameters as P
-from flowodom import speed
 from flowodom import state as S
 from flowodom.config import build_config
+from flowodom.estimator import speed
+from flowodom.estimator.start import make_params
 from flowodom.rotations import matrix_from_quat, quat_from_rpy
-from flowodom.start import make_params
 
 
 def _params(*sets: str) -> np.ndarray:

@@ -8,7 +8,7 @@ from flowodom import _kernel
 from flowodom import parameters as P
 from flowodom import state as S
 from flowodom.config import default_config
-from flowodom.start import StartInputs, initial_pose, initial_state
+from flowodom.estimator.start import StartInputs, initial_pose, initial_state
 
 
 def test_every_layout_field_is_named_by_its_module_constant() -> None:
@@ -45,5 +45,6 @@ def test_kernel_cache_covers_every_module_the_kernel_is_built_from() -> None:
     # ... and what their compiled code freezes or inlines from elsewhere.
     assert {"state.py", "parameters.py", "rotations.py", "_kernel.py"} <= names
     assert {"calibration/online.py", "calibration/scale.py", "io/csvfloat.py"} <= names
+    assert {"estimator/odometry.py", "estimator/covariance.py", "estimator/aiding.py"} <= names
     # Not the command line, the simulator or evaluation.
     assert not any(n.startswith(("cli/", "sim/", "evaluate/")) for n in names)

@@ -82,7 +82,7 @@ def cached() -> bool:
     look for it: a look at file names, without importing numba or loading the cache. (A stale
     cache is dropped when this module is imported, so what it sees is what numba will load; an
     index for another CPU it cannot tell from the name.)"""
-    d = numba_cache_dir(_PACKAGE)
+    d = numba_cache_dir(_PACKAGE / "estimator")
     tag = f"py{sys.version_info[0]}{sys.version_info[1]}{getattr(sys, 'abiflags', '')}"
     return d is not None and next(d.glob(f"odometry.run_streams-*.{tag}.nbi"), None) is not None
 

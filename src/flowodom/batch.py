@@ -25,8 +25,7 @@ from .calibration.batch import nothing_accepted, with_slip_uncertainty
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, for_log
 from .errors import ConfigError, FlowodomWarning, InputError
-from .log import Log
-from .merge import (
+from .estimator.merge import (
     PASS_SAMPLES,
     Chunk,
     aid_tables,
@@ -36,9 +35,8 @@ from .merge import (
     merge_streams,
     whole_chunks,
 )
-from .odometry import rows_to_trajectory, state_warnings
-from .quat import slerp_at
-from .start import (
+from .estimator.odometry import rows_to_trajectory, state_warnings
+from .estimator.start import (
     StartInputs,
     feeds_reference,
     initial_pose,
@@ -52,6 +50,8 @@ from .start import (
     start_warnings,
     start_window,
 )
+from .log import Log
+from .quat import slerp_at
 from .trajectory import Trajectory
 
 Array = NDArray[np.float64]

@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import gaps, tilt
 from . import state as S
 from .calibration import online
 from .calibration.curves import Calibration, load_calibration
@@ -44,10 +43,9 @@ from .checks import (
 from .config import Config, ConfigLayer, build_config, for_log
 from .constants import STANDARD_GRAVITY
 from .errors import FlowodomError, InputError, SplitError
-from .log import Log
-from .odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
-from .pose import Pose
-from .start import (
+from .estimator import gaps, tilt
+from .estimator.odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
+from .estimator.start import (
     StartInputs,
     feeds_reference,
     initial_pose,
@@ -59,6 +57,8 @@ from .start import (
     resolve_sources,
     start_inputs,
 )
+from .log import Log
+from .pose import Pose
 from .trajectory import Trajectory
 
 Array = NDArray[np.float64]

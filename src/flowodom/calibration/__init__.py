@@ -2,17 +2,19 @@
 
 Three ways to know s(h), the flow sensor's scale as a function of its height above the ground:
 
-- manual (`runs`): per calibration run (a log with a reference, or a known distance) the scale
-  at the run's mean height; a quadratic s(h) per condition class (day, night, ...) with its
-  coefficient covariance and residuals, stored in a calibration file (`curves`).
+- manual (`flowodom.calibrate.runs`): per calibration run (a log with a reference, or a known
+  distance) the scale at the run's mean height; a quadratic s(h) per condition class (day,
+  night, ...) with its coefficient covariance and residuals, stored in a calibration file
+  (`curves`).
 - online (`online`): while driving, windows in which the wheel odometry is trustworthy teach a
   recursive locally weighted least squares over height; compiled per-sample code.
 - batch (`batch`): all windows of a log at once, split where the surface changes, a curve per
   piece; `run` with `scale = "batch"` uses it and runs the log again.
 
 `scale` chooses the scale of each flow sample by `[speed] scale`, with the manual curve (else
-1) as the fallback. The names below are the package's file and curve API; `runs` is imported
-on its own (it dead-reckons each run, so it sits above the estimator). `batch`, `online` and
+1) as the fallback. The names below are the package's file and curve API. The fits that run or
+read whole logs (manual runs, windows against a reference, a log's magnetometer) are
+`flowodom.calibrate`'s: they sit above the estimator. `batch`, `online` and
 `verdicts` are imported when first used: they compile with numba (0.3 s to import), which a
 command that only resolves or reads a calibration file never needs.
 """

@@ -35,7 +35,7 @@ class ScaleCurve:
     `covariance` is the coefficients' (3x3, zero rows for unused degrees), `residual_std` the
     scatter of the points about the curve. `variable` is what h is: "height" (m, the paper's
     s(h)), or "rate", the image-motion rate (rad/s) an angular sensor's response bends with
-    (fitted against a reference, `calibration.reference`); `heights` and `height_range` then
+    (fitted against a reference, `calibrate.reference`); `heights` and `height_range` then
     hold rates.
     """
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from .. import calibration as cal
 from ..batch import fit_scale
-from ..calibration import runs
+from ..calibrate import runs
 from ..config import Config
 from ..errors import InputError
 from ..io.tables import write_table
@@ -243,7 +243,7 @@ def _say_slip(cfg: Config, fit: cal.Calibration) -> None:
 
 
 def main_reference(args: argparse.Namespace) -> int:
-    from ..calibration.reference import calibrate_reference
+    from ..calibrate.reference import calibrate_reference
 
     check_outputs(inputs(args, *args.logs), _outputs(args))
     loaded = [_load(args, path) for path in args.logs]
@@ -270,7 +270,7 @@ def main_reference(args: argparse.Namespace) -> int:
 
 
 def main_mag(args: argparse.Namespace) -> int:
-    from ..calibration.maglog import log_iron
+    from ..calibrate.maglog import log_iron
 
     check_outputs(inputs(args, *args.logs), _outputs(args))
     old = cal.read_existing(args.output)

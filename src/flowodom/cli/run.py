@@ -61,8 +61,8 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def _load_compiled() -> None:
+    from ..estimator.odometry import preload
     from ..io import csvfloat
-    from ..odometry import preload
 
     preload()
     csvfloat.preload()
@@ -166,8 +166,8 @@ def _chunked(args: argparse.Namespace, fmt: str) -> tuple[Log, list[Any], Config
 
 def _run_chunked(args: argparse.Namespace, head: Log, chunks: list[Any], cfg: Config) -> Any:
     from ..batch import run_chunks
+    from ..estimator.odometry import rows_to_trajectory
     from ..io.trajfile import csv_writer
-    from ..odometry import rows_to_trajectory
 
     # The flow's samples and best quality (-inf while none is rated), counted as it is read.
     seen = {"samples": 0, "best": -math.inf}

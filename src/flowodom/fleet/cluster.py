@@ -76,7 +76,7 @@ def _warm_kernel(note: Callable[[str], None]) -> None:
     from .. import _kernel
 
     if not _kernel.cached():
-        from ..odometry import preload
+        from ..estimator.odometry import preload
 
         note(_kernel.COMPILE_NOTICE)
         preload()

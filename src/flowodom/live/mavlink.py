@@ -26,6 +26,7 @@ import numpy as np
 from ..checks import is_rotation
 from ..config import Config, build_config
 from ..errors import InputError, describe
+from ..estimator.start import StartInputs
 from ..io.mavlink_messages import (
     AUTOPILOT_PX4,
     RAW_IMU_FROM_PX4,
@@ -42,7 +43,6 @@ from ..io.mavlink_messages import (
     wheel_speeds,
 )
 from ..io.recording import FRD_SENSOR_MOUNT_RPY_DEG, quat_ned_frd_to_enu_flu
-from ..start import StartInputs
 from ..stream import Odometer
 from .clock import JUMP_S, VehicleClock
 from .reorder import FLOW, HEIGHT, IMU, REFERENCE, WHEELS, Sample

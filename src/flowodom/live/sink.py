@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from .. import state as S
 from ..errors import InputError
-from ..odometry import rows_to_trajectory
+from ..estimator.odometry import rows_to_trajectory
 from ..pose import Pose
 from ..stream import Odometer
 from ..trajectory import COV_COLUMNS, POSE_COLUMNS

@@ -22,8 +22,8 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+    from ..calibrate.maglog import LogIron
     from ..calibration import ScaleCurve, Segment
-    from ..calibration.maglog import LogIron
     from ..evaluate.drift import Drift
 
 Array = NDArray[np.float64]

@@ -375,9 +375,9 @@ def read_truth(path: str | Path) -> dict[str, np.ndarray]:
 def manual_calibration(seed: int, lightings: Sequence[str] = ("night",)) -> Calibration:
     """The paper's manual calibration trials, simulated: straight runs at several body
     heights (the calibration-heights preset) in each lighting, their scales fitted by a
-    quadratic s(h) per condition (`calibration.runs`)."""
+    quadratic s(h) per condition (`calibrate.runs`)."""
+    from ..calibrate.runs import fit_manual, run_scale
     from ..calibration import with_curves
-    from ..calibration.runs import fit_manual, run_scale
 
     runs = simulate_runs("calibration-heights", seed, {"calibration.lightings": list(lightings)})
     scales = [run_scale(r.log, build_config(r.log.meta), label=r.name) for r in runs]

@@ -23,9 +23,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from . import state as S
-from ._kernel import kernel
-from .numfmt import sig
+from .. import state as S
+from .._kernel import kernel
+from ..numfmt import sig
 
 Array = NDArray[np.float64]
 

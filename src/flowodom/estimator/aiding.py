@@ -50,11 +50,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import geomag, tilt
-from . import parameters as P
-from . import state as S
-from ._kernel import kernel
-from .rotations import quat_from_rpy, quat_mul_rotvec
+from .. import geomag
+from .. import parameters as P
+from .. import state as S
+from .._kernel import kernel
+from ..rotations import quat_from_rpy, quat_mul_rotvec
+from . import tilt
 
 Array = NDArray[np.float64]
 

@@ -22,12 +22,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ..batch import run
+from ..calibration.batch import height_degree, robust_curve
+from ..calibration.curves import Calibration, ScaleCurve
+from ..calibration.verdicts import NOISE_RATIO, R_OK, REASONS, reference_verdict
 from ..config import Config
 from ..errors import InputError
 from ..log import Log
-from .batch import height_degree, robust_curve
-from .curves import Calibration, ScaleCurve
-from .verdicts import NOISE_RATIO, R_OK, REASONS, reference_verdict
 
 Array = NDArray[np.float64]
 
@@ -71,8 +72,6 @@ class RefWindows:
 
 def reference_windows(log: Log, cfg: Config) -> RefWindows:
     """The windows of one log, dead-reckoned with scale 1 (see the module doc)."""
-    from ..batch import run
-
     ref = log.reference
     if ref is None:
         raise InputError(log.source, "needs a reference (motion capture, GPS) to calibrate against")
@@ -204,7 +203,7 @@ def calibrate_reference(
 ) -> tuple[Calibration, ScaleCurve, list[RefWindows]]:
     """`fit_reference`, merged into the calibration `into` (its other conditions and wheel
     slip kept): the calibration, the new curve and the windows."""
-    from .curves import with_curves
+    from ..calibration.curves import with_curves
 
     curve, windows = fit_reference(logs, configs, condition)
     return with_curves(into, {condition: curve}), curve, windows

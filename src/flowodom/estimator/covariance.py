@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ._kernel import kernel
+from .._kernel import kernel
 
 Array = NDArray[np.float64]
 

@@ -39,10 +39,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import parameters as P
-from . import state as S
-from ._kernel import kernel
-from .numfmt import sig
+from .. import parameters as P
+from .. import state as S
+from .._kernel import kernel
+from ..numfmt import sig
 
 Array = NDArray[np.float64]
 

@@ -21,12 +21,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import parameters as P
-from . import state as S
-from ._kernel import kernel, numba_cache_dir
-from .atomic import atomic_path
-from .errors import ConfigError
-from .rotations import euler, fast_atan2, quat_mul_rotvec, set_euler
+from .. import parameters as P
+from .. import state as S
+from .._kernel import kernel, numba_cache_dir
+from ..atomic import atomic_path
+from ..errors import ConfigError
+from ..rotations import euler, fast_atan2, quat_mul_rotvec, set_euler
 
 Array = NDArray[np.float64]
 

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import parameters as P
-from . import state as S
-from ._kernel import kernel
+from .. import parameters as P
+from .. import state as S
+from .._kernel import kernel
 from .attitude import attitude_at
 
 Array = NDArray[np.float64]

@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import state as S
+from ..calibration import online
+from ..checks import Origin
+from ..log import Log
 from . import gaps
-from . import state as S
-from .calibration import online
-from .checks import Origin
-from .log import Log
 from .odometry import Payloads, Streams, payload_rows, run_streams
 
 Array = NDArray[np.float64]

@@ -12,12 +12,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..calibration.iron import IronFit, fit_iron
 from ..errors import InputError
 from ..geomag import missing_site, site_field
 from ..log import Log
 from ..quat import rpy_from_quat, slerp_at
 from ..rotations import matrix_from_quat, quat_from_rpy
-from .iron import IronFit, fit_iron
 
 Array = NDArray[np.float64]
 
@@ -66,7 +66,7 @@ def samples(log: Log, cfg: Any) -> MagSamples:
 def _gravity_tilt(log: Log, cfg: Any, t: Array) -> Array:
     """Roll and pitch (rad) at times t from the body-frame specific force averaged over
     GRAVITY_WINDOW_S; yaw 0."""
-    from ..attitude import body_accel
+    from ..estimator.attitude import body_accel
 
     imu = log.imu
     csum = np.vstack([np.zeros((1, 3)), np.cumsum(imu.accel, axis=0)])
@@ -126,7 +126,7 @@ def configured_iron(cfg: Any) -> IronFit | None:
     """The iron correction a run applies: the [mag] table of `[mag] calibration`'s file
     (InputError when it has none), else of `[speed] calibration`'s when it has one, else
     None (the magnetometer uncorrected, or fitted from the log by its user)."""
-    from .curves import read_calibration
+    from ..calibration.curves import read_calibration
 
     own = str(cfg["mag"]["calibration"])
     if own:

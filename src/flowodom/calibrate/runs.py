@@ -15,11 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ..batch import run
+from ..calibration.batch import MAD_TO_SIGMA
+from ..calibration.curves import ScaleCurve, WheelSlip, fit_curve
 from ..config import Config
 from ..errors import InputError
 from ..log import Log
-from .batch import MAD_TO_SIGMA
-from .curves import ScaleCurve, WheelSlip, fit_curve
 
 Array = NDArray[np.float64]
 
@@ -77,8 +78,6 @@ def run_scale(
     whose scale factor is 1/s (robust to reference noise, which is in the fitted target only).
     The height is the mean flow height while moving.
     """
-    from ..batch import run
-
     base = cfg.replace({"speed": {"scale": "none", "source": "flow", "calibration": ""}})
     traj = run(log, base).trajectory
     name = label if label is not None else log.source

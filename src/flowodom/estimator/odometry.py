@@ -15,14 +15,14 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import parameters as P
+from .. import state as S
+from .._kernel import kernel
+from ..calibration import online, scale
+from ..rotations import euler_jacobian, fast_atan2, rotation_matrix
+from ..trajectory import Trajectory
 from . import aiding, attitude, gaps, gyro_units, saturation, speed, stationary, tilt
-from . import parameters as P
-from . import state as S
-from ._kernel import kernel
-from .calibration import online, scale
 from .covariance import fix_altitude, propagate, propagate_scale
-from .rotations import euler_jacobian, fast_atan2, rotation_matrix
-from .trajectory import Trajectory
 
 Array = NDArray[np.float64]
 Streams = tuple[Array, Array, Array, Array, Array, Array, Array]

@@ -16,13 +16,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import parameters as P
-from . import state as S
+from .. import parameters as P
+from .. import state as S
+from .._kernel import kernel
+from ..constants import PLANETS
+from ..errors import ConfigError
+from ..rotations import euler, matrix_from_quat, quat_from_rpy, quat_mul_rotvec, set_euler
 from . import stationary, tilt
-from ._kernel import kernel
-from .constants import PLANETS
-from .errors import ConfigError
-from .rotations import euler, matrix_from_quat, quat_from_rpy, quat_mul_rotvec, set_euler
 
 Array = NDArray[np.float64]
 

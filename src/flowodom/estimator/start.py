@@ -16,20 +16,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import parameters as P
+from .. import quat as quat_lib
+from .. import state as S
+from ..calibration import online, scale
+from ..calibration.curves import Calibration
+from ..checks import Origin
+from ..config import Config
+from ..errors import ConfigError, InputError
+from ..log import Log
+from ..numfmt import sig
+from ..quat import slerp_at
+from ..rotations import matrix_from_quat, quat_from_rpy
 from . import aiding, attitude, gaps, saturation, speed, stationary, tilt
-from . import parameters as P
-from . import quat as quat_lib
-from . import state as S
-from .calibration import online, scale
-from .calibration.curves import Calibration
-from .checks import Origin
-from .config import Config
-from .errors import ConfigError, InputError
-from .log import Log
 from .merge import log_origins, log_streams, merge_streams, whole_chunks
-from .numfmt import sig
-from .quat import slerp_at
-from .rotations import matrix_from_quat, quat_from_rpy
 
 Array = NDArray[np.float64]
 Settings = Mapping[str, Mapping[str, Any]]
