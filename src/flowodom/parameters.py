@@ -1,8 +1,8 @@
 """Layout of the compiled estimator's parameter vector (what the configuration fixes).
 
-Read in kernel code as `from . import parameters as P; prm[P.MIN_QUALITY]` (compile-time
+Read in kernel code as `from .. import parameters as P; prm[P.MIN_QUALITY]` (compile-time
 constants, as for `state`). Each block is filled by the named module's set-up function from
-the configuration (`odometry.make_params` calls them all).
+the configuration (`estimator.start.make_params` calls them all).
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
 """Layout of the compiled estimator's state vector and of the rows it reads and writes.
 
-The estimator is one event-driven state machine (`odometry.step`) compiled with numba; batch
-replay loops over a merged event table and streaming calls the same step once per sample, so the
-two give identical numbers. Its state is a flat float64 vector so that one call crosses the
-Python/numba boundary cheaply; the offsets below name its fields. Kernel code reads them as
-`from . import state as S; st[S.POS + i]`: numba freezes a module's integers as compile-time
-constants, so a name costs nothing (the same machine code as a literal).
+The estimator is one event-driven state machine (`estimator.odometry.step`) compiled with
+numba; batch replay loops over a merged event table and streaming calls the same step once per
+sample, so the two give identical numbers. Its state is a flat float64 vector so that one call
+crosses the Python/numba boundary cheaply; the offsets below name its fields. Kernel code
+reads them as `from .. import state as S; st[S.POS + i]`: numba freezes a module's integers
+as compile-time constants, so a name costs nothing (the same machine code as a literal).
 
 Each block below says which module writes its fields; other modules only read them, except
 where a field's comment names a second writer. Every layout (the state, its sub-records, the
