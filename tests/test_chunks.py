@@ -136,6 +136,29 @@ def test_a_csv_log_read_in_chunks_gives_the_whole_runs_numbers(log: Log, tmp_pat
     assert res.warnings == whole.warnings and len(res.windows) == len(whole.windows)
 
 
+def test_run_log_dir_writes_what_the_command_writes(log: Log, tmp_path: Path) -> None:
+    """The library's one call (a path in, a trajectory file out, bounded memory) is the
+    chunked run of `flowodom run`: the same file; a configuration that needs the whole log is
+    refused before anything is read."""
+    from flowodom.chunked import run_log_dir
+    from flowodom.cli import main
+    from flowodom.errors import ConfigError
+    from flowodom.io import write_log_dir
+
+    d = tmp_path / "log"
+    write_log_dir(log, d)
+    sets = [f"--set={s}" for s in SETS]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        assert main(["run", str(d), "-o", str(tmp_path / "cli.csv"), *sets]) == 0
+        res = run_log_dir(d, tmp_path / "lib.csv", sets=SETS)
+    assert (tmp_path / "lib.csv").read_bytes() == (tmp_path / "cli.csv").read_bytes()
+    assert res.rows == len((tmp_path / "lib.csv").read_text().splitlines()) - 1
+    with pytest.raises(ConfigError, match="initial.time_s needs the whole log"):
+        run_log_dir(d, tmp_path / "no.csv", sets=[*SETS, "initial.time_s=1"])
+    assert not (tmp_path / "no.csv").exists()
+
+
 def test_a_bad_row_in_a_later_chunk_is_named(log: Log, tmp_path) -> None:  # type: ignore[no-untyped-def]
     from flowodom.io import write_log_dir
     from flowodom.io.logdir import read_log_dir_chunks
@@ -266,7 +289,7 @@ def test_a_run_that_needs_the_whole_log_does_not_read_it_in_chunks_first(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # It read every stream's first chunks, and left a thread per stream reading ahead.
-    import flowodom.io.logdir as logdir
+    import flowodom.chunked as chunked
     from flowodom.cli import main
     from flowodom.io import write_log_dir
 
@@ -276,7 +299,7 @@ def test_a_run_that_needs_the_whole_log_does_not_read_it_in_chunks_first(
     def refused(*args: object, **kwargs: object) -> None:
         raise AssertionError("read in chunks")
 
-    monkeypatch.setattr(logdir, "read_log_dir_chunks", refused)
+    monkeypatch.setattr(chunked, "read_log_dir_chunks", refused)
     assert main(["run", str(d), "-o", str(tmp_path / "t.csv"), "--set", "initial.time_s=1"]) == 0
 
 

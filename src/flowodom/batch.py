@@ -23,7 +23,7 @@ from . import state as S
 from .calibration import batch_scales, fit_batch, online
 from .calibration.batch import nothing_accepted, with_slip_uncertainty
 from .calibration.curves import Calibration, load_calibration
-from .config import Config, ConfigLayer, for_log
+from .config import Config, ConfigLayer, for_log, needs_whole_log
 from .errors import ConfigError, FlowodomWarning, InputError
 from .estimator.merge import (
     PASS_SAMPLES,
@@ -316,12 +316,9 @@ def run_chunks(
     `[speed] scale = batch`, `reference.use_attitude` and `initial.time_s` need the whole log
     first: ConfigError."""
     cfg = for_log(head, config, sets)
-    for key, off in (("speed.scale", "batch"), ("reference.use_attitude", True)):
-        section, name = key.split(".")
-        if cfg[section][name] == off:
-            raise ConfigError(f"{key} = {off!r} needs the whole log: run() it")
-    if math.isfinite(cfg["initial"]["time_s"]):
-        raise ConfigError("initial.time_s needs the whole log: run() it")
+    whole = needs_whole_log(cfg)
+    if whole is not None:
+        raise ConfigError(f"{whole} needs the whole log: run() it")
     offset = (0.0, cfg["flow"]["time_offset_s"])  # per stream: imu, flow
     head = head.flow_shifted(offset[1])
     cfg, note = resolve_sources(cfg, head)

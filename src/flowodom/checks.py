@@ -308,3 +308,24 @@ def check_finite(a: Array, o: Origin, names: tuple[str, ...]) -> None:
     if not ok.all():
         i, j = np.argwhere(~ok)[0]
         raise o.error(f"value {a[i, j]} is not finite", int(i), names[int(j)])
+
+
+def check_best_quality(origin: Origin, min_quality: float, best: float) -> None:
+    """An InputError when the flow's best quality `best` is below `min_quality`
+    (flow.min_quality): every sample would be dropped, nothing dead-reckoned."""
+    if not best >= min_quality:
+        raise origin.error(
+            f"every flow sample's quality is below flow.min_quality = {min_quality:g} (the "
+            f"highest is {best:g}): no pose to dead-reckon",
+            field="quality",
+        )
+
+
+def no_poses(origin: Origin, samples: int, variant: str = "") -> InputError:
+    """The error of a run in which none of the `samples` flow samples gave a pose."""
+    return origin.error(
+        f"none of the {samples} flow samples gave a pose"
+        + (f" in variant {variant}" if variant else "")
+        + ": each was dropped (quality below flow.min_quality, a range below "
+        "flow.min_height_m, or the optical axis more than 84 deg from the vertical)"
+    )

@@ -15,9 +15,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..atomic import writable_target
-from ..checks import Origin
+from ..checks import check_best_quality, no_poses
 from ..config import Config, build_config, for_log
-from ..errors import InputError, OutputError
+from ..errors import OutputError
 from ..io import ReadOptions, read_log
 from ..io.logdir import log_dir_files
 from ..log import Log
@@ -98,35 +98,14 @@ def load(args: argparse.Namespace, path: str) -> tuple[Log, Config]:
     cfg = for_log(log, args.config, args.set)
     q = log.flow.quality
     if not np.isnan(q).all():
-        check_quality(log.flow.origin, cfg, float(np.nanmax(q)))
+        check_best_quality(log.flow.origin, cfg["flow"]["min_quality"], float(np.nanmax(q)))
     return log, cfg
-
-
-def check_quality(origin: Origin, cfg: Config, best: float) -> None:
-    """An InputError when the flow's best quality `best` is below flow.min_quality."""
-    floor = cfg["flow"]["min_quality"]
-    if not best >= floor:
-        raise origin.error(
-            f"every flow sample's quality is below flow.min_quality = {floor:g} (the highest "
-            f"is {best:g}): no pose to dead-reckon",
-            field="quality",
-        )
 
 
 def require_poses(traj: Trajectory, log: Log, variant: str = "") -> None:
     """An InputError, before anything is written, when no flow sample gave a pose."""
     if len(traj) == 0:
         raise no_poses(log.flow.origin, len(log.flow.t), variant)
-
-
-def no_poses(origin: Origin, samples: int, variant: str = "") -> InputError:
-    """The error of a run in which none of the `samples` flow samples gave a pose."""
-    return origin.error(
-        f"none of the {samples} flow samples gave a pose"
-        + (f" in variant {variant}" if variant else "")
-        + ": each was dropped (quality below flow.min_quality, a range below "
-        "flow.min_height_m, or the optical axis more than 84 deg from the vertical)"
-    )
 
 
 def compile_notice() -> None:

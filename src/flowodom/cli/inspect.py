@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..io import READS, Recording, read_log_dir, read_recording, sniff_format
-from ..io.recording import Channel
-from ..log import Log
+from ..io import READS, Recording, read_recording
 from .common import add_config_options, add_input_options, reader_options
 from .progress import Steps
 
@@ -21,36 +19,6 @@ def configure(p: argparse.ArgumentParser) -> None:
     add_config_options(p)
     add_input_options(p)
     p.set_defaults(func=main)
-
-
-def log_dir_recording(log: Log) -> Recording:
-    """A log directory's streams described as channels."""
-    rec = Recording(
-        log.source,
-        "flowodom log directory",
-        [],
-        log.imu,
-        log.flow,
-        log.wheels,
-        log.stationary,
-        log.reference,
-        log.orientation,
-        log.mag,
-        meta=dict(log.meta),
-    )
-    for name, s in (
-        ("imu.csv", log.imu),
-        ("flow.csv", log.flow),
-        ("wheels.csv", log.wheels),
-        ("stationary.csv", log.stationary),
-        ("reference.csv", log.reference),
-        ("orientation.csv", log.orientation),
-        ("mag.csv", log.mag),
-    ):
-        if s is not None:
-            maps = f"flow, {log.flow.kind}" if name == "flow.csv" else name.split(".")[0]
-            rec.channels.append(Channel(name, "table", len(s.t), s.t[0], s.t[-1], maps))
-    return rec
 
 
 def render(rec: Recording) -> str:
@@ -91,9 +59,6 @@ def main(args: argparse.Namespace) -> int:
     p = Path(args.file)
     with Steps() as steps:
         steps.begin(f"reading {args.file}")
-        if p.is_dir() and sniff_format(p) == "logdir":
-            rec = log_dir_recording(read_log_dir(p))
-        else:
-            rec = read_recording(p, reader_options(args))
+        rec = read_recording(p, reader_options(args))
     print(render(rec))
     return 0

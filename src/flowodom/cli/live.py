@@ -86,10 +86,11 @@ def _rate(text: str) -> float:
 
 def main(args: argparse.Namespace) -> int:
     from ..config import build_config
-    from ..errors import ConfigError, InputError
+    from ..errors import InputError
     from ..live import OdometrySender, Pipeline, ReplaySource, TrajectoryFile
     from ..live.reorder import FLOW
     from ..live.sink import file_format
+    from ..live.source import check_replay
     from ..live.status import terminal
 
     rate = _rate(args.rate)
@@ -105,11 +106,7 @@ def main(args: argparse.Namespace) -> int:
         with Steps() as steps:
             steps.begin(f"reading {args.replay}")
             log, cfg = load(args, args.replay)
-            if cfg["speed"]["scale"] == "batch" or cfg["reference"]["use_attitude"]:
-                raise ConfigError(
-                    "live: speed.scale = 'batch' and reference.use_attitude are post hoc "
-                    "(use flowodom run)"
-                )
+            check_replay(cfg)  # before the estimator loads
             estimator_step(steps, "loading the estimator")
             warm_up()
         source: Any = ReplaySource(log, cfg, rate)

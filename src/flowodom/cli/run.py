@@ -3,33 +3,29 @@
 from __future__ import annotations
 
 import argparse
-import math
 import threading
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from ..config import Config, build_config, for_log
+from ..chunked import open_log_dir, run_opened
 from ..io import READS
 from ..io.trajfile import FORMATS, format_for
-from ..log import Log
 from .common import (
     add_config_options,
     add_input_options,
     check_outputs,
-    check_quality,
     estimator_step,
     inputs,
     load,
-    no_poses,
     note,
     reader_options,
     require_poses,
     warn,
 )
 from .progress import Steps
+
+if TYPE_CHECKING:
+    from ..batch import ChunkedRun, RunResult
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -86,8 +82,15 @@ def main(args: argparse.Namespace) -> int:
     loader.start()
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
-        chunked = _chunked(args, fmt)
-        log = None if chunked is None else chunked[0]
+        chunked = open_log_dir(
+            args.log,
+            args.output,
+            args.config,
+            args.set,
+            fmt=fmt,
+            flow_kind=reader_options(args).flow_kind,
+        )
+        log = None if chunked is None else chunked.head
         if chunked is None:
             log, cfg = load(args, args.log)
         # The notice is printed here, not by the loader: a thread's line could follow the
@@ -96,16 +99,17 @@ def main(args: argparse.Namespace) -> int:
         loader.join()
         if chunked is not None:
             steps.begin(f"dead reckoning {args.log} -> {args.output}")
-            result = _run_chunked(args, *chunked)
-            poses, t_first, t_last = result.rows, result.t_first, result.t_last
+            pieces = run_opened(chunked, args.output)
+            result: ChunkedRun | RunResult = pieces
+            poses, t_first, t_last = pieces.rows, pieces.t_first, pieces.t_last
         else:
             from ..batch import run
             from ..io import write_trajectory
 
             assert log is not None
             steps.begin("dead reckoning")
-            result = run(log, cfg)
-            traj = result.trajectory
+            result = whole = run(log, cfg)
+            traj = whole.trajectory
             require_poses(traj, log)
             steps.begin(f"writing {args.output}")
             noise = cfg["noise"]
@@ -121,7 +125,7 @@ def main(args: argparse.Namespace) -> int:
         warn(message)
     for message in result.notes:
         note(message)
-    used = cfg if chunked is None else chunked[2]
+    used = cfg if chunked is None else chunked.config
     if used["speed"]["calibration"] and used["speed"]["scale"] != "none":
         sp = used["speed"]
         note(f"speed scale {sp['scale']}, calibration {sp['calibration']} [{sp['condition']}]")
@@ -141,50 +145,3 @@ def main(args: argparse.Namespace) -> int:
         n_ok = int(result.windows.accepted.sum())
         print(f"{n_ok} of {len(result.windows)} calibration windows accepted -> {windows}")
     return 0
-
-
-def _chunked(args: argparse.Namespace, fmt: str) -> tuple[Log, list[Any], Config] | None:
-    """A CSV log directory's head, chunks and configuration when the run can go chunk by
-    chunk into a CSV trajectory (bounded memory on a day-long log), else None."""
-    from ..io.logdir import chunkable, log_dir_meta, read_log_dir_chunks
-
-    if fmt != "csv" or str(args.output).endswith(".parquet") or not chunkable(args.log):
-        return None
-    # Decided from meta.toml and the options before any table is read: what needs the whole
-    # log is read whole, once.
-    meta = log_dir_meta(args.log)
-    cfg = build_config(meta, args.config, args.set, meta_source=f"{args.log}/meta.toml")
-    if (
-        cfg["speed"]["scale"] == "batch"
-        or cfg["reference"]["use_attitude"]
-        or math.isfinite(cfg["initial"]["time_s"])
-    ):
-        return None
-    head, chunks = read_log_dir_chunks(args.log, flow_kind=reader_options(args).flow_kind)
-    return head, chunks, for_log(head, args.config, args.set)
-
-
-def _run_chunked(args: argparse.Namespace, head: Log, chunks: list[Any], cfg: Config) -> Any:
-    from ..batch import run_chunks
-    from ..estimator.odometry import rows_to_trajectory
-    from ..io.trajfile import csv_writer
-
-    # The flow's samples and best quality (-inf while none is rated), counted as it is read.
-    seen = {"samples": 0, "best": -math.inf}
-
-    def flow_chunks(it: Iterator[Any]) -> Iterator[Any]:
-        for chunk in it:
-            q = chunk[1][0][:, 3]
-            seen["samples"] += len(q)
-            if not np.isnan(q).all():
-                seen["best"] = max(seen["best"], float(np.nanmax(q)))
-            yield chunk
-
-    chunks = [flow_chunks(c) if k == 1 else c for k, c in enumerate(chunks)]
-    with csv_writer(args.output) as write:
-        result = run_chunks(head, chunks, lambda rows: write(rows_to_trajectory(rows)), cfg)
-        if not result.rows:
-            if math.isfinite(seen["best"]):
-                check_quality(head.flow.origin, cfg, float(seen["best"]))
-            raise no_poses(head.flow.origin, int(seen["samples"]))
-    return result

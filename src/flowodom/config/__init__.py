@@ -414,6 +414,18 @@ def for_log(
     return online_grid(cfg, float(log.flow.height.max(initial=0.0)), log.source)
 
 
+def needs_whole_log(cfg: Config) -> str | None:
+    """What in `cfg` needs the whole log before the run, so that `batch.run_chunks` cannot take it
+    (`speed.scale = 'batch'`, `reference.use_attitude = True`, `initial.time_s`), else None."""
+    if cfg["speed"]["scale"] == "batch":
+        return "speed.scale = 'batch'"
+    if cfg["reference"]["use_attitude"]:
+        return "reference.use_attitude = True"
+    if math.isfinite(cfg["initial"]["time_s"]):
+        return "initial.time_s"
+    return None
+
+
 def online_grid(cfg: Config, height_max: float, where: str) -> Config:
     """`cfg` with the online calibration's height grid grown to cover `height_max` (m, the
     highest flow height of the log): `online.height_max_m` doubled until it does, and

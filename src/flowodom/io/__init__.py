@@ -14,7 +14,7 @@ from ..errors import InputError
 from ..log import Log
 from .formats import sniff_format
 from .logdir import read_log_dir, write_log_dir
-from .recording import ReadOptions, Recording
+from .recording import ReadOptions, Recording, log_recording
 from .trajfile import read_trajectory, write_trajectory
 
 # Every input `read_log` and `read_recording` accept, for help texts and errors.
@@ -38,8 +38,11 @@ __all__ = [
 
 
 def read_recording(path: str | Path, options: ReadOptions | None = None) -> Recording:
-    """What a ROS bag, MCAP, ULog, tlog, DataFlash or Crazyflie file holds, as streams."""
+    """What a log directory, ROS bag, MCAP, ULog, tlog, DataFlash or Crazyflie file holds,
+    as streams."""
     p = Path(path)
+    if p.is_dir() and sniff_format(p) == "logdir":
+        return log_recording(read_log_dir(p))
     if not p.exists():
         raise InputError(str(p), "no such file or directory")
     kind = special_kind(p)

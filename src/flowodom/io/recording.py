@@ -231,6 +231,36 @@ class Recording:
 # ---- helpers shared by the readers ----------------------------------------------------------
 
 
+def log_recording(log: Log) -> Recording:
+    """A log directory's streams described as channels (what `inspect` shows of one)."""
+    rec = Recording(
+        log.source,
+        "flowodom log directory",
+        [],
+        log.imu,
+        log.flow,
+        log.wheels,
+        log.stationary,
+        log.reference,
+        log.orientation,
+        log.mag,
+        meta=dict(log.meta),
+    )
+    for name, s in (
+        ("imu.csv", log.imu),
+        ("flow.csv", log.flow),
+        ("wheels.csv", log.wheels),
+        ("stationary.csv", log.stationary),
+        ("reference.csv", log.reference),
+        ("orientation.csv", log.orientation),
+        ("mag.csv", log.mag),
+    ):
+        if s is not None:
+            maps = f"flow, {log.flow.kind}" if name == "flow.csv" else name.split(".")[0]
+            rec.channels.append(Channel(name, "table", len(s.t), s.t[0], s.t[-1], maps))
+    return rec
+
+
 def increasing(t: Array, notes: list[str], what: str) -> NDArray[np.int64]:
     """Indices that put samples in time order without duplicated stamps (keeping the first).
 

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..config import Config
+from ..errors import ConfigError
 from ..log import Log
 from ..stream import Odometer
 from .reorder import FLOW, IMU, REFERENCE, STATIONARY, WHEELS, Sample
@@ -46,6 +47,15 @@ class Source(Protocol):
     def close(self) -> None: ...
 
 
+def check_replay(config: Config) -> None:
+    """A ConfigError for what a replay cannot do: `speed.scale = 'batch'` and
+    `reference.use_attitude` are post hoc (they need the whole log: `flowodom run`)."""
+    if config["speed"]["scale"] == "batch" or config["reference"]["use_attitude"]:
+        raise ConfigError(
+            "live: speed.scale = 'batch' and reference.use_attitude are post hoc (use flowodom run)"
+        )
+
+
 class ReplaySource:
     """A log's samples in time order, delivered at `rate` times real time (math.inf: as fast
     as they are taken). Each sample's receipt time is when it is due (rate-limited) or taken
@@ -60,6 +70,7 @@ class ReplaySource:
     def __init__(self, log: Log, config: Config, rate: float = math.inf) -> None:
         if not rate > 0.0:
             raise ValueError(f"replay rate {rate!r} must be > 0")
+        check_replay(config)
         self.name = log.source
         self.rate = rate
         self._setup = Setup(
