@@ -22,12 +22,11 @@ from numpy.typing import NDArray
 from . import state as S
 from .calibration import batch_scales, fit_batch, online
 from .calibration.batch import nothing_accepted, with_slip_uncertainty
-from .calibration.curves import Calibration, load_calibration
+from .calibration.curves import Calibration
 from .config import Config, ConfigLayer, for_log, needs_whole_log
 from .errors import ConfigError, FlowodomWarning, InputError
 from .estimator.merge import (
     PASS_SAMPLES,
-    Chunk,
     aid_tables,
     kernel_array,
     log_origins,
@@ -41,16 +40,16 @@ from .estimator.start import (
     feeds_reference,
     initial_pose,
     initial_state,
-    learned_before,
     make_params,
-    needs_reference,
     nominal_imu_rate,
     resolve_sources,
+    run_calibration,
+    setup,
     start_inputs,
     start_warnings,
     start_window,
 )
-from .log import Log
+from .log import Chunk, Log
 from .quat import slerp_at
 from .trajectory import Trajectory
 
@@ -92,7 +91,7 @@ def run(
     stderr and stdout are terminals)."""
     log.validate()
     cfg = for_log(log, config, sets)
-    result = _run(log.flow_shifted(cfg["flow"]["time_offset_s"]), cfg, calibration, progress)
+    result = _run(log, cfg, calibration, progress)
     for message in result.warnings:
         _warnings.warn(message, FlowodomWarning, stacklevel=2)
     return result
@@ -113,17 +112,10 @@ def fit_scale(
     log.validate()
     cfg = for_log(log, config, sets)
     log = log.flow_shifted(cfg["flow"]["time_offset_s"])
-    fit, first = _fit(log, cfg, _calibration(log, cfg, calibration), progress)
+    fit, first = _fit(log, cfg, run_calibration(log, cfg, calibration, own_wheels=True), progress)
     if fit is None:
         raise nothing_accepted(first.windows)
     return fit, first
-
-
-def _calibration(log: Log, cfg: Config, calibration: Calibration | None) -> Calibration | None:
-    if cfg["speed"]["source"] == "wheels" and log.wheels is None:
-        raise InputError(log.source, "[speed] source = 'wheels' needs a wheels stream")
-    needs_reference(log, cfg)
-    return calibration if calibration is not None else load_calibration(cfg)
 
 
 def _fit(
@@ -158,31 +150,24 @@ def _fit(
 def _run(
     log: Log, cfg: Config, calibration: Calibration | None, progress: bool | None
 ) -> RunResult:
-    whole, log = log, log.after(cfg["initial"]["time_s"])
-    cfg, note = resolve_sources(cfg, log)
-    notes = (note,) if note else ()
-    return replace(_run_resolved(whole, log, cfg, calibration, progress), notes=notes)
-
-
-def _run_resolved(
-    whole: Log, log: Log, cfg: Config, calibration: Calibration | None, progress: bool | None
-) -> RunResult:
-    calibration = _calibration(log, cfg, calibration)
-    prior = learned_before(cfg, whole, calibration)
+    ready = setup(log, cfg, calibration, own_wheels=True)
+    log, cfg, calibration = ready.log, ready.config, ready.calibration
+    prior = ready.learned, ready.windows
+    notes = (ready.note,) if ready.note else ()
     if cfg["speed"]["scale"] != "batch":
-        return _replay(log, cfg, calibration, progress, prior)
+        return replace(_replay(log, cfg, calibration, progress, prior), notes=notes)
     fit, first = _fit(log, cfg, calibration, progress, prior)
     if fit is None:
         # Nothing to fit: the online run already used the fallback everywhere.
         note = "speed scale: no calibration window accepted, so no batch fit"
-        return replace(first, warnings=(note, *first.warnings))
+        return replace(first, warnings=(note, *first.warnings), notes=notes)
     # The heights the estimator used (an angular sensor's may differ from the log's column),
     # and the image rates a manual curve over rate falls back at.
     seen = first.trajectory
     heights = np.interp(log.flow.t, seen.t, seen.extra["height"])
     rates = np.interp(log.flow.t, seen.t, seen.extra["flow_rate"])
     result = _replay(log, cfg, calibration, progress, prior, batch=(fit, heights, rates))
-    return replace(result, calibration=fit)
+    return replace(result, calibration=fit, notes=notes)
 
 
 def _with_reference_attitude(log: Log, flow: Array) -> Array:
@@ -311,7 +296,7 @@ def run_chunks(
     chunks, the reference, the meta: the configuration and the start pose come from it as
     `run` takes them from the whole log), `chunks` its streams (imu, flow, wheels,
     stationary; the reference the online calibration may learn against comes from the head)
-    chunk by chunk (`merge.Chunk`, validated, each stream's times increasing across its
+    chunk by chunk (`log.Chunk`, validated, each stream's times increasing across its
     chunks), and each block of output rows (`state.OUT_*`) goes to `emit` as it is made.
     `[speed] scale = batch`, `reference.use_attitude` and `initial.time_s` need the whole log
     first: ConfigError."""
@@ -322,7 +307,7 @@ def run_chunks(
     offset = (0.0, cfg["flow"]["time_offset_s"])  # per stream: imu, flow
     head = head.flow_shifted(offset[1])
     cfg, note = resolve_sources(cfg, head)
-    start, st, prm = _setup(head, cfg, _calibration(head, cfg, calibration))
+    start, st, prm = _setup(head, cfg, run_calibration(head, cfg, calibration, own_wheels=True))
     spans = [[math.inf, -math.inf], [math.inf, -math.inf]]
     made = [0, math.nan, math.nan]
 

@@ -24,11 +24,10 @@ from .config import Config, ConfigLayer, build_config, for_log, needs_whole_log
 from .errors import ConfigError, InputError
 from .io.logdir import chunkable, log_dir_meta, read_log_dir_chunks
 from .io.trajfile import csv_writer, format_for
-from .log import Log
+from .log import Chunk, Log
 
 if TYPE_CHECKING:
     from .batch import ChunkedRun
-    from .estimator.merge import Chunk
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,13 @@ from .checks import (
     unknown_origin,
 )
 
+# One chunk of a stream, as a reader hands it on (`io.logdir.read_log_dir_chunks`) and the
+# merge takes it (`estimator.merge`): its times (s), its payload tables (imu: gyro, accel;
+# flow: vx vy height quality [+ batch scale, reference attitude]; wheels: speeds; stationary:
+# flag; reference: position), each (n, w) float64 C-contiguous, and the index of its first
+# sample in the stream.
+Chunk = tuple[Array, tuple[Array, ...], int]
+
 
 @dataclass(frozen=True)
 class ImuStream:

@@ -40,8 +40,13 @@ EV_IMU, EV_FLOW, EV_WHEELS, EV_STATIONARY, EV_REFERENCE, EV_MAG, EV_ORIENTATION 
 # its roll, pitch, yaw 1-sigma in rad, 0 where not reported).
 EV_NAMES = ("imu", "flow", "wheels", "stationary", "reference", "mag", "orientation")
 N_STREAMS = len(EV_NAMES)
-# A flow event's payload row (IMU: gyro xyz, accel xyz; wheels: the speeds; reference: its
-# position x y z, ENU m).
+# An IMU event's payload row: its axes, the gyro's then the accelerometer's (per-axis code
+# runs over all IMU_AXES; an axis below IMU_ACCEL is a gyro axis).
+_imu = _Layout()
+IMU_GYRO = _imu.field("IMU_GYRO", 3)  # rad/s, x y z
+IMU_ACCEL = _imu.field("IMU_ACCEL", 3)  # m/s^2, x y z
+IMU_AXES = _imu.size
+# A flow event's payload row (wheels: the speeds; reference: its position x y z, ENU m).
 _ev = _Layout()
 FLOW_V = _ev.field("FLOW_V", 2)  # sensor-frame velocity m/s (angular: rad/s)
 FLOW_H = _ev.field("FLOW_H")  # range along the optical axis (m)

@@ -50,11 +50,9 @@ from .estimator.start import (
     feeds_reference,
     initial_pose,
     initial_state,
-    learned_before,
     make_params,
-    needs_reference,
     nominal_imu_rate,
-    resolve_sources,
+    setup,
     start_inputs,
 )
 from .log import Log
@@ -196,18 +194,11 @@ class Odometer:
         `initial.time_s` (`start.learned_before`). Feed it the log's samples in time order
         (from `initial.time_s` when set), the flow's at their stamps minus `[flow]
         time_offset_s` (`log.flow_shifted`, as `run` and a replay take them)."""
-        cfg = for_log(log, config, sets)
-        log = log.flow_shifted(cfg["flow"]["time_offset_s"])
-        whole, log = log, log.after(cfg["initial"]["time_s"])
-        cfg, note = resolve_sources(cfg, log)
-        needs_reference(log, cfg)
-        if calibration is None:
-            calibration = load_calibration(cfg)
-        learned, windows = learned_before(cfg, whole, calibration)
-        start = replace(start_inputs(cfg, log), learned=learned)
-        odo = cls(cfg, calibration=calibration, history=history, start=start)
-        odo._windows.extend(windows.records)
-        odo.notes = (note,) if note else ()
+        ready = setup(log, for_log(log, config, sets), calibration, own_wheels=False)
+        start = replace(start_inputs(ready.config, ready.log), learned=ready.learned)
+        odo = cls(ready.config, calibration=ready.calibration, history=history, start=start)
+        odo._windows.extend(ready.windows.records)
+        odo.notes = (ready.note,) if ready.note else ()
         return odo
 
     def _check_setup(self) -> None:

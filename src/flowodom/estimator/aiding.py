@@ -348,6 +348,7 @@ def _acquire(st: Array, prm: Array, t: float, nu: float) -> None:
     tilt.refresh(st, prm)
 
 
+# `quat.mul` compiled: kernel code allocates nothing, so it multiplies scalars, not arrays.
 @kernel()
 def _qmul(
     aw: float,

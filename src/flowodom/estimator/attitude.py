@@ -94,17 +94,18 @@ def imu_to_body(prm: Array, d: Array) -> None:
     if prm[P.IMU_ON] == 0.0:
         return
     r = P.R_BI
-    for k in (0, 3):
+    g, a = S.IMU_GYRO, S.IMU_ACCEL
+    for k in (g, a):
         x, y, z = d[k], d[k + 1], d[k + 2]
         d[k] = prm[r] * x + prm[r + 1] * y + prm[r + 2] * z
         d[k + 1] = prm[r + 3] * x + prm[r + 4] * y + prm[r + 5] * z
         d[k + 2] = prm[r + 6] * x + prm[r + 7] * y + prm[r + 8] * z
-    wx, wy, wz = d[0], d[1], d[2]
+    wx, wy, wz = d[g], d[g + 1], d[g + 2]
     lx, ly, lz = prm[P.IMU_LEVER], prm[P.IMU_LEVER + 1], prm[P.IMU_LEVER + 2]
     cx, cy, cz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx  # w x r
-    d[3] -= wy * cz - wz * cy
-    d[4] -= wz * cx - wx * cz
-    d[5] -= wx * cy - wy * cx
+    d[a] -= wy * cz - wz * cy
+    d[a + 1] -= wz * cx - wx * cz
+    d[a + 2] -= wx * cy - wy * cx
 
 
 def tilt_from_accel(accel: Array) -> tuple[float, float]:

@@ -21,16 +21,11 @@ from numpy.typing import NDArray
 from .. import state as S
 from ..calibration import online
 from ..checks import Origin
-from ..log import Log
+from ..log import Chunk, Log
 from . import gaps
 from .odometry import Payloads, Streams, payload_rows, run_streams
 
 Array = NDArray[np.float64]
-# One chunk of a stream: its times (s), its payload tables (imu: gyro, accel; flow: vx vy
-# height quality [+ batch scale, reference attitude]; wheels: speeds; stationary: flag;
-# reference: position), each
-# (n, w) float64 C-contiguous, and the index of its first sample in the stream.
-Chunk = tuple[Array, tuple[Array, ...], int]
 _EMPTY_T = np.empty(0)
 _EMPTY_D = np.empty((0, 1))
 PASS_SAMPLES = 1 << 18  # samples per compiled call (the progress bar's step)

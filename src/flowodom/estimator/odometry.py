@@ -234,8 +234,9 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
         st[S.GAP_IMU_VAR] = 0.0
         saturation.on_imu(st, prm, t, d)
         attitude.imu_to_body(prm, d)
-        online.on_imu(st, prm, t, d[0], d[1], d[2])
-        attitude.imu_update(st, prm, t, d[0], d[1], d[2], d[3], d[4], d[5])
+        g, a = S.IMU_GYRO, S.IMU_ACCEL
+        online.on_imu(st, prm, t, d[g], d[g + 1], d[g + 2])
+        attitude.imu_update(st, prm, t, d[g], d[g + 1], d[g + 2], d[a], d[a + 1], d[a + 2])
         gyro_units.on_imu(st, t)
         return 0
     if kind == S.EV_FLOW:

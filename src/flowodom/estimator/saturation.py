@@ -83,7 +83,7 @@ def _end(st: Array, i: int) -> None:
     if st[S.CLIP_ON + i] > 0.0:
         _record(st, i, st[S.CLIP_T0 + i], st[S.T_IMU], st[S.CLIP_LAST + i])
         st[S.CLIP_ON + i] = 0.0
-        if i < 3:
+        if i < S.IMU_ACCEL:
             st[S.CLIP_VAR + i] = 0.0
 
 
@@ -100,7 +100,7 @@ def _changed(st: Array, i: int, v: float) -> None:
 
 @kernel()
 def _clipped(st: Array, prm: Array, i: int, v: float) -> bool:
-    gyro = i < 3
+    gyro = i < S.IMU_ACCEL
     if abs(v) >= prm[P.CLIP_GYRO_RANGE if gyro else P.CLIP_ACCEL_RANGE]:
         return True
     n = st[S.CLIP_LEN + i]
@@ -146,7 +146,7 @@ def _follow(st: Array, prm: Array, t: float, d: Array, k: int) -> None:
     attitude variance grown for the clipped gyro axes."""
     if st[S.HAS_IMU] == 0.0:
         # The first sample, or the first after a split: every run starts afresh.
-        for i in range(6):
+        for i in range(S.IMU_AXES):
             _end(st, i)
             st[S.CLIP_LAST + i] = d[i]
             st[S.CLIP_LEN + i] = 1.0
@@ -156,11 +156,11 @@ def _follow(st: Array, prm: Array, t: float, d: Array, k: int) -> None:
         st[S.CLIP_SLOW] = 0.0
         return
     changed = 1.0 if k > 0 else 0.0
-    for i in range(k, 6):
+    for i in range(k, S.IMU_AXES):
         v = d[i]
         # A span found by the full scale lasts while the readings stay beyond it, equal or not
         # (a part whose real range is wider than the one configured reads on past it).
-        over = abs(v) >= prm[P.CLIP_GYRO_RANGE if i < 3 else P.CLIP_ACCEL_RANGE]
+        over = abs(v) >= prm[P.CLIP_GYRO_RANGE if i < S.IMU_ACCEL else P.CLIP_ACCEL_RANGE]
         going = st[S.CLIP_ON + i] > 0.0 and over
         if v != st[S.CLIP_LAST + i]:
             changed = 1.0
@@ -177,14 +177,14 @@ def _follow(st: Array, prm: Array, t: float, d: Array, k: int) -> None:
     st[S.CLIP_NCHG] += changed
     st[S.CLIP_TPREV] = st[S.T_IMU]
     slow = 0.0
-    for i in range(6):
+    for i in range(S.IMU_AXES):
         if st[S.CLIP_ON + i] == 0.0 and _clipped(st, prm, i, d[i]):
             st[S.CLIP_ON + i] = 1.0
             if st[S.CLIP_LEN + i] == 1.0:
                 st[S.CLIP_T0 + i] = st[S.T_IMU]  # at the full scale from its first reading
         if st[S.CLIP_ON + i] > 0.0:
             st[S.GAP_FLAGS] = float(int(st[S.GAP_FLAGS]) | GAP_CLIP)
-            if i < 3:
+            if i < S.IMU_ACCEL:
                 _grow(st, prm, i, t)
             slow = 1.0
         elif st[S.CLIP_LEN + i] > 1.0:
@@ -204,9 +204,9 @@ def on_imu(st: Array, prm: Array, t: float, d: Array) -> None:
         _follow(st, prm, t, d, 0)
         return
     g, a = prm[P.CLIP_GYRO_RANGE], prm[P.CLIP_ACCEL_RANGE]
-    for i in range(6):
+    for i in range(S.IMU_AXES):
         v = d[i]
-        if v == st[S.CLIP_LAST + i] or abs(v) >= (g if i < 3 else a):
+        if v == st[S.CLIP_LAST + i] or abs(v) >= (g if i < S.IMU_ACCEL else a):
             _follow(st, prm, t, d, i)
             return
         _changed(st, i, v)
@@ -220,7 +220,7 @@ def _describe(rec: Array) -> str:
         f"imu: {_AXES[i]} clipped at {sig(rec[3])} {_UNITS[i]} from t = {rec[1]:.6g} to "
         f"{rec[2]:.6g} s ({sig(rec[2] - rec[1])} s)"
     )
-    if i < 3:
+    if i < S.IMU_ACCEL:
         return text + ": the rate beyond it unknown, the attitude covariance grown"
     return text + ": the tilt from gravity is off while it lasts (not in the covariance)"
 
@@ -232,7 +232,7 @@ def warnings(st: Array) -> tuple[str, ...]:
     n = int(st[S.CLIP_COUNT])
     shown = recs[: min(n, MAX_RECORDS)]
     longest = st[S.CLIP_LONG : S.CLIP_LONG + 4].copy()
-    for i in range(6):
+    for i in range(S.IMU_AXES):
         if st[S.CLIP_ON + i] > 0.0:
             rec = np.array([i + 1.0, st[S.CLIP_T0 + i], st[S.T_IMU], st[S.CLIP_LAST + i]])
             if len(shown) < MAX_RECORDS:

@@ -20,7 +20,7 @@ from .. import parameters as P
 from .. import quat as quat_lib
 from .. import state as S
 from ..calibration import online, scale
-from ..calibration.curves import Calibration
+from ..calibration.curves import Calibration, load_calibration
 from ..checks import Origin
 from ..config import Config
 from ..errors import ConfigError, InputError
@@ -402,6 +402,46 @@ def initial_state(pose: InitialPose, learned: Array | None = None) -> Array:
     st[S.MAG_ACQUIRE] = 1.0 if pose.heading_guessed else 0.0
     st[S.MAG_REF : S.MAG_REF + 2] = np.nan
     return st
+
+
+@dataclass(frozen=True)
+class Setup:
+    """A log's run set up (`setup`): `whole` its log with the flow shifted by `[flow]
+    time_offset_s`, `log` that from `initial.time_s` on, `config` with the attitude's sources
+    resolved (`note`: what `auto` chose), the calibration the run uses, and what the online
+    calibration learned before the start (`learned`, `windows`: `learned_before`)."""
+
+    whole: Log
+    log: Log
+    config: Config
+    note: str
+    calibration: Calibration | None
+    learned: Array | None
+    windows: online.Windows
+
+
+def setup(log: Log, cfg: Config, calibration: Calibration | None, *, own_wheels: bool) -> Setup:
+    """The set-up both drivers share, in its one order (`batch.run`, `Odometer.for_log`);
+    `own_wheels` as for `run_calibration`."""
+    log = log.flow_shifted(cfg["flow"]["time_offset_s"])
+    whole, log = log, log.after(cfg["initial"]["time_s"])
+    cfg, note = resolve_sources(cfg, log)
+    calibration = run_calibration(log, cfg, calibration, own_wheels=own_wheels)
+    learned, windows = learned_before(cfg, whole, calibration)
+    return Setup(whole, log, cfg, note, calibration, learned, windows)
+
+
+def run_calibration(
+    log: Log, cfg: Settings, calibration: Calibration | None, *, own_wheels: bool
+) -> Calibration | None:
+    """The streams a run of `log` needs refused missing (a reference the online calibration
+    learns against; with `own_wheels`, the log being the run's only input as in the batch
+    run, the wheels of a wheels speed source: an Odometer may be fed wheels its log lacks),
+    and the calibration the run uses: `calibration`, else the configuration's file."""
+    if own_wheels and cfg["speed"]["source"] == "wheels" and log.wheels is None:
+        raise InputError(log.source, "[speed] source = 'wheels' needs a wheels stream")
+    needs_reference(log, cfg)
+    return calibration if calibration is not None else load_calibration(cfg)
 
 
 def resolve_sources(cfg: Config, log: Log) -> tuple[Config, str]:

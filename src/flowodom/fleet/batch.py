@@ -185,7 +185,7 @@ class BatchResult:
 
 
 def _failure_row(task: LogTask, e: BaseException) -> dict[str, Any]:
-    return {**_row(task), "error": f"worker lost: {engine.one_line(e)}"}
+    return {**_row(task), "error": f"worker lost: {engine.error_line(e)}"}
 
 
 def worst(rows: Sequence[dict[str, Any]], n: int) -> list[dict[str, Any]]:
@@ -224,7 +224,7 @@ def report_task(rt: ReportTask) -> str | None:
                 write_report(loaded.log, traj, cfg, target, truth=truth)
         return None
     except Exception as e:  # a report that cannot be made is noted, not fatal
-        return engine.one_line(e)
+        return engine.error_line(e)
 
 
 def batch(

@@ -182,14 +182,6 @@ def read_reference_source(source: str) -> ReferenceStream:
         return read_reference(p)
 
 
-def truth_reference(log_dir: Path) -> ReferenceStream | None:
-    """The simulator's truth.csv beside a log, as a reference; None when there is none (the
-    rule of `evaluate.reference.Judge`)."""
-    from ..evaluate.reference import truth_beside
-
-    return truth_beside(log_dir)
-
-
 # ---- one row per task -----------------------------------------------------------------------
 
 
@@ -213,7 +205,7 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def one_line(e: BaseException) -> str:
+def error_line(e: BaseException) -> str:
     """An exception as the one line the user sees (our errors already name the file)."""
     from ..errors import FlowodomError
 
@@ -228,7 +220,7 @@ def guarded(row: dict[str, Any], work: Callable[[], Mapping[str, Any]]) -> dict[
     try:
         row.update(work())
     except Exception as e:  # every failure becomes the task's one-line error
-        row["error"] = one_line(e)
+        row["error"] = error_line(e)
     row["task_time_s"] = time.perf_counter() - t0
     return row
 

@@ -77,6 +77,7 @@ def meta(path: Path) -> dict[str, Any] | None:
 
 def load(src: LogSource, path: Path) -> Loaded:
     """Read the log at `path` (the local copy of `src.url`) with its reference."""
+    from ..evaluate.reference import truth_beside
     from ..io import ReadOptions, read_log
 
     base = engine.config(None, src.fragments)  # [topics] choose what a recording feeds
@@ -86,7 +87,8 @@ def load(src: LogSource, path: Path) -> Loaded:
     if ref_url is not None:
         ref = engine.read_reference_source(ref_url)
         return Loaded(dataclasses.replace(log, reference=ref), cfg, ref, ref_url, False)
-    truth = engine.truth_reference(path)
+    # The simulator's truth.csv beside a log first (the rule of `evaluate.reference.Judge`).
+    truth = truth_beside(path)
     if truth is not None:
         return Loaded(log, cfg, truth, "truth.csv", True)
     against = "the log's reference" if log.reference is not None else None

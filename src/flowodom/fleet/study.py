@@ -195,7 +195,7 @@ def study(
 
     def done(task: StudyTask, result: dict[str, Any] | BaseException) -> bool:
         if isinstance(result, BaseException):
-            error = f"worker lost: {engine.one_line(result)}"
+            error = f"worker lost: {engine.error_line(result)}"
             result = {"variant": task.variant, "seed": task.seed, "status": "failed"}
             result["error"] = error
         series = result.pop("series", None)

@@ -124,7 +124,7 @@ def probe(task: Probe) -> dict[str, Any]:
     try:
         return _probe(task)
     except Exception as e:  # a log that cannot be read or run is reported, the rest go on
-        return {"name": task.source.name, "error": engine.one_line(e)}
+        return {"name": task.source.name, "error": engine.error_line(e)}
 
 
 def _probe(task: Probe) -> dict[str, Any]:
@@ -322,7 +322,7 @@ def _probe_all(
 
     def done(t: Probe, r: dict[str, Any] | BaseException) -> bool:
         if isinstance(r, BaseException):
-            r = {"name": t.source.name, "error": f"worker lost: {engine.one_line(r)}"}
+            r = {"name": t.source.name, "error": f"worker lost: {engine.error_line(r)}"}
         got[t.source.name] = r
         return "error" in r
 

@@ -17,6 +17,7 @@ from ..checks import Origin, accel_check, height_check
 from ..config import build_config, read_toml
 from ..errors import InputError
 from ..log import (
+    Chunk,
     FlowStream,
     ImuStream,
     Log,
@@ -307,8 +308,6 @@ def write_log_dir(log: Log | Recording, path: str | Path) -> None:
                 p.unlink()
 
 
-# One chunk of a stream as `batch.run_chunks` takes it: times, payload tables, first index.
-Chunk = tuple[np.ndarray, tuple[np.ndarray, ...], int]
 CHUNK_ROWS = 1 << 14  # rows per chunk: a few MB of samples per stream, whatever the length
 
 

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..pose import Pose
+from ..quat import mul
 from ..rotations import matrix_from_quat
 from ..trajectory import COV_PAIRS
 
@@ -29,25 +30,15 @@ PERM = (1, 0, 2, 3, 4, 5)
 SIGN = (1.0, 1.0, -1.0, 1.0, -1.0, -1.0)
 _UPPER = [(PERM[i], PERM[j], SIGN[i] * SIGN[j]) for i, j in COV_PAIRS]
 _H = math.sqrt(0.5)
-
-
-def _mul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
-    """Quaternion product a b, qw first."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
+_X_HALF = np.array([0.0, 1.0, 0.0, 0.0])  # a half turn about x, qw first
 
 
 def quat_enu_flu_to_ned_frd(q: tuple[float, ...]) -> tuple[float, float, float, float]:
     """FLU-body-to-ENU quaternion (qw first) -> FRD body to NED: C_ned_enu q C_flu_frd, with
     C_ned_enu a half turn about (1, 1, 0)/sqrt(2) and C_flu_frd a half turn about x."""
-    out = _mul(_mul((0.0, _H, _H, 0.0), q), (0.0, 1.0, 0.0, 0.0))
-    return out if out[0] >= 0.0 else (-out[0], -out[1], -out[2], -out[3])
+    turned = mul(mul(np.array([0.0, _H, _H, 0.0]), np.asarray(q, dtype=np.float64)), _X_HALF)
+    w, x, y, z = (float(v) for v in turned[0])
+    return (w, x, y, z) if w >= 0.0 else (-w, -x, -y, -z)
 
 
 def pose_covariance(cov: np.ndarray) -> list[float]:

@@ -159,11 +159,15 @@ class FoxgloveView(SinkBase):
             return
         self._next[kind] = t + self.period
         ns = int(round(t * 1e9))
+        # The samples' values are the estimator's event payloads (`state.IMU_*`, `FLOW_*`).
         if kind == IMU:
-            self.imu_channel.log({"t": t, "gyro": list(v[:3]), "accel": list(v[3:6])}, log_time=ns)
+            g, a = S.IMU_GYRO, S.IMU_ACCEL
+            imu = {"t": t, "gyro": list(v[g : g + 3]), "accel": list(v[a : a + 3])}
+            self.imu_channel.log(imu, log_time=ns)
         else:
-            flow = {"t": t, "vx": v[0], "vy": v[1], "height": _number(v[2])}
-            self.flow_channel.log({**flow, "quality": _number(v[3])}, log_time=ns)
+            vx, vy = v[S.FLOW_V], v[S.FLOW_V + 1]
+            flow = {"t": t, "vx": vx, "vy": vy, "height": _number(v[S.FLOW_H])}
+            self.flow_channel.log({**flow, "quality": _number(v[S.FLOW_QUALITY])}, log_time=ns)
 
     def tick(self, now: float, odometer: Odometer, flow_silent: bool) -> None:
         if self._mcap is not None and now - self._last_flush >= self.flush_s:

@@ -371,11 +371,6 @@ def _leaves(tree: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, An
             yield name, v
 
 
-def _flatten(overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """{'imu': {'grade': 'mems'}, 'path.length_m': 5} -> {'imu.grade': 'mems', ...}."""
-    return dict(_leaves(overrides))
-
-
 def _coerce(name: str, default: Any, value: Any, where: str) -> Any:
     # Vectors of a fixed size (angles, positions, a curve's coefficients) keep their length.
     fixed = isinstance(default, list) and len(default) == 3
@@ -426,7 +421,7 @@ def resolve(
         layers.append((f"preset {preset}", PRESETS[preset][1]))
     layers.append((where, overrides or {}))
     for source, layer in layers:
-        for name, value in _flatten(layer).items():
+        for name, value in dict(_leaves(layer)).items():
             if name not in known:
                 raise ConfigError(
                     f"{source}: unknown parameter {name!r} (known: {_known(name, known)})"
