@@ -73,7 +73,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 cfg = build_config()
                 ev = evaluate(read_trajectory(traj_p), read_reference(ref_p), cfg)
-                write_metrics(d / "metrics.json", ev.metrics)
+                write_metrics(d / "metrics.json", ev.result)
                 inproc = min(inproc, time.perf_counter() - t0)
             rows.append((n, best, cpu, startup, inproc))
     print(

@@ -46,6 +46,7 @@ from flowodom.calibrate.reference import RefWindows, fit_windows, reference_wind
 from flowodom.calibration import Calibration
 from flowodom.config import Config, for_log
 from flowodom.evaluate import evaluate
+from flowodom.evaluate.result import Stats
 from flowodom.fleet.cluster import connect, execute
 from flowodom.io import read_log
 from flowodom.log import Log
@@ -131,26 +132,35 @@ def naive(log: Log, cfg: Config, autopilot: bool = False) -> Trajectory:
 def _scores(traj: Trajectory, log: Log, cfg: Config, covariance: bool) -> dict[str, Any]:
     assert log.reference is not None
     with np.errstate(divide="ignore", invalid="ignore"):
-        m = evaluate(traj, log.reference, cfg).metrics
-    e = m["errors"]
-    rpe = m["rpe"].get("distance", {})
+        m = evaluate(traj, log.reference, cfg).result
+    e = m.errors.axes
+    rpe = m.rpe.distance
     row = {
-        "distance_pct": m["distance_error_percent"],
-        "final_pct": m["final_error_percent_of_distance"],
-        "ate_m": m["ate"]["translation"]["rmse_m"],
-        "rpe10_pct": rpe.get("rmse_percent", math.nan),
-        "path_m": m["path_length_m"],
+        "distance_pct": m.distance_error_percent,
+        "final_pct": m.final_error_percent_of_distance,
+        "ate_m": _rmse(m.ate.translation),
+        "rpe10_pct": math.nan if rpe is None else rpe.rmse_percent,
+        "path_m": m.path_length_m,
     }
     if covariance:
         axes = ("east", "north", "up")
         for a in axes:
-            row[f"inside3_{a}"] = e[a]["fraction_inside_3sigma"]
-            row[f"ratio3_{a}"] = e[a]["median_3sigma_m"] / max(e[a]["median_abs_m"], 1e-12)
+            row[f"inside3_{a}"] = e[a].fraction_inside_3sigma
+            row[f"ratio3_{a}"] = e[a].median_3sigma / max(e[a].median_abs, 1e-12)
         row["inside3_min"] = min(row[f"inside3_{a}"] for a in axes)
         row["ratio3_max"] = max(row[f"ratio3_{a}"] for a in axes)
-        row["nees_mean"] = e["nees"].get("mean", math.nan)
-        row["nees_median"] = e["nees"].get("median", math.nan)
+        row["nees_mean"] = _or_nan(m.errors.nees.mean)
+        row["nees_median"] = _or_nan(m.errors.nees.median)
     return row
+
+
+def _rmse(stats: Stats | None) -> float:
+    assert stats is not None
+    return stats.rmse
+
+
+def _or_nan(x: float | None) -> float:
+    return math.nan if x is None else x
 
 
 def _quad_scores(traj: Trajectory, log: Log, cfg: Config) -> dict[str, Any]:
@@ -158,17 +168,17 @@ def _quad_scores(traj: Trajectory, log: Log, cfg: Config) -> dict[str, Any]:
     heading inside 3 sigma and the mean NEES with its bounds."""
     assert log.reference is not None
     with np.errstate(divide="ignore", invalid="ignore"):
-        m = evaluate(traj, log.reference, cfg).metrics
-    e = m["errors"]
-    nees = e["nees"]
+        m = evaluate(traj, log.reference, cfg).result
+    e = m.errors.axes
+    nees = m.errors.nees
     return {
-        "final_m": math.hypot(e["east"]["final_m"], e["north"]["final_m"]),
-        "ate_m": m["ate"]["translation"]["rmse_m"],
-        "heading_rms_deg": e["heading"]["rms_deg"],
-        "heading_final_deg": e["heading"]["final_deg"],
-        "heading_inside3": e["heading"]["fraction_inside_3sigma"],
-        "nees_mean": nees.get("mean", math.nan),
-        "nees_bounds": nees.get("mean_bounds", [math.nan, math.nan]),
+        "final_m": math.hypot(e["east"].final, e["north"].final),
+        "ate_m": _rmse(m.ate.translation),
+        "heading_rms_deg": e["heading"].rms,
+        "heading_final_deg": e["heading"].final,
+        "heading_inside3": e["heading"].fraction_inside_3sigma,
+        "nees_mean": _or_nan(nees.mean),
+        "nees_bounds": [math.nan, math.nan] if nees.mean_bounds is None else nees.mean_bounds,
     }
 
 

@@ -27,6 +27,7 @@ from flowodom.evaluate.metrics import (
     savgol2,
     smoothness,
 )
+from flowodom.evaluate.result import Metrics
 from flowodom.log import ReferenceStream
 from flowodom.trajectory import COV_PAIRS, Trajectory
 
@@ -506,8 +507,11 @@ def test_evaluate_writes_every_documented_metric(tmp_path: Path) -> None:
     ref = ReferenceStream(a.t, a.ref_pos, a.ref_quat)
     ev = evaluate(traj, ref, build_config())
     m = ev.metrics
-    write_metrics(tmp_path / "metrics.json", m)
+    write_metrics(tmp_path / "metrics.json", ev.result)
     back = json.loads((tmp_path / "metrics.json").read_text())
+    # The typed result is the JSON, key for key and in its order, both ways.
+    assert ev.result.to_json() == m and list(ev.result.to_json()) == list(m)
+    assert Metrics.from_json(back).to_json() == back
     for key in (
         "final_position_error_m",
         "path_length_m",

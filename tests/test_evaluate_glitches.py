@@ -93,6 +93,28 @@ def test_a_jump_and_a_flip_are_found_named_and_left_out() -> None:
     assert verdict(without_glitch, "the reference", [])[-1] == "The run gave no warnings."
 
 
+def test_the_typed_result_is_metrics_json_both_ways() -> None:
+    """`Evaluation.result` holds every entry of metrics.json (here with glitch spans, a
+    heading, a rotation and the NEES after the start-up): its JSON is the same, key for key
+    in the same order, and reading metrics.json back gives it again."""
+    import json
+
+    from flowodom.evaluate.metrics import json_safe
+    from flowodom.evaluate.result import Metrics
+
+    clean, bad = glitched()
+    cfg = build_config()
+    ev = evaluate(estimate(clean, 0), bad, cfg)  # type: ignore[arg-type]
+    m = ev.result
+    assert json.dumps(m.to_json()) == json.dumps(ev.metrics)
+    assert m.reference_glitches.spans and m.has_heading and m.ate.rotation is not None
+    assert m.errors.nees.after_skip is not None and m.rpe.time is not None
+    back = json.loads(json.dumps(json_safe(ev.metrics)))
+    assert Metrics.from_json(back).to_json() == back
+    assert m.ate.translation is not None
+    assert m.ate.translation.rmse == ev.metrics["ate"]["translation"]["rmse_m"]
+
+
 @pytest.mark.parametrize(
     ("rate_hz", "sigma_m", "sigma_deg"),
     [(250.0, 0.001, 0.3), (100.0, 0.0, 0.0), (5.0, 1.5, 2.0), (1.0, 3.0, 0.0)],

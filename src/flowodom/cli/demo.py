@@ -73,7 +73,7 @@ def main(args: argparse.Namespace) -> int:
         every = max(1, round(sim.params["imu"]["rate_hz"] / sim.params["truth"]["rate_hz"]))
         ref = ReferenceStream(truth.t[::every], truth.position[::every], truth.quat[::every])
         ev = evaluate(traj, ref, exact_reference(cfg))
-        write_metrics(out / "metrics.json", ev.metrics)
+        write_metrics(out / "metrics.json", ev.result)
         report = write_report(
             log,
             traj,

@@ -81,7 +81,7 @@ def main(args: argparse.Namespace) -> int:
         cfg = judge.config(reference_config(meta, args.config, args.set, where=where))
         steps.begin(f"evaluating {judge.words}")
         ev = evaluate(traj, judge.stream, cfg, args.align)
-        write_metrics(out, ev.metrics)
+        write_metrics(out, ev.result)
     print(format_table(summary_rows(ev.metrics), f"{args.trajectory} {judge.words}"))
     if judge.exact:
         print(f"(the log's noisy reference: --reference {Path(args.reference) / 'reference.csv'})")

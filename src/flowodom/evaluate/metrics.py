@@ -27,6 +27,7 @@ from .associate import Associated, associate
 from .drift import Drift, drift
 from .errors import ErrorSeries, RefNoise, error_series, error_summary
 from .glitches import Glitches, find_glitches, without
+from .result import Metrics
 
 Array = NDArray[np.float64]
 
@@ -294,8 +295,9 @@ def smoothness(t: Array, pos: Array, threshold_m: float) -> dict[str, Any]:
 @dataclass(frozen=True)
 class Evaluation:
     """Everything `evaluate` computed: the aligned association, the error series, the drift
-    fits, the reference distance travelled per sample, the metrics.json content, the
-    reference as given and its glitches (left out of every statistic)."""
+    fits, the reference distance travelled per sample, the metrics.json content (`metrics`,
+    as JSON; `result`, the same typed), the reference as given and its glitches (left out of
+    every statistic)."""
 
     assoc: Associated
     errors: ErrorSeries
@@ -304,6 +306,7 @@ class Evaluation:
     metrics: dict[str, Any]
     reference: ReferenceStream
     glitches: Glitches
+    result: Metrics
 
 
 def evaluate(
@@ -388,7 +391,7 @@ def evaluate(
         fh = math.degrees(float(errs.error["heading"][-1]))
         m["final_heading_error_deg"] = fh
         m["heading_error_deg_per_m"] = abs(fh) / length if length > 0 else None
-    return Evaluation(a, errs, dr, s_ref, m, given, glitches)
+    return Evaluation(a, errs, dr, s_ref, m, given, glitches, Metrics.from_json(m))
 
 
 def json_safe(x: Any) -> Any:
@@ -402,7 +405,7 @@ def json_safe(x: Any) -> Any:
     return x
 
 
-def write_metrics(path: str | Path, metrics: Mapping[str, Any]) -> None:
+def write_metrics(path: str | Path, metrics: Metrics) -> None:
     """metrics.json, written atomically."""
-    text = json.dumps(json_safe(dict(metrics)), indent=2)
+    text = json.dumps(json_safe(metrics.to_json()), indent=2)
     write_atomic_text(path, lambda f: print(text, file=f))

@@ -14,6 +14,7 @@ from typing import Any
 
 from ..config import Config
 from ..log import Log
+from .result import Metrics
 
 Overrides = dict[str, dict[str, Any]]
 
@@ -201,7 +202,7 @@ def table(
     runs: list[VariantRun],
     reference: Any,
     cfg: Config,
-    evaluated: Mapping[str, Mapping[str, Any]] | None = None,
+    evaluated: Mapping[str, Metrics] | None = None,
 ) -> list[dict[str, Any]]:
     """One row per run: its headline metrics against `reference` (a ReferenceStream) or,
     without one, its path length and final position. `evaluated` holds the metrics of runs
@@ -220,18 +221,18 @@ def table(
             row.update(path_length_m=float(s[-1]), final_position=tr.position[-1].tolist())
         else:
             name = r.variant.name
-            m = known[name] if name in known else evaluate(tr, reference, cfg).metrics
-            e = m["errors"]
+            m = known[name] if name in known else evaluate(tr, reference, cfg).result
+            e, ate, drift = m.errors.axes, m.ate.translation, m.drift
             row.update(
-                final_position_error_m=m["final_position_error_m"],
-                final_error_percent_of_distance=m["final_error_percent_of_distance"],
-                distance_error_percent=m["distance_error_percent"],
-                final_heading_error_deg=m.get("final_heading_error_deg"),
-                ate_rmse_m=m["ate"]["translation"]["rmse_m"],
-                drift_distance_m_per_sqrt_h=m["drift"]["distance_m_per_sqrt_h"],
-                drift_heading_deg_per_sqrt_h=m["drift"]["heading_deg_per_sqrt_h"],
-                east_inside_3sigma=e["east"]["fraction_inside_3sigma"],
-                north_inside_3sigma=e["north"]["fraction_inside_3sigma"],
+                final_position_error_m=m.final_position_error_m,
+                final_error_percent_of_distance=m.final_error_percent_of_distance,
+                distance_error_percent=m.distance_error_percent,
+                final_heading_error_deg=m.final_heading_error_deg,
+                ate_rmse_m=None if ate is None else ate.rmse,
+                drift_distance_m_per_sqrt_h=None if drift.distance is None else drift.distance.rate,
+                drift_heading_deg_per_sqrt_h=None if drift.heading is None else drift.heading.rate,
+                east_inside_3sigma=e["east"].fraction_inside_3sigma,
+                north_inside_3sigma=e["north"].fraction_inside_3sigma,
             )
         rows.append(row)
     return rows

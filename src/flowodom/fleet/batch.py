@@ -163,8 +163,9 @@ def _run_task(task: LogTask) -> dict[str, Any]:
         if loaded.reference is None:
             metrics: dict[str, Any] = {"poses": len(traj), "duration_s": traj.t[-1] - traj.t[0]}
         else:
-            metrics = evaluate(traj, loaded.reference, loaded.evaluation_config(cfg)).metrics
-            write_metrics(d / METRICS, metrics)
+            scored = evaluate(traj, loaded.reference, loaded.evaluation_config(cfg)).result
+            write_metrics(d / METRICS, scored)
+            metrics = scored.to_json()
         out.update(
             status="ok",
             reference=loaded.against,

@@ -159,7 +159,7 @@ def _run_task(task: StudyTask) -> dict[str, Any]:
         "true_gyro_density": s.info["gyro_density"],
         "speed_density": cfg["noise"]["speed_density"],
         "gyro_density": cfg["noise"]["gyro_density"],
-        **engine.flatten(ev.metrics),
+        **engine.flatten(ev.result.to_json()),
         "series": sample(ev, task.step_s),
     }
     engine.mark_finished(task.directory, out)

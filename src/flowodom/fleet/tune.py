@@ -157,14 +157,19 @@ def _probe(task: Probe) -> dict[str, Any]:
         traj = engine.run(loaded.log, engine.derive(cfg, frag)).trajectory
         dq = up[i] ** 2 - values[i] ** 2
         a.append((_predicted(loaded, ref, cfg, traj, rows, len(comps)) - s0) / dq)
-    nees = ev.metrics["errors"]["nees"]
+    nees = ev.result.errors.nees
     return {
         "name": task.source.name,
         "values": list(values),
         "e": e.tolist(),
         "S": s0.tolist(),
         "A": [x.tolist() for x in a],
-        "nees": {k: nees.get(k) for k in ("mean", "mean_bounds", "mean_within_bounds", "dof")},
+        "nees": {
+            "mean": nees.mean,
+            "mean_bounds": nees.mean_bounds,
+            "mean_within_bounds": nees.mean_within_bounds,
+            "dof": nees.dof,
+        },
         "components": comps,
     }
 

@@ -134,7 +134,7 @@ def write_report(
         primary = evaluate(traj, truth, row_cfg, t_start=log.t_start)
         summaries["truth"] = primary.metrics
         notes.append("variants are evaluated against the simulator's truth")
-    evaluated = {} if primary is None else {"full": primary.metrics}
+    evaluated = {} if primary is None else {"full": primary.result}
     variant_rows[:0] = var.table([full], row_ref, row_cfg, evaluated)
     altitude = altitude_warning(log, traj)
     words = verdict(
