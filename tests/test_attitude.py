@@ -12,7 +12,8 @@ from scipy.spatial.transform import Rotation
 from flowodom import build_config, run, sim
 from flowodom import parameters as P
 from flowodom import state as S
-from flowodom.estimator.start import StartInputs, initial_pose, initial_state, make_params
+from flowodom.estimator.params import make_params
+from flowodom.estimator.start import StartInputs, initial_pose, initial_state
 from flowodom.estimator.tilt import _sos_step, refresh, tilt_filter
 from flowodom.estimator.tilt import update as tilt_update
 from flowodom.log import FlowStream, ImuStream, Log, StationaryStream, WheelStream

@@ -17,7 +17,7 @@ from flowodom.calibration import batch as cbatch
 from flowodom.calibration import online, scale
 from flowodom.config import build_config
 from flowodom.errors import ConfigError, InputError
-from flowodom.estimator.start import make_params
+from flowodom.estimator.params import make_params
 from flowodom.log import FlowStream, ImuStream, Log, StationaryStream, WheelStream
 from synth import feed
 

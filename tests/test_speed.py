@@ -10,7 +10,7 @@ from flowodom import parameters as P
 from flowodom import state as S
 from flowodom.config import build_config
 from flowodom.estimator import speed
-from flowodom.estimator.start import make_params
+from flowodom.estimator.params import make_params
 from flowodom.rotations import matrix_from_quat, quat_from_rpy
 
 

@@ -35,13 +35,12 @@ from .estimator.merge import (
     whole_chunks,
 )
 from .estimator.odometry import rows_to_trajectory, state_warnings
+from .estimator.params import make_params, nominal_imu_rate
 from .estimator.start import (
     StartInputs,
     feeds_reference,
     initial_pose,
     initial_state,
-    make_params,
-    nominal_imu_rate,
     resolve_sources,
     run_calibration,
     setup,

@@ -2,7 +2,7 @@
 
 Read in kernel code as `from .. import parameters as P; prm[P.MIN_QUALITY]` (compile-time
 constants, as for `state`). Each block is filled by the named module's set-up function from
-the configuration (`estimator.start.make_params` calls them all).
+the configuration (`estimator.params.make_params` calls them all).
 """
 
 from __future__ import annotations

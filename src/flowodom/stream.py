@@ -45,13 +45,12 @@ from .constants import STANDARD_GRAVITY
 from .errors import FlowodomError, InputError, SplitError
 from .estimator import gaps, tilt
 from .estimator.odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
+from .estimator.params import make_params, nominal_imu_rate
 from .estimator.start import (
     StartInputs,
     feeds_reference,
     initial_pose,
     initial_state,
-    make_params,
-    nominal_imu_rate,
     setup,
     start_inputs,
 )
