@@ -39,7 +39,9 @@ TIME_LABEL = "time since start (s)"
 def _figure(rows: int = 1, cols: int = 1, size: tuple[float, float] = (6.4, 4.4)) -> Figure:
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=size, layout="constrained")
+    from .margins import LabelMargins
+
+    fig = Figure(figsize=size, layout=LabelMargins())
     fig.subplots(rows, cols)
     return fig
 

@@ -1,0 +1,141 @@
+"""A layout engine that sizes a figure's margins from the text of its labels.
+
+matplotlib's constrained layout finds each axes' margins by laying out every tick and label
+as for drawing and asking for their bounding boxes, then draws them all again: on a report's
+simple grids of axes that was half of the drawing time. `LabelMargins` measures the strings
+themselves instead (the tick labels the axis will show, its label, the title, the suptitle)
+with the fonts they are drawn in, and sets the grid's spacing once, when the figure is drawn.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from matplotlib import rcParams
+from matplotlib.font_manager import FontProperties
+from matplotlib.layout_engine import LayoutEngine
+from matplotlib.textpath import TextToPath
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.axis import Axis
+    from matplotlib.figure import Figure
+    from matplotlib.text import Text
+
+PT = 1.0 / 72.0  # inch
+PAD = 4.0 * PT  # around the figure's edge and between a label and what it labels
+GAP = 8.0 * PT  # between neighbouring axes, beyond their labels
+LINE = 1.25  # a line of text's height over its font size
+_TEXT = TextToPath()
+
+
+def _width(text: str, font: FontProperties) -> float:
+    """Width of one line of text (inch)."""
+    if not text:
+        return 0.0
+    # A log axis labels its decades in mathtext ("$\\mathdefault{10^{-2}}$"): measured as drawn.
+    math = text.count("$") - text.count("\\$") >= 2
+    w, _, _ = _TEXT.get_text_width_height_descent(text, font, ismath=math)
+    return w * PT
+
+
+def _tick_labels(axis: Axis) -> tuple[list[str], FontProperties | None, float]:
+    """The tick labels the axis will draw (major and minor, inside its view), their font and
+    the ticks' length plus pad (inch)."""
+    lo, hi = sorted(axis.get_view_interval())
+    labels: list[str] = []
+    for locs, fmt in (
+        (axis.get_majorticklocs(), axis.get_major_formatter()),
+        (axis.get_minorticklocs(), axis.get_minor_formatter()),
+    ):
+        inside = [float(x) for x in locs if lo - 1e-9 * (hi - lo) <= x <= hi + 1e-9 * (hi - lo)]
+        if inside:
+            labels += [s for s in fmt.format_ticks(inside) if s]
+    ticks = axis.get_major_ticks(1)
+    if not ticks or not ticks[0].label1.get_visible():
+        return [], None, 0.0
+    tick = ticks[0]
+    # matplotlib's stubs say get_pad returns None; it returns the label's pad (pt).
+    pad: float = tick.get_pad()  # type: ignore[func-returns-value, assignment]
+    return labels, tick.label1.get_fontproperties(), (tick.get_tick_padding() + pad) * PT
+
+
+def _points(text: Text) -> float:
+    return float(text.get_fontproperties().get_size_in_points())
+
+
+@dataclass
+class _Needs:
+    """The room (inch) one axes' labels take beyond its left, bottom, top and right edges."""
+
+    left: float
+    bottom: float
+    top: float
+    right: float
+
+
+def _needs(ax: Axes) -> _Needs:
+    ylabels, yfont, ypad = _tick_labels(ax.yaxis)
+    xlabels, xfont, xpad = _tick_labels(ax.xaxis)
+    left = ypad + max((_width(s, yfont) for s in ylabels), default=0.0) if yfont else 0.0
+    bottom = xpad + (LINE * xfont.get_size_in_points() * PT if xlabels and xfont else 0.0)
+    # The last x tick label is centred on the axes' right edge: half of it sticks out.
+    right = 0.5 * _width(xlabels[-1], xfont) if xlabels and xfont else 0.0
+    ylabel, xlabel = (
+        (a.labelpad + LINE * _points(a.label)) * PT if a.label.get_text() else 0.0
+        for a in (ax.yaxis, ax.xaxis)
+    )
+    left += ylabel
+    bottom += xlabel
+    title = ax.title
+    top = (LINE * _points(title) * PT + PAD) if title.get_text() else 0.0
+    return _Needs(left, bottom, top, right)
+
+
+class LabelMargins(LayoutEngine):
+    """Margins and spacing of a figure's grid of axes from its labels' text, set when drawn."""
+
+    _adjust_compatible = True
+    _colorbar_gridspec = True
+
+    def execute(self, fig: Figure) -> None:
+        axes = [ax for ax in fig.axes if ax.get_visible() and ax.get_subplotspec() is not None]
+        if not axes:
+            return
+        spec = axes[0].get_subplotspec()
+        assert spec is not None
+        rows, cols = spec.get_gridspec().get_geometry()
+        width, height = fig.get_size_inches()
+        left = [0.0] * cols
+        right = [0.0] * cols
+        top = [0.0] * rows
+        bottom = [0.0] * rows
+        for ax in axes:
+            s = ax.get_subplotspec()
+            assert s is not None
+            need = _needs(ax)
+            c0, c1 = s.colspan.start, s.colspan.stop - 1
+            r0, r1 = s.rowspan.start, s.rowspan.stop - 1
+            left[c0] = max(left[c0], need.left)
+            right[c1] = max(right[c1], need.right)
+            top[r0] = max(top[r0], need.top)
+            bottom[r1] = max(bottom[r1], need.bottom)
+        if fig.get_suptitle():
+            size = FontProperties(size=rcParams["figure.titlesize"]).get_size_in_points()
+            top[0] += LINE * size * PT + PAD
+        # One spacing between all columns and one between all rows: a gridspec has no other.
+        wspace = max((right[i] + left[i + 1] for i in range(cols - 1)), default=0.0) + GAP
+        hspace = max((bottom[i] + top[i + 1] for i in range(rows - 1)), default=0.0) + GAP
+        lo, hi = PAD + left[0], width - PAD - max(right[-1], 2.0 * PT)
+        bot, up = PAD + bottom[-1], height - PAD - top[0]
+        axis_w = max((hi - lo - wspace * (cols - 1)) / cols, 0.1)
+        axis_h = max((up - bot - hspace * (rows - 1)) / rows, 0.1)
+        fig.subplots_adjust(
+            left=lo / width,
+            right=max(hi, lo + 0.1) / width,
+            bottom=bot / height,
+            top=max(up, bot + 0.1) / height,
+            wspace=wspace / axis_w,
+            hspace=hspace / axis_h,
+        )
