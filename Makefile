@@ -14,7 +14,9 @@ PIN := $(if $(CONSTRAINTS),-c $(CONSTRAINTS),--upgrade --upgrade-strategy eager)
 PIP_LOG := $(VENV)/pip.log
 PIP_PROGRESS := awk '/^Collecting /{n++; sub(/[<>=!~;[].*/, "", $$2); printf "flowodom: install: %d %s\n", n, $$2; fflush()} \
 	/^Installing collected packages/{print "flowodom: install: unpacking them (about a minute)"; fflush()}'
-PIP := $(BIN)/python -m pip install --no-input --progress-bar off $(PIN)
+# --no-compile: pip would byte-compile every module of every package (75 of the install's 122 s
+# here); Python compiles the few a command imports the first time it imports them.
+PIP := $(BIN)/python -m pip install --no-input --progress-bar off --no-compile $(PIN)
 
 .PHONY: demo test test-latest lint bench lock clean
 

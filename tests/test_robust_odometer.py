@@ -141,17 +141,20 @@ def _snapshot(o: Odometer) -> dict[str, Any]:
     }
 
 
+def _equal(x: Any, y: Any) -> bool:
+    """Exactly equal, NaN equal to NaN (np.testing's asserts cost a third of this test)."""
+    if x is None or y is None:
+        return x is y
+    a, b = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    return a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
+
+
 def _assert_same(a: dict[str, Any], b: dict[str, Any]) -> None:
-    assert (a["st"] is None) == (b["st"] is None)
-    if a["st"] is not None:
-        np.testing.assert_array_equal(a["st"], b["st"])
-    np.testing.assert_array_equal(a["prm"], b["prm"])
-    for k in ("t_first_imu", "t_last", "t_stream", "windows", "count"):
-        np.testing.assert_equal(a[k], b[k])
+    for k in ("st", "prm", "t_first_imu", "t_last", "t_stream", "windows", "count"):
+        assert _equal(a[k], b[k]), (k, a[k], b[k])
     assert len(a["pending"]) == len(b["pending"])
     for (k1, t1, r1), (k2, t2, r2) in zip(a["pending"], b["pending"], strict=True):
-        assert (k1, t1) == (k2, t2)
-        np.testing.assert_array_equal(r1, r2)
+        assert (k1, t1) == (k2, t2) and _equal(r1, r2), (k1, t1, r1, r2)
 
 
 def _assert_valid_cov(cov: np.ndarray) -> None:
