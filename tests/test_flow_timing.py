@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -129,3 +130,42 @@ def test_quad122a_flow_is_150_ms_late() -> None:
     assert 0.85 < rep.best.gain < 1.1
     assert 0.95 < rep.translation_gain < 1.2
     assert not math.isnan(rep.lag_corr) and rep.lag_corr > 0.8
+    # A run takes the same lag from the flight's first 30 s.
+    got = _quiet_run(log)
+    assert 0.14 < got.config["flow"]["time_offset_s"] < 0.165
+    assert any(n.startswith("flow timing:") for n in got.notes)
+
+
+ANGULAR = ["flow.kind=angular"]
+
+
+def _quiet_run(log: Log, sets: list[str] | None = None):  # type: ignore[no-untyped-def]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return run(log, sets=sets or [])
+
+
+def test_a_run_adds_the_lag_its_angular_flow_shows() -> None:
+    """Flow shown 120 ms late: `run` finds the lag to 3 ms and says so in a note, with the
+    numbers of a run told that offset and not looking; the replay (`Odometer.for_log`) takes
+    it too; `flow.lag_from_gyro = false` keeps the configured offset; a lag already
+    configured leaves nothing to add; flow on time gets no offset and no note."""
+    log = _log(0.12, "middle")
+    found = _quiet_run(log, ANGULAR)
+    offset = found.config["flow"]["time_offset_s"]
+    assert offset == pytest.approx(0.12, abs=0.003)
+    assert any(n.startswith("flow timing:") and "ms late" in n for n in found.notes)
+    told = _quiet_run(log, [*ANGULAR, f"flow.time_offset_s={offset!r}", "flow.lag_from_gyro=false"])
+    assert np.array_equal(found.trajectory.position, told.trajectory.position)
+    assert not any(n.startswith("flow timing:") for n in told.notes)
+    odo = Odometer.for_log(log, sets=ANGULAR, history=None)
+    assert any(n.startswith("flow timing:") for n in odo.notes)
+    feed(odo, log.flow_shifted(offset))
+    assert np.allclose(odo.trajectory().position, found.trajectory.position, atol=1e-9, rtol=0)
+    off = _quiet_run(log, [*ANGULAR, "flow.lag_from_gyro=false"])
+    assert off.config["flow"]["time_offset_s"] == 0.0
+    configured = _quiet_run(log, [*ANGULAR, "flow.time_offset_s=0.12"])
+    assert configured.config["flow"]["time_offset_s"] == 0.12
+    on_time = _quiet_run(_log(0.0, "middle"), ANGULAR)
+    assert on_time.config["flow"]["time_offset_s"] == 0.0
+    assert not any(n.startswith("flow timing:") for n in on_time.notes)

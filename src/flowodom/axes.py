@@ -9,15 +9,15 @@ reference trajectory, when the log has one, predicts it and checks the whole mod
 
 Both sides are compared as interval means over each flow sample's integration interval, and
 band-passed (differences of centred moving averages) so that neither slow translation nor the
-counts' quantisation noise masks the rotation. The lag at which the flow's rotation best
-follows the gyro's is how late the flow is stamped (`[flow] time_offset_s`); the translation
-gain compares displacements over a few seconds, where a GPS's noise averages out.
+counts' quantisation noise masks the rotation (`flowlag`, which also finds the lag at which
+the flow's rotation best follows the gyro's: how late the flow is stamped, `[flow]
+time_offset_s`); the translation gain compares displacements over a few seconds, where a
+GPS's noise averages out.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -26,6 +26,7 @@ from scipy.ndimage import uniform_filter1d
 from scipy.spatial.transform import Rotation
 
 from .errors import InputError
+from .flowlag import BAND_S, bandpass, correlation, flow_intervals, flow_lag, integral, window_mean
 from .log import Log
 from .quat import slerp_at
 
@@ -34,11 +35,6 @@ Array = NDArray[np.float64]
 _AXIS_NAMES = ("x", "y", "z")
 # The reference's velocity is its displacement over this window (s) for the translation gain.
 TRANSLATION_WINDOW_S = 4.0
-# The flow's lag behind the gyro is searched over +-LAG_MAX_S in steps of LAG_STEP_S (s).
-LAG_MAX_S = 0.5
-LAG_STEP_S = 0.005
-# A lag counts when its correlation is this many times the correlation without one.
-LAG_EVIDENCE = 1.25
 
 
 @dataclass(frozen=True)
@@ -127,53 +123,10 @@ def _clean(a: float) -> float:
     return 180.0 if r == -180.0 else r
 
 
-def _integral(t: Array, x: Array) -> Array:
-    """The trapezoid integral of x(t) from t[0], at every t."""
-    steps = 0.5 * (x[1:] + x[:-1]) * np.diff(t)[:, None]
-    return np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(steps, axis=0)])
-
-
-def _window_mean(t: Array, cum: Array, lo: Array, hi: Array) -> Array:
-    """Mean of x over each [lo, hi] from its integral `cum` at times t."""
-    at = [
-        np.column_stack([np.interp(b, t, cum[:, i]) for i in range(cum.shape[1])]) for b in (lo, hi)
-    ]
-    return (at[1] - at[0]) / (hi - lo)[:, None]
-
-
-def flow_intervals(tf: Array, integration: str) -> tuple[Array, Array]:
-    """Each flow sample's interval [lo, hi] (s): with `[flow] integration = interval` the time
-    since the previous sample (the sample is stamped at its end); otherwise (a rate at its
-    stamp, or an integrated rate stamped at its middle, as the ULog and autopilot readers
-    stamp it) halfway to each neighbour. The first sample's lo is extrapolated."""
-    d = np.diff(tf)
-    d0 = d[0] if len(d) else 0.0
-    if integration == "interval":
-        return np.concatenate([[tf[0] - d0], tf[:-1]]), tf.copy()
-    mid = 0.5 * (tf[1:] + tf[:-1])
-    return np.concatenate([[tf[0] - 0.5 * d0], mid]), np.concatenate(
-        [mid, [tf[-1] + 0.5 * d[-1] if len(d) else tf[-1]]]
-    )
-
-
-def _bandpass(x: Array, n_lo: int, n_hi: int) -> Array:
-    """Moving average over n_lo samples minus one over n_hi: keeps rotation, drops slow
-    translation and the count quantisation noise."""
-    return uniform_filter1d(x, size=n_lo, axis=0, mode="nearest") - uniform_filter1d(
-        x, size=n_hi, axis=0, mode="nearest"
-    )
-
-
-def correlation(a: Array, b: Array) -> float:
-    """Pearson correlation of two series (0 when either is constant)."""
-    sa, sb = float(np.std(a)), float(np.std(b))
-    return float(np.mean((a - a.mean()) * (b - b.mean())) / (sa * sb)) if sa > 0 and sb > 0 else 0.0
-
-
 def check_axes(
     log: Log,
     min_height_m: float = 0.0,
-    band_s: tuple[float, float] = (0.05, 0.5),
+    band_s: tuple[float, float] = BAND_S,
     integration: str = "trapezoid",
     window_s: float = TRANSLATION_WINDOW_S,
     find_lag: bool = True,
@@ -195,17 +148,12 @@ def check_axes(
         raise InputError(log.source, f"only {len(tf)} flow samples: too few to check axes")
     lo, hi = flow_intervals(tf, integration)
     imu = log.imu
-    cum = _integral(imu.t, imu.gyro)
+    cum = integral(imu.t, imu.gyro)
     timing = (math.nan, math.nan)
     if find_lag:
         # The mounting is judged where the flow's rotation lines up with the gyro's: a flow
         # stamped 150 ms late correlates with the wrong axes at lag 0.
-        step0 = float(np.median(np.diff(tf)))
-        n = [max(1, int(round(b / step0))) for b in band_s]
-        lag, lag_corr = _flow_lag(
-            imu.t, cum, lo, hi, _bandpass(f.v, n[0], max(n[1], n[0] + 2)),
-            lambda x: _bandpass(x, n[0], max(n[1], n[0] + 2)),
-        )  # fmt: skip
+        lag, lag_corr, _ = flow_lag(log, integration, band_s)
         if math.isfinite(lag) and lag != 0.0:
             rep = check_axes(
                 log.flow_shifted(lag), min_height_m, band_s, integration, window_s, False
@@ -233,13 +181,13 @@ def check_axes(
     idx = np.flatnonzero(ok)
     if len(idx) < 20:
         raise InputError(log.source, "fewer than 20 usable flow samples (range too small?)")
-    w = _window_mean(imu.t, cum, lo[idx], hi[idx])  # body rate over each flow interval
+    w = window_mean(imu.t, cum, lo[idx], hi[idx])  # body rate over each flow interval
     flow, rng = flow[idx], rng[idx]
     step = float(np.median(np.diff(tf)))
     n_lo, n_hi = (max(1, int(round(b / step))) for b in band_s)
 
     def band(x: Array) -> Array:
-        return _bandpass(x, n_lo, max(n_hi, n_lo + 2))
+        return bandpass(x, n_lo, max(n_hi, n_lo + 2))
 
     flow_hp = band(flow)
     w_hp = band(w)
@@ -292,32 +240,3 @@ def check_axes(
         t_gain,
         *timing,
     )
-
-
-def _flow_lag(
-    t: Array, cum: Array, lo: Array, hi: Array, flow_hp: Array, band: Callable[[Array], Array]
-) -> tuple[float, float]:
-    """How late (s) the flow's rotation comes after the gyro's, whatever the mounting: the lag
-    that maximises the correlation of the band-passed flow x and y with the body rates x and
-    y (either pairing, either sign) averaged over each interval moved that much earlier, in
-    steps of LAG_STEP_S over +-LAG_MAX_S, refined by a parabola; and that correlation. 0 when
-    no lag correlates LAG_EVIDENCE times better than none."""
-    lags = np.arange(-LAG_MAX_S, LAG_MAX_S + 0.5 * LAG_STEP_S, LAG_STEP_S)
-    ok = (lo - LAG_MAX_S >= t[0]) & (hi + LAG_MAX_S <= t[-1])
-    if ok.sum() < 20:
-        return math.nan, math.nan
-    scores = np.empty(len(lags))
-    for k, d in enumerate(lags):
-        g = band(_window_mean(t, cum, lo - d, hi - d)[:, :2])[ok]
-        c = [[abs(correlation(flow_hp[ok, i], g[:, j])) for j in (0, 1)] for i in (0, 1)]
-        scores[k] = 0.5 * max(c[0][0] + c[1][1], c[0][1] + c[1][0])
-    k = int(np.argmax(scores))
-    # A lag that barely beats none is the noise of a weakly rotating log: none.
-    if not scores[k] > LAG_EVIDENCE * scores[len(lags) // 2]:
-        return 0.0, float(scores[len(lags) // 2])
-    lag = float(lags[k])
-    if 0 < k < len(lags) - 1:
-        a, b, c2 = scores[k - 1], scores[k], scores[k + 1]
-        if a - 2 * b + c2 < 0:
-            lag += 0.5 * LAG_STEP_S * (a - c2) / (a - 2 * b + c2)
-    return lag, float(scores[k])

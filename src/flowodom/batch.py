@@ -25,6 +25,7 @@ from .calibration.batch import nothing_accepted, with_slip_uncertainty
 from .calibration.curves import Calibration, load_calibration
 from .config import Config, ConfigLayer, for_log
 from .errors import ConfigError, FlowodomWarning, InputError
+from .flowlag import timed
 from .log import Log
 from .merge import (
     PASS_SAMPLES,
@@ -91,8 +92,10 @@ def run(
     overrides the file named by `[speed] calibration`; `progress` shows a bar (default: when
     stderr and stdout are terminals)."""
     log.validate()
-    cfg = for_log(log, config, sets)
-    result = _run(log.flow_shifted(cfg["flow"]["time_offset_s"]), cfg, calibration, progress)
+    cfg, log, timing = timed(for_log(log, config, sets), log)
+    result = _run(log, cfg, calibration, progress)
+    if timing:
+        result = replace(result, notes=(timing, *result.notes))
     for message in result.warnings:
         _warnings.warn(message, FlowodomWarning, stacklevel=2)
     return result
@@ -111,8 +114,7 @@ def fit_scale(
     windows fitted at once. Returns the fit and that online run; InputError when no window
     was accepted. Configuration as for `run`."""
     log.validate()
-    cfg = for_log(log, config, sets)
-    log = log.flow_shifted(cfg["flow"]["time_offset_s"])
+    cfg, log, _ = timed(for_log(log, config, sets), log)
     fit, first = _fit(log, cfg, _calibration(log, cfg, calibration), progress)
     if fit is None:
         raise nothing_accepted(first.windows)
@@ -322,8 +324,9 @@ def run_chunks(
             raise ConfigError(f"{key} = {off!r} needs the whole log: run() it")
     if math.isfinite(cfg["initial"]["time_s"]):
         raise ConfigError("initial.time_s needs the whole log: run() it")
+    # The flow's lag is found in the head, as `run` finds it in the same first seconds.
+    cfg, head, timing = timed(cfg, head)
     offset = (0.0, cfg["flow"]["time_offset_s"])  # per stream: imu, flow
-    head = head.flow_shifted(offset[1])
     cfg, note = resolve_sources(cfg, head)
     start, st, prm = _setup(head, cfg, _calibration(head, cfg, calibration))
     spans = [[math.inf, -math.inf], [math.inf, -math.inf]]
@@ -354,5 +357,5 @@ def run_chunks(
     windows = merge_streams(streams, origins, st, prm, cfg["online"]["window_s"], counted)
     _check_spans(head, (spans[0][0], spans[0][1]), (spans[1][0], spans[1][1]))
     warned = _run_warnings(cfg, start, st, prm)
-    notes = (note,) if note else ()
+    notes = tuple(n for n in (timing, note) if n)
     return ChunkedRun(int(made[0]), made[1], made[2], windows, warned, cfg, notes)

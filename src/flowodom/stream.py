@@ -44,6 +44,7 @@ from .checks import (
 from .config import Config, ConfigLayer, build_config, for_log
 from .constants import STANDARD_GRAVITY
 from .errors import FlowodomError, InputError, SplitError
+from .flowlag import timed
 from .log import Log
 from .odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
 from .pose import Pose
@@ -195,9 +196,9 @@ class Odometer:
         says), with what the online calibration learned against the reference before
         `initial.time_s` (`start.learned_before`). Feed it the log's samples in time order
         (from `initial.time_s` when set), the flow's at their stamps minus `[flow]
-        time_offset_s` (`log.flow_shifted`, as `run` and a replay take them)."""
-        cfg = for_log(log, config, sets)
-        log = log.flow_shifted(cfg["flow"]["time_offset_s"])
+        time_offset_s` and the lag `[flow] lag_from_gyro` finds (`flowlag.timed`, as `run` and
+        a replay take them)."""
+        cfg, log, timing = timed(for_log(log, config, sets), log)
         whole, log = log, log.after(cfg["initial"]["time_s"])
         cfg, note = resolve_sources(cfg, log)
         needs_reference(log, cfg)
@@ -207,7 +208,7 @@ class Odometer:
         start = replace(start_inputs(cfg, log), learned=learned)
         odo = cls(cfg, calibration=calibration, history=history, start=start)
         odo._windows.extend(windows.records)
-        odo.notes = (note,) if note else ()
+        odo.notes = tuple(n for n in (timing, note) if n)
         return odo
 
     def _check_setup(self) -> None:

@@ -97,6 +97,14 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 "the stamps as given; `flowodom check-axes` estimates it)",
                 domain="[-10, 10]",
             ),
+            "lag_from_gyro": Key(
+                True,
+                "an angular sensor's flow carries the body's rotation: a run (and a replay) "
+                "adds the lag at which it follows the gyro over the log's first 30 s to "
+                "time_offset_s, when the evidence is clear and the lag at least 10 ms, and "
+                "says so in a note (a PX4Flow's is about 150 ms; live has no log to find it "
+                "in: set time_offset_s from check-axes)",
+            ),
             "integration": Key(
                 "trapezoid",
                 "trapezoid: a sample is the velocity at its time, integrated by the trapezoid "

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..config import Config
+from ..flowlag import timed
 from ..log import Log
 from ..stream import Odometer
 from .reorder import FLOW, IMU, REFERENCE, STATIONARY, WHEELS, Sample
@@ -67,8 +68,9 @@ class ReplaySource:
             lambda history: Odometer.for_log(log, config, history=history),
             log.reference.geodetic_origin if log.reference is not None else None,
         )
-        # The flow at its stamps minus [flow] time_offset_s, as the batch run takes it.
-        self._tables, times, kinds = _streams(log.flow_shifted(config["flow"]["time_offset_s"]))
+        # The flow at its stamps minus [flow] time_offset_s and the lag found in the log, as
+        # the batch run takes it.
+        self._tables, times, kinds = _streams(timed(config, log)[1])
         # Every sample's time, kind and row in its stream, in the order the batch run merges
         # them (time, then kind); the values are fetched a block at a time.
         order = np.lexsort((kinds, times))
