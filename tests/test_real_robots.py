@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -211,3 +212,36 @@ def test_online_reference_windows_follow_the_flow_integration(integration: str) 
     ref = reference_windows(log, res.config)
     measured = float(np.median(ref.column("scale")[ref.accepted]))
     assert learned == pytest.approx(measured, abs=0.02)
+
+
+@pytest.mark.skipif(not REAL, reason="FLOWODOM_REAL_DATA not set")
+def test_reference_calibration_on_a_gps_flight_uses_looser_windows_and_says_why() -> None:
+    """quad122a (400 s, a 1 m GPS): too few windows are 20 times their noise (1 of 22), so
+    the windows are 10 times it; the curve from them, run on the other flight (quad123), cuts
+    its distance error (+42 % without; the GPS's own path length is the yardstick) and its
+    mean NEES. quad123 alone (mostly a hover) has too little straight travel even at 5 times:
+    the error says how much a window needs."""
+    from flowodom.calibration.reference import NOISE_RATIO, RELAXED_RATIOS
+    from flowodom.errors import InputError
+    from flowodom.evaluate import evaluate
+    from flowodom.io import read_log
+
+    base = Path(str(REAL)) / "px4flow-quad"
+    fly, other = read_log(base / "quad122a"), read_log(base / "quad123")
+    curve, windows = fit_reference([fly], [for_log(fly)], "day")
+    assert windows[0].noise_ratio == RELAXED_RATIOS[0] < NOISE_RATIO
+    assert int(windows[0].accepted.sum()) >= 3 and curve.variable == "rate"
+    assert curve.std(np.array([0.3]))[0] < 0.1
+    scored = {}
+    for name, sets in (("none", []), ("curve", ["speed.scale=manual"])):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FlowodomWarning)
+            res = run(other, sets=sets, calibration=Calibration({"day": curve}))
+        assert other.reference is not None
+        scored[name] = evaluate(res.trajectory, other.reference, res.config).metrics
+    dist = {k: abs(m["distance_error_percent"]) for k, m in scored.items()}
+    assert dist["curve"] < dist["none"] - 3.0, dist
+    nees = {k: m["errors"]["nees"]["mean"] for k, m in scored.items()}
+    assert nees["curve"] < nees["none"], nees
+    with pytest.raises(InputError, match=r"needs 7\.1 m of straight travel"):
+        fit_reference([other], [for_log(other)], "day")

@@ -25,15 +25,21 @@ from numpy.typing import NDArray
 from ..config import Config
 from ..errors import InputError
 from ..log import Log
+from ..numfmt import sig
+from ..trajectory import Trajectory
 from .batch import height_degree, robust_curve
 from .curves import Calibration, ScaleCurve
-from .verdicts import NOISE_RATIO, R_OK, REASONS, reference_verdict
+from .verdicts import NOISE_RATIO, R_OK, R_SHORT, REASONS, reference_verdict
 
 Array = NDArray[np.float64]
 
 COLUMNS = ("t_start", "t_end", "x", "reference_speed", "flow_speed", "scale", "accepted")
 WINDOW_MARGIN = 1.6  # windows this much longer than the noise needs at the median speed
 RATE_BANDWIDTH = 0.1  # rad/s: rates closer than half this do not support a slope
+MIN_WINDOWS = 3  # accepted windows a curve needs
+# The looser noise ratios tried, in turn, when fewer than MIN_WINDOWS pass NOISE_RATIO: a
+# window at 5 times its noise errs by up to 20 % from it, the curve by that over sqrt(n).
+RELAXED_RATIOS = (10.0, 5.0)
 
 
 @dataclass(frozen=True)
@@ -46,6 +52,10 @@ class RefWindows:
     reason: NDArray[np.int64]
     variable: str
     source: str = ""
+    # Each window's reference displacement at least this many times the noise of it
+    # (sqrt(2) [reference] sigma_xy_m): NOISE_RATIO unless too few windows passed it.
+    noise_ratio: float = NOISE_RATIO
+    sigma_xy_m: float = math.nan  # the reference's noise the windows were judged against
 
     def __len__(self) -> int:
         return len(self.records)
@@ -71,16 +81,28 @@ class RefWindows:
 
 def reference_windows(log: Log, cfg: Config) -> RefWindows:
     """The windows of one log, dead-reckoned with scale 1 (see the module doc)."""
+    return _windows(log, cfg, _unscaled(log, cfg), NOISE_RATIO)
+
+
+def _unscaled(log: Log, cfg: Config) -> Trajectory:
+    """The log dead-reckoned with scale 1."""
     from ..batch import run
 
-    ref = log.reference
-    if ref is None:
+    if log.reference is None:
         raise InputError(log.source, "needs a reference (motion capture, GPS) to calibrate against")
     base = cfg.replace({"speed": {"scale": "none", "source": "flow", "calibration": ""}})
-    traj = run(log, base).trajectory
+    return run(log, base).trajectory
+
+
+def _windows(log: Log, cfg: Config, traj: Trajectory, noise_ratio: float) -> RefWindows:
+    """The windows of `traj` (the log dead-reckoned with scale 1) against the log's reference,
+    each needing a displacement of `noise_ratio` times the reference's noise of it."""
+    ref = log.reference
+    assert ref is not None
     c = cfg["calibrate"]
     variable = _variable(cfg)
-    sigma = cfg["reference"]["sigma_xy_m"]
+    # The verdict holds the noise to NOISE_RATIO: a looser ratio is a smaller noise to it.
+    sigma = cfg["reference"]["sigma_xy_m"] * noise_ratio / NOISE_RATIO
     # Long enough that the reference's own noise is small against the distance it measures
     # at the typical moving speed (the dead reckoning's: a noisy reference's steps overstate
     # it), with room for the scale error and the speed's spread (WINDOW_MARGIN).
@@ -129,7 +151,9 @@ def reference_windows(log: Log, cfg: Config) -> RefWindows:
         rows.append([ts, te, x, d_ref / span, d_est / span, s, float(reason == R_OK)])
         reasons.append(reason)
     records = np.array(rows, dtype=np.float64).reshape(-1, len(COLUMNS))
-    return RefWindows(records, np.array(reasons, dtype=np.int64), variable, log.source)
+    verdict = np.array(reasons, dtype=np.int64)
+    sigma_xy = float(cfg["reference"]["sigma_xy_m"])
+    return RefWindows(records, verdict, variable, log.source, noise_ratio, sigma_xy)
 
 
 def _variable(cfg: Config) -> str:
@@ -143,8 +167,19 @@ def fit_reference(
     logs: Sequence[Log], configs: Sequence[Config], condition: str
 ) -> tuple[ScaleCurve, list[RefWindows]]:
     """The curve of `condition` from the reference windows of every log (each with its own
-    configuration), and every log's windows."""
-    windows = [reference_windows(log, cfg) for log, cfg in zip(logs, configs, strict=True)]
+    configuration), and every log's windows. When fewer than 3 windows pass the noise rule
+    (a GPS's metres on a short or hovering flight), the windows are made again with the
+    looser ratios of RELAXED_RATIOS, the first that passes 3 kept (`RefWindows.noise_ratio`
+    says which): each window's scale then errs by up to 1/ratio from the noise, which its
+    scatter and so the curve's uncertainty carry."""
+    pairs = list(zip(logs, configs, strict=True))
+    runs = [_unscaled(log, cfg) for log, cfg in pairs]
+    for ratio in (NOISE_RATIO, *RELAXED_RATIOS):
+        windows = [
+            _windows(log, cfg, traj, ratio) for (log, cfg), traj in zip(pairs, runs, strict=True)
+        ]
+        if sum(int(w.accepted.sum()) for w in windows) >= MIN_WINDOWS:
+            break
     return fit_windows(windows, configs[0]["online"]["bandwidth_m"]), windows
 
 
@@ -159,10 +194,13 @@ def fit_windows(windows: Sequence[RefWindows], bandwidth_m: float) -> ScaleCurve
     variable = variables.pop()
     ok = [w.accepted for w in windows]
     n_ok = sum(int(a.sum()) for a in ok)
-    if n_ok < 3:
+    if n_ok < MIN_WINDOWS:
         common = Counter(REASONS[int(r)] for w in windows for r in w.reason).most_common(3)
         why = ", ".join(f"{r}: {n}" for r, n in common) or "no windows"
-        raise InputError("calibrate reference", f"{n_ok} windows accepted, 3 needed ({why})")
+        raise InputError(
+            "calibrate reference",
+            f"{n_ok} windows accepted, {MIN_WINDOWS} needed ({why}){_needs(windows)}",
+        )
     x = np.concatenate([w.column("x")[a] for w, a in zip(windows, ok, strict=True)])
     s = np.concatenate([w.column("scale")[a] for w, a in zip(windows, ok, strict=True)])
     labels = tuple(w.source for w, a in zip(windows, ok, strict=True) for _ in range(int(a.sum())))
@@ -178,6 +216,22 @@ def fit_windows(windows: Sequence[RefWindows], bandwidth_m: float) -> ScaleCurve
         s,
         labels,
         variable,
+    )
+
+
+def _needs(windows: Sequence[RefWindows]) -> str:
+    """What the windows would have needed, when the reference's noise refused most: a
+    moving stretch of so many metres of straight travel, at the loosest ratio tried."""
+    short = sum(int((w.reason == R_SHORT).sum()) for w in windows)
+    if not windows or short * 2 < sum(len(w) for w in windows):
+        return ""
+    ratio = min(w.noise_ratio for w in windows)
+    sigma = max(w.sigma_xy_m for w in windows)
+    need = ratio * math.sqrt(2.0) * sigma
+    return (
+        f": even at {ratio:g} times the reference's noise (sigma_xy_m = {sigma:g} m) each "
+        f"window needs {sig(need, 2)} m of straight travel while moving; fly longer straight "
+        "legs, or calibrate against a reference with less noise"
     )
 
 

@@ -244,6 +244,7 @@ def _say_slip(cfg: Config, fit: cal.Calibration) -> None:
 
 def main_reference(args: argparse.Namespace) -> int:
     from ..calibration.reference import calibrate_reference
+    from ..calibration.verdicts import NOISE_RATIO
 
     check_outputs(inputs(args, *args.logs), _outputs(args))
     loaded = [_load(args, path) for path in args.logs]
@@ -254,6 +255,13 @@ def main_reference(args: argparse.Namespace) -> int:
     )
     for path, w in zip(args.logs, windows, strict=True):
         print(f"{path}: {int(w.accepted.sum())} of {len(w)} windows accepted")
+    if (ratio := windows[0].noise_ratio) < NOISE_RATIO:
+        warn(
+            f"too few windows were {NOISE_RATIO:g} times longer than the reference's noise "
+            f"(sigma_xy_m = {windows[0].sigma_xy_m:g} m): the curve is fitted to windows of at "
+            f"least {ratio:g} times it, each scale up to {100 / ratio:.0f} % off from that noise "
+            "alone (the curve's uncertainty carries it); longer straight legs make it tighter"
+        )
     print(f"[{condition}] {cal.describe(curve)}")
     _save(args.output, result, old, cal.Calibration({condition: curve}))
     if args.windows:
