@@ -367,3 +367,23 @@ def test_dataflash_copter_evidence(
     else:
         assert rec.meta["motion"]["model"] == "holonomic"
         assert any(n.startswith(f"a multirotor ({evidence}") for n in rec.notes)
+
+
+@pytest.mark.parametrize("code", ["C", "H"])
+def test_an_older_rfnd_s_centimetres_are_scaled_once(tmp_path: Path, code: str) -> None:
+    """ArduCopter 3.x logged RFND's Dist1 in centimetres, as 'C' (uint16 * 100: the decoding
+    makes it metres) or as a plain uint16: either way the flow's height is metres."""
+    w = DataFlashWriter()
+    w.fmt(130, "IMU", "QBffffff", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ")
+    w.fmt(131, "OF", "QBffff", "TimeUS,Qual,flowX,flowY,bodyX,bodyY")
+    w.fmt(132, "RFND", f"Q{code}{code}", "TimeUS,Dist1,Dist2")
+    for k in range(N_IMU):
+        t = 2_000_000 + 4000 * k
+        w.msg("IMU", t, 0, 0.1, 0.2, 1.0, 0.5, -0.5, -9.8)
+        if k % 4 == 0:
+            w.msg("OF", t + 10, 150, 0.3, -0.6, 0.01, 0.02)
+        if k % 10 == 0:
+            w.msg("RFND", t + 20, 157, 0)  # 1.57 m
+    path = tmp_path / f"rfnd-{code}.bin"
+    path.write_bytes(w.bytes())
+    np.testing.assert_allclose(read_log(path).flow.height, 1.57, rtol=1e-9)

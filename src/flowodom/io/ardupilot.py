@@ -189,7 +189,10 @@ def _rows(df: DataFlash, name: str, src: str) -> Rows | None:
             ]
         )
     elif name == "RFND":
-        dist = col("Dist") if "Dist" in cols else col("Dist1") * 1e-2
+        # Dist is metres. An older firmware's Dist1 is centimetres: as 'C' (uint16 * 100) the
+        # decoding has made it metres already (a float column); as a plain integer it has not.
+        raw = "Dist" if "Dist" in cols else "Dist1"
+        dist = col(raw) * (1e-2 if raw == "Dist1" and r.dtype[raw].kind in "iu" else 1.0)
         orient_col = "Orient" if "Orient" in cols else "Orient1"
         orient = col(orient_col) if orient_col in cols else np.full(n, DOWNWARD)
         v = np.where((orient == DOWNWARD) & (dist > 0), dist, np.nan)[:, None]
