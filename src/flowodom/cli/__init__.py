@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import gc
 import importlib
 import os
 import signal
@@ -133,15 +134,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FlowodomError as e:
         print(f"flowodom: error: {one_line(str(e))}", file=sys.stderr)
         return 2
-    except Terminated:
+    except Terminated as e:
+        _drop_quietly(e)
         print("flowodom: terminated", file=sys.stderr)
         return 128 + signal.SIGTERM
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        _drop_quietly(e)
         print("flowodom: interrupted", file=sys.stderr)
         return 130
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _drop_quietly(e: BaseException) -> None:
+    """Free the frames an interrupt unwound, with errors in finalizers silenced: an interrupt
+    can land inside a C binding's constructor (numba compiling the estimator: llvmlite), whose
+    half-made object then fails in `__del__` ("'OutputString' object has no attribute
+    '_ptr'") after the line that says what happened."""
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _: None
+    try:
+        e.__traceback__ = None
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
 
 
 class Terminated(KeyboardInterrupt):
