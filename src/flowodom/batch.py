@@ -48,6 +48,7 @@ from .estimator.start import (
     start_warnings,
     start_window,
 )
+from .flowlag import timed
 from .log import Chunk, Log
 from .quat import slerp_at
 from .trajectory import Trajectory
@@ -109,8 +110,7 @@ def fit_scale(
     windows fitted at once. Returns the fit and that online run; InputError when no window
     was accepted. Configuration as for `run`."""
     log.validate()
-    cfg = for_log(log, config, sets)
-    log = log.flow_shifted(cfg["flow"]["time_offset_s"])
+    cfg, log, _ = timed(for_log(log, config, sets), log)
     fit, first = _fit(log, cfg, run_calibration(log, cfg, calibration, own_wheels=True), progress)
     if fit is None:
         raise nothing_accepted(first.windows)
@@ -152,7 +152,7 @@ def _run(
     ready = setup(log, cfg, calibration, own_wheels=True)
     log, cfg, calibration = ready.log, ready.config, ready.calibration
     prior = ready.learned, ready.windows
-    notes = (ready.note,) if ready.note else ()
+    notes = tuple(n for n in (ready.timing, ready.note) if n)
     if cfg["speed"]["scale"] != "batch":
         return replace(_replay(log, cfg, calibration, progress, prior), notes=notes)
     fit, first = _fit(log, cfg, calibration, progress, prior)
@@ -303,8 +303,9 @@ def run_chunks(
     whole = needs_whole_log(cfg)
     if whole is not None:
         raise ConfigError(f"{whole} needs the whole log: run() it")
+    # The flow's lag is found in the head, as `run` finds it in the same first seconds.
+    cfg, head, timing = timed(cfg, head)
     offset = (0.0, cfg["flow"]["time_offset_s"])  # per stream: imu, flow
-    head = head.flow_shifted(offset[1])
     cfg, note = resolve_sources(cfg, head)
     start, st, prm = _setup(head, cfg, run_calibration(head, cfg, calibration, own_wheels=True))
     spans = [[math.inf, -math.inf], [math.inf, -math.inf]]
@@ -335,5 +336,5 @@ def run_chunks(
     windows = merge_streams(streams, origins, st, prm, cfg["online"]["window_s"], counted)
     _check_spans(head, (spans[0][0], spans[0][1]), (spans[1][0], spans[1][1]))
     warned = _run_warnings(cfg, start, st, prm)
-    notes = (note,) if note else ()
+    notes = tuple(n for n in (timing, note) if n)
     return ChunkedRun(int(made[0]), made[1], made[2], windows, warned, cfg, notes)

@@ -192,12 +192,13 @@ class Odometer:
         says), with what the online calibration learned against the reference before
         `initial.time_s` (`start.learned_before`). Feed it the log's samples in time order
         (from `initial.time_s` when set), the flow's at their stamps minus `[flow]
-        time_offset_s` (`log.flow_shifted`, as `run` and a replay take them)."""
+        time_offset_s` and the lag `[flow] lag_from_gyro` finds (`flowlag.timed`, as `run` and
+        a replay take them)."""
         ready = setup(log, for_log(log, config, sets), calibration, own_wheels=False)
         start = replace(start_inputs(ready.config, ready.log), learned=ready.learned)
         odo = cls(ready.config, calibration=ready.calibration, history=history, start=start)
         odo._windows.extend(ready.windows.records)
-        odo.notes = (ready.note,) if ready.note else ()
+        odo.notes = tuple(n for n in (ready.timing, ready.note) if n)
         return odo
 
     def _check_setup(self) -> None:

@@ -23,6 +23,7 @@ from ..calibration import online
 from ..calibration.curves import Calibration, load_calibration
 from ..config import Config
 from ..errors import InputError
+from ..flowlag import timed
 from ..log import Log
 from ..quat import slerp_at
 from ..rotations import matrix_from_quat, quat_from_rpy
@@ -326,13 +327,15 @@ def initial_state(pose: InitialPose, learned: Array | None = None) -> Array:
 @dataclass(frozen=True)
 class Setup:
     """A log's run set up (`setup`): `whole` its log with the flow shifted by `[flow]
-    time_offset_s`, `log` that from `initial.time_s` on, `config` with the attitude's sources
-    resolved (`note`: what `auto` chose), the calibration the run uses, and what the online
-    calibration learned before the start (`learned`, `windows`: `learned_before`)."""
+    time_offset_s` and the lag found in the log (`flowlag.timed`; `timing`: the note saying
+    so), `log` that from `initial.time_s` on, `config` with that offset and the attitude's
+    sources resolved (`note`: what `auto` chose), the calibration the run uses, and what the
+    online calibration learned before the start (`learned`, `windows`: `learned_before`)."""
 
     whole: Log
     log: Log
     config: Config
+    timing: str
     note: str
     calibration: Calibration | None
     learned: Array | None
@@ -342,12 +345,12 @@ class Setup:
 def setup(log: Log, cfg: Config, calibration: Calibration | None, *, own_wheels: bool) -> Setup:
     """The set-up both drivers share, in its one order (`batch.run`, `Odometer.for_log`);
     `own_wheels` as for `run_calibration`."""
-    log = log.flow_shifted(cfg["flow"]["time_offset_s"])
+    cfg, log, timing = timed(cfg, log)
     whole, log = log, log.after(cfg["initial"]["time_s"])
     cfg, note = resolve_sources(cfg, log)
     calibration = run_calibration(log, cfg, calibration, own_wheels=own_wheels)
     learned, windows = learned_before(cfg, whole, calibration)
-    return Setup(whole, log, cfg, note, calibration, learned, windows)
+    return Setup(whole, log, cfg, timing, note, calibration, learned, windows)
 
 
 def run_calibration(
