@@ -46,10 +46,12 @@ lint: $(STAMP)
 	$(BIN)/lint-imports --no-cache
 
 # The linters run on one core while the estimator compiles on the other.
+# A background job ignores Ctrl-C in a script's shell: the trap stops it with the linters.
 test: $(STAMP)
 	$(COMPILE) & compiling=$$!; \
-	if ! $(MAKE) --no-print-directory lint; then kill $$compiling 2>/dev/null; exit 1; fi; \
-	wait $$compiling
+	trap 'kill $$compiling 2>/dev/null' EXIT INT TERM; \
+	$(MAKE) --no-print-directory lint; \
+	wait $$compiling; trap - EXIT
 	$(BIN)/python -m pytest -n 2 --dist loadgroup tests
 
 # The same suite on the newest releases of every dependency, in its own environment and numba
