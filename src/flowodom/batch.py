@@ -110,11 +110,11 @@ def fit_scale(
     windows fitted at once. Returns the fit and that online run; InputError when no window
     was accepted. Configuration as for `run`."""
     log.validate()
-    cfg, log, _ = timed(for_log(log, config, sets), log)
+    cfg, log, timing = timed(for_log(log, config, sets), log)
     fit, first = _fit(log, cfg, run_calibration(log, cfg, calibration, own_wheels=True), progress)
     if fit is None:
         raise nothing_accepted(first.windows)
-    return fit, first
+    return fit, replace(first, notes=(timing, *first.notes)) if timing else first
 
 
 def _fit(

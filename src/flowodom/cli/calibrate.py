@@ -22,6 +22,7 @@ from .common import (
     estimator_step,
     inputs,
     load,
+    note,
     warn,
 )
 from .progress import Steps
@@ -205,6 +206,8 @@ def main_batch(args: argparse.Namespace) -> int:
         log, cfg = _load(args, args.log)
         estimator_step(steps, "batch calibration")
         fit, online = fit_scale(log, cfg)
+    for message in online.notes:
+        note(message)
     w = online.windows
     print(f"{int(w.accepted.sum())} of {len(w)} windows accepted")
     _say_slip(cfg, fit)

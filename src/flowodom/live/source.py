@@ -14,7 +14,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config import Config
+from ..config import Config, for_log
 from ..errors import ConfigError
 from ..flowlag import timed
 from ..log import Log
@@ -80,8 +80,8 @@ class ReplaySource:
             log.reference.geodetic_origin if log.reference is not None else None,
         )
         # The flow at its stamps minus [flow] time_offset_s and the lag found in the log, as
-        # the batch run takes it.
-        self._tables, times, kinds = _streams(timed(config, log)[1])
+        # the batch run and `Odometer.for_log` take it (the log's own settings under `config`).
+        self._tables, times, kinds = _streams(timed(for_log(log, config), log)[1])
         # Every sample's time, kind and row in its stream, in the order the batch run merges
         # them (time, then kind); the values are fetched a block at a time.
         order = np.lexsort((kinds, times))
