@@ -36,7 +36,30 @@ FIGURES = {
         T, np.c_[_wave(), -_wave(), 0 * T], (T, np.c_[_wave(), _wave(), 0 * T])
     ),
     "two columns": lambda: plots.drift(_drift()),
+    "twin axes": lambda: _twin(),
+    "colorbar": lambda: _colorbar(),
 }
+
+
+def _twin():  # type: ignore[no-untyped-def]
+    """A second y axis on the right (not one of the report's, but a figure function's may)."""
+    fig = plots._figure()
+    ax = fig.axes[0]
+    ax.plot(T, _wave())
+    ax.set_ylabel("left (m)")
+    right = ax.twinx()
+    right.plot(T, 1e4 * _wave())
+    right.set_ylabel("right (m/s)")
+    return fig
+
+
+def _colorbar():  # type: ignore[no-untyped-def]
+    fig = plots._figure(1, 2)
+    image = fig.axes[0].scatter(T, _wave(), c=1e3 * T)
+    fig.colorbar(image, ax=fig.axes[0], label="time (ms)")
+    fig.axes[1].plot(T, _wave())
+    fig.axes[1].set_ylabel("y (m)")
+    return fig
 
 
 def _drift():

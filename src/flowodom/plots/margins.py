@@ -14,13 +14,14 @@ from typing import TYPE_CHECKING
 
 from matplotlib import rcParams
 from matplotlib.font_manager import FontProperties
-from matplotlib.layout_engine import LayoutEngine
+from matplotlib.layout_engine import ConstrainedLayoutEngine, LayoutEngine
 from matplotlib.textpath import TextToPath
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.axis import Axis
     from matplotlib.figure import Figure
+    from matplotlib.gridspec import SubplotSpec
     from matplotlib.text import Text
 
 PT = 1.0 / 72.0  # inch
@@ -93,17 +94,31 @@ def _needs(ax: Axes) -> _Needs:
     return _Needs(left, bottom, top, right)
 
 
+def _one_grid(specs: list[SubplotSpec | None]) -> bool:
+    """Whether the axes are each in a cell of their own of one grid (what `_figure` makes)."""
+    if any(s is None for s in specs):
+        return False
+    grids = {id(s.get_gridspec()) for s in specs if s is not None}
+    cells = {(s.rowspan, s.colspan) for s in specs if s is not None}
+    return len(grids) == 1 and len(cells) == len(specs)
+
+
 class LabelMargins(LayoutEngine):
     """Margins and spacing of a figure's grid of axes from its labels' text, set when drawn."""
 
     _adjust_compatible = True
-    _colorbar_gridspec = True
+    _colorbar_gridspec = False  # colorbars as constrained layout makes them: it lays them out
 
     def execute(self, fig: Figure) -> None:
-        axes = [ax for ax in fig.axes if ax.get_visible() and ax.get_subplotspec() is not None]
+        axes = [ax for ax in fig.axes if ax.get_visible()]
+        specs = [ax.get_subplotspec() for ax in axes]
         if not axes:
             return
-        spec = axes[0].get_subplotspec()
+        if not _one_grid(specs):
+            # A colorbar, a twin axes, a second grid: constrained layout knows those.
+            ConstrainedLayoutEngine().execute(fig)
+            return
+        spec = specs[0]
         assert spec is not None
         rows, cols = spec.get_gridspec().get_geometry()
         width, height = fig.get_size_inches()
