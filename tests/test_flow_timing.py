@@ -169,3 +169,37 @@ def test_a_run_adds_the_lag_its_angular_flow_shows() -> None:
     on_time = _quiet_run(_log(0.0, "middle"), ANGULAR)
     assert on_time.config["flow"]["time_offset_s"] == 0.0
     assert not any(n.startswith("flow timing:") for n in on_time.notes)
+
+
+def test_a_chunked_run_finds_the_lag_the_whole_run_finds(tmp_path: Path) -> None:
+    """A log directory read in small chunks (4 s of the 500 Hz IMU each): its head holds the
+    seconds the lag is found in (`flowlag.HEAD_S`), so the chunked run takes the whole run's
+    offset and gives its numbers."""
+    from flowodom import state as S
+    from flowodom.batch import run_chunks
+    from flowodom.flowlag import HEAD_S
+    from flowodom.io import read_log_dir, write_log_dir
+    from flowodom.io.logdir import read_log_dir_chunks
+
+    ti, w = _rocking(60.0)
+    end = np.arange(1.0, 59.0, 0.1)
+    mean = _interval_means(ti, w, end - 0.1 - 0.12, end - 0.12)
+    t = end - 0.05
+    flow = FlowStream(t, mean @ R_TRUE[:, :2], np.ones(len(t)), np.full(len(t), np.nan), "angular")
+    log = Log(ImuStream(ti, w, np.tile([0.0, 0.0, G], (len(ti), 1))), flow).validate()
+    d = tmp_path / "log"
+    write_log_dir(log, d)
+    whole = _quiet_run(read_log_dir(d), ANGULAR)
+    assert whole.config["flow"]["time_offset_s"] == pytest.approx(0.12, abs=0.003)
+    head, chunks = read_log_dir_chunks(d, rows=2000, head_s=HEAD_S)
+    assert head.imu.t[-1] >= head.flow.t[0] + HEAD_S
+    rows: list[np.ndarray] = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        got = run_chunks(head, chunks, rows.append, sets=ANGULAR)
+    assert got.config["flow"]["time_offset_s"] == whole.config["flow"]["time_offset_s"]
+    assert any(n.startswith("flow timing:") for n in got.notes)
+    out = np.concatenate(rows)
+    np.testing.assert_allclose(
+        out[:, S.OUT_POS : S.OUT_POS + 3], whole.trajectory.position, atol=1e-9
+    )

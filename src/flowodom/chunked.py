@@ -22,6 +22,7 @@ from . import state as S
 from .checks import check_best_quality, no_poses
 from .config import Config, ConfigLayer, build_config, for_log, needs_whole_log
 from .errors import ConfigError, InputError
+from .flowlag import HEAD_S as LAG_HEAD_S
 from .io.logdir import chunkable, log_dir_meta, read_log_dir_chunks
 from .io.trajfile import csv_writer, format_for
 from .log import Chunk, Log
@@ -71,7 +72,8 @@ def open_log_dir(
     layers = _layers(config)
     if needs_whole_log(build_config(meta, layers, sets, meta_source=f"{path}/meta.toml")):
         return None
-    head, chunks = read_log_dir_chunks(path, flow_kind=flow_kind)
+    # The head holds the seconds a run finds the flow's lag in, as `run` finds it.
+    head, chunks = read_log_dir_chunks(path, flow_kind=flow_kind, head_s=LAG_HEAD_S)
     return OpenedLogDir(head, chunks, for_log(head, layers, sets))
 
 

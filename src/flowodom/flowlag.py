@@ -40,6 +40,9 @@ BAND_S = (0.05, 0.5)
 # A run estimates the lag from this much of the log's start (s): 30 s gave the same lag to
 # 5 ms as the whole flight on both PX4Flow flights.
 SPAN_S = 30.0
+# The seconds of a log's start the lag is found in: its flow's first SPAN_S and the IMU
+# around them (what a chunked run's head holds).
+HEAD_S = SPAN_S + 2.0 * MAX_S + 1.0
 # A lag smaller than this (s) is not applied: a stamp's own jitter.
 MIN_S = 0.01
 # A run applies a lag only where the correlation at it is at least MIN_CORR and RUN_EVIDENCE

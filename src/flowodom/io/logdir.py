@@ -6,6 +6,7 @@ import itertools
 import queue
 import threading
 from collections.abc import Iterator
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -326,14 +327,15 @@ _STREAMS = ("imu", "flow", "wheels", "stationary", "reference", "mag", "orientat
 
 
 def read_log_dir_chunks(
-    path: str | Path, rows: int = CHUNK_ROWS, flow_kind: str = ""
+    path: str | Path, rows: int = CHUNK_ROWS, flow_kind: str = "", head_s: float = 0.0
 ) -> tuple[Log, list[Iterator[Chunk]]]:
     """A CSV log directory read in chunks of about `rows` rows, for a log too long to hold:
-    the log's head (the first chunk of each stream, the whole reference, meta.toml) and each
-    stream's chunks (imu, flow, wheels, stationary; `batch.run_chunks`), read as they are
-    taken. Every chunk is validated as `read_log_dir` validates the whole stream (the unit
-    checks on medians over the same blocks of samples), and each stream's time must increase
-    across them."""
+    the log's head (the first chunk of each stream, and of the IMU and the flow as many as
+    reach `head_s` seconds after the flow's first sample; the whole reference, meta.toml)
+    and each stream's chunks (imu, flow, wheels, stationary; `batch.run_chunks`), read as
+    they are taken. Every chunk is validated as `read_log_dir` validates the whole stream
+    (the unit checks on medians over the same blocks of samples), and each stream's time
+    must increase across them."""
     d = Path(path)
     meta = _meta(d)
     kind = _flow_kind(meta, d / "flow.csv", flow_kind)
@@ -369,18 +371,29 @@ def read_log_dir_chunks(
         ("wheels", ("t",), wheels, None),
         ("stationary", ("t", "stationary"), flags, None),
     )
-    heads: list[Any] = []
-    chunks: list[Iterator[Chunk]] = []
+    taken: list[list[Any]] = []
+    its: list[Iterator[Any]] = []
     for stem, required, make, units in specs:
         p = d / f"{stem}.csv"
         if not p.exists():  # a pipe or a directory by that name is refused, not skipped
-            heads.append(None)
-            chunks.append(iter(()))
+            taken.append([])
+            its.append(iter(()))
             continue
-        it = _ahead(_stream_chunks(p, required, make, rows, units))
-        first = next(it)
-        heads.append(first[0])
-        chunks.append(itertools.chain([first[1]], (c for _, c in it)))
+        its.append(_ahead(_stream_chunks(p, required, make, rows, units)))
+        taken.append([next(its[-1])])
+    if taken[1]:
+        until = float(taken[1][0][0].t[0]) + head_s
+        for k in (0, 1):  # the IMU and the flow
+            while taken[k] and taken[k][-1][0].t[-1] < until:
+                more = next(its[k], None)
+                if more is None:
+                    break
+                taken[k].append(more)
+    heads: list[Any] = [_joined([s for s, _ in got]) if got else None for got in taken]
+    chunks: list[Iterator[Chunk]] = [
+        itertools.chain([c for _, c in got], (c for _, c in it))
+        for got, it in zip(taken, its, strict=True)
+    ]
     reference = (
         read_reference_table(d / "reference.csv") if (d / "reference.csv").exists() else None
     )
@@ -397,6 +410,19 @@ def read_log_dir_chunks(
         mag=mag,
     )
     return head.validate(units=False), chunks
+
+
+def _joined(streams: list[Any]) -> Any:
+    """Consecutive chunks' streams as one (their arrays joined; the first's origin)."""
+    if len(streams) == 1:
+        return streams[0]
+    first = streams[0]
+    arrays = {
+        f.name: np.concatenate([getattr(s, f.name) for s in streams])
+        for f in fields(first)
+        if isinstance(getattr(first, f.name), np.ndarray)
+    }
+    return replace(first, **arrays)
 
 
 def _ahead(chunks: Iterator[Any]) -> Iterator[Any]:
