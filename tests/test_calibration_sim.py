@@ -237,3 +237,18 @@ def test_batch_scale_uncertainty_includes_the_wheel_slip(sand_calibration):
     assert abs(c(h)[0] - true) < 2.5 * c.std(h)[0]
     # The file's slip takes out the wheels' over-reading: the bare fit is low by about it.
     assert (c(h)[0] - b(h)[0]) / c(h)[0] == pytest.approx(w.slip, abs=2 * w.std)
+
+
+def test_fit_scale_is_the_fit_a_batch_run_makes(sand_calibration):
+    """`fit_scale` (`calibrate batch`) sets the log up as `run` does: from `initial.time_s`
+    too, with the same sources, so its fit is the one `run` with `speed.scale = batch` makes
+    and applies."""
+    r = sim.simulate("moses-lake-night", seed=0, scale=0.25)
+    calibration = sand_calibration[0]
+    sets = ["initial.time_s=60"]
+    fit, first = fit_scale(r.log, sets=sets, calibration=calibration)
+    res = run(r.log, sets=[*sets, "speed.scale=batch"], calibration=calibration)
+    assert res.calibration is not None and first.trajectory.t[0] >= 60.0
+    h = np.array([r.info["sensor_height_m"]])
+    for got, made in zip(fit.segments, res.calibration.segments, strict=True):
+        assert got.curve(h)[0] == made.curve(h)[0] and got.curve.std(h)[0] == made.curve.std(h)[0]

@@ -110,11 +110,13 @@ def fit_scale(
     windows fitted at once. Returns the fit and that online run; InputError when no window
     was accepted. Configuration as for `run`."""
     log.validate()
-    cfg, log, timing = timed(for_log(log, config, sets), log)
-    fit, first = _fit(log, cfg, run_calibration(log, cfg, calibration, own_wheels=True), progress)
+    # The set-up `run` makes (the flow's timing, initial.time_s, the attitude's sources).
+    ready = setup(log, for_log(log, config, sets), calibration, own_wheels=True)
+    prior = ready.learned, ready.windows
+    fit, first = _fit(ready.log, ready.config, ready.calibration, progress, prior)
     if fit is None:
         raise nothing_accepted(first.windows)
-    return fit, replace(first, notes=(timing, *first.notes)) if timing else first
+    return fit, replace(first, notes=tuple(n for n in (ready.timing, ready.note) if n))
 
 
 def _fit(
