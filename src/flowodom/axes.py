@@ -26,7 +26,7 @@ from scipy.ndimage import uniform_filter1d
 from scipy.spatial.transform import Rotation
 
 from .errors import InputError
-from .flowlag import BAND_S, bandpass, correlation, flow_intervals, flow_lag, integral, window_mean
+from .flowlag import BAND_S, band_of, correlation, flow_intervals, flow_lag, integral, window_mean
 from .log import Log
 from .quat import slerp_at
 
@@ -184,10 +184,7 @@ def check_axes(
     w = window_mean(imu.t, cum, lo[idx], hi[idx])  # body rate over each flow interval
     flow, rng = flow[idx], rng[idx]
     step = float(np.median(np.diff(tf)))
-    n_lo, n_hi = (max(1, int(round(b / step))) for b in band_s)
-
-    def band(x: Array) -> Array:
-        return bandpass(x, n_lo, max(n_hi, n_lo + 2))
+    band = band_of(tf, band_s)
 
     flow_hp = band(flow)
     w_hp = band(w)
