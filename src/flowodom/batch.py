@@ -35,18 +35,14 @@ from .estimator.merge import (
     whole_chunks,
 )
 from .estimator.odometry import rows_to_trajectory, state_warnings
-from .estimator.params import make_params, nominal_imu_rate
 from .estimator.start import (
     StartInputs,
     feeds_reference,
-    initial_pose,
-    initial_state,
     resolve_sources,
     run_calibration,
     setup,
-    start_inputs,
+    start_vectors,
     start_warnings,
-    start_window,
 )
 from .flowlag import timed
 from .log import Chunk, Log
@@ -219,13 +215,7 @@ def _setup(
             f"{log.source}: the log's flow is {log.flow.kind} but flow.kind = "
             f"{cfg['flow']['kind']!r} (set it to {log.flow.kind!r})"
         )
-    in_window = start_window(cfg, log.imu.t)
-    start = replace(start_inputs(cfg, log), learned=learned)
-    st = initial_state(initial_pose(cfg, start), start.learned)
-    first_out = min(int(in_window.sum()), len(log.imu.t) - 1)
-    rate = nominal_imu_rate(cfg, log.imu.t[in_window], log.imu.origin, log.imu.t[first_out])
-    prm = make_params(cfg, calibration, rate)
-    return start, st, prm
+    return start_vectors(cfg, log, calibration, learned)
 
 
 def _run_warnings(cfg: Config, start: StartInputs, st: Array, prm: Array) -> tuple[str, ...]:

@@ -10,8 +10,8 @@ parameter vector of `params`. Both
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -222,12 +222,9 @@ def track_fit(cfg: Settings, log: Log, metres: float) -> tuple[float, float] | N
         "attitude": {**a, "heading_source": "gyro"},
     }
     early = log.before(t1 + 1e-9)
-    window = start_window(pre, early.imu.t)
-    st = initial_state(initial_pose(pre, start_inputs(pre, early)))
-    prm = make_params(pre, None, nominal_imu_rate(pre, early.imu.t[window]))
+    _, st, prm = start_vectors(pre, early, None)
     rows: list[Array] = []
-    chunks = whole_chunks(*log_streams(early, False))
-    merge_streams(chunks, log_origins(early), st, prm, cfg["online"]["window_s"], rows.append)
+    run_head(pre, early, st, prm, False, rows.append)
     if not rows:
         return None
     out = np.concatenate(rows)
@@ -426,14 +423,37 @@ def learned_before(
         "speed": {**cfg["speed"], "scale": "online"},
         "reference": {**cfg["reference"], "use_attitude": False},
     }
-    window = start_window(pre, early.imu.t)
-    st = initial_state(initial_pose(pre, start_inputs(pre, early)))
-    prm = make_params(pre, calibration, nominal_imu_rate(pre, early.imu.t[window]))
-    chunks = whole_chunks(*log_streams(early, True))
-    windows = merge_streams(
-        chunks, log_origins(early), st, prm, cfg["online"]["window_s"], lambda rows: None
-    )
-    return st, windows
+    _, st, prm = start_vectors(pre, early, calibration)
+    return st, run_head(pre, early, st, prm, True, lambda rows: None)
+
+
+def start_vectors(
+    cfg: Settings, log: Log, calibration: Calibration | None, learned: Array | None = None
+) -> tuple[StartInputs, Array, Array]:
+    """The start inputs, initial state vector and parameter vector of a run of `log` (or of
+    its head) under `cfg`, with what the online calibration `learned` before it
+    (`learned_before`)."""
+    window = start_window(cfg, log.imu.t)
+    start = replace(start_inputs(cfg, log), learned=learned)
+    st = initial_state(initial_pose(cfg, start), start.learned)
+    first_out = min(int(window.sum()), len(log.imu.t) - 1)
+    rate = nominal_imu_rate(cfg, log.imu.t[window], log.imu.origin, log.imu.t[first_out])
+    return start, st, make_params(cfg, calibration, rate)
+
+
+def run_head(
+    cfg: Settings,
+    log: Log,
+    st: Array,
+    prm: Array,
+    feeds_reference: bool,
+    on_rows: Callable[[Array], None],
+) -> online.Windows:
+    """Run the whole of `log` (a head of the real one) from `st` through the compiled step,
+    `feeds_reference` with the reference's positions; the output rows go to `on_rows`, the
+    online calibration's window verdicts are returned (`st` is left at the end)."""
+    chunks = whole_chunks(*log_streams(log, feeds_reference))
+    return merge_streams(chunks, log_origins(log), st, prm, cfg["online"]["window_s"], on_rows)
 
 
 def reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:
