@@ -172,7 +172,7 @@ def test_real_log_run_as_read_travels_the_true_distance(name: str) -> None:
     assert cfg["speed"]["calibration"] == "flowodom:crazyflie-flowdeck"
     ref = log.reference
     assert ref is not None
-    m = evaluate(run(log, cfg).trajectory, ref, cfg).metrics
+    m = evaluate(run(log, cfg).trajectory, ref, cfg).result.to_json()
     assert m["path_length_m"] > 20.0
     assert abs(m["distance_error_percent"]) < 3.0, m["distance_error_percent"]
     both = m["distance_compared_m"]
@@ -182,7 +182,7 @@ def test_real_log_run_as_read_travels_the_true_distance(name: str) -> None:
     assert m["final_error_percent_of_distance"] < 3.0, m["final_error_percent_of_distance"]
     with pytest.warns(FlowodomWarning, match="no calibration"):
         plain = run(log, sets=["speed.scale=online", "speed.calibration=''"]).trajectory
-    assert evaluate(plain, ref, cfg).metrics["distance_error_percent"] < -4.0
+    assert evaluate(plain, ref, cfg).result.to_json()["distance_error_percent"] < -4.0
 
 
 @pytest.mark.parametrize("name", LOGS)

@@ -506,11 +506,10 @@ def test_evaluate_writes_every_documented_metric(tmp_path: Path) -> None:
     traj = make_traj(a.t, a.est_pos, a.est_quat, cov)
     ref = ReferenceStream(a.t, a.ref_pos, a.ref_quat)
     ev = evaluate(traj, ref, build_config())
-    m = ev.metrics
     write_metrics(tmp_path / "metrics.json", ev.result)
     back = json.loads((tmp_path / "metrics.json").read_text())
-    # The typed result is the JSON, key for key and in its order, both ways.
-    assert ev.result.to_json() == m and list(ev.result.to_json()) == list(m)
+    # The file is the typed result's JSON, key for key and in its order, and reads back to it.
+    assert list(back) == list(ev.result.to_json())
     assert Metrics.from_json(back).to_json() == back
     for key in (
         "final_position_error_m",
@@ -534,7 +533,7 @@ def test_evaluate_without_reference_attitude_drops_heading() -> None:
     cov = np.zeros((len(a), 6, 6))
     cov[:, 0, 0] = cov[:, 1, 1] = 1.0
     traj = make_traj(a.t, a.est_pos, a.est_quat, cov)
-    m = evaluate(traj, ReferenceStream(a.t, a.ref_pos), build_config()).metrics
+    m = evaluate(traj, ReferenceStream(a.t, a.ref_pos), build_config()).result.to_json()
     assert "heading" not in m["errors"] and "final_heading_error_deg" not in m
     assert m["errors"]["nees"]["dof"] == 2
     assert m["drift"]["heading_deg_per_sqrt_h"] is None

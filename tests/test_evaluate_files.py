@@ -82,7 +82,7 @@ def test_flowodoms_own_tum_output_evaluates(tmp_path: Path, capsys: pytest.Captu
     assert "ATE" in out
     m = evaluate(
         read_trajectory(tmp_path / "est.tum"), read_reference(tmp_path / "ref.txt"), build_config()
-    ).metrics
+    ).result.to_json()
     assert m["ate"]["translation"]["rmse_m"] == pytest.approx(0.1, rel=1e-9)
     assert m["errors"]["nees"]["samples"] == 0  # a TUM file has no covariance
 
@@ -104,7 +104,7 @@ def test_ate_equals_evo_ape_on_tum_files(tmp_path: Path) -> None:
     evo_rmse = ape.get_statistic(metrics.StatisticsType.rmse)
     ours = evaluate(
         read_trajectory(tmp_path / "est.txt"), read_reference(tmp_path / "ref.txt"), build_config()
-    ).metrics["ate"]["translation"]["rmse_m"]
+    ).result.to_json()["ate"]["translation"]["rmse_m"]
     assert ours == pytest.approx(evo_rmse, rel=1e-3)
 
 

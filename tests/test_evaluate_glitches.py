@@ -77,19 +77,20 @@ def test_a_jump_and_a_flip_are_found_named_and_left_out() -> None:
 
     cfg = build_config()
     traj = estimate(clean, 0)
-    with_glitch = evaluate(traj, bad, cfg).metrics  # type: ignore[arg-type]
-    without_glitch = evaluate(traj, clean, cfg).metrics  # type: ignore[arg-type]
+    with_glitch = evaluate(traj, bad, cfg).result  # type: ignore[arg-type]
+    without_glitch = evaluate(traj, clean, cfg).result  # type: ignore[arg-type]
     # The glitched samples leave every statistic as the clean reference gives it.
-    n_bad, n_clean = with_glitch["errors"]["nees"], without_glitch["errors"]["nees"]
-    assert n_bad["mean"] == pytest.approx(n_clean["mean"], rel=0.01)
-    assert n_bad["verdict"] == n_clean["verdict"] == "inside"
-    assert with_glitch["rpe"]["time"]["max_m"] == pytest.approx(
-        without_glitch["rpe"]["time"]["max_m"], rel=0.05
+    n_bad, n_clean = with_glitch.errors.nees, without_glitch.errors.nees
+    assert n_bad.mean == pytest.approx(n_clean.mean, rel=0.01)
+    assert n_bad.verdict == n_clean.verdict == "inside"
+    assert with_glitch.rpe.time is not None and without_glitch.rpe.time is not None
+    assert with_glitch.rpe.time.translation.max == pytest.approx(
+        without_glitch.rpe.time.translation.max, rel=0.05
     )
     words = verdict(with_glitch, "the reference", [])
     assert any(w.startswith("Warning: reference jumps at 9.69 s") for w in words)
     assert "The run gave no warnings." in words  # the run's own: none; the reference's: named
-    assert without_glitch["reference_glitches"]["samples"] == 0
+    assert without_glitch.reference_glitches.samples == 0
     assert verdict(without_glitch, "the reference", [])[-1] == "The run gave no warnings."
 
 
@@ -106,13 +107,16 @@ def test_the_typed_result_is_metrics_json_both_ways() -> None:
     cfg = build_config()
     ev = evaluate(estimate(clean, 0), bad, cfg)  # type: ignore[arg-type]
     m = ev.result
-    assert json.dumps(m.to_json()) == json.dumps(ev.metrics)
     assert m.reference_glitches.spans and m.has_heading and m.ate.rotation is not None
     assert m.errors.nees.after_skip is not None and m.rpe.time is not None
-    back = json.loads(json.dumps(json_safe(ev.metrics)))
-    assert Metrics.from_json(back).to_json() == back
+    back = json.loads(json.dumps(json_safe(m.to_json())))
+    assert json.dumps(Metrics.from_json(back).to_json()) == json.dumps(back)
+    # The typed numbers are the evaluation's own: the ATE from its aligned association.
+    a = ev.assoc
+    rmse = float(np.sqrt(np.mean(np.sum((a.est_pos - a.ref_pos) ** 2, axis=1))))
     assert m.ate.translation is not None
-    assert m.ate.translation.rmse == ev.metrics["ate"]["translation"]["rmse_m"]
+    assert m.ate.translation.rmse == pytest.approx(rmse, rel=1e-12)
+    assert back["ate"]["translation"]["rmse_m"] == m.ate.translation.rmse
 
 
 @pytest.mark.parametrize(
@@ -186,10 +190,10 @@ def test_0425_traj9s_verdict_names_the_glitch_and_is_consistent() -> None:
     log = read_log(path)
     assert log.reference is not None
     result = run(log)
-    m = evaluate(result.trajectory, log.reference, result.config, t_start=log.t_start).metrics
-    nees = m["errors"]["nees"]
-    assert nees["verdict"] == "inside" and nees["mean"] < 4.0
-    assert m["rpe"]["time"]["max_m"] < 1.0
+    m = evaluate(result.trajectory, log.reference, result.config, t_start=log.t_start).result
+    nees = m.errors.nees
+    assert nees.verdict == "inside" and nees.mean is not None and nees.mean < 4.0
+    assert m.rpe.time is not None and m.rpe.time.translation.max < 1.0
     words = verdict(m, "the log's reference", result.warnings)
     assert words[1].startswith("Covariance consistent")
     assert any("reference jumps at 9.69 s and 14.0-14.1 s" in w for w in words)
@@ -202,31 +206,32 @@ def test_consistency_is_judged_on_the_unaligned_errors(method: str) -> None:
     clean, _ = glitched(4)
     traj = estimate(clean, 4)
     cfg = build_config()
-    plain = evaluate(traj, clean, cfg).metrics  # type: ignore[arg-type]
-    moved = evaluate(traj, clean, cfg, method).metrics  # type: ignore[arg-type]
-    assert moved["errors"]["nees"] == plain["errors"]["nees"]
+    plain = evaluate(traj, clean, cfg).result  # type: ignore[arg-type]
+    moved = evaluate(traj, clean, cfg, method).result  # type: ignore[arg-type]
+    assert moved.errors.nees.to_json() == plain.errors.nees.to_json()
     for k in ("east", "north", "heading"):
-        frac = moved["errors"][k]["fraction_inside_3sigma"]
-        assert frac == plain["errors"][k]["fraction_inside_3sigma"]
-    assert moved["alignment"]["method"] == method
-    assert moved["errors"]["consistency_unaligned"] and not plain["errors"]["consistency_unaligned"]
+        frac = moved.errors.axes[k].fraction_inside_3sigma
+        assert frac == plain.errors.axes[k].fraction_inside_3sigma
+    assert moved.alignment_method == method
+    assert moved.errors.consistency_unaligned and not plain.errors.consistency_unaligned
     assert "on the unaligned errors" in verdict(moved, "the reference")[1]
 
 
 def test_numbers_say_what_they_mean_below_the_floor_and_without_covariance() -> None:
     """A drift rate of 0 is below the reference's floor, and says so; a trajectory without
     covariance says why it has no 3-sigma or NEES rows."""
+    from dataclasses import replace
+
     from flowodom.evaluate import summary_rows
+    from flowodom.evaluate.result import DriftRate, Nees
 
     clean, _ = glitched(5)
     traj = estimate(clean, 5)
-    m = evaluate(traj, clean, build_config()).metrics  # type: ignore[arg-type]
-    m["drift"].update(
-        heading_deg_per_sqrt_h=0.0, heading_ci95_deg_per_sqrt_h=[0.0, 0.0], heading_floor_deg=0.18
-    )
+    m = evaluate(traj, clean, build_config()).result  # type: ignore[arg-type]
+    m = replace(m, drift=replace(m.drift, heading=DriftRate(0.0, [0.0, 0.0], 0.18, 12)))
     rows = dict(summary_rows(m))
     assert rows["drift heading (deg/sqrt h)"].endswith("above the reference's floor of 0.18 deg")
     assert "3 sigma and NEES" not in rows
-    m["errors"]["nees"] = {"dof": 3, "samples": 0}
+    m = replace(m, errors=replace(m.errors, nees=Nees(3, 0)))
     rows = dict(summary_rows(m))
     assert "no covariance" in rows["3 sigma and NEES"]

@@ -49,7 +49,7 @@ def plaza() -> tuple[Trajectory, ReferenceStream]:
 
 def test_plaza_metrics_match_direct_computation(plaza: tuple[Trajectory, ReferenceStream]) -> None:
     traj, ref = plaza
-    m = evaluate(traj, ref, build_config()).metrics
+    m = evaluate(traj, ref, build_config()).result.to_json()
     e = traj.position - ref.position
     # The README's "about 1.35 km" (sum of the true steps: 1353.9 m); 0.5 m point spacing
     # shortens curves by a little.

@@ -156,7 +156,7 @@ def test_report_contains_every_figure_the_data_allow(cli_report: Path) -> None:
     log = biased_log()
     cfg = build_config(log.meta)
     ev = evaluate(run(log, cfg).trajectory, log.reference, cfg)
-    assert f"<td>{sig(ev.metrics['final_position_error_m'])} (" in page
+    assert f"<td>{sig(ev.result.to_json()['final_position_error_m'])} (" in page
 
 
 def test_evaluate_command_writes_metrics_and_prints_a_table(

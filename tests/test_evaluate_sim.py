@@ -82,13 +82,13 @@ def test_flow_beats_the_wheels_by_the_slip_on_sand_slopes(demo_runs: dict[str, A
 def test_errors_inside_predicted_3_sigma_95_percent_of_the_time(
     moses_lake: dict[str, Evaluation], against: str
 ) -> None:
-    e: dict[str, Any] = moses_lake[against].metrics["errors"]
+    e: dict[str, Any] = moses_lake[against].result.to_json()["errors"]
     for k in ("east", "north", "heading"):
         assert e[k]["fraction_inside_3sigma"] >= 0.95, (k, e[k])
 
 
 def test_nees_within_chi_square_bounds(moses_lake: dict[str, Evaluation]) -> None:
-    nees = moses_lake["truth"].metrics["errors"]["nees"]
+    nees = moses_lake["truth"].result.to_json()["errors"]["nees"]
     assert nees["fraction_below_3sigma_bound"] >= 0.95, nees
     lo, hi = nees["mean_bounds"]
     assert lo <= nees["mean"] <= hi, nees

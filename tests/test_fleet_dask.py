@@ -100,7 +100,7 @@ def test_batch_rows_match_a_direct_run_and_failures_count(tmp_path, cluster) -> 
         ],
     )
     truth = read_reference(Path(logs[0]) / "truth.csv")
-    m = evaluate(run(log, cfg).trajectory, truth, exact).metrics
+    m = evaluate(run(log, cfg).trajectory, truth, exact).result.to_json()
     row = next(r for r in rows if r["log"] == "log0" and r["variant"] == "noise.gyro_density=0.001")
     assert row["final_position_error_m"] == pytest.approx(m["final_position_error_m"], rel=1e-9)
     assert row["errors.nees.mean"] == pytest.approx(m["errors"]["nees"]["mean"], rel=1e-9)

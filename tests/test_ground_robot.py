@@ -174,7 +174,7 @@ def test_the_gps_distance_and_errors(bag: Path, truth: Truth) -> None:
     log = read_log(bag)
     res = _run(log, [*MOUNTED, "initial.attitude=track"])
     assert log.reference is not None
-    m = evaluate(res.trajectory, log.reference, res.config).metrics
+    m = evaluate(res.trajectory, log.reference, res.config).result.to_json()
     true_length = float(np.sum(np.linalg.norm(np.diff(truth.position, axis=0), axis=1)))
     assert m["path_length_m"] == pytest.approx(true_length, rel=0.01)
     assert abs(m["distance_error_percent"]) < 1.0

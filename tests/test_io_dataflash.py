@@ -231,7 +231,7 @@ def test_a_copter_copy_travels_as_far_as_its_log_directory(tmp_path: Path, quad:
     def travelled(log: Log) -> tuple[float, float]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            m = evaluate(run(log).trajectory, ref.reference, cfg).metrics
+            m = evaluate(run(log).trajectory, ref.reference, cfg).result.to_json()
         return m["distance_compared_m"]["estimate"], m["distance_error_percent"]
 
     d_copy, pct_copy = travelled(copy)

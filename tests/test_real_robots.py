@@ -165,10 +165,10 @@ def test_reference_calibration_on_real_flights(tmp_path: Path) -> None:
         log = read_log(base / name)
         assert log.reference is not None
         res = run(log, sets=["speed.scale=manual", f"speed.calibration='{path}'"])
-        m = evaluate(res.trajectory, log.reference, res.config).metrics
+        m = evaluate(res.trajectory, log.reference, res.config).result.to_json()
         with pytest.warns(FlowodomWarning, match="no calibration"):
             uncal = run(log, sets=["speed.scale=online", "speed.calibration=''"]).trajectory
-        m0 = evaluate(uncal, log.reference, res.config).metrics
+        m0 = evaluate(uncal, log.reference, res.config).result.to_json()
         rate = float(np.nanmedian(res.trajectory.extra["flow_rate"]))
         bound = 300.0 * math.hypot(float(curve.std(np.array([rate]))[0]), curve.residual_std)
         assert abs(m["distance_error_percent"]) < bound < abs(m0["distance_error_percent"])
@@ -238,7 +238,7 @@ def test_reference_calibration_on_a_gps_flight_uses_looser_windows_and_says_why(
             warnings.simplefilter("ignore", FlowodomWarning)
             res = run(other, sets=sets, calibration=Calibration({"day": curve}))
         assert other.reference is not None
-        scored[name] = evaluate(res.trajectory, other.reference, res.config).metrics
+        scored[name] = evaluate(res.trajectory, other.reference, res.config).result.to_json()
     dist = {k: abs(m["distance_error_percent"]) for k, m in scored.items()}
     assert dist["curve"] < dist["none"] - 3.0, dist
     nees = {k: m["errors"]["nees"]["mean"] for k, m in scored.items()}

@@ -104,7 +104,7 @@ def main(args: argparse.Namespace) -> int:
     print()
     print(
         format_table(
-            summary_rows(ev.metrics), "odometry against truth.csv (the simulator's exact truth)"
+            summary_rows(ev.result), "odometry against truth.csv (the simulator's exact truth)"
         )
     )
     print(f"-> {out / 'metrics.json'}")

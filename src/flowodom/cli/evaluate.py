@@ -82,10 +82,10 @@ def main(args: argparse.Namespace) -> int:
         steps.begin(f"evaluating {judge.words}")
         ev = evaluate(traj, judge.stream, cfg, args.align)
         write_metrics(out, ev.result)
-    print(format_table(summary_rows(ev.metrics), f"{args.trajectory} {judge.words}"))
+    print(format_table(summary_rows(ev.result), f"{args.trajectory} {judge.words}"))
     if judge.exact:
         print(f"(the log's noisy reference: --reference {Path(args.reference) / 'reference.csv'})")
     print()
-    print("\n".join(verdict(ev.metrics, judge.name)))
+    print("\n".join(verdict(ev.result, judge.name)))
     print(f"-> {out}")
     return 0

@@ -295,15 +295,14 @@ def smoothness(t: Array, pos: Array, threshold_m: float) -> dict[str, Any]:
 @dataclass(frozen=True)
 class Evaluation:
     """Everything `evaluate` computed: the aligned association, the error series, the drift
-    fits, the reference distance travelled per sample, the metrics.json content (`metrics`,
-    as JSON; `result`, the same typed), the reference as given and its glitches (left out of
-    every statistic)."""
+    fits, the reference distance travelled per sample, the reference as given and its glitches
+    (left out of every statistic), and the metrics (`result`; `result.to_json()` is
+    metrics.json's content)."""
 
     assoc: Associated
     errors: ErrorSeries
     drift: Drift
     s_ref: Array
-    metrics: dict[str, Any]
     reference: ReferenceStream
     glitches: Glitches
     result: Metrics
@@ -391,7 +390,7 @@ def evaluate(
         fh = math.degrees(float(errs.error["heading"][-1]))
         m["final_heading_error_deg"] = fh
         m["heading_error_deg_per_m"] = abs(fh) / length if length > 0 else None
-    return Evaluation(a, errs, dr, s_ref, m, given, glitches, Metrics.from_json(m))
+    return Evaluation(a, errs, dr, s_ref, given, glitches, Metrics.from_json(m))
 
 
 def json_safe(x: Any) -> Any:

@@ -1,6 +1,6 @@
-"""The words and rows a person reads of a metrics dict (`evaluate`'s metrics.json content):
-figures in significant digits with their uncertainty where they have one, the NEES said as
-below / inside / above its bounds with what that means, and the verdict of a run.
+"""The words and rows a person reads of an evaluation's metrics (`result.Metrics`): figures
+in significant digits with their uncertainty where they have one, the NEES said as below /
+inside / above its bounds with what that means, and the verdict of a run.
 
 The command line prints these and the report shows them; neither formats on its own.
 """
@@ -8,12 +8,10 @@ The command line prints these and the report shows them; neither formats on its 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 from ..numfmt import sig
-
-Metrics = Mapping[str, Any]
+from .result import DriftRate, Metrics, Nees, Stats
 
 # How each alignment of the estimate onto the reference reads (docs/metrics.md).
 ALIGNMENTS = {
@@ -24,14 +22,14 @@ ALIGNMENTS = {
 }
 
 
-def with_interval(x: float | None, ci: Sequence[float] | None, digits: int = 3) -> str:
+def with_interval(x: float | None, ci: Sequence[float | None] | None, digits: int = 3) -> str:
     """A value with its 95 % interval: `0.31 (95 %: 0.12 to 0.52)`."""
     if ci is None or len(ci) != 2 or any(c is None or not math.isfinite(c) for c in ci):
         return sig(x, digits)
     return f"{sig(x, digits)} (95 %: {sig(ci[0], digits)} to {sig(ci[1], digits)})"
 
 
-# What the mean NEES below, inside or above its bounds (metrics' `verdict`) says.
+# What the mean NEES below, inside or above its bounds (the NEES's `verdict`) says.
 NEES_MEANING = {
     "below": "covariance too pessimistic: the errors are smaller than it predicts",
     "inside": "covariance consistent with the errors",
@@ -39,78 +37,78 @@ NEES_MEANING = {
 }
 
 
-def nees_verdict(nees: Mapping[str, Any]) -> tuple[str, str] | None:
+def nees_verdict(nees: Nees) -> tuple[str, str] | None:
     """Where the mean NEES lies against its bounds ('below', 'inside', 'above') and what that
     means for the covariance; None without NEES samples."""
-    if not nees.get("samples"):
+    if not nees.samples or nees.verdict is None:
         return None
-    return nees["verdict"], NEES_MEANING[nees["verdict"]]
+    return nees.verdict, NEES_MEANING[nees.verdict]
 
 
-def nees_text(nees: Mapping[str, Any]) -> str:
+def _bounds(nees: Nees) -> tuple[float | None, float | None]:
+    lo, hi = nees.mean_bounds or (None, None)
+    return lo, hi
+
+
+def nees_text(nees: Nees) -> str:
     """`0.62, below [2.36, 3.71]: covariance too pessimistic (...); median 0.5 (chi-square
     2.37)`, or '-'."""
     v = nees_verdict(nees)
     if v is None:
         return "-"
-    lo, hi = nees["mean_bounds"]
-    text = f"{sig(nees['mean'])}, {v[0]} [{sig(lo)}, {sig(hi)}]: {v[1]}"
-    if "median" in nees:
-        text += f"; median {sig(nees['median'])} (chi-square {sig(nees['median_expected'])})"
+    lo, hi = _bounds(nees)
+    text = f"{sig(nees.mean)}, {v[0]} [{sig(lo)}, {sig(hi)}]: {v[1]}"
+    if nees.median is not None:
+        text += f"; median {sig(nees.median)} (chi-square {sig(nees.median_expected)})"
     return text
 
 
-def _stats_row(stats: Mapping[str, float], unit: str) -> str:
+def _stats_row(stats: Stats | None) -> str:
+    if stats is None:
+        return "-"
     keys = ("rmse", "mean", "median", "std", "min", "max")
-    parts = [f"{k} {sig(stats[f'{k}_{unit}'])}" for k in keys if f"{k}_{unit}" in stats]
-    return ", ".join(parts) if parts else "-"
+    return ", ".join(f"{k} {sig(getattr(stats, k))}" for k in keys)
 
 
 def summary_rows(m: Metrics) -> list[tuple[str, str]]:
-    """The headline numbers of a metrics dict as (name with unit, formatted value) rows."""
-    e = m["errors"]
-    d = m["drift"]
-    rpe = m["rpe"]
-    method = m["alignment"]["method"]
-    pct = m["final_error_percent_of_distance"]
-    final = sig(m["final_position_error_m"])
+    """The headline numbers of an evaluation as (name with unit, formatted value) rows."""
+    e = m.errors
+    pct = m.final_error_percent_of_distance
+    final = sig(m.final_position_error_m)
     rows = [
-        ("alignment", ALIGNMENTS.get(method, method)),
-        ("duration (s)", sig(m["duration_s"], 4)),
-        ("path length (m)", sig(m["path_length_m"], 4)),
-        ("estimate path length (m)", sig(m["estimate_path_length_m"], 4)),
+        ("alignment", ALIGNMENTS.get(m.alignment_method, m.alignment_method)),
+        ("duration (s)", sig(m.duration_s, 4)),
+        ("path length (m)", sig(m.path_length_m, 4)),
+        ("estimate path length (m)", sig(m.estimate_path_length_m, 4)),
         ("distance error (%)", _distance_error(m)),
         ("final position error (m)", final + ("" if pct is None else f" ({sig(pct)} % of path)")),
         (
             "final horizontal / vertical (m)",
-            f"{sig(m['final_horizontal_error_m'])} / {sig(m['final_vertical_error_m'], sign=True)}",
+            f"{sig(m.final_horizontal_error_m)} / {sig(m.final_vertical_error_m, sign=True)}",
         ),
-        ("final heading error (deg)", sig(m.get("final_heading_error_deg"), sign=True)),
-        ("heading error (deg/m)", sig(m.get("heading_error_deg_per_m"), 2)),
-        ("ATE (m)", _stats_row(m["ate"]["translation"], "m")),
+        ("final heading error (deg)", sig(m.final_heading_error_deg, sign=True)),
+        ("heading error (deg/m)", sig(m.heading_error_deg_per_m, 2)),
+        ("ATE (m)", _stats_row(m.ate.translation)),
     ]
-    if "time" in rpe:
-        rows.append((f"RPE over {sig(rpe['time']['delta_s'])} s (m)", _stats_row(rpe["time"], "m")))
-    if "distance" in rpe:
+    if m.rpe.time is not None:
         rows.append(
-            (
-                f"RPE over {sig(rpe['distance']['delta_m'])} m (%)",
-                sig(rpe["distance"]["rmse_percent"]),
-            )
+            (f"RPE over {sig(m.rpe.time.delta_s)} s (m)", _stats_row(m.rpe.time.translation))
+        )
+    if m.rpe.distance is not None:
+        rows.append(
+            (f"RPE over {sig(m.rpe.distance.delta_m)} m (%)", sig(m.rpe.distance.rmse_percent))
         )
     rows += [
-        ("drift distance (m/sqrt h)", _drift(d, "distance", "m")),
-        ("drift heading (deg/sqrt h)", _drift(d, "heading", "deg")),
+        ("drift distance (m/sqrt h)", _drift(m.drift.distance, "m")),
+        ("drift heading (deg/sqrt h)", _drift(m.drift.heading, "deg")),
     ]
-    raw = ", unaligned" if e.get("consistency_unaligned") else ""
+    raw = ", unaligned" if e.consistency_unaligned else ""
     for k in ("east", "north", "up", "heading", "along", "cross"):
-        if k in e and e[k]["fraction_inside_3sigma"] is not None:
-            rows.append(
-                (f"{k} inside 3 sigma (%{raw})", sig(100.0 * e[k]["fraction_inside_3sigma"]))
-            )
-    nees = e["nees"]
-    if nees.get("samples"):
-        rows.append((f"mean NEES (dof {nees['dof']}{raw})", nees_text(nees)))
+        axis = e.axes.get(k)
+        if axis is not None and axis.fraction_inside_3sigma is not None:
+            rows.append((f"{k} inside 3 sigma (%{raw})", sig(100.0 * axis.fraction_inside_3sigma)))
+    if e.nees.samples:
+        rows.append((f"mean NEES (dof {e.nees.dof}{raw})", nees_text(e.nees)))
     else:
         rows.append(
             (
@@ -119,19 +117,19 @@ def summary_rows(m: Metrics) -> list[tuple[str, str]]:
                 "flowodom run's CSV or Parquet does)",
             )
         )
-    sm = m["smoothness"]
-    rows.append(("jumps est / ref", f"{sm['estimate']['jumps']} / {sm['reference']['jumps']}"))
+    jumps = f"{m.smoothness_estimate.jumps} / {m.smoothness_reference.jumps}"
+    rows.append(("jumps est / ref", jumps))
     return rows
 
 
-def _drift(d: Metrics, name: str, unit: str) -> str:
+def _drift(d: DriftRate | None, unit: str) -> str:
     """A drift rate with its interval; a rate of 0 says it is below the reference's floor
     (the fitted constant: the reference's own error at a window's two ends)."""
-    rate = d.get(f"{name}_{unit}_per_sqrt_h")
-    text = with_interval(rate, d.get(f"{name}_ci95_{unit}_per_sqrt_h"))
-    floor = d.get(f"{name}_floor_{unit}")
-    if rate == 0.0 and floor is not None:
-        text += f": no drift above the reference's floor of {sig(floor, 2)} {unit}"
+    if d is None:
+        return sig(None)
+    text = with_interval(d.rate, d.ci95)
+    if d.rate == 0.0 and d.floor is not None:
+        text += f": no drift above the reference's floor of {sig(d.floor, 2)} {unit}"
     return text
 
 
@@ -143,20 +141,12 @@ def format_table(rows: list[tuple[str, str]], title: str | None = None) -> str:
     return "\n".join(lines)
 
 
-def _compared(m: Metrics) -> dict[str, float]:
-    """The two lengths the distance error compares (both paths smoothed alike), not the path
-    lengths (each smoothed over its own noise), whose ratio is not the distance error."""
-    return m.get("distance_compared_m") or {
-        "estimate": m["estimate_path_length_m"],
-        "reference": m["path_length_m"],
-    }
-
-
 def _distance_error(m: Metrics) -> str:
-    both = _compared(m)
+    # The two lengths the distance error compares (both paths smoothed alike), not the path
+    # lengths (each smoothed over its own noise), whose ratio is not the distance error.
     return (
-        f"{sig(m['distance_error_percent'], sign=True)} ({sig(both['estimate'], 4)} m against "
-        f"{sig(both['reference'], 4)} m, both smoothed alike)"
+        f"{sig(m.distance_error_percent, sign=True)} ({sig(m.compared_estimate_m, 4)} m against "
+        f"{sig(m.compared_reference_m, 4)} m, both smoothed alike)"
     )
 
 
@@ -169,36 +159,31 @@ def verdict(m: Metrics | None, against: str, warnings: Sequence[str] | None = No
     if m is None:
         out.append("No reference or truth: the accuracy and the covariance cannot be judged.")
     else:
-        dist = m["distance_error_percent"]
-        both = _compared(m)
+        pct = m.final_error_percent_of_distance
         acc = [
-            f"distance travelled {sig(both['estimate'], 4)} m against "
-            f"{sig(both['reference'], 4)} m ({sig(dist, sign=True)} %)",
-            f"final position error {sig(m['final_position_error_m'])} m"
-            + (
-                ""
-                if m["final_error_percent_of_distance"] is None
-                else f" ({sig(m['final_error_percent_of_distance'])} % of the path)"
-            ),
+            f"distance travelled {sig(m.compared_estimate_m, 4)} m against "
+            f"{sig(m.compared_reference_m, 4)} m ({sig(m.distance_error_percent, sign=True)} %)",
+            f"final position error {sig(m.final_position_error_m)} m"
+            + ("" if pct is None else f" ({sig(pct)} % of the path)"),
         ]
-        if m.get("final_heading_error_deg") is not None:
-            acc.append(f"final heading error {sig(m['final_heading_error_deg'], sign=True)} deg")
+        if m.final_heading_error_deg is not None:
+            acc.append(f"final heading error {sig(m.final_heading_error_deg, sign=True)} deg")
         out.append(f"Against {against}: " + ", ".join(acc) + ".")
-        nees = m["errors"]["nees"]
+        nees = m.errors.nees
         v = nees_verdict(nees)
         if v is not None:
-            lo, hi = nees["mean_bounds"]
+            lo, hi = _bounds(nees)
             out.append(
-                f"{v[1][0].upper()}{v[1][1:]}: mean NEES {sig(nees['mean'])} is {v[0]} its "
-                f"95 % bounds [{sig(lo)}, {sig(hi)}] (dof {nees['dof']})"
+                f"{v[1][0].upper()}{v[1][1:]}: mean NEES {sig(nees.mean)} is {v[0]} its "
+                f"95 % bounds [{sig(lo)}, {sig(hi)}] (dof {nees.dof})"
                 + (
                     ", on the unaligned errors: the covariance is of the estimate as it ran, "
                     "from its start, which the alignment moves."
-                    if m["errors"].get("consistency_unaligned")
+                    if m.errors.consistency_unaligned
                     else "."
                 )
             )
-    glitch = None if m is None else m.get("reference_glitches", {}).get("text")
+    glitch = None if m is None else m.reference_glitches.text
     if glitch:
         out.append(f"Warning: {glitch}.")
     if warnings is not None:

@@ -22,6 +22,7 @@ from ..config import Config
 from ..evaluate import variants as var
 from ..evaluate.metrics import Evaluation, evaluate
 from ..evaluate.reference import exact_reference
+from ..evaluate.result import Metrics
 from ..evaluate.summary import verdict
 from ..log import Log, ReferenceStream
 from ..numfmt import sig
@@ -123,22 +124,22 @@ def write_report(
     else:
         runs = [keep(r) for r in runs]
     step("evaluating")
-    summaries: dict[str, dict[str, Any]] = {}
+    summaries: dict[str, Metrics] = {}
     primary: Evaluation | None = None
     if log.reference is not None:
         primary = evaluate(traj, log.reference, cfg, t_start=log.t_start)
-        summaries["reference"] = primary.metrics
+        summaries["reference"] = primary.result
     full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
     if truth is not None:
         primary = None  # only its metrics are kept: the two evaluations are not held at once
         primary = evaluate(traj, truth, row_cfg, t_start=log.t_start)
-        summaries["truth"] = primary.metrics
+        summaries["truth"] = primary.result
         notes.append("variants are evaluated against the simulator's truth")
     evaluated = {} if primary is None else {"full": primary.result}
     variant_rows[:0] = var.table([full], row_ref, row_cfg, evaluated)
     altitude = altitude_warning(log, traj)
     words = verdict(
-        None if primary is None else primary.metrics,
+        None if primary is None else primary.result,
         "nothing" if against is None else f"the {against.caption}",
         None if warnings is None else [*warnings, *([altitude] if altitude else [])],
     )

@@ -306,8 +306,8 @@ def paper_figures(
                     "deg" if deg else "m",
                     math.degrees(1.0) if deg else 1.0,
                 )
-        nees = ev.metrics["errors"]["nees"]
-        if nees.get("samples"):
+        nees = ev.result.errors.nees
+        if nees.samples:
             t, v = _thin(s.t - t0, s.nees)
             add(
                 "nees",
@@ -316,9 +316,9 @@ def paper_figures(
                 plots.nees,
                 t,
                 v,
-                nees["dof"],
-                nees["mean"],
-                nees["mean_bounds"],
-                nees["sample_bounds"],
+                nees.dof,
+                nees.mean,
+                nees.mean_bounds,
+                nees.sample_bounds,
             )
     return out

@@ -13,6 +13,7 @@ from typing import Any
 from ..config import Config, render_toml
 from ..evaluate import variants as var
 from ..evaluate.metrics import json_safe
+from ..evaluate.result import Metrics
 from ..evaluate.summary import summary_rows
 from .figures import ReportFigure
 
@@ -55,7 +56,7 @@ def render_html(
     title: str,
     verdict: Sequence[str],
     provenance: Sequence[tuple[str, str]],
-    summaries: Mapping[str, Mapping[str, Any]],
+    summaries: Mapping[str, Metrics],
     variant_rows: list[dict[str, Any]],
     figs: list[ReportFigure],
     cfg: Config,
@@ -96,7 +97,7 @@ def render_html(
         f"<pre>{html.escape(render_toml(cfg))}</pre>",
     ]
     for n, m in summaries.items():
-        text = json.dumps(json_safe(m), indent=1)
+        text = json.dumps(json_safe(m.to_json()), indent=1)
         parts.append(
             f"<details><summary>metrics.json against {html.escape(n)}</summary>"
             f"<pre>{html.escape(text)}</pre></details>"
