@@ -103,6 +103,35 @@ def test_the_magnetometer_bounds_the_heading_the_gyro_alone_loses() -> None:
     )
 
 
+def test_a_turned_magnetometer_with_its_iron_reads_as_one_mounted_straight() -> None:
+    """A magnetometer mounted upside down and turned 90 deg (`[mag] mount_rpy_deg`) behind
+    soft and hard iron, with the iron fitted in the body frame as `calibrate mag` writes it,
+    gives the heading of the same field measured straight and clean; undeclared, it does not."""
+    from flowodom.calibration.curves import Calibration
+    from flowodom.calibration.iron import iron_from_table
+
+    plain = _log()
+    mount = [180.0, 0.0, 90.0]  # roll, pitch, yaw (deg, ZYX): sensor -> body
+    r = Rotation.from_euler("ZYX", mount[::-1], degrees=True).as_matrix()
+    soft = np.array([[1.12, 0.05, -0.02], [0.05, 0.91, 0.03], [-0.02, 0.03, 1.04]])
+    hard = np.array([12.0, -30.0, 45.0])
+    assert plain.mag is not None
+    raw = (plain.mag.b @ r) @ soft.T + hard  # body -> sensor (R^T b), then its iron
+    turned = dataclasses.replace(plain, mag=MagStream(plain.mag.t, raw)).validate()
+    iron = iron_from_table(
+        {"hard_iron_uT": r @ hard, "soft_iron": r @ np.linalg.inv(soft) @ r.T}, "test"
+    )
+    cal = Calibration(mag=iron)
+    sets = [*SETS, "attitude.heading_source=mag"]
+    straight = run(plain, sets=sets).trajectory
+    mounted = run(turned, {"mag": {"mount_rpy_deg": mount}}, sets=sets, calibration=cal)
+    np.testing.assert_allclose(mounted.trajectory.rpy[:, 2], straight.rpy[:, 2], atol=1e-9)
+    np.testing.assert_allclose(mounted.trajectory.position, straight.position, atol=1e-9)
+    undeclared = run(turned, sets=sets, calibration=cal).trajectory
+    e, _ = _heading_error(undeclared, plain)
+    assert np.degrees(np.abs(e[undeclared.t > 20.0])).max() > 20.0
+
+
 def _track_end(log: Log) -> np.ndarray:
     t = log.flow.t
     yaw = YAW_RATE * t

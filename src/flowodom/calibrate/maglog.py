@@ -14,10 +14,10 @@ from numpy.typing import NDArray
 
 from ..calibration.iron import IronFit, fit_iron
 from ..errors import InputError
+from ..estimator.aiding import mag_mount
 from ..geomag import missing_site, site_field
 from ..log import Log
 from ..quat import rpy_from_quat, slerp_at
-from ..rotations import matrix_from_quat, quat_from_rpy
 
 Array = NDArray[np.float64]
 
@@ -39,12 +39,6 @@ class MagSamples:
     tilt_source: str
 
 
-def mount_matrix(cfg: Any) -> Array:
-    """`[mag] mount_rpy_deg` as the rotation from the magnetometer's frame to the body's."""
-    roll, pitch, yaw = np.radians(cfg["mag"]["mount_rpy_deg"])
-    return matrix_from_quat(quat_from_rpy(roll, pitch, yaw))
-
-
 def samples(log: Log, cfg: Any) -> MagSamples:
     """The log's magnetometer samples with their tilts; InputError when it has none."""
     if log.mag is None:
@@ -52,7 +46,7 @@ def samples(log: Log, cfg: Any) -> MagSamples:
             log.source, "has no magnetometer stream (mag.csv, or the one [topics] mag names)"
         )
     t = log.mag.t
-    b = log.mag.b @ mount_matrix(cfg).T
+    b = log.mag.b @ mag_mount(cfg).T
     o = log.orientation
     if o is not None and len(o.t) > 1:
         rpy = rpy_from_quat(slerp_at(o.t, o.quat, np.clip(t, o.t[0], o.t[-1])))

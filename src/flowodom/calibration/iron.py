@@ -68,7 +68,8 @@ METHODS = ("ellipsoid", "level", "level-hard")
 
 @dataclass(frozen=True)
 class IronFit:
-    """A magnetometer's iron: b = soft_iron (m - hard_iron_uT), all in the body frame.
+    """A magnetometer's iron: b = soft_iron (m - hard_iron_uT), all in the body frame (m the raw
+    sample turned by `[mag] mount_rpy_deg`).
 
     `method` (`METHODS`: "ellipsoid", "level", or "level-hard" for the hard iron alone of
     samples that turned through less than a full circle), `field_uT` the strength it was
@@ -348,7 +349,8 @@ def _judged(fit: IronFit, field_uT: float) -> IronFit:
 def iron_table(fit: IronFit) -> dict[str, Any]:
     """The calibration file's [mag] table."""
     return {
-        "model": "b = soft_iron (m - hard_iron_uT), m the raw sample, b the field (uT, body)",
+        "model": "b = soft_iron (R m - hard_iron_uT), m the raw sample, R [mag] mount_rpy_deg, "
+        "b the field (uT, body)",
         "method": fit.method,
         "hard_iron_uT": [float(x) for x in fit.hard_iron_uT],
         "soft_iron": [[float(x) for x in row] for row in fit.soft_iron],

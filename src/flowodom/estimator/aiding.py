@@ -54,7 +54,7 @@ from .. import geomag
 from .. import parameters as P
 from .. import state as S
 from .._kernel import kernel
-from ..rotations import quat_from_rpy, quat_mul_rotvec
+from ..rotations import matrix_from_quat, quat_from_rpy, quat_mul_rotvec
 from . import tilt
 
 Array = NDArray[np.float64]
@@ -96,8 +96,11 @@ def fill_params(
     aided = heading != "gyro"
     prm[P.AID_BIAS_TAU] = BIAS_TAU_S if aided and a["estimate_gyro_bias"] else 0.0
     offset, soft = iron if iron is not None else (np.zeros(3), np.eye(3))
-    prm[P.MAG_OFFSET : P.MAG_OFFSET + 3] = offset
-    prm[P.MAG_SOFT : P.MAG_SOFT + 9] = np.asarray(soft, dtype=np.float64).ravel()
+    # The iron is fitted to the field turned into the body (`calibrate mag`): with the
+    # mounting R folded in, A (R b - o) = (A R)(b - R^T o) of the sensor's own sample b.
+    r = mag_mount(cfg)
+    prm[P.MAG_OFFSET : P.MAG_OFFSET + 3] = r.T @ np.asarray(offset, dtype=np.float64)
+    prm[P.MAG_SOFT : P.MAG_SOFT + 9] = (np.asarray(soft, dtype=np.float64) @ r).ravel()
     prm[P.MAG_VAR] = math.radians(a["mag_sigma_deg"]) ** 2
     prm[P.MAG_FLOOR] = math.radians(a["mag_floor_deg"]) ** 2
     prm[P.MAG_INTERVAL] = a["mag_interval_s"]
@@ -116,6 +119,12 @@ def fill_params(
     prm[P.ORI_TURN] = -decl if imu["orientation_north"] == "magnetic" else 0.0
     q_bi = quat_from_rpy(*np.radians(imu["mount_rpy_deg"]))
     prm[P.ORI_MOUNT : P.ORI_MOUNT + 4] = q_bi * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def mag_mount(cfg: Mapping[str, Mapping[str, Any]]) -> Array:
+    """`[mag] mount_rpy_deg` as the rotation matrix from the magnetometer's frame to the
+    body's."""
+    return matrix_from_quat(quat_from_rpy(*np.radians(cfg["mag"]["mount_rpy_deg"])))
 
 
 def site_note(cfg: Mapping[str, Mapping[str, Any]], heading: str) -> str:
