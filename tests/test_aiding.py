@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -130,6 +131,69 @@ def test_a_turned_magnetometer_with_its_iron_reads_as_one_mounted_straight() -> 
     undeclared = run(turned, sets=sets, calibration=cal).trajectory
     e, _ = _heading_error(undeclared, plain)
     assert np.degrees(np.abs(e[undeclared.t > 20.0])).max() > 20.0
+
+
+def test_an_undated_log_takes_the_models_declination_and_its_uncertainty() -> None:
+    """A log with its site but no date (Seattle, a field of 2020): the heading is the truth's,
+    where a declination of 0 turns it by the site's +15 deg; the heading's sigma never goes
+    below the declination's change over the undated era."""
+    import datetime as dt
+
+    from flowodom.geomag import field_at, site_field
+
+    lat, lon = 47.6, -122.3
+    field = field_at(lat, lon, 0.0, dt.date(2020, 1, 1))
+    plain = _log()
+    assert plain.mag is not None
+    tm = plain.mag.t
+    b = _truth(tm).inv().apply(field.enu_uT())
+    b += np.random.default_rng(3).normal(0.0, 0.5, b.shape)
+    log = dataclasses.replace(plain, mag=MagStream(tm, b)).validate()
+    sets = [
+        "attitude.roll_pitch_source=gravity",
+        "attitude.mag_floor_deg=0",
+        "attitude.heading_source=mag",
+        f"site.latitude_deg={lat}",
+        f"site.longitude_deg={lon}",
+    ]
+    res = run(log, sets=sets)
+    assert any("no [site] date" in n for n in res.notes), res.notes
+    e, s = _heading_error(res.trajectory, log)
+    late = res.trajectory.t > 20.0
+    assert np.degrees(np.abs(e[late])).max() < 2.0
+    known = site_field(res.config["site"])
+    assert known is not None and known.declination_sigma_rad > 0.0
+    assert s[late].min() >= 0.999 * known.declination_sigma_rad
+    zero = run(log, sets=[*sets, "site.declination_deg=0"]).trajectory
+    e0, _ = _heading_error(zero, log)
+    decl = math.degrees(field.declination_rad)
+    assert abs(np.degrees(np.mean(e0[late])) - decl) < 2.0 and decl > 14.0
+
+
+def test_the_mag_calibration_key_applies_its_files_iron(tmp_path: Path) -> None:
+    """`[mag] calibration` names the file whose iron a run applies: the same run as the iron
+    handed in; a file without a [mag] table is refused naming it."""
+    from flowodom.calibration.curves import Calibration, write_calibration
+    from flowodom.calibration.iron import iron_from_table
+    from flowodom.errors import InputError
+
+    plain = _log()
+    assert plain.mag is not None
+    hard = np.array([8.0, -5.0, 3.0])
+    log = dataclasses.replace(plain, mag=MagStream(plain.mag.t, plain.mag.b + hard)).validate()
+    iron = iron_from_table({"hard_iron_uT": hard, "soft_iron": np.eye(3)}, "test")
+    path = tmp_path / "mag.toml"
+    write_calibration(path, Calibration(mag=iron))
+    sets = [*SETS, "attitude.heading_source=mag"]
+    handed = run(log, sets=sets, calibration=Calibration(mag=iron)).trajectory
+    named = run(log, sets=[*sets, f"mag.calibration={path}"]).trajectory
+    straight = run(plain, sets=sets).trajectory
+    np.testing.assert_allclose(named.rpy[:, 2], handed.rpy[:, 2], atol=1e-12)
+    np.testing.assert_allclose(named.rpy[:, 2], straight.rpy[:, 2], atol=1e-9)
+    bare = tmp_path / "bare.toml"
+    write_calibration(bare, Calibration())
+    with pytest.raises(InputError, match="bare.toml.*no \\[mag\\] table"):
+        run(log, sets=[*sets, f"mag.calibration={bare}"])
 
 
 def _track_end(log: Log) -> np.ndarray:

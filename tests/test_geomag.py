@@ -106,7 +106,6 @@ def _site(**kw: object) -> dict:
 
 def test_site_field_uses_the_model_or_the_given_declination() -> None:
     assert site_field(_site()) is None
-    assert site_field(_site(latitude_deg=-37.87, longitude_deg=144.76)) is None  # no date
     model = site_field(_site(latitude_deg=-37.87, longitude_deg=144.76, date="2014-08-15"))
     assert model is not None and model.field is not None
     assert model.declination_rad == model.field.declination_rad
@@ -121,3 +120,23 @@ def test_site_field_uses_the_model_or_the_given_declination() -> None:
     assert np.isclose(math.degrees(alone.declination_rad), -14.6)
     with pytest.raises(ConfigError, match="outside IGRF-14"):
         site_field(_site(latitude_deg=1.0, longitude_deg=2.0, date="2035-01-01"))
+
+
+def test_an_undated_site_gets_the_middle_of_the_era_and_its_largest_change() -> None:
+    """Without a date (most converted logs): IGRF-14 on 2020-01-01, and as the declination's
+    uncertainty its largest distance from that over 2010-2029, read here from the model year
+    by year; Melbourne's declination moved from +11.45 (2010) to +11.94 deg (2030)."""
+    undated = site_field(_site(latitude_deg=-37.87, longitude_deg=144.76))
+    assert undated is not None and undated.field is not None
+    mid = field_at(-37.87, 144.76, 0.0, dt.date(2020, 1, 1)).declination_rad
+    assert undated.declination_rad == mid
+    ends = [
+        field_at(-37.87, 144.76, 0.0, d).declination_rad
+        for d in (dt.date(2010, 1, 1), dt.date(2029, 12, 31))
+    ]
+    sigma = math.degrees(undated.declination_sigma_rad)
+    assert sigma == pytest.approx(max(abs(math.degrees(e - mid)) for e in ends), abs=0.02)
+    assert 0.2 < sigma < 0.5
+    assert "no [site] date" in undated.note and "2020-01-01" in undated.note
+    dated = site_field(_site(latitude_deg=-37.87, longitude_deg=144.76, date="2014-08-15"))
+    assert dated is not None and dated.declination_sigma_rad == 0.0

@@ -29,6 +29,11 @@ MODEL = "IGRF-14"
 # IGRF-14's coefficients run from 1900.0 to its forecast's end, 2030.0.
 FIRST_DATE = dt.date(1900, 1, 1)
 LAST_DATE = dt.date(2030, 1, 1)
+# A log without a date is taken to be of these years (the optical-flow sensors' era): the
+# model's field in the middle of them, its declination's largest change over them added to
+# the heading's uncertainty, as an autopilot's built-in declination table is of one epoch.
+UNDATED_YEARS = (2010, 2029)
+UNDATED_DAY = dt.date(2020, 1, 1)
 
 
 @dataclass(frozen=True)
@@ -110,24 +115,33 @@ class SiteField:
     declination_rad: float
     field: Field | None
     note: str
+    declination_sigma_rad: float = 0.0  # the largest error of an undated log's declination
 
 
 def site_field(site: Mapping[str, Any], alt_m: float = 0.0) -> SiteField | None:
     """`[site]` resolved: `declination_deg` when set (the model's inclination and strength
     beside it where the site is known), else the model's field at `latitude_deg`,
-    `longitude_deg` and `date` (alt_m: the site's height, m). None when neither is possible;
-    ConfigError for a date outside the model."""
+    `longitude_deg` and `date` (alt_m: the site's height, m; without a date, UNDATED_DAY's
+    field and the declination's largest change over UNDATED_YEARS as its uncertainty). None
+    when neither is possible; ConfigError for a date outside the model."""
     lat, lon = float(site["latitude_deg"]), float(site["longitude_deg"])
     text, given = str(site["date"]), float(site["declination_deg"])
-    known = math.isfinite(lat) and math.isfinite(lon) and bool(text)
-    model = None
-    if known:
-        day = parse_date(text)
+    alt = alt_m if math.isfinite(alt_m) else 0.0
+    model, sigma = None, 0.0
+    if math.isfinite(lat) and math.isfinite(lon):
+        day = parse_date(text) if text else UNDATED_DAY
         try:
-            model = field_at(lat, lon, alt_m if math.isfinite(alt_m) else 0.0, day)
+            model = field_at(lat, lon, alt, day)
         except ValueError as e:
             raise ConfigError(f"[site] date: {e}") from None
         where = f"{MODEL} at {lat:.4f}, {lon:.4f} on {day.isoformat()}"
+        if not text:
+            sigma = _undated_sigma(lat, lon, alt, model.declination_rad)
+            first, last = UNDATED_YEARS
+            where += (
+                f": no [site] date, so the middle of {first}-{last}, within "
+                f"{math.degrees(sigma):.2f} deg of any day of them; set [site] date for the log's"
+            )
     if math.isfinite(given):
         note = f"magnetic declination {given:+.2f} deg from [site] declination_deg"
         if model is not None:
@@ -136,13 +150,21 @@ def site_field(site: Mapping[str, Any], alt_m: float = 0.0) -> SiteField | None:
         return SiteField(math.radians(given), model, note)
     if model is None:
         return None
-    return SiteField(model.declination_rad, model, f"magnetic field: {model.text()} ({where})")
+    note = f"magnetic field: {model.text()} ({where})"
+    return SiteField(model.declination_rad, model, note, sigma)
+
+
+def _undated_sigma(lat: float, lon: float, alt: float, declination_rad: float) -> float:
+    """The declination's largest distance (rad) from `declination_rad` over UNDATED_YEARS,
+    from the model on each year's first day and the last year's end."""
+    first, last = UNDATED_YEARS
+    days = [dt.date(y, 1, 1) for y in range(first, last + 1)] + [dt.date(last, 12, 31)]
+    d = np.array([field_at(lat, lon, alt, day).declination_rad for day in days])
+    return float(np.max(np.abs(np.angle(np.exp(1j * (d - declination_rad))))))
 
 
 def missing_site(site: Mapping[str, Any]) -> str:
     """What `site_field` lacked, for a note: the keys to set."""
     lack = [k for k in ("latitude_deg", "longitude_deg") if not math.isfinite(float(site[k]))]
-    if not str(site["date"]):
-        lack.append("date")
     keys = ", ".join(f"[site] {k}" for k in lack)
     return f"no magnetic declination: set [site] declination_deg, or {keys} for {MODEL}'s"

@@ -114,19 +114,3 @@ def log_iron(logs: Sequence[Log], cfgs: Sequence[Any], method: str = "auto") -> 
         where=", ".join(s.source for s in got),
     )
     return LogIron(fit, tuple(got), tuple(notes))
-
-
-def configured_iron(cfg: Any) -> IronFit | None:
-    """The iron correction a run applies: the [mag] table of `[mag] calibration`'s file
-    (InputError when it has none), else of `[speed] calibration`'s when it has one, else
-    None (the magnetometer uncorrected, or fitted from the log by its user)."""
-    from ..calibration.curves import read_calibration
-
-    own = str(cfg["mag"]["calibration"])
-    if own:
-        fit = read_calibration(own).mag
-        if fit is None:
-            raise InputError(own, "has no [mag] table (`flowodom calibrate mag` writes one)")
-        return fit
-    scale = str(cfg["speed"]["calibration"])
-    return read_calibration(scale).mag if scale else None

@@ -306,9 +306,17 @@ def read_calibration(path: str | Path) -> Calibration:
 
 
 def load_calibration(cfg: Mapping[str, Mapping[str, Any]]) -> Calibration | None:
-    """The calibration file named by `[speed] calibration`, or None."""
-    path = cfg["speed"]["calibration"]
-    return read_calibration(path) if path else None
+    """The calibration a run uses: the file `[speed] calibration` names, with the iron of
+    `[mag] calibration`'s file when that is set (InputError when it has no [mag] table), else
+    its own [mag] table; None when neither is set."""
+    path, iron = str(cfg["speed"]["calibration"]), str(cfg["mag"]["calibration"])
+    cal = read_calibration(path) if path else None
+    if not iron:
+        return cal
+    fit = read_calibration(iron).mag
+    if fit is None:
+        raise InputError(iron, "has no [mag] table (`flowodom calibrate mag` writes one)")
+    return replace(cal if cal is not None else Calibration(source=iron), mag=fit)
 
 
 def with_curves(

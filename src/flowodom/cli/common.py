@@ -144,12 +144,13 @@ def inputs(args: argparse.Namespace, *paths: str | Path) -> list[str | Path]:
 
 
 def calibration_inputs(*cfgs: Config) -> list[Path]:
-    """The calibration files a run with `cfgs` may read: the one each names ([speed]
-    calibration), and those shipped with flowodom, which a recording's reader names."""
+    """The calibration files a run with `cfgs` may read: those each names ([speed]
+    calibration, [mag] calibration), and those shipped with flowodom, which a recording's
+    reader names."""
     from ..calibration import builtin_calibrations, calibration_file
     from ..calibration.curves import BUILTIN
 
-    named = sorted({str(c["speed"]["calibration"]) for c in cfgs} - {""})
+    named = sorted({str(c[s]["calibration"]) for c in cfgs for s in ("speed", "mag")} - {""})
     shipped = [calibration_file(BUILTIN + n) for n in builtin_calibrations()]
     return [*(calibration_file(n) for n in named), *shipped]
 

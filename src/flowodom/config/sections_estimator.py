@@ -215,7 +215,8 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
             "date": Key(
                 "",
                 "the log's date, ISO (2014-08-15), for the magnetic field's model; empty: the "
-                "log's own where its reader knows it",
+                "log's own where its reader knows it, else the model of 2020-01-01 with its "
+                "declination's change over 2010-2029 as an error (docs/magnetometer.md)",
                 domain=DATE,
             ),
             "declination_deg": Key(

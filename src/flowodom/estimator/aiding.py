@@ -102,9 +102,11 @@ def fill_params(
     prm[P.MAG_OFFSET : P.MAG_OFFSET + 3] = r.T @ np.asarray(offset, dtype=np.float64)
     prm[P.MAG_SOFT : P.MAG_SOFT + 9] = (np.asarray(soft, dtype=np.float64) @ r).ravel()
     prm[P.MAG_VAR] = math.radians(a["mag_sigma_deg"]) ** 2
-    prm[P.MAG_FLOOR] = math.radians(a["mag_floor_deg"]) ** 2
-    prm[P.MAG_INTERVAL] = a["mag_interval_s"]
     known = geomag.site_field(site)
+    # An undated declination's error is a constant: the floor under the heading's variance.
+    undated = known.declination_sigma_rad if known is not None else 0.0
+    prm[P.MAG_FLOOR] = math.radians(a["mag_floor_deg"]) ** 2 + undated**2
+    prm[P.MAG_INTERVAL] = a["mag_interval_s"]
     decl = known.declination_rad if known is not None else 0.0
     prm[P.MAG_DECL] = decl
     prm[P.MAG_FIELD : P.MAG_FIELD + 2] = math.nan

@@ -152,19 +152,21 @@ def content_hash(path: Path) -> str:
 def calibrations_digest(
     fragments: Iterable[Fragment], meta: Mapping[str, Any] | None = None
 ) -> list[str]:
-    """Content hashes of the calibrations a task may read: the file its log's `meta` and its
-    fragments name (`[speed] calibration`), and the calibrations shipped with flowodom (a
-    reader's meta may name one): a refitted curve is a new input, so its tasks run again. A
+    """Content hashes of the calibrations a task may read: the files its log's `meta` and its
+    fragments name (`[speed] calibration`, `[mag] calibration`), and the calibrations shipped
+    with flowodom (a reader's meta may name one): a refitted curve is a new input, so its
+    tasks run again. A
     named file that is not there (or not a file) is hashed by its name: the run says what is
     wrong with it, or the variant does not apply and never reads it."""
     from ..calibration import calibration_file
     from ..calibration.curves import BUILTIN, builtin_calibrations
 
     out = [content_hash(calibration_file(BUILTIN + n)) for n in builtin_calibrations()]
-    named = str(config(meta, fragments)["speed"]["calibration"])
-    if named and not named.startswith(BUILTIN):
-        path = calibration_file(named)
-        out.append(content_hash(path) if path.is_file() else f"not a file: {named}")
+    cfg = config(meta, fragments)
+    for named in (str(cfg["speed"]["calibration"]), str(cfg["mag"]["calibration"])):
+        if named and not named.startswith(BUILTIN):
+            path = calibration_file(named)
+            out.append(content_hash(path) if path.is_file() else f"not a file: {named}")
     return out
 
 
