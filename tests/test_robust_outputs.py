@@ -152,6 +152,7 @@ def test_every_writing_command_refuses_to_overwrite_an_input(logdir, tmp_path, c
         ["compare", logdir, "-o", logdir, "--config", logdir / "compare.json"],
         ["report", logdir, "-o", logdir / "reference.csv"],
         ["run", logdir, "-o", traj, "--set", f"speed.calibration='{traj}'"],
+        ["run", logdir, "-o", traj, "--set", f"mag.calibration='{traj}'"],
         ["demo", "-o", demo, "--config", demo / "meta.toml"],
     ]
     (logdir / "metrics.json").write_text("")
