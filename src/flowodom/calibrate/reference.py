@@ -25,7 +25,15 @@ from numpy.typing import NDArray
 from ..batch import run
 from ..calibration.batch import height_degree, robust_curve
 from ..calibration.curves import Calibration, ScaleCurve
-from ..calibration.verdicts import NOISE_RATIO, R_OK, R_SHORT, REASONS, reference_verdict
+from ..calibration.verdicts import (
+    NOISE_RATIO,
+    R_OK,
+    R_SHORT,
+    REASONS,
+    WINDOW_MARGIN,
+    noise_travel,
+    reference_verdict,
+)
 from ..config import Config
 from ..errors import InputError
 from ..log import Log
@@ -35,7 +43,6 @@ from ..trajectory import Trajectory
 Array = NDArray[np.float64]
 
 COLUMNS = ("t_start", "t_end", "x", "reference_speed", "flow_speed", "scale", "accepted")
-WINDOW_MARGIN = 1.6  # windows this much longer than the noise needs at the median speed
 RATE_BANDWIDTH = 0.1  # rad/s: rates closer than half this do not support a slope
 MIN_WINDOWS = 3  # accepted windows a curve needs
 # The looser noise ratios tried, in turn, when fewer than MIN_WINDOWS pass NOISE_RATIO: a
@@ -110,9 +117,7 @@ def _windows(log: Log, cfg: Config, traj: Trajectory, noise_ratio: float) -> Ref
         np.diff(traj.t), 1e-9
     )
     speed = float(np.median(rate[moving])) if moving.any() else 0.0
-    window = max(
-        c["window_s"], WINDOW_MARGIN * NOISE_RATIO * math.sqrt(2.0) * sigma / max(speed, 1e-3)
-    )
+    window = max(c["window_s"], WINDOW_MARGIN * noise_travel(sigma) / max(speed, 1e-3))
     t0 = float(traj.t[0])
     edges = np.arange(t0, float(traj.t[-1]) + window, window)
     k = np.searchsorted(traj.t, edges)

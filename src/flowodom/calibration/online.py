@@ -34,7 +34,6 @@ from .. import parameters as P
 from .. import state as S
 from .._kernel import kernel
 from .verdicts import (
-    NOISE_RATIO,
     PLAUSIBLE,
     R_DIRECTION,
     R_FLOW_DIRECTION,
@@ -51,6 +50,7 @@ from .verdicts import (
     R_YAW,
     SOURCE_REFERENCE,
     SOURCES,
+    noise_travel,
     reference_verdict,
 )
 from .verdicts import REASONS as REASONS
@@ -465,9 +465,8 @@ def warnings(st: Array, prm: Array) -> tuple[str, ...]:
     n, short = int(st[S.ONLINE_NREF]), int(st[S.ONLINE_NSHORT])
     if prm[P.ONLINE_ON] <= 0.0 or not short > n // 2:
         return ()
-    need = NOISE_RATIO * math.sqrt(2.0) * prm[P.ONLINE_REF_SIGMA]
     return (
         f"online calibration: {short} of {n} windows the reference covered were too short for "
         f"its noise (reference.sigma_xy_m = {prm[P.ONLINE_REF_SIGMA]:.3g} m: each needs "
-        f"{need:.3g} m of travel); lengthen online.window_s",
+        f"{noise_travel(prm[P.ONLINE_REF_SIGMA]):.3g} m of travel); lengthen online.window_s",
     )

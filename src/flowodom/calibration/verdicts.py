@@ -58,6 +58,17 @@ SOURCES = ("wheels", "reference")  # [online] source, as P.ONLINE_SOURCE holds i
 SOURCE_WHEELS, SOURCE_REFERENCE = range(len(SOURCES))
 PLAUSIBLE = (1.0 / 3.0, 3.0)  # a window's flow/wheel ratio outside this is a fault, not a scale
 NOISE_RATIO = 20.0  # a window's reference displacement at least this many times its noise
+# Windows sized for the noise are this much longer than it needs (at the median speed in
+# `calibrate reference`, in the flow's own travel online): room for a scale up to 1.6 and for
+# the speed's spread.
+WINDOW_MARGIN = 1.6
+
+
+@kernel()
+def noise_travel(sigma_xy: float) -> float:
+    """The reference displacement (m) a window needs against the noise of its two ends, each
+    sigma_xy m (1 sigma per axis): NOISE_RATIO times sqrt(2) sigma_xy, 28 sigma_xy."""
+    return NOISE_RATIO * math.sqrt(2.0) * sigma_xy
 
 
 @kernel()
@@ -79,7 +90,7 @@ def reference_verdict(
         return R_NO_REFERENCE
     if stationary or d_ref < min_distance:
         return R_STATIONARY
-    if d_ref < NOISE_RATIO * math.sqrt(2.0) * sigma_xy:
+    if d_ref < noise_travel(sigma_xy):
         return R_SHORT
     if spin > max_spin:
         return R_ROTATING
