@@ -256,14 +256,13 @@ def _replay(
     parts: list[Array] = []
     total = sum(len(t) for t in times)
     show = sys.stderr.isatty() and sys.stdout.isatty() if progress is None else progress
-    window_s = cfg["online"]["window_s"]
     if show and total > 4 * PASS_SAMPLES:
         from tqdm import tqdm
 
         with tqdm(total=total, unit="sample", unit_scale=True, leave=False) as bar:
-            windows = merge_streams(chunks, origins, st, prm, window_s, parts.append, bar)
+            windows = merge_streams(chunks, origins, st, prm, parts.append, bar)
     else:
-        windows = merge_streams(chunks, origins, st, prm, window_s, parts.append)
+        windows = merge_streams(chunks, origins, st, prm, parts.append)
     # One part unless a stream's chunk ended early (none here): the trajectory views it.
     out = parts[0] if len(parts) == 1 else np.concatenate(parts or [np.empty((0, S.OUT_WIDTH))])
     windows = online.windows_of([prior[1].records, windows.records], prm)
@@ -335,7 +334,7 @@ def run_chunks(
     aids = [[(t, (kernel_array(d),), 0)] if len(t) else [] for t, d in ((m_t, m_d), (o_t, o_d))]
     streams = [spanned(0), spanned(1), *chunks[2:4], reference, *aids]
     origins = log_origins(head)
-    windows = merge_streams(streams, origins, st, prm, cfg["online"]["window_s"], counted)
+    windows = merge_streams(streams, origins, st, prm, counted)
     _check_spans(head, (spans[0][0], spans[0][1]), (spans[1][0], spans[1][1]))
     warned = _run_warnings(cfg, start, st, prm)
     notes = tuple(n for n in (timing, note) if n)

@@ -227,7 +227,7 @@ def track_fit(cfg: Settings, log: Log, metres: float) -> tuple[float, float] | N
     prm = make_params(pre, None, nominal_imu_rate(pre, early.imu.t[window]))
     rows: list[Array] = []
     chunks = whole_chunks(*log_streams(early, False))
-    merge_streams(chunks, log_origins(early), st, prm, cfg["online"]["window_s"], rows.append)
+    merge_streams(chunks, log_origins(early), st, prm, rows.append)
     if not rows:
         return None
     out = np.concatenate(rows)
@@ -430,9 +430,7 @@ def learned_before(
     st = initial_state(initial_pose(pre, start_inputs(pre, early)))
     prm = make_params(pre, calibration, nominal_imu_rate(pre, early.imu.t[window]))
     chunks = whole_chunks(*log_streams(early, True))
-    windows = merge_streams(
-        chunks, log_origins(early), st, prm, cfg["online"]["window_s"], lambda rows: None
-    )
+    windows = merge_streams(chunks, log_origins(early), st, prm, lambda rows: None)
     return st, windows
 
 
