@@ -19,8 +19,11 @@ from cli_checks import fails
 from flowodom import FlowodomWarning, Odometer, run, sim
 from flowodom import state as S
 from flowodom.batch import log_streams, run_chunks
-from flowodom.calibration import scale
+from flowodom.calibration import online, scale
+from flowodom.calibration.verdicts import R_SHORT, REASONS
+from flowodom.config import build_config
 from flowodom.errors import InputError
+from flowodom.estimator.params import make_params
 from flowodom.io import write_log_dir
 from flowodom.log import Log
 from synth import feed, planar_log
@@ -112,12 +115,14 @@ def test_the_reference_stops_and_the_scale_goes_on(short: Log) -> None:
     assert np.ptp(tr.extra["scale"][late]) < 0.01 and np.all(tr.extra["scale"][late] > 1.05)
 
 
-def test_streaming_and_chunks_give_the_batch_numbers(short: Log) -> None:
+@pytest.mark.parametrize("sets", [SHORT_SETS, list(REF)], ids=["fixed", "grown"])
+def test_streaming_and_chunks_give_the_batch_numbers(short: Log, sets: list[str]) -> None:
     """The Odometer fed the same samples (the reference through add_reference), and the log
-    run in chunks with the reference from its head, equal the batch run to 1e-9."""
-    res = _quiet(short, SHORT_SETS)
+    run in chunks with the reference from its head, equal the batch run to 1e-9, with fixed
+    windows and with windows grown for the reference's noise."""
+    res = _quiet(short, sets)
     batch = res.trajectory  # type: ignore[attr-defined]
-    odo = Odometer.for_log(short, sets=SHORT_SETS, history=None)
+    odo = Odometer.for_log(short, sets=sets, history=None)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FlowodomWarning)
         feed(odo, short, reference=True)
@@ -133,7 +138,7 @@ def test_streaming_and_chunks_give_the_batch_numbers(short: Log) -> None:
     rows: list[np.ndarray] = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FlowodomWarning)
-        chunked = run_chunks(short, chunks, rows.append, sets=SHORT_SETS)
+        chunked = run_chunks(short, chunks, rows.append, sets=sets)
     out = np.concatenate(rows)
     np.testing.assert_allclose(out[:, S.OUT_POS : S.OUT_POS + 3], batch.position, atol=1e-9)
     np.testing.assert_array_equal(chunked.windows.records, res.windows.records)  # type: ignore[attr-defined]
@@ -145,7 +150,7 @@ def test_streaming_and_chunks_give_the_batch_numbers(short: Log) -> None:
     frozen.t.flags.writeable = False
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FlowodomWarning)
-        run_chunks(replace(short, reference=frozen), chunks, rows.append, sets=SHORT_SETS)
+        run_chunks(replace(short, reference=frozen), chunks, rows.append, sets=sets)
     assert len(run_streams.signatures) == 1
 
 
@@ -242,3 +247,48 @@ def test_a_bad_reference_sample_is_refused_with_what_is_wrong() -> None:
     odo.add_reference(5.0, [1.0, 2.0, 3.0])
     odo.add_reference(1.0, [1.0, 2.0, 3.0])
     assert odo.t_last == -math.inf
+
+
+def test_windows_grow_for_the_reference_noise_unless_a_length_is_given(short: Log) -> None:
+    """online.window_s unset: 3 s windows, grown 3 s at a time against a noisy reference (to
+    60 s at most), so that none the reference covered is too short for its noise but where the
+    fixes end; given, or with a noiseless reference, fixed windows of that length, most of
+    them too short for this GPS at 3 s."""
+    grown = _quiet(short, list(REF)).windows  # type: ignore[attr-defined]
+    span = grown.column("t_end") - grown.column("t_start")
+    periods = span / 3.0
+    np.testing.assert_allclose(periods, np.round(periods), rtol=0, atol=1e-6)
+    assert periods.max() > 1.5 and span.max() <= 60.0
+    covered = np.array(grown.reasons) != "no reference"
+    assert grown.accepted.sum() >= 5
+    assert np.count_nonzero(np.array(grown.reasons)[covered] == REASONS[R_SHORT]) <= 1
+    fixed = _quiet(short, [*REF, "online.window_s=3"]).windows  # type: ignore[attr-defined]
+    np.testing.assert_allclose(fixed.column("t_end") - fixed.column("t_start"), 3.0, atol=1e-6)
+    reasons = np.array(fixed.reasons)
+    covered = reasons != "no reference"
+    assert np.count_nonzero(reasons[covered] == REASONS[R_SHORT]) > covered.sum() // 2
+    noiseless = _quiet(short, [*REF, "reference.sigma_xy_m=0"]).windows  # type: ignore[attr-defined]
+    fixed0 = _quiet(short, [*REF, "reference.sigma_xy_m=0", "online.window_s=3"]).windows  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(noiseless.records, fixed0.records)
+
+
+@pytest.mark.parametrize(
+    ("window", "advice"),
+    [
+        ("nan", "windows grow to 60 s at most: set online.window_s longer"),
+        ("6", "lengthen online.window_s, or leave it nan to size them from the noise"),
+    ],
+)
+def test_windows_too_short_for_the_noise_are_warned_about_with_what_to_change(
+    window: str, advice: str
+) -> None:
+    """Most windows the reference covered too short for its 1 m noise (28.3 m each): the
+    warning says how far a window must go, and what to change, grown windows or given ones."""
+    cfg = build_config(sets=[*REF, "reference.sigma_xy_m=1", f"online.window_s={window}"])
+    prm = make_params(cfg, None, 100.0)
+    st = np.zeros(S.SIZE)
+    st[S.ONLINE_NREF], st[S.ONLINE_NSHORT] = 10.0, 6.0
+    (warned,) = online.warnings(st, prm)
+    assert "6 of 10 windows" in warned and "each needs 28.3 m of travel); " + advice in warned
+    st[S.ONLINE_NSHORT] = 5.0
+    assert online.warnings(st, prm) == ()

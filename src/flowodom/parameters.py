@@ -75,7 +75,10 @@ MANUAL_VAR0 = _p.field("MANUAL_VAR0")  # its residual variance (run-to-run scatt
 MANUAL_H = _p.field("MANUAL_H", 2)  # its height range (m), evaluation is clamped into it
 # [online] (calibration.online.fill_params).
 ONLINE_ON = _p.field("ONLINE_ON")  # 1: collect windows and learn (online, batch)
-ONLINE_WINDOW = _p.field("ONLINE_WINDOW")  # window length (s)
+ONLINE_WINDOW = _p.field("ONLINE_WINDOW")  # window length (s), the shortest when they grow
+# Against a noisy reference: a window grows by ONLINE_WINDOW until the flow has moved this (m);
+# 0: windows of ONLINE_WINDOW
+ONLINE_TRAVEL = _p.field("ONLINE_TRAVEL")
 ONLINE_WHEEL_TOL = _p.field("ONLINE_WHEEL_TOL")  # max |wheel - mean| / |mean|
 ONLINE_NOISE_FLOOR = _p.field("ONLINE_NOISE_FLOOR")  # min |mean wheel speed| (m/s)
 ONLINE_MAX_YAW = _p.field("ONLINE_MAX_YAW")  # max |low-passed yaw rate| (rad/s)

@@ -63,6 +63,7 @@ MAX_WHEELS = 8  # a wheels event's payload: up to this many speeds
 _win = _Layout()
 WIN_STARTED = _win.field("WIN_STARTED")
 WIN_T0 = _win.field("WIN_T0")
+WIN_PERIODS = _win.field("WIN_PERIODS")  # its length in [online] window_s periods (1 unless grown)
 WIN_NF = _win.field("WIN_NF")  # flow samples
 WIN_SF = _win.field("WIN_SF")  # sum of raw (unscaled) signed flow speed
 WIN_SH = _win.field("WIN_SH")  # sum of height

@@ -7,7 +7,9 @@ height, flow speed / wheel speed). With `[online] source = reference` the truste
 log's reference (motion capture, a GPS before an outage) while its samples come: a window's
 point is the flow's horizontal displacement with scale 1 over the reference's between the
 window's first and last reference samples, judged by `reference_verdict` (the verdict of
-`calibrate reference`'s windows) and by the flow's quality. A recursive locally weighted
+`calibrate reference`'s windows) and by the flow's quality. Against a noisy reference a window
+`grows` 3 s at a time until the flow has moved WINDOW_MARGIN times the displacement the verdict
+needs against that noise (`noise_travel`), to MAX_WINDOW_S at most. A recursive locally weighted
 linear least squares over height gives the scale at the current height: fixed-memory
 sufficient statistics per height bin (1 cm), forgotten exponentially over moving time so the
 scale follows surface changes, and a Gaussian kernel over bins at query time, cached per bin
@@ -34,6 +36,7 @@ from .. import parameters as P
 from .. import state as S
 from .._kernel import kernel
 from .verdicts import (
+    MAX_WINDOW_S,
     PLAUSIBLE,
     R_DIRECTION,
     R_FLOW_DIRECTION,
@@ -50,6 +53,8 @@ from .verdicts import (
     R_YAW,
     SOURCE_REFERENCE,
     SOURCES,
+    WINDOW_MARGIN,
+    grows,
     noise_travel,
     reference_verdict,
 )
@@ -63,6 +68,7 @@ Array = NDArray[np.float64]
 YAW_LOWPASS_S = 0.2  # time constant of the yaw-rate low-pass: gyro noise off, a 1 s turn on
 RIDGE = 0.2  # slope prior: heights spread much less than RIDGE * bandwidth fit a local constant
 KERNEL_REACH = 4.0  # bandwidths: bins farther than this carry under exp(-8) of the weight
+WINDOW_S = 3.0  # [online] window_s = nan: the paper's windows, the shortest against a reference
 
 
 @kernel()
@@ -72,6 +78,7 @@ def _reset_window(st: Array, t0: float, stationary: float) -> None:
         st[w + i] = 0.0
     st[w + S.WIN_STARTED] = 1.0
     st[w + S.WIN_T0] = t0
+    st[w + S.WIN_PERIODS] = 1.0
     st[w + S.WIN_QMIN] = np.inf
     st[w + S.WIN_WMIN] = np.inf
     st[w + S.WIN_STAT] = stationary
@@ -215,7 +222,8 @@ def advance(st: Array, prm: Array, t: float) -> None:
     """Before a sample at time t (s) is processed: close the open window when t is past its end.
 
     The window's verdict goes to st[S.ONLINE_LAST:] and st[S.ONLINE_NWIN] counts up; windows are
-    consecutive [t0, t0 + window) from the first sample on, empty ones are skipped.
+    consecutive [t0, t0 + n window) from the first sample on (n = 1 unless it `grows`), empty
+    ones are skipped.
     """
     if prm[P.ONLINE_ON] <= 0.0:
         return
@@ -228,12 +236,17 @@ def advance(st: Array, prm: Array, t: float) -> None:
     st[w + S.WIN_STAT] = max(st[w + S.WIN_STAT], stationary)
     t0 = st[w + S.WIN_T0]
     length = prm[P.ONLINE_WINDOW]
-    if t < t0 + length:
+    n = st[w + S.WIN_PERIODS]
+    if t < t0 + length * n:
         return
-    _close_window(st, prm, t0, t0 + length)
-    # At least one window on: t0 + length may round to t while (t - t0) / length is under 1
+    # A window grows only into the period t is in: not across a silence of a whole period.
+    if t < t0 + length * (n + 1.0) and grows(st, prm, length * n):
+        st[w + S.WIN_PERIODS] = n + 1.0
+        return
+    _close_window(st, prm, t0, t0 + length * n)
+    # At least one window on: t0 + n length may round to t while (t - t0) / length is under n
     # (t0 = 126.7 s, 6 s windows), and the same window would close again at every sample.
-    _reset_window(st, t0 + length * max(math.floor((t - t0) / length), 1.0), stationary)
+    _reset_window(st, t0 + length * max(math.floor((t - t0) / length), n), stationary)
 
 
 @kernel()
@@ -441,13 +454,18 @@ def uses_reference(cfg: Mapping[str, Mapping[str, Any]]) -> bool:
 def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]]) -> None:
     """Write the `[online]` settings into the parameter vector (windows are collected when
     `learns`); against a reference, `[calibrate]`'s window rules and `[reference]`'s noise."""
-    on, cal = cfg["online"], cfg["calibrate"]
+    on, cal, sigma = cfg["online"], cfg["calibrate"], cfg["reference"]["sigma_xy_m"]
     prm[P.ONLINE_ON] = 1.0 if learns(cfg) else 0.0
     prm[P.ONLINE_SOURCE] = SOURCES.index(on["source"])
-    prm[P.ONLINE_REF_SIGMA] = cfg["reference"]["sigma_xy_m"]
+    prm[P.ONLINE_REF_SIGMA] = sigma
     prm[P.ONLINE_MIN_DIST] = cal["min_distance_m"]
     prm[P.ONLINE_MAX_SPIN] = cal["max_rotation_rate"]
-    prm[P.ONLINE_WINDOW] = on["window_s"]
+    # nan: the paper's windows, grown against a noisy reference until the flow's travel is
+    # long against its noise (`grows`); a length the user gave: windows of that length.
+    window = on["window_s"]
+    prm[P.ONLINE_WINDOW] = WINDOW_S if math.isnan(window) else window
+    sized = math.isnan(window) and on["source"] == "reference"
+    prm[P.ONLINE_TRAVEL] = WINDOW_MARGIN * noise_travel(sigma) if sized else 0.0
     prm[P.ONLINE_WHEEL_TOL] = on["wheel_tolerance"]
     prm[P.ONLINE_NOISE_FLOOR] = on["noise_floor"]
     prm[P.ONLINE_MAX_YAW] = on["max_yaw_rate"]
@@ -465,8 +483,13 @@ def warnings(st: Array, prm: Array) -> tuple[str, ...]:
     n, short = int(st[S.ONLINE_NREF]), int(st[S.ONLINE_NSHORT])
     if prm[P.ONLINE_ON] <= 0.0 or not short > n // 2:
         return ()
+    how = (
+        f"windows grow to {MAX_WINDOW_S:g} s at most: set online.window_s longer"
+        if prm[P.ONLINE_TRAVEL] > 0.0
+        else "lengthen online.window_s, or leave it nan to size them from the noise"
+    )
     return (
         f"online calibration: {short} of {n} windows the reference covered were too short for "
         f"its noise (reference.sigma_xy_m = {prm[P.ONLINE_REF_SIGMA]:.3g} m: each needs "
-        f"{noise_travel(prm[P.ONLINE_REF_SIGMA]):.3g} m of travel); lengthen online.window_s",
+        f"{noise_travel(prm[P.ONLINE_REF_SIGMA]):.3g} m of travel); {how}",
     )

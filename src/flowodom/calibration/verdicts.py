@@ -1,6 +1,7 @@
 """The online calibration's window verdicts (paper section 2.3): why a window was refused, the
 trusted sources it may be judged against, the verdict of a window against a reference (shared by
-the online calibration and `calibrate reference`), and the table of a run's verdicts
+the online calibration and `calibrate reference`), whether an online window against a noisy
+reference grows to be long enough for it (`grows`), and the table of a run's verdicts
 (`Windows`, `calibration_windows.csv`). A leaf of `calibration`: compiled code and tables only.
 """
 
@@ -62,6 +63,10 @@ NOISE_RATIO = 20.0  # a window's reference displacement at least this many times
 # `calibrate reference`, in the flow's own travel online): room for a scale up to 1.6 and for
 # the speed's spread.
 WINDOW_MARGIN = 1.6
+# A grown window ends by this (s): a vehicle too slow to cover the travel in it is better served
+# by fixed windows of a length the user gives (the run's warning says so), and windows longer
+# than the default memory_s would each forget most of the point before them.
+MAX_WINDOW_S = 60.0
 
 
 @kernel()
@@ -97,6 +102,27 @@ def reference_verdict(
     if not PLAUSIBLE[0] < scale < PLAUSIBLE[1]:
         return R_IMPLAUSIBLE
     return R_OK
+
+
+@kernel()
+def grows(st: Array, prm: Array, span: float) -> bool:
+    """Whether the open window, `span` s long, goes on for another period: against a noisy
+    reference (P.ONLINE_TRAVEL), while the flow has moved less than that since the window's
+    first fix and nothing has refused it for good (a stop, a low flow quality, a fast spin)."""
+    travel = prm[P.ONLINE_TRAVEL]
+    w = S.ONLINE_WIN
+    if travel <= 0.0 or st[w + S.WIN_NR] == 0.0 or span + prm[P.ONLINE_WINDOW] > MAX_WINDOW_S:
+        return False
+    if st[w + S.WIN_STAT] > 0.0 or st[w + S.WIN_QMIN] < prm[P.ONLINE_MIN_QUALITY]:
+        return False
+    if st[w + S.WIN_SPIN] > prm[P.ONLINE_MAX_SPIN] ** 2:
+        return False
+    # The flow's travel, not the reference's: a window closed when its noisy reference first
+    # reached the distance would end on an error that lengthens it, and learn a scale too low.
+    moved = math.hypot(
+        st[S.ONLINE_DISP] - st[w + S.WIN_D0], st[S.ONLINE_DISP + 1] - st[w + S.WIN_D0 + 1]
+    )
+    return moved < travel
 
 
 @dataclass(frozen=True)

@@ -453,9 +453,11 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 ("wheels", "reference"),
             ),
             "window_s": Key(
-                3.0,
-                "window length (s); against a noisy reference each window needs 28 times "
-                "[reference] sigma_xy_m of travel",
+                math.nan,
+                "window length (s); nan: 3 s (the paper's), and against a reference with noise "
+                "([reference] sigma_xy_m) a window grows 3 s at a time until the flow has moved "
+                "1.6 times the 28 sigma_xy_m its verdict needs, to 60 s at most "
+                "(docs/calibration.md); a number: windows of that length, against either source",
                 domain="[0.1, 1e5]",
             ),
             "wheel_tolerance": Key(

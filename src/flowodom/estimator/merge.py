@@ -65,8 +65,9 @@ def merge_streams(
         left = [(t[i], t[-1]) for t, i in zip(times, cursor[:ns], strict=False) if i < len(t)]
         span = max(b for _, b in left) - min(a for a, _ in left) if left else 0.0
         out = np.empty((len(times[1]) - int(cursor[1]), S.OUT_WIDTH))
-        # A window closes at most once per window length (P.ONLINE_WINDOW) and once per
-        # sample: a stream's time jump (a wheel sample 1e9 s on) must not size the buffer.
+        # A window closes at most once per window length (P.ONLINE_WINDOW, the shortest when
+        # windows grow) and once per sample: a stream's time jump (a wheel sample 1e9 s on)
+        # must not size the buffer.
         samples = sum(len(t) - int(i) for t, i in zip(times, cursor[:ns], strict=False))
         win = np.empty((min(int(span / prm[P.ONLINE_WINDOW]), samples) + 2, S.REC_SIZE))
         cursor[ns], cursor[ns + 1] = int(st[S.NOUT]), int(st[S.ONLINE_NWIN])
