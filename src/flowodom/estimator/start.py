@@ -453,7 +453,7 @@ def run_head(
     `feeds_reference` with the reference's positions; the output rows go to `on_rows`, the
     online calibration's window verdicts are returned (`st` is left at the end)."""
     chunks = whole_chunks(*log_streams(log, feeds_reference))
-    return merge_streams(chunks, log_origins(log), st, prm, cfg["online"]["window_s"], on_rows)
+    return merge_streams(chunks, log_origins(log), st, prm, on_rows)
 
 
 def reference_at(log: Log, t: float) -> tuple[Array | None, Array | None]:
