@@ -45,6 +45,28 @@ def test_overhead_and_altitude_plot_the_given_tracks() -> None:
     np.testing.assert_array_equal(alt.lines[1].get_ydata(), 2 * t)
 
 
+def test_the_altitude_legend_leaves_a_take_off_visible() -> None:
+    """A flight that climbs from 0 to 1 m over its first 3 s and hovers: no plotted point of
+    either line lies under the legend (in the upper left, dozens of them did)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    t = np.linspace(0.0, 42.0, 400)
+    up = np.clip(t / 3.0, 0.0, 1.0)
+    fig = plots.altitude({"flowodom": (t, up + 0.02)}, (t, up))
+    ax = fig.axes[0]
+    FigureCanvasAgg(fig).draw()  # the layout and the legend's place are made by a draw
+    box = ax.get_legend().get_window_extent()
+    for line in ax.lines:
+        xy = ax.transData.transform(line.get_xydata())
+        inside = (
+            (xy[:, 0] >= box.x0)
+            & (xy[:, 0] <= box.x1)
+            & (xy[:, 1] >= box.y0)
+            & (xy[:, 1] <= box.y1)
+        )
+        assert not inside.any(), line.get_label()
+
+
 def test_overhead_grid_draws_one_panel_per_track_on_equal_shared_axes() -> None:
     t = np.linspace(0, 10, 50)
     tracks = {f"v{i}": (t, np.sin(t) + i) for i in range(5)}

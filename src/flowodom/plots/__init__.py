@@ -180,7 +180,8 @@ def altitude(
     _reference(ax, reference, reference_label)
     for name, (t, z) in tracks.items():
         ax.plot(t, z, lw=1.0, label=name)
-    label_axes(ax, TIME_LABEL, "up (m)", "Altitude", "upper left")
+    # A flight climbs at the left: the legend goes where the lines are not.
+    label_axes(ax, TIME_LABEL, "up (m)", "Altitude", "best")
     return fig
 
 
