@@ -199,3 +199,18 @@ def test_check_axes_imu_gives_no_set_line_on_weak_evidence(bag: Path) -> None:
     weak = render_imu(replace(rep, candidates=close), (0.0, 0.0, 0.0))
     assert "weak evidence" in weak and "--set" not in weak
     assert "speeds up, slows down and turns" in weak
+
+
+def test_check_axes_imu_says_a_flyers_lean_is_no_levelling(bag: Path) -> None:
+    """A log never still measures no tilt: its up axis's offset is the thrust's lean, and no
+    'levelled' mounting is printed beside it (it said 8.25 deg off beside [0, 0, 0])."""
+    from dataclasses import replace
+
+    from flowodom.cli.check_axes import render_imu
+
+    rep = imu_axes(read_log(bag))
+    still = render_imu(rep, (0.0, 0.0, 0.0))
+    assert "levelled: [" in still and "lean" not in still
+    flying = render_imu(replace(rep, still_s=0.0, tilt_deg=8.25), (0.0, 0.0, 0.0))
+    assert "8.25 deg off that axis, the thrust's lean: no tilt is measured" in flying
+    assert "levelled" not in flying

@@ -119,7 +119,9 @@ def render_imu(rep: ImuAxes, current: tuple[float, ...]) -> str:
         how = f"the mean specific force over {rep.still_s:.1f} s still"
     else:
         how = "the median direction of the specific force (never still: a flyer's thrust)"
-    lines = [f"up = IMU {rep.up} ({how}); {rep.tilt_deg:.2f} deg off that axis"]
+    # Only a still log's gravity measures the IMU's tilt; a flyer's thrust leans with its drag.
+    lean = "" if rep.still_s else ", the thrust's lean: no tilt is measured"
+    lines = [f"up = IMU {rep.up} ({how}); {rep.tilt_deg:.2f} deg off that axis{lean}"]
     if not rep.candidates:
         lines.append(
             "forward: no speed source (metric flow or wheels) to tell it; taken as the IMU "
@@ -138,10 +140,8 @@ def render_imu(rep: ImuAxes, current: tuple[float, ...]) -> str:
                 "warning: weak evidence (a multirotor's accelerometer reads its thrust, not its "
                 "acceleration; a ground vehicle should start, stop and turn in the log)"
             )
-    lines.append(
-        f"best: [imu] mount_rpy_deg = {_rpy(rep.mount_rpy_deg)}; levelled: "
-        f"{_rpy(rep.refined_mount_rpy_deg)}"
-    )
+    best = f"best: [imu] mount_rpy_deg = {_rpy(rep.mount_rpy_deg)}"
+    lines.append(best + (f"; levelled: {_rpy(rep.refined_mount_rpy_deg)}" if rep.still_s else ""))
     weak = bool(rep.candidates) and (rep.forward is None or rep.margin < 0.3)
     if weak and not _same(rep.mount_rpy_deg, current):
         # Advice would outrun its evidence: say what would decide it instead.
