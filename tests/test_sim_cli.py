@@ -168,3 +168,23 @@ def test_estimator_error_on_the_default_noisy_drive_is_paper_like():
     )
     s_est = np.sum(np.abs(traj.speed[1:]) * np.diff(traj.t))
     assert s_est / t.distance == pytest.approx(r.info["scale_true"], rel=0.01)
+
+
+def test_the_drive_length_has_one_spelling_in_simulate_study_and_demo(tmp_path, capsys):
+    """`--scale F` shortens the drive in all three commands: in simulate it is `--set scale=F`,
+    in study `--set sim.scale=F` (the simulator's parameter the study's seeds get)."""
+    from flowodom.cli import build_parser
+    from flowodom.cli.common import with_scale
+    from flowodom.fleet import engine, study
+
+    assert main(["simulate", "drift-2h", "--show-params", "--scale", "0.05"]) == 0
+    by_option = capsys.readouterr().out
+    assert main(["simulate", "drift-2h", "--show-params", "--set", "scale=0.05"]) == 0
+    assert by_option == capsys.readouterr().out and "scale = 0.05" in by_option
+    parser = build_parser()
+    for argv in (["demo", "--scale", "0.2"], ["study", "drift-2h", "-o", "x", "--scale", "0.2"]):
+        assert parser.parse_args(argv).scale == 0.2
+    scale = parser.parse_args(["study", "drift-2h", "-o", "x", "--scale", "0.2"]).scale
+    frags = engine.user_fragments([], with_scale([], scale, "sim.scale"))
+    (task,) = study.plan("drift-2h", [0], tmp_path, frags)
+    assert study.split(task.fragments)[0] == {"scale": 0.2}

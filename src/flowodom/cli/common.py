@@ -67,6 +67,24 @@ def key_value(item: str) -> str:
     return item
 
 
+def add_scale_option(p: argparse.ArgumentParser) -> None:
+    """`--scale F`, the one spelling of the simulated drive's length in demo, simulate and
+    study (`--set scale=F` in simulate, `--set sim.scale=F` in study say the same)."""
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=None,
+        metavar="F",
+        help="shorten the simulated drive by this factor: its path, duration and calibration "
+        "runs (e.g. 0.1 for a quick look; default 1)",
+    )
+
+
+def with_scale(sets: list[str], scale: float | None, name: str = "scale") -> list[str]:
+    """`sets` (simulator `--set` items) with `--scale`'s as `name=F` when it was given."""
+    return sets if scale is None else [*sets, f"{name}={scale!r}"]
+
+
 def add_input_options(p: argparse.ArgumentParser) -> None:
     """Options for reading container files (ROS bags, MCAP, ULog, tlog, DataFlash)."""
     p.add_argument(

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 
 from ..io.logdir import LOG_FILES
-from .common import add_config_options, check_outputs, inputs
+from .common import add_config_options, add_scale_option, check_outputs, inputs
 from .progress import Steps
 
 WRITES = (
@@ -28,12 +28,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("-o", "--output", default="demo-out", metavar="DIR", help="(default demo-out)")
     p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
-    p.add_argument(
-        "--scale",
-        type=float,
-        default=1.0,
-        help="shorten the simulated drive by this factor (e.g. 0.1 for a quick look)",
-    )
+    add_scale_option(p)
     add_config_options(p)
     p.set_defaults(func=main)
 
@@ -53,7 +48,9 @@ def main(args: argparse.Namespace) -> int:
     calibration = out / "calibration.toml"
     with Steps() as steps:
         steps.begin("simulating moses-lake-night")
-        sim = simulate("moses-lake-night", args.seed, scale=args.scale)
+        sim = simulate(
+            "moses-lake-night", args.seed, scale=1.0 if args.scale is None else args.scale
+        )
         write_sim(sim, out)
         # The paper's manual calibration trials: the online calibration falls back to its
         # curve. They are dead-reckoned, so the estimator is compiled here on a first run.

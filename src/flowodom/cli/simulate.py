@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..io.logdir import LOG_FILES
 from ..sim.params import PRESETS
-from .common import check_outputs, key_value
+from .common import add_scale_option, check_outputs, key_value, with_scale
 from .progress import Steps
 
 
@@ -30,6 +30,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="override a simulator parameter (repeatable), e.g. --set imu.grade=mems "
         "--set duration_s=600; --show-params lists them",
     )
+    add_scale_option(p)
     p.add_argument(
         "--show-params",
         action="store_true",
@@ -43,7 +44,7 @@ def main(args: argparse.Namespace) -> int:
     from ..sim import output_dir, simulate_runs, write_sim
     from ..sim.params import parse_set, resolve
 
-    overrides = parse_set(args.set)
+    overrides = parse_set(with_scale(args.set, args.scale))
     if args.show_params:
         import tomli_w
 

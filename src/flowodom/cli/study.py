@@ -6,6 +6,7 @@ import argparse
 
 from ..sim.params import PRESETS
 from .batch import add_cluster_options, add_grid_option
+from .common import add_scale_option, with_scale
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -30,6 +31,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="sim.NAME=VALUE: a simulator parameter (e.g. sim.duration_s=600); SECTION.KEY="
         "VALUE: an estimator key (repeatable)",
     )
+    add_scale_option(p)
     add_grid_option(p)
     p.add_argument(
         "--config", action="append", default=[], metavar="FILE", help="estimator TOML config"
@@ -49,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
     from ..fleet import cluster, engine, study
     from .common import calibration_inputs, check_results, note, plural
 
-    fragments = engine.user_fragments(args.config, args.set)
+    fragments = engine.user_fragments(args.config, with_scale(args.set, args.scale, "sim.scale"))
     seeds = study.parse_seeds(args.seeds)
     tasks = study.plan(args.preset, seeds, args.output, fragments, args.grid, args.step)
     estimator = engine.config(None, study.split(fragments)[1])
