@@ -164,6 +164,8 @@ def main(args: argparse.Namespace) -> int:
             signal.signal(sig, handler)
     for message in summary.warnings:
         warn(message)
+    for message in summary.notes:
+        note(message)
     if summary.poses == 0:
         # As `flowodom run`: a run without a pose is an error, and its file was never opened.
         flow = summary.arrived[FLOW]

@@ -22,7 +22,18 @@ from ..config import Config
 from ..errors import InputError, SplitError
 from ..pose import Pose
 from ..stream import Odometer
-from .reorder import FLOW, HEIGHT, IMU, REFERENCE, STATIONARY, WHEELS, HeightTrack, ReorderBuffer
+from .reorder import (
+    FLOW,
+    HEIGHT,
+    IMU,
+    MAG,
+    ORIENTATION,
+    REFERENCE,
+    STATIONARY,
+    WHEELS,
+    HeightTrack,
+    ReorderBuffer,
+)
 from .reorder import Sample as Sample
 from .source import Setup, Source
 from .status import Status
@@ -77,6 +88,7 @@ class Summary:
     odometry_p99: float
     ended: str  # "end of stream", "stopped"
     warnings: tuple[str, ...] = ()  # the Odometer's (gaps, clipped IMU, ...), as run's
+    notes: tuple[str, ...] = ()  # the Odometer's (the flow's timing, the attitude's sources)
 
 
 class Pipeline:
@@ -138,6 +150,7 @@ class Pipeline:
             st.odometry_latency.quantile(0.99),
             ended,
             (*self._source_warnings(), *(() if self.odometer is None else self.odometer.warnings)),
+            () if self.odometer is None else self.odometer.notes,
         )
 
     def _source_warnings(self) -> list[str]:
@@ -218,6 +231,10 @@ class Pipeline:
             odo.add_stationary(t, values[0] > 0.5)
         elif kind == REFERENCE:
             odo.add_reference(t, values[:3])
+        elif kind == MAG:
+            odo.add_mag(t, values)
+        elif kind == ORIENTATION:
+            odo.add_orientation(t, values[:4], values[4:])
         else:
             raise ValueError(f"{self.source.name}: unknown sample kind {kind}")
         return False

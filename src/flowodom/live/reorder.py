@@ -4,8 +4,8 @@ A `Sample` is one measurement as a source delivers it, already in the project's 
 frames: (t s vehicle clock, kind, arrival number, values, receipt time s on
 `time.perf_counter`). `ReorderBuffer` holds samples until the newest time stamp seen is
 `max_latency_s` past them, then releases them in time order (ties in the batch order: IMU,
-flow, wheels, stationary; then in arrival order); a sample older than the last one released
-is counted and dropped, never applied out of order.
+flow, wheels, stationary, reference, magnetometer, orientation; then in arrival order); a
+sample older than the last one released is counted and dropped, never applied out of order.
 """
 
 from __future__ import annotations
@@ -22,9 +22,13 @@ from ..checks import MIN_HEIGHT_M
 # Sample kinds: the estimator's events first (their numbers are `state.EV_*`, which also
 # orders ties as the batch run does), then the streams it does not take.
 IMU, FLOW, WHEELS, STATIONARY = S.EV_IMU, S.EV_FLOW, S.EV_WHEELS, S.EV_STATIONARY
-REFERENCE = 4  # reference position: x y z ENU m (about the first GPS fix)
-HEIGHT = 5  # a range finder's reading along the flow sensor's axis, m (NaN: no echo)
-KIND_NAMES = ("imu", "flow", "wheels", "stationary", "reference", "height")
+REFERENCE = S.EV_REFERENCE  # reference position: x y z ENU m (about the first GPS fix)
+MAG = S.EV_MAG  # magnetometer: mx my mz uT, body FLU
+# The vehicle's own attitude: qw qx qy qz body FLU to ENU, roll pitch yaw 1-sigma rad (NaN:
+# not reported).
+ORIENTATION = S.EV_ORIENTATION
+HEIGHT = S.N_STREAMS  # a range finder's reading along the flow sensor's axis, m (NaN: no echo)
+KIND_NAMES = ("imu", "flow", "wheels", "stationary", "reference", "mag", "orientation", "height")
 
 # (t, kind, arrival, values, received)
 Sample = tuple[float, int, int, tuple[float, ...], float]

@@ -16,10 +16,11 @@ from numpy.typing import NDArray
 
 from ..config import Config, for_log
 from ..errors import ConfigError
+from ..estimator.merge import aid_tables
 from ..flowlag import timed
 from ..log import Log
 from ..stream import Odometer
-from .reorder import FLOW, IMU, REFERENCE, STATIONARY, WHEELS, Sample
+from .reorder import FLOW, IMU, MAG, ORIENTATION, REFERENCE, STATIONARY, WHEELS, Sample
 
 Array = NDArray[np.float64]
 
@@ -146,12 +147,16 @@ def _streams(log: Log) -> tuple[list[Array], Array, NDArray[np.int64]]:
     """Each kind's value table (indexed by kind), and every sample's time and kind."""
     empty = np.empty((0, 1))
     f, w, s, r = log.flow, log.wheels, log.stationary, log.reference
+    # The aids' payloads as the batch run's merge takes them (sigmas not reported: 0).
+    m_t, m_d, o_t, o_d = aid_tables(log)
     tables = [
         np.column_stack([log.imu.gyro, log.imu.accel]),
         np.column_stack([f.v, f.height, f.quality]),
         w.speed if w is not None else empty,
         s.stationary.astype(np.float64)[:, None] if s is not None else empty,
         r.position if r is not None else empty,
+        m_d,
+        o_d,
     ]
     stamps = [
         (IMU, log.imu.t),
@@ -159,6 +164,8 @@ def _streams(log: Log) -> tuple[list[Array], Array, NDArray[np.int64]]:
         (WHEELS, w.t if w is not None else np.empty(0)),
         (STATIONARY, s.t if s is not None else np.empty(0)),
         (REFERENCE, r.t if r is not None else np.empty(0)),
+        (MAG, m_t),
+        (ORIENTATION, o_t),
     ]
     times = np.concatenate([t for _, t in stamps])
     kinds = np.concatenate([np.full(len(t), k, dtype=np.int64) for k, t in stamps])
