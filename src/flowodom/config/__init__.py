@@ -402,16 +402,20 @@ def for_log(
     cfg = build_config(log.meta, layers, sets, meta_source=f"{log.source}/meta.toml")
     ref = log.reference
     if ref is not None and ref.geodetic_origin:
-        site = cfg["site"]
-        lat, lon, _ = ref.geodetic_origin
-        fill = {
-            key: value
-            for key, value in (("latitude_deg", lat), ("longitude_deg", lon))
-            if math.isnan(site[key])
-        }
-        if fill:
-            cfg = cfg.replace({"site": fill}, where=log.source)
+        cfg = site_at_fix(cfg, ref.geodetic_origin, log.source)
     return online_grid(cfg, float(log.flow.height.max(initial=0.0)), log.source)
+
+
+def site_at_fix(cfg: Config, fix: Sequence[float], where: str) -> Config:
+    """`cfg` with an unknown site latitude and longitude from a geodetic fix (lat deg, lon
+    deg, ...: a reference's first), `where` naming where it came from."""
+    site = cfg["site"]
+    fill = {
+        key: float(value)
+        for key, value in (("latitude_deg", fix[0]), ("longitude_deg", fix[1]))
+        if math.isnan(site[key])
+    }
+    return cfg.replace({"site": fill}, where=where) if fill else cfg
 
 
 def needs_whole_log(cfg: Config) -> str | None:

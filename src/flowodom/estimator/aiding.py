@@ -133,25 +133,29 @@ def site_note(cfg: Mapping[str, Mapping[str, Any]], heading: str) -> str:
 
 
 def sources(
-    cfg: Mapping[str, Mapping[str, Any]], has_mag: bool, has_orientation: bool
+    cfg: Mapping[str, Mapping[str, Any]],
+    has_mag: bool,
+    has_orientation: bool,
+    holder: str = "the log",
 ) -> tuple[str, str, str]:
     """The heading's and the roll and pitch's sources (`[attitude] heading_source`,
-    `roll_pitch_source`) for a log with or without a magnetometer and an orientation
-    stream, and a note saying what `auto` chose and why ('' when nothing was left to it)."""
+    `roll_pitch_source`) for a log (or `holder`: a live link) with or without a magnetometer
+    and an orientation stream, and a note saying what `auto` chose and why ('' when nothing
+    was left to it)."""
     a = cfg["attitude"]
     heading, roll_pitch = a["heading_source"], a["roll_pitch_source"]
     why = []
     if heading == "auto":
         if has_mag:
-            heading, reason = "mag", "the log has a magnetometer"
+            heading, reason = "mag", f"{holder} has a magnetometer"
         elif has_orientation:
-            heading, reason = "orientation", "the log has an orientation stream, no magnetometer"
+            heading, reason = "orientation", f"{holder} has an orientation stream, no magnetometer"
         else:
-            heading, reason = "gyro", "the log has neither a magnetometer nor an orientation"
+            heading, reason = "gyro", f"{holder} has neither a magnetometer nor an orientation"
         why.append(f"the heading from the {_NAMES[heading]} ({reason})")
     if roll_pitch == "auto":
         if has_orientation:
-            roll_pitch, reason = "orientation", "the log has one"
+            roll_pitch, reason = "orientation", f"{holder} has one"
         else:
             roll_pitch = "gravity" if a["gravity_tilt"] else "gyro"
             reason = f"no orientation stream; attitude.gravity_tilt = {a['gravity_tilt']}"

@@ -168,11 +168,10 @@ def start_inputs(cfg: Settings, log: Log) -> StartInputs:
     t0 = log.t_start
     window = start_window(cfg, log.imu.t)
     position, quat = reference_at(log, t0)
-    imu_quat = imu_sigma = None
     o = log.orientation
-    if o is not None and o.t[0] <= t0 + cfg["initial"]["accel_window_s"]:
-        k = int(np.clip(np.searchsorted(o.t, t0), 0, len(o.t) - 1))
-        imu_quat, imu_sigma = o.quat[k], o.sigma[k]
+    imu_quat, imu_sigma = (
+        (None, None) if o is None else orientation_at(cfg, t0, o.t, o.quat, o.sigma)
+    )
     track = None
     ref = log.reference
     if ref is not None and cfg["initial"]["attitude"] == "track":
@@ -187,6 +186,18 @@ def start_inputs(cfg: Settings, log: Log) -> StartInputs:
     return StartInputs(
         log.imu.accel[window], log.imu.gyro[window], position, quat, imu_quat, imu_sigma, track
     )
+
+
+def orientation_at(
+    cfg: Settings, t0: float, t: Array, quat: Array, sigma: Array
+) -> tuple[Array | None, Array | None]:
+    """The IMU's own orientation a start at `t0` (s) takes from an orientation stream (times
+    s, qw qx qy qz, roll pitch yaw 1-sigma rad): its first sample from `t0` on (else its
+    last), when the stream begins within the start-up window; else (None, None)."""
+    if not len(t) or not t[0] <= t0 + cfg["initial"]["accel_window_s"]:
+        return None, None
+    k = int(np.clip(np.searchsorted(t, t0), 0, len(t) - 1))
+    return quat[k], sigma[k]
 
 
 def track_fit(cfg: Settings, log: Log, metres: float) -> tuple[float, float] | None:
@@ -370,17 +381,23 @@ def resolve_sources(cfg: Config, log: Log) -> tuple[Config, str]:
     """The configuration with `[attitude] heading_source` and `roll_pitch_source` decided for
     this log (`auto`: what its streams allow, `aiding.sources`), and the note saying what
     `auto` chose ('' when nothing was left to it)."""
-    heading, roll_pitch, note = aiding.sources(
-        cfg, log.mag is not None, log.orientation is not None
-    )
-    if heading == "mag" and log.mag is None or heading == "orientation" and log.orientation is None:
+    return resolve_aids(cfg, log.mag is not None, log.orientation is not None, log.source)
+
+
+def resolve_aids(
+    cfg: Config, has_mag: bool, has_orientation: bool, source: str, holder: str = "the log"
+) -> tuple[Config, str]:
+    """`resolve_sources` for streams known by whether they exist (a live link's, `holder`
+    naming where they come from in the note and the errors)."""
+    heading, roll_pitch, note = aiding.sources(cfg, has_mag, has_orientation, holder)
+    if heading == "mag" and not has_mag or heading == "orientation" and not has_orientation:
         raise InputError(
-            log.source, f"attitude.heading_source = {heading!r}: the log has no {heading} stream"
+            source, f"attitude.heading_source = {heading!r}: {holder} has no {heading} stream"
         )
-    if roll_pitch == "orientation" and log.orientation is None:
+    if roll_pitch == "orientation" and not has_orientation:
         raise InputError(
-            log.source,
-            "attitude.roll_pitch_source = 'orientation': the log has no orientation stream",
+            source,
+            f"attitude.roll_pitch_source = 'orientation': {holder} has no orientation stream",
         )
     a = {"heading_source": heading, "roll_pitch_source": roll_pitch}
     site = aiding.site_note(cfg, heading)

@@ -290,16 +290,21 @@ def rotations(q: Array, notes: list[str], what: str) -> NDArray[np.bool_]:
 FIRST_UNIX_S = 946_684_800.0  # 2000-01-01
 
 
-def set_date(rec: Recording, unix_s: float, why: str) -> None:
-    """`[site] date` in the recording's meta from a UNIX time (s) of the log, when it is one
-    (2000 to 2100); `why` says which clock it came from."""
+def unix_date(unix_s: float) -> str:
+    """The ISO date (UTC) of a UNIX time (s) when it is one (2000 to 2100), else ''."""
     import datetime as dt
 
     if not (FIRST_UNIX_S <= unix_s < 4_102_444_800.0):
-        return
-    day = dt.datetime.fromtimestamp(unix_s, dt.UTC).date().isoformat()
-    rec.meta.setdefault("site", {})["date"] = day
-    rec.why["site.date"] = why
+        return ""
+    return dt.datetime.fromtimestamp(unix_s, dt.UTC).date().isoformat()
+
+
+def set_date(rec: Recording, unix_s: float, why: str) -> None:
+    """`[site] date` in the recording's meta from a UNIX time (s) of the log, when it is one
+    (`unix_date`); `why` says which clock it came from."""
+    if day := unix_date(unix_s):
+        rec.meta.setdefault("site", {})["date"] = day
+        rec.why["site.date"] = why
 
 
 def usable_mag(mag: MagStream | None, notes: list[str]) -> MagStream | None:

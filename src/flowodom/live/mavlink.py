@@ -1,11 +1,14 @@
 """A MAVLink link as a live source (`flowodom live --mavlink URL`).
 
 Messages are converted by the same functions as the tlog reader (`io.mavlink_messages`) and
-turned from FRD / NED into FLU / ENU at this boundary. The source waits up to
+turned from FRD / NED into FLU / ENU at this boundary: the IMU, the magnetometer its messages
+carry, the flow, range, GPS, wheels and the autopilot's own attitude. The source waits up to
 `live.start_wait_s` (wall clock) after the first IMU message before it lets the estimator
 start, to see which message types the link carries (the `[topics]` choice, or the reader's
-order of preference) and a first GPS fix (the site latitude and the reference's origin);
-until then it keeps what arrives and afterwards passes on only the chosen types.
+order of preference), a first GPS fix (the site and the reference's origin) and the aids the
+configuration may use; until then it keeps what arrives and afterwards passes on only the
+chosen types. The attitude's sources are then decided from what the link carries, as a
+run decides them from the log's streams (`estimator.start.resolve_aids`).
 
 Clocks: each message type's clock is compared with the IMU's through the receipt time; a type
 more than a minute off (GPS_RAW_INT often carries UNIX time) is re-timed by receipt, as the
@@ -24,9 +27,9 @@ from typing import Any
 import numpy as np
 
 from ..checks import is_rotation
-from ..config import Config, build_config
+from ..config import Config, build_config, site_at_fix
 from ..errors import InputError, describe
-from ..estimator.start import StartInputs
+from ..estimator.start import StartInputs, orientation_at, resolve_aids
 from ..io.mavlink_messages import (
     AUTOPILOT_PX4,
     RAW_IMU_FROM_PX4,
@@ -35,32 +38,49 @@ from ..io.mavlink_messages import (
     TLOG_GPS,
     TLOG_HEIGHT,
     TLOG_IMU,
+    TLOG_MAG,
     TLOG_WHEELS,
     attitude_quats,
     flow_time,
+    mag_values,
     message_time,
     message_values,
     wheel_speeds,
 )
-from ..io.recording import FRD_SENSOR_MOUNT_RPY_DEG, quat_ned_frd_to_enu_flu
+from ..io.recording import (
+    FRD_SENSOR_MOUNT_RPY_DEG,
+    frd_to_flu,
+    quat_ned_frd_to_enu_flu,
+    unix_date,
+)
 from ..stream import Odometer
 from .clock import JUMP_S, VehicleClock
-from .reorder import FLOW, HEIGHT, IMU, REFERENCE, WHEELS, Sample
+from .reorder import FLOW, HEIGHT, IMU, MAG, ORIENTATION, REFERENCE, WHEELS, Sample
 from .source import Setup
 from .status import Status
 
+# By `[topics]` key: the sample kind and the message types, in the readers' order of preference.
+# The magnetometer rides in the IMU messages: a type is one of its once a message of that type
+# carried a reading (`mag_values`).
 FAMILIES = {
     "imu": (IMU, TLOG_IMU),
     "flow": (FLOW, TLOG_FLOW),
     "height": (HEIGHT, TLOG_HEIGHT),
     "reference": (REFERENCE, TLOG_GPS),
     "wheels": (WHEELS, TLOG_WHEELS),
+    "orientation": (ORIENTATION, TLOG_ATTITUDE),
+    "mag": (MAG, TLOG_MAG),
 }
-KIND_OF = {name: kind for kind, names in FAMILIES.values() for name in names}
-WANTED = {name for _, names in FAMILIES.values() for name in names} | set(TLOG_ATTITUDE)
+# A message type's own stream, whose count a stamp refused off its clock goes to.
+KIND_OF = {name: kind for key, (kind, names) in FAMILIES.items() if key != "mag" for name in names}
+WANTED = {name for _, names in FAMILIES.values() for name in names}
 CLOCK_JUMP_S = 60.0  # a type whose clock is this far from the IMU's keeps another clock
 MAX_EARLY = 100_000  # messages kept while the source waits to start
 RECEIVE_BUFFER_BYTES = 4 << 20
+
+Values = tuple[float, ...]
+# A message as the clock holds it: receipt time (s), its values, its magnetometer's (or None).
+Item = tuple[float, Values, Values | None]
 
 
 def connect(url: str, system_id: int, component_id: int) -> Any:
@@ -104,16 +124,17 @@ class MavlinkSource:
         self._autopilot = -1
         self._first_imu_wall = math.nan
         self._seen: set[str] = set()
+        self._seen_mag: set[str] = set()  # the types that carried a magnetometer reading
         self._chosen: dict[int, str] | None = None  # kind -> message type, once started
-        self._early: deque[tuple[str, float, float, tuple[float, ...]]] = deque(maxlen=MAX_EARLY)
+        # (type, time, receipt, values, magnetometer) while the source waits to start.
+        self._early: deque[tuple[str, float, float, Values, Values | None]] = deque(
+            maxlen=MAX_EARLY
+        )
         self._offset: dict[str, float] = {}  # per type: receipt minus own time (s)
         self._origin: tuple[float, float, float] | None = None
-        self._wheels: tuple[float, tuple[float, ...]] | None = None
-        # The autopilot's attitudes (type, time, values) while the source waits to start:
-        # what `initial.attitude = imu` starts from.
-        self._attitudes: deque[tuple[str, float, tuple[float, ...]]] = deque(maxlen=MAX_EARLY)
+        self._wheels: tuple[float, Values] | None = None
         self._setup: Setup | None = None
-        self.clock: VehicleClock[tuple[float, tuple[float, ...]]] = VehicleClock()
+        self.clock: VehicleClock[Item] = VehicleClock()
 
     @property
     def warnings(self) -> list[str]:
@@ -153,44 +174,64 @@ class MavlinkSource:
         values = message_values(msg)
         if values is None:
             return
+        mag = mag_values(msg) if name in TLOG_MAG else None
         # A stamp off its type's clock is held until the next decides (a glitch, a gap, a
         # reset: `clock`); what it releases is taken in order.
         stamp = message_time(msg, time.time())
         refused = self.clock.glitches.get(name, 0)
-        for t, item in self.clock.place(name, stamp, received, (received, values)):
+        for t, item in self.clock.place(name, stamp, received, (received, values, mag)):
             self._take_stamped(name, t, *item, out)
         refused = self.clock.glitches.get(name, 0) - refused
         if refused and self.status is not None and name in KIND_OF:
             self.status.invalid[KIND_OF[name]] += refused
 
     def _take_stamped(
-        self, name: str, t: float, received: float, values: tuple[float, ...], out: list[Sample]
+        self,
+        name: str,
+        t: float,
+        received: float,
+        values: Values,
+        mag: Values | None,
+        out: list[Sample],
     ) -> None:
         if name not in self._offset:
             self._offset[name] = time.time() - t
         self._seen.add(name)
-        if name in TLOG_ATTITUDE:
-            if self._chosen is None:
-                self._attitudes.append((name, t, values))
-            return
+        if mag is not None:
+            self._seen_mag.add(name)
         if name in TLOG_IMU and math.isnan(self._first_imu_wall):
             self._first_imu_wall = received
         if self._chosen is None:
-            self._early.append((name, t, received, values))
+            self._early.append((name, t, received, values, mag))
         else:
-            self._convert(name, t, received, values, out)
+            self._convert(name, t, received, values, mag, out)
 
     def _ready(self) -> bool:
         if math.isnan(self._first_imu_wall) or not self._seen & set(TLOG_FLOW):
             return False
         waited = time.perf_counter() - self._first_imu_wall >= self.start_wait_s
-        attitude = self.config["initial"]["attitude"] != "imu" or bool(self._attitudes)
-        return waited or (bool(self._seen & set(TLOG_GPS)) and self._all_seen() and attitude)
+        return waited or (bool(self._seen & set(TLOG_GPS)) and self._all_seen())
+
+    def _seen_of(self, key: str) -> set[str]:
+        return self._seen_mag if key == "mag" else self._seen
 
     def _all_seen(self) -> bool:
-        """Every family the configuration names explicitly has arrived."""
-        topics = self.config["topics"]
-        return all(topics[k] in ("", "-") or topics[k] in self._seen for k in FAMILIES)
+        """Every family the configuration names explicitly has arrived, and so has every aid
+        it may use (whose absence `auto` would otherwise decide for the whole run)."""
+        topics, a = self.config["topics"], self.config["attitude"]
+        aids = {
+            "mag": a["heading_source"] in ("auto", "mag"),
+            "orientation": a["heading_source"] in ("auto", "orientation")
+            or a["roll_pitch_source"] in ("auto", "orientation")
+            or self.config["initial"]["attitude"] in ("auto", "imu"),
+        }
+        for key, (_, order) in FAMILIES.items():
+            want, seen = topics[key], self._seen_of(key)
+            if want == "-":
+                continue
+            if want and want not in seen or not want and aids.get(key) and not seen & set(order):
+                return False
+        return True
 
     def _start(self, out: list[Sample]) -> None:
         topics = self.config["topics"]
@@ -201,18 +242,19 @@ class MavlinkSource:
                 continue
             if want and want not in order:
                 raise InputError(self.name, f"topics.{key} = '{want}': expected one of {order}")
-            pick = want or next((n for n in order if n in self._seen), "")
+            pick = want or next((n for n in order if n in self._seen_of(key)), "")
             if pick:
                 chosen[kind] = pick
         if chosen.get(IMU) == "RAW_IMU" and self._autopilot == AUTOPILOT_PX4:
             raise InputError(self.name, RAW_IMU_FROM_PX4)
         self._chosen = chosen
         early, self._early = list(self._early), deque()
-        for name, t, received, values in early:
-            self._convert(name, t, received, values, out)
-        self._setup = self._make_setup()
+        for name, t, received, values, mag in early:
+            self._convert(name, t, received, values, mag, out)
+        self._setup = self._make_setup(out)
 
-    def _make_setup(self) -> Setup:
+    def _make_setup(self, early: list[Sample]) -> Setup:
+        """How the estimator starts, from the link's settings and its `early` samples."""
         assert self._chosen is not None
         flow = self._chosen[FLOW]
         kind = "angular" if flow == "OPTICAL_FLOW_RAD" else "metric"
@@ -224,53 +266,61 @@ class MavlinkSource:
                 f"{flow} is {kind} flow but flow.kind = {cfg['flow']['kind']!r} "
                 f"(set it to {kind!r})",
             )
-        if math.isnan(cfg["site"]["latitude_deg"]) and self._origin is not None:
-            cfg = cfg.replace({"site": {"latitude_deg": self._origin[0]}}, where=self.name)
+        # The site where the first GPS fix is, on the ground station's date (the tlog reader
+        # takes its first receipt's): the magnetic field's model.
+        if self._origin is not None:
+            cfg = site_at_fix(cfg, self._origin, self.name)
+        if not cfg["site"]["date"] and (day := unix_date(time.time())):
+            cfg = cfg.replace({"site": {"date": day}}, where=f"{self.name} (the clock's date)")
+        chosen = self._chosen
+        has_mag = chosen.get(MAG) in self._seen_mag
+        has_orientation = chosen.get(ORIENTATION) in self._seen
+        cfg, note = resolve_aids(cfg, has_mag, has_orientation, self.name, "the link")
         # Dead reckoning starts on the first GPS fix (the reference's origin) when there is one.
         position0 = np.zeros(3) if self._origin is not None else None
-        start = StartInputs(imu_quat=self._start_attitude(cfg))
-        return Setup(
-            cfg,
-            lambda history: Odometer(cfg, position0=position0, history=history, start=start),
-            self._origin,
-        )
+        imu_quat, imu_sigma = self._start_attitude(cfg, early)
+        start = StartInputs(imu_quat=imu_quat, imu_sigma=imu_sigma)
+        notes = (note,) if note else ()
 
-    def _start_attitude(self, cfg: Config) -> np.ndarray | None:
-        """With `initial.attitude = imu`: the autopilot's attitude (FLU in ENU) nearest the
-        first IMU sample, of the `topics.orientation` type or the first of TLOG_ATTITUDE."""
-        if cfg["initial"]["attitude"] != "imu":
-            return None
-        want = cfg["topics"]["orientation"]
-        if want == "-":
-            raise InputError(
-                self.name, "initial.attitude = imu needs an orientation: topics.orientation = '-'"
-            )
-        if want and want not in TLOG_ATTITUDE:
-            raise InputError(
-                self.name, f"topics.orientation = '{want}': expected one of {TLOG_ATTITUDE}"
-            )
-        kind = want or next((n for n in TLOG_ATTITUDE if n in self._seen), "")
-        imu = [e for e in self._early if e[0] in TLOG_IMU]
-        t_imu = min((e[1] for e in imu), default=math.nan)
-        # On the IMU's clock, as `_convert` puts every type (a clock over a minute off is
-        # re-timed through the receipt).
-        jump = self._offset.get(kind, 0.0) - self._offset.get(imu[0][0], 0.0) if imu else 0.0
-        shift = jump if abs(jump) > CLOCK_JUMP_S else 0.0
-        got = [
-            (abs(t + shift - t_imu), attitude_quats(v)) for n, t, v in self._attitudes if n == kind
-        ]
-        rotations = [(dt, q) for dt, q in got if is_rotation(q)[0]]
-        if not rotations:
+        def odometer(history: int) -> Odometer:
+            odo = Odometer(cfg, position0=position0, history=history, start=start)
+            odo.notes = notes
+            return odo
+
+        return Setup(cfg, odometer, self._origin)
+
+    def _start_attitude(
+        self, cfg: Config, early: list[Sample]
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The autopilot's attitude (FLU in ENU) and its sigmas at the first sample, as a run
+        starts from a log's orientation stream (`orientation_at`); with `initial.attitude =
+        imu`, an InputError when there is none."""
+        got = sorted((s[0], s[3]) for s in early if s[1] == ORIENTATION)
+        t0 = min((s[0] for s in early if s[1] in (IMU, FLOW)), default=math.nan)
+        t = np.array([e[0] for e in got])
+        v = np.array([e[1] for e in got]).reshape(len(got), 7)
+        quat, sigma = orientation_at(cfg, t0, t, v[:, :4], v[:, 4:])
+        if quat is None and cfg["initial"]["attitude"] == "imu":
+            if cfg["topics"]["orientation"] == "-":
+                raise InputError(
+                    self.name,
+                    "initial.attitude = imu needs an orientation: topics.orientation = '-'",
+                )
             raise InputError(
                 self.name,
                 "initial.attitude = imu needs the autopilot's attitude (ATTITUDE_QUATERNION or "
                 "ATTITUDE): none usable arrived within live.start_wait_s",
             )
-        quat = quat_ned_frd_to_enu_flu(min(rotations, key=lambda e: e[0])[1])
-        return quat[0]
+        return quat, sigma
 
     def _convert(
-        self, name: str, t: float, received: float, values: tuple[float, ...], out: list[Sample]
+        self,
+        name: str,
+        t: float,
+        received: float,
+        values: Values,
+        mag: Values | None,
+        out: list[Sample],
     ) -> None:
         chosen = self._chosen
         assert chosen is not None
@@ -281,18 +331,20 @@ class MavlinkSource:
         jump = self._offset[name] - self._offset.get(imu, self._offset[name])
         if abs(jump) > CLOCK_JUMP_S:
             t += jump
-        kind = next(k for k, n in chosen.items() if n == name)
-        sample = self._sample(kind, t, values)
-        if sample is None:
-            if self.status is not None:
-                self.status.invalid[kind] += 1
-            return
-        self._arrivals += 1
-        out.append((sample[0], kind, self._arrivals, sample[1], received))
+        # One message may feed two streams: an IMU message's magnetometer.
+        for kind, pick in chosen.items():
+            v = mag if kind == MAG else values
+            if pick != name or v is None:  # v None: no magnetometer reading in this one
+                continue
+            sample = self._sample(kind, t, v)
+            if sample is None:
+                if self.status is not None:
+                    self.status.invalid[kind] += 1
+                continue
+            self._arrivals += 1
+            out.append((sample[0], kind, self._arrivals, sample[1], received))
 
-    def _sample(
-        self, kind: int, t: float, v: tuple[float, ...]
-    ) -> tuple[float, tuple[float, ...]] | None:
+    def _sample(self, kind: int, t: float, v: Values) -> tuple[float, Values] | None:
         """(time, values) in the project's units and frames, or None for an unusable one."""
         if not all(math.isfinite(x) for x in v[:2]):
             return None
@@ -300,6 +352,16 @@ class MavlinkSource:
             if not all(math.isfinite(x) for x in v):
                 return None
             return t, (v[0], -v[1], -v[2], v[3], -v[4], -v[5])
+        if kind == MAG:
+            if not all(math.isfinite(x) for x in v):
+                return None
+            return t, tuple(frd_to_flu(np.asarray(v)).tolist())
+        if kind == ORIENTATION:
+            # Sigmas not reported (NaN), as the tlog reader's orientation stream has them.
+            q = attitude_quats(v)
+            if not is_rotation(q)[0]:
+                return None
+            return t, (*quat_ned_frd_to_enu_flu(q)[0].tolist(), math.nan, math.nan, math.nan)
         if kind == FLOW:
             # The sensor's own distance, unless a range finder is streamed (its readings
             # fill in the height at the flow time, as the reader interpolates them).
