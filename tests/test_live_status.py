@@ -75,3 +75,45 @@ def test_off_a_terminal_a_plain_line_every_few_seconds(monkeypatch: pytest.Monke
     lines = out.getvalue().splitlines()
     assert len(lines) == 3 and "\r" not in out.getvalue()
     assert all(line.startswith("flowodom: t 1234.5 s") for line in lines)
+
+
+def test_a_links_streams_fit_80_columns_keeping_the_imu_flow_and_any_stale_one() -> None:
+    """A MAVLink link's streams (an IMU message's magnetometer, the autopilot's attitude at
+    2 Hz): on a 79-column line the pose and the IMU's and flow's rates stay, the other rates
+    go before the drop count, a stale one stays; the 2 Hz attitude is stale only after five
+    of its intervals."""
+    rates = {"imu": 250, "flow": 50, "reference": 5, "mag": 250, "orientation": 2, "height": 50}
+    kinds = {name: KIND_NAMES.index(name) for name in rates}
+    s = st.Status(stale_s=0.5)
+    s.check(0.0)
+    for name, hz in rates.items():
+        for i in range(1, hz * 2 + 1):
+            s.arrival(kinds[name], i / hz)
+    s.check(2.0)
+    s.pose_latency.add(1e-3)
+    pose = Pose(
+        123.4,
+        np.array([-12.34, 56.78, -1.2]),
+        np.array([1.0, 0, 0, 0]),
+        np.zeros(3),
+        1.0,
+        np.eye(6) * 0.01,
+    )
+    where = "t 123.4 s  -12.34 56.78 -1.20 m +-0.14"
+    every = f"{where} | imu 250 flow 50 ref 5 mag 250 ori 2 rng 50 Hz | drop 0 held 3"
+    assert s.line(pose, dropped=0, held=3).startswith(f"{every} | lat 1.0")
+    assert s.line(pose, dropped=0, held=3, width=len(every)) == every  # no latency
+    line = s.line(pose, dropped=0, held=3, width=79)
+    assert line == f"{where} | imu 250 flow 50 Hz | drop 0 held 3"
+    # Every stream but the attitude goes on; it is not stale 2.4 s (4.8 of its intervals) on.
+    for name, hz in rates.items():
+        if name != "orientation":
+            for i in range(1, int(hz * 2.4) + 1):
+                s.arrival(kinds[name], 2.0 + i / hz)
+    s.check(4.4)
+    assert not any(s.stale(k) for k in kinds.values())
+    s.check(4.6)
+    assert [k for k in kinds.values() if s.stale(k)] == [kinds["orientation"]]
+    assert s.events == ["orientation silent for 2.6 s"]
+    line = s.line(pose, dropped=0, held=3, width=79)
+    assert line == f"{where} | imu 250 flow 50 ori 0 STALE Hz"

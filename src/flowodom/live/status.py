@@ -23,6 +23,10 @@ from .reorder import KIND_NAMES
 
 STALE_INTERVALS = 5.0
 PIPE_EVERY_S = 5.0
+# Each stream's name on the status line (KIND_NAMES' order), short: a MAVLink link's eight
+# streams must leave room for the pose.
+LABELS = ("imu", "flow", "whl", "stop", "ref", "mag", "ori", "rng")
+CORE = (KIND_NAMES.index("imu"), KIND_NAMES.index("flow"))  # the streams a pose needs
 
 
 class Latency:
@@ -116,26 +120,38 @@ class Status:
 
     def line(self, pose: Pose | None, dropped: int, held: int, width: int = 1000) -> str:
         """The one-line status within `width` characters: the pose and its sigma first, then
-        rates per stream, drops, latency; what does not fit is left out, least needed first."""
+        rates per stream (`LABELS`), drops, latency. What does not fit is left out, least
+        needed first: the latency, the rates of the streams beyond the IMU and the flow that
+        are not stale (the last first), the drops, the remaining rates."""
         where = "pose -"
         if pose is not None:
             x, y, z = pose.position
             sigma = math.sqrt(max(pose.cov[0, 0] + pose.cov[1, 1], 0.0))
             where = f"t {pose.t:.1f} s  {x:.2f} {y:.2f} {z:.2f} m +-{sigma:.2f}"
-        rates = " ".join(
-            f"{KIND_NAMES[k]} {self.rates[k]:.0f}{' STALE' if self._stale[k] else ''}"
-            for k in range(len(KIND_NAMES))
-            if self.arrived[k]
-        )
+        shown = [k for k in range(len(KIND_NAMES)) if self.arrived[k]]
         p50, p99 = self.pose_latency.quantile(0.5), self.pose_latency.quantile(0.99)
         lat = f"lat {p50 * 1e3:.2f}/{p99 * 1e3:.2f} ms" if p50 == p50 else ""
-        drops = dropped + sum(self.invalid)
-        parts = [where, f"{rates} Hz" if rates else "", f"drop {drops} held {held}", lat]
+        drops = f"drop {dropped + sum(self.invalid)} held {held}"
+        optional = [k for k in reversed(shown) if k not in CORE and not self._stale[k]]
         while True:
+            rates = " ".join(
+                f"{LABELS[k]} {self.rates[k]:.0f}{' STALE' if self._stale[k] else ''}"
+                for k in shown
+            )
+            parts = [where, f"{rates} Hz" if rates else "", drops, lat]
             text = " | ".join(p for p in parts if p)
-            if len(text) <= width or len([p for p in parts if p]) == 1:
+            if len(text) <= width:
+                return text
+            if lat:
+                lat = ""
+            elif optional:
+                shown.remove(optional.pop(0))
+            elif drops:
+                drops = ""
+            elif shown:
+                shown = []
+            else:
                 return text[:width]
-            parts[max(i for i, p in enumerate(parts) if p)] = ""
 
     def show(self, pose: Pose | None, dropped: int, held: int) -> None:
         """Print the notices on lines of their own, then redraw the status line in place."""
