@@ -179,7 +179,8 @@ AROUND: dict[str, tuple[str, dict[str, Key]]] = {
             "start_wait_s": Key(
                 1.0,
                 "MAVLink: how long (s) after the first IMU message to wait for the link's other "
-                "message types and a GPS fix (latitude, reference origin) before starting",
+                "message types, a GPS fix (the site, reference origin) and the attitude aids "
+                "the configuration may use before starting",
                 domain="[0, 60]",
             ),
             "system_id": Key(1, "MAVLink system id flowodom sends as", domain="[1, 255]"),
@@ -223,8 +224,8 @@ AROUND: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "orientation": Key(
                 "",
-                "the IMU's or autopilot's own attitude, for initial.attitude = imu: "
-                "ATTITUDE_QUATERNION, ATTITUDE or ATT (MAVLink, DataFlash); '-': none. ROS "
+                "the IMU's or autopilot's own attitude (initial.attitude = imu, an attitude "
+                "aid): ATTITUDE_QUATERNION, ATTITUDE or ATT (MAVLink, DataFlash); '-': none. ROS "
                 "bags use the IMU message's orientation, ULog vehicle_attitude",
             ),
             "mag": Key(
