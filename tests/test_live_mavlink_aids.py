@@ -16,9 +16,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from scipy.spatial.transform import Rotation
 
 from flowodom import build_config, read_log, run
+from flowodom.errors import InputError
 from flowodom.geomag import field_at
 from flowodom.live import Pipeline
-from flowodom.live.reorder import MAG, ORIENTATION
+from flowodom.live.reorder import IMU, MAG, ORIENTATION
 from flowodom.live.status import Status
 from mavlink_sender import ALT0, BOOT_US, LAT0, LON0, messages, rover_log, write_tlog
 from test_live_heading import Poses
@@ -204,3 +205,37 @@ def test_a_bad_magnetometer_reading_or_attitude_costs_itself() -> None:
     assert sum(summary.invalid) == 2 and sum(ok_summary.invalid) == 0
     refused = [w for w in summary.warnings if "refused and skipped" in w]
     assert len(refused) == 1 and "1 sample(s)" in refused[0] and "magnetometer" in refused[0]
+
+
+def test_topics_choose_the_magnetometer_and_the_attitude_as_for_a_tlog() -> None:
+    """HIGHRES_IMU and SCALED_IMU2 both carry the field: the first of the readers' order by
+    default, `[topics] mag` another, '-' none (then the heading is the attitude's)."""
+    both = sorted(
+        aided(2.0, "HIGHRES_IMU", "ATTITUDE")
+        + [e for e in aided(2.0, "SCALED_IMU2", "ATTITUDE") if e[1].get_type() == "SCALED_IMU2"],
+        key=lambda e: e[0],
+    )
+    n = {k: sum(1 for _, m in both if m.get_type() == k) for k in ("HIGHRES_IMU", "SCALED_IMU2")}
+    by: dict[tuple[str, ...], Any] = {}
+    for topics in ([], ["topics.mag=SCALED_IMU2"], ["topics.mag=-"], ["topics.orientation=-"]):
+        sink, summary = live(both, [f"site.date={DATE}", *topics])
+        by[tuple(topics)] = summary
+        mags = [s for s in sink.aids if s[1] == MAG]
+        t_mag = np.array([s[0] for s in mags]) - BOOT_US * 1e-6
+        if mags:  # either type's field, each in its own resolution
+            np.testing.assert_allclose([s[3] for s in mags], field_flu(t_mag), atol=0.051)
+    assert by[()].arrived[MAG] == n["HIGHRES_IMU"] == by[()].arrived[IMU]
+    assert by[("topics.mag=SCALED_IMU2",)].arrived[MAG] == n["SCALED_IMU2"]
+    assert by[("topics.mag=SCALED_IMU2",)].arrived[IMU] == n["HIGHRES_IMU"]  # still the IMU
+    no_mag = by[("topics.mag=-",)]
+    assert no_mag.arrived[MAG] == 0 and no_mag.arrived[ORIENTATION] == 40
+    assert (
+        "the heading from the orientation stream (the link has an orientation stream, no "
+        in (no_mag.notes[0])
+    )
+    no_att = by[("topics.orientation=-",)]
+    assert no_att.arrived[ORIENTATION] == 0 and no_att.arrived[MAG] == n["HIGHRES_IMU"]
+    assert "the heading from the magnetometer" in no_att.notes[0]
+    assert "roll and pitch from the accelerometer's gravity (no orientation" in no_att.notes[0]
+    with pytest.raises(InputError, match="topics.mag = 'ATTITUDE': expected one of"):
+        live(both, ["topics.mag=ATTITUDE"])
