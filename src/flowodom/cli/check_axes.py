@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Mapping
+from typing import Any
 
 from scipy.spatial.transform import Rotation
 
 from ..axes import AxesReport, check_axes
 from ..imu_axes import ImuAxes, imu_axes
+from ..orientation_axes import WINDOW_S, OrientationAxes, orientation_axes
 from .common import add_config_options, add_input_options, load
 from .progress import Steps
 
@@ -157,13 +160,48 @@ def render_imu(rep: ImuAxes, current: tuple[float, ...]) -> str:
     return "\n".join(lines)
 
 
+def render_orientation(rep: OrientationAxes, imu: Mapping[str, Any]) -> str:
+    """The orientation stream's frame and north with their evidence, and the keys to set
+    where the evidence decides and the configuration differs."""
+    if rep.frame is None and math.isnan(rep.correlation):
+        lines = [
+            f"orientation frame: undecided (the gyro turned {rep.turn_rms_rad:.3f} rad per "
+            f"{WINDOW_S:g} s window, rms, over {rep.windows} windows: too little to compare)"
+        ]
+    else:
+        how = {"enu": "ENU", "ned": "NED (its heading clockwise)", None: "undecided"}[rep.frame]
+        lines = [
+            f"orientation frame: {how}: its heading's turns against the gyro's correlate "
+            f"{rep.correlation:+.2f} over {rep.windows} windows of {WINDOW_S:g} s"
+        ]
+    if rep.frame is not None and rep.compared:
+        decl = "unknown" if math.isnan(rep.declination_deg) else f"{rep.declination_deg:+.2f} deg"
+        what = {"true": "true north", "magnetic": "magnetic north", None: "undecided"}
+        lines.append(
+            f"orientation north: {what[rep.north]}: its heading is {rep.offset_deg:+.2f} deg "
+            f"(spread {rep.spread_deg:.1f}) from {rep.against} over {rep.compared} samples; "
+            f"the site's declination is {decl}"
+        )
+    elif rep.frame is not None:
+        lines.append(f"orientation north: undecided ({rep.against} to compare with)")
+    sets = [
+        f"--set imu.orientation_{key}={value}"
+        for key, value in (("frame", rep.frame), ("north", rep.north))
+        if value is not None and value != imu[f"orientation_{key}"]
+    ]
+    if sets:
+        lines.append("the current config does not match: " + " ".join(sets))
+    return "\n".join(lines)
+
+
 def main(args: argparse.Namespace) -> int:
     with Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)
         if args.imu:
-            steps.begin("finding the IMU's up and forward axes")
+            steps.begin("finding the IMU's axes and its orientation stream's frame")
             imu_rep = imu_axes(log)
+            orient = orientation_axes(log, cfg, imu_rep.up_imu)
         else:
             steps.begin("correlating the flow with the gyro")
             offset = cfg["flow"]["time_offset_s"]
@@ -174,6 +212,8 @@ def main(args: argparse.Namespace) -> int:
             )
     if args.imu:
         print(render_imu(imu_rep, tuple(cfg["imu"]["mount_rpy_deg"])))
+        if orient is not None:
+            print(render_orientation(orient, cfg["imu"]))
     else:
         print(render(rep, tuple(cfg["flow"]["mount_rpy_deg"]), offset))
     return 0
