@@ -97,7 +97,8 @@ def scale_at(st: Array, prm: Array, height: float, rate: float) -> tuple[float, 
     """
     mode = int(prm[P.SCALE_MODE])
     if mode == MODE_NONE:
-        return 1.0, 0.0, float(SRC_NONE)
+        # Scale 1 by choice is still a guess: its error is an uncalibrated sensor's.
+        return 1.0, prm[P.UNIT_VAR], float(SRC_NONE)
     if mode != MODE_ONLINE:
         return fallback_scale(prm, height, rate)
     u = height / prm[P.ONLINE_BIN] - 0.5

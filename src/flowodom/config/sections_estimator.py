@@ -367,8 +367,9 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "uncalibrated_sigma": Key(
                 0.1,
-                "relative scale error assumed where no calibration applies (scale 1 used): "
-                "commodity flow sensors are often 10% off, so the covariance says so",
+                "relative scale error assumed where no calibration applies (scale 1 used, "
+                "scale = none too): commodity flow sensors are often 10% off, so the covariance "
+                "says so",
                 domain="[0, 10]",
             ),
             "scale_correlation_s": Key(
