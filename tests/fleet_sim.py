@@ -36,6 +36,7 @@ WHITE = {
 # noise), the start as exact as the reference, no bias from a 3 s stop.
 ESTIMATOR = [
     "speed.scale=none",
+    "speed.uncalibrated_sigma=0",
     "motion.model=holonomic",
     "initial.sigma_yaw_deg=0.01",
     "initial.sigma_xyz_m=0.005",

@@ -54,7 +54,7 @@ def planar_log(
     vs = r_bs.inv().apply(vb)[:, :2]
     meta = {
         # The synthetic flow is exactly scaled: no calibration, and no scale uncertainty.
-        "speed": {"scale": "none"},
+        "speed": {"scale": "none", "uncalibrated_sigma": 0.0},
         # Nor has its gyro a bias: the paper's eq. 7 is the white gyro noise alone.
         "noise": {"gyro_offset_sigma": 0.0},
         "flow": {"mount_rpy_deg": [0.0, 0.0, mount_yaw_deg]},

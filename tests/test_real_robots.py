@@ -219,8 +219,8 @@ def test_reference_calibration_on_a_gps_flight_uses_looser_windows_and_says_why(
     """quad122a (400 s, a 1 m GPS): too few windows are 20 times their noise (1 of 22), so
     the windows are 10 times it; the curve from them, run on the other flight (quad123), cuts
     its distance error (+42 % without; the GPS's own path length is the yardstick) and its
-    mean NEES. quad123 alone (mostly a hover) has too little straight travel even at 5 times:
-    the error says how much a window needs."""
+    mean NEES against scale 1 taken as exact. quad123 alone (mostly a hover) has too little
+    straight travel even at 5 times: the error says how much a window needs."""
     from flowodom.calibrate.reference import NOISE_RATIO, RELAXED_RATIOS
     from flowodom.errors import InputError
     from flowodom.evaluate import evaluate
@@ -233,7 +233,8 @@ def test_reference_calibration_on_a_gps_flight_uses_looser_windows_and_says_why(
     assert int(windows[0].accepted.sum()) >= 3 and curve.variable == "rate"
     assert curve.std(np.array([0.3]))[0] < 0.1
     scored = {}
-    for name, sets in (("none", []), ("curve", ["speed.scale=manual"])):
+    exact = ["speed.uncalibrated_sigma=0"]  # scale 1 as if it were known
+    for name, sets in (("none", exact), ("curve", ["speed.scale=manual"])):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FlowodomWarning)
             res = run(other, sets=sets, calibration=Calibration({"day": curve}))
