@@ -190,6 +190,10 @@ def test_the_mag_calibration_key_applies_its_files_iron(tmp_path: Path) -> None:
     straight = run(plain, sets=sets).trajectory
     np.testing.assert_allclose(named.rpy[:, 2], handed.rpy[:, 2], atol=1e-12)
     np.testing.assert_allclose(named.rpy[:, 2], straight.rpy[:, 2], atol=1e-9)
+    # The file holds no scale curve: the default online scale runs with it (it raised "no
+    # curve for condition 'day'") and heads as with scale 1.
+    online = run(log, sets=[*sets, f"mag.calibration={path}", "speed.scale=online"])
+    np.testing.assert_allclose(online.trajectory.rpy[:, 2], handed.rpy[:, 2], atol=1e-9)
     bare = tmp_path / "bare.toml"
     write_calibration(bare, Calibration())
     with pytest.raises(InputError, match="bare.toml.*no \\[mag\\] table"):

@@ -161,3 +161,22 @@ def test_covariance_matches_monte_carlo() -> None:
     for i in range(3):
         ratio = emp[i, i] / predicted[i, i]
         assert 0.7 < ratio < 1.4, (i, ratio)
+
+
+def test_scale_none_carries_the_uncalibrated_scale_error() -> None:
+    """`[speed] scale = none` is scale 1 by choice, not a known scale: the along-track variance
+    gains that of a Gauss-Markov scale error of 1-sigma `uncalibrated_sigma` and correlation
+    time tau, sigma^2 v^2 2 tau^2 (T/tau - 1 + exp(-T/tau)) after T seconds at speed v, and the
+    positions are the same."""
+    speed, sigma, tau = 0.5, 0.1, 60.0
+    log = planar_log(duration=120.0, speed=speed, flow_offset=0.0)
+    exact = run(log, sets=["speed.uncalibrated_sigma=0"]).trajectory
+    guessed = run(log, sets=[f"speed.uncalibrated_sigma={sigma}"]).trajectory
+    np.testing.assert_array_equal(guessed.position, exact.position)
+    for t_end in (10.0, 60.0, 119.0):
+        k = int(np.searchsorted(guessed.t, t_end))
+        big_t = guessed.t[k] - guessed.t[0]
+        extra = guessed.cov[k][0, 0] - exact.cov[k][0, 0]
+        want = sigma**2 * speed**2 * 2 * tau**2 * (big_t / tau - 1 + math.exp(-big_t / tau))
+        assert extra == pytest.approx(want, rel=0.02), t_end
+        assert guessed.cov[k][1, 1] == pytest.approx(exact.cov[k][1, 1], rel=1e-9)

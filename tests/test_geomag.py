@@ -140,3 +140,25 @@ def test_an_undated_site_gets_the_middle_of_the_era_and_its_largest_change() -> 
     assert "no [site] date" in undated.note and "2020-01-01" in undated.note
     dated = site_field(_site(latitude_deg=-37.87, longitude_deg=144.76, date="2014-08-15"))
     assert dated is not None and dated.declination_sigma_rad == 0.0
+
+
+def test_an_undated_declinations_error_is_under_every_magnetic_heading() -> None:
+    """The magnetometer's floor and a magnetic orientation stream's heading both carry the
+    undated declination's variance; a dated site adds none."""
+    from flowodom import parameters as P
+    from flowodom.estimator.params import make_params
+
+    site = ["site.latitude_deg=-37.87", "site.longitude_deg=144.76"]
+    magnetic = [*site, "imu.orientation_north=magnetic", "attitude.heading_source=orientation"]
+    cfg = build_config(sets=magnetic)
+    known = site_field(cfg["site"])
+    assert known is not None
+    var = known.declination_sigma_rad**2
+    prm = make_params(cfg, None, 200.0)
+    floor = math.radians(cfg["attitude"]["mag_floor_deg"]) ** 2
+    assert prm[P.MAG_FLOOR] == pytest.approx(floor + var, rel=1e-12)
+    assert prm[P.ORI_TURN_VAR] == pytest.approx(var, rel=1e-12) and var > 0.0
+    dated = make_params(build_config(sets=[*magnetic, "site.date=2014-08-15"]), None, 200.0)
+    assert dated[P.ORI_TURN_VAR] == 0.0 and dated[P.MAG_FLOOR] == pytest.approx(floor)
+    true_north = make_params(build_config(sets=site), None, 200.0)
+    assert true_north[P.ORI_TURN_VAR] == 0.0

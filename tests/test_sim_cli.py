@@ -188,3 +188,21 @@ def test_the_drive_length_has_one_spelling_in_simulate_study_and_demo(tmp_path, 
     frags = engine.user_fragments([], with_scale([], scale, "sim.scale"))
     (task,) = study.plan("drift-2h", [0], tmp_path, frags)
     assert study.split(task.fragments)[0] == {"scale": 0.2}
+
+
+@pytest.mark.parametrize("bad", ["inf", "nan", "0", "-1", "x"])
+def test_a_drive_scale_that_is_no_length_is_refused_in_one_line(bad, capsys, tmp_path):
+    """--scale inf ran until killed (a drive that never ends), nan blamed --set."""
+    with pytest.raises(SystemExit) as stop:  # argparse's own exit, with its one line
+        main(["simulate", "drift-2h", "--show-params", "--scale", bad])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--scale" in err[0] and "finite number > 0" in err[0], err
+    assert main(["simulate", "drift-2h", "-o", str(tmp_path / "x"), "--set", "scale=inf"]) == 2
+    assert "finite number > 0" in capsys.readouterr().err
+
+
+def test_scale_given_twice_is_refused(capsys):
+    argv = ["simulate", "drift-2h", "--show-params", "--scale", "0.1", "--set", "scale=0.2"]
+    assert main(argv) == 2
+    assert "--scale and --set scale= both give" in capsys.readouterr().err

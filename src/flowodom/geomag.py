@@ -127,7 +127,7 @@ def site_field(site: Mapping[str, Any], alt_m: float = 0.0) -> SiteField | None:
     lat, lon = float(site["latitude_deg"]), float(site["longitude_deg"])
     text, given = str(site["date"]), float(site["declination_deg"])
     alt = alt_m if math.isfinite(alt_m) else 0.0
-    model, sigma = None, 0.0
+    model, sigma, undated = None, 0.0, ""
     if math.isfinite(lat) and math.isfinite(lon):
         day = parse_date(text) if text else UNDATED_DAY
         try:
@@ -138,9 +138,9 @@ def site_field(site: Mapping[str, Any], alt_m: float = 0.0) -> SiteField | None:
         if not text:
             sigma = _undated_sigma(lat, lon, alt, model.declination_rad)
             first, last = UNDATED_YEARS
-            where += (
-                f": no [site] date, so the middle of {first}-{last}, within "
-                f"{math.degrees(sigma):.2f} deg of any day of them; set [site] date for the log's"
+            undated = (
+                f"; no [site] date, so the middle of {first}-{last}, within "
+                f"{math.degrees(sigma):.2f} deg of any day of them: set [site] date for the log's"
             )
     if math.isfinite(given):
         note = f"magnetic declination {given:+.2f} deg from [site] declination_deg"
@@ -150,7 +150,7 @@ def site_field(site: Mapping[str, Any], alt_m: float = 0.0) -> SiteField | None:
         return SiteField(math.radians(given), model, note)
     if model is None:
         return None
-    note = f"magnetic field: {model.text()} ({where})"
+    note = f"magnetic field: {model.text()} ({where}{undated})"
     return SiteField(model.declination_rad, model, note, sigma)
 
 

@@ -199,8 +199,9 @@ class OrientationStream:
 @dataclass(frozen=True)
 class MagStream:
     """The magnetometer as measured, before any iron correction: `b` (N, 3) magnetic flux
-    density in microtesla (uT), body frame (x forward, y left, z up; the reader turns the
-    sensor's own mounting into it)."""
+    density in microtesla (uT) on the sensor's axes as FLU (x forward, y left, z up when it
+    is mounted straight; a reader converts an FRD sensor), which `[mag] mount_rpy_deg` turns
+    into the body's."""
 
     t: Array
     b: Array

@@ -110,8 +110,8 @@ AID_ORI_YAW = _p.field("AID_ORI_YAW")  # 1: the orientation stream holds the hea
 AID_ORI_TILT = _p.field("AID_ORI_TILT")  # 1: ... and roll and pitch
 AID_GATE2 = _p.field("AID_GATE2")  # innovation gate, squared sigmas
 AID_BIAS_TAU = _p.field("AID_BIAS_TAU")  # the bias loop's time constant (s); 0: off
-MAG_OFFSET = _p.field("MAG_OFFSET", 3)  # hard iron (uT, body)
-MAG_SOFT = _p.field("MAG_SOFT", 9)  # soft iron, row-major: b = A (m - offset)
+MAG_OFFSET = _p.field("MAG_OFFSET", 3)  # hard iron (uT, the sensor's frame: mounting folded in)
+MAG_SOFT = _p.field("MAG_SOFT", 9)  # soft iron and mounting, row-major: b_body = A (m - offset)
 MAG_VAR = _p.field("MAG_VAR")  # one heading's variance (rad^2)
 MAG_FLOOR = _p.field("MAG_FLOOR")  # the least variance the headings leave (rad^2)
 MAG_INTERVAL = _p.field("MAG_INTERVAL")  # at most one heading per this (s)
@@ -121,5 +121,6 @@ MAG_TOL = _p.field("MAG_TOL", 2)  # rejected beyond: magnitude fraction, inclina
 ORI_VAR = _p.field("ORI_VAR")  # an orientation angle's variance where none is reported (rad^2)
 ORI_NED = _p.field("ORI_NED")  # 1: the orientation is body FRD to NED
 ORI_TURN = _p.field("ORI_TURN")  # turn about the world's up applied to it (rad): -declination
+ORI_TURN_VAR = _p.field("ORI_TURN_VAR")  # that turn's variance (rad^2): an undated declination's
 ORI_MOUNT = _p.field("ORI_MOUNT", 4)  # IMU from body (qw qx qy qz): the stream is the IMU's
 SIZE = _p.size

@@ -347,8 +347,8 @@ class Odometer:
         self._feed(S.EV_STATIONARY, t, (1.0 if stationary else 0.0,))
 
     def add_mag(self, t: float, field_ut: Sequence[float]) -> None:
-        """Magnetometer sample: the field (uT, body frame) as measured, before iron
-        correction (`[attitude] heading_source`)."""
+        """Magnetometer sample: the field (uT) as measured on the sensor's axes, before iron
+        correction and `[mag] mount_rpy_deg` (`[attitude] heading_source`)."""
         self._feed(S.EV_MAG, t, (field_ut[0], field_ut[1], field_ut[2]), _MAG_CHECKS)
 
     def add_orientation(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import math
 import os
 import sys
 import threading
@@ -17,7 +18,7 @@ import numpy as np
 from ..atomic import writable_target
 from ..checks import check_best_quality, no_poses
 from ..config import Config, build_config, for_log
-from ..errors import OutputError
+from ..errors import ConfigError, OutputError
 from ..io import ReadOptions, read_log
 from ..io.logdir import log_dir_files
 from ..log import Log
@@ -72,7 +73,7 @@ def add_scale_option(p: argparse.ArgumentParser) -> None:
     study (`--set scale=F` in simulate, `--set sim.scale=F` in study say the same)."""
     p.add_argument(
         "--scale",
-        type=float,
+        type=_drive_scale,
         default=None,
         metavar="F",
         help="shorten the simulated drive by this factor: its path, duration and calibration "
@@ -80,9 +81,24 @@ def add_scale_option(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _drive_scale(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number > 0")
+    return value
+
+
 def with_scale(sets: list[str], scale: float | None, name: str = "scale") -> list[str]:
-    """`sets` (simulator `--set` items) with `--scale`'s as `name=F` when it was given."""
-    return sets if scale is None else [*sets, f"{name}={scale!r}"]
+    """`sets` (simulator `--set` items) with `--scale`'s as `name=F` when it was given;
+    ConfigError when `--set` names it too."""
+    if scale is None:
+        return sets
+    if any(item.partition("=")[0].strip() == name for item in sets):
+        raise ConfigError(f"--scale and --set {name}= both give the drive's length: give one")
+    return [*sets, f"{name}={scale!r}"]
 
 
 def add_input_options(p: argparse.ArgumentParser) -> None:

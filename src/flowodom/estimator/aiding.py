@@ -118,7 +118,9 @@ def fill_params(
     prm[P.MAG_TOL + 1] = math.radians(a["mag_inclination_tolerance_deg"])
     prm[P.ORI_VAR] = math.radians(a["orientation_sigma_deg"]) ** 2
     prm[P.ORI_NED] = 1.0 if imu["orientation_frame"] == "ned" else 0.0
-    prm[P.ORI_TURN] = -decl if imu["orientation_north"] == "magnetic" else 0.0
+    magnetic = imu["orientation_north"] == "magnetic"
+    prm[P.ORI_TURN] = -decl if magnetic else 0.0
+    prm[P.ORI_TURN_VAR] = undated**2 if magnetic else 0.0
     q_bi = quat_from_rpy(*np.radians(imu["mount_rpy_deg"]))
     prm[P.ORI_MOUNT : P.ORI_MOUNT + 4] = q_bi * np.array([1.0, -1.0, -1.0, -1.0])
 
@@ -272,7 +274,8 @@ def _close_span(st: Array, t: float) -> None:
 
 @kernel()
 def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
-    """One magnetometer sample d (mx my mz, uT, body): a heading measurement."""
+    """One magnetometer sample d (mx my mz, uT, the sensor's frame as the reader delivers
+    it; the parameters turn it into the body): a heading measurement."""
     if prm[P.AID_MAG] == 0.0 or st[S.HAS_IMU] == 0.0:
         return
     if t - st[S.MAG_T] < prm[P.MAG_INTERVAL]:
@@ -351,13 +354,13 @@ def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
 def _acquire(st: Array, prm: Array, t: float, nu: float) -> None:
     """The start's guessed heading replaced by the magnetometer's: turned by nu (rad) about
     the world's up (exact for a heading: the tilt compensation does not depend on it), the
-    heading's variance the magnetometer's, uncorrelated with the rest (nothing was behind
-    the guess)."""
+    heading's variance the magnetometer's (never below its floor), uncorrelated with the rest
+    (nothing was behind the guess)."""
     _turn_world(st, S.QG, 0.0, 0.0, nu)
     for i in range(7):
         st[_p(i, 5)] = 0.0
         st[_p(5, i)] = 0.0
-    st[_p(5, 5)] = prm[P.MAG_VAR]
+    st[_p(5, 5)] = max(prm[P.MAG_VAR], prm[P.MAG_FLOOR])
     st[S.MAG_ACQUIRE] = 0.0
     st[S.AID_T] = t
     tilt.refresh(st, prm)
@@ -433,6 +436,7 @@ def on_orientation(st: Array, prm: Array, t: float, d: Array) -> None:
     if d[4] > 0.0 and d[5] > 0.0:
         tilt_var = max(d[4], d[5], MIN_ORI_SIGMA) ** 2
     yaw_var = max(d[6], MIN_ORI_SIGMA) ** 2 if d[6] > 0.0 else prm[P.ORI_VAR]
+    yaw_var += prm[P.ORI_TURN_VAR]
     # One axis after the other, each innovation less what the earlier updates corrected.
     cz = 0.0
     if tilt_on:

@@ -39,6 +39,8 @@ UT_PER_TESLA = 1e6  # sensor_msgs/MagneticField is in tesla
 # An Odometry topic with one of these in its name is a wheel controller's (diff_drive_controller,
 # ros_control's *_velocity_controller, ...): wheel odometry, the trusted speed.
 WHEEL_TOPIC = re.compile(r"wheel|controller|diff_drive|encoder|^/?odom$", re.IGNORECASE)
+# A wheel controller's odometry as the speed: its scale is off by its wheels' radius and slip.
+WHEEL_SCALE_SIGMA = 0.02
 
 
 @dataclass
@@ -143,11 +145,17 @@ def build_streams(
         if topics[topic] in (ODOM, TWIST_COV):
             speed_noise(rec, v[:, -1], t, topic)
         if topics[topic] == ODOM and WHEEL_TOPIC.search(topic):
-            # Wheel odometry as the speed: the trusted speed itself, nothing to calibrate.
-            rec.meta.setdefault("speed", {})["scale"] = "none"
+            # Wheel odometry as the speed: the trusted speed itself, nothing to calibrate, its
+            # scale error the wheels' radius and slip (a few %), not an uncalibrated flow's.
+            speed = rec.meta.setdefault("speed", {})
+            speed["scale"], speed["uncalibrated_sigma"] = "none", WHEEL_SCALE_SIGMA
             rec.why["speed.scale"] = (
                 f"{topic} is a wheel controller's odometry (by its name): its speed is the "
                 "trusted one, with no flow scale to calibrate"
+            )
+            rec.why["speed.uncalibrated_sigma"] = (
+                f"{topic} is a wheel controller's odometry: its scale error is the wheels' "
+                f"radius and slip, {WHEEL_SCALE_SIGMA:.0%}, not an uncalibrated flow sensor's"
             )
             notes.append(f"{topic}: wheel odometry, the speed source ([speed] scale = none)")
 

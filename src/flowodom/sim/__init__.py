@@ -124,8 +124,8 @@ class SimResult:
 def _check(p: Params) -> None:
     if p["kind"] == "drive" and not math.isfinite(p["path"]["length_m"]) and p["duration_s"] <= 0:
         raise ConfigError("path.length_m = inf needs duration_s > 0 (the drive would not end)")
-    if p["scale"] <= 0.0:
-        raise ConfigError(f"scale must be > 0, got {p['scale']}")
+    if not 0.0 < p["scale"] < math.inf:
+        raise ConfigError(f"scale must be a finite number > 0, got {p['scale']}")
     for key in ("imu", "flow", "wheels", "reference", "truth", "mag", "ahrs"):
         if p[key]["rate_hz"] <= 0.0:
             raise ConfigError(f"{key}.rate_hz must be > 0")
