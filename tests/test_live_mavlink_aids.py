@@ -186,10 +186,11 @@ def test_the_site_field_is_at_the_first_fix_on_the_ground_stations_date() -> Non
     assert any(f"{where}{before})" in n or f"{where}{after})" in n for n in summary.notes)
 
 
-def test_a_bad_magnetometer_reading_or_attitude_costs_itself() -> None:
+def test_a_bad_magnetometer_reading_or_attitude_costs_itself(tmp_path: Path) -> None:
     """A finite field beyond the magnetometer's range (60 gauss) is refused by the Odometer,
     counted and said once; an attitude that is no rotation is dropped at the link, counted:
-    the poses are those of the link without either."""
+    the poses are those of the link without either. The tlog reader leaves out that one
+    reading too (it left out the whole stream), with a note naming it."""
     clean = aided(4.0, "HIGHRES_IMU", "ATTITUDE_QUATERNION")
     dirty = aided(4.0, "HIGHRES_IMU", "ATTITUDE_QUATERNION")
     k_imu = [i for i, (_, m) in enumerate(clean) if m.get_type() == "HIGHRES_IMU"][500]
@@ -205,6 +206,13 @@ def test_a_bad_magnetometer_reading_or_attitude_costs_itself() -> None:
     assert sum(summary.invalid) == 2 and sum(ok_summary.invalid) == 0
     refused = [w for w in summary.warnings if "refused and skipped" in w]
     assert len(refused) == 1 and "1 sample(s)" in refused[0] and "magnetometer" in refused[0]
+    from flowodom.io import read_recording
+
+    path = write_tlog(dirty, tmp_path / "dirty.tlog")
+    rec = read_recording(path)
+    n_mag = sum(1 for _, m in dirty if m.get_type() == "HIGHRES_IMU")
+    assert rec.mag is not None and len(rec.mag.t) == n_mag - 1
+    assert any("1 sample(s) beyond 5000 uT left out" in n for n in rec.notes), rec.notes
 
 
 def test_topics_choose_the_magnetometer_and_the_attitude_as_for_a_tlog() -> None:
@@ -239,3 +247,23 @@ def test_topics_choose_the_magnetometer_and_the_attitude_as_for_a_tlog() -> None
     assert "roll and pitch from the accelerometer's gravity (no orientation" in no_att.notes[0]
     with pytest.raises(InputError, match="topics.mag = 'ATTITUDE': expected one of"):
         live(both, ["topics.mag=ATTITUDE"])
+
+
+def test_a_magnetometer_in_the_wrong_unit_is_left_out_as_from_a_tlog(tmp_path: Path) -> None:
+    """HIGHRES_IMU's field sent in milligauss where gauss is due (a thousandth of it: a median
+    of 0.06 uT): the tlog reader leaves the stream out with a note, and so does the link,
+    whose heading then is the attitude's; its poses are the tlog run's."""
+    sent = aided(6.0, "HIGHRES_IMU", "ATTITUDE_QUATERNION")
+    for _, m in sent:
+        if m.get_type() == "HIGHRES_IMU":
+            m.xmag, m.ymag, m.zmag = m.xmag / 1e3, m.ymag / 1e3, m.zmag / 1e3
+    sets = [f"site.date={DATE}"]
+    sink, summary = live(sent, sets)
+    assert not [s for s in sink.aids if s[1] == MAG]
+    left = [n for n in summary.notes if n.startswith("magnetometer left out")]
+    assert len(left) == 1 and "uT" in left[0], summary.notes
+    assert any("the heading from the orientation stream" in n for n in summary.notes)
+    log = read_log(write_tlog(sent, tmp_path / "a.tlog"))
+    assert log.mag is None
+    traj = run(log, build_config(None, sets=sets)).trajectory
+    np.testing.assert_array_equal(np.array([p.position for p in sink.poses]), traj.position)

@@ -8,14 +8,14 @@ the project's units and frames. `Recording.to_log()` makes the validated `Log`.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..checks import Origin, is_rotation
+from ..checks import MAG, Origin, is_rotation
 from ..config import SCHEMA
 from ..errors import InputError
 from ..log import (
@@ -313,6 +313,18 @@ def usable_mag(mag: MagStream | None, notes: list[str]) -> MagStream | None:
     readable without it."""
     if mag is None or not len(mag.t):
         return None
+    beyond = np.any(np.abs(mag.b) > MAG.limit, axis=1)
+    if beyond.any() and not beyond.all():
+        # A corrupt reading costs itself, as the streaming Odometer (and so the live link)
+        # refuses it alone; a stream all beyond is in a wrong unit, and fails below.
+        o = mag.origin
+        first = o.row(int(np.argmax(beyond)))
+        notes.append(
+            f"magnetometer: {int(beyond.sum())} sample(s) beyond {MAG.limit:g} uT left out "
+            f"(the first at {o.row_name} {first})"
+        )
+        rows = np.array([o.row(i) for i in range(len(mag.t))], dtype=np.int64)[~beyond]
+        mag = MagStream(mag.t[~beyond], mag.b[~beyond], replace(o, rows=rows))
     try:
         mag.validate()
     except InputError as e:

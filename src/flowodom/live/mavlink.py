@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ..checks import is_rotation
+from ..checks import Origin, is_rotation, mag_median
 from ..config import Config, build_config, site_at_fix
 from ..errors import InputError, describe
 from ..estimator.start import StartInputs, orientation_at, resolve_aids
@@ -251,9 +251,28 @@ class MavlinkSource:
         early, self._early = list(self._early), deque()
         for name, t, received, values, mag in early:
             self._convert(name, t, received, values, mag, out)
-        self._setup = self._make_setup(out)
+        kept = self._usable_mag(out)
+        self._setup = self._make_setup(out, kept)
 
-    def _make_setup(self, early: list[Sample]) -> Setup:
+    def _usable_mag(self, out: list[Sample]) -> str:
+        """As the tlog reader leaves out a magnetometer stream in a wrong unit (its median
+        field out of range), the link leaves out its magnetometer when the samples seen while
+        it waited say so: they are taken out of `out`, the type is no longer passed on, and
+        the note saying so is returned ('' when it passed). A single corrupt reading costs
+        only itself, in the Odometer."""
+        got = [s[3] for s in out if s[1] == MAG]
+        if self._chosen is None or not got:
+            return ""
+        b = np.array(got, dtype=np.float64).reshape(len(got), 3)
+        try:
+            mag_median(np.linalg.norm(b, axis=1), Origin(self.name, "magnetometer sample", 1))
+        except InputError as e:
+            self._chosen.pop(MAG, None)
+            out[:] = [s for s in out if s[1] != MAG]
+            return f"magnetometer left out: {e}"
+        return ""
+
+    def _make_setup(self, early: list[Sample], mag_note: str = "") -> Setup:
         """How the estimator starts, from the link's settings and its `early` samples."""
         assert self._chosen is not None
         flow = self._chosen[FLOW]
@@ -280,7 +299,7 @@ class MavlinkSource:
         position0 = np.zeros(3) if self._origin is not None else None
         imu_quat, imu_sigma = self._start_attitude(cfg, early)
         start = StartInputs(imu_quat=imu_quat, imu_sigma=imu_sigma)
-        notes = (note,) if note else ()
+        notes = tuple(n for n in (mag_note, note) if n)
 
         def odometer(history: int) -> Odometer:
             odo = Odometer(cfg, position0=position0, history=history, start=start)
