@@ -126,3 +126,29 @@ def test_sigterm_ends_a_run_whole_and_kill_9_is_cleaned_up(long_log, tmp_path):
     assert code == -signal.SIGKILL and len(_temporaries(tmp_path)) == 1
     assert main(["run", str(long_log), "-o", str(out)]) == 0
     assert _temporaries(tmp_path) == [] and read_trajectory(out).t[-1] > 899.0
+
+
+def test_a_sigterm_inside_a_finalizer_is_delivered_again_after_it(monkeypatch):
+    """Python ignores what a `__del__` raises: a SIGTERM landing in one (llvmlite frees its
+    objects while the estimator loads) let a run go on to its end with exit 0. There the
+    handler sends the signal again a moment later; anywhere else it raises at once."""
+    from flowodom.cli import REDELIVER_S, Terminated, _raise_terminated
+
+    sent: list[tuple[int, int]] = []
+    monkeypatch.setattr(os, "kill", lambda pid, sig: sent.append((pid, sig)))
+    raised: list[BaseException] = []
+
+    class Finalized:
+        def __del__(self) -> None:
+            try:
+                _raise_terminated(signal.SIGTERM, sys._getframe())
+            except BaseException as e:  # what Python would have swallowed
+                raised.append(e)
+
+    Finalized()  # freed at once: its __del__ runs here
+    deadline = time.monotonic() + 20 * REDELIVER_S
+    while not sent and time.monotonic() < deadline:
+        time.sleep(REDELIVER_S / 5)
+    assert raised == [] and sent == [(os.getpid(), signal.SIGTERM)]
+    with pytest.raises(Terminated):
+        _raise_terminated(signal.SIGTERM, sys._getframe())

@@ -151,9 +151,10 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], cal: Calibrati
     prm[P.UNIT_VAR] = sp["uncalibrated_sigma"] ** 2
     if mode == MODE_MANUAL and cal is None:
         raise InputError("[speed] scale", "'manual' needs a [speed] calibration file")
-    # A file without curves (only the wheels' slip, or only the magnetometer's iron) leaves
-    # the scale to the online fit, or to 1.
-    has_curve = cal is not None and (bool(cal.curves) or mode == MODE_MANUAL)
+    # A file with only the wheels' slip or only the magnetometer's iron (no curves) leaves the
+    # scale to the online fit; one with nothing at all is a file without the condition's curve.
+    nothing = cal is not None and cal.wheels is None and cal.mag is None
+    has_curve = cal is not None and (bool(cal.curves) or nothing or mode == MODE_MANUAL)
     if cal is not None and has_curve and mode != MODE_NONE:
         curve = cal.curve(sp["condition"])
         prm[P.MANUAL_OK] = 1.0

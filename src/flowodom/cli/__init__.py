@@ -166,7 +166,21 @@ class Terminated(KeyboardInterrupt):
     main thread, so every `finally` runs and no temporary file is left behind."""
 
 
-def _raise_terminated(signum: int, frame: object) -> None:
+# A signal that lands inside a finalizer is delivered again this much later (s).
+REDELIVER_S = 0.05
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    # Python ignores an exception raised inside `__del__` (llvmlite's objects are freed while
+    # the estimator loads): raised there, the run would go on to its end. Deliver it again
+    # once the finalizer has returned.
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            timer = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum))
+            timer.daemon = True
+            timer.start()
+            return
+        frame = frame.f_back
     raise Terminated
 
 
