@@ -194,6 +194,10 @@ def test_the_mag_calibration_key_applies_its_files_iron(tmp_path: Path) -> None:
     # curve for condition 'day'") and heads as with scale 1.
     online = run(log, sets=[*sets, f"mag.calibration={path}", "speed.scale=online"])
     np.testing.assert_allclose(online.trajectory.rpy[:, 2], handed.rpy[:, 2], atol=1e-9)
+    # The run says whose iron its heading is corrected by, or that none is.
+    assert any(f"the iron of {path} (" in n for n in online.notes), online.notes
+    bare_run = run(plain, sets=sets)
+    assert any("no iron calibration" in n for n in bare_run.notes), bare_run.notes
     bare = tmp_path / "bare.toml"
     write_calibration(bare, Calibration())
     with pytest.raises(InputError, match="bare.toml.*no \\[mag\\] table"):

@@ -38,6 +38,7 @@ from .estimator.odometry import rows_to_trajectory, state_warnings
 from .estimator.start import (
     StartInputs,
     feeds_reference,
+    iron_note,
     resolve_sources,
     run_calibration,
     setup,
@@ -298,7 +299,9 @@ def run_chunks(
     cfg, head, timing = timed(cfg, head)
     offset = (0.0, cfg["flow"]["time_offset_s"])  # per stream: imu, flow
     cfg, note = resolve_sources(cfg, head)
-    start, st, prm = _setup(head, cfg, run_calibration(head, cfg, calibration, own_wheels=True))
+    calibration = run_calibration(head, cfg, calibration, own_wheels=True)
+    note = "; ".join(n for n in (note, iron_note(cfg, calibration)) if n)
+    start, st, prm = _setup(head, cfg, calibration)
     spans = [[math.inf, -math.inf], [math.inf, -math.inf]]
     made = [0, math.nan, math.nan]
 

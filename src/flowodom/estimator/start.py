@@ -357,8 +357,24 @@ def setup(log: Log, cfg: Config, calibration: Calibration | None, *, own_wheels:
     whole, log = log, log.after(cfg["initial"]["time_s"])
     cfg, note = resolve_sources(cfg, log)
     calibration = run_calibration(log, cfg, calibration, own_wheels=own_wheels)
+    note = "; ".join(n for n in (note, iron_note(cfg, calibration)) if n)
     learned, windows = learned_before(cfg, whole, calibration)
     return Setup(whole, log, cfg, timing, note, calibration, learned, windows)
+
+
+def iron_note(cfg: Settings, calibration: Calibration | None) -> str:
+    """What a magnetometer heading is corrected by, for the run's notes: the iron of the
+    calibration (`[mag] calibration`'s file, else `[speed] calibration`'s, else the one handed
+    in), or none ('' when the heading is not the magnetometer's)."""
+    if cfg["attitude"]["heading_source"] != "mag":
+        return ""
+    fit = calibration.mag if calibration is not None else None
+    if fit is None:
+        return (
+            "no iron calibration: the magnetometer's samples as measured (calibrate mag fits one)"
+        )
+    where = cfg["mag"]["calibration"] or cfg["speed"]["calibration"] or "the calibration given"
+    return f"the iron of {where} ({fit.method} fit, residual {fit.residual_uT:.2g} uT)"
 
 
 def run_calibration(
