@@ -198,7 +198,8 @@ def test_tune_on_crazyflie_flights_says_why_a_flight_stays_outside(
     cluster, tmp_path, capsys
 ) -> None:
     data = os.environ.get("FLOWODOM_REAL_DATA")
-    flights = [Path(data or "-") / "crazyflie-flowdeck" / f for f in ("0425-traj1", "0425-traj11")]
+    names = ("0425-traj1", "0425-traj11", "0425-traj9")
+    flights = [Path(data or "-") / "crazyflie-flowdeck" / f for f in names]
     if not all(f.is_file() for f in flights):
         pytest.skip("FLOWODOM_REAL_DATA/crazyflie-flowdeck not available")
     out = tmp_path / "cf.toml"
@@ -211,7 +212,11 @@ def test_tune_on_crazyflie_flights_says_why_a_flight_stays_outside(
     for f in flights:
         (line,) = [x for x in text.splitlines() if x.startswith(f"{f.name} ")]
         if line.endswith("outside"):  # the after column: then the report says why
-            assert f"{f.name}: outside its bounds: its " in text
+            (why,) = [x for x in text.splitlines() if x.startswith(f"{f.name}: outside")]
+            # ... in words on the side its NEES is on (issue 29 item 7: they contradicted it).
+            below = float(line.split()[-4]) < float(line.split()[-2].strip("[,"))
+            pessimistic = "smaller than what no tuned key sets predicts" in why
+            assert pessimistic == below or "the logs disagree" in why, (line, why)
     fitted = tomllib.loads(out.read_text())["noise"]
     assert fitted["speed_density"] > 0 and fitted["gyro_density"] > 0
 

@@ -286,6 +286,14 @@ class TuneResult:
     failed: list[dict[str, Any]]
 
 
+# Per error component, what sets its predicted variance besides the noise densities.
+UNTUNED = {
+    "east": "the velocity scale's uncertainty, speed.uncalibrated_sigma; initial.sigma_xyz_m",
+    "north": "the velocity scale's uncertainty, speed.uncalibrated_sigma; initial.sigma_xyz_m",
+    "heading": "initial.sigma_yaw_deg; noise.gyro_offset_sigma, the gyro's unaveraged offset",
+}
+
+
 def _explain(p: dict[str, Any], keys: Sequence[str]) -> str:
     """Why a log's mean NEES stays outside its bounds at the fleet's densities: the component
     furthest from its predicted variance, how much of that variance the tuned keys do not set,
@@ -297,22 +305,28 @@ def _explain(p: dict[str, Any], keys: Sequence[str]) -> str:
     rest = np.diagonal(model.marginal(np.zeros(len(q)))[0], axis1=1, axis2=2)
     ratio = np.mean(e * e / var, axis=0)
     c = int(np.argmax(np.abs(np.log(ratio))))
-    text = f"its {p['components'][c]} errors are {ratio[c]:.2g}x their predicted variance"
+    comp = p["components"][c]
+    text = f"its {comp} errors are {ratio[c]:.2g}x their predicted variance"
     share = float(np.mean(rest[:, c] / var[:, c]))
     if share > 0.5:
-        text += (
-            f", {share:.0%} of which no tuned key sets (the velocity scale's uncertainty, the "
-            "initial pose: add their keys to --keys)"
-        )
+        text += f", {share:.0%} of which no tuned key sets (but {UNTUNED[comp]})"
     own = model.fit()
     own_nees = model.mean_nees(own)
     dens = ", ".join(f"{k} {math.sqrt(v):.3g}" for k, v in zip(keys, own, strict=True))
     dof = p["nees"]["dof"]
     if not dof / 1.5 <= own_nees <= 1.5 * dof:
+        # The words follow the side the NEES is on: below, a term is too large; above, the
+        # errors hold what no noise of these keys makes.
+        why = (
+            "its errors are smaller than what no tuned key sets predicts (the covariance is "
+            "pessimistic there)"
+            if own_nees < dof
+            else "its errors do not grow like a random walk of these noises (a bias, a scale "
+            "error, a reference problem)"
+        )
         return (
             f"{text}; even its own best values ({dens}) leave a NEES of {own_nees:.2g} at the "
-            "sampled times: its errors do not grow like a random walk of these noises (a "
-            "bias, a scale error, a reference problem)"
+            f"sampled times: {why}"
         )
     return f"{text}; alone it would need {dens}: the logs disagree"
 
