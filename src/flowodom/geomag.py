@@ -96,12 +96,21 @@ def field_at(lat_deg: float, lon_deg: float, alt_m: float, day: dt.date) -> Fiel
     return _field(float(lat_deg), float(lon_deg) % 360.0, float(alt_m), day)
 
 
-@lru_cache(maxsize=64)
-def _field(lat_deg: float, lon_deg: float, alt_m: float, day: dt.date) -> Field:
+def _enu_nT(
+    lat_deg: float, lon_deg: float, alt_m: float, days: list[dt.date]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The field's east, north and up components (nT) on each day's noon: one call of the
+    model for all of them (each call reads and interpolates its coefficients, ~60 ms)."""
     import ppigrf  # pandas and the coefficient file: only for the runs that need a field
 
-    noon = dt.datetime(day.year, day.month, day.day, 12)
-    be, bn, bu = (float(np.ravel(c)[0]) for c in ppigrf.igrf(lon_deg, lat_deg, alt_m / 1e3, noon))
+    noons = [dt.datetime(d.year, d.month, d.day, 12) for d in days]
+    be, bn, bu = (np.ravel(c) for c in ppigrf.igrf(lon_deg, lat_deg, alt_m / 1e3, noons))
+    return be, bn, bu
+
+
+@lru_cache(maxsize=64)
+def _field(lat_deg: float, lon_deg: float, alt_m: float, day: dt.date) -> Field:
+    be, bn, bu = (float(c[0]) for c in _enu_nT(lat_deg, lon_deg, alt_m, [day]))
     horizontal = math.hypot(be, bn)
     return Field(math.atan2(be, bn), math.atan2(-bu, horizontal), math.hypot(horizontal, bu) / 1e3)
 
@@ -154,12 +163,14 @@ def site_field(site: Mapping[str, Any], alt_m: float = 0.0) -> SiteField | None:
     return SiteField(model.declination_rad, model, note, sigma)
 
 
+@lru_cache(maxsize=16)
 def _undated_sigma(lat: float, lon: float, alt: float, declination_rad: float) -> float:
     """The declination's largest distance (rad) from `declination_rad` over UNDATED_YEARS,
     from the model on each year's first day and the last year's end."""
     first, last = UNDATED_YEARS
     days = [dt.date(y, 1, 1) for y in range(first, last + 1)] + [dt.date(last, 12, 31)]
-    d = np.array([field_at(lat, lon, alt, day).declination_rad for day in days])
+    be, bn, _ = _enu_nT(lat, lon % 360.0, alt, days)
+    d = np.arctan2(be, bn)
     return float(np.max(np.abs(np.angle(np.exp(1j * (d - declination_rad))))))
 
 
