@@ -38,7 +38,6 @@ from .estimator.odometry import rows_to_trajectory, state_warnings
 from .estimator.start import (
     StartInputs,
     feeds_reference,
-    iron_note,
     resolve_sources,
     run_calibration,
     setup,
@@ -298,9 +297,8 @@ def run_chunks(
     # The flow's lag is found in the head, as `run` finds it in the same first seconds.
     cfg, head, timing = timed(cfg, head)
     offset = (0.0, cfg["flow"]["time_offset_s"])  # per stream: imu, flow
-    cfg, note = resolve_sources(cfg, head)
     calibration = run_calibration(head, cfg, calibration, own_wheels=True)
-    note = "; ".join(n for n in (note, iron_note(cfg, calibration)) if n)
+    cfg, note = resolve_sources(cfg, head, calibration)
     start, st, prm = _setup(head, cfg, calibration)
     spans = [[math.inf, -math.inf], [math.inf, -math.inf]]
     made = [0, math.nan, math.nan]

@@ -355,14 +355,13 @@ def setup(log: Log, cfg: Config, calibration: Calibration | None, *, own_wheels:
     `own_wheels` as for `run_calibration`."""
     cfg, log, timing = timed(cfg, log)
     whole, log = log, log.after(cfg["initial"]["time_s"])
-    cfg, note = resolve_sources(cfg, log)
     calibration = run_calibration(log, cfg, calibration, own_wheels=own_wheels)
-    note = "; ".join(n for n in (note, iron_note(cfg, calibration)) if n)
+    cfg, note = resolve_sources(cfg, log, calibration)
     learned, windows = learned_before(cfg, whole, calibration)
     return Setup(whole, log, cfg, timing, note, calibration, learned, windows)
 
 
-def iron_note(cfg: Settings, calibration: Calibration | None) -> str:
+def _iron_note(cfg: Settings, calibration: Calibration | None) -> str:
     """What a magnetometer heading is corrected by, for the run's notes: the iron of the
     calibration (`[mag] calibration`'s file, else `[speed] calibration`'s, else the one handed
     in), or none ('' when the heading is not the magnetometer's)."""
@@ -390,15 +389,22 @@ def run_calibration(
     return calibration if calibration is not None else load_calibration(cfg)
 
 
-def resolve_sources(cfg: Config, log: Log) -> tuple[Config, str]:
+def resolve_sources(cfg: Config, log: Log, calibration: Calibration | None) -> tuple[Config, str]:
     """The configuration with `[attitude] heading_source` and `roll_pitch_source` decided for
     this log (`auto`: what its streams allow, `aiding.sources`), and the note saying what
-    `auto` chose ('' when nothing was left to it)."""
-    return resolve_aids(cfg, log.mag is not None, log.orientation is not None, log.source)
+    `auto` chose, the site's field and the `calibration`'s iron a magnetometer heading is
+    corrected by ('' when there is nothing to say)."""
+    has_mag, has_orientation = log.mag is not None, log.orientation is not None
+    return resolve_aids(cfg, has_mag, has_orientation, calibration, log.source)
 
 
 def resolve_aids(
-    cfg: Config, has_mag: bool, has_orientation: bool, source: str, holder: str = "the log"
+    cfg: Config,
+    has_mag: bool,
+    has_orientation: bool,
+    calibration: Calibration | None,
+    source: str,
+    holder: str = "the log",
 ) -> tuple[Config, str]:
     """`resolve_sources` for streams known by whether they exist (a live link's, `holder`
     naming where they come from in the note and the errors)."""
@@ -412,10 +418,9 @@ def resolve_aids(
             source,
             f"attitude.roll_pitch_source = 'orientation': {holder} has no orientation stream",
         )
-    a = {"heading_source": heading, "roll_pitch_source": roll_pitch}
-    site = aiding.site_note(cfg, heading)
-    note = "; ".join(n for n in (note, site) if n)
-    return cfg.replace({"attitude": a}), note
+    cfg = cfg.replace({"attitude": {"heading_source": heading, "roll_pitch_source": roll_pitch}})
+    notes = (note, aiding.site_note(cfg, heading), _iron_note(cfg, calibration))
+    return cfg, "; ".join(n for n in notes if n)
 
 
 def needs_reference(log: Log, cfg: Settings) -> None:

@@ -30,7 +30,7 @@ from ..calibration.curves import load_calibration
 from ..checks import Origin, is_rotation, mag_median
 from ..config import Config, build_config, site_at_fix
 from ..errors import InputError, describe
-from ..estimator.start import StartInputs, iron_note, orientation_at, resolve_aids
+from ..estimator.start import StartInputs, orientation_at, resolve_aids
 from ..io.mavlink_messages import (
     AUTOPILOT_PX4,
     RAW_IMU_FROM_PX4,
@@ -295,8 +295,8 @@ class MavlinkSource:
         chosen = self._chosen
         has_mag = chosen.get(MAG) in self._seen_mag
         has_orientation = chosen.get(ORIENTATION) in self._seen
-        cfg, note = resolve_aids(cfg, has_mag, has_orientation, self.name, "the link")
-        note = "; ".join(n for n in (note, iron_note(cfg, load_calibration(cfg))) if n)
+        calibration = load_calibration(cfg)
+        cfg, note = resolve_aids(cfg, has_mag, has_orientation, calibration, self.name, "the link")
         # Dead reckoning starts on the first GPS fix (the reference's origin) when there is one.
         position0 = np.zeros(3) if self._origin is not None else None
         imu_quat, imu_sigma = self._start_attitude(cfg, early)
@@ -304,7 +304,9 @@ class MavlinkSource:
         notes = tuple(n for n in (mag_note, note) if n)
 
         def odometer(history: int) -> Odometer:
-            odo = Odometer(cfg, position0=position0, history=history, start=start)
+            odo = Odometer(
+                cfg, position0=position0, calibration=calibration, history=history, start=start
+            )
             odo.notes = notes
             return odo
 
