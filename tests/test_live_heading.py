@@ -50,6 +50,16 @@ class Poses(SinkBase):
         if sample[1] in (MAG, ORIENTATION):
             self.aids.append(sample)
 
+    def equal_to(self, traj: Any) -> None:
+        """The poses are `traj`'s exactly: times, positions, attitudes, covariances."""
+        for got, want in (
+            ([p.t for p in self.poses], traj.t),
+            ([p.position for p in self.poses], traj.position),
+            ([p.quat_wxyz for p in self.poses], traj.quat_wxyz),
+            ([p.cov for p in self.poses], traj.cov),
+        ):
+            np.testing.assert_array_equal(np.array(got), want)
+
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
@@ -89,13 +99,7 @@ def test_a_replay_with_mag_and_orientation_is_the_batch_run(
     assert summary.arrived[ORIENTATION] == len(log.orientation.t) > 1000
     assert len(sink.aids) == len(log.mag.t) + len(log.orientation.t)  # every one applied
     assert len(sink.poses) == len(traj) > 5000
-    for got, want in (
-        ([p.t for p in sink.poses], traj.t),
-        ([p.position for p in sink.poses], traj.position),
-        ([p.quat_wxyz for p in sink.poses], traj.quat_wxyz),
-        ([p.cov for p in sink.poses], traj.cov),
-    ):
-        np.testing.assert_array_equal(np.array(got), want)
+    sink.equal_to(traj)
     assert summary.warnings == batch.warnings and summary.notes == batch.notes
     assert "roll and pitch from the orientation stream" in summary.notes[0]
     err = _yaw_error_deg(traj.t, traj.rpy[:, 2], truth)

@@ -161,13 +161,7 @@ def test_a_live_heading_from_the_links_magnetometer_is_the_tlogs_run(
     batch = run(read_log(write_tlog(sent, tmp_path / "a.tlog")), cfg)
     traj = batch.trajectory
     assert len(sink.poses) == len(traj) > 1000
-    for got, want in (
-        ([p.t for p in sink.poses], traj.t),
-        ([p.position for p in sink.poses], traj.position),
-        ([p.quat_wxyz for p in sink.poses], traj.quat_wxyz),
-        ([p.cov for p in sink.poses], traj.cov),
-    ):
-        np.testing.assert_array_equal(np.array(got), want)
+    sink.equal_to(traj)
     yaw = np.array([p.rpy[2] for p in sink.poses])
     err = np.degrees(np.angle(np.exp(1j * (yaw - YAW_RATE * (traj.t - BOOT_US * 1e-6)))))
     if heading == "mag":

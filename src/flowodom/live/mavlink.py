@@ -252,8 +252,7 @@ class MavlinkSource:
         early, self._early = list(self._early), deque()
         for name, t, received, values, mag in early:
             self._convert(name, t, received, values, mag, out)
-        kept = self._usable_mag(out)
-        self._setup = self._make_setup(out, kept)
+        self._setup = self._make_setup(out, self._usable_mag(out))
 
     def _usable_mag(self, out: list[Sample]) -> str:
         """As the tlog reader leaves out a magnetometer stream in a wrong unit (its median
@@ -273,8 +272,9 @@ class MavlinkSource:
             return f"magnetometer left out: {e}"
         return ""
 
-    def _make_setup(self, early: list[Sample], mag_note: str = "") -> Setup:
-        """How the estimator starts, from the link's settings and its `early` samples."""
+    def _make_setup(self, early: list[Sample], mag_note: str) -> Setup:
+        """How the estimator starts, from the link's settings and its `early` samples
+        (`mag_note`: why the magnetometer was left out, '' when it was not)."""
         assert self._chosen is not None
         flow = self._chosen[FLOW]
         kind = "angular" if flow == "OPTICAL_FLOW_RAD" else "metric"
