@@ -323,8 +323,8 @@ def usable_mag(mag: MagStream | None, notes: list[str]) -> MagStream | None:
             f"magnetometer: {int(beyond.sum())} sample(s) beyond {MAG.limit:g} uT left out "
             f"(the first at {o.row_name} {first})"
         )
-        rows = np.array([o.row(i) for i in range(len(mag.t))], dtype=np.int64)[~beyond]
-        mag = MagStream(mag.t[~beyond], mag.b[~beyond], replace(o, rows=rows))
+        rows = o.rows if o.rows is not None else o.first + np.arange(len(mag.t), dtype=np.int64)
+        mag = MagStream(mag.t[~beyond], mag.b[~beyond], replace(o, rows=rows[~beyond]))
     try:
         mag.validate()
     except InputError as e:
