@@ -29,7 +29,7 @@ from flowodom.evaluate.metrics import (
 )
 from flowodom.evaluate.result import Metrics
 from flowodom.log import ReferenceStream
-from flowodom.trajectory import COV_PAIRS, Trajectory
+from flowodom.trajectory import COV_PAIRS, Trajectory, pairs_from_cov
 
 
 def wxyz(r: Rotation) -> np.ndarray:
@@ -56,7 +56,7 @@ def assoc_of(
         index=np.arange(n),
         est_pos=est_pos,
         est_quat=est_quat,
-        est_cov=np.zeros((n, 6, 6)) if cov is None else cov,
+        est_cov_upper=np.zeros((n, 21)) if cov is None else pairs_from_cov(cov),
         est_speed=np.zeros(n),
         ref_pos=ref_pos,
         ref_quat=ref_quat,

@@ -31,6 +31,8 @@ COV_COLUMNS = tuple(f"cov_{STATE_NAMES[i]}_{STATE_NAMES[j]}" for i, j in COV_PAI
 FULL_FROM_PAIRS = np.array(
     [COV_PAIRS.index((min(i, j), max(i, j))) for i in range(6) for j in range(6)]
 )
+# PAIRS_FROM_FULL[m] is the flat (6 i + j) index of upper-triangle entry m.
+PAIRS_FROM_FULL = np.array([6 * i + j for i, j in COV_PAIRS])
 POSE_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "roll", "pitch", "yaw", "speed")
 
 
@@ -106,3 +108,16 @@ class Trajectory:
 def cov_from_pairs(pairs: Array) -> Array:
     """(N, 6, 6) symmetric covariances from (N, 21) upper-triangle entries in COV_COLUMNS order."""
     return np.take(pairs, FULL_FROM_PAIRS, axis=1).reshape(-1, 6, 6)  # take: 8x fancy indexing
+
+
+def cov_block(pairs: Array, idx: tuple[int, ...]) -> Array:
+    """(N, d, d) covariance over the states `idx` (e.g. (0, 1, 5): x, y, yaw) from (N, 21)
+    upper-triangle entries: one gather, never the whole (N, 6, 6) on the way (a 6 h log's is
+    0.6 GB)."""
+    sub = FULL_FROM_PAIRS.reshape(6, 6)[np.ix_(idx, idx)]
+    return np.take(pairs, sub, axis=1)
+
+
+def pairs_from_cov(cov: Array) -> Array:
+    """(N, 21) upper-triangle entries in COV_COLUMNS order of (N, 6, 6) covariances."""
+    return np.take(cov.reshape(-1, 36), PAIRS_FROM_FULL, axis=1)

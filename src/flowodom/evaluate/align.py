@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import quat as q
+from ..trajectory import pairs_from_cov
 from .associate import Associated
 
 Array = NDArray[np.float64]
@@ -61,11 +62,10 @@ def transform(a: Associated, r: Array, t: Array) -> Associated:
     """The association with the estimate moved by x -> R x + t (attitude and covariance too)."""
     pos = a.est_pos @ r.T + t
     quat = q.mul(_quat_of_matrix(r), a.est_quat)
-    cov = a.est_cov.copy()
-    cov[:, :3, :3] = r @ a.est_cov[:, :3, :3] @ r.T
-    cov[:, :3, 3:] = r @ a.est_cov[:, :3, 3:]
-    cov[:, 3:, :3] = np.swapaxes(cov[:, :3, 3:], 1, 2)
-    return a.with_estimate(pos, quat, cov)
+    cov = a.est_cov
+    cov[:, :3, :3] = r @ cov[:, :3, :3] @ r.T
+    cov[:, :3, 3:] = r @ cov[:, :3, 3:]
+    return a.with_estimate(pos, quat, pairs_from_cov(cov))
 
 
 def fit(a: Associated, method: str) -> tuple[Array, Array]:

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from .. import quat
 from ..errors import InputError
 from ..log import ReferenceStream
-from ..trajectory import Trajectory, cov_from_pairs
+from ..trajectory import Trajectory, cov_block, cov_from_pairs
 
 Array = NDArray[np.float64]
 
@@ -33,7 +33,9 @@ class Associated:
     index: NDArray[np.int64]
     est_pos: Array  # (M, 3) ENU m
     est_quat: Array  # (M, 4)
-    est_cov: Array  # (M, 6, 6) over x, y, z, roll, pitch, yaw
+    # (M, 21) upper-triangle covariance over x, y, z, roll, pitch, yaw (COV_COLUMNS order): a
+    # view of the trajectory's rows where they are contiguous, not a copy.
+    est_cov_upper: Array
     est_speed: Array  # (M,) m/s
     ref_pos: Array  # (M, 3) ENU m
     ref_quat: Array | None  # (M, 4) or None
@@ -41,9 +43,18 @@ class Associated:
     def __len__(self) -> int:
         return len(self.t)
 
-    def with_estimate(self, pos: Array, quat: Array, cov: Array) -> Associated:
+    @property
+    def est_cov(self) -> Array:
+        """(M, 6, 6) covariance over x, y, z (m), roll, pitch, yaw (rad)."""
+        return cov_from_pairs(self.est_cov_upper)
+
+    def est_cov_block(self, idx: tuple[int, ...]) -> Array:
+        """(M, d, d) covariance over the states `idx` (0-5: x, y, z, roll, pitch, yaw)."""
+        return cov_block(self.est_cov_upper, idx)
+
+    def with_estimate(self, pos: Array, quat: Array, cov_upper: Array) -> Associated:
         """The same association with a transformed estimate (used by alignment)."""
-        return replace(self, est_pos=pos, est_quat=quat, est_cov=cov)
+        return replace(self, est_pos=pos, est_quat=quat, est_cov_upper=cov_upper)
 
 
 def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) -> Associated:
@@ -93,7 +104,7 @@ def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) ->
         index=keep.astype(np.int64),
         est_pos=traj.position[rows],
         est_quat=traj.quat_wxyz[rows],
-        est_cov=cov_from_pairs(np.ascontiguousarray(traj.cov_upper[rows])),
+        est_cov_upper=traj.cov_upper[rows],
         est_speed=traj.speed[rows],
         ref_pos=ref_pos,
         ref_quat=ref_quat,

@@ -81,12 +81,15 @@ def wrap(a: Array) -> Array:
 def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     """Errors and predicted sigmas for an (aligned) association."""
     e = a.est_pos - a.ref_pos
-    p = a.est_cov
     est_yaw = quat.yaw(a.est_quat)
     ref_yaw = None if a.ref_quat is None else quat.yaw(a.ref_quat)
     track = est_yaw if ref_yaw is None else ref_yaw
     c, s = np.cos(track), np.sin(track)
-    pxx, pxy, pyy = p[:, 0, 0], p[:, 0, 1], p[:, 1, 1]
+    idx = (0, 1) if ref_yaw is None else (0, 1, 5)
+    # The NEES's block over (x, y[, yaw]); the reference's noise is added to it below, after
+    # the variances are taken from it.
+    cov = a.est_cov_block(idx)
+    pxx, pxy, pyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
     r2 = noise.xy**2
     err = {
         "east": e[:, 0],
@@ -98,18 +101,14 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     var = {
         "east": pxx + r2,
         "north": pyy + r2,
-        "up": p[:, 2, 2] + noise.z**2,
+        "up": a.est_cov_block((2,))[:, 0, 0] + noise.z**2,
         "along": c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2,
         "cross": s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2,
     }
-    idx = [0, 1]
     if ref_yaw is not None:
         err["heading"] = wrap(est_yaw - ref_yaw)
-        var["heading"] = p[:, 5, 5] + noise.yaw**2
-        idx = [0, 1, 5]
+        var["heading"] = cov[:, 2, 2] + noise.yaw**2
     ev = np.column_stack([err["east"], err["north"]] + ([err["heading"]] if len(idx) == 3 else []))
-    # One gather to (M, d, d): p[:, idx][:, :, idx] made an (M, d, 6) array on the way.
-    cov = p[:, np.array(idx)[:, None], np.array(idx)]
     cov[:, 0, 0] += r2
     cov[:, 1, 1] += r2
     if len(idx) == 3:
@@ -117,8 +116,10 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     nees = np.full(len(a), np.nan)
     ok = _positive_definite(cov)
     if ok.any():
-        sol = np.linalg.solve(cov[ok], ev[ok][:, :, None])[:, :, 0]
-        nees[ok] = np.einsum("ij,ij->i", ev[ok], sol)
+        # Every sample, usually: then no boolean-indexed copies of a long log's series.
+        rows = slice(None) if ok.all() else ok
+        sol = np.linalg.solve(cov[rows], ev[rows][:, :, None])[:, :, 0]
+        nees[rows] = np.einsum("ij,ij->i", ev[rows], sol)
     sigma = {k: np.sqrt(np.maximum(v, 0.0)) for k, v in var.items()}
     return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
 

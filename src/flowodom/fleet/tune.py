@@ -109,11 +109,12 @@ def _predicted(
     from ..evaluate.align import align
     from ..evaluate.associate import associate
     from ..evaluate.errors import RefNoise
+    from ..trajectory import cov_block
 
     ev_cfg = loaded.evaluation_config(cfg)
     ev = ev_cfg["evaluate"]
     a, _, _ = align(associate(traj, ref, ev["max_gap_s"]), ev["align"])
-    p = a.est_cov[rows][:, [0, 1, 5]][:, :, [0, 1, 5]]
+    p = cov_block(a.est_cov_upper[rows], (0, 1, 5))
     noise = RefNoise.from_config(ev_cfg)
     return joint_cov(p, a.ref_pos[rows, :2], (noise.xy**2, noise.xy**2, noise.yaw**2), dof)
 
