@@ -3,6 +3,7 @@ trajectory, only the rows the figures draw are kept of it, and the figures are t
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -67,9 +68,9 @@ def test_report_keeps_thinned_variants_and_their_rows_from_the_whole(
     seen: dict[str, Any] = {}
     drawn = report_module.paper_figures
 
-    def paper_figures(traj: Trajectory, ev: Any, against: Any, runs: Any, *rest: Any) -> Any:
+    def paper_figures(full: Any, against: Any, runs: Any, *rest: Any) -> Any:
         seen["runs"] = runs
-        return drawn(traj, ev, against, runs, *rest)
+        return drawn(full, against, runs, *rest)
 
     def render_html(title: str, words: Any, prov: Any, summaries: Any, rows: Any, *a: Any) -> str:
         seen["rows"] = rows
@@ -93,3 +94,40 @@ def test_report_keeps_thinned_variants_and_their_rows_from_the_whole(
     # The rows are those of the whole trajectories, number for number.
     full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
     assert seen["rows"] == var.table([full, *whole], log.reference, cfg)
+
+
+def test_run_report_lets_the_full_trajectory_go_before_the_variants_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """While the variants run, no trajectory as long as the full run's is alive but the
+    variant's own; the page is the one `write_report` makes of the same run."""
+    import gc
+
+    from flowodom.plots import render
+
+    monkeypatch.setattr(render, "png", lambda fig: b"\x89PNG\r\n\x1a\n")
+    monkeypatch.setattr(figures, "MAX_POINTS", 100)
+    log = biased_log()
+    cfg = build_config(log.meta)
+    n = len(log.flow.t)
+    alive: list[int] = []
+    run_variants = var.run_variants
+
+    def counted(*a: Any, **kw: Any) -> Any:
+        gc.collect()
+        alive.append(sum(isinstance(o, Trajectory) and len(o) > n // 2 for o in gc.get_objects()))
+        return run_variants(*a, **kw)
+
+    monkeypatch.setattr(var, "run_variants", counted)
+    result = report_module.run_report(log, cfg, tmp_path / "a.html")
+    assert alive == [0]
+    assert 10 < len(result.trajectory) < 200  # thinned, as the figures draw it
+    whole = run(log, cfg)
+    report_module.write_report(
+        log, whole.trajectory, whole.config, tmp_path / "b.html", warnings=whole.warnings
+    )
+    assert alive == [0, 1]  # write_report's caller holds its trajectory
+    a, b = (
+        re.sub(r"\d\d:\d\d:\d\d UTC", "", (tmp_path / f).read_text()) for f in ("a.html", "b.html")
+    )
+    assert a == b  # but for the time each was made

@@ -163,6 +163,7 @@ def _run(
     seen = first.trajectory
     heights = np.interp(log.flow.t, seen.t, seen.extra["height"])
     rates = np.interp(log.flow.t, seen.t, seen.extra["flow_rate"])
+    del seen, first  # not held through the replay: a long log's trajectory is 0.13 GB an hour
     result = _replay(log, cfg, calibration, progress, prior, batch=(fit, heights, rates))
     return replace(result, calibration=fit, notes=notes)
 

@@ -30,11 +30,10 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..batch import run
     from ..evaluate.reference import judge_log
     from ..plots.render import Renderer, cores
-    from ..report import write_report
-    from .common import estimator_step, load, require_poses, warn
+    from ..report import run_report
+    from .common import estimator_step, load, warn
     from .progress import Steps
 
     check_outputs(inputs(args, args.log), [("-o", args.output)])
@@ -43,18 +42,14 @@ def main(args: argparse.Namespace) -> int:
     with Renderer(workers) as renderer, Steps() as steps:
         steps.begin(f"reading {args.log}")
         log, cfg = load(args, args.log)
-        estimator_step(steps, "dead reckoning")
-        result = run(log, cfg, progress=False)
-        require_poses(result.trajectory, log)
         judge = judge_log(args.log, log.reference)
         truth = judge.stream if judge.exact else None
-        path = write_report(
+        estimator_step(steps, "dead reckoning")
+        result = run_report(
             log,
-            result.trajectory,
-            result.config,
+            cfg,
             args.output,
             truth=truth,
-            warnings=result.warnings,
             on_step=lambda what: steps.begin(f"report: {what}"),
             command=args.argv,
             input_path=args.log,
@@ -62,5 +57,5 @@ def main(args: argparse.Namespace) -> int:
         )
     for message in result.warnings:
         warn(f"dead reckoning: {message}")
-    print(f"report, {judge.words} -> {path}")
+    print(f"report, {judge.words} -> {args.output}")
     return 0

@@ -219,10 +219,13 @@ def report_task(rt: ReportTask) -> str | None:
             cfg = _configured(task, loaded)
             if cfg is None:
                 return "variant does not apply to this log"
-            traj = read_trajectory(task.directory / TRAJ)
             truth = loaded.reference if loaded.exact else None
             with engine.quiet():
-                write_report(loaded.log, traj, cfg, target, truth=truth)
+                # Read in the call, no name held here: the report lets it go before the
+                # variants run.
+                write_report(
+                    loaded.log, read_trajectory(task.directory / TRAJ), cfg, target, truth=truth
+                )
         return None
     except Exception as e:  # a report that cannot be made is noted, not fatal
         return engine.error_line(e)

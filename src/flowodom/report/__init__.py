@@ -2,8 +2,9 @@
 consistency, every warning of the run), where it came from, the metrics tables, the variants
 compared, the paper's figures (embedded PNG), raw-sensor panels, and the configuration used.
 
-`write_report(log, traj, cfg, path, truth=None, warnings=...)` is what `flowodom report`,
-`flowodom demo` and the fleet's batch call. With a reference in the log, the errors are taken
+`run_report(log, cfg, path, truth=None)` runs the log and reports it (`flowodom report`);
+`write_report(log, traj, cfg, path, truth=None, warnings=...)` reports a trajectory already
+made (`flowodom demo`, the fleet's batch). With a reference in the log, the errors are taken
 against it as in the paper (its noise, `[reference] sigma_*`, widens the predicted bounds); a
 `truth` (simulator) adds an evaluation against the exact truth, which then leads the verdict,
 the figures and the variants table.
@@ -12,12 +13,14 @@ the figures and the variants table.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..atomic import write_atomic_text
+from ..checks import no_poses
 from ..config import Config
 from ..evaluate import variants as var
 from ..evaluate.metrics import Evaluation, evaluate
@@ -32,6 +35,7 @@ from .figures import (
     FIGURE_VARIANTS,
     Against,
     ReportFigure,
+    full_run,
     paper_figures,
     start_drawing,
     thin_trajectory,
@@ -40,7 +44,10 @@ from .page import render_html
 from .provenance import provenance
 from .sensors import sensor_figures
 
-__all__ = ["FIGURE_VARIANTS", "ReportFigure", "altitude_warning", "write_report"]
+if TYPE_CHECKING:
+    from ..batch import RunResult
+
+__all__ = ["FIGURE_VARIANTS", "ReportFigure", "altitude_warning", "run_report", "write_report"]
 
 # Seconds at each end of a log over which its height and altitude are taken (medians: a
 # spike at take-off or landing is not the level).
@@ -98,19 +105,89 @@ def write_report(
     directory read, for its size and hash) go into the provenance. `renderer` draws the
     figures (on its worker processes, started before this call so that their start overlaps
     the caller's work); without one they are drawn here. Returns the path written.
+    `run_report` runs the log itself and so never holds the full trajectory past its
+    evaluation.
     """
+    held = [traj]
+    del traj
+    return _write(
+        log, held, cfg, path, truth, runs, warnings, on_step, command, input_path, renderer
+    )
+
+
+def run_report(
+    log: Log,
+    cfg: Config,
+    path: str | Path,
+    truth: ReferenceStream | None = None,
+    on_step: Callable[[str], None] | None = None,
+    command: Sequence[str] | None = None,
+    input_path: str | Path | None = None,
+    renderer: Renderer | None = None,
+) -> RunResult:
+    """Dead-reckon `log` with `cfg` and write the report of that run to `path` (as
+    `write_report`). The full trajectory is let go once it is evaluated and the figures have
+    taken what they draw of it, before the variants run: on a 6 h log of 100 Hz flow it is
+    0.8 GB. Returns the run's result with its trajectory thinned as the figures draw it; an
+    InputError (before anything is written) when no flow sample gave a pose."""
+    from ..batch import run
+
+    result = run(log, cfg, progress=False)
+    if len(result.trajectory) == 0:
+        raise no_poses(log.flow.origin, len(log.flow.t))
+    held = [result.trajectory]
+    result = replace(result, trajectory=thin_trajectory(held[0]))
+    _write(
+        log, held, result.config, path, truth, None, result.warnings, on_step, command,
+        input_path, renderer,
+    )  # fmt: skip
+    return result
+
+
+def _write(
+    log: Log,
+    held: list[Trajectory],
+    cfg: Config,
+    path: str | Path,
+    truth: ReferenceStream | None,
+    runs: list[var.VariantRun] | None,
+    warnings: Sequence[str] | None,
+    on_step: Callable[[str], None] | None,
+    command: Sequence[str] | None,
+    input_path: str | Path | None,
+    renderer: Renderer | None,
+) -> Path:
+    """`write_report`, taking the full run's trajectory out of `held`: what the page needs of
+    it is taken first, the variants are run after it is let go."""
     step = on_step if on_step is not None else (lambda what: None)
+    traj = held.pop()
     notes: list[str] = []
     against: Against | None = None
     if truth is not None:
         against = Against(truth, "truth", "simulator's truth")
     elif log.reference is not None:
         against = Against(log.reference, "reference", "log's reference")
-    # The raw-sensor panels need no evaluation: drawn while the variants run.
+    # The raw-sensor panels need no evaluation: drawn while the rest is made.
     sensor_pngs = start_drawing(sensor_figures(log, traj, against), renderer)
     # Variants are evaluated against the truth when there is one, else the log's reference.
     row_ref, row_cfg = (truth, exact_reference(cfg)) if truth is not None else (log.reference, cfg)
-    variant_rows: list[dict[str, Any]] = []  # the full run's row goes first, once evaluated
+    step("evaluating")
+    summaries: dict[str, Metrics] = {}
+    primary: Evaluation | None = None
+    if log.reference is not None:
+        primary = evaluate(traj, log.reference, cfg, t_start=log.t_start)
+        summaries["reference"] = primary.result
+    if truth is not None:
+        primary = None  # only its metrics are kept: the two evaluations are not held at once
+        primary = evaluate(traj, truth, row_cfg, t_start=log.t_start)
+        summaries["truth"] = primary.result
+    metrics = None if primary is None else primary.result
+    full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
+    variant_rows = var.table([full], row_ref, row_cfg, {} if metrics is None else {"full": metrics})
+    altitude = altitude_warning(log, traj)
+    drawn = full_run(traj, primary, log.t_start)
+    # All that is needed of the full run is taken: its trajectory and evaluation can go.
+    del primary, full, traj
 
     def keep(run: var.VariantRun) -> var.VariantRun:
         # A variant's row is evaluated on its whole trajectory as soon as it is run; only the
@@ -123,30 +200,16 @@ def write_report(
         notes += [f"variant not run: {s}" for s in skipped]
     else:
         runs = [keep(r) for r in runs]
-    step("evaluating")
-    summaries: dict[str, Metrics] = {}
-    primary: Evaluation | None = None
-    if log.reference is not None:
-        primary = evaluate(traj, log.reference, cfg, t_start=log.t_start)
-        summaries["reference"] = primary.result
-    full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
     if truth is not None:
-        primary = None  # only its metrics are kept: the two evaluations are not held at once
-        primary = evaluate(traj, truth, row_cfg, t_start=log.t_start)
-        summaries["truth"] = primary.result
         notes.append("variants are evaluated against the simulator's truth")
-    evaluated = {} if primary is None else {"full": primary.result}
-    variant_rows[:0] = var.table([full], row_ref, row_cfg, evaluated)
-    altitude = altitude_warning(log, traj)
     words = verdict(
-        None if primary is None else primary.result,
+        metrics,
         "nothing" if against is None else f"the {against.caption}",
         None if warnings is None else [*warnings, *([altitude] if altitude else [])],
     )
     step("drawing the figures")
-    paper = start_drawing(paper_figures(traj, primary, against, runs, cfg, log), renderer)
-    # The planned figures hold thinned copies: the evaluation's full series can go.
-    del primary, runs
+    paper = start_drawing(paper_figures(drawn, against, runs, cfg, log), renderer)
+    del runs
     figs = paper() + sensor_pngs()
     step("writing the page")
     page = render_html(

@@ -15,7 +15,10 @@ from .. import plots
 from ..calibration import load_calibration
 from ..config import Config
 from ..evaluate import variants as var
+from ..evaluate.drift import Drift
+from ..evaluate.errors import ErrorSeries
 from ..evaluate.metrics import Evaluation, jump_measure
+from ..evaluate.result import Metrics
 from ..log import Log, ReferenceStream
 from ..plots.render import Drawing, Renderer
 from ..trajectory import Trajectory
@@ -134,6 +137,49 @@ def thin_trajectory(traj: Trajectory) -> Trajectory:
     )
 
 
+@dataclass(frozen=True)
+class FullRun:
+    """The full run as the paper's figures draw it: its trajectory and error series thinned
+    (`thin_trajectory`, `_thin`), what the figures take of the whole (its per-step jumps, its
+    span) taken before, and its evaluation's drift and metrics. The report keeps this, not the
+    run: a 6 h log's trajectory is 0.8 GB, its evaluation as much again."""
+
+    traj: Trajectory
+    errors: ErrorSeries | None
+    drift: Drift | None
+    metrics: Metrics | None
+    jumps: plots.XY  # block maxima (`_peaks`) of the per-step jumps, s from the log's start
+    jump_median_m: float
+    span_m: float  # the larger horizontal extent of the track
+
+
+def _thin_errors(s: ErrorSeries) -> ErrorSeries:
+    """The series at the rows the figures draw (thinning them again keeps them all)."""
+    (t, nees, est_yaw, *rest) = _thin(
+        s.t, s.nees, s.est_yaw, *s.error.values(), *s.sigma.values(),
+        *(() if s.ref_yaw is None else (s.ref_yaw,)),
+    )  # fmt: skip
+    k = len(s.error)
+    error = dict(zip(s.error, rest[:k], strict=True))
+    sigma = dict(zip(s.sigma, rest[k : 2 * k], strict=True))
+    ref_yaw = rest[2 * k] if s.ref_yaw is not None else None
+    return ErrorSeries(t, error, sigma, nees, s.nees_dof, est_yaw, ref_yaw)
+
+
+def full_run(traj: Trajectory, ev: Evaluation | None, t0: float) -> FullRun:
+    """What the figures need of the full run `traj` and its evaluation `ev` (times from t0)."""
+    jumps = jump_measure(traj.t, traj.position)
+    return FullRun(
+        thin_trajectory(traj),
+        None if ev is None else _thin_errors(ev.errors),
+        None if ev is None else ev.drift,
+        None if ev is None else ev.result,
+        _peaks(traj.t - t0, jumps),
+        float(np.median(jumps)) if len(jumps) else 0.0,
+        float(np.ptp(traj.position[:, :2], axis=0).max()),
+    )
+
+
 def _xy(t: Trajectory) -> plots.XY:
     x, y = _thin(t.position[:, 0], t.position[:, 1])
     return x, y
@@ -156,8 +202,7 @@ def _overhead(tracks: dict[str, plots.XY]) -> Callable[..., Figure]:
 
 
 def paper_figures(
-    traj: Trajectory,
-    ev: Evaluation | None,
+    full: FullRun,
     against: Against | None,
     runs: list[var.VariantRun],
     cfg: Config,
@@ -167,6 +212,7 @@ def paper_figures(
     out = Planner("paper")
     add = out.add
     by_name = {r.variant.name: r for r in runs}
+    traj, errors = full.traj, full.errors
     t0 = log.t_start
     vs = f" against the {against.caption}" if against is not None else ""
     label = against.label if against is not None else "reference"
@@ -175,19 +221,18 @@ def paper_figures(
         r = against.stream
         rt, rx, ry, rz = _thin(r.t - t0, *r.position.T)
         ref_xy, ref_z = (rx, ry), (rt, rz)
-    if ev is not None and ev.drift.distance is not None:
+    if full.drift is not None and full.drift.distance is not None:
         add(
             "fig3-drift",
             "Fig. 3: difference between the estimated and the "
             f"{label}'s changes of distance travelled"
-            + (" and heading" if ev.drift.heading is not None else "")
+            + (" and heading" if full.drift.heading is not None else "")
             + " over windows of increasing length, with the fitted random-walk rate.",
             plots.drift,
-            ev.drift,
+            full.drift,
         )
-    if ev is not None and ev.errors.ref_yaw is not None:
-        s = ev.errors
-        t, est, ref_yaw = _thin(s.t - t0, s.est_yaw, ev.errors.ref_yaw)
+    if errors is not None and errors.ref_yaw is not None:
+        t, est, ref_yaw = _thin(errors.t - t0, errors.est_yaw, errors.ref_yaw)
         add(
             "fig4-yaw",
             f"Fig. 4: integrated yaw and the {label}'s.",
@@ -224,8 +269,8 @@ def paper_figures(
     )
     if log.reference is not None:
         ref = log.reference
-        j_odo, j_ref = jump_measure(traj.t, traj.position), jump_measure(ref.t, ref.position)
-        smoother = float(np.median(j_odo)) <= float(np.median(j_ref))
+        j_ref = jump_measure(ref.t, ref.position)
+        smoother = full.jump_median_m <= float(np.median(j_ref))
         add(
             "fig8-jumps",
             "Fig. 8: per-step jumps of the odometry and of the log's reference: "
@@ -237,7 +282,7 @@ def paper_figures(
             ),
             plots.jumps,
             {
-                "odometry": _peaks(traj.t - t0, j_odo),
+                "odometry": full.jumps,
                 "reference": _peaks(ref.t - t0, j_ref),
             },
         )
@@ -269,7 +314,6 @@ def paper_figures(
             "Scaling methods",
             reference_label=label,
         )
-        span = float(np.ptp(traj.position[:, :2], axis=0).max())
         add(
             "fig11-scaling-end",
             "Fig. 11: the same, zoomed in to the end of the run.",
@@ -277,7 +321,7 @@ def paper_figures(
             scale_tracks,
             ref_xy,
             "Scaling methods (end)",
-            max(0.05 * span, 1.0),
+            max(0.05 * full.span_m, 1.0),
             label,
         )
     batch = by_name.get("scale-batch")
@@ -289,8 +333,8 @@ def paper_figures(
             batch.calibration.curves,
             batch.calibration.segments,
         )
-    if ev is not None:
-        s = ev.errors
+    if errors is not None and full.metrics is not None:
+        s = errors
         for name, (key, caption) in ERROR_CAPTIONS.items():
             if name in s.error:
                 deg = name == "heading"
@@ -306,7 +350,7 @@ def paper_figures(
                     "deg" if deg else "m",
                     math.degrees(1.0) if deg else 1.0,
                 )
-        nees = ev.result.errors.nees
+        nees = full.metrics.errors.nees
         if nees.samples:
             t, v = _thin(s.t - t0, s.nees)
             add(
