@@ -415,7 +415,116 @@ def test_progress_is_plain_lines_where_stderr_is_no_terminal(capsys) -> None:  #
         ["flowodom: study: 3/3 tasks", "2 failed"],
     ]
     assert "s left" in shown[0] and "s left" not in shown[-1]
+    # The first line at once (the phase has begun), then none within the interval, the last.
     quiet = cluster.ProgressLines(3, "tune", every_s=3600.0)
-    for done in (1, 2, 3):
+    for done in (0, 1, 2, 3):
         quiet.show(done, failed=0)
-    assert capsys.readouterr().err.count("\n") == 1
+    shown = capsys.readouterr().err.splitlines()
+    assert [line.split(", ")[0] for line in shown] == [
+        "flowodom: tune: 0/3 tasks",
+        "flowodom: tune: 3/3 tasks",
+    ]
+
+
+class _FakeQueue:
+    """An `as_completed` whose futures complete at given times of a fake clock, which its
+    condition's wait advances (by the timeout: nothing wakes it earlier)."""
+
+    def __init__(self, times: list[float]) -> None:
+        self.now = 0.0
+        self.times = sorted(times)
+        self.thread_condition = self
+
+    def __enter__(self) -> None:
+        pass
+
+    def __exit__(self, *_: object) -> None:
+        pass
+
+    def wait(self, timeout: float) -> None:
+        self.now += timeout
+
+    def is_empty(self) -> bool:
+        return not self.times
+
+    def has_ready(self) -> bool:
+        return bool(self.times) and self.times[0] <= self.now
+
+    def __next__(self) -> float:
+        return self.times.pop(0)
+
+
+def test_progress_lines_come_every_ten_seconds_while_no_task_finishes(capsys) -> None:  # type: ignore[no-untyped-def]
+    """Tasks finishing at 3, 25 and 37 s: a line at 0 s, then every 10 s between them (they
+    came only with a finished task: 3 s and 25 s, 22 s apart), and the last at 37 s."""
+    from flowodom.fleet import cluster
+
+    queue = _FakeQueue([3.0, 25.0, 37.0])
+    lines = cluster.ProgressLines(3, "batch", clock=lambda: queue.now)
+    done = 0
+    at: list[float] = []
+
+    def tick() -> None:
+        before = lines.last
+        lines.show(done, 0)
+        if lines.last != before:
+            at.append(queue.now)
+
+    for _ in cluster.as_they_come(queue, tick, wait_s=cluster.WAIT_S):
+        done += 1
+    lines.show(done, 0)
+    at.append(queue.now)
+    assert np.diff(at[:-1]) == pytest.approx([10.0] * 3, abs=cluster.WAIT_S + 1e-9)
+    assert at[0] == 0.0 and at[-1] == pytest.approx(37.0, abs=cluster.WAIT_S + 1e-9)
+    shown = [line.split(", ")[0] for line in capsys.readouterr().err.splitlines()]
+    assert shown == [f"flowodom: batch: {n}/3 tasks" for n in (0, 1, 1, 2, 3)]
+
+
+def test_execute_prints_lines_while_its_one_task_runs(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """On a real cluster, a task that finishes only once two progress lines have been printed
+    (not by a time: the lines must come while it runs)."""
+    from distributed import Client, LocalCluster
+
+    from flowodom.fleet import cluster
+
+    class Pipe:
+        def __init__(self) -> None:
+            self.text = ""
+
+        def isatty(self) -> bool:
+            return False
+
+        def write(self, s: str) -> int:
+            self.text += s
+            if self.text.count("batch: 0/1 tasks") >= 2:
+                _SEEN.set()
+            return len(s)
+
+        def flush(self) -> None:
+            pass
+
+    pipe = Pipe()
+    monkeypatch.setattr(sys, "stderr", pipe)
+    _SEEN.clear()
+    with (
+        LocalCluster(
+            n_workers=1, threads_per_worker=1, processes=False, dashboard_address="127.0.0.1:0"
+        ) as local,
+        Client(local) as client,
+    ):
+        lines = cluster.ProgressLines(1, "batch", every_s=0.0)
+        cluster.execute(
+            client, [60.0], _until_seen, lambda _t, r: not r, 1, desc="batch", lines=lines
+        )
+    shown = [line.split(", ")[0] for line in pipe.text.splitlines()]
+    assert (
+        shown[-1] == "flowodom: batch: 1/1 tasks" and shown.count("flowodom: batch: 0/1 tasks") >= 2
+    )
+
+
+_SEEN = threading.Event()
+
+
+def _until_seen(timeout_s: float) -> bool:
+    """True once the test has seen its lines (an in-process worker shares the event)."""
+    return _SEEN.wait(timeout_s)

@@ -5,6 +5,7 @@ it arrives (with a progress bar), so the client holds result rows, never one fut
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -90,14 +91,19 @@ def connect(
 ) -> Iterator[Client]:
     """A Dask client: on `scheduler` (or $DASK_SCHEDULER_ADDRESS) when given, else on a
     `LocalCluster` of `workers` single-threaded processes (default one per core) bound to
-    127.0.0.1. Tells `on_note` the dashboard address."""
+    127.0.0.1. Tells `on_note` what it is doing while it starts (seconds: the import of Dask,
+    its processes, the first worker) and the dashboard address."""
+    note = on_note or (lambda _m: None)
+    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+    n = workers if workers is not None else default_workers()
+    if not address and n < 1:
+        raise FlowodomError(f"--workers must be at least 1, got {n}")
+    note(f"connecting to the Dask scheduler {address}" if address else f"starting {_local(n)}")
     import logging
 
     import dask
     from distributed import Client, LocalCluster
 
-    note = on_note or (lambda _m: None)
-    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
     with ExitStack() as stack:
         if address:
             try:
@@ -105,9 +111,6 @@ def connect(
             except (OSError, TimeoutError, ValueError) as e:
                 raise InputError(address, f"cannot connect to the Dask scheduler: {e}") from None
         else:
-            n = workers if workers is not None else default_workers()
-            if n < 1:
-                raise FlowodomError(f"--workers must be at least 1, got {n}")
             stack.enter_context(dask.config.set({PRE_SPAWN: _worker_environ(), **_diagnostics()}))
             with warnings.catch_warnings():
                 # Another cluster has 8787: Dask takes a free port, and the note below names it.
@@ -125,20 +128,44 @@ def connect(
                         silence_logs=logging.CRITICAL,
                     )
                 )
+            # Said before the workers start: the client below waits seconds for the loop
+            # that spawns them.
+            note(f"Dask dashboard: {cluster.dashboard_link}")
             # The worker processes start now; they load the kernel with their first task, from
             # numba's cache (which, on a fresh install, this one compiles first).
             cluster.scale(n)
             _warm_kernel(note)
             client = stack.enter_context(Client(cluster))
             _OWNED.add(client)
-        note(f"Dask dashboard: {client.dashboard_link}")
-        try:
-            client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S)
-        except TimeoutError:
-            raise FlowodomError(
-                f"no Dask worker joined {client.scheduler.address} within {WORKER_TIMEOUT_S:.0f} s"
-            ) from None
+        if address:
+            note(f"Dask dashboard: {client.dashboard_link}")
+        _wait_for_worker(client, note)
         yield client
+
+
+def _local(n: int) -> str:
+    return f"a local Dask cluster of {n} worker process{'es' if n != 1 else ''}"
+
+
+# How long `connect` waits for the first worker before it says it is waiting (s).
+QUIET_WAIT_S = 3.0
+
+
+def _wait_for_worker(client: Client, note: Callable[[str], None]) -> None:
+    """Until a worker has joined (workers of a loaded machine take seconds to start), saying
+    so when it takes longer than QUIET_WAIT_S; a FlowodomError after WORKER_TIMEOUT_S."""
+    try:
+        client.wait_for_workers(1, timeout=QUIET_WAIT_S)
+        return
+    except TimeoutError:
+        note(f"waiting for a Dask worker to join (at most {WORKER_TIMEOUT_S:.0f} s)")
+    try:
+        client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S - QUIET_WAIT_S)
+    except TimeoutError:
+        raise FlowodomError(
+            f"no Dask worker joined {getattr(client.scheduler, 'address', 'the scheduler')} "
+            f"within {WORKER_TIMEOUT_S:.0f} s"
+        ) from None
 
 
 def release_workers(client: Client) -> None:
@@ -156,18 +183,31 @@ def _threads(client: Client) -> int:
 # How often `execute` asks the scheduler how many worker threads there are (s): workers join a
 # starting local cluster one by one, and an adaptive cluster at any time.
 THREADS_CHECK_S = 1.0
+# Where stderr is no terminal, a progress line this often (s); `execute` looks whether one is
+# due at least every WAIT_S while no task finishes (it used to look only when one did, and the
+# lines of 20 s tasks came 11-25 s apart).
+LINE_EVERY_S = 10.0
+WAIT_S = 0.1
 
 
 class ProgressLines:
-    """Progress where stderr is no terminal (CI logs, pipes): a plain line at most every
-    `every_s` seconds and the last one, instead of a bar's carriage returns."""
+    """Progress where stderr is no terminal (CI logs, pipes): a plain line at once, then
+    every `every_s` seconds of `clock`, and the last one, instead of a bar's carriage
+    returns."""
 
-    def __init__(self, total: int, desc: str, every_s: float = 10.0) -> None:
-        self.total, self.desc, self.every_s = total, desc, every_s
-        self.t0 = self.last = time.monotonic()
+    def __init__(
+        self,
+        total: int,
+        desc: str,
+        every_s: float = LINE_EVERY_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.total, self.desc, self.every_s, self.clock = total, desc, every_s, clock
+        self.t0 = clock()
+        self.last = -math.inf
 
     def show(self, done: int, failed: int) -> None:
-        now = time.monotonic()
+        now = self.clock()
         if done < self.total and now - self.last < self.every_s:
             return
         self.last = now
@@ -182,6 +222,21 @@ class ProgressLines:
         )
 
 
+def as_they_come(queue: Any, tick: Callable[[], None], wait_s: float = WAIT_S) -> Iterator[Any]:
+    """The futures of `queue` (a `distributed.as_completed`) as they complete, calling
+    `tick()` before each and at least every `wait_s` while none does (iterating the queue
+    itself blocks until one completes). The queue puts a future before it notifies its
+    condition, so one that completes while this looks is not missed."""
+    cond = queue.thread_condition
+    while not queue.is_empty():
+        tick()
+        with cond:
+            if not queue.has_ready():
+                cond.wait(timeout=wait_s)
+        if queue.has_ready():
+            yield next(queue)
+
+
 def execute(
     client: Client,
     tasks: Iterable[T],
@@ -191,6 +246,7 @@ def execute(
     progress: bool = True,
     desc: str = "tasks",
     on_idle: Callable[[], None] | None = None,
+    lines: ProgressLines | None = None,
 ) -> int:
     """Run `fn(task)` on the cluster for every task; `on_done(task, result)` gets each result
     (or the exception of a task whose worker died) as it completes and says whether the task
@@ -198,7 +254,8 @@ def execute(
     again every THREADS_CHECK_S as workers join. `on_idle()` is called once, when no task is
     left to hand out and fewer are in flight than there are worker threads: a worker is idle,
     and the client may start on what follows without slowing the tasks still running.
-    Returns the number of failures."""
+    Progress is a bar on a terminal, else `lines` (default: a line every LINE_EVERY_S, the
+    first at once), also while no task finishes. Returns the number of failures."""
     from distributed import as_completed
     from tqdm import tqdm
 
@@ -226,11 +283,21 @@ def execute(
     top_up()
     failed = done = 0
     tty = progress and sys.stderr.isatty()
-    lines = ProgressLines(total, desc) if progress and not tty else None
+    if progress and not tty:
+        lines = lines or ProgressLines(total, desc)
+    else:
+        lines = None
     with tqdm(
         total=total, unit="task", desc=desc, disable=not tty, file=sys.stderr, smoothing=0.05
     ) as bar:
-        for fut in queue:
+
+        def tick() -> None:
+            if lines is not None:
+                lines.show(done, failed)
+            elif tty and time.monotonic() - bar.last_print_t >= 1.0:
+                bar.refresh()  # its elapsed time goes on while no task finishes
+
+        for fut in as_they_come(queue, tick):
             task = inflight.pop(fut.key)
             result: Any
             try:
@@ -243,9 +310,9 @@ def execute(
                 bar.set_postfix(failed=failed, refresh=False)
             bar.update(1)
             done += 1
-            if lines is not None:
-                lines.show(done, failed)
             if time.monotonic() - checked >= THREADS_CHECK_S:
                 threads, checked = _threads(client), time.monotonic()
             top_up()
+        if lines is not None and done:
+            lines.show(done, failed)
     return failed
