@@ -348,7 +348,7 @@ def test_the_built_in_flow_deck_calibration_is_its_points_fit():
     flights' windows, centred on the curve, and whose residual std is the scatter of the
     flights' median residuals (what a new flight's scale errs by, recomputed here)."""
     assert "crazyflie-flowdeck" in cal.builtin_calibrations()
-    c = cal.read_calibration("flowodom:crazyflie-flowdeck").curve("day")
+    c = cal.read_calibration("flowodom:crazyflie-flowdeck").curve("default")
     assert c.variable == "rate" and c.coefficients[1] < 0.0
     r = np.linspace(*c.height_range, 9)
     assert np.all(np.diff(c(r)) < 0.0) and 0.6 < c(r).min() < c(r).max() < 1.05

@@ -39,9 +39,9 @@ def test_manual_calibration_file_is_used_by_run(tmp_path, capsys):
     # The exact wheels cover the 15 m: no slip.
     wheels = cal.read_calibration(out).wheels
     assert wheels is not None and abs(wheels.slip) < 2e-3 and "wheel slip" in text
-    # A day curve added later keeps the night one.
+    # A curve of the default condition added later keeps the night one.
     assert main(["calibrate", "manual", runs[0], "-o", str(out), "--distance", "15", *SETS]) == 0
-    assert set(cal.read_calibration(out).curves) == {"day", "night"}
+    assert set(cal.read_calibration(out).curves) == {"default", "night"}
     # run with the manual curve: speed = flow / s(h).
     traj = tmp_path / "traj.csv"
     run_args = ["run", runs[2], "-o", str(traj), *SETS, "--set", f"speed.calibration={out}"]
@@ -70,7 +70,7 @@ def test_batch_calibration_command(tmp_path, capsys):
     args = ["calibrate", "batch", run, "-o", str(out), "--windows", str(windows)]
     assert main([*args, "--plot", str(tmp_path / "fig12.png"), *SETS]) == 0
     c = cal.read_calibration(out)
-    assert c.curve("day").coefficients[0] == pytest.approx(1.1, rel=1e-9)
+    assert c.curve("default").coefficients[0] == pytest.approx(1.1, rel=1e-9)
     assert len(c.segments) == 1 and windows.exists()
     assert "windows accepted" in capsys.readouterr().out
     # With a file declaring 2 % wheel slip, the fit is against 2 % less ground, and the batch
@@ -80,7 +80,7 @@ def test_batch_calibration_command(tmp_path, capsys):
     given = ["--set", f"speed.calibration={slipping}"]
     assert main(["calibrate", "batch", run, "-o", str(out), *SETS, *given]) == 0
     c = cal.read_calibration(out)
-    assert c.curve("day").coefficients[0] == pytest.approx(1.1 * 1.02, rel=1e-9)
+    assert c.curve("default").coefficients[0] == pytest.approx(1.1 * 1.02, rel=1e-9)
     assert c.wheels is not None and c.wheels.slip == 0.02
 
 
@@ -98,7 +98,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     (tmp_path / "bad.toml").write_text('format = "flowodom-calibration"\n')
     sets = ["--set", f"speed.calibration={tmp_path / 'bad.toml'}"]
     assert main(["run", runs[0], "-o", str(tmp_path / "t.csv"), *sets]) == 2
-    assert "no curve for condition 'day'" in capsys.readouterr().err
+    assert "no curve for condition 'default' (has: none)" in capsys.readouterr().err
     assert not out.exists() and not (tmp_path / "t.csv").exists()
 
 
@@ -128,15 +128,16 @@ def test_batch_merges_into_a_manual_file_and_says_what_changed(tmp_path, capsys)
     text = capsys.readouterr().out
     assert "[night] s(h) = " in text and "+ -" not in text and "inf" not in text
     before = cal.read_calibration(out)
-    # The README's order: the batch fit of a day log goes into the same file.
+    # The README's order: the batch fit of a log of the default condition goes into the same
+    # file.
     assert main(["calibrate", "batch", runs[1], "-o", str(out), *SETS]) == 0
     text = capsys.readouterr().out
     after = cal.read_calibration(out)
-    assert set(after.curves) == {"night", "day"}
+    assert set(after.curves) == {"night", "default"}
     np.testing.assert_array_equal(after.curve("night").scales, before.curve("night").scales)
     assert after.wheels is not None and after.wheels.slip == before.wheels.slip
-    assert "[day] added" in text and "[night] kept" in text and "wheel slip" in text
-    assert "segment 1, the whole log: s(h) = " in text and "[day] over all accepted" in text
+    assert "[default] added" in text and "[night] kept" in text and "wheel slip" in text
+    assert "segment 1, the whole log: s(h) = " in text and "[default] over all accepted" in text
 
 
 def test_calibrate_refuses_to_overwrite_another_file(tmp_path, capsys):
@@ -164,3 +165,67 @@ def test_manual_calibration_warns_of_implausible_slip_and_relabelling(tmp_path, 
     err = capsys.readouterr().err
     assert "implausible" in err and "--distance" in err
     assert err.count("--condition relabels it 'night'") == 3
+
+
+# What earlier versions wrote for a run that named no condition: its curve labelled by their
+# default condition, the simulator's lighting "day". s(0.3 m) = 1.1 and 1.25.
+DAY = cal.fit_curve([0.2, 0.3, 0.4], [1.08, 1.1, 1.12])
+NIGHT = cal.fit_curve([0.2, 0.3, 0.4], [1.23, 1.25, 1.27])
+
+
+def _manual_run(tmp_path, curves, *sets):
+    """`flowodom run` of a 0.5 m/s drive at 0.3 m whose flow reads 1.1 times the speed, with
+    a manual scale from a file of `curves`: the exit status and the moving samples' speed."""
+    (log,) = _logs(tmp_path, [(0.3, 1.1)])
+    path, traj = tmp_path / "old.toml", tmp_path / "t.csv"
+    cal.write_calibration(path, cal.Calibration(curves))
+    args = ["run", log, "-o", str(traj), *SETS, "--set", f"speed.calibration={path}"]
+    status = main([*args, "--set", "speed.scale=manual", *(a for s in sets for a in ("--set", s))])
+    if status:
+        return status, None, path
+    speed = read_table(traj, ("speed",))["speed"]
+    return status, speed[speed > 0.1], path
+
+
+def test_an_earlier_day_only_file_applies_its_curve_with_a_note(tmp_path, capsys):
+    """A file of earlier versions holds [condition.day] only: a run of the default condition
+    applies that one curve (the speed is 0.5 m/s: 1.1 taken out) and says why."""
+    status, speed, path = _manual_run(tmp_path, {"day": DAY})
+    assert "[condition.day]" in path.read_text() and status == 0
+    np.testing.assert_allclose(speed, 0.5, rtol=0.01)
+    err = capsys.readouterr().err
+    assert (
+        f"note: {path} has no [condition.default]: its one curve [condition.day] applies "
+        "(--set speed.condition=day says so)"
+    ) in err
+    # Said so, the same curve and no note.
+    status, said, _ = _manual_run(tmp_path / "said", {"day": DAY}, "speed.condition=day")
+    np.testing.assert_array_equal(said, speed)
+    assert "has no [condition.default]" not in capsys.readouterr().err
+
+
+def test_an_earlier_day_and_night_file_applies_its_day_curve_as_it_did(tmp_path, capsys):
+    """With day and night curves, the default condition is given the day one, as earlier
+    versions gave it (0.5 m/s: 1.1 taken out, where night's 1.25 would give 0.44)."""
+    status, speed, path = _manual_run(tmp_path, {"day": DAY, "night": NIGHT})
+    assert status == 0
+    np.testing.assert_allclose(speed, 0.5, rtol=0.01)
+    assert "the earlier default's curve [condition.day] applies" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("curves", "sets", "message"),
+    [
+        ({"day": DAY}, ["speed.condition=night"], "no curve for condition 'night' (has: day)"),
+        ({"dusk": DAY, "night": NIGHT}, [], "no curve for condition 'default' (has: dusk, night)"),
+    ],
+)
+def test_a_condition_the_file_lacks_is_one_line_and_exit_2(tmp_path, capsys, curves, sets, message):
+    """A condition named that the file lacks, or the default one in a file of several curves
+    none of them day's, is never replaced by another curve."""
+    status, _, path = _manual_run(tmp_path, curves, *sets)
+    err = capsys.readouterr().err.strip()
+    assert status == 2 and not (tmp_path / "t.csv").exists()
+    assert err.splitlines()[-1] == (
+        f"flowodom: error: {path}: {message}: set [speed] condition to one of them"
+    )

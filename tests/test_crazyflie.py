@@ -75,9 +75,11 @@ def test_dispatch_run_and_convert(usd: Path, tmp_path: Path, capsys) -> None:
     assert log.flow.kind == "angular"
     out = tmp_path / "traj.csv"
     assert cli(["run", str(usd), "-o", str(out)]) == 0 and out.exists()
-    # The run says which calibration scaled the flow: the reader's built-in one.
+    # The run says which calibration scaled the flow: the reader's built-in one, of the
+    # default condition (an indoor flight is no day), so no other curve stands in for it.
     err = capsys.readouterr().err
-    assert "note: speed scale manual, calibration flowodom:crazyflie-flowdeck [day]" in err
+    assert "note: speed scale manual, calibration flowodom:crazyflie-flowdeck [default]" in err
+    assert "has no [condition.default]" not in err
     conv = tmp_path / "logdir"
     assert cli(["convert", str(usd), "-o", str(conv)]) == 0
     back = read_log_dir(conv)

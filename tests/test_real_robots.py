@@ -215,6 +215,33 @@ def test_online_reference_windows_follow_the_flow_integration(integration: str) 
 
 
 @pytest.mark.skipif(not REAL, reason="FLOWODOM_REAL_DATA not set")
+def test_an_indoor_flight_s_calibration_is_the_default_condition_s(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """`calibrate reference` on a Crazyflie flight (indoors, no day or night) writes the curve
+    of the default condition, and a run of another flight with the file applies it as it is
+    (the same trajectory as the curve handed in), with no note of another curve standing in."""
+    from flowodom.calibration import read_calibration
+    from flowodom.cli import main
+    from flowodom.io import read_log, read_trajectory
+
+    base = Path(str(REAL)) / "crazyflie-flowdeck"
+    if not (base / "0425-traj9").exists() or not (base / "0425-traj1").exists():
+        pytest.skip("Crazyflie flights missing")
+    path, traj = tmp_path / "cf.toml", tmp_path / "traj.csv"
+    assert main(["calibrate", "reference", str(base / "0425-traj9"), "-o", str(path)]) == 0
+    assert "\n[default] s(r) = " in "\n" + capsys.readouterr().out
+    written = read_calibration(path)
+    assert set(written.curves) == {"default"} and "[condition.day]" not in path.read_text()
+    other = base / "0425-traj1"
+    assert main(["run", str(other), "-o", str(traj), "--set", f"speed.calibration={path}"]) == 0
+    err = capsys.readouterr().err
+    assert f"calibration {path} [default]" in err and "has no [condition." not in err
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        handed = run(read_log(other), calibration=written).trajectory
+    np.testing.assert_allclose(read_trajectory(traj).position, handed.position, atol=1e-5)
+
+
+@pytest.mark.skipif(not REAL, reason="FLOWODOM_REAL_DATA not set")
 def test_reference_calibration_on_a_gps_flight_uses_looser_windows_and_says_why() -> None:
     """quad122a (400 s, a 1 m GPS): too few windows are 20 times their noise (1 of 22), so
     the windows are 10 times it; the curve from them, run on the other flight (quad123), cuts

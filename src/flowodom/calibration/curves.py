@@ -1,7 +1,8 @@
 """Calibration curves s(h) and the calibration file (paper section 2.3, eq. 8 and Fig. 9).
 
 A `ScaleCurve` is a polynomial s(h) of at most degree 2 in height with its coefficient
-covariance; a `Calibration` holds one per condition class (day, night, ...), the wheels' base
+covariance; a `Calibration` holds one per condition class (`default`, the simulator's day and
+night lightings, ...; `Calibration.applies` the rule for a file without the run's), the wheels' base
 slip when the calibration runs had wheels, and for a batch fit the log's segments (surfaces).
 The calibration file is TOML (`write_calibration`, `read_calibration`); `with_curves` adds
 curves to a calibration, and `merge` merges a new one into an existing file's content, saying
@@ -128,6 +129,13 @@ class WheelSlip:
     left_out: tuple[str, ...] = ()  # runs whose wheel distance is implausible (not saved)
 
 
+# The condition of a run that names none (`[speed] condition`): a platform calibrated in one
+# condition, e.g. an indoor flight. Earlier versions' default, and so the label of their files'
+# curves, was the simulator's lighting "day".
+DEFAULT_CONDITION = "default"
+EARLIER_DEFAULT = "day"
+
+
 @dataclass(frozen=True)
 class Calibration:
     """What a calibration file holds: a curve per condition class, the wheels' base slip when
@@ -141,10 +149,29 @@ class Calibration:
     mag: IronFit | None = None
 
     def curve(self, condition: str) -> ScaleCurve:
-        if condition not in self.curves:
-            known = ", ".join(self.curves) or "none"
-            raise InputError(self.source, f"no curve for condition '{condition}' (has: {known})")
-        return self.curves[condition]
+        """The curve a run of `condition` applies (`applies`)."""
+        return self.curves[self.applies(condition)[0]]
+
+    def applies(self, condition: str) -> tuple[str, str]:
+        """The name of the curve a run of `condition` applies, and a note when it is another's:
+        the curve of that name; for the default condition in a file without it (written
+        before it was the default), the file's only curve, else its `day` curve (the earlier
+        default). InputError naming the file and its conditions for any other condition it
+        lacks: a named condition is never replaced by another."""
+        if condition in self.curves:
+            return condition, ""
+        known = ", ".join(self.curves) or "none"
+        if condition == DEFAULT_CONDITION and self.curves:
+            one = len(self.curves) == 1
+            name = next(iter(self.curves)) if one else EARLIER_DEFAULT
+            if name in self.curves:
+                why = "its one curve" if one else "the earlier default's curve"
+                return name, (
+                    f"{self.source} has no [condition.{DEFAULT_CONDITION}]: {why} "
+                    f"[condition.{name}] applies (--set speed.condition={name} says so)"
+                )
+        hint = ": set [speed] condition to one of them" if self.curves else ""
+        raise InputError(self.source, f"no curve for condition '{condition}' (has: {known}){hint}")
 
 
 # The names of a curve's range and points by its variable: a height's in m, an image rate's

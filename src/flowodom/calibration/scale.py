@@ -151,11 +151,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], cal: Calibrati
     prm[P.UNIT_VAR] = sp["uncalibrated_sigma"] ** 2
     if mode == MODE_MANUAL and cal is None:
         raise InputError("[speed] scale", "'manual' needs a [speed] calibration file")
-    # A file with only the wheels' slip or only the magnetometer's iron (no curves) leaves the
-    # scale to the online fit; one with nothing at all is a file without the condition's curve.
-    nothing = cal is not None and cal.wheels is None and cal.mag is None
-    has_curve = cal is not None and (bool(cal.curves) or nothing or mode == MODE_MANUAL)
-    if cal is not None and has_curve and mode != MODE_NONE:
+    if cal is not None and _reads_curve(sp, cal):
         curve = cal.curve(sp["condition"])
         prm[P.MANUAL_OK] = 1.0
         prm[P.MANUAL_C : P.MANUAL_C + 3] = curve.coefficients
@@ -163,6 +159,24 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], cal: Calibrati
         prm[P.MANUAL_VAR0] = curve.residual_std**2
         prm[P.MANUAL_H : P.MANUAL_H + 2] = curve.height_range
         prm[P.MANUAL_VAR] = VAR_RATE if curve.variable == "rate" else VAR_HEIGHT
+
+
+def _reads_curve(sp: Mapping[str, Any], cal: Calibration) -> bool:
+    """Whether a run reads `cal`'s curve for its condition. A file with only the wheels' slip
+    or only the magnetometer's iron (no curves) leaves the scale to the online fit; one with
+    nothing at all is a file without the condition's curve."""
+    mode = MODES.index(sp["scale"])
+    nothing = cal.wheels is None and cal.mag is None
+    return mode != MODE_NONE and (bool(cal.curves) or nothing or mode == MODE_MANUAL)
+
+
+def curve_note(cfg: Mapping[str, Mapping[str, Any]], cal: Calibration | None) -> str:
+    """What a run says of the curve it reads when it is not its condition's own (a file
+    written before the default condition was `default`: `Calibration.applies`), else ''."""
+    sp = cfg["speed"]
+    if cal is None or not _reads_curve(sp, cal):
+        return ""
+    return cal.applies(sp["condition"])[1]
 
 
 def warnings(st: Array, n_flow: int) -> tuple[str, ...]:

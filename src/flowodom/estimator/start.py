@@ -21,6 +21,7 @@ from .. import quat as quat_lib
 from .. import state as S
 from ..calibration import online
 from ..calibration.curves import Calibration, load_calibration
+from ..calibration.scale import curve_note
 from ..config import Config
 from ..errors import InputError
 from ..flowlag import timed
@@ -392,8 +393,9 @@ def run_calibration(
 def resolve_sources(cfg: Config, log: Log, calibration: Calibration | None) -> tuple[Config, str]:
     """The configuration with `[attitude] heading_source` and `roll_pitch_source` decided for
     this log (`auto`: what its streams allow, `aiding.sources`), and the note saying what
-    `auto` chose, the site's field and the `calibration`'s iron a magnetometer heading is
-    corrected by ('' when there is nothing to say)."""
+    `auto` chose, the site's field, the `calibration`'s iron a magnetometer heading is
+    corrected by and the curve a file without the run's condition gives ('' when there is
+    nothing to say)."""
     has_mag, has_orientation = log.mag is not None, log.orientation is not None
     return resolve_aids(cfg, has_mag, has_orientation, calibration, log.source)
 
@@ -419,8 +421,8 @@ def resolve_aids(
             f"attitude.roll_pitch_source = 'orientation': {holder} has no orientation stream",
         )
     cfg = cfg.replace({"attitude": {"heading_source": heading, "roll_pitch_source": roll_pitch}})
-    notes = (note, aiding.site_note(cfg, heading), _iron_note(cfg, calibration))
-    return cfg, "; ".join(n for n in notes if n)
+    aids = (note, aiding.site_note(cfg, heading), _iron_note(cfg, calibration))
+    return cfg, "; ".join(n for n in (curve_note(cfg, calibration), *aids) if n)
 
 
 def needs_reference(log: Log, cfg: Settings) -> None:
