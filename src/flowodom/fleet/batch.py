@@ -275,6 +275,8 @@ def batch(
 
         cluster.execute(client, work, report_task, reported, len(work), progress, "reports")
     cluster.release_workers(client)
+    # Seconds of box plots (3-5 s on 2 busy cores): said, so a pipe is not left silent.
+    note(f"writing {ROWS} and {SUMMARY}")
     metrics = summary.write_rows(ordered, out / ROWS)
     page = summary.write_batch_summary(ordered, chosen, out / SUMMARY)
     return BatchResult(ordered, failed, metrics, page)

@@ -221,6 +221,7 @@ def study(
         note(f"{resumed} of {len(tasks)} runs already done with the same inputs: not run again")
     rows.sort(key=lambda r: (r["variant"], r["seed"]))
     out = Path(tasks[0].out)
+    note(f"writing {ROWS}, the consistency figures and the study's page")
     results = {v: a.result() for v, a in acc.items()}
     files = [summary.write_rows(rows, out / ROWS)]
     files += report_study.write(results, rows, out, tasks[0].preset)
