@@ -480,31 +480,36 @@ def test_progress_lines_come_every_ten_seconds_while_no_task_finishes(capsys) ->
     assert shown == [f"flowodom: batch: {n}/3 tasks" for n in (0, 1, 1, 2, 3)]
 
 
-def test_execute_prints_lines_while_its_one_task_runs(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """On a real cluster, a task that finishes only once two progress lines have been printed
-    (not by a time: the lines must come while it runs)."""
+@pytest.mark.parametrize("tty", [False, True])
+def test_execute_shows_progress_while_its_one_task_runs(monkeypatch, tty: bool) -> None:  # type: ignore[no-untyped-def]
+    """On a real cluster, a task that finishes only once the progress has been shown twice
+    since it began (not by a time: it must be shown while the task runs): in a pipe two
+    lines, on a terminal two redraws of the bar (each second: its elapsed time goes on)."""
     from distributed import Client, LocalCluster
 
     from flowodom.fleet import cluster
 
-    class Pipe:
+    shown_at = "batch: 0/1 tasks" if not tty else "batch:   0%"
+    needed = 2 if not tty else 3  # the bar is drawn once as it opens
+
+    class Stderr:
         def __init__(self) -> None:
             self.text = ""
 
         def isatty(self) -> bool:
-            return False
+            return tty
 
         def write(self, s: str) -> int:
             self.text += s
-            if self.text.count("batch: 0/1 tasks") >= 2:
+            if self.text.count(shown_at) >= needed:
                 _SEEN.set()
             return len(s)
 
         def flush(self) -> None:
             pass
 
-    pipe = Pipe()
-    monkeypatch.setattr(sys, "stderr", pipe)
+    err = Stderr()
+    monkeypatch.setattr(sys, "stderr", err)
     _SEEN.clear()
     with (
         LocalCluster(
@@ -516,10 +521,12 @@ def test_execute_prints_lines_while_its_one_task_runs(monkeypatch) -> None:  # t
         cluster.execute(
             client, [60.0], _until_seen, lambda _t, r: not r, 1, desc="batch", lines=lines
         )
-    shown = [line.split(", ")[0] for line in pipe.text.splitlines()]
-    assert (
-        shown[-1] == "flowodom: batch: 1/1 tasks" and shown.count("flowodom: batch: 0/1 tasks") >= 2
-    )
+    assert err.text.count(shown_at) >= needed
+    if tty:
+        assert "1/1 [" in err.text and "flowodom: batch" not in err.text
+    else:
+        shown = [line.split(", ")[0] for line in err.text.splitlines()]
+        assert shown[-1] == "flowodom: batch: 1/1 tasks"
 
 
 _SEEN = threading.Event()

@@ -290,12 +290,15 @@ def execute(
     with tqdm(
         total=total, unit="task", desc=desc, disable=not tty, file=sys.stderr, smoothing=0.05
     ) as bar:
+        redrawn = time.monotonic()
 
         def tick() -> None:
+            nonlocal redrawn
             if lines is not None:
                 lines.show(done, failed)
-            elif tty and time.monotonic() - bar.last_print_t >= 1.0:
+            elif tty and time.monotonic() - redrawn >= 1.0:
                 bar.refresh()  # its elapsed time goes on while no task finishes
+                redrawn = time.monotonic()
 
         for fut in as_they_come(queue, tick):
             task = inflight.pop(fut.key)
