@@ -603,8 +603,9 @@ def test_batch_falls_back_outside_the_fitted_heights():
     ("source", "hint"), [("wheels", "no wheels?"), ("reference", "no reference?")]
 )
 def test_a_batch_fit_without_windows_names_its_source(source: str, hint: str) -> None:
-    err = cbatch.nothing_accepted(online.empty_windows(source))
-    assert f"none of 0 windows accepted (the log has {hint})" in str(err)
+    err = cbatch.nothing_accepted(online.empty_windows(source), "run1")
+    assert str(err).startswith("run1: batch calibration: none of 0 windows accepted")
+    assert f"(the log has {hint})" in str(err)
 
 
 @pytest.mark.parametrize("grid", ["height_max_m = 2.56 set (clamped)", "grown to the log"])

@@ -23,10 +23,11 @@ def test_the_error_printer_collapses_any_message_to_one_line(capsys, monkeypatch
     from flowodom.cli import config_cmd
 
     def noisy(args):
-        raise ConfigError("first line\n  MSG: std_msgs/Header\n\nlast")
+        raise ConfigError("a.toml", "first line\n  MSG: std_msgs/Header\n\nlast")
 
     monkeypatch.setattr(config_cmd, "main", noisy)
-    assert fails(capsys, "config") == ("flowodom: error: first line MSG: std_msgs/Header last\n")
+    line = "flowodom: error: a.toml: first line MSG: std_msgs/Header last\n"
+    assert fails(capsys, "config") == line
     assert str(InputError("f.bag", "a\nb", row=3)) == "f.bag, row 3: a b"
 
 

@@ -181,7 +181,7 @@ def test_a_configuration_the_set_up_refuses_is_refused_at_once() -> None:
     # The tilt waits for the start-up window; the configuration's own error does not.
     with pytest.raises(ConfigError, match="fixed_height_m > 0"):
         Odometer({"flow": {"height_source": "fixed"}})
-    with pytest.raises(InputError, match="'track' needs a reference"):
+    with pytest.raises(InputError, match="'track' .*needs a reference"):
         Odometer({"initial": {"attitude": "track"}})
 
 

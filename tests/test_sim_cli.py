@@ -205,4 +205,4 @@ def test_a_drive_scale_that_is_no_length_is_refused_in_one_line(bad, capsys, tmp
 def test_scale_given_twice_is_refused(capsys):
     argv = ["simulate", "drift-2h", "--show-params", "--scale", "0.1", "--set", "scale=0.2"]
     assert main(argv) == 2
-    assert "--scale and --set scale= both give" in capsys.readouterr().err
+    assert "--scale: --set scale= gives the drive's length too" in capsys.readouterr().err

@@ -23,7 +23,7 @@ from . import state as S
 from .calibration import batch_scales, fit_batch, online
 from .calibration.batch import nothing_accepted, with_slip_uncertainty
 from .calibration.curves import Calibration
-from .config import Config, ConfigLayer, for_log, needs_whole_log
+from .config import Config, ConfigLayer, for_log, named, needs_whole_log
 from .errors import ConfigError, FlowodomWarning, InputError
 from .estimator.merge import (
     PASS_SAMPLES,
@@ -111,7 +111,7 @@ def fit_scale(
     prior = ready.learned, ready.windows
     fit, first = _fit(ready.log, ready.config, ready.calibration, progress, prior)
     if fit is None:
-        raise nothing_accepted(first.windows)
+        raise nothing_accepted(first.windows, log.source)
     return fit, replace(first, notes=tuple(n for n in (ready.timing, ready.note) if n))
 
 
@@ -134,6 +134,7 @@ def _fit(
         cfg["speed"]["condition"],
         cfg["online"]["bandwidth_m"],
         cfg["batch"]["min_windows"],
+        log_source=log.source,
     )
     wheels = calibration.wheels if calibration else None
     if wheels is not None and math.isnan(cfg["wheels"]["slip"]) and math.isfinite(wheels.std):
@@ -189,6 +190,7 @@ def _check_spans(log: Log, imu: tuple[float, float], flow: tuple[float, float]) 
             f"the imu ({imu[0]:.6g} to {imu[1]:.6g} s) and the flow ({flow[0]:.6g} to "
             f"{flow[1]:.6g} s) do not overlap in time: different clocks or different "
             "recordings",
+            field="t",
         )
     streams = (("imu", imu, log.imu.origin), ("flow", flow, log.flow.origin))
     for (name, a, origin), (other, b, _) in (streams, streams[::-1]):
@@ -212,8 +214,10 @@ def _setup(
     what the online calibration `learned` before it (`learned_before`)."""
     if cfg["flow"]["kind"] != log.flow.kind:
         raise ConfigError(
-            f"{log.source}: the log's flow is {log.flow.kind} but flow.kind = "
-            f"{cfg['flow']['kind']!r} (set it to {log.flow.kind!r})"
+            log.source,
+            f"the log's flow is {log.flow.kind} but {named(cfg, 'flow.kind')} "
+            f"(set it to {log.flow.kind!r})",
+            key="flow.kind",
         )
     return start_vectors(cfg, log, calibration, learned)
 
@@ -293,7 +297,7 @@ def run_chunks(
     cfg = for_log(head, config, sets)
     whole = needs_whole_log(cfg)
     if whole is not None:
-        raise ConfigError(f"{whole} needs the whole log: run() it")
+        raise cfg.error(whole.partition(" ")[0], f"{whole} needs the whole log: run() it")
     # The flow's lag is found in the head, as `run` finds it in the same first seconds.
     cfg, head, timing = timed(cfg, head)
     offset = (0.0, cfg["flow"]["time_offset_s"])  # per stream: imu, flow

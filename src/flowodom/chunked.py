@@ -21,7 +21,7 @@ import numpy as np
 from . import state as S
 from .checks import check_best_quality, no_poses
 from .config import Config, ConfigLayer, build_config, for_log, needs_whole_log
-from .errors import ConfigError, InputError
+from .errors import InputError
 from .flowlag import HEAD_S as LAG_HEAD_S
 from .io.logdir import chunkable, log_dir_meta, read_log_dir_chunks
 from .io.trajfile import csv_writer, format_for
@@ -126,6 +126,9 @@ def run_log_dir(
         raise InputError(str(output), "a chunked run writes a CSV trajectory")
     opened = open_log_dir(path, output, config, sets, flow_kind=flow_kind)
     if opened is None:
-        cfg = build_config(log_dir_meta(path), _layers(config), list(sets))
-        raise ConfigError(f"{needs_whole_log(cfg)} needs the whole log: run() it")
+        cfg = build_config(
+            log_dir_meta(path), _layers(config), list(sets), meta_source=f"{path}/meta.toml"
+        )
+        whole = str(needs_whole_log(cfg))
+        raise cfg.error(whole.partition(" ")[0], f"{whole} needs the whole log: run() it")
     return run_opened(opened, output)

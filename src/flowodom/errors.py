@@ -65,7 +65,16 @@ class OutputError(FlowodomError, OSError):
 
 
 class ConfigError(FlowodomError):
-    """An unknown or ill-typed configuration key."""
+    """An unknown, ill-typed or impossible configuration key or command-line value, with where
+    it was given: a file, `--set KEY=VALUE`, an option (`--seeds 0-x`). The source is required
+    so that no message can name only the key: a key set in one of several files is found by
+    its file (`Config.set_by` says which one set a key)."""
+
+    def __init__(self, source: str, message: str, *, key: str | None = None) -> None:
+        super().__init__(one_line(f"{source}: {message}"))
+        self.source = source
+        self.message = message
+        self.key = key
 
 
 class FlowodomWarning(UserWarning):

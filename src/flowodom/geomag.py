@@ -72,9 +72,10 @@ def parse_date(text: str, where: str = "[site] date") -> dt.date:
     """An ISO date ('2014-08-15') or date and time ('2014-08-15T10:30:00Z') as a date;
     ConfigError naming `where` for anything else."""
     try:
-        return dt.datetime.fromisoformat(text.strip()).date()
+        day = dt.datetime.fromisoformat(text.strip()).date()
     except ValueError:
-        raise ConfigError(f"{where}: {text!r} is not an ISO date (e.g. 2014-08-15)") from None
+        raise ConfigError(where, f"{text!r} is not an ISO date (e.g. 2014-08-15)") from None
+    return day
 
 
 def decimal_year(day: dt.date) -> float:
@@ -127,22 +128,28 @@ class SiteField:
     declination_sigma_rad: float = 0.0  # the largest error of an undated log's declination
 
 
-def site_field(site: Mapping[str, Any], alt_m: float = 0.0) -> SiteField | None:
+def site_field(
+    site: Mapping[str, Any], alt_m: float = 0.0, where: str = "[site]"
+) -> SiteField | None:
     """`[site]` resolved: `declination_deg` when set (the model's inclination and strength
     beside it where the site is known), else the model's field at `latitude_deg`,
     `longitude_deg` and `date` (alt_m: the site's height, m; without a date, UNDATED_DAY's
     field and the declination's largest change over UNDATED_YEARS as its uncertainty). None
-    when neither is possible; ConfigError for a date outside the model."""
+    when neither is possible; ConfigError for a date outside the model, naming `where` (where
+    `site.date` was set)."""
     lat, lon = float(site["latitude_deg"]), float(site["longitude_deg"])
     text, given = str(site["date"]), float(site["declination_deg"])
     alt = alt_m if math.isfinite(alt_m) else 0.0
     model, sigma, undated = None, 0.0, ""
     if math.isfinite(lat) and math.isfinite(lon):
-        day = parse_date(text) if text else UNDATED_DAY
+        day = parse_date(text, where) if text else UNDATED_DAY
+        if not FIRST_DATE <= day <= LAST_DATE:
+            message = f"site.date {text!r} is outside {MODEL}'s span {FIRST_DATE}..{LAST_DATE}"
+            raise ConfigError(where, message, key="site.date")
         try:
             model = field_at(lat, lon, alt, day)
-        except ValueError as e:
-            raise ConfigError(f"[site] date: {e}") from None
+        except ValueError as e:  # the position: the latitude's domain is checked, a height not
+            raise ConfigError(where, str(e)) from None
         where = f"{MODEL} at {lat:.4f}, {lon:.4f} on {day.isoformat()}"
         if not text:
             sigma = _undated_sigma(lat, lon, alt, model.declination_rad)

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import quat
+from .config import source_of
 from .geomag import site_field
 from .io.recording import quat_ned_frd_to_enu_flu
 from .log import Log
@@ -123,7 +124,7 @@ def orientation_axes(log: Log, cfg: Mapping[str, Any], up_imu: Array) -> Orienta
     ref_yaw, against = _reference_heading(log, cfg, o.t)
     diff = _wrap(quat.yaw(body) - ref_yaw)
     diff = diff[np.isfinite(diff)]
-    known = site_field(cfg["site"])
+    known = site_field(cfg["site"], where=source_of(cfg, "site.date", "[site]"))
     decl = math.degrees(known.declination_rad) if known is not None else math.nan
     offset = spread = math.nan
     north = None

@@ -40,9 +40,9 @@ from .checks import (
     height_problem,
     quality_problem,
 )
-from .config import Config, ConfigLayer, build_config, for_log
+from .config import Config, ConfigLayer, build_config, for_log, named
 from .constants import STANDARD_GRAVITY
-from .errors import FlowodomError, InputError, SplitError
+from .errors import ConfigError, FlowodomError, InputError, SplitError
 from .estimator import gaps, tilt
 from .estimator.odometry import grow_covariance, rows_to_trajectory, state_warnings, step, write_row
 from .estimator.params import make_params, nominal_imu_rate
@@ -64,6 +64,16 @@ Array = NDArray[np.float64]
 _ORIGIN = Origin("Odometer", single=True)
 # By event kind (state.EV_*).
 _STREAMS = ("IMU", "flow", "wheels", "stationary", "reference", "magnetometer", "orientation")
+# Each stream's values by their log-format columns (an angular flow's wx, wy are vx, vy here).
+_FIELDS = (
+    ("gx", "gy", "gz", "ax", "ay", "az"),
+    ("vx", "vy", "height", "quality"),
+    tuple(f"wheel {i + 1}" for i in range(S.MAX_WHEELS)),
+    ("stationary",),
+    ("x", "y", "z"),
+    ("mx", "my", "mz"),
+    ("qw", "qx", "qy", "qz", "sigma_roll", "sigma_pitch", "sigma_yaw"),
+)
 # The bounds a file's streams are held to (checks.py), by the sample's values they apply to.
 Checks = tuple[tuple[Bound, slice, tuple[str, ...]], ...]
 _IMU_CHECKS: Checks = ((GYRO, slice(0, 3), IMU_NAMES[:3]), (ACCEL, slice(3, 6), IMU_NAMES[3:]))
@@ -120,7 +130,7 @@ class Odometer:
             raise InputError("Odometer", f"history = {history!r} must be >= 0 or None")
         self.config = config if isinstance(config, Config) else build_config(None, [config or {}])
         if self.config["speed"]["scale"] == "batch":
-            raise InputError("Odometer", "[speed] scale = 'batch' is post hoc: use run()")
+            raise self.config.error("speed.scale", "speed.scale = 'batch' is post hoc: use run()")
         if calibration is None:
             calibration = load_calibration(self.config)
         self._calibration = calibration
@@ -171,7 +181,8 @@ class Odometer:
         att = self.config["attitude"]
         needs_rate = tilt.gravity_on(att) and att["imu_rate_hz"] <= 0.0
         if start.quat is None and mode == "reference":
-            raise InputError("Odometer", "[initial] attitude = 'reference' needs attitude0")
+            message = f"{named(self.config, 'initial.attitude')} needs attitude0"
+            raise InputError("Odometer", message, field="attitude0")
         if needs_accel or needs_rate:
             self._check_setup()
         else:
@@ -276,7 +287,12 @@ class Odometer:
                 self._windows.pop()
             if isinstance(e, InputError):
                 raise
-            raise InputError("Odometer", str(e)) from None
+            # The configuration's own source (a fragment) says less than the key the message names.
+            key = e.key if isinstance(e, ConfigError) else None
+            text = e.message if isinstance(e, ConfigError) else str(e)
+            raise InputError(
+                "Odometer", text, field=key if key and key not in text else None
+            ) from None
         return wrote
 
     def _check(self, kind: int, t: float, values: Sequence[float], checks: Checks) -> None:
@@ -284,7 +300,9 @@ class Odometer:
         _check_time(t)
         if not t >= self._t_last:
             raise InputError(
-                "Odometer", f"time {t!r} s is before the previous sample {self._t_last!r} s"
+                "Odometer",
+                f"time {t!r} s is before the previous sample {self._t_last!r} s",
+                field="t",
             )
         if not t > self._t_stream[kind]:
             raise InputError(
@@ -293,9 +311,10 @@ class Odometer:
                 "strictly increase within a stream",
                 field="t",
             )
-        for v in values:
+        for v, name in zip(values, _FIELDS[kind], strict=False):
             if not math.isfinite(v):
-                raise InputError("Odometer", f"non-finite value {float(v)!r} at t = {t!r} s")
+                message = f"non-finite value {float(v)!r} at t = {t!r} s"
+                raise InputError("Odometer", message, field=name)
         for bound, part, names in checks:
             bound.check_sample(values[part], names, "Odometer")
 
@@ -329,7 +348,7 @@ class Odometer:
         """Flow sample (sensor frame m/s; with [flow] kind = angular, rad/s about the sensor axes,
         docs/angular-flow.md), height m; returns the new pose, None if held/dropped."""
         if not height >= MIN_HEIGHT_M:
-            raise InputError("Odometer", f"{height_problem(height)} at t = {t!r} s")
+            raise InputError("Odometer", f"{height_problem(height)} at t = {t!r} s", field="height")
         bad_quality = None if math.isnan(quality) else quality_problem(quality)
         if bad_quality:
             raise InputError("Odometer", bad_quality, field="quality")
@@ -339,7 +358,8 @@ class Odometer:
     def add_wheels(self, t: float, speeds: Sequence[float]) -> None:
         """Wheel surface speeds (m/s, forward positive), up to `state.MAX_WHEELS` wheels."""
         if not 1 <= len(speeds) <= S.MAX_WHEELS:
-            raise InputError("Odometer", f"1 to {S.MAX_WHEELS} wheel speeds expected")
+            message = f"1 to {S.MAX_WHEELS} wheel speeds expected, got {len(speeds)}"
+            raise InputError("Odometer", message, field="speeds")
         self._feed(S.EV_WHEELS, t, tuple(speeds), _WHEEL_CHECKS)
 
     def add_stationary(self, t: float, stationary: bool) -> None:

@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..calibration.iron import IronFit, fit_iron
+from ..config import source_of
 from ..errors import InputError
 from ..estimator.aiding import mag_mount
 from ..geomag import missing_site, site_field
@@ -98,7 +99,7 @@ def log_iron(logs: Sequence[Log], cfgs: Sequence[Any], method: str = "auto") -> 
     got = [samples(log, cfg) for log, cfg in zip(logs, cfgs, strict=True)]
     ref = logs[0].reference
     alt = ref.geodetic_origin[2] if ref is not None and ref.geodetic_origin else 0.0
-    site = site_field(cfgs[0]["site"], alt)
+    site = site_field(cfgs[0]["site"], alt, source_of(cfgs[0], "site.date", "[site]"))
     notes = [f"{s.source}: {len(s.t)} samples, tilt from {s.tilt_source}" for s in got]
     model = site.field if site is not None else None
     if site is None or model is None:

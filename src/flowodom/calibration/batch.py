@@ -347,17 +347,23 @@ def with_slip_uncertainty(cal: Calibration, slip_std: float) -> Calibration:
     return replace(cal, segments=tuple(segments))
 
 
-def nothing_accepted(windows: Windows) -> InputError:
-    """The error of a log with no accepted window, with the commonest reasons."""
+def nothing_accepted(windows: Windows, log_source: str) -> InputError:
+    """The error of a log (`log_source`) with no accepted window, with the commonest reasons."""
     common = ", ".join(f"{r}: {n}" for r, n in Counter(windows.reasons).most_common(3))
     missing = f"the log has no {'reference' if windows.source == 'reference' else 'wheels'}?"
     return InputError(
-        "batch calibration", f"none of {len(windows)} windows accepted ({common or missing})"
+        log_source,
+        f"batch calibration: none of {len(windows)} windows accepted ({common or missing})",
     )
 
 
 def fit_batch(
-    windows: Windows, condition: str, bandwidth: float, min_windows: int = 5
+    windows: Windows,
+    condition: str,
+    bandwidth: float,
+    min_windows: int = 5,
+    *,
+    log_source: str = "the log",
 ) -> Calibration:
     """Post-hoc calibration from all windows of a log at once (Fig. 12).
 
@@ -375,7 +381,7 @@ def fit_batch(
     """
     ok = windows.accepted
     if not ok.any():
-        raise nothing_accepted(windows)
+        raise nothing_accepted(windows, log_source)
     mv, deg = _moving_windows(windows, bandwidth)
     # Phase 2: the surface's change points, the noise judged about the height curve (driving
     # higher is no scatter), and the wander of the residuals about each piece's curve.

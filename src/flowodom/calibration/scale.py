@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from .. import parameters as P
 from .. import state as S
 from .._kernel import kernel
-from ..errors import InputError
+from ..config import key_error
 from . import online
 from .curves import Calibration
 
@@ -150,7 +150,9 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], cal: Calibrati
     prm[P.SCALE_TAU] = sp["scale_correlation_s"]
     prm[P.UNIT_VAR] = sp["uncalibrated_sigma"] ** 2
     if mode == MODE_MANUAL and cal is None:
-        raise InputError("[speed] scale", "'manual' needs a [speed] calibration file")
+        raise key_error(
+            cfg, "speed.scale", "speed.scale = 'manual' needs a [speed] calibration file"
+        )
     # A file with only the wheels' slip or only the magnetometer's iron (no curves) leaves the
     # scale to the online fit; one with nothing at all is a file without the condition's curve.
     nothing = cal is not None and cal.wheels is None and cal.mag is None

@@ -97,7 +97,7 @@ def with_scale(sets: list[str], scale: float | None, name: str = "scale") -> lis
     if scale is None:
         return sets
     if any(item.partition("=")[0].strip() == name for item in sets):
-        raise ConfigError(f"--scale and --set {name}= both give the drive's length: give one")
+        raise ConfigError("--scale", f"--set {name}= gives the drive's length too: give one")
     return [*sets, f"{name}={scale!r}"]
 
 

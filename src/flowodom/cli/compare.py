@@ -57,7 +57,7 @@ def main(args: argparse.Namespace) -> int:
         for s in skipped:
             note(f"variant not run: {s}")
         if not runs:
-            raise ConfigError("compare: none of the variants asked for can run on this log")
+            raise ConfigError(args.log, "none of the variants asked for can run on this log")
         for r in runs:
             require_poses(r.trajectory, log, r.variant.name)
         steps.begin(f"evaluating {judge.words}")

@@ -80,7 +80,7 @@ def _rate(text: str) -> float:
     except ValueError:
         rate = math.nan
     if not rate > 0.0:
-        raise ConfigError(f"--rate {text!r}: expected a positive number or max")
+        raise ConfigError(f"--rate {text!r}", "expected a positive number or max")
     return rate
 
 

@@ -52,12 +52,12 @@ def main(args: argparse.Namespace) -> int:
         print(tomli_w.dumps(params), end="")
         return 0
     if not args.output:
-        raise ConfigError("simulate: -o DIR is required (where the log directory goes)")
+        raise ConfigError("-o", "simulate needs a directory (where the log directory goes)")
     output_dir(args.output)
     check_outputs([], [("-o", Path(args.output) / n) for n in (*LOG_FILES, "truth.csv")])
     with Steps() as steps:
         steps.begin(f"simulating {args.preset}")
-        runs = simulate_runs(args.preset, args.seed, overrides)
+        runs = simulate_runs(args.preset, args.seed, overrides, where="--set")
         steps.begin(f"writing {args.output}")
         dirs = write_sim(runs[0] if len(runs) == 1 else runs, args.output)
     for r, d in zip(runs, dirs, strict=True):

@@ -22,11 +22,11 @@ from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..atomic import special_kind
 from ..errors import ConfigError
 from ..geomag import parse_date
 from .key import DATE
 from .schema import RENAMED, SCHEMA, Key
+from .toml_file import cut, read_toml, toml_limit
 
 if TYPE_CHECKING:
     from ..log import Log
@@ -41,11 +41,14 @@ __all__ = [
     "coerce",
     "default_config",
     "for_log",
+    "key_error",
+    "named",
     "parse_set",
     "parse_value",
     "read_toml",
     "render_toml",
     "show",
+    "source_of",
 ]
 
 
@@ -78,19 +81,19 @@ def _in_domain(x: float, domain: str) -> bool:
 
 def _number(name: str, x: Any, where: str, integer: bool, nan_ok: bool, domain: str | None) -> Any:
     if isinstance(x, bool) or not isinstance(x, int | float):
-        raise ConfigError(f"{where}: {name} must be a number, got {show(x)}")
+        raise ConfigError(where, f"{name} must be a number, got {show(x)}")
     if integer:
         if not (isinstance(x, int) or (math.isfinite(x) and float(x).is_integer())):
-            raise ConfigError(f"{where}: {name} must be an integer, got {show(x)}")
+            raise ConfigError(where, f"{name} must be an integer, got {show(x)}")
         x = int(x)
     else:
         x = float(x)
     if isinstance(x, float) and math.isnan(x):
         if nan_ok:
             return x
-        raise ConfigError(f"{where}: {name} must be a number, got nan")
+        raise ConfigError(where, f"{name} must be a number, got nan")
     if domain is not None and not _in_domain(x, domain):
-        raise ConfigError(f"{where}: {name} = {show(x)} is outside its range {domain}")
+        raise ConfigError(where, f"{name} = {show(x)} is outside its range {domain}")
     return x
 
 
@@ -111,7 +114,7 @@ def coerce(
     default is NaN. The configuration table and the simulator's parameters share it."""
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: {name} must be true or false, got {show(value)}")
+            raise ConfigError(where, f"{name} must be true or false, got {show(value)}")
         return value
     if isinstance(default, int | float):
         nan_ok = isinstance(default, float) and math.isnan(default)
@@ -120,32 +123,31 @@ def coerce(
         if domain == DATE and isinstance(value, dt.date):
             value = value.isoformat()  # TOML's own date (date = 2014-08-15, unquoted)
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: {name} must be a string, got {show(value)}")
+            raise ConfigError(where, f"{name} must be a string, got {show(value)}")
         if choices is not None and value not in choices:
-            raise ConfigError(f"{where}: {name} = {value!r} is not one of {', '.join(choices)}")
+            raise ConfigError(where, f"{name} = {value!r} is not one of {', '.join(choices)}")
         if domain == DATE and value:
             parse_date(value, f"{where}: {name}")
         return value
     if isinstance(default, list):
         if isinstance(value, str):
             raise ConfigError(
-                f'{where}: {name} must be a TOML list, e.g. [0.3, 0.5] or ["a", "b"] '
-                "(strings quoted)"
+                where, f'{name} must be a TOML list, e.g. [0.3, 0.5] or ["a", "b"] (strings quoted)'
             )
         if not isinstance(value, list):
-            raise ConfigError(f"{where}: {name} must be a list, got {show(value)}")
+            raise ConfigError(where, f"{name} must be a list, got {show(value)}")
         if length is not None and len(value) != length:
-            raise ConfigError(f"{where}: {name} needs {length} values, got {len(value)}")
+            raise ConfigError(where, f"{name} needs {length} values, got {len(value)}")
         if not default or isinstance(default[0], str):  # an empty default lists strings
             if not all(isinstance(x, str) for x in value):
-                raise ConfigError(f"{where}: {name} must be a list of strings")
+                raise ConfigError(where, f"{name} must be a list of strings")
             unknown = [x for x in value if choices is not None and x not in choices]
             if unknown:
                 known = ", ".join(choices or ())
-                raise ConfigError(f"{where}: {name}: unknown {unknown[0]!r} (known: {known})")
+                raise ConfigError(where, f"{name}: unknown {unknown[0]!r} (known: {known})")
             return list(value)
         if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
-            raise ConfigError(f"{where}: {name} must be a list of numbers, got {show(value)}")
+            raise ConfigError(where, f"{name} must be a list of numbers, got {show(value)}")
         return [_number(name, x, where, False, False, domain) for x in value]
     raise AssertionError(f"default of {name} has unsupported type")
 
@@ -210,15 +212,20 @@ class Config(_Names):
     """A resolved configuration: every key of `SCHEMA` with its checked value, read-only.
 
     `explicit` holds the keys set above the defaults (by meta.toml, a file, a fragment or
-    `--set`), as a fragment that can be layered over another configuration."""
+    `--set`), as a fragment that can be layered over another configuration; `set_by` says
+    where each of them was set, for the messages that refuse a key's value."""
 
-    __slots__ = ("_values", "_explicit")
+    __slots__ = ("_values", "_explicit", "_set_by")
 
     def __init__(
-        self, values: Mapping[str, Mapping[str, Any]], explicit: Fragment | None = None
+        self,
+        values: Mapping[str, Mapping[str, Any]],
+        explicit: Fragment | None = None,
+        set_by: Mapping[str, str] | None = None,
     ) -> None:
         self._values = {s: dict(body) for s, body in values.items()}
         self._explicit = {s: dict(body) for s, body in (explicit or {}).items() if body}
+        self._set_by = dict(set_by or {})
         super().__init__({s: Section(s, body) for s, body in self._values.items()}, "section [{}]")
 
     @classmethod
@@ -242,6 +249,18 @@ class Config(_Names):
         """The keys set above the defaults, as a configuration fragment (a copy)."""
         return {s: {k: _fresh(v) for k, v in body.items()} for s, body in self._explicit.items()}
 
+    def set_by(self, key: str) -> str | None:
+        """Where `key` ("section.key") was last set: a file, `--set KEY=VALUE`, a log's
+        meta.toml; None at its default."""
+        return self._set_by.get(key)
+
+    def error(
+        self, key: str, message: str, default: str = "the default configuration"
+    ) -> ConfigError:
+        """A ConfigError refusing `key`'s value, naming where it was set (`default` when
+        nothing set it: the log whose data it does not fit)."""
+        return ConfigError(self.set_by(key) or default, message, key=key)
+
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Every value as a plain nested dict (a copy)."""
         return {s: {k: _fresh(v) for k, v in body.items()} for s, body in self._values.items()}
@@ -251,15 +270,36 @@ class Config(_Names):
         fragment: Mapping[str, Any] | None = None,
         *,
         sets: Iterable[str] = (),
-        where: str = "override",
+        where: str | None = None,
     ) -> Config:
-        """A copy with `fragment` (checked like a config file) and then `sets` applied."""
-        values, explicit = self.to_dict(), self.explicit
+        """A copy with `fragment` (checked like a config file, `where` naming it; None: the
+        program's own choice, which keeps where a key was set) and then `sets` applied."""
+        values, explicit, set_by = self.to_dict(), self.explicit, dict(self._set_by)
         if fragment:
-            _merge(values, explicit, fragment, where)
+            _merge(values, explicit, fragment, where or "override", set_by if where else None)
         for s in sets:
-            _merge(values, explicit, parse_set(s), f"--set {s}")
-        return Config(values, explicit)
+            _merge(values, explicit, parse_set(s), f"--set {s}", set_by)
+        return Config(values, explicit, set_by)
+
+
+def source_of(cfg: Mapping[str, Any], key: str, default: str = "the default configuration") -> str:
+    """`Config.set_by` for any settings (a plain mapping knows no sources), else `default`."""
+    return (cfg.set_by(key) if isinstance(cfg, Config) else None) or default
+
+
+def key_error(
+    cfg: Mapping[str, Any], key: str, message: str, default: str = "the default configuration"
+) -> ConfigError:
+    """`Config.error` for any settings: a plain mapping knows no sources (`default`)."""
+    return ConfigError(source_of(cfg, key, default), message, key=key)
+
+
+def named(cfg: Mapping[str, Any], key: str) -> str:
+    """`key = value`, and where it was set (`(--set flow.kind=metric)`), for a message whose
+    source is the file the key does not fit."""
+    section, name = key.split(".", 1)
+    where = source_of(cfg, key, "")
+    return f"{key} = {show(cfg[section][name])}" + (f" ({where})" if where else "")
 
 
 def _fresh(v: Any) -> Any:
@@ -271,29 +311,34 @@ def _merge(
     explicit: dict[str, dict[str, Any]],
     fragment: Mapping[str, Any],
     where: str,
+    set_by: dict[str, str] | None = None,
 ) -> None:
     """Apply a fragment in place, rejecting unknown sections and keys and values outside their
-    domain; old key names (`RENAMED`) are taken under their new ones."""
+    domain, and recording in `set_by` that `where` set each key; old key names (`RENAMED`)
+    are taken under their new ones."""
     if not isinstance(fragment, Mapping):
-        raise ConfigError(f"{where}: a configuration must be a table of sections")
+        raise ConfigError(where, "a configuration must be a table of sections")
     for section, body in fragment.items():
         if not isinstance(body, Mapping):
             raise ConfigError(
-                f"{where}: [{section}] must be a table (got {show(body)}); write "
-                f"[{section}] on a line of its own with its keys below, or {section}.key = value"
+                where,
+                f"[{section}] must be a table (got {show(body)}); write "
+                f"[{section}] on a line of its own with its keys below, or {section}.key = value",
             )
         for key, value in body.items():
             section_now, key_now = RENAMED.get((section, key), (section, key))
             if section_now not in SCHEMA:
                 raise ConfigError(
-                    f"{where}: unknown section [{section}] (known: {', '.join(SCHEMA)})"
+                    where, f"unknown section [{section}] (known: {', '.join(SCHEMA)})"
                 )
             if key_now not in SCHEMA[section_now][1]:
                 known = ", ".join(SCHEMA[section_now][1])
-                raise ConfigError(f"{where}: unknown key {section}.{key} (known: {known})")
+                raise ConfigError(where, f"unknown key {section}.{key} (known: {known})")
             v = _coerce_key(section_now, key_now, value, where)
             values[section_now][key_now] = v
             explicit.setdefault(section_now, {})[key_now] = v
+            if set_by is not None:
+                set_by[f"{section_now}.{key_now}"] = where
 
 
 def parse_set(item: str) -> dict[str, dict[str, Any]]:
@@ -301,7 +346,7 @@ def parse_set(item: str) -> dict[str, dict[str, Any]]:
     lhs, sep, rhs = item.partition("=")
     section, dot, key = lhs.strip().partition(".")
     if not sep or not dot or not section or not key:
-        raise ConfigError(f"--set {item!r}: expected section.key=value (no spaces around '=')")
+        raise ConfigError(f"--set {item!r}", "expected section.key=value (no spaces around '=')")
     return {section: {key: parse_value(rhs)}}
 
 
@@ -314,44 +359,7 @@ def parse_value(text: str) -> Any:
     except tomllib.TOMLDecodeError:
         return text
     except (ValueError, RecursionError) as e:
-        raise ConfigError(f"--set value {_cut(text)}: {_toml_limit(e)}") from None
-
-
-def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
-    """A TOML file as a dict; ConfigError in one line for a missing, unreadable, binary or
-    malformed file, a special file (a pipe would block, /dev/zero never end), or one past
-    the parser's limits (integers over 4300 digits, nesting hundreds deep). `what` names the
-    file in the message."""
-    p = Path(path)
-    kind = special_kind(p)
-    if kind is not None:
-        raise ConfigError(f"{p}: is {kind}, not a TOML file")
-    try:
-        with p.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: {what} not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{p}: is a directory, not a TOML file") from None
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read: {e.strerror}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{p}: not a TOML file (not UTF-8 text)") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML: {e}") from None
-    except (ValueError, RecursionError) as e:
-        raise ConfigError(f"{p}: {_toml_limit(e)}") from None
-
-
-def _toml_limit(e: BaseException) -> str:
-    """What a TOML text beyond the parser's limits has (a ValueError or RecursionError)."""
-    if isinstance(e, RecursionError):
-        return "not valid TOML: arrays or tables nested too deep"
-    return f"not valid TOML: {_cut(str(e))}"
-
-
-def _cut(text: str, n: int = 60) -> str:
-    return text if len(text) <= n else f"{text[:n]}... ({len(text)} characters)"
+        raise ConfigError(f"--set value {cut(text)}", toml_limit(e)) from None
 
 
 ConfigLayer = Config | Mapping[str, Any] | str | Path
@@ -367,18 +375,22 @@ def build_config(
     fragment, or a `Config`, of which only its explicit keys count), then --set overrides."""
     values = Config.defaults().to_dict()
     explicit: dict[str, dict[str, Any]] = {}
+    set_by: dict[str, str] = {}
     if meta:
-        _merge(values, explicit, meta, meta_source)
+        _merge(values, explicit, meta, meta_source, set_by)
     for layer in files:
         if isinstance(layer, Config):
             _merge(values, explicit, layer.explicit, "configuration")
+            for name in (f"{s}.{k}" for s, body in layer.explicit.items() for k in body):
+                set_by.pop(name, None)
+            set_by.update(layer._set_by)
         elif isinstance(layer, Mapping):
-            _merge(values, explicit, layer, "configuration")
+            _merge(values, explicit, layer, "configuration", set_by)
         else:
-            _merge(values, explicit, read_toml(layer), str(layer))
+            _merge(values, explicit, read_toml(layer), str(layer), set_by)
     for s in sets:
-        _merge(values, explicit, parse_set(s), f"--set {s}")
-    return Config(values, explicit)
+        _merge(values, explicit, parse_set(s), f"--set {s}", set_by)
+    return Config(values, explicit, set_by)
 
 
 def for_log(
@@ -420,7 +432,8 @@ def site_at_fix(cfg: Config, fix: Sequence[float], where: str) -> Config:
 
 def needs_whole_log(cfg: Config) -> str | None:
     """What in `cfg` needs the whole log before the run, so that `batch.run_chunks` cannot take it
-    (`speed.scale = 'batch'`, `reference.use_attitude = True`, `initial.time_s`), else None."""
+    (`speed.scale = 'batch'`, `reference.use_attitude = True`, `initial.time_s`: the key
+    first), else None."""
     if cfg["speed"]["scale"] == "batch":
         return "speed.scale = 'batch'"
     if cfg["reference"]["use_attitude"]:

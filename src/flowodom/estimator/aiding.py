@@ -54,6 +54,7 @@ from .. import geomag
 from .. import parameters as P
 from .. import state as S
 from .._kernel import kernel
+from ..config import source_of
 from ..rotations import matrix_from_quat, quat_from_rpy, quat_mul_rotvec
 from . import tilt
 
@@ -102,7 +103,7 @@ def fill_params(
     prm[P.MAG_OFFSET : P.MAG_OFFSET + 3] = r.T @ np.asarray(offset, dtype=np.float64)
     prm[P.MAG_SOFT : P.MAG_SOFT + 9] = (np.asarray(soft, dtype=np.float64) @ r).ravel()
     prm[P.MAG_VAR] = math.radians(a["mag_sigma_deg"]) ** 2
-    known = geomag.site_field(site)
+    known = geomag.site_field(site, where=source_of(cfg, "site.date", "[site]"))
     # An undated declination's error is a constant: the floor under the heading's variance.
     undated = known.declination_sigma_rad if known is not None else 0.0
     prm[P.MAG_FLOOR] = math.radians(a["mag_floor_deg"]) ** 2 + undated**2
@@ -139,7 +140,7 @@ def site_note(cfg: Mapping[str, Mapping[str, Any]], heading: str) -> str:
     )
     if not magnetic:
         return ""
-    known = geomag.site_field(cfg["site"])
+    known = geomag.site_field(cfg["site"], where=source_of(cfg, "site.date", "[site]"))
     if known is None:
         return geomag.missing_site(cfg["site"]) + " (0 used)"
     return known.note

@@ -19,8 +19,8 @@ from numpy.typing import NDArray
 from .. import parameters as P
 from .. import state as S
 from .._kernel import kernel
+from ..config import key_error
 from ..constants import PLANETS
-from ..errors import ConfigError
 from ..rotations import euler, matrix_from_quat, quat_from_rpy, quat_mul_rotvec, set_euler
 from . import stationary, tilt
 
@@ -141,10 +141,12 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
     tilt.fill_params(prm, cfg, imu_rate_hz)
     if a["gyrocompass"]:
         if not known:
-            raise ConfigError("attitude.gyrocompass needs [site] latitude_deg")
+            message = "attitude.gyrocompass needs [site] latitude_deg"
+            raise key_error(cfg, "attitude.gyrocompass", message)
         horiz = rate * math.cos(lat)
         if horiz < 1e-3 * rate:
-            raise ConfigError("attitude.gyrocompass: no horizontal planet rate at the pole")
+            message = "attitude.gyrocompass: no horizontal planet rate at the pole"
+            raise key_error(cfg, "attitude.gyrocompass", message)
         prm[P.GC_ON] = 1.0
         prm[P.GC_MIN_S] = a["gyrocompass_min_s"]
         prm[P.GC_HORIZ] = horiz

@@ -15,7 +15,7 @@ from .. import parameters as P
 from ..calibration import online, scale
 from ..calibration.curves import Calibration
 from ..checks import Origin
-from ..errors import ConfigError
+from ..config import key_error
 from ..numfmt import sig
 from ..rotations import matrix_from_quat, quat_from_rpy
 from . import aiding, attitude, gaps, saturation, speed, stationary, tilt
@@ -40,7 +40,7 @@ def nominal_imu_rate(
             f"initial.accel_window_s = {sig(cfg['initial']['accel_window_s'])} s"
         )
         if origin is None:
-            raise ConfigError(f"{message}; set attitude.imu_rate_hz")
+            raise key_error(cfg, "attitude.imu_rate_hz", f"{message}; set attitude.imu_rate_hz")
         # An IMU in ms beside a flow in s has its samples 1000 times as far apart.
         later = len(imu_t) == 1 and after > imu_t[0]
         gap = f" (the next is {sig(after - imu_t[0])} s after the first: times in ms?)"
@@ -86,7 +86,8 @@ def make_params(
     prm[P.ANG_GYRO] = 1.0 if fl["gyro_compensation"] else 0.0
     if fl["height_source"] == "fixed":
         if not fl["fixed_height_m"] > 0.0:
-            raise ConfigError("flow.height_source = 'fixed' needs flow.fixed_height_m > 0")
+            message = "flow.height_source = 'fixed' needs flow.fixed_height_m > 0"
+            raise key_error(cfg, "flow.height_source", message)
         prm[P.FIXED_HEIGHT] = fl["fixed_height_m"]
     prm[P.MIN_HEIGHT] = fl["min_height_m"]
     slip = calibration.wheels.slip if calibration and calibration.wheels else math.nan

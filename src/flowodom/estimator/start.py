@@ -21,7 +21,7 @@ from .. import quat as quat_lib
 from .. import state as S
 from ..calibration import online
 from ..calibration.curves import Calibration, load_calibration
-from ..config import Config
+from ..config import Config, named
 from ..errors import InputError
 from ..flowlag import timed
 from ..log import Log
@@ -55,7 +55,7 @@ class StartInputs:
     (qw qx qy qz, and its roll, pitch, yaw 1-sigma in rad, NaN where unknown), and the heading
     of the reference's course (rad, ENU yaw) with its 1-sigma (rad), and what the online
     calibration learned before the start (a state vector, `learned_before`). Each may be
-    missing."""
+    missing. `source` names where they come from (a log's path, a link) in the errors."""
 
     accel: Array | None = None
     gyro: Array | None = None
@@ -65,6 +65,7 @@ class StartInputs:
     imu_sigma: Array | None = None
     track: tuple[float, float] | None = None
     learned: Array | None = None
+    source: str = "Odometer"
 
 
 def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
@@ -79,7 +80,9 @@ def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
         mode = "imu"  # the log's own orientation before the accelerometer and rpy_deg
     if from_ref_att:
         if start.quat is None:
-            raise InputError("[initial] attitude", "'reference' needs a reference with qw..qz")
+            raise InputError(
+                start.source, f"{named(cfg, 'initial.attitude')} needs a reference with qw..qz"
+            )
         quat = np.asarray(start.quat, dtype=np.float64)
         quat = quat / np.linalg.norm(quat)
         syaw = max(syaw, math.radians(ref["sigma_yaw_deg"]))
@@ -88,9 +91,9 @@ def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
     elif mode == "imu":
         if start.imu_quat is None:
             raise InputError(
-                "[initial] attitude",
-                "'imu' needs the IMU's own orientation (sensor_msgs/Imu orientation, "
-                "vehicle_attitude, ATTITUDE): this log has none",
+                start.source,
+                f"{named(cfg, 'initial.attitude')} needs the IMU's own orientation "
+                "(sensor_msgs/Imu orientation, vehicle_attitude, ATTITUDE): there is none",
             )
         # The IMU frame's orientation; the body's is that times the mounting's inverse.
         q_bi = quat_from_rpy(*np.radians(cfg["imu"]["mount_rpy_deg"]))
@@ -100,7 +103,8 @@ def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
             syaw = max(syaw, float(start.imu_sigma[2]))
     else:
         if start.accel is None or len(start.accel) == 0:
-            raise InputError("[initial] attitude", "needs accelerometer samples for the tilt")
+            message = f"{named(cfg, 'initial.attitude')} needs accelerometer samples for the tilt"
+            raise InputError(start.source, message)
         accel = np.atleast_2d(start.accel)
         gyro = np.zeros_like(accel) if start.gyro is None else start.gyro
         # In the body frame, as the compiled step sees every sample (`attitude.imu_to_body`).
@@ -108,8 +112,9 @@ def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
         if mode == "track":
             if start.track is None:
                 raise InputError(
-                    "[initial] attitude",
-                    "'track' needs a reference that moves initial.track_m along its course",
+                    start.source,
+                    f"{named(cfg, 'initial.attitude')} needs a reference that moves "
+                    "initial.track_m along its course",
                 )
             yaw, sigma = start.track
             syaw = max(syaw, sigma)
@@ -118,7 +123,8 @@ def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
     from_ref_pos = pmode == "reference" or (pmode == "auto" and start.position is not None)
     if from_ref_pos:
         if start.position is None:
-            raise InputError("[initial] position", "'reference' needs a reference stream")
+            message = f"{named(cfg, 'initial.position')} needs a reference stream"
+            raise InputError(start.source, message)
         position = np.asarray(start.position, dtype=np.float64)
     else:
         position = np.asarray(ini["xyz_m"], dtype=np.float64)
@@ -183,9 +189,8 @@ def start_inputs(cfg: Settings, log: Log) -> StartInputs:
             track = track_heading(ref.t, ref.position, t0, metres, sigma_xy, before)
         else:
             track = track_fit(cfg, log, metres)
-    return StartInputs(
-        log.imu.accel[window], log.imu.gyro[window], position, quat, imu_quat, imu_sigma, track
-    )
+    accel, gyro = log.imu.accel[window], log.imu.gyro[window]
+    return StartInputs(accel, gyro, position, quat, imu_quat, imu_sigma, track, source=log.source)
 
 
 def orientation_at(
@@ -384,7 +389,7 @@ def run_calibration(
     run, the wheels of a wheels speed source: an Odometer may be fed wheels its log lacks),
     and the calibration the run uses: `calibration`, else the configuration's file."""
     if own_wheels and cfg["speed"]["source"] == "wheels" and log.wheels is None:
-        raise InputError(log.source, "[speed] source = 'wheels' needs a wheels stream")
+        raise InputError(log.source, f"{named(cfg, 'speed.source')} needs a wheels stream")
     needs_reference(log, cfg)
     return calibration if calibration is not None else load_calibration(cfg)
 
@@ -411,12 +416,12 @@ def resolve_aids(
     heading, roll_pitch, note = aiding.sources(cfg, has_mag, has_orientation, holder)
     if heading == "mag" and not has_mag or heading == "orientation" and not has_orientation:
         raise InputError(
-            source, f"attitude.heading_source = {heading!r}: {holder} has no {heading} stream"
+            source, f"{named(cfg, 'attitude.heading_source')}: {holder} has no {heading} stream"
         )
     if roll_pitch == "orientation" and not has_orientation:
         raise InputError(
             source,
-            f"attitude.roll_pitch_source = 'orientation': {holder} has no orientation stream",
+            f"{named(cfg, 'attitude.roll_pitch_source')}: {holder} has no orientation stream",
         )
     cfg = cfg.replace({"attitude": {"heading_source": heading, "roll_pitch_source": roll_pitch}})
     notes = (note, aiding.site_note(cfg, heading), _iron_note(cfg, calibration))
@@ -428,7 +433,7 @@ def needs_reference(log: Log, cfg: Settings) -> None:
     if log.reference is None and online.uses_reference(cfg):
         raise InputError(
             log.source,
-            "[online] source = 'reference' needs a reference stream (motion capture, GPS) "
+            f"{named(cfg, 'online.source')} needs a reference stream (motion capture, GPS) "
             "to learn the scale against: this log has none",
         )
 

@@ -25,6 +25,7 @@ from .. import parameters as P
 from .. import state as S
 from .._kernel import kernel, numba_cache_dir
 from ..atomic import atomic_path
+from ..config import key_error
 from ..errors import ConfigError
 from ..rotations import euler, fast_atan2, quat_mul_rotvec, set_euler
 
@@ -76,11 +77,14 @@ def tilt_filter(
     rate = float(f"{rate_hz:.6g}")
     if not 0.0 < cutoff_hz < 0.5 * rate:
         raise ConfigError(
+            "[attitude]",
             f"attitude.tilt_cutoff_hz = {cutoff_hz} must lie in (0, {0.5 * rate:g}) Hz "
-            f"for an IMU at {rate:g} Hz"
+            f"for an IMU at {rate:g} Hz",
+            key="attitude.tilt_cutoff_hz",
         )
     if not 1 <= order <= 8:
-        raise ConfigError(f"attitude.tilt_order = {order} must be 1 to 8")
+        message = f"attitude.tilt_order = {order} must be 1 to 8"
+        raise ConfigError("[attitude]", message, key="attitude.tilt_order")
 
     def design() -> list[list[float]]:
         from scipy import signal
@@ -98,8 +102,10 @@ def tilt_filter(
         # A cutoff this far below the IMU rate leaves the filter's poles on the unit circle in
         # double precision: its steady state does not exist.
         raise ConfigError(
+            "[attitude]",
             f"attitude.tilt_cutoff_hz = {cutoff_hz:g} Hz is too low for an IMU at {rate:g} Hz "
-            "(the filter cannot be designed): raise it, or set attitude.imu_rate_hz"
+            "(the filter cannot be designed): raise it, or set attitude.imu_rate_hz",
+            key="attitude.tilt_cutoff_hz",
         )
     return table[:, :6], table[:, 6:]
 
@@ -117,7 +123,10 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
     a = cfg["attitude"]
     if not gravity_on(a):
         return
-    sos, zi = tilt_filter(a["tilt_cutoff_hz"], a["tilt_order"], imu_rate_hz)
+    try:
+        sos, zi = tilt_filter(a["tilt_cutoff_hz"], a["tilt_order"], imu_rate_hz)
+    except ConfigError as e:  # named by where its key was set
+        raise key_error(cfg, e.key or "attitude.tilt_cutoff_hz", e.message) from None
     prm[P.TILT_ON] = 1.0
     prm[P.TILT_NSEC] = len(sos)
     prm[P.TILT_SOS : P.TILT_SOS + sos.size] = sos.ravel()

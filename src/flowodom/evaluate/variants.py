@@ -177,7 +177,9 @@ def run_variants(
     unknown = [n for n in only or () if n not in names()]
     if unknown:
         asked = ", ".join(map(repr, unknown))
-        raise ConfigError(f"unknown variant {asked}: the variants are {', '.join(names())}")
+        raise ConfigError(
+            "--only", f"unknown variant {asked}: the variants are {', '.join(names())}"
+        )
     todo, why = offered(log, cfg)
     wanted = names() if only is None else only
     skipped = [f"{n}: {why[n]}" for n in wanted if n in why]

@@ -70,7 +70,7 @@ def variants(named: Sequence[str] | None, grid: Sequence[str]) -> list[Variant]:
     known = names()
     for n in named or ():
         if n not in known:
-            raise ConfigError(f"--variants: unknown variant {n!r} (known: {', '.join(known)})")
+            raise ConfigError("--variants", f"unknown variant {n!r} (known: {', '.join(known)})")
     combos = engine.parse_grid(grid)
     heads: list[str | None] = list(named) if named else [None]
     return [Variant(None if h == "full" else h, tuple(c)) for h in heads for c in combos]

@@ -240,7 +240,7 @@ def parse_grid(items: Sequence[str]) -> list[list[Fragment]]:
         lhs, sep, rhs = item.partition("=")
         values = [v.strip() for v in rhs.split(",") if v.strip()]
         if not sep or not values:
-            raise ConfigError(f"--grid {item!r}: expected section.key=v1,v2,...")
+            raise ConfigError(f"--grid {item!r}", "expected section.key=v1,v2,...")
         frags = [Fragment(f"--grid {lhs}={v}", parse_set(f"{lhs}={v}")) for v in values]
         combos = [[*c, f] for c in combos for f in frags]
     return combos

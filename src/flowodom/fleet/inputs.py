@@ -148,8 +148,9 @@ def sources(
             reference_from.format(log="x", name="x")
         except (IndexError, KeyError, ValueError, AttributeError) as e:
             raise ConfigError(
-                f"--reference-from {reference_from!r}: {{log}} and {{name}} are the only "
-                f"fields (write {{{{ and }}}} for a brace): {type(e).__name__} {e}"
+                f"--reference-from {reference_from!r}",
+                f"{{log}} and {{name}} are the only "
+                f"fields (write {{{{ and }}}} for a brace): {type(e).__name__} {e}",
             ) from None
     return [
         LogSource(u, n, tuple(fragments), reference_from, allow_truncated)

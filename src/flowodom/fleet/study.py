@@ -42,11 +42,11 @@ def parse_seeds(text: str) -> list[int]:
         try:
             lo, hi = int(a), int(b) if sep else int(a)
         except ValueError:
-            raise ConfigError(f"--seeds {text!r}: expected e.g. 0-499 or 0,3,7-9") from None
+            raise ConfigError(f"--seeds {text!r}", "expected e.g. 0-499 or 0,3,7-9") from None
         if lo < 0 or hi < lo:
-            raise ConfigError(f"--seeds {text!r}: {part!r} is not a range of seeds >= 0")
+            raise ConfigError(f"--seeds {text!r}", f"{part!r} is not a range of seeds >= 0")
         if hi - lo + 1 + len(seeds) > MAX_SEEDS:
-            raise ConfigError(f"--seeds {text[:60]!r}: more than {MAX_SEEDS} seeds")
+            raise ConfigError(f"--seeds {text[:60]!r}", f"more than {MAX_SEEDS} seeds")
         seeds.update(dict.fromkeys(range(lo, hi + 1)))
     return list(seeds)
 
@@ -90,13 +90,13 @@ def plan(
     from ..sim.params import PRESETS, resolve
 
     if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+        raise ConfigError(repr(preset), f"unknown preset (known: {', '.join(PRESETS)})")
     if PRESETS[preset][1].get("kind") == "calibration":
-        raise ConfigError(f"preset {preset!r} makes several logs per seed: study needs a drive")
+        raise ConfigError(f"preset {preset!r}", "makes several logs per seed: study needs a drive")
     if not seeds:
-        raise ConfigError("--seeds: no seed given")
+        raise ConfigError("--seeds", "no seed given")
     if not step_s > 0.0:
-        raise ConfigError(f"--step must be > 0, got {step_s}")
+        raise ConfigError(f"--step {step_s!r}", "must be > 0")
     out_p = Path(out)
     if out_p.exists() and not out_p.is_dir():
         raise InputError(str(out_p), "exists and is not a directory")

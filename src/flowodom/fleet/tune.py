@@ -57,7 +57,7 @@ def check_keys(keys: Sequence[str]) -> list[tuple[str, str]]:
         section, _, key = k.partition(".")
         spec = SCHEMA.get(section, ("", {}))[1].get(key)
         if spec is None or not isinstance(spec.default, float):
-            raise ConfigError(f"--keys: {k!r} is not a numeric configuration key")
+            raise ConfigError("--keys", f"{k!r} is not a numeric configuration key")
         out.append((section, key))
     return out
 
@@ -138,7 +138,7 @@ def _probe(task: Probe) -> dict[str, Any]:
     cfg = loaded.cfg
     values = task.values or tuple(float(cfg[s][k]) for s, k in task.keys)
     if not all(v > 0.0 for v in values):
-        raise ConfigError(f"{task.source.url}: every tuned key needs a value > 0 to start from")
+        raise ConfigError(task.source.url, "every tuned key needs a value > 0 to start from")
     cfg = engine.derive(cfg, _fragment(task.keys, values))
     base = engine.run(loaded.log, cfg).trajectory
     ev = evaluate(base, loaded.reference, loaded.evaluation_config(cfg))
@@ -362,7 +362,7 @@ def tune(
     note = on_note or (lambda _m: None)
     parsed = tuple(check_keys(keys))
     if samples < 2:
-        raise ConfigError(f"--samples must be at least 2, got {samples}")
+        raise ConfigError(f"--samples {samples}", "must be at least 2")
     values: tuple[float, ...] | None = None  # None: each log's own configuration
     before: list[dict[str, Any]] = []
     converged = False

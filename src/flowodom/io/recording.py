@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..checks import MAG, Origin, is_rotation
-from ..config import SCHEMA
+from ..config import SCHEMA, Config
 from ..errors import InputError
 from ..log import (
     FlowStream,
@@ -54,6 +54,8 @@ class ReadOptions:
     # `[flow] kind` where the configuration gives it ('' otherwise): it decides which columns
     # a log directory's flow table is read from, over meta.toml and the columns' names.
     flow_kind: str = ""
+    # Where `static` was set (a file, `--set frames.static=...`), for its errors.
+    static_source: str = "configuration"
 
     @classmethod
     def from_config(
@@ -62,7 +64,9 @@ class ReadOptions:
         topics = {k: str(cfg["topics"][k]) for k in TOPIC_KEYS}
         explicit = getattr(cfg, "explicit", {})
         kind = str(explicit.get("flow", {}).get("kind", ""))
-        return cls(topics, allow_truncated, tuple(cfg["frames"]["static"]), kind)
+        where = cfg.set_by("frames.static") if isinstance(cfg, Config) else None
+        static = tuple(cfg["frames"]["static"])
+        return cls(topics, allow_truncated, static, kind, where or "configuration")
 
     def static_edges(self) -> dict[str, tuple[str, Rotation, Array]]:
         """`static` as child -> (parent, rotation child-to-parent, translation m)."""
@@ -81,12 +85,13 @@ class ReadOptions:
                     raise ValueError
             except ValueError:
                 raise InputError(
-                    "[frames] static",
-                    f"{item!r}: expected 'x y z yaw pitch roll parent child' (m, rad) or "
-                    "'x y z qx qy qz qw parent child'",
+                    self.static_source,
+                    f"frames.static {item!r}: expected 'x y z yaw pitch roll parent child' "
+                    "(m, rad) or 'x y z qx qy qz qw parent child'",
                 ) from None
             if not np.isfinite(xyz).all() or not np.isfinite(rot.as_quat()).all():
-                raise InputError("[frames] static", f"{item!r}: values must be finite")
+                message = f"frames.static {item!r}: values must be finite"
+                raise InputError(self.static_source, message)
             out[f[-1]] = (f[-2], rot, xyz)
         return out
 

@@ -300,7 +300,7 @@ class MavlinkSource:
         # Dead reckoning starts on the first GPS fix (the reference's origin) when there is one.
         position0 = np.zeros(3) if self._origin is not None else None
         imu_quat, imu_sigma = self._start_attitude(cfg, early)
-        start = StartInputs(imu_quat=imu_quat, imu_sigma=imu_sigma)
+        start = StartInputs(imu_quat=imu_quat, imu_sigma=imu_sigma, source=self.name)
         notes = tuple(n for n in (mag_note, note) if n)
 
         def odometer(history: int) -> Odometer:

@@ -14,8 +14,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config import Config, for_log
-from ..errors import ConfigError
+from ..config import Config, for_log, show
 from ..estimator.merge import aid_tables
 from ..flowlag import timed
 from ..log import Log
@@ -52,10 +51,11 @@ class Source(Protocol):
 def check_replay(config: Config) -> None:
     """A ConfigError for what a replay cannot do: `speed.scale = 'batch'` and
     `reference.use_attitude` are post hoc (they need the whole log: `flowodom run`)."""
-    if config["speed"]["scale"] == "batch" or config["reference"]["use_attitude"]:
-        raise ConfigError(
-            "live: speed.scale = 'batch' and reference.use_attitude are post hoc (use flowodom run)"
-        )
+    for key, post_hoc in (("speed.scale", "batch"), ("reference.use_attitude", True)):
+        section, name = key.split(".")
+        if config[section][name] == post_hoc:
+            message = f"live: {key} = {show(post_hoc)} is post hoc (use flowodom run)"
+            raise config.error(key, message)
 
 
 class ReplaySource:

@@ -27,7 +27,16 @@ from ..log import Log
 from ..quat import rpy_from_quat
 from . import magnetic, sensors
 from .magnetic import MagTruth
-from .params import IDEAL, PRESETS, Params, parameter_table, parse_set, preset_names, resolve
+from .params import (
+    IDEAL,
+    PRESETS,
+    Params,
+    leaves,
+    parameter_table,
+    parse_set,
+    preset_names,
+    resolve,
+)
 from .sensors import flow_scale, gauss_markov, gm_allan_var, imu_errors
 from .terrain import Terrain
 from .vehicle import Motion, Plan, motion, plan_drive, plan_straight
@@ -121,19 +130,36 @@ class SimResult:
     mag: MagTruth | None = None  # what the magnetometer's samples were made of
 
 
-def _check(p: Params) -> None:
+def _check(p: Params, preset: str | None, over: Mapping[str, Any], where: str) -> None:
+    """What the parameters cannot make together, named by where the first key was set: the
+    overrides (`where`: `--set` on the command line) or the preset."""
+    given = set(dict(leaves(over)))
+
+    def error(message: str, *keys: str) -> ConfigError:
+        by = where if given.intersection(keys) else f"preset {preset or 'default'}"
+        return ConfigError(by, message, key=keys[0])
+
     if p["kind"] == "drive" and not math.isfinite(p["path"]["length_m"]) and p["duration_s"] <= 0:
-        raise ConfigError("path.length_m = inf needs duration_s > 0 (the drive would not end)")
+        message = "path.length_m = inf needs duration_s > 0 (the drive would not end)"
+        raise error(message, "path.length_m", "duration_s")
     if not 0.0 < p["scale"] < math.inf:
-        raise ConfigError(f"scale must be a finite number > 0, got {p['scale']}")
+        raise error(f"scale must be a finite number > 0, got {p['scale']}", "scale")
     for key in ("imu", "flow", "wheels", "reference", "truth", "mag", "ahrs"):
-        if p[key]["rate_hz"] <= 0.0:
-            raise ConfigError(f"{key}.rate_hz must be > 0")
+        rate = p[key]["rate_hz"]
+        if rate <= 0.0:
+            raise error(f"{key}.rate_hz must be > 0", f"{key}.rate_hz")
+        k = p["imu"]["rate_hz"] / rate
+        if key not in ("imu", "mag", "ahrs") and abs(k - round(k)) > 1e-9:
+            message = (
+                f"{key}.rate_hz = {rate:g} Hz must divide imu.rate_hz = {p['imu']['rate_hz']:g} Hz"
+            )
+            raise error(message, f"{key}.rate_hz", "imu.rate_hz")
     if (p["mag"]["enabled"] or p["ahrs"]["north"] == "magnetic") and p["site"]["planet"] != "earth":
-        raise ConfigError("mag.enabled and ahrs.north = magnetic need site.planet = earth (IGRF)")
+        message = "mag.enabled and ahrs.north = magnetic need site.planet = earth (IGRF)"
+        raise error(message, "mag.enabled", "ahrs.north", "site.planet")
     for key in ("hard_iron_uT", "soft_iron_diag", "soft_iron_offdiag", "motor_uT"):
         if len(p["mag"][key]) != 3:
-            raise ConfigError(f"mag.{key} needs 3 values, got {len(p['mag'][key])}")
+            raise error(f"mag.{key} needs 3 values, got {len(p['mag'][key])}", f"mag.{key}")
 
 
 def _meta(
@@ -256,17 +282,19 @@ def simulate_runs(
     seed: int = 0,
     overrides: Mapping[str, Any] | None = None,
     scale: float | None = None,
+    where: str = "simulator parameter",
 ) -> list[SimResult]:
     """Every log of a preset (one for a drive, one per run for `calibration-heights`).
 
     `overrides`: dotted parameter names (or nested tables) to values, e.g.
-    {"imu.grade": "mems", "duration_s": 600}; `scale` shortens the preset (tests).
+    {"imu.grade": "mems", "duration_s": 600}; `scale` shortens the preset (tests); `where`
+    names the overrides in errors (the command line's `--set`).
     """
     over = dict(overrides or {})
     if scale is not None:
         over["scale"] = scale
-    p = resolve(preset, over)
-    _check(p)
+    p = resolve(preset, over, where)
+    _check(p, preset, over, where)
     name = preset or "default"
     root = np.random.SeedSequence(seed)
     if p["kind"] == "drive":
@@ -301,8 +329,9 @@ def simulate(
     runs = simulate_runs(preset, seed, overrides, scale)
     if len(runs) != 1:
         raise ConfigError(
-            f"preset {preset!r} makes {len(runs)} logs: use simulate_runs (or the simulate "
-            "command, which writes one directory per run)"
+            f"preset {preset!r}",
+            f"makes {len(runs)} logs: use simulate_runs (or the simulate "
+            "command, which writes one directory per run)",
         )
     return runs[0]
 
@@ -357,9 +386,9 @@ def output_dir(path: str | Path) -> Path:
 def _write_one(r: SimResult, d: Path) -> None:
     k = r.params["imu"]["rate_hz"] / r.params["truth"]["rate_hz"]
     if abs(k - round(k)) > 1e-9:
-        raise ConfigError(
-            f"truth.rate_hz = {r.params['truth']['rate_hz']:g} Hz must divide imu.rate_hz"
-        )
+        # `_check` refused it first; a SimResult made by hand is checked here.
+        message = f"truth.rate_hz = {r.params['truth']['rate_hz']:g} Hz must divide imu.rate_hz"
+        raise ConfigError(r.name, message, key="truth.rate_hz")
     write_log_dir(r.log, d)
     write_table(d / "truth.csv", r.truth.columns(int(round(k))))
 

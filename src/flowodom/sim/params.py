@@ -362,11 +362,11 @@ def preset_names() -> tuple[str, ...]:
     return tuple(PRESETS)
 
 
-def _leaves(tree: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
+def leaves(tree: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
     for k, v in tree.items():
         name = f"{prefix}{k}"
         if isinstance(v, Mapping):
-            yield from _leaves(v, name + ".")
+            yield from leaves(v, name + ".")
         else:
             yield name, v
 
@@ -376,7 +376,7 @@ def _coerce(name: str, default: Any, value: Any, where: str) -> Any:
     fixed = isinstance(default, list) and len(default) == 3
     fixed = fixed and name.endswith(("_deg", "_m", "_curve"))
     if isinstance(default, list) and default and not value:
-        raise ConfigError(f"{where}: {name} must be a non-empty list, got {value!r}")
+        raise ConfigError(where, f"{name} must be a non-empty list, got {value!r}")
     return coerce(
         name,
         default,
@@ -413,25 +413,25 @@ def resolve(
     grade afterwards, so `imu.grade = "mems"` changes every IMU figure not given explicitly.
     """
     params = copy.deepcopy(DEFAULTS)
-    known = dict(_leaves(DEFAULTS))
+    known = dict(leaves(DEFAULTS))
     layers: list[tuple[str, Mapping[str, Any]]] = []
     if preset is not None:
         if preset not in PRESETS:
-            raise ConfigError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+            raise ConfigError(repr(preset), f"unknown preset (known: {', '.join(PRESETS)})")
         layers.append((f"preset {preset}", PRESETS[preset][1]))
     layers.append((where, overrides or {}))
     for source, layer in layers:
-        for name, value in dict(_leaves(layer)).items():
+        for name, value in dict(leaves(layer)).items():
             if name not in known:
                 raise ConfigError(
-                    f"{source}: unknown parameter {name!r} (known: {_known(name, known)})"
+                    source, f"unknown parameter {name!r} (known: {_known(name, known)})"
                 )
             _set(params, name, _coerce(name, known[name], value, source))
     site = params["site"]
     if site["planet"] == "custom":
         if math.isnan(site["rotation_rate"]) or math.isnan(site["gravity"]):
             raise ConfigError(
-                f"{where}: site.planet = custom needs site.rotation_rate and site.gravity"
+                where, "site.planet = custom needs site.rotation_rate and site.gravity"
             )
     else:
         site["rotation_rate"], site["gravity"] = PLANETS[site["planet"]]
@@ -449,11 +449,11 @@ def parse_set(items: Iterable[str]) -> dict[str, Any]:
         lhs, sep, rhs = item.partition("=")
         name = lhs.strip()
         if not sep or not name:
-            raise ConfigError(f"--set {item!r}: expected name=value, e.g. imu.grade=mems")
+            raise ConfigError(f"--set {item!r}", "expected name=value, e.g. imu.grade=mems")
         out[name] = parse_value(rhs)
     return out
 
 
 def parameter_table() -> list[tuple[str, Any]]:
     """Every parameter with its default (for documentation and error messages)."""
-    return list(_leaves(DEFAULTS))
+    return list(leaves(DEFAULTS))

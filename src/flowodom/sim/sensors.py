@@ -190,8 +190,11 @@ def _every(m: Motion, rate_hz: float, what: str, p: Params) -> NDArray[np.int64]
     """Indices into the IMU-rate motion of a stream at `rate_hz` (a divisor of the IMU rate)."""
     k = p["imu"]["rate_hz"] / rate_hz
     if rate_hz <= 0.0 or abs(k - round(k)) > 1e-9:
+        # The simulator's own guard (`sim._check` names where the rates were set).
         raise ConfigError(
-            f"{what} = {rate_hz:g} Hz must divide imu.rate_hz = {p['imu']['rate_hz']:g} Hz"
+            "simulator",
+            f"{what} = {rate_hz:g} Hz must divide imu.rate_hz = {p['imu']['rate_hz']:g} Hz",
+            key=what,
         )
     return np.arange(0, len(m.t), int(round(k)))
 
@@ -223,8 +226,10 @@ def flow(
     h = sensor_height(m, p)
     if np.any(h <= 0.0):
         raise ConfigError(
+            "simulator",
             f"flow.lever_arm_m z = {fp['lever_arm_m'][2]} puts the sensor below the ground at "
-            f"body height {m.body_height.min():.2f} m"
+            f"body height {m.body_height.min():.2f} m",
+            key="flow.lever_arm_m",
         )
     names = m.surfaces
     s_scale = np.array([p["surface"][s]["scale"] for s in names])[m.surface]
