@@ -339,7 +339,7 @@ def test_calibration_file_round_trip(tmp_path):
     (tmp_path / "u.toml").write_text(text)
     with pytest.raises(InputError, match="trusted must be true or false"):
         cal.read_calibration(tmp_path / "u.toml")
-    with pytest.raises(InputError, match="no curve for condition 'day'"):
+    with pytest.raises(InputError, match="no curve for speed.condition = 'day'"):
         back.curve("day")
 
 

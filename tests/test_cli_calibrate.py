@@ -98,7 +98,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     (tmp_path / "bad.toml").write_text('format = "flowodom-calibration"\n')
     sets = ["--set", f"speed.calibration={tmp_path / 'bad.toml'}"]
     assert main(["run", runs[0], "-o", str(tmp_path / "t.csv"), *sets]) == 2
-    assert "no curve for condition 'day'" in capsys.readouterr().err
+    assert "no curve for speed.condition = 'day'" in capsys.readouterr().err
     assert not out.exists() and not (tmp_path / "t.csv").exists()
 
 

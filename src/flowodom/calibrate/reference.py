@@ -194,16 +194,18 @@ def fit_windows(windows: Sequence[RefWindows], bandwidth_m: float) -> ScaleCurve
     windows = list(windows)
     variables = {w.variable for w in windows}
     if len(variables) > 1:
-        raise InputError("calibrate reference", "the logs mix metric and angular flow sensors")
+        first = {w.variable: w.source for w in reversed(windows)}
+        logs = " and ".join(f"{first[v]} (over {v})" for v in sorted(first))
+        raise InputError(logs, "the logs mix metric and angular flow sensors: calibrate apart")
     variable = variables.pop()
     ok = [w.accepted for w in windows]
     n_ok = sum(int(a.sum()) for a in ok)
     if n_ok < MIN_WINDOWS:
         common = Counter(REASONS[int(r)] for w in windows for r in w.reason).most_common(3)
         why = ", ".join(f"{r}: {n}" for r, n in common) or "no windows"
+        logs = ", ".join(w.source for w in windows[:3]) + (" ..." if len(windows) > 3 else "")
         raise InputError(
-            "calibrate reference",
-            f"{n_ok} windows accepted, {MIN_WINDOWS} needed ({why}){_needs(windows)}",
+            logs, f"{n_ok} windows accepted, {MIN_WINDOWS} needed ({why}){_needs(windows)}"
         )
     x = np.concatenate([w.column("x")[a] for w, a in zip(windows, ok, strict=True)])
     s = np.concatenate([w.column("scale")[a] for w, a in zip(windows, ok, strict=True)])

@@ -143,7 +143,9 @@ class Calibration:
     def curve(self, condition: str) -> ScaleCurve:
         if condition not in self.curves:
             known = ", ".join(self.curves) or "none"
-            raise InputError(self.source, f"no curve for condition '{condition}' (has: {known})")
+            raise InputError(
+                self.source, f"no curve for speed.condition = '{condition}' (has: {known})"
+            )
         return self.curves[condition]
 
 
@@ -172,29 +174,44 @@ def _curve_table(c: ScaleCurve) -> dict[str, Any]:
     }
 
 
-def _curve_from_table(t: Any, where: str) -> ScaleCurve:
+def _numbers(t: Any, key: str, where: str, default: Any = None) -> NDArray[np.float64]:
+    """`t[key]` as floats, or an InputError naming the key (missing, or not numbers)."""
+    if key not in t and default is None:
+        raise InputError(where, f"{key} is missing")
     try:
-        coef = np.asarray(t["coefficients"], dtype=np.float64)
-        cov = np.asarray(t["covariance"], dtype=np.float64)
-        variable = str(t.get("variable", "height"))
-        # Files written before the rate's own names hold it under the height's.
-        range_key, points_key = _VARIABLE_KEYS.get(variable, _VARIABLE_KEYS["height"])
-        if range_key not in t:
-            range_key, points_key = _VARIABLE_KEYS["height"]
-        lo, hi = (float(x) for x in t[range_key])
-        heights = np.asarray(t.get(points_key, []), dtype=np.float64)
-        scales = np.asarray(t.get("points_scale", []), dtype=np.float64)
-        labels = tuple(str(x) for x in t.get("points_label", []))
-        resid = float(t.get("residual_std", 0.0))
-    except (KeyError, TypeError, ValueError, OverflowError) as e:
-        raise InputError(where, f"not a valid scale curve: {e!r}"[:200]) from None
-    if coef.shape != (3,) or cov.shape != (3, 3) or heights.shape != scales.shape:
-        raise InputError(where, "coefficients need 3 numbers and covariance 3x3")
-    if not (np.all(np.isfinite(coef)) and np.all(np.isfinite(cov)) and lo <= hi):
-        raise InputError(where, "coefficients, covariance and height range must be finite")
+        return np.asarray(t.get(key, default), dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(where, f"{key} must be numbers, not {t[key]!r}"[:200]) from None
+
+
+def _curve_from_table(t: Any, where: str) -> ScaleCurve:
+    variable = t.get("variable", "height")
     if variable not in ("height", "rate"):
         raise InputError(where, f"variable {variable!r} is not height or rate")
-    curve = ScaleCurve(coef, cov, resid, (lo, hi), heights, scales, labels, variable)
+    # Files written before the rate's own names hold it under the height's.
+    range_key, points_key = _VARIABLE_KEYS[variable]
+    if range_key not in t:
+        range_key, points_key = _VARIABLE_KEYS["height"]
+    coef, cov = _numbers(t, "coefficients", where), _numbers(t, "covariance", where)
+    span = _numbers(t, range_key, where)
+    heights = _numbers(t, points_key, where, [])
+    scales = _numbers(t, "points_scale", where, [])
+    resid = _numbers(t, "residual_std", where, 0.0)
+    labels = tuple(str(x) for x in t.get("points_label", []))
+    if coef.shape != (3,):
+        raise InputError(where, f"coefficients need 3 numbers, got shape {coef.shape}")
+    if cov.shape != (3, 3):
+        raise InputError(where, f"covariance needs 3x3 numbers, got shape {cov.shape}")
+    if span.shape != (2,) or resid.shape != ():
+        bad = range_key if span.shape != (2,) else "residual_std"
+        raise InputError(where, f"{bad} needs {2 if bad == range_key else 1} number(s)")
+    if heights.shape != scales.shape:
+        raise InputError(where, f"{points_key} and points_scale need as many numbers")
+    lo, hi, std = float(span[0]), float(span[1]), float(resid)
+    for key, value in (("coefficients", coef), ("covariance", cov), (range_key, span)):
+        if not np.all(np.isfinite(value)):
+            raise InputError(where, f"{key} must be finite")
+    curve = ScaleCurve(coef, cov, std, (lo, hi), heights, scales, labels, variable)
     limits.check_curve(curve, where)
     return curve
 
