@@ -133,8 +133,9 @@ def write_trajectory(
 
 
 def sniff_poses(path: str | Path) -> str | None:
-    """'tum' or 'kitti' from the first line that is not a comment (8 or 12 numbers separated
-    by white space), else None."""
+    """'tum' or 'kitti' from the first line that is not a comment (8 or 12 fields separated
+    by white space, starting with a number: one of them not a number is the file's error, for
+    `read_poses` to name), else None."""
     refuse_special(path, "a trajectory or reference file")
     try:
         with Path(path).open("rb") as f:
@@ -147,31 +148,31 @@ def sniff_poses(path: str | Path) -> str | None:
             continue
         fields = line.split()
         try:
-            [float(x) for x in fields]
+            float(fields[0])
         except ValueError:
             return None
-        return {8: "tum", 12: "kitti"}.get(len(fields))
+        return {8: "tum", 12: "kitti"}.get(len(fields)) if "," not in line else None
     return None
+
+
+# Each format's numbers on a line, by name (KITTI: the rotation r_ij and translation of [R | t]).
+POSE_FIELDS = {
+    "tum": ("t", "tx", "ty", "tz", "qx", "qy", "qz", "qw"),
+    "kitti": tuple(
+        f"r{i}{j}" if j < 4 else f"t{'xyz'[i - 1]}" for i in (1, 2, 3) for j in (1, 2, 3, 4)
+    ),
+}
 
 
 def read_poses(path: str | Path) -> tuple[Array, Array, Array, Origin]:
     """A TUM or KITTI file's times (s; KITTI: the line index), positions (m) and attitudes
-    (qw qx qy qz), with the origin for error messages."""
+    (qw qx qy qz), with the origin for error messages (each pose's line)."""
     p = Path(path)
     fmt = sniff_poses(p)
     if fmt is None:
         raise InputError(str(p), "not a TUM (t tx ty tz qx qy qz qw) or KITTI (3x4 pose) file")
-    try:
-        rows = np.loadtxt(p, comments="#", ndmin=2, dtype=np.float64)
-    except (ValueError, OSError) as e:
-        raise InputError(str(p), f"not a {fmt.upper()} file: {e}") from None
-    want = 8 if fmt == "tum" else 12
-    if rows.shape[1] != want:
-        raise InputError(str(p), f"{fmt.upper()} rows need {want} numbers, got {rows.shape[1]}")
-    bad = np.argwhere(~np.isfinite(rows))
-    if bad.size:
-        raise InputError(str(p), "value is not finite", row=int(bad[0, 0]) + 1, row_name="line")
-    origin = Origin(str(p), "line", 1)
+    rows, lines = _pose_rows(p, POSE_FIELDS[fmt])
+    origin = Origin(str(p), "line", rows=lines)
     if fmt == "tum":
         return rows[:, 0], rows[:, 1:4], rows[:, [7, 4, 5, 6]], origin
     from scipy.spatial.transform import Rotation
@@ -179,6 +180,55 @@ def read_poses(path: str | Path) -> tuple[Array, Array, Array, Origin]:
     m = rows.reshape(-1, 3, 4)
     quat = Rotation.from_matrix(m[:, :, :3]).as_quat(scalar_first=True)
     return np.arange(len(rows), dtype=np.float64), m[:, :, 3].copy(), quat, origin
+
+
+def _pose_rows(p: Path, names: tuple[str, ...]) -> tuple[Array, NDArray[np.int64]]:
+    """The numbers of a pose file's lines (`#` comments and blank lines skipped) and each
+    row's line number; an InputError naming the line and the field of the first bad cell."""
+    try:
+        raw = p.read_bytes()
+        rows = np.loadtxt(p, comments="#", ndmin=2, dtype=np.float64)
+    except OSError as e:
+        raise InputError(str(p), f"cannot read: {e.strerror}") from None
+    except ValueError:
+        rows = np.empty((0, 0))  # found below, with its line and field
+    if rows.shape[1:] == (len(names),) and np.isfinite(rows).all():
+        # The lines numpy skipped, when they are all at the top (a header): every line below
+        # them is a pose's.
+        skipped = raw.count(b"\n") + (not raw.endswith(b"\n")) - len(rows)
+        head = raw.split(b"\n", skipped)[:skipped] if skipped > 0 else []
+        if not any(line.split(b"#", 1)[0].strip() for line in head):
+            return rows, np.arange(1, len(rows) + 1, dtype=np.int64) + max(skipped, 0)
+    lines = raw.decode("utf-8", "replace").splitlines()
+    # numpy's parser says only that a file is bad (or skipped lines below a header): this
+    # scan says where.
+    data = [(k + 1, line.split("#", 1)[0].split()) for k, line in enumerate(lines)]
+    data = [(k, cells) for k, cells in data if cells]
+    rows = np.full((len(data), len(names)), np.nan)
+    for i, (k, cells) in enumerate(data):
+        if len(cells) != len(names):
+            message = f"has {len(cells)} numbers, a line has {len(names)}"
+            raise InputError(str(p), message, row=k, row_name="line")
+        try:
+            rows[i] = [float(x) for x in cells]
+        except ValueError:
+            j = next(j for j, x in enumerate(cells) if not _is_number(x))
+            message = f"{cells[j]!r} is not a number"
+            raise InputError(str(p), message, row=k, field=names[j], row_name="line") from None
+    bad = np.argwhere(~np.isfinite(rows))
+    if bad.size:
+        i, j = (int(x) for x in bad[0])
+        message = f"value {rows[i, j]!r} is not finite"
+        raise InputError(str(p), message, row=data[i][0], field=names[j], row_name="line")
+    return rows, np.array([k for k, _ in data], dtype=np.int64)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def read_trajectory(path: str | Path) -> Trajectory:
