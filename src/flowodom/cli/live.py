@@ -66,10 +66,17 @@ def configure(p: argparse.ArgumentParser) -> None:
         default="127.0.0.1",
         help="address the Foxglove server binds (default 127.0.0.1; 0.0.0.0 opens it)",
     )
-    p.add_argument("--view-port", type=int, default=8765, help="Foxglove server port (8765)")
+    p.add_argument("--view-port", type=_port, default=8765, help="Foxglove server port (8765)")
     add_config_options(p)
     add_input_options(p)
     p.set_defaults(func=main)
+
+
+def _port(text: str) -> int:
+    """A TCP port (argparse names the option in its one line)."""
+    if not (text.isdigit() and 0 <= int(text) <= 65535):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port (0..65535)")
+    return int(text)
 
 
 def _rate(text: str) -> float:
@@ -143,12 +150,15 @@ def main(args: argparse.Namespace) -> int:
             if args.send_odometry:
                 from ..live.mavlink import connect
 
-                link = connect(args.send_odometry, live["system_id"], live["component_id"])
+                ids = live["system_id"], live["component_id"]
+                link = connect(args.send_odometry, *ids, option="--send-odometry")
             elif args.mavlink:
                 link = source.connection
             else:
                 raise InputError("--send-odometry", "with --replay, give the URL to send to")
-            sinks.append(OdometrySender(link, live["odometry_rate_hz"], status.odometry_latency))
+            name = f"--send-odometry {args.send_odometry or args.mavlink}"
+            rate_hz = live["odometry_rate_hz"]
+            sinks.append(OdometrySender(link, rate_hz, status.odometry_latency, name))
     except BaseException:
         for sink in sinks:
             sink.close()

@@ -84,9 +84,28 @@ Values = tuple[float, ...]
 Item = tuple[float, Values, Values | None]
 
 
-def connect(url: str, system_id: int, component_id: int) -> Any:
+# pymavlink's network links, `KIND:HOST:PORT`; the ones that send need a port to send to.
+NETWORK = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+SENDING = ("udpout", "udpbcast", "tcp")
+
+
+def check_url(url: str, option: str = "--mavlink") -> None:
+    """An InputError naming `option` and `url` for a network link's port that is not one:
+    pymavlink would print its own retries ('sleeping') on every attempt, or fail on the
+    first packet sent (a traceback mid-run)."""
+    kind, _, rest = url.partition(":")
+    if kind.lower() not in NETWORK:
+        return
+    port = rest.rpartition(":")[2]
+    low = 1 if kind.lower() in SENDING else 0
+    if not (port.isdigit() and low <= int(port) <= 65535):
+        raise InputError(f"{option} {url}", f"port {port!r} must be a number within {low}..65535")
+
+
+def connect(url: str, system_id: int, component_id: int, option: str = "--mavlink") -> Any:
     """A pymavlink connection (udpin:, udpout:, tcp:, a serial device 'DEV,BAUD'), or one
-    line naming the URL and the problem."""
+    line naming the URL (and the option that gave it) and the problem."""
+    check_url(url, option)
     # ODOMETRY is a MAVLink 2 message: speak version 2 from the start (pymavlink reads this
     # when it loads its dialect).
     os.environ.setdefault("MAVLINK20", "1")

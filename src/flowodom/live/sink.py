@@ -174,8 +174,11 @@ class OdometrySender(SinkBase):
     flow interval, as the bag writer's); while the flow stream is silent the latest pose is sent
     with its covariance grown to the latest IMU time, at the same rate in wall-clock time."""
 
-    def __init__(self, connection: Any, rate_hz: float, latency: Any = None) -> None:
+    def __init__(
+        self, connection: Any, rate_hz: float, latency: Any = None, name: str = "--send-odometry"
+    ) -> None:
         self.connection = connection
+        self.name = name  # the link, in an error
         self.period = 1.0 / rate_hz
         self.latency = latency  # a status.Latency, or None
         self.sent = 0
@@ -213,7 +216,10 @@ class OdometrySender(SinkBase):
             self.gyro_density**2 / self._dt,
             quality,
         )
-        self.connection.mav.odometry_send(**fields)
+        try:
+            self.connection.mav.odometry_send(**fields)
+        except OSError as e:  # the network refused it (unreachable, no route): one line
+            raise InputError(self.name, f"cannot send ODOMETRY: {e.strerror or e}") from None
         now = time.perf_counter()
         if received is not None and self.latency is not None:
             self.latency.add(now - received)
