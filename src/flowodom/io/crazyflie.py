@@ -350,7 +350,7 @@ def read_crazyflie(
     rng = _column(ev, tof_ev, "estTOF", "range.zrange") * 1e-3  # 0: no reading
     height = fill_height(tf[1:], tof_ev.t, rng, notes, "estTOF")
     if height is None:
-        raise InputError(src, "estTOF has no valid range reading (all 0)")
+        raise InputError(src, "estTOF has no valid range reading (all 0)", field="range.zrange")
     flow = FlowStream(
         tf[1:],
         rate,

@@ -118,14 +118,18 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
         name, _, multi = label.partition(".")
         return label, sets[(name, int(multi or 0))].data
 
+    reading = "a message"  # the topic being read, for a field a damaged definition dropped
     try:
         if got := get("imu"):
+            reading = got[0]
             rec.imu = _imu(src, *got, rec.notes)
         if got := get("flow"):
+            reading = f"{got[0]} (or its height's topic)"
             rec.flow = _flow(src, *got, get("height"), rec.notes)
             rec.meta.update(_flow_meta(src, ulog.initial_parameters, got[1]))
         attitude = None
         if ("vehicle_attitude", 0) in sets:
+            reading = "vehicle_attitude"
             attitude = _attitudes("vehicle_attitude", sets[("vehicle_attitude", 0)].data, rec.notes)
             if len(attitude[1]):
                 # The autopilot's own attitude (its EKF, a magnetometer's heading): what
@@ -135,12 +139,15 @@ def read_ulog(path: str | Path, opts: ReadOptions | None = None) -> Recording:
                 o = origin(src, "vehicle_attitude message", rows)
                 rec.orientation = OrientationStream(t_att, q_att, sigma, o)
         if got := get("mag"):
+            reading = got[0]
             rec.mag = _mag(src, *got, rec.notes)
+        reading = "a message"
         _date(rec, sets)
+        reading = str(chosen.get("reference") or "a message")
         chosen_attitude = attitude if get("attitude") else None
         rec.reference = _reference(src, get("reference"), chosen_attitude, rec.notes)
     except KeyError as e:  # a damaged format definition renamed or dropped a field
-        raise InputError(src, f"corrupt ULog: a message lacks the field {e}") from None
+        raise InputError(src, f"corrupt ULog: {reading} lacks the field {e}") from None
     if rec.flow is not None and (why := _multirotor(sets)) is not None:
         multirotor_setup(rec, why)
     return rec
