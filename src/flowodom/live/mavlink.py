@@ -28,7 +28,7 @@ import numpy as np
 
 from ..calibration.curves import load_calibration
 from ..checks import Origin, is_rotation, mag_median
-from ..config import Config, build_config, site_at_fix
+from ..config import Config, build_config, named, site_at_fix
 from ..errors import InputError, describe
 from ..estimator.start import StartInputs, orientation_at, resolve_aids
 from ..io.mavlink_messages import (
@@ -302,8 +302,7 @@ class MavlinkSource:
         if cfg["flow"]["kind"] != kind:
             raise InputError(
                 self.name,
-                f"{flow} is {kind} flow but flow.kind = {cfg['flow']['kind']!r} "
-                f"(set it to {kind!r})",
+                f"{flow} is {kind} flow but {named(cfg, 'flow.kind')} (set it to {kind!r})",
             )
         # The site where the first GPS fix is, on the ground station's date (the tlog reader
         # takes its first receipt's): the magnetic field's model.
