@@ -178,9 +178,9 @@ def test_no_reference_is_a_one_line_error(
 ) -> None:
     log = planar_log(duration=5.0)
     sets = [*REF, "speed.scale=online"]
-    with pytest.raises(InputError, match=r"source = 'reference' needs a reference stream"):
+    with pytest.raises(InputError, match=r"online.source = 'reference' .*needs a reference stream"):
         run(log, sets=sets)
-    with pytest.raises(InputError, match=r"source = 'reference' needs a reference stream"):
+    with pytest.raises(InputError, match=r"online.source = 'reference' .*needs a reference stream"):
         Odometer.for_log(log, sets=sets)
     write_log_dir(log, tmp_path / "log")
     out = tmp_path / "traj.csv"
