@@ -98,7 +98,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     (tmp_path / "bad.toml").write_text('format = "flowodom-calibration"\n')
     sets = ["--set", f"speed.calibration={tmp_path / 'bad.toml'}"]
     assert main(["run", runs[0], "-o", str(tmp_path / "t.csv"), *sets]) == 2
-    assert "no curve for condition 'default' (has: none)" in capsys.readouterr().err
+    assert "no curve for speed.condition = 'default' (has: none)" in capsys.readouterr().err
     assert not out.exists() and not (tmp_path / "t.csv").exists()
 
 
@@ -216,8 +216,16 @@ def test_an_earlier_day_and_night_file_applies_its_day_curve_as_it_did(tmp_path,
 @pytest.mark.parametrize(
     ("curves", "sets", "message"),
     [
-        ({"day": DAY}, ["speed.condition=night"], "no curve for condition 'night' (has: day)"),
-        ({"dusk": DAY, "night": NIGHT}, [], "no curve for condition 'default' (has: dusk, night)"),
+        (
+            {"day": DAY},
+            ["speed.condition=night"],
+            "no curve for speed.condition = 'night' (has: day)",
+        ),
+        (
+            {"dusk": DAY, "night": NIGHT},
+            [],
+            "no curve for speed.condition = 'default' (has: dusk, night)",
+        ),
     ],
 )
 def test_a_condition_the_file_lacks_is_one_line_and_exit_2(tmp_path, capsys, curves, sets, message):

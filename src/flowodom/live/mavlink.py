@@ -28,7 +28,7 @@ import numpy as np
 
 from ..calibration.curves import load_calibration
 from ..checks import Origin, is_rotation, mag_median
-from ..config import Config, build_config, site_at_fix
+from ..config import Config, build_config, named, site_at_fix
 from ..errors import InputError, describe
 from ..estimator.start import StartInputs, orientation_at, resolve_aids
 from ..io.mavlink_messages import (
@@ -84,9 +84,28 @@ Values = tuple[float, ...]
 Item = tuple[float, Values, Values | None]
 
 
-def connect(url: str, system_id: int, component_id: int) -> Any:
+# pymavlink's network links, `KIND:HOST:PORT`; the ones that send need a port to send to.
+NETWORK = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+SENDING = ("udpout", "udpbcast", "tcp")
+
+
+def check_url(url: str, option: str = "--mavlink") -> None:
+    """An InputError naming `option` and `url` for a network link's port that is not one:
+    pymavlink would print its own retries ('sleeping') on every attempt, or fail on the
+    first packet sent (a traceback mid-run)."""
+    kind, _, rest = url.partition(":")
+    if kind.lower() not in NETWORK:
+        return
+    port = rest.rpartition(":")[2]
+    low = 1 if kind.lower() in SENDING else 0
+    if not (port.isdigit() and low <= int(port) <= 65535):
+        raise InputError(f"{option} {url}", f"port {port!r} must be a number within {low}..65535")
+
+
+def connect(url: str, system_id: int, component_id: int, option: str = "--mavlink") -> Any:
     """A pymavlink connection (udpin:, udpout:, tcp:, a serial device 'DEV,BAUD'), or one
-    line naming the URL and the problem."""
+    line naming the URL (and the option that gave it) and the problem."""
+    check_url(url, option)
     # ODOMETRY is a MAVLink 2 message: speak version 2 from the start (pymavlink reads this
     # when it loads its dialect).
     os.environ.setdefault("MAVLINK20", "1")
@@ -283,8 +302,7 @@ class MavlinkSource:
         if cfg["flow"]["kind"] != kind:
             raise InputError(
                 self.name,
-                f"{flow} is {kind} flow but flow.kind = {cfg['flow']['kind']!r} "
-                f"(set it to {kind!r})",
+                f"{flow} is {kind} flow but {named(cfg, 'flow.kind')} (set it to {kind!r})",
             )
         # The site where the first GPS fix is, on the ground station's date (the tlog reader
         # takes its first receipt's): the magnetic field's model.
@@ -300,7 +318,7 @@ class MavlinkSource:
         # Dead reckoning starts on the first GPS fix (the reference's origin) when there is one.
         position0 = np.zeros(3) if self._origin is not None else None
         imu_quat, imu_sigma = self._start_attitude(cfg, early)
-        start = StartInputs(imu_quat=imu_quat, imu_sigma=imu_sigma)
+        start = StartInputs(imu_quat=imu_quat, imu_sigma=imu_sigma, source=self.name)
         notes = tuple(n for n in (mag_note, note) if n)
 
         def odometer(history: int) -> Odometer:
