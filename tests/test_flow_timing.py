@@ -203,3 +203,17 @@ def test_a_chunked_run_finds_the_lag_the_whole_run_finds(tmp_path: Path) -> None
     np.testing.assert_allclose(
         out[:, S.OUT_POS : S.OUT_POS + 3], whole.trajectory.position, atol=1e-9
     )
+
+
+def test_a_run_of_velocity_flow_imports_no_scipy_ndimage() -> None:
+    """Only an angular flow sensor's lag search filters with scipy.ndimage, whose import
+    (0.3-0.5 s) every `flowodom run` paid."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import flowodom.cli.run, flowodom.chunked, flowodom.batch;"
+        "print('scipy.ndimage' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

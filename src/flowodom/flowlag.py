@@ -22,7 +22,6 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import uniform_filter1d
 
 from .config import Config
 from .log import Log
@@ -96,6 +95,10 @@ def flow_intervals(tf: Array, integration: str) -> tuple[Array, Array]:
 def bandpass(x: Array, n_lo: int, n_hi: int) -> Array:
     """Moving average over n_lo samples minus one over n_hi: keeps rotation, drops slow
     translation and the count quantisation noise."""
+    # Here, not at the top: scipy.ndimage's import (0.3-0.5 s) would slow every run, and only
+    # an angular flow sensor's lag search filters.
+    from scipy.ndimage import uniform_filter1d
+
     return uniform_filter1d(x, size=n_lo, axis=0, mode="nearest") - uniform_filter1d(
         x, size=n_hi, axis=0, mode="nearest"
     )
