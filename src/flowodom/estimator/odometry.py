@@ -259,7 +259,10 @@ def step(kind: int, t: float, d: Array, st: Array, prm: Array, out: Array, k: in
     return 0
 
 
-@kernel()
+# Without the GIL: `flowodom run` parses the next chunks and formats the last rows' text in
+# threads while this runs; holding it for a pass (2^18 samples, a quarter of a second)
+# stalled their Python parts, so the one-hour run used one core of two.
+@kernel(nogil=True)
 def run_streams(
     times: Streams,
     data: Payloads,
