@@ -31,24 +31,33 @@ def _mantissa(a: float, x: int, pow10: NDArray[np.float64]) -> int:
     r = a * pow10[s + POW_OFFSET] if s >= 0 else a / pow10[-s + POW_OFFSET]
     m = math.floor(r)
     f = r - m
-    if f > 0.5 or (f == 0.5 and m % 2 == 1):
-        m += 1
-    return int(m)
+    # Half to even without a branch: the fraction is as often above a half as below.
+    return int(m) + int((f > 0.5) | ((f == 0.5) & (m & 1 == 1)))
+
+
+_PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype=np.uint8)
 
 
 @kernel()
 def _put_digits(buf: NDArray[np.uint8], p: int, m: int, n: int, k: int) -> int:
     """The n decimal digits of m at buf[p:], with a '.' after the first k when k < n, written
-    right to left (division by the constant 10 only); returns the position after them."""
-    end = p + n + (1 if k < n else 0)
-    q = end - 1
-    for i in range(n - 1, -1, -1):
-        buf[q] = 48 + m % 10
-        m //= 10
-        q -= 1
-        if i == k and k < n:
-            buf[q] = 46  # '.'
-            q -= 1
+    right to left, two at a time from a table of the pairs 00..99; returns the position
+    after them."""
+    dot = 1 if k < n else 0
+    end = p + n + dot
+    i = n - 1  # the digit written next, counted from the left
+    while i >= 1:
+        r = m % 100
+        m //= 100
+        q = p + i + (dot if i >= k else 0)
+        buf[q] = _PAIRS[2 * r + 1]
+        q = p + i - 1 + (dot if i - 1 >= k else 0)
+        buf[q] = _PAIRS[2 * r]
+        i -= 2
+    if i == 0:
+        buf[p] = 48 + m
+    if dot:
+        buf[p + k] = 46  # '.'
     return end
 
 
