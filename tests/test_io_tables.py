@@ -173,3 +173,19 @@ def test_arrow_arrays_of_numpy_columns_keep_their_type_and_values() -> None:
     for text in (np.array(["a", "", "é"]), np.array(["a", "", "é"], object)):
         assert arrow_array(text).equals(pa.array(text))
     assert arrow_array(np.array([b"a"], object)).equals(pa.array([b"a"]))  # through pa.array
+
+
+def test_reading_and_writing_csv_imports_no_parquet(tmp_path: Path) -> None:
+    """pyarrow.parquet (pyarrow.fs, ssl) is imported only for a Parquet file."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np; from pathlib import Path;"
+        "from flowodom.io.tables import read_table, write_table;"
+        f"p = Path({str(tmp_path / 'a.csv')!r});"
+        "write_table(p, {'t': np.arange(3.0), 'x': np.ones(3)}); read_table(p, ('t',));"
+        "print('pyarrow.parquet' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -14,7 +14,6 @@ from typing import Any, TextIO
 import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
-import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from ..atomic import atomic_path, special_kind
@@ -37,6 +36,10 @@ def read_table(
     """
     _check_readable(path)
     if path.suffix == ".parquet":
+        # pyarrow.parquet is imported where a Parquet file is read or written: its import
+        # (pyarrow.fs, ssl: 0.06-0.09 s) slowed every command that reads only CSV.
+        import pyarrow.parquet as pq
+
         try:
             table = pq.read_table(path)
         except (pa.ArrowException, OSError) as e:
@@ -52,7 +55,7 @@ def read_table(
         first = 2
     missing = [c for c in required if c not in cols]
     if missing:
-        names = _header(path) if path.suffix != ".parquet" else list(pq.read_schema(path).names)
+        names = column_names(path)
         raise InputError(
             str(path), f"missing column(s) {', '.join(missing)} (has: {', '.join(names) or 'none'})"
         )
@@ -254,6 +257,8 @@ def _open_text(path: Path) -> TextIO:
 def column_names(path: Path) -> list[str]:
     """A CSV or Parquet table's column names, without reading its rows."""
     if path.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
         try:
             return list(pq.read_schema(path).names)
         except (pa.ArrowException, OSError) as e:
@@ -400,6 +405,8 @@ def write_table(
         np.concatenate(parts, axis=1, out=tail, casting="same_kind")
     with atomic_path(path) as tmp:
         if str(path).endswith(".parquet"):
+            import pyarrow.parquet as pq
+
             cols = {n: arrow_array(np.asarray(v)) for n, v in lead.items()}
             cols.update({n: arrow_array(tail[:, j]) for j, n in enumerate(tail_names)})
             pq.write_table(pa.table(cols), tmp)
