@@ -310,6 +310,10 @@ def write_log_dir(log: Log | Recording, path: str | Path) -> None:
 
 
 CHUNK_ROWS = 1 << 14  # rows per chunk: a few MB of samples per stream, whatever the length
+# Chunks each stream's reader parses ahead of the run: while `flowodom run` imports and loads
+# the estimator (a second of work holding the GIL) the parse (without it) has the other core;
+# one chunk ahead left it idle. A bound: memory stays some 10 MB a stream, whatever the length.
+AHEAD = 8
 
 
 def chunkable(path: str | Path) -> bool:
@@ -426,10 +430,10 @@ def _joined(streams: list[Any]) -> Any:
 
 
 def _ahead(chunks: Iterator[Any]) -> Iterator[Any]:
-    """`chunks` read one ahead in a thread, so that parsing the next chunk (pyarrow, without
-    the GIL) overlaps dead-reckoning the last; an error is raised where it would have been.
-    The thread ends when the consumer stops early too (another stream's error)."""
-    q: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=1)
+    """`chunks` read up to AHEAD ahead in a thread, so that parsing the next chunks (pyarrow,
+    without the GIL) overlaps dead-reckoning the last; an error is raised where it would have
+    been. The thread ends when the consumer stops early too (another stream's error)."""
+    q: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=AHEAD)
     stop = threading.Event()
 
     def put(item: tuple[bool, Any]) -> bool:
