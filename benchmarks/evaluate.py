@@ -1,11 +1,17 @@
 """Speed of `flowodom evaluate`: whole process (start-up, reading, every metric) on 100k poses.
 
-Target (issue 6): under 1 s for 100k poses. Prints a table: `python benchmarks/evaluate.py`.
+Target (issue 27): under 0.8 s wall for 100k poses (issue 6's was 1 s). Prints a table:
+`python benchmarks/evaluate.py`. Wall and CPU time (user+sys) are medians of ROUNDS; beside
+them, in the same run, the floor no change to flowodom can go under: a process that only
+imports numpy, pyarrow's CSV reader and scipy.special (the NEES bounds' and the drift's
+quantiles), whose wall on a loaded machine says how loaded it is.
 """
 
 from __future__ import annotations
 
+import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -46,28 +52,34 @@ def write_case(d: Path, n: int) -> tuple[Path, Path]:
     return traj_p, ref_p
 
 
+ROUNDS = 5
+FLOOR = "import numpy, pyarrow.csv, scipy.special"
+
+
+def timed(cmd: list[str], rounds: int = ROUNDS) -> tuple[float, float]:
+    """Median wall and median CPU time (user+sys, s) of `rounds` runs of a command."""
+    walls, cpus = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run(cmd, check=True, capture_output=True)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return statistics.median(walls), statistics.median(cpus)
+
+
 def main() -> None:
     rows = []
+    exe = Path(sys.executable).with_name("flowodom")
+    floor, floor_cpu = timed([sys.executable, "-c", FLOOR])
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         for n in (10_000, 100_000):
             traj_p, ref_p = write_case(d, n)
-            exe = Path(sys.executable).with_name("flowodom")
             cmd = [str(exe), "evaluate", str(traj_p), "--reference", str(ref_p), "-o", str(d)]
-            best = cpu = np.inf
-            for _ in range(5):
-                t0 = time.perf_counter()
-                r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-                subprocess.run(cmd, check=True, capture_output=True)
-                r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-                best = min(best, time.perf_counter() - t0)
-                # CPU time of the process: what wall time would be on an idle machine.
-                cpu = min(cpu, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
-            startup = np.inf
-            for _ in range(3):
-                t0 = time.perf_counter()
-                subprocess.run([str(exe), "evaluate", "--help"], check=True, capture_output=True)
-                startup = min(startup, time.perf_counter() - t0)
+            best, cpu = timed(cmd)
+            startup, _ = timed([str(exe), "evaluate", "--help"], 3)
             inproc = np.inf
             for _ in range(3):
                 t0 = time.perf_counter()
@@ -82,8 +94,14 @@ def main() -> None:
         f"{'read+evaluate+write in-process (s)':>34}  target"
     )
     for n, best, cpu, startup, inproc in rows:
-        target = "< 1 s whole process" if n == 100_000 else ""
+        target = "< 0.8 s whole process" if n == 100_000 else ""
         print(f"{n:>8}  {best:>17.3f}  {cpu:>16.3f}  {startup:>29.3f}  {inproc:>34.3f}  {target}")
+    whole, whole_cpu = rows[-1][1], rows[-1][2]
+    print(
+        f"\nsame-run floor ({FLOOR}): {floor:.3f} s wall, {floor_cpu:.3f} s CPU; 100k poses "
+        f"take {whole / floor:.2f}x its wall, {whole_cpu / floor_cpu:.2f}x its CPU "
+        f"(medians of {ROUNDS}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)"
+    )
 
 
 if __name__ == "__main__":

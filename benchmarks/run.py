@@ -1,17 +1,22 @@
 """Speed table of the estimator (issue 2's targets), with ahrs and filterpy on the same data.
 
-    .venv/bin/python benchmarks/run.py [--minutes 60]
+    .venv/bin/python benchmarks/run.py [--minutes 60] [--cli]
 
 Targets: batch >= 5 M IMU samples/s on one core with the full 6-D covariance (full default
 pipeline); `flowodom run` on a one-hour CSV log (200 Hz IMU, 100 Hz flow, 20 Hz wheels) under
-3 s wall time; streaming under 10 us per IMU sample. ahrs and filterpy come from the `bench`
-extra (`make bench` installs it); they are skipped when absent.
+3 s wall time (issue 27: median of 3, with its CPU time and the cores it kept busy, CPU / wall,
+beside the machine's load: on 2 cores busy with other work, wall says more of them than of
+the run); streaming under 10 us per IMU sample. `--cli`: only the `flowodom run` row. ahrs
+and filterpy come from the `bench` extra (`make bench` installs it); they are skipped when
+absent.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -96,15 +101,29 @@ def bench_cli(log: Log) -> list[tuple[str, str, str]]:
         exe = Path(sys.executable).parent / "flowodom"
         cmd = [str(exe), "run", str(Path(d) / "log"), "-o", str(Path(d) / "traj.csv")]
         subprocess.run(cmd, check=True, capture_output=True)  # warm the compile cache
-        wall = best_of(3, lambda: subprocess.run(cmd, check=True, capture_output=True))
+        walls, cpus = [], []
+        for _ in range(3):
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            walls.append(time.perf_counter() - t0)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
         size = sum(f.stat().st_size for f in (Path(d) / "log").glob("*.csv")) / 1e6
     minutes = (log.imu.t[-1] - log.imu.t[0]) / 60.0
+    wall, cpu = statistics.median(walls), statistics.median(cpus)
+    load = os.getloadavg()[0]
     return [
         (
             f"flowodom run, {minutes:.0f}-min CSV log ({size:.0f} MB)",
-            f"{wall:.2f} s wall",
+            f"{wall:.2f} s wall (median of 3)",
             "< 3 s for 60 min",
-        )
+        ),
+        (
+            "  its CPU time (user+sys), cores kept busy",
+            f"{cpu:.2f} s CPU, {cpu / wall:.2f} cores",
+            f"load average {load:.1f} on {os.cpu_count()} cores",
+        ),
     ]
 
 
@@ -183,10 +202,14 @@ def bench_others(log: Log) -> list[tuple[str, str, str]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--minutes", type=float, default=60.0, help="length of the synthetic log")
+    ap.add_argument("--cli", action="store_true", help="only the `flowodom run` measurement")
     args = ap.parse_args()
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     log = make_log(args.minutes)
-    rows = bench_batch(log) + bench_cli(log) + bench_streaming(log) + bench_others(log)
+    if args.cli:
+        rows = bench_cli(log)
+    else:
+        rows = bench_batch(log) + bench_cli(log) + bench_streaming(log) + bench_others(log)
     w = max(len(r[0]) for r in rows)
     print(f"{'measurement':<{w}}  {'result':<26}  target")
     print("-" * (w + 40))
