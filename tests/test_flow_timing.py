@@ -203,3 +203,39 @@ def test_a_chunked_run_finds_the_lag_the_whole_run_finds(tmp_path: Path) -> None
     np.testing.assert_allclose(
         out[:, S.OUT_POS : S.OUT_POS + 3], whole.trajectory.position, atol=1e-9
     )
+
+
+def test_the_lag_is_searched_once_per_log_and_offset(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A log run again (a report's, compare's, tune's variants) reuses its lag search: the
+    same offset and notes as a first run, one search per log object and offset, a new one
+    for another log of the same numbers, and the memo gone with the log."""
+    import gc
+
+    from flowodom import flowlag
+
+    calls: list[float] = []
+    search = flowlag.flow_lag
+
+    def counted(log: Log, *a: object, **kw: object) -> flowlag.LagFit:
+        calls.append(float(log.flow.t[0]))
+        return search(log, *a, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(flowlag, "flow_lag", counted)
+    log = _log(0.12, "middle")
+    first = _quiet_run(log, ANGULAR)
+    again = _quiet_run(log, [*ANGULAR, "attitude.estimate_gyro_bias=false"])
+    assert len(calls) == 1
+    assert again.config["flow"]["time_offset_s"] == first.config["flow"]["time_offset_s"]
+    assert [n for n in again.notes if n.startswith("flow timing:")] == [
+        n for n in first.notes if n.startswith("flow timing:")
+    ]
+    _quiet_run(log, [*ANGULAR, "flow.time_offset_s=0.05"])
+    assert len(calls) == 2  # another offset: searched again
+    twin = _log(0.12, "middle")
+    other = _quiet_run(twin, ANGULAR)
+    assert len(calls) == 3
+    assert np.array_equal(other.trajectory.position, first.trajectory.position)
+    held = len(flowlag._SEARCHED)
+    del log, twin
+    gc.collect()
+    assert len(flowlag._SEARCHED) == held - 2

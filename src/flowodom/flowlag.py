@@ -17,6 +17,7 @@ translation nor the counts' quantisation noise masks the rotation.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -164,6 +165,26 @@ def _rotation(log: Log) -> float:
     return float(np.sqrt(np.mean(w**2)))
 
 
+# The lag search's result per log met (by identity, while it lives), per offset and
+# integration: a report, `compare` and `tune` run one log many times (each search 0.3 s of a
+# 43 s flight's 0.4 s run).
+_SEARCHED: dict[int, dict[tuple[float, str], tuple[LagFit, float]]] = {}
+
+
+def _search(log: Log, offset: float, integration: str) -> tuple[LagFit, float]:
+    """`flow_lag` over the first SPAN_S of `log`'s flow moved by `offset`, and the band-passed
+    rotation there (`_rotation`), once per log, offset and integration."""
+    per = _SEARCHED.get(id(log))
+    if per is None:
+        per = _SEARCHED[id(log)] = {}
+        weakref.finalize(log, _SEARCHED.pop, id(log), None)
+    key = (offset, integration)
+    if key not in per:
+        shifted = log.flow_shifted(offset)
+        per[key] = (flow_lag(shifted, integration, span_s=SPAN_S), _rotation(shifted))
+    return per[key]
+
+
 def timed(cfg: Config, log: Log) -> tuple[Config, Log, str]:
     """The configuration with `[flow] time_offset_s` as a run applies it (the configured
     offset, plus with `[flow] lag_from_gyro` the lag the log's own angular flow shows behind
@@ -174,10 +195,10 @@ def timed(cfg: Config, log: Log) -> tuple[Config, Log, str]:
     shifted = log.flow_shifted(offset)
     if not cfg["flow"]["lag_from_gyro"] or log.flow.kind != "angular":
         return cfg, shifted, ""
-    lag, corr, zero = flow_lag(shifted, str(cfg["flow"]["integration"]), span_s=SPAN_S)
+    (lag, corr, zero), rotation = _search(log, offset, str(cfg["flow"]["integration"]))
     inside = MIN_S <= abs(lag) < MAX_S - STEP_S  # the edge of the search is no peak
     clear = corr >= MIN_CORR and corr >= RUN_EVIDENCE * zero
-    if not (inside and clear and _rotation(shifted) >= MIN_ROTATION):
+    if not (inside and clear and rotation >= MIN_ROTATION):
         return cfg, shifted, ""
     total = round(offset + lag, 4)
     note = (
