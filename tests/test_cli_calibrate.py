@@ -189,19 +189,31 @@ def _manual_run(tmp_path, curves, *sets):
 
 def test_an_earlier_day_only_file_applies_its_curve_with_a_note(tmp_path, capsys):
     """A file of earlier versions holds [condition.day] only: a run of the default condition
-    applies that one curve (the speed is 0.5 m/s: 1.1 taken out) and says why."""
+    applies that curve (the speed is 0.5 m/s: 1.1 taken out) and says why."""
     status, speed, path = _manual_run(tmp_path, {"day": DAY})
     assert "[condition.day]" in path.read_text() and status == 0
     np.testing.assert_allclose(speed, 0.5, rtol=0.01)
     err = capsys.readouterr().err
     assert (
-        f"note: {path} has no [condition.default]: its one curve [condition.day] applies "
-        "(--set speed.condition=day says so)"
+        f"note: {path} has no [condition.default]: its [condition.day] applies (the default "
+        "condition's name when it was written; --set speed.condition=day says so)"
     ) in err
     # Said so, the same curve and no note.
     status, said, _ = _manual_run(tmp_path / "said", {"day": DAY}, "speed.condition=day")
     np.testing.assert_array_equal(said, speed)
     assert "has no [condition.default]" not in capsys.readouterr().err
+
+
+def test_day_applies_a_newer_files_default_curve_and_the_run_names_it(tmp_path, capsys):
+    """A run told `day` (as runs of earlier versions were, e.g. with the Crazyflie's built-in
+    file, now labelled default) applies a file's default curve with a note; the run's
+    closing note names the curve it applied, not the condition it was told."""
+    status, speed, path = _manual_run(tmp_path, {"default": DAY}, "speed.condition=day")
+    assert status == 0
+    np.testing.assert_allclose(speed, 0.5, rtol=0.01)
+    err = capsys.readouterr().err
+    assert f"{path} has no [condition.day]: its [condition.default] applies" in err
+    assert f"calibration {path} [default]" in err and f"calibration {path} [day]" not in err
 
 
 def test_an_earlier_day_and_night_file_applies_its_day_curve_as_it_did(tmp_path, capsys):
@@ -210,7 +222,7 @@ def test_an_earlier_day_and_night_file_applies_its_day_curve_as_it_did(tmp_path,
     status, speed, path = _manual_run(tmp_path, {"day": DAY, "night": NIGHT})
     assert status == 0
     np.testing.assert_allclose(speed, 0.5, rtol=0.01)
-    assert "the earlier default's curve [condition.day] applies" in capsys.readouterr().err
+    assert "has no [condition.default]: its [condition.day] applies" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
@@ -226,6 +238,7 @@ def test_an_earlier_day_and_night_file_applies_its_day_curve_as_it_did(tmp_path,
             [],
             "no curve for speed.condition = 'default' (has: dusk, night)",
         ),
+        ({"night": NIGHT}, [], "no curve for speed.condition = 'default' (has: night)"),
     ],
 )
 def test_a_condition_the_file_lacks_is_one_line_and_exit_2(tmp_path, capsys, curves, sets, message):

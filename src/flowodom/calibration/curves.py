@@ -154,22 +154,25 @@ class Calibration:
 
     def applies(self, condition: str) -> tuple[str, str]:
         """The name of the curve a run of `condition` applies, and a note when it is another's:
-        the curve of that name; for the default condition in a file without it (written
-        before it was the default), the file's only curve, else its `day` curve (the earlier
-        default). InputError naming the file and its conditions for any other condition it
-        lacks: a named condition is never replaced by another."""
+        the curve of that name; for the default condition in a file without it, its `day`
+        curve (earlier versions' default, so their files' label), and for `day` in a file
+        written since, its `default` curve. InputError naming the file and its conditions for
+        any other condition it lacks: no other curve stands in for a named one."""
         if condition in self.curves:
             return condition, ""
         known = ", ".join(self.curves) or "none"
-        if condition == DEFAULT_CONDITION and self.curves:
-            one = len(self.curves) == 1
-            name = next(iter(self.curves)) if one else EARLIER_DEFAULT
-            if name in self.curves:
-                why = "its one curve" if one else "the earlier default's curve"
-                return name, (
-                    f"{self.source} has no [condition.{DEFAULT_CONDITION}]: {why} "
-                    f"[condition.{name}] applies (--set speed.condition={name} says so)"
-                )
+        twins = {DEFAULT_CONDITION: EARLIER_DEFAULT, EARLIER_DEFAULT: DEFAULT_CONDITION}
+        name = twins.get(condition)
+        if name is not None and name in self.curves:
+            why = (
+                "the default condition's name when it was written"
+                if condition == DEFAULT_CONDITION
+                else f"the default condition's curve, named {EARLIER_DEFAULT} before"
+            )
+            return name, (
+                f"{self.source} has no [condition.{condition}]: its [condition.{name}] applies "
+                f"({why}; --set speed.condition={name} says so)"
+            )
         hint = ": set [speed] condition to one of them" if self.curves else ""
         raise InputError(
             self.source, f"no curve for speed.condition = '{condition}' (has: {known}){hint}"
@@ -211,6 +214,14 @@ def _numbers(t: Any, key: str, where: str, default: Any = None) -> NDArray[np.fl
         raise InputError(where, f"{key} must be numbers, not {t[key]!r}"[:200]) from None
 
 
+def _labels(t: Any, where: str) -> tuple[str, ...]:
+    """`t["points_label"]` (the calibration runs' names) as strings, or an InputError."""
+    labels = t.get("points_label", [])
+    if not isinstance(labels, list):
+        raise InputError(where, f"points_label must be a list of names, not {labels!r}"[:200])
+    return tuple(str(x) for x in labels)
+
+
 def _curve_from_table(t: Any, where: str) -> ScaleCurve:
     variable = t.get("variable", "height")
     if variable not in ("height", "rate"):
@@ -224,7 +235,7 @@ def _curve_from_table(t: Any, where: str) -> ScaleCurve:
     heights = _numbers(t, points_key, where, [])
     scales = _numbers(t, "points_scale", where, [])
     resid = _numbers(t, "residual_std", where, 0.0)
-    labels = tuple(str(x) for x in t.get("points_label", []))
+    labels = _labels(t, where)
     if coef.shape != (3,):
         raise InputError(where, f"coefficients need 3 numbers, got shape {coef.shape}")
     if cov.shape != (3, 3):
@@ -343,7 +354,7 @@ def read_calibration(path: str | Path) -> Calibration:
         if not -1.0 < slip < 1.0:
             raise InputError(f"{p} [wheels]", f"slip {slip!r} must lie in (-1, 1)")
         limits.check_slip_std(std, f"{p} [wheels]")
-        labels = tuple(str(x) for x in w.get("points_label", []))
+        labels = _labels(w, f"{p} [wheels]")
         wheels = WheelSlip(slip, std, runs, labels)
     mag = iron_from_table(doc["mag"], f"{p} [mag]") if "mag" in doc else None
     return Calibration(curves, tuple(segments), str(path), wheels, mag)

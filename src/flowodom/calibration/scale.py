@@ -181,6 +181,15 @@ def curve_note(cfg: Mapping[str, Mapping[str, Any]], cal: Calibration | None) ->
     return cal.applies(sp["condition"])[1]
 
 
+def scale_note(cfg: Mapping[str, Mapping[str, Any]], cal: Calibration | None) -> str:
+    """A run's line on its scale: the method, the calibration file and the curve of it read
+    (the one `Calibration.applies`, which may be another name's than the condition's)."""
+    sp = cfg["speed"]
+    reads = cal is not None and bool(cal.curves) and _reads_curve(sp, cal)
+    curve = f" [{cal.applies(sp['condition'])[0]}]" if cal is not None and reads else ""
+    return f"speed scale {sp['scale']}, calibration {sp['calibration']}{curve}"
+
+
 def warnings(st: Array, n_flow: int) -> tuple[str, ...]:
     """The scale fallbacks counted in state `st` over `n_flow` flow samples, as messages for
     the user (empty when none)."""

@@ -127,8 +127,10 @@ def main(args: argparse.Namespace) -> int:
         note(message)
     used = cfg if chunked is None else chunked.config
     if used["speed"]["calibration"] and used["speed"]["scale"] != "none":
-        sp = used["speed"]
-        note(f"speed scale {sp['scale']}, calibration {sp['calibration']} [{sp['condition']}]")
+        from ..calibration import load_calibration
+        from ..calibration.scale import scale_note
+
+        note(scale_note(used, load_calibration(used)))
     print(f"{poses} poses over {t_last - t_first:.1f} s -> {args.output}")
     # Without what the windows are judged against (wheels, or the reference) every window is
     # refused for want of data: nothing worth a file.

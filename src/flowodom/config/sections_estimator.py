@@ -363,9 +363,8 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 "default",
                 "which of the calibration file's curves applies: default (a platform calibrated "
                 "in one condition, an indoor flight) or a class such as the simulator's day and "
-                "night; a file without a default curve (written before it was the default) gives "
-                "its one curve, else its day curve, with a note; a condition named otherwise "
-                "that the file lacks is an error (docs/calibration.md)",
+                "night; default and day (its name before) stand in for each other, with a note; "
+                "any other condition the file lacks is an error (docs/calibration.md)",
             ),
             "clamp_when_stationary": Key(
                 True, "speed = 0 while the vehicle is stationary (removes the bias b of eq. 8)"
