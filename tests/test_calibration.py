@@ -4,6 +4,7 @@ independent computations."""
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -638,3 +639,35 @@ def test_rate_curves_are_labelled_in_rad_s(tmp_path):
     back = cal.read_calibration(p).curves["day"]
     assert back.variable == "rate" and back.height_range == rate.height_range
     np.testing.assert_array_equal(back.heights, rate.heights)
+
+
+@pytest.mark.parametrize("table", ["condition.day", "wheels"])
+def test_points_label_that_is_no_list_is_an_input_error(tmp_path, table) -> None:
+    """`points_label = 5` in a curve or the wheels' table names the key (it was a TypeError
+    and a traceback)."""
+    path = tmp_path / "cal.toml"
+    cal.write_calibration(
+        path, cal.Calibration({"day": cal.fit_curve([0.2, 0.3, 0.4], [1.08, 1.1, 1.12])})
+    )
+    text = path.read_text()
+    if table == "wheels":
+        text += "\n[wheels]\nslip = 0.01\nslip_std = 0.01\npoints_label = 5\n"
+    else:
+        text = re.sub(r"points_label = \[[^\]]*\]", "points_label = 5", text, count=1)
+        assert "points_label = 5" in text
+    path.write_text(text)
+    with pytest.raises(InputError, match="points_label must be a list of names"):
+        cal.read_calibration(path)
+
+
+def test_errors_survive_pickling_as_a_worker_sends_them() -> None:
+    """A Dask worker's error reaches the client pickled: the same line and parts."""
+    import pickle
+
+    for e in (
+        InputError("imu.csv", "t goes back", row=7, field="t", row_name="line"),
+        ConfigError("--set speed.scale=x", "unknown", key="speed.scale"),
+    ):
+        back = pickle.loads(pickle.dumps(e))
+        assert type(back) is type(e) and str(back) == str(e)
+        assert vars(back) == vars(e)

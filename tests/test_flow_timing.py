@@ -221,10 +221,9 @@ def test_a_run_of_velocity_flow_imports_no_scipy_ndimage() -> None:
 
 def test_the_lag_is_searched_once_per_log_and_offset(monkeypatch: pytest.MonkeyPatch) -> None:
     """A log run again (a report's, compare's, tune's variants) reuses its lag search: the
-    same offset and notes as a first run, one search per log object and offset, a new one
-    for another log of the same numbers, and the memo gone with the log."""
-    import gc
-
+    same offset and notes as a first run, one search per content and offset (another log of
+    the same numbers reuses it too), and a log whose flow was changed in place is searched
+    again and gets its own lag."""
     from flowodom import flowlag
 
     calls: list[float] = []
@@ -235,6 +234,7 @@ def test_the_lag_is_searched_once_per_log_and_offset(monkeypatch: pytest.MonkeyP
         return search(log, *a, **kw)  # type: ignore[arg-type]
 
     monkeypatch.setattr(flowlag, "flow_lag", counted)
+    monkeypatch.setattr(flowlag, "_SEARCHED", {})
     log = _log(0.12, "middle")
     first = _quiet_run(log, ANGULAR)
     again = _quiet_run(log, [*ANGULAR, "attitude.estimate_gyro_bias=false"])
@@ -247,9 +247,8 @@ def test_the_lag_is_searched_once_per_log_and_offset(monkeypatch: pytest.MonkeyP
     assert len(calls) == 2  # another offset: searched again
     twin = _log(0.12, "middle")
     other = _quiet_run(twin, ANGULAR)
-    assert len(calls) == 3
+    assert len(calls) == 2
     assert np.array_equal(other.trajectory.position, first.trajectory.position)
-    held = len(flowlag._SEARCHED)
-    del log, twin
-    gc.collect()
-    assert len(flowlag._SEARCHED) == held - 2
+    twin.flow.v[:] = _log(0.0, "middle").flow.v  # on time now, in place
+    on_time = _quiet_run(twin, ANGULAR)
+    assert len(calls) == 3 and on_time.config["flow"]["time_offset_s"] == 0.0

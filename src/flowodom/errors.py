@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from typing import Any
 
 
 def one_line(text: str, limit: int | None = None) -> str:
@@ -46,8 +47,16 @@ class InputError(FlowodomError):
             where.append(f"field '{field}'")
         super().__init__(one_line(f"{', '.join(where)}: {message}"))
         self.source = source
+        self.message = message
         self.row = row
         self.field = field
+        self.row_name = row_name
+
+    def __reduce__(self) -> Any:
+        # Rebuilt from its parts (a Dask worker's error reaches the client pickled): `args`
+        # holds only the joined line.
+        kw = {"row": self.row, "field": self.field, "row_name": self.row_name}
+        return (_rebuild, (type(self), (self.source, self.message), kw))
 
 
 class SplitError(InputError):
@@ -75,6 +84,14 @@ class ConfigError(FlowodomError):
         self.source = source
         self.message = message
         self.key = key
+
+    def __reduce__(self) -> Any:
+        return (_rebuild, (type(self), (self.source, self.message), {"key": self.key}))
+
+
+def _rebuild(kind: type[Exception], args: tuple[Any, ...], kw: dict[str, Any]) -> Exception:
+    """An error made again from its constructor's arguments (unpickling)."""
+    return kind(*args, **kw)
 
 
 class FlowodomWarning(UserWarning):

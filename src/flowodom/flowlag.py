@@ -16,8 +16,8 @@ translation nor the counts' quantisation noise masks the rotation.
 
 from __future__ import annotations
 
+import hashlib
 import math
-import weakref
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -168,24 +168,39 @@ def _rotation(log: Log) -> float:
     return float(np.sqrt(np.mean(w**2)))
 
 
-# The lag search's result per log met (by identity, while it lives), per offset and
-# integration: a report, `compare` and `tune` run one log many times (each search 0.3 s of a
-# 43 s flight's 0.4 s run).
-_SEARCHED: dict[int, dict[tuple[float, str], tuple[LagFit, float]]] = {}
+# The lag search's results by what it reads (the first seconds of the flow and the IMU, the
+# offset, the integration): a report, `compare` and `tune` run one log many times (each search
+# 0.3 s of a 43 s flight's 0.4 s run). Keyed by content, not by the log object, so that a log
+# whose arrays were changed in place is searched again; the oldest go beyond MEMO_SIZE.
+MEMO_SIZE = 64
+_SEARCHED: dict[bytes, tuple[LagFit, float]] = {}
+
+
+def _head_digest(log: Log, offset: float, integration: str) -> bytes:
+    """A digest of what `flow_lag` and `_rotation` read of `log` moved by `offset`."""
+    f, imu = log.flow, log.imu
+    # A second beyond each span: a shifted time's rounding must not move a read row outside.
+    n_flow = int(np.searchsorted(f.t, f.t[0] + SPAN_S + 1.0, side="right")) if len(f.t) else 0
+    end = (f.t[0] - offset if len(f.t) else 0.0) + SPAN_S + 2.0 * MAX_S + 1.0
+    n_imu = int(np.searchsorted(imu.t, end, side="right"))
+    h = hashlib.blake2b(repr((offset, integration, f.kind, n_flow, n_imu)).encode(), digest_size=20)
+    for a in (f.t[:n_flow], f.v[:n_flow], imu.t[:n_imu], imu.gyro[:n_imu]):
+        h.update(np.ascontiguousarray(a).data)
+    return h.digest()
 
 
 def _search(log: Log, offset: float, integration: str) -> tuple[LagFit, float]:
     """`flow_lag` over the first SPAN_S of `log`'s flow moved by `offset`, and the band-passed
-    rotation there (`_rotation`), once per log, offset and integration."""
-    per = _SEARCHED.get(id(log))
-    if per is None:
-        per = _SEARCHED[id(log)] = {}
-        weakref.finalize(log, _SEARCHED.pop, id(log), None)
-    key = (offset, integration)
-    if key not in per:
+    rotation there (`_rotation`), once per content."""
+    key = _head_digest(log, offset, integration)
+    found = _SEARCHED.get(key)
+    if found is None:
         shifted = log.flow_shifted(offset)
-        per[key] = (flow_lag(shifted, integration, span_s=SPAN_S), _rotation(shifted))
-    return per[key]
+        found = (flow_lag(shifted, integration, span_s=SPAN_S), _rotation(shifted))
+        while len(_SEARCHED) >= MEMO_SIZE:
+            _SEARCHED.pop(next(iter(_SEARCHED)))
+        _SEARCHED[key] = found
+    return found
 
 
 def timed(cfg: Config, log: Log) -> tuple[Config, Log, str]:

@@ -176,7 +176,7 @@ def full_run(traj: Trajectory, ev: Evaluation | None, t0: float) -> FullRun:
         None if ev is None else ev.result,
         _peaks(traj.t - t0, jumps),
         float(np.median(jumps)) if len(jumps) else 0.0,
-        float(np.ptp(traj.position[:, :2], axis=0).max()),
+        float(np.ptp(traj.position[:, :2], axis=0).max()) if len(traj) else 0.0,
     )
 
 
