@@ -29,6 +29,8 @@ def reference_commands() -> list[list[str]]:
     out: list[list[str]] = []
     for block in re.findall(r"(?ms)^```\n(.*?)^```", DOC.read_text()):
         for line in block.replace("\\\n", " ").splitlines():
+            if not line.startswith("flowodom run "):
+                continue  # printed output (a note's apostrophe is no shell quote)
             args = shlex.split(line, comments=True)
             if args[:2] == ["flowodom", "run"] and "online.source=reference" in args:
                 if args[1:] not in out:
