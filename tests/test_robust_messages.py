@@ -371,3 +371,20 @@ def test_each_class_names_the_file_and_the_field(logdir, tmp_path, capsys, name)
     assert "Traceback" not in err
     line = err if err.startswith("flowodom ") and err.count("\n") == 1 else error_line(err)
     assert source in line and field in line, line
+
+
+def test_a_recordings_own_settings_are_named_by_the_recording_not_a_meta_toml(tmp_path):
+    """A key a reader set (a ULog's platform, a DataFlash EKF delay) is said to come from the
+    recording, which has no meta.toml; a log directory's from its meta.toml."""
+    from dataclasses import replace
+
+    from flowodom.config import for_log
+    from synth import planar_log
+
+    meta = {"flow": {"time_offset_s": 0.05}}
+    ulog = tmp_path / "flight.ulg"
+    ulog.write_bytes(b"")
+    cfg = for_log(replace(planar_log(duration=5.0), meta=meta, source=str(ulog)))
+    assert cfg.set_by("flow.time_offset_s") == f"{ulog} (the settings its reader took from it)"
+    cfg = for_log(replace(planar_log(duration=5.0), meta=meta, source=str(tmp_path)))
+    assert cfg.set_by("flow.time_offset_s") == f"{tmp_path}/meta.toml"

@@ -393,6 +393,14 @@ def build_config(
     return Config(values, explicit, set_by)
 
 
+def _meta_source(source: str) -> str:
+    """Where a log's own settings come from: a log directory's meta.toml, or a recording's
+    reader (a ULog, a bag: the platform it recognised, an EKF parameter), which has none."""
+    if Path(source).is_dir():
+        return f"{source}/meta.toml"
+    return f"{source} (the settings its reader took from it)"
+
+
 def for_log(
     log: Log,
     config: ConfigLayer | Sequence[ConfigLayer] | None = None,
@@ -411,7 +419,7 @@ def for_log(
         layers = [config]
     else:
         layers = list(config)
-    cfg = build_config(log.meta, layers, sets, meta_source=f"{log.source}/meta.toml")
+    cfg = build_config(log.meta, layers, sets, meta_source=_meta_source(log.source))
     ref = log.reference
     if ref is not None and ref.geodetic_origin:
         cfg = site_at_fix(cfg, ref.geodetic_origin, log.source)

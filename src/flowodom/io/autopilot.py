@@ -194,6 +194,7 @@ def _describe(role: str | None, name: str) -> str:
         else "flow height (range m)",
         "reference": "reference (geodetic -> ENU about the first fix)",
         "wheels": "wheels (distance differences, m/s)",
-        "orientation": "the autopilot's attitude (FRD/NED -> FLU/ENU), for initial.attitude = imu",
+        "orientation": "the autopilot's attitude (FRD/NED -> FLU/ENU): an aid of heading and "
+        "tilt ([attitude] heading_source, roll_pitch_source) and a start (initial.attitude)",
     }
     return desc[role]
