@@ -168,35 +168,34 @@ def _rotation(log: Log) -> float:
     return float(np.sqrt(np.mean(w**2)))
 
 
-# The lag search's results by what it reads (the first seconds of the flow and the IMU, the
-# offset, the integration): a report, `compare` and `tune` run one log many times (each search
-# 0.3 s of a 43 s flight's 0.4 s run). Keyed by content, not by the log object, so that a log
-# whose arrays were changed in place is searched again; the oldest go beyond MEMO_SIZE.
+# The lag search's results by what it reads (the first seconds of the flow, moved by its
+# offset, and of the IMU; the integration): a report, `compare` and `tune` run one log many
+# times (each search 0.3 s of a 43 s flight's 0.4 s run). Keyed by content, not by the log
+# object, so that a log whose arrays were changed in place is searched again; the oldest go
+# beyond MEMO_SIZE.
 MEMO_SIZE = 64
 _SEARCHED: dict[bytes, tuple[LagFit, float]] = {}
 
 
-def _head_digest(log: Log, offset: float, integration: str) -> bytes:
-    """A digest of what `flow_lag` and `_rotation` read of `log` moved by `offset`."""
+def _head_digest(log: Log, integration: str) -> bytes:
+    """A digest of what `flow_lag` and `_rotation` read of `log` (a second beyond it)."""
     f, imu = log.flow, log.imu
-    # A second beyond each span: a shifted time's rounding must not move a read row outside.
-    n_flow = int(np.searchsorted(f.t, f.t[0] + SPAN_S + 1.0, side="right")) if len(f.t) else 0
-    end = (f.t[0] - offset if len(f.t) else 0.0) + SPAN_S + 2.0 * MAX_S + 1.0
-    n_imu = int(np.searchsorted(imu.t, end, side="right"))
-    h = hashlib.blake2b(repr((offset, integration, f.kind, n_flow, n_imu)).encode(), digest_size=20)
+    t0 = f.t[0] if len(f.t) else 0.0
+    n_flow = int(np.searchsorted(f.t, t0 + SPAN_S + 1.0, side="right"))
+    n_imu = int(np.searchsorted(imu.t, t0 + SPAN_S + 2.0 * MAX_S + 1.0, side="right"))
+    h = hashlib.blake2b(repr((integration, f.kind, n_flow, n_imu)).encode(), digest_size=20)
     for a in (f.t[:n_flow], f.v[:n_flow], imu.t[:n_imu], imu.gyro[:n_imu]):
         h.update(np.ascontiguousarray(a).data)
     return h.digest()
 
 
-def _search(log: Log, offset: float, integration: str) -> tuple[LagFit, float]:
-    """`flow_lag` over the first SPAN_S of `log`'s flow moved by `offset`, and the band-passed
-    rotation there (`_rotation`), once per content."""
-    key = _head_digest(log, offset, integration)
+def _search(log: Log, integration: str) -> tuple[LagFit, float]:
+    """`flow_lag` over the first SPAN_S of `log`'s flow (moved by its offset already) and the
+    band-passed rotation there (`_rotation`), once per content."""
+    key = _head_digest(log, integration)
     found = _SEARCHED.get(key)
     if found is None:
-        shifted = log.flow_shifted(offset)
-        found = (flow_lag(shifted, integration, span_s=SPAN_S), _rotation(shifted))
+        found = (flow_lag(log, integration, span_s=SPAN_S), _rotation(log))
         while len(_SEARCHED) >= MEMO_SIZE:
             _SEARCHED.pop(next(iter(_SEARCHED)))
         _SEARCHED[key] = found
@@ -213,7 +212,7 @@ def timed(cfg: Config, log: Log) -> tuple[Config, Log, str]:
     shifted = log.flow_shifted(offset)
     if not cfg["flow"]["lag_from_gyro"] or log.flow.kind != "angular":
         return cfg, shifted, ""
-    (lag, corr, zero), rotation = _search(log, offset, str(cfg["flow"]["integration"]))
+    (lag, corr, zero), rotation = _search(shifted, str(cfg["flow"]["integration"]))
     inside = MIN_S <= abs(lag) < MAX_S - STEP_S  # the edge of the search is no peak
     clear = corr >= MIN_CORR and corr >= RUN_EVIDENCE * zero
     if not (inside and clear and rotation >= MIN_ROTATION):

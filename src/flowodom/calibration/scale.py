@@ -185,8 +185,9 @@ def scale_note(cfg: Mapping[str, Mapping[str, Any]], cal: Calibration | None) ->
     """A run's line on its scale: the method, the calibration file and the curve of it read
     (the one `Calibration.applies`, which may be another name's than the condition's)."""
     sp = cfg["speed"]
-    reads = cal is not None and bool(cal.curves) and _reads_curve(sp, cal)
-    curve = f" [{cal.applies(sp['condition'])[0]}]" if cal is not None and reads else ""
+    curve = ""
+    if cal is not None and cal.curves and _reads_curve(sp, cal):
+        curve = f" [{cal.applies(sp['condition'])[0]}]"
     return f"speed scale {sp['scale']}, calibration {sp['calibration']}{curve}"
 
 

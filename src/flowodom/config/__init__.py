@@ -259,7 +259,7 @@ class Config(_Names):
     ) -> ConfigError:
         """A ConfigError refusing `key`'s value, naming where it was set (`default` when
         nothing set it: the log whose data it does not fit)."""
-        return ConfigError(self.set_by(key) or default, message, key=key)
+        return key_error(self, key, message, default)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Every value as a plain nested dict (a copy)."""

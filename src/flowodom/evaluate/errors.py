@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import quat
+from ..trajectory import COV_PAIRS
 from .associate import Associated
 
 Array = NDArray[np.float64]
@@ -101,7 +102,7 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     var = {
         "east": pxx + r2,
         "north": pyy + r2,
-        "up": a.est_cov_block((2,))[:, 0, 0] + noise.z**2,
+        "up": a.est_cov_upper[:, COV_PAIRS.index((2, 2))] + noise.z**2,
         "along": c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2,
         "cross": s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2,
     }
