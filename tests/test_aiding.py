@@ -399,3 +399,55 @@ def test_streaming_equals_batch_with_the_aids() -> None:
         ):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
         assert odo.warnings == batch.warnings
+
+
+def _aid_update(mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """One heading update (`aiding._correct`) of a state whose 7x7 error covariance is a
+    random positive definite one: the covariance and position before and after, the gain's
+    numerator P h and s."""
+    from flowodom import parameters as P
+    from flowodom import state as S
+    from flowodom.config import Config
+    from flowodom.estimator import aiding
+    from flowodom.estimator.start import start_vectors
+
+    cfg = Config(build_config(sets=[*SETS, f"attitude.aid_position={mode}"]))
+    _, st, prm = start_vectors(cfg, _log(duration=5.0), None)
+    st[S.HAS_IMU] = 1.0
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(7, 7))
+    cov = a @ a.T + 0.1 * np.eye(7)
+    for i in range(7):
+        for j in range(7):
+            st[aiding._p(i, j)] = cov[i, j]
+    h = np.array([0.0, 0.0, 0.0, -0.3, 0.2, 1.0, 0.0])
+    ph = cov @ h
+    st[S.W_PH : S.W_PH + 7] = ph
+    s = float(h @ ph) + math.radians(6.0) ** 2
+    pos = st[S.POS : S.POS + 3].copy()
+    assert prm[P.AID_CONSIDER] == (1.0 if mode == "consider" else 0.0)
+    aiding._correct(st, prm, 1.0, s, 0.05)
+    after = np.array([[st[aiding._p(i, j)] for j in range(7)] for i in range(7)])
+    return cov, after, pos - st[S.POS : S.POS + 3], ph, s
+
+
+def test_an_aid_update_leaves_the_position_a_consider_state_by_the_joseph_form() -> None:
+    # Schmidt's update: the gain's position rows are zero; (I - K H) P (I - K H)^T + K r K^T
+    # with that gain is the covariance, whatever the gain (so it stays positive definite).
+    cov, after, moved, ph, s = _aid_update("consider")
+    k = ph / s
+    k[:3] = 0.0
+    h = np.array([0.0, 0.0, 0.0, -0.3, 0.2, 1.0, 0.0])
+    r = s - h @ cov @ h
+    ikh = np.eye(7) - np.outer(k, h)
+    joseph = ikh @ cov @ ikh.T + r * np.outer(k, k)
+    np.testing.assert_allclose(after, joseph, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(after[:3, :3], cov[:3, :3])
+    np.testing.assert_array_equal(moved, 0.0)
+    assert np.linalg.eigvalsh(after).min() > 0.0
+
+
+def test_an_aid_update_of_the_position_is_kalmans() -> None:
+    cov, after, moved, ph, s = _aid_update("update")
+    np.testing.assert_allclose(after, cov - np.outer(ph, ph) / s, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(-moved, ph[:3] * 0.05 / s, rtol=1e-12)

@@ -110,6 +110,7 @@ AID_ORI_YAW = _p.field("AID_ORI_YAW")  # 1: the orientation stream holds the hea
 AID_ORI_TILT = _p.field("AID_ORI_TILT")  # 1: ... and roll and pitch
 AID_GATE2 = _p.field("AID_GATE2")  # innovation gate, squared sigmas
 AID_BIAS_TAU = _p.field("AID_BIAS_TAU")  # the bias loop's time constant (s); 0: off
+AID_CONSIDER = _p.field("AID_CONSIDER")  # 1: the position is a consider state of the aids
 MAG_OFFSET = _p.field("MAG_OFFSET", 3)  # hard iron (uT, the sensor's frame: mounting folded in)
 MAG_SOFT = _p.field("MAG_SOFT", 9)  # soft iron and mounting, row-major: b_body = A (m - offset)
 MAG_VAR = _p.field("MAG_VAR")  # one heading's variance (rad^2)

@@ -60,6 +60,15 @@ ATTITUDE_AIDS: dict[str, Key] = {
         "predicted sigmas is rejected (a disturbed field, a glitching AHRS)",
         domain="(0, 1e3]",
     ),
+    "aid_position": Key(
+        "consider",
+        "what a heading or tilt correction does to the position: consider (the position is a "
+        "consider state, Schmidt's: it is not moved and its own variance is not reduced, only "
+        "its correlation with the attitude is kept; the aids' errors are correlated over "
+        "minutes, and a filter that took each sample as news would shrink the position's "
+        "variance by every one of them), update (the full Kalman update of the position)",
+        ("consider", "update"),
+    ),
     "mag_field_tolerance": Key(
         0.15,
         "a magnetometer sample whose field magnitude is off the site's by more than this "

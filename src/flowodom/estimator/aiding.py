@@ -8,9 +8,14 @@ measurement nu = h^T e + n (variance r), h over the attitude, updates the seven 
     s = h^T P h + r,   k = P h / s,   P -= k k^T s,   x += k nu,
 
 so that yaw, and the position's cross-track growth that follows from it, stay honest: the
-position moves by k[0:3] nu (its error is correlated with the heading's) and the gyro
-attitude st[S.QG] turns by Exp(k[3:6] nu), from which the output attitude is made
-(`tilt.refresh`). An innovation beyond `aid_gate_sigma` predicted sigmas is rejected.
+gyro attitude st[S.QG] turns by Exp(k[3:6] nu), from which the output attitude is made
+(`tilt.refresh`). The position is a consider state (`[attitude] aid_position = consider`,
+Schmidt's filter): its gain rows are 0, so it is not moved and its own block of P keeps its
+variance, while its correlation with the attitude is updated as Kalman's is; with that gain this
+is the Joseph form, so P stays positive semi-definite. The aids' errors are correlated over
+minutes: a full update (`update`: the position moves by k[0:3] nu and its variance shrinks by
+every sample) would be too sure of it. An innovation beyond `aid_gate_sigma` predicted sigmas
+is rejected.
 
 Magnetometer: the field b (uT, body) corrected for the iron, b_c = A (b - o), turned into the
 world by the estimated attitude, m = R b_c. Its horizontal direction psi = atan2(m_n, m_e) is
@@ -96,6 +101,7 @@ def fill_params(
     prm[P.AID_GATE2] = a["aid_gate_sigma"] ** 2
     aided = heading != "gyro"
     prm[P.AID_BIAS_TAU] = BIAS_TAU_S if aided and a["estimate_gyro_bias"] else 0.0
+    prm[P.AID_CONSIDER] = 1.0 if a["aid_position"] == "consider" else 0.0
     offset, soft = iron if iron is not None else (np.zeros(3), np.eye(3))
     # The iron is fitted to the field turned into the body (`calibrate mag`): with the
     # mounting R folded in, A (R b - o) = (A R)(b - R^T o) of the sensor's own sample b.
@@ -222,13 +228,16 @@ def _turn_world(st: Array, o: int, dx: float, dy: float, dz: float) -> tuple[flo
 def _correct(st: Array, prm: Array, t: float, s: float, nu: float) -> None:
     """The Kalman update with st[S.W_PH:] = P h, s and the innovation nu (see the module doc);
     a heading correction also feeds the gyro bias."""
+    consider = prm[P.AID_CONSIDER] > 0.0
     for i in range(7):
         for j in range(i, 7):
+            if consider and j < 3:
+                continue
             v = st[_p(i, j)] - st[S.W_PH + i] * st[S.W_PH + j] / s
             st[_p(i, j)] = v
             st[_p(j, i)] = v
     g = nu / s
-    for i in range(3):
+    for i in range(3 if not consider else 0):
         st[S.POS + i] += st[S.W_PH + i] * g
     dx, dy, dz = st[S.W_PH + 3] * g, st[S.W_PH + 4] * g, st[S.W_PH + 5] * g
     bx, by, bz = _turn_world(st, S.QG, dx, dy, dz)
