@@ -138,7 +138,8 @@ def test_the_links_magnetometer_and_attitude_reach_the_odometer_in_ut_flu_and_en
         "pitch from the orientation stream (the link has one); magnetic field: "
         + field_at(LAT0, LON0, 0.0, dt.date.fromisoformat(DATE)).text()
         + f" (IGRF-14 at {LAT0:.4f}, {LON0:.4f} on {DATE}); no iron calibration: the "
-        "magnetometer's samples as measured (calibrate mag fits one)",
+        "magnetometer's samples as measured (calibrate mag fits one); its hard iron refined "
+        "while running if the field checks fail",
     )
 
 

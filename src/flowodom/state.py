@@ -281,6 +281,14 @@ MAG_REC = _s.field("MAG_REC", 3 * 8)  # the first 8 of them, MAG_LONG's layout
 ORI_USED = _s.field("ORI_USED")  # orientation samples used
 ORI_NREJ = _s.field("ORI_NREJ")  # ... rejected by the gate
 AID_T = _s.field("AID_T")  # time of the last heading correction (s), nan: none (bias loop)
+# The hard iron refined while running (iron_online.py).
+IRON = _s.field("IRON", 3)  # the offset left after the calibration (uT, body)
+IRON_COV = _s.field("IRON_COV", 9)  # its covariance, row-major (uT^2)
+IRON_N = _s.field("IRON_N")  # samples that refined it (0: not started)
+IRON_T = _s.field("IRON_T")  # time of the last (s)
+IRON_NREJ = _s.field("IRON_NREJ")  # residuals beyond the gate, left out
+IRON_MISS = _s.field("IRON_MISS")  # samples in a row that failed the field checks (auto)
+IRON_ARC = _s.field("IRON_ARC", 3)  # the levelled field's direction unwrapped: last, min, max
 # Scratch space for the compiled step (so the inner loop never allocates); keep it last.
 W_VB = _s.field("W_VB", 3)  # body velocity
 W_Q = _s.field("W_Q", 4)  # attitude at the flow time

@@ -61,7 +61,7 @@ from .. import state as S
 from .._kernel import kernel
 from ..config import source_of
 from ..rotations import matrix_from_quat, quat_from_rpy, quat_mul_rotvec
-from . import tilt
+from . import iron_online, tilt
 
 Array = NDArray[np.float64]
 
@@ -108,6 +108,7 @@ def fill_params(
     r = mag_mount(cfg)
     prm[P.MAG_OFFSET : P.MAG_OFFSET + 3] = r.T @ np.asarray(offset, dtype=np.float64)
     prm[P.MAG_SOFT : P.MAG_SOFT + 9] = (np.asarray(soft, dtype=np.float64) @ r).ravel()
+    iron_online.fill_params(prm, cfg["mag"], iron is not None)
     prm[P.MAG_VAR] = math.radians(a["mag_sigma_deg"]) ** 2
     known = geomag.site_field(site, where=source_of(cfg, "site.date", "[site]"))
     # An undated declination's error is a constant: the floor under the heading's variance.
@@ -297,6 +298,10 @@ def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
     by = prm[a + 3] * x0 + prm[a + 4] * x1 + prm[a + 5] * x2
     bz = prm[a + 6] * x0 + prm[a + 7] * x1 + prm[a + 8] * x2
     tilt.refresh(st, prm)
+    iron_var = 0.0
+    if iron_online.refine(st, prm, t, bx, by, bz):
+        iron_var = iron_online.heading_var(st, bx, by, bz)
+        bx, by, bz = bx - st[S.IRON], by - st[S.IRON + 1], bz - st[S.IRON + 2]
     w, x, y, z = st[S.Q], st[S.Q + 1], st[S.Q + 2], st[S.Q + 3]
     me = (1 - 2 * (y * y + z * z)) * bx + 2 * (x * y - w * z) * by + 2 * (x * z + w * y) * bz
     mn = 2 * (x * y + w * z) * bx + (1 - 2 * (x * x + z * z)) * by + 2 * (y * z - w * x) * bz
@@ -313,11 +318,11 @@ def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
     else:
         ref_norm, ref_incl, learned = prm[P.MAG_FIELD], prm[P.MAG_FIELD + 1], float(LEARN_SAMPLES)
     if learned >= LEARN_SAMPLES:
-        if abs(norm - ref_norm) > prm[P.MAG_TOL] * ref_norm:
-            _reject(st, t, REJ_NORM)
-            return
-        if abs(incl - ref_incl) > prm[P.MAG_TOL + 1]:
-            _reject(st, t, REJ_INCLINATION)
+        off_norm = abs(norm - ref_norm) > prm[P.MAG_TOL] * ref_norm
+        off_incl = abs(incl - ref_incl) > prm[P.MAG_TOL + 1]
+        iron_online.field_checked(st, not (off_norm or off_incl))
+        if off_norm or off_incl:
+            _reject(st, t, REJ_NORM if off_norm else REJ_INCLINATION)
             return
     tan_i = mu / h
     if abs(tan_i) > MAX_TAN_INCLINATION:
@@ -327,7 +332,9 @@ def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
     nu = 0.5 * math.pi - prm[P.MAG_DECL] - psi
     nu = math.atan2(math.sin(nu), math.cos(nu))
     acquire = st[S.MAG_ACQUIRE] > 0.0
-    r = prm[P.MAG_VAR]
+    # The iron's uncertainty turns every heading alike: noise, and a floor like the others.
+    r = prm[P.MAG_VAR] + iron_var
+    floor = prm[P.MAG_FLOOR] + iron_var
     hph = 0.0
     if not acquire:
         h0, h1 = -tan_i * math.cos(psi), -tan_i * math.sin(psi)
@@ -344,13 +351,13 @@ def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
         )
         st[S.MAG_REF + 2] = learned + 1.0
     if acquire:
-        _acquire(st, prm, t, nu)
+        _acquire(st, prm, t, nu, max(r, floor))
     else:
         # The heading's errors are mostly the iron's and the motors' (a field that changes
         # slowly with the attitude), not white: however many samples, the heading is known no
         # better than the floor f. Where an update would take the heading's variance below
         # it, the noise is raised so that it leaves exactly f; at the floor, none.
-        f = prm[P.MAG_FLOOR]
+        f = floor
         s = hph + r
         p_yaw, ph_yaw = st[_p(5, 5)], st[S.W_PH + 5]
         if p_yaw - ph_yaw * ph_yaw / s < f:
@@ -361,16 +368,16 @@ def on_mag(st: Array, prm: Array, t: float, d: Array) -> None:
 
 
 @kernel()
-def _acquire(st: Array, prm: Array, t: float, nu: float) -> None:
+def _acquire(st: Array, prm: Array, t: float, nu: float, var: float) -> None:
     """The start's guessed heading replaced by the magnetometer's: turned by nu (rad) about
     the world's up (exact for a heading: the tilt compensation does not depend on it), the
-    heading's variance the magnetometer's (never below its floor), uncorrelated with the rest
-    (nothing was behind the guess)."""
+    heading's variance the magnetometer's `var` (rad^2; never below its floor), uncorrelated
+    with the rest (nothing was behind the guess)."""
     _turn_world(st, S.QG, 0.0, 0.0, nu)
     for i in range(7):
         st[_p(i, 5)] = 0.0
         st[_p(5, i)] = 0.0
-    st[_p(5, 5)] = max(prm[P.MAG_VAR], prm[P.MAG_FLOOR])
+    st[_p(5, 5)] = var
     st[S.MAG_ACQUIRE] = 0.0
     st[S.AID_T] = t
     tilt.refresh(st, prm)
@@ -491,6 +498,7 @@ def warnings(st: Array, prm: Array) -> tuple[str, ...]:
         out.append(
             f"magnetometer: {n - len(recs)} more rejected spans; the longest: {_span(longest)}"
         )
+    out.extend(iron_online.warnings(st, prm))
     if st[S.ORI_NREJ] > 0.0:
         out.append(
             f"orientation: {int(st[S.ORI_NREJ])} angles beyond their gate "

@@ -374,12 +374,18 @@ def _iron_note(cfg: Settings, calibration: Calibration | None) -> str:
     if cfg["attitude"]["heading_source"] != "mag":
         return ""
     fit = calibration.mag if calibration is not None else None
+    online = {
+        "on": "; its hard iron refined while running",
+        "auto": "; its hard iron refined while running if the field checks fail",
+        "off": "",
+    }[cfg["mag"]["online_iron"]]
     if fit is None:
         return (
-            "no iron calibration: the magnetometer's samples as measured (calibrate mag fits one)"
+            "no iron calibration: the magnetometer's samples as measured (calibrate mag fits "
+            f"one){online}"
         )
     where = cfg["mag"]["calibration"] or cfg["speed"]["calibration"] or "the calibration given"
-    return f"the iron of {where} ({fit.method} fit, residual {fit.residual_uT:.2g} uT)"
+    return f"the iron of {where} ({fit.method} fit, residual {fit.residual_uT:.2g} uT){online}"
 
 
 def run_calibration(
