@@ -147,3 +147,24 @@ def test_the_headings_variance_from_the_offset_is_its_gradients(seed: int) -> No
         j[i] = np.angle(np.exp(1j * (psi(d0 + step) - psi(d0 - step)))) / 2e-5
     got = iron_online.heading_var(st, *b)
     assert got == pytest.approx(j @ cov @ j, rel=1e-5)
+
+
+def test_streaming_equals_batch_while_the_iron_is_refined() -> None:
+    from flowodom import Odometer
+    from flowodom.config import build_config
+    from synth import feed
+
+    log = _log(HARD)
+    cfg = build_config(log.meta, sets=SETS)
+    batch = run(log, cfg)
+    odo = Odometer(cfg, history=None)
+    feed(odo, log)
+    stream = odo.trajectory()
+    assert any("found a hard iron" in w for w in batch.warnings)
+    for a, b in (
+        (stream.position, batch.trajectory.position),
+        (stream.quat_wxyz, batch.trajectory.quat_wxyz),
+        (stream.cov_upper, batch.trajectory.cov_upper),
+    ):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    assert odo.warnings == batch.warnings
