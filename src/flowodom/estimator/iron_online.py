@@ -138,7 +138,8 @@ def refine(st: Array, prm: Array, t: float, bx: float, by: float, bz: float) -> 
     mode = prm[P.IRON_ON]
     if mode == 0.0 or (mode == AUTO and st[S.IRON_MISS] < AUTO_MISSES):
         return False
-    if math.isnan(prm[P.MAG_FIELD]):
+    # No site field to hold it to; a non-finite sample (the readers drop them) would poison d.
+    if math.isnan(prm[P.MAG_FIELD]) or not abs(bx) + abs(by) + abs(bz) < math.inf:
         return False
     c = S.IRON_COV
     if st[S.IRON_N] == 0.0:
