@@ -112,7 +112,7 @@ def fit_scale(
     fit, first = _fit(ready.log, ready.config, ready.calibration, progress, prior)
     if fit is None:
         raise nothing_accepted(first.windows, log.source)
-    return fit, replace(first, notes=tuple(n for n in (ready.timing, ready.note) if n))
+    return fit, replace(first, notes=ready.notes)
 
 
 def _fit(
@@ -151,7 +151,7 @@ def _run(
     ready = setup(log, cfg, calibration, own_wheels=True)
     log, cfg, calibration = ready.log, ready.config, ready.calibration
     prior = ready.learned, ready.windows
-    notes = tuple(n for n in (ready.timing, ready.note) if n)
+    notes = ready.notes
     if cfg["speed"]["scale"] != "batch":
         return replace(_replay(log, cfg, calibration, progress, prior), notes=notes)
     fit, first = _fit(log, cfg, calibration, progress, prior)

@@ -162,6 +162,9 @@ BIAS = _s.field("BIAS", 3)  # gyro bias estimate (rad/s)
 BIAS_SUM = _s.field("BIAS_SUM", 3)  # sum of planet-free gyro samples in the current stop
 BIAS_N = _s.field("BIAS_N")
 BIAS_LEARNED = _s.field("BIAS_LEARNED")  # 1 once a stop of bias_min_s averaged the bias
+# Seconds of the reference's attitude before initial.time_s the start's bias was learned from
+# (estimator.headbias, read by nothing compiled); 0: none.
+BIAS_CARRIED = _s.field("BIAS_CARRIED")
 GC_SUM = _s.field("GC_SUM", 2)  # level-frame horizontal gyro sum while parked (gyrocompass)
 GC_N = _s.field("GC_N")
 TILT_Z = _s.field("TILT_Z", 16)  # low-pass states: 2 channels (roll, pitch) x 4 sections x 2

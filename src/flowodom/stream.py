@@ -209,7 +209,7 @@ class Odometer:
         start = replace(start_inputs(ready.config, ready.log), learned=ready.learned)
         odo = cls(ready.config, calibration=ready.calibration, history=history, start=start)
         odo._windows.extend(ready.windows.records)
-        odo.notes = tuple(n for n in (ready.timing, ready.note) if n)
+        odo.notes = ready.notes
         return odo
 
     def _check_setup(self) -> None:

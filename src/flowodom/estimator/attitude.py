@@ -122,6 +122,17 @@ def planet(cfg: Mapping[str, Mapping[str, Any]]) -> tuple[float, float]:
     return PLANETS[site["planet"]]
 
 
+def planet_removed(cfg: Mapping[str, Mapping[str, Any]]) -> Array:
+    """The planet's rotation (rad/s, ENU) the step removes from every gyro sample: none without
+    `[site] latitude_deg` or with `[attitude] remove_planet_rate` off."""
+    rate, _ = planet(cfg)
+    lat = math.radians(cfg["site"]["latitude_deg"])
+    if not (cfg["attitude"]["remove_planet_rate"] and math.isfinite(lat)):
+        return np.zeros(3)
+    # ENU: the rotation axis points north and up, tilted by the latitude.
+    return np.array([0.0, rate * math.cos(lat), rate * math.sin(lat)])
+
+
 def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: float) -> None:
     """Write the `[attitude]` and `[site]` settings into the estimator's parameter vector.
 
@@ -132,9 +143,7 @@ def fill_params(prm: Array, cfg: Mapping[str, Mapping[str, Any]], imu_rate_hz: f
     rate, _ = planet(cfg)
     lat = math.radians(cfg["site"]["latitude_deg"])
     known = math.isfinite(lat)
-    if a["remove_planet_rate"] and known:
-        # ENU: the rotation axis points north and up, tilted by the latitude.
-        prm[P.PLANET_W : P.PLANET_W + 3] = (0.0, rate * math.cos(lat), rate * math.sin(lat))
+    prm[P.PLANET_W : P.PLANET_W + 3] = planet_removed(cfg)
     prm[P.BIAS_ON] = 1.0 if a["estimate_gyro_bias"] else 0.0
     prm[P.BIAS_MIN_S] = a["bias_min_s"]
     prm[P.CLAMP_RATE] = 1.0 if a["clamp_rate_when_stationary"] else 0.0

@@ -28,7 +28,7 @@ from ..flowlag import timed
 from ..log import Log
 from ..quat import slerp_at
 from ..rotations import matrix_from_quat, quat_from_rpy
-from . import aiding, attitude
+from . import aiding, attitude, headbias
 from .merge import log_origins, log_streams, merge_streams, whole_chunks
 from .params import make_params, nominal_imu_rate
 
@@ -311,6 +311,7 @@ def initial_state(pose: InitialPose, learned: Array | None = None) -> Array:
     st = np.zeros(S.SIZE)
     if learned is not None:
         online.carry(learned, st)
+        headbias.carry(learned, st)
     st[S.ONLINE_T_DISP] = np.nan
     st[S.Q : S.Q + 4] = pose.quat
     st[S.QG : S.QG + 4] = pose.quat
@@ -344,7 +345,8 @@ class Setup:
     time_offset_s` and the lag found in the log (`flowlag.timed`; `timing`: the note saying
     so), `log` that from `initial.time_s` on, `config` with that offset and the attitude's
     sources resolved (`note`: what `auto` chose), the calibration the run uses, and what the
-    online calibration learned before the start (`learned`, `windows`: `learned_before`)."""
+    online calibration learned before the start (`learned`, `windows`: `learned_before`) with
+    the gyro's bias (`carried`: the note of `headbias.carried`)."""
 
     whole: Log
     log: Log
@@ -354,6 +356,12 @@ class Setup:
     calibration: Calibration | None
     learned: Array | None
     windows: online.Windows
+    carried: str = ""
+
+    @property
+    def notes(self) -> tuple[str, ...]:
+        """The set-up's notes for the run's (those not empty)."""
+        return tuple(n for n in (self.timing, self.note, self.carried) if n)
 
 
 def setup(log: Log, cfg: Config, calibration: Calibration | None, *, own_wheels: bool) -> Setup:
@@ -364,7 +372,8 @@ def setup(log: Log, cfg: Config, calibration: Calibration | None, *, own_wheels:
     calibration = run_calibration(log, cfg, calibration, own_wheels=own_wheels)
     cfg, note = resolve_sources(cfg, log, calibration)
     learned, windows = learned_before(cfg, whole, calibration)
-    return Setup(whole, log, cfg, timing, note, calibration, learned, windows)
+    cfg, learned, carried = headbias.carried(cfg, whole, learned)
+    return Setup(whole, log, cfg, timing, note, calibration, learned, windows, carried)
 
 
 def _iron_note(cfg: Settings, calibration: Calibration | None) -> str:
