@@ -11,9 +11,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from flowodom import FlowodomWarning, run, sim
+from flowodom import FlowodomWarning, Odometer, run, sim
 from flowodom.batch import RunResult
 from flowodom.log import Log
+from synth import feed
 
 BIAS_Z = math.radians(0.1)  # rad/s: a MEMS gyro's residual offset, added to the simulated
 # The gyro's offset unknown (the simulator's log says 0: its own gyro has none of BIAS_Z).
@@ -124,3 +125,25 @@ def test_a_run_from_the_start_is_untouched(biased: tuple[sim.SimResult, Log, flo
     res = _run(log.after(log.imu.t[0] + 400.0), list(GYRO))
     assert not any("gyro bias" in n for n in res.notes)
     assert res.trajectory.extra["bias_gz"][0] == 0.0
+
+
+def test_streaming_from_initial_time_carries_the_same_bias(
+    biased: tuple[sim.SimResult, Log, float],
+) -> None:
+    """Odometer.for_log with initial.time_s learns and carries the bias as the batch run does:
+    fed the log's first minute from there, the same poses and bias, and the same note."""
+    _, log, t0 = biased
+    # Without the log's stationary flags (they hold their value to the next change: none
+    # come in the minute, and none is needed with no stop after the start's).
+    short = replace(log.before(t0 + 60.0), stationary=None)
+    sets = [*GYRO, f"initial.time_s={t0}"]
+    batch = _run(short, sets)
+    odo = Odometer.for_log(short, sets=sets, history=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        feed(odo, short.after(t0))
+    streamed = odo.trajectory()
+    assert batch.trajectory.extra["bias_gz"][0] > 0.9 * BIAS_Z
+    np.testing.assert_array_equal(streamed.extra["bias_gz"], batch.trajectory.extra["bias_gz"])
+    np.testing.assert_allclose(streamed.position, batch.trajectory.position, rtol=0, atol=1e-9)
+    assert odo.notes == batch.notes
