@@ -43,6 +43,7 @@ from .. import parameters as P
 from .. import quat
 from .. import state as S
 from ..config import Config
+from ..errors import InputError
 from ..log import Log
 from . import attitude
 from .params import UNLEARNED_OFFSET
@@ -156,7 +157,11 @@ def carried(cfg: Config, whole: Log, learned: Array | None) -> tuple[Config, Arr
             "carried into the run (its course is not used)"
         )
         return cfg, learned, note
-    fit = learn(cfg, whole.before(t0))
+    try:
+        head = whole.before(t0)
+    except InputError:  # a stream the head needs has no sample before t0: no head to learn on
+        return cfg, learned, ""
+    fit = learn(cfg, head)
     if fit is None:
         note = (
             f"gyro bias: under {MIN_SEGMENTS} s of the reference's attitude before "
