@@ -31,6 +31,9 @@ FIGURES = {
     "text ticks": lambda: sensors.stationary(
         {"the estimator's verdict": (T, _wave() > 0), "the log's own": (T, _wave() < 0)}
     ),
+    "overhead, equal aspect": lambda: plots.overhead(
+        dict(list(_tracks().items())[:2]), (np.cos(T) * 50, np.sin(T) * 40)
+    ),
     "grid with suptitle": lambda: plots.overhead_grid(_tracks(), (np.cos(T) * 50, np.sin(T) * 50)),
     "two rows": lambda: sensors.roll_pitch(
         T, np.c_[_wave(), -_wave(), 0 * T], (T, np.c_[_wave(), _wave(), 0 * T])
@@ -124,3 +127,29 @@ def _axes_area(fig) -> float:
     return sum(
         a.get_position().width * a.get_position().height for a in fig.axes if a.get_visible()
     )
+
+
+@pytest.mark.parametrize("what", FIGURES)
+def test_a_settled_figure_is_the_pixels_matplotlib_saves_in_two_passes(what: str) -> None:
+    """`settle` lays a figure out before it is saved and drops its layout engine, so savefig
+    draws it once: the PNG has the same pixels as savefig's own pass with the engine (which
+    draws it twice), for titles pinned and not (a y offset text), equal aspect, a twin and a
+    colorbar (constrained layout)."""
+    import io
+
+    from PIL import Image
+
+    from flowodom.plots.margins import settle
+
+    def pixels(fig) -> np.ndarray:  # type: ignore[no-untyped-def]
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100)
+        return np.asarray(Image.open(buf))
+
+    twice = pixels(FIGURES[what]())
+    fig = FIGURES[what]()
+    settle(fig)
+    assert fig.get_layout_engine() is None
+    once = pixels(fig)
+    assert once.shape == twice.shape
+    assert np.array_equal(once, twice), (what, int((once != twice).any(axis=-1).sum()))

@@ -48,6 +48,9 @@ def _figure(rows: int = 1, cols: int = 1, size: tuple[float, float] = (6.4, 4.4)
 
 def save(fig: Figure, path: str | Path, dpi: int = 110) -> None:
     """Write a figure as PNG, atomically."""
+    from .margins import settle
+
+    settle(fig)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
 

@@ -4,7 +4,13 @@ matplotlib's constrained layout finds each axes' margins by laying out every tic
 as for drawing and asking for their bounding boxes, then draws them all again: on a report's
 simple grids of axes that was half of the drawing time. `LabelMargins` measures the strings
 themselves instead (the tick labels the axis will show, its label, the title, the suptitle)
-with the fonts they are drawn in, and sets the grid's spacing once, when the figure is drawn.
+with the fonts they are drawn in, and sets the grid's spacing once.
+
+`settle(fig)` lays a figure out before it is saved and leaves it without a layout engine:
+`savefig` of a figure with one draws it twice, once unrendered to run the engine and once for
+the pixels, and that first pass laid out every tick label again (0.1 s of each report figure).
+A title whose axes has nothing above it to clear (no top ticks, no y offset text) is pinned at
+the axes' top, where matplotlib's placement would leave it after measuring every y tick label.
 """
 
 from __future__ import annotations
@@ -94,6 +100,45 @@ def _needs(ax: Axes) -> _Needs:
     return _Needs(left, bottom, top, right)
 
 
+def _pin_title(ax: Axes) -> None:
+    """Keep the title at the axes' top without matplotlib measuring the tick labels to place
+    it: what it finds when only the axes' own top is below the title (no top x ticks or
+    label, no child axes, no y offset text; a twin is not in a grid of its own cells, so it is
+    laid out by constrained layout and never here)."""
+    if not ax.title.get_text() or ax.child_axes:
+        return
+    if ax.xaxis.get_ticks_position() in ("top", "unknown"):
+        return
+    if ax.xaxis.get_label_position() == "top":
+        return
+    fmt = ax.yaxis.get_major_formatter()
+    fmt.format_ticks(list(ax.yaxis.get_majorticklocs()))
+    if fmt.get_offset():
+        return
+    # What set_title(y=1.0) sets; calling set_title again would reset the title's own font.
+    ax._autotitlepos = False  # type: ignore[attr-defined]
+
+
+def settle(fig: Figure) -> None:
+    """Lay out a figure of LabelMargins now, then drop the engine: it is drawn once when saved."""
+    engine = fig.get_layout_engine()
+    if isinstance(engine, LabelMargins):
+        engine.execute(fig)
+        fixed = [ax for ax in fig.axes if ax.get_aspect() != "auto"]
+        if fixed:
+            # An equal-aspect axes widens its limits to its box when drawn, and so changes
+            # its tick labels: the margins are measured again on the labels it will show.
+            limits = [(ax.get_xlim(), ax.get_ylim()) for ax in fixed]
+            for ax in fixed:
+                ax.apply_aspect()
+            engine.execute(fig)
+            # The drawing widens them again, from where they were, in the box now laid out.
+            for ax, (x, y) in zip(fixed, limits, strict=True):
+                ax.set_xlim(x, auto=None)
+                ax.set_ylim(y, auto=None)
+        fig.set_layout_engine(None)
+
+
 def _one_grid(specs: list[SubplotSpec | None]) -> bool:
     """Whether the axes are each in a cell of their own of one grid (what `_figure` makes)."""
     if any(s is None for s in specs):
@@ -130,6 +175,7 @@ class LabelMargins(LayoutEngine):
             s = ax.get_subplotspec()
             assert s is not None
             need = _needs(ax)
+            _pin_title(ax)
             c0, c1 = s.colspan.start, s.colspan.stop - 1
             r0, r1 = s.rowspan.start, s.rowspan.stop - 1
             left[c0] = max(left[c0], need.left)

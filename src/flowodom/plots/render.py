@@ -56,6 +56,9 @@ class Drawing:
 
 def png(fig: Figure) -> bytes:
     """The PNG of a figure at DPI."""
+    from .margins import settle
+
+    settle(fig)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
     return buf.getvalue()
