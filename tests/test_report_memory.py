@@ -66,9 +66,9 @@ def test_report_keeps_thinned_variants_and_their_rows_from_the_whole(
     monkeypatch.setattr(render, "png", lambda fig: b"\x89PNG\r\n\x1a\n")
     monkeypatch.setattr(figures, "MAX_POINTS", 100)  # the 120 s log's 12k poses are thinned
     seen: dict[str, Any] = {}
-    drawn = report_module.paper_figures
+    drawn = report_module.variant_figures
 
-    def paper_figures(full: Any, against: Any, runs: Any, *rest: Any) -> Any:
+    def variant_figures(full: Any, against: Any, runs: Any, *rest: Any) -> Any:
         seen["runs"] = runs
         return drawn(full, against, runs, *rest)
 
@@ -76,7 +76,7 @@ def test_report_keeps_thinned_variants_and_their_rows_from_the_whole(
         seen["rows"] = rows
         return "<html></html>"
 
-    monkeypatch.setattr(report_module, "paper_figures", paper_figures)
+    monkeypatch.setattr(report_module, "variant_figures", variant_figures)
     monkeypatch.setattr(report_module, "render_html", render_html)
     log = biased_log()
     cfg = build_config(log.meta)

@@ -36,9 +36,11 @@ from .figures import (
     Against,
     ReportFigure,
     full_run,
-    paper_figures,
+    full_run_figures,
+    in_paper_order,
     start_drawing,
     thin_trajectory,
+    variant_figures,
 )
 from .page import render_html
 from .provenance import provenance
@@ -188,6 +190,8 @@ def _write(
     drawn = full_run(traj, primary, log.t_start)
     # All that is needed of the full run is taken: its trajectory and evaluation can go.
     del primary, full, traj
+    # The figures of the full run alone are drawn while the variants run.
+    early = start_drawing(full_run_figures(drawn, against, cfg, log), renderer)
 
     def keep(run: var.VariantRun) -> var.VariantRun:
         # A variant's row is evaluated on its whole trajectory as soon as it is run; only the
@@ -208,9 +212,9 @@ def _write(
         None if warnings is None else [*warnings, *([altitude] if altitude else [])],
     )
     step("drawing the figures")
-    paper = start_drawing(paper_figures(drawn, against, runs, cfg, log), renderer)
+    late = start_drawing(variant_figures(drawn, against, runs, log), renderer)
     del runs
-    figs = paper() + sensor_pngs()
+    figs = in_paper_order(early() + late()) + sensor_pngs()
     step("writing the page")
     page = render_html(
         f"flowodom report: {log.source}",

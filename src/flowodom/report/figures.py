@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -49,6 +49,20 @@ ERROR_CAPTIONS = {
     "along": ("error-along", "Along-track error"),
     "cross": ("error-cross", "Cross-track error"),
 }
+# The paper's figures in the order of its figure numbers (the report's order).
+PAPER_ORDER = (
+    "fig3-drift",
+    "fig4-yaw",
+    "fig6-overhead",
+    "fig7-altitude",
+    "fig8-jumps",
+    "fig9-calibration",
+    "fig10-scaling",
+    "fig11-scaling-end",
+    "fig12-batch-calibration",
+    *(key for key, _ in ERROR_CAPTIONS.values()),
+    "nees",
+)
 
 
 @dataclass(frozen=True)
@@ -67,6 +81,9 @@ class PlannedFigure:
     caption: str
     drawing: Drawing
     section: str = "paper"
+
+
+F = TypeVar("F", ReportFigure, PlannedFigure)
 
 
 class Planner(list[PlannedFigure]):
@@ -201,6 +218,25 @@ def _overhead(tracks: dict[str, plots.XY]) -> Callable[..., Figure]:
     return plots.overhead_grid if len(tracks) > MAX_OVERLAY else plots.overhead
 
 
+def _reference(
+    against: Against | None, t0: float
+) -> tuple[str, str, plots.XY | None, plots.XY | None]:
+    """What the captions say the errors are against, the legends' name of it, and its track
+    (east, north) and height over time, thinned."""
+    vs = f" against the {against.caption}" if against is not None else ""
+    label = against.label if against is not None else "reference"
+    if against is None:
+        return vs, label, None, None
+    r = against.stream
+    rt, rx, ry, rz = _thin(r.t - t0, *r.position.T)
+    return vs, label, (rx, ry), (rt, rz)
+
+
+def in_paper_order(figs: Sequence[F]) -> list[F]:
+    """The figures in the paper's order of figure numbers (PAPER_ORDER)."""
+    return sorted(figs, key=lambda f: PAPER_ORDER.index(f.key))
+
+
 def paper_figures(
     full: FullRun,
     against: Against | None,
@@ -209,18 +245,21 @@ def paper_figures(
     log: Log,
 ) -> list[PlannedFigure]:
     """Every paper figure the data allow, in the paper's order of figure numbers."""
+    return in_paper_order(
+        [*full_run_figures(full, against, cfg, log), *variant_figures(full, against, runs, log)]
+    )
+
+
+def full_run_figures(
+    full: FullRun, against: Against | None, cfg: Config, log: Log
+) -> list[PlannedFigure]:
+    """The paper's figures of the full run alone (Figs. 3, 4, 8, 9, 13-15, the NEES): the
+    report draws them while the variants run."""
     out = Planner("paper")
     add = out.add
-    by_name = {r.variant.name: r for r in runs}
-    traj, errors = full.traj, full.errors
+    errors = full.errors
     t0 = log.t_start
-    vs = f" against the {against.caption}" if against is not None else ""
-    label = against.label if against is not None else "reference"
-    ref_xy = ref_z = None
-    if against is not None:
-        r = against.stream
-        rt, rx, ry, rz = _thin(r.t - t0, *r.position.T)
-        ref_xy, ref_z = (rx, ry), (rt, rz)
+    vs, label, _, _ = _reference(against, t0)
     if full.drift is not None and full.drift.distance is not None:
         add(
             "fig3-drift",
@@ -242,31 +281,6 @@ def paper_figures(
             ref_yaw,
             label,
         )
-    tracks = {"odometry (integrated attitude)": _xy(traj)}
-    heights = {"odometry (integrated attitude)": _thin(traj.t - t0, traj.position[:, 2])}
-    ins = by_name.get("ins-attitude")
-    if ins is not None:
-        tracks["odometry (reference attitude)"] = _xy(ins.trajectory)
-        heights["odometry (reference attitude)"] = _thin(
-            ins.trajectory.t - t0, ins.trajectory.position[:, 2]
-        )
-    attitude = " with integrated" + (" and with reference attitude" if ins else " attitude")
-    add(
-        "fig6-overhead",
-        f"Fig. 6: overhead view of the odometry{attitude}{vs}; start o, end \u25a0.",
-        plots.overhead,
-        tracks,
-        ref_xy,
-        reference_label=label,
-    )
-    add(
-        "fig7-altitude",
-        f"Fig. 7: altitude of the odometry{attitude}{vs}.",
-        plots.altitude,
-        {k: (t, z) for k, (t, z) in heights.items()},
-        ref_z,
-        label,
-    )
     if log.reference is not None:
         ref = log.reference
         j_ref = jump_measure(ref.t, ref.position)
@@ -300,6 +314,76 @@ def paper_figures(
             plots.calibration,
             manual.curves,
         )
+    if errors is not None and full.metrics is not None:
+        s = errors
+        for name, (key, caption) in ERROR_CAPTIONS.items():
+            if name in s.error:
+                deg = name == "heading"
+                t, e, sig = _thin(s.t - t0, s.error[name], s.sigma[name])
+                add(
+                    key,
+                    f"{caption}{vs} and its predicted 3-sigma bounds.",
+                    plots.error_with_bounds,
+                    t,
+                    e,
+                    sig,
+                    name,
+                    "deg" if deg else "m",
+                    math.degrees(1.0) if deg else 1.0,
+                )
+        nees = full.metrics.errors.nees
+        if nees.samples:
+            t, v = _thin(s.t - t0, s.nees)
+            add(
+                "nees",
+                f"NEES{vs} over time with its 95 % bounds: the mean inside its band is a "
+                "consistent covariance, below it too pessimistic, above it too optimistic.",
+                plots.nees,
+                t,
+                v,
+                nees.dof,
+                nees.mean,
+                nees.mean_bounds,
+                nees.sample_bounds,
+            )
+    return out
+
+
+def variant_figures(
+    full: FullRun, against: Against | None, runs: list[var.VariantRun], log: Log
+) -> list[PlannedFigure]:
+    """The paper's figures that draw the variants beside the full run (Figs. 6, 7, 10-12)."""
+    out = Planner("paper")
+    add = out.add
+    by_name = {r.variant.name: r for r in runs}
+    traj = full.traj
+    t0 = log.t_start
+    vs, label, ref_xy, ref_z = _reference(against, t0)
+    tracks = {"odometry (integrated attitude)": _xy(traj)}
+    heights = {"odometry (integrated attitude)": _thin(traj.t - t0, traj.position[:, 2])}
+    ins = by_name.get("ins-attitude")
+    if ins is not None:
+        tracks["odometry (reference attitude)"] = _xy(ins.trajectory)
+        heights["odometry (reference attitude)"] = _thin(
+            ins.trajectory.t - t0, ins.trajectory.position[:, 2]
+        )
+    attitude = " with integrated" + (" and with reference attitude" if ins else " attitude")
+    add(
+        "fig6-overhead",
+        f"Fig. 6: overhead view of the odometry{attitude}{vs}; start o, end \u25a0.",
+        plots.overhead,
+        tracks,
+        ref_xy,
+        reference_label=label,
+    )
+    add(
+        "fig7-altitude",
+        f"Fig. 7: altitude of the odometry{attitude}{vs}.",
+        plots.altitude,
+        {k: (t, z) for k, (t, z) in heights.items()},
+        ref_z,
+        label,
+    )
     scale_tracks = {"full": _xy(traj)}
     scale_tracks.update({n: _xy(by_name[n].trajectory) for n in SCALE_VARIANTS if n in by_name})
     if len(scale_tracks) > 1:
@@ -333,36 +417,4 @@ def paper_figures(
             batch.calibration.curves,
             batch.calibration.segments,
         )
-    if errors is not None and full.metrics is not None:
-        s = errors
-        for name, (key, caption) in ERROR_CAPTIONS.items():
-            if name in s.error:
-                deg = name == "heading"
-                t, e, sig = _thin(s.t - t0, s.error[name], s.sigma[name])
-                add(
-                    key,
-                    f"{caption}{vs} and its predicted 3-sigma bounds.",
-                    plots.error_with_bounds,
-                    t,
-                    e,
-                    sig,
-                    name,
-                    "deg" if deg else "m",
-                    math.degrees(1.0) if deg else 1.0,
-                )
-        nees = full.metrics.errors.nees
-        if nees.samples:
-            t, v = _thin(s.t - t0, s.nees)
-            add(
-                "nees",
-                f"NEES{vs} over time with its 95 % bounds: the mean inside its band is a "
-                "consistent covariance, below it too pessimistic, above it too optimistic.",
-                plots.nees,
-                t,
-                v,
-                nees.dof,
-                nees.mean,
-                nees.mean_bounds,
-                nees.sample_bounds,
-            )
     return out
