@@ -31,6 +31,9 @@ if TYPE_CHECKING:
 
 # Pixels per inch of the PNGs: the page shows them at this size (a 6.4 in figure, 640 px).
 DPI = 100
+# zlib's level for the PNGs: on a report's 22 figures level 3 encodes in 0.34 s of CPU against
+# the default 6's 0.51 s, for 3 % more bytes (1.09 MB against 1.06 MB); the pixels are the same.
+COMPRESS_LEVEL = 3
 # What a worker needs to draw and to unpickle a drawing's arguments.
 PRELOAD = (
     "matplotlib.figure",
@@ -60,7 +63,7 @@ def png(fig: Figure) -> bytes:
 
     settle(fig)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
+    fig.savefig(buf, format="png", dpi=DPI, pil_kwargs={"compress_level": COMPRESS_LEVEL})
     return buf.getvalue()
 
 
