@@ -11,6 +11,14 @@ the import overlaps that work on another core; `start` hands drawings to the wor
 the caller goes on, `render` waits for them; both keep the drawings' order. With one
 worker (`cores()` is 1, or inside a worker of a fleet that has the cores busy already) it
 draws in this process, as it does if the processes cannot start.
+
+Not Dask, which the fleet commands run on: a report is seconds long, and Dask's start-up is
+seconds. A `LocalCluster` of two single-threaded processes took 6.0 s of CPU (14 s wall on a
+loaded 2-core machine) from importing `distributed` to closing it, more than the report's whole
+drawing; Dask's local processes scheduler makes a pool for each `compute` (so its processes
+start, and import matplotlib, after the caller's work instead of during it, three times in a
+report) and blocks the caller: 22 figures took 17-21 s wall on it against 12.5-12.8 s here
+(alternating, load 5-7), with spawn's fresh interpreters 10-12 s of CPU more.
 """
 
 from __future__ import annotations
