@@ -44,7 +44,7 @@ from .figures import (
 )
 from .page import render_html
 from .provenance import provenance
-from .sensors import sensor_figures
+from .sensors import log_figures, run_figures
 
 if TYPE_CHECKING:
     from ..batch import RunResult
@@ -134,6 +134,8 @@ def run_report(
     InputError (before anything is written) when no flow sample gave a pose."""
     from ..batch import run
 
+    # The panels of the log alone are drawn while it is dead-reckoned.
+    log_pngs = start_drawing(log_figures(log), renderer)
     result = run(log, cfg, progress=False)
     if len(result.trajectory) == 0:
         raise no_poses(log.flow.origin, len(log.flow.t))
@@ -141,7 +143,7 @@ def run_report(
     result = replace(result, trajectory=thin_trajectory(held[0]))
     _write(
         log, held, result.config, path, truth, None, result.warnings, on_step, command,
-        input_path, renderer,
+        input_path, renderer, log_pngs,
     )  # fmt: skip
     return result
 
@@ -158,9 +160,11 @@ def _write(
     command: Sequence[str] | None,
     input_path: str | Path | None,
     renderer: Renderer | None,
+    log_pngs: Callable[[], list[ReportFigure]] | None = None,
 ) -> Path:
     """`write_report`, taking the full run's trajectory out of `held`: what the page needs of
-    it is taken first, the variants are run after it is let go."""
+    it is taken first, the variants are run after it is let go. `log_pngs`: the log's own
+    panels (`log_figures`), when their drawing was started already."""
     step = on_step if on_step is not None else (lambda what: None)
     traj = held.pop()
     notes: list[str] = []
@@ -170,7 +174,9 @@ def _write(
     elif log.reference is not None:
         against = Against(log.reference, "reference", "log's reference")
     # The raw-sensor panels need no evaluation: drawn while the rest is made.
-    sensor_pngs = start_drawing(sensor_figures(log, traj, against), renderer)
+    if log_pngs is None:
+        log_pngs = start_drawing(log_figures(log), renderer)
+    sensor_pngs = start_drawing(run_figures(log, traj, against), renderer)
     # Variants are evaluated against the truth when there is one, else the log's reference.
     row_ref, row_cfg = (truth, exact_reference(cfg)) if truth is not None else (log.reference, cfg)
     step("evaluating")
@@ -214,7 +220,7 @@ def _write(
     step("drawing the figures")
     late = start_drawing(variant_figures(drawn, against, runs, log), renderer)
     del runs
-    figs = in_paper_order(early() + late()) + sensor_pngs()
+    figs = in_paper_order(early() + late()) + log_pngs() + sensor_pngs()
     step("writing the page")
     page = render_html(
         f"flowodom report: {log.source}",

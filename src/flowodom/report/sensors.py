@@ -44,14 +44,12 @@ def _rpy_deg(quat_wxyz: np.ndarray) -> np.ndarray:
     return zyx[:, [2, 1]]  # roll, pitch
 
 
-def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[PlannedFigure]:
-    """Flow against gyro, range, accelerometer, roll and pitch, speed against the reference,
-    the scale and its source, and the stationary timeline."""
+def log_figures(log: Log) -> list[PlannedFigure]:
+    """The panels of the log alone (flow against gyro, range, accelerometer): the report
+    draws them while the log is dead-reckoned."""
     out = Planner("sensors")
     add = out.add
     t0 = log.t_start
-    label = against.label if against is not None else "reference"
-
     f, imu = log.flow, log.imu
     ft, fv, fh = _thin(f.t - t0, f.v, f.height)
     it, gyro, acc = _thin(imu.t - t0, imu.gyro, imu.accel)
@@ -87,6 +85,15 @@ def sensor_figures(log: Log, traj: Trajectory, against: Against | None) -> list[
         "m/s^2",
         "Accelerometer",
     )
+    return out
+
+
+def run_figures(log: Log, traj: Trajectory, against: Against | None) -> list[PlannedFigure]:
+    """The panels of the run: roll and pitch, speed, scale, the stationary timeline."""
+    out = Planner("sensors")
+    add = out.add
+    t0 = log.t_start
+    label = against.label if against is not None else "reference"
     tt, rpy = _thin(traj.t - t0, np.degrees(traj.rpy))
     ref_rp = None
     if against is not None and against.stream.quat is not None:
