@@ -9,6 +9,7 @@ import json
 import math
 import re
 import shutil
+import signal
 import subprocess
 from pathlib import Path
 
@@ -382,3 +383,19 @@ def test_figures_drawn_on_worker_processes_are_the_ones_drawn_here() -> None:
     with Renderer(2) as workers:
         assert workers.render(drawings) == here
     assert all(png.startswith(b"\x89PNG\r\n\x1a\n") for png in here)
+
+
+def test_the_drawing_workers_leave_a_ctrl_c_to_the_caller() -> None:
+    # A Ctrl-C reaches the whole process group; a worker that took it died with a traceback
+    # (2-3 s into a report). Each worker ignores SIGINT from its start.
+    from flowodom.plots.render import Renderer
+
+    with Renderer(2) as workers:
+        assert workers._pool is not None
+        got = [workers._pool.submit(signal.getsignal, signal.SIGINT) for _ in "abcd"]
+        assert {f.result(timeout=60) for f in got} == {signal.SIG_IGN}
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # The fork server's first preload ignores SIGINT there alone, not where else imported.
+    import flowodom.plots._forkserver  # noqa: F401
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

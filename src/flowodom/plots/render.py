@@ -27,6 +27,7 @@ import importlib
 import io
 import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -44,6 +45,7 @@ DPI = 100
 COMPRESS_LEVEL = 3
 # What a worker needs to draw and to unpickle a drawing's arguments.
 PRELOAD = (
+    "flowodom.plots._forkserver",  # first: SIGINT ignored before matplotlib's import
     "matplotlib.figure",
     "matplotlib.backends.backend_agg",
     "flowodom.plots",
@@ -87,7 +89,10 @@ def _draw(d: Drawing) -> bytes:
 
 
 def _preload() -> None:
-    """A worker's start (a no-op after the fork server's preload)."""
+    """A worker's start (its imports: a no-op after the fork server's preload). A Ctrl-C
+    reaches the whole process group: the worker leaves it to the caller, which shuts the pool
+    down after the drawings under way (a worker that took it died with a traceback)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     for name in PRELOAD:
         importlib.import_module(name)
 
