@@ -27,6 +27,7 @@ from .associate import Associated, associate
 from .drift import Drift, drift
 from .errors import ErrorSeries, RefNoise, error_series, error_summary
 from .glitches import Glitches, find_glitches, without
+from .pathsum import counted_sum
 from .result import Metrics
 
 Array = NDArray[np.float64]
@@ -242,17 +243,7 @@ def path_length(
     # The smoothed path is smooth over the window: a tenth of it apart, its chords fall short
     # of a 1 m turn at 1 m/s by under 0.2 %, and the sequential count stays short.
     every = max(1, n // 10)
-    tk = grid[::every]
-    points = g[::every].tolist()  # math.dist on lists: 6 times faster than on numpy rows
-    cum = [0.0] * len(points)
-    last, total = points[0], 0.0
-    for k in range(1, len(points)):
-        d = math.dist(points[k], last)
-        if d >= step_min:
-            total += d
-            last = points[k]
-        cum[k] = total
-    return np.interp(t, tk, cum)
+    return np.interp(t, grid[::every], counted_sum(g[::every], step_min))
 
 
 def jump_measure(t: Array, pos: Array) -> Array:
