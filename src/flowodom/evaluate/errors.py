@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import quat
-from ..trajectory import COV_PAIRS
+from ..trajectory import COV_PAIRS, cov_block
 from .associate import Associated
 
 Array = NDArray[np.float64]
@@ -87,10 +87,8 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     track = est_yaw if ref_yaw is None else ref_yaw
     c, s = np.cos(track), np.sin(track)
     idx = (0, 1) if ref_yaw is None else (0, 1, 5)
-    # The NEES's block over (x, y[, yaw]); the reference's noise is added to it below, after
-    # the variances are taken from it.
-    cov = a.est_cov_block(idx)
-    pxx, pxy, pyy = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    upper = a.est_cov_upper
+    pxx, pxy, pyy = (upper[:, COV_PAIRS.index(p)] for p in ((0, 0), (0, 1), (1, 1)))
     r2 = noise.xy**2
     err = {
         "east": e[:, 0],
@@ -102,27 +100,45 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     var = {
         "east": pxx + r2,
         "north": pyy + r2,
-        "up": a.est_cov_upper[:, COV_PAIRS.index((2, 2))] + noise.z**2,
+        "up": upper[:, COV_PAIRS.index((2, 2))] + noise.z**2,
         "along": c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2,
         "cross": s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2,
     }
     if ref_yaw is not None:
         err["heading"] = wrap(est_yaw - ref_yaw)
-        var["heading"] = cov[:, 2, 2] + noise.yaw**2
-    ev = np.column_stack([err["east"], err["north"]] + ([err["heading"]] if len(idx) == 3 else []))
-    cov[:, 0, 0] += r2
-    cov[:, 1, 1] += r2
+        var["heading"] = upper[:, COV_PAIRS.index((5, 5))] + noise.yaw**2
+    del c, s
+    parts = [err["east"], err["north"]] + ([err["heading"]] if len(idx) == 3 else [])
+    nees = np.full(len(a), np.nan)
+    for i in range(0, len(a), BLOCK):
+        rows = slice(i, i + BLOCK)
+        nees[rows] = _nees(upper[rows], idx, [x[rows] for x in parts], noise)
+    sigma = {k: np.sqrt(np.maximum(v, 0.0)) for k, v in var.items()}
+    return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
+
+
+# Rows per block of the NEES: its (rows, d, d) covariances and their solve stay a few MB, where
+# a 6 h log's whole series of them took 0.5 GB.
+BLOCK = 1 << 16
+
+
+def _nees(upper: Array, idx: tuple[int, ...], parts: list[Array], noise: RefNoise) -> Array:
+    """The NEES of one block of rows: e^T S^-1 e over (x, y[, yaw]) with S the covariance over
+    `idx` plus the reference's noise; NaN where S is singular."""
+    cov = cov_block(upper, idx)
+    cov[:, 0, 0] += noise.xy**2
+    cov[:, 1, 1] += noise.xy**2
     if len(idx) == 3:
         cov[:, 2, 2] += noise.yaw**2
-    nees = np.full(len(a), np.nan)
+    ev = np.column_stack(parts)
+    nees = np.full(len(ev), np.nan)
     ok = _positive_definite(cov)
     if ok.any():
-        # Every sample, usually: then no boolean-indexed copies of a long log's series.
+        # Every sample, usually: then no boolean-indexed copies.
         rows = slice(None) if ok.all() else ok
         sol = np.linalg.solve(cov[rows], ev[rows][:, :, None])[:, :, 0]
         nees[rows] = np.einsum("ij,ij->i", ev[rows], sol)
-    sigma = {k: np.sqrt(np.maximum(v, 0.0)) for k, v in var.items()}
-    return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
+    return nees
 
 
 def _positive_definite(c: Array) -> NDArray[np.bool_]:
@@ -146,14 +162,26 @@ def autocorrelation_time(x: Array, c: float = 5.0) -> float:
     n = len(x)
     if n < 4 or np.var(x) == 0.0:
         return 1.0
-    y = x - x.mean()
     size = 1 << (2 * n - 1).bit_length()
-    f = np.fft.rfft(y, size)
-    acf = np.fft.irfft(f * np.conj(f), size)[:n]
-    rho = acf / acf[0]
-    taus = 2.0 * np.cumsum(rho) - 1.0
-    window = np.flatnonzero(np.arange(n) >= c * taus)
-    w = int(window[0]) if window.size else n - 1
+    f = np.fft.rfft(x - x.mean(), size)
+    # f * conj(f) in f's own memory, block by block: the same products (numpy's complex
+    # multiply, whose rounding an |f|^2 of real and imaginary parts does not repeat) without
+    # two temporaries of f's size (67 MB each on a 6 h log).
+    for i in range(0, len(f), BLOCK):
+        f[i : i + BLOCK] = f[i : i + BLOCK] * np.conj(f[i : i + BLOCK])
+    acf = np.fft.irfft(f, size)[:n].copy()
+    del f
+    acf /= acf[0]  # rho
+    taus = np.cumsum(acf, out=acf)
+    taus *= 2.0
+    taus -= 1.0
+    w = n - 1
+    for i in range(0, n, BLOCK):
+        lags = np.arange(i, min(i + BLOCK, n))
+        window = np.flatnonzero(lags >= c * taus[lags])
+        if window.size:
+            w = i + int(window[0])
+            break
     return float(max(taus[w], 1.0))
 
 

@@ -1,0 +1,80 @@
+"""Evaluation of a long trajectory in bounded memory (issue 28): no (N, d, d) covariances or
+full-size FFT temporaries beyond analytic bounds of the inputs' size (tracemalloc peaks), and
+the same numbers as the whole-array formulas."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+
+from flowodom.evaluate.associate import Associated
+from flowodom.evaluate.errors import RefNoise, autocorrelation_time, error_series
+
+N = 300_000
+MB = 1e6
+
+
+def association(n: int) -> Associated:
+    rng = np.random.default_rng(0)
+    q = np.zeros((n, 4))
+    q[:, 0] = np.cos(0.5 * rng.normal(size=n))
+    q[:, 3] = np.sqrt(1.0 - q[:, 0] ** 2)
+    cov = np.zeros((n, 21))
+    cov[:, [0, 6, 11, 15, 18, 20]] = rng.uniform(1e-4, 1e-2, (n, 6))
+    cov[:, 1] = 0.5e-4  # x-y
+    pos = rng.normal(size=(n, 3))
+    return Associated(np.arange(n) * 0.01, np.arange(n), pos, q, cov, np.ones(n), 0.9 * pos, q)
+
+
+def test_error_series_holds_no_covariance_blocks_of_the_whole_series() -> None:
+    a = association(N)
+    noise = RefNoise(0.1, 0.1, 0.01)
+    tracemalloc.start()
+    try:
+        s = error_series(a, noise)
+        kept, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    # What it returns (errors, sigmas, NEES, yaws: 15 floats a row) and at most 8 floats a row
+    # of temporaries (the position error, the track's cosine and sine, one column's product),
+    # besides the blocks of the NEES; the (N, 3, 3) blocks and their copies were 27 more.
+    assert kept < 16 * 8 * N
+    assert peak - kept < 8 * 8 * N + 20 * MB
+    # The NEES of the blocks is the whole series' solve.
+    cov = a.est_cov_block((0, 1, 5))
+    cov[:, 0, 0] += noise.xy**2
+    cov[:, 1, 1] += noise.xy**2
+    cov[:, 2, 2] += noise.yaw**2
+    e = np.column_stack([s.error["east"], s.error["north"], s.error["heading"]])
+    want = np.einsum("ij,ij->i", e, np.linalg.solve(cov, e[:, :, None])[:, :, 0])
+    np.testing.assert_array_equal(s.nees, want)
+
+
+def whole_array_tau(x: np.ndarray, c: float = 5.0) -> float:
+    """Sokal's automatic window from the autocorrelation of the whole zero-padded series."""
+    n = len(x)
+    y = x - x.mean()
+    size = 1 << (2 * n - 1).bit_length()
+    f = np.fft.rfft(y, size)
+    acf = np.fft.irfft(f * np.conj(f), size)[:n]
+    taus = 2.0 * np.cumsum(acf / acf[0]) - 1.0
+    window = np.flatnonzero(np.arange(n) >= c * taus)
+    return float(max(taus[int(window[0]) if window.size else n - 1], 1.0))
+
+
+def test_autocorrelation_time_is_the_whole_array_formula_in_less_memory() -> None:
+    rng = np.random.default_rng(1)
+    walk = np.cumsum(rng.normal(size=N))
+    for x in (walk, rng.normal(size=N), rng.chisquare(3, 5000), np.cumsum(rng.normal(size=70001))):
+        assert autocorrelation_time(x) == whole_array_tau(x)
+    size = 1 << (2 * N - 1).bit_length()
+    tracemalloc.start()
+    try:
+        autocorrelation_time(walk)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    # The padded series and its transform (the FFT's own), one copy of the lags kept, and
+    # blocks: f * conj(f) of the whole transform took two more transforms' worth.
+    assert peak < 8 * (2 * size + 3 * N) + 10 * MB
