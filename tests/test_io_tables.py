@@ -189,3 +189,25 @@ def test_reading_and_writing_csv_imports_no_parquet(tmp_path: Path) -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_columns_not_kept_are_never_held_as_text(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    # A truth file's wide text columns beside the few kept: Arrow's allocator never holds a
+    # column's worth of their strings (a 6 h simulated truth's took 1.3 GB while read).
+    p = tmp_path / "truth.csv"
+    n = 200_000
+    note = "x" * 200
+    p.write_text("t,x,note\n" + "".join(f"{i},{i * 0.5},{note}\n" for i in range(n)))
+    code = (
+        "import pyarrow as pa, sys; from pathlib import Path;"
+        "from flowodom.io.tables import read_table;"
+        f"c = read_table(Path(sys.argv[1]), ('t',), keep=('t', 'x')); assert len(c['x']) == {n};"
+        "print(pa.default_memory_pool().max_memory())"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(p)], capture_output=True, text=True, check=True
+    )
+    assert int(out.stdout) < n * len(note)  # less than the note column's strings (48 MB before)

@@ -93,13 +93,21 @@ def _read_csv(
         # Columns not kept are read as text, so that whatever they hold is no error.
         text_columns = (*text_columns, *(n for n in names if n not in keep))
     types = {n: (pa.string() if n in text_columns else pa.float64()) for n in names}
+    # Columns not kept are not converted at all: as text, a simulated truth's 15 unused
+    # columns held 1.3 GB of a 6 h log's strings while it was read.
+    wanted = [n for n in names if keep is None or n in keep]
     try:
         table = pacsv.read_csv(
             path,
             read_options=pacsv.ReadOptions(column_names=names, skip_rows=1),
-            convert_options=pacsv.ConvertOptions(column_types=types, strings_can_be_null=False),
+            convert_options=pacsv.ConvertOptions(
+                column_types=types, strings_can_be_null=False, include_columns=wanted
+            ),
         )
-        cols = {n: _numpy(table.column(n)) for n in names}
+        cols = {n: _numpy(table.column(n)) for n in wanted}
+        del table
+        # What Arrow's allocator freed goes back to the system, not kept for a next table.
+        pa.default_memory_pool().release_unused()
     except pa.ArrowInvalid:
         # The fast reader failed; scan slowly to say exactly which line and field is wrong.
         with _open_text(path) as f:
