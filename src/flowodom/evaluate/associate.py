@@ -81,9 +81,13 @@ def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) ->
             f"reference ({tr[0]:.3f}-{tr[-1]:.3f} s) and trajectory ({t[0]:.3f}-{t[-1]:.3f} s) "
             "share fewer than 2 poses in time (different clocks?)",
         )
-    tk = t[keep]
+    # Usually one contiguous run of rows: slices avoid copying a long trajectory.
+    rows: slice | NDArray[np.int64] = keep
+    if keep[-1] - keep[0] + 1 == len(keep):
+        rows = slice(int(keep[0]), int(keep[-1]) + 1)
+    tk = t[rows]
     if len(tr) > 1:
-        jk = j[keep]
+        jk = j[rows]
         w = ((tk - tr[jk - 1]) / (tr[jk] - tr[jk - 1]))[:, None]
         ref_pos = (1.0 - w) * ref.position[jk - 1] + w * ref.position[jk]
     else:
@@ -95,13 +99,9 @@ def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) ->
             ref_quat = quat.slerp(q[jk - 1], q[jk], w[:, 0])
         else:
             ref_quat = np.repeat(q[:1], len(tk), axis=0)
-    # Usually one contiguous run of rows: slices avoid copying a long trajectory.
-    rows: slice | NDArray[np.int64] = keep
-    if keep[-1] - keep[0] + 1 == len(keep):
-        rows = slice(int(keep[0]), int(keep[-1]) + 1)
     return Associated(
         t=tk,
-        index=keep.astype(np.int64),
+        index=keep.astype(np.int64, copy=False),
         est_pos=traj.position[rows],
         est_quat=traj.quat_wxyz[rows],
         est_cov_upper=traj.cov_upper[rows],
