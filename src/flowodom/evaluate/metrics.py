@@ -325,17 +325,17 @@ def evaluate(
     n_ref = position_noise(ref.position[span]) if span.sum() >= 3 else None
     n_est = position_noise(a.est_pos)
     step = ev["path_min_step_m"]
-    s_ref = path_length(a.t, a.ref_pos, ev["path_window_s"], step, n_ref)
-    s_est = path_length(a.t, a.est_pos, ev["path_window_s"], step, n_est)
+    # Each window once (path_length would find the same one again), and a path smoothed over
+    # the window it was already smoothed over is not smoothed again.
+    w_ref = ev["path_window_s"] or path_window(a.t, a.ref_pos, n_ref)
+    w_est = ev["path_window_s"] or path_window(a.t, a.est_pos, n_est)
+    s_ref = path_length(a.t, a.ref_pos, w_ref, step, n_ref)
+    s_est = path_length(a.t, a.est_pos, w_est, step, n_est)
     # The distance error compares both paths smoothed alike: the estimate's own jitter (and
     # the reference's) would otherwise weigh in, each differently.
-    w_cmp = max(
-        ev["distance_window_s"],
-        ev["path_window_s"]
-        or max(path_window(a.t, a.ref_pos, n_ref), path_window(a.t, a.est_pos, n_est)),
-    )
-    d_ref = path_length(a.t, a.ref_pos, w_cmp, step, n_ref)[-1]
-    d_est = path_length(a.t, a.est_pos, w_cmp, step, n_est)[-1]
+    w_cmp = max(ev["distance_window_s"], ev["path_window_s"] or max(w_ref, w_est))
+    d_ref = s_ref[-1] if w_cmp == w_ref else path_length(a.t, a.ref_pos, w_cmp, step, n_ref)[-1]
+    d_est = s_est[-1] if w_cmp == w_est else path_length(a.t, a.est_pos, w_cmp, step, n_est)[-1]
     dr = drift(
         a,
         ev["drift_window_step_s"],
