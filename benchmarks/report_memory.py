@@ -9,7 +9,8 @@ IMU, 100 Hz flow, 20 Hz wheels, 10 Hz reference, 50 Hz truth), simulated once (i
 tree (the report draws its figures in worker processes), sampled every 50 ms, and the wall
 time. Target (issue 28): the report within a bounded, modest memory, well under 1.5 GB on a
 6 h log (it was 7.3 GB: every variant's whole trajectory was held to the end; 2.7 GB, 3.1 GB
-for the process tree, since the full run is let go before the variants run).
+for the process tree, since the full run is let go before the variants run; 2.3 and 2.7 GB since
+unused CSV columns are not read as text and the evaluation goes in blocks).
 """
 
 from __future__ import annotations
