@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import signal
 import sys
+from types import FrameType
 
 
 def _in_fork_server_preload() -> bool:
     """Whether this import runs inside multiprocessing.forkserver's main (its preload)."""
-    frame = sys._getframe(1)
+    frame: FrameType | None = sys._getframe(1)
     while frame is not None:
         code = frame.f_code
         if code.co_name == "main" and code.co_filename.endswith("forkserver.py"):
