@@ -104,6 +104,13 @@ def test_the_bias_learned_before_an_outage_is_the_simulated_one_and_holds_the_he
     # The head's whole length but its last segment's remainder.
     seconds = float(re.search(r"from (\S+) s of the reference's attitude", notes[0])[1])
     assert head - 2.0 < seconds <= head, (seconds, head)
+    # The run's own configuration, run again, carries the same bias (the prior is not the
+    # posterior: it carried half of it when the leftover sigma took the prior's key).
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        again = run(log, with_bias.config)
+    assert [n for n in again.notes if n.startswith("gyro bias carried")] == notes
+    np.testing.assert_array_equal(again.trajectory.position, with_bias.trajectory.position)
 
 
 def test_no_reference_attitude_carries_nothing_and_says_so(

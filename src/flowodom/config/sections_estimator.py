@@ -177,6 +177,14 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
                 "attitude.bias_min_s has averaged the bias, 0 after",
                 domain="[0, 1e3]",
             ),
+            "gyro_offset_carried_sigma": Key(
+                math.nan,
+                "set by a run that carried a gyro bias across initial.time_s (rad/s): the "
+                "1-sigma left of it, which the covariance carries in gyro_offset_sigma's "
+                "place; gyro_offset_sigma stays the prior the carry weighs against, so a run "
+                "again with this configuration carries the same; nan: none carried",
+                domain="[0, 1e3]",
+            ),
             "gyro_offset_correlation_s": Key(
                 30.0,
                 "correlation time of that offset (s): the variance is exact at twice this "

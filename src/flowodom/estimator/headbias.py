@@ -23,9 +23,10 @@ bias carried is gain times the fit, gain = prior^2 / (prior^2 + sigma^2), and it
 sqrt(gain) sigma; a head that says little (the fit's sigma near the prior's) carries little.
 The bias goes into the start's state (`initial_state`), where the step subtracts it from every
 gyro sample as it does a bias a stop averaged. The state has no covariance for the bias: its
-error is the heading's process noise, `gyro_offset_sigma` set to the largest axis's 1-sigma
-left and carried as the Gauss-Markov error of `gyro_offset_correlation_s` (docs/metrics.md), in
-place of the prior's. A reference
+error is the heading's process noise: the largest axis's 1-sigma left, set as `[noise]
+gyro_offset_carried_sigma` and carried as the Gauss-Markov error of `gyro_offset_correlation_s`
+(docs/metrics.md) in place of the prior's, which stays as it was (so the run's own
+configuration, run again, carries the same bias, not half of it). A reference
 without attitude (a GPS track alone) carries nothing: its course is not used (yet).
 """
 
@@ -177,13 +178,14 @@ def carried(cfg: Config, whole: Log, learned: Array | None) -> tuple[Config, Arr
     st = np.zeros(S.SIZE) if learned is None else learned.copy()
     st[S.BIAS : S.BIAS + 3] = bias
     st[S.BIAS_CARRIED] = fit.seconds
-    cfg = cfg.replace({"noise": {"gyro_offset_sigma": float(left.max())}})
+    cfg = cfg.replace({"noise": {"gyro_offset_carried_sigma": float(left.max())}})
     deg = np.degrees(bias)
     note = (
         f"gyro bias carried from {fit.seconds:.0f} s of the reference's attitude before "
         f"initial.time_s: x {deg[0]:+.4f}, y {deg[1]:+.4f}, z {deg[2]:+.4f} deg/s (the fit's "
         f"1-sigma {np.degrees(fit.sigma.max()):.2g} deg/s weighed against the prior "
-        f"{math.degrees(prior):.2g} deg/s; noise.gyro_offset_sigma = {left.max():.3g} rad/s "
+        f"{math.degrees(prior):.2g} deg/s; noise.gyro_offset_carried_sigma = {left.max():.3g} "
+        "rad/s "
         "for what is left)"
     )
     return cfg, st, note

@@ -73,6 +73,8 @@ def make_params(
     # error of correlation time tau it is white noise of density^2 2 tau sigma^2 over t >> tau
     # (the scale error's treatment, docs/calibration.md).
     offset = noise["gyro_offset_sigma"]
+    if math.isfinite(noise["gyro_offset_carried_sigma"]):
+        offset = noise["gyro_offset_carried_sigma"]  # what a bias carried leaves (headbias)
     two_tau = 2.0 * noise["gyro_offset_correlation_s"]
     # nan: an offset of UNLEARNED_OFFSET while no stop has averaged the bias (a run that
     # never stands still must not claim the gyro's white noise alone).
