@@ -168,3 +168,39 @@ def test_streaming_equals_batch_while_the_iron_is_refined() -> None:
     ):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
     assert odo.warnings == batch.warnings
+
+
+@pytest.mark.parametrize(
+    ("hard", "sets"),
+    [
+        # Beyond the horizontal field (19 uT): the raw field's direction then stays within a
+        # sector however far the vehicle turns, and a filter started at 0 settled far off.
+        (np.array([30.0, 0.0, 0.0]), []),
+        (np.array([22.0, 0.0, 0.0]), []),
+        # A prior set far too small: every residual beyond the gate until the offset restarts.
+        (np.array([0.0, 0.0, 10.0]), ["mag.iron_prior_uT=2"]),
+        (HARD, ["mag.iron_prior_uT=2"]),
+    ],
+)
+def test_an_offset_beyond_the_field_or_its_prior_is_found(
+    hard: np.ndarray, sets: list[str]
+) -> None:
+    res = run(_log(hard), sets=[*SETS, *sets])
+    d, _ = _found(res.warnings)
+    assert np.abs(d - hard).max() < 0.5, res.warnings
+    e, s = _heading_error(res.trajectory)
+    assert np.degrees(abs(e[-1])) < 1.5
+    assert np.all(np.abs(e) <= 3.0 * s)
+
+
+def test_auto_starts_from_the_uncalibrated_prior_whatever_the_calibration() -> None:
+    # auto starts only when the field checks fail, i.e. the calibration is off by more than
+    # one leaves: its prior is the uncalibrated one; `on` trusts a calibration's iron.
+    from flowodom import parameters as P
+    from flowodom.estimator import iron_online
+
+    prm = np.zeros(P.SIZE)
+    mag = {"iron_prior_uT": math.nan, "iron_noise_uT": 1.0, "iron_walk_uT": 0.01}
+    for mode, calibrated, prior in (("auto", True, 20.0), ("on", True, 2.0), ("on", False, 20.0)):
+        iron_online.fill_params(prm, {**mag, "online_iron": mode}, calibrated)
+        assert prm[P.IRON_PRIOR_VAR] == prior**2

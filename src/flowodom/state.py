@@ -291,7 +291,10 @@ IRON_N = _s.field("IRON_N")  # samples that refined it (0: not started)
 IRON_T = _s.field("IRON_T")  # time of the last (s)
 IRON_NREJ = _s.field("IRON_NREJ")  # residuals beyond the gate, left out
 IRON_MISS = _s.field("IRON_MISS")  # samples in a row that failed the field checks (auto)
-IRON_ARC = _s.field("IRON_ARC", 3)  # the levelled field's direction unwrapped: last, min, max
+IRON_ARC = _s.field("IRON_ARC", 3)  # the vehicle's heading unwrapped: last, min, max (rad)
+IRON_FIT = _s.field("IRON_FIT", 9)  # the circle fit's sums (iron_online._circle)
+IRON_FITTED = _s.field("IRON_FITTED")  # 1: the horizontal offset started from it
+IRON_REJ_RUN = _s.field("IRON_REJ_RUN")  # residuals in a row beyond the gate
 # Scratch space for the compiled step (so the inner loop never allocates); keep it last.
 W_VB = _s.field("W_VB", 3)  # body velocity
 W_Q = _s.field("W_Q", 4)  # attitude at the flow time

@@ -35,8 +35,9 @@ MAG: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "iron_prior_uT": Key(
                 math.nan,
-                "1-sigma of the hard iron left at the start (uT, each axis); nan: 20 without "
-                "a calibration's iron (a vehicle's is often 5-50), 2 with one",
+                "1-sigma of the hard iron left at the start (uT, each axis); nan: 2 with a "
+                "calibration's iron and online_iron = on, else 20 (a vehicle's is often 5-50; "
+                "auto starts only when the calibration is known to be off)",
                 domain="[0, 1e4]",
             ),
             "iron_noise_uT": Key(

@@ -14,8 +14,9 @@ vertical part B_z = B sin I (up positive). Two scalar measurements per sample,
 update d and its covariance (each gated at `GATE2`: a motor's or steel's field is left out).
 The heading does not enter them, so the filter cannot chase the heading it corrects. The
 horizontal offset is observable only as the vehicle turns (the norm's gradient turns with the
-field in the body): the norm is used once the levelled field has turned through `MIN_ARC` in
-the body (before, the vertical part alone); until then its covariance stays the prior's, and
+field in the body): the norm is used once the vehicle's heading has turned through `MIN_ARC`
+(before, the vertical part alone), from the centre of a circle fit of the levelled field over
+that turn; until then its covariance stays the prior's, and
 the heading it would turn
 is carried by the heading measurement: its variance grows by j P j^T, j = d psi / d d, and so
 does its floor (the offset is an error constant over minutes, as the floor's are). A random
@@ -49,6 +50,8 @@ AUTO = 2.0  # IRON_ON's `auto`: refine once AUTO_MISSES samples in a row failed 
 AUTO_MISSES = 20
 MIN_ARC = math.radians(120.0)  # the field's turn in the body before its norm holds the offset
 UNSEEN_DEG = 10.0  # the heading's 1-sigma the offset's horizontal uncertainty may leave it
+MAX_MISFIT = 0.2  # beyond this share of residuals left out, the offset does not fit
+REJECTED_RUN = 40  # residuals in a row beyond the gate (20 samples) that restart the offset's
 # A vehicle's hard iron is often 5-50 uT (steel, motors' magnets, the battery's wiring);
 # what a fit leaves of it, a few.
 UNCALIBRATED_PRIOR_UT = 20.0
@@ -97,7 +100,9 @@ def _update(st: Array, h0: float, h1: float, h2: float, nu: float, r: float) -> 
     s = h0 * p0 + h1 * p1 + h2 * p2 + r
     if not s > 0.0 or nu * nu > GATE2 * s:
         st[S.IRON_NREJ] += 1.0
+        st[S.IRON_REJ_RUN] += 1.0
         return
+    st[S.IRON_REJ_RUN] = 0.0
     g = nu / s
     st[S.IRON] += p0 * g
     st[S.IRON + 1] += p1 * g
@@ -111,12 +116,15 @@ def _update(st: Array, h0: float, h1: float, h2: float, nu: float, r: float) -> 
 
 
 @kernel()
-def _turned(st: Array, lx: float, ly: float) -> bool:
-    """Whether the levelled field (lx, ly: uT, before the offset is taken off) has turned
-    through MIN_ARC in the body since the refinement began. Before that the norm holds the
-    offset only along the field, and a filter linearised on the circle of offsets it allows
-    would settle on one point of it with a confidence it does not have."""
-    a = math.atan2(ly, lx)
+def _turned(st: Array) -> bool:
+    """Whether the vehicle's heading (the estimator's, st[S.Q]) has turned through MIN_ARC
+    since the refinement began, and so the field through as much in the body. Before that the
+    norm holds the offset only along the field, and a filter linearised on the circle of
+    offsets it allows would settle on one point of it with a confidence it does not have. (The
+    raw field's own direction would not do: beyond the horizontal field's strength an offset
+    keeps it within a sector however far the vehicle turns.)"""
+    w, x, y, z = st[S.Q], st[S.Q + 1], st[S.Q + 2], st[S.Q + 3]
+    a = math.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
     if st[S.IRON_N] == 1.0:
         st[S.IRON_ARC] = a
         st[S.IRON_ARC + 1] = a
@@ -129,6 +137,38 @@ def _turned(st: Array, lx: float, ly: float) -> bool:
         st[S.IRON_ARC + 1] = min(st[S.IRON_ARC + 1], last)
         st[S.IRON_ARC + 2] = max(st[S.IRON_ARC + 2], last)
     return st[S.IRON_ARC + 2] - st[S.IRON_ARC + 1] >= MIN_ARC
+
+
+@kernel()
+def _circle(st: Array, lx: float, ly: float) -> None:
+    """Add the levelled raw field (lx, ly: uT, no offset taken off) to the sums of the circle
+    fit |l|^2 = 2 l . c + k, whose centre c starts the horizontal offset when the turn is seen
+    (the filter's linearisation at 0 settled far off an offset near the field's strength)."""
+    f = S.IRON_FIT
+    q = lx * lx + ly * ly
+    for k, v in enumerate((lx * lx, lx * ly, ly * ly, lx, ly, 1.0, q * lx, q * ly, q)):
+        st[f + k] += v
+
+
+@kernel()
+def _start_from_circle(st: Array) -> None:
+    """The horizontal offset set to the circle fit's centre (normal equations of [2 lx, 2 ly,
+    1] against |l|^2, by Cramer's rule); left as it is where they are singular."""
+    f = S.IRON_FIT
+    sxx, sxy, syy, sx, sy, n = st[f], st[f + 1], st[f + 2], st[f + 3], st[f + 4], st[f + 5]
+    qx, qy, q = st[f + 6], st[f + 7], st[f + 8]
+    a00, a01, a02, a11, a12, a22 = 4 * sxx, 4 * sxy, 2 * sx, 4 * syy, 2 * sy, n
+    b0, b1, b2 = 2 * qx, 2 * qy, q
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if not abs(det) > 1e-9 * (abs(a00 * a11 * a22) + 1e-300):
+        return
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    st[S.IRON] = (c00 * b0 + c01 * b1 + c02 * b2) / det
+    st[S.IRON + 1] = (c01 * b0 + c11 * b1 + c12 * b2) / det
 
 
 @kernel()
@@ -149,6 +189,12 @@ def refine(st: Array, prm: Array, t: float, bx: float, by: float, bz: float) -> 
         walk = prm[P.IRON_WALK_VAR] * max(t - st[S.IRON_T], 0.0)
         for i in range(3):
             st[c + 4 * i] += walk
+    if st[S.IRON_REJ_RUN] >= REJECTED_RUN:
+        # Every residual beyond the gate for this long: the offset is further off than its
+        # covariance says (a prior set too small, an iron changed at once). Start it afresh.
+        for i in range(9):
+            st[c + i] = UNCALIBRATED_PRIOR_UT**2 if i % 4 == 0 else 0.0
+        st[S.IRON_REJ_RUN] = 0.0
     st[S.IRON_T] = t
     st[S.IRON_N] += 1.0
     strength, incl = prm[P.MAG_FIELD], prm[P.MAG_FIELD + 1]
@@ -159,8 +205,12 @@ def refine(st: Array, prm: Array, t: float, bx: float, by: float, bz: float) -> 
     x0, x1, x2 = bx - st[S.IRON], by - st[S.IRON + 1], bz - st[S.IRON + 2]
     lz = m20 * x0 + m21 * x1 + m22 * x2
     _update(st, -m20, -m21, -m22, -(lz - b_z), r)
-    if not _turned(st, m00 * bx + m01 * by + m02 * bz, m10 * bx + m11 * by + m12 * bz):
-        return True
+    if st[S.IRON_FITTED] == 0.0:
+        _circle(st, m00 * bx + m01 * by + m02 * bz, m10 * bx + m11 * by + m12 * bz)
+        if not _turned(st):
+            return True
+        _start_from_circle(st)
+        st[S.IRON_FITTED] = 1.0
     x0, x1, x2 = bx - st[S.IRON], by - st[S.IRON + 1], bz - st[S.IRON + 2]
     lx = m00 * x0 + m01 * x1 + m02 * x2
     ly = m10 * x0 + m11 * x1 + m12 * x2
@@ -199,11 +249,14 @@ def heading_var(st: Array, bx: float, by: float, bz: float) -> float:
 
 
 def fill_params(prm: Array, mag: Mapping[str, Any], calibrated: bool) -> None:
-    """`[mag] online_iron` (off, on, auto), `iron_prior_uT` (nan: 20 uT without a
-    calibration's iron, 2 with one), `iron_noise_uT`, `iron_walk_uT`."""
+    """`[mag] online_iron` (off, on, auto), `iron_prior_uT` (nan: 2 uT with a calibration's
+    iron and `on`, else 20), `iron_noise_uT`, `iron_walk_uT`."""
     prior = float(mag["iron_prior_uT"])
     if math.isnan(prior):
-        prior = CALIBRATED_PRIOR_UT if calibrated else UNCALIBRATED_PRIOR_UT
+        # `auto` starts only when the field checks fail: the calibration is off by more than
+        # a calibration leaves (their tolerance, 15 %, is 7-9 uT), whatever it said.
+        trusted = calibrated and mag["online_iron"] == "on"
+        prior = CALIBRATED_PRIOR_UT if trusted else UNCALIBRATED_PRIOR_UT
     prm[P.IRON_ON] = {"off": 0.0, "on": 1.0, "auto": AUTO}[mag["online_iron"]]
     prm[P.IRON_PRIOR_VAR] = prior**2
     prm[P.IRON_NOISE_VAR] = float(mag["iron_noise_uT"]) ** 2
@@ -228,8 +281,16 @@ def warnings(st: Array, prm: Array) -> tuple[str, ...]:
     if math.degrees(float(sig[:2].max()) / b_h) > UNSEEN_DEG:
         out.append(
             f"magnetometer: its hard iron was not seen while running (the vehicle turned "
-            f"too little; [{vals}] uT, body x, y, z, from {n}), so its headings stayed weak: "
+            f"less than {math.degrees(MIN_ARC):.0f} deg while it ran; [{vals}] uT, body x, y, "
+            f"z, from {n}), so its headings stayed weak: "
             "`flowodom calibrate mag` on a log that turns through every heading fits it"
+        )
+    elif st[S.IRON_NREJ] > MAX_MISFIT * 2.0 * st[S.IRON_N]:
+        out.append(
+            f"magnetometer: the hard iron refined while running ([{vals}] uT, body x, y, z, "
+            f"from {n}) does not fit the site's field (a disturbance, or a soft iron it does "
+            "not model): the headings it corrects are weak or rejected; `flowodom calibrate "
+            "mag` fits the soft iron too"
         )
     elif np.any((np.abs(d) > 3.0 * sig) & (np.abs(d) > 1.0)):
         out.append(
