@@ -92,7 +92,8 @@ def learn(cfg: Mapping[str, Mapping[str, Any]], head: Log) -> HeadBias | None:
     # Covered: both ends near a reference sample and no IMU gap of half a segment inside.
     k = np.clip(np.searchsorted(ref.t, t[edges]), 1, len(ref.t) - 1)
     near = np.minimum(np.abs(ref.t[k] - t[edges]), np.abs(ref.t[k - 1] - t[edges])) <= REACH_S
-    widest = np.maximum.reduceat(dt, lo)[: len(lo)]
+    # Up to hi[-1]: reduceat runs its last segment to the end of what it is given.
+    widest = np.maximum.reduceat(dt[: hi[-1]], lo)
     ok = near[:-1] & near[1:] & (widest < 0.5 * SEGMENT_S)
     if ok.sum() < MIN_SEGMENTS:
         return None
