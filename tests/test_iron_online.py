@@ -81,8 +81,8 @@ def test_an_uncalibrated_hard_iron_is_found_and_the_heading_held() -> None:
         for a, b in (re.findall(r"t = ([\d.]+) s for ([\d.]+) s", w)[0] for w in spans)
     ]
     assert spans and "from t = 0.01 s" in spans[0] and max(ends) < 60.0, auto.warnings
-    # The heading the gyro turned by then (15 deg at 70 s) is taken back within seconds of the
-    # offset's being seen; measured: 3.7 deg at 95 s, 0.5 at the end.
+    # The heading the gyro turned by then (10 deg at 45 s) is taken back within seconds of the
+    # offset's being seen; measured: 1.8 deg at 60 s, 0.5 at the end.
     e, s = _heading_error(auto.trajectory)
     late = auto.trajectory.t > 100.0
     assert np.degrees(np.abs(e[late])).max() < 4.0
