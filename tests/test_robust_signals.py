@@ -152,3 +152,16 @@ def test_a_sigterm_inside_a_finalizer_is_delivered_again_after_it(monkeypatch):
     assert raised == [] and sent == [(os.getpid(), signal.SIGTERM)]
     with pytest.raises(Terminated):
         _raise_terminated(signal.SIGTERM, sys._getframe())
+
+
+def test_a_ctrl_c_while_the_command_loads_is_one_line(monkeypatch, capsys):
+    # Building the parser imports the command's modules (a second of numpy and scipy): a
+    # Ctrl-C then was a KeyboardInterrupt traceback, exit -2.
+    import flowodom.cli as cli
+
+    def interrupted(*_args, **_kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "build_parser", interrupted)
+    assert main(["run", "nothing", "-o", "x.csv"]) == 130
+    assert capsys.readouterr().err == "flowodom: interrupted\n"

@@ -122,11 +122,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if command is not None and command not in COMMANDS:
         sys.stderr.write(_unknown_command(command))
         return 2
-    args = build_parser((command,) if command else ()).parse_args(argv)
-    args.argv = argv  # for the provenance of what a command writes
-    _prefer_small_pages()
-    previous = _terminate_as_interrupt()
+    previous = None
     try:
+        # Inside the try: building the parser imports the command's modules (numpy, scipy:
+        # a second), and a Ctrl-C there was a KeyboardInterrupt traceback.
+        args = build_parser((command,) if command else ()).parse_args(argv)
+        args.argv = argv  # for the provenance of what a command writes
+        _prefer_small_pages()
+        previous = _terminate_as_interrupt()
         with warnings.catch_warnings():
             # Each command prints the library's warnings itself, once, in its own words.
             warnings.simplefilter("ignore", FlowodomWarning)
