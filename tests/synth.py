@@ -7,7 +7,8 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flowodom import Odometer
+from flowodom import Odometer, RunResult, run
+from flowodom.config import Config
 from flowodom.log import FlowStream, ImuStream, Log
 
 G = 9.80665
@@ -104,3 +105,21 @@ def feed(odo: Odometer, log: Log, reference: bool = False) -> None:
         else:
             assert log.orientation is not None
             odo.add_orientation(t, log.orientation.quat[i], log.orientation.sigma[i])
+
+
+def assert_streaming_equals_batch(log: Log, cfg: Config) -> RunResult:
+    """Run `log` in batch and fed sample by sample to an Odometer under `cfg`: the same poses,
+    attitudes and covariances (to 1e-9) and warnings. Returns the batch run."""
+    batch = run(log, cfg)
+    odo = Odometer(cfg, history=None)
+    feed(odo, log)
+    stream = odo.trajectory()
+    assert len(stream) == len(batch.trajectory)
+    for a, b in (
+        (stream.position, batch.trajectory.position),
+        (stream.quat_wxyz, batch.trajectory.quat_wxyz),
+        (stream.cov_upper, batch.trajectory.cov_upper),
+    ):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    assert odo.warnings == batch.warnings
+    return batch

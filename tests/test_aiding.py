@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from flowodom import Odometer, run
+from flowodom import run
 from flowodom.config import build_config
 from flowodom.estimator.aiding import sources
 from flowodom.log import Log, MagStream, OrientationStream
 from flowodom.rotations import quat_from_rpy
-from synth import feed, planar_log
+from synth import assert_streaming_equals_batch, planar_log
 
 YAW_RATE = 0.05  # rad/s
 BIAS = 0.004  # rad/s on the gyro's z: 0.23 deg/s, 14 deg a minute
@@ -386,19 +386,7 @@ def test_streaming_equals_batch_with_the_aids() -> None:
             f"attitude.roll_pitch_source={tilt}",
             f"attitude.mag_floor_deg={floor}",
         ]
-        cfg = build_config(log.meta, sets=sets)
-        batch = run(log, cfg)
-        odo = Odometer(cfg, history=None)
-        feed(odo, log)
-        stream = odo.trajectory()
-        assert len(stream) == len(batch.trajectory)
-        for a, b in (
-            (stream.position, batch.trajectory.position),
-            (stream.quat_wxyz, batch.trajectory.quat_wxyz),
-            (stream.cov_upper, batch.trajectory.cov_upper),
-        ):
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
-        assert odo.warnings == batch.warnings
+        assert_streaming_equals_batch(log, build_config(log.meta, sets=sets))
 
 
 def _aid_update(mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:

@@ -150,24 +150,12 @@ def test_the_headings_variance_from_the_offset_is_its_gradients(seed: int) -> No
 
 
 def test_streaming_equals_batch_while_the_iron_is_refined() -> None:
-    from flowodom import Odometer
     from flowodom.config import build_config
-    from synth import feed
+    from synth import assert_streaming_equals_batch
 
     log = _log(HARD)
-    cfg = build_config(log.meta, sets=SETS)
-    batch = run(log, cfg)
-    odo = Odometer(cfg, history=None)
-    feed(odo, log)
-    stream = odo.trajectory()
+    batch = assert_streaming_equals_batch(log, build_config(log.meta, sets=SETS))
     assert any("found a hard iron" in w for w in batch.warnings)
-    for a, b in (
-        (stream.position, batch.trajectory.position),
-        (stream.quat_wxyz, batch.trajectory.quat_wxyz),
-        (stream.cov_upper, batch.trajectory.cov_upper),
-    ):
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
-    assert odo.warnings == batch.warnings
 
 
 @pytest.mark.parametrize(

@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 from .. import parameters as P
 from .. import state as S
 from .._kernel import kernel
+from ..rotations import euler
 
 Array = NDArray[np.float64]
 
@@ -123,8 +124,7 @@ def _turned(st: Array) -> bool:
     offsets it allows would settle on one point of it with a confidence it does not have. (The
     raw field's own direction would not do: beyond the horizontal field's strength an offset
     keeps it within a sector however far the vehicle turns.)"""
-    w, x, y, z = st[S.Q], st[S.Q + 1], st[S.Q + 2], st[S.Q + 3]
-    a = math.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+    _, _, a = euler(st, S.Q)
     if st[S.IRON_N] == 1.0:
         st[S.IRON_ARC] = a
         st[S.IRON_ARC + 1] = a
