@@ -98,9 +98,12 @@ def learn(cfg: Mapping[str, Mapping[str, Any]], head: Log) -> HeadBias | None:
     if ok.sum() < MIN_SEGMENTS:
         return None
     lo, hi = lo[ok], hi[ok]
-    d_gyro = _products(theta, lo, hi)
+    # Here: only a run from initial.time_s needs scipy's rotations.
+    from scipy.spatial.transform import Rotation
+
+    d_gyro = _products(Rotation.from_rotvec(theta).as_quat(scalar_first=True), lo, hi)
     d_ref = quat.mul(quat.conj(q_ref[lo]), q_ref[hi])
-    err = _rotvec(quat.mul(quat.conj(d_ref), d_gyro))
+    err = Rotation.from_quat(quat.mul(quat.conj(d_ref), d_gyro), scalar_first=True).as_rotvec()
     span = t[hi] - t[lo]
     # A reference sample far off (a motion-capture flip) spoils the two segments it ends.
     rate = np.linalg.norm(err, axis=1) / span
@@ -117,29 +120,15 @@ def learn(cfg: Mapping[str, Mapping[str, Any]], head: Log) -> HeadBias | None:
     return HeadBias(bias, np.maximum(sigma, floor), float(span.sum()))
 
 
-def _products(theta: Array, lo: NDArray[np.intp], hi: NDArray[np.intp]) -> Array:
-    """The rotations Exp(theta[lo]) ... Exp(theta[hi - 1]) of each segment (qw qx qy qz),
-    multiplied along the segments' samples, all segments at once."""
+def _products(steps: Array, lo: NDArray[np.intp], hi: NDArray[np.intp]) -> Array:
+    """The rotations steps[lo] ... steps[hi - 1] (qw qx qy qz) of each segment multiplied
+    along the segments' samples, all segments at once."""
     q = np.tile([1.0, 0.0, 0.0, 0.0], (len(lo), 1))
     for j in range(int((hi - lo).max())):
         i = lo + j
         live = i < hi
-        q[live] = quat.mul(q[live], _exp(theta[i[live]]))
+        q[live] = quat.mul(q[live], steps[i[live]])
     return q
-
-
-def _exp(v: Array) -> Array:
-    a = np.linalg.norm(v, axis=1, keepdims=True)
-    half = 0.5 * a
-    s = np.where(a > 1e-12, np.sin(half) / np.where(a > 1e-12, a, 1.0), 0.5)
-    return np.column_stack([np.cos(half), s * v])
-
-
-def _rotvec(q: Array) -> Array:
-    q = q * np.where(q[:, :1] < 0.0, -1.0, 1.0)
-    v = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
-    k = np.where(v > 1e-12, 2.0 * np.arctan2(v, q[:, :1]) / np.where(v > 1e-12, v, 1.0), 2.0)
-    return k * q[:, 1:]
 
 
 def carried(cfg: Config, whole: Log, learned: Array | None) -> tuple[Config, Array | None, str]:
