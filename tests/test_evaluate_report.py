@@ -7,10 +7,12 @@ import base64
 import html
 import json
 import math
+import os
 import re
 import shutil
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -395,7 +397,56 @@ def test_the_drawing_workers_leave_a_ctrl_c_to_the_caller() -> None:
         got = [workers._pool.submit(signal.getsignal, signal.SIGINT) for _ in "abcd"]
         assert {f.result(timeout=60) for f in got} == {signal.SIG_IGN}
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    # The fork server's first preload ignores SIGINT there alone, not where else imported.
-    import flowodom.plots._forkserver  # noqa: F401
 
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+def test_the_fork_server_ignores_a_ctrl_c_from_its_first_import(tmp_path) -> None:
+    # It imports numpy and matplotlib for seconds before multiprocessing's own code ignores
+    # SIGINT, and a Ctrl-C then killed it with a traceback (1.5 and 2 s into a report). A
+    # probe preloaded before everything else records what it had; in a fresh process, since
+    # a fork server starts once per process.
+    (tmp_path / "sigprobe.py").write_text(
+        "import os, signal\n"
+        f"with open({str(tmp_path / 'seen')!r}, 'a') as f:\n"
+        "    f.write(f'{os.getpid()} {signal.getsignal(signal.SIGINT)!r}\\n')\n"
+    )
+    script = (
+        "import signal\n"
+        "from flowodom.plots import render\n"
+        "render.PRELOAD = ('sigprobe',) + render.PRELOAD\n"
+        "with render.Renderer(2):\n"
+        "    pass\n"
+        "assert signal.getsignal(signal.SIGINT) is signal.default_int_handler\n"
+        "assert not signal.pthread_sigmask(signal.SIG_BLOCK, ())\n"
+    )
+    # On the path by the environment: the fork server is a fresh interpreter.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    done = subprocess.run([sys.executable, "-c", script], env=env, timeout=120)
+    assert done.returncode == 0
+    seen = (tmp_path / "seen").read_text().splitlines()
+    # Imported once, by the fork server (its workers are forked with it imported; that they
+    # ignore SIGINT is the test above).
+    assert len(seen) == 1 and seen[0].endswith("<Handlers.SIG_IGN: 1>")
+
+
+def test_a_worker_whose_pool_has_gone_exits_without_a_traceback(capsys) -> None:
+    # A Ctrl-C while the pool's workers are forked: one forked as the report exits finds the
+    # pool's semaphore unlinked. Its FileNotFoundError is exactly this one, from unpickling a
+    # semaphore whose name no longer exists.
+    import multiprocessing.synchronize
+
+    from flowodom.plots import _forkserver
+
+    semaphore = multiprocessing.synchronize.SemLock.__new__(multiprocessing.synchronize.SemLock)
+    with pytest.raises(FileNotFoundError) as gone:
+        semaphore.__setstate__((0, 1, 1, f"/flowodom-gone-{os.getpid()}"))
+    _forkserver.quiet_orphans(gone.type, gone.value, gone.tb)
+    assert capsys.readouterr().err == ""
+    # Everything else is printed as before, a FileNotFoundError elsewhere too.
+    for error in (FileNotFoundError("traj.csv"), ValueError("bad")):
+        try:
+            raise error
+        except Exception as e:
+            _forkserver.quiet_orphans(type(e), e, e.__traceback__)
+        assert f"{type(error).__name__}: {error}" in capsys.readouterr().err
+    # Imported anywhere but the fork server's preload, it leaves the hook alone.
+    assert sys.excepthook is not _forkserver.quiet_orphans

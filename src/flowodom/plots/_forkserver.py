@@ -1,18 +1,17 @@
-"""The first module the report's fork server imports (`render.PRELOAD`): there it ignores
-SIGINT before the seconds of importing matplotlib.
+"""The first module the report's fork server imports (`render.PRELOAD`): there it keeps a
+worker that outlived its pool from printing a traceback.
 
-A Ctrl-C reaches the whole process group. The fork server ignores SIGINT itself only after
-its preload, so one in those seconds killed it with a traceback; and its workers take the
-disposition it had then (multiprocessing.forkserver restores it in each child), so they
-leave the Ctrl-C to the report, which shuts them down. Imported anywhere else, it does
-nothing.
+A Ctrl-C early in a report ends it while the pool's workers are still being forked: a worker
+forked then finds the pool's semaphore already unlinked and dies in unpickling its start-up,
+and the fork server prints that `FileNotFoundError` on the user's terminal, after the report's
+own "interrupted" line. Nobody waits for that worker, so it goes quietly; every other
+exception is printed as before. Imported anywhere else, it does nothing.
 """
 
 from __future__ import annotations
 
-import signal
 import sys
-from types import FrameType
+from types import FrameType, TracebackType
 
 
 def _in_fork_server_preload() -> bool:
@@ -26,5 +25,24 @@ def _in_fork_server_preload() -> bool:
     return False
 
 
+def _pool_gone(kind: type[BaseException], tb: TracebackType | None) -> bool:
+    """Whether this is a worker's start failing on its pool's unlinked semaphore."""
+    if not issubclass(kind, FileNotFoundError):
+        return False
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename.endswith("synchronize.py"):
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def quiet_orphans(
+    kind: type[BaseException], value: BaseException, tb: TracebackType | None
+) -> None:
+    """The fork server's `sys.excepthook`: silent for a worker whose pool has gone."""
+    if not _pool_gone(kind, tb):
+        sys.__excepthook__(kind, value, tb)
+
+
 if _in_fork_server_preload():
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.excepthook = quiet_orphans

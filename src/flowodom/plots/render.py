@@ -28,6 +28,7 @@ import io
 import multiprocessing
 import os
 import signal
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -45,7 +46,7 @@ DPI = 100
 COMPRESS_LEVEL = 3
 # What a worker needs to draw and to unpickle a drawing's arguments.
 PRELOAD = (
-    "flowodom.plots._forkserver",  # first: SIGINT ignored before matplotlib's import
+    "flowodom.plots._forkserver",  # first: a worker that outlived its pool goes quietly
     "matplotlib.figure",
     "matplotlib.backends.backend_agg",
     "flowodom.plots",
@@ -97,6 +98,26 @@ def _preload() -> None:
         importlib.import_module(name)
 
 
+def _start_fork_server() -> None:
+    """Starts multiprocessing's fork server with SIGINT ignored, as it then keeps for its
+    preload's seconds and gives its workers (a disposition of SIG_IGN survives exec). A Ctrl-C
+    reaches the whole process group, and one during those imports killed the fork server
+    with a traceback; it is the caller's to handle. Blocked meanwhile here, a Ctrl-C in these
+    milliseconds reaches this process after them rather than being lost."""
+    from multiprocessing import forkserver
+
+    if threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()  # no signal handlers to change off the main thread
+        return
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, handler)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 class Renderer:
     """Draws `Drawing`s to PNG on `workers` processes (in this one for workers <= 1)."""
 
@@ -111,6 +132,7 @@ class Renderer:
         ctx = multiprocessing.get_context(method)
         if method == "forkserver":
             ctx.set_forkserver_preload(list(PRELOAD))
+            _start_fork_server()
         self._pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_preload)
         # Processes start on submission: these start them all now.
         for _ in range(workers):
