@@ -13,7 +13,10 @@ import pytest
 
 from flowodom import FlowodomWarning, Odometer, run, sim
 from flowodom.batch import RunResult
+from flowodom.config import for_log
+from flowodom.estimator import headbias
 from flowodom.log import Log
+from flowodom.quat import rpy_from_quat
 from synth import feed
 
 BIAS_Z = math.radians(0.1)  # rad/s: a MEMS gyro's residual offset, added to the simulated
@@ -113,17 +116,18 @@ def test_the_bias_learned_before_an_outage_is_the_simulated_one_and_holds_the_he
     np.testing.assert_array_equal(again.trajectory.position, with_bias.trajectory.position)
 
 
-def test_no_reference_attitude_carries_nothing_and_says_so(
+def test_a_track_too_noisy_for_its_course_carries_nothing_and_says_so(
     biased: tuple[sim.SimResult, Log, float],
 ) -> None:
-    """A GPS track alone (no attitude): the run starts with no bias, and one note says the
-    reference had none to learn it from."""
+    """A GPS track alone (no attitude) of 0.15 m noise under a rover at 0.3 m/s: a 2 s chord's
+    course is good to sqrt(2) 0.15 / 0.6 m = 20 deg, beyond MAX_COURSE_SIGMA, so the run starts
+    with no bias, and one note says why."""
     _, log, t0 = biased
     assert log.reference is not None
     bare = replace(log, reference=replace(log.reference, quat=None))
     res = _run(bare, [*GYRO, f"initial.time_s={t0}", "initial.attitude=config"])
     assert res.trajectory.extra["bias_gz"][0] == 0.0
-    assert any("has no attitude, so no bias is carried" in n for n in res.notes), res.notes
+    assert any("chords of the reference's course (no attitude" in n for n in res.notes), res.notes
 
 
 def test_a_run_from_the_start_is_untouched(biased: tuple[sim.SimResult, Log, float]) -> None:
@@ -144,6 +148,169 @@ def test_streaming_from_initial_time_carries_the_same_bias(
     # come in the minute, and none is needed with no stop after the start's).
     short = replace(log.before(t0 + 60.0), stationary=None)
     sets = [*GYRO, f"initial.time_s={t0}"]
+    batch = _run(short, sets)
+    odo = Odometer.for_log(short, sets=sets, history=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlowodomWarning)
+        feed(odo, short.after(t0))
+    streamed = odo.trajectory()
+    assert batch.trajectory.extra["bias_gz"][0] > 0.9 * BIAS_Z
+    np.testing.assert_array_equal(streamed.extra["bias_gz"], batch.trajectory.extra["bias_gz"])
+    np.testing.assert_allclose(streamed.position, batch.trajectory.position, rtol=0, atol=1e-9)
+    assert odo.notes == batch.notes
+
+
+def _driven(reverse: float) -> tuple[sim.SimResult, Log, float]:
+    """The rover at 1 m/s, 600 m of legs (half of them arcs, `reverse` of them backwards)
+    between turns in place, no stop after the start's; its gyro with BIAS_Z alone; a GPS track
+    without attitude (0.05 m Gauss-Markov and 0.02 m white noise: sigma_xy 0.054 m); the
+    outage half way."""
+    path = {"length_m": 600.0, "stop_every": 0, "speed_mps": 1.0, "arc_fraction": 0.5}
+    res = sim.simulate(
+        "moses-lake-night",
+        4,
+        {
+            "path": {**path, "reverse_fraction": reverse},
+            "imu": {"gyro_bias_deg_h": 0.0, "gyro_bias_instability_deg_h": 0.0},
+            "reference": {"jumps_per_h": 0.0, "noise_m": 0.05, "white_m": 0.02},
+        },
+    )
+    log = res.log
+    assert log.reference is not None
+    gyro = log.imu.gyro + np.array([0.0, 0.0, BIAS_Z])
+    log = replace(log, imu=replace(log.imu, gyro=gyro), reference=replace(log.reference, quat=None))
+    t0 = float(log.imu.t[0] + 0.5 * (log.imu.t[-1] - log.imu.t[0]))
+    return res, log, t0
+
+
+@pytest.fixture(scope="module")
+def driven() -> tuple[sim.SimResult, Log, float]:
+    return _driven(0.0)
+
+
+def _course_sets(res: sim.SimResult, t0: float) -> list[str]:
+    """Started at t0 on the true attitude (what the run's heading does after it is the
+    bias's), roll and pitch held by gravity, the heading the gyro's."""
+    k = int(np.searchsorted(res.truth.t, t0))
+    roll, pitch, yaw = np.degrees(rpy_from_quat(res.truth.quat[k : k + 1])[0])
+    return [
+        "attitude.heading_source=gyro",
+        "attitude.roll_pitch_source=gravity",
+        "noise.gyro_offset_sigma=nan",
+        f"initial.time_s={t0}",
+        "initial.attitude=config",
+        f"initial.rpy_deg=[{roll}, {pitch}, {yaw}]",
+    ]
+
+
+def _course_fit(res: RunResult, log: Log, t0: float) -> tuple[float, headbias.HeadBias]:
+    """The z bias the run carried and the course's fit it weighed (`learn_course` over the
+    head), checked against the run's one note of it."""
+    fit = headbias.learn_course(res.config, log.before(t0))
+    assert fit is not None and fit.axis is not None
+    notes = [n for n in res.notes if n.startswith("gyro bias carried")]
+    assert len(notes) == 1, res.notes
+    assert f"from {fit.seconds:.0f} s of the reference's course" in notes[0], notes[0]
+    assert f"the fit's 1-sigma {math.degrees(fit.sigma[2]):.2g} deg/s" in notes[0], notes[0]
+    assert f"{fit.reversing_s:.0f} s of it reversing" in notes[0], notes[0]
+    return float(res.trajectory.extra["bias_gz"][0]), fit
+
+
+def _truth_z(res: RunResult, p: dict) -> float:
+    """The z bias the run should learn: BIAS_Z, and the planet's vertical rate when the run's
+    configuration has no latitude to remove it."""
+    planet = 7.2921e-5 * math.sin(math.radians(p["site"]["latitude_deg"]))
+    return BIAS_Z + (planet if math.isnan(res.config["site"]["latitude_deg"]) else 0.0)
+
+
+def test_the_bias_learned_from_a_gps_course_is_the_simulated_one_and_holds_the_heading(
+    driven: tuple[sim.SimResult, Log, float],
+) -> None:
+    """A ground vehicle with a GPS track alone: the z bias carried from the course is BIAS_Z
+    within 3 of the fit's sigma (which says something: under a tenth of it); over the outage
+    the final heading error is under 3 sigma of the bias times the outage plus 3 of the start's
+    yaw sigma, where without the carry it grows by BIAS_Z times the outage (more than 5 times
+    as much), and the final position error is smaller too; x and y carry (nearly) nothing, the
+    note says the course's seconds and sigma, and the heading's process noise is the fit's."""
+    res, log, t0 = driven
+    truth = res.truth
+    sets = _course_sets(res, t0)
+    with_bias = _run(log, sets)
+    without = _run(log, [*sets, "attitude.estimate_gyro_bias=false"])
+    carried, fit = _course_fit(with_bias, log, t0)
+    sigma, seconds = fit.sigma[2], fit.seconds
+    true_z = _truth_z(with_bias, res.params)
+    assert abs(carried - true_z) < 3.0 * sigma, (carried, true_z, sigma)
+    assert sigma < 0.1 * BIAS_Z
+    # About the heading's axis alone: the others' sigma the prior's (none seen).
+    assert np.isinf(fit.sigma[:2]).all() and abs(fit.axis[2]) > 0.999
+    extra = with_bias.trajectory.extra
+    assert abs(extra["bias_gx"][0]) < 0.02 * BIAS_Z and abs(extra["bias_gy"][0]) < 0.02 * BIAS_Z
+    head, outage = t0 - log.imu.t[0], log.imu.t[-1] - t0
+    assert 0.5 * head < seconds <= head, (seconds, head)
+    carried_sigma = with_bias.config["noise"]["gyro_offset_carried_sigma"]
+    assert carried_sigma <= sigma
+
+    def final_error(r: RunResult) -> float:
+        tr = r.trajectory
+        at = [np.interp(tr.t[-1], truth.t, truth.position[:, i]) for i in (0, 1)]
+        return float(np.hypot(*(tr.position[-1, :2] - at)))
+
+    e_with = _heading_error(with_bias, truth)[-1]
+    e_without = _heading_error(without, truth)[-1]
+    yaw_start = math.radians(with_bias.config["initial"]["sigma_yaw_deg"])
+    assert abs(e_with) < 3.0 * (sigma * outage + yaw_start), (e_with, sigma * outage)
+    assert abs(e_without) > 0.8 * BIAS_Z * outage > 5.0 * abs(e_with), (e_without, e_with)
+
+    assert final_error(with_bias) < 0.2 * final_error(without), (
+        final_error(with_bias),
+        final_error(without),
+    )
+
+
+def test_a_reversing_vehicle_s_course_is_turned_by_pi(
+    driven: tuple[sim.SimResult, Log, float],
+) -> None:
+    """A third of the legs driven backwards (their course pi off the heading): the chords found
+    reversing are no more than the seconds the truth drove backwards in the head at
+    MIN_SPEED or more, and most of them (the rest fail the turn and speed checks); the bias is
+    BIAS_Z within 3 of the fit's sigma. The forward drive has none reversing."""
+    forward = headbias.learn_course(for_log(driven[1]), driven[1].before(driven[2]))
+    assert forward is not None and forward.reversing_s == 0.0
+    res, log, t0 = _driven(0.3)
+    out = _run(log, _course_sets(res, t0))
+    carried, fit = _course_fit(out, log, t0)
+    true_z = _truth_z(out, res.params)
+    assert abs(carried - true_z) < 3.0 * fit.sigma[2], (carried, true_z, fit.sigma)
+    tr = res.truth
+    head = tr.t < t0
+    backwards = float((tr.speed[head] < -headbias.MIN_SPEED).sum() * np.median(np.diff(tr.t)))
+    assert 0.6 * backwards < fit.reversing_s <= backwards + headbias.COURSE_SEGMENT_S, (
+        fit.reversing_s,
+        backwards,
+    )
+
+
+def test_a_holonomic_vehicle_s_course_carries_nothing(
+    driven: tuple[sim.SimResult, Log, float],
+) -> None:
+    """motion.model = holonomic (a quadrotor need not fly where it points): its course is not
+    its heading, so nothing is carried and the note says why."""
+    res, log, t0 = driven
+    out = _run(log, [*_course_sets(res, t0), "motion.model=holonomic"])
+    assert out.trajectory.extra["bias_gz"][0] == 0.0
+    assert any("a holonomic vehicle's course is not its heading" in n for n in out.notes)
+    assert math.isnan(out.config["noise"]["gyro_offset_carried_sigma"])
+
+
+def test_streaming_from_initial_time_carries_the_course_s_bias(
+    driven: tuple[sim.SimResult, Log, float],
+) -> None:
+    """Odometer.for_log carries the course's bias as the batch run does: the log's first
+    minute from initial.time_s, the same poses, bias and notes."""
+    res, log, t0 = driven
+    short = replace(log.before(t0 + 60.0), stationary=None)
+    sets = _course_sets(res, t0)
     batch = _run(short, sets)
     odo = Odometer.for_log(short, sets=sets, history=None)
     with warnings.catch_warnings():
