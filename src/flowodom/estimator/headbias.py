@@ -50,10 +50,11 @@ offset from the gyro's with the bias's turn removed: pi off the others', as most
 forward). The pairs' sum over their time is b_up; along a chain of consecutive pairs it
 telescopes to the chain's ends' course errors. The gate (GATE_MADS) and the 1-sigma are the
 attitude fit's: the blocks' scatter, at least the chains' ends' course noise over the head's
-length (the scatter alone without sigma_xy_m). Its HeadBias holds b_up along the up axis, 1-sigma inf across it: the weighing leaves those axes
-at zero with the prior's sigma. The heading's process noise is then the up axis's 1-sigma
-left where gravity or the orientation stream holds roll and pitch (the other axes' error tilts
-the body, which they correct), else the largest. A GPS antenna's lever arm and a skid's
+length (the scatter alone without sigma_xy_m). Its HeadBias holds b_up along the up axis,
+1-sigma inf across it: the weighing leaves those axes at zero with the prior's sigma. The
+heading's process noise is then the up axis's 1-sigma left where gravity or the orientation
+stream holds roll and pitch (the other axes' error tilts the body, which they correct), else
+the largest. A GPS antenna's lever arm and a skid's
 sideslip (the course off the heading while turning) are not modelled: they spoil pairs in
 turns, which the gate and the turn check mostly leave out.
 """
