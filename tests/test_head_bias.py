@@ -266,6 +266,14 @@ def test_the_bias_learned_from_a_gps_course_is_the_simulated_one_and_holds_the_h
         final_error(with_bias),
         final_error(without),
     )
+    # The bias's error left is one constant for the whole run: carried as a Gauss-Markov
+    # error decorrelating in 30 s the yaw sigma was 1.8 deg at the end against 4.4 deg of
+    # error; with the correlation half the run's length the yaw's variance at the end holds
+    # the constant error of the carried sigma over the whole run (but for its stops, where
+    # the clamped rate turns nothing: 0.96 of it here, and 0.074 before).
+    yaw_var = with_bias.trajectory.cov_entry("yaw", "yaw")
+    assert yaw_var[-1] > 0.8 * (carried_sigma * (with_bias.trajectory.t[-1] - t0)) ** 2
+    assert np.all(np.abs(_heading_error(with_bias, truth)) <= 3.0 * np.sqrt(yaw_var))
 
 
 def test_a_reversing_vehicle_s_course_is_turned_by_pi(

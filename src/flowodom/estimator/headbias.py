@@ -26,7 +26,9 @@ gyro sample as it does a bias a stop averaged. The state has no covariance for t
 error is the heading's process noise: the largest axis's 1-sigma left, set as `[noise]
 gyro_offset_carried_sigma` and carried as the Gauss-Markov error of `gyro_offset_correlation_s`
 (docs/metrics.md) in place of the prior's, which stays as it was (so the run's own
-configuration, run again, carries the same bias, not half of it).
+configuration, run again, carries the same bias, not half of it). That correlation is set to
+at least half the run's length: the error left is one constant for the whole run, and the
+Gauss-Markov error's variance is then the constant's at the run's end and above it before.
 
 A reference without attitude (a GPS track alone) has its course (`learn_course`), which is
 the heading only for a vehicle that drives where it points: `[motion] model = nonholonomic`
@@ -317,7 +319,15 @@ def carried(cfg: Config, whole: Log, learned: Array | None) -> tuple[Config, Arr
     st = np.zeros(S.SIZE) if learned is None else learned.copy()
     st[S.BIAS : S.BIAS + 3] = bias
     st[S.BIAS_CARRIED] = fit.seconds
-    cfg = cfg.replace({"noise": {"gyro_offset_carried_sigma": carried_sigma}})
+    # What is left of the bias is one error for the whole run, not one that decorrelates in
+    # gyro_offset_correlation_s: as that Gauss-Markov error (white of density^2 2 tau
+    # sigma^2, params) with tau half the run, its variance is the constant's, sigma^2 T^2, at
+    # the run's end and above it before.
+    run_s = whole.t_end - t0
+    tau = max(cfg["noise"]["gyro_offset_correlation_s"], 0.5 * run_s)
+    cfg = cfg.replace(
+        {"noise": {"gyro_offset_carried_sigma": carried_sigma, "gyro_offset_correlation_s": tau}}
+    )
     deg = np.degrees(bias)
     if fit.axis is None:
         source, about, fit_sigma = "attitude", "", fit.sigma.max()
@@ -334,7 +344,8 @@ def carried(cfg: Config, whole: Log, learned: Array | None) -> tuple[Config, Arr
         f"initial.time_s{about}: x {deg[0]:+.4f}, y {deg[1]:+.4f}, z {deg[2]:+.4f} deg/s (the "
         f"fit's 1-sigma {np.degrees(fit_sigma):.2g} deg/s weighed against the prior "
         f"{math.degrees(prior):.2g} deg/s; noise.gyro_offset_carried_sigma = "
-        f"{carried_sigma:.3g} rad/s for what is left)"
+        f"{carried_sigma:.3g} rad/s for what is left, one error over the run's {run_s:.0f} s: "
+        f"noise.gyro_offset_correlation_s = {tau:.0f})"
     )
     return cfg, st, note
 
