@@ -260,7 +260,9 @@ def test_reference_calibration_on_a_gps_flight_uses_looser_windows_and_says_why(
     assert int(windows[0].accepted.sum()) >= 3 and curve.variable == "rate"
     assert curve.std(np.array([0.3]))[0] < 0.1
     scored = {}
-    exact = ["speed.uncalibrated_sigma=0"]  # scale 1 as if it were known
+    # Scale 1 as if it were known, and the range too (its error is the speed's): the curve's
+    # variance against none.
+    exact = ["speed.uncalibrated_sigma=0", "flow.range_sigma_m=0"]
     for name, sets in (("none", exact), ("curve", ["speed.scale=manual"])):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FlowodomWarning)

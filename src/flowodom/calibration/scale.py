@@ -38,6 +38,9 @@ SRC_NONE, SRC_MANUAL, SRC_ONLINE, SRC_BATCH, SRC_UNIT, SRC_WHEELS = range(len(SO
 # What a manual curve is a function of (`ScaleCurve.variable`): the flow sensor's height, or
 # the image-motion rate an angular sensor's response bends with.
 VAR_HEIGHT, VAR_RATE = 0.0, 1.0
+# The most relative variance a range's error gives the speed (`range_var`): 100 %, past which
+# (a range near 0, on the pad) the scale is anyone's guess.
+MAX_RANGE_REL_VAR = 1.0
 
 
 @kernel()
@@ -62,12 +65,50 @@ def manual_scale(prm: Array, h: float, rate: float) -> tuple[float, float]:
 
 
 @kernel()
+def range_var(prm: Array, rng: float) -> float:
+    """The relative variance an angular sensor's speed takes from its range's error where no
+    calibration holds it: (sigma_r / r)^2, sigma_r `[flow] range_sigma_m`, capped at
+    MAX_RANGE_REL_VAR. Its speed is the image rate times the range, and a range's error is
+    mostly an offset (a barometer's drift, ground that is not flat): off by the same fraction
+    for as long. A calibration's curves were fitted with the range the sensor had, so their
+    variance holds it already; a fixed height has no reading to be off."""
+    if prm[P.ANGULAR] <= 0.0 or prm[P.FIXED_HEIGHT] > 0.0:
+        return 0.0
+    if not rng > 0.0:
+        return MAX_RANGE_REL_VAR
+    return min(prm[P.RANGE_VAR] / (rng * rng), MAX_RANGE_REL_VAR)
+
+
+@kernel()
+def follow_range(st: Array, s: float, s_var: float, src: float) -> None:
+    """The scale error state carried to a flow sample's relative variance var / s^2 from the
+    last one's, where neither came from a calibration (their change is the range's share,
+    `range_var`): the error s_e = e / r of a range offset e scales by r_old / r_new, so the
+    state is multiplied by k = sqrt(new / old), its variance by k^2 and its correlations by k
+    (a linear map of the state: the covariance stays positive semi-definite)."""
+    old = st[S.SCALE_SRC]
+    if not (src == SRC_NONE or src == SRC_UNIT) or not (old == SRC_NONE or old == SRC_UNIT):
+        return
+    s0, v0 = st[S.SCALE], st[S.SCALE_VAR]
+    if not (v0 > 0.0 and s0 > 0.0 and s_var > 0.0 and s > 0.0):
+        return
+    k2 = (s_var / (s * s)) / (v0 / (s0 * s0))
+    if k2 == 1.0:
+        return
+    k = math.sqrt(k2)
+    c = S.SCALE_COV
+    for i in range(6):
+        st[c + i] *= k
+    st[c + 6] *= k2
+
+
+@kernel()
 def fallback_scale(prm: Array, h: float, rate: float) -> tuple[float, float, float]:
     """The manual curve if one is loaded, else scale 1: (scale, variance, source)."""
     if prm[P.MANUAL_OK] > 0.0:
         s, var = manual_scale(prm, h, rate)
         return s, var, float(SRC_MANUAL)
-    return 1.0, prm[P.UNIT_VAR], float(SRC_UNIT)
+    return 1.0, prm[P.UNIT_VAR] + range_var(prm, h), float(SRC_UNIT)
 
 
 @kernel()
@@ -98,7 +139,7 @@ def scale_at(st: Array, prm: Array, height: float, rate: float) -> tuple[float, 
     mode = int(prm[P.SCALE_MODE])
     if mode == MODE_NONE:
         # Scale 1 by choice is still a guess: its error is an uncalibrated sensor's.
-        return 1.0, prm[P.UNIT_VAR], float(SRC_NONE)
+        return 1.0, prm[P.UNIT_VAR] + range_var(prm, height), float(SRC_NONE)
     if mode != MODE_ONLINE:
         return fallback_scale(prm, height, rate)
     u = height / prm[P.ONLINE_BIN] - 0.5

@@ -144,8 +144,10 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
             ),
             "range_sigma_m": Key(
                 0.01,
-                "noise of one range reading, 1 sigma (m): the altitude's with motion.vertical = "
-                "range",
+                "error of one range reading, 1 sigma (m): the altitude's with motion.vertical = "
+                "range, and on an angular sensor whose scale no calibration gives, the speed's "
+                "relative error sigma / range, correlated as the scale's (a barometer's drift, "
+                "ground that is not flat: docs/calibration.md)",
                 domain="[0, 100]",
             ),
             "min_height_m": Key(

@@ -195,6 +195,8 @@ def _flow_step(st: Array, prm: Array, t: float, d: Array, out: Array, k: int) ->
     if st[S.HAS_FLOW] == 0.0 or st[S.SCALE] == 0.0:
         # The calibration's error is there from the first sample: its stationary variance.
         st[S.SCALE_COV + 6] = s_var / (s * s) if s_var > 0.0 and s > 0.0 else 0.0
+    else:
+        scale.follow_range(st, s, s_var, s_src)
     st[S.SCALE] = s
     st[S.SCALE_VAR] = s_var
     st[S.SCALE_SRC] = s_src

@@ -1,0 +1,117 @@
+"""An angular sensor's speed is its image rate times the range, so a range that is off (a
+barometer's drift, ground that is not flat) makes the speed off by the same fraction: the
+uncalibrated scale's error takes (range_sigma / range)^2, carried across a change of height
+as an offset's error is (`calibration.scale.range_var`, `follow_range`)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate
+
+from flowodom import run
+from flowodom.log import FlowStream, Log
+from flowodom.trajectory import Trajectory
+from test_angular_flow import CF_MOUNT, _cfg, angular_log
+
+V = 0.5  # m/s along x
+H1, H2 = 2.0, 4.0  # m: the first half's height, the second's
+T_SWITCH = 5.0  # s
+UNCAL, RANGE_SIGMA, TAU = 0.1, 0.5, 60.0
+# Only the scale's error grows the along-track variance: no speed noise, no gyro noise.
+ONLY_SCALE = (
+    "speed.scale=none",
+    f"speed.uncalibrated_sigma={UNCAL}",
+    f"speed.scale_correlation_s={TAU}",
+    f"flow.range_sigma_m={RANGE_SIGMA}",
+    "noise.speed_density=0",
+    "noise.gyro_density=0",
+)
+
+
+def _two_heights() -> Log:
+    """Level flight along x at V, at H1 until T_SWITCH and at H2 after it (the flow of the
+    same motion seen from twice as high: half the image rate)."""
+    log = angular_log(np.zeros(3), np.array([V, 0.0, 0.0]), H1, CF_MOUNT, duration=10.0)
+    f = log.flow
+    high = f.t >= T_SWITCH
+    v = f.v.copy()
+    v[high] *= H1 / H2
+    rng = np.where(high, H2, f.height)
+    return Log(log.imu, FlowStream(f.t, v, rng, f.quality, kind="angular")).validate()
+
+
+def _rel(h: float) -> float:
+    return UNCAL**2 + (RANGE_SIGMA / h) ** 2
+
+
+def _along_var(t: float, t0: float) -> float:
+    """The along-track variance at t (s) from the start t0 of a Gauss-Markov relative scale
+    error s (variance _rel(H1), correlation TAU) that is multiplied by k at T_SWITCH:
+    var(V * integral of the error) with the error's covariance rel exp(-|a - b| / TAU)."""
+    k = math.sqrt(_rel(H2) / _rel(H1))
+
+    def gain(a: float) -> float:
+        return k if a >= T_SWITCH else 1.0
+
+    def cov(b: float, a: float) -> float:
+        return gain(a) * gain(b) * math.exp(-abs(a - b) / TAU)
+
+    cuts = [t0, min(t, T_SWITCH), t] if t > T_SWITCH else [t0, t]
+    total = 0.0
+    for a0, a1 in zip(cuts[:-1], cuts[1:], strict=True):
+        for b0, b1 in zip(cuts[:-1], cuts[1:], strict=True):
+            total += integrate.dblquad(cov, a0, a1, b0, b1, epsabs=1e-12)[0]
+    return V * V * _rel(H1) * total
+
+
+def _at(traj: Trajectory, t: float) -> int:
+    return int(np.argmin(np.abs(traj.t - t)))
+
+
+def test_the_along_track_variance_is_the_range_offsets_across_a_climb() -> None:
+    traj = run(_two_heights(), _cfg(CF_MOUNT, (0, 0, 0), *ONLY_SCALE)).trajectory
+    # The scale's 1-sigma each sample used: the uncalibrated sensor's and the range's.
+    std = traj.extra["scale_std"]
+    low, high = traj.t < T_SWITCH, traj.t >= T_SWITCH + 0.02
+    assert np.allclose(std[low], math.sqrt(_rel(H1)), rtol=1e-12)
+    assert np.allclose(std[high], math.sqrt(_rel(H2)), rtol=1e-12)
+    # The along-track variance against the integral, before and after the climb (the
+    # discrete steps start at the first sample and switch one sample late: 1 % of it).
+    t0 = traj.t[0]
+    var_xx = traj.cov_entry("x", "x")
+    for t in (2.5, 4.9, 6.0, 8.0, 9.9):
+        i = _at(traj, t)
+        assert var_xx[i] == pytest.approx(_along_var(traj.t[i], t0), rel=0.01)
+    # Without the range's share the variance would be 7 times smaller at the switch: the
+    # test can fail.
+    assert _along_var(4.9, t0) > 7.0 * V * V * UNCAL**2 * (4.9 - t0) ** 2 * 0.95
+
+
+def test_a_range_near_zero_is_capped_and_a_fixed_height_takes_none() -> None:
+    from flowodom.calibration.scale import MAX_RANGE_REL_VAR
+
+    on_the_pad = angular_log(np.zeros(3), np.array([V, 0.0, 0.0]), 0.2, CF_MOUNT, duration=1.0)
+    traj = run(on_the_pad, _cfg(CF_MOUNT, (0, 0, 0), *ONLY_SCALE)).trajectory
+    assert np.allclose(traj.extra["scale_std"], math.sqrt(UNCAL**2 + MAX_RANGE_REL_VAR))
+    fixed = ("flow.height_source=fixed", "flow.fixed_height_m=0.2")
+    traj = run(on_the_pad, _cfg(CF_MOUNT, (0, 0, 0), *ONLY_SCALE, *fixed)).trajectory
+    assert np.allclose(traj.extra["scale_std"], UNCAL)
+
+
+def test_a_calibrated_scale_takes_no_range_share(tmp_path) -> None:
+    # The curve was fitted with the range the sensor had: its variance holds the range's error.
+    from flowodom.calibration.curves import Calibration, fit_curve, write_calibration
+
+    # A flat curve at 1, its prediction sigma the coefficients' and the residual's.
+    curve = fit_curve([0.5, 1.0, 2.0, 3.0, 4.0, 5.0], [0.97, 1.03, 0.97, 1.03, 0.97, 1.03])
+    path = tmp_path / "cal.toml"
+    write_calibration(path, Calibration({"default": curve}))
+    sets = [s for s in ONLY_SCALE if not s.startswith("speed.scale=")]
+    cfg = _cfg(CF_MOUNT, (0, 0, 0), *sets, "speed.scale=manual", f"speed.calibration={path}")
+    traj = run(_two_heights(), cfg).trajectory
+    at = np.hypot(curve.std(traj.extra["height"]), curve.residual_std)
+    assert np.allclose(traj.extra["scale_std"], at, rtol=1e-9)
+    assert at.min() > 0.02  # the curve's own, not 0
