@@ -21,7 +21,11 @@ PX4Flow quadrotor flights (px4flow-quad/*, issue 30): flowodom as shipped and wi
 source, beside the naive integration with the gyro's attitude and with the autopilot's
 (`orientation.csv`): final horizontal error (m), ATE (m), heading error against the GPS-INS
 reference's attitude (rms and final, deg), heading inside its 3 sigma (%), mean NEES (east,
-north, heading) with its bounds. `--only quads` runs these alone.
+north, heading) with its bounds; then the rms of the course against the GPS's own (Doppler)
+course where it moves at 2 m/s or more (deg), and the mean NEES of the position alone (east,
+north) with its bounds. The reference's attitude is the autopilot's estimate, whose heading is
+its compass's: the course is a judge of the heading that does not take it as the truth.
+`--only quads` runs these alone.
 
 Columns: distance error (%), final error (% of the path), ATE (translation rmse, m), RPE per
 10 m (rmse, % of 10 m), the smallest of east/north/up inside 3 sigma, mean and median NEES
@@ -32,6 +36,7 @@ flowodom's ATE below the naive one's on at least 80 % of the flights.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -163,15 +168,52 @@ def _or_nan(x: float | None) -> float:
     return math.nan if x is None else x
 
 
-def _quad_scores(traj: Trajectory, log: Log, cfg: Config) -> dict[str, Any]:
-    """Final error (m), ATE (m), heading error (rms and final, deg) and, with a covariance,
-    heading inside 3 sigma and the mean NEES with its bounds."""
+# The GPS's own course (`gps_course_deg`, from its Doppler velocity) is scored where the GPS
+# moves at least this fast (m/s): a course error is then a heading error that does not take
+# the autopilot's attitude (the reference's) as the truth.
+COURSE_MIN_SPEED = 2.0
+
+
+def gps_course(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """The reference's times (s) and GPS course (rad, ENU: from east, counter-clockwise) where
+    the GPS's speed is at least COURSE_MIN_SPEED."""
+    ref = np.genfromtxt(Path(path) / "reference.csv", delimiter=",", names=True)
+    fast = ref["gps_speed"] >= COURSE_MIN_SPEED
+    return ref["t"][fast], np.radians(90.0 - ref["gps_course_deg"][fast])
+
+
+def course_rms_deg(traj: Trajectory, t: np.ndarray, course: np.ndarray) -> float:
+    """The rms (deg) of the trajectory's course (its positions' 1 s central difference) against
+    the GPS's at times t."""
+    inside = (t - 0.5 >= traj.t[0]) & (t + 0.5 <= traj.t[-1])
+    t, course = t[inside], course[inside]
+    if len(t) == 0:
+        return math.nan
+    d = [np.interp(t + 0.5, traj.t, p) - np.interp(t - 0.5, traj.t, p) for p in traj.position.T]
+    err = np.angle(np.exp(1j * (np.arctan2(d[1], d[0]) - course)))
+    return math.degrees(math.sqrt(float(np.mean(err**2))))
+
+
+def _quad_scores(
+    traj: Trajectory, log: Log, cfg: Config, course: tuple[np.ndarray, np.ndarray]
+) -> dict[str, Any]:
+    """Final error (m), ATE (m), heading error (rms and final, deg), the course's rms (deg)
+    and, with a covariance, heading inside 3 sigma and the mean NEES with its bounds, over
+    (east, north, heading) and over the position alone (the reference's heading is the
+    autopilot's estimate)."""
     assert log.reference is not None
     with np.errstate(divide="ignore", invalid="ignore"):
         m = evaluate(traj, log.reference, cfg).result
+        position = dataclasses.replace(log.reference, quat=None)
+        pos_nees = evaluate(traj, position, cfg).result.errors.nees
     e = m.errors.axes
     nees = m.errors.nees
     return {
+        "course_rms_deg": course_rms_deg(traj, *course),
+        "pos_nees_mean": _or_nan(pos_nees.mean),
+        "pos_nees_bounds": (
+            [math.nan, math.nan] if pos_nees.mean_bounds is None else pos_nees.mean_bounds
+        ),
         "final_m": math.hypot(e["east"].final, e["north"].final),
         "ate_m": _rmse(m.ate.translation),
         "heading_rms_deg": e["heading"].rms,
@@ -185,6 +227,7 @@ def _quad_scores(traj: Trajectory, log: Log, cfg: Config) -> dict[str, Any]:
 def _quad(task: tuple[str, list[str]]) -> dict[str, Any]:
     path, sets = task
     log = read_log(path)
+    course = gps_course(path)
     out: dict[str, Any] = {}
     cfg = None
     with warnings.catch_warnings():
@@ -196,30 +239,35 @@ def _quad(task: tuple[str, list[str]]) -> dict[str, Any]:
                 print(f"{Path(path).name} {name}: {e}", file=sys.stderr)
                 continue
             cfg = res.config
-            out[name] = _quad_scores(res.trajectory, log, cfg)
+            out[name] = _quad_scores(res.trajectory, log, cfg, course)
     cfg = cfg or for_log(log)
-    out["naive gyro"] = _quad_scores(naive(log, cfg), log, cfg)
-    out["naive autopilot"] = _quad_scores(naive(log, cfg, autopilot=True), log, cfg)
+    out["naive gyro"] = _quad_scores(naive(log, cfg), log, cfg, course)
+    out["naive autopilot"] = _quad_scores(naive(log, cfg, autopilot=True), log, cfg, course)
     return out
 
 
 def _print_quads(rows: dict[str, Any], flights: list[str]) -> None:
     print(
         f"\n{'flight':10s} {'':16s} {'final m':>7s} {'ATE m':>6s} {'hdg rms':>7s} "
-        f"{'hdg end':>7s} {'in 3s %':>7s} {'NEES':>7s} {'bounds':>12s}"
+        f"{'hdg end':>7s} {'in 3s %':>7s} {'NEES':>7s} {'bounds':>12s} {'crs rms':>7s} "
+        f"{'pos NEES':>8s} {'bounds':>12s}"
     )
     for path in flights:
         if path not in rows:
             continue
         for i, (kind, r) in enumerate(rows[path].items()):
             inside = r["heading_inside3"]
-            lo, hi = r["nees_bounds"]
-            bounds = f"{lo:.2f}-{hi:.2f}" if math.isfinite(lo) else "-"
+            bounds, pos_bounds = (
+                f"{lo:.2f}-{hi:.2f}" if math.isfinite(lo) else "-"
+                for lo, hi in (r["nees_bounds"], r["pos_nees_bounds"])
+            )
             print(
                 f"{Path(path).name if i == 0 else '':10s} {kind:16s} {r['final_m']:7.1f} "
                 f"{r['ate_m']:6.1f} {r['heading_rms_deg']:7.1f} {r['heading_final_deg']:+7.1f} "
                 f"{_fmt(100 * inside if inside is not None else math.nan, '7.0f'):>7s} "
-                f"{_fmt(r['nees_mean'], '7.2f'):>7s} {bounds:>12s}"
+                f"{_fmt(r['nees_mean'], '7.2f'):>7s} {bounds:>12s} "
+                f"{r['course_rms_deg']:7.1f} {_fmt(r['pos_nees_mean'], '8.2f'):>8s} "
+                f"{pos_bounds:>12s}"
             )
 
 
