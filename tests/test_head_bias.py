@@ -276,6 +276,38 @@ def test_the_bias_learned_from_a_gps_course_is_the_simulated_one_and_holds_the_h
     assert np.all(np.abs(_heading_error(with_bias, truth)) <= 3.0 * np.sqrt(yaw_var))
 
 
+def test_a_turn_made_while_the_imu_was_silent_does_not_enter_the_course_fit(
+    driven: tuple[sim.SimResult, Log, float],
+) -> None:
+    """The IMU silent for 20 s over a turn of the head (a logger's hiccup): the chords on
+    either side are each good, but the gyro's heading bridges the gap with one step, so a pair
+    across it held the whole turn (an 80 deg one took a 0.1 deg/s bias to 0.009, its sigma 18
+    times larger). Pairs across an IMU gap are left out, and the gate is in angle, not rate
+    (which let a pair far apart through with any error): the bias is the same within 3 sigma,
+    its sigma 1.5 times that without the gap (the chain is cut in two; 5.6 times before)."""
+    res, log, t0 = driven
+    truth = res.truth
+    yaw = np.unwrap(np.arctan2(*_fwd(truth.quat)))
+    # The 20 s of the head in which the rover turned most.
+    t = truth.t[(truth.t > log.imu.t[0] + 60.0) & (truth.t < t0 - 80.0)]
+    turned = np.abs(np.interp(t + 20.0, truth.t, yaw) - np.interp(t, truth.t, yaw))
+    a = float(t[int(np.argmax(turned))])
+    assert turned.max() > math.radians(60.0)
+    keep = (log.imu.t < a) | (log.imu.t >= a + 20.0)
+    imu = log.imu
+    silent = replace(
+        log, imu=replace(imu, t=imu.t[keep], gyro=imu.gyro[keep], accel=imu.accel[keep])
+    )
+    ran = _run(log, _course_sets(res, t0))
+    whole = headbias.learn_course(ran.config, log.before(t0))
+    gap = headbias.learn_course(ran.config, silent.before(t0))
+    assert whole is not None and gap is not None
+    true_z = _truth_z(ran, res.params)
+    z = float(gap.bias @ gap.axis)
+    assert abs(z - true_z) < 3.0 * gap.sigma[2], (z, true_z, gap.sigma[2])
+    assert gap.sigma[2] < 2.0 * whole.sigma[2], (gap.sigma[2], whole.sigma[2])
+
+
 def test_a_reversing_vehicle_s_course_is_turned_by_pi(
     driven: tuple[sim.SimResult, Log, float],
 ) -> None:

@@ -41,7 +41,8 @@ each COURSE_SEGMENT_S chord of the track its course is the mean heading along it
 speed), compared with the gyro's mean direction over the chord. A chord slower than MIN_SPEED,
 whose course's 1-sigma (sqrt(2) `[reference] sigma_xy_m` over its length) is beyond
 MAX_COURSE_SIGMA, or along which the gyro turns more than MAX_TURN (a turn in place) is left
-out. Consecutive chords (under PAIR_S apart, across a turn or a stop) are compared: the gyro's
+out. Consecutive chords (under PAIR_S apart, across a turn or a stop, never across an IMU gap
+of half a chord, which the gyro's heading bridges with one step) are compared: the gyro's
 turn between them less the course's is the bias's turn plus the two courses' errors,
 
     (gyro_j - gyro_i) - (course_j - course_i) = b_up (t_j - t_i) + e_j - e_i   (modulo pi),
@@ -50,13 +51,14 @@ modulo pi because a chord driven backwards has its course pi off its heading (so
 turned by pi; which chords those are is told afterwards, for the note, from the heading's
 offset from the gyro's with the bias's turn removed: pi off the others', as most of a drive is
 forward). The pairs' sum over their time is b_up; along a chain of consecutive pairs it
-telescopes to the chain's ends' course errors. The gate (GATE_MADS) and the 1-sigma are the
-attitude fit's: the blocks' scatter, at least the chains' ends' course noise over the head's
-length (the scatter alone without sigma_xy_m). Its HeadBias holds b_up along the up axis,
-1-sigma inf across it: the weighing leaves those axes at zero with the prior's sigma. The
-heading's process noise is then the up axis's 1-sigma left where gravity or the orientation
-stream holds roll and pitch (the other axes' error tilts the body, which they correct), else
-the largest. A GPS antenna's lever arm and a skid's
+telescopes to the chain's ends' course errors. The gate is GATE_MADS robust sigmas of the
+pairs' errors in angle, the bias's turn at their median rate taken out (the courses' errors do
+not grow with a pair's gap); the 1-sigma is the attitude fit's: the blocks' scatter, at least
+the chains' ends' course noise over the head's length (the scatter alone without sigma_xy_m).
+Its HeadBias holds b_up along the up axis, 1-sigma inf across it: the weighing leaves those
+axes at zero with the prior's sigma. The heading's process noise is then the up axis's 1-sigma
+left where gravity or the orientation stream holds roll and pitch (the other axes' error tilts
+the body, which they correct), else the largest. A GPS antenna's lever arm and a skid's
 sideslip (the course off the heading while turning) are not modelled: they spoil pairs in
 turns, which the gate and the turn check mostly leave out.
 """
@@ -186,11 +188,19 @@ def learn_course(cfg: Mapping[str, Mapping[str, Any]], head: Log) -> HeadBias | 
     # pi, as a chord driven backwards has its course pi off its heading.
     gap = np.diff(mid[k])
     err = _wrap(np.diff(gyro[k]) - np.diff(course[k]), math.pi)
-    pair = np.flatnonzero(gap <= PAIR_S)
+    # Nor across an IMU gap between the two: the gyro's heading bridges it with one
+    # mid-point step, and a turn made in it would be the pair's error whole.
+    silent = np.concatenate([[0], np.cumsum(np.diff(t) >= 0.5 * COURSE_SEGMENT_S)])
+    bridged = silent[lo[k[1:]]] > silent[hi[k[:-1]]]
+    pair = np.flatnonzero((gap <= PAIR_S) & ~bridged)
     if len(pair) < MIN_SEGMENTS:
         return None
-    mid_rate, mad = _median_mad(err[pair] / gap[pair])
-    pair = pair[np.abs(err[pair] / gap[pair] - mid_rate) <= GATE_MADS * 1.4826 * mad]
+    # Gated in angle, the bias's turn at the median rate taken out: a rate gate lets a pair
+    # far apart through with any error, as the courses' errors do not grow with the gap.
+    mid_rate = float(np.median(err[pair] / gap[pair]))
+    off = err[pair] - mid_rate * gap[pair]
+    mid_off, mad = _median_mad(off)
+    pair = pair[np.abs(off - mid_off) <= GATE_MADS * 1.4826 * mad]
     if len(pair) < MIN_SEGMENTS:
         return None
     err, span = err[pair, None], gap[pair]
