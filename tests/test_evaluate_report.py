@@ -399,24 +399,33 @@ def test_the_drawing_workers_leave_a_ctrl_c_to_the_caller() -> None:
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
-def test_the_fork_server_ignores_a_ctrl_c_from_its_first_import(tmp_path) -> None:
+@pytest.mark.parametrize("where", ["main", "thread"])
+def test_the_fork_server_ignores_a_ctrl_c_from_its_first_import(tmp_path, where: str) -> None:
     # It imports numpy and matplotlib for seconds before multiprocessing's own code ignores
     # SIGINT, and a Ctrl-C then killed it with a traceback (1.5 and 2 s into a report). A
-    # probe preloaded before everything else records what it had; in a fresh process, since
-    # a fork server starts once per process.
+    # probe preloaded first records what it had: the report started it ignored. Off the main
+    # thread no handler can be changed: the probe comes after the preload's first module,
+    # which ignores it there, before anything heavy. In a fresh process each time, since a
+    # fork server starts once per process.
     (tmp_path / "sigprobe.py").write_text(
         "import os, signal\n"
         f"with open({str(tmp_path / 'seen')!r}, 'a') as f:\n"
         "    f.write(f'{os.getpid()} {signal.getsignal(signal.SIGINT)!r}\\n')\n"
     )
+    at = 0 if where == "main" else 1
     script = (
-        "import signal\n"
+        "import signal, threading\n"
         "from flowodom.plots import render\n"
-        "render.PRELOAD = ('sigprobe',) + render.PRELOAD\n"
-        "with render.Renderer(2):\n"
-        "    pass\n"
-        "assert signal.getsignal(signal.SIGINT) is signal.default_int_handler\n"
-        "assert not signal.pthread_sigmask(signal.SIG_BLOCK, ())\n"
+        f"render.PRELOAD = render.PRELOAD[:{at}] + ('sigprobe',) + render.PRELOAD[{at}:]\n"
+        "def make():\n"
+        "    with render.Renderer(2):\n"
+        "        pass\n"
+        + (
+            "make()\n"
+            if where == "main"
+            else "t = threading.Thread(target=make)\nt.start()\nt.join()\n"
+        )
+        + "assert signal.getsignal(signal.SIGINT) is signal.default_int_handler\n"
     )
     # On the path by the environment: the fork server is a fresh interpreter.
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
@@ -434,7 +443,7 @@ def test_a_worker_whose_pool_has_gone_exits_without_a_traceback(capsys) -> None:
     # semaphore whose name no longer exists.
     import multiprocessing.synchronize
 
-    from flowodom.plots import _forkserver
+    from flowodom import _forkserver
 
     semaphore = multiprocessing.synchronize.SemLock.__new__(multiprocessing.synchronize.SemLock)
     with pytest.raises(FileNotFoundError) as gone:
@@ -448,5 +457,6 @@ def test_a_worker_whose_pool_has_gone_exits_without_a_traceback(capsys) -> None:
         except Exception as e:
             _forkserver.quiet_orphans(type(e), e, e.__traceback__)
         assert f"{type(error).__name__}: {error}" in capsys.readouterr().err
-    # Imported anywhere but the fork server's preload, it leaves the hook alone.
+    # Imported anywhere but the fork server's preload, it leaves the hook and SIGINT alone.
     assert sys.excepthook is not _forkserver.quiet_orphans
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -46,7 +46,7 @@ DPI = 100
 COMPRESS_LEVEL = 3
 # What a worker needs to draw and to unpickle a drawing's arguments.
 PRELOAD = (
-    "flowodom.plots._forkserver",  # first: a worker that outlived its pool goes quietly
+    "flowodom._forkserver",  # first: SIGINT ignored, a worker that outlived its pool quiet
     "matplotlib.figure",
     "matplotlib.backends.backend_agg",
     "flowodom.plots",
@@ -102,20 +102,20 @@ def _start_fork_server() -> None:
     """Starts multiprocessing's fork server with SIGINT ignored, as it then keeps for its
     preload's seconds and gives its workers (a disposition of SIG_IGN survives exec). A Ctrl-C
     reaches the whole process group, and one during those imports killed the fork server
-    with a traceback; it is the caller's to handle. Blocked meanwhile here, a Ctrl-C in these
-    milliseconds reaches this process after them rather than being lost."""
+    with a traceback; it is the caller's to handle. One in the milliseconds of the start is
+    dropped here (the next is not). Off the main thread, or under a handler Python did not
+    install (which it could not put back), the preload's first module ignores it instead."""
     from multiprocessing import forkserver
 
-    if threading.current_thread() is not threading.main_thread():
-        forkserver.ensure_running()  # no signal handlers to change off the main thread
+    handler = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or handler is None:
+        forkserver.ensure_running()
         return
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         forkserver.ensure_running()
     finally:
         signal.signal(signal.SIGINT, handler)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 class Renderer:

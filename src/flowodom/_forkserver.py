@@ -1,15 +1,22 @@
-"""The first module the report's fork server imports (`render.PRELOAD`): there it keeps a
-worker that outlived its pool from printing a traceback.
+"""The first module the report's fork server imports (`plots.render.PRELOAD`): there it
+ignores SIGINT, and keeps a worker that outlived its pool from printing a traceback.
+
+A Ctrl-C reaches the whole process group. The fork server is started with SIGINT ignored
+(`render._start_fork_server`), except off the main thread, where no handler can be changed:
+then this module, whose import is the package's lazy `__init__` alone, ignores it before the
+seconds of importing matplotlib, and the workers take that disposition (multiprocessing's
+fork server restores it in each child).
 
 A Ctrl-C early in a report ends it while the pool's workers are still being forked: a worker
 forked then finds the pool's semaphore already unlinked and dies in unpickling its start-up,
-and the fork server prints that `FileNotFoundError` on the user's terminal, after the report's
+and the fork server printed that `FileNotFoundError` on the user's terminal, after the report's
 own "interrupted" line. Nobody waits for that worker, so it goes quietly; every other
-exception is printed as before. Imported anywhere else, it does nothing.
+exception is printed as before. Imported anywhere else, this module does nothing.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 from types import FrameType, TracebackType
 
@@ -45,4 +52,5 @@ def quiet_orphans(
 
 
 if _in_fork_server_preload():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.excepthook = quiet_orphans
