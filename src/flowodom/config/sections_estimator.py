@@ -190,7 +190,9 @@ ESTIMATOR: dict[str, tuple[str, dict[str, Key]]] = {
             "gyro_offset_correlation_s": Key(
                 30.0,
                 "correlation time of that offset (s): the variance is exact at twice this "
-                "time and conservative before it",
+                "time and conservative before it; a run that carries a bias across "
+                "initial.time_s sets it to at least half its length (what is left of the bias "
+                "is one error for the whole run)",
                 domain=TIME_S,
             ),
             "gyro_bias_sigma": Key(
