@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import sys
 import warnings as _warnings
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -34,7 +34,7 @@ from .estimator.merge import (
     merge_streams,
     whole_chunks,
 )
-from .estimator.odometry import rows_to_trajectory, state_warnings
+from .estimator.odometry import state_warnings
 from .estimator.start import (
     StartInputs,
     feeds_reference,
@@ -47,7 +47,7 @@ from .estimator.start import (
 from .flowlag import timed
 from .log import Chunk, Log
 from .quat import slerp_at
-from .trajectory import Trajectory
+from .trajectory import Trajectory, absent
 
 Array = NDArray[np.float64]
 # What the online calibration learned before initial.time_s (`start.learned_before`).
@@ -55,6 +55,61 @@ Prior = tuple[Array | None, online.Windows]
 # A stream whose last time and length are this many times the other's keeps ms beside s:
 # about 1000, give or take how much earlier one stream starts or later it stops.
 MS_RATIO = (500.0, 2000.0)
+
+
+# A Trajectory's fields as (first column, columns) of the output rows; a width of 0 is one
+# column as a 1-D array. "extra" is the extras' columns, each a 1-D field (S.EXTRA_COLUMNS).
+FIELDS = {
+    "t": (S.OUT_T, 0),
+    "position": (S.OUT_POS, 3),
+    "quat_wxyz": (S.OUT_Q, 4),
+    "rpy": (S.OUT_RPY, 3),
+    "speed": (S.OUT_SPEED, 0),
+    "cov_upper": (S.OUT_COV, 21),
+    "extra": (S.OUT_EXTRA, len(S.EXTRA_COLUMNS)),
+}
+
+
+class Collected:
+    """The trajectory of output rows handed on in blocks (`merge_streams`' `emit`), each field
+    copied into an array of its own (the extras one between them) sized for at most `capacity`
+    rows. `fields` (names of FIELDS; None: all) are those kept: the others are NaN, read-only
+    arrays of no memory (`trajectory.absent`), so a caller that reads only some fields (the
+    report's evaluation of a variant) holds only those, never the whole rows, and can let go
+    of some of them later (`trajectory.keeping`)."""
+
+    def __init__(self, capacity: int, fields: Collection[str] | None = None) -> None:
+        unknown = set(fields or ()) - set(FIELDS)
+        if unknown:
+            raise ValueError(f"unknown trajectory fields {sorted(unknown)}: {tuple(FIELDS)}")
+        kept = FIELDS if fields is None else {k: v for k, v in FIELDS.items() if k in fields}
+        self._cols = kept
+        self._arrays = {k: np.empty((capacity, w) if w else capacity) for k, (_, w) in kept.items()}
+        self.rows = 0
+
+    def __call__(self, block: Array) -> None:
+        n, m = self.rows, len(block)
+        for k, (i, w) in self._cols.items():
+            self._arrays[k][n : n + m] = block[:, i : i + w] if w else block[:, i]
+        self.rows = n + m
+
+    def trajectory(self) -> Trajectory:
+        n = self.rows
+
+        def field(name: str) -> Array:
+            w = FIELDS[name][1]
+            return self._arrays[name][:n] if name in self._arrays else absent((n, w) if w else (n,))
+
+        extra = field("extra")
+        return Trajectory(
+            t=field("t"),
+            position=field("position"),
+            quat_wxyz=field("quat_wxyz"),
+            rpy=field("rpy"),
+            speed=field("speed"),
+            cov_upper=field("cov_upper"),
+            extra={name: extra[:, i] for i, name in enumerate(S.EXTRA_COLUMNS)},
+        )
 
 
 @dataclass(frozen=True)
@@ -79,15 +134,18 @@ def run(
     sets: Iterable[str] = (),
     calibration: Calibration | None = None,
     progress: bool | None = None,
+    fields: Collection[str] | None = None,
 ) -> RunResult:
     """Dead-reckon a log: defaults < `log.meta` < `config` (a `Config`, a fragment, a TOML
     path, or a sequence of them) < `sets`, exactly as `flowodom run LOG --config ... --set
     ...`; the same numbers as feeding `Odometer.for_log(log, config, sets)`. `calibration`
     overrides the file named by `[speed] calibration`; `progress` shows a bar (default: when
-    stderr and stdout are terminals)."""
+    stderr and stdout are terminals). `fields` names the trajectory's fields kept (of
+    `Trajectory`'s t, position, quat_wxyz, rpy, speed, cov_upper and "extra" for all its
+    extras; default all): the others are NaN and take no memory (`odometry.Collected`)."""
     log.validate()
     cfg = for_log(log, config, sets)
-    result = _run(log, cfg, calibration, progress)
+    result = _run(log, cfg, calibration, progress, fields)
     for message in result.warnings:
         _warnings.warn(message, FlowodomWarning, stacklevel=2)
     return result
@@ -121,11 +179,12 @@ def _fit(
     calibration: Calibration | None,
     progress: bool | None,
     prior: Prior | None = None,
+    fields: Collection[str] | None = None,
 ) -> tuple[Calibration | None, RunResult]:
     online_cfg = cfg.replace({"speed": {"scale": "online"}})
     if prior is None:
         prior = (None, online.empty_windows())
-    first = _replay(log, online_cfg, calibration, progress, prior)
+    first = _replay(log, online_cfg, calibration, progress, prior, fields=fields)
     first = replace(first, config=cfg)
     if not first.windows.accepted.any():
         return None, first
@@ -146,15 +205,22 @@ def _fit(
 
 
 def _run(
-    log: Log, cfg: Config, calibration: Calibration | None, progress: bool | None
+    log: Log,
+    cfg: Config,
+    calibration: Calibration | None,
+    progress: bool | None,
+    fields: Collection[str] | None = None,
 ) -> RunResult:
     ready = setup(log, cfg, calibration, own_wheels=True)
     log, cfg, calibration = ready.log, ready.config, ready.calibration
     prior = ready.learned, ready.windows
     notes = ready.notes
     if cfg["speed"]["scale"] != "batch":
-        return replace(_replay(log, cfg, calibration, progress, prior), notes=notes)
-    fit, first = _fit(log, cfg, calibration, progress, prior)
+        return replace(_replay(log, cfg, calibration, progress, prior, fields=fields), notes=notes)
+    # The online run gives the batch fit its heights and rates, and is the result itself only
+    # when nothing could be fitted.
+    seen_fields = None if fields is None else {*fields, "t", "extra"}
+    fit, first = _fit(log, cfg, calibration, progress, prior, seen_fields)
     if fit is None:
         # Nothing to fit: the online run already used the fallback everywhere.
         note = "speed scale: no calibration window accepted, so no batch fit"
@@ -165,7 +231,7 @@ def _run(
     heights = np.interp(log.flow.t, seen.t, seen.extra["height"])
     rates = np.interp(log.flow.t, seen.t, seen.extra["flow_rate"])
     del seen, first  # not held through the replay: a long log's trajectory is 0.13 GB an hour
-    result = _replay(log, cfg, calibration, progress, prior, batch=(fit, heights, rates))
+    result = _replay(log, cfg, calibration, progress, prior, (fit, heights, rates), fields)
     return replace(result, calibration=fit, notes=notes)
 
 
@@ -234,6 +300,7 @@ def _replay(
     progress: bool | None,
     prior: Prior,
     batch: tuple[Calibration, Array, Array] | None = None,
+    fields: Collection[str] | None = None,
 ) -> RunResult:
     span = (log.imu.t[0], log.imu.t[-1]), (log.flow.t[0], log.flow.t[-1])
     _check_spans(log, *span)
@@ -248,20 +315,19 @@ def _replay(
         data = (data[0], data[1], _with_reference_attitude(log, data[2]), *data[3:])
     chunks = whole_chunks(times, data)
     origins = log_origins(log)
-    parts: list[Array] = []
+    # At most one pose per flow sample.
+    rows = Collected(len(times[1]), fields)
     total = sum(len(t) for t in times)
     show = sys.stderr.isatty() and sys.stdout.isatty() if progress is None else progress
     if show and total > 4 * PASS_SAMPLES:
         from tqdm import tqdm
 
         with tqdm(total=total, unit="sample", unit_scale=True, leave=False) as bar:
-            windows = merge_streams(chunks, origins, st, prm, parts.append, bar)
+            windows = merge_streams(chunks, origins, st, prm, rows, bar)
     else:
-        windows = merge_streams(chunks, origins, st, prm, parts.append)
-    # One part unless a stream's chunk ended early (none here): the trajectory views it.
-    out = parts[0] if len(parts) == 1 else np.concatenate(parts or [np.empty((0, S.OUT_WIDTH))])
+        windows = merge_streams(chunks, origins, st, prm, rows)
     windows = online.windows_of([prior[1].records, windows.records], prm)
-    return RunResult(rows_to_trajectory(out), windows, _run_warnings(cfg, start, st, prm), cfg)
+    return RunResult(rows.trajectory(), windows, _run_warnings(cfg, start, st, prm), cfg)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ any calibration, 5 wheels as the speed source).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -103,6 +103,29 @@ class Trajectory:
             cov_upper=np.column_stack([cols[c] for c in COV_COLUMNS]),
             extra={k: np.asarray(v) for k, v in cols.items() if k not in known},
         )
+
+
+def absent(shape: tuple[int, ...]) -> Array:
+    """A field not kept: NaN, read-only, and no memory (one element broadcast to `shape`)."""
+    return np.broadcast_to(np.float64(np.nan), shape)
+
+
+def keeping(traj: Trajectory, fields: Collection[str]) -> Trajectory:
+    """`traj` with only its `fields` (names of its fields, "extra" for all its extras) as they
+    are, the others `absent`: whatever else it held can be let go."""
+
+    def kept(name: str, a: Array) -> Array:
+        return a if name in fields else absent(a.shape)
+
+    return Trajectory(
+        kept("t", traj.t),
+        kept("position", traj.position),
+        kept("quat_wxyz", traj.quat_wxyz),
+        kept("rpy", traj.rpy),
+        kept("speed", traj.speed),
+        kept("cov_upper", traj.cov_upper),
+        {k: kept("extra", v) for k, v in traj.extra.items()},
+    )
 
 
 def cov_from_pairs(pairs: Array) -> Array:

@@ -64,15 +64,20 @@ def merge_streams(
         horizon = min(limits, default=math.inf)
         left = [(t[i], t[-1]) for t, i in zip(times, cursor[:ns], strict=False) if i < len(t)]
         span = max(b for _, b in left) - min(a for a, _ in left) if left else 0.0
-        out = np.empty((len(times[1]) - int(cursor[1]), S.OUT_WIDTH))
+        flows = len(times[1]) - int(cursor[1])
         # A window closes at most once per window length (P.ONLINE_WINDOW, the shortest when
         # windows grow) and once per sample: a stream's time jump (a wheel sample 1e9 s on)
         # must not size the buffer.
         samples = sum(len(t) - int(i) for t, i in zip(times, cursor[:ns], strict=False))
         win = np.empty((min(int(span / prm[P.ONLINE_WINDOW]), samples) + 2, S.REC_SIZE))
-        cursor[ns], cursor[ns + 1] = int(st[S.NOUT]), int(st[S.ONLINE_NWIN])
-        while st[S.GAP_STOP] == 0.0 and (
-            n := run_streams(
+        cursor[ns + 1] = int(st[S.ONLINE_NWIN])
+        while st[S.GAP_STOP] == 0.0:
+            # Each pass's rows in a buffer of their own (a pass writes at most one row per
+            # sample it takes), handed on before the next: a whole log's rows never sit in
+            # one buffer beside what `emit` keeps of them (a 6 h log's are 0.76 GB).
+            out = np.empty((min(flows, PASS_SAMPLES), S.OUT_WIDTH))
+            cursor[ns] = int(st[S.NOUT])
+            n = run_streams(
                 times,  # type: ignore[arg-type]
                 data,  # type: ignore[arg-type]
                 cursor,
@@ -84,7 +89,12 @@ def merge_streams(
                 win,
                 rows,
             )
-        ):
+            if made := int(st[S.NOUT]) - int(cursor[ns]):
+                flows -= made
+                emit(out[:made])
+            del out  # before the next pass's buffer is made
+            if n == 0:
+                break
             if bar is not None:
                 bar.update(n)
         split = gaps.refused(st, prm)
@@ -92,8 +102,6 @@ def merge_streams(
             kind = S.EV_NAMES.index(split[0])
             first = cur[kind][2] if cur[kind] is not None else 0  # type: ignore[index]
             raise origins[kind].error(split[2], first + int(cursor[kind]), "t")
-        if made := int(st[S.NOUT]) - int(cursor[ns]):
-            emit(out[:made])
         if closed := int(st[S.ONLINE_NWIN]) - int(cursor[ns + 1]):
             verdicts.append(win[: min(closed, len(win))])
         refilled = False

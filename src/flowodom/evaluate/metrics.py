@@ -42,6 +42,8 @@ PATH_MIN_WINDOW_S = 0.25
 Config = Mapping[str, Mapping[str, Any]]
 
 
+# The trajectory's fields `evaluate` reads (`trajectory.keeping`, `batch.run`'s `fields`).
+EVALUATED = ("t", "position", "quat_wxyz", "cov_upper")
 def _stats(x: Array, unit: str) -> dict[str, float]:
     if len(x) == 0:
         return {}

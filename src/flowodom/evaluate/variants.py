@@ -8,7 +8,7 @@ an error, never a silently missing row).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -164,13 +164,15 @@ def run_variants(
     only: tuple[str, ...] | None = None,
     on_step: Callable[[str], None] | None = None,
     keep: Callable[[VariantRun], VariantRun] | None = None,
+    fields: Collection[str] | None = None,
 ) -> tuple[list[VariantRun], list[str]]:
     """Run every available variant (or those in `only`: an unknown name is an error that lists
     the known ones) over a log. Returns the runs and, for every variant asked for (all by
     default) that was not run, one message saying why. `on_step` hears of each run. `keep`
     turns each run, as soon as it is made, into what is kept of it (the report evaluates it
     and keeps a thinned trajectory: a variant's full trajectory, about 130 MB an hour of
-    100 Hz flow, is then never held past its own evaluation)."""
+    100 Hz flow, is then never held past its own evaluation). `fields`: the trajectory's
+    fields each run keeps (`batch.run`; default all)."""
     from ..batch import run
     from ..errors import ConfigError, FlowodomError
 
@@ -189,7 +191,7 @@ def run_variants(
         if on_step is not None:
             on_step(f"variant {v.name} ({i + 1} of {len(todo)})")
         try:
-            res = run(log, apply(cfg, v), progress=False)
+            res = run(log, apply(cfg, v), progress=False, fields=fields)
         except FlowodomError as e:
             skipped.append(f"{v.name}: {e}")
             continue

@@ -23,18 +23,19 @@ from ..atomic import write_atomic_text
 from ..checks import no_poses
 from ..config import Config
 from ..evaluate import variants as var
-from ..evaluate.metrics import Evaluation, evaluate
+from ..evaluate.metrics import EVALUATED, Evaluation, evaluate
 from ..evaluate.reference import exact_reference
 from ..evaluate.result import Metrics
 from ..evaluate.summary import verdict
 from ..log import Log, ReferenceStream
 from ..numfmt import sig
 from ..plots.render import Renderer
-from ..trajectory import Trajectory
+from ..trajectory import Trajectory, keeping
 from .figures import (
     FIGURE_VARIANTS,
     Against,
     ReportFigure,
+    evaluated,
     full_run,
     full_run_figures,
     in_paper_order,
@@ -177,6 +178,11 @@ def _write(
     if log_pngs is None:
         log_pngs = start_drawing(log_figures(log), renderer)
     sensor_pngs = start_drawing(run_figures(log, traj, against), renderer)
+    altitude = altitude_warning(log, traj)
+    track = full_run(traj, log.t_start)
+    # The figures have taken what they draw of the trajectory: what the evaluation reads of it
+    # is all that is held from here (a 6 h log's attitude angles and extras are 0.26 GB).
+    traj = keeping(traj, EVALUATED)
     # Variants are evaluated against the truth when there is one, else the log's reference.
     row_ref, row_cfg = (truth, exact_reference(cfg)) if truth is not None else (log.reference, cfg)
     step("evaluating")
@@ -192,10 +198,9 @@ def _write(
     metrics = None if primary is None else primary.result
     full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
     variant_rows = var.table([full], row_ref, row_cfg, {} if metrics is None else {"full": metrics})
-    altitude = altitude_warning(log, traj)
-    drawn = full_run(traj, primary, log.t_start)
+    drawn = evaluated(track, primary)
     # All that is needed of the full run is taken: its trajectory and evaluation can go.
-    del primary, full, traj
+    del primary, full, traj, track
     # The figures of the full run alone are drawn while the variants run.
     early = start_drawing(full_run_figures(drawn, against, cfg, log), renderer)
 
@@ -206,7 +211,10 @@ def _write(
         return var.VariantRun(run.variant, thin_trajectory(run.trajectory), run.calibration)
 
     if runs is None:
-        runs, skipped = var.run_variants(log, cfg, FIGURE_VARIANTS, on_step=step, keep=keep)
+        # Each variant's run keeps only what its evaluation reads (its figures draw its track).
+        runs, skipped = var.run_variants(
+            log, cfg, FIGURE_VARIANTS, on_step=step, keep=keep, fields=EVALUATED
+        )
         notes += [f"variant not run: {s}" for s in skipped]
     else:
         runs = [keep(r) for r in runs]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
@@ -183,18 +183,27 @@ def _thin_errors(s: ErrorSeries) -> ErrorSeries:
     return ErrorSeries(t, error, sigma, nees, s.nees_dof, est_yaw, ref_yaw)
 
 
-def full_run(traj: Trajectory, ev: Evaluation | None, t0: float) -> FullRun:
-    """What the figures need of the full run `traj` and its evaluation `ev` (times from t0)."""
+def full_run(traj: Trajectory, t0: float) -> FullRun:
+    """What the figures need of the full run's trajectory `traj` (times from t0), taken
+    before it is evaluated (`evaluated` adds the evaluation's part), so that only what the
+    evaluation reads of it need be held through the evaluation."""
     jumps = jump_measure(traj.t, traj.position)
     return FullRun(
         thin_trajectory(traj),
-        None if ev is None else _thin_errors(ev.errors),
-        None if ev is None else ev.drift,
-        None if ev is None else ev.result,
+        None,
+        None,
+        None,
         _peaks(traj.t - t0, jumps),
         float(np.median(jumps)) if len(jumps) else 0.0,
         float(np.ptp(traj.position[:, :2], axis=0).max()) if len(traj) else 0.0,
     )
+
+
+def evaluated(run: FullRun, ev: Evaluation | None) -> FullRun:
+    """The full run's figures' data with what they draw of its evaluation `ev`."""
+    if ev is None:
+        return run
+    return replace(run, errors=_thin_errors(ev.errors), drift=ev.drift, metrics=ev.result)
 
 
 def _xy(t: Trajectory) -> plots.XY:
