@@ -78,3 +78,68 @@ def test_autocorrelation_time_is_the_whole_array_formula_in_less_memory() -> Non
     # The padded series and its transform (the FFT's own), one copy of the lags kept, and
     # blocks: f * conj(f) of the whole transform took two more transforms' worth.
     assert peak < 8 * (2 * size + 3 * N) + 10 * MB
+
+
+def _track(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(2)
+    t = np.cumsum(rng.uniform(0.005, 0.015, n))
+    pos = np.cumsum(rng.normal(size=(n, 3)), axis=0)
+    q = rng.normal(size=(n, 4))
+    return t, pos, q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def test_the_blocked_steps_are_the_whole_array_formulas() -> None:
+    from flowodom import quat
+    from flowodom.evaluate.drift import BLOCK, distance_travelled
+    from flowodom.evaluate.metrics import MAD_TO_SIGMA, jump_measure, position_noise, savgol2
+
+    n = 3 * BLOCK + 17
+    t, pos, q = _track(n)
+    w = ((t[1:-1] - t[:-2]) / (t[2:] - t[:-2]))[:, None]
+    mid = (1.0 - w) * pos[:-2] + w * pos[2:]
+    jumps = np.concatenate([[0.0], np.linalg.norm(pos[1:-1] - mid, axis=1), [0.0]])
+    np.testing.assert_array_equal(jump_measure(t, pos), jumps)
+    steps = np.einsum("ij,ij->i", np.diff(pos, axis=0), quat.forward(q)[:-1])
+    np.testing.assert_array_equal(
+        distance_travelled(pos, q), np.concatenate([[0.0], np.cumsum(steps)])
+    )
+    d2 = pos[2:] - 2.0 * pos[1:-1] + pos[:-2]
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    assert position_noise(pos) == float(np.max(MAD_TO_SIGMA * mad) / np.sqrt(6.0))
+    from scipy.signal import savgol_filter
+
+    np.testing.assert_allclose(
+        savgol2(pos, 31), savgol_filter(pos, 31, 2, axis=0, mode="interp"), atol=1e-9
+    )
+
+
+def test_association_interpolates_block_by_block_as_over_the_whole() -> None:
+    from flowodom import quat
+    from flowodom.evaluate.associate import BLOCK, associate
+    from flowodom.log import ReferenceStream
+    from flowodom.trajectory import Trajectory
+
+    n = 3 * BLOCK + 5
+    t, pos, q = _track(n)
+    tr, ref_pos, ref_q = t[::3] + 0.001, pos[::3] * 1.01, q[::3]
+    ref = ReferenceStream(tr, ref_pos, ref_q)
+    traj = Trajectory(t, pos, q, np.zeros((n, 3)), np.zeros(n), np.zeros((n, 21)))
+    tracemalloc.start()
+    try:
+        a = associate(traj, ref, max_gap_s=1.0)
+        kept, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    m = len(a)
+    # The rows' positions, attitudes and indices kept (8 floats a row); the search's indices,
+    # gaps and mask, the reference's normalised attitudes (10 a row) and blocks besides: the
+    # whole-length interpolation and slerp took 30 more.
+    assert kept < 8 * 8 * m + 1 * MB
+    assert peak - kept < 8 * 10 * n + 10 * MB
+    j = np.searchsorted(tr, a.t, side="right")
+    w = (a.t - tr[j - 1]) / (tr[j] - tr[j - 1])
+    np.testing.assert_array_equal(
+        a.ref_pos, (1.0 - w[:, None]) * ref_pos[j - 1] + w[:, None] * ref_pos[j]
+    )
+    qn = ref_q / np.linalg.norm(ref_q, axis=1, keepdims=True)
+    np.testing.assert_array_equal(a.ref_quat, quat.slerp(qn[j - 1], qn[j], w))

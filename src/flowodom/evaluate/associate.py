@@ -19,6 +19,8 @@ from ..log import ReferenceStream
 from ..trajectory import Trajectory, cov_block, cov_from_pairs
 
 Array = NDArray[np.float64]
+# Rows per block of the interpolation: its temporaries stay a few MB.
+BLOCK = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -86,19 +88,24 @@ def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) ->
     if keep[-1] - keep[0] + 1 == len(keep):
         rows = slice(int(keep[0]), int(keep[-1]) + 1)
     tk = t[rows]
+    q = None if ref.quat is None else ref.quat / np.linalg.norm(ref.quat, axis=1, keepdims=True)
     if len(tr) > 1:
         jk = j[rows]
-        w = ((tk - tr[jk - 1]) / (tr[jk] - tr[jk - 1]))[:, None]
-        ref_pos = (1.0 - w) * ref.position[jk - 1] + w * ref.position[jk]
+        del j
+        ref_pos = np.empty((len(tk), 3))
+        ref_quat = None if q is None else np.empty((len(tk), 4))
+        # Block by block: the same numbers, row for row, without the whole-length
+        # temporaries of the interpolation and the slerp (0.4 GB on a 6 h log).
+        for i in range(0, len(tk), BLOCK):
+            b = slice(i, i + BLOCK)
+            lo, hi = jk[b] - 1, jk[b]
+            w = ((tk[b] - tr[lo]) / (tr[hi] - tr[lo]))[:, None]
+            ref_pos[b] = (1.0 - w) * ref.position[lo] + w * ref.position[hi]
+            if ref_quat is not None and q is not None:
+                ref_quat[b] = quat.slerp(q[lo], q[hi], w[:, 0])
     else:
         ref_pos = np.repeat(ref.position[:1], len(tk), axis=0)
-    ref_quat = None
-    if ref.quat is not None:
-        q = ref.quat / np.linalg.norm(ref.quat, axis=1, keepdims=True)
-        if len(tr) > 1:
-            ref_quat = quat.slerp(q[jk - 1], q[jk], w[:, 0])
-        else:
-            ref_quat = np.repeat(q[:1], len(tk), axis=0)
+        ref_quat = None if q is None else np.repeat(q[:1], len(tk), axis=0)
     return Associated(
         t=tk,
         index=keep.astype(np.int64, copy=False),

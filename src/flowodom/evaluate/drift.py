@@ -90,9 +90,17 @@ def _bin_means(t: Array, values: Array, t0: float, dt: float, nbins: int) -> Arr
         return out / n[:, None]
 
 
-def distance_travelled(pos: Array, forward: Array) -> Array:
-    """Cumulative sum of displacement projected on the forward axis (m), 0 at the start."""
-    d = np.einsum("ij,ij->i", np.diff(pos, axis=0), forward[:-1])
+# Rows per block of the forward axes and steps: no whole-length (N, 3) temporaries.
+BLOCK = 1 << 16
+
+
+def distance_travelled(pos: Array, q: Array) -> Array:
+    """Cumulative sum of displacement projected on the forward axis of attitudes `q` (m), 0 at
+    the start."""
+    d = np.empty(max(len(pos) - 1, 0))
+    for i in range(0, len(d), BLOCK):
+        e = min(i + BLOCK, len(d))
+        d[i:e] = np.einsum("ij,ij->i", pos[i + 1 : e + 1] - pos[i:e], quat.forward(q[i:e]))
     return np.concatenate([[0.0], np.cumsum(d)])
 
 
@@ -206,11 +214,8 @@ def drift(
     # A short run still gets a curve: at least four window lengths, on a finer step.
     step = step_s if max_w >= 4.0 * step_s else max(max_w / 4.0, sample_s)
     nbins = max(int(duration / sample_s) + 1, 1)
-    f_est = quat.forward(a.est_quat)
-    f_ref = f_est if a.ref_quat is None else quat.forward(a.ref_quat)
-    cols = [
-        distance_travelled(a.est_pos, f_est) - distance_travelled(a.ref_pos, f_ref),
-    ]
+    q_ref = a.est_quat if a.ref_quat is None else a.ref_quat
+    cols = [distance_travelled(a.est_pos, a.est_quat) - distance_travelled(a.ref_pos, q_ref)]
     if a.ref_quat is not None:
         yaw_e = np.unwrap(quat.yaw(a.est_quat))
         yaw_r = np.unwrap(quat.yaw(a.ref_quat))

@@ -32,6 +32,8 @@ from .result import Metrics
 
 Array = NDArray[np.float64]
 
+# Rows per block where a whole-length temporary would be (N, 4) (errors.BLOCK's size).
+BLOCK = 1 << 16
 MAD_TO_SIGMA = 1.4826  # median absolute deviation of a Gaussian, times this, is its sigma
 PATH_INFLATION = 0.005  # the path length's excess from noise left after smoothing, at most
 SPEED_SPAN_S = 2.0
@@ -40,10 +42,10 @@ PATH_NOISE_GAIN = 96.0  # see path_window
 # passes unchanged (the filter is exact on quadratics; the turn's quartic term is 1e-4).
 PATH_MIN_WINDOW_S = 0.25
 Config = Mapping[str, Mapping[str, Any]]
-
-
 # The trajectory's fields `evaluate` reads (`trajectory.keeping`, `batch.run`'s `fields`).
 EVALUATED = ("t", "position", "quat_wxyz", "cov_upper")
+
+
 def _stats(x: Array, unit: str) -> dict[str, float]:
     if len(x) == 0:
         return {}
@@ -67,8 +69,14 @@ def ate(a: Associated) -> dict[str, Any]:
         "horizontal": _stats(np.linalg.norm(e[:, :2], axis=1), "m"),
         "vertical": _stats(np.abs(e[:, 2]), "m"),
     }
+    del e
     if a.ref_quat is not None:
-        ang = quat.angle(quat.mul(quat.conj(a.ref_quat), a.est_quat))
+        # Block by block: the quaternion products' whole-length temporaries were 0.3 GB on a
+        # 6 h log; the angles are the same, row for row.
+        ang = np.empty(len(a))
+        for i in range(0, len(a), BLOCK):
+            b = slice(i, i + BLOCK)
+            ang[b] = quat.angle(quat.mul(quat.conj(a.ref_quat[b]), a.est_quat[b]))
         out["rotation"] = _stats(np.degrees(ang), "deg")
     return out
 
@@ -156,8 +164,11 @@ def position_noise(pos: Array) -> float:
     noise of sigma spreads to sqrt(6) sigma; robust (median absolute deviation)."""
     if len(pos) < 3:
         return 0.0
-    d2 = pos[2:] - 2.0 * pos[1:-1] + pos[:-2]
-    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    # Axis by axis (the same medians as over the columns at once, without (N, 3) temporaries).
+    mad = np.empty(pos.shape[1])
+    for k in range(pos.shape[1]):
+        d2 = pos[2:, k] - 2.0 * pos[1:-1, k] + pos[:-2, k]
+        mad[k] = np.median(np.abs(d2 - np.median(d2)))
     return float(np.max(MAD_TO_SIGMA * mad) / math.sqrt(6.0))
 
 
@@ -178,8 +189,12 @@ def path_window(t: Array, pos: Array, sigma: float | None = None) -> float:
     # The speed while moving, from displacements SPEED_SPAN_S apart: short enough to follow a
     # tight turn (a 1 m turn at 1 m/s reads 16 % slow), long enough that noise hardly adds.
     j = np.searchsorted(t, t + SPEED_SPAN_S)
-    ok = j < len(t)
-    d = np.linalg.norm(pos[j[ok]] - pos[ok], axis=1)
+    start = np.flatnonzero(j < len(t))
+    d = np.empty(len(start))
+    for i in range(0, len(start), BLOCK):  # block by block: no (N, 3) temporaries
+        k = start[i : i + BLOCK]
+        d[i : i + BLOCK] = np.linalg.norm(pos[j[k]] - pos[k], axis=1)
+    del j, start
     moving = d > 3.0 * math.sqrt(2.0) * s
     v = float(np.median(d[moving])) / SPEED_SPAN_S if moving.any() else 0.0
     w = (PATH_NOISE_GAIN * s * s * dt / (max(v, 1e-3) ** 2 * PATH_INFLATION)) ** (1.0 / 3.0)
@@ -200,8 +215,12 @@ def savgol2(y: Array, n: int) -> Array:
     # The fitted quadratic's value at the window's centre, as weights of its samples.
     weights = np.linalg.pinv(np.vander(np.arange(-m, m + 1.0), 3, increasing=True))[0]
     cols = y.reshape(len(y), -1)
-    padded = np.concatenate([np.repeat(cols[:1], m, axis=0), cols, np.repeat(cols[-1:], m, axis=0)])
-    out = np.column_stack([np.correlate(c, weights, "valid") for c in padded.T]).reshape(y.shape)
+    smooth = np.empty(cols.shape)
+    for col in range(cols.shape[1]):  # column by column: no padded copy of the whole
+        c = cols[:, col]
+        padded = np.concatenate([np.repeat(c[:1], m), c, np.repeat(c[-1:], m)])
+        smooth[:, col] = np.correlate(padded, weights, "valid")
+    out = smooth.reshape(y.shape)
     # The first and last m samples: the quadratic fitted to the first (last) whole window.
     k = np.arange(float(n))
     out[:m] = poly.polyval(k[:m], poly.polyfit(k, y[:n], 2)).T
@@ -254,9 +273,14 @@ def jump_measure(t: Array, pos: Array) -> Array:
     samples around it."""
     if len(t) < 3:
         return np.zeros(len(t))
-    w = ((t[1:-1] - t[:-2]) / (t[2:] - t[:-2]))[:, None]
-    mid = (1.0 - w) * pos[:-2] + w * pos[2:]
-    return np.concatenate([[0.0], np.linalg.norm(pos[1:-1] - mid, axis=1), [0.0]])
+    out = np.zeros(len(t))
+    for i in range(1, len(t) - 1, BLOCK):  # block by block: no (N, 3) temporaries
+        e = min(i + BLOCK, len(t) - 1)
+        b, lo, hi = slice(i, e), slice(i - 1, e - 1), slice(i + 1, e + 1)
+        w = ((t[b] - t[lo]) / (t[hi] - t[lo]))[:, None]
+        mid = (1.0 - w) * pos[lo] + w * pos[hi]
+        out[b] = np.linalg.norm(pos[b] - mid, axis=1)
+    return out
 
 
 # A jump counts only beyond this many times the stream's median per-step jump: white position
