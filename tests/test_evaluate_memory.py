@@ -5,6 +5,7 @@ the same numbers as the whole-array formulas."""
 from __future__ import annotations
 
 import tracemalloc
+from typing import Any
 
 import numpy as np
 
@@ -143,3 +144,55 @@ def test_association_interpolates_block_by_block_as_over_the_whole() -> None:
     )
     qn = ref_q / np.linalg.norm(ref_q, axis=1, keepdims=True)
     np.testing.assert_array_equal(a.ref_quat, quat.slerp(qn[j - 1], qn[j], w))
+
+
+def _run_and_reference(n: int) -> tuple[object, object]:
+    from flowodom.log import ReferenceStream
+    from flowodom.trajectory import Trajectory
+
+    rng = np.random.default_rng(4)
+    t = np.arange(n) * 0.01
+    yaw = np.cumsum(rng.normal(0.0, 0.01, n))
+    pos = np.column_stack([np.cumsum(np.cos(yaw)), np.cumsum(np.sin(yaw)), np.zeros(n)]) * 0.01
+    q = np.column_stack([np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2)])
+    cov = np.zeros((n, 21))
+    grow = np.linspace(1e-4, 1e-1, n)
+    cov[:, [0, 6, 11, 15, 18, 20]] = grow[:, None] * [1.0, 1.0, 1.0, 1e-3, 1e-3, 1e-2]
+    est = pos + np.cumsum(rng.normal(0.0, 1e-3, (n, 3)), axis=0)
+    traj = Trajectory(t, est, q, np.zeros((n, 3)), np.ones(n), cov)
+    ref = ReferenceStream(t[::5], pos[::5], q[::5])
+    return traj, ref
+
+
+def test_an_evaluation_keeping_thinned_series_has_the_same_metrics_in_less_memory() -> None:
+    from flowodom.config import build_config
+    from flowodom.evaluate.metrics import evaluate
+
+    traj, ref = _run_and_reference(N)
+    thin: list[int] = []
+
+    def series(s: Any) -> Any:
+        thin.append(len(s.t))
+        return "kept"
+
+    for align in ("none", "yaw"):
+        cfg = build_config(sets=[f"evaluate.align={align}"])
+        kept, peaks = [], []
+        for hook in (None, series):
+            tracemalloc.start()
+            try:
+                ev = evaluate(traj, ref, cfg, series=hook)  # type: ignore[arg-type]
+                kept.append(tracemalloc.get_traced_memory()[0])
+                peaks.append(tracemalloc.get_traced_memory()[1])
+            finally:
+                tracemalloc.stop()
+            if hook is None:
+                whole = ev.result.to_json()
+            else:
+                assert ev.result.to_json() == whole
+                assert ev.errors == "kept" and thin[-1] == len(ev.assoc)
+            del ev
+        # The series (15 floats a row) are not held past their sums: through the NEES's
+        # transform and what follows, and in the Evaluation; the peak is no higher.
+        assert kept[1] < kept[0] - 8 * 14 * N
+        assert peaks[1] <= peaks[0]

@@ -113,7 +113,8 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     for i in range(0, len(a), BLOCK):
         rows = slice(i, i + BLOCK)
         nees[rows] = _nees(upper[rows], idx, [x[rows] for x in parts], noise)
-    sigma = {k: np.sqrt(np.maximum(v, 0.0)) for k, v in var.items()}
+    # One variance at a time turned into its sigma: not all six beside all six.
+    sigma = {k: np.sqrt(np.maximum(var.pop(k), 0.0)) for k in list(var)}
     return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
 
 
@@ -239,6 +240,15 @@ def error_summary(
     mean). The errors are those of `s`; the fractions and the NEES those of `unaligned` when
     given (an aligned estimate no longer starts where its covariance starts: its covariance
     speaks of the estimate as it ran)."""
+    out = component_summary(s, unaligned)
+    c = s if unaligned is None else unaligned
+    out["nees"] = nees_summary(c.nees, c.nees_dof, t=c.t, skip_s=nees_skip_s)
+    out["consistency_unaligned"] = unaligned is not None
+    return out
+
+
+def component_summary(s: ErrorSeries, unaligned: ErrorSeries | None = None) -> dict[str, Any]:
+    """`error_summary` of each component, without the NEES (`nees_summary`)."""
     c = s if unaligned is None else unaligned
     out: dict[str, Any] = {}
     for k, e in s.error.items():
@@ -258,6 +268,4 @@ def error_summary(
             if has.any()
             else None,
         }
-    out["nees"] = nees_summary(c.nees, c.nees_dof, t=c.t, skip_s=nees_skip_s)
-    out["consistency_unaligned"] = unaligned is not None
     return out

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,7 +25,7 @@ from ..trajectory import Trajectory
 from .align import align
 from .associate import Associated, associate
 from .drift import Drift, drift
-from .errors import ErrorSeries, RefNoise, error_series, error_summary
+from .errors import ErrorSeries, RefNoise, component_summary, error_series, nees_summary
 from .glitches import Glitches, find_glitches, without
 from .pathsum import counted_sum
 from .result import Metrics
@@ -331,10 +331,14 @@ def evaluate(
     cfg: Config,
     align_method: str | None = None,
     t_start: float | None = None,
+    series: Callable[[ErrorSeries], ErrorSeries] | None = None,
 ) -> Evaluation:
     """Associate, align, and compute every metric of docs/metrics.md (settings `[evaluate]`,
     reference noise `[reference]`). The reference's glitches (`glitches`) are left out first;
-    their times are said from `t_start` (s; default the first pose of either)."""
+    their times are said from `t_start` (s; default the first pose of either). `series` turns
+    the error series into what the Evaluation keeps of them (the report: the rows its figures
+    draw) as soon as they are summed, so that the rest (the NEES's transform, its largest
+    temporary, first) runs without them: 0.26 GB on a 6 h log."""
     ev = cfg["evaluate"]
     method = align_method or ev["align"]
     noise = RefNoise.from_config(cfg)
@@ -345,6 +349,16 @@ def evaluate(
     errs = error_series(a, noise)
     # The covariance is of the estimate as it ran: consistency is judged unaligned.
     unaligned = None if method == "none" else error_series(raw, noise)
+    errors = component_summary(errs, unaligned)
+    judged = errs if unaligned is None else unaligned
+    nees, nees_dof, nees_t = judged.nees, judged.nees_dof, judged.t
+    heading = float(errs.error["heading"][-1]) if "heading" in errs.error else None
+    del judged, unaligned
+    if series is not None:
+        errs = series(errs)
+    errors["nees"] = nees_summary(nees, nees_dof, t=nees_t, skip_s=ev["nees_skip_s"])
+    errors["consistency_unaligned"] = method != "none"
+    del nees
     # Each side's noise from its own samples: the reference, interpolated to the estimate's
     # times, looks smoother than it is when it is the slower (a 5 Hz GPS against 10 Hz wheels).
     span = (ref.t >= a.t[0]) & (ref.t <= a.t[-1])
@@ -392,7 +406,7 @@ def evaluate(
         "distance_compared_m": {"estimate": float(d_est), "reference": float(d_ref)},
         "ate": ate(a),
         "rpe": rpe(a, ev["rpe_delta_s"], ev["rpe_delta_m"], s_ref),
-        "errors": error_summary(errs, ev["nees_skip_s"], unaligned),
+        "errors": errors,
         "drift": dr.summary(),
         "smoothness": {
             "estimate": smoothness(traj.t, traj.position, ev["jump_threshold_m"]),
@@ -403,8 +417,8 @@ def evaluate(
             "text": glitches.text(min(traj.t[0], given.t[0]) if t_start is None else t_start),
         },
     }
-    if "heading" in errs.error:
-        fh = math.degrees(float(errs.error["heading"][-1]))
+    if heading is not None:
+        fh = math.degrees(heading)
         m["final_heading_error_deg"] = fh
         m["heading_error_deg_per_m"] = abs(fh) / length if length > 0 else None
     return Evaluation(a, errs, dr, s_ref, given, glitches, Metrics.from_json(m))

@@ -207,10 +207,12 @@ def table(
     reference: Any,
     cfg: Config,
     evaluated: Mapping[str, Metrics] | None = None,
+    series: Callable[[Any], Any] | None = None,
 ) -> list[dict[str, Any]]:
     """One row per run: its headline metrics against `reference` (a ReferenceStream) or,
     without one, its path length and final position. `evaluated` holds the metrics of runs
-    (by variant name) already evaluated against the same reference and configuration."""
+    (by variant name) already evaluated against the same reference and configuration;
+    `series` is `evaluate`'s (what is kept of the error series while it goes on)."""
     from .metrics import evaluate, path_length
 
     known = evaluated or {}
@@ -225,7 +227,7 @@ def table(
             row.update(path_length_m=float(s[-1]), final_position=tr.position[-1].tolist())
         else:
             name = r.variant.name
-            m = known[name] if name in known else evaluate(tr, reference, cfg).result
+            m = known[name] if name in known else evaluate(tr, reference, cfg, series=series).result
             e, ate, drift = m.errors.axes, m.ate.translation, m.drift
             row.update(
                 final_position_error_m=m.final_position_error_m,

@@ -170,7 +170,7 @@ class FullRun:
     span_m: float  # the larger horizontal extent of the track
 
 
-def _thin_errors(s: ErrorSeries) -> ErrorSeries:
+def thin_errors(s: ErrorSeries) -> ErrorSeries:
     """The series at the rows the figures draw (thinning them again keeps them all)."""
     (t, nees, est_yaw, *rest) = _thin(
         s.t, s.nees, s.est_yaw, *s.error.values(), *s.sigma.values(),
@@ -203,7 +203,7 @@ def evaluated(run: FullRun, ev: Evaluation | None) -> FullRun:
     """The full run's figures' data with what they draw of its evaluation `ev`."""
     if ev is None:
         return run
-    return replace(run, errors=_thin_errors(ev.errors), drift=ev.drift, metrics=ev.result)
+    return replace(run, errors=thin_errors(ev.errors), drift=ev.drift, metrics=ev.result)
 
 
 def _xy(t: Trajectory) -> plots.XY:
