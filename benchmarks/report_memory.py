@@ -10,7 +10,13 @@ tree (the report draws its figures in worker processes), sampled every 50 ms, an
 time. Target (issue 28): the report within a bounded, modest memory, well under 1.5 GB on a
 6 h log (it was 7.3 GB: every variant's whole trajectory was held to the end; 2.7 GB, 3.1 GB
 for the process tree, since the full run is let go before the variants run; 2.3 and 2.7 GB since
-unused CSV columns are not read as text and the evaluation goes in blocks).
+unused CSV columns are not read as text and the evaluation goes in blocks; 1.75 and 2.1 GB (1 h:
+551 and 849 MB, from 646 and 950) since the runs hand their rows on pass by pass and keep only
+the fields the evaluation reads, the evaluation has no whole-length (N, 3) or (N, 4) temporaries
+and holds its error series only until they are summed). Left at the peak, the NEES's transform
+in each evaluation (about 0.27 GB with pocketfft's own buffers): the trajectory's time,
+position, attitude and covariance (0.50 GB), the association (0.14 GB), over a floor of about
+0.86 GB (the log and truth 0.43 GB, the interpreter, numba's code, what the heap keeps).
 """
 
 from __future__ import annotations
