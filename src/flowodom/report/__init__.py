@@ -23,22 +23,24 @@ from ..atomic import write_atomic_text
 from ..checks import no_poses
 from ..config import Config
 from ..evaluate import variants as var
-from ..evaluate.metrics import Evaluation, evaluate
+from ..evaluate.metrics import EVALUATED, Evaluation, evaluate
 from ..evaluate.reference import exact_reference
 from ..evaluate.result import Metrics
 from ..evaluate.summary import verdict
 from ..log import Log, ReferenceStream
 from ..numfmt import sig
 from ..plots.render import Renderer
-from ..trajectory import Trajectory
+from ..trajectory import Trajectory, keeping
 from .figures import (
     FIGURE_VARIANTS,
     Against,
     ReportFigure,
+    evaluated,
     full_run,
     full_run_figures,
     in_paper_order,
     start_drawing,
+    thin_errors,
     thin_trajectory,
     variant_figures,
 )
@@ -177,36 +179,43 @@ def _write(
     if log_pngs is None:
         log_pngs = start_drawing(log_figures(log), renderer)
     sensor_pngs = start_drawing(run_figures(log, traj, against), renderer)
+    altitude = altitude_warning(log, traj)
+    track = full_run(traj, log.t_start)
+    # The figures have taken what they draw of the trajectory: what the evaluation reads of it
+    # is all that is held from here (a 6 h log's attitude angles and extras are 0.26 GB).
+    traj = keeping(traj, EVALUATED)
     # Variants are evaluated against the truth when there is one, else the log's reference.
     row_ref, row_cfg = (truth, exact_reference(cfg)) if truth is not None else (log.reference, cfg)
     step("evaluating")
     summaries: dict[str, Metrics] = {}
     primary: Evaluation | None = None
     if log.reference is not None:
-        primary = evaluate(traj, log.reference, cfg, t_start=log.t_start)
+        primary = evaluate(traj, log.reference, cfg, t_start=log.t_start, series=thin_errors)
         summaries["reference"] = primary.result
     if truth is not None:
         primary = None  # only its metrics are kept: the two evaluations are not held at once
-        primary = evaluate(traj, truth, row_cfg, t_start=log.t_start)
+        primary = evaluate(traj, truth, row_cfg, t_start=log.t_start, series=thin_errors)
         summaries["truth"] = primary.result
     metrics = None if primary is None else primary.result
     full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
     variant_rows = var.table([full], row_ref, row_cfg, {} if metrics is None else {"full": metrics})
-    altitude = altitude_warning(log, traj)
-    drawn = full_run(traj, primary, log.t_start)
+    drawn = evaluated(track, primary)
     # All that is needed of the full run is taken: its trajectory and evaluation can go.
-    del primary, full, traj
+    del primary, full, traj, track
     # The figures of the full run alone are drawn while the variants run.
     early = start_drawing(full_run_figures(drawn, against, cfg, log), renderer)
 
     def keep(run: var.VariantRun) -> var.VariantRun:
         # A variant's row is evaluated on its whole trajectory as soon as it is run; only the
         # rows the figures draw are kept (a 6 h log's variant trajectories are 0.8 GB each).
-        variant_rows.extend(var.table([run], row_ref, row_cfg))
+        variant_rows.extend(var.table([run], row_ref, row_cfg, series=thin_errors))
         return var.VariantRun(run.variant, thin_trajectory(run.trajectory), run.calibration)
 
     if runs is None:
-        runs, skipped = var.run_variants(log, cfg, FIGURE_VARIANTS, on_step=step, keep=keep)
+        # Each variant's run keeps only what its evaluation reads (its figures draw its track).
+        runs, skipped = var.run_variants(
+            log, cfg, FIGURE_VARIANTS, on_step=step, keep=keep, fields=EVALUATED
+        )
         notes += [f"variant not run: {s}" for s in skipped]
     else:
         runs = [keep(r) for r in runs]
