@@ -392,11 +392,13 @@ def test_the_drawing_workers_leave_a_ctrl_c_to_the_caller() -> None:
     # (2-3 s into a report). Each worker ignores SIGINT from its start.
     from flowodom.plots.render import Renderer
 
+    # What this process had (ignored already when the suite was started in the background).
+    before = signal.getsignal(signal.SIGINT)
     with Renderer(2) as workers:
         assert workers._pool is not None
         got = [workers._pool.submit(signal.getsignal, signal.SIGINT) for _ in "abcd"]
         assert {f.result(timeout=60) for f in got} == {signal.SIG_IGN}
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 @pytest.mark.parametrize("where", ["main", "thread"])
@@ -415,6 +417,9 @@ def test_the_fork_server_ignores_a_ctrl_c_from_its_first_import(tmp_path, where:
     at = 0 if where == "main" else 1
     script = (
         "import signal, threading\n"
+        # Python's own handler, however the suite was started (a shell's background job
+        # inherits SIGINT ignored, and so would the fork server).
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "from flowodom.plots import render\n"
         f"render.PRELOAD = render.PRELOAD[:{at}] + ('sigprobe',) + render.PRELOAD[{at}:]\n"
         "def make():\n"
@@ -443,6 +448,7 @@ def test_a_worker_whose_pool_has_gone_exits_without_a_traceback(capsys) -> None:
     # semaphore whose name no longer exists.
     import multiprocessing.synchronize
 
+    before = signal.getsignal(signal.SIGINT)
     from flowodom import _forkserver
 
     semaphore = multiprocessing.synchronize.SemLock.__new__(multiprocessing.synchronize.SemLock)
@@ -459,4 +465,4 @@ def test_a_worker_whose_pool_has_gone_exits_without_a_traceback(capsys) -> None:
         assert f"{type(error).__name__}: {error}" in capsys.readouterr().err
     # Imported anywhere but the fork server's preload, it leaves the hook and SIGINT alone.
     assert sys.excepthook is not _forkserver.quiet_orphans
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
