@@ -115,3 +115,36 @@ def test_a_calibrated_scale_takes_no_range_share(tmp_path) -> None:
     at = np.hypot(curve.std(traj.extra["height"]), curve.residual_std)
     assert np.allclose(traj.extra["scale_std"], at, rtol=1e-9)
     assert at.min() > 0.02  # the curve's own, not 0
+
+
+def test_the_range_share_and_its_carry_at_their_edges() -> None:
+    from flowodom import parameters as P
+    from flowodom import state as S
+    from flowodom.calibration import scale
+
+    prm = np.zeros(P.SIZE)
+    prm[P.ANGULAR], prm[P.RANGE_VAR] = 1.0, RANGE_SIGMA**2
+    assert scale.range_var(prm, 2.0) == pytest.approx((RANGE_SIGMA / 2.0) ** 2, rel=1e-15)
+    # No range to divide by (min_height_m = 0 lets 0 through): the cap, never inf or NaN.
+    for rng in (0.0, -1.0, math.nan):
+        assert scale.range_var(prm, rng) == scale.MAX_RANGE_REL_VAR
+    prm[P.ANGULAR] = 0.0  # a metric sensor's speed does not take its range
+    assert scale.range_var(prm, 2.0) == 0.0
+
+    def state(src: int) -> np.ndarray:
+        st = np.zeros(S.SIZE)
+        st[S.SCALE], st[S.SCALE_VAR], st[S.SCALE_SRC] = 1.0, 0.04, src
+        st[S.SCALE_COV : S.SCALE_COV + 7] = np.arange(1.0, 8.0)
+        return st
+
+    # Between two uncalibrated samples: multiplied by k = sqrt(0.01 / 0.04) = 0.5.
+    st = state(scale.SRC_NONE)
+    scale.follow_range(st, 1.0, 0.01, float(scale.SRC_UNIT))
+    expected = np.r_[0.5 * np.arange(1.0, 7.0), 0.25 * 7.0]
+    np.testing.assert_allclose(st[S.SCALE_COV : S.SCALE_COV + 7], expected, rtol=1e-15)
+    # From or to a calibration's scale (the online fit's here): left to the Gauss-Markov
+    # relaxation, as the calibration's change is no range's.
+    for old, new in ((scale.SRC_ONLINE, scale.SRC_UNIT), (scale.SRC_UNIT, scale.SRC_MANUAL)):
+        st = state(old)
+        scale.follow_range(st, 1.0, 0.01, float(new))
+        np.testing.assert_array_equal(st[S.SCALE_COV : S.SCALE_COV + 7], np.arange(1.0, 8.0))
