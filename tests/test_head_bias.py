@@ -144,10 +144,15 @@ def test_streaming_from_initial_time_carries_the_same_bias(
     """Odometer.for_log with initial.time_s learns and carries the bias as the batch run does:
     fed the log's first minute from there, the same poses and bias, and the same note."""
     _, log, t0 = biased
+    _assert_streaming_carries_the_batch_bias(log, t0, [*GYRO, f"initial.time_s={t0}"])
+
+
+def _assert_streaming_carries_the_batch_bias(log: Log, t0: float, sets: list[str]) -> None:
+    """The log's first minute from t0 fed to Odometer.for_log: the batch run's bias (most of
+    BIAS_Z), poses and notes."""
     # Without the log's stationary flags (they hold their value to the next change: none
     # come in the minute, and none is needed with no stop after the start's).
     short = replace(log.before(t0 + 60.0), stationary=None)
-    sets = [*GYRO, f"initial.time_s={t0}"]
     batch = _run(short, sets)
     odo = Odometer.for_log(short, sets=sets, history=None)
     with warnings.catch_warnings():
@@ -349,15 +354,4 @@ def test_streaming_from_initial_time_carries_the_course_s_bias(
     """Odometer.for_log carries the course's bias as the batch run does: the log's first
     minute from initial.time_s, the same poses, bias and notes."""
     res, log, t0 = driven
-    short = replace(log.before(t0 + 60.0), stationary=None)
-    sets = _course_sets(res, t0)
-    batch = _run(short, sets)
-    odo = Odometer.for_log(short, sets=sets, history=None)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FlowodomWarning)
-        feed(odo, short.after(t0))
-    streamed = odo.trajectory()
-    assert batch.trajectory.extra["bias_gz"][0] > 0.9 * BIAS_Z
-    np.testing.assert_array_equal(streamed.extra["bias_gz"], batch.trajectory.extra["bias_gz"])
-    np.testing.assert_allclose(streamed.position, batch.trajectory.position, rtol=0, atol=1e-9)
-    assert odo.notes == batch.notes
+    _assert_streaming_carries_the_batch_bias(log, t0, _course_sets(res, t0))
