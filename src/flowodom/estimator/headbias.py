@@ -76,6 +76,7 @@ from numpy.typing import NDArray
 from .. import parameters as P
 from .. import quat
 from .. import state as S
+from ..calibration.batch import robust_sigma
 from ..config import Config
 from ..errors import InputError
 from ..log import Log
@@ -136,8 +137,8 @@ def learn(cfg: Mapping[str, Mapping[str, Any]], head: Log) -> HeadBias | None:
     span = t[hi] - t[lo]
     # A reference sample far off (a motion-capture flip) spoils the two segments it ends.
     rate = np.linalg.norm(err, axis=1) / span
-    mid, mad = _median_mad(rate)
-    fine = rate <= mid + GATE_MADS * 1.4826 * mad
+    mid = float(np.median(rate))
+    fine = rate <= mid + GATE_MADS * robust_sigma(rate, mid)
     if fine.sum() < MIN_SEGMENTS:
         return None
     err, span = err[fine], span[fine]
@@ -198,9 +199,9 @@ def learn_course(cfg: Mapping[str, Mapping[str, Any]], head: Log) -> HeadBias | 
     # Gated in angle, the bias's turn at the median rate taken out: a rate gate lets a pair
     # far apart through with any error, as the courses' errors do not grow with the gap.
     mid_rate = float(np.median(err[pair] / gap[pair]))
-    off = err[pair] - mid_rate * gap[pair]
-    mid_off, mad = _median_mad(off)
-    pair = pair[np.abs(off - mid_off) <= GATE_MADS * 1.4826 * mad]
+    turn_off = err[pair] - mid_rate * gap[pair]
+    mid_off = float(np.median(turn_off))
+    pair = pair[np.abs(turn_off - mid_off) <= GATE_MADS * robust_sigma(turn_off, mid_off)]
     if len(pair) < MIN_SEGMENTS:
         return None
     err, span = err[pair, None], gap[pair]
@@ -244,12 +245,6 @@ def _segments(
     if ok.sum() < MIN_SEGMENTS:
         return None
     return lo[ok], hi[ok]
-
-
-def _median_mad(x: Array) -> tuple[float, float]:
-    """The median of x and its median absolute deviation (1.4826 of them: a robust sigma)."""
-    mid = float(np.median(x))
-    return mid, float(np.median(np.abs(x - mid)))
 
 
 def _fit(err: Array, span: Array, floor: float) -> tuple[Array, Array]:
