@@ -70,8 +70,9 @@ def range_var(prm: Array, rng: float) -> float:
     calibration holds it: (sigma_r / r)^2, sigma_r `[flow] range_sigma_m`, capped at
     MAX_RANGE_REL_VAR. Its speed is the image rate times the range, and a range's error is
     mostly an offset (a barometer's drift, ground that is not flat): off by the same fraction
-    for as long. A calibration's curves were fitted with the range the sensor had, so their
-    variance holds it already; a fixed height has no reading to be off."""
+    for as long. A calibration's curve is left as it is: its variance holds the range's
+    errors over the runs it was fitted on (not a barometer's new offset on another flight,
+    docs/calibration.md); a fixed height has no reading to be off."""
     if prm[P.ANGULAR] <= 0.0 or prm[P.FIXED_HEIGHT] > 0.0:
         return 0.0
     if not rng > 0.0:
