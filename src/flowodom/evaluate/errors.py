@@ -242,9 +242,19 @@ def error_summary(
     speaks of the estimate as it ran)."""
     out = component_summary(s, unaligned)
     c = s if unaligned is None else unaligned
-    out["nees"] = nees_summary(c.nees, c.nees_dof, t=c.t, skip_s=nees_skip_s)
-    out["consistency_unaligned"] = unaligned is not None
+    out.update(consistency_summary(c.nees, c.nees_dof, c.t, nees_skip_s, unaligned is not None))
     return out
+
+
+def consistency_summary(
+    nees: Array, dof: int, t: Array, skip_s: float, unaligned: bool
+) -> dict[str, Any]:
+    """`error_summary`'s NEES part (`nees_summary`) and whether it judged the unaligned
+    errors: from the NEES alone, so a caller can let the error series go before it."""
+    return {
+        "nees": nees_summary(nees, dof, t=t, skip_s=skip_s),
+        "consistency_unaligned": unaligned,
+    }
 
 
 def component_summary(s: ErrorSeries, unaligned: ErrorSeries | None = None) -> dict[str, Any]:

@@ -25,7 +25,13 @@ from ..trajectory import Trajectory
 from .align import align
 from .associate import Associated, associate
 from .drift import Drift, drift
-from .errors import ErrorSeries, RefNoise, component_summary, error_series, nees_summary
+from .errors import (
+    ErrorSeries,
+    RefNoise,
+    component_summary,
+    consistency_summary,
+    error_series,
+)
 from .glitches import Glitches, find_glitches, without
 from .pathsum import counted_sum
 from .result import Metrics
@@ -356,8 +362,7 @@ def evaluate(
     del judged, unaligned
     if series is not None:
         errs = series(errs)
-    errors["nees"] = nees_summary(nees, nees_dof, t=nees_t, skip_s=ev["nees_skip_s"])
-    errors["consistency_unaligned"] = method != "none"
+    errors.update(consistency_summary(nees, nees_dof, nees_t, ev["nees_skip_s"], method != "none"))
     del nees
     # Each side's noise from its own samples: the reference, interpolated to the estimate's
     # times, looks smoother than it is when it is the slower (a 5 Hz GPS against 10 Hz wheels).
