@@ -30,10 +30,9 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 # Compiling the estimator (numba caches it; a third of a second once cached) before the first
-# command, so that the test workers do not compile it side by side.
-COMPILE := $(BIN)/python -c "from flowodom.cli.common import compile_notice; compile_notice(); \
-	from flowodom.estimator.odometry import preload; preload(); \
-	from flowodom.live.pipeline import warm_up; warm_up()"
+# command, so that the test workers do not compile it side by side (a wheel's build does the
+# same: setup.py).
+COMPILE := $(BIN)/python -m flowodom.precompile
 
 demo: $(STAMP)
 	$(COMPILE)

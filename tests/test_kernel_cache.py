@@ -4,8 +4,10 @@ same directory numba's own locators choose, and an index for this Python found t
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -89,3 +91,50 @@ def test_an_unknown_calibration_name_is_an_attribute_error() -> None:
 
     with pytest.raises(AttributeError, match="fit_bacth"):
         _ = calibration.fit_bacth  # type: ignore[attr-defined]
+
+
+def test_the_cache_travels_with_the_package(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """What a wheel carries (setup.py, `flowodom.precompile`): the package and its cache
+    elsewhere, every file with a new time, load the kernel from that cache, compiling nothing."""
+    from flowodom.estimator.odometry import preload
+
+    preload()  # the cache exists wherever numba keeps it here
+    dest = tmp_path / "flowodom"
+    shutil.copytree(_kernel._PACKAGE, dest, ignore=shutil.ignore_patterns("__pycache__"))
+    for source in {p.parent for p in _kernel._PACKAGE.rglob("*.py")}:
+        cache = _kernel.numba_cache_dir(source)
+        if cache is None or not cache.is_dir():
+            continue
+        into = dest / source.relative_to(_kernel._PACKAGE) / "__pycache__"
+        into.mkdir(exist_ok=True)
+        for f in [*cache.glob("*.nbi"), *cache.glob("*.nbc"), *cache.glob(_kernel._STAMP)]:
+            shutil.copyfile(f, into / f.name)
+    later = time.time() + 1000
+    for f in dest.rglob("*"):
+        os.utime(f, (later, later))
+    code = (
+        "from flowodom.estimator.odometry import preload, run_streams\n"
+        "preload()\n"
+        "s = run_streams.stats\n"
+        "print(s.cache_path, sum(s.cache_hits.values()), sum(s.cache_misses.values()))"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_CACHE")}
+    env["PYTHONPATH"] = str(tmp_path)
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    path, hits, misses = done.stdout.split()
+    assert Path(path) == dest / "estimator" / "__pycache__"
+    assert (int(hits), int(misses)) == (1, 0)
+
+
+def test_precompile_with_a_cache_loads_it_silently() -> None:
+    """`python -m flowodom.precompile` (make's install step, a wheel's build) says nothing and
+    compiles nothing where the cache is there (the notice is for a compile only)."""
+    from flowodom.estimator.odometry import preload
+
+    preload()
+    done = subprocess.run(
+        [sys.executable, "-m", "flowodom.precompile"], capture_output=True, text=True, check=True
+    )
+    assert done.stderr == ""
