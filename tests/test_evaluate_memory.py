@@ -92,7 +92,8 @@ def _track(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def test_the_blocked_steps_are_the_whole_array_formulas() -> None:
     from flowodom import quat
     from flowodom.evaluate.drift import BLOCK, distance_travelled
-    from flowodom.evaluate.metrics import MAD_TO_SIGMA, jump_measure, position_noise, savgol2
+    from flowodom.evaluate.metrics import jump_measure, position_noise, savgol2
+    from flowodom.robust import MAD_TO_SIGMA
 
     n = 3 * BLOCK + 17
     t, pos, q = _track(n)

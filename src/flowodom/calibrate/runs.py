@@ -16,11 +16,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..batch import run
-from ..calibration.batch import MAD_TO_SIGMA
 from ..calibration.curves import ScaleCurve, WheelSlip, fit_curve
 from ..config import Config
 from ..errors import InputError
 from ..log import Log
+from ..robust import MAD_TO_SIGMA
 
 Array = NDArray[np.float64]
 

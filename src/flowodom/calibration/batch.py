@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from .. import parameters as P
 from ..errors import InputError
+from ..robust import robust_sigma
 from .curves import Calibration, ScaleCurve, Segment, fit_curve
 from .online import PLAUSIBLE, R_OK, R_SLOPE, R_WHEELS, R_YAW, Windows
 from .scale import SRC_BATCH, fallback_scales
@@ -26,7 +27,6 @@ from .verdicts import R_ROTATING
 
 Array = NDArray[np.float64]
 
-MAD_TO_SIGMA = 1.4826  # median absolute deviation of a Gaussian, times this, is its sigma
 SEGMENT_LAG = 8  # windows: ~30 s of driving apart
 WINSOR_HALF = 4  # the running median of a window is over 2 WINSOR_HALF + 1 windows
 WINSOR_SIGMA = 3.0  # a window is pulled to this many robust sigma of its neighbours' median
@@ -46,15 +46,6 @@ VARIOGRAM_BINS = 25
 VARIOGRAM_MIN_PAIRS = 20
 VARIOGRAM_TAUS = 60
 THIN_POINTS = 1500  # a mean over pairs of times needs no more points than this
-
-
-def robust_sigma(x: Array, centre: float | None = None) -> float:
-    """Standard deviation of Gaussian x from its median absolute deviation about its median
-    (or about `centre`, for residuals a fit already centred)."""
-    if not len(x):
-        return 0.0
-    c = float(np.median(x)) if centre is None else centre
-    return MAD_TO_SIGMA * float(np.median(np.abs(x - c)))
 
 
 def _running_median(s: Array, half: int) -> Array:

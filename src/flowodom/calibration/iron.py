@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
+from ..robust import robust_sigma
 
 Array = NDArray[np.float64]
 
@@ -163,7 +164,7 @@ def fit_iron(
         off = np.linalg.norm((m - hard) @ soft.T, axis=1) - strength
         # Disturbed samples (a motor's current, steel nearby) sit off the ellipsoid: refit
         # without those beyond OUTLIER robust standard deviations of the rest.
-        scale = 1.4826 * float(np.median(np.abs(off[keep])))
+        scale = robust_sigma(off[keep], centre=0.0)
         inside = np.abs(off) <= OUTLIER * max(scale, 1e-3 * strength)
         if inside.sum() < MIN_SAMPLES or (inside == keep).all():
             break

@@ -76,10 +76,10 @@ from numpy.typing import NDArray
 from .. import parameters as P
 from .. import quat
 from .. import state as S
-from ..calibration.batch import robust_sigma
 from ..config import Config
 from ..errors import InputError
 from ..log import Log
+from ..robust import robust_sigma
 from . import attitude
 from .params import UNLEARNED_OFFSET
 

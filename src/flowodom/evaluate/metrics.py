@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from .. import quat
 from ..atomic import write_atomic_text
 from ..log import ReferenceStream
+from ..robust import robust_sigma
 from ..trajectory import Trajectory
 from .align import align
 from .associate import Associated, associate
@@ -40,7 +41,6 @@ Array = NDArray[np.float64]
 
 # Rows per block where a whole-length temporary would be (N, 4) (errors.BLOCK's size).
 BLOCK = 1 << 16
-MAD_TO_SIGMA = 1.4826  # median absolute deviation of a Gaussian, times this, is its sigma
 PATH_INFLATION = 0.005  # the path length's excess from noise left after smoothing, at most
 SPEED_SPAN_S = 2.0
 PATH_NOISE_GAIN = 96.0  # see path_window
@@ -171,11 +171,10 @@ def position_noise(pos: Array) -> float:
     if len(pos) < 3:
         return 0.0
     # Axis by axis (the same medians as over the columns at once, without (N, 3) temporaries).
-    mad = np.empty(pos.shape[1])
-    for k in range(pos.shape[1]):
-        d2 = pos[2:, k] - 2.0 * pos[1:-1, k] + pos[:-2, k]
-        mad[k] = np.median(np.abs(d2 - np.median(d2)))
-    return float(np.max(MAD_TO_SIGMA * mad) / math.sqrt(6.0))
+    sigma = [
+        robust_sigma(pos[2:, k] - 2.0 * pos[1:-1, k] + pos[:-2, k]) for k in range(pos.shape[1])
+    ]
+    return max(sigma) / math.sqrt(6.0)
 
 
 def path_window(t: Array, pos: Array, sigma: float | None = None) -> float:
