@@ -28,6 +28,7 @@ ONLY_SCALE = (
     f"flow.range_sigma_m={RANGE_SIGMA}",
     "noise.speed_density=0",
     "noise.gyro_density=0",
+    "noise.gyro_offset_sigma=0",
 )
 
 
@@ -148,3 +149,27 @@ def test_the_range_share_and_its_carry_at_their_edges() -> None:
         st = state(old)
         scale.follow_range(st, 1.0, 0.01, float(new))
         np.testing.assert_array_equal(st[S.SCALE_COV : S.SCALE_COV + 7], np.arange(1.0, 8.0))
+
+
+@pytest.mark.parametrize("height", [1.0, 10.0])
+def test_an_unlearned_gyro_offset_is_an_image_rate_error_times_the_range(height: float) -> None:
+    """At rest (no attitude error maps into the position), with no speed noise, a position's
+    variance per horizontal axis is the unlearned offset's density^2 x range^2 x time: the
+    rotation the gyro takes out of the image carries the offset no stop has averaged
+    (`odometry.grow_covariance`); a learned or a configured offset adds nothing there."""
+    from flowodom.estimator.params import UNLEARNED_OFFSET
+
+    tau = 40.0  # s: its density^2 is 2 tau sigma^2
+    log = angular_log(np.zeros(3), np.zeros(3), height, CF_MOUNT, duration=4.0)
+    quiet = ("speed.scale=none", "noise.speed_density=0", "noise.gyro_density=0")
+    unlearned = (*quiet, f"noise.gyro_offset_correlation_s={tau}")
+    traj = run(log, _cfg(CF_MOUNT, (0, 0, 0), *unlearned)).trajectory
+    expected = 2.0 * tau * UNLEARNED_OFFSET**2 * height**2 * (traj.t - traj.t[0])
+    for axis in ("x", "y"):
+        np.testing.assert_allclose(traj.cov_entry(axis, axis), expected, rtol=1e-9, atol=1e-15)
+    for sets in (
+        (*unlearned, "flow.gyro_compensation=false"),  # nothing taken out with the gyro
+        (*quiet, "noise.gyro_offset_sigma=2e-3"),  # a configured offset (the Crazyflie's)
+    ):
+        off = run(log, _cfg(CF_MOUNT, (0, 0, 0), *sets)).trajectory
+        assert np.max(np.abs(off.cov_entry("x", "x"))) < 1e-15

@@ -99,8 +99,15 @@ def grow_covariance(st: Array, prm: Array, t: float) -> None:
     held_still = st[S.STAT_HELD] > 0.0 and prm[P.CLAMP_RATE] > 0.0
     dt = t - st[S.T_COV]
     gyro_var = prm[P.GYRO_VAR]
+    speed_var = prm[P.SPEED_VAR]
     if st[S.BIAS_LEARNED] == 0.0:
         gyro_var += prm[P.GYRO_UNLEARNED_VAR]
+        if prm[P.ANGULAR] > 0.0 and prm[P.ANG_GYRO] > 0.0 and st[S.HAS_FLOW] > 0.0:
+            # The image's rotation is taken out with the gyro (speed.angular_to_metric), so
+            # the offset no stop has averaged is an image-rate error, which the range turns
+            # into a velocity error along both body axes. (A speed density measured on real
+            # runs, the Crazyflie's, holds the rest of the gyro's share at their heights.)
+            speed_var += prm[P.GYRO_UNLEARNED_VAR] * st[S.HEIGHT] * st[S.HEIGHT]
     propagate(
         st,
         S.COV,
@@ -108,7 +115,7 @@ def grow_covariance(st: Array, prm: Array, t: float) -> None:
         S.AXES,
         prm[P.HOLONOMIC] > 0.0,
         dt,
-        prm[P.SPEED_VAR],
+        speed_var,
         0.0 if held_still else gyro_var,
     )
     phi, q_ss = scale.scale_error(st, prm, dt)
