@@ -10,13 +10,14 @@ from __future__ import annotations
 
 from .key import Key
 from .sections_around import AROUND
+from .sections_calibration import CALIBRATION
 from .sections_estimator import ESTIMATOR
 from .sections_mag import MAG
 
 __all__ = ["RENAMED", "SCHEMA", "Key"]
 
 # Section order is the table's order (docs, `flowodom config`).
-SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {**ESTIMATOR, **MAG, **AROUND}
+SCHEMA: dict[str, tuple[str, dict[str, Key]]] = {**ESTIMATOR, **CALIBRATION, **MAG, **AROUND}
 
 # Keys that moved, old (section, key) -> new; configuration files written before still work.
 RENAMED: dict[tuple[str, str], tuple[str, str]] = {
