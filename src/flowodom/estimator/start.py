@@ -31,6 +31,7 @@ from ..rotations import matrix_from_quat, quat_from_rpy
 from . import aiding, attitude, headbias
 from .merge import log_origins, log_streams, merge_streams, whole_chunks
 from .params import make_params, nominal_imu_rate
+from .track import rotation_fit, track_heading
 
 Array = NDArray[np.float64]
 Settings = Mapping[str, Mapping[str, Any]]
@@ -139,37 +140,6 @@ def initial_pose(cfg: Settings, start: StartInputs) -> InitialPose:
     return InitialPose(position, quat, cov, guessed)
 
 
-def track_heading(
-    t: Array, pos: Array, t0: float, metres: float, sigma_xy: float, before: bool = False
-) -> tuple[float, float] | None:
-    """The heading (rad, ENU yaw) of a reference's course over its first `metres` from t0 (s)
-    (or its last `metres` before t0), and its 1-sigma (rad): the straight line through the
-    positions (m, (N, 3)) by least squares, pointing the way travelled; its angle's sigma
-    from the positions' scatter across it (at least sigma_xy) over the line's length. None
-    when the course is shorter."""
-    sel = t <= t0 if before else t >= t0
-    tt, p = t[sel], pos[sel, :2]
-    if before:
-        tt, p = tt[::-1], p[::-1]
-    if len(p) < 3:
-        return None
-    gone = np.linalg.norm(p - p[0], axis=1)
-    reach = np.flatnonzero(gone >= metres)
-    if not reach.size:
-        return None
-    seg = p[: reach[0] + 1]
-    c = seg - seg.mean(axis=0)
-    _, sv, vt = np.linalg.svd(c, full_matrices=False)
-    d = vt[0] * (1.0 if np.dot(vt[0], seg[-1] - seg[0]) >= 0.0 else -1.0)
-    if before:
-        d = -d  # the course led up to t0
-    n = len(seg)
-    across = float(sv[1] / math.sqrt(max(n - 2, 1))) if len(sv) > 1 else 0.0
-    length = float(np.linalg.norm(seg[-1] - seg[0]))
-    sigma = max(across, sigma_xy) * math.sqrt(12.0 / n) / max(length, 1e-9)
-    return math.atan2(d[1], d[0]), sigma
-
-
 def start_inputs(cfg: Settings, log: Log) -> StartInputs:
     """Everything `initial_pose` may start a log from (at its first sample)."""
     t0 = log.t_start
@@ -249,23 +219,10 @@ def track_fit(cfg: Settings, log: Log, metres: float) -> tuple[float, float] | N
     keep = (rt >= dt_[0]) & (rt <= t1)
     if keep.sum() < 3:
         return None
-    target = rp[keep] - rp[keep][0]
     dr = np.column_stack([np.interp(rt[keep], dt_, dp[:, i]) for i in range(2)])
-    dr -= dr[0]
-    cross = float(np.sum(dr[:, 0] * target[:, 1] - dr[:, 1] * target[:, 0]))
-    dot = float(np.sum(dr[:, 0] * target[:, 0] + dr[:, 1] * target[:, 1]))
-    theta = math.atan2(cross, dot)
-    c, s = math.cos(theta), math.sin(theta)
-    turned = dr @ np.array([[c, s], [-s, c]])
-    scale = float(np.sum(turned * target) / max(float(np.sum(turned * turned)), 1e-12))
-    resid = target - scale * turned
-    n = len(target)
-    noise = max(
-        float(np.sqrt(np.sum(resid**2) / max(2 * n - 3, 1))), cfg["reference"]["sigma_xy_m"]
-    )
-    extent = float(np.sqrt(np.sum(target**2)))
+    theta, sigma = rotation_fit(dr, rp[keep], cfg["reference"]["sigma_xy_m"])
     yaw0 = math.radians(cfg["initial"]["rpy_deg"][2])
-    return math.atan2(math.sin(yaw0 + theta), math.cos(yaw0 + theta)), noise / max(extent, 1e-9)
+    return math.atan2(math.sin(yaw0 + theta), math.cos(yaw0 + theta)), sigma
 
 
 MOUNT_WARN_DEG = 30.0  # no vehicle starts tilted this far: the IMU's axes are not the body's
