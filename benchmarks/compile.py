@@ -10,11 +10,12 @@ then a second process loads both from the cache the first wrote: the ratio says 
 compile costs against what every later command pays. Prints each round's CPU and wall times
 and the functions compiled.
 
---wheel builds the wheel as `pip install .` does (an isolated build, whose setup.py compiles
-the estimator into it: `flowodom.precompile`), installs it apart (`pip --target`, beside this
-environment's dependencies) and times the first and the second `flowodom run` of LOG (default
-$FLOWODOM_REAL_DATA/crazyflie-flowdeck/0425-traj9, else a simulated log) from it, with no
-NUMBA_CACHE_DIR: what a user who installed with pip waits for, against every later run.
+--wheel builds the wheel as `pip install .` does in a fresh venv (an isolated build, whose
+setup.py compiles the estimator into it: `flowodom.precompile`), installs it apart (`pip
+--target`, beside this environment's dependencies) and times the first and the second
+`flowodom run` of LOG (default $FLOWODOM_REAL_DATA/crazyflie-flowdeck/0425-traj9, else a
+simulated log) from it, with no NUMBA_CACHE_DIR: what a user who installed with pip waits
+for, against every later run.
 """
 
 from __future__ import annotations
@@ -68,7 +69,11 @@ def wheel_first_run(log: str | None) -> int:
         src = tmp / "src"
         skip = (".*", "build", "__pycache__", "*.egg-info", "demo-out", "out", "*.nb[ic]")
         shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(*skip))
-        build = timed([*pip, "wheel", "--no-deps", "-w", str(tmp / "wheel"), str(src)], env)
+        # From a venv of its own, as a user's pip would: no numpy or numba but the isolated
+        # build's (this environment's packages would hide a build that cannot see them).
+        subprocess.run([sys.executable, "-m", "venv", str(tmp / "venv")], check=True)
+        clean = [str(tmp / "venv" / "bin" / "python"), *pip[1:]]
+        build = timed([*clean, "wheel", "--no-deps", "-w", str(tmp / "wheel"), str(src)], env)
         wheel = next((tmp / "wheel").glob("flowodom-*.whl"))
         site = tmp / "site"
         subprocess.run(
