@@ -3,6 +3,7 @@ same directory numba's own locators choose, and an index for this Python found t
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import subprocess
@@ -138,3 +139,21 @@ def test_precompile_with_a_cache_loads_it_silently() -> None:
         [sys.executable, "-m", "flowodom.precompile"], capture_output=True, text=True, check=True
     )
     assert done.stderr == ""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc takes no directory")
+def test_without_a_directory_numba_may_cache_in_the_kernel_compiles_in_memory() -> None:
+    """A read-only install and home leave numba no cache locator: the kernel still imports
+    and runs (compiled on every run), where `cache=True` alone raised at import. (/proc
+    refuses a new directory even to root.)"""
+    env = {
+        **os.environ,
+        "NUMBA_CACHE_LOCATOR_CLASSES": "UserProvidedCacheLocator",
+        "NUMBA_CACHE_DIR": "/proc/self/flowodom-no-cache",
+    }
+    code = "from flowodom.rotations import fast_atan2\nprint(fast_atan2(1.0, 1.0))"
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    assert float(done.stdout) == pytest.approx(math.pi / 4, abs=1e-6)

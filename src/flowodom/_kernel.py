@@ -52,7 +52,17 @@ def kernel(*, nogil: bool = False) -> Callable[[F], F]:
     61 s without it (2 cores)."""
     from numba import njit  # here: looking at the cache (`cached`) needs no numba
 
-    wrap: Callable[[F], F] = njit(nogil=nogil, **_OPTIONS)
+    def wrap(func: F) -> F:
+        try:
+            compiled: F = njit(nogil=nogil, **_OPTIONS)(func)
+        except RuntimeError as e:
+            if "no locator available" not in str(e):
+                raise
+            # No directory numba may cache in (a read-only install and home): it compiles in
+            # memory, on every run.
+            compiled = njit(nogil=nogil, **{**_OPTIONS, "cache": False})(func)
+        return compiled
+
     return wrap
 
 
@@ -155,7 +165,7 @@ def _invalidate_if_changed() -> None:
         home.mkdir(parents=True, exist_ok=True)
         stamp_file.write_text(json.dumps({"stat": stat, "digest": want}))
     except OSError:
-        # Nowhere writable: numba cannot keep a cache either, and compiles in memory.
+        # Nowhere writable: numba cannot keep a cache either (`kernel` compiles in memory).
         pass
 
 
