@@ -151,25 +151,54 @@ def test_the_range_share_and_its_carry_at_their_edges() -> None:
         np.testing.assert_array_equal(st[S.SCALE_COV : S.SCALE_COV + 7], np.arange(1.0, 8.0))
 
 
-@pytest.mark.parametrize("height", [1.0, 10.0])
-def test_an_unlearned_gyro_offset_is_an_image_rate_error_times_the_range(height: float) -> None:
+@pytest.mark.parametrize(("height", "roll_deg"), [(1.0, 0.0), (10.0, 0.0), (10.0, 20.0)])
+def test_an_unlearned_gyro_offset_is_an_image_rate_error_times_the_range(
+    height: float, roll_deg: float
+) -> None:
     """At rest (no attitude error maps into the position), with no speed noise, a position's
     variance per horizontal axis is the unlearned offset's density^2 x range^2 x time: the
     rotation the gyro takes out of the image carries the offset no stop has averaged
-    (`odometry.grow_covariance`); a learned or a configured offset adds nothing there."""
+    (`odometry.grow_covariance`). The range is along the optical axis: tilted, it is the
+    height over cos(tilt), and the body's axes share the variance."""
     from flowodom.estimator.params import UNLEARNED_OFFSET
 
     tau = 40.0  # s: its density^2 is 2 tau sigma^2
-    log = angular_log(np.zeros(3), np.zeros(3), height, CF_MOUNT, duration=4.0)
+    rpy0 = (roll_deg, 0.0, 0.0)
+    log = angular_log(np.zeros(3), np.zeros(3), height, CF_MOUNT, rpy0, duration=4.0)
     quiet = ("speed.scale=none", "noise.speed_density=0", "noise.gyro_density=0")
     unlearned = (*quiet, f"noise.gyro_offset_correlation_s={tau}")
-    traj = run(log, _cfg(CF_MOUNT, (0, 0, 0), *unlearned)).trajectory
-    expected = 2.0 * tau * UNLEARNED_OFFSET**2 * height**2 * (traj.t - traj.t[0])
-    for axis in ("x", "y"):
-        np.testing.assert_allclose(traj.cov_entry(axis, axis), expected, rtol=1e-9, atol=1e-15)
+    traj = run(log, _cfg(CF_MOUNT, rpy0, *unlearned)).trajectory
+    rng = height / math.cos(math.radians(roll_deg))
+    density2 = 2.0 * tau * UNLEARNED_OFFSET**2
+    elapsed = traj.t - traj.t[0]
+    horizontal = traj.cov_entry("x", "x") + traj.cov_entry("y", "y")
+    # body x is level (+1); body y is tilted by the roll, cos^2 of it horizontal
+    share = 1.0 + math.cos(math.radians(roll_deg)) ** 2
+    np.testing.assert_allclose(horizontal, share * density2 * rng**2 * elapsed, rtol=1e-9)
     for sets in (
         (*unlearned, "flow.gyro_compensation=false"),  # nothing taken out with the gyro
         (*quiet, "noise.gyro_offset_sigma=2e-3"),  # a configured offset (the Crazyflie's)
     ):
-        off = run(log, _cfg(CF_MOUNT, (0, 0, 0), *sets)).trajectory
+        off = run(log, _cfg(CF_MOUNT, rpy0, *sets)).trajectory
         assert np.max(np.abs(off.cov_entry("x", "x"))) < 1e-15
+
+
+def test_a_stop_that_learns_the_bias_ends_the_offsets_share() -> None:
+    from flowodom.estimator.params import UNLEARNED_OFFSET
+
+    log = angular_log(np.zeros(3), np.zeros(3), 10.0, CF_MOUNT, duration=6.0)
+    sets = (
+        "speed.scale=none",
+        "noise.speed_density=0",
+        "noise.gyro_density=0",
+        "attitude.estimate_gyro_bias=true",
+        "attitude.bias_min_s=2",
+    )
+    traj = run(log, _cfg(CF_MOUNT, (0, 0, 0), *sets)).trajectory
+    var = traj.cov_entry("x", "x")
+    rate = 2.0 * 30.0 * UNLEARNED_OFFSET**2 * 100.0  # m^2/s before the stop has averaged it
+    early = traj.t < traj.t[0] + 1.5
+    np.testing.assert_allclose(var[early], rate * (traj.t[early] - traj.t[0]), rtol=1e-9)
+    late = traj.t > traj.t[0] + 3.0  # learned: nothing grows it any more
+    assert var[late].max() - var[late].min() < 1e-12 * var[late].max()
+    assert var[late].max() < rate * 3.0

@@ -102,11 +102,13 @@ def grow_covariance(st: Array, prm: Array, t: float) -> None:
     speed_var = prm[P.SPEED_VAR]
     if st[S.BIAS_LEARNED] == 0.0:
         gyro_var += prm[P.GYRO_UNLEARNED_VAR]
-        if prm[P.ANGULAR] > 0.0 and prm[P.ANG_GYRO] > 0.0 and st[S.HAS_FLOW] > 0.0:
+        flow_gyro = prm[P.ANGULAR] > 0.0 and prm[P.ANG_GYRO] > 0.0 and not held_still
+        if flow_gyro and st[S.HAS_FLOW] > 0.0:
             # The image's rotation is taken out with the gyro (speed.angular_to_metric), so
             # the offset no stop has averaged is an image-rate error, which the range turns
-            # into a velocity error along both body axes. (A speed density measured on real
-            # runs, the Crazyflie's, holds the rest of the gyro's share at their heights.)
+            # into a velocity error along both body axes (not while a stop clamps the rate).
+            # A configured offset comes with a speed density measured beside it (the
+            # Crazyflie's reader sets both), which holds the gyro's share at its heights.
             speed_var += prm[P.GYRO_UNLEARNED_VAR] * st[S.HEIGHT] * st[S.HEIGHT]
     propagate(
         st,

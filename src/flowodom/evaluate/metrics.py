@@ -174,7 +174,7 @@ def position_noise(pos: Array) -> float:
     sigma = [
         robust_sigma(pos[2:, k] - 2.0 * pos[1:-1, k] + pos[:-2, k]) for k in range(pos.shape[1])
     ]
-    return max(sigma) / math.sqrt(6.0)
+    return float(np.max(sigma)) / math.sqrt(6.0)  # np.max: a NaN column stays NaN
 
 
 def path_window(t: Array, pos: Array, sigma: float | None = None) -> float:
