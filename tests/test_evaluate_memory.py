@@ -8,7 +8,9 @@ import tracemalloc
 from typing import Any
 
 import numpy as np
+import pytest
 
+from flowodom.evaluate import errors
 from flowodom.evaluate.associate import Associated
 from flowodom.evaluate.errors import RefNoise, autocorrelation_time, error_series
 
@@ -67,18 +69,56 @@ def whole_array_tau(x: np.ndarray, c: float = 5.0) -> float:
 def test_autocorrelation_time_is_the_whole_array_formula_in_less_memory() -> None:
     rng = np.random.default_rng(1)
     walk = np.cumsum(rng.normal(size=N))
-    for x in (walk, rng.normal(size=N), rng.chisquare(3, 5000), np.cumsum(rng.normal(size=70001))):
+    # Up to a block: the whole zero-padded series' transform itself, the same numbers.
+    n = errors.ACF_BLOCK
+    for x in (
+        walk[:n],
+        rng.normal(size=n),
+        rng.chisquare(3, 5000),
+        np.cumsum(rng.normal(size=70001)),
+    ):
         assert autocorrelation_time(x) == whole_array_tau(x)
-    size = 1 << (2 * N - 1).bit_length()
-    tracemalloc.start()
-    try:
-        autocorrelation_time(walk)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    # The padded series and its transform (the FFT's own), one copy of the lags kept, and
-    # blocks: f * conj(f) of the whole transform took two more transforms' worth.
-    assert peak < 8 * (2 * size + 3 * N) + 10 * MB
+    # Longer: block against block, the same sums within rounding, and tau with them.
+    for x in (walk, rng.normal(size=N), np.cumsum(rng.normal(size=3 * n + 17))):
+        y = x - x.mean()
+        size = 1 << (2 * len(y) - 1).bit_length()
+        f = np.fft.rfft(y, size)
+        whole = np.fft.irfft(f * np.conj(f), size)[: len(y)]
+        assert np.max(np.abs(errors.lagged_products(y) - whole)) < 2e-15 * whole[0]
+        assert autocorrelation_time(x) == pytest.approx(whole_array_tau(x), rel=1e-12)
+
+
+def test_autocorrelation_time_in_blocks_holds_no_transform_of_the_whole_series(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    walk = np.cumsum(np.random.default_rng(1).normal(size=N))
+    b = 1 << 14
+    peaks = []
+    for block in (N, b):  # the whole series' transform, then 19 blocks
+        monkeypatch.setattr(errors, "ACF_BLOCK", block)
+        tracemalloc.start()
+        try:
+            autocorrelation_time(walk)
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+    # In blocks: the series less its mean and its lags (2 floats a sample), the blocks' spectra
+    # (2 more) and a few transforms of two blocks. The whole zero-padded transform and its
+    # inverse took twice the padded size (2^20) more, and pocketfft's buffers beside.
+    assert peaks[1] < 8 * (4 * N + 12 * b)
+    assert peaks[0] > 8 * 2 * (1 << 20) > peaks[1]
+
+
+def test_the_blocks_lagged_products_are_the_direct_sums(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Blocks of 64 samples: lags across one, two and many blocks, a last block part-filled.
+    monkeypatch.setattr(errors, "ACF_BLOCK", 64)
+    rng = np.random.default_rng(5)
+    for n in (65, 128, 129, 1000):
+        y = rng.normal(size=n) + np.linspace(0.0, 3.0, n)
+        direct = np.correlate(y, y, "full")[n - 1 :]
+        np.testing.assert_allclose(
+            errors.lagged_products(y), direct, rtol=0, atol=1e-12 * direct[0]
+        )
 
 
 def _track(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

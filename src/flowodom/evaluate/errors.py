@@ -156,6 +156,46 @@ def _positive_definite(c: Array) -> NDArray[np.bool_]:
     return ok
 
 
+# Samples per block of the NEES's autocorrelation: a longer series is correlated block against
+# block (transforms of 2 x ACF_BLOCK samples, 4 MB each), where the transform of the whole
+# zero-padded series, its inverse and pocketfft's buffers took 0.27 GB on a 6 h log.
+ACF_BLOCK = 1 << 18
+
+
+def lagged_products(y: Array) -> Array:
+    """sum_i y[i] y[i + k] for every lag 0 <= k < len(y): from one transform of the whole
+    series zero-padded when it fits in ACF_BLOCK samples, else from the cross-correlations of
+    its blocks (each pair of blocks d apart gives the lags from (d - 1) ACF_BLOCK to
+    (d + 1) ACF_BLOCK), their spectra summed per d before one inverse transform: the same
+    sums, rounded differently (within 1e-15 of the largest, tests)."""
+    n = len(y)
+    if n <= ACF_BLOCK:
+        size = 1 << (2 * n - 1).bit_length()
+        f = np.fft.rfft(y, size)
+        # f * conj(f) in f's own memory, block by block: the same products (numpy's complex
+        # multiply, whose rounding an |f|^2 of real and imaginary parts does not repeat)
+        # without two temporaries of f's size.
+        for i in range(0, len(f), BLOCK):
+            f[i : i + BLOCK] = f[i : i + BLOCK] * np.conj(f[i : i + BLOCK])
+        return np.fft.irfft(f, size)[:n].copy()
+    b = ACF_BLOCK
+    # Zero-padded to twice a block, so that no lag wraps around.
+    spectra = [np.fft.rfft(y[i : i + b], 2 * b) for i in range(0, n, b)]
+    out = np.zeros(n)
+    for d in range(len(spectra)):
+        acc = np.zeros(b + 1, dtype=np.complex128)
+        for p in range(len(spectra) - d):
+            acc += np.conj(spectra[p]) * spectra[p + d]
+        # r[m] = sum over the pairs of sum_i y_p[i] y_p+d[i + m], at m for 0 <= m < b and at
+        # 2 b + m for -b < m < 0: lags d b + m.
+        r = np.fft.irfft(acc, 2 * b)
+        lo = d * b
+        out[lo : lo + b] += r[: min(b, n - lo)]
+        if d > 0:
+            out[lo - b + 1 : lo] += r[b + 1 :]
+    return out
+
+
 def autocorrelation_time(x: Array, c: float = 5.0) -> float:
     """Integrated autocorrelation time tau = 1 + 2 sum rho_k (in samples), summed up to the
     first lag W >= c tau(W) (Sokal's automatic window); 1 for white noise."""
@@ -163,15 +203,7 @@ def autocorrelation_time(x: Array, c: float = 5.0) -> float:
     n = len(x)
     if n < 4 or np.var(x) == 0.0:
         return 1.0
-    size = 1 << (2 * n - 1).bit_length()
-    f = np.fft.rfft(x - x.mean(), size)
-    # f * conj(f) in f's own memory, block by block: the same products (numpy's complex
-    # multiply, whose rounding an |f|^2 of real and imaginary parts does not repeat) without
-    # two temporaries of f's size (67 MB each on a 6 h log).
-    for i in range(0, len(f), BLOCK):
-        f[i : i + BLOCK] = f[i : i + BLOCK] * np.conj(f[i : i + BLOCK])
-    acf = np.fft.irfft(f, size)[:n].copy()
-    del f
+    acf = lagged_products(x - x.mean())
     acf /= acf[0]  # rho
     taus = np.cumsum(acf, out=acf)
     taus *= 2.0
