@@ -236,3 +236,33 @@ def test_an_evaluation_keeping_thinned_series_has_the_same_metrics_in_less_memor
         # transform and what follows, and in the Evaluation; the peak is no higher.
         assert kept[1] < kept[0] - 8 * 14 * N
         assert peaks[1] < peaks[0] + 1 * MB
+
+
+def test_an_unaligned_evaluation_reads_only_the_covariance_entries_it_keeps() -> None:
+    from flowodom.config import build_config
+    from flowodom.evaluate.errors import READS
+    from flowodom.evaluate.metrics import evaluate, reads
+    from flowodom.trajectory import COV_COLUMNS, keeping
+
+    traj, ref = _run_and_reference(20_000)
+    # Cross terms of x, y and yaw, so that the NEES reads them.
+    for pair, scale in (("cov_x_y", 0.3), ("cov_x_yaw", 0.02), ("cov_y_yaw", -0.02)):
+        a, b = pair[4:].split("_")
+        traj.cov_upper[:, COV_COLUMNS.index(pair)] = scale * np.sqrt(
+            traj.cov_entry(a, a) * traj.cov_entry(b, b)
+        )
+    lean = keeping(traj, reads("none"))
+    assert lean.cov_upper.shape == (len(traj), len(READS)) == (len(traj), 7)
+    for name in READS:
+        a, b = name[4:].split("_")
+        np.testing.assert_array_equal(lean.cov_entry(a, b), traj.cov_entry(a, b))
+    whole = evaluate(traj, ref, build_config())
+    kept = evaluate(lean, ref, build_config())
+    assert kept.result.to_json() == whole.result.to_json()
+    np.testing.assert_array_equal(kept.errors.nees, whole.errors.nees)
+    for k in whole.errors.sigma:
+        np.testing.assert_array_equal(kept.errors.sigma[k], whole.errors.sigma[k])
+    # An alignment rotates the whole covariance: it says what is missing, and reads() keeps it.
+    with pytest.raises(ValueError, match="whole covariance is needed, without cov_x_z"):
+        evaluate(lean, ref, build_config(sets=["evaluate.align=yaw"]))
+    assert keeping(traj, reads("yaw")).cov_upper is traj.cov_upper

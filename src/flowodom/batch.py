@@ -47,7 +47,7 @@ from .estimator.start import (
 from .flowlag import timed
 from .log import Chunk, Log
 from .quat import slerp_at
-from .trajectory import Trajectory, absent
+from .trajectory import COV_ALL, COV_COLUMNS, Trajectory, absent, kept_entries
 
 Array = NDArray[np.float64]
 # What the online calibration learned before initial.time_s (`start.learned_before`).
@@ -70,27 +70,42 @@ FIELDS = {
 }
 
 
+def _row_shape(cols: int | slice | list[int]) -> tuple[int, ...]:
+    """The shape of one row of a field taken from the output rows' columns `cols`."""
+    if isinstance(cols, int):
+        return ()
+    return (cols.stop - cols.start,) if isinstance(cols, slice) else (len(cols),)
+
+
 class Collected:
     """The trajectory of output rows handed on in blocks (`merge_streams`' `emit`), each field
     copied into an array of its own (the extras one between them) sized for at most `capacity`
-    rows. `fields` (names of FIELDS; None: all) are those kept: the others are NaN, read-only
-    arrays of no memory (`trajectory.absent`), so a caller that reads only some fields (the
-    report's evaluation of a variant) holds only those, never the whole rows, and can let go
-    of some of them later (`trajectory.keeping`)."""
+    rows. `fields` (names of FIELDS, or covariance entries by their COV_COLUMNS; None: all)
+    are those kept: the others are NaN, read-only arrays of no memory (`trajectory.absent`),
+    and of the covariance only the entries named (`trajectory.kept_entries`), so a caller that
+    reads only some fields (the report's evaluation of a variant) holds only those, never the
+    whole rows, and can let go of some of them later (`trajectory.keeping`)."""
 
     def __init__(self, capacity: int, fields: Collection[str] | None = None) -> None:
-        unknown = set(fields or ()) - set(FIELDS)
+        unknown = set(fields or ()) - set(FIELDS) - set(COV_COLUMNS)
         if unknown:
-            raise ValueError(f"unknown trajectory fields {sorted(unknown)}: {tuple(FIELDS)}")
+            known = (*FIELDS, "cov_<a>_<b>")
+            raise ValueError(f"unknown trajectory fields {sorted(unknown)}: {known}")
+        self.cov_kept = kept_entries(fields)
         kept = FIELDS if fields is None else {k: v for k, v in FIELDS.items() if k in fields}
-        self._cols = kept
-        self._arrays = {k: np.empty((capacity, w) if w else capacity) for k, (_, w) in kept.items()}
+        # Each field's columns of the rows: one, a slice, or the covariance entries kept.
+        self._cols: dict[str, int | slice | list[int]] = {
+            k: slice(i, i + w) if w else i for k, (i, w) in kept.items()
+        }
+        if self.cov_kept and self.cov_kept != COV_ALL:
+            self._cols["cov_upper"] = [S.OUT_COV + m for m in self.cov_kept]
+        self._arrays = {k: np.empty((capacity, *_row_shape(c))) for k, c in self._cols.items()}
         self.rows = 0
 
     def __call__(self, block: Array) -> None:
         n, m = self.rows, len(block)
-        for k, (i, w) in self._cols.items():
-            self._arrays[k][n : n + m] = block[:, i : i + w] if w else block[:, i]
+        for k, cols in self._cols.items():
+            self._arrays[k][n : n + m] = block[:, cols]
         self.rows = n + m
 
     def trajectory(self) -> Trajectory:
@@ -109,6 +124,7 @@ class Collected:
             speed=field("speed"),
             cov_upper=field("cov_upper"),
             extra={name: extra[:, i] for i, name in enumerate(S.EXTRA_COLUMNS)},
+            cov_kept=self.cov_kept if "cov_upper" in self._arrays else COV_ALL,
         )
 
 

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from .. import quat
 from ..errors import InputError
 from ..log import ReferenceStream
-from ..trajectory import Trajectory, cov_block, cov_from_pairs
+from ..trajectory import COV_ALL, Trajectory, cov_block, cov_from_pairs, whole_cov
 
 Array = NDArray[np.float64]
 # Rows per block of the interpolation: its temporaries stay a few MB.
@@ -35,12 +35,14 @@ class Associated:
     index: NDArray[np.int64]
     est_pos: Array  # (M, 3) ENU m
     est_quat: Array  # (M, 4)
-    # (M, 21) upper-triangle covariance over x, y, z, roll, pitch, yaw (COV_COLUMNS order): a
-    # view of the trajectory's rows where they are contiguous, not a copy.
+    # (M, k) upper-triangle covariance entries over x, y, z, roll, pitch, yaw: those of
+    # COV_PAIRS in `cov_kept` (all 21 but for a trajectory that kept only some), a view of the
+    # trajectory's rows where they are contiguous, not a copy.
     est_cov_upper: Array
     est_speed: Array  # (M,) m/s
     ref_pos: Array  # (M, 3) ENU m
     ref_quat: Array | None  # (M, 4) or None
+    cov_kept: tuple[int, ...] = COV_ALL
 
     def __len__(self) -> int:
         return len(self.t)
@@ -48,11 +50,11 @@ class Associated:
     @property
     def est_cov(self) -> Array:
         """(M, 6, 6) covariance over x, y, z (m), roll, pitch, yaw (rad)."""
-        return cov_from_pairs(self.est_cov_upper)
+        return cov_from_pairs(whole_cov(self.est_cov_upper, self.cov_kept))
 
     def est_cov_block(self, idx: tuple[int, ...]) -> Array:
         """(M, d, d) covariance over the states `idx` (0-5: x, y, z, roll, pitch, yaw)."""
-        return cov_block(self.est_cov_upper, idx)
+        return cov_block(self.est_cov_upper, idx, self.cov_kept)
 
     def with_estimate(self, pos: Array, quat: Array, cov_upper: Array) -> Associated:
         """The same association with a transformed estimate (used by alignment)."""
@@ -115,4 +117,5 @@ def associate(traj: Trajectory, ref: ReferenceStream, max_gap_s: float = 1.0) ->
         est_speed=traj.speed[rows],
         ref_pos=ref_pos,
         ref_quat=ref_quat,
+        cov_kept=traj.cov_kept,
     )

@@ -22,13 +22,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import quat
-from ..trajectory import COV_PAIRS, cov_block
+from ..trajectory import COV_COLUMNS, COV_PAIRS, cov_block, cov_index
 from .associate import Associated
 
 Array = NDArray[np.float64]
 
 COMPONENTS = ("east", "north", "up", "heading", "along", "cross")
 THREE_SIGMA_P = math.erf(3.0 / math.sqrt(2.0))  # 0.9973: P(|N(0,1)| <= 3)
+# The covariance entries `error_series` reads: x, y, z and yaw, and the cross terms of x, y and
+# yaw (the NEES's block). A trajectory evaluated unaligned need keep no others (a 6 h log's
+# other 14 are 0.24 GB).
+READS = tuple(
+    COV_COLUMNS[COV_PAIRS.index(p)]
+    for p in ((0, 0), (0, 1), (1, 1), (2, 2), (0, 5), (1, 5), (5, 5))
+)
 
 
 def chi2_ppf(q: float | Array, dof: float | Array) -> Array:
@@ -87,8 +94,8 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     track = est_yaw if ref_yaw is None else ref_yaw
     c, s = np.cos(track), np.sin(track)
     idx = (0, 1) if ref_yaw is None else (0, 1, 5)
-    upper = a.est_cov_upper
-    pxx, pxy, pyy = (upper[:, COV_PAIRS.index(p)] for p in ((0, 0), (0, 1), (1, 1)))
+    upper, kept = a.est_cov_upper, a.cov_kept
+    pxx, pxy, pyy = (upper[:, cov_index(kept, *p)] for p in ((0, 0), (0, 1), (1, 1)))
     r2 = noise.xy**2
     err = {
         "east": e[:, 0],
@@ -100,19 +107,19 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
     var = {
         "east": pxx + r2,
         "north": pyy + r2,
-        "up": upper[:, COV_PAIRS.index((2, 2))] + noise.z**2,
+        "up": upper[:, cov_index(kept, 2, 2)] + noise.z**2,
         "along": c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2,
         "cross": s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2,
     }
     if ref_yaw is not None:
         err["heading"] = wrap(est_yaw - ref_yaw)
-        var["heading"] = upper[:, COV_PAIRS.index((5, 5))] + noise.yaw**2
+        var["heading"] = upper[:, cov_index(kept, 5, 5)] + noise.yaw**2
     del c, s
     parts = [err["east"], err["north"]] + ([err["heading"]] if len(idx) == 3 else [])
     nees = np.full(len(a), np.nan)
     for i in range(0, len(a), BLOCK):
         rows = slice(i, i + BLOCK)
-        nees[rows] = _nees(upper[rows], idx, [x[rows] for x in parts], noise)
+        nees[rows] = _nees(upper[rows], idx, [x[rows] for x in parts], noise, kept)
     # One variance at a time turned into its sigma: not all six beside all six.
     sigma = {k: np.sqrt(np.maximum(var.pop(k), 0.0)) for k in list(var)}
     return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
@@ -123,10 +130,12 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
 BLOCK = 1 << 16
 
 
-def _nees(upper: Array, idx: tuple[int, ...], parts: list[Array], noise: RefNoise) -> Array:
+def _nees(
+    upper: Array, idx: tuple[int, ...], parts: list[Array], noise: RefNoise, kept: tuple[int, ...]
+) -> Array:
     """The NEES of one block of rows: e^T S^-1 e over (x, y[, yaw]) with S the covariance over
-    `idx` plus the reference's noise; NaN where S is singular."""
-    cov = cov_block(upper, idx)
+    `idx` (of the entries `kept`) plus the reference's noise; NaN where S is singular."""
+    cov = cov_block(upper, idx, kept)
     cov[:, 0, 0] += noise.xy**2
     cov[:, 1, 1] += noise.xy**2
     if len(idx) == 3:

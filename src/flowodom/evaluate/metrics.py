@@ -26,6 +26,7 @@ from .align import align
 from .associate import Associated, associate
 from .drift import Drift, drift
 from .errors import (
+    READS,
     ErrorSeries,
     RefNoise,
     component_summary,
@@ -48,8 +49,16 @@ PATH_NOISE_GAIN = 96.0  # see path_window
 # passes unchanged (the filter is exact on quadratics; the turn's quartic term is 1e-4).
 PATH_MIN_WINDOW_S = 0.25
 Config = Mapping[str, Mapping[str, Any]]
-# The trajectory's fields `evaluate` reads (`trajectory.keeping`, `batch.run`'s `fields`).
+# The trajectory's fields `evaluate` reads (`trajectory.keeping`, `batch.run`'s `fields`):
+# its covariance's entries by `reads`.
 EVALUATED = ("t", "position", "quat_wxyz", "cov_upper")
+
+
+def reads(align_method: str) -> tuple[str, ...]:
+    """The trajectory's fields and covariance entries `evaluate` reads with `align_method`:
+    unaligned, the entries of the errors and the NEES (`errors.READS`, 7 of the 21); an
+    alignment rotates the whole covariance."""
+    return EVALUATED if align_method != "none" else (*EVALUATED[:-1], *READS)
 
 
 def _stats(x: Array, unit: str) -> dict[str, float]:

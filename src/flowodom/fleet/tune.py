@@ -114,7 +114,7 @@ def _predicted(
     ev_cfg = loaded.evaluation_config(cfg)
     ev = ev_cfg["evaluate"]
     a, _, _ = align(associate(traj, ref, ev["max_gap_s"]), ev["align"])
-    p = cov_block(a.est_cov_upper[rows], (0, 1, 5))
+    p = cov_block(a.est_cov_upper[rows], (0, 1, 5), a.cov_kept)
     noise = RefNoise.from_config(ev_cfg)
     return joint_cov(p, a.ref_pos[rows, :2], (noise.xy**2, noise.xy**2, noise.yaw**2), dof)
 

@@ -21,9 +21,9 @@ import numpy as np
 
 from ..atomic import write_atomic_text
 from ..checks import no_poses
-from ..config import Config
+from ..config import Config, for_log
 from ..evaluate import variants as var
-from ..evaluate.metrics import EVALUATED, Evaluation, evaluate
+from ..evaluate.metrics import Evaluation, evaluate, reads
 from ..evaluate.reference import exact_reference
 from ..evaluate.result import Metrics
 from ..evaluate.summary import verdict
@@ -132,13 +132,17 @@ def run_report(
     """Dead-reckon `log` with `cfg` and write the report of that run to `path` (as
     `write_report`). The full trajectory is let go once it is evaluated and the figures have
     taken what they draw of it, before the variants run: on a 6 h log of 100 Hz flow it is
-    0.8 GB. Returns the run's result with its trajectory thinned as the figures draw it; an
+    0.8 GB. Returns the run's result with its trajectory thinned as the figures draw it (of
+    its covariance, the entries the evaluation reads: `evaluate.metrics.reads`); an
     InputError (before anything is written) when no flow sample gave a pose."""
     from ..batch import run
 
     # The panels of the log alone are drawn while it is dead-reckoned.
     log_pngs = start_drawing(log_figures(log), renderer)
-    result = run(log, cfg, progress=False)
+    # The figures draw the attitude angles, speed and extras; of the covariance only what the
+    # evaluation reads is kept (unaligned, 14 of its 21 entries are 0.24 GB on a 6 h log).
+    fields = ("rpy", "speed", "extra", *reads(for_log(log, cfg)["evaluate"]["align"]))
+    result = run(log, cfg, progress=False, fields=fields)
     if len(result.trajectory) == 0:
         raise no_poses(log.flow.origin, len(log.flow.t))
     held = [result.trajectory]
@@ -182,8 +186,10 @@ def _write(
     altitude = altitude_warning(log, traj)
     track = full_run(traj, log.t_start)
     # The figures have taken what they draw of the trajectory: what the evaluation reads of it
-    # is all that is held from here (a 6 h log's attitude angles and extras are 0.26 GB).
-    traj = keeping(traj, EVALUATED)
+    # is all that is held from here (a 6 h log's attitude angles and extras are 0.26 GB, and
+    # unaligned 14 of the covariance's 21 entries 0.24 GB).
+    fields = reads(cfg["evaluate"]["align"])
+    traj = keeping(traj, fields)
     # Variants are evaluated against the truth when there is one, else the log's reference.
     row_ref, row_cfg = (truth, exact_reference(cfg)) if truth is not None else (log.reference, cfg)
     step("evaluating")
@@ -214,7 +220,7 @@ def _write(
     if runs is None:
         # Each variant's run keeps only what its evaluation reads (its figures draw its track).
         runs, skipped = var.run_variants(
-            log, cfg, FIGURE_VARIANTS, on_step=step, keep=keep, fields=EVALUATED
+            log, cfg, FIGURE_VARIANTS, on_step=step, keep=keep, fields=fields
         )
         notes += [f"variant not run: {s}" for s in skipped]
     else:

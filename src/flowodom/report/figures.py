@@ -151,6 +151,7 @@ def thin_trajectory(traj: Trajectory) -> Trajectory:
         rows(traj.speed),
         rows(traj.cov_upper),
         {k: rows(v) for k, v in traj.extra.items()},
+        traj.cov_kept,
     )
 
 
