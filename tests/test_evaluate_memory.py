@@ -5,14 +5,16 @@ the same numbers as the whole-array formulas."""
 from __future__ import annotations
 
 import tracemalloc
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 import pytest
 
+from flowodom import quat
 from flowodom.evaluate import errors
 from flowodom.evaluate.associate import Associated
-from flowodom.evaluate.errors import RefNoise, autocorrelation_time, error_series
+from flowodom.evaluate.errors import RefNoise, autocorrelation_time, error_series, wrap
 
 N = 300_000
 MB = 1e6
@@ -30,7 +32,10 @@ def association(n: int) -> Associated:
     return Associated(np.arange(n) * 0.01, np.arange(n), pos, q, cov, np.ones(n), 0.9 * pos, q)
 
 
-def test_error_series_holds_no_covariance_blocks_of_the_whole_series() -> None:
+def test_error_series_holds_no_covariance_blocks_of_the_whole_series(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(errors, "BLOCK", 1 << 12)  # blocks of 32 kB a column
     a = association(N)
     noise = RefNoise(0.1, 0.1, 0.01)
     tracemalloc.start()
@@ -39,11 +44,42 @@ def test_error_series_holds_no_covariance_blocks_of_the_whole_series() -> None:
         kept, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    # What it returns (errors, sigmas, NEES, yaws: 15 floats a row) and at most 8 floats a row
-    # of temporaries (the position error, the track's cosine and sine, one column's product),
-    # besides the blocks of the NEES; the (N, 3, 3) blocks and their copies were 27 more.
+    # What it returns (errors, sigmas, NEES, yaws: 15 floats a row) and blocks: the whole
+    # position error, the track's cosine and sine, the variances and the (N, 3, 3) blocks
+    # were 13 floats a row more, and 27 before the NEES went in blocks.
     assert kept < 16 * 8 * N
-    assert peak - kept < 8 * 8 * N + 20 * MB
+    assert peak - kept < 2 * MB < 8 * N
+    # The same numbers as the whole-array formulas, row for row.
+    e = a.est_pos - a.ref_pos
+    yaw = quat.yaw(a.ref_quat)
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    p = {m: a.est_cov_upper[:, m] for m in (0, 1, 6, 11, 20)}  # xx, xy, yy, zz, yaw yaw
+    r2 = noise.xy**2
+    want = {
+        "east": (e[:, 0], p[0] + r2),
+        "north": (e[:, 1], p[6] + r2),
+        "up": (e[:, 2], p[11] + noise.z**2),
+        "along": (
+            c * e[:, 0] + s_ * e[:, 1],
+            c * c * p[0] + 2 * c * s_ * p[1] + s_ * s_ * p[6] + r2,
+        ),
+        "cross": (
+            -s_ * e[:, 0] + c * e[:, 1],
+            s_ * s_ * p[0] - 2 * c * s_ * p[1] + c * c * p[6] + r2,
+        ),
+        "heading": (wrap(quat.yaw(a.est_quat) - yaw), p[20] + noise.yaw**2),
+    }
+    assert list(s.error) == list(s.sigma) == list(want)
+    for k, (err, var) in want.items():
+        np.testing.assert_array_equal(s.error[k], err)
+        np.testing.assert_array_equal(s.sigma[k], np.sqrt(np.maximum(var, 0.0)))
+    # Without a reference attitude: no heading, the track is the estimate's own.
+    no_att = error_series(replace(a, ref_quat=None), noise)
+    est = quat.yaw(a.est_quat)
+    assert list(no_att.error) == list(want)[:5] and no_att.nees_dof == 2
+    np.testing.assert_array_equal(
+        no_att.error["along"], np.cos(est) * e[:, 0] + np.sin(est) * e[:, 1]
+    )
     # The NEES of the blocks is the whole series' solve.
     cov = a.est_cov_block((0, 1, 5))
     cov[:, 0, 0] += noise.xy**2

@@ -87,41 +87,49 @@ def wrap(a: Array) -> Array:
 
 
 def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
-    """Errors and predicted sigmas for an (aligned) association."""
-    e = a.est_pos - a.ref_pos
-    est_yaw = quat.yaw(a.est_quat)
-    ref_yaw = None if a.ref_quat is None else quat.yaw(a.ref_quat)
-    track = est_yaw if ref_yaw is None else ref_yaw
-    c, s = np.cos(track), np.sin(track)
-    idx = (0, 1) if ref_yaw is None else (0, 1, 5)
+    """Errors and predicted sigmas for an (aligned) association, block by block into the
+    arrays it returns (the same numbers, row for row, as over the whole: the position error,
+    the track's cosine and sine and the six variances beside the series were 0.2 GB on a 6 h
+    log)."""
+    n = len(a)
+    has_yaw = a.ref_quat is not None
+    names = ("east", "north", "up", "along", "cross", *(("heading",) if has_yaw else ()))
+    err = {k: np.empty(n) for k in names}
+    sigma = {k: np.empty(n) for k in names}
+    est_yaw = np.empty(n)
+    ref_yaw = np.empty(n) if has_yaw else None
+    nees = np.empty(n)
+    idx = (0, 1, 5) if has_yaw else (0, 1)
     upper, kept = a.est_cov_upper, a.cov_kept
-    pxx, pxy, pyy = (upper[:, cov_index(kept, *p)] for p in ((0, 0), (0, 1), (1, 1)))
+    read = ((0, 0), (0, 1), (1, 1), (2, 2), *(((5, 5),) if has_yaw else ()))
+    col = {p: cov_index(kept, *p) for p in read}
     r2 = noise.xy**2
-    err = {
-        "east": e[:, 0],
-        "north": e[:, 1],
-        "up": e[:, 2],
-        "along": c * e[:, 0] + s * e[:, 1],
-        "cross": -s * e[:, 0] + c * e[:, 1],
-    }
-    var = {
-        "east": pxx + r2,
-        "north": pyy + r2,
-        "up": upper[:, cov_index(kept, 2, 2)] + noise.z**2,
-        "along": c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2,
-        "cross": s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2,
-    }
-    if ref_yaw is not None:
-        err["heading"] = wrap(est_yaw - ref_yaw)
-        var["heading"] = upper[:, cov_index(kept, 5, 5)] + noise.yaw**2
-    del c, s
-    parts = [err["east"], err["north"]] + ([err["heading"]] if len(idx) == 3 else [])
-    nees = np.full(len(a), np.nan)
-    for i in range(0, len(a), BLOCK):
-        rows = slice(i, i + BLOCK)
-        nees[rows] = _nees(upper[rows], idx, [x[rows] for x in parts], noise, kept)
-    # One variance at a time turned into its sigma: not all six beside all six.
-    sigma = {k: np.sqrt(np.maximum(var.pop(k), 0.0)) for k in list(var)}
+    for i in range(0, n, BLOCK):
+        b = slice(i, i + BLOCK)
+        e = a.est_pos[b] - a.ref_pos[b]
+        est_yaw[b] = quat.yaw(a.est_quat[b])
+        track = est_yaw[b]
+        if ref_yaw is not None and a.ref_quat is not None:
+            ref_yaw[b] = track = quat.yaw(a.ref_quat[b])
+        c, s = np.cos(track), np.sin(track)
+        pxx, pxy, pyy = (upper[b, col[p]] for p in ((0, 0), (0, 1), (1, 1)))
+        err["east"][b], err["north"][b], err["up"][b] = e[:, 0], e[:, 1], e[:, 2]
+        err["along"][b] = c * e[:, 0] + s * e[:, 1]
+        err["cross"][b] = -s * e[:, 0] + c * e[:, 1]
+        var = {
+            "east": pxx + r2,
+            "north": pyy + r2,
+            "up": upper[b, col[(2, 2)]] + noise.z**2,
+            "along": c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2,
+            "cross": s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2,
+        }
+        if ref_yaw is not None:
+            err["heading"][b] = wrap(est_yaw[b] - ref_yaw[b])
+            var["heading"] = upper[b, col[(5, 5)]] + noise.yaw**2
+        for k, v in var.items():
+            sigma[k][b] = np.sqrt(np.maximum(v, 0.0))
+        parts = [err["east"][b], err["north"][b]] + ([err["heading"][b]] if has_yaw else [])
+        nees[b] = _nees(upper[b], idx, parts, noise, kept)
     return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
 
 
