@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import tracemalloc
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 import pytest
@@ -245,11 +244,11 @@ def test_an_evaluation_keeping_thinned_series_has_the_same_metrics_in_less_memor
     from flowodom.evaluate.metrics import evaluate
 
     traj, ref = _run_and_reference(N)
-    thin: list[int] = []
+    lengths: list[int] = []
 
-    def series(s: Any) -> Any:
-        thin.append(len(s.t))
-        return "kept"
+    def series(x: np.ndarray) -> np.ndarray:
+        lengths.append(len(x))
+        return x[::1000].copy()
 
     for align in ("none", "yaw"):
         cfg = build_config(sets=[f"evaluate.align={align}"])
@@ -257,19 +256,27 @@ def test_an_evaluation_keeping_thinned_series_has_the_same_metrics_in_less_memor
         for hook in (None, series):
             tracemalloc.start()
             try:
-                ev = evaluate(traj, ref, cfg, series=hook)  # type: ignore[arg-type]
+                ev = evaluate(traj, ref, cfg, series=hook)
                 kept.append(tracemalloc.get_traced_memory()[0])
                 peaks.append(tracemalloc.get_traced_memory()[1])
             finally:
                 tracemalloc.stop()
             if hook is None:
-                whole = ev.result.to_json()
+                whole, errs = ev.result.to_json(), ev.errors
             else:
                 assert ev.result.to_json() == whole
-                assert ev.errors == "kept" and thin[-1] == len(ev.assoc)
+                assert set(lengths) == {len(ev.assoc)} and len(lengths) == 2 * 6 + 4
+                # What is kept is the hook's of each whole series.
+                for k in errs.error:
+                    np.testing.assert_array_equal(ev.errors.error[k], errs.error[k][::1000])
+                    np.testing.assert_array_equal(ev.errors.sigma[k], errs.sigma[k][::1000])
+                for a, b in ((ev.errors.nees, errs.nees), (ev.errors.t, errs.t)):
+                    np.testing.assert_array_equal(a, b[::1000])
+                lengths.clear()
             del ev
-        # The series (15 floats a row) are not held past their sums: through the NEES's
-        # transform and what follows, and in the Evaluation; the peak is no higher.
+        # The series (15 floats a row) are not held past their sums (one component's at a
+        # time), through the NEES's transform and what follows, and in the Evaluation; the
+        # peak is no higher.
         assert kept[1] < kept[0] - 8 * 14 * N
         assert peaks[1] < peaks[0] + 1 * MB
 

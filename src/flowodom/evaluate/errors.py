@@ -15,6 +15,7 @@ autocorrelation time of the NEES series (Sokal's automatic window).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -86,51 +87,113 @@ def wrap(a: Array) -> Array:
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def components(a: Associated) -> tuple[str, ...]:
+    """The error components of an association, in the order of its series and metrics:
+    heading only with a reference attitude."""
+    return (
+        "east",
+        "north",
+        "up",
+        "along",
+        "cross",
+        *(("heading",) if a.ref_quat is not None else ()),
+    )
+
+
 def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
-    """Errors and predicted sigmas for an (aligned) association, block by block into the
-    arrays it returns (the same numbers, row for row, as over the whole: the position error,
-    the track's cosine and sine and the six variances beside the series were 0.2 GB on a 6 h
-    log)."""
+    """Errors and predicted sigmas for an (aligned) association, every component with the
+    NEES and the yaws (`_series`)."""
+    err, sigma, nees, est_yaw, ref_yaw = _series(a, noise, components(a), True, True)
+    assert nees is not None and est_yaw is not None
+    return ErrorSeries(a.t, err, sigma, nees, 3 if a.ref_quat is not None else 2, est_yaw, ref_yaw)
+
+
+def component_series(a: Associated, k: str, noise: RefNoise = RefNoise()) -> tuple[Array, Array]:
+    """One component's errors and predicted sigmas (`error_series`'s, alone)."""
+    err, sigma, *_ = _series(a, noise, (k,), False, False)
+    return err[k], sigma[k]
+
+
+def nees_series(a: Associated, noise: RefNoise = RefNoise()) -> Array:
+    """The NEES alone (`error_series`'s)."""
+    nees = _series(a, noise, (), True, False)[2]
+    assert nees is not None
+    return nees
+
+
+def yaw_series(a: Associated) -> tuple[Array, Array | None]:
+    """The estimate's and the reference's yaw alone (`error_series`'s)."""
+    est_yaw, ref_yaw = _series(a, RefNoise(), (), False, True)[3:]
+    assert est_yaw is not None
+    return est_yaw, ref_yaw
+
+
+def _series(
+    a: Associated, noise: RefNoise, names: tuple[str, ...], nees: bool, yaws: bool
+) -> tuple[dict[str, Array], dict[str, Array], Array | None, Array | None, Array | None]:
+    """The errors and sigmas of the components `names`, the NEES and the yaws when asked,
+    block by block into the arrays returned (the same numbers, row for row, as over the
+    whole): so that the report's evaluation holds one component at a time (the position
+    error, the track's cosine and sine and the variances beside all the series were 0.2 GB
+    on a 6 h log, the series themselves 0.26 GB)."""
     n = len(a)
-    has_yaw = a.ref_quat is not None
-    names = ("east", "north", "up", "along", "cross", *(("heading",) if has_yaw else ()))
     err = {k: np.empty(n) for k in names}
     sigma = {k: np.empty(n) for k in names}
-    est_yaw = np.empty(n)
-    ref_yaw = np.empty(n) if has_yaw else None
-    nees = np.empty(n)
-    idx = (0, 1, 5) if has_yaw else (0, 1)
+    out_nees = np.empty(n) if nees else None
+    out_est = np.empty(n) if yaws else None
+    out_ref = np.empty(n) if yaws and a.ref_quat is not None else None
+    idx = (0, 1, 5) if a.ref_quat is not None else (0, 1)
     upper, kept = a.est_cov_upper, a.cov_kept
-    read = ((0, 0), (0, 1), (1, 1), (2, 2), *(((5, 5),) if has_yaw else ()))
-    col = {p: cov_index(kept, *p) for p in read}
-    r2 = noise.xy**2
     for i in range(0, n, BLOCK):
         b = slice(i, i + BLOCK)
         e = a.est_pos[b] - a.ref_pos[b]
-        est_yaw[b] = quat.yaw(a.est_quat[b])
-        track = est_yaw[b]
-        if ref_yaw is not None and a.ref_quat is not None:
-            ref_yaw[b] = track = quat.yaw(a.ref_quat[b])
-        c, s = np.cos(track), np.sin(track)
-        pxx, pxy, pyy = (upper[b, col[p]] for p in ((0, 0), (0, 1), (1, 1)))
-        err["east"][b], err["north"][b], err["up"][b] = e[:, 0], e[:, 1], e[:, 2]
-        err["along"][b] = c * e[:, 0] + s * e[:, 1]
-        err["cross"][b] = -s * e[:, 0] + c * e[:, 1]
-        var = {
-            "east": pxx + r2,
-            "north": pyy + r2,
-            "up": upper[b, col[(2, 2)]] + noise.z**2,
-            "along": c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2,
-            "cross": s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2,
-        }
-        if ref_yaw is not None:
-            err["heading"][b] = wrap(est_yaw[b] - ref_yaw[b])
-            var["heading"] = upper[b, col[(5, 5)]] + noise.yaw**2
-        for k, v in var.items():
-            sigma[k][b] = np.sqrt(np.maximum(v, 0.0))
-        parts = [err["east"][b], err["north"][b]] + ([err["heading"][b]] if has_yaw else [])
-        nees[b] = _nees(upper[b], idx, parts, noise, kept)
-    return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
+        est_yaw = quat.yaw(a.est_quat[b])
+        ref_yaw = None if a.ref_quat is None else quat.yaw(a.ref_quat[b])
+
+        def p(i: int, j: int, b: slice = b) -> Array:
+            return upper[b, cov_index(kept, i, j)]
+
+        for k in names:
+            err[k][b], var = _component(k, e, est_yaw, ref_yaw, p, noise)
+            sigma[k][b] = np.sqrt(np.maximum(var, 0.0))
+        if out_nees is not None:
+            parts = [e[:, 0], e[:, 1]] + ([wrap(est_yaw - ref_yaw)] if ref_yaw is not None else [])
+            out_nees[b] = _nees(upper[b], idx, parts, noise, kept)
+        if out_est is not None:
+            out_est[b] = est_yaw
+        if out_ref is not None and ref_yaw is not None:
+            out_ref[b] = ref_yaw
+    return err, sigma, out_nees, out_est, out_ref
+
+
+def _component(
+    k: str,
+    e: Array,
+    est_yaw: Array,
+    ref_yaw: Array | None,
+    p: Callable[[int, int], Array],
+    noise: RefNoise,
+) -> tuple[Array, Array]:
+    """Component k's error and predicted variance on a block of rows: e the position error,
+    p(i, j) the covariance entry; along and cross along the reference's heading (the
+    estimate's without a reference attitude)."""
+    r2 = noise.xy**2
+    if k == "east":
+        return e[:, 0], p(0, 0) + r2
+    if k == "north":
+        return e[:, 1], p(1, 1) + r2
+    if k == "up":
+        return e[:, 2], p(2, 2) + noise.z**2
+    if k == "heading" and ref_yaw is not None:
+        return wrap(est_yaw - ref_yaw), p(5, 5) + noise.yaw**2
+    track = est_yaw if ref_yaw is None else ref_yaw
+    c, s = np.cos(track), np.sin(track)
+    pxx, pxy, pyy = p(0, 0), p(0, 1), p(1, 1)
+    if k == "along":
+        return c * e[:, 0] + s * e[:, 1], c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2
+    if k == "cross":
+        return -s * e[:, 0] + c * e[:, 1], s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2
+    raise ValueError(f"no error component {k!r} (one of {', '.join(COMPONENTS)})")
 
 
 # Rows per block of the NEES: its (rows, d, d) covariances and their solve stay a few MB, where
@@ -309,22 +372,25 @@ def consistency_summary(
 def component_summary(s: ErrorSeries, unaligned: ErrorSeries | None = None) -> dict[str, Any]:
     """`error_summary` of each component, without the NEES (`nees_summary`)."""
     c = s if unaligned is None else unaligned
-    out: dict[str, Any] = {}
-    for k, e in s.error.items():
-        sig = s.sigma[k]
-        ce, cs = c.error[k], c.sigma[k]
-        has = cs > 0.0
-        scale = math.degrees(1.0) if k == "heading" else 1.0
-        unit = "deg" if k == "heading" else "m"
-        out[k] = {
-            f"rms_{unit}": float(np.sqrt(np.mean(e**2)) * scale),
-            f"max_abs_{unit}": float(np.max(np.abs(e)) * scale),
-            f"final_{unit}": float(e[-1] * scale),
-            f"final_sigma_{unit}": float(sig[-1] * scale),
-            f"median_abs_{unit}": float(np.median(np.abs(e)) * scale),
-            f"median_3sigma_{unit}": float(np.median(3.0 * sig) * scale),
-            "fraction_inside_3sigma": float(np.mean(np.abs(ce[has]) <= 3.0 * cs[has]))
-            if has.any()
-            else None,
-        }
-    return out
+    return {
+        k: component_stats(k, e, s.sigma[k], c.error[k], c.sigma[k]) for k, e in s.error.items()
+    }
+
+
+def component_stats(k: str, e: Array, sig: Array, ce: Array, cs: Array) -> dict[str, Any]:
+    """One component's part of `error_summary`: of its errors e and sigmas sig, and the
+    fraction inside 3 sigma of ce and cs (the unaligned ones, else e and sig)."""
+    has = cs > 0.0
+    scale = math.degrees(1.0) if k == "heading" else 1.0
+    unit = "deg" if k == "heading" else "m"
+    return {
+        f"rms_{unit}": float(np.sqrt(np.mean(e**2)) * scale),
+        f"max_abs_{unit}": float(np.max(np.abs(e)) * scale),
+        f"final_{unit}": float(e[-1] * scale),
+        f"final_sigma_{unit}": float(sig[-1] * scale),
+        f"median_abs_{unit}": float(np.median(np.abs(e)) * scale),
+        f"median_3sigma_{unit}": float(np.median(3.0 * sig) * scale),
+        "fraction_inside_3sigma": float(np.mean(np.abs(ce[has]) <= 3.0 * cs[has]))
+        if has.any()
+        else None,
+    }

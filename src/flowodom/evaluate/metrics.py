@@ -29,9 +29,12 @@ from .errors import (
     READS,
     ErrorSeries,
     RefNoise,
-    component_summary,
+    component_series,
+    component_stats,
+    components,
     consistency_summary,
-    error_series,
+    nees_series,
+    yaw_series,
 )
 from .glitches import Glitches, find_glitches, without
 from .pathsum import counted_sum
@@ -346,14 +349,15 @@ def evaluate(
     cfg: Config,
     align_method: str | None = None,
     t_start: float | None = None,
-    series: Callable[[ErrorSeries], ErrorSeries] | None = None,
+    series: Callable[[Array], Array] | None = None,
 ) -> Evaluation:
     """Associate, align, and compute every metric of docs/metrics.md (settings `[evaluate]`,
     reference noise `[reference]`). The reference's glitches (`glitches`) are left out first;
     their times are said from `t_start` (s; default the first pose of either). `series` turns
-    the error series into what the Evaluation keeps of them (the report: the rows its figures
-    draw) as soon as they are summed, so that the rest (the NEES's transform, its largest
-    temporary, first) runs without them: 0.26 GB on a 6 h log."""
+    each error series (one component's errors or sigmas, the NEES, the yaws, the times) into
+    what the Evaluation keeps of it (the report: the rows its figures draw) as soon as it is
+    summed: one component is held at a time, not all of them (0.26 GB on a 6 h log) beside
+    the association."""
     ev = cfg["evaluate"]
     method = align_method or ev["align"]
     noise = RefNoise.from_config(cfg)
@@ -361,17 +365,31 @@ def evaluate(
     given, ref = ref, without(ref, glitches)
     raw = associate(traj, ref, ev["max_gap_s"])
     a, r, t = align(raw, method)
-    errs = error_series(a, noise)
+    keep = series if series is not None else (lambda x: x)
     # The covariance is of the estimate as it ran: consistency is judged unaligned.
-    unaligned = None if method == "none" else error_series(raw, noise)
-    errors = component_summary(errs, unaligned)
-    judged = errs if unaligned is None else unaligned
-    nees, nees_dof, nees_t = judged.nees, judged.nees_dof, judged.t
-    heading = float(errs.error["heading"][-1]) if "heading" in errs.error else None
-    del judged, unaligned
-    if series is not None:
-        errs = series(errs)
-    errors.update(consistency_summary(nees, nees_dof, nees_t, ev["nees_skip_s"], method != "none"))
+    judged = a if method == "none" else raw
+    errors: dict[str, Any] = {}
+    error: dict[str, Array] = {}
+    sigma: dict[str, Array] = {}
+    heading = None
+    for k in components(a):
+        e, sig = component_series(a, k, noise)
+        ce, cs = (e, sig) if judged is a else component_series(raw, k, noise)
+        errors[k] = component_stats(k, e, sig, ce, cs)
+        if k == "heading":
+            heading = float(e[-1])
+        error[k], sigma[k] = keep(e), keep(sig)
+        del e, sig, ce, cs
+    nees = nees_series(judged, noise)
+    shown = nees if judged is a else nees_series(a, noise)
+    est_yaw, ref_yaw = yaw_series(a)
+    dof = 3 if a.ref_quat is not None else 2
+    errs = ErrorSeries(
+        keep(a.t), error, sigma, keep(shown), dof, keep(est_yaw),
+        None if ref_yaw is None else keep(ref_yaw),
+    )  # fmt: skip
+    del shown, est_yaw, ref_yaw
+    errors.update(consistency_summary(nees, dof, judged.t, ev["nees_skip_s"], method != "none"))
     del nees
     # Each side's noise from its own samples: the reference, interpolated to the estimate's
     # times, looks smoother than it is when it is the slower (a 5 Hz GPS against 10 Hz wheels).

@@ -40,7 +40,7 @@ from .figures import (
     full_run_figures,
     in_paper_order,
     start_drawing,
-    thin_errors,
+    thin_series,
     thin_trajectory,
     variant_figures,
 )
@@ -196,11 +196,11 @@ def _write(
     summaries: dict[str, Metrics] = {}
     primary: Evaluation | None = None
     if log.reference is not None:
-        primary = evaluate(traj, log.reference, cfg, t_start=log.t_start, series=thin_errors)
+        primary = evaluate(traj, log.reference, cfg, t_start=log.t_start, series=thin_series)
         summaries["reference"] = primary.result
     if truth is not None:
         primary = None  # only its metrics are kept: the two evaluations are not held at once
-        primary = evaluate(traj, truth, row_cfg, t_start=log.t_start, series=thin_errors)
+        primary = evaluate(traj, truth, row_cfg, t_start=log.t_start, series=thin_series)
         summaries["truth"] = primary.result
     metrics = None if primary is None else primary.result
     full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
@@ -214,7 +214,7 @@ def _write(
     def keep(run: var.VariantRun) -> var.VariantRun:
         # A variant's row is evaluated on its whole trajectory as soon as it is run; only the
         # rows the figures draw are kept (a 6 h log's variant trajectories are 0.8 GB each).
-        variant_rows.extend(var.table([run], row_ref, row_cfg, series=thin_errors))
+        variant_rows.extend(var.table([run], row_ref, row_cfg, series=thin_series))
         return var.VariantRun(run.variant, thin_trajectory(run.trajectory), run.calibration)
 
     if runs is None:

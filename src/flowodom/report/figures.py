@@ -171,6 +171,12 @@ class FullRun:
     span_m: float  # the larger horizontal extent of the track
 
 
+def thin_series(x: np.ndarray) -> np.ndarray:
+    """One whole-length series at the rows the figures draw (`evaluate`'s `series`: each of
+    an evaluation's error series, the same rows as `thin_errors` takes of them all)."""
+    return _thin(x)[0]
+
+
 def thin_errors(s: ErrorSeries) -> ErrorSeries:
     """The series at the rows the figures draw (thinning them again keeps them all)."""
     (t, nees, est_yaw, *rest) = _thin(
