@@ -5,7 +5,9 @@ the same numbers as the whole-array formulas."""
 from __future__ import annotations
 
 import tracemalloc
+import warnings
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -309,3 +311,52 @@ def test_an_unaligned_evaluation_reads_only_the_covariance_entries_it_keeps() ->
     with pytest.raises(ValueError, match="whole covariance is needed, without cov_x_z"):
         evaluate(lean, ref, build_config(sets=["evaluate.align=yaw"]))
     assert keeping(traj, reads("yaw")).cov_upper is traj.cov_upper
+
+
+def whole_neighbour_offsets(t: np.ndarray, pos: np.ndarray, q: np.ndarray) -> tuple[Any, Any]:
+    """The glitch search's offsets over the whole series at once (before its blocks)."""
+    from flowodom.evaluate.glitches import _pairs
+
+    n = len(t)
+    h = min(_pairs(t), (n - 1) // 2)
+    off_p, off_q = np.full((n, h), np.nan), np.full((n, h), np.nan)
+    qn = q / np.linalg.norm(q, axis=1, keepdims=True)
+    for k in range(1, h + 1):
+        lo, mid, hi = slice(0, n - 2 * k), slice(k, n - k), slice(2 * k, n)
+        w = ((t[mid] - t[lo]) / np.maximum(t[hi] - t[lo], 1e-12))[:, None]
+        d = pos[mid] - ((1.0 - w) * pos[lo] + w * pos[hi])
+        off_p[mid, k - 1] = np.sqrt(np.einsum("ij,ij->i", d, d))
+        a, b = qn[lo], qn[hi]
+        b = b * np.sign(np.einsum("ij,ij->i", a, b) + 1e-300)[:, None]
+        m = (1.0 - w) * a + w * b
+        c = np.abs(np.einsum("ij,ij->i", m, qn[mid]))
+        c /= np.maximum(np.sqrt(np.einsum("ij,ij->i", m, m)), 1e-12)
+        off_q[mid, k - 1] = 2.0 * np.arccos(np.minimum(c, 1.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the first and last row: no pair
+        return np.nanmedian(off_p, axis=1), np.nanmedian(off_q, axis=1)
+
+
+def test_the_glitch_search_in_blocks_is_the_whole_arrays_search(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from flowodom.evaluate import glitches
+
+    t, pos, q = _track(20_003)
+    q[::97] *= 1.5  # not all unit
+    want = whole_neighbour_offsets(t, pos, q)
+    monkeypatch.setattr(glitches, "ROWS", 1000)  # 21 blocks, the last part-filled
+    got = glitches.neighbour_offsets(t, pos, q)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    # The two medians returned and one block's (rows, pairs) tables, their medians' copies and
+    # the pairs' interpolations: the whole series' two tables alone were 2 x pairs a sample.
+    t, pos, q = _track(100_003)
+    tracemalloc.start()
+    try:
+        glitches.neighbour_offsets(t, pos, q)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    h = glitches._pairs(t)
+    assert peak < 8 * (2 * len(t) + 20 * h * 1000) < 8 * 2 * h * len(t)

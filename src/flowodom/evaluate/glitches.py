@@ -117,41 +117,65 @@ def _pairs(t: Array) -> int:
     return int(np.clip(round(GLITCH_SPAN_S / max(dt, 1e-9)), MIN_PAIRS, MAX_PAIRS))
 
 
-def _median_rows(x: Array, h: int) -> Array:
-    """Median of each row of x (n, h) over its finite entries: only the first and last h
-    rows lack pairs, so the rest take the fast path."""
+# Samples per block of the neighbour offsets: their (rows, pairs) tables and the per-pair
+# interpolations stay a few MB, where a 6 h truth's whole ones (50 Hz, 8 pairs) took 0.35 GB.
+ROWS = 1 << 15
+
+
+def _median_rows(x: Array, first: int, n: int, h: int) -> Array:
+    """Median of each row of x (rows first.. of n, h pairs each) over its finite entries: only
+    the first and last h rows of the n lack pairs, so the rest take the fast path."""
+    rows = np.arange(first, first + len(x))
+    inner = (rows >= h) & (rows < n - h) if n > 2 * h else np.zeros(len(x), dtype=bool)
     out = np.full(len(x), np.nan)
-    if len(x) > 2 * h:
-        out[h:-h] = np.median(x[h:-h], axis=1)
-    edge = np.r_[0 : min(h, len(x)), max(len(x) - h, h) : len(x)]
+    if inner.all():
+        return np.median(x, axis=1)
+    if inner.any():
+        out[inner] = np.median(x[inner], axis=1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # the first and last row: no pair
-        out[edge] = np.nanmedian(x[edge], axis=1)
+        out[~inner] = np.nanmedian(x[~inner], axis=1)
     return out
 
 
 def neighbour_offsets(t: Array, pos: Array, q: Array | None) -> tuple[Array, Array | None]:
     """Per sample, the median over k of its offset from the line (m) and from the slerp (rad,
     nlerp: the offsets that matter are far beyond its error) between samples i-k and i+k;
-    NaN where it has no pair (the first and last sample)."""
+    NaN where it has no pair (the first and last sample). Block by block of ROWS samples:
+    the same numbers, row for row."""
     n = len(t)
     h = min(_pairs(t), (n - 1) // 2)
-    off_p = np.full((n, h), np.nan)
-    off_q = None if q is None else np.full((n, h), np.nan)
-    qn = None if q is None else q / np.linalg.norm(q, axis=1, keepdims=True)
-    for k in range(1, h + 1):
-        lo, mid, hi = slice(0, n - 2 * k), slice(k, n - k), slice(2 * k, n)
-        w = ((t[mid] - t[lo]) / np.maximum(t[hi] - t[lo], 1e-12))[:, None]
-        d = pos[mid] - ((1.0 - w) * pos[lo] + w * pos[hi])
-        off_p[mid, k - 1] = np.sqrt(np.einsum("ij,ij->i", d, d))
-        if qn is not None and off_q is not None:
-            a, b = qn[lo], qn[hi]
-            b = b * np.sign(np.einsum("ij,ij->i", a, b) + 1e-300)[:, None]
-            m = (1.0 - w) * a + w * b
-            c = np.abs(np.einsum("ij,ij->i", m, qn[mid]))
-            c /= np.maximum(np.sqrt(np.einsum("ij,ij->i", m, m)), 1e-12)
-            off_q[mid, k - 1] = 2.0 * np.arccos(np.minimum(c, 1.0))
-    return _median_rows(off_p, h), None if off_q is None else _median_rows(off_q, h)
+    med_p = np.empty(n)
+    med_q = None if q is None else np.empty(n)
+    for r0 in range(0, n, ROWS):
+        r1 = min(r0 + ROWS, n)
+        off_p = np.full((r1 - r0, h), np.nan)
+        off_q = None if q is None else np.full((r1 - r0, h), np.nan)
+        # The block's quaternions and their neighbours', normalised (rows e0.. of the stream).
+        span = slice(max(r0 - h, 0), min(r1 + h, n))
+        qn = None if q is None else q[span] / np.linalg.norm(q[span], axis=1, keepdims=True)
+        e0 = span.start
+        for k in range(1, h + 1):
+            # The rows i of the block with both neighbours i - k and i + k.
+            a0, a1 = max(r0, k), min(r1, n - k)
+            if a1 <= a0:
+                continue
+            lo, mid, hi = slice(a0 - k, a1 - k), slice(a0, a1), slice(a0 + k, a1 + k)
+            w = ((t[mid] - t[lo]) / np.maximum(t[hi] - t[lo], 1e-12))[:, None]
+            d = pos[mid] - ((1.0 - w) * pos[lo] + w * pos[hi])
+            rows = slice(a0 - r0, a1 - r0)
+            off_p[rows, k - 1] = np.sqrt(np.einsum("ij,ij->i", d, d))
+            if qn is not None and off_q is not None:
+                a, b, qm = (qn[x.start - e0 : x.stop - e0] for x in (lo, hi, mid))
+                b = b * np.sign(np.einsum("ij,ij->i", a, b) + 1e-300)[:, None]
+                m = (1.0 - w) * a + w * b
+                c = np.abs(np.einsum("ij,ij->i", m, qm))
+                c /= np.maximum(np.sqrt(np.einsum("ij,ij->i", m, m)), 1e-12)
+                off_q[rows, k - 1] = 2.0 * np.arccos(np.minimum(c, 1.0))
+        med_p[r0:r1] = _median_rows(off_p, r0, n, h)
+        if med_q is not None and off_q is not None:
+            med_q[r0:r1] = _median_rows(off_q, r0, n, h)
+    return med_p, med_q
 
 
 def find_glitches(ref: ReferenceStream, sigma_m: float = 0.0, sigma_rad: float = 0.0) -> Glitches:
