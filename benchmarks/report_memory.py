@@ -13,10 +13,13 @@ for the process tree, since the full run is let go before the variants run; 2.3 
 unused CSV columns are not read as text and the evaluation goes in blocks; 1.75 and 2.1 GB (1 h:
 551 and 849 MB, from 646 and 950) since the runs hand their rows on pass by pass and keep only
 the fields the evaluation reads, the evaluation has no whole-length (N, 3) or (N, 4) temporaries
-and holds its error series only until they are summed). Left at the peak, the NEES's transform
-in each evaluation (about 0.27 GB with pocketfft's own buffers): the trajectory's time,
-position, attitude and covariance (0.50 GB), the association (0.14 GB), over a floor of about
-0.86 GB (the log and truth 0.43 GB, the interpreter, numba's code, what the heap keeps).
+and holds its error series only until they are summed; 1.39 and 1.73 GB (1 h: 516 and 810 MB,
+from 569 and 868; the 6 h report's wall time 169 -> 157 s) since unaligned evaluations keep 7 of
+the covariance's 21 entries, the NEES's autocorrelation goes block against block, the evaluation
+takes one error component at a time and the reference's glitch search goes in blocks). Left at
+the peak: a base of about 0.86 GB (the log and its truth 0.45 GB, the interpreter, numba's code,
+what the heap keeps), the trajectory being evaluated (0.26 GB), its association (0.14 GB) and the
+evaluation's blocks; a variant's run (its rows, the flow's payload table) peaks as high.
 """
 
 from __future__ import annotations
