@@ -5,12 +5,17 @@ the same numbers as the whole-array formulas."""
 from __future__ import annotations
 
 import tracemalloc
+import warnings
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import pytest
 
+from flowodom import quat
+from flowodom.evaluate import errors
 from flowodom.evaluate.associate import Associated
-from flowodom.evaluate.errors import RefNoise, autocorrelation_time, error_series
+from flowodom.evaluate.errors import RefNoise, autocorrelation_time, error_series, wrap
 
 N = 300_000
 MB = 1e6
@@ -28,7 +33,10 @@ def association(n: int) -> Associated:
     return Associated(np.arange(n) * 0.01, np.arange(n), pos, q, cov, np.ones(n), 0.9 * pos, q)
 
 
-def test_error_series_holds_no_covariance_blocks_of_the_whole_series() -> None:
+def test_error_series_holds_no_covariance_blocks_of_the_whole_series(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(errors, "BLOCK", 1 << 12)  # blocks of 32 kB a column
     a = association(N)
     noise = RefNoise(0.1, 0.1, 0.01)
     tracemalloc.start()
@@ -37,11 +45,42 @@ def test_error_series_holds_no_covariance_blocks_of_the_whole_series() -> None:
         kept, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    # What it returns (errors, sigmas, NEES, yaws: 15 floats a row) and at most 8 floats a row
-    # of temporaries (the position error, the track's cosine and sine, one column's product),
-    # besides the blocks of the NEES; the (N, 3, 3) blocks and their copies were 27 more.
+    # What it returns (errors, sigmas, NEES, yaws: 15 floats a row) and blocks: the whole
+    # position error, the track's cosine and sine, the variances and the (N, 3, 3) blocks
+    # were 13 floats a row more, and 27 before the NEES went in blocks.
     assert kept < 16 * 8 * N
-    assert peak - kept < 8 * 8 * N + 20 * MB
+    assert peak - kept < 2 * MB < 8 * N
+    # The same numbers as the whole-array formulas, row for row.
+    e = a.est_pos - a.ref_pos
+    yaw = quat.yaw(a.ref_quat)
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    p = {m: a.est_cov_upper[:, m] for m in (0, 1, 6, 11, 20)}  # xx, xy, yy, zz, yaw yaw
+    r2 = noise.xy**2
+    want = {
+        "east": (e[:, 0], p[0] + r2),
+        "north": (e[:, 1], p[6] + r2),
+        "up": (e[:, 2], p[11] + noise.z**2),
+        "along": (
+            c * e[:, 0] + s_ * e[:, 1],
+            c * c * p[0] + 2 * c * s_ * p[1] + s_ * s_ * p[6] + r2,
+        ),
+        "cross": (
+            -s_ * e[:, 0] + c * e[:, 1],
+            s_ * s_ * p[0] - 2 * c * s_ * p[1] + c * c * p[6] + r2,
+        ),
+        "heading": (wrap(quat.yaw(a.est_quat) - yaw), p[20] + noise.yaw**2),
+    }
+    assert list(s.error) == list(s.sigma) == list(want)
+    for k, (err, var) in want.items():
+        np.testing.assert_array_equal(s.error[k], err)
+        np.testing.assert_array_equal(s.sigma[k], np.sqrt(np.maximum(var, 0.0)))
+    # Without a reference attitude: no heading, the track is the estimate's own.
+    no_att = error_series(replace(a, ref_quat=None), noise)
+    est = quat.yaw(a.est_quat)
+    assert list(no_att.error) == list(want)[:5] and no_att.nees_dof == 2
+    np.testing.assert_array_equal(
+        no_att.error["along"], np.cos(est) * e[:, 0] + np.sin(est) * e[:, 1]
+    )
     # The NEES of the blocks is the whole series' solve.
     cov = a.est_cov_block((0, 1, 5))
     cov[:, 0, 0] += noise.xy**2
@@ -67,18 +106,56 @@ def whole_array_tau(x: np.ndarray, c: float = 5.0) -> float:
 def test_autocorrelation_time_is_the_whole_array_formula_in_less_memory() -> None:
     rng = np.random.default_rng(1)
     walk = np.cumsum(rng.normal(size=N))
-    for x in (walk, rng.normal(size=N), rng.chisquare(3, 5000), np.cumsum(rng.normal(size=70001))):
+    # Up to a block: the whole zero-padded series' transform itself, the same numbers.
+    n = errors.ACF_BLOCK
+    for x in (
+        walk[:n],
+        rng.normal(size=n),
+        rng.chisquare(3, 5000),
+        np.cumsum(rng.normal(size=70001)),
+    ):
         assert autocorrelation_time(x) == whole_array_tau(x)
-    size = 1 << (2 * N - 1).bit_length()
-    tracemalloc.start()
-    try:
-        autocorrelation_time(walk)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    # The padded series and its transform (the FFT's own), one copy of the lags kept, and
-    # blocks: f * conj(f) of the whole transform took two more transforms' worth.
-    assert peak < 8 * (2 * size + 3 * N) + 10 * MB
+    # Longer: block against block, the same sums within rounding, and tau with them.
+    for x in (walk, rng.normal(size=N), np.cumsum(rng.normal(size=3 * n + 17))):
+        y = x - x.mean()
+        size = 1 << (2 * len(y) - 1).bit_length()
+        f = np.fft.rfft(y, size)
+        whole = np.fft.irfft(f * np.conj(f), size)[: len(y)]
+        assert np.max(np.abs(errors.lagged_products(y) - whole)) < 2e-15 * whole[0]
+        assert autocorrelation_time(x) == pytest.approx(whole_array_tau(x), rel=1e-12)
+
+
+def test_autocorrelation_time_in_blocks_holds_no_transform_of_the_whole_series(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    walk = np.cumsum(np.random.default_rng(1).normal(size=N))
+    b = 1 << 14
+    peaks = []
+    for block in (N, b):  # the whole series' transform, then 19 blocks
+        monkeypatch.setattr(errors, "ACF_BLOCK", block)
+        tracemalloc.start()
+        try:
+            autocorrelation_time(walk)
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+    # In blocks: the series less its mean and its lags (2 floats a sample), the blocks' spectra
+    # (2 more) and a few transforms of two blocks. The whole zero-padded transform and its
+    # inverse took twice the padded size (2^20) more, and pocketfft's buffers beside.
+    assert peaks[1] < 8 * (4 * N + 12 * b)
+    assert peaks[0] > 8 * 2 * (1 << 20) > peaks[1]
+
+
+def test_the_blocks_lagged_products_are_the_direct_sums(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Blocks of 64 samples: lags across one, two and many blocks, a last block part-filled.
+    monkeypatch.setattr(errors, "ACF_BLOCK", 64)
+    rng = np.random.default_rng(5)
+    for n in (65, 128, 129, 1000):
+        y = rng.normal(size=n) + np.linspace(0.0, 3.0, n)
+        direct = np.correlate(y, y, "full")[n - 1 :]
+        np.testing.assert_allclose(
+            errors.lagged_products(y), direct, rtol=0, atol=1e-12 * direct[0]
+        )
 
 
 def _track(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -170,11 +247,11 @@ def test_an_evaluation_keeping_thinned_series_has_the_same_metrics_in_less_memor
     from flowodom.evaluate.metrics import evaluate
 
     traj, ref = _run_and_reference(N)
-    thin: list[int] = []
+    lengths: list[int] = []
 
-    def series(s: Any) -> Any:
-        thin.append(len(s.t))
-        return "kept"
+    def series(x: np.ndarray) -> np.ndarray:
+        lengths.append(len(x))
+        return x[::1000].copy()
 
     for align in ("none", "yaw"):
         cfg = build_config(sets=[f"evaluate.align={align}"])
@@ -182,18 +259,105 @@ def test_an_evaluation_keeping_thinned_series_has_the_same_metrics_in_less_memor
         for hook in (None, series):
             tracemalloc.start()
             try:
-                ev = evaluate(traj, ref, cfg, series=hook)  # type: ignore[arg-type]
+                ev = evaluate(traj, ref, cfg, series=hook)
                 kept.append(tracemalloc.get_traced_memory()[0])
                 peaks.append(tracemalloc.get_traced_memory()[1])
             finally:
                 tracemalloc.stop()
             if hook is None:
-                whole = ev.result.to_json()
+                whole, errs = ev.result.to_json(), ev.errors
             else:
                 assert ev.result.to_json() == whole
-                assert ev.errors == "kept" and thin[-1] == len(ev.assoc)
+                assert set(lengths) == {len(ev.assoc)} and len(lengths) == 2 * 6 + 4
+                # What is kept is the hook's of each whole series.
+                for k in errs.error:
+                    np.testing.assert_array_equal(ev.errors.error[k], errs.error[k][::1000])
+                    np.testing.assert_array_equal(ev.errors.sigma[k], errs.sigma[k][::1000])
+                for a, b in ((ev.errors.nees, errs.nees), (ev.errors.t, errs.t)):
+                    np.testing.assert_array_equal(a, b[::1000])
+                lengths.clear()
             del ev
-        # The series (15 floats a row) are not held past their sums: through the NEES's
-        # transform and what follows, and in the Evaluation; the peak is no higher.
+        # The series (15 floats a row) are not held past their sums (one component's at a
+        # time), through the NEES's transform and what follows, and in the Evaluation; the
+        # peak is no higher.
         assert kept[1] < kept[0] - 8 * 14 * N
         assert peaks[1] < peaks[0] + 1 * MB
+
+
+def test_an_unaligned_evaluation_reads_only_the_covariance_entries_it_keeps() -> None:
+    from flowodom.config import build_config
+    from flowodom.evaluate.errors import READS
+    from flowodom.evaluate.metrics import evaluate, reads
+    from flowodom.trajectory import COV_COLUMNS, keeping
+
+    traj, ref = _run_and_reference(20_000)
+    # Cross terms of x, y and yaw, so that the NEES reads them.
+    for pair, scale in (("cov_x_y", 0.3), ("cov_x_yaw", 0.02), ("cov_y_yaw", -0.02)):
+        a, b = pair[4:].split("_")
+        traj.cov_upper[:, COV_COLUMNS.index(pair)] = scale * np.sqrt(
+            traj.cov_entry(a, a) * traj.cov_entry(b, b)
+        )
+    lean = keeping(traj, reads("none"))
+    assert lean.cov_upper.shape == (len(traj), len(READS)) == (len(traj), 7)
+    for name in READS:
+        a, b = name[4:].split("_")
+        np.testing.assert_array_equal(lean.cov_entry(a, b), traj.cov_entry(a, b))
+    whole = evaluate(traj, ref, build_config())
+    kept = evaluate(lean, ref, build_config())
+    assert kept.result.to_json() == whole.result.to_json()
+    np.testing.assert_array_equal(kept.errors.nees, whole.errors.nees)
+    for k in whole.errors.sigma:
+        np.testing.assert_array_equal(kept.errors.sigma[k], whole.errors.sigma[k])
+    # An alignment rotates the whole covariance: it says what is missing, and reads() keeps it.
+    with pytest.raises(ValueError, match="whole covariance is needed, without cov_x_z"):
+        evaluate(lean, ref, build_config(sets=["evaluate.align=yaw"]))
+    assert keeping(traj, reads("yaw")).cov_upper is traj.cov_upper
+
+
+def whole_neighbour_offsets(t: np.ndarray, pos: np.ndarray, q: np.ndarray) -> tuple[Any, Any]:
+    """The glitch search's offsets over the whole series at once (before its blocks)."""
+    from flowodom.evaluate.glitches import _pairs
+
+    n = len(t)
+    h = min(_pairs(t), (n - 1) // 2)
+    off_p, off_q = np.full((n, h), np.nan), np.full((n, h), np.nan)
+    qn = q / np.linalg.norm(q, axis=1, keepdims=True)
+    for k in range(1, h + 1):
+        lo, mid, hi = slice(0, n - 2 * k), slice(k, n - k), slice(2 * k, n)
+        w = ((t[mid] - t[lo]) / np.maximum(t[hi] - t[lo], 1e-12))[:, None]
+        d = pos[mid] - ((1.0 - w) * pos[lo] + w * pos[hi])
+        off_p[mid, k - 1] = np.sqrt(np.einsum("ij,ij->i", d, d))
+        a, b = qn[lo], qn[hi]
+        b = b * np.sign(np.einsum("ij,ij->i", a, b) + 1e-300)[:, None]
+        m = (1.0 - w) * a + w * b
+        c = np.abs(np.einsum("ij,ij->i", m, qn[mid]))
+        c /= np.maximum(np.sqrt(np.einsum("ij,ij->i", m, m)), 1e-12)
+        off_q[mid, k - 1] = 2.0 * np.arccos(np.minimum(c, 1.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the first and last row: no pair
+        return np.nanmedian(off_p, axis=1), np.nanmedian(off_q, axis=1)
+
+
+def test_the_glitch_search_in_blocks_is_the_whole_arrays_search(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from flowodom.evaluate import glitches
+
+    t, pos, q = _track(20_003)
+    q[::97] *= 1.5  # not all unit
+    want = whole_neighbour_offsets(t, pos, q)
+    monkeypatch.setattr(glitches, "ROWS", 1000)  # 21 blocks, the last part-filled
+    got = glitches.neighbour_offsets(t, pos, q)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    # The two medians returned and one block's (rows, pairs) tables, their medians' copies and
+    # the pairs' interpolations: the whole series' two tables alone were 2 x pairs a sample.
+    t, pos, q = _track(100_003)
+    tracemalloc.start()
+    try:
+        glitches.neighbour_offsets(t, pos, q)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    h = glitches._pairs(t)
+    assert peak < 8 * (2 * len(t) + 20 * h * 1000) < 8 * 2 * h * len(t)

@@ -15,6 +15,7 @@ autocorrelation time of the NEES series (Sokal's automatic window).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,13 +23,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import quat
-from ..trajectory import COV_PAIRS, cov_block
+from ..trajectory import COV_COLUMNS, COV_PAIRS, cov_block, cov_index
 from .associate import Associated
 
 Array = NDArray[np.float64]
 
 COMPONENTS = ("east", "north", "up", "heading", "along", "cross")
 THREE_SIGMA_P = math.erf(3.0 / math.sqrt(2.0))  # 0.9973: P(|N(0,1)| <= 3)
+# The covariance entries `error_series` reads: x, y, z and yaw, and the cross terms of x, y and
+# yaw (the NEES's block). A trajectory evaluated unaligned need keep no others (a 6 h log's
+# other 14 are 0.24 GB).
+READS = tuple(
+    COV_COLUMNS[COV_PAIRS.index(p)]
+    for p in ((0, 0), (0, 1), (1, 1), (2, 2), (0, 5), (1, 5), (5, 5))
+)
 
 
 def chi2_ppf(q: float | Array, dof: float | Array) -> Array:
@@ -79,43 +87,113 @@ def wrap(a: Array) -> Array:
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def components(a: Associated) -> tuple[str, ...]:
+    """The error components of an association, in the order of its series and metrics:
+    heading only with a reference attitude."""
+    return (
+        "east",
+        "north",
+        "up",
+        "along",
+        "cross",
+        *(("heading",) if a.ref_quat is not None else ()),
+    )
+
+
 def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
-    """Errors and predicted sigmas for an (aligned) association."""
-    e = a.est_pos - a.ref_pos
-    est_yaw = quat.yaw(a.est_quat)
-    ref_yaw = None if a.ref_quat is None else quat.yaw(a.ref_quat)
+    """Errors and predicted sigmas for an (aligned) association, every component with the
+    NEES and the yaws (`_series`)."""
+    err, sigma, nees, est_yaw, ref_yaw = _series(a, noise, components(a), True, True)
+    assert nees is not None and est_yaw is not None
+    return ErrorSeries(a.t, err, sigma, nees, 3 if a.ref_quat is not None else 2, est_yaw, ref_yaw)
+
+
+def component_series(a: Associated, k: str, noise: RefNoise = RefNoise()) -> tuple[Array, Array]:
+    """One component's errors and predicted sigmas (`error_series`'s, alone)."""
+    err, sigma, *_ = _series(a, noise, (k,), False, False)
+    return err[k], sigma[k]
+
+
+def nees_series(a: Associated, noise: RefNoise = RefNoise()) -> Array:
+    """The NEES alone (`error_series`'s)."""
+    nees = _series(a, noise, (), True, False)[2]
+    assert nees is not None
+    return nees
+
+
+def yaw_series(a: Associated) -> tuple[Array, Array | None]:
+    """The estimate's and the reference's yaw alone (`error_series`'s)."""
+    est_yaw, ref_yaw = _series(a, RefNoise(), (), False, True)[3:]
+    assert est_yaw is not None
+    return est_yaw, ref_yaw
+
+
+def _series(
+    a: Associated, noise: RefNoise, names: tuple[str, ...], nees: bool, yaws: bool
+) -> tuple[dict[str, Array], dict[str, Array], Array | None, Array | None, Array | None]:
+    """The errors and sigmas of the components `names`, the NEES and the yaws when asked,
+    block by block into the arrays returned (the same numbers, row for row, as over the
+    whole): so that the report's evaluation holds one component at a time (the position
+    error, the track's cosine and sine and the variances beside all the series were 0.2 GB
+    on a 6 h log, the series themselves 0.26 GB)."""
+    n = len(a)
+    err = {k: np.empty(n) for k in names}
+    sigma = {k: np.empty(n) for k in names}
+    out_nees = np.empty(n) if nees else None
+    out_est = np.empty(n) if yaws else None
+    out_ref = np.empty(n) if yaws and a.ref_quat is not None else None
+    idx = (0, 1, 5) if a.ref_quat is not None else (0, 1)
+    upper, kept = a.est_cov_upper, a.cov_kept
+    for i in range(0, n, BLOCK):
+        b = slice(i, i + BLOCK)
+        e = a.est_pos[b] - a.ref_pos[b]
+        est_yaw = quat.yaw(a.est_quat[b])
+        ref_yaw = None if a.ref_quat is None else quat.yaw(a.ref_quat[b])
+
+        def p(i: int, j: int, b: slice = b) -> Array:
+            return upper[b, cov_index(kept, i, j)]
+
+        for k in names:
+            err[k][b], var = _component(k, e, est_yaw, ref_yaw, p, noise)
+            sigma[k][b] = np.sqrt(np.maximum(var, 0.0))
+        if out_nees is not None:
+            parts = [e[:, 0], e[:, 1]] + ([wrap(est_yaw - ref_yaw)] if ref_yaw is not None else [])
+            out_nees[b] = _nees(upper[b], idx, parts, noise, kept)
+        if out_est is not None:
+            out_est[b] = est_yaw
+        if out_ref is not None and ref_yaw is not None:
+            out_ref[b] = ref_yaw
+    return err, sigma, out_nees, out_est, out_ref
+
+
+def _component(
+    k: str,
+    e: Array,
+    est_yaw: Array,
+    ref_yaw: Array | None,
+    p: Callable[[int, int], Array],
+    noise: RefNoise,
+) -> tuple[Array, Array]:
+    """Component k's error and predicted variance on a block of rows: e the position error,
+    p(i, j) the covariance entry; along and cross along the reference's heading (the
+    estimate's without a reference attitude)."""
+    r2 = noise.xy**2
+    if k == "east":
+        return e[:, 0], p(0, 0) + r2
+    if k == "north":
+        return e[:, 1], p(1, 1) + r2
+    if k == "up":
+        return e[:, 2], p(2, 2) + noise.z**2
+    if k == "heading" and ref_yaw is not None:
+        return wrap(est_yaw - ref_yaw), p(5, 5) + noise.yaw**2
     track = est_yaw if ref_yaw is None else ref_yaw
     c, s = np.cos(track), np.sin(track)
-    idx = (0, 1) if ref_yaw is None else (0, 1, 5)
-    upper = a.est_cov_upper
-    pxx, pxy, pyy = (upper[:, COV_PAIRS.index(p)] for p in ((0, 0), (0, 1), (1, 1)))
-    r2 = noise.xy**2
-    err = {
-        "east": e[:, 0],
-        "north": e[:, 1],
-        "up": e[:, 2],
-        "along": c * e[:, 0] + s * e[:, 1],
-        "cross": -s * e[:, 0] + c * e[:, 1],
-    }
-    var = {
-        "east": pxx + r2,
-        "north": pyy + r2,
-        "up": upper[:, COV_PAIRS.index((2, 2))] + noise.z**2,
-        "along": c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2,
-        "cross": s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2,
-    }
-    if ref_yaw is not None:
-        err["heading"] = wrap(est_yaw - ref_yaw)
-        var["heading"] = upper[:, COV_PAIRS.index((5, 5))] + noise.yaw**2
-    del c, s
-    parts = [err["east"], err["north"]] + ([err["heading"]] if len(idx) == 3 else [])
-    nees = np.full(len(a), np.nan)
-    for i in range(0, len(a), BLOCK):
-        rows = slice(i, i + BLOCK)
-        nees[rows] = _nees(upper[rows], idx, [x[rows] for x in parts], noise)
-    # One variance at a time turned into its sigma: not all six beside all six.
-    sigma = {k: np.sqrt(np.maximum(var.pop(k), 0.0)) for k in list(var)}
-    return ErrorSeries(a.t, err, sigma, nees, len(idx), est_yaw, ref_yaw)
+    pxx, pxy, pyy = p(0, 0), p(0, 1), p(1, 1)
+    if k == "along":
+        return c * e[:, 0] + s * e[:, 1], c * c * pxx + 2 * c * s * pxy + s * s * pyy + r2
+    if k == "cross":
+        return -s * e[:, 0] + c * e[:, 1], s * s * pxx - 2 * c * s * pxy + c * c * pyy + r2
+    raise ValueError(f"no error component {k!r} (one of {', '.join(COMPONENTS)})")
 
 
 # Rows per block of the NEES: its (rows, d, d) covariances and their solve stay a few MB, where
@@ -123,10 +201,12 @@ def error_series(a: Associated, noise: RefNoise = RefNoise()) -> ErrorSeries:
 BLOCK = 1 << 16
 
 
-def _nees(upper: Array, idx: tuple[int, ...], parts: list[Array], noise: RefNoise) -> Array:
+def _nees(
+    upper: Array, idx: tuple[int, ...], parts: list[Array], noise: RefNoise, kept: tuple[int, ...]
+) -> Array:
     """The NEES of one block of rows: e^T S^-1 e over (x, y[, yaw]) with S the covariance over
-    `idx` plus the reference's noise; NaN where S is singular."""
-    cov = cov_block(upper, idx)
+    `idx` (of the entries `kept`) plus the reference's noise; NaN where S is singular."""
+    cov = cov_block(upper, idx, kept)
     cov[:, 0, 0] += noise.xy**2
     cov[:, 1, 1] += noise.xy**2
     if len(idx) == 3:
@@ -156,6 +236,46 @@ def _positive_definite(c: Array) -> NDArray[np.bool_]:
     return ok
 
 
+# Samples per block of the NEES's autocorrelation: a longer series is correlated block against
+# block (transforms of 2 x ACF_BLOCK samples, 4 MB each), where the transform of the whole
+# zero-padded series, its inverse and pocketfft's buffers took 0.27 GB on a 6 h log.
+ACF_BLOCK = 1 << 18
+
+
+def lagged_products(y: Array) -> Array:
+    """sum_i y[i] y[i + k] for every lag 0 <= k < len(y): from one transform of the whole
+    series zero-padded when it fits in ACF_BLOCK samples, else from the cross-correlations of
+    its blocks (each pair of blocks d apart gives the lags from (d - 1) ACF_BLOCK to
+    (d + 1) ACF_BLOCK), their spectra summed per d before one inverse transform: the same
+    sums, rounded differently (within 1e-15 of the largest, tests)."""
+    n = len(y)
+    if n <= ACF_BLOCK:
+        size = 1 << (2 * n - 1).bit_length()
+        f = np.fft.rfft(y, size)
+        # f * conj(f) in f's own memory, block by block: the same products (numpy's complex
+        # multiply, whose rounding an |f|^2 of real and imaginary parts does not repeat)
+        # without two temporaries of f's size.
+        for i in range(0, len(f), BLOCK):
+            f[i : i + BLOCK] = f[i : i + BLOCK] * np.conj(f[i : i + BLOCK])
+        return np.fft.irfft(f, size)[:n].copy()
+    b = ACF_BLOCK
+    # Zero-padded to twice a block, so that no lag wraps around.
+    spectra = [np.fft.rfft(y[i : i + b], 2 * b) for i in range(0, n, b)]
+    out = np.zeros(n)
+    for d in range(len(spectra)):
+        acc = np.zeros(b + 1, dtype=np.complex128)
+        for p in range(len(spectra) - d):
+            acc += np.conj(spectra[p]) * spectra[p + d]
+        # r[m] = sum over the pairs of sum_i y_p[i] y_p+d[i + m], at m for 0 <= m < b and at
+        # 2 b + m for -b < m < 0: lags d b + m.
+        r = np.fft.irfft(acc, 2 * b)
+        lo = d * b
+        out[lo : lo + b] += r[: min(b, n - lo)]
+        if d > 0:
+            out[lo - b + 1 : lo] += r[b + 1 :]
+    return out
+
+
 def autocorrelation_time(x: Array, c: float = 5.0) -> float:
     """Integrated autocorrelation time tau = 1 + 2 sum rho_k (in samples), summed up to the
     first lag W >= c tau(W) (Sokal's automatic window); 1 for white noise."""
@@ -163,15 +283,7 @@ def autocorrelation_time(x: Array, c: float = 5.0) -> float:
     n = len(x)
     if n < 4 or np.var(x) == 0.0:
         return 1.0
-    size = 1 << (2 * n - 1).bit_length()
-    f = np.fft.rfft(x - x.mean(), size)
-    # f * conj(f) in f's own memory, block by block: the same products (numpy's complex
-    # multiply, whose rounding an |f|^2 of real and imaginary parts does not repeat) without
-    # two temporaries of f's size (67 MB each on a 6 h log).
-    for i in range(0, len(f), BLOCK):
-        f[i : i + BLOCK] = f[i : i + BLOCK] * np.conj(f[i : i + BLOCK])
-    acf = np.fft.irfft(f, size)[:n].copy()
-    del f
+    acf = lagged_products(x - x.mean())
     acf /= acf[0]  # rho
     taus = np.cumsum(acf, out=acf)
     taus *= 2.0
@@ -260,22 +372,25 @@ def consistency_summary(
 def component_summary(s: ErrorSeries, unaligned: ErrorSeries | None = None) -> dict[str, Any]:
     """`error_summary` of each component, without the NEES (`nees_summary`)."""
     c = s if unaligned is None else unaligned
-    out: dict[str, Any] = {}
-    for k, e in s.error.items():
-        sig = s.sigma[k]
-        ce, cs = c.error[k], c.sigma[k]
-        has = cs > 0.0
-        scale = math.degrees(1.0) if k == "heading" else 1.0
-        unit = "deg" if k == "heading" else "m"
-        out[k] = {
-            f"rms_{unit}": float(np.sqrt(np.mean(e**2)) * scale),
-            f"max_abs_{unit}": float(np.max(np.abs(e)) * scale),
-            f"final_{unit}": float(e[-1] * scale),
-            f"final_sigma_{unit}": float(sig[-1] * scale),
-            f"median_abs_{unit}": float(np.median(np.abs(e)) * scale),
-            f"median_3sigma_{unit}": float(np.median(3.0 * sig) * scale),
-            "fraction_inside_3sigma": float(np.mean(np.abs(ce[has]) <= 3.0 * cs[has]))
-            if has.any()
-            else None,
-        }
-    return out
+    return {
+        k: component_stats(k, e, s.sigma[k], c.error[k], c.sigma[k]) for k, e in s.error.items()
+    }
+
+
+def component_stats(k: str, e: Array, sig: Array, ce: Array, cs: Array) -> dict[str, Any]:
+    """One component's part of `error_summary`: of its errors e and sigmas sig, and the
+    fraction inside 3 sigma of ce and cs (the unaligned ones, else e and sig)."""
+    has = cs > 0.0
+    scale = math.degrees(1.0) if k == "heading" else 1.0
+    unit = "deg" if k == "heading" else "m"
+    return {
+        f"rms_{unit}": float(np.sqrt(np.mean(e**2)) * scale),
+        f"max_abs_{unit}": float(np.max(np.abs(e)) * scale),
+        f"final_{unit}": float(e[-1] * scale),
+        f"final_sigma_{unit}": float(sig[-1] * scale),
+        f"median_abs_{unit}": float(np.median(np.abs(e)) * scale),
+        f"median_3sigma_{unit}": float(np.median(3.0 * sig) * scale),
+        "fraction_inside_3sigma": float(np.mean(np.abs(ce[has]) <= 3.0 * cs[has]))
+        if has.any()
+        else None,
+    }

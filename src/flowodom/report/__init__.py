@@ -21,9 +21,9 @@ import numpy as np
 
 from ..atomic import write_atomic_text
 from ..checks import no_poses
-from ..config import Config
+from ..config import Config, for_log
 from ..evaluate import variants as var
-from ..evaluate.metrics import EVALUATED, Evaluation, evaluate
+from ..evaluate.metrics import Evaluation, evaluate, reads
 from ..evaluate.reference import exact_reference
 from ..evaluate.result import Metrics
 from ..evaluate.summary import verdict
@@ -40,7 +40,7 @@ from .figures import (
     full_run_figures,
     in_paper_order,
     start_drawing,
-    thin_errors,
+    thin_series,
     thin_trajectory,
     variant_figures,
 )
@@ -132,13 +132,17 @@ def run_report(
     """Dead-reckon `log` with `cfg` and write the report of that run to `path` (as
     `write_report`). The full trajectory is let go once it is evaluated and the figures have
     taken what they draw of it, before the variants run: on a 6 h log of 100 Hz flow it is
-    0.8 GB. Returns the run's result with its trajectory thinned as the figures draw it; an
+    0.8 GB. Returns the run's result with its trajectory thinned as the figures draw it (of
+    its covariance, the entries the evaluation reads: `evaluate.metrics.reads`); an
     InputError (before anything is written) when no flow sample gave a pose."""
     from ..batch import run
 
     # The panels of the log alone are drawn while it is dead-reckoned.
     log_pngs = start_drawing(log_figures(log), renderer)
-    result = run(log, cfg, progress=False)
+    # The figures draw the attitude angles, speed and extras; of the covariance only what the
+    # evaluation reads is kept (unaligned, 14 of its 21 entries are 0.24 GB on a 6 h log).
+    fields = ("rpy", "speed", "extra", *reads(for_log(log, cfg)["evaluate"]["align"]))
+    result = run(log, cfg, progress=False, fields=fields)
     if len(result.trajectory) == 0:
         raise no_poses(log.flow.origin, len(log.flow.t))
     held = [result.trajectory]
@@ -182,19 +186,21 @@ def _write(
     altitude = altitude_warning(log, traj)
     track = full_run(traj, log.t_start)
     # The figures have taken what they draw of the trajectory: what the evaluation reads of it
-    # is all that is held from here (a 6 h log's attitude angles and extras are 0.26 GB).
-    traj = keeping(traj, EVALUATED)
+    # is all that is held from here (a 6 h log's attitude angles and extras are 0.26 GB, and
+    # unaligned 14 of the covariance's 21 entries 0.24 GB).
+    fields = reads(cfg["evaluate"]["align"])
+    traj = keeping(traj, fields)
     # Variants are evaluated against the truth when there is one, else the log's reference.
     row_ref, row_cfg = (truth, exact_reference(cfg)) if truth is not None else (log.reference, cfg)
     step("evaluating")
     summaries: dict[str, Metrics] = {}
     primary: Evaluation | None = None
     if log.reference is not None:
-        primary = evaluate(traj, log.reference, cfg, t_start=log.t_start, series=thin_errors)
+        primary = evaluate(traj, log.reference, cfg, t_start=log.t_start, series=thin_series)
         summaries["reference"] = primary.result
     if truth is not None:
         primary = None  # only its metrics are kept: the two evaluations are not held at once
-        primary = evaluate(traj, truth, row_cfg, t_start=log.t_start, series=thin_errors)
+        primary = evaluate(traj, truth, row_cfg, t_start=log.t_start, series=thin_series)
         summaries["truth"] = primary.result
     metrics = None if primary is None else primary.result
     full = var.VariantRun(var.Variant("full", "every method as configured", {}), traj)
@@ -208,13 +214,13 @@ def _write(
     def keep(run: var.VariantRun) -> var.VariantRun:
         # A variant's row is evaluated on its whole trajectory as soon as it is run; only the
         # rows the figures draw are kept (a 6 h log's variant trajectories are 0.8 GB each).
-        variant_rows.extend(var.table([run], row_ref, row_cfg, series=thin_errors))
+        variant_rows.extend(var.table([run], row_ref, row_cfg, series=thin_series))
         return var.VariantRun(run.variant, thin_trajectory(run.trajectory), run.calibration)
 
     if runs is None:
         # Each variant's run keeps only what its evaluation reads (its figures draw its track).
         runs, skipped = var.run_variants(
-            log, cfg, FIGURE_VARIANTS, on_step=step, keep=keep, fields=EVALUATED
+            log, cfg, FIGURE_VARIANTS, on_step=step, keep=keep, fields=fields
         )
         notes += [f"variant not run: {s}" for s in skipped]
     else:

@@ -151,6 +151,7 @@ def thin_trajectory(traj: Trajectory) -> Trajectory:
         rows(traj.speed),
         rows(traj.cov_upper),
         {k: rows(v) for k, v in traj.extra.items()},
+        traj.cov_kept,
     )
 
 
@@ -168,6 +169,12 @@ class FullRun:
     jumps: plots.XY  # block maxima (`_peaks`) of the per-step jumps, s from the log's start
     jump_median_m: float
     span_m: float  # the larger horizontal extent of the track
+
+
+def thin_series(x: np.ndarray) -> np.ndarray:
+    """One whole-length series at the rows the figures draw (`evaluate`'s `series`: each of
+    an evaluation's error series, the same rows as `thin_errors` takes of them all)."""
+    return _thin(x)[0]
 
 
 def thin_errors(s: ErrorSeries) -> ErrorSeries:
