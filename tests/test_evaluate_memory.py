@@ -15,7 +15,8 @@ import pytest
 from flowodom import quat
 from flowodom.evaluate import errors
 from flowodom.evaluate.associate import Associated
-from flowodom.evaluate.errors import RefNoise, autocorrelation_time, error_series, wrap
+from flowodom.evaluate.errors import RefNoise, autocorrelation_time, error_series
+from flowodom.rotations import wrap_angle
 
 N = 300_000
 MB = 1e6
@@ -68,7 +69,7 @@ def test_error_series_holds_no_covariance_blocks_of_the_whole_series(
             -s_ * e[:, 0] + c * e[:, 1],
             s_ * s_ * p[0] - 2 * c * s_ * p[1] + c * c * p[6] + r2,
         ),
-        "heading": (wrap(quat.yaw(a.est_quat) - yaw), p[20] + noise.yaw**2),
+        "heading": (wrap_angle(quat.yaw(a.est_quat) - yaw), p[20] + noise.yaw**2),
     }
     assert list(s.error) == list(s.sigma) == list(want)
     for k, (err, var) in want.items():

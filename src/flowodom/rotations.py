@@ -138,3 +138,9 @@ def matrix_from_quat(q: Array) -> Array:
     r = np.empty(9)
     rotation_matrix(np.asarray(q, dtype=np.float64), 0, r, 0)
     return r.reshape(3, 3)
+
+
+def wrap_angle(a: Array, period: float = 2.0 * math.pi) -> Array:
+    """Angles (rad) into [-period / 2, period / 2): headings by default, or modulo pi (a
+    course that may be driven backwards)."""
+    return (np.asarray(a) + 0.5 * period) % period - 0.5 * period

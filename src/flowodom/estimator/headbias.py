@@ -80,6 +80,7 @@ from ..config import Config
 from ..errors import InputError
 from ..log import Log
 from ..robust import robust_sigma
+from ..rotations import wrap_angle
 from . import attitude
 from .params import UNLEARNED_OFFSET
 
@@ -178,7 +179,7 @@ def learn_course(cfg: Mapping[str, Mapping[str, Any]], head: Log) -> HeadBias | 
     # gyro's own mean direction over the segment is what it is compared with.
     c = np.concatenate([[0.0], np.cumsum(np.cos(yaw))])
     s = np.concatenate([[0.0], np.cumsum(np.sin(yaw))])
-    gyro = yaw[lo] + _wrap(np.arctan2(s[hi] - s[lo], c[hi] - c[lo]) - yaw[lo])
+    gyro = yaw[lo] + wrap_angle(np.arctan2(s[hi] - s[lo], c[hi] - c[lo]) - yaw[lo])
     course = np.arctan2(chord[:, 1], chord[:, 0])
     keep = (dist >= MIN_SPEED * span) & (sigma <= MAX_COURSE_SIGMA)
     keep &= np.abs(yaw[hi] - yaw[lo]) <= MAX_TURN
@@ -188,7 +189,7 @@ def learn_course(cfg: Mapping[str, Mapping[str, Any]], head: Log) -> HeadBias | 
     # bias's turn plus the two courses' errors (telescoping along a chain of pairs); modulo
     # pi, as a chord driven backwards has its course pi off its heading.
     gap = np.diff(mid[k])
-    err = _wrap(np.diff(gyro[k]) - np.diff(course[k]), math.pi)
+    err = wrap_angle(np.diff(gyro[k]) - np.diff(course[k]), math.pi)
     # Nor across an IMU gap between the two: the gyro's heading bridges it with one
     # mid-point step, and a turn made in it would be the pair's error whole.
     silent = np.concatenate([[0], np.cumsum(np.diff(t) >= 0.5 * COURSE_SEGMENT_S)])
@@ -212,8 +213,10 @@ def learn_course(cfg: Mapping[str, Mapping[str, Any]], head: Log) -> HeadBias | 
     bias, fit_sigma = _fit(err, span, math.sqrt(ends_var) / span.sum())
     # The heading's offset from the gyro's, the bias's turn taken out: one constant going
     # forward (most of the time), pi off it backwards.
-    off = _wrap(course[k] - gyro[k] + bias[0] * mid[k])
-    back = np.abs(_wrap(off - math.atan2(np.sin(off).sum(), np.cos(off).sum()))) > 0.5 * math.pi
+    off = wrap_angle(course[k] - gyro[k] + bias[0] * mid[k])
+    back = (
+        np.abs(wrap_angle(off - math.atan2(np.sin(off).sum(), np.cos(off).sum()))) > 0.5 * math.pi
+    )
     across = np.array([np.inf, np.inf, fit_sigma[0]])
     reversing_s = float((t[hi] - t[lo])[k[back]].sum())
     return HeadBias(bias[0] * up, across, float(span.sum()), up, reversing_s)
@@ -256,11 +259,6 @@ def _fit(err: Array, span: Array, floor: float) -> tuple[Array, Array]:
     blocks = np.array([err[p].sum(axis=0) / span[p].sum() for p in parts])
     sigma = blocks.std(axis=0, ddof=1) / math.sqrt(BLOCKS)
     return bias, np.maximum(sigma, floor)
-
-
-def _wrap(a: Array, period: float = 2.0 * math.pi) -> Array:
-    """Angles (rad) into [-period / 2, period / 2)."""
-    return (a + 0.5 * period) % period - 0.5 * period
 
 
 def _products(steps: Array, lo: NDArray[np.intp], hi: NDArray[np.intp]) -> Array:

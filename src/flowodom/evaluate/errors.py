@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import quat
+from ..rotations import wrap_angle
 from ..trajectory import COV_COLUMNS, COV_PAIRS, cov_block, cov_index
 from .associate import Associated
 
@@ -80,11 +81,6 @@ class ErrorSeries:
     nees_dof: int
     est_yaw: Array
     ref_yaw: Array | None
-
-
-def wrap(a: Array) -> Array:
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def components(a: Associated) -> tuple[str, ...]:
@@ -157,7 +153,9 @@ def _series(
             err[k][b], var = _component(k, e, est_yaw, ref_yaw, p, noise)
             sigma[k][b] = np.sqrt(np.maximum(var, 0.0))
         if out_nees is not None:
-            parts = [e[:, 0], e[:, 1]] + ([wrap(est_yaw - ref_yaw)] if ref_yaw is not None else [])
+            parts = [e[:, 0], e[:, 1]] + (
+                [wrap_angle(est_yaw - ref_yaw)] if ref_yaw is not None else []
+            )
             out_nees[b] = _nees(upper[b], idx, parts, noise, kept)
         if out_est is not None:
             out_est[b] = est_yaw
@@ -185,7 +183,7 @@ def _component(
     if k == "up":
         return e[:, 2], p(2, 2) + noise.z**2
     if k == "heading" and ref_yaw is not None:
-        return wrap(est_yaw - ref_yaw), p(5, 5) + noise.yaw**2
+        return wrap_angle(est_yaw - ref_yaw), p(5, 5) + noise.yaw**2
     track = est_yaw if ref_yaw is None else ref_yaw
     c, s = np.cos(track), np.sin(track)
     pxx, pxy, pyy = p(0, 0), p(0, 1), p(1, 1)
