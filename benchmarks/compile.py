@@ -31,10 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
-LOAD = (
-    "from flowodom.estimator.odometry import preload; preload(); "
-    "from flowodom.live.pipeline import warm_up; warm_up()"
-)
+LOAD = "from flowodom.precompile import compile_kernels; compile_kernels()"
 TARGET_S = 15.0
 ROOT = Path(__file__).resolve().parents[1]
 FLIGHT = "crazyflie-flowdeck/0425-traj9"
@@ -45,19 +42,16 @@ def _child_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def timed_load(cache: Path) -> tuple[float, float]:
-    """Wall and CPU time (s) of a fresh process loading both kernels with `cache` as numba's."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
-    cpu0, t0 = _child_cpu(), time.perf_counter()
-    subprocess.run([sys.executable, "-c", LOAD], env=env, check=True, capture_output=True)
-    return time.perf_counter() - t0, _child_cpu() - cpu0
-
-
 def timed(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
     """Wall and CPU time (s) of a command run to completion."""
     cpu0, t0 = _child_cpu(), time.perf_counter()
     subprocess.run(cmd, env=env, check=True, capture_output=True)
     return time.perf_counter() - t0, _child_cpu() - cpu0
+
+
+def timed_load(cache: Path) -> tuple[float, float]:
+    """Wall and CPU time (s) of a fresh process loading both kernels with `cache` as numba's."""
+    return timed([sys.executable, "-c", LOAD], {**os.environ, "NUMBA_CACHE_DIR": str(cache)})
 
 
 def wheel_first_run(log: str | None) -> int:
